@@ -1,0 +1,309 @@
+//! The vertex animation: one mesh with fixed topology over P frames.
+
+use std::fmt;
+
+/// Frame timing, kept as metadata so that writers can give it back.
+///
+/// Frame `p` (0-based) sits at frame number `start_frame + p * sample_rate`, that is at
+/// `(start_frame + p * sample_rate) / fps` seconds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Timing {
+    /// Number of the first frame (PC2 `startFrame`).
+    pub start_frame: f32,
+    /// Frames between two samples (PC2 `sampleRate`; 1 = every frame).
+    pub sample_rate: f32,
+    /// Frames per second, used to turn frame numbers into seconds (MDD stores seconds).
+    pub fps: f32,
+    /// Explicit per-sample times in seconds, when the source stored them (MDD). Writers of
+    /// timed formats use them verbatim so that a round trip is exact.
+    pub frame_times: Option<Vec<f32>>,
+}
+
+impl Default for Timing {
+    fn default() -> Self {
+        Timing {
+            start_frame: 0.0,
+            sample_rate: 1.0,
+            fps: 24.0,
+            frame_times: None,
+        }
+    }
+}
+
+impl Timing {
+    /// Time of frame `p` in seconds: `frame_times[p]` when stored, else
+    /// `(start_frame + p * sample_rate) / fps`.
+    pub fn seconds(&self, p: usize) -> f32 {
+        match &self.frame_times {
+            Some(t) if p < t.len() => t[p],
+            _ => (self.start_frame + p as f32 * self.sample_rate) / self.fps,
+        }
+    }
+
+    /// Frame number of frame `p`: `start_frame + p * sample_rate`.
+    pub fn frame_number(&self, p: usize) -> f64 {
+        self.start_frame as f64 + p as f64 * self.sample_rate as f64
+    }
+}
+
+/// A vertex cache: P frames of N positions, without topology (what PC2, MDD and OBJ sequences
+/// hold). Positions are frame-major: vertex `i` of frame `p` is `positions[p * vertices + i]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Cache {
+    /// Number of vertices N in every frame.
+    pub vertices: usize,
+    /// P * N positions, frame-major.
+    pub positions: Vec<[f32; 3]>,
+    /// Frame timing.
+    pub timing: Timing,
+}
+
+impl Cache {
+    /// Number of frames P.
+    pub fn frames(&self) -> usize {
+        self.positions.len().checked_div(self.vertices).unwrap_or(0)
+    }
+
+    /// The N positions of frame `p`.
+    ///
+    /// # Panics
+    /// When `p >= self.frames()`.
+    pub fn frame(&self, p: usize) -> &[[f32; 3]] {
+        &self.positions[p * self.vertices..(p + 1) * self.vertices]
+    }
+
+    /// The first non-finite coordinate as `(frame, vertex)`, if any.
+    pub fn first_non_finite(&self) -> Option<(usize, usize)> {
+        first_non_finite(&self.positions)
+            .map(|k| (k / self.vertices.max(1), k % self.vertices.max(1)))
+    }
+}
+
+/// Index of the first position with a NaN or infinite coordinate.
+pub(crate) fn first_non_finite(positions: &[[f32; 3]]) -> Option<usize> {
+    positions
+        .iter()
+        .position(|v| !(v[0].is_finite() && v[1].is_finite() && v[2].is_finite()))
+}
+
+/// A triangle mesh: positions in file order and triangles indexing them (0-based).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Mesh {
+    /// Vertex positions, in the order of the file's `v` lines.
+    pub positions: Vec<[f32; 3]>,
+    /// Triangles (polygons are fan-triangulated), 0-based vertex indices.
+    pub triangles: Vec<[u32; 3]>,
+}
+
+/// Axis-aligned bounding box.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Aabb {
+    /// Per-axis minimum.
+    pub min: [f32; 3],
+    /// Per-axis maximum.
+    pub max: [f32; 3],
+}
+
+impl Aabb {
+    /// Bounding box of a set of points (`None` when empty).
+    pub fn of(points: &[[f32; 3]]) -> Option<Aabb> {
+        let first = *points.first()?;
+        let mut b = Aabb {
+            min: first,
+            max: first,
+        };
+        for p in points {
+            for a in 0..3 {
+                b.min[a] = b.min[a].min(p[a]);
+                b.max[a] = b.max[a].max(p[a]);
+            }
+        }
+        Some(b)
+    }
+
+    /// Length of the diagonal, `|max - min|`, in f64.
+    pub fn diagonal(&self) -> f64 {
+        (0..3)
+            .map(|a| {
+                let e = self.max[a] as f64 - self.min[a] as f64;
+                e * e
+            })
+            .sum::<f64>()
+            .sqrt()
+    }
+}
+
+impl fmt::Display for Aabb {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "[{:.6}, {:.6}, {:.6}] .. [{:.6}, {:.6}, {:.6}]",
+            self.min[0], self.min[1], self.min[2], self.max[0], self.max[1], self.max[2]
+        )
+    }
+}
+
+/// Why an [`Animation`] could not be assembled.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum AnimationError {
+    /// The rest pose has no vertices.
+    #[error("the mesh has no vertices")]
+    NoVertices,
+    /// The cache has no frames.
+    #[error("the animation has no frames")]
+    NoFrames,
+    /// Frames and rest pose disagree on N.
+    #[error("frames have {frames} vertices but the rest mesh has {rest}")]
+    VertexCountMismatch {
+        /// Vertices in the rest mesh.
+        rest: usize,
+        /// Vertices per frame.
+        frames: usize,
+    },
+    /// A triangle references a vertex that does not exist.
+    #[error("triangle {triangle} references vertex {index}, but there are only {vertices}")]
+    FaceIndexOutOfRange {
+        /// Index of the triangle.
+        triangle: usize,
+        /// The offending 0-based vertex index.
+        index: u32,
+        /// Number of vertices.
+        vertices: usize,
+    },
+    /// A coordinate is NaN or infinite.
+    #[error("non-finite coordinate at frame {frame}, vertex {vertex}")]
+    NonFinite {
+        /// Frame (0-based), or `None` for the rest pose.
+        frame: FrameRef,
+        /// Vertex index (0-based).
+        vertex: usize,
+    },
+}
+
+/// Names either the rest pose or a frame, in messages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FrameRef {
+    /// The rest pose.
+    Rest,
+    /// Frame `p` (0-based).
+    Frame(usize),
+}
+
+impl fmt::Display for FrameRef {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            FrameRef::Rest => write!(f, "rest"),
+            FrameRef::Frame(p) => write!(f, "{p}"),
+        }
+    }
+}
+
+/// A vertex animation: a rest pose with triangles (fixed topology) and P frames of the same N
+/// vertices, plus frame timing.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Animation {
+    /// Rest (reference) pose, N positions.
+    pub rest: Vec<[f32; 3]>,
+    /// Triangles over the N vertices (may be empty when the source had no faces).
+    pub triangles: Vec<[u32; 3]>,
+    /// P * N positions, frame-major: vertex `i` of frame `p` is `positions[p * N + i]`.
+    pub positions: Vec<[f32; 3]>,
+    /// Frame timing.
+    pub timing: Timing,
+}
+
+impl Animation {
+    /// Assembles an animation from a rest mesh and a cache, checking that they agree
+    /// (same N, triangle indices in range, every coordinate finite, at least one frame).
+    pub fn new(mesh: Mesh, cache: Cache) -> Result<Animation, AnimationError> {
+        let n = mesh.positions.len();
+        if n == 0 {
+            return Err(AnimationError::NoVertices);
+        }
+        if cache.vertices != n {
+            return Err(AnimationError::VertexCountMismatch {
+                rest: n,
+                frames: cache.vertices,
+            });
+        }
+        if cache.positions.is_empty() {
+            return Err(AnimationError::NoFrames);
+        }
+        for (t, tri) in mesh.triangles.iter().enumerate() {
+            if let Some(&index) = tri.iter().find(|&&k| k as usize >= n) {
+                return Err(AnimationError::FaceIndexOutOfRange {
+                    triangle: t,
+                    index,
+                    vertices: n,
+                });
+            }
+        }
+        if let Some(vertex) = first_non_finite(&mesh.positions) {
+            return Err(AnimationError::NonFinite {
+                frame: FrameRef::Rest,
+                vertex,
+            });
+        }
+        if let Some((p, vertex)) = cache.first_non_finite() {
+            return Err(AnimationError::NonFinite {
+                frame: FrameRef::Frame(p),
+                vertex,
+            });
+        }
+        Ok(Animation {
+            rest: mesh.positions,
+            triangles: mesh.triangles,
+            positions: cache.positions,
+            timing: cache.timing,
+        })
+    }
+
+    /// Number of vertices N.
+    pub fn vertices(&self) -> usize {
+        self.rest.len()
+    }
+
+    /// Number of frames P.
+    pub fn frames(&self) -> usize {
+        self.positions.len() / self.rest.len().max(1)
+    }
+
+    /// The N positions of frame `p`.
+    ///
+    /// # Panics
+    /// When `p >= self.frames()`.
+    pub fn frame(&self, p: usize) -> &[[f32; 3]] {
+        let n = self.vertices();
+        &self.positions[p * n..(p + 1) * n]
+    }
+
+    /// Bounding box of the rest pose.
+    pub fn rest_bounds(&self) -> Aabb {
+        Aabb::of(&self.rest).unwrap_or(Aabb {
+            min: [0.0; 3],
+            max: [0.0; 3],
+        })
+    }
+
+    /// Bounding box over all frames.
+    pub fn frame_bounds(&self) -> Aabb {
+        Aabb::of(&self.positions).unwrap_or(self.rest_bounds())
+    }
+
+    /// The rest mesh (rest pose and triangles).
+    pub fn mesh(&self) -> Mesh {
+        Mesh {
+            positions: self.rest.clone(),
+            triangles: self.triangles.clone(),
+        }
+    }
+
+    /// The frames as a cache (positions and timing, without topology).
+    pub fn to_cache(&self) -> Cache {
+        Cache {
+            vertices: self.vertices(),
+            positions: self.positions.clone(),
+            timing: self.timing.clone(),
+        }
+    }
+}

@@ -1,0 +1,145 @@
+//! MDD point caches (LightWave, Blender, Max, Maya, Houdini).
+//!
+//! Big-endian, no signature: `i32 numFrames F`, `i32 numPoints N`, `f32 x F` frame times in
+//! seconds, then `F * N * 3` f32. Size `8 + 4F + 12NF`. Older Blender exporters wrote one extra
+//! rest block (size `8 + 4F + 12N(F+1)`); it is detected and either kept as frame 0 or skipped.
+
+use std::fs::File;
+use std::io::{BufWriter, Read, Write};
+use std::path::Path;
+
+use byteorder::{BigEndian, ByteOrder, WriteBytesExt};
+
+use super::{FormatError, MddRestFrame, Problem, invalid, io_err};
+use crate::animation::{Cache, Timing};
+
+/// Reads an MDD file. Returns the cache and, when the file held an extra rest block, a note
+/// saying what was done with it.
+pub fn read_mdd(
+    path: &Path,
+    rest_frame: MddRestFrame,
+) -> Result<(Cache, Option<String>), FormatError> {
+    let mut file = File::open(path).map_err(|e| io_err(path, e))?;
+    let len = file.metadata().map_err(|e| io_err(path, e))?.len();
+    if len < 8 {
+        return Err(invalid(
+            path,
+            Problem::Truncated {
+                what: "MDD header",
+                expected: 8,
+                actual: len,
+            },
+        ));
+    }
+    let mut header = [0u8; 8];
+    file.read_exact(&mut header).map_err(|e| io_err(path, e))?;
+    let frames = super::count(path, "numFrames", BigEndian::read_i32(&header[0..4]) as i64)?;
+    let points = super::count(path, "numPoints", BigEndian::read_i32(&header[4..8]) as i64)?;
+    if frames == 0 {
+        return Err(invalid(path, Problem::Empty { what: "frames" }));
+    }
+    if points == 0 {
+        return Err(invalid(path, Problem::Empty { what: "points" }));
+    }
+    // Counts are below 2^31: the sizes fit in u128; compare before allocating.
+    let (f, n, l) = (frames as u128, points as u128, len as u128);
+    let plain = 8 + 4 * f + 12 * n * f;
+    let blocks = if l == plain {
+        frames
+    } else if l == plain + 12 * n {
+        frames + 1
+    } else {
+        return Err(invalid(
+            path,
+            Problem::SizeMismatch {
+                expected: u64::try_from(plain).unwrap_or(u64::MAX),
+                actual: len,
+                layout: format!("8 + 4 x {frames} frames + 12 x {points} points x {frames} frames"),
+            },
+        ));
+    };
+    let mut data = vec![0u8; (len - 8) as usize];
+    file.read_exact(&mut data).map_err(|e| io_err(path, e))?;
+    let mut times = vec![0f32; frames as usize];
+    BigEndian::read_f32_into(&data[..4 * frames as usize], &mut times);
+    let mut positions = super::decode_positions::<BigEndian>(&data[4 * frames as usize..]);
+    let mut note = None;
+    let mut frame_times = Some(times.clone());
+    if blocks > frames {
+        match rest_frame {
+            MddRestFrame::Keep => {
+                note = Some(format!(
+                    "{}: holds {} position blocks for {} declared frames (an extra rest block, \
+                     as older Blender exporters wrote); kept it as frame 0 (skip it with --mdd-skip-rest)",
+                    path.display(),
+                    blocks,
+                    frames
+                ));
+                frame_times = None;
+            }
+            MddRestFrame::Skip => {
+                positions.drain(..points as usize);
+                note = Some(format!(
+                    "{}: skipped the extra rest block before the {} declared frames",
+                    path.display(),
+                    frames
+                ));
+            }
+        }
+    }
+    if times.iter().any(|t| !t.is_finite()) {
+        return Err(invalid(path, Problem::BadTiming));
+    }
+    let timing = timing_from_times(&times, frame_times);
+    let cache = Cache {
+        vertices: points as usize,
+        positions,
+        timing,
+    };
+    super::check_finite(path, &cache)?;
+    Ok((cache, note))
+}
+
+/// Infers frame rate and start frame from MDD times: `fps = 1 / (t1 - t0)` (snapped to a whole
+/// number within 1e-3), `start_frame = t0 * fps` (snapped likewise), `sample_rate = 1`.
+fn timing_from_times(times: &[f32], frame_times: Option<Vec<f32>>) -> Timing {
+    let snap = |x: f64| {
+        let r = x.round();
+        if (x - r).abs() < 1e-3 { r } else { x }
+    };
+    let mut timing = Timing::default();
+    if times.len() >= 2 {
+        let dt = times[1] as f64 - times[0] as f64;
+        if dt > 0.0 {
+            timing.fps = snap(1.0 / dt) as f32;
+        }
+    }
+    if let Some(&t0) = times.first() {
+        timing.start_frame = snap(t0 as f64 * timing.fps as f64) as f32;
+    }
+    timing.frame_times = frame_times;
+    timing
+}
+
+/// Writes an MDD file. Frame times are the stored ones when the cache came from an MDD with
+/// as many times as frames, else `Timing::seconds(p)`.
+pub fn write_mdd(path: &Path, cache: &Cache) -> Result<(), FormatError> {
+    let frames = super::header_count(path, "numFrames", cache.frames())?;
+    let points = super::header_count(path, "numPoints", cache.vertices)?;
+    let file = File::create(path).map_err(|e| io_err(path, e))?;
+    let mut w = BufWriter::new(file);
+    let write = |w: &mut BufWriter<File>| -> std::io::Result<()> {
+        w.write_i32::<BigEndian>(frames)?;
+        w.write_i32::<BigEndian>(points)?;
+        for p in 0..cache.frames() {
+            w.write_f32::<BigEndian>(cache.timing.seconds(p))?;
+        }
+        for v in &cache.positions {
+            for c in v {
+                w.write_f32::<BigEndian>(*c)?;
+            }
+        }
+        w.flush()
+    };
+    write(&mut w).map_err(|e| io_err(path, e))
+}

@@ -1,0 +1,466 @@
+//! Input and output formats: OBJ meshes, OBJ sequences, Point Cache 2 and MDD.
+//!
+//! Readers know no solver: they turn files into a [`Mesh`], a [`Cache`] or a whole
+//! [`Animation`], checking sizes against headers before allocating, and every error names the
+//! file and the problem.
+
+pub mod mdd;
+pub mod obj;
+pub mod pc2;
+pub mod sequence;
+
+use std::path::{Path, PathBuf};
+
+use byteorder::ByteOrder;
+
+use crate::animation::{Animation, AnimationError, Cache, Mesh};
+
+pub use mdd::{read_mdd, write_mdd};
+pub use obj::{read_obj, write_obj};
+pub use pc2::{read_pc2, write_pc2};
+pub use sequence::{read_sequence, write_sequence};
+
+/// An error while reading or writing a file; it always names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum FormatError {
+    /// The operating system refused (missing file, permissions, ...).
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file's content is invalid.
+    #[error("{}: {problem}", path.display())]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        problem: Problem,
+    },
+    /// The rest mesh and the frames do not fit together.
+    #[error("{} with {}: {source}", frames.display(), rest.display())]
+    Inconsistent {
+        /// The rest mesh file.
+        rest: PathBuf,
+        /// The frames file or sequence.
+        frames: PathBuf,
+        /// What does not fit.
+        #[source]
+        source: AnimationError,
+    },
+}
+
+/// What is wrong with a file's content.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Problem {
+    /// Shorter than its fixed header.
+    #[error("truncated {what}: needs {expected} bytes, the file has {actual}")]
+    Truncated {
+        /// What was cut off.
+        what: &'static str,
+        /// Bytes needed.
+        expected: u64,
+        /// Bytes present.
+        actual: u64,
+    },
+    /// File size does not match what the header declares.
+    #[error(
+        "{} file: the header declares {expected} bytes ({layout}) but the file has {actual}",
+        if actual < expected { "truncated" } else { "oversized" }
+    )]
+    SizeMismatch {
+        /// Size implied by the header.
+        expected: u64,
+        /// Actual size.
+        actual: u64,
+        /// How the expected size was computed.
+        layout: String,
+    },
+    /// The signature bytes are wrong.
+    #[error("not a {format} file (bad signature)")]
+    BadSignature {
+        /// Format name.
+        format: &'static str,
+    },
+    /// Unknown format version.
+    #[error("unsupported {format} version {version}")]
+    UnsupportedVersion {
+        /// Format name.
+        format: &'static str,
+        /// The version found.
+        version: i64,
+    },
+    /// A count in the header is negative or too large.
+    #[error("invalid {field} {value} in the header")]
+    BadCount {
+        /// Header field.
+        field: &'static str,
+        /// Its value.
+        value: i64,
+    },
+    /// Nothing to read.
+    #[error("no {what}")]
+    Empty {
+        /// What is missing.
+        what: &'static str,
+    },
+    /// Start frame, sample rate or frame times are NaN or infinite.
+    #[error("non-finite frame timing in the header")]
+    BadTiming,
+    /// A NaN or infinite coordinate in a cache.
+    #[error("non-finite coordinate at frame {frame}, vertex {vertex}")]
+    NonFinite {
+        /// Frame (0-based).
+        frame: usize,
+        /// Vertex (0-based).
+        vertex: usize,
+    },
+    /// A NaN or infinite coordinate in an OBJ file.
+    #[error("line {line}: non-finite coordinate")]
+    NonFiniteAt {
+        /// Line number (1-based).
+        line: usize,
+    },
+    /// A syntax error in a text format.
+    #[error("line {line}: {message}")]
+    Parse {
+        /// Line number (1-based).
+        line: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// A face corner outside the vertex list.
+    #[error("line {line}: face index {index} is out of range (the file has {vertices} vertices)")]
+    FaceIndex {
+        /// Line number (1-based).
+        line: usize,
+        /// The index as written.
+        index: i64,
+        /// Vertices in the file.
+        vertices: usize,
+    },
+    /// A frame of a sequence has another vertex count than the first one.
+    #[error("has {found} vertices, but {} has {expected}", reference.display())]
+    VertexCount {
+        /// Vertices in the first frame.
+        expected: usize,
+        /// Vertices in this frame.
+        found: usize,
+        /// The first frame's file.
+        reference: PathBuf,
+    },
+    /// A sequence file name without digits.
+    #[error("no frame number in the file name (expected digits before the extension)")]
+    NoFrameNumber,
+    /// Two sequence files with one frame number.
+    #[error("frame number {number} is also taken by {}", other.display())]
+    DuplicateFrame {
+        /// The shared number.
+        number: i64,
+        /// The other file.
+        other: PathBuf,
+    },
+    /// A malformed glob.
+    #[error("bad pattern: {message}")]
+    Pattern {
+        /// Why.
+        message: String,
+    },
+    /// Neither a known extension nor a sequence.
+    #[error("unknown format: {hint}")]
+    UnknownFormat {
+        /// What would be accepted.
+        hint: &'static str,
+    },
+    /// A clip folder without frames.
+    #[error(
+        "clip folder without frames: expected frames.pc2, frames.mdd or a frames/ folder of OBJ files"
+    )]
+    NoFrames,
+    /// More than a header field can hold.
+    #[error("too large for the format: {what} = {value}")]
+    TooLarge {
+        /// Field.
+        what: &'static str,
+        /// Value.
+        value: usize,
+    },
+}
+
+pub(crate) fn io_err(path: &Path, source: std::io::Error) -> FormatError {
+    FormatError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+pub(crate) fn invalid(path: &Path, problem: Problem) -> FormatError {
+    FormatError::Invalid {
+        path: path.to_path_buf(),
+        problem,
+    }
+}
+
+/// A header count as u64, refusing negative values.
+pub(crate) fn count(path: &Path, field: &'static str, value: i64) -> Result<u64, FormatError> {
+    u64::try_from(value).map_err(|_| invalid(path, Problem::BadCount { field, value }))
+}
+
+/// A count as the i32 a header field holds.
+pub(crate) fn header_count(
+    path: &Path,
+    what: &'static str,
+    value: usize,
+) -> Result<i32, FormatError> {
+    i32::try_from(value).map_err(|_| invalid(path, Problem::TooLarge { what, value }))
+}
+
+/// Decodes packed xyz f32 triples in byte order `B`.
+pub(crate) fn decode_positions<B: ByteOrder>(data: &[u8]) -> Vec<[f32; 3]> {
+    data.chunks_exact(12)
+        .map(|c| {
+            [
+                B::read_f32(&c[0..4]),
+                B::read_f32(&c[4..8]),
+                B::read_f32(&c[8..12]),
+            ]
+        })
+        .collect()
+}
+
+pub(crate) fn check_finite(path: &Path, cache: &Cache) -> Result<(), FormatError> {
+    match cache.first_non_finite() {
+        Some((frame, vertex)) => Err(invalid(path, Problem::NonFinite { frame, vertex })),
+        None => Ok(()),
+    }
+}
+
+/// What to do with the extra rest block some MDD files carry.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum MddRestFrame {
+    /// Keep it as frame 0 (nothing is lost; the default).
+    #[default]
+    Keep,
+    /// Drop it.
+    Skip,
+}
+
+/// Options for reading inputs.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ReadOptions {
+    /// MDD extra rest block handling.
+    pub mdd_rest_frame: MddRestFrame,
+    /// Swap Y and Z of every frame position (some old exporters swapped them).
+    pub swap_yz: bool,
+}
+
+/// The kind of a frames file or sequence, from its name.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum CacheKind {
+    /// Point Cache 2.
+    Pc2,
+    /// MDD.
+    Mdd,
+    /// OBJ sequence (folder, glob or printf pattern).
+    ObjSequence,
+}
+
+impl CacheKind {
+    /// Classifies a path: `.pc2`, `.mdd`, else a folder or a glob / printf pattern is an OBJ
+    /// sequence. An existing single `.obj` file is not a cache.
+    pub fn of(path: &Path) -> Result<CacheKind, FormatError> {
+        let s = path.to_string_lossy();
+        let ext = path
+            .extension()
+            .map(|e| e.to_string_lossy().to_ascii_lowercase());
+        match ext.as_deref() {
+            Some("pc2") => Ok(CacheKind::Pc2),
+            Some("mdd") => Ok(CacheKind::Mdd),
+            _ if path.is_dir() || sequence::is_printf_pattern(&s) || sequence::is_glob(&s) => {
+                Ok(CacheKind::ObjSequence)
+            }
+            Some("obj") if !path.exists() => Err(io_err(
+                path,
+                std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+            )),
+            _ => Err(invalid(
+                path,
+                Problem::UnknownFormat {
+                    hint: "expected a .pc2 or .mdd file, or an OBJ sequence (a folder, a glob or a %d pattern)",
+                },
+            )),
+        }
+    }
+
+    /// Classifies an output path: `.pc2`, `.mdd`, a `%d` pattern, or a folder (existing, ending
+    /// in `/`, or without an extension) for an OBJ sequence.
+    pub fn of_output(path: &Path) -> Result<CacheKind, FormatError> {
+        let s = path.to_string_lossy();
+        let ext = path
+            .extension()
+            .map(|e| e.to_string_lossy().to_ascii_lowercase());
+        match ext.as_deref() {
+            Some("pc2") => Ok(CacheKind::Pc2),
+            Some("mdd") => Ok(CacheKind::Mdd),
+            _ if sequence::is_printf_pattern(&s)
+                || path.is_dir()
+                || s.ends_with('/')
+                || ext.is_none() =>
+            {
+                Ok(CacheKind::ObjSequence)
+            }
+            _ => Err(invalid(
+                path,
+                Problem::UnknownFormat {
+                    hint: "write .pc2, .mdd, an OBJ sequence pattern with %d (frame_%04d.obj) or a folder",
+                },
+            )),
+        }
+    }
+}
+
+/// A cache read from a file, with what the reader noticed.
+#[derive(Clone, Debug)]
+pub struct LoadedCache {
+    /// The frames.
+    pub cache: Cache,
+    /// For an OBJ sequence, the first frame as a mesh (its faces are the topology).
+    pub first_mesh: Option<Mesh>,
+    /// Things worth telling the user (gaps, an MDD rest block), not errors.
+    pub notes: Vec<String>,
+}
+
+/// Reads a PC2, MDD or OBJ sequence by its name (see [`CacheKind::of`]).
+pub fn read_cache(path: &Path, options: &ReadOptions) -> Result<LoadedCache, FormatError> {
+    let mut loaded = match CacheKind::of(path)? {
+        CacheKind::Pc2 => LoadedCache {
+            cache: read_pc2(path)?,
+            first_mesh: None,
+            notes: Vec::new(),
+        },
+        CacheKind::Mdd => {
+            let (cache, note) = read_mdd(path, options.mdd_rest_frame)?;
+            LoadedCache {
+                cache,
+                first_mesh: None,
+                notes: note.into_iter().collect(),
+            }
+        }
+        CacheKind::ObjSequence => {
+            let (cache, mesh, notes) = read_sequence(path)?;
+            LoadedCache {
+                cache,
+                first_mesh: Some(mesh),
+                notes,
+            }
+        }
+    };
+    if options.swap_yz {
+        for v in &mut loaded.cache.positions {
+            v.swap(1, 2);
+        }
+    }
+    Ok(loaded)
+}
+
+/// Writes a cache by the output's name (see [`CacheKind::of_output`]); OBJ sequences get
+/// `triangles` as faces. Returns the files written.
+pub fn write_cache(
+    path: &Path,
+    cache: &Cache,
+    triangles: &[[u32; 3]],
+) -> Result<Vec<PathBuf>, FormatError> {
+    match CacheKind::of_output(path)? {
+        CacheKind::Pc2 => write_pc2(path, cache).map(|_| vec![path.to_path_buf()]),
+        CacheKind::Mdd => write_mdd(path, cache).map(|_| vec![path.to_path_buf()]),
+        CacheKind::ObjSequence => write_sequence(path, cache, triangles),
+    }
+}
+
+/// Where an animation comes from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Input {
+    /// A clip folder: `mesh.obj` plus `frames.pc2`, `frames.mdd` or a `frames/` OBJ sequence.
+    Clip(PathBuf),
+    /// A frames file or sequence, with an optional rest mesh. Without one, the first frame is
+    /// the rest pose (and, for an OBJ sequence, its faces the topology).
+    Files {
+        /// Rest mesh (OBJ).
+        rest: Option<PathBuf>,
+        /// PC2, MDD or OBJ sequence.
+        frames: PathBuf,
+    },
+}
+
+impl Input {
+    /// A path given on the command line: a folder holding `mesh.obj` is a clip, anything else
+    /// a frames file or sequence.
+    pub fn from_path(path: &Path, rest: Option<&Path>) -> Input {
+        if rest.is_none() && path.is_dir() && path.join("mesh.obj").is_file() {
+            Input::Clip(path.to_path_buf())
+        } else {
+            Input::Files {
+                rest: rest.map(Path::to_path_buf),
+                frames: path.to_path_buf(),
+            }
+        }
+    }
+
+    /// The (rest, frames) files this input names.
+    pub fn resolve(&self) -> Result<(Option<PathBuf>, PathBuf), FormatError> {
+        match self {
+            Input::Clip(dir) => {
+                let mesh = dir.join("mesh.obj");
+                let frames = ["frames.pc2", "frames.mdd", "frames"]
+                    .iter()
+                    .map(|f| dir.join(f))
+                    .find(|p| p.exists())
+                    .ok_or_else(|| invalid(dir, Problem::NoFrames))?;
+                Ok((Some(mesh), frames))
+            }
+            Input::Files { rest, frames } => Ok((rest.clone(), frames.clone())),
+        }
+    }
+}
+
+/// An animation with what the readers noticed on the way.
+#[derive(Clone, Debug)]
+pub struct LoadedAnimation {
+    /// The animation.
+    pub animation: Animation,
+    /// Notes for the user (not errors).
+    pub notes: Vec<String>,
+}
+
+/// Reads an animation (see [`Input`]).
+pub fn load_animation(
+    input: &Input,
+    options: &ReadOptions,
+) -> Result<LoadedAnimation, FormatError> {
+    let (rest, frames) = input.resolve()?;
+    let loaded = read_cache(&frames, options)?;
+    let (mesh, rest_name) = match (&rest, loaded.first_mesh) {
+        (Some(r), _) => (read_obj(r)?, r.clone()),
+        (None, Some(first)) => (first, frames.clone()),
+        (None, None) => (
+            Mesh {
+                positions: loaded.cache.frame(0).to_vec(),
+                triangles: Vec::new(),
+            },
+            frames.clone(),
+        ),
+    };
+    let animation =
+        Animation::new(mesh, loaded.cache).map_err(|source| FormatError::Inconsistent {
+            rest: rest_name,
+            frames: frames.clone(),
+            source,
+        })?;
+    Ok(LoadedAnimation {
+        animation,
+        notes: loaded.notes,
+    })
+}

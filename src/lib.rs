@@ -1,0 +1,22 @@
+//! flatskin: mesh-animation compression by Linear Blend Skinning.
+//!
+//! A vertex animation ([`Animation`]: N vertices with fixed topology over P frames) becomes a
+//! [`Rig`]: h handles, per-vertex weights and one affine 3x4 matrix per handle per frame, so
+//! that `v_ip = sum_j w_ij T_jp [r_i; 1]` ([`skinning::skin`]).
+//!
+//! Data flows one way through the modules: [`formats`] (PC2, MDD, OBJ and OBJ sequences) ->
+//! [`Animation`] -> [`Rig`] -> [`skinning`], with [`metrics`] measuring the result.
+#![warn(missing_docs)]
+// Index loops read like the equations in numeric code.
+#![allow(clippy::needless_range_loop)]
+
+pub mod animation;
+pub mod formats;
+pub mod metrics;
+pub mod rig;
+pub mod skinning;
+
+pub use animation::{Aabb, Animation, AnimationError, Cache, Mesh, Timing};
+pub use formats::{FormatError, Input, ReadOptions, load_animation};
+pub use metrics::{ErrorReport, bpfv, bpfv_his, compare};
+pub use rig::{Rig, RigError};

@@ -1,0 +1,292 @@
+//! The `flatskin` command line.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use flatskin::formats::{self, Input, MddRestFrame, ReadOptions};
+use flatskin::{Animation, metrics};
+use serde_json::json;
+
+/// Mesh-animation compression by Linear Blend Skinning.
+#[derive(Parser)]
+#[command(name = "flatskin", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Describe an animation: vertices, frames, faces, bounds, timing, size.
+    Info {
+        #[command(flatten)]
+        input: InputArgs,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Measure the error of a decoded animation against a reference (E_RMS, KG, ...).
+    Eval {
+        /// Reference: a clip folder, or a .pc2/.mdd file or OBJ sequence (see --rest).
+        reference: PathBuf,
+        /// Decoded frames: .pc2, .mdd or OBJ sequence, same vertex order as the reference.
+        decoded: PathBuf,
+        /// Rest mesh of the reference (its bounding-box diagonal normalises the errors).
+        #[arg(long)]
+        rest: Option<PathBuf>,
+        /// Compressed size in bytes, to report bpfv.
+        #[arg(long, conflicts_with = "file")]
+        bytes: Option<u64>,
+        /// Compressed file whose size gives bpfv.
+        #[arg(long)]
+        file: Option<PathBuf>,
+        #[command(flatten)]
+        read: ReadArgs,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Convert between .pc2, .mdd and OBJ sequences (chosen by the output's name).
+    Convert {
+        #[command(flatten)]
+        input: InputArgs,
+        /// Output: .pc2, .mdd, an OBJ sequence pattern with %d (frame_%04d.obj) or a folder.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+}
+
+/// Where the animation comes from.
+#[derive(Args)]
+struct InputArgs {
+    /// Clip folder (mesh.obj + frames.pc2, frames.mdd or frames/), or a .pc2/.mdd file or an
+    /// OBJ sequence (folder, glob or %d pattern).
+    input: Option<PathBuf>,
+    /// Rest mesh (OBJ); without one, the first frame is the rest pose.
+    #[arg(long)]
+    rest: Option<PathBuf>,
+    /// Frames (.pc2, .mdd or OBJ sequence), instead of INPUT.
+    #[arg(long, conflicts_with = "input")]
+    frames: Option<PathBuf>,
+    #[command(flatten)]
+    read: ReadArgs,
+}
+
+#[derive(Args)]
+struct ReadArgs {
+    /// Drop the extra rest block that older Blender MDD exporters wrote before the frames.
+    #[arg(long)]
+    mdd_skip_rest: bool,
+    /// Swap Y and Z of every frame (some old exporters swapped them).
+    #[arg(long)]
+    swap_yz: bool,
+}
+
+impl ReadArgs {
+    fn options(&self) -> ReadOptions {
+        ReadOptions {
+            mdd_rest_frame: if self.mdd_skip_rest {
+                MddRestFrame::Skip
+            } else {
+                MddRestFrame::Keep
+            },
+            swap_yz: self.swap_yz,
+        }
+    }
+}
+
+impl InputArgs {
+    fn input(&self) -> Result<Input> {
+        match (&self.input, &self.frames) {
+            (Some(p), None) | (None, Some(p)) => Ok(Input::from_path(p, self.rest.as_deref())),
+            (None, None) => bail!("no input: give a clip folder, a frames file, or --frames"),
+            (Some(_), Some(_)) => bail!("give either INPUT or --frames, not both"),
+        }
+    }
+
+    fn load(&self) -> Result<Animation> {
+        load(&self.input()?, &self.read.options())
+    }
+}
+
+fn load(input: &Input, options: &ReadOptions) -> Result<Animation> {
+    let loaded = formats::load_animation(input, options)?;
+    for note in &loaded.notes {
+        eprintln!("note: {note}");
+    }
+    Ok(loaded.animation)
+}
+
+/// Bytes on disk of a file, or of all files a sequence or folder names.
+fn size_on_disk(input: &Input) -> u64 {
+    let Ok((rest, frames)) = input.resolve() else {
+        return 0;
+    };
+    let file_size = |p: &Path| std::fs::metadata(p).map(|m| m.len()).unwrap_or(0);
+    let frames_size = match formats::sequence::list_sequence(&frames) {
+        Ok(files) if !frames.is_file() => files.iter().map(|f| file_size(&f.path)).sum(),
+        _ => file_size(&frames),
+    };
+    frames_size + rest.as_deref().map_or(0, file_size)
+}
+
+fn info(args: &InputArgs, as_json: bool) -> Result<()> {
+    let input = args.input()?;
+    let a = load(&input, &args.read.options())?;
+    let (n, p) = (a.vertices(), a.frames());
+    let rest = a.rest_bounds();
+    let all = a.frame_bounds();
+    let t = &a.timing;
+    let raw = 12 * n as u64 * p as u64;
+    let disk = size_on_disk(&input);
+    if as_json {
+        let v = json!({
+            "vertices": n, "frames": p, "triangles": a.triangles.len(),
+            "rest_bounds": {"min": rest.min, "max": rest.max}, "rest_diagonal": rest.diagonal(),
+            "frame_bounds": {"min": all.min, "max": all.max},
+            "start_frame": t.start_frame, "sample_rate": t.sample_rate, "fps": t.fps,
+            "duration_s": t.seconds(p.saturating_sub(1)) - t.seconds(0),
+            "raw_bytes": raw, "bytes_on_disk": disk,
+        });
+        println!("{v}");
+    } else {
+        println!("vertices       {n}");
+        println!("frames         {p}");
+        println!("triangles      {}", a.triangles.len());
+        println!("rest bounds    {rest}  (diagonal {:.6})", rest.diagonal());
+        println!("frame bounds   {all}");
+        println!(
+            "timing         start frame {}, sample rate {}, {} fps, {:.3} s",
+            t.start_frame,
+            t.sample_rate,
+            t.fps,
+            t.seconds(p.saturating_sub(1)) - t.seconds(0)
+        );
+        println!(
+            "raw float32    {raw} bytes ({:.1} MiB, 96 bpfv)",
+            raw as f64 / 1048576.0
+        );
+        println!("on disk        {disk} bytes");
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn eval(
+    reference: &Path,
+    decoded: &Path,
+    rest: Option<&Path>,
+    bytes: Option<u64>,
+    file: Option<&Path>,
+    read: &ReadArgs,
+    as_json: bool,
+) -> Result<()> {
+    let options = read.options();
+    let a = load(&Input::from_path(reference, rest), &options)?;
+    let d = formats::read_cache(decoded, &options)?;
+    for note in &d.notes {
+        eprintln!("note: {note}");
+    }
+    if d.cache.vertices != a.vertices() || d.cache.frames() != a.frames() {
+        bail!(
+            "{}: {} vertices x {} frames, but the reference {} has {} x {}",
+            decoded.display(),
+            d.cache.vertices,
+            d.cache.frames(),
+            reference.display(),
+            a.vertices(),
+            a.frames()
+        );
+    }
+    let r = metrics::compare(&a, &d.cache.positions)?;
+    let bytes = match (bytes, file) {
+        (Some(b), _) => Some(b),
+        (None, Some(f)) => Some(
+            std::fs::metadata(f)
+                .with_context(|| format!("{}", f.display()))?
+                .len(),
+        ),
+        (None, None) => None,
+    };
+    let (n, p) = (a.vertices(), a.frames());
+    if as_json {
+        let mut v = json!({
+            "vertices": n, "frames": p, "erms": r.erms, "erms_centered": r.erms_centered,
+            "kg": r.kg, "max_err_pct_diag": r.max_err_pct_diag,
+        });
+        if let Some(b) = bytes {
+            v["bytes"] = json!(b);
+            v["bpfv"] = json!(metrics::bpfv(b, n, p));
+        }
+        println!("{v}");
+    } else {
+        println!("vertices x frames   {n} x {p}");
+        println!("E_RMS               {:.4}", r.erms);
+        println!("E_RMS (centered)    {:.4}", r.erms_centered);
+        println!("KG error            {:.4} %", r.kg);
+        println!(
+            "max vertex error    {:.4} % of diagonal",
+            r.max_err_pct_diag
+        );
+        if let Some(b) = bytes {
+            println!(
+                "size                {b} bytes, {:.3} bpfv",
+                metrics::bpfv(b, n, p)
+            );
+        }
+    }
+    Ok(())
+}
+
+fn convert(args: &InputArgs, output: &Path) -> Result<()> {
+    let a = args.load()?;
+    let written = formats::write_cache(output, &a.to_cache(), &a.triangles)?;
+    eprintln!(
+        "wrote {} frames of {} vertices to {}{}",
+        a.frames(),
+        a.vertices(),
+        output.display(),
+        if written.len() > 1 {
+            format!(" ({} files)", written.len())
+        } else {
+            String::new()
+        }
+    );
+    Ok(())
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match &cli.command {
+        Command::Info { input, json } => info(input, *json),
+        Command::Eval {
+            reference,
+            decoded,
+            rest,
+            bytes,
+            file,
+            read,
+            json,
+        } => eval(
+            reference,
+            decoded,
+            rest.as_deref(),
+            *bytes,
+            file.as_deref(),
+            read,
+            *json,
+        ),
+        Command::Convert { input, output } => convert(input, output),
+    }
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,177 @@
+//! The Linear Blend Skinning rig: rest pose, per-vertex weights over h handles, and one 3x4
+//! affine matrix per handle per frame.
+
+use crate::skinning::{Affine, skin};
+
+/// Why a [`Rig`] is malformed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RigError {
+    /// No handles.
+    #[error("a rig needs at least one handle")]
+    NoHandles,
+    /// The weight matrix is not N x h.
+    #[error("weights hold {found} values, expected {vertices} vertices x {handles} handles")]
+    WeightsShape {
+        /// N.
+        vertices: usize,
+        /// h.
+        handles: usize,
+        /// Values given.
+        found: usize,
+    },
+    /// Transforms are not a multiple of h.
+    #[error("{found} handle matrices is not a whole number of frames of {handles} handles")]
+    TransformsShape {
+        /// h.
+        handles: usize,
+        /// Matrices given.
+        found: usize,
+    },
+    /// NaN or infinity in weights, matrices or the rest pose.
+    #[error("non-finite value in the rig's {what}")]
+    NonFinite {
+        /// Which part.
+        what: &'static str,
+    },
+}
+
+/// A Linear Blend Skinning rig:
+///
+/// `v_ip = sum_j w_ij T_jp [r_i; 1]`
+///
+/// with rest positions `r_i`, weights `w_ij` (N x h, row-major) and handle matrices `T_jp`
+/// (3x4, frame-major: `transforms[p * h + j]`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Rig {
+    rest: Vec<[f32; 3]>,
+    handles: usize,
+    weights: Vec<f32>,
+    transforms: Vec<Affine>,
+}
+
+impl Rig {
+    /// Builds a rig, checking shapes and finiteness.
+    pub fn new(
+        rest: Vec<[f32; 3]>,
+        handles: usize,
+        weights: Vec<f32>,
+        transforms: Vec<Affine>,
+    ) -> Result<Rig, RigError> {
+        if handles == 0 {
+            return Err(RigError::NoHandles);
+        }
+        if Some(weights.len()) != rest.len().checked_mul(handles) {
+            return Err(RigError::WeightsShape {
+                vertices: rest.len(),
+                handles,
+                found: weights.len(),
+            });
+        }
+        if !transforms.len().is_multiple_of(handles) {
+            return Err(RigError::TransformsShape {
+                handles,
+                found: transforms.len(),
+            });
+        }
+        if rest.iter().flatten().any(|x| !x.is_finite()) {
+            return Err(RigError::NonFinite { what: "rest pose" });
+        }
+        if weights.iter().any(|x| !x.is_finite()) {
+            return Err(RigError::NonFinite { what: "weights" });
+        }
+        if transforms.iter().flatten().any(|x| !x.is_finite()) {
+            return Err(RigError::NonFinite {
+                what: "handle matrices",
+            });
+        }
+        Ok(Rig {
+            rest,
+            handles,
+            weights,
+            transforms,
+        })
+    }
+
+    /// Number of vertices N.
+    pub fn vertices(&self) -> usize {
+        self.rest.len()
+    }
+
+    /// Number of handles h.
+    pub fn handles(&self) -> usize {
+        self.handles
+    }
+
+    /// Number of frames P.
+    pub fn frames(&self) -> usize {
+        self.transforms.len() / self.handles
+    }
+
+    /// Rest positions `r_i`.
+    pub fn rest(&self) -> &[[f32; 3]] {
+        &self.rest
+    }
+
+    /// Weights, row-major N x h: `weights()[i * h + j] = w_ij`.
+    pub fn weights(&self) -> &[f32] {
+        &self.weights
+    }
+
+    /// All handle matrices, frame-major: `transforms()[p * h + j] = T_jp`.
+    pub fn transforms(&self) -> &[Affine] {
+        &self.transforms
+    }
+
+    /// The h handle matrices of frame `p`.
+    ///
+    /// # Panics
+    /// When `p >= self.frames()`.
+    pub fn frame_transforms(&self, p: usize) -> &[Affine] {
+        &self.transforms[p * self.handles..(p + 1) * self.handles]
+    }
+
+    /// Skins frame `p` into `out` (N positions) with [`skin`].
+    ///
+    /// # Panics
+    /// When `p >= self.frames()` or `out.len() != self.vertices()`.
+    pub fn skin_frame(&self, p: usize, out: &mut [[f32; 3]]) {
+        skin(&self.rest, &self.weights, self.frame_transforms(p), out);
+    }
+
+    /// Skins every frame: P * N positions, frame-major.
+    pub fn skin_all(&self) -> Vec<[f32; 3]> {
+        let n = self.vertices();
+        let mut out = vec![[0f32; 3]; n * self.frames()];
+        for (p, frame) in out.chunks_exact_mut(n.max(1)).enumerate() {
+            self.skin_frame(p, frame);
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::skinning::IDENTITY;
+
+    #[test]
+    fn shapes_are_checked() {
+        let rest = vec![[0.0; 3]; 3];
+        assert_eq!(
+            Rig::new(rest.clone(), 0, vec![], vec![]),
+            Err(RigError::NoHandles)
+        );
+        assert!(matches!(
+            Rig::new(rest.clone(), 2, vec![0.5; 5], vec![]),
+            Err(RigError::WeightsShape { .. })
+        ));
+        assert!(matches!(
+            Rig::new(rest.clone(), 2, vec![0.5; 6], vec![IDENTITY; 3]),
+            Err(RigError::TransformsShape { .. })
+        ));
+        assert!(matches!(
+            Rig::new(rest, 1, vec![f32::NAN; 3], vec![IDENTITY]),
+            Err(RigError::NonFinite { what: "weights" })
+        ));
+    }
+}

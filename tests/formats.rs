@@ -1,0 +1,248 @@
+//! Readers and writers end to end: exact round trips, and clear errors on bad input.
+
+mod common;
+
+use std::fs;
+
+use common::*;
+use flatskin::formats::{self, Input, MddRestFrame, ReadOptions};
+
+#[test]
+fn pc2_mdd_objseq_pc2_round_trip_is_bit_exact() {
+    let clip = corpus("cloth-drape");
+    let dir = tempfile::tempdir().unwrap();
+    let mdd = dir.path().join("a.mdd");
+    let seq = dir.path().join("seq/f_%05d.obj");
+    let back = dir.path().join("b.pc2");
+    flatskin_ok(&["convert", s(&clip), "-o", s(&mdd)]);
+    flatskin_ok(&["convert", "--rest", s(&clip.join("mesh.obj")), "--frames", s(&mdd), "-o", s(&seq)]);
+    assert!(dir.path().join("seq/f_00040.obj").is_file());
+    flatskin_ok(&["convert", "--rest", s(&clip.join("mesh.obj")), s(&dir.path().join("seq")), "-o", s(&back)]);
+    let original = fs::read(clip.join("frames.pc2")).unwrap();
+    assert_eq!(fs::read(&back).unwrap(), original, "PC2 bytes differ after the round trip");
+    // The sequence files carry the mesh's faces.
+    let f0 = fs::read_to_string(dir.path().join("seq/f_00000.obj")).unwrap();
+    assert_eq!(f0.lines().filter(|l| l.starts_with("f ")).count(), 4802);
+}
+
+#[test]
+fn obj_reader_matches_tobj_faces_and_keeps_v_order() {
+    let path = corpus("fox-skinned").join("mesh.obj");
+    let mesh = formats::read_obj(&path).unwrap();
+    // Raw `v` order: compare with the file's own v lines.
+    let text = fs::read_to_string(&path).unwrap();
+    let raw: Vec<[f32; 3]> = text
+        .lines()
+        .filter(|l| l.starts_with("v "))
+        .map(|l| {
+            let v: Vec<f32> = l[2..].split_whitespace().map(|t| t.parse().unwrap()).collect();
+            [v[0], v[1], v[2]]
+        })
+        .collect();
+    assert_eq!(mesh.positions, raw);
+    // Faces, as position triples, agree with tobj's reading of the same file.
+    let (models, _) = tobj::load_obj(&path, &tobj::LoadOptions::default()).unwrap();
+    let m = &models[0].mesh;
+    let theirs: Vec<[f32; 3]> = m
+        .indices
+        .iter()
+        .map(|&k| {
+            let k = k as usize;
+            [m.positions[3 * k], m.positions[3 * k + 1], m.positions[3 * k + 2]]
+        })
+        .collect();
+    let ours: Vec<[f32; 3]> = mesh
+        .triangles
+        .iter()
+        .flat_map(|t| t.iter().map(|&k| mesh.positions[k as usize]))
+        .collect();
+    assert_eq!(ours, theirs);
+}
+
+#[test]
+fn mdd_extra_rest_block_is_detected_kept_or_skipped() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("r.mdd");
+    // 2 declared frames of 1 point, 3 blocks: rest, frame 0, frame 1.
+    fs::write(&path, mdd_bytes(2, 1, &[9.0, 9.0, 9.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0])).unwrap();
+    let (kept, note) = formats::read_mdd(&path, MddRestFrame::Keep).unwrap();
+    assert_eq!(kept.frames(), 3);
+    assert_eq!(kept.frame(0), &[[9.0, 9.0, 9.0]]);
+    assert!(note.unwrap().contains("extra rest block"));
+    let (skipped, _) = formats::read_mdd(&path, MddRestFrame::Skip).unwrap();
+    assert_eq!(skipped.positions, vec![[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]);
+    assert_eq!(skipped.timing.fps, 24.0);
+    // The CLI reports it.
+    let out = flatskin(&["info", s(&path)]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--mdd-skip-rest"));
+    assert!(String::from_utf8_lossy(&flatskin_ok(&["info", s(&path), "--mdd-skip-rest"]).as_bytes()).contains("frames         2"));
+}
+
+#[test]
+fn obj_sequence_numbering_gaps_and_first_frame_rest() {
+    let dir = tempfile::tempdir().unwrap();
+    for (n, x) in [(10, 0.5), (2, 0.0), (4, 0.25), (1, -1.0)] {
+        let text = format!("v {x} 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n");
+        fs::write(dir.path().join(format!("pose_{n}.obj")), text).unwrap();
+    }
+    let loaded = formats::load_animation(
+        &Input::Files {
+            rest: None,
+            frames: dir.path().to_path_buf(),
+        },
+        &ReadOptions::default(),
+    )
+    .unwrap();
+    let a = &loaded.animation;
+    // Numeric order 1, 2, 4, 10 (lexical order would put 10 before 2).
+    let xs: Vec<f32> = (0..4).map(|p| a.frame(p)[0][0]).collect();
+    assert_eq!(xs, vec![-1.0, 0.0, 0.25, 0.5]);
+    assert_eq!(a.rest[0][0], -1.0, "first frame is the rest pose");
+    assert_eq!(a.triangles, vec![[0, 1, 2]]);
+    assert!(loaded.notes.iter().any(|n| n.contains("gap")), "{:?}", loaded.notes);
+    // Glob and printf patterns name the same sequence.
+    for spec in ["pose_*.obj", "pose_%d.obj"] {
+        let c = formats::read_cache(&dir.path().join(spec), &ReadOptions::default()).unwrap();
+        assert_eq!(c.cache.frames(), 4, "{spec}");
+    }
+}
+
+#[test]
+fn swap_yz_option() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("a.pc2");
+    fs::write(&path, pc2_bytes(1, 1, &[1.0, 2.0, 3.0])).unwrap();
+    let options = ReadOptions {
+        swap_yz: true,
+        ..ReadOptions::default()
+    };
+    let c = formats::read_cache(&path, &options).unwrap();
+    assert_eq!(c.cache.positions, vec![[1.0, 3.0, 2.0]]);
+}
+
+mod bad_input {
+    use super::*;
+
+    fn write(dir: &tempfile::TempDir, name: &str, bytes: &[u8]) -> String {
+        let p = dir.path().join(name);
+        fs::write(&p, bytes).unwrap();
+        p.to_str().unwrap().to_string()
+    }
+
+    #[test]
+    fn truncated_and_oversized_pc2() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut b = pc2_bytes(2, 2, &[0.0; 12]);
+        b.truncate(b.len() - 5);
+        let p = write(&dir, "t.pc2", &b);
+        let e = flatskin_fails(&["info", &p]);
+        assert!(e.contains("t.pc2") && e.contains("truncated"), "{e}");
+        let mut b = pc2_bytes(2, 2, &[0.0; 12]);
+        b.extend([0u8; 4]);
+        let p = write(&dir, "o.pc2", &b);
+        let e = flatskin_fails(&["info", &p]);
+        assert!(e.contains("o.pc2") && e.contains("oversized"), "{e}");
+        let p = write(&dir, "h.pc2", b"POINTCACHE2\0\x01\0\0\0");
+        let e = flatskin_fails(&["info", &p]);
+        assert!(e.contains("h.pc2") && e.contains("truncated PC2 header"), "{e}");
+        let mut b = pc2_bytes(1, 1, &[0.0; 3]);
+        b[0] = b'X';
+        let p = write(&dir, "sig.pc2", &b);
+        assert!(flatskin_fails(&["info", &p]).contains("bad signature"));
+    }
+
+    #[test]
+    fn negative_and_absurd_counts_are_refused_before_allocating() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = write(&dir, "neg.pc2", &pc2_bytes(-5, 1, &[0.0; 3]));
+        let e = flatskin_fails(&["info", &p]);
+        assert!(e.contains("neg.pc2") && e.contains("numPoints -5"), "{e}");
+        // 2^31-1 points x 2^31-1 samples declared in a 100-byte file: a size mismatch, no
+        // 55-exabyte allocation.
+        let mut b = pc2_bytes(i32::MAX, i32::MAX, &[0.0; 17]);
+        b.truncate(100);
+        let p = write(&dir, "huge.pc2", &b);
+        let e = flatskin_fails(&["info", &p]);
+        assert!(e.contains("huge.pc2") && e.contains("truncated"), "{e}");
+        let p = write(&dir, "huge.mdd", &mdd_bytes(3, i32::MAX, &[0.0; 3]));
+        let e = flatskin_fails(&["info", &p]);
+        assert!(e.contains("huge.mdd") && e.contains("truncated"), "{e}");
+        let p = write(&dir, "neg.mdd", &mdd_bytes(-1, 3, &[]));
+        assert!(flatskin_fails(&["info", &p]).contains("numFrames -1"));
+        let p = write(&dir, "zero.pc2", &pc2_bytes(3, 0, &[]));
+        assert!(flatskin_fails(&["info", &p]).contains("no samples"));
+    }
+
+    #[test]
+    fn non_finite_coordinates() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = write(&dir, "nan.pc2", &pc2_bytes(2, 2, &[0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0, f32::NAN, 0.0, 0.0, 0.0, 0.0]));
+        let e = flatskin_fails(&["info", &p]);
+        assert!(e.contains("nan.pc2") && e.contains("frame 1, vertex 0"), "{e}");
+        let p = write(&dir, "inf.mdd", &mdd_bytes(1, 1, &[f32::INFINITY, 0.0, 0.0]));
+        assert!(flatskin_fails(&["info", &p]).contains("non-finite"));
+        let p = write(&dir, "nan.obj", b"v 0 0 nan\n");
+        let frames = write(&dir, "ok.pc2", &pc2_bytes(1, 1, &[0.0; 3]));
+        let e = flatskin_fails(&["info", "--rest", &p, &frames]);
+        assert!(e.contains("nan.obj") && e.contains("line 1"), "{e}");
+    }
+
+    #[test]
+    fn frames_and_mesh_disagree_on_vertex_count() {
+        let dir = tempfile::tempdir().unwrap();
+        let mesh = write(&dir, "mesh.obj", common::TRIANGLE_OBJ.as_bytes());
+        let frames = write(&dir, "frames.pc2", &pc2_bytes(4, 1, &[0.0; 12]));
+        let e = flatskin_fails(&["info", dir.path().to_str().unwrap()]);
+        assert!(e.contains("frames.pc2") && e.contains("mesh.obj") && e.contains("4 vertices") && e.contains("has 3"), "{e}");
+        let e = flatskin_fails(&["info", "--rest", &mesh, &frames]);
+        assert!(e.contains("4 vertices"), "{e}");
+        // Inside an OBJ sequence.
+        let seq = dir.path().join("seq");
+        fs::create_dir(&seq).unwrap();
+        fs::write(seq.join("f1.obj"), common::TRIANGLE_OBJ).unwrap();
+        fs::write(seq.join("f2.obj"), "v 0 0 0\nv 1 0 0\n").unwrap();
+        let e = flatskin_fails(&["info", seq.to_str().unwrap()]);
+        assert!(e.contains("f2.obj") && e.contains("has 2 vertices") && e.contains("f1.obj"), "{e}");
+    }
+
+    #[test]
+    fn face_index_out_of_range() {
+        let dir = tempfile::tempdir().unwrap();
+        let mesh = write(&dir, "bad.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 7\n");
+        let frames = write(&dir, "f.pc2", &pc2_bytes(3, 1, &[0.0; 9]));
+        let e = flatskin_fails(&["info", "--rest", &mesh, &frames]);
+        assert!(e.contains("bad.obj") && e.contains("line 4") && e.contains("face index 7"), "{e}");
+    }
+
+    #[test]
+    fn empty_sequence_missing_files_and_unknown_formats() {
+        let dir = tempfile::tempdir().unwrap();
+        let empty = dir.path().join("empty");
+        fs::create_dir(&empty).unwrap();
+        let e = flatskin_fails(&["info", empty.to_str().unwrap()]);
+        assert!(e.contains("empty") && e.contains("no OBJ files"), "{e}");
+        let missing = dir.path().join("missing.pc2");
+        let e = flatskin_fails(&["info", missing.to_str().unwrap()]);
+        assert!(e.contains("missing.pc2") && e.contains("No such file"), "{e}");
+        let e = flatskin_fails(&["info", dir.path().join("none_%04d.obj").to_str().unwrap()]);
+        assert!(e.contains("no OBJ files"), "{e}");
+        let txt = write(&dir, "x.txt", b"hello");
+        assert!(flatskin_fails(&["info", &txt]).contains("unknown format"));
+        let clip = dir.path().join("clip");
+        fs::create_dir(&clip).unwrap();
+        fs::write(clip.join("mesh.obj"), common::TRIANGLE_OBJ).unwrap();
+        assert!(flatskin_fails(&["info", clip.to_str().unwrap()]).contains("clip folder without frames"));
+        let ok = write(&dir, "ok.pc2", &pc2_bytes(1, 1, &[0.0; 3]));
+        assert!(flatskin_fails(&["convert", &ok, "-o", dir.path().join("o.xyz").to_str().unwrap()]).contains("unknown format"));
+        assert!(flatskin_fails(&["info"]).contains("no input"));
+    }
+
+    #[test]
+    fn eval_refuses_mismatched_shapes() {
+        let dir = tempfile::tempdir().unwrap();
+        let a = write(&dir, "a.pc2", &pc2_bytes(1, 2, &[0.0; 6]));
+        let b = write(&dir, "b.pc2", &pc2_bytes(1, 1, &[0.0; 3]));
+        let e = flatskin_fails(&["eval", &a, &b]);
+        assert!(e.contains("b.pc2") && e.contains("1 frames"), "{e}");
+    }
+}
