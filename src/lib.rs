@@ -11,12 +11,15 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod animation;
+pub mod fit;
 pub mod formats;
 pub mod metrics;
 pub mod rig;
 pub mod skinning;
+pub mod topology;
 
 pub use animation::{Aabb, Animation, AnimationError, Cache, Mesh, Timing};
+pub use fit::{FitError, FitParams, fit};
 pub use formats::{FormatError, Input, ReadOptions, load_animation};
 pub use metrics::{ErrorReport, bpfv, bpfv_his, compare};
 pub use rig::{Rig, RigError};

@@ -6,7 +6,9 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use flatskin::formats::{self, Input, MddRestFrame, ReadOptions};
+use flatskin::fit::{FitParams, Progress, RestPose, Stage};
 use flatskin::{Animation, metrics};
+use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
 /// Mesh-animation compression by Linear Blend Skinning.
@@ -48,6 +50,22 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Fit a Linear Blend Skinning rig and write its reconstruction of every frame.
+    Fit {
+        #[command(flatten)]
+        input: InputArgs,
+        /// Output for the reconstructed frames: .pc2, .mdd, a %d pattern or a folder.
+        #[arg(short, long)]
+        output: PathBuf,
+        #[command(flatten)]
+        fit: FitArgs,
+        /// Print one JSON object (on stdout) instead of the text summary.
+        #[arg(long)]
+        json: bool,
+        /// No progress bar.
+        #[arg(long, short)]
+        quiet: bool,
+    },
     /// Convert between .pc2, .mdd and OBJ sequences (chosen by the output's name).
     Convert {
         #[command(flatten)]
@@ -56,6 +74,42 @@ enum Command {
         #[arg(short, long)]
         output: PathBuf,
     },
+}
+
+/// Parameters of the fit.
+#[derive(Args)]
+struct FitArgs {
+    /// Number of handles h.
+    #[arg(long, short = 'H', default_value_t = 16)]
+    handles: usize,
+    /// Cap on local/global iterations.
+    #[arg(long, default_value_t = FitParams::default().max_iterations)]
+    iterations: usize,
+    /// Stop when an iteration lowers the energy by less than this fraction.
+    #[arg(long, default_value_t = FitParams::default().tolerance)]
+    tolerance: f64,
+    /// Weigh vertices by the smallest eigenvalue of their Gram matrix (HIS's s_i).
+    #[arg(long)]
+    vertex_weighting: bool,
+    /// Plain alternation, without extrapolation.
+    #[arg(long)]
+    no_acceleration: bool,
+    /// Use this frame (0-based) as the rig's rest pose instead of the rest mesh.
+    #[arg(long)]
+    rest_frame: Option<usize>,
+}
+
+impl FitArgs {
+    fn params(&self) -> FitParams {
+        FitParams {
+            handles: self.handles,
+            max_iterations: self.iterations,
+            tolerance: self.tolerance,
+            vertex_weighting: self.vertex_weighting,
+            acceleration: !self.no_acceleration,
+            rest_pose: self.rest_frame.map_or(RestPose::Input, RestPose::Frame),
+        }
+    }
 }
 
 /// Where the animation comes from.
@@ -257,6 +311,87 @@ fn convert(args: &InputArgs, output: &Path) -> Result<()> {
     Ok(())
 }
 
+/// A progress bar on stderr that follows the fit's stages.
+fn fit_progress(quiet: bool) -> (ProgressBar, impl FnMut(&Progress)) {
+    let bar = if quiet { ProgressBar::hidden() } else { ProgressBar::new(0) };
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} {msg:28} [{bar:30}] {pos}/{len} {elapsed}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let b = bar.clone();
+    let callback = move |p: &Progress| {
+        let stage = match p.stage {
+            Stage::LocalFits => "one-ring fits",
+            Stage::Pca => "PCA start",
+            Stage::Flat => "local/global",
+            Stage::Simplex => "min-volume simplex",
+        };
+        b.set_length(p.max_iterations as u64);
+        b.set_position(p.iteration as u64);
+        match p.erms {
+            Some(e) => b.set_message(format!("{stage} E_RMS {e:.4}")),
+            None => b.set_message(stage.to_string()),
+        }
+        b.tick();
+    };
+    (bar, callback)
+}
+
+fn fit(input: &InputArgs, output: &Path, args: &FitArgs, as_json: bool, quiet: bool) -> Result<()> {
+    let clock = std::time::Instant::now();
+    let a = input.load()?;
+    let (bar, mut callback) = fit_progress(quiet || as_json);
+    let fitted = flatskin::fit::fit_with_progress(&a, &args.params(), &mut callback)?;
+    bar.finish_and_clear();
+    let decoded = fitted.rig.skin_all();
+    let cache = flatskin::Cache {
+        vertices: a.vertices(),
+        positions: decoded,
+        timing: a.timing.clone(),
+    };
+    formats::write_cache(output, &cache, &a.triangles)?;
+    let seconds = clock.elapsed().as_secs_f64();
+    let r = metrics::compare(&a, &cache.positions)?;
+    let (n, p, h) = (a.vertices(), a.frames(), fitted.rig.handles());
+    let rep = &fitted.report;
+    if as_json {
+        let v = json!({
+            "vertices": n, "frames": p, "handles": h, "erms": r.erms, "erms_centered": r.erms_centered,
+            "kg": r.kg, "max_err_pct_diag": r.max_err_pct_diag, "bpfv_his": metrics::bpfv_his(h, n, p),
+            "seconds": seconds, "iterations": rep.iterations, "erms_flat": rep.erms_flat,
+            "simplex_volume_ratio": rep.simplex_volume_ratio, "stage_seconds": rep.seconds,
+        });
+        println!("{v}");
+    } else {
+        if h < rep.handles_requested {
+            eprintln!("note: the data supports only {h} handles ({} requested)", rep.handles_requested);
+        }
+        eprintln!(
+            "fitted {h} handles to {n} vertices x {p} frames in {seconds:.2} s ({} iterations, {} extrapolated)",
+            rep.iterations, rep.accelerated_steps
+        );
+        eprintln!(
+            "E_RMS {:.4} (centered {:.4}), KG {:.4} %, max {:.4} % of diagonal, {:.3} bpfv (HIS convention)",
+            r.erms,
+            r.erms_centered,
+            r.kg,
+            r.max_err_pct_diag,
+            metrics::bpfv_his(h, n, p)
+        );
+        eprintln!(
+            "simplex volume {:.3e} of the start simplex; E_RMS before the simplex step {:.4}",
+            rep.simplex_volume_ratio, rep.erms_flat
+        );
+        let s = rep.seconds;
+        eprintln!(
+            "seconds: one-ring fits {:.2}, PCA {:.2}, local/global {:.2}, simplex {:.2}",
+            s[0], s[1], s[2], s[3]
+        );
+        eprintln!("wrote {}", output.display());
+    }
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<()> {
     match &cli.command {
         Command::Info { input, json } => info(input, *json),
@@ -278,6 +413,13 @@ fn run(cli: Cli) -> Result<()> {
             *json,
         ),
         Command::Convert { input, output } => convert(input, output),
+        Command::Fit {
+            input,
+            output,
+            fit: args,
+            json,
+            quiet,
+        } => fit(input, output, args, *json, *quiet),
     }
 }
 

@@ -1,0 +1,195 @@
+//! Steps 1 and 2 of the fit: per-vertex affine maps from one-rings, and the PCA start.
+//!
+//! Step 1 (one-ring fits): for vertex i with one-ring `S_i = {i} + neighbours`,
+//! `M_i = sum_{k in S_i} r_k r_k^T` and `X_ip = (sum_{k in S_i} v_kp r_k^T) M_i^{-1}`; the fit's
+//! cost is `sum_{k, p} |X_ip r_k - v_kp|^2`. Vertices with a singular `M_i` (a planar one-ring)
+//! or a high cost, `sqrt(cost_i / (P d^2)) >= 1e-4`, are left out of step 2.
+//!
+//! Step 2 (PCA start): the mean `m` and the top h-1 principal directions `u_k` of the kept
+//! `x_i in R^{12P}` give the handles `F = [m, m + u_1, ..., m + u_{h-1}]`. A randomised
+//! subspace iteration on an evenly spread subsample of the kept vertices finds them, so no
+//! N x N or 12P x 12P matrix is formed.
+
+use nalgebra::{DMatrix, Matrix4, Vector4};
+use rayon::prelude::*;
+
+use super::linalg::{self, SplitMix};
+use super::problem::Problem;
+use crate::topology::OneRings;
+
+/// Outcome of step 1.
+pub(crate) struct LocalFits {
+    /// Vertices kept for the PCA.
+    pub kept: Vec<usize>,
+    /// How many passed the HIS test (the rest of `kept` were the cheapest of the others).
+    pub passed: usize,
+}
+
+/// `M_i` for the one-ring of `i`.
+fn moment(pb: &Problem, rings: &OneRings, i: usize) -> Matrix4<f64> {
+    let mut m = Matrix4::zeros();
+    for k in std::iter::once(i as u32).chain(rings.ring(i).iter().copied()) {
+        let r = Vector4::from(pb.rest[k as usize]);
+        m += r * r.transpose();
+    }
+    m
+}
+
+/// `M_i^{-1}` (with a tiny ridge) and whether `M_i` is well conditioned.
+fn moment_inverse(m: &Matrix4<f64>) -> (Matrix4<f64>, bool) {
+    let eig = m.symmetric_eigen();
+    let max = eig.eigenvalues.max();
+    let min = eig.eigenvalues.min();
+    let ridge = 1e-10 * max.max(1e-300);
+    let inv = (m + Matrix4::identity() * ridge).try_inverse().unwrap_or_else(Matrix4::zeros);
+    (inv, min > 1e-8 * max)
+}
+
+/// Runs `f(i, M^{-1})` for every row `Y_ip[a]` of vertex `i`: returns the cost of the local fit
+/// and, when `store` is given, writes `x_i` (layout `x[b * 3P + 3p + a] = X_ip[a][b]`).
+fn fit_vertex(pb: &Problem, rings: &OneRings, i: usize, minv: &Matrix4<f64>, mut store: Option<&mut [f64]>) -> f64 {
+    let rows = 3 * pb.frames;
+    let ring: Vec<usize> = std::iter::once(i).chain(rings.ring(i).iter().map(|&k| k as usize)).collect();
+    let mut cost = 0.0;
+    for row in 0..rows {
+        let col = pb.data.column(row);
+        let mut y = Vector4::zeros();
+        let mut vv = 0.0;
+        for &k in &ring {
+            let v = col[k];
+            vv += v * v;
+            y += Vector4::from(pb.rest[k]) * v;
+        }
+        // X row = y^T M^{-1}; residual = sum v^2 - y^T M^{-1} y.
+        let x = minv * y;
+        cost += vv - y.dot(&x);
+        if let Some(out) = store.as_deref_mut() {
+            for b in 0..4 {
+                out[b * rows + row] = x[b];
+            }
+        }
+    }
+    cost.max(0.0)
+}
+
+/// Step 1: local fits for every vertex; returns the vertices kept for the PCA.
+pub(crate) fn local_fits(pb: &Problem, rings: &OneRings, handles: usize) -> LocalFits {
+    let n = pb.vertices;
+    let fits: Vec<(f64, bool)> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let (minv, ok) = moment_inverse(&moment(pb, rings, i));
+            let ok = ok && !rings.ring(i).is_empty();
+            (fit_vertex(pb, rings, i, &minv, None), ok)
+        })
+        .collect();
+    // HIS's test, with d = 2 in normalised units.
+    let threshold = 1e-4;
+    let score = |c: f64| (c / (pb.frames as f64 * 4.0)).sqrt();
+    let mut kept: Vec<usize> = (0..n).filter(|&i| fits[i].1 && score(fits[i].0) < threshold).collect();
+    let passed = kept.len();
+    let want = n.min((10 * handles).max(n / 10));
+    if kept.len() < want {
+        // Too few pass (deforming or planar meshes): take the cheapest, well-conditioned first.
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&a, &b| (!fits[a].1, fits[a].0).partial_cmp(&(!fits[b].1, fits[b].0)).unwrap());
+        kept = order[..want].to_vec();
+        kept.sort_unstable();
+    }
+    LocalFits { kept, passed }
+}
+
+/// Outcome of step 2.
+pub(crate) struct Start {
+    /// Handles in flat form, 3P x 4h (see `flat`).
+    pub flat: DMatrix<f64>,
+    /// Singular values of the centred local transformations, largest first.
+    pub singular_values: Vec<f64>,
+    /// Handles the data supports (at most the requested number).
+    pub handles: usize,
+}
+
+/// Converts handle columns `f_j in R^{12P}` (layout `f[b * 3P + row]`) to the flat form
+/// `W[row, b * h + j]`.
+pub(crate) fn columns_to_flat(f: &DMatrix<f64>, rows: usize) -> DMatrix<f64> {
+    let h = f.ncols();
+    DMatrix::from_fn(rows, 4 * h, |row, c| f[(c / h * rows + row, c % h)])
+}
+
+/// Step 2: PCA start from the kept vertices' local transformations.
+pub(crate) fn pca_start(pb: &Problem, rings: &OneRings, kept: &[usize], handles: usize) -> Start {
+    let rows = 3 * pb.frames;
+    let dim = 4 * rows;
+    // Subsample evenly so that the stored transformations stay within ~16 MB.
+    let budget = (2_000_000 / dim).max(4 * handles).max(64);
+    let step = kept.len().div_ceil(budget).max(1);
+    let sample: Vec<usize> = kept.iter().copied().step_by(step).collect();
+    let k = sample.len();
+    let xs: Vec<Vec<f64>> = sample
+        .par_iter()
+        .map(|&i| {
+            let (minv, _) = moment_inverse(&moment(pb, rings, i));
+            let mut x = vec![0f64; dim];
+            fit_vertex(pb, rings, i, &minv, Some(&mut x));
+            x
+        })
+        .collect();
+    let mut c = DMatrix::from_fn(k, dim, |r, col| xs[r][col]);
+    drop(xs);
+    let mean: Vec<f64> = (0..dim).map(|col| c.column(col).mean()).collect();
+    for (col, m) in mean.iter().enumerate() {
+        c.column_mut(col).add_scalar_mut(-m);
+    }
+    let wanted = handles.saturating_sub(1);
+    let r = (wanted + 10).min(k).min(dim);
+    let mut dirs: Vec<Vec<f64>> = Vec::new();
+    let mut singular_values = Vec::new();
+    if r > 0 && wanted > 0 {
+        let mut rng = SplitMix(0x5EED);
+        let omega = DMatrix::from_fn(dim, r, |_, _| rng.normal());
+        let mut y = linalg::mul(&c, &omega);
+        for _ in 0..4 {
+            let q = y.qr().q();
+            let z = linalg::mul_tn(&c, &q);
+            let qz = z.qr().q();
+            y = linalg::mul(&c, &qz);
+        }
+        let q = y.qr().q();
+        let b = linalg::mul_tn(&q, &c); // r x dim
+        let svd = b.transpose().svd(false, true);
+        let vt = svd.v_t.expect("requested V^T");
+        let mut order: Vec<usize> = (0..svd.singular_values.len()).collect();
+        order.sort_by(|&a, &b| svd.singular_values[b].partial_cmp(&svd.singular_values[a]).unwrap());
+        for &o in &order {
+            singular_values.push(svd.singular_values[o]);
+        }
+        // Left singular vectors of B^T are the directions in R^{dim}: B^T = U S V^T, so the
+        // principal directions are the columns of U = B^T V S^{-1}.
+        let bt = b.transpose();
+        for &o in order.iter().take(wanted) {
+            let s = svd.singular_values[o];
+            if s <= 0.0 {
+                break;
+            }
+            let v = vt.row(o).transpose();
+            let u = &bt * v / s;
+            dirs.push(u.iter().copied().collect());
+        }
+    }
+    // Rank: directions whose spread is negligible next to the data's own size add nothing.
+    let scale = mean.iter().map(|x| x * x).sum::<f64>().sqrt() * (k as f64).sqrt();
+    let significant = singular_values.iter().take(dirs.len()).filter(|&&s| s > 1e-7 * scale.max(1e-300)).count();
+    let handles = 1 + significant.min(wanted);
+    let mut f = DMatrix::zeros(dim, handles);
+    for row in 0..dim {
+        f[(row, 0)] = mean[row];
+        for j in 1..handles {
+            f[(row, j)] = mean[row] + dirs[j - 1][row];
+        }
+    }
+    Start {
+        flat: columns_to_flat(&f, rows),
+        singular_values,
+        handles,
+    }
+}

@@ -1,0 +1,160 @@
+//! Dense linear algebra the fit needs: products split over fixed row blocks (so results are
+//! the same on any thread count) and small Cholesky solves.
+
+use nalgebra::DMatrix;
+use rayon::prelude::*;
+
+/// Rows per block in the parallel products. Fixed, so that the summation order, and hence the
+/// result, does not depend on the number of threads.
+const BLOCK: usize = 2048;
+
+fn blocks(n: usize) -> Vec<(usize, usize)> {
+    (0..n.div_ceil(BLOCK)).map(|b| (b * BLOCK, BLOCK.min(n - b * BLOCK))).collect()
+}
+
+/// `A B`, with the rows of `A` split over threads.
+pub fn mul(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
+    let parts: Vec<DMatrix<f64>> = blocks(a.nrows())
+        .into_par_iter()
+        .map(|(s, len)| a.rows(s, len) * b)
+        .collect();
+    let mut out = DMatrix::zeros(a.nrows(), b.ncols());
+    for ((s, len), part) in blocks(a.nrows()).into_iter().zip(parts) {
+        out.rows_mut(s, len).copy_from(&part);
+    }
+    out
+}
+
+/// `A^T B` for tall `A` and `B` (same rows), summed over fixed row blocks in order.
+pub fn mul_tn(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
+    assert_eq!(a.nrows(), b.nrows());
+    let parts: Vec<DMatrix<f64>> = blocks(a.nrows())
+        .into_par_iter()
+        .map(|(s, len)| a.rows(s, len).tr_mul(&b.rows(s, len)))
+        .collect();
+    let mut out = DMatrix::zeros(a.ncols(), b.ncols());
+    for part in parts {
+        out += part;
+    }
+    out
+}
+
+/// In-place Cholesky `A = L L^T` of a row-major n x n SPD matrix (lower triangle written).
+/// Returns false when a pivot is not positive.
+pub fn cholesky(a: &mut [f64], n: usize) -> bool {
+    for j in 0..n {
+        let mut d = a[j * n + j];
+        for k in 0..j {
+            d -= a[j * n + k] * a[j * n + k];
+        }
+        if !(d > 0.0) {
+            return false;
+        }
+        let d = d.sqrt();
+        a[j * n + j] = d;
+        for i in j + 1..n {
+            let mut s = a[i * n + j];
+            for k in 0..j {
+                s -= a[i * n + k] * a[j * n + k];
+            }
+            a[i * n + j] = s / d;
+        }
+    }
+    true
+}
+
+/// Solves `L L^T x = b` in place, with `l` from [`cholesky`].
+pub fn cholesky_solve(l: &[f64], n: usize, x: &mut [f64]) {
+    for i in 0..n {
+        let mut s = x[i];
+        for k in 0..i {
+            s -= l[i * n + k] * x[k];
+        }
+        x[i] = s / l[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let mut s = x[i];
+        for k in i + 1..n {
+            s -= l[k * n + i] * x[k];
+        }
+        x[i] = s / l[i * n + i];
+    }
+}
+
+/// Cholesky with a growing ridge: factors `A + lambda I`, starting from
+/// `lambda = 1e-12 * (trace / n)` and multiplying by 100 until it succeeds. Returns the ridge.
+pub fn cholesky_ridge(a: &[f64], n: usize, out: &mut [f64]) -> f64 {
+    let trace: f64 = (0..n).map(|i| a[i * n + i]).sum::<f64>().abs();
+    let base = (trace / n as f64).max(1e-300);
+    let mut lambda = 0.0;
+    loop {
+        out.copy_from_slice(a);
+        for i in 0..n {
+            out[i * n + i] += lambda;
+        }
+        if cholesky(out, n) {
+            return lambda;
+        }
+        lambda = if lambda == 0.0 { 1e-12 * base } else { lambda * 100.0 };
+        if !lambda.is_finite() {
+            // Not a number anywhere: give the identity so callers stay finite.
+            out.fill(0.0);
+            for i in 0..n {
+                out[i * n + i] = 1.0;
+            }
+            return f64::INFINITY;
+        }
+    }
+}
+
+/// Deterministic pseudo-random numbers (SplitMix64), for reproducible starts.
+pub struct SplitMix(pub u64);
+
+impl SplitMix {
+    /// Next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1).
+    pub fn uniform(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Standard normal (Box-Muller).
+    pub fn normal(&mut self) -> f64 {
+        let u = self.uniform().max(1e-300);
+        let v = self.uniform();
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cholesky_solves() {
+        let a = [4.0, 2.0, 2.0, 3.0];
+        let mut l = a;
+        assert!(cholesky(&mut l, 2));
+        let mut x = [2.0, 1.0];
+        cholesky_solve(&l, 2, &mut x);
+        // 4x + 2y = 2, 2x + 3y = 1 -> x = 0.5, y = 0.
+        assert!((x[0] - 0.5).abs() < 1e-14 && x[1].abs() < 1e-14);
+    }
+
+    #[test]
+    fn block_products_match_plain_ones() {
+        let mut rng = SplitMix(1);
+        let a = DMatrix::from_fn(5000, 7, |_, _| rng.normal());
+        let b = DMatrix::from_fn(5000, 3, |_, _| rng.normal());
+        let c = DMatrix::from_fn(7, 4, |_, _| rng.normal());
+        assert!((mul_tn(&a, &b) - a.tr_mul(&b)).amax() < 1e-9);
+        assert!((mul(&a, &c) - &a * &c).amax() < 1e-12);
+    }
+}

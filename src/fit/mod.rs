@@ -1,0 +1,331 @@
+//! The fit: turns an [`Animation`] into a [`Rig`] with h handles by the flat-intersection
+//! method of *Hyperspectral Inverse Skinning* (Liu, Tan, Deng, Gingold 2020):
+//!
+//! 1. per-vertex affine maps from one-rings (`init`),
+//! 2. a PCA start for the handle flat (`init`),
+//! 3. alternating local/global optimisation of the flat, accelerated by extrapolation with a
+//!    monotone safeguard (`flat`),
+//! 4. a minimum-volume enclosing simplex that makes every weight non-negative without changing
+//!    the reconstruction (`simplex`).
+//!
+//! Only the fit depends on this module; decoders and readers know nothing of it.
+
+mod flat;
+mod init;
+mod linalg;
+mod problem;
+mod simplex;
+
+use std::time::Instant;
+
+use nalgebra::DMatrix;
+
+use crate::animation::Animation;
+use crate::metrics;
+use crate::rig::{Rig, RigError};
+use crate::skinning::Affine;
+use crate::topology::OneRings;
+use problem::Problem;
+
+/// Which rest pose the rig uses. Only decoded frames count, so this is the codec's choice.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum RestPose {
+    /// The input's rest mesh.
+    #[default]
+    Input,
+    /// Frame `p` of the animation.
+    Frame(usize),
+}
+
+/// Parameters of the fit.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FitParams {
+    /// Number of handles h (at least 1, at most N, at most 3P).
+    pub handles: usize,
+    /// Cap on local/global iterations of step 3.
+    pub max_iterations: usize,
+    /// Stop when an iteration lowers the energy by less than this fraction.
+    pub tolerance: f64,
+    /// Weigh each vertex by the smallest eigenvalue of its Gram matrix (HIS's `s_i`) instead
+    /// of uniformly.
+    pub vertex_weighting: bool,
+    /// Extrapolate along the last change of the flat, keeping a step only if the energy drops.
+    pub acceleration: bool,
+    /// The rig's rest pose.
+    pub rest_pose: RestPose,
+}
+
+impl Default for FitParams {
+    fn default() -> Self {
+        FitParams {
+            handles: 16,
+            max_iterations: 100,
+            tolerance: 1e-6,
+            vertex_weighting: false,
+            acceleration: true,
+            rest_pose: RestPose::Input,
+        }
+    }
+}
+
+/// Why a fit could not be made.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FitError {
+    /// h = 0.
+    #[error("the number of handles must be at least 1")]
+    NoHandles,
+    /// h > N.
+    #[error("{handles} handles for {vertices} vertices: use at most one handle per vertex")]
+    TooManyHandles {
+        /// h.
+        handles: usize,
+        /// N.
+        vertices: usize,
+    },
+    /// 3P < h: the per-vertex weight systems would be singular.
+    #[error("{handles} handles need at least {} frames (3P >= h), the animation has {frames}", handles.div_ceil(3))]
+    TooFewFrames {
+        /// h.
+        handles: usize,
+        /// P.
+        frames: usize,
+    },
+    /// The mesh has no triangles, so no one-rings.
+    #[error("the mesh has no triangles: the fit finds each vertex's neighbours from its faces; give a rest mesh with faces (--rest)")]
+    NoFaces,
+    /// The rest frame does not exist.
+    #[error("rest frame {frame} does not exist (the animation has {frames} frames)")]
+    NoSuchFrame {
+        /// Requested frame.
+        frame: usize,
+        /// P.
+        frames: usize,
+    },
+    /// The fitted rig is not valid (non-finite values: degenerate input).
+    #[error("the fit produced an invalid rig: {0}")]
+    Rig(#[from] RigError),
+}
+
+/// A stage of the fit, for progress reports.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    /// Step 1: one-ring fits.
+    LocalFits,
+    /// Step 2: PCA start.
+    Pca,
+    /// Step 3: local/global iterations.
+    Flat,
+    /// Step 4: minimum-volume simplex.
+    Simplex,
+}
+
+/// A progress report.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Progress {
+    /// Current stage.
+    pub stage: Stage,
+    /// Iteration within step 3 (0 elsewhere).
+    pub iteration: usize,
+    /// The iteration cap.
+    pub max_iterations: usize,
+    /// Current E_RMS, when known.
+    pub erms: Option<f64>,
+}
+
+/// What the fit did, next to the rig.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FitReport {
+    /// Handles asked for.
+    pub handles_requested: usize,
+    /// Handles in the rig (fewer when the data has fewer independent motions).
+    pub handles: usize,
+    /// Vertices used for the PCA start, and how many of them passed HIS's test.
+    pub pca_vertices: (usize, usize),
+    /// Local/global iterations run.
+    pub iterations: usize,
+    /// Extrapolated steps accepted.
+    pub accelerated_steps: usize,
+    /// E_RMS after step 3 (affine weights), from the fit's own energy.
+    pub erms_flat: f64,
+    /// E_RMS of the final rig, by skinning it (f32) and comparing with the input.
+    pub erms: f64,
+    /// Volume of the final simplex relative to the feasible start simplex.
+    pub simplex_volume_ratio: f64,
+    /// Newton iterations of the simplex solve.
+    pub simplex_iterations: usize,
+    /// Seconds per stage: local fits, PCA, flat, simplex.
+    pub seconds: [f64; 4],
+}
+
+/// A fitted rig with its report.
+#[derive(Clone, Debug)]
+pub struct Fitted {
+    /// The rig.
+    pub rig: Rig,
+    /// What happened.
+    pub report: FitReport,
+}
+
+/// Fits a rig to an animation (see the module documentation).
+pub fn fit(animation: &Animation, params: &FitParams) -> Result<Rig, FitError> {
+    fit_with_progress(animation, params, &mut |_| {}).map(|f| f.rig)
+}
+
+fn check(animation: &Animation, params: &FitParams) -> Result<(), FitError> {
+    let (n, p, h) = (animation.vertices(), animation.frames(), params.handles);
+    if h == 0 {
+        return Err(FitError::NoHandles);
+    }
+    if h > n {
+        return Err(FitError::TooManyHandles { handles: h, vertices: n });
+    }
+    if 3 * p < h {
+        return Err(FitError::TooFewFrames { handles: h, frames: p });
+    }
+    if animation.triangles.is_empty() {
+        return Err(FitError::NoFaces);
+    }
+    if let RestPose::Frame(f) = params.rest_pose
+        && f >= p
+    {
+        return Err(FitError::NoSuchFrame { frame: f, frames: p });
+    }
+    Ok(())
+}
+
+/// Fits a rig, reporting progress to `progress` and returning what happened.
+pub fn fit_with_progress(
+    animation: &Animation,
+    params: &FitParams,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<Fitted, FitError> {
+    check(animation, params)?;
+    let rest: Vec<[f32; 3]> = match params.rest_pose {
+        RestPose::Input => animation.rest.clone(),
+        RestPose::Frame(f) => animation.frame(f).to_vec(),
+    };
+    let report = |stage, iteration, erms| Progress {
+        stage,
+        iteration,
+        max_iterations: params.max_iterations,
+        erms,
+    };
+    let mut seconds = [0f64; 4];
+    let clock = Instant::now();
+    progress(&report(Stage::LocalFits, 0, None));
+    let pb = Problem::new(animation, &rest);
+    let rings = OneRings::new(pb.vertices, &animation.triangles);
+    let fits = init::local_fits(&pb, &rings, params.handles);
+    seconds[0] = clock.elapsed().as_secs_f64();
+
+    let clock = Instant::now();
+    progress(&report(Stage::Pca, 0, None));
+    let start = init::pca_start(&pb, &rings, &fits.kept, params.handles);
+    let h = start.handles;
+    let mut w = start.flat;
+    flat::normalise_gauge(&mut w);
+    seconds[1] = clock.elapsed().as_secs_f64();
+
+    let clock = Instant::now();
+    let mut local = flat::local_step(&pb, &w, params.vertex_weighting);
+    progress(&report(Stage::Flat, 0, Some(pb.erms(local.energy))));
+    let mut iterations = 0;
+    let mut accelerated = 0;
+    let mut alpha = 2.0f64;
+    while iterations < params.max_iterations && h > 1 {
+        iterations += 1;
+        let before = local.energy;
+        let mut w1 = flat::global_step(&pb, &local.z, &local.s, h);
+        let mut taken = false;
+        if params.acceleration {
+            let mut wx = &w + (&w1 - &w) * alpha;
+            flat::normalise_gauge(&mut wx);
+            let lx = flat::local_step(&pb, &wx, params.vertex_weighting);
+            if lx.energy < before {
+                w = wx;
+                local = lx;
+                taken = true;
+                accelerated += 1;
+                alpha = (alpha * 1.5).min(16.0);
+            } else {
+                alpha = (alpha / 2.0).max(1.5);
+            }
+        }
+        if !taken {
+            flat::normalise_gauge(&mut w1);
+            let l1 = flat::local_step(&pb, &w1, params.vertex_weighting);
+            if l1.energy > before {
+                // Round-off at convergence: keep the best iterate.
+                break;
+            }
+            w = w1;
+            local = l1;
+        }
+        progress(&report(Stage::Flat, iterations, Some(pb.erms(local.energy))));
+        if before - local.energy <= params.tolerance * before {
+            break;
+        }
+    }
+    let erms_flat = pb.erms(local.energy);
+    seconds[2] = clock.elapsed().as_secs_f64();
+
+    let clock = Instant::now();
+    progress(&report(Stage::Simplex, iterations, Some(erms_flat)));
+    let simplex = simplex::min_volume_simplex(&local.z, pb.vertices, h);
+    let w = reparameterise(&w, &simplex.s);
+    let rig = to_rig(&pb, &rest, &w, &simplex.weights)?;
+    seconds[3] = clock.elapsed().as_secs_f64();
+    let erms = metrics::compare(animation, &rig.skin_all()).map(|r| r.erms).unwrap_or(f64::NAN);
+    Ok(Fitted {
+        rig,
+        report: FitReport {
+            handles_requested: params.handles,
+            handles: h,
+            pca_vertices: (fits.kept.len(), fits.passed),
+            iterations,
+            accelerated_steps: accelerated,
+            erms_flat,
+            erms,
+            simplex_volume_ratio: simplex.volume_ratio,
+            simplex_iterations: simplex.iterations,
+            seconds,
+        },
+    })
+}
+
+/// New handles `F S` in flat form: `W'[:, b h + j] = sum_k W[:, b h + k] S[k, j]`.
+fn reparameterise(w: &DMatrix<f64>, s: &DMatrix<f64>) -> DMatrix<f64> {
+    let h = s.nrows();
+    let mut out = DMatrix::zeros(w.nrows(), w.ncols());
+    for b in 0..4 {
+        let block = w.columns(b * h, h) * s;
+        out.columns_mut(b * h, h).copy_from(&block);
+    }
+    out
+}
+
+/// Converts the normalised flat and weights into a rig in the input's coordinates:
+/// `T_jp = [A' | s t' + c - A' c]` for the normalised `T'_jp = [A' | t']`.
+fn to_rig(pb: &Problem, rest: &[[f32; 3]], w: &DMatrix<f64>, weights: &[f64]) -> Result<Rig, FitError> {
+    let h = w.ncols() / 4;
+    let (c, s) = (pb.center, pb.scale);
+    let mut transforms: Vec<Affine> = Vec::with_capacity(pb.frames * h);
+    for p in 0..pb.frames {
+        for j in 0..h {
+            let mut m = [0f32; 12];
+            for a in 0..3 {
+                let row = 3 * p + a;
+                let lin = [w[(row, j)], w[(row, h + j)], w[(row, 2 * h + j)]];
+                let t = w[(row, 3 * h + j)];
+                let shift = s * t + c[a] - (lin[0] * c[0] + lin[1] * c[1] + lin[2] * c[2]);
+                for b in 0..3 {
+                    m[4 * a + b] = lin[b] as f32;
+                }
+                m[4 * a + 3] = shift as f32;
+            }
+            transforms.push(m);
+        }
+    }
+    let weights: Vec<f32> = weights.iter().map(|&x| x as f32).collect();
+    Ok(Rig::new(rest.to_vec(), h, weights, transforms)?)
+}
