@@ -65,6 +65,9 @@ enum Command {
         /// No progress bar.
         #[arg(long, short)]
         quiet: bool,
+        /// Print every iteration's E_RMS and elapsed time to stderr.
+        #[arg(long)]
+        trace: bool,
     },
     /// Convert between .pc2, .mdd and OBJ sequences (chosen by the output's name).
     Convert {
@@ -94,9 +97,12 @@ struct FitArgs {
     /// Plain alternation, without extrapolation.
     #[arg(long)]
     no_acceleration: bool,
-    /// Use this frame (0-based) as the rig's rest pose instead of the rest mesh.
+    /// Use this frame (0-based) as the rig's starting rest pose instead of the rest mesh.
     #[arg(long)]
     rest_frame: Option<usize>,
+    /// Keep the rest pose fixed (by default it is optimised with weights and handles).
+    #[arg(long)]
+    fixed_rest: bool,
 }
 
 impl FitArgs {
@@ -108,6 +114,7 @@ impl FitArgs {
             vertex_weighting: self.vertex_weighting,
             acceleration: !self.no_acceleration,
             rest_pose: self.rest_frame.map_or(RestPose::Input, RestPose::Frame),
+            rest_update: !self.fixed_rest,
         }
     }
 }
@@ -312,7 +319,8 @@ fn convert(args: &InputArgs, output: &Path) -> Result<()> {
 }
 
 /// A progress bar on stderr that follows the fit's stages.
-fn fit_progress(quiet: bool) -> (ProgressBar, impl FnMut(&Progress)) {
+fn fit_progress(quiet: bool, trace: bool) -> (ProgressBar, impl FnMut(&Progress)) {
+    let clock = std::time::Instant::now();
     let bar = if quiet { ProgressBar::hidden() } else { ProgressBar::new(0) };
     bar.set_style(
         ProgressStyle::with_template("{spinner} {msg:28} [{bar:30}] {pos}/{len} {elapsed}")
@@ -326,6 +334,16 @@ fn fit_progress(quiet: bool) -> (ProgressBar, impl FnMut(&Progress)) {
             Stage::Flat => "local/global",
             Stage::Simplex => "min-volume simplex",
         };
+        if trace {
+            b.suspend(|| {
+                eprintln!(
+                    "{:8.3} s  {stage:20} {:5}  E_RMS {}",
+                    clock.elapsed().as_secs_f64(),
+                    p.iteration,
+                    p.erms.map_or("-".into(), |e| format!("{e:.5}"))
+                )
+            });
+        }
         b.set_length(p.max_iterations as u64);
         b.set_position(p.iteration as u64);
         match p.erms {
@@ -337,10 +355,10 @@ fn fit_progress(quiet: bool) -> (ProgressBar, impl FnMut(&Progress)) {
     (bar, callback)
 }
 
-fn fit(input: &InputArgs, output: &Path, args: &FitArgs, as_json: bool, quiet: bool) -> Result<()> {
+fn fit(input: &InputArgs, output: &Path, args: &FitArgs, as_json: bool, quiet: bool, trace: bool) -> Result<()> {
     let clock = std::time::Instant::now();
     let a = input.load()?;
-    let (bar, mut callback) = fit_progress(quiet || as_json);
+    let (bar, mut callback) = fit_progress(quiet || as_json, trace);
     let fitted = flatskin::fit::fit_with_progress(&a, &args.params(), &mut callback)?;
     bar.finish_and_clear();
     let decoded = fitted.rig.skin_all();
@@ -359,7 +377,7 @@ fn fit(input: &InputArgs, output: &Path, args: &FitArgs, as_json: bool, quiet: b
             "vertices": n, "frames": p, "handles": h, "erms": r.erms, "erms_centered": r.erms_centered,
             "kg": r.kg, "max_err_pct_diag": r.max_err_pct_diag, "bpfv_his": metrics::bpfv_his(h, n, p),
             "seconds": seconds, "iterations": rep.iterations, "erms_flat": rep.erms_flat,
-            "simplex_volume_ratio": rep.simplex_volume_ratio, "stage_seconds": rep.seconds,
+            "simplex_volume_ratio": rep.simplex_volume_ratio, "simplex_iterations": rep.simplex_iterations, "stage_seconds": rep.seconds,
         });
         println!("{v}");
     } else {
@@ -419,7 +437,8 @@ fn run(cli: Cli) -> Result<()> {
             fit: args,
             json,
             quiet,
-        } => fit(input, output, args, *json, *quiet),
+            trace,
+        } => fit(input, output, args, *json, *quiet, *trace),
     }
 }
 

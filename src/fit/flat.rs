@@ -13,7 +13,7 @@
 //! - Global step (W given z): `A = sum_i s_i (r_i r_i^T) kron (z_i z_i^T)`, one 4h x 4h
 //!   Cholesky for all 3P rows, right-hand sides `U^T S D` with `U[i] = r_i kron z_i`.
 
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, Matrix3, Matrix4, Vector4};
 use rayon::prelude::*;
 
 use super::linalg;
@@ -35,6 +35,8 @@ pub(crate) struct Local {
     pub energy: f64,
     /// Per-vertex weights `s_i` for the next global step.
     pub s: Vec<f64>,
+    /// Rest positions (updated when asked, else the input ones).
+    pub rest: Vec<[f64; 4]>,
 }
 
 /// Solves `min z^T G z - 2 z^T b` subject to `1^T z = 1`, with `l` the Cholesky factor of
@@ -70,46 +72,63 @@ fn smallest_eigenvalue(l: &[f64], h: usize, x: &mut [f64]) -> f64 {
     lambda
 }
 
-/// The local step: optimal affine weights for every vertex given the flat `w`.
-pub(crate) fn local_step(pb: &Problem, w: &DMatrix<f64>, weighting: bool) -> Local {
+/// The ten index pairs `b <= c` of the homogeneous coordinates.
+const PAIRS: [(usize, usize); 10] = [(0, 0), (0, 1), (0, 2), (0, 3), (1, 1), (1, 2), (1, 3), (2, 2), (2, 3), (3, 3)];
+
+/// The blocks of `C = W^T W` that make every vertex's Gram matrix: with `C_bc` the h x h block
+/// `C[b h + j, c h + k]`, `G^T G = sum_b r_b^2 C_bb + sum_{b < c} r_b r_c (C_bc + C_bc^T)`.
+/// Returned row-major, in the order of [`PAIRS`].
+fn gram_blocks(c: &DMatrix<f64>, h: usize) -> Vec<Vec<f64>> {
+    PAIRS
+        .iter()
+        .map(|&(b, cc)| {
+            let mut block = vec![0f64; h * h];
+            for j in 0..h {
+                for k in 0..h {
+                    let v = c[(b * h + j, cc * h + k)];
+                    block[j * h + k] = if b == cc { v } else { v + c[(b * h + k, cc * h + j)] };
+                }
+            }
+            block
+        })
+        .collect()
+}
+
+/// The local step: optimal affine weights for every vertex given the flat `w` and the rest
+/// pose `rest`; then, when `update_rest` is set, the optimal rest position of every vertex
+/// given its weights (Kavan et al. 2010): with `M_i = [W_0 z_i, .., W_3 z_i]` (3P x 4) vertex
+/// i's trajectory is `M_i [r; 1]`, so `r` solves the 3x3 normal equations of
+/// `min |M_i [r; 1] - v_i|^2`, whose Gram `M_i^T M_i = [z^T C_bc z]` and right-hand side
+/// `M_i^T v_i = [z^T (W_b^T v_i)]` come from the same `C` and `D W` as the weights.
+pub(crate) fn local_step(pb: &Problem, rest: &[[f64; 4]], w: &DMatrix<f64>, weighting: bool, update_rest: bool) -> Local {
     let h = handles_of(w);
     let n = pb.vertices;
     let dw = linalg::mul(&pb.data, w).transpose(); // 4h x N: vertex i's column is contiguous
-    let c = w.tr_mul(w); // 4h x 4h, symmetric
-    let hh = 4 * h;
+    let blocks = gram_blocks(&w.tr_mul(w), h);
     let mut z = vec![0f64; n * h];
     let mut s = vec![1f64; n];
+    let mut new_rest = rest.to_vec();
     let energies: Vec<f64> = z
         .par_chunks_mut(CHUNK * h)
         .zip(s.par_chunks_mut(CHUNK))
+        .zip(new_rest.par_chunks_mut(CHUNK))
         .enumerate()
-        .map(|(chunk, (z, s))| {
-            let mut cr = vec![0f64; hh * h];
+        .map(|(chunk, ((z, s), new_rest))| {
             let mut gram = vec![0f64; h * h];
             let mut l = vec![0f64; h * h];
             let mut rhs = vec![0f64; h];
             let mut tmp = vec![0f64; h];
             let mut energy = 0.0;
-            for (local, (zi, si)) in z.chunks_exact_mut(h).zip(s.iter_mut()).enumerate() {
+            for (local, ((zi, si), ri)) in z.chunks_exact_mut(h).zip(s.iter_mut()).zip(new_rest.iter_mut()).enumerate() {
                 let i = chunk * CHUNK + local;
-                let r = pb.rest[i];
-                // cr[bb, k] = sum_c r_c C[bb, c h + k]
-                for bb in 0..hh {
-                    for k in 0..h {
-                        let mut acc = 0.0;
-                        for cc in 0..4 {
-                            acc += r[cc] * c[(bb, cc * h + k)];
-                        }
-                        cr[bb * h + k] = acc;
-                    }
-                }
-                for j in 0..h {
-                    for k in 0..h {
-                        let mut acc = 0.0;
-                        for b in 0..4 {
-                            acc += r[b] * cr[(b * h + j) * h + k];
-                        }
-                        gram[j * h + k] = acc;
+                let r = rest[i];
+                // (G^T G)_jk = sum_{b <= c} r_b r_c K_bc[j, k]
+                gram.fill(0.0);
+                for (m, block) in blocks.iter().enumerate() {
+                    let (b, c) = PAIRS[m];
+                    let coef = r[b] * r[c];
+                    for (g, k) in gram.iter_mut().zip(block) {
+                        *g += coef * k;
                     }
                 }
                 let col = dw.column(i);
@@ -125,7 +144,17 @@ pub(crate) fn local_step(pb: &Problem, w: &DMatrix<f64>, weighting: bool) -> Loc
                     zgz += zi[j] * gz;
                 }
                 let zb: f64 = zi.iter().zip(&rhs).map(|(a, b)| a * b).sum();
-                energy += (zgz - 2.0 * zb + pb.norms[i]).max(0.0);
+                let mut e = zgz - 2.0 * zb + pb.norms[i];
+                if update_rest {
+                    let col = dw.column(i);
+                    if let Some((moved, e_moved)) = best_rest(&blocks, col.as_slice(), zi, h, pb.norms[i], &mut tmp)
+                        && e_moved < e
+                    {
+                        *ri = moved;
+                        e = e_moved;
+                    }
+                }
+                energy += e.max(0.0);
                 if weighting {
                     *si = smallest_eigenvalue(&l, h, &mut tmp);
                 }
@@ -146,23 +175,59 @@ pub(crate) fn local_step(pb: &Problem, w: &DMatrix<f64>, weighting: bool) -> Loc
         z,
         energy: energies.iter().sum(),
         s,
+        rest: new_rest,
     }
 }
 
+/// The least-squares rest position of one vertex given its weights `z` (see [`local_step`]),
+/// with its energy.
+fn best_rest(blocks: &[Vec<f64>], dw: &[f64], z: &[f64], h: usize, norm: f64, tmp: &mut [f64]) -> Option<([f64; 4], f64)> {
+    let mut gram = Matrix4::zeros();
+    for (m, block) in blocks.iter().enumerate() {
+        let (b, c) = PAIRS[m];
+        for j in 0..h {
+            tmp[j] = linalg::dot(&block[j * h..(j + 1) * h], z);
+        }
+        let q = linalg::dot(tmp, z) / if b == c { 1.0 } else { 2.0 };
+        gram[(b, c)] = q;
+        gram[(c, b)] = q;
+    }
+    let mv = Vector4::from_fn(|b, _| linalg::dot(&dw[b * h..(b + 1) * h], z));
+    let n3 = gram.fixed_view::<3, 3>(0, 0).into_owned();
+    let ridge = 1e-12 * n3.trace().abs().max(1e-300);
+    let rhs = mv.fixed_rows::<3>(0) - gram.fixed_view::<3, 1>(0, 3);
+    let r = (n3 + Matrix3::identity() * ridge).try_inverse()? * rhs;
+    let x = Vector4::new(r[0], r[1], r[2], 1.0);
+    let e = (x.transpose() * gram * x)[0] - 2.0 * x.dot(&mv) + norm;
+    e.is_finite().then_some(([r[0], r[1], r[2], 1.0], e))
+}
+
 /// The global step: the least-squares flat given affine weights `z` (row-major N x h).
-pub(crate) fn global_step(pb: &Problem, z: &[f64], s: &[f64], h: usize) -> DMatrix<f64> {
+pub(crate) fn global_step(pb: &Problem, rest: &[[f64; 4]], z: &[f64], s: &[f64], h: usize) -> DMatrix<f64> {
     let n = pb.vertices;
     let hh = 4 * h;
-    let u = DMatrix::from_fn(n, hh, |i, c| pb.rest[i][c / h] * z[i * h + c % h]);
-    let mut su = u.clone();
-    for (i, &si) in s.iter().enumerate() {
-        if si != 1.0 {
+    let mut u = DMatrix::zeros(n, hh);
+    u.as_mut_slice().par_chunks_mut(n).enumerate().for_each(|(c, col)| {
+        let (b, j) = (c / h, c % h);
+        for (i, x) in col.iter_mut().enumerate() {
+            *x = rest[i][b] * z[i * h + j];
+        }
+    });
+    let weighted = s.iter().any(|&v| v != 1.0);
+    let su = if weighted {
+        let mut su = u.clone();
+        for (i, &si) in s.iter().enumerate() {
             su.row_mut(i).scale_mut(si);
         }
-    }
-    let a = linalg::mul_tn(&u, &su);
+        Some(su)
+    } else {
+        None
+    };
+    let su_ref = su.as_ref().unwrap_or(&u);
+    let a = linalg::mul_tn(&u, su_ref);
+    let mut rhs = linalg::mul_tn(su_ref, &pb.data); // 4h x 3P
+    drop(su);
     drop(u);
-    let mut rhs = linalg::mul_tn(&su, &pb.data); // 4h x 3P
     let a_rows: Vec<f64> = a.iter().copied().collect(); // symmetric: col-major = row-major
     let mut l = vec![0f64; hh * hh];
     linalg::cholesky_ridge(&a_rows, hh, &mut l);

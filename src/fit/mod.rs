@@ -10,6 +10,7 @@
 //!
 //! Only the fit depends on this module; decoders and readers know nothing of it.
 
+mod anderson;
 mod flat;
 mod init;
 mod linalg;
@@ -26,6 +27,9 @@ use crate::rig::{Rig, RigError};
 use crate::skinning::Affine;
 use crate::topology::OneRings;
 use problem::Problem;
+
+/// Past steps mixed by Anderson acceleration.
+const ANDERSON_DEPTH: usize = 5;
 
 /// Which rest pose the rig uses. Only decoded frames count, so this is the codec's choice.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -51,8 +55,11 @@ pub struct FitParams {
     pub vertex_weighting: bool,
     /// Extrapolate along the last change of the flat, keeping a step only if the energy drops.
     pub acceleration: bool,
-    /// The rig's rest pose.
+    /// The rig's starting rest pose.
     pub rest_pose: RestPose,
+    /// Optimise the rest positions too, alternating with weights and handles (Kavan et al.
+    /// 2010): the codec stores whatever rest pose fits best.
+    pub rest_update: bool,
 }
 
 impl Default for FitParams {
@@ -64,6 +71,7 @@ impl Default for FitParams {
             vertex_weighting: false,
             acceleration: true,
             rest_pose: RestPose::Input,
+            rest_update: true,
         }
     }
 }
@@ -227,38 +235,38 @@ pub fn fit_with_progress(
     seconds[1] = clock.elapsed().as_secs_f64();
 
     let clock = Instant::now();
-    let mut local = flat::local_step(&pb, &w, params.vertex_weighting);
+    let update = params.rest_update;
+    let mut local = flat::local_step(&pb, &pb.rest, &w, params.vertex_weighting, update);
     progress(&report(Stage::Flat, 0, Some(pb.erms(local.energy))));
     let mut iterations = 0;
     let mut accelerated = 0;
-    let mut alpha = 2.0f64;
+    let mut anderson = anderson::Anderson::new(ANDERSON_DEPTH);
     while iterations < params.max_iterations && h > 1 {
         iterations += 1;
         let before = local.energy;
-        let mut w1 = flat::global_step(&pb, &local.z, &local.s, h);
+        let mut g = flat::global_step(&pb, &local.rest, &local.z, &local.s, h);
+        flat::normalise_gauge(&mut g);
+        let proposal = if params.acceleration { anderson.propose(&w, &g) } else { None };
         let mut taken = false;
-        if params.acceleration {
-            let mut wx = &w + (&w1 - &w) * alpha;
+        if let Some(mut wx) = proposal {
             flat::normalise_gauge(&mut wx);
-            let lx = flat::local_step(&pb, &wx, params.vertex_weighting);
+            let lx = flat::local_step(&pb, &local.rest, &wx, params.vertex_weighting, update);
             if lx.energy < before {
                 w = wx;
                 local = lx;
                 taken = true;
                 accelerated += 1;
-                alpha = (alpha * 1.5).min(16.0);
             } else {
-                alpha = (alpha / 2.0).max(1.5);
+                anderson.reset();
             }
         }
         if !taken {
-            flat::normalise_gauge(&mut w1);
-            let l1 = flat::local_step(&pb, &w1, params.vertex_weighting);
+            let l1 = flat::local_step(&pb, &local.rest, &g, params.vertex_weighting, update);
             if l1.energy > before {
                 // Round-off at convergence: keep the best iterate.
                 break;
             }
-            w = w1;
+            w = g;
             local = l1;
         }
         progress(&report(Stage::Flat, iterations, Some(pb.erms(local.energy))));
@@ -273,6 +281,12 @@ pub fn fit_with_progress(
     progress(&report(Stage::Simplex, iterations, Some(erms_flat)));
     let simplex = simplex::min_volume_simplex(&local.z, pb.vertices, h);
     let w = reparameterise(&w, &simplex.s);
+    let h = simplex.s.ncols();
+    let rest: Vec<[f32; 3]> = local
+        .rest
+        .iter()
+        .map(|r| std::array::from_fn(|a| (r[a] * pb.scale + pb.center[a]) as f32))
+        .collect();
     let rig = to_rig(&pb, &rest, &w, &simplex.weights)?;
     seconds[3] = clock.elapsed().as_secs_f64();
     let erms = metrics::compare(animation, &rig.skin_all()).map(|r| r.erms).unwrap_or(f64::NAN);
@@ -293,13 +307,14 @@ pub fn fit_with_progress(
     })
 }
 
-/// New handles `F S` in flat form: `W'[:, b h + j] = sum_k W[:, b h + k] S[k, j]`.
+/// New handles `F S` in flat form: `W'[:, b h' + j] = sum_k W[:, b h + k] S[k, j]`, with
+/// `S` h x h' (h' <= h when handles were redundant).
 fn reparameterise(w: &DMatrix<f64>, s: &DMatrix<f64>) -> DMatrix<f64> {
-    let h = s.nrows();
-    let mut out = DMatrix::zeros(w.nrows(), w.ncols());
+    let (h, hp) = (s.nrows(), s.ncols());
+    let mut out = DMatrix::zeros(w.nrows(), 4 * hp);
     for b in 0..4 {
         let block = w.columns(b * h, h) * s;
-        out.columns_mut(b * h, h).copy_from(&block);
+        out.columns_mut(b * hp, hp).copy_from(&block);
     }
     out
 }
