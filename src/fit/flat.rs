@@ -100,11 +100,11 @@ fn gram_blocks(c: &DMatrix<f64>, h: usize) -> Vec<Vec<f64>> {
 /// i's trajectory is `M_i [r; 1]`, so `r` solves the 3x3 normal equations of
 /// `min |M_i [r; 1] - v_i|^2`, whose Gram `M_i^T M_i = [z^T C_bc z]` and right-hand side
 /// `M_i^T v_i = [z^T (W_b^T v_i)]` come from the same `C` and `D W` as the weights.
-pub(crate) fn local_step(pb: &Problem, rest: &[[f64; 4]], w: &DMatrix<f64>, weighting: bool, update_rest: bool) -> Local {
+pub(crate) fn local_step(pb: &Problem<'_>, rest: &[[f64; 4]], w: &DMatrix<f64>, weighting: bool, update_rest: bool) -> Local {
     let h = handles_of(w);
     let n = pb.vertices;
-    let dw = linalg::mul(&pb.data, w).transpose(); // 4h x N: vertex i's column is contiguous
-    let blocks = gram_blocks(&w.tr_mul(w), h);
+    let dw = linalg::mul_tn_wide(w, &pb.data_t); // 4h x N: vertex i's column is contiguous
+    let blocks = gram_blocks(&(w.transpose() * w), h);
     let mut z = vec![0f64; n * h];
     let mut s = vec![1f64; n];
     let mut new_rest = rest.to_vec();
@@ -203,7 +203,7 @@ fn best_rest(blocks: &[Vec<f64>], dw: &[f64], z: &[f64], h: usize, norm: f64, tm
 }
 
 /// The global step: the least-squares flat given affine weights `z` (row-major N x h).
-pub(crate) fn global_step(pb: &Problem, rest: &[[f64; 4]], z: &[f64], s: &[f64], h: usize) -> DMatrix<f64> {
+pub(crate) fn global_step(pb: &Problem<'_>, rest: &[[f64; 4]], z: &[f64], s: &[f64], h: usize) -> DMatrix<f64> {
     let n = pb.vertices;
     let hh = 4 * h;
     let mut u = DMatrix::zeros(n, hh);
@@ -225,7 +225,7 @@ pub(crate) fn global_step(pb: &Problem, rest: &[[f64; 4]], z: &[f64], s: &[f64],
     };
     let su_ref = su.as_ref().unwrap_or(&u);
     let a = linalg::mul_tn(&u, su_ref);
-    let mut rhs = linalg::mul_tn(su_ref, &pb.data); // 4h x 3P
+    let mut rhs = linalg::mul_wide_tall(&pb.data_t, su_ref).transpose(); // 4h x K
     drop(su);
     drop(u);
     let a_rows: Vec<f64> = a.iter().copied().collect(); // symmetric: col-major = row-major

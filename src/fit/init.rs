@@ -26,7 +26,7 @@ pub(crate) struct LocalFits {
 }
 
 /// `M_i` for the one-ring of `i`.
-fn moment(pb: &Problem, rings: &OneRings, i: usize) -> Matrix4<f64> {
+fn moment(pb: &Problem<'_>, rings: &OneRings, i: usize) -> Matrix4<f64> {
     let mut m = Matrix4::zeros();
     for k in std::iter::once(i as u32).chain(rings.ring(i).iter().copied()) {
         let r = Vector4::from(pb.rest[k as usize]);
@@ -47,16 +47,15 @@ fn moment_inverse(m: &Matrix4<f64>) -> (Matrix4<f64>, bool) {
 
 /// Runs `f(i, M^{-1})` for every row `Y_ip[a]` of vertex `i`: returns the cost of the local fit
 /// and, when `store` is given, writes `x_i` (layout `x[b * 3P + 3p + a] = X_ip[a][b]`).
-fn fit_vertex(pb: &Problem, rings: &OneRings, i: usize, minv: &Matrix4<f64>, mut store: Option<&mut [f64]>) -> f64 {
+fn fit_vertex(pb: &Problem<'_>, rings: &OneRings, i: usize, minv: &Matrix4<f64>, mut store: Option<&mut [f64]>) -> f64 {
     let rows = 3 * pb.frames;
     let ring: Vec<usize> = std::iter::once(i).chain(rings.ring(i).iter().map(|&k| k as usize)).collect();
     let mut cost = 0.0;
     for row in 0..rows {
-        let col = pb.data.column(row);
         let mut y = Vector4::zeros();
         let mut vv = 0.0;
         for &k in &ring {
-            let v = col[k];
+            let v = pb.value(k, row);
             vv += v * v;
             y += Vector4::from(pb.rest[k]) * v;
         }
@@ -73,7 +72,7 @@ fn fit_vertex(pb: &Problem, rings: &OneRings, i: usize, minv: &Matrix4<f64>, mut
 }
 
 /// Step 1: local fits for every vertex; returns the vertices kept for the PCA.
-pub(crate) fn local_fits(pb: &Problem, rings: &OneRings, handles: usize) -> LocalFits {
+pub(crate) fn local_fits(pb: &Problem<'_>, rings: &OneRings, handles: usize) -> LocalFits {
     let n = pb.vertices;
     let fits: Vec<(f64, bool)> = (0..n)
         .into_par_iter()
@@ -117,7 +116,7 @@ pub(crate) fn columns_to_flat(f: &DMatrix<f64>, rows: usize) -> DMatrix<f64> {
 }
 
 /// Step 2: PCA start from the kept vertices' local transformations.
-pub(crate) fn pca_start(pb: &Problem, rings: &OneRings, kept: &[usize], handles: usize) -> Start {
+pub(crate) fn pca_start(pb: &Problem<'_>, rings: &OneRings, kept: &[usize], handles: usize) -> Start {
     let rows = 3 * pb.frames;
     let dim = 4 * rows;
     // Subsample evenly so that the stored transformations stay within ~16 MB.
@@ -125,17 +124,14 @@ pub(crate) fn pca_start(pb: &Problem, rings: &OneRings, kept: &[usize], handles:
     let step = kept.len().div_ceil(budget).max(1);
     let sample: Vec<usize> = kept.iter().copied().step_by(step).collect();
     let k = sample.len();
-    let xs: Vec<Vec<f64>> = sample
-        .par_iter()
-        .map(|&i| {
-            let (minv, _) = moment_inverse(&moment(pb, rings, i));
-            let mut x = vec![0f64; dim];
-            fit_vertex(pb, rings, i, &minv, Some(&mut x));
-            x
-        })
-        .collect();
-    let mut c = DMatrix::from_fn(k, dim, |r, col| xs[r][col]);
-    drop(xs);
+    // Rows of X are the sampled x_i; filled as columns of X^T (contiguous), then transposed.
+    let mut xt = DMatrix::<f64>::zeros(dim, k);
+    xt.as_mut_slice().par_chunks_mut(dim).zip(sample.par_iter()).for_each(|(x, &i)| {
+        let (minv, _) = moment_inverse(&moment(pb, rings, i));
+        fit_vertex(pb, rings, i, &minv, Some(x));
+    });
+    let mut c = xt.transpose();
+    drop(xt);
     let mean: Vec<f64> = (0..dim).map(|col| c.column(col).mean()).collect();
     for (col, m) in mean.iter().enumerate() {
         c.column_mut(col).add_scalar_mut(-m);

@@ -30,7 +30,7 @@ pub fn mul_tn(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
     assert_eq!(a.nrows(), b.nrows());
     let parts: Vec<DMatrix<f64>> = blocks(a.nrows())
         .into_par_iter()
-        .map(|(s, len)| a.rows(s, len).tr_mul(&b.rows(s, len)))
+        .map(|(s, len)| a.rows(s, len).transpose() * b.rows(s, len))
         .collect();
     let mut out = DMatrix::zeros(a.ncols(), b.ncols());
     for part in parts {
@@ -56,6 +56,38 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
         s += a[k] * b[k];
     }
     s
+}
+
+/// `A^T B` for wide `B` (K x N) split over its columns: `(A^T B)[:, blocks]`.
+pub fn mul_tn_wide(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
+    let n = b.ncols();
+    let at = a.transpose();
+    let m = at.nrows();
+    let mut out = DMatrix::zeros(m, n);
+    out.as_mut_slice()
+        .par_chunks_mut(BLOCK * m)
+        .enumerate()
+        .for_each(|(k, chunk)| {
+            let s = k * BLOCK;
+            let len = chunk.len() / m;
+            let part = &at * b.columns(s, len);
+            chunk.copy_from_slice(part.as_slice());
+        });
+    out
+}
+
+/// `A B` for wide `A` (K x N) and tall `B` (N x m), summed over fixed blocks of N in order.
+pub fn mul_wide_tall(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
+    assert_eq!(a.ncols(), b.nrows());
+    let parts: Vec<DMatrix<f64>> = blocks(a.ncols())
+        .into_par_iter()
+        .map(|(s, len)| a.columns(s, len) * b.rows(s, len))
+        .collect();
+    let mut out = DMatrix::zeros(a.nrows(), b.ncols());
+    for part in parts {
+        out += part;
+    }
+    out
 }
 
 /// In-place Cholesky `A = L L^T` of a row-major n x n SPD matrix (lower triangle written).

@@ -230,7 +230,7 @@ pub fn fit_with_progress(
     progress(&report(Stage::Pca, 0, None));
     let start = init::pca_start(&pb, &rings, &fits.kept, params.handles);
     let h = start.handles;
-    let mut w = start.flat;
+    let mut w = pb.compress(&start.flat);
     flat::normalise_gauge(&mut w);
     seconds[1] = clock.elapsed().as_secs_f64();
 
@@ -280,7 +280,7 @@ pub fn fit_with_progress(
     let clock = Instant::now();
     progress(&report(Stage::Simplex, iterations, Some(erms_flat)));
     let simplex = simplex::min_volume_simplex(&local.z, pb.vertices, h);
-    let w = reparameterise(&w, &simplex.s);
+    let w = reparameterise(&pb.expand(&w), &simplex.s);
     let h = simplex.s.ncols();
     let rest: Vec<[f32; 3]> = local
         .rest
@@ -321,7 +321,7 @@ fn reparameterise(w: &DMatrix<f64>, s: &DMatrix<f64>) -> DMatrix<f64> {
 
 /// Converts the normalised flat and weights into a rig in the input's coordinates:
 /// `T_jp = [A' | s t' + c - A' c]` for the normalised `T'_jp = [A' | t']`.
-fn to_rig(pb: &Problem, rest: &[[f32; 3]], w: &DMatrix<f64>, weights: &[f64]) -> Result<Rig, FitError> {
+fn to_rig(pb: &Problem<'_>, rest: &[[f32; 3]], w: &DMatrix<f64>, weights: &[f64]) -> Result<Rig, FitError> {
     let h = w.ncols() / 4;
     let (c, s) = (pb.center, pb.scale);
     let mut transforms: Vec<Affine> = Vec::with_capacity(pb.frames * h);

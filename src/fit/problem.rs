@@ -1,32 +1,57 @@
-//! The fit's view of an animation: normalised coordinates in f64 and the data matrix.
+//! The fit's view of an animation: normalised coordinates and the (compressed) data matrix.
+//!
+//! Coordinates are normalised, `x' = (x - c) / s`, with `c` the centroid of the fit's rest
+//! pose and `s` half the diagonal of the input's rest bounding box, so that
+//! `E_RMS = 1000 * sqrt(E / (3 N P))` for the squared error `E` in these units.
+//!
+//! The data matrix `D` (N x 3P: vertex i's trajectory in row i) is kept in a temporal basis:
+//! with `V` (3P x K) orthonormal, every handle flat the fit produces lies in `span(V)` (the
+//! global step's solution is `W = D^T (...)`, and the basis comes from `D`'s own principal
+//! directions), and for any `W = V W~`
+//!
+//! `|D - U W^T|^2 = |D (I - V V^T)|^2 + |D V - U W~^T|^2`,
+//!
+//! so the fit runs on `D V` (N x K) exactly, up to the fixed truncation energy, chosen below
+//! an E_RMS of [`TRUNCATION_ERMS`]. Only the principal directions that carry data are kept,
+//! which makes every product of the fit smaller by `3P / K`.
 
 use nalgebra::DMatrix;
+use rayon::prelude::*;
 
 use crate::animation::Animation;
 
-/// The data of one fit, in normalised coordinates `x' = (x - c) / s` with `c` the centroid of
-/// the fit's rest pose and `s` half the diagonal of the input's rest bounding box, so that
-/// `E_RMS = 1000 * sqrt(E / (3 N P))` for the squared error `E` in these units.
-pub(crate) struct Problem {
+/// The largest E_RMS that dropping temporal directions may add (in quadrature).
+pub(crate) const TRUNCATION_ERMS: f64 = 0.01;
+
+/// Vertices per block when streaming the data from the f32 animation.
+const BLOCK: usize = 1024;
+
+/// The data of one fit.
+pub(crate) struct Problem<'a> {
+    animation: &'a Animation,
     /// N.
     pub vertices: usize,
     /// P.
     pub frames: usize,
     /// Homogeneous rest positions `[x y z 1]`, normalised.
     pub rest: Vec<[f64; 4]>,
-    /// N x 3P: `data[(i, 3p + a)]` is coordinate `a` of vertex `i` in frame `p`, normalised.
-    pub data: DMatrix<f64>,
-    /// `||v_i||^2` over all frames, per vertex.
+    /// K x N: column i is vertex i's normalised trajectory in the temporal basis.
+    pub data_t: DMatrix<f64>,
+    /// The temporal basis `V` (3P x K); `None` when no direction was dropped (`V = I`).
+    pub basis: Option<DMatrix<f64>>,
+    /// `|v~_i|^2` per vertex (in the basis).
     pub norms: Vec<f64>,
+    /// Energy outside the basis, `|D|^2 - |D V|^2`, added to every energy.
+    pub truncation: f64,
     /// Centroid `c` used for normalisation.
     pub center: [f64; 3],
     /// Scale `s` used for normalisation.
     pub scale: f64,
 }
 
-impl Problem {
+impl<'a> Problem<'a> {
     /// Builds the problem for `animation` with `rest` (N positions) as the rig's rest pose.
-    pub fn new(animation: &Animation, rest: &[[f32; 3]]) -> Problem {
+    pub fn new(animation: &'a Animation, rest: &[[f32; 3]]) -> Problem<'a> {
         let n = animation.vertices();
         let p = animation.frames();
         let mut center = [0f64; 3];
@@ -38,37 +63,113 @@ impl Problem {
         center = center.map(|c| c / n as f64);
         let d = animation.rest_bounds().diagonal();
         let scale = if d > 0.0 { d / 2.0 } else { 1.0 };
-        let norm = |x: f32, a: usize| (x as f64 - center[a]) / scale;
-        let rest_h = rest.iter().map(|r| [norm(r[0], 0), norm(r[1], 1), norm(r[2], 2), 1.0]).collect();
-        let mut data = DMatrix::zeros(n, 3 * p);
-        for q in 0..p {
-            let frame = animation.frame(q);
-            for a in 0..3 {
-                let col = data.column_mut(3 * q + a);
-                for (x, v) in col.into_iter().zip(frame) {
-                    *x = norm(v[a], a);
-                }
-            }
-        }
-        let mut norms = vec![0f64; n];
-        for col in data.column_iter() {
-            for (s, x) in norms.iter_mut().zip(col.iter()) {
-                *s += x * x;
-            }
-        }
-        Problem {
+        let rest_h = rest
+            .iter()
+            .map(|r| {
+                let x = |a: usize| (r[a] as f64 - center[a]) / scale;
+                [x(0), x(1), x(2), 1.0]
+            })
+            .collect();
+        let mut pb = Problem {
+            animation,
             vertices: n,
             frames: p,
             rest: rest_h,
-            data,
-            norms,
+            data_t: DMatrix::zeros(0, 0),
+            basis: None,
+            norms: Vec::new(),
+            truncation: 0.0,
             center,
             scale,
+        };
+        let full_norms: Vec<f64> = (0..n)
+            .into_par_iter()
+            .map(|i| (0..3 * p).map(|row| pb.value(i, row).powi(2)).sum())
+            .collect();
+        let basis = pb.temporal_basis();
+        pb.data_t = pb.project(basis.as_ref());
+        pb.norms = pb.data_t.column_iter().map(|c| c.norm_squared()).collect();
+        pb.truncation = (full_norms.iter().sum::<f64>() - pb.norms.iter().sum::<f64>()).max(0.0);
+        pb.basis = basis;
+        pb
+    }
+
+    /// Coordinate `row = 3p + a` of vertex `i`, normalised.
+    #[inline]
+    pub fn value(&self, i: usize, row: usize) -> f64 {
+        let (p, a) = (row / 3, row % 3);
+        (self.animation.positions[p * self.vertices + i][a] as f64 - self.center[a]) / self.scale
+    }
+
+    /// A block of `D` (vertices `start..start + len`, all 3P columns).
+    fn block(&self, start: usize, len: usize) -> DMatrix<f64> {
+        DMatrix::from_fn(len, 3 * self.frames, |r, row| self.value(start + r, row))
+    }
+
+    /// The principal temporal directions of an evenly spread sample of vertices, as many as
+    /// keep the estimated truncation below [`TRUNCATION_ERMS`]; `None` when that is nearly
+    /// all of them (no gain).
+    fn temporal_basis(&self) -> Option<DMatrix<f64>> {
+        let (n, rows) = (self.vertices, 3 * self.frames);
+        let step = n.div_ceil(2048).max(1);
+        let sample: Vec<usize> = (0..n).step_by(step).collect();
+        let ds = DMatrix::from_fn(sample.len(), rows, |r, row| self.value(sample[r], row));
+        let gram = (ds.transpose() * &ds) * (n as f64 / sample.len() as f64);
+        let eig = gram.symmetric_eigen();
+        let mut order: Vec<usize> = (0..rows).collect();
+        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+        // Keep directions until the rest holds less energy than half the allowance.
+        let allowance = (TRUNCATION_ERMS / 1000.0).powi(2) * 3.0 * n as f64 * self.frames as f64 / 2.0;
+        let mut tail: f64 = eig.eigenvalues.iter().map(|&e| e.max(0.0)).sum();
+        let mut k = 0;
+        while k < rows && tail > allowance {
+            tail -= eig.eigenvalues[order[k]].max(0.0);
+            k += 1;
+        }
+        let k = k.max(1);
+        if 5 * k >= 4 * rows {
+            return None;
+        }
+        Some(DMatrix::from_fn(rows, k, |r, c| eig.eigenvectors[(r, order[c])]))
+    }
+
+    /// `(D V)^T` (K x N), or `D^T` without a basis, streamed in blocks of vertices.
+    fn project(&self, basis: Option<&DMatrix<f64>>) -> DMatrix<f64> {
+        let k = basis.map_or(3 * self.frames, |b| b.ncols());
+        let mut out = DMatrix::zeros(k, self.vertices);
+        out.as_mut_slice()
+            .par_chunks_mut(BLOCK * k)
+            .enumerate()
+            .for_each(|(b, chunk)| {
+                let (s, len) = (b * BLOCK, chunk.len() / k);
+                let part = match basis {
+                    Some(v) => (self.block(s, len) * v).transpose(),
+                    None => DMatrix::from_fn(3 * self.frames, len, |row, r| self.value(s + r, row)),
+                };
+                chunk.copy_from_slice(part.as_slice());
+            });
+        out
+    }
+
+    /// A flat given over all 3P rows, expressed in the basis: `V^T W`.
+    pub fn compress(&self, w: &DMatrix<f64>) -> DMatrix<f64> {
+        match &self.basis {
+            Some(v) => v.transpose() * w,
+            None => w.clone(),
         }
     }
 
-    /// E_RMS of a total squared error in normalised units.
+    /// A flat in the basis, over all 3P rows: `V W~`.
+    pub fn expand(&self, w: &DMatrix<f64>) -> DMatrix<f64> {
+        match &self.basis {
+            Some(v) => v * w,
+            None => w.clone(),
+        }
+    }
+
+    /// E_RMS of a squared error in the basis (the truncation is added here).
     pub fn erms(&self, energy: f64) -> f64 {
-        1000.0 * (energy.max(0.0) / (3.0 * self.vertices as f64 * self.frames as f64)).sqrt()
+        let total = energy.max(0.0) + self.truncation;
+        1000.0 * (total / (3.0 * self.vertices as f64 * self.frames as f64)).sqrt()
     }
 }

@@ -82,6 +82,39 @@ fn project(x: &mut DMatrix<f64>) {
     }
 }
 
+/// The barrier blocks `B_k = (1/t) sum_i w_i w_i^T / w_ik^2` for every k at once, as one
+/// product: with `P[i, (a, b)] = w_ai w_bi` (a <= b) and `V[i, k] = 1 / w_ik^2`,
+/// `B_k[a, b] = (V^T P)[k, (a, b)] / t`, summed over fixed blocks of points.
+fn barrier_blocks(w: &DMatrix<f64>, t: f64) -> Vec<DMatrix<f64>> {
+    const POINTS: usize = 2048;
+    let (h, n) = (w.nrows(), w.ncols());
+    let pairs: Vec<(usize, usize)> = (0..h).flat_map(|a| (a..h).map(move |b| (a, b))).collect();
+    let chunks: Vec<(usize, usize)> = (0..n.div_ceil(POINTS)).map(|c| (c * POINTS, POINTS.min(n - c * POINTS))).collect();
+    let parts: Vec<DMatrix<f64>> = chunks
+        .into_par_iter()
+        .map(|(s, len)| {
+            let p = DMatrix::from_fn(len, pairs.len(), |i, m| w[(pairs[m].0, s + i)] * w[(pairs[m].1, s + i)]);
+            let v = DMatrix::from_fn(h, len, |k, i| 1.0 / (w[(k, s + i)] * w[(k, s + i)]));
+            v * p
+        })
+        .collect();
+    let mut acc = DMatrix::zeros(h, pairs.len());
+    for part in parts {
+        acc += part;
+    }
+    (0..h)
+        .map(|k| {
+            let mut b = DMatrix::zeros(h, h);
+            for (m, &(a, c)) in pairs.iter().enumerate() {
+                let x = acc[(k, m)] / t;
+                b[(a, c)] = x;
+                b[(c, a)] = x;
+            }
+            b
+        })
+        .collect()
+}
+
 /// Per-Newton-step data: the barrier blocks and the preconditioner.
 struct Newton {
     h: usize,
@@ -95,16 +128,7 @@ struct Newton {
 impl Newton {
     fn new(w: &DMatrix<f64>, t: f64) -> Newton {
         let h = w.nrows();
-        let blocks: Vec<DMatrix<f64>> = (0..h)
-            .into_par_iter()
-            .map(|k| {
-                let mut ws = w.clone();
-                for (i, mut col) in ws.column_iter_mut().enumerate() {
-                    col /= w[(k, i)];
-                }
-                (&ws * ws.transpose()) / t
-            })
-            .collect();
+        let blocks = barrier_blocks(w, t);
         let factors: Vec<Vec<f64>> = blocks
             .iter()
             .enumerate()
@@ -349,7 +373,7 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize) -> Simplex 
     let sigma: Vec<f64> = dims.iter().map(|&k| eig.eigenvalues[k].sqrt()).collect();
     let v = sum_zero_basis(hp);
     let c = DMatrix::from_element(hp, 1, 1.0 / hp as f64);
-    let mut coords = u.tr_mul(&zc); // (h'-1) x N
+    let mut coords = u.transpose() * &zc; // (h'-1) x N
     for (r, s) in sigma.iter().enumerate() {
         coords.row_mut(r).scale_mut(1.0 / s);
     }
