@@ -102,8 +102,6 @@ pub(crate) fn local_fits(pb: &Problem<'_>, rings: &OneRings, handles: usize) -> 
 pub(crate) struct Start {
     /// Handles in flat form, 3P x 4h (see `flat`).
     pub flat: DMatrix<f64>,
-    /// Singular values of the centred local transformations, largest first.
-    pub singular_values: Vec<f64>,
     /// Handles the data supports (at most the requested number).
     pub handles: usize,
 }
@@ -130,46 +128,44 @@ pub(crate) fn pca_start(pb: &Problem<'_>, rings: &OneRings, kept: &[usize], hand
         let (minv, _) = moment_inverse(&moment(pb, rings, i));
         fit_vertex(pb, rings, i, &minv, Some(x));
     });
-    let mut c = xt.transpose();
-    drop(xt);
-    let mean: Vec<f64> = (0..dim).map(|col| c.column(col).mean()).collect();
-    for (col, m) in mean.iter().enumerate() {
-        c.column_mut(col).add_scalar_mut(-m);
+    // Centre: C^T = X^T - m 1^T, kept as dim x k so no transposed copy is made.
+    let mean: Vec<f64> = (0..dim).map(|row| xt.row(row).mean()).collect();
+    for mut col in xt.column_iter_mut() {
+        for (x, m) in col.iter_mut().zip(&mean) {
+            *x -= m;
+        }
     }
+    let ct = xt;
     let wanted = handles.saturating_sub(1);
     let r = (wanted + 10).min(k).min(dim);
     let mut dirs: Vec<Vec<f64>> = Vec::new();
     let mut singular_values = Vec::new();
     if r > 0 && wanted > 0 {
+        // Randomised subspace iteration: Y = C Omega, then (C C^T) Y, orthonormalised.
         let mut rng = SplitMix(0x5EED);
         let omega = DMatrix::from_fn(dim, r, |_, _| rng.normal());
-        let mut y = linalg::mul(&c, &omega);
+        let mut y = linalg::mul_tn(&ct, &omega); // k x r
         for _ in 0..4 {
             let q = y.qr().q();
-            let z = linalg::mul_tn(&c, &q);
+            let z = &ct * q; // dim x r
             let qz = z.qr().q();
-            y = linalg::mul(&c, &qz);
+            y = linalg::mul_tn(&ct, &qz);
         }
-        let q = y.qr().q();
-        let b = linalg::mul_tn(&q, &c); // r x dim
-        let svd = b.transpose().svd(false, true);
-        let vt = svd.v_t.expect("requested V^T");
+        let q = y.qr().q(); // k x r
+        let bt = &ct * q; // dim x r = (Q^T C)^T
+        let svd = bt.svd(true, false);
+        let u = svd.u.expect("requested U");
         let mut order: Vec<usize> = (0..svd.singular_values.len()).collect();
-        order.sort_by(|&a, &b| svd.singular_values[b].partial_cmp(&svd.singular_values[a]).unwrap());
+        order.sort_by(|&a, &b| svd.singular_values[b].total_cmp(&svd.singular_values[a]));
         for &o in &order {
             singular_values.push(svd.singular_values[o]);
         }
-        // Left singular vectors of B^T are the directions in R^{dim}: B^T = U S V^T, so the
-        // principal directions are the columns of U = B^T V S^{-1}.
-        let bt = b.transpose();
+        // The left singular vectors of B^T are the principal directions in R^{12P}.
         for &o in order.iter().take(wanted) {
-            let s = svd.singular_values[o];
-            if s <= 0.0 {
+            if svd.singular_values[o] <= 0.0 {
                 break;
             }
-            let v = vt.row(o).transpose();
-            let u = &bt * v / s;
-            dirs.push(u.iter().copied().collect());
+            dirs.push(u.column(o).iter().copied().collect());
         }
     }
     // Rank: directions whose spread is negligible next to the data's own size add nothing.
@@ -185,7 +181,6 @@ pub(crate) fn pca_start(pb: &Problem<'_>, rings: &OneRings, kept: &[usize], hand
     }
     Start {
         flat: columns_to_flat(&f, rows),
-        singular_values,
         handles,
     }
 }

@@ -6,23 +6,10 @@ use rayon::prelude::*;
 
 /// Rows per block in the parallel products. Fixed, so that the summation order, and hence the
 /// result, does not depend on the number of threads.
-const BLOCK: usize = 2048;
+const BLOCK: usize = 512;
 
 fn blocks(n: usize) -> Vec<(usize, usize)> {
     (0..n.div_ceil(BLOCK)).map(|b| (b * BLOCK, BLOCK.min(n - b * BLOCK))).collect()
-}
-
-/// `A B`, with the rows of `A` split over threads.
-pub fn mul(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
-    let parts: Vec<DMatrix<f64>> = blocks(a.nrows())
-        .into_par_iter()
-        .map(|(s, len)| a.rows(s, len) * b)
-        .collect();
-    let mut out = DMatrix::zeros(a.nrows(), b.ncols());
-    for ((s, len), part) in blocks(a.nrows()).into_iter().zip(parts) {
-        out.rows_mut(s, len).copy_from(&part);
-    }
-    out
 }
 
 /// `A^T B` for tall `A` and `B` (same rows), summed over fixed row blocks in order.
@@ -59,7 +46,7 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
 }
 
 /// `A^T B` for wide `B` (K x N) split over its columns: `(A^T B)[:, blocks]`.
-pub fn mul_tn_wide(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
+pub fn mul_tn_wide(a: &DMatrix<f64>, b: &DMatrix<f32>) -> DMatrix<f64> {
     let n = b.ncols();
     let at = a.transpose();
     let m = at.nrows();
@@ -70,18 +57,19 @@ pub fn mul_tn_wide(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
         .for_each(|(k, chunk)| {
             let s = k * BLOCK;
             let len = chunk.len() / m;
-            let part = &at * b.columns(s, len);
+            let part = &at * b.columns(s, len).map(f64::from);
             chunk.copy_from_slice(part.as_slice());
         });
     out
 }
 
-/// `A B` for wide `A` (K x N) and tall `B` (N x m), summed over fixed blocks of N in order.
-pub fn mul_wide_tall(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
+/// `A B` for wide `A` (K x N, stored in f32) and tall `B` (N x m), summed over fixed blocks
+/// of N in order.
+pub fn mul_wide_tall(a: &DMatrix<f32>, b: &DMatrix<f64>) -> DMatrix<f64> {
     assert_eq!(a.ncols(), b.nrows());
     let parts: Vec<DMatrix<f64>> = blocks(a.ncols())
         .into_par_iter()
-        .map(|(s, len)| a.columns(s, len) * b.rows(s, len))
+        .map(|(s, len)| a.columns(s, len).map(f64::from) * b.rows(s, len))
         .collect();
     let mut out = DMatrix::zeros(a.nrows(), b.ncols());
     for part in parts {
@@ -198,6 +186,9 @@ mod tests {
         let b = DMatrix::from_fn(5000, 3, |_, _| rng.normal());
         let c = DMatrix::from_fn(7, 4, |_, _| rng.normal());
         assert!((mul_tn(&a, &b) - a.tr_mul(&b)).amax() < 1e-9);
-        assert!((mul(&a, &c) - &a * &c).amax() < 1e-12);
+        let wide = DMatrix::from_fn(3, 5000, |_, _| rng.normal() as f32);
+        let wide64 = wide.map(f64::from);
+        assert!((mul_tn_wide(&c.columns(0, 3).into_owned(), &wide) - c.columns(0, 3).transpose() * &wide64).amax() < 1e-9);
+        assert!((mul_wide_tall(&wide, &a) - &wide64 * &a).amax() < 1e-9);
     }
 }

@@ -66,7 +66,7 @@ impl Default for FitParams {
     fn default() -> Self {
         FitParams {
             handles: 16,
-            max_iterations: 100,
+            max_iterations: 15,
             tolerance: 1e-6,
             vertex_weighting: false,
             acceleration: true,
@@ -109,6 +109,9 @@ pub enum FitError {
         /// P.
         frames: usize,
     },
+    /// An internal inconsistency (a bug): please report it.
+    #[error("internal error in the fit")]
+    Internal,
     /// The fitted rig is not valid (non-finite values: degenerate input).
     #[error("the fit produced an invalid rig: {0}")]
     Rig(#[from] RigError),
@@ -288,8 +291,16 @@ pub fn fit_with_progress(
         .map(|r| std::array::from_fn(|a| (r[a] * pb.scale + pb.center[a]) as f32))
         .collect();
     let rig = to_rig(&pb, &rest, &w, &simplex.weights)?;
+    drop(pb);
     seconds[3] = clock.elapsed().as_secs_f64();
-    let erms = metrics::compare(animation, &rig.skin_all()).map(|r| r.erms).unwrap_or(f64::NAN);
+    // The encoder's error check: skin every frame with the one skinning routine.
+    let mut acc = metrics::ErrorAccumulator::for_animation(animation);
+    let mut frame = vec![[0f32; 3]; animation.vertices()];
+    for p in 0..rig.frames() {
+        rig.skin_frame(p, &mut frame);
+        acc.add_frame(animation.frame(p), &frame).map_err(|_| FitError::Internal)?;
+    }
+    let erms = acc.report().erms;
     Ok(Fitted {
         rig,
         report: FitReport {

@@ -35,8 +35,9 @@ pub(crate) struct Problem<'a> {
     pub frames: usize,
     /// Homogeneous rest positions `[x y z 1]`, normalised.
     pub rest: Vec<[f64; 4]>,
-    /// K x N: column i is vertex i's normalised trajectory in the temporal basis.
-    pub data_t: DMatrix<f64>,
+    /// K x N: column i is vertex i's normalised trajectory in the temporal basis, stored in
+    /// f32 (the input's own precision) to halve the memory; products convert blocks to f64.
+    pub data_t: DMatrix<f32>,
     /// The temporal basis `V` (3P x K); `None` when no direction was dropped (`V = I`).
     pub basis: Option<DMatrix<f64>>,
     /// `|v~_i|^2` per vertex (in the basis).
@@ -88,7 +89,7 @@ impl<'a> Problem<'a> {
             .collect();
         let basis = pb.temporal_basis();
         pb.data_t = pb.project(basis.as_ref());
-        pb.norms = pb.data_t.column_iter().map(|c| c.norm_squared()).collect();
+        pb.norms = pb.data_t.column_iter().map(|c| c.iter().map(|&x| (x as f64).powi(2)).sum()).collect();
         pb.truncation = (full_norms.iter().sum::<f64>() - pb.norms.iter().sum::<f64>()).max(0.0);
         pb.basis = basis;
         pb
@@ -134,7 +135,7 @@ impl<'a> Problem<'a> {
     }
 
     /// `(D V)^T` (K x N), or `D^T` without a basis, streamed in blocks of vertices.
-    fn project(&self, basis: Option<&DMatrix<f64>>) -> DMatrix<f64> {
+    fn project(&self, basis: Option<&DMatrix<f64>>) -> DMatrix<f32> {
         let k = basis.map_or(3 * self.frames, |b| b.ncols());
         let mut out = DMatrix::zeros(k, self.vertices);
         out.as_mut_slice()
@@ -142,11 +143,21 @@ impl<'a> Problem<'a> {
             .enumerate()
             .for_each(|(b, chunk)| {
                 let (s, len) = (b * BLOCK, chunk.len() / k);
-                let part = match basis {
-                    Some(v) => (self.block(s, len) * v).transpose(),
-                    None => DMatrix::from_fn(3 * self.frames, len, |row, r| self.value(s + r, row)),
-                };
-                chunk.copy_from_slice(part.as_slice());
+                match basis {
+                    Some(v) => {
+                        let part = (self.block(s, len) * v).transpose();
+                        for (o, x) in chunk.iter_mut().zip(part.iter()) {
+                            *o = *x as f32;
+                        }
+                    }
+                    None => {
+                        for (c, col) in chunk.chunks_exact_mut(k).enumerate() {
+                            for (row, o) in col.iter_mut().enumerate() {
+                                *o = self.value(s + c, row) as f32;
+                            }
+                        }
+                    }
+                }
             });
         out
     }

@@ -86,7 +86,7 @@ fn project(x: &mut DMatrix<f64>) {
 /// product: with `P[i, (a, b)] = w_ai w_bi` (a <= b) and `V[i, k] = 1 / w_ik^2`,
 /// `B_k[a, b] = (V^T P)[k, (a, b)] / t`, summed over fixed blocks of points.
 fn barrier_blocks(w: &DMatrix<f64>, t: f64) -> Vec<DMatrix<f64>> {
-    const POINTS: usize = 2048;
+    const POINTS: usize = 512;
     let (h, n) = (w.nrows(), w.ncols());
     let pairs: Vec<(usize, usize)> = (0..h).flat_map(|a| (a..h).map(move |b| (a, b))).collect();
     let chunks: Vec<(usize, usize)> = (0..n.div_ceil(POINTS)).map(|c| (c * POINTS, POINTS.min(n - c * POINTS))).collect();
@@ -305,7 +305,7 @@ const ROUNDS: usize = 3;
 /// Growth of the barrier parameter per round.
 const T_FACTOR: f64 = 10.0;
 /// Newton iterations per round at most.
-const NEWTON_CAP: usize = 25;
+const NEWTON_CAP: usize = 12;
 /// A round ends when half the Newton decrement is below this (objective units: log-volume).
 const NEWTON_TOLERANCE: f64 = 1e-5;
 

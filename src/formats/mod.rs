@@ -218,17 +218,27 @@ pub(crate) fn header_count(
     i32::try_from(value).map_err(|_| invalid(path, Problem::TooLarge { what, value }))
 }
 
-/// Decodes packed xyz f32 triples in byte order `B`.
-pub(crate) fn decode_positions<B: ByteOrder>(data: &[u8]) -> Vec<[f32; 3]> {
-    data.chunks_exact(12)
-        .map(|c| {
-            [
-                B::read_f32(&c[0..4]),
-                B::read_f32(&c[4..8]),
-                B::read_f32(&c[8..12]),
-            ]
-        })
-        .collect()
+/// Reads `count` packed xyz f32 triples in byte order `B`, a chunk at a time, so the file is
+/// never held twice in memory. The caller has checked `count` against the file size.
+pub(crate) fn read_positions<B: ByteOrder>(
+    path: &Path,
+    reader: &mut impl std::io::Read,
+    count: usize,
+) -> Result<Vec<[f32; 3]>, FormatError> {
+    const CHUNK: usize = 1 << 16; // positions per read
+    let mut out = Vec::with_capacity(count);
+    let mut buf = vec![0u8; 12 * CHUNK.min(count)];
+    while out.len() < count {
+        let take = CHUNK.min(count - out.len());
+        let bytes = &mut buf[..12 * take];
+        reader.read_exact(bytes).map_err(|e| io_err(path, e))?;
+        out.extend(
+            bytes
+                .chunks_exact(12)
+                .map(|c| [B::read_f32(&c[0..4]), B::read_f32(&c[4..8]), B::read_f32(&c[8..12])]),
+        );
+    }
+    Ok(out)
 }
 
 pub(crate) fn check_finite(path: &Path, cache: &Cache) -> Result<(), FormatError> {

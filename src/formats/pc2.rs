@@ -73,9 +73,8 @@ pub fn read_pc2(path: &Path) -> Result<Cache, FormatError> {
     if !start_frame.is_finite() || !sample_rate.is_finite() {
         return Err(invalid(path, Problem::BadTiming));
     }
-    let mut data = vec![0u8; (len - HEADER) as usize];
-    file.read_exact(&mut data).map_err(|e| io_err(path, e))?;
-    let positions = super::decode_positions::<LittleEndian>(&data);
+    let mut reader = std::io::BufReader::new(file);
+    let positions = super::read_positions::<LittleEndian>(path, &mut reader, (points * samples) as usize)?;
     let cache = Cache {
         vertices: points as usize,
         positions,
