@@ -5,8 +5,8 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
-use flatskin::formats::{self, Input, MddRestFrame, ReadOptions};
 use flatskin::fit::{FitParams, Progress, RestPose, Stage};
+use flatskin::formats::{self, Input, MddRestFrame, ReadOptions};
 use flatskin::{Animation, metrics};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
@@ -321,7 +321,11 @@ fn convert(args: &InputArgs, output: &Path) -> Result<()> {
 /// A progress bar on stderr that follows the fit's stages.
 fn fit_progress(quiet: bool, trace: bool) -> (ProgressBar, impl FnMut(&Progress)) {
     let clock = std::time::Instant::now();
-    let bar = if quiet { ProgressBar::hidden() } else { ProgressBar::new(0) };
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(0)
+    };
     bar.set_style(
         ProgressStyle::with_template("{spinner} {msg:28} [{bar:30}] {pos}/{len} {elapsed}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
@@ -355,7 +359,14 @@ fn fit_progress(quiet: bool, trace: bool) -> (ProgressBar, impl FnMut(&Progress)
     (bar, callback)
 }
 
-fn fit(input: &InputArgs, output: &Path, args: &FitArgs, as_json: bool, quiet: bool, trace: bool) -> Result<()> {
+fn fit(
+    input: &InputArgs,
+    output: &Path,
+    args: &FitArgs,
+    as_json: bool,
+    quiet: bool,
+    trace: bool,
+) -> Result<()> {
     let clock = std::time::Instant::now();
     let a = input.load()?;
     let (bar, mut callback) = fit_progress(quiet || as_json, trace);
@@ -382,7 +393,10 @@ fn fit(input: &InputArgs, output: &Path, args: &FitArgs, as_json: bool, quiet: b
         println!("{v}");
     } else {
         if h < rep.handles_requested {
-            eprintln!("note: the data supports only {h} handles ({} requested)", rep.handles_requested);
+            eprintln!(
+                "note: the data supports only {h} handles ({} requested)",
+                rep.handles_requested
+            );
         }
         eprintln!(
             "fitted {h} handles to {n} vertices x {p} frames in {seconds:.2} s ({} iterations, {} extrapolated)",

@@ -15,11 +15,30 @@ fn pc2_mdd_objseq_pc2_round_trip_is_bit_exact() {
     let seq = dir.path().join("seq/f_%05d.obj");
     let back = dir.path().join("b.pc2");
     flatskin_ok(&["convert", s(&clip), "-o", s(&mdd)]);
-    flatskin_ok(&["convert", "--rest", s(&clip.join("mesh.obj")), "--frames", s(&mdd), "-o", s(&seq)]);
+    flatskin_ok(&[
+        "convert",
+        "--rest",
+        s(&clip.join("mesh.obj")),
+        "--frames",
+        s(&mdd),
+        "-o",
+        s(&seq),
+    ]);
     assert!(dir.path().join("seq/f_00040.obj").is_file());
-    flatskin_ok(&["convert", "--rest", s(&clip.join("mesh.obj")), s(&dir.path().join("seq")), "-o", s(&back)]);
+    flatskin_ok(&[
+        "convert",
+        "--rest",
+        s(&clip.join("mesh.obj")),
+        s(&dir.path().join("seq")),
+        "-o",
+        s(&back),
+    ]);
     let original = fs::read(clip.join("frames.pc2")).unwrap();
-    assert_eq!(fs::read(&back).unwrap(), original, "PC2 bytes differ after the round trip");
+    assert_eq!(
+        fs::read(&back).unwrap(),
+        original,
+        "PC2 bytes differ after the round trip"
+    );
     // The sequence files carry the mesh's faces.
     let f0 = fs::read_to_string(dir.path().join("seq/f_00000.obj")).unwrap();
     assert_eq!(f0.lines().filter(|l| l.starts_with("f ")).count(), 4802);
@@ -35,7 +54,10 @@ fn obj_reader_matches_tobj_faces_and_keeps_v_order() {
         .lines()
         .filter(|l| l.starts_with("v "))
         .map(|l| {
-            let v: Vec<f32> = l[2..].split_whitespace().map(|t| t.parse().unwrap()).collect();
+            let v: Vec<f32> = l[2..]
+                .split_whitespace()
+                .map(|t| t.parse().unwrap())
+                .collect();
             [v[0], v[1], v[2]]
         })
         .collect();
@@ -48,7 +70,11 @@ fn obj_reader_matches_tobj_faces_and_keeps_v_order() {
         .iter()
         .map(|&k| {
             let k = k as usize;
-            [m.positions[3 * k], m.positions[3 * k + 1], m.positions[3 * k + 2]]
+            [
+                m.positions[3 * k],
+                m.positions[3 * k + 1],
+                m.positions[3 * k + 2],
+            ]
         })
         .collect();
     let ours: Vec<[f32; 3]> = mesh
@@ -64,7 +90,11 @@ fn mdd_extra_rest_block_is_detected_kept_or_skipped() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("r.mdd");
     // 2 declared frames of 1 point, 3 blocks: rest, frame 0, frame 1.
-    fs::write(&path, mdd_bytes(2, 1, &[9.0, 9.0, 9.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0])).unwrap();
+    fs::write(
+        &path,
+        mdd_bytes(2, 1, &[9.0, 9.0, 9.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0]),
+    )
+    .unwrap();
     let (kept, note) = formats::read_mdd(&path, MddRestFrame::Keep).unwrap();
     assert_eq!(kept.frames(), 3);
     assert_eq!(kept.frame(0), &[[9.0, 9.0, 9.0]]);
@@ -75,7 +105,7 @@ fn mdd_extra_rest_block_is_detected_kept_or_skipped() {
     // The CLI reports it.
     let out = flatskin(&["info", s(&path)]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("--mdd-skip-rest"));
-    assert!(String::from_utf8_lossy(&flatskin_ok(&["info", s(&path), "--mdd-skip-rest"]).as_bytes()).contains("frames         2"));
+    assert!(flatskin_ok(&["info", s(&path), "--mdd-skip-rest"]).contains("frames         2"));
 }
 
 #[test]
@@ -99,7 +129,11 @@ fn obj_sequence_numbering_gaps_and_first_frame_rest() {
     assert_eq!(xs, vec![-1.0, 0.0, 0.25, 0.5]);
     assert_eq!(a.rest[0][0], -1.0, "first frame is the rest pose");
     assert_eq!(a.triangles, vec![[0, 1, 2]]);
-    assert!(loaded.notes.iter().any(|n| n.contains("gap")), "{:?}", loaded.notes);
+    assert!(
+        loaded.notes.iter().any(|n| n.contains("gap")),
+        "{:?}",
+        loaded.notes
+    );
     // Glob and printf patterns name the same sequence.
     for spec in ["pose_*.obj", "pose_%d.obj"] {
         let c = formats::read_cache(&dir.path().join(spec), &ReadOptions::default()).unwrap();
@@ -144,7 +178,10 @@ mod bad_input {
         assert!(e.contains("o.pc2") && e.contains("oversized"), "{e}");
         let p = write(&dir, "h.pc2", b"POINTCACHE2\0\x01\0\0\0");
         let e = flatskin_fails(&["info", &p]);
-        assert!(e.contains("h.pc2") && e.contains("truncated PC2 header"), "{e}");
+        assert!(
+            e.contains("h.pc2") && e.contains("truncated PC2 header"),
+            "{e}"
+        );
         let mut b = pc2_bytes(1, 1, &[0.0; 3]);
         b[0] = b'X';
         let p = write(&dir, "sig.pc2", &b);
@@ -176,10 +213,38 @@ mod bad_input {
     #[test]
     fn non_finite_coordinates() {
         let dir = tempfile::tempdir().unwrap();
-        let p = write(&dir, "nan.pc2", &pc2_bytes(2, 2, &[0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0, f32::NAN, 0.0, 0.0, 0.0, 0.0]));
+        let p = write(
+            &dir,
+            "nan.pc2",
+            &pc2_bytes(
+                2,
+                2,
+                &[
+                    0.0,
+                    0.0,
+                    0.0,
+                    1.0,
+                    1.0,
+                    1.0,
+                    0.0,
+                    f32::NAN,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                ],
+            ),
+        );
         let e = flatskin_fails(&["info", &p]);
-        assert!(e.contains("nan.pc2") && e.contains("frame 1, vertex 0"), "{e}");
-        let p = write(&dir, "inf.mdd", &mdd_bytes(1, 1, &[f32::INFINITY, 0.0, 0.0]));
+        assert!(
+            e.contains("nan.pc2") && e.contains("frame 1, vertex 0"),
+            "{e}"
+        );
+        let p = write(
+            &dir,
+            "inf.mdd",
+            &mdd_bytes(1, 1, &[f32::INFINITY, 0.0, 0.0]),
+        );
         assert!(flatskin_fails(&["info", &p]).contains("non-finite"));
         let p = write(&dir, "nan.obj", b"v 0 0 nan\n");
         let frames = write(&dir, "ok.pc2", &pc2_bytes(1, 1, &[0.0; 3]));
@@ -193,7 +258,13 @@ mod bad_input {
         let mesh = write(&dir, "mesh.obj", common::TRIANGLE_OBJ.as_bytes());
         let frames = write(&dir, "frames.pc2", &pc2_bytes(4, 1, &[0.0; 12]));
         let e = flatskin_fails(&["info", dir.path().to_str().unwrap()]);
-        assert!(e.contains("frames.pc2") && e.contains("mesh.obj") && e.contains("4 vertices") && e.contains("has 3"), "{e}");
+        assert!(
+            e.contains("frames.pc2")
+                && e.contains("mesh.obj")
+                && e.contains("4 vertices")
+                && e.contains("has 3"),
+            "{e}"
+        );
         let e = flatskin_fails(&["info", "--rest", &mesh, &frames]);
         assert!(e.contains("4 vertices"), "{e}");
         // Inside an OBJ sequence.
@@ -202,7 +273,10 @@ mod bad_input {
         fs::write(seq.join("f1.obj"), common::TRIANGLE_OBJ).unwrap();
         fs::write(seq.join("f2.obj"), "v 0 0 0\nv 1 0 0\n").unwrap();
         let e = flatskin_fails(&["info", seq.to_str().unwrap()]);
-        assert!(e.contains("f2.obj") && e.contains("has 2 vertices") && e.contains("f1.obj"), "{e}");
+        assert!(
+            e.contains("f2.obj") && e.contains("has 2 vertices") && e.contains("f1.obj"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -211,7 +285,10 @@ mod bad_input {
         let mesh = write(&dir, "bad.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 7\n");
         let frames = write(&dir, "f.pc2", &pc2_bytes(3, 1, &[0.0; 9]));
         let e = flatskin_fails(&["info", "--rest", &mesh, &frames]);
-        assert!(e.contains("bad.obj") && e.contains("line 4") && e.contains("face index 7"), "{e}");
+        assert!(
+            e.contains("bad.obj") && e.contains("line 4") && e.contains("face index 7"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -223,7 +300,10 @@ mod bad_input {
         assert!(e.contains("empty") && e.contains("no OBJ files"), "{e}");
         let missing = dir.path().join("missing.pc2");
         let e = flatskin_fails(&["info", missing.to_str().unwrap()]);
-        assert!(e.contains("missing.pc2") && e.contains("No such file"), "{e}");
+        assert!(
+            e.contains("missing.pc2") && e.contains("No such file"),
+            "{e}"
+        );
         let e = flatskin_fails(&["info", dir.path().join("none_%04d.obj").to_str().unwrap()]);
         assert!(e.contains("no OBJ files"), "{e}");
         let txt = write(&dir, "x.txt", b"hello");
@@ -231,9 +311,20 @@ mod bad_input {
         let clip = dir.path().join("clip");
         fs::create_dir(&clip).unwrap();
         fs::write(clip.join("mesh.obj"), common::TRIANGLE_OBJ).unwrap();
-        assert!(flatskin_fails(&["info", clip.to_str().unwrap()]).contains("clip folder without frames"));
+        assert!(
+            flatskin_fails(&["info", clip.to_str().unwrap()])
+                .contains("clip folder without frames")
+        );
         let ok = write(&dir, "ok.pc2", &pc2_bytes(1, 1, &[0.0; 3]));
-        assert!(flatskin_fails(&["convert", &ok, "-o", dir.path().join("o.xyz").to_str().unwrap()]).contains("unknown format"));
+        assert!(
+            flatskin_fails(&[
+                "convert",
+                &ok,
+                "-o",
+                dir.path().join("o.xyz").to_str().unwrap()
+            ])
+            .contains("unknown format")
+        );
         assert!(flatskin_fails(&["info"]).contains("no input"));
     }
 

@@ -46,7 +46,9 @@ impl Anderson {
         }
         let len = x.len();
         let last = &self.residuals[m];
-        let df = DMatrix::from_fn(len, m, |r, c| self.residuals[c + 1][r] - self.residuals[c][r]);
+        let df = DMatrix::from_fn(len, m, |r, c| {
+            self.residuals[c + 1][r] - self.residuals[c][r]
+        });
         let mut normal = df.tr_mul(&df);
         let scale = normal.trace().abs() / m as f64;
         for k in 0..m {

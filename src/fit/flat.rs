@@ -73,7 +73,18 @@ fn smallest_eigenvalue(l: &[f64], h: usize, x: &mut [f64]) -> f64 {
 }
 
 /// The ten index pairs `b <= c` of the homogeneous coordinates.
-const PAIRS: [(usize, usize); 10] = [(0, 0), (0, 1), (0, 2), (0, 3), (1, 1), (1, 2), (1, 3), (2, 2), (2, 3), (3, 3)];
+const PAIRS: [(usize, usize); 10] = [
+    (0, 0),
+    (0, 1),
+    (0, 2),
+    (0, 3),
+    (1, 1),
+    (1, 2),
+    (1, 3),
+    (2, 2),
+    (2, 3),
+    (3, 3),
+];
 
 /// The blocks of `C = W^T W` that make every vertex's Gram matrix: with `C_bc` the h x h block
 /// `C[b h + j, c h + k]`, `G^T G = sum_b r_b^2 C_bb + sum_{b < c} r_b r_c (C_bc + C_bc^T)`.
@@ -86,7 +97,11 @@ fn gram_blocks(c: &DMatrix<f64>, h: usize) -> Vec<Vec<f64>> {
             for j in 0..h {
                 for k in 0..h {
                     let v = c[(b * h + j, cc * h + k)];
-                    block[j * h + k] = if b == cc { v } else { v + c[(b * h + k, cc * h + j)] };
+                    block[j * h + k] = if b == cc {
+                        v
+                    } else {
+                        v + c[(b * h + k, cc * h + j)]
+                    };
                 }
             }
             block
@@ -100,7 +115,13 @@ fn gram_blocks(c: &DMatrix<f64>, h: usize) -> Vec<Vec<f64>> {
 /// i's trajectory is `M_i [r; 1]`, so `r` solves the 3x3 normal equations of
 /// `min |M_i [r; 1] - v_i|^2`, whose Gram `M_i^T M_i = [z^T C_bc z]` and right-hand side
 /// `M_i^T v_i = [z^T (W_b^T v_i)]` come from the same `C` and `D W` as the weights.
-pub(crate) fn local_step(pb: &Problem<'_>, rest: &[[f64; 4]], w: &DMatrix<f64>, weighting: bool, update_rest: bool) -> Local {
+pub(crate) fn local_step(
+    pb: &Problem<'_>,
+    rest: &[[f64; 4]],
+    w: &DMatrix<f64>,
+    weighting: bool,
+    update_rest: bool,
+) -> Local {
     let h = handles_of(w);
     let n = pb.vertices;
     let dw = linalg::mul_tn_wide(w, &pb.data_t); // 4h x N: vertex i's column is contiguous
@@ -119,7 +140,12 @@ pub(crate) fn local_step(pb: &Problem<'_>, rest: &[[f64; 4]], w: &DMatrix<f64>, 
             let mut rhs = vec![0f64; h];
             let mut tmp = vec![0f64; h];
             let mut energy = 0.0;
-            for (local, ((zi, si), ri)) in z.chunks_exact_mut(h).zip(s.iter_mut()).zip(new_rest.iter_mut()).enumerate() {
+            for (local, ((zi, si), ri)) in z
+                .chunks_exact_mut(h)
+                .zip(s.iter_mut())
+                .zip(new_rest.iter_mut())
+                .enumerate()
+            {
                 let i = chunk * CHUNK + local;
                 let r = rest[i];
                 // (G^T G)_jk = sum_{b <= c} r_b r_c K_bc[j, k]
@@ -147,7 +173,8 @@ pub(crate) fn local_step(pb: &Problem<'_>, rest: &[[f64; 4]], w: &DMatrix<f64>, 
                 let mut e = zgz - 2.0 * zb + pb.norms[i];
                 if update_rest {
                     let col = dw.column(i);
-                    if let Some((moved, e_moved)) = best_rest(&blocks, col.as_slice(), zi, h, pb.norms[i], &mut tmp)
+                    if let Some((moved, e_moved)) =
+                        best_rest(&blocks, col.as_slice(), zi, h, pb.norms[i], &mut tmp)
                         && e_moved < e
                     {
                         *ri = moved;
@@ -181,7 +208,14 @@ pub(crate) fn local_step(pb: &Problem<'_>, rest: &[[f64; 4]], w: &DMatrix<f64>, 
 
 /// The least-squares rest position of one vertex given its weights `z` (see [`local_step`]),
 /// with its energy.
-fn best_rest(blocks: &[Vec<f64>], dw: &[f64], z: &[f64], h: usize, norm: f64, tmp: &mut [f64]) -> Option<([f64; 4], f64)> {
+fn best_rest(
+    blocks: &[Vec<f64>],
+    dw: &[f64],
+    z: &[f64],
+    h: usize,
+    norm: f64,
+    tmp: &mut [f64],
+) -> Option<([f64; 4], f64)> {
     let mut gram = Matrix4::zeros();
     for (m, block) in blocks.iter().enumerate() {
         let (b, c) = PAIRS[m];
@@ -203,16 +237,25 @@ fn best_rest(blocks: &[Vec<f64>], dw: &[f64], z: &[f64], h: usize, norm: f64, tm
 }
 
 /// The global step: the least-squares flat given affine weights `z` (row-major N x h).
-pub(crate) fn global_step(pb: &Problem<'_>, rest: &[[f64; 4]], z: &[f64], s: &[f64], h: usize) -> DMatrix<f64> {
+pub(crate) fn global_step(
+    pb: &Problem<'_>,
+    rest: &[[f64; 4]],
+    z: &[f64],
+    s: &[f64],
+    h: usize,
+) -> DMatrix<f64> {
     let n = pb.vertices;
     let hh = 4 * h;
     let mut u = DMatrix::zeros(n, hh);
-    u.as_mut_slice().par_chunks_mut(n).enumerate().for_each(|(c, col)| {
-        let (b, j) = (c / h, c % h);
-        for (i, x) in col.iter_mut().enumerate() {
-            *x = rest[i][b] * z[i * h + j];
-        }
-    });
+    u.as_mut_slice()
+        .par_chunks_mut(n)
+        .enumerate()
+        .for_each(|(c, col)| {
+            let (b, j) = (c / h, c % h);
+            for (i, x) in col.iter_mut().enumerate() {
+                *x = rest[i][b] * z[i * h + j];
+            }
+        });
     let weighted = s.iter().any(|&v| v != 1.0);
     let su = if weighted {
         let mut su = u.clone();
@@ -251,7 +294,8 @@ pub(crate) fn normalise_gauge(w: &mut DMatrix<f64>) {
     let mut mean = DMatrix::zeros(rows, 4);
     for b in 0..4 {
         for j in 0..h {
-            mean.column_mut(b).axpy(1.0 / h as f64, &w.column(b * h + j), 1.0);
+            mean.column_mut(b)
+                .axpy(1.0 / h as f64, &w.column(b * h + j), 1.0);
         }
     }
     for j in 0..h {

@@ -40,16 +40,28 @@ fn moment_inverse(m: &Matrix4<f64>) -> (Matrix4<f64>, bool) {
     let eig = m.symmetric_eigen();
     let max = eig.eigenvalues.max();
     let min = eig.eigenvalues.min();
-    let ridge = 1e-10 * max.max(1e-300);
-    let inv = (m + Matrix4::identity() * ridge).try_inverse().unwrap_or_else(Matrix4::zeros);
-    (inv, min > 1e-8 * max)
+    let ok = min > 1e-8 * max;
+    // A tiny ridge only where M is singular (planar rings): exact maps elsewhere.
+    let ridge = if ok { 0.0 } else { 1e-10 * max.max(1e-300) };
+    let inv = (m + Matrix4::identity() * ridge)
+        .try_inverse()
+        .unwrap_or_else(Matrix4::zeros);
+    (inv, ok)
 }
 
 /// Runs `f(i, M^{-1})` for every row `Y_ip[a]` of vertex `i`: returns the cost of the local fit
 /// and, when `store` is given, writes `x_i` (layout `x[b * 3P + 3p + a] = X_ip[a][b]`).
-fn fit_vertex(pb: &Problem<'_>, rings: &OneRings, i: usize, minv: &Matrix4<f64>, mut store: Option<&mut [f64]>) -> f64 {
+fn fit_vertex(
+    pb: &Problem<'_>,
+    rings: &OneRings,
+    i: usize,
+    minv: &Matrix4<f64>,
+    mut store: Option<&mut [f64]>,
+) -> f64 {
     let rows = 3 * pb.frames;
-    let ring: Vec<usize> = std::iter::once(i).chain(rings.ring(i).iter().map(|&k| k as usize)).collect();
+    let ring: Vec<usize> = std::iter::once(i)
+        .chain(rings.ring(i).iter().map(|&k| k as usize))
+        .collect();
     let mut cost = 0.0;
     for row in 0..rows {
         let mut y = Vector4::zeros();
@@ -85,13 +97,19 @@ pub(crate) fn local_fits(pb: &Problem<'_>, rings: &OneRings, handles: usize) -> 
     // HIS's test, with d = 2 in normalised units.
     let threshold = 1e-4;
     let score = |c: f64| (c / (pb.frames as f64 * 4.0)).sqrt();
-    let mut kept: Vec<usize> = (0..n).filter(|&i| fits[i].1 && score(fits[i].0) < threshold).collect();
+    let mut kept: Vec<usize> = (0..n)
+        .filter(|&i| fits[i].1 && score(fits[i].0) < threshold)
+        .collect();
     let passed = kept.len();
     let want = n.min((10 * handles).max(n / 10));
     if kept.len() < want {
         // Too few pass (deforming or planar meshes): take the cheapest, well-conditioned first.
         let mut order: Vec<usize> = (0..n).collect();
-        order.sort_by(|&a, &b| (!fits[a].1, fits[a].0).partial_cmp(&(!fits[b].1, fits[b].0)).unwrap());
+        order.sort_by(|&a, &b| {
+            (!fits[a].1, fits[a].0)
+                .partial_cmp(&(!fits[b].1, fits[b].0))
+                .unwrap()
+        });
         kept = order[..want].to_vec();
         kept.sort_unstable();
     }
@@ -114,7 +132,12 @@ pub(crate) fn columns_to_flat(f: &DMatrix<f64>, rows: usize) -> DMatrix<f64> {
 }
 
 /// Step 2: PCA start from the kept vertices' local transformations.
-pub(crate) fn pca_start(pb: &Problem<'_>, rings: &OneRings, kept: &[usize], handles: usize) -> Start {
+pub(crate) fn pca_start(
+    pb: &Problem<'_>,
+    rings: &OneRings,
+    kept: &[usize],
+    handles: usize,
+) -> Start {
     let rows = 3 * pb.frames;
     let dim = 4 * rows;
     // Subsample evenly so that the stored transformations stay within ~16 MB.
@@ -124,10 +147,13 @@ pub(crate) fn pca_start(pb: &Problem<'_>, rings: &OneRings, kept: &[usize], hand
     let k = sample.len();
     // Rows of X are the sampled x_i; filled as columns of X^T (contiguous), then transposed.
     let mut xt = DMatrix::<f64>::zeros(dim, k);
-    xt.as_mut_slice().par_chunks_mut(dim).zip(sample.par_iter()).for_each(|(x, &i)| {
-        let (minv, _) = moment_inverse(&moment(pb, rings, i));
-        fit_vertex(pb, rings, i, &minv, Some(x));
-    });
+    xt.as_mut_slice()
+        .par_chunks_mut(dim)
+        .zip(sample.par_iter())
+        .for_each(|(x, &i)| {
+            let (minv, _) = moment_inverse(&moment(pb, rings, i));
+            fit_vertex(pb, rings, i, &minv, Some(x));
+        });
     // Centre: C^T = X^T - m 1^T, kept as dim x k so no transposed copy is made.
     let mean: Vec<f64> = (0..dim).map(|row| xt.row(row).mean()).collect();
     for mut col in xt.column_iter_mut() {
@@ -170,7 +196,11 @@ pub(crate) fn pca_start(pb: &Problem<'_>, rings: &OneRings, kept: &[usize], hand
     }
     // Rank: directions whose spread is negligible next to the data's own size add nothing.
     let scale = mean.iter().map(|x| x * x).sum::<f64>().sqrt() * (k as f64).sqrt();
-    let significant = singular_values.iter().take(dirs.len()).filter(|&&s| s > 1e-7 * scale.max(1e-300)).count();
+    let significant = singular_values
+        .iter()
+        .take(dirs.len())
+        .filter(|&&s| s > 1e-6 * scale.max(1e-300))
+        .count();
     let handles = 1 + significant.min(wanted);
     let mut f = DMatrix::zeros(dim, handles);
     for row in 0..dim {

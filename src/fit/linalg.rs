@@ -9,7 +9,9 @@ use rayon::prelude::*;
 const BLOCK: usize = 512;
 
 fn blocks(n: usize) -> Vec<(usize, usize)> {
-    (0..n.div_ceil(BLOCK)).map(|b| (b * BLOCK, BLOCK.min(n - b * BLOCK))).collect()
+    (0..n.div_ceil(BLOCK))
+        .map(|b| (b * BLOCK, BLOCK.min(n - b * BLOCK)))
+        .collect()
 }
 
 /// `A^T B` for tall `A` and `B` (same rows), summed over fixed row blocks in order.
@@ -85,7 +87,7 @@ pub fn cholesky(a: &mut [f64], n: usize) -> bool {
         let (head, tail) = a.split_at_mut((j + 1) * n);
         let row_j = &mut head[j * n..];
         let d = row_j[j] - dot(&row_j[..j], &row_j[..j]);
-        if !(d > 0.0) {
+        if d.is_nan() || d <= 0.0 {
             return false;
         }
         let d = d.sqrt();
@@ -126,7 +128,11 @@ pub fn cholesky_ridge(a: &[f64], n: usize, out: &mut [f64]) -> f64 {
         if cholesky(out, n) {
             return lambda;
         }
-        lambda = if lambda == 0.0 { 1e-12 * base } else { lambda * 100.0 };
+        lambda = if lambda == 0.0 {
+            1e-12 * base
+        } else {
+            lambda * 100.0
+        };
         if !lambda.is_finite() {
             // Not a number anywhere: give the identity so callers stay finite.
             out.fill(0.0);
@@ -188,7 +194,12 @@ mod tests {
         assert!((mul_tn(&a, &b) - a.tr_mul(&b)).amax() < 1e-9);
         let wide = DMatrix::from_fn(3, 5000, |_, _| rng.normal() as f32);
         let wide64 = wide.map(f64::from);
-        assert!((mul_tn_wide(&c.columns(0, 3).into_owned(), &wide) - c.columns(0, 3).transpose() * &wide64).amax() < 1e-9);
+        assert!(
+            (mul_tn_wide(&c.columns(0, 3).into_owned(), &wide)
+                - c.columns(0, 3).transpose() * &wide64)
+                .amax()
+                < 1e-9
+        );
         assert!((mul_wide_tall(&wide, &a) - &wide64 * &a).amax() < 1e-9);
     }
 }

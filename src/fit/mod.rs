@@ -66,7 +66,7 @@ impl Default for FitParams {
     fn default() -> Self {
         FitParams {
             handles: 16,
-            max_iterations: 15,
+            max_iterations: 20,
             tolerance: 1e-6,
             vertex_weighting: false,
             acceleration: true,
@@ -99,7 +99,9 @@ pub enum FitError {
         frames: usize,
     },
     /// The mesh has no triangles, so no one-rings.
-    #[error("the mesh has no triangles: the fit finds each vertex's neighbours from its faces; give a rest mesh with faces (--rest)")]
+    #[error(
+        "the mesh has no triangles: the fit finds each vertex's neighbours from its faces; give a rest mesh with faces (--rest)"
+    )]
     NoFaces,
     /// The rest frame does not exist.
     #[error("rest frame {frame} does not exist (the animation has {frames} frames)")]
@@ -188,10 +190,16 @@ fn check(animation: &Animation, params: &FitParams) -> Result<(), FitError> {
         return Err(FitError::NoHandles);
     }
     if h > n {
-        return Err(FitError::TooManyHandles { handles: h, vertices: n });
+        return Err(FitError::TooManyHandles {
+            handles: h,
+            vertices: n,
+        });
     }
     if 3 * p < h {
-        return Err(FitError::TooFewFrames { handles: h, frames: p });
+        return Err(FitError::TooFewFrames {
+            handles: h,
+            frames: p,
+        });
     }
     if animation.triangles.is_empty() {
         return Err(FitError::NoFaces);
@@ -199,7 +207,10 @@ fn check(animation: &Animation, params: &FitParams) -> Result<(), FitError> {
     if let RestPose::Frame(f) = params.rest_pose
         && f >= p
     {
-        return Err(FitError::NoSuchFrame { frame: f, frames: p });
+        return Err(FitError::NoSuchFrame {
+            frame: f,
+            frames: p,
+        });
     }
     Ok(())
 }
@@ -249,7 +260,11 @@ pub fn fit_with_progress(
         let before = local.energy;
         let mut g = flat::global_step(&pb, &local.rest, &local.z, &local.s, h);
         flat::normalise_gauge(&mut g);
-        let proposal = if params.acceleration { anderson.propose(&w, &g) } else { None };
+        let proposal = if params.acceleration {
+            anderson.propose(&w, &g)
+        } else {
+            None
+        };
         let mut taken = false;
         if let Some(mut wx) = proposal {
             flat::normalise_gauge(&mut wx);
@@ -272,7 +287,11 @@ pub fn fit_with_progress(
             w = g;
             local = l1;
         }
-        progress(&report(Stage::Flat, iterations, Some(pb.erms(local.energy))));
+        progress(&report(
+            Stage::Flat,
+            iterations,
+            Some(pb.erms(local.energy)),
+        ));
         if before - local.energy <= params.tolerance * before {
             break;
         }
@@ -298,7 +317,8 @@ pub fn fit_with_progress(
     let mut frame = vec![[0f32; 3]; animation.vertices()];
     for p in 0..rig.frames() {
         rig.skin_frame(p, &mut frame);
-        acc.add_frame(animation.frame(p), &frame).map_err(|_| FitError::Internal)?;
+        acc.add_frame(animation.frame(p), &frame)
+            .map_err(|_| FitError::Internal)?;
     }
     let erms = acc.report().erms;
     Ok(Fitted {
@@ -332,7 +352,12 @@ fn reparameterise(w: &DMatrix<f64>, s: &DMatrix<f64>) -> DMatrix<f64> {
 
 /// Converts the normalised flat and weights into a rig in the input's coordinates:
 /// `T_jp = [A' | s t' + c - A' c]` for the normalised `T'_jp = [A' | t']`.
-fn to_rig(pb: &Problem<'_>, rest: &[[f32; 3]], w: &DMatrix<f64>, weights: &[f64]) -> Result<Rig, FitError> {
+fn to_rig(
+    pb: &Problem<'_>,
+    rest: &[[f32; 3]],
+    w: &DMatrix<f64>,
+    weights: &[f64],
+) -> Result<Rig, FitError> {
     let h = w.ncols() / 4;
     let (c, s) = (pb.center, pb.scale);
     let mut transforms: Vec<Affine> = Vec::with_capacity(pb.frames * h);

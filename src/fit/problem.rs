@@ -83,14 +83,15 @@ impl<'a> Problem<'a> {
             center,
             scale,
         };
-        let full_norms: Vec<f64> = (0..n)
-            .into_par_iter()
-            .map(|i| (0..3 * p).map(|row| pb.value(i, row).powi(2)).sum())
-            .collect();
         let basis = pb.temporal_basis();
-        pb.data_t = pb.project(basis.as_ref());
-        pb.norms = pb.data_t.column_iter().map(|c| c.iter().map(|&x| (x as f64).powi(2)).sum()).collect();
-        pb.truncation = (full_norms.iter().sum::<f64>() - pb.norms.iter().sum::<f64>()).max(0.0);
+        let (data_t, truncation) = pb.project(basis.as_ref());
+        pb.data_t = data_t;
+        pb.norms = pb
+            .data_t
+            .column_iter()
+            .map(|c| c.iter().map(|&x| (x as f64).powi(2)).sum())
+            .collect();
+        pb.truncation = truncation;
         pb.basis = basis;
         pb
     }
@@ -120,7 +121,8 @@ impl<'a> Problem<'a> {
         let mut order: Vec<usize> = (0..rows).collect();
         order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
         // Keep directions until the rest holds less energy than half the allowance.
-        let allowance = (TRUNCATION_ERMS / 1000.0).powi(2) * 3.0 * n as f64 * self.frames as f64 / 2.0;
+        let allowance =
+            (TRUNCATION_ERMS / 1000.0).powi(2) * 3.0 * n as f64 * self.frames as f64 / 2.0;
         let mut tail: f64 = eig.eigenvalues.iter().map(|&e| e.max(0.0)).sum();
         let mut k = 0;
         while k < rows && tail > allowance {
@@ -131,24 +133,35 @@ impl<'a> Problem<'a> {
         if 5 * k >= 4 * rows {
             return None;
         }
-        Some(DMatrix::from_fn(rows, k, |r, c| eig.eigenvectors[(r, order[c])]))
+        Some(DMatrix::from_fn(rows, k, |r, c| {
+            eig.eigenvectors[(r, order[c])]
+        }))
     }
 
-    /// `(D V)^T` (K x N), or `D^T` without a basis, streamed in blocks of vertices.
-    fn project(&self, basis: Option<&DMatrix<f64>>) -> DMatrix<f32> {
+    /// `(D V)^T` (K x N), or `D^T` without a basis, streamed in blocks of vertices, with the
+    /// energy outside the basis, `sum_i |d_i|^2 - |V^T d_i|^2` (in f64, vertex by vertex).
+    fn project(&self, basis: Option<&DMatrix<f64>>) -> (DMatrix<f32>, f64) {
         let k = basis.map_or(3 * self.frames, |b| b.ncols());
         let mut out = DMatrix::zeros(k, self.vertices);
-        out.as_mut_slice()
+        let truncation: Vec<f64> = out
+            .as_mut_slice()
             .par_chunks_mut(BLOCK * k)
             .enumerate()
-            .for_each(|(b, chunk)| {
+            .map(|(b, chunk)| {
                 let (s, len) = (b * BLOCK, chunk.len() / k);
                 match basis {
                     Some(v) => {
-                        let part = (self.block(s, len) * v).transpose();
+                        let block = self.block(s, len);
+                        let part = (&block * v).transpose();
                         for (o, x) in chunk.iter_mut().zip(part.iter()) {
                             *o = *x as f32;
                         }
+                        (0..len)
+                            .map(|r| {
+                                (block.row(r).norm_squared() - part.column(r).norm_squared())
+                                    .max(0.0)
+                            })
+                            .sum()
                     }
                     None => {
                         for (c, col) in chunk.chunks_exact_mut(k).enumerate() {
@@ -156,10 +169,12 @@ impl<'a> Problem<'a> {
                                 *o = self.value(s + c, row) as f32;
                             }
                         }
+                        0.0
                     }
                 }
-            });
-        out
+            })
+            .collect();
+        (out, truncation.iter().sum())
     }
 
     /// A flat given over all 3P rows, expressed in the basis: `V^T W`.

@@ -89,11 +89,15 @@ fn barrier_blocks(w: &DMatrix<f64>, t: f64) -> Vec<DMatrix<f64>> {
     const POINTS: usize = 512;
     let (h, n) = (w.nrows(), w.ncols());
     let pairs: Vec<(usize, usize)> = (0..h).flat_map(|a| (a..h).map(move |b| (a, b))).collect();
-    let chunks: Vec<(usize, usize)> = (0..n.div_ceil(POINTS)).map(|c| (c * POINTS, POINTS.min(n - c * POINTS))).collect();
+    let chunks: Vec<(usize, usize)> = (0..n.div_ceil(POINTS))
+        .map(|c| (c * POINTS, POINTS.min(n - c * POINTS)))
+        .collect();
     let parts: Vec<DMatrix<f64>> = chunks
         .into_par_iter()
         .map(|(s, len)| {
-            let p = DMatrix::from_fn(len, pairs.len(), |i, m| w[(pairs[m].0, s + i)] * w[(pairs[m].1, s + i)]);
+            let p = DMatrix::from_fn(len, pairs.len(), |i, m| {
+                w[(pairs[m].0, s + i)] * w[(pairs[m].1, s + i)]
+            });
             let v = DMatrix::from_fn(h, len, |k, i| 1.0 / (w[(k, s + i)] * w[(k, s + i)]));
             v * p
         })
@@ -396,7 +400,8 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize) -> Simplex 
     }
     // With dropped directions the image has h points in h' dimensions: start from the
     // uniform simplex then.
-    let start = if hp == h { vt.try_inverse() } else { None }.unwrap_or_else(|| DMatrix::identity(hp, hp));
+    let start =
+        if hp == h { vt.try_inverse() } else { None }.unwrap_or_else(|| DMatrix::identity(hp, hp));
     let (mut qt, iterations, start_log_det) = solve(&zt, start);
     // Keep every column sum exactly one against round-off.
     for col in 0..hp {
@@ -419,7 +424,10 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize) -> Simplex 
         }
     }
     let end_log_det = log_abs_det(&qt).unwrap_or(start_log_det);
-    let st = qt.clone().try_inverse().unwrap_or_else(|| DMatrix::identity(hp, hp));
+    let st = qt
+        .clone()
+        .try_inverse()
+        .unwrap_or_else(|| DMatrix::identity(hp, hp));
     let mut a = u.clone();
     for (col, s) in sigma.iter().enumerate() {
         a.column_mut(col).scale_mut(*s);

@@ -60,10 +60,13 @@ pub fn read_mdd(
     };
     let mut reader = std::io::BufReader::new(file);
     let mut raw_times = vec![0u8; 4 * frames as usize];
-    reader.read_exact(&mut raw_times).map_err(|e| io_err(path, e))?;
+    reader
+        .read_exact(&mut raw_times)
+        .map_err(|e| io_err(path, e))?;
     let mut times = vec![0f32; frames as usize];
     BigEndian::read_f32_into(&raw_times, &mut times);
-    let mut positions = super::read_positions::<BigEndian>(path, &mut reader, (blocks * points) as usize)?;
+    let mut positions =
+        super::read_positions::<BigEndian>(path, &mut reader, (blocks * points) as usize)?;
     let mut note = None;
     let mut frame_times = Some(times.clone());
     if blocks > frames {

@@ -232,11 +232,13 @@ pub(crate) fn read_positions<B: ByteOrder>(
         let take = CHUNK.min(count - out.len());
         let bytes = &mut buf[..12 * take];
         reader.read_exact(bytes).map_err(|e| io_err(path, e))?;
-        out.extend(
-            bytes
-                .chunks_exact(12)
-                .map(|c| [B::read_f32(&c[0..4]), B::read_f32(&c[4..8]), B::read_f32(&c[8..12])]),
-        );
+        out.extend(bytes.chunks_exact(12).map(|c| {
+            [
+                B::read_f32(&c[0..4]),
+                B::read_f32(&c[4..8]),
+                B::read_f32(&c[8..12]),
+            ]
+        }));
     }
     Ok(out)
 }

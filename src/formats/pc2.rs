@@ -74,7 +74,8 @@ pub fn read_pc2(path: &Path) -> Result<Cache, FormatError> {
         return Err(invalid(path, Problem::BadTiming));
     }
     let mut reader = std::io::BufReader::new(file);
-    let positions = super::read_positions::<LittleEndian>(path, &mut reader, (points * samples) as usize)?;
+    let positions =
+        super::read_positions::<LittleEndian>(path, &mut reader, (points * samples) as usize)?;
     let cache = Cache {
         vertices: points as usize,
         positions,

@@ -6,12 +6,16 @@ use std::process::{Command, Output};
 
 /// The repository's own corpus folder.
 pub fn corpus(clip: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("corpus").join(clip)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("corpus")
+        .join(clip)
 }
 
 /// A clip of ../shared/corpus, or None (with a message) when that folder is absent.
 pub fn shared_clip(clip: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/corpus").join(clip);
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/corpus")
+        .join(clip);
     if p.join("frames.pc2").is_file() {
         Some(p)
     } else {
@@ -32,7 +36,10 @@ pub fn flatskin(args: &[&str]) -> Output {
 pub fn flatskin_fails(args: &[&str]) -> String {
     let out = flatskin(args);
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    assert!(!out.status.success(), "expected failure for {args:?}, stderr: {stderr}");
+    assert!(
+        !out.status.success(),
+        "expected failure for {args:?}, stderr: {stderr}"
+    );
     assert!(!stderr.contains("panicked"), "panic for {args:?}: {stderr}");
     stderr
 }
@@ -82,4 +89,88 @@ pub const TRIANGLE_OBJ: &str = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n";
 /// Path as &str.
 pub fn s(p: &Path) -> &str {
     p.to_str().unwrap()
+}
+
+/// A bumpy grid mesh (non-planar, so every one-ring spans 3D): `nx * ny` vertices.
+pub fn bumpy_grid(nx: usize, ny: usize) -> flatskin::Mesh {
+    let mut positions = Vec::new();
+    for y in 0..ny {
+        for x in 0..nx {
+            let (u, v) = (x as f32 / (nx - 1) as f32, y as f32 / (ny - 1) as f32);
+            positions.push([u, v, 0.2 * (6.0 * u).sin() * (5.0 * v).cos()]);
+        }
+    }
+    let mut triangles = Vec::new();
+    for y in 0..ny - 1 {
+        for x in 0..nx - 1 {
+            let a = (y * nx + x) as u32;
+            let (b, c, d) = (a + 1, a + nx as u32, a + nx as u32 + 1);
+            triangles.push([a, b, c]);
+            triangles.push([b, d, c]);
+        }
+    }
+    flatskin::Mesh {
+        positions,
+        triangles,
+    }
+}
+
+/// Deterministic pseudo-random numbers in [0, 1).
+pub struct Lcg(pub u64);
+
+impl Lcg {
+    pub fn next(&mut self) -> f32 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 40) as f32) / (1u64 << 24) as f32
+    }
+}
+
+/// An animation made by a known random LBS rig: `handles` handles with smooth, localised
+/// non-negative weights (each vertex mostly follows the nearest handle centre) and random
+/// affine matrices near the identity. Returns the animation and the rig.
+pub fn synthetic_clip(
+    mesh: flatskin::Mesh,
+    handles: usize,
+    frames: usize,
+    seed: u64,
+) -> (flatskin::Animation, flatskin::Rig) {
+    let mut rng = Lcg(seed);
+    let n = mesh.positions.len();
+    let centres: Vec<[f32; 3]> = (0..handles)
+        .map(|_| mesh.positions[(rng.next() * n as f32) as usize % n])
+        .collect();
+    let mut weights = Vec::with_capacity(n * handles);
+    for v in &mesh.positions {
+        // Softmax of -d^2 / tau (in f64, shifted so it never underflows): each vertex follows
+        // its nearest centre, blending smoothly with the next ones near the borders.
+        let d2: Vec<f64> = centres
+            .iter()
+            .map(|c| (0..3).map(|a| (v[a] as f64 - c[a] as f64).powi(2)).sum())
+            .collect();
+        let best = d2.iter().cloned().fold(f64::INFINITY, f64::min);
+        let raw: Vec<f64> = d2.iter().map(|d| (-(d - best) / 0.0002).exp()).collect();
+        let s: f64 = raw.iter().sum();
+        weights.extend(raw.iter().map(|w| (w / s) as f32));
+    }
+    let mut transforms = Vec::with_capacity(frames * handles);
+    for _ in 0..frames {
+        for _ in 0..handles {
+            let mut m = flatskin::skinning::IDENTITY;
+            for (k, x) in m.iter_mut().enumerate() {
+                let amp = if k % 4 == 3 { 0.3 } else { 0.25 };
+                *x += amp * (rng.next() - 0.5);
+            }
+            transforms.push(m);
+        }
+    }
+    let rig = flatskin::Rig::new(mesh.positions.clone(), handles, weights, transforms).unwrap();
+    let cache = flatskin::Cache {
+        vertices: n,
+        positions: rig.skin_all(),
+        timing: flatskin::Timing::default(),
+    };
+    (flatskin::Animation::new(mesh, cache).unwrap(), rig)
 }

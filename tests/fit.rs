@@ -1,0 +1,277 @@
+//! The fit against independent expectations: a known synthetic rig, the fox-skinned ground
+//! truth, the published numbers (in benches), and every degenerate case.
+
+mod common;
+
+use common::*;
+use flatskin::fit::{FitError, FitParams, fit_with_progress};
+use flatskin::{Animation, Cache, Input, Mesh, ReadOptions, Timing, compare, fit, load_animation};
+
+fn params(handles: usize, iterations: usize) -> FitParams {
+    FitParams {
+        handles,
+        max_iterations: iterations,
+        ..FitParams::default()
+    }
+}
+
+fn check_weights(rig: &flatskin::Rig) {
+    let h = rig.handles();
+    for (i, row) in rig.weights().chunks_exact(h).enumerate() {
+        assert!(
+            row.iter().all(|&w| w >= 0.0),
+            "vertex {i} has a negative weight: {row:?}"
+        );
+        let s: f32 = row.iter().sum();
+        assert!((s - 1.0).abs() < 1e-6, "vertex {i} weights sum to {s}");
+    }
+}
+
+#[test]
+fn recovers_a_known_synthetic_rig() {
+    let (a, truth) = synthetic_clip(bumpy_grid(24, 24), 5, 30, 7);
+    let fitted = fit_with_progress(&a, &params(5, 100), &mut |_| {}).unwrap();
+    let rig = &fitted.rig;
+    assert_eq!(rig.handles(), 5);
+    check_weights(rig);
+    let r = compare(&a, &rig.skin_all()).unwrap();
+    assert!(r.erms < 0.05, "E_RMS {} for an exact 5-handle rig", r.erms);
+    // The ground truth itself reproduces the clip, so the comparison is meaningful.
+    assert!(compare(&a, &truth.skin_all()).unwrap().erms < 1e-3);
+}
+
+#[test]
+fn simplex_step_keeps_the_error_and_reports_a_smaller_volume() {
+    let (a, _) = synthetic_clip(bumpy_grid(16, 16), 4, 20, 11);
+    let f = fit_with_progress(&a, &params(4, 30), &mut |_| {}).unwrap();
+    let rep = &f.report;
+    assert!(
+        rep.simplex_volume_ratio > 0.0 && rep.simplex_volume_ratio < 1.0,
+        "{rep:?}"
+    );
+    assert!(
+        (rep.erms - rep.erms_flat).abs() <= 0.01 * rep.erms_flat.max(1e-3),
+        "simplex changed E_RMS from {} to {}",
+        rep.erms_flat,
+        rep.erms
+    );
+    check_weights(&f.rig);
+}
+
+#[test]
+fn fox_skinned_recovers_its_true_24_bone_rig() {
+    let a = load_animation(&Input::Clip(corpus("fox-skinned")), &ReadOptions::default())
+        .unwrap()
+        .animation;
+    let f = fit_with_progress(&a, &params(24, 200), &mut |_| {}).unwrap();
+    check_weights(&f.rig);
+    let r = compare(&a, &f.rig.skin_all()).unwrap();
+    assert!(
+        r.erms < 0.1,
+        "fox-skinned h=24: E_RMS {} (target < 0.1)",
+        r.erms
+    );
+    assert!(
+        (r.erms - f.report.erms).abs() < 1e-9,
+        "the report's E_RMS is the skinned one"
+    );
+}
+
+#[test]
+fn same_rig_on_any_thread_count() {
+    let a = load_animation(&Input::Clip(corpus("fox-skinned")), &ReadOptions::default())
+        .unwrap()
+        .animation;
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| fit(&a, &params(12, 10)).unwrap())
+    };
+    let one = run(1);
+    assert_eq!(one, run(2), "1 vs 2 threads");
+    assert_eq!(one, run(3), "1 vs 3 threads");
+}
+
+#[test]
+fn progress_reports_every_stage_and_a_falling_error() {
+    let (a, _) = synthetic_clip(bumpy_grid(12, 12), 3, 12, 3);
+    let mut seen = Vec::new();
+    fit_with_progress(&a, &params(3, 5), &mut |p| seen.push(*p)).unwrap();
+    use flatskin::fit::Stage;
+    for stage in [Stage::LocalFits, Stage::Pca, Stage::Flat, Stage::Simplex] {
+        assert!(seen.iter().any(|p| p.stage == stage), "no {stage:?} report");
+    }
+    let errs: Vec<f64> = seen
+        .iter()
+        .filter(|p| p.stage == Stage::Flat)
+        .filter_map(|p| p.erms)
+        .collect();
+    assert!(
+        errs.windows(2).all(|w| w[1] <= w[0] * (1.0 + 1e-12)),
+        "energy rose: {errs:?}"
+    );
+}
+
+mod degenerate {
+    use super::*;
+
+    fn small() -> Animation {
+        synthetic_clip(bumpy_grid(6, 6), 2, 4, 5).0
+    }
+
+    #[test]
+    fn bad_handle_counts() {
+        let a = small();
+        assert_eq!(fit(&a, &params(0, 5)), Err(FitError::NoHandles));
+        assert!(matches!(
+            fit(&a, &params(37, 5)),
+            Err(FitError::TooManyHandles {
+                handles: 37,
+                vertices: 36
+            })
+        ));
+        // 4 frames: 3P = 12 < 13 handles.
+        let e = fit(&a, &params(13, 5)).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                FitError::TooFewFrames {
+                    handles: 13,
+                    frames: 4
+                }
+            ),
+            "{e:?}"
+        );
+        assert!(e.to_string().contains("at least 5 frames"), "{e}");
+    }
+
+    #[test]
+    fn mesh_without_faces() {
+        let mut a = small();
+        a.triangles.clear();
+        let e = fit(&a, &params(2, 5)).unwrap_err();
+        assert_eq!(e, FitError::NoFaces);
+        assert!(e.to_string().contains("triangles"));
+    }
+
+    #[test]
+    fn static_animation_gives_one_identity_handle() {
+        let mesh = bumpy_grid(8, 8);
+        let positions: Vec<[f32; 3]> = (0..10).flat_map(|_| mesh.positions.clone()).collect();
+        let cache = Cache {
+            vertices: 64,
+            positions,
+            timing: Timing::default(),
+        };
+        let a = Animation::new(mesh, cache).unwrap();
+        let f = fit_with_progress(&a, &params(4, 10), &mut |_| {}).unwrap();
+        assert_eq!(f.rig.handles(), 1, "a static clip needs one handle");
+        assert_eq!(f.report.handles_requested, 4);
+        let r = compare(&a, &f.rig.skin_all()).unwrap();
+        assert!(r.erms < 1e-3, "{r:?}");
+        for m in f.rig.transforms() {
+            for (x, e) in m.iter().zip(flatskin::skinning::IDENTITY) {
+                assert!((x - e).abs() < 1e-5, "{m:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn fewer_motions_than_handles_gives_fewer_handles() {
+        let (a, _) = synthetic_clip(bumpy_grid(12, 12), 2, 10, 9);
+        let f = fit_with_progress(&a, &params(6, 30), &mut |_| {}).unwrap();
+        assert!(
+            f.rig.handles() < 6,
+            "{} handles for 2 true motions",
+            f.rig.handles()
+        );
+        check_weights(&f.rig);
+        let r = compare(&a, &f.rig.skin_all()).unwrap();
+        assert!(r.erms < 0.05, "{r:?} with {} handles", f.rig.handles());
+    }
+
+    #[test]
+    fn isolated_and_duplicate_vertices() {
+        let (a, _) = synthetic_clip(bumpy_grid(10, 10), 3, 8, 13);
+        let n = a.vertices();
+        // Append a vertex in no face (isolated) and a copy of vertex 0 with its own faces
+        // (a duplicate, as at a UV seam), moving like the vertices they copy.
+        let mut rest = a.rest.clone();
+        rest.push(a.rest[5]);
+        rest.push(a.rest[0]);
+        let mut triangles = a.triangles.clone();
+        triangles.push([n as u32 + 1, 1, 10]);
+        let mut positions = Vec::new();
+        for p in 0..a.frames() {
+            let f = a.frame(p);
+            positions.extend_from_slice(f);
+            positions.push(f[5]);
+            positions.push(f[0]);
+        }
+        let b = Animation::new(
+            Mesh {
+                positions: rest,
+                triangles,
+            },
+            Cache {
+                vertices: n + 2,
+                positions,
+                timing: Timing::default(),
+            },
+        )
+        .unwrap();
+        let rig = fit(&b, &params(3, 50)).unwrap();
+        check_weights(&rig);
+        let r = compare(&b, &rig.skin_all()).unwrap();
+        assert!(r.erms < 0.05, "{r:?}");
+    }
+}
+
+#[test]
+fn cli_fit_writes_the_reconstruction_and_a_json_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("fox.pc2");
+    let json = flatskin_ok(&[
+        "fit",
+        s(&corpus("fox-skinned")),
+        "--handles",
+        "8",
+        "-o",
+        s(&out),
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    for key in [
+        "vertices",
+        "frames",
+        "handles",
+        "erms",
+        "erms_centered",
+        "kg",
+        "max_err_pct_diag",
+        "bpfv_his",
+        "seconds",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key} in {v}");
+    }
+    assert_eq!(v["vertices"], 290);
+    assert_eq!(v["handles"], 8);
+    // bpfv_his = 32 h / P + 384 h / N.
+    let expect = 32.0 * 8.0 / 126.0 + 384.0 * 8.0 / 290.0;
+    assert!((v["bpfv_his"].as_f64().unwrap() - expect).abs() < 1e-9);
+    // The written file is the reconstruction: eval agrees with the reported error.
+    let e = flatskin_ok(&["eval", s(&corpus("fox-skinned")), s(&out), "--json"]);
+    let e: serde_json::Value = serde_json::from_str(e.trim()).unwrap();
+    assert!((e["erms"].as_f64().unwrap() - v["erms"].as_f64().unwrap()).abs() < 1e-9);
+    let err = flatskin_fails(&[
+        "fit",
+        s(&corpus("fox-skinned")),
+        "--handles",
+        "0",
+        "-o",
+        s(&out),
+    ]);
+    assert!(err.contains("at least 1"), "{err}");
+}
