@@ -85,9 +85,9 @@ struct FitArgs {
     /// Number of handles h.
     #[arg(long, short = 'H', default_value_t = 16)]
     handles: usize,
-    /// Cap on local/global iterations.
-    #[arg(long, default_value_t = FitParams::default().max_iterations)]
-    iterations: usize,
+    /// Cap on local/global iterations [default: 1.7e8 / (N h^2), clamped to 20..=200].
+    #[arg(long)]
+    iterations: Option<usize>,
     /// Stop when an iteration lowers the energy by less than this fraction.
     #[arg(long, default_value_t = FitParams::default().tolerance)]
     tolerance: f64,

@@ -10,7 +10,7 @@ use flatskin::{Animation, Cache, Input, Mesh, ReadOptions, Timing, compare, fit,
 fn params(handles: usize, iterations: usize) -> FitParams {
     FitParams {
         handles,
-        max_iterations: iterations,
+        max_iterations: Some(iterations),
         ..FitParams::default()
     }
 }

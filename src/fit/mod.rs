@@ -29,7 +29,7 @@ use crate::topology::OneRings;
 use problem::Problem;
 
 /// Past steps mixed by Anderson acceleration.
-const ANDERSON_DEPTH: usize = 5;
+const ANDERSON_DEPTH: usize = 10;
 
 /// Which rest pose the rig uses. Only decoded frames count, so this is the codec's choice.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -46,8 +46,9 @@ pub enum RestPose {
 pub struct FitParams {
     /// Number of handles h (at least 1, at most N, at most 3P).
     pub handles: usize,
-    /// Cap on local/global iterations of step 3.
-    pub max_iterations: usize,
+    /// Cap on local/global iterations of step 3; `None` picks it from the problem's size
+    /// ([`FitParams::iteration_cap`]).
+    pub max_iterations: Option<usize>,
     /// Stop when an iteration lowers the energy by less than this fraction.
     pub tolerance: f64,
     /// Weigh each vertex by the smallest eigenvalue of its Gram matrix (HIS's `s_i`) instead
@@ -62,11 +63,24 @@ pub struct FitParams {
     pub rest_update: bool,
 }
 
+impl FitParams {
+    /// The iteration cap: the one given, or automatically `1.7e8 / (N h^2)` clamped to
+    /// 20..=200. An iteration costs about `N h^2` in its per-vertex solves, so small problems,
+    /// whose iterations are cheap and which often converge slowly (elastic deformation, small
+    /// true rigs), get more of them, and large ones a bounded time.
+    pub fn iteration_cap(&self, vertices: usize) -> usize {
+        self.max_iterations.unwrap_or_else(|| {
+            let cost = vertices as f64 * (self.handles as f64).powi(2);
+            ((1.7e8 / cost.max(1.0)) as usize).clamp(20, 200)
+        })
+    }
+}
+
 impl Default for FitParams {
     fn default() -> Self {
         FitParams {
             handles: 16,
-            max_iterations: 20,
+            max_iterations: None,
             tolerance: 1e-6,
             vertex_weighting: false,
             acceleration: true,
@@ -226,10 +240,11 @@ pub fn fit_with_progress(
         RestPose::Input => animation.rest.clone(),
         RestPose::Frame(f) => animation.frame(f).to_vec(),
     };
+    let cap = params.iteration_cap(animation.vertices());
     let report = |stage, iteration, erms| Progress {
         stage,
         iteration,
-        max_iterations: params.max_iterations,
+        max_iterations: cap,
         erms,
     };
     let mut seconds = [0f64; 4];
@@ -255,7 +270,7 @@ pub fn fit_with_progress(
     let mut iterations = 0;
     let mut accelerated = 0;
     let mut anderson = anderson::Anderson::new(ANDERSON_DEPTH);
-    while iterations < params.max_iterations && h > 1 {
+    while iterations < cap && h > 1 {
         iterations += 1;
         let before = local.energy;
         let mut g = flat::global_step(&pb, &local.rest, &local.z, &local.s, h);
