@@ -5,12 +5,16 @@
 //! that `v_ip = sum_j w_ij T_jp [r_i; 1]` ([`skinning::skin`]).
 //!
 //! Data flows one way through the modules: [`formats`] (PC2, MDD, OBJ and OBJ sequences) ->
-//! [`Animation`] -> [`Rig`] -> [`skinning`], with [`metrics`] measuring the result.
+//! [`Animation`] -> [`fit`] -> [`Rig`] -> [`container`] (the `.fsk` bitstream, see
+//! `format-spec.md`) -> [`decoder`] -> [`skinning`], with [`metrics`] measuring the result.
+//! The decoder depends on the container and the skinning only, never on the fit.
 #![warn(missing_docs)]
 // Index loops read like the equations in numeric code.
 #![allow(clippy::needless_range_loop)]
 
 pub mod animation;
+pub mod container;
+pub mod decoder;
 pub mod fit;
 pub mod formats;
 pub mod metrics;
@@ -19,6 +23,8 @@ pub mod skinning;
 pub mod topology;
 
 pub use animation::{Aabb, Animation, AnimationError, Cache, Mesh, Timing};
+pub use container::{ContainerError, EncodeOptions, encode};
+pub use decoder::Decoder;
 pub use fit::{FitError, FitParams, fit};
 pub use formats::{FormatError, Input, ReadOptions, load_animation};
 pub use metrics::{ErrorReport, bpfv, bpfv_his, compare};

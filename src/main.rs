@@ -21,7 +21,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Describe an animation: vertices, frames, faces, bounds, timing, size.
+    /// Describe an animation (vertices, frames, faces, bounds, timing, size) or a .fsk file
+    /// (header, chunk table, sizes, bpfv).
     Info {
         #[command(flatten)]
         input: InputArgs,
@@ -68,6 +69,33 @@ enum Command {
         /// Print every iteration's E_RMS and elapsed time to stderr.
         #[arg(long)]
         trace: bool,
+    },
+    /// Fit a rig and write it as a .fsk container; errors are measured by decoding the file.
+    Encode {
+        #[command(flatten)]
+        input: InputArgs,
+        /// The .fsk file to write.
+        #[arg(short, long)]
+        output: PathBuf,
+        #[command(flatten)]
+        fit: FitArgs,
+        /// Frames per group (each group decodes on its own; smaller groups seek finer).
+        #[arg(long, default_value_t = flatskin::EncodeOptions::default().frames_per_group)]
+        group: usize,
+        /// Print one JSON object (on stdout) instead of the text summary.
+        #[arg(long)]
+        json: bool,
+        /// No progress bar.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// Decode a .fsk file (or - for standard input) to .pc2, .mdd or an OBJ sequence.
+    Decode {
+        /// The .fsk file, or - to read standard input.
+        input: PathBuf,
+        /// Output: .pc2, .mdd, an OBJ sequence pattern with %d, or a folder.
+        #[arg(short, long)]
+        output: PathBuf,
     },
     /// Convert between .pc2, .mdd and OBJ sequences (chosen by the output's name).
     Convert {
@@ -193,7 +221,90 @@ fn size_on_disk(input: &Input) -> u64 {
     frames_size + rest.as_deref().map_or(0, file_size)
 }
 
+fn is_fsk(path: &Path) -> bool {
+    let mut magic = [0u8; 8];
+    path.is_file()
+        && std::fs::File::open(path)
+            .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic))
+            .is_ok()
+        && magic == flatskin::container::SIGNATURE
+}
+
+/// `info` for a .fsk file: header, chunk table, sizes, rates.
+fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
+    let file = std::fs::File::open(path).with_context(|| format!("{}", path.display()))?;
+    let bytes = file.metadata().map(|m| m.len()).unwrap_or(0);
+    let mut chunks = flatskin::container::ChunkReader::new(std::io::BufReader::new(file))
+        .with_context(|| format!("{}", path.display()))?;
+    let version = chunks.version();
+    let header = chunks
+        .header()
+        .with_context(|| format!("{}", path.display()))?;
+    let mut table = vec![(
+        "HEAD".to_string(),
+        12u64,
+        flatskin::container::HEAD_LEN as u64,
+    )];
+    loop {
+        let c = chunks
+            .next_chunk()
+            .with_context(|| format!("{}", path.display()))?;
+        table.push((c.name(), c.offset, c.payload.len() as u64));
+        if c.kind == flatskin::container::FEND {
+            break;
+        }
+    }
+    let (n, p, h) = (header.vertices, header.frames, header.handles);
+    if as_json {
+        let chunks: Vec<_> = table
+            .iter()
+            .map(|(t, o, l)| json!({"type": t, "offset": o, "length": l}))
+            .collect();
+        println!(
+            "{}",
+            json!({"version": format!("{}.{}", version.0, version.1), "vertices": n, "frames": p, "handles": h,
+                "frames_per_group": header.frames_per_group, "triangles": header.triangles,
+                "start_frame": header.timing.start_frame, "sample_rate": header.timing.sample_rate,
+                "fps": header.timing.fps, "bytes": bytes, "bpfv": metrics::bpfv(bytes, n, p),
+                "bpfv_his": metrics::bpfv_his(h, n, p), "chunks": chunks})
+        );
+        return Ok(());
+    }
+    println!("flatskin container {}.{}", version.0, version.1);
+    println!("vertices x frames   {n} x {p}");
+    println!("handles             {h}");
+    println!("frames per group    {}", header.frames_per_group);
+    println!("triangles           {}", header.triangles);
+    println!(
+        "timing              start frame {}, sample rate {}, {} fps",
+        header.timing.start_frame, header.timing.sample_rate, header.timing.fps
+    );
+    println!(
+        "size                {bytes} bytes, {:.3} bpfv ({:.3} bpfv in HIS's convention)",
+        metrics::bpfv(bytes, n, p),
+        metrics::bpfv_his(h, n, p)
+    );
+    println!("chunks:");
+    let mut groups = (0usize, 0u64);
+    for (t, o, l) in &table {
+        if t == "GRUP" {
+            groups = (groups.0 + 1, groups.1 + l + 12);
+            if groups.0 > 3 {
+                continue;
+            }
+        }
+        println!("  {t}  offset {o:>10}  payload {l:>10} bytes");
+    }
+    if groups.0 > 3 {
+        println!("  ... {} GRUP chunks in all, {} bytes", groups.0, groups.1);
+    }
+    Ok(())
+}
+
 fn info(args: &InputArgs, as_json: bool) -> Result<()> {
+    if let Some(p) = args.input.as_deref().filter(|p| is_fsk(p)) {
+        return info_fsk(p, as_json);
+    }
     let input = args.input()?;
     let a = load(&input, &args.read.options())?;
     let (n, p) = (a.vertices(), a.frames());
@@ -424,6 +535,117 @@ fn fit(
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
+fn encode(
+    input: &InputArgs,
+    output: &Path,
+    args: &FitArgs,
+    group: usize,
+    as_json: bool,
+    quiet: bool,
+) -> Result<()> {
+    let clock = std::time::Instant::now();
+    let a = input.load()?;
+    let (bar, mut callback) = fit_progress(quiet || as_json, false);
+    let fitted = flatskin::fit::fit_with_progress(&a, &args.params(), &mut callback)?;
+    bar.finish_and_clear();
+    let options = flatskin::EncodeOptions {
+        frames_per_group: group,
+        ..Default::default()
+    };
+    let file = std::fs::File::create(output).with_context(|| format!("{}", output.display()))?;
+    let bytes = flatskin::encode(
+        std::io::BufWriter::new(file),
+        &fitted.rig,
+        &a.timing,
+        &a.triangles,
+        &options,
+    )
+    .with_context(|| format!("{}", output.display()))?;
+    let seconds = clock.elapsed().as_secs_f64();
+    // Measure what a player gets: decode the file just written.
+    let file = std::fs::File::open(output).with_context(|| format!("{}", output.display()))?;
+    let mut decoder = flatskin::Decoder::new(std::io::BufReader::new(file))
+        .with_context(|| format!("{}", output.display()))?;
+    let mut acc = metrics::ErrorAccumulator::for_animation(&a);
+    let mut frame = vec![[0f32; 3]; a.vertices()];
+    while let Some(p) = decoder
+        .next_frame(&mut frame)
+        .with_context(|| format!("{}", output.display()))?
+    {
+        acc.add_frame(a.frame(p), &frame)?;
+    }
+    let r = acc.report();
+    let (n, p, h) = (a.vertices(), a.frames(), fitted.rig.handles());
+    if as_json {
+        println!(
+            "{}",
+            json!({"vertices": n, "frames": p, "handles": h, "bytes": bytes, "bpfv": metrics::bpfv(bytes, n, p),
+                "bpfv_his": metrics::bpfv_his(h, n, p), "erms": r.erms, "erms_centered": r.erms_centered,
+                "kg": r.kg, "max_err_pct_diag": r.max_err_pct_diag, "seconds": seconds})
+        );
+    } else {
+        eprintln!(
+            "encoded {n} vertices x {p} frames with {h} handles in {seconds:.2} s: {bytes} bytes, {:.3} bpfv ({:.3} in HIS's convention)",
+            metrics::bpfv(bytes, n, p),
+            metrics::bpfv_his(h, n, p)
+        );
+        eprintln!(
+            "decoded: E_RMS {:.4} (centered {:.4}), KG {:.4} %, max {:.4} % of diagonal",
+            r.erms, r.erms_centered, r.kg, r.max_err_pct_diag
+        );
+        eprintln!("wrote {}", output.display());
+    }
+    Ok(())
+}
+
+fn decode(input: &Path, output: &Path) -> Result<()> {
+    let name = input.display().to_string();
+    let reader: Box<dyn std::io::Read> = if input == Path::new("-") {
+        Box::new(std::io::stdin().lock())
+    } else {
+        Box::new(std::fs::File::open(input).with_context(|| name.clone())?)
+    };
+    let mut decoder =
+        flatskin::Decoder::new(std::io::BufReader::new(reader)).with_context(|| name.clone())?;
+    let header = decoder.header().clone();
+    let n = header.vertices;
+    let mut frame = vec![[0f32; 3]; n];
+    let mut positions = Vec::new();
+    let failure = loop {
+        match decoder.next_frame(&mut frame) {
+            Ok(Some(_)) => positions.extend_from_slice(&frame),
+            Ok(None) => break None,
+            Err(e) => break Some(e),
+        }
+    };
+    let frames = positions.len() / n;
+    if frames > 0 {
+        let cache = flatskin::Cache {
+            vertices: n,
+            positions,
+            timing: header.timing.clone(),
+        };
+        formats::write_cache(output, &cache, decoder.triangles().unwrap_or(&[]))?;
+        eprintln!(
+            "wrote {frames} frames of {n} vertices to {}",
+            output.display()
+        );
+    }
+    match failure {
+        None => Ok(()),
+        Some(e) => Err(anyhow::Error::new(e).context(format!(
+            "{name}: decoding stopped after {frames} of {} frames{}",
+            header.frames,
+            if frames > 0 {
+                " (the complete frames were written)"
+            } else {
+                ""
+            }
+        ))),
+    }
+}
+
 fn run(cli: Cli) -> Result<()> {
     match &cli.command {
         Command::Info { input, json } => info(input, *json),
@@ -445,6 +667,15 @@ fn run(cli: Cli) -> Result<()> {
             *json,
         ),
         Command::Convert { input, output } => convert(input, output),
+        Command::Encode {
+            input,
+            output,
+            fit: args,
+            group,
+            json,
+            quiet,
+        } => encode(input, output, args, *group, *json, *quiet),
+        Command::Decode { input, output } => decode(input, output),
         Command::Fit {
             input,
             output,

@@ -194,12 +194,8 @@ mod tests {
         assert!((mul_tn(&a, &b) - a.tr_mul(&b)).amax() < 1e-9);
         let wide = DMatrix::from_fn(3, 5000, |_, _| rng.normal() as f32);
         let wide64 = wide.map(f64::from);
-        assert!(
-            (mul_tn_wide(&c.columns(0, 3).into_owned(), &wide)
-                - c.columns(0, 3).transpose() * &wide64)
-                .amax()
-                < 1e-9
-        );
+        let k = c.rows(0, 3).into_owned(); // 3 x 4
+        assert!((mul_tn_wide(&k, &wide) - k.transpose() * &wide64).amax() < 1e-9);
         assert!((mul_wide_tall(&wide, &a) - &wide64 * &a).amax() < 1e-9);
     }
 }

@@ -280,14 +280,17 @@ pub enum CacheKind {
     ObjSequence,
 }
 
+fn lowercase_extension(path: &Path) -> Option<String> {
+    path.extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+}
+
 impl CacheKind {
     /// Classifies a path: `.pc2`, `.mdd`, else a folder or a glob / printf pattern is an OBJ
     /// sequence. An existing single `.obj` file is not a cache.
     pub fn of(path: &Path) -> Result<CacheKind, FormatError> {
         let s = path.to_string_lossy();
-        let ext = path
-            .extension()
-            .map(|e| e.to_string_lossy().to_ascii_lowercase());
+        let ext = lowercase_extension(path);
         match ext.as_deref() {
             Some("pc2") => Ok(CacheKind::Pc2),
             Some("mdd") => Ok(CacheKind::Mdd),
@@ -311,9 +314,7 @@ impl CacheKind {
     /// in `/`, or without an extension) for an OBJ sequence.
     pub fn of_output(path: &Path) -> Result<CacheKind, FormatError> {
         let s = path.to_string_lossy();
-        let ext = path
-            .extension()
-            .map(|e| e.to_string_lossy().to_ascii_lowercase());
+        let ext = lowercase_extension(path);
         match ext.as_deref() {
             Some("pc2") => Ok(CacheKind::Pc2),
             Some("mdd") => Ok(CacheKind::Mdd),
