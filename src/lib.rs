@@ -5,7 +5,7 @@
 //! that `v_ip = sum_j w_ij T_jp [r_i; 1]` ([`skinning::skin`]).
 //!
 //! Data flows one way through the modules: [`formats`] (PC2, MDD, OBJ and OBJ sequences) ->
-//! [`Animation`] -> [`fit`] -> [`Rig`] -> [`container`] (the `.fsk` bitstream, see
+//! [`Animation`] -> [`mod@fit`] -> [`Rig`] -> [`container`] (the `.fsk` bitstream, see
 //! `format-spec.md`) -> [`decoder`] -> [`skinning`], with [`metrics`] measuring the result.
 //! The decoder depends on the container and the skinning only, never on the fit.
 #![warn(missing_docs)]
