@@ -28,8 +28,9 @@ pub fn transform_point(m: &Affine, r: &[f32; 3]) -> [f32; 3] {
 /// `v_i = (sum_j w_ij T_j) [r_i; 1]`
 ///
 /// with `rest[i] = r_i`, `weights[i * h + j] = w_ij` (dense, row-major N x h) and
-/// `matrices[j] = T_j` for this frame. The blended matrix is accumulated over `j` in increasing
-/// order (zero weights skipped), so the result is the same on any thread count.
+/// `matrices[j] = T_j` for this frame. The blended matrices of a block of vertices are one
+/// matrix product, `B = W_block T` (block x h times h x 12, a blocked SIMD gemm); the blocks
+/// are fixed, so the result is the same on any thread count.
 ///
 /// # Panics
 /// When the slice lengths disagree (`weights.len() != rest.len() * h`,
@@ -42,20 +43,37 @@ pub fn skin(rest: &[[f32; 3]], weights: &[f32], matrices: &[Affine], out: &mut [
         out.fill([0.0; 3]);
         return;
     }
+    let t: &[f32] = matrices.as_flattened(); // h x 12, row-major
     out.par_chunks_mut(CHUNK)
         .zip(rest.par_chunks(CHUNK))
         .zip(weights.par_chunks(CHUNK * h))
         .for_each(|((out, rest), weights)| {
-            for ((o, r), w) in out.iter_mut().zip(rest).zip(weights.chunks_exact(h)) {
-                let mut blended = [0f32; 12];
-                for (&wj, m) in w.iter().zip(matrices) {
-                    if wj != 0.0 {
-                        for k in 0..12 {
-                            blended[k] += wj * m[k];
-                        }
-                    }
-                }
-                *o = transform_point(&blended, r);
+            let m = out.len();
+            let mut blended = vec![0f32; m * 12];
+            debug_assert!(weights.len() == m * h && t.len() == h * 12);
+            // SAFETY: `weights` is m x h (row stride h), `t` is h x 12 (row stride 12) and
+            // `blended` is m x 12 (row stride 12), as asserted above and by construction; the
+            // output does not alias the inputs.
+            unsafe {
+                matrixmultiply::sgemm(
+                    m,
+                    h,
+                    12,
+                    1.0,
+                    weights.as_ptr(),
+                    h as isize,
+                    1,
+                    t.as_ptr(),
+                    12,
+                    1,
+                    0.0,
+                    blended.as_mut_ptr(),
+                    12,
+                    1,
+                );
+            }
+            for ((o, r), b) in out.iter_mut().zip(rest).zip(blended.chunks_exact(12)) {
+                *o = transform_point(b.try_into().expect("12 values"), r);
             }
         });
 }
