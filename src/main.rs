@@ -470,6 +470,20 @@ fn fit_progress(quiet: bool, trace: bool) -> (ProgressBar, impl FnMut(&Progress)
     (bar, callback)
 }
 
+/// Reads the input and fits a rig, with a progress bar unless `quiet`.
+fn load_and_fit(
+    input: &InputArgs,
+    args: &FitArgs,
+    quiet: bool,
+    trace: bool,
+) -> Result<(Animation, flatskin::fit::Fitted)> {
+    let a = input.load()?;
+    let (bar, mut callback) = fit_progress(quiet, trace);
+    let fitted = flatskin::fit::fit_with_progress(&a, &args.params(), &mut callback)?;
+    bar.finish_and_clear();
+    Ok((a, fitted))
+}
+
 fn fit(
     input: &InputArgs,
     output: &Path,
@@ -479,10 +493,7 @@ fn fit(
     trace: bool,
 ) -> Result<()> {
     let clock = std::time::Instant::now();
-    let a = input.load()?;
-    let (bar, mut callback) = fit_progress(quiet || as_json, trace);
-    let fitted = flatskin::fit::fit_with_progress(&a, &args.params(), &mut callback)?;
-    bar.finish_and_clear();
+    let (a, fitted) = load_and_fit(input, args, quiet || as_json, trace)?;
     let decoded = fitted.rig.skin_all();
     let cache = flatskin::Cache {
         vertices: a.vertices(),
@@ -535,7 +546,6 @@ fn fit(
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
 fn encode(
     input: &InputArgs,
     output: &Path,
@@ -545,10 +555,7 @@ fn encode(
     quiet: bool,
 ) -> Result<()> {
     let clock = std::time::Instant::now();
-    let a = input.load()?;
-    let (bar, mut callback) = fit_progress(quiet || as_json, false);
-    let fitted = flatskin::fit::fit_with_progress(&a, &args.params(), &mut callback)?;
-    bar.finish_and_clear();
+    let (a, fitted) = load_and_fit(input, args, quiet || as_json, false)?;
     let options = flatskin::EncodeOptions {
         frames_per_group: group,
         ..Default::default()
