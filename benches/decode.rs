@@ -57,13 +57,51 @@ fn bench(c: &mut Criterion) {
     let mut frame = vec![[0f32; 3]; n];
     let source = vec![[1f32; 3]; n * p];
     let mut sink = vec![[0f32; 3]; n * p];
+    // Medians in this process: decode against the copy bound, as a ratio.
+    let median = |f: &mut dyn FnMut()| {
+        let mut t: Vec<f64> = (0..15)
+            .map(|_| {
+                let clock = std::time::Instant::now();
+                f();
+                clock.elapsed().as_secs_f64()
+            })
+            .collect();
+        t.sort_by(f64::total_cmp);
+        t[t.len() / 2]
+    };
+    let decode_s = median(&mut || {
+        let mut d = Decoder::new(Cursor::new(&file)).unwrap();
+        while d.next_frame(&mut frame).unwrap().is_some() {}
+    });
+    let mut opened = Decoder::new(Cursor::new(&file)).unwrap();
+    let frames_s = median(&mut || {
+        opened.seek(0).unwrap();
+        while opened.next_frame(&mut frame).unwrap().is_some() {}
+    });
+    let copy_s = median(&mut || sink.copy_from_slice(std::hint::black_box(&source)));
+    let vf = (n * p) as f64;
+    println!(
+        "frames of an open file: {:.1} M vertex-frames/s ({:.0} frames/s); with opening the file: {:.1} M/s; \
+         copy of the output bytes: {:.1} M/s; frame decoding takes {:.1}x the copy time",
+        vf / frames_s / 1e6,
+        p as f64 / frames_s,
+        vf / decode_s / 1e6,
+        vf / copy_s / 1e6,
+        frames_s / copy_s
+    );
     let mut group = c.benchmark_group("decode horse-gallop size, h=30 dense");
     group.throughput(Throughput::Elements((n * p) as u64));
     group.sample_size(20);
-    group.bench_function("decode all frames", |b| {
+    group.bench_function("open and decode all frames", |b| {
         b.iter(|| {
             let mut d = Decoder::new(Cursor::new(&file)).unwrap();
             while d.next_frame(&mut frame).unwrap().is_some() {}
+        })
+    });
+    group.bench_function("decode all frames of an open file", |b| {
+        b.iter(|| {
+            opened.seek(0).unwrap();
+            while opened.next_frame(&mut frame).unwrap().is_some() {}
         })
     });
     group.bench_function("copy of the output bytes (bound)", |b| {

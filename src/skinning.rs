@@ -5,7 +5,7 @@ use rayon::prelude::*;
 
 /// Vertices per parallel work item: large enough to amortise scheduling, small enough to
 /// balance two cores on small meshes.
-const CHUNK: usize = 512;
+const CHUNK: usize = 1024;
 
 /// A 3x4 affine matrix `[A | t]`, row-major: `m[4 * row + col]`.
 pub type Affine = [f32; 12];
