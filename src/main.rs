@@ -122,7 +122,7 @@ struct FitArgs {
     /// Weigh vertices by the smallest eigenvalue of their Gram matrix (HIS's s_i).
     #[arg(long)]
     vertex_weighting: bool,
-    /// Plain alternation, without extrapolation.
+    /// Plain alternation, without Anderson acceleration.
     #[arg(long)]
     no_acceleration: bool,
     /// Use this frame (0-based) as the rig's starting rest pose instead of the rest mesh.
@@ -521,7 +521,7 @@ fn fit(
             );
         }
         eprintln!(
-            "fitted {h} handles to {n} vertices x {p} frames in {seconds:.2} s ({} iterations, {} extrapolated)",
+            "fitted {h} handles to {n} vertices x {p} frames in {seconds:.2} s ({} iterations, {} accelerated)",
             rep.iterations, rep.accelerated_steps
         );
         eprintln!(

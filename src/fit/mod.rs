@@ -3,8 +3,8 @@
 //!
 //! 1. per-vertex affine maps from one-rings (`init`),
 //! 2. a PCA start for the handle flat (`init`),
-//! 3. alternating local/global optimisation of the flat, accelerated by extrapolation with a
-//!    monotone safeguard (`flat`),
+//! 3. alternating local/global optimisation of the flat (`flat`), with the rest pose updated
+//!    in the same sweep, accelerated by Anderson mixing with a monotone safeguard (`anderson`),
 //! 4. a minimum-volume enclosing simplex that makes every weight non-negative without changing
 //!    the reconstruction (`simplex`).
 //!
@@ -54,7 +54,7 @@ pub struct FitParams {
     /// Weigh each vertex by the smallest eigenvalue of its Gram matrix (HIS's `s_i`) instead
     /// of uniformly.
     pub vertex_weighting: bool,
-    /// Extrapolate along the last change of the flat, keeping a step only if the energy drops.
+    /// Anderson acceleration of the alternation, keeping a mixed step only if the energy drops.
     pub acceleration: bool,
     /// The rig's starting rest pose.
     pub rest_pose: RestPose,
@@ -170,7 +170,7 @@ pub struct FitReport {
     pub pca_vertices: (usize, usize),
     /// Local/global iterations run.
     pub iterations: usize,
-    /// Extrapolated steps accepted.
+    /// Anderson steps accepted.
     pub accelerated_steps: usize,
     /// E_RMS after step 3 (affine weights), from the fit's own energy.
     pub erms_flat: f64,
