@@ -113,7 +113,7 @@ struct FitArgs {
     /// Number of handles h.
     #[arg(long, short = 'H', default_value_t = 16)]
     handles: usize,
-    /// Cap on local/global iterations [default: 1.7e8 / (N h^2), clamped to 20..=200].
+    /// Cap on local/global iterations [default: 1.3e8 / (N h^2), clamped to 20..=200].
     #[arg(long)]
     iterations: Option<usize>,
     /// Stop when an iteration lowers the energy by less than this fraction.

@@ -64,14 +64,14 @@ pub struct FitParams {
 }
 
 impl FitParams {
-    /// The iteration cap: the one given, or automatically `1.7e8 / (N h^2)` clamped to
+    /// The iteration cap: the one given, or automatically `1.3e8 / (N h^2)` clamped to
     /// 20..=200. An iteration costs about `N h^2` in its per-vertex solves, so small problems,
     /// whose iterations are cheap and which often converge slowly (elastic deformation, small
     /// true rigs), get more of them, and large ones a bounded time.
     pub fn iteration_cap(&self, vertices: usize) -> usize {
         self.max_iterations.unwrap_or_else(|| {
             let cost = vertices as f64 * (self.handles as f64).powi(2);
-            ((1.7e8 / cost.max(1.0)) as usize).clamp(20, 200)
+            ((1.3e8 / cost.max(1.0)) as usize).clamp(20, 200)
         })
     }
 }
