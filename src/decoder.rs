@@ -27,6 +27,8 @@ pub struct Decoder<R> {
     /// Next frame to hand out.
     next: usize,
     finished: bool,
+    /// Scratch for one frame's matrices in `next_frame`, allocated once.
+    scratch: Vec<Affine>,
 }
 
 impl<R: Read> Decoder<R> {
@@ -76,6 +78,7 @@ impl<R: Read> Decoder<R> {
             group_first: 0,
             next: 0,
             finished: false,
+            scratch: vec![[0f32; 12]; h],
         })
     }
 
@@ -225,12 +228,13 @@ impl<R: Read> Decoder<R> {
             self.header.vertices,
             "the buffer must hold N positions"
         );
-        let mut matrices = vec![[0f32; 12]; self.header.handles];
-        let Some(p) = self.next_handles(&mut matrices)? else {
-            return Ok(None);
-        };
-        skin(&self.rest, &self.weights, &matrices, positions);
-        Ok(Some(p))
+        let mut matrices = std::mem::take(&mut self.scratch);
+        let next = self.next_handles(&mut matrices);
+        if let Ok(Some(_)) = next {
+            skin(&self.rest, &self.weights, &matrices, positions);
+        }
+        self.scratch = matrices;
+        next
     }
 }
 
