@@ -240,11 +240,9 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
     let header = chunks
         .header()
         .with_context(|| format!("{}", path.display()))?;
-    let mut table = vec![(
-        "HEAD".to_string(),
-        12u64,
-        flatskin::container::HEAD_LEN as u64,
-    )];
+    // HEAD starts after the 12 bytes of signature and version; its payload is what the
+    // reader consumed minus those and the chunk's own 12 bytes of framing.
+    let mut table = vec![("HEAD".to_string(), 12u64, chunks.offset() - 24)];
     loop {
         let c = chunks
             .next_chunk()
