@@ -8,13 +8,14 @@ use std::io::{Read, Seek, SeekFrom, Write};
 
 use crate::animation::Timing;
 use crate::rig::Rig;
+use crate::skinning::Affine;
 
 /// The 8 signature bytes.
 pub const SIGNATURE: [u8; 8] = [0x89, b'F', b'S', b'K', 0x0D, 0x0A, 0x1A, 0x0A];
 /// Major version written and read.
 pub const MAJOR: u16 = 1;
-/// Minor version written.
-pub const MINOR: u16 = 0;
+/// Minor version written: 1.1 adds the quantised codings and the `tric` topology chunk.
+pub const MINOR: u16 = 1;
 
 /// Header chunk.
 pub const HEAD: [u8; 4] = *b"HEAD";
@@ -22,8 +23,10 @@ pub const HEAD: [u8; 4] = *b"HEAD";
 pub const REST: [u8; 4] = *b"REST";
 /// Weights.
 pub const WGHT: [u8; 4] = *b"WGHT";
-/// Triangles (ancillary).
+/// Triangles as raw u32 (ancillary, version 1.0).
 pub const TOPO: [u8; 4] = *b"topo";
+/// Triangles, delta-coded (ancillary, version 1.1).
+pub const TRIC: [u8; 4] = *b"tric";
 /// A group of frames' handle matrices.
 pub const GRUP: [u8; 4] = *b"GRUP";
 /// Seek index (ancillary).
@@ -47,6 +50,14 @@ pub const MAX_TRIANGLES: u64 = 1 << 28;
 pub const MAX_CHUNK: u64 = 1 << 30;
 /// Bytes of the `HEAD` payload in version 1.0.
 pub const HEAD_LEN: usize = 36;
+/// Coding value: 32-bit floats (weights dense N x h, matrices and rest positions as f32).
+pub const CODING_F32: u8 = 0;
+/// Coding value: quantised integers (see `format-spec.md`, section 4.1).
+pub const CODING_QUANTISED: u8 = 1;
+/// Largest magnitude of a quantised integer: values stay exact in f32.
+pub const MAX_QUANTISED: i64 = 1 << 24;
+/// Largest weight precision, bits.
+pub const MAX_WEIGHT_BITS: u8 = 16;
 
 /// An error reading or writing a container; offsets are bytes from the start of the stream.
 #[derive(Debug, thiserror::Error)]
@@ -152,6 +163,20 @@ pub struct Header {
     pub triangles: usize,
     /// Frame timing (start frame, sample rate, fps).
     pub timing: Timing,
+    /// How weights, matrices and rest positions are coded.
+    pub codings: Codings,
+}
+
+/// The coding of each part of the rig (`HEAD` bytes 32..35): [`CODING_F32`] or
+/// [`CODING_QUANTISED`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Codings {
+    /// Weights: dense f32 or sparse quantised.
+    pub weights: u8,
+    /// Handle matrices: f32 or quantised with temporal prediction.
+    pub matrices: u8,
+    /// Rest positions: f32 or quantised on a grid.
+    pub rest: u8,
 }
 
 impl Header {
@@ -173,7 +198,8 @@ impl Header {
         ] {
             b.extend(v.to_le_bytes());
         }
-        b.extend([0u8, 0, 0, 0]); // codings: dense f32 weights, f32 matrices, f32 rest; reserved
+        let c = &self.codings;
+        b.extend([c.weights, c.matrices, c.rest, 0]);
         b
     }
 
@@ -206,12 +232,17 @@ impl Header {
         {
             return Err(bad("non-finite timing"));
         }
-        if payload[32..35] != [0, 0, 0] {
+        if payload[32..35].iter().any(|&c| c > CODING_QUANTISED) {
             return Err(bad(&format!(
                 "unknown coding (weights {}, matrices {}, rest {})",
                 payload[32], payload[33], payload[34]
             )));
         }
+        let codings = Codings {
+            weights: payload[32],
+            matrices: payload[33],
+            rest: payload[34],
+        };
         Ok(Header {
             version,
             vertices: n as usize,
@@ -220,6 +251,7 @@ impl Header {
             frames_per_group: g as usize,
             triangles: t as usize,
             timing,
+            codings,
         })
     }
 }
@@ -288,23 +320,520 @@ fn compress(raw: &[u8], level: i32, offset: u64) -> Result<Vec<u8>, ContainerErr
     zstd::bulk::compress(raw, level).map_err(|source| ContainerError::Io { offset, source })
 }
 
-/// Writes a rig as a version 1.0 container. Returns the bytes written.
-pub fn encode<W: Write>(
+/// Quantised rest positions: `r_i = origin + step * q_i` (per axis, computed in f32).
+#[derive(Clone, Debug, PartialEq)]
+pub struct QuantisedRest {
+    /// Grid origin.
+    pub origin: [f32; 3],
+    /// Grid step (> 0).
+    pub step: f32,
+    /// Grid coordinates of every vertex, `|q| <= 2^24`.
+    pub q: Vec<[i32; 3]>,
+}
+
+impl QuantisedRest {
+    /// The rest positions a decoder reconstructs.
+    pub fn dequantise(&self) -> Vec<[f32; 3]> {
+        self.q
+            .iter()
+            .map(|q| std::array::from_fn(|a| self.origin[a] + self.step * q[a] as f32))
+            .collect()
+    }
+}
+
+/// Sparse quantised weights: vertex i has `counts[i]` influences, on strictly increasing
+/// handles, with integer weights `q >= 1` that sum to `2^bits`; `w = q / 2^bits` (exact in
+/// f32, so the dequantised weights of a vertex sum exactly to 1).
+#[derive(Clone, Debug, PartialEq)]
+pub struct QuantisedWeights {
+    /// Precision: weights are multiples of `2^-bits`, 1 ..= 16.
+    pub bits: u8,
+    /// Influences per vertex, 1 ..= 255.
+    pub counts: Vec<u8>,
+    /// Handles of all influences, vertex after vertex.
+    pub handles: Vec<u32>,
+    /// Integer weights of all influences, vertex after vertex.
+    pub q: Vec<u32>,
+}
+
+impl QuantisedWeights {
+    /// K, the largest number of influences of a vertex.
+    pub fn influences(&self) -> usize {
+        self.counts.iter().copied().max().unwrap_or(0) as usize
+    }
+
+    /// The padded N x K layout the skinning routine takes: (K, handles, weights), unused slots
+    /// pointing at handle 0 with weight 0.
+    pub fn dequantise(&self) -> (usize, Vec<u32>, Vec<f32>) {
+        let k = self.influences();
+        let n = self.counts.len();
+        let scale = 1.0 / (1u32 << self.bits) as f32;
+        let mut handles = vec![0u32; n * k];
+        let mut values = vec![0f32; n * k];
+        let mut s = 0;
+        for (i, &c) in self.counts.iter().enumerate() {
+            for slot in 0..c as usize {
+                handles[i * k + slot] = self.handles[s];
+                values[i * k + slot] = self.q[s] as f32 * scale;
+                s += 1;
+            }
+        }
+        (k, handles, values)
+    }
+}
+
+/// Quantised handle matrices: element e of a matrix is `q * steps[0]` in the linear part
+/// (columns 0..3) and `q * steps[1]` in the translation (column 3).
+#[derive(Clone, Debug, PartialEq)]
+pub struct QuantisedMatrices {
+    /// Steps of the linear part and of the translation (> 0).
+    pub steps: [f32; 2],
+    /// Integer matrices, frame-major (`q[p * h + j]`), `|q| <= 2^24`.
+    pub q: Vec<[i32; 12]>,
+}
+
+/// The step of matrix element `e` (row-major 3x4).
+#[inline]
+pub fn matrix_step(steps: [f32; 2], e: usize) -> f32 {
+    if e % 4 == 3 { steps[1] } else { steps[0] }
+}
+
+impl QuantisedMatrices {
+    /// The matrices a decoder reconstructs.
+    pub fn dequantise(&self) -> Vec<Affine> {
+        self.q
+            .iter()
+            .map(|q| std::array::from_fn(|e| q[e] as f32 * matrix_step(self.steps, e)))
+            .collect()
+    }
+}
+
+/// A rig in quantised form, as a quantised container stores it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct QuantisedRig {
+    /// h.
+    pub handles: usize,
+    /// Rest positions.
+    pub rest: QuantisedRest,
+    /// Weights.
+    pub weights: QuantisedWeights,
+    /// Matrices.
+    pub matrices: QuantisedMatrices,
+}
+
+impl QuantisedRig {
+    /// N.
+    pub fn vertices(&self) -> usize {
+        self.rest.q.len()
+    }
+
+    /// P.
+    pub fn frames(&self) -> usize {
+        self.matrices.q.len() / self.handles.max(1)
+    }
+}
+
+/// What a container holds: a lossless f32 rig or a quantised one.
+#[derive(Clone, Copy, Debug)]
+pub enum RigData<'a> {
+    /// Dense f32 weights, f32 matrices and rest (codings 0).
+    Lossless(&'a Rig),
+    /// Quantised weights, matrices and rest (codings 1).
+    Quantised(&'a QuantisedRig),
+}
+
+impl<'a> From<&'a Rig> for RigData<'a> {
+    fn from(r: &'a Rig) -> Self {
+        RigData::Lossless(r)
+    }
+}
+
+impl<'a> From<&'a QuantisedRig> for RigData<'a> {
+    fn from(r: &'a QuantisedRig) -> Self {
+        RigData::Quantised(r)
+    }
+}
+
+/// Appends `v` as an unsigned LEB128 varint (7 bits a byte, low first).
+pub fn put_varint(out: &mut Vec<u8>, mut v: u32) {
+    while v >= 0x80 {
+        out.push((v as u8) | 0x80);
+        v >>= 7;
+    }
+    out.push(v as u8);
+}
+
+/// Zigzag map of a signed value to an unsigned one: 0, -1, 1, -2 -> 0, 1, 2, 3.
+#[inline]
+pub fn zigzag(v: i32) -> u32 {
+    ((v << 1) ^ (v >> 31)) as u32
+}
+
+/// Inverse of [`zigzag`].
+#[inline]
+pub fn unzigzag(u: u32) -> i32 {
+    ((u >> 1) as i32) ^ -((u & 1) as i32)
+}
+
+/// Reads varints from a byte slice, refusing overlong or truncated ones.
+pub struct VarintReader<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl<'a> VarintReader<'a> {
+    /// Reads from the start of `bytes`.
+    pub fn new(bytes: &'a [u8]) -> Self {
+        VarintReader { bytes, at: 0 }
+    }
+
+    /// The next unsigned varint (at most 5 bytes, at most `u32::MAX`).
+    pub fn next_unsigned(&mut self) -> Result<u32, &'static str> {
+        let mut v: u64 = 0;
+        for k in 0..5 {
+            let b = *self
+                .bytes
+                .get(self.at)
+                .ok_or("the integer stream ends early")?;
+            self.at += 1;
+            v |= ((b & 0x7F) as u64) << (7 * k);
+            if b & 0x80 == 0 {
+                return u32::try_from(v).map_err(|_| "an integer exceeds 32 bits");
+            }
+        }
+        Err("an integer is longer than 5 bytes")
+    }
+
+    /// The next signed (zigzag) varint.
+    pub fn next_signed(&mut self) -> Result<i32, &'static str> {
+        self.next_unsigned().map(unzigzag)
+    }
+
+    /// True when every byte has been read.
+    pub fn is_done(&self) -> bool {
+        self.at == self.bytes.len()
+    }
+}
+
+/// A compressed integer stream: `u32` raw length, then the zstd frame.
+fn packed(raw: &[u8], level: i32, offset: u64) -> Result<Vec<u8>, ContainerError> {
+    let mut out = Vec::with_capacity(raw.len() / 2 + 8);
+    out.extend((raw.len() as u32).to_le_bytes());
+    out.extend(compress(raw, level, offset)?);
+    Ok(out)
+}
+
+/// Unpacks a stream written by `packed` at `payload[skip..]`, refusing a raw length above
+/// `max` before allocating.
+pub fn unpack(chunk: &Chunk, skip: usize, max: usize) -> Result<Vec<u8>, ContainerError> {
+    let len = chunk
+        .payload
+        .get(skip..skip + 4)
+        .map(|b| u32::from_le_bytes(b.try_into().unwrap()) as usize)
+        .ok_or_else(|| chunk.malformed("payload too short"))?;
+    if len > max {
+        return Err(chunk.malformed(format!(
+            "integer stream of {len} bytes, at most {max} possible"
+        )));
+    }
+    chunk.decompress(skip + 4, len)
+}
+
+/// Triangles as written in `tric`: per triangle `zigzag(a - a_prev)`, `zigzag(b - a)`,
+/// `zigzag(c - a)` as varints.
+fn triangle_stream(triangles: &[[u32; 3]]) -> Vec<u8> {
+    let mut raw = Vec::with_capacity(triangles.len() * 4);
+    let mut prev = 0i64;
+    for t in triangles {
+        let a = t[0] as i64;
+        for d in [a - prev, t[1] as i64 - a, t[2] as i64 - a] {
+            put_varint(&mut raw, zigzag(d as i32));
+        }
+        prev = a;
+    }
+    raw
+}
+
+/// Decodes a `tric` chunk.
+pub fn read_triangles(
+    chunk: &Chunk,
+    triangles: usize,
+    vertices: usize,
+) -> Result<Vec<[u32; 3]>, ContainerError> {
+    let raw = unpack(chunk, 0, 15 * triangles)?;
+    let mut r = VarintReader::new(&raw);
+    let mut out = Vec::with_capacity(triangles);
+    let mut prev = 0i64;
+    let bad = |e: &str| chunk.malformed(e.to_string());
+    for _ in 0..triangles {
+        let a = prev + r.next_signed().map_err(bad)? as i64;
+        let b = a + r.next_signed().map_err(bad)? as i64;
+        let c = a + r.next_signed().map_err(bad)? as i64;
+        if [a, b, c].iter().any(|&k| k < 0 || k >= vertices as i64) {
+            return Err(chunk.malformed("triangle index out of range"));
+        }
+        out.push([a as u32, b as u32, c as u32]);
+        prev = a;
+    }
+    if !r.is_done() {
+        return Err(chunk.malformed("bytes left after the last triangle"));
+    }
+    Ok(out)
+}
+
+/// `REST` payload, quantised: origin, step, then the vertex-to-vertex differences of the grid
+/// coordinates (zigzag varints, x y z per vertex).
+fn rest_payload(r: &QuantisedRest, level: i32, offset: u64) -> Result<Vec<u8>, ContainerError> {
+    let mut out = Vec::new();
+    for v in r.origin.iter().chain([&r.step]) {
+        out.extend(v.to_le_bytes());
+    }
+    let mut raw = Vec::with_capacity(r.q.len() * 4);
+    let mut prev = [0i32; 3];
+    for q in &r.q {
+        for a in 0..3 {
+            put_varint(&mut raw, zigzag(q[a].wrapping_sub(prev[a])));
+        }
+        prev = *q;
+    }
+    out.extend(packed(&raw, level, offset)?);
+    Ok(out)
+}
+
+/// Decodes a quantised `REST` payload.
+pub fn read_quantised_rest(
+    chunk: &Chunk,
+    vertices: usize,
+) -> Result<QuantisedRest, ContainerError> {
+    let head = chunk
+        .payload
+        .get(..16)
+        .ok_or_else(|| chunk.malformed("payload too short"))?;
+    let f = f32_values(chunk, head)?;
+    if f[3] <= 0.0 {
+        return Err(chunk.malformed("grid step is not positive"));
+    }
+    let raw = unpack(chunk, 16, 15 * vertices)?;
+    let mut r = VarintReader::new(&raw);
+    let bad = |e: &str| chunk.malformed(e.to_string());
+    let mut q = Vec::with_capacity(vertices);
+    let mut prev = [0i64; 3];
+    for _ in 0..vertices {
+        for a in 0..3 {
+            prev[a] += r.next_signed().map_err(bad)? as i64;
+            if prev[a].abs() > MAX_QUANTISED {
+                return Err(chunk.malformed("grid coordinate beyond 2^24"));
+            }
+        }
+        q.push(prev.map(|v| v as i32));
+    }
+    if !r.is_done() {
+        return Err(chunk.malformed("bytes left after the last vertex"));
+    }
+    Ok(QuantisedRest {
+        origin: [f[0], f[1], f[2]],
+        step: f[3],
+        q,
+    })
+}
+
+/// `WGHT` payload, quantised: bits, K, then counts (one byte per vertex), handles (first
+/// absolute, then the gap minus one, varints), weights (all but each vertex's last, `q - 1`,
+/// varints; the last is `2^bits` minus the others).
+fn weights_payload(
+    w: &QuantisedWeights,
+    level: i32,
+    offset: u64,
+) -> Result<Vec<u8>, ContainerError> {
+    let mut out = vec![w.bits, w.influences() as u8];
+    let mut raw = w.counts.clone();
+    let mut s = 0;
+    for &c in &w.counts {
+        let mut prev = None;
+        for &j in &w.handles[s..s + c as usize] {
+            put_varint(&mut raw, prev.map_or(j, |p: u32| j - p - 1));
+            prev = Some(j);
+        }
+        s += c as usize;
+    }
+    let mut s = 0;
+    for &c in &w.counts {
+        for &q in &w.q[s..s + c as usize - 1] {
+            put_varint(&mut raw, q - 1);
+        }
+        s += c as usize;
+    }
+    out.extend(packed(&raw, level, offset)?);
+    Ok(out)
+}
+
+/// Decodes a quantised `WGHT` payload into the padded N x K layout of
+/// [`QuantisedWeights::dequantise`].
+pub fn read_quantised_weights(
+    chunk: &Chunk,
+    vertices: usize,
+    handles: usize,
+) -> Result<QuantisedWeights, ContainerError> {
+    let (bits, k) = match chunk.payload.get(..2) {
+        Some(&[b, k]) => (b, k as usize),
+        _ => return Err(chunk.malformed("payload too short")),
+    };
+    if bits == 0 || bits > MAX_WEIGHT_BITS {
+        return Err(chunk.malformed(format!("weight precision {bits} bits (1..=16)")));
+    }
+    if k == 0 || k > handles {
+        return Err(chunk.malformed(format!("{k} influences per vertex with {handles} handles")));
+    }
+    let raw = unpack(chunk, 2, vertices + 10 * vertices * k)?;
+    let counts = raw
+        .get(..vertices)
+        .ok_or_else(|| chunk.malformed("the integer stream ends early"))?
+        .to_vec();
+    if counts.iter().any(|&c| c == 0 || c as usize > k) {
+        return Err(chunk.malformed(format!("a vertex has 0 or more than {k} influences")));
+    }
+    let total: usize = counts.iter().map(|&c| c as usize).sum();
+    let mut r = VarintReader::new(&raw[vertices..]);
+    let bad = |e: &str| chunk.malformed(e.to_string());
+    let mut idx = Vec::with_capacity(total);
+    for &c in &counts {
+        let mut prev: Option<u64> = None;
+        for _ in 0..c {
+            let v = r.next_unsigned().map_err(bad)? as u64;
+            let j = prev.map_or(v, |p| p + 1 + v);
+            if j >= handles as u64 {
+                return Err(chunk.malformed("influence on a handle beyond h"));
+            }
+            idx.push(j as u32);
+            prev = Some(j);
+        }
+    }
+    let one = 1u64 << bits;
+    let mut q = Vec::with_capacity(total);
+    for &c in &counts {
+        let mut sum = 0u64;
+        for _ in 1..c {
+            let v = r.next_unsigned().map_err(bad)? as u64 + 1;
+            sum += v;
+            q.push(v as u32);
+        }
+        if sum >= one {
+            return Err(chunk.malformed("a vertex's weights exceed 1"));
+        }
+        q.push((one - sum) as u32);
+    }
+    if !r.is_done() {
+        return Err(chunk.malformed("bytes left after the last weight"));
+    }
+    Ok(QuantisedWeights {
+        bits,
+        counts,
+        handles: idx,
+        q,
+    })
+}
+
+/// Prediction of a quantised matrix element from the group's earlier frames: order 0 (none),
+/// 1 (previous frame) or 2 (linear extrapolation of the two previous frames); a frame with
+/// fewer earlier frames in its group uses the highest order it can.
+#[inline]
+fn predict(order: u8, history: &[[i32; 12]], h: usize, f: usize, j: usize, e: usize) -> i64 {
+    let at = |back: usize| history[(f - back) * h + j][e] as i64;
+    match (order as usize).min(f) {
+        0 => 0,
+        1 => at(1),
+        _ => 2 * at(1) - at(2),
+    }
+}
+
+/// A group's quantised matrices as a varint stream with prediction `order`.
+fn matrix_stream(q: &[[i32; 12]], h: usize, order: u8) -> Vec<u8> {
+    let mut raw = Vec::with_capacity(q.len() * 12);
+    for f in 0..q.len() / h {
+        for j in 0..h {
+            for e in 0..12 {
+                let r = q[f * h + j][e] as i64 - predict(order, q, h, f, j, e);
+                put_varint(&mut raw, zigzag(r as i32));
+            }
+        }
+    }
+    raw
+}
+
+/// Decodes a quantised `GRUP` body (after first and count) into `count * h` matrices.
+pub fn read_quantised_group(
+    chunk: &Chunk,
+    handles: usize,
+    count: usize,
+) -> Result<Vec<Affine>, ContainerError> {
+    let head = chunk
+        .payload
+        .get(8..17)
+        .ok_or_else(|| chunk.malformed("payload too short"))?;
+    let steps = f32_values(chunk, &head[..8])?;
+    let steps = [steps[0], steps[1]];
+    if steps.iter().any(|&s| s <= 0.0) {
+        return Err(chunk.malformed("matrix step is not positive"));
+    }
+    let order = head[8];
+    if order > 2 {
+        return Err(chunk.malformed(format!("unknown prediction order {order}")));
+    }
+    let raw = unpack(chunk, 17, 5 * 12 * handles * count)?;
+    let mut r = VarintReader::new(&raw);
+    let bad = |e: &str| chunk.malformed(e.to_string());
+    let mut q = vec![[0i32; 12]; handles * count];
+    for f in 0..count {
+        for j in 0..handles {
+            for e in 0..12 {
+                let v = predict(order, &q, handles, f, j, e) + r.next_signed().map_err(bad)? as i64;
+                if v.abs() > MAX_QUANTISED {
+                    return Err(chunk.malformed("matrix element beyond 2^24 steps"));
+                }
+                q[f * handles + j][e] = v as i32;
+            }
+        }
+    }
+    if !r.is_done() {
+        return Err(chunk.malformed("bytes left after the last matrix"));
+    }
+    Ok(q.iter()
+        .map(|q| std::array::from_fn(|e| q[e] as f32 * matrix_step(steps, e)))
+        .collect())
+}
+
+/// Writes a rig as a container (version 1.1; a lossless rig uses only 1.0 codings). Returns
+/// the bytes written.
+pub fn encode<'a, W: Write>(
     writer: W,
-    rig: &Rig,
+    rig: impl Into<RigData<'a>>,
     timing: &Timing,
     triangles: &[[u32; 3]],
     options: &EncodeOptions,
 ) -> Result<u64, ContainerError> {
+    let rig = rig.into();
     let g = options.frames_per_group.clamp(1, MAX_GROUP as usize);
+    let (n, p, h) = match rig {
+        RigData::Lossless(r) => (r.vertices(), r.frames(), r.handles()),
+        RigData::Quantised(q) => (q.vertices(), q.frames(), q.handles),
+    };
+    let c = match rig {
+        RigData::Lossless(_) => CODING_F32,
+        RigData::Quantised(_) => CODING_QUANTISED,
+    };
     let header = Header {
         version: (MAJOR, MINOR),
-        vertices: rig.vertices(),
-        frames: rig.frames(),
-        handles: rig.handles(),
+        vertices: n,
+        frames: p,
+        handles: h,
         frames_per_group: g,
         triangles: triangles.len(),
         timing: timing.clone(),
+        codings: Codings {
+            weights: c,
+            matrices: c,
+            rest: c,
+        },
     };
     let mut w = CountingWriter {
         inner: writer,
@@ -316,30 +845,55 @@ pub fn encode<W: Write>(
     w.chunk(&HEAD, &header.to_bytes())?;
     let level = options.zstd_level;
     if !triangles.is_empty() {
-        let raw: Vec<u8> = triangles
-            .iter()
-            .flatten()
-            .flat_map(|k| k.to_le_bytes())
-            .collect();
-        let payload = compress(&raw, level, w.written)?;
-        w.chunk(&TOPO, &payload)?;
+        let payload = packed(&triangle_stream(triangles), level, w.written)?;
+        w.chunk(&TRIC, &payload)?;
     }
-    let raw = f32_bytes(rig.rest().iter().flatten().copied());
-    let payload = compress(&raw, level, w.written)?;
+    let payload = match rig {
+        RigData::Lossless(r) => compress(
+            &f32_bytes(r.rest().iter().flatten().copied()),
+            level,
+            w.written,
+        )?,
+        RigData::Quantised(q) => rest_payload(&q.rest, level, w.written)?,
+    };
     w.chunk(&REST, &payload)?;
-    let raw = f32_bytes(rig.weights().iter().copied());
-    let payload = compress(&raw, level, w.written)?;
+    let payload = match rig {
+        RigData::Lossless(r) => {
+            compress(&f32_bytes(r.weights().iter().copied()), level, w.written)?
+        }
+        RigData::Quantised(q) => weights_payload(&q.weights, level, w.written)?,
+    };
     w.chunk(&WGHT, &payload)?;
     let mut index = Vec::new();
-    let h = rig.handles();
-    for first in (0..rig.frames()).step_by(g) {
-        let count = g.min(rig.frames() - first);
-        let matrices = &rig.transforms()[first * h..(first + count) * h];
-        let raw = f32_bytes(matrices.iter().flatten().copied());
-        let mut payload = Vec::with_capacity(raw.len() / 2 + 8);
+    for first in (0..p).step_by(g) {
+        let count = g.min(p - first);
+        let mut payload = Vec::new();
         payload.extend((first as u32).to_le_bytes());
         payload.extend((count as u32).to_le_bytes());
-        payload.extend(compress(&raw, level, w.written)?);
+        match rig {
+            RigData::Lossless(r) => {
+                let matrices = &r.transforms()[first * h..(first + count) * h];
+                let raw = f32_bytes(matrices.iter().flatten().copied());
+                payload.extend(compress(&raw, level, w.written)?);
+            }
+            RigData::Quantised(q) => {
+                let group = &q.matrices.q[first * h..(first + count) * h];
+                // The prediction order whose stream compresses best.
+                let mut best: Option<(u8, Vec<u8>)> = None;
+                for order in 0..=2u8 {
+                    let body = packed(&matrix_stream(group, h, order), level, w.written)?;
+                    if best.as_ref().is_none_or(|(_, b)| body.len() < b.len()) {
+                        best = Some((order, body));
+                    }
+                }
+                let (order, body) = best.expect("three candidates");
+                for s in q.matrices.steps {
+                    payload.extend(s.to_le_bytes());
+                }
+                payload.push(order);
+                payload.extend(body);
+            }
+        }
         index.push((first as u32, w.chunk(&GRUP, &payload)?));
     }
     let mut payload = Vec::with_capacity(4 + 12 * index.len());

@@ -10,16 +10,44 @@
 use std::io::{Read, Seek};
 
 use crate::container::{
-    self, Chunk, ChunkReader, ContainerError, FEND, GRUP, Header, INDX, REST, TOPO, WGHT,
+    self, CODING_QUANTISED, Chunk, ChunkReader, ContainerError, FEND, GRUP, Header, INDX, REST,
+    TOPO, TRIC, WGHT,
 };
-use crate::skinning::{Affine, skin};
+use crate::skinning::{Affine, Weights, skin};
+
+/// The weights as decoded: dense, or K influences per vertex.
+enum WeightStore {
+    Dense(Vec<f32>),
+    Sparse {
+        influences: usize,
+        handles: Vec<u32>,
+        values: Vec<f32>,
+    },
+}
+
+impl WeightStore {
+    fn view(&self) -> Weights<'_> {
+        match self {
+            WeightStore::Dense(w) => Weights::Dense(w),
+            WeightStore::Sparse {
+                influences,
+                handles,
+                values,
+            } => Weights::Sparse {
+                influences: *influences,
+                handles,
+                values,
+            },
+        }
+    }
+}
 
 /// Decodes a `.fsk` stream (see the module documentation).
 pub struct Decoder<R> {
     chunks: ChunkReader<R>,
     header: Header,
     rest: Vec<[f32; 3]>,
-    weights: Vec<f32>,
+    weights: WeightStore,
     triangles: Option<Vec<[u32; 3]>>,
     /// Matrices of the group in hand, frame-major.
     group: Vec<Affine>,
@@ -44,11 +72,28 @@ impl<R: Read> Decoder<R> {
             let c = chunks.next_chunk()?;
             match c.kind {
                 REST if rest.is_none() => {
-                    let v = container::f32_values(&c, &c.decompress(0, 12 * n)?)?;
-                    rest = Some(v.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect());
+                    rest = Some(if header.codings.rest == CODING_QUANTISED {
+                        container::read_quantised_rest(&c, n)?.dequantise()
+                    } else {
+                        let v = container::f32_values(&c, &c.decompress(0, 12 * n)?)?;
+                        v.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect()
+                    });
                 }
                 WGHT if weights.is_none() => {
-                    weights = Some(container::f32_values(&c, &c.decompress(0, 4 * n * h)?)?);
+                    weights = Some(if header.codings.weights == CODING_QUANTISED {
+                        let (influences, handles, values) =
+                            container::read_quantised_weights(&c, n, h)?.dequantise();
+                        WeightStore::Sparse {
+                            influences,
+                            handles,
+                            values,
+                        }
+                    } else {
+                        WeightStore::Dense(container::f32_values(&c, &c.decompress(0, 4 * n * h)?)?)
+                    });
+                }
+                TRIC if triangles.is_none() && header.triangles > 0 => {
+                    triangles = Some(container::read_triangles(&c, header.triangles, n)?);
                 }
                 TOPO if triangles.is_none() && header.triangles > 0 => {
                     let raw = c.decompress(0, 12 * header.triangles)?;
@@ -72,7 +117,7 @@ impl<R: Read> Decoder<R> {
             chunks,
             header,
             rest: rest.unwrap_or_default(),
-            weights: weights.unwrap_or_default(),
+            weights: weights.unwrap_or(WeightStore::Dense(Vec::new())),
             triangles,
             group: Vec::new(),
             group_first: 0,
@@ -108,9 +153,10 @@ impl<R: Read> Decoder<R> {
         &self.rest
     }
 
-    /// Weights, row-major N x h.
-    pub fn weights(&self) -> &[f32] {
-        &self.weights
+    /// The weights: dense N x h (coding 0) or K influences per vertex (quantised coding);
+    /// [`Weights::to_dense`] gives the dense matrix either way.
+    pub fn weights(&self) -> Weights<'_> {
+        self.weights.view()
     }
 
     /// Triangles, when the file carries them.
@@ -152,9 +198,13 @@ impl<R: Read> Decoder<R> {
                             "group starts at frame {first}, expected {expected}"
                         )));
                     }
-                    let raw = c.decompress(8, 48 * h * count)?;
-                    let v = container::f32_values(&c, &raw)?;
-                    self.group = v.chunks_exact(12).map(|m| m.try_into().unwrap()).collect();
+                    self.group = if self.header.codings.matrices == CODING_QUANTISED {
+                        container::read_quantised_group(&c, h, count)?
+                    } else {
+                        let raw = c.decompress(8, 48 * h * count)?;
+                        let v = container::f32_values(&c, &raw)?;
+                        v.chunks_exact(12).map(|m| m.try_into().unwrap()).collect()
+                    };
                     self.group_first = first;
                     return Ok(true);
                 }
@@ -231,7 +281,7 @@ impl<R: Read> Decoder<R> {
         let mut matrices = std::mem::take(&mut self.scratch);
         let next = self.next_handles(&mut matrices);
         if let Ok(Some(_)) = next {
-            skin(&self.rest, &self.weights, &matrices, positions);
+            skin(&self.rest, self.weights.view(), &matrices, positions);
         }
         self.scratch = matrices;
         next

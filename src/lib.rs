@@ -5,7 +5,7 @@
 //! that `v_ip = sum_j w_ij T_jp [r_i; 1]` ([`skinning::skin`]).
 //!
 //! Data flows one way through the modules: [`formats`] (PC2, MDD, OBJ and OBJ sequences) ->
-//! [`Animation`] -> [`mod@fit`] -> [`Rig`] -> [`container`] (the `.fsk` bitstream, see
+//! [`Animation`] -> [`mod@fit`] -> [`Rig`] -> [`quantise`] -> [`container`] (the `.fsk` bitstream, see
 //! `format-spec.md`) -> [`decoder`] -> [`skinning`], with [`metrics`] measuring the result.
 //! The decoder depends on the container and the skinning only, never on the fit.
 #![warn(missing_docs)]
@@ -18,6 +18,8 @@ pub mod decoder;
 pub mod fit;
 pub mod formats;
 pub mod metrics;
+pub mod quantise;
+pub mod rate;
 pub mod rig;
 pub mod skinning;
 pub mod topology;
@@ -28,4 +30,5 @@ pub use decoder::Decoder;
 pub use fit::{FitError, FitParams, fit};
 pub use formats::{FormatError, Input, ReadOptions, load_animation};
 pub use metrics::{ErrorReport, bpfv, bpfv_his, compare};
+pub use quantise::{Quantisation, QuantiseError, quantise};
 pub use rig::{Rig, RigError};

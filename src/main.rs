@@ -7,7 +7,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use flatskin::fit::{FitParams, Progress, RestPose, Stage};
 use flatskin::formats::{self, Input, MddRestFrame, ReadOptions};
-use flatskin::{Animation, metrics};
+use flatskin::{Animation, Quantisation, metrics, rate};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
@@ -82,6 +82,8 @@ enum Command {
         /// Frames per group (each group decodes on its own; smaller groups seek finer).
         #[arg(long, default_value_t = flatskin::EncodeOptions::default().frames_per_group)]
         group: usize,
+        #[command(flatten)]
+        coding: CodingArgs,
         /// Print one JSON object (on stdout) instead of the text summary.
         #[arg(long)]
         json: bool,
@@ -147,6 +149,58 @@ impl FitArgs {
     }
 }
 
+/// How the rig is coded.
+#[derive(Args)]
+struct CodingArgs {
+    /// Store everything as 32-bit floats (dense weights; the paper's convention).
+    #[arg(long, conflicts_with_all = ["target_erms", "target_bpfv"])]
+    lossless: bool,
+    /// At most this many weights per vertex (K).
+    #[arg(long, default_value_t = Quantisation::default().influences)]
+    influences: usize,
+    /// Weight precision in bits (weights are multiples of 2^-bits and sum exactly to 1).
+    #[arg(long, default_value_t = Quantisation::default().weight_bits)]
+    weight_bits: u8,
+    /// Rest-pose grid: 2^bits steps across the largest extent of the rest pose.
+    #[arg(long, default_value_t = Quantisation::default().rest_bits)]
+    rest_bits: u8,
+    /// Matrix precision: translation step = rest diagonal / 2^bits.
+    #[arg(long, default_value_t = Quantisation::default().matrix_bits)]
+    matrix_bits: u8,
+    /// Round only (no refit of the matrices after quantising weights and rest); by default
+    /// both are tried and the lower error kept.
+    #[arg(long)]
+    open_loop: bool,
+    /// Rate control: the smallest file with E_RMS at most this (picks handles and precisions).
+    #[arg(long, conflicts_with = "target_bpfv")]
+    target_erms: Option<f64>,
+    /// Rate control: the lowest E_RMS within this many bits per vertex per frame (whole file).
+    #[arg(long)]
+    target_bpfv: Option<f64>,
+    /// Handle counts rate control tries [default: 6, 10, 16, 24, 32, 48, 64, within the clip's
+    /// limits].
+    #[arg(long, value_delimiter = ',')]
+    candidates: Option<Vec<usize>>,
+}
+
+impl CodingArgs {
+    fn quantisation(&self) -> Quantisation {
+        Quantisation {
+            influences: self.influences,
+            weight_bits: self.weight_bits,
+            rest_bits: self.rest_bits,
+            matrix_bits: self.matrix_bits,
+            closed_loop: !self.open_loop,
+        }
+    }
+
+    fn target(&self) -> Option<rate::Target> {
+        self.target_erms
+            .map(rate::Target::Erms)
+            .or(self.target_bpfv.map(rate::Target::Bpfv))
+    }
+}
+
 /// Where the animation comes from.
 #[derive(Args)]
 struct InputArgs {
@@ -197,6 +251,14 @@ impl InputArgs {
 
     fn load(&self) -> Result<Animation> {
         load(&self.input()?, &self.read.options())
+    }
+
+    /// The input as the user named it, for messages.
+    fn name(&self) -> String {
+        self.input
+            .as_ref()
+            .or(self.frames.as_ref())
+            .map_or_else(String::new, |p| p.display().to_string())
     }
 }
 
@@ -264,7 +326,9 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
                 "frames_per_group": header.frames_per_group, "triangles": header.triangles,
                 "start_frame": header.timing.start_frame, "sample_rate": header.timing.sample_rate,
                 "fps": header.timing.fps, "bytes": bytes, "bpfv": metrics::bpfv(bytes, n, p),
-                "bpfv_his": metrics::bpfv_his(h, n, p), "chunks": chunks})
+                "bpfv_his": metrics::bpfv_his(h, n, p), "chunks": chunks,
+                "codings": {"weights": header.codings.weights, "matrices": header.codings.matrices,
+                    "rest": header.codings.rest}})
         );
         return Ok(());
     }
@@ -273,6 +337,13 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
     println!("handles             {h}");
     println!("frames per group    {}", header.frames_per_group);
     println!("triangles           {}", header.triangles);
+    let coding = |c: u8| if c == 0 { "f32" } else { "quantised" };
+    println!(
+        "coding              weights {}, matrices {}, rest {}",
+        coding(header.codings.weights),
+        coding(header.codings.matrices),
+        coding(header.codings.rest)
+    );
     println!(
         "timing              start frame {}, sample rate {}, {} fps",
         header.timing.start_frame, header.timing.sample_rate, header.timing.fps
@@ -544,57 +615,129 @@ fn fit(
     Ok(())
 }
 
+/// Handle counts rate control tries by default, within the clip's limits.
+fn default_candidates(a: &Animation) -> Vec<usize> {
+    [6, 10, 16, 24, 32, 48, 64]
+        .into_iter()
+        .filter(|&h| h <= a.vertices() && h <= 3 * a.frames())
+        .collect()
+}
+
+fn quantisation_json(q: &Quantisation) -> serde_json::Value {
+    json!({"influences": q.influences, "weight_bits": q.weight_bits, "rest_bits": q.rest_bits,
+        "matrix_bits": q.matrix_bits, "closed_loop": q.closed_loop})
+}
+
 fn encode(
     input: &InputArgs,
     output: &Path,
     args: &FitArgs,
+    coding: &CodingArgs,
     group: usize,
     as_json: bool,
     quiet: bool,
 ) -> Result<()> {
     let clock = std::time::Instant::now();
-    let (a, fitted) = load_and_fit(input, args, quiet || as_json, false)?;
     let options = flatskin::EncodeOptions {
         frames_per_group: group,
         ..Default::default()
     };
-    let file = std::fs::File::create(output).with_context(|| format!("{}", output.display()))?;
-    let bytes = flatskin::encode(
-        std::io::BufWriter::new(file),
-        &fitted.rig,
-        &a.timing,
-        &a.triangles,
-        &options,
-    )
-    .with_context(|| format!("{}", output.display()))?;
+    let mut summary = serde_json::Map::new();
+    let (a, h, measured) = if let Some(target) = coding.target() {
+        let a = input.load()?;
+        let candidates = coding
+            .candidates
+            .clone()
+            .unwrap_or_else(|| default_candidates(&a));
+        let bar = if quiet || as_json {
+            ProgressBar::hidden()
+        } else {
+            ProgressBar::new_spinner()
+        };
+        bar.enable_steady_tick(std::time::Duration::from_millis(200));
+        let mut progress = |m: &str| bar.set_message(format!("rate control: {m}"));
+        let choice = rate::control(
+            &a,
+            target,
+            &candidates,
+            &args.params(),
+            &options,
+            &mut progress,
+        )
+        .with_context(|| format!("{}: rate control for {target}", input.name()))?;
+        bar.finish_and_clear();
+        summary.insert("target".into(), json!(target.to_string()));
+        summary.insert("coding".into(), json!("quantised"));
+        summary.insert("settings".into(), quantisation_json(&choice.settings));
+        let trials: Vec<_> = choice
+            .trials
+            .iter()
+            .map(|t| {
+                json!({"handles": t.handles, "settings": quantisation_json(&t.settings),
+                    "bytes": t.bytes, "bpfv": t.bpfv, "erms": t.erms})
+            })
+            .collect();
+        summary.insert("trials".into(), json!(trials));
+        (a, choice.handles, choice.measured)
+    } else {
+        let (a, fitted) = load_and_fit(input, args, quiet || as_json, false)?;
+        let rig = &fitted.rig;
+        let measured = if coding.lossless {
+            summary.insert("coding".into(), json!("lossless"));
+            rate::encode_and_measure(rig, &a, &rate::Coding::Lossless, &options)?
+        } else if coding.open_loop {
+            let q = coding.quantisation();
+            summary.insert("coding".into(), json!("quantised"));
+            summary.insert("settings".into(), quantisation_json(&q));
+            rate::encode_and_measure(rig, &a, &rate::Coding::Quantised(q), &options)?
+        } else {
+            let (m, q, cmp) = rate::encode_best_loop(rig, &a, &coding.quantisation(), &options)?;
+            summary.insert("coding".into(), json!("quantised"));
+            summary.insert("settings".into(), quantisation_json(&q));
+            summary.insert("open_loop_erms".into(), json!(cmp.open_loop_erms));
+            summary.insert("closed_loop_erms".into(), json!(cmp.closed_loop_erms));
+            m
+        };
+        (a, rig.handles(), measured)
+    };
+    std::fs::write(output, &measured.bytes).with_context(|| format!("{}", output.display()))?;
     let seconds = clock.elapsed().as_secs_f64();
-    // Measure what a player gets: decode the file just written.
-    let file = std::fs::File::open(output).with_context(|| format!("{}", output.display()))?;
-    let mut decoder = flatskin::Decoder::new(std::io::BufReader::new(file))
-        .with_context(|| format!("{}", output.display()))?;
-    let mut acc = metrics::ErrorAccumulator::for_animation(&a);
-    let mut frame = vec![[0f32; 3]; a.vertices()];
-    while let Some(p) = decoder
-        .next_frame(&mut frame)
-        .with_context(|| format!("{}", output.display()))?
-    {
-        acc.add_frame(a.frame(p), &frame)?;
-    }
-    let r = acc.report();
-    let (n, p, h) = (a.vertices(), a.frames(), fitted.rig.handles());
+    let bytes = measured.bytes.len() as u64;
+    let r = measured.errors;
+    let (n, p) = (a.vertices(), a.frames());
     if as_json {
-        println!(
-            "{}",
-            json!({"vertices": n, "frames": p, "handles": h, "bytes": bytes, "bpfv": metrics::bpfv(bytes, n, p),
-                "bpfv_his": metrics::bpfv_his(h, n, p), "erms": r.erms, "erms_centered": r.erms_centered,
-                "kg": r.kg, "max_err_pct_diag": r.max_err_pct_diag, "seconds": seconds})
-        );
+        for (k, v) in [
+            ("vertices", json!(n)),
+            ("frames", json!(p)),
+            ("handles", json!(h)),
+            ("bytes", json!(bytes)),
+            ("bpfv", json!(measured.bpfv)),
+            ("bpfv_his", json!(metrics::bpfv_his(h, n, p))),
+            ("erms", json!(r.erms)),
+            ("erms_centered", json!(r.erms_centered)),
+            ("kg", json!(r.kg)),
+            ("max_err_pct_diag", json!(r.max_err_pct_diag)),
+            ("seconds", json!(seconds)),
+            ("decode_fps", json!(p as f64 / measured.decode_seconds)),
+        ] {
+            summary.insert(k.into(), v);
+        }
+        println!("{}", serde_json::Value::Object(summary));
     } else {
         eprintln!(
             "encoded {n} vertices x {p} frames with {h} handles in {seconds:.2} s: {bytes} bytes, {:.3} bpfv ({:.3} in HIS's convention)",
-            metrics::bpfv(bytes, n, p),
+            measured.bpfv,
             metrics::bpfv_his(h, n, p)
         );
+        if let Some(q) = summary.get("settings") {
+            eprintln!("coding: {q}");
+        }
+        if let (Some(o), Some(c)) = (
+            summary.get("open_loop_erms"),
+            summary.get("closed_loop_erms"),
+        ) {
+            eprintln!("E_RMS open loop {o:.5}, closed loop {c:.5} (kept the lower)");
+        }
         eprintln!(
             "decoded: E_RMS {:.4} (centered {:.4}), KG {:.4} %, max {:.4} % of diagonal",
             r.erms, r.erms_centered, r.kg, r.max_err_pct_diag
@@ -677,9 +820,10 @@ fn run(cli: Cli) -> Result<()> {
             output,
             fit: args,
             group,
+            coding,
             json,
             quiet,
-        } => encode(input, output, args, *group, *json, *quiet),
+        } => encode(input, output, args, coding, *group, *json, *quiet),
         Command::Decode { input, output } => decode(input, output),
         Command::Fit {
             input,

@@ -64,7 +64,7 @@ fn round_trip_is_bit_exact_with_the_encoders_skinning() {
     let bytes = encoded(&rig, &tris, 8);
     let mut d = Decoder::new(Cursor::new(&bytes)).unwrap();
     assert_eq!(d.header().frames, 40);
-    assert_eq!(d.weights(), rig.weights());
+    assert!(matches!(d.weights(), flatskin::skinning::Weights::Dense(w) if w == rig.weights()));
     assert_eq!(d.rest(), rig.rest());
     assert_eq!(d.triangles().unwrap(), &tris[..]);
     let mut expect = vec![[0f32; 3]; rig.vertices()];
@@ -430,7 +430,7 @@ fn cli_encode_decode_and_info() {
     assert!((e["erms"].as_f64().unwrap() - v["erms"].as_f64().unwrap()).abs() < 1e-9);
     let info = flatskin_ok(&["info", s(&fsk)]);
     assert!(
-        info.contains("flatskin container 1.0")
+        info.contains("flatskin container 1.1")
             && info.contains("GRUP")
             && info.contains("handles             6"),
         "{info}"

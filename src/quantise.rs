@@ -1,0 +1,729 @@
+//! Quantisation of a fitted rig for the container's quantised codings (`format-spec.md`,
+//! section 4.1), with the closed loop that lets the handle matrices absorb the error of the
+//! quantised weights and rest pose.
+//!
+//! The steps, for [`Quantisation`] settings `(K, b_w, b_r, b_m)`:
+//!
+//! 1. The rest pose is centred on its bounding box (`r'_i = r_i - c`, and every matrix takes
+//!    `t' = t + A c`, which skins to the same positions) and snapped to a grid of step
+//!    `e / 2^b_r`, `e` the largest extent of the box.
+//! 2. Each vertex keeps its K largest weights, renormalised to sum to one.
+//! 3. Closed loop (optional): the matrices are refitted to the animation by least squares given
+//!    the grid rest pose and the sparse weights (the fit's global step,
+//!    `min_T sum_ip |sum_j w_ij T_jp [r_i; 1] - v_ip|^2`), then every vertex's weights on its
+//!    K handles are refitted given those matrices (`min |sum_j w_j T_jp r_i - v_ip|^2` with
+//!    `sum w = 1, w >= 0`).
+//! 4. The weights are rounded on the simplex to multiples of `2^-b_w` (largest remainders, so
+//!    the integers sum exactly to `2^b_w`); weights that round to zero are dropped.
+//! 5. Closed loop: the matrices are refitted once more, to the rounded weights.
+//! 6. Matrix elements are rounded to steps `s_t = d / 2^b_m` (translation, `d` the rest
+//!    diagonal) and `s_t / R` (linear part, `R` the largest `|r'_i|`), so both contribute
+//!    errors of the same size to a vertex.
+
+use nalgebra::DMatrix;
+use rayon::prelude::*;
+
+use crate::animation::{Aabb, Animation};
+use crate::container::{
+    MAX_QUANTISED, MAX_WEIGHT_BITS, QuantisedMatrices, QuantisedRest, QuantisedRig,
+    QuantisedWeights,
+};
+use crate::rig::Rig;
+
+/// Vertices per parallel block of the least-squares sums (fixed, so results do not depend on
+/// the thread count).
+const BLOCK: usize = 512;
+
+/// Alternations of sparse weights and matrices in the closed loop.
+const SPARSE_ROUNDS: usize = 6;
+
+/// Quantisation settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Quantisation {
+    /// K: at most this many weights per vertex, 1 ..= 255.
+    pub influences: usize,
+    /// Weight precision b_w in bits (weights are multiples of `2^-b_w`), 1 ..= 16.
+    pub weight_bits: u8,
+    /// Rest-pose grid: `2^b_r` steps across the largest extent, 1 ..= 24.
+    pub rest_bits: u8,
+    /// Matrix precision: translation step `d / 2^b_m`, 1 ..= 24.
+    pub matrix_bits: u8,
+    /// Refit the matrices (and the weights on their support) after quantising weights and
+    /// rest pose; open-loop rounding otherwise.
+    pub closed_loop: bool,
+}
+
+impl Default for Quantisation {
+    fn default() -> Self {
+        Quantisation {
+            influences: 8,
+            weight_bits: 10,
+            rest_bits: 14,
+            matrix_bits: 14,
+            closed_loop: true,
+        }
+    }
+}
+
+/// Why a rig cannot be quantised.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum QuantiseError {
+    /// A setting out of range.
+    #[error("{setting} = {value} is outside {range}")]
+    Setting {
+        /// Which setting.
+        setting: &'static str,
+        /// Its value.
+        value: usize,
+        /// The allowed range.
+        range: &'static str,
+    },
+    /// The rig was not fitted to this animation.
+    #[error(
+        "the rig has {rig_vertices} vertices x {rig_frames} frames, the animation {vertices} x {frames}"
+    )]
+    Shape {
+        /// Rig N.
+        rig_vertices: usize,
+        /// Rig P.
+        rig_frames: usize,
+        /// Animation N.
+        vertices: usize,
+        /// Animation P.
+        frames: usize,
+    },
+}
+
+fn check(q: &Quantisation) -> Result<(), QuantiseError> {
+    let bad = |setting, value: usize, lo: usize, hi: usize, range| {
+        if value < lo || value > hi {
+            Err(QuantiseError::Setting {
+                setting,
+                value,
+                range,
+            })
+        } else {
+            Ok(())
+        }
+    };
+    bad("influences", q.influences, 1, 255, "1..=255")?;
+    bad(
+        "weight bits",
+        q.weight_bits as usize,
+        1,
+        MAX_WEIGHT_BITS as usize,
+        "1..=16",
+    )?;
+    bad("rest bits", q.rest_bits as usize, 1, 24, "1..=24")?;
+    bad("matrix bits", q.matrix_bits as usize, 1, 24, "1..=24")
+}
+
+/// Sparse weights during quantisation: per vertex, (handle, weight) pairs.
+type Sparse = Vec<Vec<(u32, f64)>>;
+
+/// A rig made sparse (steps 1-3 of the module documentation), before rounding: what
+/// [`quantise_prepared`] rounds at any precision. Preparing is the expensive part; one
+/// preparation serves every precision of a sweep.
+#[derive(Clone, Debug)]
+pub struct Prepared {
+    handles: usize,
+    influences: usize,
+    closed_loop: bool,
+    diagonal: f64,
+    rest: Vec<[f64; 3]>,
+    sparse: Sparse,
+    transforms: Vec<[f64; 12]>,
+}
+
+impl Prepared {
+    /// K.
+    pub fn influences(&self) -> usize {
+        self.influences
+    }
+
+    /// Whether the weights, rest pose and matrices were refitted (closed loop).
+    pub fn closed_loop(&self) -> bool {
+        self.closed_loop
+    }
+}
+
+/// Quantises a rig fitted to `animation` (see the module documentation).
+pub fn quantise(
+    rig: &Rig,
+    animation: &Animation,
+    settings: &Quantisation,
+) -> Result<QuantisedRig, QuantiseError> {
+    check(settings)?;
+    let prepared = prepare(rig, animation, settings.influences, settings.closed_loop)?;
+    quantise_prepared(&prepared, animation, settings)
+}
+
+/// Steps 1-3 of the module documentation: centres the rest pose, keeps `influences` weights
+/// per vertex and, closed-loop, alternates sparse weights, rest positions and matrices.
+pub fn prepare(
+    rig: &Rig,
+    animation: &Animation,
+    influences: usize,
+    closed_loop: bool,
+) -> Result<Prepared, QuantiseError> {
+    check(&Quantisation {
+        influences,
+        ..Quantisation::default()
+    })?;
+    let settings = Quantisation {
+        influences,
+        closed_loop,
+        ..Quantisation::default()
+    };
+    let (n, p, h) = (rig.vertices(), rig.frames(), rig.handles());
+    if n != animation.vertices() || p != animation.frames() {
+        return Err(QuantiseError::Shape {
+            rig_vertices: n,
+            rig_frames: p,
+            vertices: animation.vertices(),
+            frames: animation.frames(),
+        });
+    }
+    let bounds = Aabb::of(rig.rest()).unwrap_or(Aabb {
+        min: [0.0; 3],
+        max: [0.0; 3],
+    });
+    let centre: [f64; 3] =
+        std::array::from_fn(|a| 0.5 * (bounds.min[a] as f64 + bounds.max[a] as f64));
+    // 1. The rest pose, centred, and the matrices for it: t' = t + A c.
+    let mut rest_c: Vec<[f64; 3]> = rig
+        .rest()
+        .iter()
+        .map(|r| std::array::from_fn(|a| r[a] as f64 - centre[a]))
+        .collect();
+    let mut transforms: Vec<[f64; 12]> = rig
+        .transforms()
+        .iter()
+        .map(|m| {
+            let mut t: [f64; 12] = std::array::from_fn(|e| m[e] as f64);
+            for row in 0..3 {
+                t[4 * row + 3] += (0..3)
+                    .map(|c| m[4 * row + c] as f64 * centre[c])
+                    .sum::<f64>();
+            }
+            t
+        })
+        .collect();
+
+    // 2. K largest weights, renormalised.
+    let mut sparse: Sparse = rig
+        .weights()
+        .chunks_exact(h)
+        .map(|row| top_k(row, settings.influences))
+        .collect();
+
+    // 3. Closed loop: alternate sparse weights, rest positions and matrices.
+    if closed_loop {
+        transforms = refit_transforms(&rest_c, &sparse, animation, h, &transforms);
+        // Candidates: each vertex's largest fitted weights, twice K of them.
+        let candidates: Vec<Vec<u32>> = rig
+            .weights()
+            .chunks_exact(h)
+            .map(|row| {
+                top_k(row, 2 * settings.influences)
+                    .iter()
+                    .map(|e| e.0)
+                    .collect()
+            })
+            .collect();
+        for _ in 0..SPARSE_ROUNDS {
+            sparse = sparse_weights(
+                &rest_c,
+                animation,
+                h,
+                settings.influences,
+                &transforms,
+                &candidates,
+                &sparse,
+            );
+            refit_rest(&mut rest_c, &sparse, animation, h, &transforms);
+            transforms = refit_transforms(&rest_c, &sparse, animation, h, &transforms);
+        }
+    }
+
+    Ok(Prepared {
+        handles: h,
+        influences,
+        closed_loop,
+        diagonal: bounds.diagonal().max(f64::MIN_POSITIVE),
+        rest: rest_c,
+        sparse,
+        transforms,
+    })
+}
+
+/// Steps 4-6 of the module documentation on a prepared rig, at the precisions of `settings`
+/// (its `influences` and `closed_loop` are those of the preparation).
+pub fn quantise_prepared(
+    prepared: &Prepared,
+    animation: &Animation,
+    settings: &Quantisation,
+) -> Result<QuantisedRig, QuantiseError> {
+    check(settings)?;
+    let h = prepared.handles;
+    let rest_c = &prepared.rest;
+    let sparse = &prepared.sparse;
+    let mut transforms = prepared.transforms.clone();
+    let closed_loop = prepared.closed_loop;
+    // Rest pose on a grid.
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for r in rest_c {
+        for a in 0..3 {
+            lo[a] = lo[a].min(r[a]);
+            hi[a] = hi[a].max(r[a]);
+        }
+    }
+    let extent = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
+    let step = if extent > 0.0 {
+        (extent / (1u64 << settings.rest_bits) as f64) as f32
+    } else {
+        1.0
+    };
+    let origin: [f32; 3] = std::array::from_fn(|a| lo[a] as f32);
+    let grid: Vec<[i32; 3]> = rest_c
+        .iter()
+        .map(|r| {
+            std::array::from_fn(|a| {
+                let x = (r[a] - origin[a] as f64) / step as f64;
+                x.round()
+                    .clamp(-(MAX_QUANTISED as f64), MAX_QUANTISED as f64) as i32
+            })
+        })
+        .collect();
+    let rest = QuantisedRest {
+        origin,
+        step,
+        q: grid,
+    };
+    let rest_hat: Vec<[f64; 3]> = rest
+        .dequantise()
+        .iter()
+        .map(|r| r.map(|x| x as f64))
+        .collect();
+
+    // 4. Weights on the simplex grid; 5. matrices refitted to them.
+    let weights = round_weights(sparse, settings.weight_bits);
+    if closed_loop {
+        let one = (1u64 << settings.weight_bits) as f64;
+        let rounded: Sparse = split(&weights)
+            .map(|(j, q)| {
+                j.iter()
+                    .zip(q)
+                    .map(|(&j, &q)| (j, q as f64 / one))
+                    .collect()
+            })
+            .collect();
+        transforms = refit_transforms(&rest_hat, &rounded, animation, h, &transforms);
+    }
+    // 6. Matrices.
+    let diagonal = prepared.diagonal;
+    let radius = rest_hat
+        .iter()
+        .map(|r| r.iter().map(|&x| x * x).sum::<f64>().sqrt())
+        .fold(0.0, f64::max)
+        .max(diagonal * 1e-6);
+    let mut s_t = diagonal / (1u64 << settings.matrix_bits) as f64;
+    let mut s_a = s_t / radius;
+    // Every integer must fit in 2^24 steps.
+    let (mut max_a, mut max_t) = (0f64, 0f64);
+    for m in &transforms {
+        for e in 0..12 {
+            if e % 4 == 3 {
+                max_t = max_t.max(m[e].abs());
+            } else {
+                max_a = max_a.max(m[e].abs());
+            }
+        }
+    }
+    s_a = s_a.max(max_a / MAX_QUANTISED as f64);
+    s_t = s_t.max(max_t / MAX_QUANTISED as f64);
+    let steps = [s_a as f32, s_t as f32];
+    let q = transforms
+        .iter()
+        .map(|m| {
+            std::array::from_fn(|e| {
+                let s = crate::container::matrix_step(steps, e) as f64;
+                (m[e] / s)
+                    .round()
+                    .clamp(-(MAX_QUANTISED as f64), MAX_QUANTISED as f64) as i32
+            })
+        })
+        .collect();
+    Ok(QuantisedRig {
+        handles: h,
+        rest,
+        weights,
+        matrices: QuantisedMatrices { steps, q },
+    })
+}
+
+/// The `k` largest positive weights of a row, renormalised to sum to one, in handle order.
+fn top_k(row: &[f32], k: usize) -> Vec<(u32, f64)> {
+    let mut order: Vec<usize> = (0..row.len()).filter(|&j| row[j] > 0.0).collect();
+    order.sort_by(|&a, &b| row[b].total_cmp(&row[a]).then(a.cmp(&b)));
+    order.truncate(k);
+    if order.is_empty() {
+        // No positive weight (cannot happen for a fitted rig): the largest one.
+        let j = (0..row.len())
+            .max_by(|&a, &b| row[a].total_cmp(&row[b]))
+            .unwrap_or(0);
+        return vec![(j as u32, 1.0)];
+    }
+    order.sort_unstable();
+    let sum: f64 = order.iter().map(|&j| row[j] as f64).sum();
+    order
+        .into_iter()
+        .map(|j| (j as u32, row[j] as f64 / sum))
+        .collect()
+}
+
+/// Rounds sparse weights to multiples of `2^-bits` that sum exactly to one: floor every
+/// `w 2^bits`, then give the missing units to the largest remainders; zeros are dropped.
+fn round_weights(sparse: &Sparse, bits: u8) -> QuantisedWeights {
+    let one = 1u64 << bits;
+    let mut out = QuantisedWeights {
+        bits,
+        counts: Vec::with_capacity(sparse.len()),
+        handles: Vec::new(),
+        q: Vec::new(),
+    };
+    for row in sparse {
+        let sum: f64 = row.iter().map(|&(_, w)| w.max(0.0)).sum();
+        let scaled: Vec<f64> = row
+            .iter()
+            .map(|&(_, w)| if sum > 0.0 { w.max(0.0) / sum } else { 1.0 / row.len() as f64 } * one as f64)
+            .collect();
+        let mut q: Vec<u64> = scaled.iter().map(|&x| x.floor() as u64).collect();
+        let missing = one - q.iter().sum::<u64>().min(one);
+        let mut by_remainder: Vec<usize> = (0..row.len()).collect();
+        by_remainder.sort_by(|&a, &b| {
+            (scaled[b] - q[b] as f64)
+                .total_cmp(&(scaled[a] - q[a] as f64))
+                .then(a.cmp(&b))
+        });
+        for &s in by_remainder.iter().cycle().take(missing as usize) {
+            q[s] += 1;
+        }
+        let kept: Vec<(u32, u64)> = row
+            .iter()
+            .zip(&q)
+            .filter(|&(_, &q)| q > 0)
+            .map(|(&(j, _), &q)| (j, q))
+            .collect();
+        out.counts.push(kept.len() as u8);
+        for (j, q) in kept {
+            out.handles.push(j);
+            out.q.push(q as u32);
+        }
+    }
+    out
+}
+
+/// Per vertex, its handles and integer weights.
+fn split(w: &QuantisedWeights) -> impl Iterator<Item = (&[u32], &[u32])> {
+    let mut s = 0;
+    w.counts.iter().map(move |&c| {
+        let range = s..s + c as usize;
+        s += c as usize;
+        (&w.handles[range.clone()], &w.q[range])
+    })
+}
+
+/// The global step on sparse weights: for every frame, the matrices minimising
+/// `sum_i |sum_j w_ij T_j [r_i; 1] - v_i|^2`, from the normal equations
+/// `(G + lambda I) X = B + lambda X_0` with `G = sum_i a_i a_i^T`, `a_i = w_i (x) [r_i; 1]`
+/// (4h entries), one right-hand side per frame and coordinate, and a tiny `lambda` that pulls
+/// handles without vertices to their previous matrices `X_0`.
+fn refit_transforms(
+    rest: &[[f64; 3]],
+    sparse: &Sparse,
+    animation: &Animation,
+    h: usize,
+    previous: &[[f64; 12]],
+) -> Vec<[f64; 12]> {
+    let (n, p) = (rest.len(), animation.frames());
+    let m = 4 * h;
+    let blocks: Vec<(DMatrix<f64>, DMatrix<f64>)> = (0..n.div_ceil(BLOCK))
+        .into_par_iter()
+        .map(|b| {
+            let mut g = DMatrix::<f64>::zeros(m, m);
+            let mut rhs = DMatrix::<f64>::zeros(m, 3 * p);
+            let mut a = Vec::new();
+            for i in b * BLOCK..(n.min((b + 1) * BLOCK)) {
+                let r = [rest[i][0], rest[i][1], rest[i][2], 1.0];
+                a.clear();
+                for &(j, w) in &sparse[i] {
+                    for c in 0..4 {
+                        a.push((4 * j as usize + c, w * r[c]));
+                    }
+                }
+                for &(k, x) in &a {
+                    for &(l, y) in &a {
+                        g[(k, l)] += x * y;
+                    }
+                }
+                for f in 0..p {
+                    let v = animation.frame(f)[i];
+                    for &(k, x) in &a {
+                        for c in 0..3 {
+                            rhs[(k, 3 * f + c)] += x * v[c] as f64;
+                        }
+                    }
+                }
+            }
+            (g, rhs)
+        })
+        .collect();
+    let mut g = DMatrix::<f64>::zeros(m, m);
+    let mut rhs = DMatrix::<f64>::zeros(m, 3 * p);
+    for (gb, rb) in blocks {
+        g += gb;
+        rhs += rb;
+    }
+    let lambda = 1e-9 * (g.trace() / m as f64).max(f64::MIN_POSITIVE);
+    for k in 0..m {
+        g[(k, k)] += lambda;
+    }
+    for f in 0..p {
+        for j in 0..h {
+            for row in 0..3 {
+                for c in 0..4 {
+                    rhs[(4 * j + c, 3 * f + row)] += lambda * previous[f * h + j][4 * row + c];
+                }
+            }
+        }
+    }
+    let Some(chol) = g.cholesky() else {
+        return previous.to_vec();
+    };
+    let x = chol.solve(&rhs);
+    let mut out = vec![[0f64; 12]; p * h];
+    for f in 0..p {
+        for j in 0..h {
+            for row in 0..3 {
+                for c in 0..4 {
+                    out[f * h + j][4 * row + c] = x[(4 * j + c, 3 * f + row)];
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The rest-pose step: every vertex's rest position given its weights and the matrices,
+/// `min_r sum_p |B_ip r + c_ip - v_ip|^2` with `[B_ip | c_ip] = sum_j w_ij T_jp` (a 3x3 solve;
+/// a vertex whose normal matrix is singular keeps its position).
+fn refit_rest(
+    rest: &mut [[f64; 3]],
+    sparse: &Sparse,
+    animation: &Animation,
+    h: usize,
+    transforms: &[[f64; 12]],
+) {
+    let p = animation.frames();
+    rest.par_iter_mut().enumerate().for_each(|(i, r)| {
+        let mut n = nalgebra::Matrix3::<f64>::zeros();
+        let mut rhs = nalgebra::Vector3::<f64>::zeros();
+        for f in 0..p {
+            let mut b = [0f64; 12];
+            for &(j, w) in &sparse[i] {
+                let t = &transforms[f * h + j as usize];
+                for e in 0..12 {
+                    b[e] += w * t[e];
+                }
+            }
+            let v = animation.frame(f)[i];
+            for x in 0..3 {
+                let row = nalgebra::Vector3::new(b[4 * x], b[4 * x + 1], b[4 * x + 2]);
+                n += row * row.transpose();
+                rhs += row * (v[x] as f64 - b[4 * x + 3]);
+            }
+        }
+        let ridge = 1e-9 * n.trace().max(f64::MIN_POSITIVE);
+        let current = nalgebra::Vector3::new(r[0], r[1], r[2]);
+        n += nalgebra::Matrix3::identity() * ridge;
+        rhs += current * ridge;
+        if let Some(x) = n.cholesky().map(|c| c.solve(&rhs))
+            && x.iter().all(|v| v.is_finite())
+        {
+            *r = [x[0], x[1], x[2]];
+        }
+    });
+}
+
+/// Equality-constrained least squares on a support: the `w` minimising
+/// `w^T G w - 2 b^T w` with `sum w = 1` over `active` (a KKT solve), or `None` when singular.
+fn solve_on(gram: &[f64], b: &[f64], h: usize, active: &[usize], ridge: f64) -> Option<Vec<f64>> {
+    let a = active.len();
+    let mut kkt = DMatrix::<f64>::zeros(a + 1, a + 1);
+    let mut rhs = nalgebra::DVector::<f64>::zeros(a + 1);
+    for (x, &s) in active.iter().enumerate() {
+        for (y, &l) in active.iter().enumerate() {
+            kkt[(x, y)] = gram[s * h + l];
+        }
+        kkt[(x, x)] += ridge;
+        kkt[(x, a)] = 1.0;
+        kkt[(a, x)] = 1.0;
+        rhs[x] = b[s];
+    }
+    rhs[a] = 1.0;
+    let w = kkt.lu().solve(&rhs)?;
+    let w: Vec<f64> = w.iter().take(a).copied().collect();
+    w.iter().all(|x| x.is_finite()).then_some(w)
+}
+
+/// The local step with a sparsity limit: every vertex's weights, minimising
+/// `sum_p |sum_j w_j T_jp [r_i; 1] - v_ip|^2` with `sum_j w_j = 1`, `w >= 0` and at most `k`
+/// non-zero weights, over the vertex's candidate handles (`candidates[i]` and its current
+/// support), by backward elimination: solve on the support, drop the most negative weight
+/// (or, once none is negative, the smallest while more than `k` remain), repeat.
+///
+/// The normal equations come from `M_jl = sum_p T_jp^T T_lp` (4x4 per handle pair, once), so
+/// a vertex's Gram matrix is `G_jl = [r; 1]^T M_jl [r; 1]`.
+fn sparse_weights(
+    rest: &[[f64; 3]],
+    animation: &Animation,
+    h: usize,
+    k: usize,
+    transforms: &[[f64; 12]],
+    candidates: &[Vec<u32>],
+    current: &Sparse,
+) -> Sparse {
+    let p = animation.frames();
+    // M_jl = sum_p T_jp^T T_lp, 4x4 row-major, for j <= l.
+    let mut m = vec![[0f64; 16]; h * h];
+    m.par_iter_mut().enumerate().for_each(|(jl, out)| {
+        let (j, l) = (jl / h, jl % h);
+        if j > l {
+            return;
+        }
+        for f in 0..p {
+            let (a, b) = (&transforms[f * h + j], &transforms[f * h + l]);
+            for r in 0..4 {
+                for c in 0..4 {
+                    out[4 * r + c] += (0..3).map(|x| a[4 * x + r] * b[4 * x + c]).sum::<f64>();
+                }
+            }
+        }
+    });
+    (0..rest.len())
+        .into_par_iter()
+        .map(|i| {
+            let r = [rest[i][0], rest[i][1], rest[i][2], 1.0];
+            let mut cand: Vec<usize> = candidates[i].iter().map(|&j| j as usize).collect();
+            cand.extend(current[i].iter().map(|&(j, _)| j as usize));
+            cand.sort_unstable();
+            cand.dedup();
+            let c = cand.len();
+            let mut gram = vec![0f64; c * c];
+            for x in 0..c {
+                for y in x..c {
+                    let (j, l) = (cand[x], cand[y]);
+                    let mm = &m[j.min(l) * h + j.max(l)];
+                    let mut g = 0.0;
+                    for a in 0..4 {
+                        for e in 0..4 {
+                            g += r[a] * mm[4 * a + e] * r[e];
+                        }
+                    }
+                    gram[x * c + y] = g;
+                    gram[y * c + x] = g;
+                }
+            }
+            let mut b = vec![0f64; c];
+            for f in 0..p {
+                let v = animation.frame(f)[i];
+                for (x, &j) in cand.iter().enumerate() {
+                    let t = &transforms[f * h + j];
+                    for d in 0..3 {
+                        let u = t[4 * d] * r[0]
+                            + t[4 * d + 1] * r[1]
+                            + t[4 * d + 2] * r[2]
+                            + t[4 * d + 3];
+                        b[x] += u * v[d] as f64;
+                    }
+                }
+            }
+            let trace: f64 = (0..c).map(|x| gram[x * c + x]).sum();
+            let ridge = 1e-10 * (trace / c as f64).max(f64::MIN_POSITIVE);
+            let mut active: Vec<usize> = (0..c).collect();
+            loop {
+                let Some(w) = solve_on(&gram, &b, c, &active, ridge) else {
+                    // Singular even with the ridge: the single best handle.
+                    let x = (0..c)
+                        .max_by(|&x, &y| {
+                            (2.0 * b[x] - gram[x * c + x])
+                                .total_cmp(&(2.0 * b[y] - gram[y * c + y]))
+                        })
+                        .unwrap_or(0);
+                    return vec![(cand[x] as u32, 1.0)];
+                };
+                let (worst, value) = w
+                    .iter()
+                    .copied()
+                    .enumerate()
+                    .min_by(|x, y| x.1.total_cmp(&y.1))
+                    .expect("a non-empty support");
+                if active.len() == 1 || (value >= 0.0 && active.len() <= k) {
+                    return active
+                        .iter()
+                        .zip(&w)
+                        .filter(|&(_, &w)| w > 0.0)
+                        .map(|(&x, &w)| (cand[x] as u32, w))
+                        .collect();
+                }
+                if value < 0.0 {
+                    active.remove(worst);
+                } else {
+                    // Far above k: drop half of the excess, smallest first, in one solve.
+                    let drop = ((active.len() - k) / 2).max(1);
+                    let mut order: Vec<usize> = (0..active.len()).collect();
+                    order.sort_by(|&x, &y| w[x].total_cmp(&w[y]));
+                    let mut gone: Vec<usize> = order[..drop].to_vec();
+                    gone.sort_unstable_by(|a, b| b.cmp(a));
+                    for x in gone {
+                        active.remove(x);
+                    }
+                }
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn weights_round_to_exact_sums() {
+        let sparse: Sparse = vec![
+            vec![(0, 1.0 / 3.0), (2, 1.0 / 3.0), (5, 1.0 / 3.0)],
+            vec![(1, 0.999), (3, 0.001)],
+            vec![(4, 1.0)],
+        ];
+        let q = round_weights(&sparse, 4);
+        // 16/3 = 5.33 each: floors 5, 5, 5 and the one missing unit to the first (ties by order).
+        assert_eq!(q.counts, vec![3, 1, 1]);
+        assert_eq!(q.q, vec![6, 5, 5, 16, 16]);
+        assert_eq!(q.handles, vec![0, 2, 5, 1, 4]);
+        let (k, _, values) = q.dequantise();
+        for row in values.chunks_exact(k) {
+            assert_eq!(row.iter().sum::<f32>(), 1.0);
+        }
+    }
+
+    #[test]
+    fn top_k_keeps_the_largest_in_handle_order() {
+        let w = top_k(&[0.1, 0.4, 0.0, 0.3, 0.2], 3);
+        let handles: Vec<u32> = w.iter().map(|e| e.0).collect();
+        assert_eq!(handles, vec![1, 3, 4]);
+        assert!((w.iter().map(|e| e.1).sum::<f64>() - 1.0).abs() < 1e-12);
+        assert!((w[0].1 - 0.4 / 0.9).abs() < 1e-6);
+    }
+}

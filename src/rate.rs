@@ -1,0 +1,330 @@
+//! Rate and distortion of an encoding: write a rig at chosen settings, decode the bytes as a
+//! player would and measure the errors ([`encode_and_measure`]); keep the better of open- and
+//! closed-loop quantisation ([`encode_best_loop`]); choose handles and precisions for a target
+//! error or bit rate ([`control`]).
+
+use std::io::Cursor;
+use std::time::Instant;
+
+use crate::animation::Animation;
+use crate::container::{self, ContainerError, EncodeOptions};
+use crate::decoder::Decoder;
+use crate::fit::{self, FitError, FitParams};
+use crate::metrics::{self, ErrorAccumulator, ErrorReport, MetricsError};
+use crate::quantise::{self, Quantisation, QuantiseError};
+use crate::rig::Rig;
+
+/// How a rig is coded in the container.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Coding {
+    /// f32 everything (the paper's convention, plus the rest pose and topology).
+    Lossless,
+    /// Quantised weights, matrices and rest pose.
+    Quantised(Quantisation),
+}
+
+/// Why an encoding could not be made or measured.
+#[derive(Debug, thiserror::Error)]
+pub enum RateError {
+    /// Quantisation settings refused.
+    #[error(transparent)]
+    Quantise(#[from] QuantiseError),
+    /// Writing or reading the container failed.
+    #[error(transparent)]
+    Container(#[from] ContainerError),
+    /// Decoded and reference shapes differ (a bug).
+    #[error(transparent)]
+    Metrics(#[from] MetricsError),
+    /// The fit failed.
+    #[error(transparent)]
+    Fit(#[from] FitError),
+    /// No setting reaches the target.
+    #[error("no encoding tried reaches {target} (best: {best})")]
+    Unreachable {
+        /// The target, as text.
+        target: String,
+        /// The closest encoding, as text.
+        best: String,
+    },
+}
+
+/// An encoding and what decoding it gives.
+#[derive(Clone, Debug)]
+pub struct Measured {
+    /// The container bytes.
+    pub bytes: Vec<u8>,
+    /// Errors of the decoded frames against the animation.
+    pub errors: ErrorReport,
+    /// Whole-file bits per vertex per frame.
+    pub bpfv: f64,
+    /// Seconds to decode every frame (opening included).
+    pub decode_seconds: f64,
+}
+
+/// Decodes a container held in memory and measures it against `animation`.
+pub fn measure(bytes: Vec<u8>, animation: &Animation) -> Result<Measured, RateError> {
+    let clock = Instant::now();
+    let mut decoder = Decoder::new(Cursor::new(&bytes[..]))?;
+    let mut acc = ErrorAccumulator::for_animation(animation);
+    let mut frame = vec![[0f32; 3]; animation.vertices()];
+    let mut decoded = 0;
+    while let Some(p) = decoder.next_frame(&mut frame)? {
+        acc.add_frame(animation.frame(p), &frame)?;
+        decoded += 1;
+    }
+    let decode_seconds = clock.elapsed().as_secs_f64();
+    if decoded != animation.frames() {
+        return Err(MetricsError::Frames {
+            reference: animation.frames(),
+            decoded,
+        }
+        .into());
+    }
+    Ok(Measured {
+        bpfv: metrics::bpfv(bytes.len() as u64, animation.vertices(), animation.frames()),
+        bytes,
+        errors: acc.report(),
+        decode_seconds,
+    })
+}
+
+/// Encodes `rig` (fitted to `animation`) with `coding`, then decodes and measures it.
+pub fn encode_and_measure(
+    rig: &Rig,
+    animation: &Animation,
+    coding: &Coding,
+    options: &EncodeOptions,
+) -> Result<Measured, RateError> {
+    let mut bytes = Vec::new();
+    match coding {
+        Coding::Lossless => {
+            container::encode(
+                &mut bytes,
+                rig,
+                &animation.timing,
+                &animation.triangles,
+                options,
+            )?;
+        }
+        Coding::Quantised(q) => {
+            let quantised = quantise::quantise(rig, animation, q)?;
+            container::encode(
+                &mut bytes,
+                &quantised,
+                &animation.timing,
+                &animation.triangles,
+                options,
+            )?;
+        }
+    }
+    measure(bytes, animation)
+}
+
+/// Open- and closed-loop E_RMS of one setting.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LoopComparison {
+    /// E_RMS with every part rounded independently.
+    pub open_loop_erms: f64,
+    /// E_RMS with the matrices (and weights on their support) refitted after quantisation.
+    pub closed_loop_erms: f64,
+}
+
+/// Encodes with `settings` both open- and closed-loop and keeps the lower error; returns the
+/// kept encoding, the settings it used and both errors.
+pub fn encode_best_loop(
+    rig: &Rig,
+    animation: &Animation,
+    settings: &Quantisation,
+    options: &EncodeOptions,
+) -> Result<(Measured, Quantisation, LoopComparison), RateError> {
+    let open = Quantisation {
+        closed_loop: false,
+        ..*settings
+    };
+    let closed = Quantisation {
+        closed_loop: true,
+        ..*settings
+    };
+    let a = encode_and_measure(rig, animation, &Coding::Quantised(open), options)?;
+    let b = encode_and_measure(rig, animation, &Coding::Quantised(closed), options)?;
+    let cmp = LoopComparison {
+        open_loop_erms: a.errors.erms,
+        closed_loop_erms: b.errors.erms,
+    };
+    Ok(if b.errors.erms <= a.errors.erms {
+        (b, closed, cmp)
+    } else {
+        (a, open, cmp)
+    })
+}
+
+/// Fits `params.handles` handles (a convenience for [`control`]).
+fn fit_rig(animation: &Animation, params: &FitParams) -> Result<Rig, RateError> {
+    Ok(fit::fit(animation, params)?)
+}
+
+/// What rate control aims at.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Target {
+    /// The smallest file with E_RMS at most this.
+    Erms(f64),
+    /// The lowest E_RMS within this many whole-file bits per vertex per frame.
+    Bpfv(f64),
+}
+
+impl std::fmt::Display for Target {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Target::Erms(e) => write!(f, "E_RMS <= {e}"),
+            Target::Bpfv(b) => write!(f, "<= {b} bpfv"),
+        }
+    }
+}
+
+/// One encoding rate control tried.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trial {
+    /// Handles.
+    pub handles: usize,
+    /// Quantisation.
+    pub settings: Quantisation,
+    /// Whole-file bytes.
+    pub bytes: usize,
+    /// Whole-file bpfv.
+    pub bpfv: f64,
+    /// Decoded E_RMS.
+    pub erms: f64,
+}
+
+/// Rate control's result.
+#[derive(Clone, Debug)]
+pub struct Choice {
+    /// Handles chosen.
+    pub handles: usize,
+    /// Quantisation chosen.
+    pub settings: Quantisation,
+    /// The chosen encoding.
+    pub measured: Measured,
+    /// Everything tried, in order.
+    pub trials: Vec<Trial>,
+}
+
+/// Progress of rate control: a message per fit or trial.
+pub type ControlProgress<'a> = &'a mut dyn FnMut(&str);
+
+/// The precision ladder rate control and the `rd` sweep walk: `(K, b_w, b_r, b_m)` from
+/// coarse to fine.
+pub const LADDER: [(usize, u8, u8, u8); 8] = [
+    (4, 6, 10, 9),
+    (4, 7, 11, 10),
+    (6, 8, 12, 11),
+    (6, 9, 13, 12),
+    (8, 10, 14, 13),
+    (8, 11, 15, 14),
+    (12, 12, 16, 16),
+    (16, 14, 18, 18),
+];
+
+/// The quantisation of ladder rung `k` (closed loop).
+pub fn rung(k: usize) -> Quantisation {
+    let (influences, weight_bits, rest_bits, matrix_bits) = LADDER[k.min(LADDER.len() - 1)];
+    Quantisation {
+        influences,
+        weight_bits,
+        rest_bits,
+        matrix_bits,
+        closed_loop: true,
+    }
+}
+
+/// Chooses handles and precisions for `target`: for each handle count of `handles` (fitted with
+/// the other fields of `params`), walks the precision ladder ([`LADDER`]) and keeps, over all,
+/// the smallest file reaching the error (or the lowest error within the rate).
+pub fn control(
+    animation: &Animation,
+    target: Target,
+    handles: &[usize],
+    params: &FitParams,
+    options: &EncodeOptions,
+    progress: ControlProgress,
+) -> Result<Choice, RateError> {
+    let mut trials = Vec::new();
+    let mut best: Option<(usize, Quantisation, Measured)> = None;
+    let better = |m: &Measured, b: &Option<(usize, Quantisation, Measured)>| -> bool {
+        let ok = match target {
+            Target::Erms(e) => m.errors.erms <= e,
+            Target::Bpfv(r) => m.bpfv <= r,
+        };
+        ok && b.as_ref().is_none_or(|(_, _, b)| match target {
+            Target::Erms(_) => m.bytes.len() < b.bytes.len(),
+            Target::Bpfv(_) => m.errors.erms < b.errors.erms,
+        })
+    };
+    let mut closest: Option<Trial> = None;
+    for &h in handles {
+        progress(&format!("fitting {h} handles"));
+        let rig = match fit_rig(
+            animation,
+            &FitParams {
+                handles: h,
+                ..*params
+            },
+        ) {
+            Ok(r) => r,
+            Err(RateError::Fit(e)) if trials.is_empty() && handles.len() == 1 => {
+                return Err(RateError::Fit(e));
+            }
+            Err(RateError::Fit(_)) => continue,
+            Err(e) => return Err(e),
+        };
+        for k in 0..LADDER.len() {
+            let (m, settings, _) = encode_best_loop(&rig, animation, &rung(k), options)?;
+            progress(&format!(
+                "h {h}, rung {k}: {:.3} bpfv, E_RMS {:.4}",
+                m.bpfv, m.errors.erms
+            ));
+            let trial = Trial {
+                handles: h,
+                settings,
+                bytes: m.bytes.len(),
+                bpfv: m.bpfv,
+                erms: m.errors.erms,
+            };
+            let dist = |t: &Trial| match target {
+                Target::Erms(e) => t.erms / e,
+                Target::Bpfv(b) => t.bpfv / b,
+            };
+            if closest.as_ref().is_none_or(|c| dist(&trial) < dist(c)) {
+                closest = Some(trial.clone());
+            }
+            trials.push(trial);
+            let over_rate = matches!(target, Target::Bpfv(b) if m.bpfv > b);
+            let reached_error = matches!(target, Target::Erms(e) if m.errors.erms <= e);
+            if better(&m, &best) {
+                best = Some((h, settings, m));
+            }
+            // Finer rungs only cost more bits: stop at the first over the rate or under the
+            // error.
+            if over_rate || reached_error {
+                break;
+            }
+        }
+    }
+    match best {
+        Some((handles, settings, measured)) => Ok(Choice {
+            handles,
+            settings,
+            measured,
+            trials,
+        }),
+        None => Err(RateError::Unreachable {
+            target: target.to_string(),
+            best: closest.map_or("nothing".into(), |c| {
+                format!(
+                    "{} handles, {:.3} bpfv, E_RMS {:.4}",
+                    c.handles, c.bpfv, c.erms
+                )
+            }),
+        }),
+    }
+}
