@@ -20,6 +20,7 @@ pub mod formats;
 pub mod metrics;
 pub mod quantise;
 pub mod rate;
+pub mod rd;
 pub mod rig;
 pub mod skinning;
 pub mod topology;

@@ -99,6 +99,25 @@ enum Command {
         #[arg(short, long)]
         output: PathBuf,
     },
+    /// Rate-distortion sweep: flatskin at several handle counts, sparsities and precisions,
+    /// and the baselines, on every clip; writes DIR/rd.csv and DIR/CLIP.svg.
+    Rd {
+        /// Clip folders (mesh.obj + frames.pc2, ...).
+        #[arg(required = true)]
+        inputs: Vec<PathBuf>,
+        /// Output folder.
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Handle counts to fit.
+        #[arg(long, value_delimiter = ',', default_values_t = flatskin::rd::Sweep::default().handles)]
+        handles: Vec<usize>,
+        /// Influences per vertex of the closed-loop rigs.
+        #[arg(long, value_delimiter = ',', default_values_t = flatskin::rd::Sweep::default().influences)]
+        influences: Vec<usize>,
+        /// No progress messages.
+        #[arg(long, short)]
+        quiet: bool,
+    },
     /// Convert between .pc2, .mdd and OBJ sequences (chosen by the output's name).
     Convert {
         #[command(flatten)]
@@ -794,6 +813,75 @@ fn decode(input: &Path, output: &Path) -> Result<()> {
     }
 }
 
+fn rd(
+    inputs: &[PathBuf],
+    output: &Path,
+    handles: &[usize],
+    influences: &[usize],
+    quiet: bool,
+) -> Result<()> {
+    use std::io::Write;
+    std::fs::create_dir_all(output).with_context(|| format!("{}", output.display()))?;
+    let csv_path = output.join("rd.csv");
+    let mut csv = std::fs::File::create(&csv_path)
+        .with_context(|| format!("{}", csv_path.display()))?;
+    writeln!(csv, "{}", flatskin::rd::CSV_HEADER)?;
+    let sweep = flatskin::rd::Sweep {
+        handles: handles.to_vec(),
+        influences: influences.to_vec(),
+        ..Default::default()
+    };
+    let clock = std::time::Instant::now();
+    for (k, input) in inputs.iter().enumerate() {
+        let clip = input
+            .file_stem()
+            .map_or_else(|| "clip".to_string(), |s| s.to_string_lossy().into_owned());
+        let a = load(&Input::from_path(input, None), &ReadOptions::default())?;
+        let bar = if quiet {
+            ProgressBar::hidden()
+        } else {
+            ProgressBar::new_spinner()
+        };
+        bar.enable_steady_tick(std::time::Duration::from_millis(200));
+        let mut points = Vec::new();
+        let prefix = format!("[{}/{}] {clip}", k + 1, inputs.len());
+        let mut progress = |m: &str| {
+            bar.set_message(format!(
+                "{prefix}: {m} ({:.0} s)",
+                clock.elapsed().as_secs_f64()
+            ))
+        };
+        let mut failure = None;
+        let mut on_point = |p: flatskin::rd::Point| {
+            if failure.is_none()
+                && let Err(e) = writeln!(csv, "{}", p.csv()).and_then(|_| csv.flush())
+            {
+                failure = Some(e);
+            }
+            points.push(p);
+        };
+        flatskin::rd::sweep_clip(&clip, &a, &sweep, &mut progress, &mut on_point)
+            .with_context(|| format!("{}", input.display()))?;
+        if let Some(e) = failure {
+            return Err(anyhow::Error::new(e).context(format!("{}", csv_path.display())));
+        }
+        bar.finish_and_clear();
+        let svg_path = output.join(format!("{clip}.svg"));
+        std::fs::write(&svg_path, flatskin::rd::svg(&clip, &points))
+            .with_context(|| format!("{}", svg_path.display()))?;
+        if !quiet {
+            eprintln!(
+                "{prefix}: {} points, {:.0} s so far, wrote {}",
+                points.len(),
+                clock.elapsed().as_secs_f64(),
+                svg_path.display()
+            );
+        }
+    }
+    eprintln!("wrote {}", csv_path.display());
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<()> {
     match &cli.command {
         Command::Info { input, json } => info(input, *json),
@@ -825,6 +913,13 @@ fn run(cli: Cli) -> Result<()> {
             quiet,
         } => encode(input, output, args, coding, *group, *json, *quiet),
         Command::Decode { input, output } => decode(input, output),
+        Command::Rd {
+            inputs,
+            output,
+            handles,
+            influences,
+            quiet,
+        } => rd(inputs, output, handles, influences, *quiet),
         Command::Fit {
             input,
             output,

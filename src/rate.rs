@@ -120,6 +120,26 @@ pub fn encode_and_measure(
     measure(bytes, animation)
 }
 
+/// Encodes a prepared rig ([`quantise::prepare`]) at the precisions of `settings`, then
+/// decodes and measures it.
+pub fn encode_prepared(
+    prepared: &quantise::Prepared,
+    animation: &Animation,
+    settings: &Quantisation,
+    options: &EncodeOptions,
+) -> Result<Measured, RateError> {
+    let quantised = quantise::quantise_prepared(prepared, animation, settings)?;
+    let mut bytes = Vec::new();
+    container::encode(
+        &mut bytes,
+        &quantised,
+        &animation.timing,
+        &animation.triangles,
+        options,
+    )?;
+    measure(bytes, animation)
+}
+
 /// Open- and closed-loop E_RMS of one setting.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LoopComparison {
@@ -212,34 +232,38 @@ pub struct Choice {
 /// Progress of rate control: a message per fit or trial.
 pub type ControlProgress<'a> = &'a mut dyn FnMut(&str);
 
-/// The precision ladder rate control and the `rd` sweep walk: `(K, b_w, b_r, b_m)` from
-/// coarse to fine.
-pub const LADDER: [(usize, u8, u8, u8); 8] = [
-    (4, 6, 10, 9),
-    (4, 7, 11, 10),
-    (6, 8, 12, 11),
-    (6, 9, 13, 12),
-    (8, 10, 14, 13),
-    (8, 11, 15, 14),
-    (12, 12, 16, 16),
-    (16, 14, 18, 18),
+/// The precision ladder rate control and the `rd` sweep walk: `(b_w, b_r, b_m)` (weight,
+/// rest and matrix bits) from coarse to fine.
+pub const LADDER: [(u8, u8, u8); 8] = [
+    (6, 10, 9),
+    (7, 11, 10),
+    (8, 12, 11),
+    (9, 13, 12),
+    (10, 14, 13),
+    (11, 15, 14),
+    (12, 16, 16),
+    (14, 18, 18),
 ];
 
-/// The quantisation of ladder rung `k` (closed loop).
-pub fn rung(k: usize) -> Quantisation {
-    let (influences, weight_bits, rest_bits, matrix_bits) = LADDER[k.min(LADDER.len() - 1)];
+/// Influences per vertex rate control tries.
+pub const INFLUENCES: [usize; 3] = [4, 8, 16];
+
+/// The quantisation of ladder rung `k` with `influences` weights per vertex.
+pub fn rung(k: usize, influences: usize, closed_loop: bool) -> Quantisation {
+    let (weight_bits, rest_bits, matrix_bits) = LADDER[k.min(LADDER.len() - 1)];
     Quantisation {
         influences,
         weight_bits,
         rest_bits,
         matrix_bits,
-        closed_loop: true,
+        closed_loop,
     }
 }
 
 /// Chooses handles and precisions for `target`: for each handle count of `handles` (fitted with
-/// the other fields of `params`), walks the precision ladder ([`LADDER`]) and keeps, over all,
-/// the smallest file reaching the error (or the lowest error within the rate).
+/// the other fields of `params`) and each K of [`INFLUENCES`] (closed loop), walks the
+/// precision ladder ([`LADDER`]) and keeps, over all, the smallest file reaching the error (or
+/// the lowest error within the rate). Every candidate is measured by decoding its bytes.
 pub fn control(
     animation: &Animation,
     target: Target,
@@ -277,36 +301,41 @@ pub fn control(
             Err(RateError::Fit(_)) => continue,
             Err(e) => return Err(e),
         };
-        for k in 0..LADDER.len() {
-            let (m, settings, _) = encode_best_loop(&rig, animation, &rung(k), options)?;
-            progress(&format!(
-                "h {h}, rung {k}: {:.3} bpfv, E_RMS {:.4}",
-                m.bpfv, m.errors.erms
-            ));
-            let trial = Trial {
-                handles: h,
-                settings,
-                bytes: m.bytes.len(),
-                bpfv: m.bpfv,
-                erms: m.errors.erms,
-            };
-            let dist = |t: &Trial| match target {
-                Target::Erms(e) => t.erms / e,
-                Target::Bpfv(b) => t.bpfv / b,
-            };
-            if closest.as_ref().is_none_or(|c| dist(&trial) < dist(c)) {
-                closest = Some(trial.clone());
-            }
-            trials.push(trial);
-            let over_rate = matches!(target, Target::Bpfv(b) if m.bpfv > b);
-            let reached_error = matches!(target, Target::Erms(e) if m.errors.erms <= e);
-            if better(&m, &best) {
-                best = Some((h, settings, m));
-            }
-            // Finer rungs only cost more bits: stop at the first over the rate or under the
-            // error.
-            if over_rate || reached_error {
-                break;
+        for &influences in INFLUENCES.iter().filter(|&&k| k <= h) {
+            progress(&format!("h {h}: sparse refit, K = {influences}"));
+            let prepared = quantise::prepare(&rig, animation, influences, true)?;
+            for k in 0..LADDER.len() {
+                let settings = rung(k, influences, true);
+                let m = encode_prepared(&prepared, animation, &settings, options)?;
+                progress(&format!(
+                    "h {h}, K {influences}, rung {k}: {:.3} bpfv, E_RMS {:.4}",
+                    m.bpfv, m.errors.erms
+                ));
+                let trial = Trial {
+                    handles: h,
+                    settings,
+                    bytes: m.bytes.len(),
+                    bpfv: m.bpfv,
+                    erms: m.errors.erms,
+                };
+                let dist = |t: &Trial| match target {
+                    Target::Erms(e) => t.erms / e,
+                    Target::Bpfv(b) => t.bpfv / b,
+                };
+                if closest.as_ref().is_none_or(|c| dist(&trial) < dist(c)) {
+                    closest = Some(trial.clone());
+                }
+                trials.push(trial);
+                let over_rate = matches!(target, Target::Bpfv(b) if m.bpfv > b);
+                let reached_error = matches!(target, Target::Erms(e) if m.errors.erms <= e);
+                if better(&m, &best) {
+                    best = Some((h, settings, m));
+                }
+                // Finer rungs only cost more bits: stop at the first over the rate or under
+                // the error.
+                if over_rate || reached_error {
+                    break;
+                }
             }
         }
     }
