@@ -354,6 +354,10 @@ pub struct QuantisedWeights {
     pub handles: Vec<u32>,
     /// Integer weights of all influences, vertex after vertex.
     pub q: Vec<u32>,
+    /// The earlier vertex each vertex's weights are predicted from (`parents[i] < i`; vertex 0
+    /// has none and its entry is ignored). An encoder picks similar neighbours; the previous
+    /// vertex is always valid.
+    pub parents: Vec<u32>,
 }
 
 impl QuantisedWeights {
@@ -656,12 +660,45 @@ fn weights_payload(
         }
         s += c as usize;
     }
+    // Parents, then weights predicted from the parent's weight on the same handle.
+    let n = w.counts.len();
+    for i in 1..n {
+        let p = (w.parents[i] as usize).min(i - 1);
+        put_varint(&mut raw, (i - 1 - p) as u32);
+    }
+    let h = w
+        .handles
+        .iter()
+        .copied()
+        .max()
+        .map_or(0, |j| j as usize + 1);
+    let mut starts = Vec::with_capacity(n + 1);
     let mut s = 0;
     for &c in &w.counts {
-        for &q in &w.q[s..s + c as usize - 1] {
-            put_varint(&mut raw, q - 1);
-        }
+        starts.push(s);
         s += c as usize;
+    }
+    starts.push(s);
+    let mut pred = vec![0u32; h];
+    for i in 0..n {
+        let parent = (i > 0).then(|| (w.parents[i] as usize).min(i - 1));
+        if let Some(p) = parent {
+            for s in starts[p]..starts[p + 1] {
+                pred[w.handles[s] as usize] = w.q[s];
+            }
+        }
+        for s in starts[i]..starts[i + 1] - 1 {
+            let (j, q) = (w.handles[s] as usize, w.q[s]);
+            match pred[j] {
+                0 => put_varint(&mut raw, q - 1),
+                p => put_varint(&mut raw, zigzag(q as i32 - p as i32)),
+            }
+        }
+        if let Some(p) = parent {
+            for s in starts[p]..starts[p + 1] {
+                pred[w.handles[s] as usize] = 0;
+            }
+        }
     }
     out.extend(packed(&raw, level, offset)?);
     Ok(out)
@@ -684,7 +721,7 @@ pub fn read_quantised_weights(
     if k == 0 || k > handles {
         return Err(chunk.malformed(format!("{k} influences per vertex with {handles} handles")));
     }
-    let raw = unpack(chunk, 2, vertices + 10 * vertices * k)?;
+    let raw = unpack(chunk, 2, vertices + 5 * vertices + 10 * vertices * k)?;
     let counts = raw
         .get(..vertices)
         .ok_or_else(|| chunk.malformed("the integer stream ends early"))?
@@ -708,12 +745,40 @@ pub fn read_quantised_weights(
             prev = Some(j);
         }
     }
-    let one = 1u64 << bits;
-    let mut q = Vec::with_capacity(total);
+    let mut parents = vec![0u32; vertices];
+    for i in 1..vertices {
+        let back = r.next_unsigned().map_err(bad)? as usize;
+        if back > i - 1 {
+            return Err(chunk.malformed(format!("vertex {i} predicted from a later vertex")));
+        }
+        parents[i] = (i - 1 - back) as u32;
+    }
+    let one = 1i64 << bits;
+    let mut starts = Vec::with_capacity(vertices + 1);
+    let mut s = 0;
     for &c in &counts {
-        let mut sum = 0u64;
-        for _ in 1..c {
-            let v = r.next_unsigned().map_err(bad)? as u64 + 1;
+        starts.push(s);
+        s += c as usize;
+    }
+    starts.push(s);
+    let mut q: Vec<u32> = Vec::with_capacity(total);
+    let mut pred = vec![0u32; handles];
+    for i in 0..vertices {
+        let parent = (i > 0).then(|| parents[i] as usize);
+        if let Some(p) = parent {
+            for s in starts[p]..starts[p + 1] {
+                pred[idx[s] as usize] = q[s];
+            }
+        }
+        let mut sum = 0i64;
+        for s in starts[i]..starts[i + 1] - 1 {
+            let v = match pred[idx[s] as usize] {
+                0 => r.next_unsigned().map_err(bad)? as i64 + 1,
+                p => p as i64 + r.next_signed().map_err(bad)? as i64,
+            };
+            if v < 1 || v >= one {
+                return Err(chunk.malformed("a weight outside 1 ..= 2^bits - 1"));
+            }
             sum += v;
             q.push(v as u32);
         }
@@ -721,6 +786,11 @@ pub fn read_quantised_weights(
             return Err(chunk.malformed("a vertex's weights exceed 1"));
         }
         q.push((one - sum) as u32);
+        if let Some(p) = parent {
+            for s in starts[p]..starts[p + 1] {
+                pred[idx[s] as usize] = 0;
+            }
+        }
     }
     if !r.is_done() {
         return Err(chunk.malformed("bytes left after the last weight"));
@@ -730,6 +800,7 @@ pub fn read_quantised_weights(
         counts,
         handles: idx,
         q,
+        parents,
     })
 }
 

@@ -823,8 +823,8 @@ fn rd(
     use std::io::Write;
     std::fs::create_dir_all(output).with_context(|| format!("{}", output.display()))?;
     let csv_path = output.join("rd.csv");
-    let mut csv = std::fs::File::create(&csv_path)
-        .with_context(|| format!("{}", csv_path.display()))?;
+    let mut csv =
+        std::fs::File::create(&csv_path).with_context(|| format!("{}", csv_path.display()))?;
     writeln!(csv, "{}", flatskin::rd::CSV_HEADER)?;
     let sweep = flatskin::rd::Sweep {
         handles: handles.to_vec(),

@@ -308,7 +308,11 @@ pub fn quantise_prepared(
         .collect();
 
     // 4. Weights on the simplex grid; 5. matrices refitted to them.
-    let weights = round_weights(sparse, settings.weight_bits);
+    let mut weights = round_weights(sparse, settings.weight_bits);
+    if closed_loop {
+        refine_rounding(&mut weights, &rest_hat, animation, h, &transforms);
+    }
+    choose_parents(&mut weights, &animation.triangles);
     if closed_loop {
         let one = (1u64 << settings.weight_bits) as f64;
         let rounded: Sparse = split(&weights)
@@ -392,6 +396,9 @@ fn round_weights(sparse: &Sparse, bits: u8) -> QuantisedWeights {
         counts: Vec::with_capacity(sparse.len()),
         handles: Vec::new(),
         q: Vec::new(),
+        parents: (0..sparse.len() as u32)
+            .map(|i| i.saturating_sub(1))
+            .collect(),
     };
     for row in sparse {
         let sum: f64 = row.iter().map(|&(_, w)| w.max(0.0)).sum();
@@ -423,6 +430,64 @@ fn round_weights(sparse: &Sparse, bits: u8) -> QuantisedWeights {
         }
     }
     out
+}
+
+/// Picks each vertex's prediction parent among the earlier vertices it shares a triangle with
+/// (and the previous vertex): the one whose weights predict its stored weights in the fewest
+/// bits, `sum log2(1 + |q - q_parent|)`.
+fn choose_parents(w: &mut QuantisedWeights, triangles: &[[u32; 3]]) {
+    let n = w.counts.len();
+    let mut neighbours: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for t in triangles {
+        for a in 0..3 {
+            for b in 0..3 {
+                let (x, y) = (t[a] as usize, t[b] as usize);
+                if y < x && x < n {
+                    neighbours[x].push(y as u32);
+                }
+            }
+        }
+    }
+    let mut starts = Vec::with_capacity(n + 1);
+    let mut s = 0;
+    for &c in &w.counts {
+        starts.push(s);
+        s += c as usize;
+    }
+    starts.push(s);
+    let cost = |i: usize, p: usize| -> f64 {
+        let (pi, pp) = (starts[i]..starts[i + 1] - 1, starts[p]..starts[p + 1]);
+        pi.map(|s| {
+            let j = w.handles[s];
+            let pred = pp
+                .clone()
+                .find(|&t| w.handles[t] == j)
+                .map_or(None, |t| Some(w.q[t] as f64));
+            let q = w.q[s] as f64;
+            match pred {
+                None => (q).log2() + 1.0,
+                Some(p) => (1.0 + (q - p).abs()).log2() + 1.0,
+            }
+        })
+        .sum()
+    };
+    let parents: Vec<u32> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            if i == 0 {
+                return 0;
+            }
+            let mut best = ((i - 1) as u32, cost(i, i - 1));
+            for &p in &neighbours[i] {
+                let c = cost(i, p as usize);
+                if c < best.1 {
+                    best = (p, c);
+                }
+            }
+            best.0
+        })
+        .collect();
+    w.parents = parents;
 }
 
 /// Per vertex, its handles and integer weights.
@@ -578,6 +643,151 @@ fn solve_on(gram: &[f64], b: &[f64], h: usize, active: &[usize], ridge: f64) -> 
     w.iter().all(|x| x.is_finite()).then_some(w)
 }
 
+/// `M_jl = sum_p T_jp^T T_lp` (4x4 row-major) for `j <= l`, indexed `j * h + l`: with it, a
+/// vertex's Gram matrix over handles is `G_jl = [r; 1]^T M_jl [r; 1]`.
+fn pair_moments(transforms: &[[f64; 12]], h: usize, p: usize) -> Vec<[f64; 16]> {
+    let mut m = vec![[0f64; 16]; h * h];
+    m.par_iter_mut().enumerate().for_each(|(jl, out)| {
+        let (j, l) = (jl / h, jl % h);
+        if j > l {
+            return;
+        }
+        for f in 0..p {
+            let (a, b) = (&transforms[f * h + j], &transforms[f * h + l]);
+            for r in 0..4 {
+                for c in 0..4 {
+                    out[4 * r + c] += (0..3).map(|x| a[4 * x + r] * b[4 * x + c]).sum::<f64>();
+                }
+            }
+        }
+    });
+    m
+}
+
+/// Error-aware rounding (the closed loop for the weights themselves): every vertex's integer
+/// weights `q` (sum `2^b`, support fixed) are moved one unit at a time from one handle to
+/// another while that lowers the vertex's reconstruction error
+/// `E(x) = x^T G x - 2 b^T x` (`x = q / 2^b`, `G`, `b` its normal equations given the
+/// matrices and its quantised rest position), starting from the largest-remainder rounding.
+fn refine_rounding(
+    w: &mut QuantisedWeights,
+    rest: &[[f64; 3]],
+    animation: &Animation,
+    h: usize,
+    transforms: &[[f64; 12]],
+) {
+    let p = animation.frames();
+    let m = pair_moments(transforms, h, p);
+    let one = (1u64 << w.bits) as f64;
+    let mut starts = Vec::with_capacity(w.counts.len() + 1);
+    let mut s = 0;
+    for &c in &w.counts {
+        starts.push(s);
+        s += c as usize;
+    }
+    starts.push(s);
+    let handles = &w.handles;
+    let refined: Vec<Vec<u32>> = (0..w.counts.len())
+        .into_par_iter()
+        .map(|i| {
+            let range = starts[i]..starts[i + 1];
+            let support = &handles[range.clone()];
+            let mut q: Vec<i64> = w.q[range].iter().map(|&v| v as i64).collect();
+            let c = support.len();
+            if c < 2 {
+                return q.iter().map(|&v| v as u32).collect();
+            }
+            let r = [rest[i][0], rest[i][1], rest[i][2], 1.0];
+            let mut gram = vec![0f64; c * c];
+            for x in 0..c {
+                for y in x..c {
+                    let (j, l) = (support[x] as usize, support[y] as usize);
+                    let mm = &m[j.min(l) * h + j.max(l)];
+                    let mut g = 0.0;
+                    for a in 0..4 {
+                        for e in 0..4 {
+                            g += r[a] * mm[4 * a + e] * r[e];
+                        }
+                    }
+                    gram[x * c + y] = g;
+                    gram[y * c + x] = g;
+                }
+            }
+            let mut b = vec![0f64; c];
+            for f in 0..p {
+                let v = animation.frame(f)[i];
+                for (x, &j) in support.iter().enumerate() {
+                    let t = &transforms[f * h + j as usize];
+                    for d in 0..3 {
+                        let u = t[4 * d] * r[0]
+                            + t[4 * d + 1] * r[1]
+                            + t[4 * d + 2] * r[2]
+                            + t[4 * d + 3];
+                        b[x] += u * v[d] as f64;
+                    }
+                }
+            }
+            // Gradient of E at x: 2 (G x - b); a move of one unit from l to j changes E by
+            // (2 g_j - 2 g_l) / Q' + (G_jj + G_ll - 2 G_jl) / Q'^2 with g = G x - b.
+            let mut g: Vec<f64> = (0..c)
+                .map(|x| {
+                    (0..c)
+                        .map(|y| gram[x * c + y] * q[y] as f64 / one)
+                        .sum::<f64>()
+                        - b[x]
+                })
+                .collect();
+            for _ in 0..64 * c {
+                let mut best = (0.0, 0, 0);
+                for j in 0..c {
+                    for l in 0..c {
+                        if j == l || q[l] == 0 {
+                            continue;
+                        }
+                        let delta = 2.0 * (g[j] - g[l]) / one
+                            + (gram[j * c + j] + gram[l * c + l] - 2.0 * gram[j * c + l])
+                                / (one * one);
+                        if delta < best.0 {
+                            best = (delta, j, l);
+                        }
+                    }
+                }
+                if best.0 >= 0.0 {
+                    break;
+                }
+                let (_, j, l) = best;
+                q[j] += 1;
+                q[l] -= 1;
+                for x in 0..c {
+                    g[x] += (gram[x * c + j] - gram[x * c + l]) / one;
+                }
+            }
+            q.iter().map(|&v| v as u32).collect()
+        })
+        .collect();
+    // Weights moved to zero leave the support.
+    let mut out = QuantisedWeights {
+        bits: w.bits,
+        counts: Vec::with_capacity(w.counts.len()),
+        handles: Vec::with_capacity(w.handles.len()),
+        q: Vec::with_capacity(w.q.len()),
+        parents: std::mem::take(&mut w.parents),
+    };
+    for (i, q) in refined.iter().enumerate() {
+        let support = &w.handles[starts[i]..starts[i + 1]];
+        let mut count = 0u8;
+        for (&j, &v) in support.iter().zip(q) {
+            if v > 0 {
+                out.handles.push(j);
+                out.q.push(v);
+                count += 1;
+            }
+        }
+        out.counts.push(count);
+    }
+    *w = out;
+}
+
 /// The local step with a sparsity limit: every vertex's weights, minimising
 /// `sum_p |sum_j w_j T_jp [r_i; 1] - v_ip|^2` with `sum_j w_j = 1`, `w >= 0` and at most `k`
 /// non-zero weights, over the vertex's candidate handles (`candidates[i]` and its current
@@ -596,22 +806,7 @@ fn sparse_weights(
     current: &Sparse,
 ) -> Sparse {
     let p = animation.frames();
-    // M_jl = sum_p T_jp^T T_lp, 4x4 row-major, for j <= l.
-    let mut m = vec![[0f64; 16]; h * h];
-    m.par_iter_mut().enumerate().for_each(|(jl, out)| {
-        let (j, l) = (jl / h, jl % h);
-        if j > l {
-            return;
-        }
-        for f in 0..p {
-            let (a, b) = (&transforms[f * h + j], &transforms[f * h + l]);
-            for r in 0..4 {
-                for c in 0..4 {
-                    out[4 * r + c] += (0..3).map(|x| a[4 * x + r] * b[4 * x + c]).sum::<f64>();
-                }
-            }
-        }
-    });
+    let m = pair_moments(transforms, h, p);
     (0..rest.len())
         .into_par_iter()
         .map(|i| {

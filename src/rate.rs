@@ -234,7 +234,7 @@ pub type ControlProgress<'a> = &'a mut dyn FnMut(&str);
 
 /// The precision ladder rate control and the `rd` sweep walk: `(b_w, b_r, b_m)` (weight,
 /// rest and matrix bits) from coarse to fine.
-pub const LADDER: [(u8, u8, u8); 8] = [
+pub const LADDER: [(u8, u8, u8); 9] = [
     (6, 10, 9),
     (7, 11, 10),
     (8, 12, 11),
@@ -243,6 +243,7 @@ pub const LADDER: [(u8, u8, u8); 8] = [
     (11, 15, 14),
     (12, 16, 16),
     (14, 18, 18),
+    (16, 20, 20),
 ];
 
 /// Influences per vertex rate control tries.
@@ -261,7 +262,7 @@ pub fn rung(k: usize, influences: usize, closed_loop: bool) -> Quantisation {
 }
 
 /// Chooses handles and precisions for `target`: for each handle count of `handles` (fitted with
-/// the other fields of `params`) and each K of [`INFLUENCES`] (closed loop), walks the
+/// the other fields of `params`) and each K of [`INFLUENCES`] and K = h (closed loop), walks the
 /// precision ladder ([`LADDER`]) and keeps, over all, the smallest file reaching the error (or
 /// the lowest error within the rate). Every candidate is measured by decoding its bytes.
 pub fn control(
@@ -301,7 +302,9 @@ pub fn control(
             Err(RateError::Fit(_)) => continue,
             Err(e) => return Err(e),
         };
-        for &influences in INFLUENCES.iter().filter(|&&k| k <= h) {
+        let mut ks: Vec<usize> = INFLUENCES.iter().copied().filter(|&k| k < h).collect();
+        ks.push(h.min(255));
+        for &influences in &ks {
             progress(&format!("h {h}: sparse refit, K = {influences}"));
             let prepared = quantise::prepare(&rig, animation, influences, true)?;
             for k in 0..LADDER.len() {

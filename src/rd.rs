@@ -12,8 +12,10 @@
 //!   magnitude, zstd;
 //! - `flatskin-lossless`: the fitted rig in f32 (the paper's convention, plus rest pose and
 //!   triangles in the file);
-//! - `flatskin-open`: the fitted dense rig rounded open-loop at the precision ladder;
-//! - `flatskin`: closed-loop sparse rigs (K influences) at the precision ladder.
+//! - `flatskin-open`: the fitted dense rig rounded open-loop at the three finest rungs of the
+//!   precision ladder;
+//! - `flatskin`: closed-loop rigs with K influences (the sweep's K values below h, and K = h,
+//!   dense) at the precision ladder.
 
 use std::time::Instant;
 
@@ -91,7 +93,7 @@ pub struct Sweep {
 impl Default for Sweep {
     fn default() -> Self {
         Sweep {
-            handles: vec![8, 16, 24, 40],
+            handles: vec![10, 24, 40],
             influences: rate::INFLUENCES.to_vec(),
             position_bits: vec![8, 10, 12, 14, 16],
             pca_ranks: vec![2, 4, 8, 16, 32, 64],
@@ -134,7 +136,9 @@ pub fn raw_f32(animation: &Animation) -> (Vec<u8>, f64, f64) {
     let back = unzstd(&packed, raw.len());
     let decoded: Vec<[f32; 3]> = back
         .chunks_exact(12)
-        .map(|b| std::array::from_fn(|a| f32::from_le_bytes(b[4 * a..4 * a + 4].try_into().unwrap())))
+        .map(|b| {
+            std::array::from_fn(|a| f32::from_le_bytes(b[4 * a..4 * a + 4].try_into().unwrap()))
+        })
         .collect();
     let decode_s = clock.elapsed().as_secs_f64();
     assert_eq!(decoded.len(), animation.positions.len());
@@ -196,7 +200,10 @@ fn quantise_block(values: &[f64], bits: u8) -> (f64, Vec<i32>) {
     } else {
         1.0
     };
-    (step, values.iter().map(|v| (v / step).round() as i32).collect())
+    (
+        step,
+        values.iter().map(|v| (v / step).round() as i32).collect(),
+    )
 }
 
 /// The PCA baseline (Alexa and Mueller 2000) at rank `rank`: bytes, decoded positions, encode
@@ -213,7 +220,9 @@ pub fn pca(animation: &Animation, rank: usize) -> (Vec<u8>, Vec<[f32; 3]>, f64, 
         }
     }
     // Centred trajectory matrix X (p x 3N) and its Gram matrix X X^T.
-    let x = DMatrix::<f64>::from_fn(p, m, |f, k| animation.frame(f)[k / 3][k % 3] as f64 - mean[k]);
+    let x = DMatrix::<f64>::from_fn(p, m, |f, k| {
+        animation.frame(f)[k / 3][k % 3] as f64 - mean[k]
+    });
     let gram = &x * x.transpose();
     let eig = gram.symmetric_eigen();
     let mut order: Vec<usize> = (0..p).collect();
@@ -277,17 +286,20 @@ pub fn sweep_clip(
     point: &mut dyn FnMut(Point),
 ) -> Result<(), RateError> {
     let (n, p) = (animation.vertices(), animation.frames());
-    let mk = |method: &str, settings: String, bytes: u64, bpfv_his, errors, encode_s, decode_s: f64| Point {
-        clip: clip.to_string(),
-        method: method.to_string(),
-        settings,
-        bytes,
-        bpfv: metrics::bpfv(bytes, n, p),
-        bpfv_his,
-        errors,
-        encode_s,
-        decode_fps: p as f64 / decode_s.max(1e-9),
-    };
+    let mk =
+        |method: &str, settings: String, bytes: u64, bpfv_his, errors, encode_s, decode_s: f64| {
+            Point {
+                clip: clip.to_string(),
+                method: method.to_string(),
+                settings,
+                bytes,
+                bpfv: metrics::bpfv(bytes, n, p),
+                bpfv_his,
+                errors,
+                encode_s,
+                decode_fps: p as f64 / decode_s.max(1e-9),
+            }
+        };
     progress("raw f32 + zstd");
     let (bytes, enc, dec) = raw_f32(animation);
     point(mk(
@@ -360,7 +372,8 @@ pub fn sweep_clip(
         let clock = Instant::now();
         let open = quantise::prepare(&rig, animation, h.min(255), false)?;
         let prep_s = clock.elapsed().as_secs_f64();
-        for k in 0..LADDER.len() {
+        // Dense open-loop rounding is only worth plotting at the finest precisions.
+        for k in LADDER.len() - 3..LADDER.len() {
             let clock = Instant::now();
             let q = rate::rung(k, h.min(255), false);
             let m = rate::encode_prepared(&open, animation, &q, &sweep.options)?;
@@ -372,7 +385,14 @@ pub fn sweep_clip(
                 fit_s + prep_s + clock.elapsed().as_secs_f64(),
             ));
         }
-        for &kk in sweep.influences.iter().filter(|&&k| k <= h) {
+        let mut ks: Vec<usize> = sweep
+            .influences
+            .iter()
+            .copied()
+            .filter(|&k| k < h)
+            .collect();
+        ks.push(h.min(255));
+        for &kk in &ks {
             progress(&format!("h {h}: closed-loop sparse refit, K = {kk}"));
             let clock = Instant::now();
             let prepared = quantise::prepare(&rig, animation, kk, true)?;
@@ -446,7 +466,9 @@ pub fn svg(clip: &str, points: &[Point]) -> String {
     const R: f64 = 250.0;
     const T: f64 = 40.0;
     const B: f64 = 50.0;
-    let colours = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2"];
+    let colours = [
+        "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2",
+    ];
     let mut methods: Vec<&str> = Vec::new();
     for p in points {
         if !methods.contains(&p.method.as_str()) {
@@ -470,8 +492,14 @@ pub fn svg(clip: &str, points: &[Point]) -> String {
     if plotted.is_empty() {
         (x0, x1, y0, y1) = (0.1, 10.0, 0.1, 10.0);
     }
-    let (lx0, lx1) = (x0.log10().floor(), x1.log10().ceil().max(x0.log10().floor() + 1.0));
-    let (ly0, ly1) = (y0.log10().floor(), y1.log10().ceil().max(y0.log10().floor() + 1.0));
+    let (lx0, lx1) = (
+        x0.log10().floor(),
+        x1.log10().ceil().max(x0.log10().floor() + 1.0),
+    );
+    let (ly0, ly1) = (
+        y0.log10().floor(),
+        y1.log10().ceil().max(y0.log10().floor() + 1.0),
+    );
     let px = |x: f64| L + (x.log10() - lx0) / (lx1 - lx0) * (W - L - R);
     let py = |y: f64| H - B - (y.log10() - ly0) / (ly1 - ly0) * (H - T - B);
     let mut s = format!(
@@ -554,7 +582,11 @@ pub fn svg(clip: &str, points: &[Point]) -> String {
     }
     let mut seen: Vec<&str> = Vec::new();
     for (k, &(name, x, y)) in refs.iter().enumerate() {
-        let colour = if name.starts_with("Luo") { "#000" } else { "#777" };
+        let colour = if name.starts_with("Luo") {
+            "#000"
+        } else {
+            "#777"
+        };
         let (cx, cy) = (px(x), py(y));
         s += &format!(
             "<path d=\"M{:.1},{:.1} l8,8 m0,-8 l-8,8\" stroke=\"{colour}\" stroke-width=\"2\"><title>{name}: {x} bpfv, E_RMS {y}</title></path>\n",
@@ -584,7 +616,13 @@ mod tests {
 
     #[test]
     fn pareto_keeps_the_lower_envelope() {
-        let env = pareto(vec![(1.0, 5.0), (2.0, 6.0), (3.0, 1.0), (0.5, 9.0), (4.0, 1.0)]);
+        let env = pareto(vec![
+            (1.0, 5.0),
+            (2.0, 6.0),
+            (3.0, 1.0),
+            (0.5, 9.0),
+            (4.0, 1.0),
+        ]);
         assert_eq!(env, vec![(0.5, 9.0), (1.0, 5.0), (3.0, 1.0)]);
     }
 }

@@ -1,0 +1,267 @@
+//! The quantised codings (format 1.1): the fox's true 4-influence rig through quantisation,
+//! closed against open loop, malformed quantised files, rate control and the `rd` sweep.
+
+mod common;
+
+use std::fs;
+use std::io::Cursor;
+
+use common::{Lcg, bumpy_grid, corpus, flatskin_ok, s, synthetic_clip};
+use flatskin::container::EncodeOptions;
+use flatskin::skinning::{Affine, transform_point};
+use flatskin::{Decoder, Input, Quantisation, ReadOptions, Rig, load_animation, rate};
+
+/// The fox and its ground-truth rig (24 bones, at most 4 influences per vertex).
+fn fox_truth() -> (flatskin::Animation, Rig) {
+    let clip = corpus("fox-skinned");
+    let a = load_animation(&Input::Clip(clip.clone()), &ReadOptions::default())
+        .unwrap()
+        .animation;
+    let h = 24;
+    let mut w = Vec::new();
+    for line in fs::read_to_string(clip.join("gt_weights.txt"))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+    {
+        let mut row = vec![0f32; h];
+        let t: Vec<&str> = line.split_whitespace().collect();
+        for pair in t.chunks_exact(2) {
+            row[pair[0].parse::<usize>().unwrap()] += pair[1].parse::<f32>().unwrap();
+        }
+        w.extend(row);
+    }
+    let raw = fs::read(clip.join("gt_transforms.f32")).unwrap();
+    let transforms: Vec<Affine> = raw
+        .chunks_exact(48)
+        .map(|m| {
+            std::array::from_fn(|k| f32::from_le_bytes(m[4 * k..4 * k + 4].try_into().unwrap()))
+        })
+        .collect();
+    let rig = Rig::new(a.rest.clone(), h, w, transforms).unwrap();
+    (a, rig)
+}
+
+fn encode_quantised(rig: &Rig, a: &flatskin::Animation, q: &Quantisation) -> Vec<u8> {
+    let quantised = flatskin::quantise(rig, a, q).unwrap();
+    let mut bytes = Vec::new();
+    flatskin::encode(
+        &mut bytes,
+        &quantised,
+        &a.timing,
+        &a.triangles,
+        &EncodeOptions {
+            frames_per_group: 8,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    bytes
+}
+
+#[test]
+fn the_foxs_true_rig_survives_fine_quantisation() {
+    let (a, rig) = fox_truth();
+    let (n, h) = (a.vertices(), rig.handles());
+    let q = Quantisation {
+        influences: 4,
+        weight_bits: 14,
+        rest_bits: 18,
+        matrix_bits: 18,
+        closed_loop: false,
+    };
+    let bytes = encode_quantised(&rig, &a, &q);
+    let mut d = Decoder::new(Cursor::new(&bytes)).unwrap();
+    assert_eq!(d.header().codings.weights, 1);
+    // Weights: at most 4 influences, each within one step 2^-14 of the true weight, sums
+    // exactly one.
+    let dense = d.weights().to_dense(n, h);
+    for (i, (got, truth)) in dense
+        .chunks_exact(h)
+        .zip(rig.weights().chunks_exact(h))
+        .enumerate()
+    {
+        assert!(got.iter().filter(|&&w| w > 0.0).count() <= 4, "vertex {i}");
+        assert_eq!(got.iter().sum::<f32>(), 1.0, "vertex {i}");
+        for j in 0..h {
+            assert!(
+                (got[j] - truth[j]).abs() <= 1.0 / 16384.0 + 1e-7,
+                "vertex {i} handle {j}"
+            );
+        }
+    }
+    // Frames: the decoder's sparse skinning equals a plain dense loop over the decoded rig,
+    // and the error against the clip is within the quantisation steps.
+    let rest = d.rest().to_vec();
+    let mut frame = vec![[0f32; 3]; n];
+    let mut matrices = vec![[0f32; 12]; h];
+    let mut acc = flatskin::metrics::ErrorAccumulator::for_animation(&a);
+    let mut d2 = Decoder::new(Cursor::new(&bytes)).unwrap();
+    while let Some(p) = d.next_frame(&mut frame).unwrap() {
+        assert_eq!(d2.next_handles(&mut matrices).unwrap(), Some(p));
+        for i in 0..n {
+            let mut blended = [0f32; 12];
+            for j in 0..h {
+                for e in 0..12 {
+                    blended[e] += dense[i * h + j] * matrices[j][e];
+                }
+            }
+            let v = transform_point(&blended, &rest[i]);
+            for x in 0..3 {
+                assert!((v[x] - frame[i][x]).abs() < 1e-4, "frame {p} vertex {i}");
+            }
+        }
+        acc.add_frame(a.frame(p), &frame).unwrap();
+    }
+    let r = acc.report();
+    assert!(r.erms < 0.05, "E_RMS {}", r.erms);
+}
+
+#[test]
+fn closed_loop_beats_open_loop_when_sparsifying() {
+    // The fox's true rig has up to 4 influences per vertex: keep 2.
+    let (a, rig) = fox_truth();
+    let q = Quantisation {
+        influences: 2,
+        weight_bits: 8,
+        rest_bits: 12,
+        matrix_bits: 12,
+        closed_loop: true,
+    };
+    let (m, kept, cmp) = rate::encode_best_loop(&rig, &a, &q, &EncodeOptions::default()).unwrap();
+    assert!(
+        cmp.closed_loop_erms < 0.8 * cmp.open_loop_erms,
+        "closed {} open {}",
+        cmp.closed_loop_erms,
+        cmp.open_loop_erms
+    );
+    assert!(kept.closed_loop);
+    assert_eq!(m.errors.erms, cmp.closed_loop_erms);
+}
+
+#[test]
+fn quantised_files_truncate_by_group_and_never_panic() {
+    let (a, rig) = synthetic_clip(bumpy_grid(5, 5), 3, 12, 2);
+    let bytes = encode_quantised(&rig, &a, &Quantisation::default());
+    // Truncated inside the second group: the first group's 8 frames, then an error.
+    // The last 60 bytes are the index and FEND chunks: cut 10 bytes into the last group.
+    let mut d = Decoder::new(Cursor::new(&bytes[..bytes.len() - 70])).unwrap();
+    let mut frame = vec![[0f32; 3]; a.vertices()];
+    let mut frames = 0;
+    let err = loop {
+        match d.next_frame(&mut frame) {
+            Ok(Some(_)) => frames += 1,
+            Ok(None) => panic!("the cut file decoded completely"),
+            Err(e) => break e,
+        }
+    };
+    assert_eq!(frames, 8, "{err}");
+    assert!(err.to_string().contains("truncated"), "{err}");
+    let mut rng = Lcg(5);
+    let mut pick = |n: usize| ((rng.next() as f64) * n as f64) as usize % n.max(1);
+    for round in 0..2000 {
+        let mut b = bytes.clone();
+        if round % 2 == 0 {
+            for _ in 0..1 + pick(4) {
+                let k = pick(b.len());
+                b[k] ^= 1 << pick(8);
+            }
+        } else {
+            b.truncate(pick(b.len()));
+        }
+        if let Ok(mut d) = Decoder::new(Cursor::new(&b)) {
+            let mut buf = vec![[0f32; 3]; d.header().vertices];
+            while let Ok(Some(_)) = d.next_frame(&mut buf) {}
+        }
+    }
+}
+
+#[test]
+fn rate_control_meets_its_target_and_reports_its_choice() {
+    let dir = tempfile::tempdir().unwrap();
+    let fsk = dir.path().join("fox.fsk");
+    let fox = corpus("fox-skinned");
+    let json = flatskin_ok(&[
+        "encode",
+        s(&fox),
+        "--target-erms",
+        "3",
+        "--candidates",
+        "8,12",
+        "-o",
+        s(&fsk),
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    assert!(v["erms"].as_f64().unwrap() <= 3.0, "{v}");
+    assert!(v["settings"]["weight_bits"].is_u64() && v["trials"].as_array().unwrap().len() > 1);
+    assert_eq!(
+        v["bytes"].as_u64().unwrap(),
+        fs::metadata(&fsk).unwrap().len()
+    );
+    // The smallest file that meets the target: no trial meeting it is smaller.
+    for t in v["trials"].as_array().unwrap() {
+        if t["erms"].as_f64().unwrap() <= 3.0 {
+            assert!(t["bytes"].as_u64() >= v["bytes"].as_u64(), "{t}");
+        }
+    }
+    let json = flatskin_ok(&[
+        "encode",
+        s(&fox),
+        "--target-bpfv",
+        "5",
+        "--candidates",
+        "8",
+        "-o",
+        s(&fsk),
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    assert!(v["bpfv"].as_f64().unwrap() <= 5.0, "{v}");
+    let size = fs::metadata(&fsk).unwrap().len() as f64;
+    assert!((8.0 * size / (290.0 * 126.0) - v["bpfv"].as_f64().unwrap()).abs() < 1e-9);
+}
+
+#[test]
+fn rd_writes_every_method_and_a_plot() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("rd");
+    flatskin_ok(&[
+        "rd",
+        s(&corpus("fox-skinned")),
+        "-o",
+        s(&out),
+        "--handles",
+        "6",
+        "--influences",
+        "4",
+        "-q",
+    ]);
+    let csv = fs::read_to_string(out.join("rd.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next().unwrap(), flatskin::rd::CSV_HEADER);
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    for method in [
+        "raw-f32-zstd",
+        "quantised-positions",
+        "pca",
+        "flatskin-lossless",
+        "flatskin-open",
+        "flatskin",
+    ] {
+        assert!(rows.iter().any(|r| r[1] == method), "no {method}");
+    }
+    let erms = |method: &str, settings: &str| -> f64 {
+        rows.iter()
+            .find(|r| r[1] == method && r[2] == settings)
+            .unwrap()[6]
+            .parse()
+            .unwrap()
+    };
+    assert_eq!(erms("raw-f32-zstd", "zstd=19"), 0.0);
+    // 16-bit positions: at most half a step of extent / 65535 per coordinate.
+    assert!(erms("quantised-positions", "bits=16") < 0.05);
+    assert!(erms("quantised-positions", "bits=8") > erms("quantised-positions", "bits=12"));
+    let svg = fs::read_to_string(out.join("fox-skinned.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("flatskin-lossless") && svg.contains("pca"));
+}
