@@ -174,7 +174,7 @@ struct CodingArgs {
     /// Store everything as 32-bit floats (dense weights; the paper's convention).
     #[arg(long, conflicts_with_all = ["target_erms", "target_bpfv"])]
     lossless: bool,
-    /// At most this many weights per vertex (K).
+    /// At most this many weights per vertex (K; 255 or more than the handles: dense).
     #[arg(long, default_value_t = Quantisation::default().influences)]
     influences: usize,
     /// Weight precision in bits (weights are multiples of 2^-bits and sum exactly to 1).

@@ -40,7 +40,7 @@ const SPARSE_ROUNDS: usize = 6;
 /// Quantisation settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Quantisation {
-    /// K: at most this many weights per vertex, 1 ..= 255.
+    /// K: at most this many weights per vertex, 1 ..= 255 (at least h: dense weights).
     pub influences: usize,
     /// Weight precision b_w in bits (weights are multiples of `2^-b_w`), 1 ..= 16.
     pub weight_bits: u8,
@@ -56,10 +56,10 @@ pub struct Quantisation {
 impl Default for Quantisation {
     fn default() -> Self {
         Quantisation {
-            influences: 8,
-            weight_bits: 10,
-            rest_bits: 14,
-            matrix_bits: 14,
+            influences: 255,
+            weight_bits: 12,
+            rest_bits: 13,
+            matrix_bits: 13,
             closed_loop: true,
         }
     }
@@ -462,7 +462,7 @@ fn choose_parents(w: &mut QuantisedWeights, triangles: &[[u32; 3]]) {
             let pred = pp
                 .clone()
                 .find(|&t| w.handles[t] == j)
-                .map_or(None, |t| Some(w.q[t] as f64));
+                .map(|t| w.q[t] as f64);
             let q = w.q[s] as f64;
             match pred {
                 None => (q).log2() + 1.0,

@@ -233,21 +233,24 @@ pub struct Choice {
 pub type ControlProgress<'a> = &'a mut dyn FnMut(&str);
 
 /// The precision ladder rate control and the `rd` sweep walk: `(b_w, b_r, b_m)` (weight,
-/// rest and matrix bits) from coarse to fine.
-pub const LADDER: [(u8, u8, u8); 9] = [
-    (6, 10, 9),
-    (7, 11, 10),
-    (8, 12, 11),
-    (9, 13, 12),
-    (10, 14, 13),
-    (11, 15, 14),
-    (12, 16, 16),
-    (14, 18, 18),
-    (16, 20, 20),
+/// rest and matrix bits) from coarse to fine, the rest grid two bits and the matrices one bit
+/// finer than the weights (weight rounding dominates the error at equal bits).
+pub const LADDER: [(u8, u8, u8); 11] = [
+    (6, 8, 7),
+    (7, 9, 8),
+    (8, 10, 9),
+    (9, 11, 10),
+    (10, 12, 11),
+    (11, 13, 12),
+    (12, 14, 13),
+    (13, 15, 14),
+    (14, 16, 15),
+    (15, 17, 16),
+    (16, 18, 17),
 ];
 
 /// Influences per vertex rate control tries.
-pub const INFLUENCES: [usize; 3] = [4, 8, 16];
+pub const INFLUENCES: [usize; 2] = [4, 8];
 
 /// The quantisation of ladder rung `k` with `influences` weights per vertex.
 pub fn rung(k: usize, influences: usize, closed_loop: bool) -> Quantisation {
@@ -264,7 +267,9 @@ pub fn rung(k: usize, influences: usize, closed_loop: bool) -> Quantisation {
 /// Chooses handles and precisions for `target`: for each handle count of `handles` (fitted with
 /// the other fields of `params`) and each K of [`INFLUENCES`] and K = h (closed loop), walks the
 /// precision ladder ([`LADDER`]) and keeps, over all, the smallest file reaching the error (or
-/// the lowest error within the rate). Every candidate is measured by decoding its bytes.
+/// the lowest error within the rate). Every candidate is measured by decoding its bytes. The
+/// handle counts are tried in order, stopping after two in a row that do not improve on the
+/// best encoding so far.
 pub fn control(
     animation: &Animation,
     target: Target,
@@ -286,7 +291,15 @@ pub fn control(
         })
     };
     let mut closest: Option<Trial> = None;
+    let mut strikes = 0;
     for &h in handles {
+        // Two handle counts in a row that did not improve on the best: more handles will not.
+        if strikes >= 2 {
+            break;
+        }
+        let best_before = best
+            .as_ref()
+            .map(|(_, _, m)| (m.bytes.len(), m.errors.erms));
         progress(&format!("fitting {h} handles"));
         let rig = match fit_rig(
             animation,
@@ -340,6 +353,14 @@ pub fn control(
                     break;
                 }
             }
+        }
+        let best_after = best
+            .as_ref()
+            .map(|(_, _, m)| (m.bytes.len(), m.errors.erms));
+        if best_before.is_some() && best_before == best_after {
+            strikes += 1;
+        } else {
+            strikes = 0;
         }
     }
     match best {

@@ -93,7 +93,7 @@ pub struct Sweep {
 impl Default for Sweep {
     fn default() -> Self {
         Sweep {
-            handles: vec![10, 24, 40],
+            handles: vec![12, 24, 40],
             influences: rate::INFLUENCES.to_vec(),
             position_bits: vec![8, 10, 12, 14, 16],
             pca_ranks: vec![2, 4, 8, 16, 32, 64],
@@ -460,10 +460,10 @@ pub fn pareto(mut pts: Vec<(f64, f64)>) -> Vec<(f64, f64)> {
 /// the line through its lower envelope, published points as crosses, a legend. Points with
 /// E_RMS 0 (lossless) cannot be on a log scale and are listed in the legend instead.
 pub fn svg(clip: &str, points: &[Point]) -> String {
-    const W: f64 = 760.0;
+    const W: f64 = 820.0;
     const H: f64 = 520.0;
     const L: f64 = 70.0;
-    const R: f64 = 250.0;
+    const R: f64 = 290.0;
     const T: f64 = 40.0;
     const B: f64 = 50.0;
     let colours = [

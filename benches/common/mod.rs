@@ -1,0 +1,70 @@
+//! Shared by the decode and encode benches: horse-gallop fitted with h = 30 (3 iterations:
+//! the coding cost depends on the sizes, not on the fit's quality) when ../shared/corpus is
+//! present, else a synthetic animation of the same size.
+
+use std::path::Path;
+
+use flatskin::fit::{FitParams, fit};
+use flatskin::skinning::{Affine, IDENTITY};
+use flatskin::{Animation, Cache, Input, Mesh, ReadOptions, Rig, Timing, load_animation};
+
+pub fn horse() -> (Animation, Rig) {
+    let clip = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/corpus/horse-gallop");
+    if clip.join("frames.pc2").is_file() {
+        let a = load_animation(&Input::Clip(clip), &ReadOptions::default())
+            .unwrap()
+            .animation;
+        let params = FitParams {
+            handles: 30,
+            max_iterations: Some(3),
+            ..FitParams::default()
+        };
+        let rig = fit(&a, &params).unwrap();
+        return (a, rig);
+    }
+    eprintln!("../shared/corpus/horse-gallop not found: a synthetic rig of the same size");
+    let (n, p, h) = (8431, 48, 30);
+    let rest: Vec<[f32; 3]> = (0..n)
+        .map(|i| [i as f32 * 1e-4, (i % 89) as f32 * 1e-2, 0.3])
+        .collect();
+    let weights = (0..n * h)
+        .map(|k| ((k * 7919) % 101) as f32 + 1.0)
+        .collect::<Vec<f32>>()
+        .chunks_exact(h)
+        .flat_map(|row| {
+            let s: f32 = row.iter().sum();
+            row.iter().map(move |w| w / s).collect::<Vec<_>>()
+        })
+        .collect();
+    let transforms: Vec<Affine> = (0..p * h)
+        .map(|k| {
+            let mut m = IDENTITY;
+            m[3] = (k % 17) as f32 * 0.01;
+            m
+        })
+        .collect();
+    let rig = Rig::new(rest.clone(), h, weights, transforms).unwrap();
+    let cache = Cache {
+        vertices: n,
+        positions: rig.skin_all(),
+        timing: Timing::default(),
+    };
+    let mesh = Mesh {
+        positions: rest,
+        triangles: Vec::new(),
+    };
+    (Animation::new(mesh, cache).unwrap(), rig)
+}
+
+/// Median seconds of 15 runs.
+pub fn median(f: &mut dyn FnMut()) -> f64 {
+    let mut t: Vec<f64> = (0..15)
+        .map(|_| {
+            let clock = std::time::Instant::now();
+            f();
+            clock.elapsed().as_secs_f64()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[t.len() / 2]
+}
