@@ -1180,3 +1180,61 @@ pub fn f32_values(chunk: &Chunk, bytes: &[u8]) -> Result<Vec<f32>, ContainerErro
     }
     Ok(v)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn varints_and_zigzag_by_hand() {
+        let mut out = Vec::new();
+        for v in [0u32, 1, 127, 128, 300, u32::MAX] {
+            put_varint(&mut out, v);
+        }
+        // 300 = 0b10_0101100: low seven bits first, with the continuation bit.
+        assert_eq!(
+            out,
+            [0, 1, 127, 0x80, 1, 0xAC, 2, 0xFF, 0xFF, 0xFF, 0xFF, 0x0F]
+        );
+        let mut r = VarintReader::new(&out);
+        for v in [0u32, 1, 127, 128, 300, u32::MAX] {
+            assert_eq!(r.next_unsigned(), Ok(v));
+        }
+        assert!(r.is_done());
+        assert_eq!(
+            [0, -1, 1, -2, i32::MAX, i32::MIN].map(zigzag),
+            [0, 1, 2, 3, u32::MAX - 1, u32::MAX]
+        );
+        for v in [0, -1, 1, -2, 12345, -54321, i32::MAX, i32::MIN] {
+            assert_eq!(unzigzag(zigzag(v)), v);
+        }
+        // Overlong, beyond 32 bits, and cut short.
+        assert!(
+            VarintReader::new(&[0x80, 0x80, 0x80, 0x80, 0x80, 0x01])
+                .next_unsigned()
+                .is_err()
+        );
+        assert!(
+            VarintReader::new(&[0xFF, 0xFF, 0xFF, 0xFF, 0x1F])
+                .next_unsigned()
+                .is_err()
+        );
+        assert!(VarintReader::new(&[0x80]).next_unsigned().is_err());
+    }
+
+    #[test]
+    fn matrix_prediction_orders() {
+        // One handle, four frames of element values 10, 12, 14, 16 (a ramp): order 2 leaves
+        // residuals 10, 2, 0, 0 for every element.
+        let q: Vec<[i32; 12]> = (0..4).map(|f| [10 + 2 * f; 12]).collect();
+        let raw = matrix_stream(&q, 1, 2);
+        let mut r = VarintReader::new(&raw);
+        let first: Vec<i32> = (0..12).map(|_| r.next_signed().unwrap()).collect();
+        assert_eq!(first, vec![10; 12]);
+        let second: Vec<i32> = (0..12).map(|_| r.next_signed().unwrap()).collect();
+        assert_eq!(second, vec![2; 12]);
+        let rest: Vec<i32> = (0..24).map(|_| r.next_signed().unwrap()).collect();
+        assert_eq!(rest, vec![0; 24]);
+        assert!(r.is_done());
+    }
+}

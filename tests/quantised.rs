@@ -265,3 +265,62 @@ fn rd_writes_every_method_and_a_plot() {
     let svg = fs::read_to_string(out.join("fox-skinned.svg")).unwrap();
     assert!(svg.starts_with("<svg") && svg.contains("flatskin-lossless") && svg.contains("pca"));
 }
+
+/// Rewrites byte `at` of the payload of the first chunk of type `kind`, fixing its CRC.
+fn patch(bytes: &[u8], kind: &[u8; 4], at: usize, value: u8) -> Vec<u8> {
+    let mut b = bytes.to_vec();
+    let mut offset = 12;
+    while offset + 8 <= b.len() {
+        let len = u32::from_le_bytes(b[offset + 4..offset + 8].try_into().unwrap()) as usize;
+        if &b[offset..offset + 4] == kind {
+            b[offset + 8 + at] = value;
+            let crc = crc32fast::hash(
+                &b[offset..offset + 8 + len]
+                    .iter()
+                    .enumerate()
+                    .filter(|(k, _)| !(4..8).contains(k))
+                    .map(|(_, v)| *v)
+                    .collect::<Vec<u8>>(),
+            );
+            b[offset + 8 + len..offset + 12 + len].copy_from_slice(&crc.to_le_bytes());
+            return b;
+        }
+        offset += 12 + len;
+    }
+    panic!("no chunk {kind:?}");
+}
+
+#[test]
+fn malformed_quantised_fields_are_named() {
+    let (a, rig) = synthetic_clip(bumpy_grid(5, 5), 3, 12, 2);
+    let bytes = encode_quantised(&rig, &a, &Quantisation::default());
+    let err = |b: Vec<u8>| -> String {
+        match Decoder::new(Cursor::new(&b)) {
+            Err(e) => e.to_string(),
+            Ok(mut d) => {
+                let mut frame = vec![[0f32; 3]; a.vertices()];
+                loop {
+                    match d.next_frame(&mut frame) {
+                        Ok(Some(_)) => {}
+                        Ok(None) => return String::new(),
+                        Err(e) => return e.to_string(),
+                    }
+                }
+            }
+        }
+    };
+    let e = err(patch(&bytes, b"WGHT", 0, 17));
+    assert!(
+        e.contains("WGHT") && e.contains("weight precision 17"),
+        "{e}"
+    );
+    let e = err(patch(&bytes, b"WGHT", 1, 9));
+    assert!(e.contains("WGHT") && e.contains("influences"), "{e}");
+    let e = err(patch(&bytes, b"GRUP", 16, 3));
+    assert!(
+        e.contains("GRUP") && e.contains("prediction order 3"),
+        "{e}"
+    );
+    let e = err(patch(&bytes, b"HEAD", 33, 2));
+    assert!(e.contains("unknown coding"), "{e}");
+}
