@@ -5,9 +5,11 @@
 //! that `v_ip = sum_j w_ij T_jp [r_i; 1]` ([`skinning::skin`]).
 //!
 //! Data flows one way through the modules: [`formats`] (PC2, MDD, OBJ and OBJ sequences) ->
-//! [`Animation`] -> [`mod@fit`] -> [`Rig`] -> [`quantise`] -> [`container`] (the `.fsk` bitstream, see
+//! [`Animation`] -> [`mod@fit`] -> [`Rig`] -> [`mod@quantise`] -> [`container`] (the `.fsk` bitstream, see
 //! `format-spec.md`) -> [`decoder`] -> [`skinning`], with [`metrics`] measuring the result.
-//! The decoder depends on the container and the skinning only, never on the fit.
+//! The decoder depends on the container and the skinning only, never on the fit. [`rate`]
+//! measures encodings by decoding them and chooses settings for a target; [`rd`] is the
+//! rate-distortion sweep with its baselines.
 #![warn(missing_docs)]
 // Index loops read like the equations in numeric code.
 #![allow(clippy::needless_range_loop)]

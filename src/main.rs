@@ -751,11 +751,9 @@ fn encode(
         if let Some(q) = summary.get("settings") {
             eprintln!("coding: {q}");
         }
-        if let (Some(o), Some(c)) = (
-            summary.get("open_loop_erms"),
-            summary.get("closed_loop_erms"),
-        ) {
-            eprintln!("E_RMS open loop {o:.5}, closed loop {c:.5} (kept the lower)");
+        let loop_erms = |k: &str| summary.get(k).and_then(|v| v.as_f64());
+        if let (Some(o), Some(c)) = (loop_erms("open_loop_erms"), loop_erms("closed_loop_erms")) {
+            eprintln!("E_RMS open loop {o:.4}, closed loop {c:.4} (kept the lower)");
         }
         eprintln!(
             "decoded: E_RMS {:.4} (centered {:.4}), KG {:.4} %, max {:.4} % of diagonal",

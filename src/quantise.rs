@@ -5,20 +5,29 @@
 //! The steps, for [`Quantisation`] settings `(K, b_w, b_r, b_m)`:
 //!
 //! 1. The rest pose is centred on its bounding box (`r'_i = r_i - c`, and every matrix takes
-//!    `t' = t + A c`, which skins to the same positions) and snapped to a grid of step
-//!    `e / 2^b_r`, `e` the largest extent of the box.
+//!    `t' = t + A c`, which skins to the same positions).
 //! 2. Each vertex keeps its K largest weights, renormalised to sum to one.
-//! 3. Closed loop (optional): the matrices are refitted to the animation by least squares given
-//!    the grid rest pose and the sparse weights (the fit's global step,
-//!    `min_T sum_ip |sum_j w_ij T_jp [r_i; 1] - v_ip|^2`), then every vertex's weights on its
-//!    K handles are refitted given those matrices (`min |sum_j w_j T_jp r_i - v_ip|^2` with
-//!    `sum w = 1, w >= 0`).
-//! 4. The weights are rounded on the simplex to multiples of `2^-b_w` (largest remainders, so
-//!    the integers sum exactly to `2^b_w`); weights that round to zero are dropped.
-//! 5. Closed loop: the matrices are refitted once more, to the rounded weights.
+//! 3. Closed loop (optional; [`prepare`]): the matrices are refitted by least squares given
+//!    the rest pose and the sparse weights (the fit's global step,
+//!    `min_T sum_ip |sum_j w_ij T_jp [r_i; 1] - v_ip|^2`), then, a few rounds, every vertex's
+//!    weights are refitted among its candidate handles with at most K non-zero
+//!    (`min |sum_j w_j T_jp [r_i; 1] - v_ip|^2`, `sum w = 1`, `w >= 0`), its rest position
+//!    given those, and the matrices again.
+//! 4. The rest pose is snapped to a grid of step `e / 2^b_r` (`e` the largest extent of its
+//!    box); the weights are rounded on the simplex to multiples of `2^-b_w` (largest
+//!    remainders, so the integers sum exactly to `2^b_w`) and, closed loop, moved one unit at
+//!    a time between handles while that lowers the vertex's reconstruction error (error-aware
+//!    rounding: the error is measured with the vertex's normal equations, not in weight space,
+//!    which matters because handles far apart make some weight directions expensive and
+//!    others free).
+//! 5. Closed loop: the matrices are refitted once more, to the rounded weights and grid rest.
 //! 6. Matrix elements are rounded to steps `s_t = d / 2^b_m` (translation, `d` the rest
 //!    diagonal) and `s_t / R` (linear part, `R` the largest `|r'_i|`), so both contribute
-//!    errors of the same size to a vertex.
+//!    errors of the same size to a vertex. Each vertex's weights are predicted from a similar
+//!    earlier neighbour ("parent") in the file.
+//!
+//! Steps 1-3 ([`prepare`]) do not depend on the precisions: a sweep prepares once per K and
+//! rounds ([`quantise_prepared`]) at every precision.
 
 use nalgebra::DMatrix;
 use rayon::prelude::*;
