@@ -83,10 +83,17 @@ impl<R: Read> Decoder<R> {
                     weights = Some(if header.codings.weights == CODING_QUANTISED {
                         let (influences, handles, values) =
                             container::read_quantised_weights(&c, n, h)?.dequantise();
-                        WeightStore::Sparse {
+                        let sparse = WeightStore::Sparse {
                             influences,
                             handles,
                             values,
+                        };
+                        // Blending K matrices a vertex beats the dense gemm only for K well
+                        // below h (measured: K = 8 of 30 breaks even).
+                        if 4 * influences > h {
+                            WeightStore::Dense(sparse.view().to_dense(n, h))
+                        } else {
+                            sparse
                         }
                     } else {
                         WeightStore::Dense(container::f32_values(&c, &c.decompress(0, 4 * n * h)?)?)
@@ -153,7 +160,8 @@ impl<R: Read> Decoder<R> {
         &self.rest
     }
 
-    /// The weights: dense N x h (coding 0) or K influences per vertex (quantised coding);
+    /// The weights: dense N x h (coding 0, or quantised with K > h / 4 influences) or K
+    /// influences per vertex (quantised, K <= h / 4, where the sparse skinning is faster);
     /// [`Weights::to_dense`] gives the dense matrix either way.
     pub fn weights(&self) -> Weights<'_> {
         self.weights.view()
