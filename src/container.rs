@@ -412,13 +412,45 @@ impl QuantisedMatrices {
     }
 }
 
+/// The rest pose of a quantised rig: on a grid (rest coding 1) or as f32 (coding 0).
+#[derive(Clone, Debug, PartialEq)]
+pub enum RestData {
+    /// Grid coordinates.
+    Grid(QuantisedRest),
+    /// Float positions.
+    Float(Vec<[f32; 3]>),
+}
+
+impl RestData {
+    /// The rest positions a decoder reconstructs.
+    pub fn dequantise(&self) -> Vec<[f32; 3]> {
+        match self {
+            RestData::Grid(g) => g.dequantise(),
+            RestData::Float(f) => f.clone(),
+        }
+    }
+
+    /// N.
+    pub fn len(&self) -> usize {
+        match self {
+            RestData::Grid(g) => g.q.len(),
+            RestData::Float(f) => f.len(),
+        }
+    }
+
+    /// True without vertices.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
 /// A rig in quantised form, as a quantised container stores it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct QuantisedRig {
     /// h.
     pub handles: usize,
     /// Rest positions.
-    pub rest: QuantisedRest,
+    pub rest: RestData,
     /// Weights.
     pub weights: QuantisedWeights,
     /// Matrices.
@@ -428,7 +460,7 @@ pub struct QuantisedRig {
 impl QuantisedRig {
     /// N.
     pub fn vertices(&self) -> usize {
-        self.rest.q.len()
+        self.rest.len()
     }
 
     /// P.
@@ -903,7 +935,13 @@ pub fn encode<'a, W: Write>(
         codings: Codings {
             weights: c,
             matrices: c,
-            rest: c,
+            rest: match rig {
+                RigData::Quantised(QuantisedRig {
+                    rest: RestData::Float(_),
+                    ..
+                }) => CODING_F32,
+                _ => c,
+            },
         },
     };
     let mut w = CountingWriter {
@@ -925,7 +963,12 @@ pub fn encode<'a, W: Write>(
             level,
             w.written,
         )?,
-        RigData::Quantised(q) => rest_payload(&q.rest, level, w.written)?,
+        RigData::Quantised(q) => match &q.rest {
+            RestData::Grid(g) => rest_payload(g, level, w.written)?,
+            RestData::Float(f) => {
+                compress(&f32_bytes(f.iter().flatten().copied()), level, w.written)?
+            }
+        },
     };
     w.chunk(&REST, &payload)?;
     let payload = match rig {

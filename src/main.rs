@@ -180,7 +180,8 @@ struct CodingArgs {
     /// Weight precision in bits (weights are multiples of 2^-bits and sum exactly to 1).
     #[arg(long, default_value_t = Quantisation::default().weight_bits)]
     weight_bits: u8,
-    /// Rest-pose grid: 2^bits steps across the largest extent of the rest pose.
+    /// Rest-pose grid: 2^bits steps across the largest extent of the rest pose (0: keep it in
+    /// f32).
     #[arg(long, default_value_t = Quantisation::default().rest_bits)]
     rest_bits: u8,
     /// Matrix precision: translation step = rest diagonal / 2^bits.

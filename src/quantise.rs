@@ -35,7 +35,7 @@ use rayon::prelude::*;
 use crate::animation::{Aabb, Animation};
 use crate::container::{
     MAX_QUANTISED, MAX_WEIGHT_BITS, QuantisedMatrices, QuantisedRest, QuantisedRig,
-    QuantisedWeights,
+    QuantisedWeights, RestData,
 };
 use crate::rig::Rig;
 
@@ -53,7 +53,8 @@ pub struct Quantisation {
     pub influences: usize,
     /// Weight precision b_w in bits (weights are multiples of `2^-b_w`), 1 ..= 16.
     pub weight_bits: u8,
-    /// Rest-pose grid: `2^b_r` steps across the largest extent, 1 ..= 24.
+    /// Rest-pose grid: `2^b_r` steps across the largest extent, 1 ..= 24; 0 keeps the rest
+    /// pose in f32 (rest coding 0).
     pub rest_bits: u8,
     /// Matrix precision: translation step `d / 2^b_m`, 1 ..= 24.
     pub matrix_bits: u8,
@@ -123,7 +124,7 @@ fn check(q: &Quantisation) -> Result<(), QuantiseError> {
         MAX_WEIGHT_BITS as usize,
         "1..=16",
     )?;
-    bad("rest bits", q.rest_bits as usize, 1, 24, "1..=24")?;
+    bad("rest bits", q.rest_bits as usize, 0, 24, "0..=24 (0: f32)")?;
     bad("matrix bits", q.matrix_bits as usize, 1, 24, "1..=24")
 }
 
@@ -305,10 +306,14 @@ pub fn quantise_prepared(
             })
         })
         .collect();
-    let rest = QuantisedRest {
-        origin,
-        step,
-        q: grid,
+    let rest = if settings.rest_bits == 0 {
+        RestData::Float(rest_c.iter().map(|r| r.map(|x| x as f32)).collect())
+    } else {
+        RestData::Grid(QuantisedRest {
+            origin,
+            step,
+            q: grid,
+        })
     };
     let rest_hat: Vec<[f64; 3]> = rest
         .dequantise()

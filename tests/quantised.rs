@@ -324,3 +324,33 @@ fn malformed_quantised_fields_are_named() {
     let e = err(patch(&bytes, b"HEAD", 33, 2));
     assert!(e.contains("unknown coding"), "{e}");
 }
+
+#[test]
+fn the_rest_pose_can_stay_float() {
+    let (a, rig) = fox_truth();
+    let q = Quantisation {
+        rest_bits: 0,
+        closed_loop: false,
+        ..Quantisation::default()
+    };
+    let bytes = encode_quantised(&rig, &a, &q);
+    let d = Decoder::new(Cursor::new(&bytes)).unwrap();
+    assert_eq!(
+        (d.header().codings.rest, d.header().codings.weights),
+        (0, 1)
+    );
+    // Open loop, the stored rest pose is the rig's, centred on its bounding box.
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for r in rig.rest() {
+        for k in 0..3 {
+            lo[k] = lo[k].min(r[k] as f64);
+            hi[k] = hi[k].max(r[k] as f64);
+        }
+    }
+    for (got, r) in d.rest().iter().zip(rig.rest()) {
+        for k in 0..3 {
+            assert_eq!(got[k], (r[k] as f64 - 0.5 * (lo[k] + hi[k])) as f32);
+        }
+    }
+}
