@@ -637,8 +637,15 @@ fn refit_rest(
 }
 
 /// Equality-constrained least squares on a support: the `w` minimising
-/// `w^T G w - 2 b^T w` with `sum w = 1` over `active` (a KKT solve), or `None` when singular.
-fn solve_on(gram: &[f64], b: &[f64], h: usize, active: &[usize], ridge: f64) -> Option<Vec<f64>> {
+/// `w^T G w - 2 b^T w` with `sum w = 1` over `active` (a KKT solve) and the rise of that
+/// minimum when each weight is forced to zero, or `None` when singular.
+fn solve_on(
+    gram: &[f64],
+    b: &[f64],
+    h: usize,
+    active: &[usize],
+    ridge: f64,
+) -> Option<(Vec<f64>, Vec<f64>)> {
     let a = active.len();
     let mut kkt = DMatrix::<f64>::zeros(a + 1, a + 1);
     let mut rhs = nalgebra::DVector::<f64>::zeros(a + 1);
@@ -652,9 +659,15 @@ fn solve_on(gram: &[f64], b: &[f64], h: usize, active: &[usize], ridge: f64) -> 
         rhs[x] = b[s];
     }
     rhs[a] = 1.0;
-    let w = kkt.lu().solve(&rhs)?;
+    let inverse = kkt.try_inverse()?;
+    let w = &inverse * rhs;
+    // Fixing w_x = 0 raises the objective by w_x^2 / (K^-1)_xx (one more equality
+    // constraint on the KKT system): the cost of dropping each handle.
+    let cost: Vec<f64> = (0..a)
+        .map(|x| w[x] * w[x] / inverse[(x, x)].max(f64::MIN_POSITIVE))
+        .collect();
     let w: Vec<f64> = w.iter().take(a).copied().collect();
-    w.iter().all(|x| x.is_finite()).then_some(w)
+    w.iter().all(|x| x.is_finite()).then_some((w, cost))
 }
 
 /// `M_jl = sum_p T_jp^T T_lp` (4x4 row-major) for `j <= l`, indexed `j * h + l`: with it, a
@@ -863,7 +876,7 @@ fn sparse_weights(
             let ridge = 1e-10 * (trace / c as f64).max(f64::MIN_POSITIVE);
             let mut active: Vec<usize> = (0..c).collect();
             loop {
-                let Some(w) = solve_on(&gram, &b, c, &active, ridge) else {
+                let Some((w, cost)) = solve_on(&gram, &b, c, &active, ridge) else {
                     // Singular even with the ridge: the single best handle.
                     let x = (0..c)
                         .max_by(|&x, &y| {
@@ -890,10 +903,10 @@ fn sparse_weights(
                 if value < 0.0 {
                     active.remove(worst);
                 } else {
-                    // Far above k: drop half of the excess, smallest first, in one solve.
+                    // Far above k: drop half of the excess, cheapest first, in one solve.
                     let drop = ((active.len() - k) / 2).max(1);
                     let mut order: Vec<usize> = (0..active.len()).collect();
-                    order.sort_by(|&x, &y| w[x].total_cmp(&w[y]));
+                    order.sort_by(|&x, &y| cost[x].total_cmp(&cost[y]));
                     let mut gone: Vec<usize> = order[..drop].to_vec();
                     gone.sort_unstable_by(|a, b| b.cmp(a));
                     for x in gone {
