@@ -249,6 +249,9 @@ pub const LADDER: [(u8, u8, u8); 11] = [
     (16, 18, 17),
 ];
 
+/// Rate control leaves a precision ladder once a rung lowers the error by less than 2%.
+pub const PLATEAU: f64 = 0.98;
+
 /// Influences per vertex rate control tries.
 pub const INFLUENCES: [usize; 2] = [4, 8];
 
@@ -267,7 +270,9 @@ pub fn rung(k: usize, influences: usize, closed_loop: bool) -> Quantisation {
 /// Chooses handles and precisions for `target`: for each handle count of `handles` (fitted with
 /// the other fields of `params`) and each K of [`INFLUENCES`] and K = h (closed loop), walks the
 /// precision ladder ([`LADDER`]) and keeps, over all, the smallest file reaching the error (or
-/// the lowest error within the rate). Every candidate is measured by decoding its bytes. The
+/// the lowest error within the rate). Every candidate is measured by decoding its bytes. A
+/// ladder is left at the first rung over the rate, under the error, or improving the error by
+/// less than 2% ([`PLATEAU`]: the rig's model error is reached). The
 /// handle counts are tried in order, stopping after two in a row that do not improve on the
 /// best encoding so far.
 pub fn control(
@@ -320,9 +325,13 @@ pub fn control(
         for &influences in &ks {
             progress(&format!("h {h}: sparse refit, K = {influences}"));
             let prepared = quantise::prepare(&rig, animation, influences, true)?;
+            let mut previous = f64::INFINITY;
             for k in 0..LADDER.len() {
                 let settings = rung(k, influences, true);
                 let m = encode_prepared(&prepared, animation, &settings, options)?;
+                // The rig's model error reached: finer rungs only add bits.
+                let plateau = m.errors.erms > PLATEAU * previous;
+                previous = m.errors.erms;
                 progress(&format!(
                     "h {h}, K {influences}, rung {k}: {:.3} bpfv, E_RMS {:.4}",
                     m.bpfv, m.errors.erms
@@ -349,7 +358,7 @@ pub fn control(
                 }
                 // Finer rungs only cost more bits: stop at the first over the rate or under
                 // the error.
-                if over_rate || reached_error {
+                if over_rate || reached_error || plateau {
                     break;
                 }
             }
