@@ -704,13 +704,7 @@ fn weights_payload(
         .copied()
         .max()
         .map_or(0, |j| j as usize + 1);
-    let mut starts = Vec::with_capacity(n + 1);
-    let mut s = 0;
-    for &c in &w.counts {
-        starts.push(s);
-        s += c as usize;
-    }
-    starts.push(s);
+    let starts = influence_starts(&w.counts);
     let mut pred = vec![0u32; h];
     for i in 0..n {
         let parent = (i > 0).then(|| (w.parents[i] as usize).min(i - 1));
@@ -786,13 +780,7 @@ pub fn read_quantised_weights(
         parents[i] = (i - 1 - back) as u32;
     }
     let one = 1i64 << bits;
-    let mut starts = Vec::with_capacity(vertices + 1);
-    let mut s = 0;
-    for &c in &counts {
-        starts.push(s);
-        s += c as usize;
-    }
-    starts.push(s);
+    let starts = influence_starts(&counts);
     let mut q: Vec<u32> = Vec::with_capacity(total);
     let mut pred = vec![0u32; handles];
     for i in 0..vertices {
@@ -834,6 +822,19 @@ pub fn read_quantised_weights(
         q,
         parents,
     })
+}
+
+/// Where each vertex's influences start in the flat handle and weight lists, with the total
+/// at the end: `starts[i]..starts[i + 1]` are vertex i's.
+pub fn influence_starts(counts: &[u8]) -> Vec<usize> {
+    let mut starts = Vec::with_capacity(counts.len() + 1);
+    let mut s = 0;
+    for &c in counts {
+        starts.push(s);
+        s += c as usize;
+    }
+    starts.push(s);
+    starts
 }
 
 /// Prediction of a quantised matrix element from the group's earlier frames: order 0 (none),

@@ -462,13 +462,7 @@ fn choose_parents(w: &mut QuantisedWeights, triangles: &[[u32; 3]]) {
             }
         }
     }
-    let mut starts = Vec::with_capacity(n + 1);
-    let mut s = 0;
-    for &c in &w.counts {
-        starts.push(s);
-        s += c as usize;
-    }
-    starts.push(s);
+    let starts = crate::container::influence_starts(&w.counts);
     let cost = |i: usize, p: usize| -> f64 {
         let (pi, pp) = (starts[i]..starts[i + 1] - 1, starts[p]..starts[p + 1]);
         pi.map(|s| {
@@ -670,6 +664,49 @@ fn solve_on(
     w.iter().all(|x| x.is_finite()).then_some((w, cost))
 }
 
+/// A vertex's normal equations over the handles `support`: `G_xy = [r; 1]^T M_jl [r; 1]`
+/// (from [`pair_moments`]) and `b_x = sum_p (T_jp [r; 1]) . v_ip`, so that its error with
+/// weights `w` on `support` is `w^T G w - 2 b^T w + const`.
+fn normal_equations(
+    m: &[[f64; 16]],
+    h: usize,
+    rest: &[f64; 3],
+    support: &[usize],
+    animation: &Animation,
+    i: usize,
+    transforms: &[[f64; 12]],
+) -> (Vec<f64>, Vec<f64>) {
+    let r = [rest[0], rest[1], rest[2], 1.0];
+    let c = support.len();
+    let mut gram = vec![0f64; c * c];
+    for x in 0..c {
+        for y in x..c {
+            let (j, l) = (support[x], support[y]);
+            let mm = &m[j.min(l) * h + j.max(l)];
+            let mut g = 0.0;
+            for a in 0..4 {
+                for e in 0..4 {
+                    g += r[a] * mm[4 * a + e] * r[e];
+                }
+            }
+            gram[x * c + y] = g;
+            gram[y * c + x] = g;
+        }
+    }
+    let mut b = vec![0f64; c];
+    for f in 0..animation.frames() {
+        let v = animation.frame(f)[i];
+        for (x, &j) in support.iter().enumerate() {
+            let t = &transforms[f * h + j];
+            for d in 0..3 {
+                let u = t[4 * d] * r[0] + t[4 * d + 1] * r[1] + t[4 * d + 2] * r[2] + t[4 * d + 3];
+                b[x] += u * v[d] as f64;
+            }
+        }
+    }
+    (gram, b)
+}
+
 /// `M_jl = sum_p T_jp^T T_lp` (4x4 row-major) for `j <= l`, indexed `j * h + l`: with it, a
 /// vertex's Gram matrix over handles is `G_jl = [r; 1]^T M_jl [r; 1]`.
 fn pair_moments(transforms: &[[f64; 12]], h: usize, p: usize) -> Vec<[f64; 16]> {
@@ -706,13 +743,7 @@ fn refine_rounding(
     let p = animation.frames();
     let m = pair_moments(transforms, h, p);
     let one = (1u64 << w.bits) as f64;
-    let mut starts = Vec::with_capacity(w.counts.len() + 1);
-    let mut s = 0;
-    for &c in &w.counts {
-        starts.push(s);
-        s += c as usize;
-    }
-    starts.push(s);
+    let starts = crate::container::influence_starts(&w.counts);
     let handles = &w.handles;
     let refined: Vec<Vec<u32>> = (0..w.counts.len())
         .into_par_iter()
@@ -724,36 +755,9 @@ fn refine_rounding(
             if c < 2 {
                 return q.iter().map(|&v| v as u32).collect();
             }
-            let r = [rest[i][0], rest[i][1], rest[i][2], 1.0];
-            let mut gram = vec![0f64; c * c];
-            for x in 0..c {
-                for y in x..c {
-                    let (j, l) = (support[x] as usize, support[y] as usize);
-                    let mm = &m[j.min(l) * h + j.max(l)];
-                    let mut g = 0.0;
-                    for a in 0..4 {
-                        for e in 0..4 {
-                            g += r[a] * mm[4 * a + e] * r[e];
-                        }
-                    }
-                    gram[x * c + y] = g;
-                    gram[y * c + x] = g;
-                }
-            }
-            let mut b = vec![0f64; c];
-            for f in 0..p {
-                let v = animation.frame(f)[i];
-                for (x, &j) in support.iter().enumerate() {
-                    let t = &transforms[f * h + j as usize];
-                    for d in 0..3 {
-                        let u = t[4 * d] * r[0]
-                            + t[4 * d + 1] * r[1]
-                            + t[4 * d + 2] * r[2]
-                            + t[4 * d + 3];
-                        b[x] += u * v[d] as f64;
-                    }
-                }
-            }
+            let support_idx: Vec<usize> = support.iter().map(|&j| j as usize).collect();
+            let (gram, b) =
+                normal_equations(&m, h, &rest[i], &support_idx, animation, i, transforms);
             // Gradient of E at x: 2 (G x - b); a move of one unit from l to j changes E by
             // (2 g_j - 2 g_l) / Q' + (G_jj + G_ll - 2 G_jl) / Q'^2 with g = G x - b.
             let mut g: Vec<f64> = (0..c)
@@ -837,41 +841,12 @@ fn sparse_weights(
     (0..rest.len())
         .into_par_iter()
         .map(|i| {
-            let r = [rest[i][0], rest[i][1], rest[i][2], 1.0];
             let mut cand: Vec<usize> = candidates[i].iter().map(|&j| j as usize).collect();
             cand.extend(current[i].iter().map(|&(j, _)| j as usize));
             cand.sort_unstable();
             cand.dedup();
             let c = cand.len();
-            let mut gram = vec![0f64; c * c];
-            for x in 0..c {
-                for y in x..c {
-                    let (j, l) = (cand[x], cand[y]);
-                    let mm = &m[j.min(l) * h + j.max(l)];
-                    let mut g = 0.0;
-                    for a in 0..4 {
-                        for e in 0..4 {
-                            g += r[a] * mm[4 * a + e] * r[e];
-                        }
-                    }
-                    gram[x * c + y] = g;
-                    gram[y * c + x] = g;
-                }
-            }
-            let mut b = vec![0f64; c];
-            for f in 0..p {
-                let v = animation.frame(f)[i];
-                for (x, &j) in cand.iter().enumerate() {
-                    let t = &transforms[f * h + j];
-                    for d in 0..3 {
-                        let u = t[4 * d] * r[0]
-                            + t[4 * d + 1] * r[1]
-                            + t[4 * d + 2] * r[2]
-                            + t[4 * d + 3];
-                        b[x] += u * v[d] as f64;
-                    }
-                }
-            }
+            let (gram, b) = normal_equations(&m, h, &rest[i], &cand, animation, i, transforms);
             let trace: f64 = (0..c).map(|x| gram[x * c + x]).sum();
             let ridge = 1e-10 * (trace / c as f64).max(f64::MIN_POSITIVE);
             let mut active: Vec<usize> = (0..c).collect();

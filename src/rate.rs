@@ -95,28 +95,29 @@ pub fn encode_and_measure(
     coding: &Coding,
     options: &EncodeOptions,
 ) -> Result<Measured, RateError> {
-    let mut bytes = Vec::new();
     match coding {
-        Coding::Lossless => {
-            container::encode(
-                &mut bytes,
-                rig,
-                &animation.timing,
-                &animation.triangles,
-                options,
-            )?;
-        }
+        Coding::Lossless => write_and_measure(rig.into(), animation, options),
         Coding::Quantised(q) => {
             let quantised = quantise::quantise(rig, animation, q)?;
-            container::encode(
-                &mut bytes,
-                &quantised,
-                &animation.timing,
-                &animation.triangles,
-                options,
-            )?;
+            write_and_measure((&quantised).into(), animation, options)
         }
     }
+}
+
+/// Writes a container in memory, then decodes and measures it.
+fn write_and_measure(
+    rig: container::RigData,
+    animation: &Animation,
+    options: &EncodeOptions,
+) -> Result<Measured, RateError> {
+    let mut bytes = Vec::new();
+    container::encode(
+        &mut bytes,
+        rig,
+        &animation.timing,
+        &animation.triangles,
+        options,
+    )?;
     measure(bytes, animation)
 }
 
@@ -129,15 +130,7 @@ pub fn encode_prepared(
     options: &EncodeOptions,
 ) -> Result<Measured, RateError> {
     let quantised = quantise::quantise_prepared(prepared, animation, settings)?;
-    let mut bytes = Vec::new();
-    container::encode(
-        &mut bytes,
-        &quantised,
-        &animation.timing,
-        &animation.triangles,
-        options,
-    )?;
-    measure(bytes, animation)
+    write_and_measure((&quantised).into(), animation, options)
 }
 
 /// Open- and closed-loop E_RMS of one setting.
