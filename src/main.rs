@@ -662,6 +662,10 @@ fn encode(
         frames_per_group: group,
         ..Default::default()
     };
+    if !coding.lossless && coding.target().is_none() {
+        // Refuse bad settings before a fit that may take minutes.
+        coding.quantisation().validate()?;
+    }
     let mut summary = serde_json::Map::new();
     let (a, h, measured) = if let Some(target) = coding.target() {
         let a = input.load()?;

@@ -75,6 +75,14 @@ impl Default for Quantisation {
     }
 }
 
+impl Quantisation {
+    /// Checks every setting's range (what [`quantise`] would refuse), so a caller can refuse
+    /// bad settings before the fit.
+    pub fn validate(&self) -> Result<(), QuantiseError> {
+        check(self)
+    }
+}
+
 /// Why a rig cannot be quantised.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum QuantiseError {

@@ -354,3 +354,16 @@ fn the_rest_pose_can_stay_float() {
         }
     }
 }
+
+#[test]
+fn bad_coding_settings_are_refused_before_the_fit() {
+    let err = common::flatskin_fails(&[
+        "encode",
+        s(&corpus("fox-skinned")),
+        "--weight-bits",
+        "20",
+        "-o",
+        "/nonexistent/never-written.fsk",
+    ]);
+    assert!(err.contains("weight bits = 20 is outside 1..=16"), "{err}");
+}
