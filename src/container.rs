@@ -901,9 +901,7 @@ pub fn read_quantised_group(
     if !r.is_done() {
         return Err(chunk.malformed("bytes left after the last matrix"));
     }
-    Ok(q.iter()
-        .map(|q| std::array::from_fn(|e| q[e] as f32 * matrix_step(steps, e)))
-        .collect())
+    Ok(QuantisedMatrices { steps, q }.dequantise())
 }
 
 /// Writes a rig as a container (version 1.1; a lossless rig uses only 1.0 codings). Returns

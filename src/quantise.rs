@@ -38,6 +38,7 @@ use crate::container::{
     QuantisedWeights, RestData,
 };
 use crate::rig::Rig;
+use crate::topology::OneRings;
 
 /// Vertices per parallel block of the least-squares sums (fixed, so results do not depend on
 /// the thread count).
@@ -188,11 +189,6 @@ pub fn prepare(
         influences,
         ..Quantisation::default()
     })?;
-    let settings = Quantisation {
-        influences,
-        closed_loop,
-        ..Quantisation::default()
-    };
     let (n, p, h) = (rig.vertices(), rig.frames(), rig.handles());
     if n != animation.vertices() || p != animation.frames() {
         return Err(QuantiseError::Shape {
@@ -232,7 +228,7 @@ pub fn prepare(
     let mut sparse: Sparse = rig
         .weights()
         .chunks_exact(h)
-        .map(|row| top_k(row, settings.influences))
+        .map(|row| top_k(row, influences))
         .collect();
 
     // 3. Closed loop: alternate sparse weights, rest positions and matrices.
@@ -242,19 +238,14 @@ pub fn prepare(
         let candidates: Vec<Vec<u32>> = rig
             .weights()
             .chunks_exact(h)
-            .map(|row| {
-                top_k(row, 2 * settings.influences)
-                    .iter()
-                    .map(|e| e.0)
-                    .collect()
-            })
+            .map(|row| top_k(row, 2 * influences).iter().map(|e| e.0).collect())
             .collect();
         for _ in 0..SPARSE_ROUNDS {
             sparse = sparse_weights(
                 &rest_c,
                 animation,
                 h,
-                settings.influences,
+                influences,
                 &transforms,
                 &candidates,
                 &sparse,
@@ -288,40 +279,11 @@ pub fn quantise_prepared(
     let sparse = &prepared.sparse;
     let mut transforms = prepared.transforms.clone();
     let closed_loop = prepared.closed_loop;
-    // Rest pose on a grid.
-    let mut lo = [f64::INFINITY; 3];
-    let mut hi = [f64::NEG_INFINITY; 3];
-    for r in rest_c {
-        for a in 0..3 {
-            lo[a] = lo[a].min(r[a]);
-            hi[a] = hi[a].max(r[a]);
-        }
-    }
-    let extent = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
-    let step = if extent > 0.0 {
-        (extent / (1u64 << settings.rest_bits) as f64) as f32
-    } else {
-        1.0
-    };
-    let origin: [f32; 3] = std::array::from_fn(|a| lo[a] as f32);
-    let grid: Vec<[i32; 3]> = rest_c
-        .iter()
-        .map(|r| {
-            std::array::from_fn(|a| {
-                let x = (r[a] - origin[a] as f64) / step as f64;
-                x.round()
-                    .clamp(-(MAX_QUANTISED as f64), MAX_QUANTISED as f64) as i32
-            })
-        })
-        .collect();
+    // Rest pose on a grid (or kept in f32).
     let rest = if settings.rest_bits == 0 {
         RestData::Float(rest_c.iter().map(|r| r.map(|x| x as f32)).collect())
     } else {
-        RestData::Grid(QuantisedRest {
-            origin,
-            step,
-            q: grid,
-        })
+        RestData::Grid(grid_rest(rest_c, settings.rest_bits))
     };
     let rest_hat: Vec<[f64; 3]> = rest
         .dequantise()
@@ -387,6 +349,36 @@ pub fn quantise_prepared(
         weights,
         matrices: QuantisedMatrices { steps, q },
     })
+}
+
+/// The rest pose on a grid of `2^bits` steps across its largest extent, from its box's corner.
+fn grid_rest(rest: &[[f64; 3]], bits: u8) -> QuantisedRest {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for r in rest {
+        for a in 0..3 {
+            lo[a] = lo[a].min(r[a]);
+            hi[a] = hi[a].max(r[a]);
+        }
+    }
+    let extent = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
+    let step = if extent > 0.0 {
+        (extent / (1u64 << bits) as f64) as f32
+    } else {
+        1.0
+    };
+    let origin: [f32; 3] = std::array::from_fn(|a| lo[a] as f32);
+    let q = rest
+        .iter()
+        .map(|r| {
+            std::array::from_fn(|a| {
+                let x = (r[a] - origin[a] as f64) / step as f64;
+                x.round()
+                    .clamp(-(MAX_QUANTISED as f64), MAX_QUANTISED as f64) as i32
+            })
+        })
+        .collect();
+    QuantisedRest { origin, step, q }
 }
 
 /// The `k` largest positive weights of a row, renormalised to sum to one, in handle order.
@@ -459,17 +451,7 @@ fn round_weights(sparse: &Sparse, bits: u8) -> QuantisedWeights {
 /// bits, `sum log2(1 + |q - q_parent|)`.
 fn choose_parents(w: &mut QuantisedWeights, triangles: &[[u32; 3]]) {
     let n = w.counts.len();
-    let mut neighbours: Vec<Vec<u32>> = vec![Vec::new(); n];
-    for t in triangles {
-        for a in 0..3 {
-            for b in 0..3 {
-                let (x, y) = (t[a] as usize, t[b] as usize);
-                if y < x && x < n {
-                    neighbours[x].push(y as u32);
-                }
-            }
-        }
-    }
+    let rings = OneRings::new(n, triangles);
     let starts = crate::container::influence_starts(&w.counts);
     let cost = |i: usize, p: usize| -> f64 {
         let (pi, pp) = (starts[i]..starts[i + 1] - 1, starts[p]..starts[p + 1]);
@@ -494,7 +476,7 @@ fn choose_parents(w: &mut QuantisedWeights, triangles: &[[u32; 3]]) {
                 return 0;
             }
             let mut best = ((i - 1) as u32, cost(i, i - 1));
-            for &p in &neighbours[i] {
+            for &p in rings.ring(i).iter().filter(|&&p| (p as usize) < i) {
                 let c = cost(i, p as usize);
                 if c < best.1 {
                     best = (p, c);

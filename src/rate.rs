@@ -171,11 +171,6 @@ pub fn encode_best_loop(
     })
 }
 
-/// Fits `params.handles` handles (a convenience for [`control`]).
-fn fit_rig(animation: &Animation, params: &FitParams) -> Result<Rig, RateError> {
-    Ok(fit::fit(animation, params)?)
-}
-
 /// What rate control aims at.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Target {
@@ -248,6 +243,14 @@ pub const PLATEAU: f64 = 0.98;
 /// Influences per vertex rate control tries.
 pub const INFLUENCES: [usize; 2] = [4, 8];
 
+/// The influence counts tried with `h` handles: those of `sparse` below h, then dense (K = h,
+/// at most 255).
+pub fn influence_counts(sparse: &[usize], h: usize) -> Vec<usize> {
+    let mut ks: Vec<usize> = sparse.iter().copied().filter(|&k| k < h).collect();
+    ks.push(h.min(255));
+    ks
+}
+
 /// The quantisation of ladder rung `k` with `influences` weights per vertex.
 pub fn rung(k: usize, influences: usize, closed_loop: bool) -> Quantisation {
     let (weight_bits, rest_bits, matrix_bits) = LADDER[k.min(LADDER.len() - 1)];
@@ -299,7 +302,7 @@ pub fn control(
             .as_ref()
             .map(|(_, _, m)| (m.bytes.len(), m.errors.erms));
         progress(&format!("fitting {h} handles"));
-        let rig = match fit_rig(
+        let rig = match fit::fit(
             animation,
             &FitParams {
                 handles: h,
@@ -307,15 +310,11 @@ pub fn control(
             },
         ) {
             Ok(r) => r,
-            Err(RateError::Fit(e)) if trials.is_empty() && handles.len() == 1 => {
-                return Err(RateError::Fit(e));
-            }
-            Err(RateError::Fit(_)) => continue,
-            Err(e) => return Err(e),
+            // With one candidate its failure is the answer; with several, try the others.
+            Err(e) if handles.len() == 1 => return Err(e.into()),
+            Err(_) => continue,
         };
-        let mut ks: Vec<usize> = INFLUENCES.iter().copied().filter(|&k| k < h).collect();
-        ks.push(h.min(255));
-        for &influences in &ks {
+        for influences in influence_counts(&INFLUENCES, h) {
             progress(&format!("h {h}: sparse refit, K = {influences}"));
             let prepared = quantise::prepare(&rig, animation, influences, true)?;
             let mut previous = f64::INFINITY;

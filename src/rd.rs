@@ -121,8 +121,9 @@ fn unzstd(bytes: &[u8], size: usize) -> Vec<u8> {
     zstd::bulk::decompress(bytes, size).expect("our own stream")
 }
 
-/// The lossless baseline: f32 frames, zstd.
-pub fn raw_f32(animation: &Animation) -> (Vec<u8>, f64, f64) {
+/// The lossless baseline: f32 frames, zstd. Returns the bytes, the decoded positions and the
+/// encode and decode seconds.
+pub fn raw_f32(animation: &Animation) -> (Vec<u8>, Vec<[f32; 3]>, f64, f64) {
     let clock = Instant::now();
     let raw: Vec<u8> = animation
         .positions
@@ -140,9 +141,7 @@ pub fn raw_f32(animation: &Animation) -> (Vec<u8>, f64, f64) {
             std::array::from_fn(|a| f32::from_le_bytes(b[4 * a..4 * a + 4].try_into().unwrap()))
         })
         .collect();
-    let decode_s = clock.elapsed().as_secs_f64();
-    assert_eq!(decoded.len(), animation.positions.len());
-    (packed, encode_s, decode_s)
+    (packed, decoded, encode_s, clock.elapsed().as_secs_f64())
 }
 
 /// The quantised-positions baseline at `bits`: returns the bytes, the decoded positions and
@@ -301,13 +300,13 @@ pub fn sweep_clip(
             }
         };
     progress("raw f32 + zstd");
-    let (bytes, enc, dec) = raw_f32(animation);
+    let (bytes, decoded, enc, dec) = raw_f32(animation);
     point(mk(
         "raw-f32-zstd",
         "zstd=19".into(),
         bytes.len() as u64,
         None,
-        errors_of(animation, &animation.positions),
+        errors_of(animation, &decoded),
         enc,
         dec,
     ));
@@ -368,41 +367,29 @@ pub fn sweep_clip(
             &m,
             fit_s + clock.elapsed().as_secs_f64(),
         ));
-        progress(&format!("h {h}: open-loop rounding"));
-        let clock = Instant::now();
-        let open = quantise::prepare(&rig, animation, h.min(255), false)?;
-        let prep_s = clock.elapsed().as_secs_f64();
-        // Dense open-loop rounding is only worth plotting at the finest precisions.
-        for k in LADDER.len() - 3..LADDER.len() {
+        // Dense open-loop rounding is only worth plotting at the finest precisions; the
+        // closed-loop rigs walk the whole ladder.
+        let mut runs = vec![("flatskin-open", h.min(255), false, LADDER.len() - 3)];
+        runs.extend(
+            rate::influence_counts(&sweep.influences, h)
+                .into_iter()
+                .map(|kk| ("flatskin", kk, true, 0)),
+        );
+        for (method, kk, closed_loop, first_rung) in runs {
+            progress(&if closed_loop {
+                format!("h {h}: closed-loop sparse refit, K = {kk}")
+            } else {
+                format!("h {h}: open-loop rounding")
+            });
             let clock = Instant::now();
-            let q = rate::rung(k, h.min(255), false);
-            let m = rate::encode_prepared(&open, animation, &q, &sweep.options)?;
-            point(from_measured(
-                "flatskin-open",
-                settings_text(h, &q),
-                h,
-                &m,
-                fit_s + prep_s + clock.elapsed().as_secs_f64(),
-            ));
-        }
-        let mut ks: Vec<usize> = sweep
-            .influences
-            .iter()
-            .copied()
-            .filter(|&k| k < h)
-            .collect();
-        ks.push(h.min(255));
-        for &kk in &ks {
-            progress(&format!("h {h}: closed-loop sparse refit, K = {kk}"));
-            let clock = Instant::now();
-            let prepared = quantise::prepare(&rig, animation, kk, true)?;
+            let prepared = quantise::prepare(&rig, animation, kk, closed_loop)?;
             let prep_s = clock.elapsed().as_secs_f64();
-            for k in 0..LADDER.len() {
+            for k in first_rung..LADDER.len() {
                 let clock = Instant::now();
-                let q = rate::rung(k, kk, true);
+                let q = rate::rung(k, kk, closed_loop);
                 let m = rate::encode_prepared(&prepared, animation, &q, &sweep.options)?;
                 point(from_measured(
-                    "flatskin",
+                    method,
                     settings_text(h, &q),
                     h,
                     &m,
