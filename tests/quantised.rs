@@ -8,39 +8,8 @@ use std::io::Cursor;
 
 use common::{Lcg, bumpy_grid, corpus, flatskin_ok, s, synthetic_clip};
 use flatskin::container::EncodeOptions;
-use flatskin::skinning::{Affine, transform_point};
-use flatskin::{Decoder, Input, Quantisation, ReadOptions, Rig, load_animation, rate};
-
-/// The fox and its ground-truth rig (24 bones, at most 4 influences per vertex).
-fn fox_truth() -> (flatskin::Animation, Rig) {
-    let clip = corpus("fox-skinned");
-    let a = load_animation(&Input::Clip(clip.clone()), &ReadOptions::default())
-        .unwrap()
-        .animation;
-    let h = 24;
-    let mut w = Vec::new();
-    for line in fs::read_to_string(clip.join("gt_weights.txt"))
-        .unwrap()
-        .lines()
-        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
-    {
-        let mut row = vec![0f32; h];
-        let t: Vec<&str> = line.split_whitespace().collect();
-        for pair in t.chunks_exact(2) {
-            row[pair[0].parse::<usize>().unwrap()] += pair[1].parse::<f32>().unwrap();
-        }
-        w.extend(row);
-    }
-    let raw = fs::read(clip.join("gt_transforms.f32")).unwrap();
-    let transforms: Vec<Affine> = raw
-        .chunks_exact(48)
-        .map(|m| {
-            std::array::from_fn(|k| f32::from_le_bytes(m[4 * k..4 * k + 4].try_into().unwrap()))
-        })
-        .collect();
-    let rig = Rig::new(a.rest.clone(), h, w, transforms).unwrap();
-    (a, rig)
-}
+use flatskin::skinning::transform_point;
+use flatskin::{Decoder, Quantisation, Rig, rate};
 
 fn encode_quantised(rig: &Rig, a: &flatskin::Animation, q: &Quantisation) -> Vec<u8> {
     let quantised = flatskin::quantise(rig, a, q).unwrap();
@@ -61,7 +30,7 @@ fn encode_quantised(rig: &Rig, a: &flatskin::Animation, q: &Quantisation) -> Vec
 
 #[test]
 fn the_foxs_true_rig_survives_fine_quantisation() {
-    let (a, rig) = fox_truth();
+    let (a, rig) = common::fox_ground_truth();
     let (n, h) = (a.vertices(), rig.handles());
     let q = Quantisation {
         influences: 4,
@@ -120,7 +89,7 @@ fn the_foxs_true_rig_survives_fine_quantisation() {
 #[test]
 fn closed_loop_beats_open_loop_when_sparsifying() {
     // The fox's true rig has up to 4 influences per vertex: keep 2.
-    let (a, rig) = fox_truth();
+    let (a, rig) = common::fox_ground_truth();
     let q = Quantisation {
         influences: 2,
         weight_bits: 8,
@@ -327,7 +296,7 @@ fn malformed_quantised_fields_are_named() {
 
 #[test]
 fn the_rest_pose_can_stay_float() {
-    let (a, rig) = fox_truth();
+    let (a, rig) = common::fox_ground_truth();
     let q = Quantisation {
         rest_bits: 0,
         closed_loop: false,

@@ -2,46 +2,13 @@
 
 mod common;
 
-use std::fs;
-
 use flatskin::skinning::Affine;
 use flatskin::{Input, ReadOptions, Rig, load_animation};
 
-/// Reads `gt_weights.txt` (`j0 w0 j1 w1 ...` per vertex) into dense N x h weights.
-fn gt_weights(text: &str, handles: usize) -> Vec<f32> {
-    let mut w = Vec::new();
-    for line in text
-        .lines()
-        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
-    {
-        let mut row = vec![0f32; handles];
-        let t: Vec<&str> = line.split_whitespace().collect();
-        for pair in t.chunks_exact(2) {
-            let j: usize = pair[0].parse().unwrap();
-            row[j] += pair[1].parse::<f32>().unwrap();
-        }
-        w.extend(row);
-    }
-    w
-}
-
 #[test]
 fn fox_ground_truth_rig_reproduces_its_frames() {
-    let clip = common::corpus("fox-skinned");
-    let a = load_animation(&Input::Clip(clip.clone()), &ReadOptions::default())
-        .unwrap()
-        .animation;
-    let (n, p, h) = (a.vertices(), a.frames(), 24);
-    let weights = gt_weights(&fs::read_to_string(clip.join("gt_weights.txt")).unwrap(), h);
-    let raw = fs::read(clip.join("gt_transforms.f32")).unwrap();
-    assert_eq!(raw.len(), p * h * 12 * 4);
-    let transforms: Vec<Affine> = raw
-        .chunks_exact(48)
-        .map(|m| {
-            std::array::from_fn(|k| f32::from_le_bytes(m[4 * k..4 * k + 4].try_into().unwrap()))
-        })
-        .collect();
-    let rig = Rig::new(a.rest.clone(), h, weights, transforms).unwrap();
+    let (a, rig) = common::fox_ground_truth();
+    let (n, p) = (a.vertices(), a.frames());
     assert_eq!(rig.frames(), p);
     let d = a.rest_bounds().diagonal();
     let mut frame = vec![[0f32; 3]; n];

@@ -174,3 +174,40 @@ pub fn synthetic_clip(
     };
     (flatskin::Animation::new(mesh, cache).unwrap(), rig)
 }
+
+/// The fox clip and its ground-truth rig (24 bones, at most 4 influences per vertex):
+/// `gt_weights.txt` holds `j0 w0 j1 w1 ...` per vertex, `gt_transforms.f32` P x 24 row-major
+/// 3x4 matrices.
+pub fn fox_ground_truth() -> (flatskin::Animation, flatskin::Rig) {
+    let clip = corpus("fox-skinned");
+    let a = flatskin::load_animation(
+        &flatskin::Input::Clip(clip.clone()),
+        &flatskin::ReadOptions::default(),
+    )
+    .unwrap()
+    .animation;
+    let h = 24;
+    let mut w = Vec::new();
+    for line in std::fs::read_to_string(clip.join("gt_weights.txt"))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+    {
+        let mut row = vec![0f32; h];
+        let t: Vec<&str> = line.split_whitespace().collect();
+        for pair in t.chunks_exact(2) {
+            row[pair[0].parse::<usize>().unwrap()] += pair[1].parse::<f32>().unwrap();
+        }
+        w.extend(row);
+    }
+    let raw = std::fs::read(clip.join("gt_transforms.f32")).unwrap();
+    assert_eq!(raw.len(), a.frames() * h * 12 * 4);
+    let transforms: Vec<flatskin::skinning::Affine> = raw
+        .chunks_exact(48)
+        .map(|m| {
+            std::array::from_fn(|k| f32::from_le_bytes(m[4 * k..4 * k + 4].try_into().unwrap()))
+        })
+        .collect();
+    let rig = flatskin::Rig::new(a.rest.clone(), h, w, transforms).unwrap();
+    (a, rig)
+}
