@@ -5,7 +5,7 @@
 //! rest block (size `8 + 4F + 12N(F+1)`); it is detected and either kept as frame 0 or skipped.
 
 use std::fs::File;
-use std::io::{BufWriter, Read, Write};
+use std::io::Read;
 use std::path::Path;
 
 use byteorder::{BigEndian, ByteOrder, WriteBytesExt};
@@ -130,9 +130,7 @@ fn timing_from_times(times: &[f32], frame_times: Option<Vec<f32>>) -> Timing {
 pub fn write_mdd(path: &Path, cache: &Cache) -> Result<(), FormatError> {
     let frames = super::header_count(path, "numFrames", cache.frames())?;
     let points = super::header_count(path, "numPoints", cache.vertices)?;
-    let file = File::create(path).map_err(|e| io_err(path, e))?;
-    let mut w = BufWriter::new(file);
-    let write = |w: &mut BufWriter<File>| -> std::io::Result<()> {
+    super::write_file(path, |w| {
         w.write_i32::<BigEndian>(frames)?;
         w.write_i32::<BigEndian>(points)?;
         for p in 0..cache.frames() {
@@ -143,7 +141,6 @@ pub fn write_mdd(path: &Path, cache: &Cache) -> Result<(), FormatError> {
                 w.write_f32::<BigEndian>(*c)?;
             }
         }
-        w.flush()
-    };
-    write(&mut w).map_err(|e| io_err(path, e))
+        Ok(())
+    })
 }

@@ -197,6 +197,44 @@ pub(crate) fn io_err(path: &Path, source: std::io::Error) -> FormatError {
     }
 }
 
+/// Writes a file whole or not at all: the bytes go to a temporary file in the same folder,
+/// which is renamed over `path` only once everything is written and flushed to disk. A
+/// failure (a full disk, an interrupted run) leaves any earlier file at `path` untouched and
+/// removes the temporary file. Errors name `path`.
+pub fn write_file<T>(
+    path: &Path,
+    write: impl FnOnce(&mut std::io::BufWriter<std::fs::File>) -> std::io::Result<T>,
+) -> Result<T, FormatError> {
+    let name = path
+        .file_name()
+        .ok_or_else(|| {
+            io_err(
+                path,
+                std::io::Error::new(std::io::ErrorKind::InvalidInput, "not a file name"),
+            )
+        })?
+        .to_string_lossy();
+    let folder = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let temporary = folder.join(format!(".{name}.{}.partial", std::process::id()));
+    let result = (|| {
+        let file = std::fs::File::create(&temporary)?;
+        let mut w = std::io::BufWriter::new(file);
+        let value = write(&mut w)?;
+        std::io::Write::flush(&mut w)?;
+        w.get_ref().sync_all()?;
+        drop(w);
+        std::fs::rename(&temporary, path)?;
+        Ok(value)
+    })();
+    result.map_err(|e| {
+        let _ = std::fs::remove_file(&temporary);
+        io_err(path, e)
+    })
+}
+
 pub(crate) fn invalid(path: &Path, problem: Problem) -> FormatError {
     FormatError::Invalid {
         path: path.to_path_buf(),
@@ -476,4 +514,29 @@ pub fn load_animation(
         animation,
         notes: loaded.notes,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_failed_write_leaves_the_old_file_and_no_temporary() {
+        let dir = std::env::temp_dir().join(format!("flatskin-write-file-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("out.pc2");
+        std::fs::write(&path, b"old").unwrap();
+        let e = write_file(&path, |w| {
+            std::io::Write::write_all(w, b"half of the new")?;
+            Err::<(), _>(std::io::Error::other("disk full"))
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("out.pc2") && e.to_string().contains("disk full"));
+        assert_eq!(std::fs::read(&path).unwrap(), b"old");
+        write_file(&path, |w| std::io::Write::write_all(w, b"new")).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"new");
+        let left: Vec<_> = std::fs::read_dir(&dir).unwrap().collect();
+        assert_eq!(left.len(), 1, "a temporary file was left behind");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -5,8 +5,7 @@
 //! corners, 1-based or negative = relative) are fan-triangulated. Every other statement is
 //! ignored.
 
-use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::Path;
 
 use super::{FormatError, Problem, invalid, io_err};
@@ -125,18 +124,15 @@ pub fn write_obj(
     positions: &[[f32; 3]],
     triangles: &[[u32; 3]],
 ) -> Result<(), FormatError> {
-    let file = File::create(path).map_err(|e| io_err(path, e))?;
-    let mut w = BufWriter::new(file);
-    let write = |w: &mut BufWriter<File>| -> std::io::Result<()> {
+    super::write_file(path, |w| {
         for v in positions {
             writeln!(w, "v {} {} {}", v[0], v[1], v[2])?;
         }
         for t in triangles {
             writeln!(w, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1)?;
         }
-        w.flush()
-    };
-    write(&mut w).map_err(|e| io_err(path, e))
+        Ok(())
+    })
 }
 
 #[cfg(test)]

@@ -5,7 +5,7 @@
 //! `numSamples * numPoints * 3` f32. The file size is exactly `32 + 12 * numPoints * numSamples`.
 
 use std::fs::File;
-use std::io::{BufWriter, Read, Write};
+use std::io::{Read, Write};
 use std::path::Path;
 
 use byteorder::{ByteOrder, LittleEndian, WriteBytesExt};
@@ -93,9 +93,7 @@ pub fn read_pc2(path: &Path) -> Result<Cache, FormatError> {
 pub fn write_pc2(path: &Path, cache: &Cache) -> Result<(), FormatError> {
     let points = super::header_count(path, "numPoints", cache.vertices)?;
     let samples = super::header_count(path, "numSamples", cache.frames())?;
-    let file = File::create(path).map_err(|e| io_err(path, e))?;
-    let mut w = BufWriter::new(file);
-    let write = |w: &mut BufWriter<File>| -> std::io::Result<()> {
+    super::write_file(path, |w| {
         w.write_all(MAGIC)?;
         w.write_i32::<LittleEndian>(1)?;
         w.write_i32::<LittleEndian>(points)?;
@@ -107,7 +105,6 @@ pub fn write_pc2(path: &Path, cache: &Cache) -> Result<(), FormatError> {
                 w.write_f32::<LittleEndian>(*c)?;
             }
         }
-        w.flush()
-    };
-    write(&mut w).map_err(|e| io_err(path, e))
+        Ok(())
+    })
 }

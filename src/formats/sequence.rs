@@ -248,44 +248,54 @@ pub fn read_sequence(spec: &Path) -> Result<(Cache, Mesh, Vec<String>), FormatEr
     Ok((cache, first, notes))
 }
 
-/// Writes a cache as an OBJ sequence with the given triangles. `target` is a printf pattern
-/// (`out/frame_%04d.obj`) or a folder (created if missing; files `frame_%04d.obj`). Files are
+/// The files [`write_sequence`] writes for `frames` frames with `timing`: `target` is a printf
+/// pattern (`out/frame_%04d.obj`) or a folder (files `frame_%04d.obj` in it). Files are
 /// numbered by the timing's frame numbers when they are whole numbers, else `0..P`.
+pub fn sequence_names(
+    target: &Path,
+    frames: usize,
+    timing: &crate::animation::Timing,
+) -> Vec<PathBuf> {
+    let s = target.to_string_lossy().to_string();
+    let pattern = if is_printf_pattern(&s) {
+        s
+    } else {
+        target.join("frame_%04d.obj").to_string_lossy().to_string()
+    };
+    let whole = (0..frames).all(|p| {
+        let x = timing.frame_number(p);
+        x.fract() == 0.0 && x.abs() < 1e15
+    }) && timing.sample_rate != 0.0;
+    (0..frames)
+        .map(|p| {
+            let number = if whole {
+                timing.frame_number(p) as i64
+            } else {
+                p as i64
+            };
+            PathBuf::from(format_printf(&pattern, number).unwrap_or_else(|| pattern.clone()))
+        })
+        .collect()
+}
+
+/// Writes a cache as an OBJ sequence with the given triangles, to the files
+/// [`sequence_names`] gives (folders are created when missing; each file is written whole or
+/// not at all).
 pub fn write_sequence(
     target: &Path,
     cache: &Cache,
     triangles: &[[u32; 3]],
 ) -> Result<Vec<PathBuf>, FormatError> {
-    let s = target.to_string_lossy().to_string();
-    let pattern = if is_printf_pattern(&s) {
-        s
-    } else {
-        std::fs::create_dir_all(target).map_err(|e| io_err(target, e))?;
-        target.join("frame_%04d.obj").to_string_lossy().to_string()
-    };
-    if let Some(parent) = Path::new(&pattern)
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-    {
-        std::fs::create_dir_all(parent).map_err(|e| io_err(parent, e))?;
+    let names = sequence_names(target, cache.frames(), &cache.timing);
+    for (p, path) in names.iter().enumerate() {
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty())
+            && (p == 0 || !parent.is_dir())
+        {
+            std::fs::create_dir_all(parent).map_err(|e| io_err(parent, e))?;
+        }
+        super::obj::write_obj(path, cache.frame(p), triangles)?;
     }
-    let whole = (0..cache.frames()).all(|p| {
-        let x = cache.timing.frame_number(p);
-        x.fract() == 0.0 && x.abs() < 1e15
-    }) && cache.timing.sample_rate != 0.0;
-    let mut written = Vec::with_capacity(cache.frames());
-    for p in 0..cache.frames() {
-        let number = if whole {
-            cache.timing.frame_number(p) as i64
-        } else {
-            p as i64
-        };
-        let name = format_printf(&pattern, number).unwrap_or_else(|| pattern.clone());
-        let path = PathBuf::from(name);
-        super::obj::write_obj(&path, cache.frame(p), triangles)?;
-        written.push(path);
-    }
-    Ok(written)
+    Ok(names)
 }
 
 #[cfg(test)]

@@ -1,5 +1,7 @@
 //! The `flatskin` command line.
 
+mod output;
+
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -10,6 +12,8 @@ use flatskin::formats::{self, Input, MddRestFrame, ReadOptions};
 use flatskin::{Animation, Quantisation, metrics, rate};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
+
+use output::Writes;
 
 /// Mesh-animation compression by Linear Blend Skinning.
 #[derive(Parser)]
@@ -273,6 +277,14 @@ impl InputArgs {
         load(&self.input()?, &self.read.options())
     }
 
+    /// Checks `output` against this input before any work (see [`output::check`]); returns
+    /// the input's files, to check an OBJ sequence's file names once the frames are known.
+    fn check_output(&self, output: &Path, writes: Writes) -> Result<Vec<PathBuf>> {
+        let files = output::input_files(&self.input()?)?;
+        output::check(output, writes, &files)?;
+        Ok(files)
+    }
+
     /// The input as the user named it, for messages.
     fn name(&self) -> String {
         self.input
@@ -502,7 +514,12 @@ fn eval(
 }
 
 fn convert(args: &InputArgs, output: &Path) -> Result<()> {
+    let inputs = args.check_output(output, Writes::Frames)?;
     let a = args.load()?;
+    output::refuse_inputs(
+        &output::files_written(output, a.frames(), &a.timing)?,
+        &inputs,
+    )?;
     let written = formats::write_cache(output, &a.to_cache(), &a.triangles)?;
     eprintln!(
         "wrote {} frames of {} vertices to {}{}",
@@ -559,18 +576,17 @@ fn fit_progress(quiet: bool, trace: bool) -> (ProgressBar, impl FnMut(&Progress)
     (bar, callback)
 }
 
-/// Reads the input and fits a rig, with a progress bar unless `quiet`.
-fn load_and_fit(
-    input: &InputArgs,
+/// Fits a rig, with a progress bar unless `quiet`.
+fn fit_loaded(
+    a: &Animation,
     args: &FitArgs,
     quiet: bool,
     trace: bool,
-) -> Result<(Animation, flatskin::fit::Fitted)> {
-    let a = input.load()?;
+) -> Result<flatskin::fit::Fitted> {
     let (bar, mut callback) = fit_progress(quiet, trace);
-    let fitted = flatskin::fit::fit_with_progress(&a, &args.params(), &mut callback)?;
+    let fitted = flatskin::fit::fit_with_progress(a, &args.params(), &mut callback)?;
     bar.finish_and_clear();
-    Ok((a, fitted))
+    Ok(fitted)
 }
 
 fn fit(
@@ -582,7 +598,13 @@ fn fit(
     trace: bool,
 ) -> Result<()> {
     let clock = std::time::Instant::now();
-    let (a, fitted) = load_and_fit(input, args, quiet || as_json, trace)?;
+    let inputs = input.check_output(output, Writes::Frames)?;
+    let a = input.load()?;
+    output::refuse_inputs(
+        &output::files_written(output, a.frames(), &a.timing)?,
+        &inputs,
+    )?;
+    let fitted = fit_loaded(&a, args, quiet || as_json, trace)?;
     let decoded = fitted.rig.skin_all();
     let cache = flatskin::Cache {
         vertices: a.vertices(),
@@ -658,6 +680,7 @@ fn encode(
     quiet: bool,
 ) -> Result<()> {
     let clock = std::time::Instant::now();
+    input.check_output(output, Writes::Container)?;
     let options = flatskin::EncodeOptions {
         frames_per_group: group,
         ..Default::default()
@@ -704,7 +727,8 @@ fn encode(
         summary.insert("trials".into(), json!(trials));
         (a, choice.handles, choice.measured)
     } else {
-        let (a, fitted) = load_and_fit(input, args, quiet || as_json, false)?;
+        let a = input.load()?;
+        let fitted = fit_loaded(&a, args, quiet || as_json, false)?;
         let rig = &fitted.rig;
         let measured = if coding.lossless {
             summary.insert("coding".into(), json!("lossless"));
@@ -724,7 +748,7 @@ fn encode(
         };
         (a, rig.handles(), measured)
     };
-    std::fs::write(output, &measured.bytes).with_context(|| format!("{}", output.display()))?;
+    formats::write_file(output, |w| std::io::Write::write_all(w, &measured.bytes))?;
     let seconds = clock.elapsed().as_secs_f64();
     let bytes = measured.bytes.len() as u64;
     let r = measured.errors;
@@ -771,6 +795,12 @@ fn encode(
 
 fn decode(input: &Path, output: &Path) -> Result<()> {
     let name = input.display().to_string();
+    let inputs: Vec<PathBuf> = if input == Path::new("-") {
+        Vec::new()
+    } else {
+        vec![input.to_path_buf()]
+    };
+    output::check(output, Writes::Frames, &inputs)?;
     let reader: Box<dyn std::io::Read> = if input == Path::new("-") {
         Box::new(std::io::stdin().lock())
     } else {
@@ -779,6 +809,10 @@ fn decode(input: &Path, output: &Path) -> Result<()> {
     let mut decoder =
         flatskin::Decoder::new(std::io::BufReader::new(reader)).with_context(|| name.clone())?;
     let header = decoder.header().clone();
+    output::refuse_inputs(
+        &output::files_written(output, header.frames, &header.timing)?,
+        &inputs,
+    )?;
     let n = header.vertices;
     let mut frame = vec![[0f32; 3]; n];
     let mut positions = Vec::new();
