@@ -37,6 +37,7 @@ use crate::container::{
     MAX_QUANTISED, MAX_WEIGHT_BITS, QuantisedMatrices, QuantisedRest, QuantisedRig,
     QuantisedWeights, RestData,
 };
+use crate::fit::weights::{nonnegative_weights, normal_equations, pair_moments};
 use crate::rig::Rig;
 use crate::topology::OneRings;
 
@@ -620,104 +621,6 @@ fn refit_rest(
     });
 }
 
-/// Equality-constrained least squares on a support: the `w` minimising
-/// `w^T G w - 2 b^T w` with `sum w = 1` over `active` (a KKT solve) and the rise of that
-/// minimum when each weight is forced to zero, or `None` when singular.
-fn solve_on(
-    gram: &[f64],
-    b: &[f64],
-    h: usize,
-    active: &[usize],
-    ridge: f64,
-) -> Option<(Vec<f64>, Vec<f64>)> {
-    let a = active.len();
-    let mut kkt = DMatrix::<f64>::zeros(a + 1, a + 1);
-    let mut rhs = nalgebra::DVector::<f64>::zeros(a + 1);
-    for (x, &s) in active.iter().enumerate() {
-        for (y, &l) in active.iter().enumerate() {
-            kkt[(x, y)] = gram[s * h + l];
-        }
-        kkt[(x, x)] += ridge;
-        kkt[(x, a)] = 1.0;
-        kkt[(a, x)] = 1.0;
-        rhs[x] = b[s];
-    }
-    rhs[a] = 1.0;
-    let inverse = kkt.try_inverse()?;
-    let w = &inverse * rhs;
-    // Fixing w_x = 0 raises the objective by w_x^2 / (K^-1)_xx (one more equality
-    // constraint on the KKT system): the cost of dropping each handle.
-    let cost: Vec<f64> = (0..a)
-        .map(|x| w[x] * w[x] / inverse[(x, x)].max(f64::MIN_POSITIVE))
-        .collect();
-    let w: Vec<f64> = w.iter().take(a).copied().collect();
-    w.iter().all(|x| x.is_finite()).then_some((w, cost))
-}
-
-/// A vertex's normal equations over the handles `support`: `G_xy = [r; 1]^T M_jl [r; 1]`
-/// (from [`pair_moments`]) and `b_x = sum_p (T_jp [r; 1]) . v_ip`, so that its error with
-/// weights `w` on `support` is `w^T G w - 2 b^T w + const`.
-fn normal_equations(
-    m: &[[f64; 16]],
-    h: usize,
-    rest: &[f64; 3],
-    support: &[usize],
-    animation: &Animation,
-    i: usize,
-    transforms: &[[f64; 12]],
-) -> (Vec<f64>, Vec<f64>) {
-    let r = [rest[0], rest[1], rest[2], 1.0];
-    let c = support.len();
-    let mut gram = vec![0f64; c * c];
-    for x in 0..c {
-        for y in x..c {
-            let (j, l) = (support[x], support[y]);
-            let mm = &m[j.min(l) * h + j.max(l)];
-            let mut g = 0.0;
-            for a in 0..4 {
-                for e in 0..4 {
-                    g += r[a] * mm[4 * a + e] * r[e];
-                }
-            }
-            gram[x * c + y] = g;
-            gram[y * c + x] = g;
-        }
-    }
-    let mut b = vec![0f64; c];
-    for f in 0..animation.frames() {
-        let v = animation.frame(f)[i];
-        for (x, &j) in support.iter().enumerate() {
-            let t = &transforms[f * h + j];
-            for d in 0..3 {
-                let u = t[4 * d] * r[0] + t[4 * d + 1] * r[1] + t[4 * d + 2] * r[2] + t[4 * d + 3];
-                b[x] += u * v[d] as f64;
-            }
-        }
-    }
-    (gram, b)
-}
-
-/// `M_jl = sum_p T_jp^T T_lp` (4x4 row-major) for `j <= l`, indexed `j * h + l`: with it, a
-/// vertex's Gram matrix over handles is `G_jl = [r; 1]^T M_jl [r; 1]`.
-fn pair_moments(transforms: &[[f64; 12]], h: usize, p: usize) -> Vec<[f64; 16]> {
-    let mut m = vec![[0f64; 16]; h * h];
-    m.par_iter_mut().enumerate().for_each(|(jl, out)| {
-        let (j, l) = (jl / h, jl % h);
-        if j > l {
-            return;
-        }
-        for f in 0..p {
-            let (a, b) = (&transforms[f * h + j], &transforms[f * h + l]);
-            for r in 0..4 {
-                for c in 0..4 {
-                    out[4 * r + c] += (0..3).map(|x| a[4 * x + r] * b[4 * x + c]).sum::<f64>();
-                }
-            }
-        }
-    });
-    m
-}
-
 /// Error-aware rounding (the closed loop for the weights themselves): every vertex's integer
 /// weights `q` (sum `2^b`, support fixed) are moved one unit at a time from one handle to
 /// another while that lowers the vertex's reconstruction error
@@ -835,50 +738,7 @@ fn sparse_weights(
             cand.extend(current[i].iter().map(|&(j, _)| j as usize));
             cand.sort_unstable();
             cand.dedup();
-            let c = cand.len();
-            let (gram, b) = normal_equations(&m, h, &rest[i], &cand, animation, i, transforms);
-            let trace: f64 = (0..c).map(|x| gram[x * c + x]).sum();
-            let ridge = 1e-10 * (trace / c as f64).max(f64::MIN_POSITIVE);
-            let mut active: Vec<usize> = (0..c).collect();
-            loop {
-                let Some((w, cost)) = solve_on(&gram, &b, c, &active, ridge) else {
-                    // Singular even with the ridge: the single best handle.
-                    let x = (0..c)
-                        .max_by(|&x, &y| {
-                            (2.0 * b[x] - gram[x * c + x])
-                                .total_cmp(&(2.0 * b[y] - gram[y * c + y]))
-                        })
-                        .unwrap_or(0);
-                    return vec![(cand[x] as u32, 1.0)];
-                };
-                let (worst, value) = w
-                    .iter()
-                    .copied()
-                    .enumerate()
-                    .min_by(|x, y| x.1.total_cmp(&y.1))
-                    .expect("a non-empty support");
-                if active.len() == 1 || (value >= 0.0 && active.len() <= k) {
-                    return active
-                        .iter()
-                        .zip(&w)
-                        .filter(|&(_, &w)| w > 0.0)
-                        .map(|(&x, &w)| (cand[x] as u32, w))
-                        .collect();
-                }
-                if value < 0.0 {
-                    active.remove(worst);
-                } else {
-                    // Far above k: drop half of the excess, cheapest first, in one solve.
-                    let drop = ((active.len() - k) / 2).max(1);
-                    let mut order: Vec<usize> = (0..active.len()).collect();
-                    order.sort_by(|&x, &y| cost[x].total_cmp(&cost[y]));
-                    let mut gone: Vec<usize> = order[..drop].to_vec();
-                    gone.sort_unstable_by(|a, b| b.cmp(a));
-                    for x in gone {
-                        active.remove(x);
-                    }
-                }
-            }
+            nonnegative_weights(&m, h, &rest[i], &cand, animation, i, transforms, k)
         })
         .collect()
 }

@@ -171,6 +171,69 @@ pub fn encode_best_loop(
     })
 }
 
+/// How far above the float rig's E_RMS the default encoding may decode: the quantised file
+/// costs at most this much of the quality the fit paid for.
+pub const RIG_ERROR_BOUND: f64 = 1.2;
+
+/// The rung of [`LADDER`] the default encoding starts from: 12-bit weights.
+pub const DEFAULT_RUNG: usize = 6;
+
+/// The default encoding: closed-loop quantisation with `influences` weights per vertex at the
+/// coarsest rung of [`LADDER`], from [`DEFAULT_RUNG`] up, whose decoded E_RMS is at most
+/// `bound` times `rig_erms` (the float rig's), or where finer rungs stop paying (an
+/// improvement below 2%, [`PLATEAU`]: the sparse rig's own model error), or the last rung.
+///
+/// The weight precision a rig needs is not a constant: it grows with the spread of the
+/// handles around the data (a weight step moves a vertex by the step times the distance
+/// between the handles it blends), which a fixed default cannot know. Returns the kept
+/// encoding, its settings and every trial.
+pub fn encode_near_rig(
+    rig: &Rig,
+    animation: &Animation,
+    rig_erms: f64,
+    influences: usize,
+    bound: f64,
+    options: &EncodeOptions,
+    progress: ControlProgress,
+) -> Result<(Measured, Quantisation, Vec<Trial>), RateError> {
+    progress(&format!("closed loop, K = {influences}"));
+    let prepared = quantise::prepare(rig, animation, influences, true)?;
+    let mut trials = Vec::new();
+    let mut kept: Option<(Measured, Quantisation)> = None;
+    for k in DEFAULT_RUNG..LADDER.len() {
+        let settings = rung(k, influences, true);
+        progress(&format!(
+            "{}-bit weights, {}-bit rest, {}-bit matrices",
+            settings.weight_bits, settings.rest_bits, settings.matrix_bits
+        ));
+        let m = encode_prepared(&prepared, animation, &settings, options)?;
+        trials.push(Trial {
+            handles: rig.handles(),
+            settings,
+            bytes: m.bytes.len(),
+            bpfv: m.bpfv,
+            erms: m.errors.erms,
+        });
+        let previous = kept.as_ref().map_or(f64::INFINITY, |(b, _)| b.errors.erms);
+        let plateau = m.errors.erms > PLATEAU * previous;
+        let within = m.errors.erms <= bound * rig_erms;
+        if plateau {
+            // Finer weights no longer help: keep the coarser encoding unless this one is
+            // still lower.
+            if m.errors.erms < previous {
+                kept = Some((m, settings));
+            }
+            break;
+        }
+        kept = Some((m, settings));
+        if within {
+            break;
+        }
+    }
+    let (m, q) = kept.expect("at least one rung");
+    Ok((m, q, trials))
+}
+
 /// What rate control aims at.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Target {

@@ -326,13 +326,52 @@ fn the_rest_pose_can_stay_float() {
 
 #[test]
 fn bad_coding_settings_are_refused_before_the_fit() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("never-written.fsk");
     let err = common::flatskin_fails(&[
         "encode",
         s(&corpus("fox-skinned")),
         "--weight-bits",
         "20",
         "-o",
-        "/nonexistent/never-written.fsk",
+        s(&out),
     ]);
     assert!(err.contains("weight bits = 20 is outside 1..=16"), "{err}");
+    assert!(!out.exists());
+}
+
+#[test]
+fn the_default_coding_stays_near_the_float_rig_on_a_big_mesh() {
+    // 40,000 vertices, 24 handles with wide blends, slight noise. The default encode used to
+    // decode at 1.73x the float rig's E_RMS here (and 20x on a 677k-vertex mesh): the
+    // minimum-volume simplex started from the flat's own handles ended far too large, and
+    // 12-bit weights were then far too coarse for handles that far apart.
+    let dir = tempfile::tempdir().unwrap();
+    let clip = dir.path().join("big");
+    common::write_noisy_clip(&clip, 200, 24, 12, 0.02, 2e-4);
+    let fsk = dir.path().join("big.fsk");
+    let json = flatskin_ok(&["encode", s(&clip), "-H", "24", "-o", s(&fsk), "--json"]);
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    let (erms, rig) = (v["erms"].as_f64().unwrap(), v["rig_erms"].as_f64().unwrap());
+    assert!(
+        erms <= 1.3 * rig,
+        "decoded E_RMS {erms} against the float rig's {rig}: {v}"
+    );
+    // The float rig's error, measured independently by decoding a lossless file.
+    let lossless = dir.path().join("lossless.fsk");
+    let json = flatskin_ok(&[
+        "encode",
+        s(&clip),
+        "-H",
+        "24",
+        "--lossless",
+        "-o",
+        s(&lossless),
+        "--json",
+    ]);
+    let w: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    assert!(
+        (w["erms"].as_f64().unwrap() - rig).abs() < 1e-6 * rig.max(1.0),
+        "{w}"
+    );
 }

@@ -28,6 +28,21 @@ pub fn mul_tn(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
     out
 }
 
+/// `A B^T` for wide `A` and `B` (same columns, e.g. h x N), summed over fixed column blocks in
+/// order: no N x h transposed copy is made.
+pub fn mul_nt(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
+    assert_eq!(a.ncols(), b.ncols());
+    let parts: Vec<DMatrix<f64>> = blocks(a.ncols())
+        .into_par_iter()
+        .map(|(s, len)| a.columns(s, len) * b.columns(s, len).transpose())
+        .collect();
+    let mut out = DMatrix::zeros(a.nrows(), b.nrows());
+    for part in parts {
+        out += part;
+    }
+    out
+}
+
 /// `sum_k a_k b_k`, with four partial sums so that it vectorises.
 #[inline]
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {

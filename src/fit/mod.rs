@@ -16,6 +16,7 @@ mod init;
 mod linalg;
 mod problem;
 mod simplex;
+pub(crate) mod weights;
 
 use std::time::Instant;
 
@@ -180,6 +181,9 @@ pub struct FitReport {
     pub simplex_volume_ratio: f64,
     /// Newton iterations of the simplex solve.
     pub simplex_iterations: usize,
+    /// Vertices left outside the simplex (wild affine weights far from the others), whose
+    /// weights were then fitted on their own, non-negative, against the final handles.
+    pub simplex_outside: usize,
     /// Seconds per stage: local fits, PCA, flat, simplex.
     pub seconds: [f64; 4],
 }
@@ -316,16 +320,43 @@ pub fn fit_with_progress(
 
     let clock = Instant::now();
     progress(&report(Stage::Simplex, iterations, Some(erms_flat)));
-    let simplex = simplex::min_volume_simplex(&local.z, pb.vertices, h);
-    let w = reparameterise(&pb.expand(&w), &simplex.s);
-    let h = simplex.s.ncols();
     let rest: Vec<[f32; 3]> = local
         .rest
         .iter()
         .map(|r| std::array::from_fn(|a| (r[a] * pb.scale + pb.center[a]) as f32))
         .collect();
-    let rig = to_rig(&pb, &rest, &w, &simplex.weights)?;
+    let expanded = pb.expand(&w);
+    let build = |simplex: &simplex::Simplex| {
+        let w = reparameterise(&expanded, &simplex.s);
+        to_rig(&pb, &rest, &w, &simplex.weights)
+    };
+    // Wild points are left out of the simplex when their own least-squares weights cost
+    // little: at most OUTSIDE_BUDGET of the flat's energy in all. The others are enclosed.
+    let mut simplex = simplex::min_volume_simplex(&local.z, pb.vertices, h, &[]);
+    let mut rig = build(&simplex)?;
+    let mut outside_weights = Vec::new();
+    if !simplex.outside.is_empty() {
+        let d = animation.rest_bounds().diagonal();
+        let energy =
+            (erms_flat / 1000.0 * d / 2.0).powi(2) * 3.0 * (pb.vertices * pb.frames) as f64;
+        let (forced, solved) =
+            settle_outside(&rig, animation, &simplex.outside, OUTSIDE_BUDGET * energy);
+        outside_weights = solved;
+        if !forced.is_empty() {
+            simplex = simplex::min_volume_simplex(&local.z, pb.vertices, h, &forced);
+            rig = build(&simplex)?;
+            let all: Vec<(usize, Vec<f64>)> = simplex.outside.clone();
+            let (_, solved) = settle_outside(&rig, animation, &all, f64::INFINITY);
+            outside_weights = solved;
+        }
+    }
+    let h = simplex.s.ncols();
     drop(pb);
+    let rig = if outside_weights.is_empty() {
+        rig
+    } else {
+        with_weights(rig, &outside_weights)?
+    };
     seconds[3] = clock.elapsed().as_secs_f64();
     // The encoder's error check: skin every frame with the one skinning routine.
     let mut acc = metrics::ErrorAccumulator::for_animation(animation);
@@ -347,10 +378,89 @@ pub fn fit_with_progress(
             erms_flat,
             erms,
             simplex_volume_ratio: simplex.volume_ratio,
+            simplex_outside: outside_weights.len(),
             simplex_iterations: simplex.iterations,
             seconds,
         },
     })
+}
+
+/// The share of the flat's energy that the vertices left outside the simplex may add in all.
+const OUTSIDE_BUDGET: f64 = 0.01;
+
+/// For the vertices `outside` the simplex of `rig` (with their affine weights over its
+/// handles), their best non-negative weights ([`weights::nonnegative_weights`], least squares
+/// against the animation) and what those cost over the affine weights. The cheapest stay
+/// outside while their added energy stays within `budget`; returns the others (to enclose)
+/// and the weights of those that stay.
+#[allow(clippy::type_complexity)]
+fn settle_outside(
+    rig: &Rig,
+    animation: &Animation,
+    outside: &[(usize, Vec<f64>)],
+    budget: f64,
+) -> (Vec<usize>, Vec<(usize, Vec<(u32, f64)>)>) {
+    use rayon::prelude::*;
+    let (h, p) = (rig.handles(), rig.frames());
+    let transforms: Vec<[f64; 12]> = rig
+        .transforms()
+        .iter()
+        .map(|m| m.map(|x| x as f64))
+        .collect();
+    let moments = weights::pair_moments(&transforms, h, p);
+    let all: Vec<usize> = (0..h).collect();
+    let mut solved: Vec<(f64, usize, Vec<(u32, f64)>)> = outside
+        .par_iter()
+        .map(|(i, affine)| {
+            let r = rig.rest()[*i].map(|x| x as f64);
+            let w =
+                weights::nonnegative_weights(&moments, h, &r, &all, animation, *i, &transforms, h);
+            // Error difference from the normal equations (the constant v^T v cancels).
+            let (gram, b) =
+                weights::normal_equations(&moments, h, &r, &all, animation, *i, &transforms);
+            let cost = |x: &[f64]| -> f64 {
+                let mut e = 0.0;
+                for j in 0..h {
+                    let gx: f64 = (0..h).map(|l| gram[j * h + l] * x[l]).sum();
+                    e += x[j] * gx - 2.0 * b[j] * x[j];
+                }
+                e
+            };
+            let mut dense = vec![0f64; h];
+            for &(j, x) in &w {
+                dense[j as usize] = x;
+            }
+            ((cost(&dense) - cost(affine)).max(0.0), *i, w)
+        })
+        .collect();
+    solved.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    let mut spent = 0.0;
+    let mut forced = Vec::new();
+    let mut stay = Vec::new();
+    for (cost, i, w) in solved {
+        if spent + cost <= budget {
+            spent += cost;
+            stay.push((i, w));
+        } else {
+            forced.push(i);
+        }
+    }
+    forced.sort_unstable();
+    (forced, stay)
+}
+
+/// `rig` with the weights of some vertices replaced.
+fn with_weights(rig: Rig, rows: &[(usize, Vec<(u32, f64)>)]) -> Result<Rig, FitError> {
+    let h = rig.handles();
+    let mut w = rig.weights().to_vec();
+    for (i, row) in rows {
+        let dst = &mut w[i * h..(i + 1) * h];
+        dst.fill(0.0);
+        for &(j, x) in row {
+            dst[j as usize] = x as f32;
+        }
+    }
+    Rig::new(rig.rest().to_vec(), h, w, rig.transforms().to_vec()).map_err(FitError::from)
 }
 
 /// New handles `F S` in flat form: `W'[:, b h' + j] = sum_k W[:, b h + k] S[k, j]`, with

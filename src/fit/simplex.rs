@@ -38,6 +38,10 @@ pub(crate) struct Simplex {
     pub s: DMatrix<f64>,
     /// Non-negative weights, row-major N x h, summing to one per vertex.
     pub weights: Vec<f64>,
+    /// The points left outside the simplex (wild points, see [`OUTLIER_FACTOR`]), with their
+    /// barycentric (affine, some negative) weights: their `weights` above are clamped and
+    /// renormalised, and need a least-squares solve of their own against the new handles.
+    pub outside: Vec<(usize, Vec<f64>)>,
     /// Volume of the final simplex relative to the feasible start.
     pub volume_ratio: f64,
     /// Newton iterations used.
@@ -92,14 +96,21 @@ fn barrier_blocks(w: &DMatrix<f64>, t: f64) -> Vec<DMatrix<f64>> {
     let chunks: Vec<(usize, usize)> = (0..n.div_ceil(POINTS))
         .map(|c| (c * POINTS, POINTS.min(n - c * POINTS)))
         .collect();
+    let all = w.as_slice();
     let parts: Vec<DMatrix<f64>> = chunks
         .into_par_iter()
         .map(|(s, len)| {
-            let p = DMatrix::from_fn(len, pairs.len(), |i, m| {
-                w[(pairs[m].0, s + i)] * w[(pairs[m].1, s + i)]
-            });
-            let v = DMatrix::from_fn(h, len, |k, i| 1.0 / (w[(k, s + i)] * w[(k, s + i)]));
-            v * p
+            // The chunk's points are contiguous columns: point i's weights at i * h.
+            let wc = &all[s * h..(s + len) * h];
+            let mut p = vec![0f64; len * pairs.len()]; // len x pairs, column-major
+            for (m, &(a, b)) in pairs.iter().enumerate() {
+                let col = &mut p[m * len..(m + 1) * len];
+                for (i, x) in col.iter_mut().enumerate() {
+                    *x = wc[a + i * h] * wc[b + i * h];
+                }
+            }
+            let v: Vec<f64> = wc.iter().map(|x| 1.0 / (x * x)).collect(); // h x len
+            DMatrix::from_vec(h, len, v) * DMatrix::from_vec(len, pairs.len(), p)
         })
         .collect();
     let mut acc = DMatrix::zeros(h, pairs.len());
@@ -117,6 +128,42 @@ fn barrier_blocks(w: &DMatrix<f64>, t: f64) -> Vec<DMatrix<f64>> {
             b
         })
         .collect()
+}
+
+/// `sum log(1 + s d / x)` over paired values (the barrier's change along a step), or `None`
+/// when a ratio is not positive. Parallel over fixed chunks summed in order (the same result
+/// on any thread count), one logarithm per run of ratios whose product stays in range.
+fn log_ratio_sum(x: &[f64], d: &[f64], s: f64) -> Option<f64> {
+    const CHUNK: usize = 1 << 14;
+    const RUN: usize = 16;
+    let parts: Vec<Option<f64>> = x
+        .par_chunks(CHUNK)
+        .zip(d.par_chunks(CHUNK))
+        .map(|(x, d)| {
+            let mut sum = 0.0;
+            for (x, d) in x.chunks(RUN).zip(d.chunks(RUN)) {
+                let mut product = 1.0;
+                for (x, d) in x.iter().zip(d) {
+                    let ratio = 1.0 + s * d / x;
+                    if ratio <= 0.0 || !ratio.is_finite() {
+                        return None;
+                    }
+                    product *= ratio;
+                }
+                if product.is_normal() {
+                    sum += product.ln();
+                } else {
+                    sum += x
+                        .iter()
+                        .zip(d)
+                        .map(|(x, d)| (1.0 + s * d / x).ln())
+                        .sum::<f64>();
+                }
+            }
+            Some(sum)
+        })
+        .collect();
+    parts.into_iter().sum()
 }
 
 /// Per-Newton-step data: the barrier blocks and the preconditioner.
@@ -256,7 +303,7 @@ fn barrier(q: &mut DMatrix<f64>, z: &DMatrix<f64>, t0: f64, rounds: usize) -> us
             iterations += 1;
             let w = &*q * z;
             let inv_w = w.map(|x| 1.0 / x);
-            let g = -&identity - (&inv_w * w.transpose()) / t;
+            let g = -&identity - linalg::mul_nt(&inv_w, &w) / t;
             let newton = Newton::new(&w, t);
             let e = newton.direction(&g);
             let slope = g.dot(&e);
@@ -276,17 +323,8 @@ fn barrier(q: &mut DMatrix<f64>, z: &DMatrix<f64>, t0: f64, rounds: usize) -> us
             let mut accepted = false;
             for _ in 0..30 {
                 let det = log_abs_det(&(&identity + &e * step));
-                let mut barrier = 0.0;
-                let mut feasible = true;
-                for (x, dx) in w.iter().zip(ew.iter()) {
-                    let ratio = 1.0 + step * dx / x;
-                    if ratio <= 0.0 {
-                        feasible = false;
-                        break;
-                    }
-                    barrier += ratio.ln();
-                }
-                if let (true, Some(det)) = (feasible, det)
+                let barrier = log_ratio_sum(w.as_slice(), ew.as_slice(), step);
+                if let (Some(barrier), Some(det)) = (barrier, det)
                     && -det - barrier / t <= 0.25 * step * slope
                 {
                     accepted = true;
@@ -302,6 +340,12 @@ fn barrier(q: &mut DMatrix<f64>, z: &DMatrix<f64>, t0: f64, rounds: usize) -> us
     }
     iterations
 }
+
+/// Points farther from the mean than this many times the median distance (in whitened
+/// coordinates) do not bound the simplex. On elephant-gallop subdivided to 169k vertices,
+/// 345 of them reached 17 to 47 times the median of 3.5 and stretched the handles so far that
+/// 12-bit weights decoded at 1.6x the rig's error.
+const OUTLIER_FACTOR: f64 = 5.0;
 
 /// Rounds of the barrier method.
 const ROUNDS: usize = 3;
@@ -336,7 +380,9 @@ fn sum_zero_basis(h: usize) -> DMatrix<f64> {
     q.columns(1, h - 1).into_owned()
 }
 
-/// Finds the minimum-volume simplex enclosing the affine weights `z` (row-major N x h).
+/// Finds the minimum-volume simplex enclosing the affine weights `z` (row-major N x h), but for
+/// wild points (beyond [`OUTLIER_FACTOR`] times the median whitened distance), unless listed
+/// in `forced`.
 ///
 /// The problem is affine-invariant, so it is solved on whitened points: with `m` the mean of
 /// the `z_i` and `U diag(sigma) U^T` the eigen-decomposition of their scatter (restricted to
@@ -345,7 +391,7 @@ fn sum_zero_basis(h: usize) -> DMatrix<f64> {
 /// (`sigma` below `1e-9` of the largest) are dropped: those handles are redundant, and the
 /// simplex has `h' < h` vertices. The simplex found, `S~`, maps back to
 /// `S = (A + b 1^T) S~` with `A = U diag(sigma) V^T`, `b = m - A c`.
-pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize) -> Simplex {
+pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[usize]) -> Simplex {
     let z = DMatrix::from_fn(h, n, |k, i| z_rows[i * h + k]);
     let mean = z.column_mean();
     let mut zc = z.clone();
@@ -369,6 +415,7 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize) -> Simplex 
         return Simplex {
             s: DMatrix::from_fn(h, 1, |k, _| mean[k]),
             weights: vec![1.0; n],
+            outside: Vec::new(),
             volume_ratio: 1.0,
             iterations: 0,
         };
@@ -381,9 +428,28 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize) -> Simplex 
     for (r, s) in sigma.iter().enumerate() {
         coords.row_mut(r).scale_mut(1.0 / s);
     }
+    // Whitened distance from the mean: wild points (a vertex whose local system is nearly
+    // singular gets affine weights far along its weak direction, at almost no cost in
+    // reconstruction) are left out of the simplex and get their own non-negative weights
+    // afterwards (see `outside`).
+    let norms: Vec<f64> = coords.column_iter().map(|c| c.norm()).collect();
     let mut zt = &v * coords;
     for mut col in zt.column_iter_mut() {
         col += &c;
+    }
+    let zt_all = zt.clone();
+    let mut sorted = norms.clone();
+    sorted.sort_by(f64::total_cmp);
+    let limit = OUTLIER_FACTOR * sorted[n / 2];
+    let mut enclose_anyway = vec![false; n];
+    for &i in forced {
+        enclose_anyway[i] = true;
+    }
+    let kept: Vec<usize> = (0..n)
+        .filter(|&i| norms[i] <= limit || enclose_anyway[i])
+        .collect();
+    if kept.len() < n && kept.len() > hp {
+        zt = DMatrix::from_fn(hp, kept.len(), |r, c| zt_all[(r, kept[c])]);
     }
     // Start from the original handles' simplex: vertex k is the image of e_k.
     let mut vertices = DMatrix::<f64>::identity(h, h);
@@ -398,19 +464,38 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize) -> Simplex 
     for mut col in vt.column_iter_mut() {
         col += &c;
     }
-    // With dropped directions the image has h points in h' dimensions: start from the
-    // uniform simplex then.
-    let start =
+    // Two starts, each with its facets moved onto the cloud, the smaller kept: the original
+    // handles' simplex (with dropped directions the image has h points in h' dimensions:
+    // the uniform simplex then), and the simplex of h extreme points of the cloud
+    // ([`extreme_points`]). The first grows with the mesh (a few stray vertices stretch the
+    // handles' gauge), and the barrier, capped at a few dozen Newton steps, does not recover
+    // from a start that is far too large: on elephant-gallop subdivided to 169k vertices its
+    // handles ended 300x the model's size away, so that every weight step cost 300x the error.
+    let handles_start =
         if hp == h { vt.try_inverse() } else { None }.unwrap_or_else(|| DMatrix::identity(hp, hp));
+    let start = [handles_start, extreme_points(&zt)]
+        .into_iter()
+        .map(|mut q| {
+            push_facets(&mut q, &zt);
+            let v = log_abs_det(&q).unwrap_or(f64::NEG_INFINITY);
+            (q, v)
+        })
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(q, _)| q)
+        .expect("two starts");
     let (mut qt, iterations, start_log_det) = solve(&zt, start);
     // Keep every column sum exactly one against round-off.
     for col in 0..hp {
         let fix = (1.0 - qt.column(col).sum()) / hp as f64;
         qt.column_mut(col).add_scalar_mut(fix);
     }
-    let w = &qt * &zt;
+    let w = &qt * &zt_all;
     let mut weights = vec![0f64; n * hp];
+    let mut outside = Vec::new();
     for i in 0..n {
+        if (0..hp).any(|k| w[(k, i)] < -1e-9) {
+            outside.push((i, (0..hp).map(|k| w[(k, i)]).collect()));
+        }
         let mut sum = 0.0;
         for k in 0..hp {
             let x = w[(k, i)].max(0.0);
@@ -438,20 +523,129 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize) -> Simplex 
     Simplex {
         s,
         weights,
+        outside,
         volume_ratio: (start_log_det - end_log_det).exp(),
         iterations,
     }
 }
 
+/// A simplex spanned by h points of the cloud (`z`: h x N, homogeneous, columns summing to
+/// one), picked by successive projections (SPA, Gillis and Vavasis 2014): each pick is the
+/// point farthest from the span of the earlier ones. On data that a simplex generated, the
+/// picks are near its vertices, so the simplex they span, with its facets then pushed onto
+/// the cloud, is close to the enclosing one. Returns `Q = S^{-1}` (the identity when the picks
+/// are degenerate).
+fn extreme_points(z: &DMatrix<f64>) -> DMatrix<f64> {
+    let (h, n) = (z.nrows(), z.ncols());
+    let mut residual = z.clone();
+    let mut picked = Vec::with_capacity(h);
+    for _ in 0..h {
+        let norms: Vec<f64> = residual.column_iter().map(|c| c.norm_squared()).collect();
+        let best = (0..n)
+            .max_by(|&a, &b| norms[a].total_cmp(&norms[b]).then(b.cmp(&a)))
+            .unwrap_or(0);
+        picked.push(best);
+        let norm = norms[best].sqrt();
+        if norm == 0.0 || !norm.is_finite() {
+            return DMatrix::identity(h, h);
+        }
+        let u = residual.column(best) / norm;
+        // residual -= u (u^T residual), as one product.
+        let projection = u.transpose() * &residual;
+        residual -= &u * projection;
+    }
+    let s = DMatrix::from_fn(h, h, |k, j| z[(k, picked[j])]);
+    s.try_inverse().unwrap_or_else(|| DMatrix::identity(h, h))
+}
+
 /// MVES of points `z` (h x N, columns summing to one) by the barrier method, from the
-/// simplex `start` with its facets moved onto the cloud. Returns `Q`, the Newton iterations
-/// and `log|det Q|` of the start.
+/// simplex `start`, whose facets touch the cloud. Returns `Q`, the Newton iterations and
+/// `log|det Q|` of the start.
 fn solve(z: &DMatrix<f64>, start: DMatrix<f64>) -> (DMatrix<f64>, usize, f64) {
     let mut q = start;
-    push_facets(&mut q, z);
     let start_log_det = log_abs_det(&q).unwrap_or(0.0);
     let iterations = barrier(&mut q, z, z.ncols() as f64, ROUNDS);
     // Round-off can leave a point a hair outside: grow the simplex to hold it.
     enclose(&mut q, z);
     (q, iterations, start_log_det)
+}
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Points that fill a known simplex (its h vertices among them), in the affine weights of
+    /// handles that span them unevenly (see `a` below), as the fit's flat may give them.
+    /// The minimum-volume simplex is the known one, so the weights it gives are the true
+    /// `w_i` up to the order of the handles.
+    fn skewed_cloud(h: usize, n: usize, skew: f64) -> (Vec<f64>, Vec<f64>) {
+        let mut state = 12345u64;
+        let mut uniform = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64) / (1u64 << 53) as f64
+        };
+        let mut w = vec![0f64; n * h];
+        for i in 0..n {
+            let row = &mut w[i * h..(i + 1) * h];
+            if i < h {
+                row[i] = 1.0; // the simplex's own vertices
+            } else {
+                // A sparse blend of three handles, like real skinning weights.
+                for _ in 0..3 {
+                    row[(uniform() * h as f64) as usize % h] += uniform();
+                }
+                let s: f64 = row.iter().sum();
+                row.iter_mut().for_each(|x| *x /= s);
+            }
+        }
+        // z_i = c + A (w_i - c): A scales the sum-zero directions unevenly, from 1 down to
+        // 1 / skew, as a fit's gauge may.
+        let c = 1.0 / h as f64;
+        let v = sum_zero_basis(h);
+        let scales = DMatrix::from_fn(h - 1, h - 1, |r, q| {
+            if r == q {
+                skew.powf(-(r as f64) / (h - 2) as f64)
+            } else {
+                0.0
+            }
+        });
+        let a = &v * scales * v.transpose();
+        let mut z = vec![0f64; n * h];
+        for i in 0..n {
+            let d = nalgebra::DVector::from_fn(h, |k, _| w[i * h + k] - c);
+            let y = &a * d;
+            for k in 0..h {
+                z[i * h + k] = c + y[k];
+            }
+        }
+        (z, w)
+    }
+
+    #[test]
+    fn recovers_the_enclosing_simplex_from_a_far_start() {
+        let (h, n) = (24, 5000);
+        // Before the extreme-points start, the capped barrier ended with weights off by 0.95.
+        let (z, truth) = skewed_cloud(h, n, 1e5);
+        let simplex = min_volume_simplex(&z, n, h, &[]);
+        assert_eq!(simplex.weights.len(), n * h);
+        // Match the recovered handles to the true ones by the simplex's own vertices.
+        let order: Vec<usize> = (0..h)
+            .map(|k| {
+                (0..h)
+                    .max_by(|&a, &b| {
+                        simplex.weights[k * h + a].total_cmp(&simplex.weights[k * h + b])
+                    })
+                    .unwrap()
+            })
+            .collect();
+        let mut worst = 0f64;
+        for i in 0..n {
+            for k in 0..h {
+                let got = simplex.weights[i * h + order[k]];
+                worst = worst.max((got - truth[i * h + k]).abs());
+            }
+        }
+        assert!(worst < 0.02, "weights off by {worst}");
+    }
 }

@@ -128,6 +128,61 @@ impl Lcg {
     }
 }
 
+/// A big clip for the quantiser: a known random LBS rig of `handles` handles over a bumpy
+/// `nx` x `nx` grid, blended with width `tau` (larger: more influences per vertex), plus
+/// uniform noise of amplitude `noise` (the model error of real captures, which gives some
+/// vertices poorly determined affine weights). Written as `mesh.obj` + `frames.pc2` in `dir`.
+pub fn write_noisy_clip(
+    dir: &Path,
+    nx: usize,
+    handles: usize,
+    frames: usize,
+    tau: f64,
+    noise: f32,
+) {
+    let mesh = bumpy_grid(nx, nx);
+    let n = mesh.positions.len();
+    let mut rng = Lcg(7);
+    let centres: Vec<[f32; 3]> = (0..handles)
+        .map(|_| mesh.positions[(rng.next() * n as f32) as usize % n])
+        .collect();
+    let mut weights = Vec::with_capacity(n * handles);
+    for v in &mesh.positions {
+        let d2: Vec<f64> = centres
+            .iter()
+            .map(|c| (0..3).map(|a| (v[a] as f64 - c[a] as f64).powi(2)).sum())
+            .collect();
+        let best = d2.iter().cloned().fold(f64::INFINITY, f64::min);
+        let raw: Vec<f64> = d2.iter().map(|d| (-(d - best) / tau).exp()).collect();
+        let s: f64 = raw.iter().sum();
+        weights.extend(raw.iter().map(|w| (w / s) as f32));
+    }
+    let mut transforms = Vec::with_capacity(frames * handles);
+    for _ in 0..frames * handles {
+        let mut m = flatskin::skinning::IDENTITY;
+        for (k, x) in m.iter_mut().enumerate() {
+            let amp = if k % 4 == 3 { 0.3 } else { 0.25 };
+            *x += amp * (rng.next() - 0.5);
+        }
+        transforms.push(m);
+    }
+    let rig = flatskin::Rig::new(mesh.positions.clone(), handles, weights, transforms).unwrap();
+    let mut positions = rig.skin_all();
+    for v in positions.iter_mut() {
+        for x in v.iter_mut() {
+            *x += noise * (rng.next() - 0.5);
+        }
+    }
+    std::fs::create_dir_all(dir).unwrap();
+    let cache = flatskin::Cache {
+        vertices: n,
+        positions,
+        timing: flatskin::Timing::default(),
+    };
+    flatskin::formats::write_pc2(&dir.join("frames.pc2"), &cache).unwrap();
+    flatskin::formats::write_obj(&dir.join("mesh.obj"), &mesh.positions, &mesh.triangles).unwrap();
+}
+
 /// An animation made by a known random LBS rig: `handles` handles with smooth, localised
 /// non-negative weights (each vertex mostly follows the nearest handle centre) and random
 /// affine matrices near the identity. Returns the animation and the rig.

@@ -181,16 +181,19 @@ struct CodingArgs {
     /// At most this many weights per vertex (K; 255 or more than the handles: dense).
     #[arg(long, default_value_t = Quantisation::default().influences)]
     influences: usize,
-    /// Weight precision in bits (weights are multiples of 2^-bits and sum exactly to 1).
-    #[arg(long, default_value_t = Quantisation::default().weight_bits)]
-    weight_bits: u8,
+    /// Weight precision in bits (weights are multiples of 2^-bits and sum exactly to 1)
+    /// [default: automatic: the coarsest of 12..=16 bits, with rest and matrices two and one
+    /// bits finer, whose decoded E_RMS is within 1.2x of the float rig's].
+    #[arg(long)]
+    weight_bits: Option<u8>,
     /// Rest-pose grid: 2^bits steps across the largest extent of the rest pose (0: keep it in
-    /// f32).
-    #[arg(long, default_value_t = Quantisation::default().rest_bits)]
-    rest_bits: u8,
-    /// Matrix precision: translation step = rest diagonal / 2^bits.
-    #[arg(long, default_value_t = Quantisation::default().matrix_bits)]
-    matrix_bits: u8,
+    /// f32) [default: automatic; 13 with an explicit --weight-bits].
+    #[arg(long)]
+    rest_bits: Option<u8>,
+    /// Matrix precision: translation step = rest diagonal / 2^bits [default: automatic; 13
+    /// with an explicit --weight-bits].
+    #[arg(long)]
+    matrix_bits: Option<u8>,
     /// Round only (no refit of the matrices after quantising weights and rest); by default
     /// both are tried and the lower error kept.
     #[arg(long)]
@@ -211,11 +214,20 @@ impl CodingArgs {
     fn quantisation(&self) -> Quantisation {
         Quantisation {
             influences: self.influences,
-            weight_bits: self.weight_bits,
-            rest_bits: self.rest_bits,
-            matrix_bits: self.matrix_bits,
+            weight_bits: self
+                .weight_bits
+                .unwrap_or(Quantisation::default().weight_bits),
+            rest_bits: self.rest_bits.unwrap_or(Quantisation::default().rest_bits),
+            matrix_bits: self
+                .matrix_bits
+                .unwrap_or(Quantisation::default().matrix_bits),
             closed_loop: !self.open_loop,
         }
+    }
+
+    /// True when any precision was given: encode exactly at it (else automatic precision).
+    fn explicit_precision(&self) -> bool {
+        self.weight_bits.is_some() || self.rest_bits.is_some() || self.matrix_bits.is_some()
     }
 
     fn target(&self) -> Option<rate::Target> {
@@ -738,12 +750,44 @@ fn encode(
             summary.insert("coding".into(), json!("quantised"));
             summary.insert("settings".into(), quantisation_json(&q));
             rate::encode_and_measure(rig, &a, &rate::Coding::Quantised(q), &options)?
-        } else {
+        } else if coding.explicit_precision() {
             let (m, q, cmp) = rate::encode_best_loop(rig, &a, &coding.quantisation(), &options)?;
             summary.insert("coding".into(), json!("quantised"));
             summary.insert("settings".into(), quantisation_json(&q));
             summary.insert("open_loop_erms".into(), json!(cmp.open_loop_erms));
             summary.insert("closed_loop_erms".into(), json!(cmp.closed_loop_erms));
+            m
+        } else {
+            let bar = if quiet || as_json {
+                ProgressBar::hidden()
+            } else {
+                ProgressBar::new_spinner()
+            };
+            bar.enable_steady_tick(std::time::Duration::from_millis(200));
+            let mut progress = |m: &str| bar.set_message(format!("quantising: {m}"));
+            let influences = coding.influences.min(rig.handles()).min(255);
+            let (m, q, trials) = rate::encode_near_rig(
+                rig,
+                &a,
+                fitted.report.erms,
+                influences,
+                rate::RIG_ERROR_BOUND,
+                &options,
+                &mut progress,
+            )?;
+            bar.finish_and_clear();
+            summary.insert("coding".into(), json!("quantised"));
+            summary.insert("precision".into(), json!("automatic"));
+            summary.insert("settings".into(), quantisation_json(&q));
+            summary.insert("rig_erms".into(), json!(fitted.report.erms));
+            let trials: Vec<_> = trials
+                .iter()
+                .map(|t| {
+                    json!({"settings": quantisation_json(&t.settings), "bytes": t.bytes,
+                        "bpfv": t.bpfv, "erms": t.erms})
+                })
+                .collect();
+            summary.insert("trials".into(), json!(trials));
             m
         };
         (a, rig.handles(), measured)
@@ -783,6 +827,19 @@ fn encode(
         let loop_erms = |k: &str| summary.get(k).and_then(|v| v.as_f64());
         if let (Some(o), Some(c)) = (loop_erms("open_loop_erms"), loop_erms("closed_loop_erms")) {
             eprintln!("E_RMS open loop {o:.4}, closed loop {c:.4} (kept the lower)");
+        }
+        if let (Some(rig_erms), Some(trials)) = (
+            loop_erms("rig_erms"),
+            summary.get("trials").and_then(|t| t.as_array()),
+        ) && summary.get("precision").is_some()
+        {
+            eprintln!(
+                "precision: the float rig decodes at E_RMS {rig_erms:.4}; {} precision{} tried for E_RMS <= {:.4} ({}x)",
+                trials.len(),
+                if trials.len() > 1 { "s" } else { "" },
+                rate::RIG_ERROR_BOUND * rig_erms,
+                rate::RIG_ERROR_BOUND
+            );
         }
         eprintln!(
             "decoded: E_RMS {:.4} (centered {:.4}), KG {:.4} %, max {:.4} % of diagonal",
