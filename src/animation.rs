@@ -30,6 +30,18 @@ impl Default for Timing {
     }
 }
 
+impl From<flatskin_player::HeaderTiming> for Timing {
+    /// The timing a `.fsk` header stores (no per-frame times).
+    fn from(t: flatskin_player::HeaderTiming) -> Timing {
+        Timing {
+            start_frame: t.start_frame,
+            sample_rate: t.sample_rate,
+            fps: t.fps,
+            frame_times: None,
+        }
+    }
+}
+
 impl Timing {
     /// Time of frame `p` in seconds: `frame_times[p]` when stored, else
     /// `(start_frame + p * sample_rate) / fps`.

@@ -33,11 +33,13 @@ use nalgebra::DMatrix;
 use rayon::prelude::*;
 
 use crate::animation::{Aabb, Animation};
-use crate::container::{
-    MAX_QUANTISED, MAX_WEIGHT_BITS, QuantisedMatrices, QuantisedRest, QuantisedRig,
-    QuantisedWeights, RestData,
-};
+use crate::container::{QuantisedRig, RestData};
 use crate::fit::weights::{nonnegative_weights, normal_equations, pair_moments};
+use crate::player::coding::CodingError;
+use crate::player::coding::matrices::{QuantisedMatrices, matrix_step};
+use crate::player::coding::rest::QuantisedRest;
+use crate::player::coding::weights::{QuantisedWeights, influence_starts};
+use crate::player::header::{MAX_QUANTISED, MAX_WEIGHT_BITS};
 use crate::rig::Rig;
 use crate::topology::OneRings;
 
@@ -98,6 +100,9 @@ pub enum QuantiseError {
         /// The allowed range.
         range: &'static str,
     },
+    /// The quantised data failed the format's checks (a bug in the quantiser).
+    #[error("quantisation produced data a decoder would refuse: {0}")]
+    Invalid(#[from] CodingError),
     /// The rig was not fitted to this animation.
     #[error(
         "the rig has {rig_vertices} vertices x {rig_frames} frames, the animation {vertices} x {frames}"
@@ -284,7 +289,7 @@ pub fn quantise_prepared(
     let rest = if settings.rest_bits == 0 {
         RestData::Float(rest_c.iter().map(|r| r.map(|x| x as f32)).collect())
     } else {
-        RestData::Grid(grid_rest(rest_c, settings.rest_bits))
+        RestData::Grid(grid_rest(rest_c, settings.rest_bits)?)
     };
     let rest_hat: Vec<[f64; 3]> = rest
         .dequantise()
@@ -297,7 +302,7 @@ pub fn quantise_prepared(
     if closed_loop {
         refine_rounding(&mut weights, &rest_hat, animation, h, &transforms);
     }
-    choose_parents(&mut weights, &animation.triangles);
+    let parents = choose_parents(&weights, &animation.triangles);
     if closed_loop {
         let one = (1u64 << settings.weight_bits) as f64;
         let rounded: Sparse = split(&weights)
@@ -337,23 +342,30 @@ pub fn quantise_prepared(
         .iter()
         .map(|m| {
             std::array::from_fn(|e| {
-                let s = crate::container::matrix_step(steps, e) as f64;
+                let s = matrix_step(steps, e) as f64;
                 (m[e] / s)
                     .round()
                     .clamp(-(MAX_QUANTISED as f64), MAX_QUANTISED as f64) as i32
             })
         })
         .collect();
-    Ok(QuantisedRig {
-        handles: h,
+    let weights = QuantisedWeights::new(
+        weights.bits,
+        h,
+        weights.counts,
+        weights.handles,
+        weights.q,
+        parents,
+    )?;
+    Ok(QuantisedRig::new(
         rest,
         weights,
-        matrices: QuantisedMatrices { steps, q },
-    })
+        QuantisedMatrices::new(steps, q)?,
+    )?)
 }
 
 /// The rest pose on a grid of `2^bits` steps across its largest extent, from its box's corner.
-fn grid_rest(rest: &[[f64; 3]], bits: u8) -> QuantisedRest {
+fn grid_rest(rest: &[[f64; 3]], bits: u8) -> Result<QuantisedRest, CodingError> {
     let mut lo = [f64::INFINITY; 3];
     let mut hi = [f64::NEG_INFINITY; 3];
     for r in rest {
@@ -379,7 +391,7 @@ fn grid_rest(rest: &[[f64; 3]], bits: u8) -> QuantisedRest {
             })
         })
         .collect();
-    QuantisedRest { origin, step, q }
+    QuantisedRest::new(origin, step, q)
 }
 
 /// The `k` largest positive weights of a row, renormalised to sum to one, in handle order.
@@ -402,18 +414,26 @@ fn top_k(row: &[f32], k: usize) -> Vec<(u32, f64)> {
         .collect()
 }
 
+/// Integer weights while they are rounded and refined: per vertex `counts[i]` influences,
+/// their handles and integers (summing to `2^bits`), vertex after vertex. Becomes a
+/// [`QuantisedWeights`] (checked) once its parents are chosen.
+#[derive(Clone, Debug, PartialEq)]
+struct Integers {
+    bits: u8,
+    counts: Vec<u8>,
+    handles: Vec<u32>,
+    q: Vec<u32>,
+}
+
 /// Rounds sparse weights to multiples of `2^-bits` that sum exactly to one: floor every
 /// `w 2^bits`, then give the missing units to the largest remainders; zeros are dropped.
-fn round_weights(sparse: &Sparse, bits: u8) -> QuantisedWeights {
+fn round_weights(sparse: &Sparse, bits: u8) -> Integers {
     let one = 1u64 << bits;
-    let mut out = QuantisedWeights {
+    let mut out = Integers {
         bits,
         counts: Vec::with_capacity(sparse.len()),
         handles: Vec::new(),
         q: Vec::new(),
-        parents: (0..sparse.len() as u32)
-            .map(|i| i.saturating_sub(1))
-            .collect(),
     };
     for row in sparse {
         let sum: f64 = row.iter().map(|&(_, w)| w.max(0.0)).sum();
@@ -450,10 +470,10 @@ fn round_weights(sparse: &Sparse, bits: u8) -> QuantisedWeights {
 /// Picks each vertex's prediction parent among the earlier vertices it shares a triangle with
 /// (and the previous vertex): the one whose weights predict its stored weights in the fewest
 /// bits, `sum log2(1 + |q - q_parent|)`.
-fn choose_parents(w: &mut QuantisedWeights, triangles: &[[u32; 3]]) {
+fn choose_parents(w: &Integers, triangles: &[[u32; 3]]) -> Vec<u32> {
     let n = w.counts.len();
     let rings = OneRings::new(n, triangles);
-    let starts = crate::container::influence_starts(&w.counts);
+    let starts = influence_starts(&w.counts);
     let cost = |i: usize, p: usize| -> f64 {
         let (pi, pp) = (starts[i]..starts[i + 1] - 1, starts[p]..starts[p + 1]);
         pi.map(|s| {
@@ -470,7 +490,7 @@ fn choose_parents(w: &mut QuantisedWeights, triangles: &[[u32; 3]]) {
         })
         .sum()
     };
-    let parents: Vec<u32> = (0..n)
+    (0..n)
         .into_par_iter()
         .map(|i| {
             if i == 0 {
@@ -485,12 +505,11 @@ fn choose_parents(w: &mut QuantisedWeights, triangles: &[[u32; 3]]) {
             }
             best.0
         })
-        .collect();
-    w.parents = parents;
+        .collect()
 }
 
 /// Per vertex, its handles and integer weights.
-fn split(w: &QuantisedWeights) -> impl Iterator<Item = (&[u32], &[u32])> {
+fn split(w: &Integers) -> impl Iterator<Item = (&[u32], &[u32])> {
     let mut s = 0;
     w.counts.iter().map(move |&c| {
         let range = s..s + c as usize;
@@ -627,7 +646,7 @@ fn refit_rest(
 /// `E(x) = x^T G x - 2 b^T x` (`x = q / 2^b`, `G`, `b` its normal equations given the
 /// matrices and its quantised rest position), starting from the largest-remainder rounding.
 fn refine_rounding(
-    w: &mut QuantisedWeights,
+    w: &mut Integers,
     rest: &[[f64; 3]],
     animation: &Animation,
     h: usize,
@@ -636,7 +655,7 @@ fn refine_rounding(
     let p = animation.frames();
     let m = pair_moments(transforms, h, p);
     let one = (1u64 << w.bits) as f64;
-    let starts = crate::container::influence_starts(&w.counts);
+    let starts = influence_starts(&w.counts);
     let handles = &w.handles;
     let refined: Vec<Vec<u32>> = (0..w.counts.len())
         .into_par_iter()
@@ -690,12 +709,11 @@ fn refine_rounding(
         })
         .collect();
     // Weights moved to zero leave the support.
-    let mut out = QuantisedWeights {
+    let mut out = Integers {
         bits: w.bits,
         counts: Vec::with_capacity(w.counts.len()),
         handles: Vec::with_capacity(w.handles.len()),
         q: Vec::with_capacity(w.q.len()),
-        parents: std::mem::take(&mut w.parents),
     };
     for (i, q) in refined.iter().enumerate() {
         let support = &w.handles[starts[i]..starts[i + 1]];
@@ -759,7 +777,8 @@ mod tests {
         assert_eq!(q.counts, vec![3, 1, 1]);
         assert_eq!(q.q, vec![6, 5, 5, 16, 16]);
         assert_eq!(q.handles, vec![0, 2, 5, 1, 4]);
-        let (k, _, values) = q.dequantise();
+        let w = QuantisedWeights::new(q.bits, 6, q.counts, q.handles, q.q, vec![0, 0, 1]).unwrap();
+        let (k, _, values) = w.dequantise();
         for row in values.chunks_exact(k) {
             assert_eq!(row.iter().sum::<f32>(), 1.0);
         }

@@ -7,10 +7,10 @@ use std::io::Cursor;
 use std::time::Instant;
 
 use crate::animation::Animation;
-use crate::container::{self, ContainerError, EncodeOptions};
-use crate::decoder::Decoder;
+use crate::container::{self, EncodeError, EncodeOptions};
 use crate::fit::{self, FitError, FitParams};
 use crate::metrics::{self, ErrorAccumulator, ErrorReport, MetricsError};
+use crate::player::{DecodeError, Decoder, Limits};
 use crate::quantise::{self, Quantisation, QuantiseError};
 use crate::rig::Rig;
 
@@ -29,9 +29,13 @@ pub enum RateError {
     /// Quantisation settings refused.
     #[error(transparent)]
     Quantise(#[from] QuantiseError),
-    /// Writing or reading the container failed.
+    /// Writing the container failed.
     #[error(transparent)]
-    Container(#[from] ContainerError),
+    Encode(#[from] EncodeError),
+    /// Decoding the container written failed (a bug: the encoder wrote what the player
+    /// refuses).
+    #[error("decoding the encoder's own file: {0}")]
+    Decode(#[from] DecodeError),
     /// Decoded and reference shapes differ (a bug).
     #[error(transparent)]
     Metrics(#[from] MetricsError),
@@ -64,7 +68,7 @@ pub struct Measured {
 /// Decodes a container held in memory and measures it against `animation`.
 pub fn measure(bytes: Vec<u8>, animation: &Animation) -> Result<Measured, RateError> {
     let clock = Instant::now();
-    let mut decoder = Decoder::new(Cursor::new(&bytes[..]))?;
+    let mut decoder = Decoder::with_limits(Cursor::new(&bytes[..]), Limits::none())?;
     let mut acc = ErrorAccumulator::for_animation(animation);
     let mut frame = vec![[0f32; 3]; animation.vertices()];
     let mut decoded = 0;

@@ -22,9 +22,10 @@ use std::time::Instant;
 use nalgebra::DMatrix;
 
 use crate::animation::Animation;
-use crate::container::{EncodeOptions, put_varint, unzigzag, zigzag};
+use crate::container::EncodeOptions;
 use crate::fit::{self, FitParams};
 use crate::metrics::{self, ErrorAccumulator, ErrorReport};
+use crate::player::varint::{VarintReader, put_varint, unzigzag, zigzag};
 use crate::quantise;
 use crate::rate::{self, Coding, LADDER, Measured, RateError};
 
@@ -174,7 +175,7 @@ pub fn quantised_positions(animation: &Animation, bits: u8) -> (Vec<u8>, Vec<[f3
     let clock = Instant::now();
     let len = u32::from_le_bytes(bytes[..4].try_into().unwrap()) as usize;
     let raw = unzstd(&bytes[4..], len);
-    let mut reader = crate::container::VarintReader::new(&raw);
+    let mut reader = VarintReader::new(&raw);
     let mut grid: Vec<[i32; 3]> = Vec::with_capacity(q.len());
     for k in 0..q.len() {
         let prev = if k >= n { grid[k - n] } else { [0; 3] };

@@ -135,7 +135,13 @@ impl Rig {
     /// # Panics
     /// When `p >= self.frames()` or `out.len() != self.vertices()`.
     pub fn skin_frame(&self, p: usize, out: &mut [[f32; 3]]) {
-        skin(&self.rest, &self.weights, self.frame_transforms(p), out);
+        assert_eq!(
+            out.len(),
+            self.vertices(),
+            "the buffer must hold N positions"
+        );
+        skin(&self.rest, &self.weights, self.frame_transforms(p), out)
+            .expect("a rig's own weights and matrices agree");
     }
 
     /// Skins every frame: P * N positions, frame-major.

@@ -8,7 +8,8 @@ use std::io::{Cursor, Read};
 use std::rc::Rc;
 
 use common::*;
-use flatskin::container::{self, ContainerError};
+use flatskin::DecodeError as ContainerError;
+use flatskin::player::{chunk, header};
 use flatskin::skinning::Affine;
 use flatskin::{Decoder, EncodeOptions, Rig, Timing, encode};
 
@@ -35,7 +36,7 @@ fn decode_all(bytes: &[u8]) -> (Vec<Vec<[f32; 3]>>, Option<ContainerError>) {
         Err(e) => return (Vec::new(), Some(e)),
     };
     let mut frames = Vec::new();
-    let mut buf = vec![[0f32; 3]; d.header().vertices];
+    let mut buf = vec![[0f32; 3]; d.header().vertices()];
     loop {
         match d.next_frame(&mut buf) {
             Ok(Some(_)) => frames.push(buf.clone()),
@@ -47,12 +48,13 @@ fn decode_all(bytes: &[u8]) -> (Vec<Vec<[f32; 3]>>, Option<ContainerError>) {
 
 /// Offsets of the chunks, from a plain chunk walk: (type, start, end).
 fn chunk_table(bytes: &[u8]) -> Vec<(String, u64, u64)> {
-    let mut r = container::ChunkReader::new(Cursor::new(bytes)).unwrap();
+    let mut r = Cursor::new(&bytes[12..]);
+    let mut offset = 12;
     let mut out = Vec::new();
     loop {
-        let c = r.next_chunk().unwrap();
-        out.push((c.name(), c.offset, r.offset()));
-        if c.kind == container::FEND {
+        let c = chunk::read_chunk(&mut r, &mut offset, header::MAX_CHUNK).unwrap();
+        out.push((c.name(), c.offset(), offset));
+        if c.kind() == chunk::FEND {
             return out;
         }
     }
@@ -63,7 +65,7 @@ fn round_trip_is_bit_exact_with_the_encoders_skinning() {
     let (rig, tris) = small_rig();
     let bytes = encoded(&rig, &tris, 8);
     let mut d = Decoder::new(Cursor::new(&bytes)).unwrap();
-    assert_eq!(d.header().frames, 40);
+    assert_eq!(d.header().frames(), 40);
     assert!(matches!(d.weights(), flatskin::skinning::Weights::Dense(w) if w == rig.weights()));
     assert_eq!(d.rest(), rig.rest());
     assert_eq!(d.triangles().unwrap(), &tris[..]);
@@ -198,7 +200,7 @@ fn flipped_bits_are_crc_errors_naming_the_chunk() {
 }
 
 fn file_with_head(head: &[u8]) -> Vec<u8> {
-    let mut b = container::SIGNATURE.to_vec();
+    let mut b = header::SIGNATURE.to_vec();
     b.extend(1u16.to_le_bytes());
     b.extend(0u16.to_le_bytes());
     b.extend(b"HEAD");
@@ -303,13 +305,12 @@ fn versions_and_unknown_chunks() {
             .unwrap(),
         ContainerError::NotFlatskin
     ));
-    // Insert a chunk before the first GRUP: ancillary is skipped, critical refused.
-    let at = chunk_table(&bytes)
-        .iter()
-        .find(|c| c.0 == "GRUP")
-        .unwrap()
-        .1 as usize;
-    for (kind, ok) in [(b"zzzz", true), (b"ZZZZ", false)] {
+    // An unknown ancillary chunk is skipped (inserted after the index, so that the index and
+    // FEND offsets stay right); an unknown critical one is refused.
+    let table = chunk_table(&bytes);
+    let grup = table.iter().find(|c| c.0 == "GRUP").unwrap().1 as usize;
+    let fend = table.iter().find(|c| c.0 == "FEND").unwrap().1 as usize;
+    for (kind, ok, at) in [(b"zzzz", true, fend), (b"ZZZZ", false, grup)] {
         let mut chunk = kind.to_vec();
         chunk.extend(3u32.to_le_bytes());
         chunk.extend([1u8, 2, 3]);
@@ -377,10 +378,10 @@ fn thousands_of_mutations_never_panic() {
             }
         }
         if let Ok(mut d) = Decoder::new(Cursor::new(&b)) {
-            if d.header().handles == rig.handles() {
+            if d.header().handles() == rig.handles() {
                 while let Ok(Some(_)) = d.next_handles(&mut matrices) {}
             }
-            let mut buf = vec![[0f32; 3]; d.header().vertices];
+            let mut buf = vec![[0f32; 3]; d.header().vertices()];
             while let Ok(Some(_)) = d.next_frame(&mut buf) {}
         }
     }

@@ -8,6 +8,7 @@ use std::io::Cursor;
 
 use common::{Lcg, bumpy_grid, corpus, flatskin_ok, s, synthetic_clip};
 use flatskin::container::EncodeOptions;
+use flatskin::player::{RestCoding, WeightCoding};
 use flatskin::skinning::transform_point;
 use flatskin::{Decoder, Quantisation, Rig, rate};
 
@@ -41,7 +42,7 @@ fn the_foxs_true_rig_survives_fine_quantisation() {
     };
     let bytes = encode_quantised(&rig, &a, &q);
     let mut d = Decoder::new(Cursor::new(&bytes)).unwrap();
-    assert_eq!(d.header().codings.weights, 1);
+    assert_eq!(d.header().codings().weights, WeightCoding::SparseQuantised);
     // Weights: at most 4 influences, each within one step 2^-14 of the true weight, sums
     // exactly one.
     let dense = d.weights().to_dense(n, h);
@@ -139,7 +140,7 @@ fn quantised_files_truncate_by_group_and_never_panic() {
             b.truncate(pick(b.len()));
         }
         if let Ok(mut d) = Decoder::new(Cursor::new(&b)) {
-            let mut buf = vec![[0f32; 3]; d.header().vertices];
+            let mut buf = vec![[0f32; 3]; d.header().vertices()];
             while let Ok(Some(_)) = d.next_frame(&mut buf) {}
         }
     }
@@ -291,7 +292,7 @@ fn malformed_quantised_fields_are_named() {
         "{e}"
     );
     let e = err(patch(&bytes, b"HEAD", 33, 2));
-    assert!(e.contains("unknown coding"), "{e}");
+    assert!(e.contains("unknown matrix coding 2"), "{e}");
 }
 
 #[test]
@@ -305,8 +306,8 @@ fn the_rest_pose_can_stay_float() {
     let bytes = encode_quantised(&rig, &a, &q);
     let d = Decoder::new(Cursor::new(&bytes)).unwrap();
     assert_eq!(
-        (d.header().codings.rest, d.header().codings.weights),
-        (0, 1)
+        (d.header().codings().rest, d.header().codings().weights),
+        (RestCoding::F32, WeightCoding::SparseQuantised)
     );
     // Open loop, the stored rest pose is the rig's, centred on its bounding box.
     let mut lo = [f64::INFINITY; 3];

@@ -6,8 +6,8 @@ use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
     if let Ok(mut d) = flatskin::Decoder::new(std::io::Cursor::new(data)) {
-        let mut matrices = vec![[0f32; 12]; d.header().handles];
-        let mut positions = vec![[0f32; 3]; d.header().vertices];
+        let mut matrices = vec![[0f32; 12]; d.header().handles()];
+        let mut positions = vec![[0f32; 3]; d.header().vertices()];
         let mut k = 0usize;
         loop {
             let r = if k % 2 == 0 { d.next_frame(&mut positions) } else { d.next_handles(&mut matrices) };

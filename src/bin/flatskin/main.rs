@@ -102,6 +102,10 @@ enum Command {
         /// Output: .pc2, .mdd, an OBJ sequence pattern with %d, or a folder.
         #[arg(short, long)]
         output: PathBuf,
+        /// Only frames A to B-1 (a half-open range A..B, as Rust writes it; A.. or ..B), found
+        /// by seeking.
+        #[arg(long, value_parser = parse_range)]
+        frames: Option<FrameRange>,
     },
     /// Rate-distortion sweep: flatskin at several handle counts, sparsities and precisions,
     /// and the baselines, on every clip; writes DIR/rd.csv and DIR/CLIP.svg.
@@ -333,32 +337,43 @@ fn is_fsk(path: &Path) -> bool {
         && std::fs::File::open(path)
             .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic))
             .is_ok()
-        && magic == flatskin::container::SIGNATURE
+        && magic == flatskin::player::header::SIGNATURE
 }
 
 /// `info` for a .fsk file: header, chunk table, sizes, rates.
 fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
+    use flatskin::player::{chunk, header};
+    let name = || format!("{}: not a readable .fsk file", path.display());
     let file = std::fs::File::open(path).with_context(|| format!("{}", path.display()))?;
     let bytes = file.metadata().map(|m| m.len()).unwrap_or(0);
-    let mut chunks = flatskin::container::ChunkReader::new(std::io::BufReader::new(file))
-        .with_context(|| format!("{}", path.display()))?;
-    let version = chunks.version();
-    let header = chunks
-        .header()
-        .with_context(|| format!("{}", path.display()))?;
-    // HEAD starts after the 12 bytes of signature and version; its payload is what the
-    // reader consumed minus those and the chunk's own 12 bytes of framing.
-    let mut table = vec![("HEAD".to_string(), 12u64, chunks.offset() - 24)];
+    let mut reader = std::io::BufReader::new(file);
+    let mut offset = 0;
+    let mut start = [0u8; 12];
+    chunk::read_exact_at(&mut reader, &mut start, &mut offset, &|| {
+        "the signature".into()
+    })
+    .with_context(name)?;
+    let version = header::parse_start(&start).with_context(name)?;
+    let mut table = Vec::new();
+    let mut head = None;
     loop {
-        let c = chunks
-            .next_chunk()
-            .with_context(|| format!("{}", path.display()))?;
-        table.push((c.name(), c.offset, c.payload.len() as u64));
-        if c.kind == flatskin::container::FEND {
+        let c =
+            chunk::read_chunk(&mut reader, &mut offset, header::MAX_CHUNK).with_context(name)?;
+        if head.is_none() {
+            if c.kind() != chunk::HEAD {
+                return Err(c.malformed("the first chunk must be HEAD")).with_context(name);
+            }
+            head =
+                Some(header::Header::parse(c.payload(), version, c.offset()).with_context(name)?);
+        }
+        table.push((c.name(), c.offset(), c.payload().len() as u64));
+        if c.kind() == chunk::FEND {
             break;
         }
     }
-    let (n, p, h) = (header.vertices, header.frames, header.handles);
+    let header = head.expect("HEAD read first");
+    let (n, p, h) = (header.vertices(), header.frames(), header.handles());
+    let (c, t) = (header.codings(), header.timing());
     if as_json {
         let chunks: Vec<_> = table
             .iter()
@@ -367,30 +382,29 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
         println!(
             "{}",
             json!({"version": format!("{}.{}", version.0, version.1), "vertices": n, "frames": p, "handles": h,
-                "frames_per_group": header.frames_per_group, "triangles": header.triangles,
-                "start_frame": header.timing.start_frame, "sample_rate": header.timing.sample_rate,
-                "fps": header.timing.fps, "bytes": bytes, "bpfv": metrics::bpfv(bytes, n, p),
+                "frames_per_group": header.frames_per_group(), "triangles": header.triangles(),
+                "start_frame": t.start_frame, "sample_rate": t.sample_rate,
+                "fps": t.fps, "bytes": bytes, "bpfv": metrics::bpfv(bytes, n, p),
                 "bpfv_his": metrics::bpfv_his(h, n, p), "chunks": chunks,
-                "codings": {"weights": header.codings.weights, "matrices": header.codings.matrices,
-                    "rest": header.codings.rest}})
+                "codings": {"weights": c.weights.name(), "matrices": c.matrices.name(),
+                    "rest": c.rest.name()}})
         );
         return Ok(());
     }
     println!("flatskin container {}.{}", version.0, version.1);
     println!("vertices x frames   {n} x {p}");
     println!("handles             {h}");
-    println!("frames per group    {}", header.frames_per_group);
-    println!("triangles           {}", header.triangles);
-    let coding = |c: u8| if c == 0 { "f32" } else { "quantised" };
+    println!("frames per group    {}", header.frames_per_group());
+    println!("triangles           {}", header.triangles());
     println!(
         "coding              weights {}, matrices {}, rest {}",
-        coding(header.codings.weights),
-        coding(header.codings.matrices),
-        coding(header.codings.rest)
+        c.weights.name(),
+        c.matrices.name(),
+        c.rest.name()
     );
     println!(
         "timing              start frame {}, sample rate {}, {} fps",
-        header.timing.start_frame, header.timing.sample_rate, header.timing.fps
+        t.start_frame, t.sample_rate, t.fps
     );
     println!(
         "size                {bytes} bytes, {:.3} bpfv ({:.3} bpfv in HIS's convention)",
@@ -850,46 +864,125 @@ fn encode(
     Ok(())
 }
 
-fn decode(input: &Path, output: &Path) -> Result<()> {
+/// A half-open frame range `A..B` as Rust writes it (`A..` to the end, `..B` from 0).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct FrameRange {
+    start: usize,
+    end: Option<usize>,
+}
+
+fn parse_range(s: &str) -> std::result::Result<FrameRange, String> {
+    let (a, b) = s
+        .split_once("..")
+        .ok_or_else(|| format!("{s:?} is not a range: write A..B (frames A to B-1), A.. or ..B"))?;
+    let number = |t: &str| -> std::result::Result<Option<usize>, String> {
+        if t.is_empty() {
+            Ok(None)
+        } else {
+            t.parse()
+                .map(Some)
+                .map_err(|_| format!("{t:?} in {s:?} is not a frame number"))
+        }
+    };
+    let (start, end) = (number(a)?.unwrap_or(0), number(b)?);
+    if end.is_some_and(|e| e <= start) {
+        return Err(format!(
+            "{s:?} is empty: the end is exclusive, so write {start}..{}",
+            start + 1
+        ));
+    }
+    Ok(FrameRange { start, end })
+}
+
+/// Decodes frames `from..to` of an open decoder (frames before `from` are skipped without
+/// skinning, for a reader that cannot seek), returning their positions and the error that
+/// stopped decoding, if any.
+fn decode_frames<R: std::io::Read>(
+    decoder: &mut flatskin::Decoder<R>,
+    from: usize,
+    to: usize,
+) -> (Vec<[f32; 3]>, Option<flatskin::DecodeError>) {
+    let n = decoder.header().vertices();
+    let h = decoder.header().handles();
+    let mut frame = vec![[0f32; 3]; n];
+    let mut matrices = vec![[0f32; 12]; h];
+    let mut positions = Vec::new();
+    // Without a seek (standard input), skip to `from` without skinning.
+    while decoder.position() < from {
+        match decoder.next_handles(&mut matrices) {
+            Ok(Some(_)) => {}
+            Ok(None) => return (positions, None),
+            Err(e) => return (positions, Some(e)),
+        }
+    }
+    while decoder.position() < to {
+        match decoder.next_frame(&mut frame) {
+            Ok(Some(_)) => positions.extend_from_slice(&frame),
+            Ok(None) => break,
+            Err(e) => return (positions, Some(e)),
+        }
+    }
+    (positions, None)
+}
+
+fn decode(input: &Path, output: &Path, range: Option<FrameRange>) -> Result<()> {
     let name = input.display().to_string();
-    let inputs: Vec<PathBuf> = if input == Path::new("-") {
+    let stdin = input == Path::new("-");
+    let inputs: Vec<PathBuf> = if stdin {
         Vec::new()
     } else {
         vec![input.to_path_buf()]
     };
     output::check(output, Writes::Frames, &inputs)?;
-    let reader: Box<dyn std::io::Read> = if input == Path::new("-") {
-        Box::new(std::io::stdin().lock())
+    // The encoder's own files can be large: no limit beyond the format's.
+    let limits = flatskin::Limits::none();
+    let range = range.unwrap_or(FrameRange {
+        start: 0,
+        end: None,
+    });
+    let decoded = if stdin {
+        let reader = std::io::BufReader::new(std::io::stdin().lock());
+        let mut d = flatskin::Decoder::with_limits(reader, limits).with_context(|| name.clone())?;
+        let (header, triangles) = (d.header().clone(), d.triangles().map(<[_]>::to_vec));
+        let (from, to) = frame_span(&header, range, &name)?;
+        output::refuse_inputs(
+            &output::files_written(output, to - from, &header.timing().into())?,
+            &inputs,
+        )?;
+        let (positions, failure) = decode_frames(&mut d, from, to);
+        (header, triangles, from, to, positions, failure)
     } else {
-        Box::new(std::fs::File::open(input).with_context(|| name.clone())?)
+        let file = std::fs::File::open(input).with_context(|| name.clone())?;
+        let reader = std::io::BufReader::new(file);
+        let mut d = flatskin::Decoder::with_limits(reader, limits).with_context(|| name.clone())?;
+        let (header, triangles) = (d.header().clone(), d.triangles().map(<[_]>::to_vec));
+        let (from, to) = frame_span(&header, range, &name)?;
+        output::refuse_inputs(
+            &output::files_written(output, to - from, &header.timing().into())?,
+            &inputs,
+        )?;
+        let seeked = if from > 0 { d.seek(from) } else { Ok(()) };
+        let (positions, failure) = match seeked {
+            Ok(()) => decode_frames(&mut d, from, to),
+            Err(e) => (Vec::new(), Some(e)),
+        };
+        (header, triangles, from, to, positions, failure)
     };
-    let mut decoder =
-        flatskin::Decoder::new(std::io::BufReader::new(reader)).with_context(|| name.clone())?;
-    let header = decoder.header().clone();
-    output::refuse_inputs(
-        &output::files_written(output, header.frames, &header.timing)?,
-        &inputs,
-    )?;
-    let n = header.vertices;
-    let mut frame = vec![[0f32; 3]; n];
-    let mut positions = Vec::new();
-    let failure = loop {
-        match decoder.next_frame(&mut frame) {
-            Ok(Some(_)) => positions.extend_from_slice(&frame),
-            Ok(None) => break None,
-            Err(e) => break Some(e),
-        }
-    };
+    let (header, triangles, from, to, positions, failure) = decoded;
+    let n = header.vertices();
     let frames = positions.len() / n;
     if frames > 0 {
+        let mut timing: flatskin::Timing = header.timing().into();
+        timing.start_frame = (timing.frame_number(from)) as f32;
         let cache = flatskin::Cache {
             vertices: n,
             positions,
-            timing: header.timing.clone(),
+            timing,
         };
-        formats::write_cache(output, &cache, decoder.triangles().unwrap_or(&[]))?;
+        formats::write_cache(output, &cache, triangles.as_deref().unwrap_or(&[]))?;
         eprintln!(
-            "wrote {frames} frames of {n} vertices to {}",
+            "wrote {frames} frames ({from}..{}) of {n} vertices to {}",
+            from + frames,
             output.display()
         );
     }
@@ -897,7 +990,7 @@ fn decode(input: &Path, output: &Path) -> Result<()> {
         None => Ok(()),
         Some(e) => Err(anyhow::Error::new(e).context(format!(
             "{name}: decoding stopped after {frames} of {} frames{}",
-            header.frames,
+            to - from,
             if frames > 0 {
                 " (the complete frames were written)"
             } else {
@@ -905,6 +998,24 @@ fn decode(input: &Path, output: &Path) -> Result<()> {
             }
         ))),
     }
+}
+
+/// The frames `range` asks for in a file of this header, refusing a range past the end.
+fn frame_span(
+    header: &flatskin::player::Header,
+    range: FrameRange,
+    name: &str,
+) -> Result<(usize, usize)> {
+    let p = header.frames();
+    let to = range.end.unwrap_or(p);
+    if range.start >= p || to > p {
+        bail!(
+            "{name}: --frames {}..{} asks for frames past the end (the file has frames 0..{p})",
+            range.start,
+            to
+        );
+    }
+    Ok((range.start, to))
 }
 
 fn rd(
@@ -1006,7 +1117,11 @@ fn run(cli: Cli) -> Result<()> {
             json,
             quiet,
         } => encode(input, output, args, coding, *group, *json, *quiet),
-        Command::Decode { input, output } => decode(input, output),
+        Command::Decode {
+            input,
+            output,
+            frames,
+        } => decode(input, output, *frames),
         Command::Rd {
             inputs,
             output,

@@ -1,0 +1,361 @@
+//! Chunk framing (`format-spec.md`, section 3): `type (4 ASCII letters) | length u32 |
+//! payload | CRC-32 of type and payload`, read from bytes pushed in pieces ([`Framer`]) or
+//! pulled from a reader ([`read_chunk`]), and written ([`write_chunk`]).
+//!
+//! Built with `--cfg fuzzing` (as `cargo fuzz` does), CRCs are not checked, so that a fuzzer's
+//! mutations reach the parsers behind them.
+
+use std::io::Read;
+
+use crate::error::DecodeError;
+use crate::header::MAX_CHUNK;
+
+/// Header chunk.
+pub const HEAD: [u8; 4] = *b"HEAD";
+/// Rest positions.
+pub const REST: [u8; 4] = *b"REST";
+/// Weights.
+pub const WGHT: [u8; 4] = *b"WGHT";
+/// Triangles as raw u32 (ancillary, version 1.0).
+pub const TOPO: [u8; 4] = *b"topo";
+/// Triangles, delta-coded (ancillary, version 1.1).
+pub const TRIC: [u8; 4] = *b"tric";
+/// A group of frames' handle matrices.
+pub const GRUP: [u8; 4] = *b"GRUP";
+/// Seek index (ancillary).
+pub const INDX: [u8; 4] = *b"indx";
+/// End marker.
+pub const FEND: [u8; 4] = *b"FEND";
+
+/// Bytes of a chunk around its payload: type, length and CRC.
+pub const FRAMING: usize = 12;
+
+/// A chunk type as text (non-letters shown as `?`).
+pub fn name(kind: &[u8; 4]) -> String {
+    kind.iter()
+        .map(|&b| if b.is_ascii_graphic() { b as char } else { '?' })
+        .collect()
+}
+
+/// CRC-32 (ISO-HDLC, as zlib and PNG) of the type bytes followed by the payload.
+pub fn crc(kind: &[u8; 4], payload: &[u8]) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    h.update(kind);
+    h.update(payload);
+    h.finalize()
+}
+
+fn crc_matches(kind: &[u8; 4], payload: &[u8], stored: u32) -> bool {
+    cfg!(fuzzing) || crc(kind, payload) == stored
+}
+
+/// A chunk as read: type, the offset of its first byte, and its CRC-checked payload.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Chunk {
+    kind: [u8; 4],
+    offset: u64,
+    payload: Vec<u8>,
+}
+
+impl Chunk {
+    /// The chunk type.
+    pub fn kind(&self) -> [u8; 4] {
+        self.kind
+    }
+
+    /// Offset of the chunk's type field in the file.
+    pub fn offset(&self) -> u64 {
+        self.offset
+    }
+
+    /// The payload.
+    pub fn payload(&self) -> &[u8] {
+        &self.payload
+    }
+
+    /// The type as text.
+    pub fn name(&self) -> String {
+        name(&self.kind)
+    }
+
+    /// True for critical chunks (uppercase first letter).
+    pub fn is_critical(&self) -> bool {
+        self.kind[0].is_ascii_uppercase()
+    }
+
+    /// A malformed-chunk error for this chunk.
+    pub fn malformed(&self, reason: impl Into<String>) -> DecodeError {
+        DecodeError::malformed(&self.kind, self.offset, reason)
+    }
+}
+
+/// Checks a chunk's 8 header bytes at `offset`: the type is four ASCII letters and the length
+/// within `max` (at most [`MAX_CHUNK`]). Returns the type and payload length.
+fn parse_chunk_header(
+    head: &[u8; 8],
+    offset: u64,
+    max: u64,
+) -> Result<([u8; 4], usize), DecodeError> {
+    let kind: [u8; 4] = head[..4].try_into().expect("4 bytes");
+    if !kind.iter().all(u8::is_ascii_alphabetic) {
+        return Err(DecodeError::malformed(
+            &kind,
+            offset,
+            "chunk type is not four ASCII letters",
+        ));
+    }
+    let len = u32::from_le_bytes(head[4..].try_into().expect("4 bytes")) as u64;
+    let max = max.min(MAX_CHUNK);
+    if len > max {
+        return Err(DecodeError::Limit {
+            field: "chunk length",
+            value: len,
+            limit: max,
+        });
+    }
+    Ok((kind, len as usize))
+}
+
+/// Assembles chunks from bytes pushed in pieces of any size: the push side of the decoder.
+/// Holds at most one incomplete chunk (plus what was pushed beyond it), growing only with the
+/// bytes actually pushed, never with a length the stream claims.
+#[derive(Debug, Default)]
+pub struct Framer {
+    buf: Vec<u8>,
+    start: usize,
+    /// File offset of `buf[start]`.
+    offset: u64,
+}
+
+impl Framer {
+    /// A framer whose next byte is at file offset `offset`.
+    pub fn at(offset: u64) -> Framer {
+        Framer {
+            buf: Vec::new(),
+            start: 0,
+            offset,
+        }
+    }
+
+    /// Appends bytes.
+    pub fn push(&mut self, bytes: &[u8]) {
+        if self.start > 0 && self.start >= self.buf.len() / 2 {
+            self.buf.drain(..self.start);
+            self.start = 0;
+        }
+        self.buf.extend_from_slice(bytes);
+    }
+
+    /// Bytes waiting, not yet part of a whole chunk.
+    pub fn buffered(&self) -> &[u8] {
+        &self.buf[self.start..]
+    }
+
+    /// File offset of the first byte not yet consumed.
+    pub fn offset(&self) -> u64 {
+        self.offset
+    }
+
+    /// Takes `n` raw bytes (the file's first 12) when they are there.
+    pub fn take(&mut self, n: usize) -> Option<Vec<u8>> {
+        let avail = &self.buf[self.start..];
+        if avail.len() < n {
+            return None;
+        }
+        let out = avail[..n].to_vec();
+        self.start += n;
+        self.offset += n as u64;
+        Some(out)
+    }
+
+    /// The next whole chunk, `None` until all its bytes (CRC included) are in, or the error
+    /// that its header or CRC shows.
+    pub fn next_chunk(&mut self, max_chunk: u64) -> Result<Option<Chunk>, DecodeError> {
+        let avail = &self.buf[self.start..];
+        if avail.len() < 8 {
+            return Ok(None);
+        }
+        let head: [u8; 8] = avail[..8].try_into().expect("8 bytes");
+        let (kind, len) = parse_chunk_header(&head, self.offset, max_chunk)?;
+        if avail.len() < FRAMING + len {
+            return Ok(None);
+        }
+        let payload = avail[8..8 + len].to_vec();
+        let stored = u32::from_le_bytes(avail[8 + len..12 + len].try_into().expect("4 bytes"));
+        let offset = self.offset;
+        if !crc_matches(&kind, &payload, stored) {
+            return Err(DecodeError::Crc {
+                chunk: name(&kind),
+                offset,
+            });
+        }
+        self.start += FRAMING + len;
+        self.offset += (FRAMING + len) as u64;
+        Ok(Some(Chunk {
+            kind,
+            offset,
+            payload,
+        }))
+    }
+
+    /// What was being read when the bytes stopped: for a truncation error.
+    pub fn pending(&self) -> String {
+        let avail = self.buffered();
+        if avail.len() >= 4 {
+            let kind: [u8; 4] = avail[..4].try_into().expect("4 bytes");
+            format!("chunk {} at offset {}", name(&kind), self.offset)
+        } else {
+            format!("a chunk header at offset {}", self.offset)
+        }
+    }
+}
+
+/// Fills `buf` from `r`, counting into `offset`; the stream ending first is a truncation
+/// inside `what`.
+pub fn read_exact_at<R: Read>(
+    r: &mut R,
+    buf: &mut [u8],
+    offset: &mut u64,
+    what: &dyn Fn() -> String,
+) -> Result<(), DecodeError> {
+    let mut got = 0;
+    while got < buf.len() {
+        match r.read(&mut buf[got..]) {
+            Ok(0) => {
+                *offset += got as u64;
+                return Err(DecodeError::Truncated {
+                    offset: *offset,
+                    what: what(),
+                });
+            }
+            Ok(k) => got += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(source) => {
+                return Err(DecodeError::Io {
+                    offset: *offset + got as u64,
+                    source,
+                });
+            }
+        }
+    }
+    *offset += got as u64;
+    Ok(())
+}
+
+/// Reads one chunk from `r`, whose next byte is at `offset` (advanced past the chunk): exactly
+/// its bytes, so a decoder on top streams. The payload buffer grows as data arrives, so a
+/// lying length cannot force a large allocation.
+pub fn read_chunk<R: Read>(
+    r: &mut R,
+    offset: &mut u64,
+    max_chunk: u64,
+) -> Result<Chunk, DecodeError> {
+    let start = *offset;
+    let mut head = [0u8; 8];
+    read_exact_at(r, &mut head, offset, &|| {
+        format!("a chunk header at offset {start}")
+    })?;
+    let (kind, len) = parse_chunk_header(&head, start, max_chunk)?;
+    let what = || format!("chunk {} at offset {start}", name(&kind));
+    let mut payload = Vec::new();
+    let mut buf = [0u8; 1 << 16];
+    let mut remaining = len;
+    while remaining > 0 {
+        let take = remaining.min(buf.len());
+        read_exact_at(r, &mut buf[..take], offset, &what)?;
+        payload.extend_from_slice(&buf[..take]);
+        remaining -= take;
+    }
+    let mut stored = [0u8; 4];
+    read_exact_at(r, &mut stored, offset, &what)?;
+    if !crc_matches(&kind, &payload, u32::from_le_bytes(stored)) {
+        return Err(DecodeError::Crc {
+            chunk: name(&kind),
+            offset: start,
+        });
+    }
+    Ok(Chunk {
+        kind,
+        offset: start,
+        payload,
+    })
+}
+
+/// Reads only a chunk's header and the first `peek` bytes of its payload, then skips the rest
+/// of it (CRC unchecked): for scanning a file's groups without an index. Returns the type, the
+/// payload length and the bytes read.
+pub fn peek_chunk<R: Read + std::io::Seek>(
+    r: &mut R,
+    offset: &mut u64,
+    peek: usize,
+    max_chunk: u64,
+) -> Result<([u8; 4], usize, Vec<u8>), DecodeError> {
+    let start = *offset;
+    let mut head = [0u8; 8];
+    read_exact_at(r, &mut head, offset, &|| {
+        format!("a chunk header at offset {start}")
+    })?;
+    let (kind, len) = parse_chunk_header(&head, start, max_chunk)?;
+    let mut first = vec![0u8; peek.min(len)];
+    read_exact_at(r, &mut first, offset, &|| {
+        format!("chunk {} at offset {start}", name(&kind))
+    })?;
+    let skip = (len - first.len() + 4) as i64;
+    r.seek(std::io::SeekFrom::Current(skip))
+        .map_err(|source| DecodeError::Io {
+            offset: *offset,
+            source,
+        })?;
+    *offset += skip as u64;
+    Ok((kind, len, first))
+}
+
+/// Appends a chunk (type, length, payload, CRC) to `out`; refuses a payload over
+/// [`MAX_CHUNK`].
+pub fn write_chunk(out: &mut Vec<u8>, kind: &[u8; 4], payload: &[u8]) -> Result<(), DecodeError> {
+    let len = u32::try_from(payload.len())
+        .ok()
+        .filter(|&l| l as u64 <= MAX_CHUNK)
+        .ok_or(DecodeError::Limit {
+            field: "chunk length",
+            value: payload.len() as u64,
+            limit: MAX_CHUNK,
+        })?;
+    out.extend_from_slice(kind);
+    out.extend_from_slice(&len.to_le_bytes());
+    out.extend_from_slice(payload);
+    out.extend_from_slice(&crc(kind, payload).to_le_bytes());
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn crc_is_zlibs() {
+        // CRC-32 of "IEND" with no payload, as every PNG file ends: ae 42 60 82.
+        assert_eq!(crc(b"IEND", &[]), 0xAE42_6082);
+    }
+
+    #[test]
+    fn framer_assembles_chunks_from_any_split() {
+        let mut bytes = Vec::new();
+        write_chunk(&mut bytes, b"abcd", &[1, 2, 3]).unwrap();
+        write_chunk(&mut bytes, b"WXYZ", &[]).unwrap();
+        for split in 1..bytes.len() {
+            let mut f = Framer::at(100);
+            let mut got = Vec::new();
+            for piece in bytes.chunks(split) {
+                f.push(piece);
+                while let Some(c) = f.next_chunk(MAX_CHUNK).unwrap() {
+                    got.push(c);
+                }
+            }
+            assert_eq!(got.len(), 2);
+            assert_eq!((got[0].offset(), got[0].payload()), (100, &[1u8, 2, 3][..]));
+            assert_eq!((got[1].name(), got[1].offset()), ("WXYZ".to_string(), 115));
+            assert_eq!(f.offset(), 127);
+        }
+    }
+}

@@ -1,0 +1,1006 @@
+//! The streaming decoder: frames out of a `.fsk` stream while its bytes still arrive.
+//!
+//! [`StreamDecoder`] takes bytes pushed in pieces of any size ([`StreamDecoder::push`]), as a
+//! `fetch` stream or a socket delivers them; [`Decoder`] pulls them from a [`Read`] and, when
+//! the reader can also [`Seek`], seeks. Both hand out the rig as stored as soon as its chunks
+//! are in (rest positions, weights in the file's own layout, triangles: what a GPU skinning
+//! path uploads), then each frame's h matrices ([`StreamDecoder::next_handles`]) or the
+//! skinned positions ([`StreamDecoder::next_frame`], with [`crate::skinning::skin`]) as soon as
+//! the frame's group has arrived.
+//!
+//! Errors follow `format-spec.md` (section 5): every frame of every complete, valid group
+//! before the first error comes out first; then every call reports the error.
+
+use std::collections::VecDeque;
+use std::io::{Read, Seek, SeekFrom};
+
+use crate::chunk::{self, Chunk, FEND, Framer, GRUP, HEAD, INDX, REST, TOPO, TRIC, WGHT};
+use crate::coding::{matrices, rest, triangles, weights};
+use crate::error::DecodeError;
+use crate::header::{self, Header, MatrixCoding, RestCoding, WeightCoding};
+use crate::skinning::{Affine, Weights, skin};
+
+/// Limits a caller sets on what a file may make the decoder allocate (as the png crate's
+/// `Limits`). A file over them is refused when its header is read, before any allocation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Limits {
+    /// Largest vertex count N.
+    pub max_vertices: usize,
+    /// Largest handle count h.
+    pub max_handles: usize,
+    /// Largest frame count P.
+    pub max_frames: usize,
+    /// Largest number of bytes the decoder may allocate for the rig, a group and the chunk
+    /// being read (estimated from the header, see `format-spec.md` section 5).
+    pub max_bytes: usize,
+}
+
+impl Default for Limits {
+    /// The format's own limits on the counts, and 1 GiB of memory.
+    fn default() -> Self {
+        Limits {
+            max_vertices: header::MAX_VERTICES as usize,
+            max_handles: header::MAX_HANDLES as usize,
+            max_frames: header::MAX_FRAMES as usize,
+            max_bytes: 1 << 30,
+        }
+    }
+}
+
+impl Limits {
+    /// No limit beyond the format's own (for trusted files, such as the encoder's own).
+    pub fn none() -> Limits {
+        Limits {
+            max_bytes: usize::MAX,
+            ..Limits::default()
+        }
+    }
+
+    /// The bytes a file with this header may need at most: rest pose, weights (as coded, as
+    /// stored and, for the CPU, dense), triangles, and one group raw and decoded.
+    pub fn bytes_needed(header: &Header) -> u64 {
+        let (n, h, g, t) = (
+            header.vertices() as u64,
+            header.handles() as u64,
+            header.frames_per_group() as u64,
+            header.triangles() as u64,
+        );
+        let k = h.min(255);
+        let weights = match header.codings().weights {
+            WeightCoding::DenseF32 => 8 * n * h,
+            WeightCoding::SparseQuantised => (6 + 10 * k) * n + 21 * n * k + 4 * n * h,
+        };
+        24 * n + weights + 27 * t + 156 * h * g
+    }
+
+    fn check(&self, header: &Header) -> Result<(), DecodeError> {
+        let over = |field, value: u64, limit: usize| {
+            if value > limit as u64 {
+                Err(DecodeError::Limit {
+                    field,
+                    value,
+                    limit: limit as u64,
+                })
+            } else {
+                Ok(())
+            }
+        };
+        over("vertices", header.vertices() as u64, self.max_vertices)?;
+        over("handles", header.handles() as u64, self.max_handles)?;
+        over("frames", header.frames() as u64, self.max_frames)?;
+        over("bytes needed", Limits::bytes_needed(header), self.max_bytes)
+    }
+}
+
+/// The weights as the file stores them.
+#[derive(Clone, Debug)]
+enum StoredWeights {
+    /// Weight coding 0: N x h.
+    Dense(Vec<f32>),
+    /// Weight coding 1: N x K padded slots.
+    Sparse {
+        influences: usize,
+        handles: Vec<u32>,
+        values: Vec<f32>,
+    },
+}
+
+/// One entry of the trailing index: a group's first frame and the offset of its `GRUP` chunk.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct IndexEntry {
+    /// First frame of the group.
+    pub first_frame: u32,
+    /// Offset of the group's `GRUP` chunk in the file.
+    pub offset: u64,
+}
+
+/// The `FEND` chunk's bytes at the end of a file: 20 bytes.
+pub const TAIL_LEN: usize = chunk::FRAMING + 8;
+
+/// The offset of the `indx` chunk, from a file's last [`TAIL_LEN`] bytes (its `FEND` chunk),
+/// or `None` when the file has no index. For players that fetch byte ranges.
+pub fn parse_tail(tail: &[u8], file_len: u64) -> Result<Option<u64>, DecodeError> {
+    let offset = file_len.saturating_sub(TAIL_LEN as u64);
+    let mut framer = Framer::at(offset);
+    framer.push(tail);
+    let c = framer
+        .next_chunk(64)?
+        .filter(|c| c.kind() == FEND)
+        .ok_or_else(|| {
+            DecodeError::malformed(&FEND, offset, "the file does not end with a FEND chunk")
+        })?;
+    let at = fend_index_offset(&c)?;
+    if at.is_some_and(|x| x >= offset) {
+        return Err(c.malformed("the index offset is not before FEND"));
+    }
+    Ok(at)
+}
+
+fn fend_index_offset(c: &Chunk) -> Result<Option<u64>, DecodeError> {
+    let p: [u8; 8] = c.payload().try_into().map_err(|_| {
+        c.malformed(format!(
+            "payload of {} bytes, expected 8",
+            c.payload().len()
+        ))
+    })?;
+    Ok(match u64::from_le_bytes(p) {
+        0 => None,
+        x => Some(x),
+    })
+}
+
+/// The entries of an `indx` chunk given as bytes (the whole chunk, framing included), read at
+/// `offset`: for players that fetch byte ranges. Checks the entries' order (first frames
+/// strictly increasing from 0, offsets increasing and before the index).
+pub fn parse_index(bytes: &[u8], offset: u64) -> Result<Vec<IndexEntry>, DecodeError> {
+    let mut framer = Framer::at(offset);
+    framer.push(bytes);
+    let c = framer
+        .next_chunk(header::MAX_CHUNK)?
+        .ok_or_else(|| DecodeError::Truncated {
+            offset: offset + bytes.len() as u64,
+            what: format!("the indx chunk at offset {offset}"),
+        })?;
+    if c.kind() != INDX {
+        return Err(c.malformed("expected the indx chunk here"));
+    }
+    index_entries(&c)
+}
+
+fn index_entries(c: &Chunk) -> Result<Vec<IndexEntry>, DecodeError> {
+    let p = c.payload();
+    let count = p
+        .get(..4)
+        .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as usize)
+        .ok_or_else(|| c.malformed("payload too short"))?;
+    if p.len() as u64 != 4 + 12 * count as u64 {
+        return Err(c.malformed(format!("{} bytes do not hold {count} entries", p.len())));
+    }
+    let entries: Vec<IndexEntry> = p[4..]
+        .chunks_exact(12)
+        .map(|e| IndexEntry {
+            first_frame: u32::from_le_bytes(e[..4].try_into().expect("4 bytes")),
+            offset: u64::from_le_bytes(e[4..].try_into().expect("8 bytes")),
+        })
+        .collect();
+    let ordered = entries.first().is_none_or(|e| e.first_frame == 0)
+        && entries
+            .windows(2)
+            .all(|w| w[0].first_frame < w[1].first_frame && w[0].offset < w[1].offset)
+        && entries.last().is_none_or(|e| e.offset < c.offset());
+    if !ordered {
+        return Err(c.malformed("entries out of order"));
+    }
+    Ok(entries)
+}
+
+/// Where the decoder is in the file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Stage {
+    /// Before the signature.
+    Start,
+    /// Waiting for `HEAD`.
+    Head,
+    /// Reading the static chunks.
+    Static,
+    /// Reading groups.
+    Groups,
+    /// After `indx`, waiting for `FEND`.
+    Index,
+    /// After `FEND`.
+    Done,
+}
+
+/// What a push decoder has for the caller.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Next {
+    /// Frame `p` is in the buffer.
+    Frame(usize),
+    /// Nothing yet: the frame's group has not arrived (push more bytes).
+    NeedData,
+    /// Every frame has been handed out and the stream ended properly.
+    End,
+}
+
+/// The push decoder (see the module documentation).
+pub struct StreamDecoder {
+    limits: Limits,
+    framer: Framer,
+    stage: Stage,
+    version: (u16, u16),
+    header: Option<Header>,
+    rest: Option<Vec<[f32; 3]>>,
+    weights: Option<StoredWeights>,
+    /// A dense copy of sparse weights when the dense path skins faster (K > h / 4).
+    dense_for_cpu: Option<Vec<f32>>,
+    triangles: Option<Vec<[u32; 3]>>,
+    /// Whole, CRC-checked groups not yet decoded.
+    pending: VecDeque<Chunk>,
+    /// Matrices of the group in hand, frame-major, and its first frame.
+    group: Vec<Affine>,
+    group_first: usize,
+    /// Next frame to hand out.
+    next: usize,
+    /// First frame the next `GRUP` chunk must start at.
+    expect_first: usize,
+    /// Groups read in order from the start, for checking the index (None after a seek).
+    seen: Option<Vec<IndexEntry>>,
+    index_offset: Option<u64>,
+    /// The first error, reported once the frames before it are out.
+    error: Option<DecodeError>,
+    scratch: Vec<Affine>,
+}
+
+impl Default for StreamDecoder {
+    fn default() -> Self {
+        StreamDecoder::new(Limits::default())
+    }
+}
+
+impl StreamDecoder {
+    /// A decoder for a whole file, starting at its first byte.
+    pub fn new(limits: Limits) -> StreamDecoder {
+        StreamDecoder {
+            limits,
+            framer: Framer::at(0),
+            stage: Stage::Start,
+            version: (0, 0),
+            header: None,
+            rest: None,
+            weights: None,
+            dense_for_cpu: None,
+            triangles: None,
+            pending: VecDeque::new(),
+            group: Vec::new(),
+            group_first: 0,
+            next: 0,
+            expect_first: 0,
+            seen: Some(Vec::new()),
+            index_offset: None,
+            error: None,
+            scratch: Vec::new(),
+        }
+    }
+
+    /// Feeds the next bytes of the file, in pieces of any size. Chunks are taken in as soon
+    /// as they are whole. An error means the stream is broken there: no further bytes are
+    /// used, but every frame before the error can still be taken out.
+    pub fn push(&mut self, bytes: &[u8]) -> Result<(), DecodeError> {
+        if let Some(e) = &self.error {
+            return Err(e.duplicate());
+        }
+        if self.stage == Stage::Done {
+            if bytes.is_empty() {
+                return Ok(());
+            }
+            let at = self.framer.offset();
+            return Err(self.fail(DecodeError::malformed(
+                &FEND,
+                at,
+                format!("{} bytes after FEND (nothing may follow it)", bytes.len()),
+            )));
+        }
+        self.framer.push(bytes);
+        match self.drain() {
+            Ok(()) => Ok(()),
+            Err(e) => Err(self.fail(e)),
+        }
+    }
+
+    fn drain(&mut self) -> Result<(), DecodeError> {
+        if self.stage == Stage::Start {
+            let Some(start) = self.framer.take(12) else {
+                return Ok(());
+            };
+            self.version = header::parse_start(&start.try_into().expect("12 bytes"))?;
+            self.stage = Stage::Head;
+        }
+        while self.stage != Stage::Done {
+            let max = self.max_chunk();
+            match self.framer.next_chunk(max)? {
+                Some(c) => self.take_chunk(c)?,
+                None => break,
+            }
+        }
+        if self.stage == Stage::Done && !self.framer.buffered().is_empty() {
+            let n = self.framer.buffered().len();
+            return Err(DecodeError::malformed(
+                &FEND,
+                self.framer.offset(),
+                format!("{n} bytes after FEND (nothing may follow it)"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The input has ended: a stream that stopped before `FEND` is truncated (reported after
+    /// the frames before the cut).
+    pub fn finish(&mut self) -> Result<(), DecodeError> {
+        if let Some(e) = &self.error {
+            return Err(e.duplicate());
+        }
+        if self.stage == Stage::Done {
+            return Ok(());
+        }
+        let e = DecodeError::Truncated {
+            offset: self.framer.offset() + self.framer.buffered().len() as u64,
+            what: if self.stage == Stage::Start {
+                "the signature".into()
+            } else {
+                self.framer.pending()
+            },
+        };
+        Err(self.fail(e))
+    }
+
+    /// Records the first error; returns a copy for the caller.
+    fn fail(&mut self, e: DecodeError) -> DecodeError {
+        let copy = e.duplicate();
+        if self.error.is_none() {
+            self.error = Some(e);
+        }
+        copy
+    }
+
+    fn max_chunk(&self) -> u64 {
+        (self.limits.max_bytes as u64).min(header::MAX_CHUNK)
+    }
+
+    /// Takes in one whole chunk, by the order rules of `format-spec.md` (section 3).
+    pub(crate) fn take_chunk(&mut self, c: Chunk) -> Result<(), DecodeError> {
+        match self.stage {
+            Stage::Start => Err(c.malformed("chunk before the signature")),
+            Stage::Head => {
+                if c.kind() != HEAD {
+                    return Err(c.malformed("the first chunk must be HEAD"));
+                }
+                let h = Header::parse(c.payload(), self.version, c.offset())?;
+                self.limits.check(&h)?;
+                self.scratch = vec![[0f32; 12]; h.handles()];
+                self.header = Some(h);
+                self.stage = Stage::Static;
+                Ok(())
+            }
+            Stage::Static => self.take_static(c),
+            Stage::Groups | Stage::Index => self.take_groups(c),
+            Stage::Done => Err(c.malformed("a chunk after FEND")),
+        }
+    }
+
+    fn header_ref(&self) -> &Header {
+        self.header.as_ref().expect("header read")
+    }
+
+    fn take_static(&mut self, c: Chunk) -> Result<(), DecodeError> {
+        let h = self.header_ref().clone();
+        let (n, handles, t) = (h.vertices(), h.handles(), h.triangles());
+        match c.kind() {
+            TRIC | TOPO => {
+                if t == 0 {
+                    return Err(c.malformed("a topology chunk, but HEAD declares no triangles"));
+                }
+                if self.triangles.is_some() {
+                    return Err(c.malformed("a second topology chunk"));
+                }
+                if self.rest.is_some() || self.weights.is_some() {
+                    return Err(c.malformed("the topology must come before REST and WGHT"));
+                }
+                self.triangles = Some(if c.kind() == TRIC {
+                    triangles::decode(&c, t, n)?
+                } else {
+                    triangles::decode_topo(&c, t, n)?
+                });
+            }
+            REST | WGHT => {
+                if t > 0 && self.triangles.is_none() {
+                    return Err(c.malformed(format!(
+                        "HEAD declares {t} triangles, but no topology chunk precedes {}",
+                        c.name()
+                    )));
+                }
+                if c.kind() == REST {
+                    if self.rest.is_some() {
+                        return Err(c.malformed("a second REST chunk"));
+                    }
+                    self.rest = Some(match h.codings().rest {
+                        RestCoding::F32 => rest::decode_f32(&c, n)?,
+                        RestCoding::Grid => rest::QuantisedRest::decode(&c, n)?.dequantise(),
+                    });
+                } else {
+                    if self.weights.is_some() {
+                        return Err(c.malformed("a second WGHT chunk"));
+                    }
+                    self.weights = Some(match h.codings().weights {
+                        WeightCoding::DenseF32 => {
+                            StoredWeights::Dense(weights::decode_dense(&c, n, handles)?)
+                        }
+                        WeightCoding::SparseQuantised => {
+                            let (influences, idx, values) =
+                                weights::QuantisedWeights::decode(&c, n, handles)?.dequantise();
+                            StoredWeights::Sparse {
+                                influences,
+                                handles: idx,
+                                values,
+                            }
+                        }
+                    });
+                }
+                if self.rest.is_some() && self.weights.is_some() {
+                    self.prepare_cpu();
+                    self.stage = Stage::Groups;
+                }
+            }
+            _ => self.other(&c)?,
+        }
+        Ok(())
+    }
+
+    /// Chooses the CPU's weight layout: blending K matrices per vertex beats the dense
+    /// product only for K well below h (identical results either way).
+    fn prepare_cpu(&mut self) {
+        let (n, h) = (self.header_ref().vertices(), self.header_ref().handles());
+        if let Some(StoredWeights::Sparse { influences, .. }) = &self.weights
+            && 4 * influences > h
+        {
+            self.dense_for_cpu = Some(self.weights().to_dense(n, h));
+        }
+    }
+
+    fn take_groups(&mut self, c: Chunk) -> Result<(), DecodeError> {
+        let (p, g) = (
+            self.header_ref().frames(),
+            self.header_ref().frames_per_group(),
+        );
+        match c.kind() {
+            GRUP => {
+                if self.stage == Stage::Index {
+                    return Err(c.malformed("a group after the index"));
+                }
+                let (first, count) = group_range(&c)?;
+                if count == 0 || count > g || first + count > p {
+                    return Err(c.malformed(format!("group of {count} frames from frame {first}")));
+                }
+                if first != self.expect_first {
+                    return Err(c.malformed(format!(
+                        "group starts at frame {first}, expected {}",
+                        self.expect_first
+                    )));
+                }
+                self.expect_first = first + count;
+                if let Some(seen) = &mut self.seen {
+                    seen.push(IndexEntry {
+                        first_frame: first as u32,
+                        offset: c.offset(),
+                    });
+                }
+                self.pending.push_back(c);
+            }
+            INDX => {
+                if self.stage == Stage::Index {
+                    return Err(c.malformed("a second indx chunk"));
+                }
+                if self.expect_first < p {
+                    return Err(c.malformed(format!(
+                        "the index comes after frame {} of {p}",
+                        self.expect_first
+                    )));
+                }
+                let entries = index_entries(&c)?;
+                if let Some(seen) = &self.seen
+                    && &entries != seen
+                {
+                    return Err(c.malformed("the index does not list the file's groups"));
+                }
+                self.index_offset = Some(c.offset());
+                self.stage = Stage::Index;
+            }
+            FEND => {
+                if self.expect_first < p {
+                    return Err(c.malformed(format!(
+                        "the stream ends after frame {} of {p}",
+                        self.expect_first
+                    )));
+                }
+                let at = fend_index_offset(&c)?;
+                if self.seen.is_some() && at != self.index_offset {
+                    return Err(c.malformed(match (at, self.index_offset) {
+                        (Some(x), Some(y)) => {
+                            format!("index offset {x}, but the indx chunk is at {y}")
+                        }
+                        (Some(x), None) => {
+                            format!("index offset {x}, but the file has no indx chunk")
+                        }
+                        _ => "index offset 0, but the file has an indx chunk".to_string(),
+                    }));
+                }
+                self.stage = Stage::Done;
+            }
+            _ => self.other(&c)?,
+        }
+        Ok(())
+    }
+
+    /// Skips an ancillary chunk; refuses a misplaced known chunk or an unknown critical one.
+    fn other(&self, c: &Chunk) -> Result<(), DecodeError> {
+        if [HEAD, REST, WGHT, GRUP, FEND, INDX, TRIC, TOPO].contains(&c.kind()) {
+            Err(c.malformed("chunk out of order"))
+        } else if c.is_critical() {
+            Err(DecodeError::UnknownCritical {
+                chunk: c.name(),
+                offset: c.offset(),
+            })
+        } else {
+            Ok(())
+        }
+    }
+
+    /// The header, once read.
+    pub fn header(&self) -> Option<&Header> {
+        self.header.as_ref()
+    }
+
+    /// True once the rest pose and the weights (and the triangles) are in.
+    pub fn has_rig(&self) -> bool {
+        self.rest.is_some() && self.weights.is_some()
+    }
+
+    /// Rest positions (N), once in (empty before).
+    pub fn rest(&self) -> &[[f32; 3]] {
+        self.rest.as_deref().unwrap_or(&[])
+    }
+
+    /// The weights in the file's own layout, once in: dense N x h for weight coding 0, K
+    /// (handle, weight) slots per vertex for weight coding 1 (empty dense before).
+    pub fn weights(&self) -> Weights<'_> {
+        match &self.weights {
+            Some(StoredWeights::Dense(w)) => Weights::Dense(w),
+            Some(StoredWeights::Sparse {
+                influences,
+                handles,
+                values,
+            }) => Weights::Sparse {
+                influences: *influences,
+                handles,
+                values,
+            },
+            None => Weights::Dense(&[]),
+        }
+    }
+
+    /// Triangles, when the file carries them.
+    pub fn triangles(&self) -> Option<&[[u32; 3]]> {
+        self.triangles.as_deref()
+    }
+
+    /// Index of the frame the next call hands out.
+    pub fn position(&self) -> usize {
+        self.next
+    }
+
+    /// Bytes taken in so far (the offset of the next byte expected).
+    pub fn offset(&self) -> u64 {
+        self.framer.offset() + self.framer.buffered().len() as u64
+    }
+
+    /// The groups read so far in file order (first frame, offset of the `GRUP` chunk).
+    pub fn groups_seen(&self) -> &[IndexEntry] {
+        self.seen.as_deref().unwrap_or(&[])
+    }
+
+    /// Copies the next frame's h matrices (12 f32 each, row-major 3x4) into `matrices`.
+    pub fn next_handles(&mut self, matrices: &mut [Affine]) -> Result<Next, DecodeError> {
+        let Some(header) = &self.header else {
+            return match &self.error {
+                Some(e) => Err(e.duplicate()),
+                None => Ok(Next::NeedData),
+            };
+        };
+        let (h, p) = (header.handles(), header.frames());
+        if matrices.len() != h {
+            return Err(DecodeError::BufferLength {
+                what: "matrices",
+                expected: h,
+                found: matrices.len(),
+            });
+        }
+        if self.next >= p {
+            return match (&self.error, self.stage) {
+                (Some(e), _) => Err(e.duplicate()),
+                (None, Stage::Done) => Ok(Next::End),
+                (None, _) => Ok(Next::NeedData),
+            };
+        }
+        loop {
+            let in_hand = self.next >= self.group_first
+                && (self.next - self.group_first) * h < self.group.len();
+            if in_hand {
+                let k = (self.next - self.group_first) * h;
+                matrices.copy_from_slice(&self.group[k..k + h]);
+                self.next += 1;
+                return Ok(Next::Frame(self.next - 1));
+            }
+            let Some(c) = self.pending.pop_front() else {
+                return match &self.error {
+                    Some(e) => Err(e.duplicate()),
+                    None => Ok(Next::NeedData),
+                };
+            };
+            let (first, count) = group_range(&c)?;
+            let decoded = match self.header_ref().codings().matrices {
+                MatrixCoding::F32 => matrices::decode_f32_group(&c, h, count),
+                MatrixCoding::Quantised => matrices::decode_quantised_group(&c, h, count),
+            };
+            match decoded {
+                Ok(m) => {
+                    self.group = m;
+                    self.group_first = first;
+                }
+                Err(e) => {
+                    // This group is the first broken part: later chunks are dropped.
+                    self.pending.clear();
+                    self.error = Some(e.duplicate());
+                    return Err(e);
+                }
+            }
+        }
+    }
+
+    /// Skins the next frame into `positions` (N).
+    pub fn next_frame(&mut self, positions: &mut [[f32; 3]]) -> Result<Next, DecodeError> {
+        if let Some(h) = &self.header
+            && positions.len() != h.vertices()
+        {
+            return Err(DecodeError::BufferLength {
+                what: "positions",
+                expected: h.vertices(),
+                found: positions.len(),
+            });
+        }
+        let mut matrices = std::mem::take(&mut self.scratch);
+        let next = self.next_handles(&mut matrices);
+        if let Ok(Next::Frame(_)) = next {
+            let weights = match &self.dense_for_cpu {
+                Some(d) => Weights::Dense(d),
+                None => self.weights(),
+            };
+            let skinned = skin(self.rest(), weights, &matrices, positions);
+            debug_assert!(skinned.is_ok(), "the decoder's own buffers agree");
+        }
+        self.scratch = matrices;
+        next
+    }
+
+    /// Makes the bytes pushed from now on start at `entry`'s group (a player that fetched
+    /// the index and then a byte range), and `frame` (in that group) the next one handed out.
+    /// Clears what was pending and any error; the index is no longer checked against the
+    /// groups read.
+    pub fn seek_to_group(&mut self, entry: IndexEntry, frame: usize) -> Result<(), DecodeError> {
+        if !self.has_rig() {
+            return Err(DecodeError::Seek {
+                frame,
+                reason: "the rig has not been read yet".into(),
+            });
+        }
+        let p = self.header_ref().frames();
+        if frame >= p || (frame as u64) < entry.first_frame as u64 {
+            return Err(DecodeError::Seek {
+                frame,
+                reason: format!(
+                    "not in the group from frame {} of {p} frames",
+                    entry.first_frame
+                ),
+            });
+        }
+        self.framer = Framer::at(entry.offset);
+        self.stage = Stage::Groups;
+        self.pending.clear();
+        self.group.clear();
+        self.group_first = entry.first_frame as usize;
+        self.expect_first = entry.first_frame as usize;
+        self.next = frame;
+        self.seen = None;
+        self.index_offset = None;
+        self.error = None;
+        Ok(())
+    }
+}
+
+/// A `GRUP` chunk's first frame and frame count.
+fn group_range(c: &Chunk) -> Result<(usize, usize), DecodeError> {
+    let field = |k: usize| {
+        c.payload()
+            .get(4 * k..4 * k + 4)
+            .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as usize)
+            .ok_or_else(|| c.malformed("payload too short"))
+    };
+    Ok((field(0)?, field(1)?))
+}
+
+/// The pull decoder: reads a `.fsk` stream from a reader, chunk by chunk, exactly as far as
+/// the frames asked for need (see the module documentation).
+pub struct Decoder<R> {
+    reader: R,
+    offset: u64,
+    core: StreamDecoder,
+    /// Offset of the first chunk after the static ones.
+    after_static: u64,
+    /// The group table for seeking, read once.
+    table: Option<Vec<IndexEntry>>,
+}
+
+impl<R: Read> Decoder<R> {
+    /// Reads the signature, version, header and static chunks, with the default [`Limits`].
+    pub fn new(reader: R) -> Result<Decoder<R>, DecodeError> {
+        Decoder::with_limits(reader, Limits::default())
+    }
+
+    /// As [`Decoder::new`], with the caller's limits.
+    pub fn with_limits(mut reader: R, limits: Limits) -> Result<Decoder<R>, DecodeError> {
+        let mut offset = 0;
+        let mut start = [0u8; 12];
+        chunk::read_exact_at(&mut reader, &mut start, &mut offset, &|| {
+            "the signature".into()
+        })?;
+        let mut core = StreamDecoder::new(limits);
+        core.version = header::parse_start(&start)?;
+        core.stage = Stage::Head;
+        core.framer = Framer::at(12);
+        while !core.has_rig() {
+            let c = chunk::read_chunk(&mut reader, &mut offset, core.max_chunk())?;
+            core.take_chunk(c)?;
+        }
+        core.framer = Framer::at(offset);
+        Ok(Decoder {
+            reader,
+            offset,
+            core,
+            after_static: offset,
+            table: None,
+        })
+    }
+
+    /// Reads the next chunk into the core; a read error becomes the core's error.
+    fn read_more(&mut self) {
+        let max = self.core.max_chunk();
+        let result = chunk::read_chunk(&mut self.reader, &mut self.offset, max)
+            .and_then(|c| self.core.take_chunk(c))
+            .and_then(|()| {
+                if self.core.stage == Stage::Done {
+                    // Nothing may follow FEND.
+                    let mut byte = [0u8; 1];
+                    match self.reader.read(&mut byte) {
+                        Ok(0) => Ok(()),
+                        Ok(_) => Err(DecodeError::malformed(
+                            &FEND,
+                            self.offset,
+                            "bytes after FEND (nothing may follow it)",
+                        )),
+                        Err(source) => Err(DecodeError::Io {
+                            offset: self.offset,
+                            source,
+                        }),
+                    }
+                } else {
+                    Ok(())
+                }
+            });
+        self.core.framer = Framer::at(self.offset);
+        if let Err(e) = result {
+            self.core.fail(e);
+        }
+    }
+
+    /// The header.
+    pub fn header(&self) -> &Header {
+        self.core.header_ref()
+    }
+
+    /// Rest positions (N).
+    pub fn rest(&self) -> &[[f32; 3]] {
+        self.core.rest()
+    }
+
+    /// The weights in the file's own layout (see [`StreamDecoder::weights`]).
+    pub fn weights(&self) -> Weights<'_> {
+        self.core.weights()
+    }
+
+    /// Triangles, when the file carries them.
+    pub fn triangles(&self) -> Option<&[[u32; 3]]> {
+        self.core.triangles()
+    }
+
+    /// Index of the frame the next call hands out.
+    pub fn position(&self) -> usize {
+        self.core.position()
+    }
+
+    /// Copies the next frame's h matrices into `matrices` and returns its index, or `None`
+    /// after the last frame of a well-ended stream.
+    pub fn next_handles(&mut self, matrices: &mut [Affine]) -> Result<Option<usize>, DecodeError> {
+        loop {
+            match self.core.next_handles(matrices)? {
+                Next::Frame(p) => return Ok(Some(p)),
+                Next::End => return Ok(None),
+                Next::NeedData => self.read_more(),
+            }
+        }
+    }
+
+    /// Skins the next frame into `positions` (N) and returns its index, or `None` after the
+    /// last frame of a well-ended stream.
+    pub fn next_frame(&mut self, positions: &mut [[f32; 3]]) -> Result<Option<usize>, DecodeError> {
+        loop {
+            match self.core.next_frame(positions)? {
+                Next::Frame(p) => return Ok(Some(p)),
+                Next::End => return Ok(None),
+                Next::NeedData => self.read_more(),
+            }
+        }
+    }
+}
+
+impl<R: Read + Seek> Decoder<R> {
+    /// Makes `frame` the next frame handed out, through the trailing index (read once) or,
+    /// in a file without a usable one, by scanning the chunk headers after the rig. A seek
+    /// that fails leaves the decoder as it was.
+    pub fn seek(&mut self, frame: usize) -> Result<(), DecodeError> {
+        let p = self.core.header_ref().frames();
+        if frame >= p {
+            return Err(DecodeError::Seek {
+                frame,
+                reason: format!("the file has {p} frames"),
+            });
+        }
+        let resume = self.offset;
+        let result = self.locate(frame).and_then(|entry| {
+            // The index may be stale: check that a group starting there is where it says.
+            match self.group_at(entry) {
+                Ok(()) => Ok(entry),
+                Err(_) => {
+                    self.table = Some(self.scan()?);
+                    let entry = self.locate(frame)?;
+                    self.group_at(entry).map(|()| entry)
+                }
+            }
+        });
+        match result {
+            Ok(entry) => {
+                self.reposition(entry.offset)?;
+                self.core.seek_to_group(entry, frame)
+            }
+            Err(e) => {
+                self.reposition(resume)?;
+                Err(match e {
+                    DecodeError::Seek { .. } => e,
+                    other => DecodeError::Seek {
+                        frame,
+                        reason: other.to_string(),
+                    },
+                })
+            }
+        }
+    }
+
+    fn reposition(&mut self, offset: u64) -> Result<(), DecodeError> {
+        self.reader
+            .seek(SeekFrom::Start(offset))
+            .map_err(|source| DecodeError::Io { offset, source })?;
+        self.offset = offset;
+        Ok(())
+    }
+
+    /// The group holding `frame`, from the table (built on first use).
+    fn locate(&mut self, frame: usize) -> Result<IndexEntry, DecodeError> {
+        if self.table.is_none() {
+            self.table = Some(match self.read_index() {
+                Ok(Some(t)) => t,
+                _ => self.scan()?,
+            });
+        }
+        let table = self.table.as_ref().expect("built above");
+        table
+            .iter()
+            .rev()
+            .find(|e| e.first_frame as usize <= frame)
+            .copied()
+            .ok_or_else(|| DecodeError::Seek {
+                frame,
+                reason: "no group holds it".into(),
+            })
+    }
+
+    /// The trailing index, or `None` when the file has none.
+    fn read_index(&mut self) -> Result<Option<Vec<IndexEntry>>, DecodeError> {
+        let end = self
+            .reader
+            .seek(SeekFrom::End(0))
+            .map_err(|source| DecodeError::Io { offset: 0, source })?;
+        if end < TAIL_LEN as u64 {
+            return Ok(None);
+        }
+        self.reposition(end - TAIL_LEN as u64)?;
+        let mut tail = vec![0u8; TAIL_LEN];
+        chunk::read_exact_at(&mut self.reader, &mut tail, &mut self.offset, &|| {
+            "FEND".into()
+        })?;
+        let Some(at) = parse_tail(&tail, end)? else {
+            return Ok(None);
+        };
+        self.reposition(at)?;
+        let c = chunk::read_chunk(&mut self.reader, &mut self.offset, header::MAX_CHUNK)?;
+        if c.kind() != INDX {
+            return Err(c.malformed("FEND does not point at the indx chunk"));
+        }
+        index_entries(&c).map(Some)
+    }
+
+    /// The groups found by reading chunk headers from the end of the rig onwards (payloads
+    /// skipped); stops at `FEND` or wherever the file stops making sense.
+    fn scan(&mut self) -> Result<Vec<IndexEntry>, DecodeError> {
+        self.reposition(self.after_static)?;
+        let mut table = Vec::new();
+        loop {
+            let at = self.offset;
+            match chunk::peek_chunk(&mut self.reader, &mut self.offset, 8, header::MAX_CHUNK) {
+                Ok((kind, _, first)) if kind == GRUP && first.len() == 8 => {
+                    table.push(IndexEntry {
+                        first_frame: u32::from_le_bytes(first[..4].try_into().expect("4 bytes")),
+                        offset: at,
+                    });
+                }
+                Ok((kind, _, _)) if kind == FEND => break,
+                Ok(_) => {}
+                Err(_) => break,
+            }
+        }
+        if table.is_empty() {
+            return Err(DecodeError::Seek {
+                frame: 0,
+                reason: "no group found".into(),
+            });
+        }
+        Ok(table)
+    }
+
+    /// Checks that a `GRUP` chunk starting at `entry.first_frame` is at `entry.offset`.
+    fn group_at(&mut self, entry: IndexEntry) -> Result<(), DecodeError> {
+        self.reposition(entry.offset)?;
+        let (kind, _, first) =
+            chunk::peek_chunk(&mut self.reader, &mut self.offset, 8, header::MAX_CHUNK)?;
+        let ok = kind == GRUP
+            && first.len() == 8
+            && u32::from_le_bytes(first[..4].try_into().expect("4 bytes")) == entry.first_frame;
+        if ok {
+            Ok(())
+        } else {
+            Err(DecodeError::Seek {
+                frame: entry.first_frame as usize,
+                reason: format!(
+                    "no group from frame {} at offset {}",
+                    entry.first_frame, entry.offset
+                ),
+            })
+        }
+    }
+}

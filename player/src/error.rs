@@ -1,0 +1,168 @@
+//! The one error type of the player: what was wrong with the stream, and where.
+
+/// An error reading a `.fsk` stream; offsets are bytes from the start of the file.
+#[derive(Debug, thiserror::Error)]
+pub enum DecodeError {
+    /// The reader failed.
+    #[error("i/o error at offset {offset}: {source}")]
+    Io {
+        /// Where.
+        offset: u64,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The stream ended early.
+    #[error("truncated: the stream ends at offset {offset}, inside {what}")]
+    Truncated {
+        /// Where the data ended.
+        offset: u64,
+        /// What was being read.
+        what: String,
+    },
+    /// Not a flatskin file.
+    #[error("not a flatskin file (bad signature)")]
+    NotFlatskin,
+    /// A major version this decoder does not implement.
+    #[error(
+        "unsupported format version {major}.{minor} (this decoder reads {}.x)",
+        crate::header::MAJOR
+    )]
+    UnsupportedVersion {
+        /// Major version.
+        major: u16,
+        /// Minor version.
+        minor: u16,
+    },
+    /// CRC mismatch.
+    #[error("CRC mismatch in chunk {chunk} at offset {offset}: the file is corrupt")]
+    Crc {
+        /// Chunk type.
+        chunk: String,
+        /// Chunk offset.
+        offset: u64,
+    },
+    /// An unknown critical chunk.
+    #[error("unknown critical chunk {chunk} at offset {offset} (written by a newer encoder?)")]
+    UnknownCritical {
+        /// Chunk type.
+        chunk: String,
+        /// Chunk offset.
+        offset: u64,
+    },
+    /// A value beyond the format's or the caller's limits, refused before allocating.
+    #[error("{field} = {value} exceeds the limit {limit}")]
+    Limit {
+        /// Field.
+        field: &'static str,
+        /// Value.
+        value: u64,
+        /// Limit.
+        limit: u64,
+    },
+    /// A chunk whose content breaks a rule of `format-spec.md`.
+    #[error("malformed chunk {chunk} at offset {offset}: {reason}")]
+    Malformed {
+        /// Chunk type.
+        chunk: String,
+        /// Chunk offset.
+        offset: u64,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A caller's buffer of the wrong length (a programming error, reported, never a panic).
+    #[error("buffer of {found} {what}, expected {expected}")]
+    BufferLength {
+        /// What the buffer holds.
+        what: &'static str,
+        /// Length needed.
+        expected: usize,
+        /// Length given.
+        found: usize,
+    },
+    /// A seek that cannot be served: the frame is past the end, or the file has no usable
+    /// index and cannot be scanned.
+    #[error("cannot seek to frame {frame}: {reason}")]
+    Seek {
+        /// The frame asked for.
+        frame: usize,
+        /// Why not.
+        reason: String,
+    },
+}
+
+impl DecodeError {
+    /// A malformed-chunk error.
+    pub(crate) fn malformed(chunk: &[u8; 4], offset: u64, reason: impl Into<String>) -> Self {
+        DecodeError::Malformed {
+            chunk: crate::chunk::name(chunk),
+            offset,
+            reason: reason.into(),
+        }
+    }
+
+    /// The same error again (an i/o error keeps its kind and message): a decoder reports its
+    /// error on every call after it.
+    pub fn duplicate(&self) -> DecodeError {
+        use DecodeError::*;
+        match self {
+            Io { offset, source } => Io {
+                offset: *offset,
+                source: std::io::Error::new(source.kind(), source.to_string()),
+            },
+            Truncated { offset, what } => Truncated {
+                offset: *offset,
+                what: what.clone(),
+            },
+            NotFlatskin => NotFlatskin,
+            UnsupportedVersion { major, minor } => UnsupportedVersion {
+                major: *major,
+                minor: *minor,
+            },
+            Crc { chunk, offset } => Crc {
+                chunk: chunk.clone(),
+                offset: *offset,
+            },
+            UnknownCritical { chunk, offset } => UnknownCritical {
+                chunk: chunk.clone(),
+                offset: *offset,
+            },
+            Limit {
+                field,
+                value,
+                limit,
+            } => Limit {
+                field,
+                value: *value,
+                limit: *limit,
+            },
+            Malformed {
+                chunk,
+                offset,
+                reason,
+            } => Malformed {
+                chunk: chunk.clone(),
+                offset: *offset,
+                reason: reason.clone(),
+            },
+            BufferLength {
+                what,
+                expected,
+                found,
+            } => BufferLength {
+                what,
+                expected: *expected,
+                found: *found,
+            },
+            Seek { frame, reason } => Seek {
+                frame: *frame,
+                reason: reason.clone(),
+            },
+        }
+    }
+
+    /// True for an error that only says the stream stopped early (more bytes may still come).
+    pub fn is_truncation(&self) -> bool {
+        matches!(self, DecodeError::Truncated { .. })
+    }
+}

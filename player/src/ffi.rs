@@ -1,0 +1,392 @@
+//! A C ABI over the push decoder, for engines (link the `cdylib`) and for hosts of the `.wasm`
+//! build (JavaScript allocates with [`fsk_alloc`], copies bytes in, and reads results out of
+//! the module's memory).
+//!
+//! A decoder is an opaque pointer from [`fsk_decoder_new`], freed by [`fsk_decoder_free`].
+//! Calls return 0 (or a frame index) on success and a negative value on error, the message of
+//! which [`fsk_error`] copies out. Buffers are the caller's: a wrong length is an error, never
+//! a write past its end. Arrays the decoder owns ([`fsk_rest`], ...) stay valid until the
+//! decoder is freed.
+
+use crate::decoder::{IndexEntry, Limits, Next, StreamDecoder};
+use crate::error::DecodeError;
+use crate::header::{MatrixCoding, RestCoding, WeightCoding};
+use crate::skinning::{Affine, Weights};
+
+/// The decoder behind the C ABI's opaque pointer.
+pub struct FskDecoder {
+    inner: StreamDecoder,
+    message: String,
+    positions: Vec<[f32; 3]>,
+    matrices: Vec<Affine>,
+}
+
+/// `fsk_next_frame` / `fsk_next_handles`: the frame's group has not arrived yet.
+pub const FSK_NEED_DATA: i64 = -1;
+/// `fsk_next_frame` / `fsk_next_handles`: every frame has been handed out.
+pub const FSK_END: i64 = -2;
+/// Any call: an error; [`fsk_error`] has the message.
+pub const FSK_ERROR: i64 = -3;
+
+fn decoder<'a>(d: *mut FskDecoder) -> Option<&'a mut FskDecoder> {
+    // SAFETY: the caller passes a pointer from fsk_decoder_new (or null), per this module's
+    // contract.
+    unsafe { d.as_mut() }
+}
+
+impl FskDecoder {
+    fn record(&mut self, e: DecodeError) -> i64 {
+        self.message = e.to_string();
+        FSK_ERROR
+    }
+}
+
+/// A new decoder; `max_bytes` bounds what a file may make it allocate (0: 1 GiB).
+#[unsafe(no_mangle)]
+pub extern "C" fn fsk_decoder_new(max_bytes: u64) -> *mut FskDecoder {
+    let mut limits = Limits::default();
+    if max_bytes > 0 {
+        limits.max_bytes = usize::try_from(max_bytes).unwrap_or(usize::MAX);
+    }
+    Box::into_raw(Box::new(FskDecoder {
+        inner: StreamDecoder::new(limits),
+        message: String::new(),
+        positions: Vec::new(),
+        matrices: Vec::new(),
+    }))
+}
+
+/// Frees a decoder (null is ignored).
+///
+/// # Safety
+/// `d` comes from [`fsk_decoder_new`] and is not used afterwards.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_decoder_free(d: *mut FskDecoder) {
+    if !d.is_null() {
+        // SAFETY: per the contract, d came from Box::into_raw in fsk_decoder_new.
+        drop(unsafe { Box::from_raw(d) });
+    }
+}
+
+/// Feeds `len` bytes at `data`. Returns 0, or [`FSK_ERROR`] (frames before the error can
+/// still be taken out).
+///
+/// # Safety
+/// `d` is a live decoder; `data` points at `len` readable bytes (or `len` is 0).
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_push(d: *mut FskDecoder, data: *const u8, len: usize) -> i64 {
+    let Some(d) = decoder(d) else {
+        return FSK_ERROR;
+    };
+    let bytes = if len == 0 || data.is_null() {
+        &[][..]
+    } else {
+        // SAFETY: the caller guarantees len readable bytes at data.
+        unsafe { std::slice::from_raw_parts(data, len) }
+    };
+    match d.inner.push(bytes) {
+        Ok(()) => 0,
+        Err(e) => d.record(e),
+    }
+}
+
+/// The input has ended. Returns 0, or [`FSK_ERROR`] (a stream cut before its end).
+///
+/// # Safety
+/// `d` is a live decoder.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_finish(d: *mut FskDecoder) -> i64 {
+    let Some(d) = decoder(d) else {
+        return FSK_ERROR;
+    };
+    match d.inner.finish() {
+        Ok(()) => 0,
+        Err(e) => d.record(e),
+    }
+}
+
+/// Writes the header into `out[0..8]`: N, P, h, frames per group, T, then the weight, matrix
+/// and rest codings (0 or 1). Returns 0, or [`FSK_NEED_DATA`] before the header is in.
+///
+/// # Safety
+/// `d` is a live decoder; `out` points at 8 writable u32.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_header(d: *mut FskDecoder, out: *mut u32) -> i64 {
+    let Some(d) = decoder(d) else {
+        return FSK_ERROR;
+    };
+    let Some(h) = d.inner.header() else {
+        return FSK_NEED_DATA;
+    };
+    if out.is_null() {
+        return FSK_ERROR;
+    }
+    let c = h.codings();
+    let values = [
+        h.vertices() as u32,
+        h.frames() as u32,
+        h.handles() as u32,
+        h.frames_per_group() as u32,
+        h.triangles() as u32,
+        (c.weights == WeightCoding::SparseQuantised) as u32,
+        (c.matrices == MatrixCoding::Quantised) as u32,
+        (c.rest == RestCoding::Grid) as u32,
+    ];
+    // SAFETY: the caller guarantees 8 writable u32 at out.
+    unsafe { std::ptr::copy_nonoverlapping(values.as_ptr(), out, 8) };
+    0
+}
+
+/// Writes the timing into `out[0..3]`: start frame, sample rate, frames per second. Returns 0,
+/// or [`FSK_NEED_DATA`].
+///
+/// # Safety
+/// `d` is a live decoder; `out` points at 3 writable f32.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_timing(d: *mut FskDecoder, out: *mut f32) -> i64 {
+    let Some(d) = decoder(d) else {
+        return FSK_ERROR;
+    };
+    let Some(h) = d.inner.header() else {
+        return FSK_NEED_DATA;
+    };
+    if out.is_null() {
+        return FSK_ERROR;
+    }
+    let t = h.timing();
+    let values = [t.start_frame, t.sample_rate, t.fps];
+    // SAFETY: the caller guarantees 3 writable f32 at out.
+    unsafe { std::ptr::copy_nonoverlapping(values.as_ptr(), out, 3) };
+    0
+}
+
+/// 1 once the rig (rest pose, weights, triangles) is in, else 0.
+///
+/// # Safety
+/// `d` is a live decoder.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_has_rig(d: *mut FskDecoder) -> i64 {
+    decoder(d).map_or(0, |d| d.inner.has_rig() as i64)
+}
+
+/// Weight slots per vertex as stored: K for sparse weights (see [`fsk_weight_handles`]), 0 for
+/// dense ones (see [`fsk_weights_dense`]); [`FSK_NEED_DATA`] before the rig is in.
+///
+/// # Safety
+/// `d` is a live decoder.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_influences(d: *mut FskDecoder) -> i64 {
+    let Some(d) = decoder(d) else {
+        return FSK_ERROR;
+    };
+    if !d.inner.has_rig() {
+        return FSK_NEED_DATA;
+    }
+    match d.inner.weights() {
+        Weights::Dense(_) => 0,
+        Weights::Sparse { influences, .. } => influences as i64,
+    }
+}
+
+/// The 3N rest coordinates (x y z per vertex), or null before the rig is in.
+///
+/// # Safety
+/// `d` is a live decoder.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_rest(d: *mut FskDecoder) -> *const f32 {
+    match decoder(d) {
+        Some(d) if d.inner.has_rig() => d.inner.rest().as_ptr().cast(),
+        _ => std::ptr::null(),
+    }
+}
+
+/// Dense weights, N x h row-major, or null (sparse weights, or the rig not yet in).
+///
+/// # Safety
+/// `d` is a live decoder.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_weights_dense(d: *mut FskDecoder) -> *const f32 {
+    match decoder(d).map(|d| d.inner.weights()) {
+        Some(Weights::Dense(w)) if !w.is_empty() => w.as_ptr(),
+        _ => std::ptr::null(),
+    }
+}
+
+/// Sparse weights' handles, N x K (in increasing order per vertex, unused slots 0 with weight
+/// 0), or null.
+///
+/// # Safety
+/// `d` is a live decoder.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_weight_handles(d: *mut FskDecoder) -> *const u32 {
+    match decoder(d).map(|d| d.inner.weights()) {
+        Some(Weights::Sparse { handles, .. }) => handles.as_ptr(),
+        _ => std::ptr::null(),
+    }
+}
+
+/// Sparse weights' values, N x K, or null.
+///
+/// # Safety
+/// `d` is a live decoder.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_weight_values(d: *mut FskDecoder) -> *const f32 {
+    match decoder(d).map(|d| d.inner.weights()) {
+        Some(Weights::Sparse { values, .. }) => values.as_ptr(),
+        _ => std::ptr::null(),
+    }
+}
+
+/// The 3T triangle indices, or null when the file has none (or the rig is not yet in).
+///
+/// # Safety
+/// `d` is a live decoder.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_triangles(d: *mut FskDecoder) -> *const u32 {
+    match decoder(d).and_then(|d| d.inner.triangles()) {
+        Some(t) => t.as_ptr().cast(),
+        None => std::ptr::null(),
+    }
+}
+
+/// Skins the next frame into `out` (`len` f32, which must be 3N). Returns the frame's index,
+/// [`FSK_NEED_DATA`], [`FSK_END`] or [`FSK_ERROR`].
+///
+/// # Safety
+/// `d` is a live decoder; `out` points at `len` writable f32.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_next_frame(d: *mut FskDecoder, out: *mut f32, len: usize) -> i64 {
+    let Some(d) = decoder(d) else {
+        return FSK_ERROR;
+    };
+    let Some(n) = d.inner.header().map(|h| h.vertices()) else {
+        return FSK_NEED_DATA;
+    };
+    if out.is_null() || len != 3 * n {
+        return d.record(DecodeError::BufferLength {
+            what: "f32 for positions",
+            expected: 3 * n,
+            found: len,
+        });
+    }
+    d.positions.resize(n, [0.0; 3]);
+    let mut positions = std::mem::take(&mut d.positions);
+    let r = d.inner.next_frame(&mut positions);
+    let code = match r {
+        Ok(Next::Frame(p)) => {
+            // SAFETY: the caller guarantees len = 3N writable f32 at out.
+            unsafe { std::ptr::copy_nonoverlapping(positions.as_ptr().cast::<f32>(), out, len) };
+            p as i64
+        }
+        Ok(Next::NeedData) => FSK_NEED_DATA,
+        Ok(Next::End) => FSK_END,
+        Err(e) => d.record(e),
+    };
+    d.positions = positions;
+    code
+}
+
+/// Copies the next frame's h matrices (12 f32 each, row-major 3x4) into `out` (`len` f32,
+/// which must be 12h). Returns as [`fsk_next_frame`].
+///
+/// # Safety
+/// `d` is a live decoder; `out` points at `len` writable f32.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_next_handles(d: *mut FskDecoder, out: *mut f32, len: usize) -> i64 {
+    let Some(d) = decoder(d) else {
+        return FSK_ERROR;
+    };
+    let Some(h) = d.inner.header().map(|h| h.handles()) else {
+        return FSK_NEED_DATA;
+    };
+    if out.is_null() || len != 12 * h {
+        return d.record(DecodeError::BufferLength {
+            what: "f32 for matrices",
+            expected: 12 * h,
+            found: len,
+        });
+    }
+    d.matrices.resize(h, [0.0; 12]);
+    let mut matrices = std::mem::take(&mut d.matrices);
+    let code = match d.inner.next_handles(&mut matrices) {
+        Ok(Next::Frame(p)) => {
+            // SAFETY: the caller guarantees len = 12h writable f32 at out.
+            unsafe { std::ptr::copy_nonoverlapping(matrices.as_ptr().cast::<f32>(), out, len) };
+            p as i64
+        }
+        Ok(Next::NeedData) => FSK_NEED_DATA,
+        Ok(Next::End) => FSK_END,
+        Err(e) => d.record(e),
+    };
+    d.matrices = matrices;
+    code
+}
+
+/// Makes the bytes pushed from now on start at the `GRUP` chunk at `offset` (first frame
+/// `first_frame`, from the index), and `frame` the next frame handed out. Returns 0 or
+/// [`FSK_ERROR`].
+///
+/// # Safety
+/// `d` is a live decoder.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_seek_to_group(
+    d: *mut FskDecoder,
+    first_frame: u32,
+    offset: u64,
+    frame: u32,
+) -> i64 {
+    let Some(d) = decoder(d) else {
+        return FSK_ERROR;
+    };
+    let entry = IndexEntry {
+        first_frame,
+        offset,
+    };
+    match d.inner.seek_to_group(entry, frame as usize) {
+        Ok(()) => 0,
+        Err(e) => d.record(e),
+    }
+}
+
+/// Copies the last error's message (UTF-8, no terminating zero) into `buf` (at most `cap`
+/// bytes) and returns its full length.
+///
+/// # Safety
+/// `d` is a live decoder; `buf` points at `cap` writable bytes (or `cap` is 0).
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_error(d: *mut FskDecoder, buf: *mut u8, cap: usize) -> usize {
+    let Some(d) = decoder(d) else { return 0 };
+    let m = d.message.as_bytes();
+    if !buf.is_null() {
+        // SAFETY: the caller guarantees cap writable bytes at buf.
+        unsafe { std::ptr::copy_nonoverlapping(m.as_ptr(), buf, m.len().min(cap)) };
+    }
+    m.len()
+}
+
+/// Allocates `len` bytes for a host to write into (wasm: JavaScript copies file bytes here);
+/// null when `len` is 0 or too large.
+#[unsafe(no_mangle)]
+pub extern "C" fn fsk_alloc(len: usize) -> *mut u8 {
+    match std::alloc::Layout::array::<u8>(len) {
+        Ok(layout) if len > 0 => {
+            // SAFETY: the layout has a non-zero size.
+            unsafe { std::alloc::alloc(layout) }
+        }
+        _ => std::ptr::null_mut(),
+    }
+}
+
+/// Frees what [`fsk_alloc`] gave.
+///
+/// # Safety
+/// `ptr` came from `fsk_alloc(len)` with this `len`, and is not used afterwards.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_free(ptr: *mut u8, len: usize) {
+    if let (false, Ok(layout)) = (ptr.is_null(), std::alloc::Layout::array::<u8>(len))
+        && len > 0
+    {
+        // SAFETY: per the contract, ptr was allocated by fsk_alloc with this layout.
+        unsafe { std::alloc::dealloc(ptr, layout) };
+    }
+}

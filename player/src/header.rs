@@ -1,0 +1,363 @@
+//! The file's start and its `HEAD` chunk (`format-spec.md`, sections 2 and 4): signature,
+//! version rule, the counts N, P, h, G, T with the format's limits, timing, and the codings.
+
+use crate::error::DecodeError;
+
+/// The 8 signature bytes, `\x89FSK\r\n\x1a\n`.
+pub const SIGNATURE: [u8; 8] = [0x89, b'F', b'S', b'K', 0x0D, 0x0A, 0x1A, 0x0A];
+/// Major version written and read.
+pub const MAJOR: u16 = 1;
+/// Minor version written: 1.1 adds the quantised codings and the `tric` topology chunk.
+pub const MINOR: u16 = 1;
+
+/// Largest vertex count N.
+pub const MAX_VERTICES: u64 = 1 << 26;
+/// Largest frame count P.
+pub const MAX_FRAMES: u64 = 1 << 24;
+/// Largest handle count h.
+pub const MAX_HANDLES: u64 = 4096;
+/// Largest `N * h`.
+pub const MAX_WEIGHTS: u64 = 1 << 28;
+/// Largest group size G.
+pub const MAX_GROUP: u64 = 4096;
+/// Largest triangle count T.
+pub const MAX_TRIANGLES: u64 = 1 << 28;
+/// Largest chunk payload, bytes.
+pub const MAX_CHUNK: u64 = 1 << 30;
+/// Bytes of the `HEAD` payload in version 1.x (a later minor may write more; readers read
+/// these).
+pub const HEAD_LEN: usize = 36;
+/// Largest magnitude of a quantised integer (rest grid, matrices): values stay exact in f32.
+pub const MAX_QUANTISED: i64 = 1 << 24;
+/// Largest weight precision, bits.
+pub const MAX_WEIGHT_BITS: u8 = 16;
+
+/// How the weights are stored (`HEAD` byte 32).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum WeightCoding {
+    /// Coding 0: dense N x h float32.
+    DenseF32,
+    /// Coding 1 (1.1): at most K influences per vertex, integers on the simplex.
+    SparseQuantised,
+}
+
+/// How the handle matrices are stored (`HEAD` byte 33).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum MatrixCoding {
+    /// Coding 0: float32.
+    F32,
+    /// Coding 1 (1.1): integers on per-group steps, predicted within the group.
+    Quantised,
+}
+
+/// How the rest positions are stored (`HEAD` byte 34).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum RestCoding {
+    /// Coding 0: float32.
+    F32,
+    /// Coding 1 (1.1): a uniform grid.
+    Grid,
+}
+
+impl WeightCoding {
+    /// The coding's name: `dense-f32` or `sparse-quantised`.
+    pub fn name(self) -> &'static str {
+        match self {
+            WeightCoding::DenseF32 => "dense-f32",
+            WeightCoding::SparseQuantised => "sparse-quantised",
+        }
+    }
+}
+
+impl MatrixCoding {
+    /// The coding's name: `f32` or `quantised-predicted`.
+    pub fn name(self) -> &'static str {
+        match self {
+            MatrixCoding::F32 => "f32",
+            MatrixCoding::Quantised => "quantised-predicted",
+        }
+    }
+}
+
+impl RestCoding {
+    /// The coding's name: `f32` or `grid`.
+    pub fn name(self) -> &'static str {
+        match self {
+            RestCoding::F32 => "f32",
+            RestCoding::Grid => "grid",
+        }
+    }
+}
+
+/// The coding of each part of the rig (`HEAD` bytes 32..35).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Codings {
+    /// Weights.
+    pub weights: WeightCoding,
+    /// Handle matrices.
+    pub matrices: MatrixCoding,
+    /// Rest positions.
+    pub rest: RestCoding,
+}
+
+impl Codings {
+    /// Everything float32 (the 1.0 codings).
+    pub const F32: Codings = Codings {
+        weights: WeightCoding::DenseF32,
+        matrices: MatrixCoding::F32,
+        rest: RestCoding::F32,
+    };
+
+    /// The three coding bytes.
+    pub fn to_bytes(self) -> [u8; 3] {
+        [
+            match self.weights {
+                WeightCoding::DenseF32 => 0,
+                WeightCoding::SparseQuantised => 1,
+            },
+            match self.matrices {
+                MatrixCoding::F32 => 0,
+                MatrixCoding::Quantised => 1,
+            },
+            match self.rest {
+                RestCoding::F32 => 0,
+                RestCoding::Grid => 1,
+            },
+        ]
+    }
+
+    /// True when any part uses a coding that version 1.0 did not have.
+    pub fn needs_minor_1(self) -> bool {
+        self.to_bytes().iter().any(|&c| c > 0)
+    }
+}
+
+/// Frame timing as the file stores it: metadata for writers and players, never used to
+/// decode (`format-spec.md`, `HEAD`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HeaderTiming {
+    /// Number of the first frame (PC2 `startFrame`).
+    pub start_frame: f32,
+    /// Frames between samples (PC2 `sampleRate`); 0 means unknown.
+    pub sample_rate: f32,
+    /// Frames per second; 0 or less means unknown (a player picks its own rate).
+    pub fps: f32,
+}
+
+/// The `HEAD` chunk: counts, timing and codings, checked against the format's limits.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Header {
+    version: (u16, u16),
+    vertices: usize,
+    frames: usize,
+    handles: usize,
+    frames_per_group: usize,
+    triangles: usize,
+    timing: HeaderTiming,
+    codings: Codings,
+}
+
+fn limit(field: &'static str, value: u64, min: u64, max: u64) -> Result<u64, DecodeError> {
+    if value < min || value > max {
+        Err(DecodeError::Limit {
+            field,
+            value,
+            limit: max,
+        })
+    } else {
+        Ok(value)
+    }
+}
+
+impl Header {
+    /// A header for version `MAJOR.MINOR` (what the encoder writes), checking every count against the format's limits (N, P, h >= 1, G >= 1) and that the timing is
+    /// finite.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        vertices: usize,
+        frames: usize,
+        handles: usize,
+        frames_per_group: usize,
+        triangles: usize,
+        timing: HeaderTiming,
+        codings: Codings,
+    ) -> Result<Header, DecodeError> {
+        let n = limit("vertices", vertices as u64, 1, MAX_VERTICES)?;
+        limit("frames", frames as u64, 1, MAX_FRAMES)?;
+        let h = limit("handles", handles as u64, 1, MAX_HANDLES)?;
+        limit("vertices x handles", n * h, 1, MAX_WEIGHTS)?;
+        limit("frames per group", frames_per_group as u64, 1, MAX_GROUP)?;
+        limit("triangles", triangles as u64, 0, MAX_TRIANGLES)?;
+        if !(timing.start_frame.is_finite()
+            && timing.sample_rate.is_finite()
+            && timing.fps.is_finite())
+        {
+            return Err(DecodeError::malformed(
+                &crate::chunk::HEAD,
+                12,
+                "non-finite timing",
+            ));
+        }
+        Ok(Header {
+            version: (MAJOR, MINOR),
+            vertices,
+            frames,
+            handles,
+            frames_per_group,
+            triangles,
+            timing,
+            codings,
+        })
+    }
+
+    /// Format version (major, minor) of the file.
+    pub fn version(&self) -> (u16, u16) {
+        self.version
+    }
+    /// N, vertices.
+    pub fn vertices(&self) -> usize {
+        self.vertices
+    }
+    /// P, frames.
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+    /// h, handles.
+    pub fn handles(&self) -> usize {
+        self.handles
+    }
+    /// G, frames per group (the last group may hold fewer).
+    pub fn frames_per_group(&self) -> usize {
+        self.frames_per_group
+    }
+    /// T, triangles (0: the file carries no topology).
+    pub fn triangles(&self) -> usize {
+        self.triangles
+    }
+    /// Frame timing.
+    pub fn timing(&self) -> HeaderTiming {
+        self.timing
+    }
+    /// The codings of weights, matrices and rest pose.
+    pub fn codings(&self) -> Codings {
+        self.codings
+    }
+
+    /// The `HEAD` payload (36 bytes).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut b = Vec::with_capacity(HEAD_LEN);
+        for v in [
+            self.vertices,
+            self.frames,
+            self.handles,
+            self.frames_per_group,
+            self.triangles,
+        ] {
+            b.extend((v as u32).to_le_bytes());
+        }
+        for v in [
+            self.timing.start_frame,
+            self.timing.sample_rate,
+            self.timing.fps,
+        ] {
+            b.extend(v.to_le_bytes());
+        }
+        b.extend(self.codings.to_bytes());
+        b.push(0);
+        b
+    }
+
+    /// Parses a `HEAD` payload of a file of `version`, at `offset` (the chunk's). The limits
+    /// are the format's; a decoder checks the caller's [`crate::Limits`] afterwards.
+    pub fn parse(payload: &[u8], version: (u16, u16), offset: u64) -> Result<Header, DecodeError> {
+        let bad = |reason: String| DecodeError::malformed(&crate::chunk::HEAD, offset, reason);
+        if payload.len() < HEAD_LEN {
+            return Err(bad(format!(
+                "{} bytes, shorter than {HEAD_LEN}",
+                payload.len()
+            )));
+        }
+        let u = |k: usize| u32::from_le_bytes(payload[4 * k..4 * k + 4].try_into().unwrap()) as u64;
+        let f = |k: usize| f32::from_le_bytes(payload[4 * k..4 * k + 4].try_into().unwrap());
+        let n = limit("vertices", u(0), 1, MAX_VERTICES)?;
+        let p = limit("frames", u(1), 1, MAX_FRAMES)?;
+        let h = limit("handles", u(2), 1, MAX_HANDLES)?;
+        limit("vertices x handles", n * h, 1, MAX_WEIGHTS)?;
+        let g = limit("frames per group", u(3), 1, MAX_GROUP)?;
+        let t = limit("triangles", u(4), 0, MAX_TRIANGLES)?;
+        let timing = HeaderTiming {
+            start_frame: f(5),
+            sample_rate: f(6),
+            fps: f(7),
+        };
+        if !(timing.start_frame.is_finite()
+            && timing.sample_rate.is_finite()
+            && timing.fps.is_finite())
+        {
+            return Err(bad("non-finite timing".into()));
+        }
+        let coding = |k: usize, what: &str| -> Result<u8, DecodeError> {
+            match payload[32 + k] {
+                c @ (0 | 1) => {
+                    if c == 1 && version.1 == 0 {
+                        Err(bad(format!(
+                            "{what} coding 1 in a version 1.0 file (coding 1 is 1.1)"
+                        )))
+                    } else {
+                        Ok(c)
+                    }
+                }
+                c => Err(bad(format!(
+                    "unknown {what} coding {c} (this decoder knows 0 and 1)"
+                ))),
+            }
+        };
+        let codings = Codings {
+            weights: match coding(0, "weight")? {
+                0 => WeightCoding::DenseF32,
+                _ => WeightCoding::SparseQuantised,
+            },
+            matrices: match coding(1, "matrix")? {
+                0 => MatrixCoding::F32,
+                _ => MatrixCoding::Quantised,
+            },
+            rest: match coding(2, "rest")? {
+                0 => RestCoding::F32,
+                _ => RestCoding::Grid,
+            },
+        };
+        // Byte 35 is reserved: ignored (format-spec.md, HEAD).
+        Ok(Header {
+            version,
+            vertices: n as usize,
+            frames: p as usize,
+            handles: h as usize,
+            frames_per_group: g as usize,
+            triangles: t as usize,
+            timing,
+            codings,
+        })
+    }
+}
+
+/// Checks the 12 bytes that open a file (signature, major, minor) and returns the version.
+pub fn parse_start(start: &[u8; 12]) -> Result<(u16, u16), DecodeError> {
+    if start[..8] != SIGNATURE {
+        return Err(DecodeError::NotFlatskin);
+    }
+    let major = u16::from_le_bytes([start[8], start[9]]);
+    let minor = u16::from_le_bytes([start[10], start[11]]);
+    if major != MAJOR {
+        return Err(DecodeError::UnsupportedVersion { major, minor });
+    }
+    Ok((major, minor))
+}
+
+/// The 12 bytes that open a file of version `1.minor`.
+pub fn start_bytes(minor: u16) -> [u8; 12] {
+    let mut b = [0u8; 12];
+    b[..8].copy_from_slice(&SIGNATURE);
+    b[8..10].copy_from_slice(&MAJOR.to_le_bytes());
+    b[10..12].copy_from_slice(&minor.to_le_bytes());
+    b
+}

@@ -1,0 +1,58 @@
+//! flatskin-player: plays `.fsk` mesh animations (Linear Blend Skinning rigs: `v_ip = sum_j
+//! w_ij T_jp [r_i; 1]`) anywhere: a game engine, a browser (wasm32), a DCC plug-in. It holds
+//! only what playback needs: container reading, the streaming decoder and the one skinning
+//! routine, with no encoder, no C code, and threads only with the `parallel` feature.
+//!
+//! The modules follow the format (`format-spec.md`, normative):
+//!
+//! - [`header`]: signature, version rule, `HEAD`, the format's limits;
+//! - [`chunk`]: chunk framing and CRCs, pushed or pulled;
+//! - [`stream`]: compressed payloads and integer streams; [`varint`]: their integers;
+//! - [`coding`]: one module per payload coding (rest, weights, matrices, triangles), each
+//!   decoder beside its encoder, so the encoder writes with these types;
+//! - [`decoder`]: [`StreamDecoder`] (push: bytes in pieces of any size) and [`Decoder`] (pull,
+//!   with seeking), the rig in the file's own layout for GPU skinning;
+//! - [`skinning`]: the one skinning routine, bit-exact across CPUs and wasm;
+//! - [`ffi`]: a C ABI over the push decoder (engines, and the `.wasm` build).
+//!
+//! ```no_run
+//! # fn main() -> Result<(), flatskin_player::DecodeError> {
+//! let file = std::io::BufReader::new(std::fs::File::open("clip.fsk").unwrap());
+//! let mut decoder = flatskin_player::Decoder::new(file)?;     // header + rig
+//! let mut positions = vec![[0f32; 3]; decoder.header().vertices()];
+//! while let Some(p) = decoder.next_frame(&mut positions)? {
+//!     // frame p is in `positions` as soon as its group's bytes have been read
+//! }
+//! # Ok(()) }
+//! ```
+//!
+//! A GPU skins with the rig as stored: upload [`Decoder::rest`], [`Decoder::weights`] (K
+//! (handle, weight) slots per vertex, or dense) once, and each frame's h matrices from
+//! [`Decoder::next_handles`]; the vertex shader computes, for vertex i,
+//!
+//! ```text
+//! mat3x4 B = sum over slots s of w[i][s] * T[handle[i][s]];   // 12 multiply-adds per slot
+//! position = B * vec4(rest[i], 1.0);                          // rows of B dotted with (r, 1)
+//! ```
+//!
+//! which is the CPU's formula up to the fused multiply-adds and summation order of GPUs (see
+//! `format-spec.md`, section 6, for the conformance tolerance).
+#![warn(missing_docs)]
+// Index loops read like the equations in numeric code.
+#![allow(clippy::needless_range_loop)]
+
+pub mod chunk;
+pub mod coding;
+pub mod decoder;
+pub mod error;
+pub mod ffi;
+pub mod header;
+pub mod skinning;
+pub mod stream;
+pub mod varint;
+
+pub use coding::CodingError;
+pub use decoder::{Decoder, IndexEntry, Limits, Next, StreamDecoder};
+pub use error::DecodeError;
+pub use header::{Codings, Header, HeaderTiming, MatrixCoding, RestCoding, WeightCoding};
+pub use skinning::{Affine, IDENTITY, Weights, skin};

@@ -1,0 +1,446 @@
+//! Linear Blend Skinning: the one routine that turns a rig's weights and handle matrices into
+//! vertex positions. The decoder, the encoder's error check and the metrics all call it.
+//!
+//! The arithmetic is the one `format-spec.md` (section 6) fixes, so that the result is the
+//! same bits on every CPU, on any thread count and in wasm: for vertex i with influences
+//! `(j, w)` in increasing handle order (all h handles for dense weights),
+//!
+//! ```text
+//! B = 0;  for each influence: B[e] = B[e] + w * T_j[e]     (e = 0..12, f32, multiply then add)
+//! v[r] = ((B[4r] * x + B[4r+1] * y) + B[4r+2] * z) + B[4r+3]
+//! ```
+//!
+//! every operation rounded to f32, none fused. Terms of weight zero change nothing (an f32
+//! sum that starts at +0 never becomes -0), so dense and sparse storage of the same weights
+//! skin identically, and the code is free to pick either. The fast paths vectorise across
+//! vertices (each lane is one vertex, computing exactly the formula above), so SIMD changes
+//! the speed, never the bits.
+
+/// A 3x4 affine matrix `[A | t]`, row-major: `m[4 * row + col]`.
+pub type Affine = [f32; 12];
+
+/// The identity transformation.
+pub const IDENTITY: Affine = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+
+/// Vertices per parallel work item: large enough to amortise scheduling, small enough to
+/// balance two cores on small meshes.
+const CHUNK: usize = 1024;
+
+/// Applies a 3x4 affine matrix to a point: `T [r; 1]`, each row as
+/// `((m0 x + m1 y) + m2 z) + m3`.
+#[inline]
+pub fn transform_point(m: &Affine, r: &[f32; 3]) -> [f32; 3] {
+    [
+        m[0] * r[0] + m[1] * r[1] + m[2] * r[2] + m[3],
+        m[4] * r[0] + m[5] * r[1] + m[6] * r[2] + m[7],
+        m[8] * r[0] + m[9] * r[1] + m[10] * r[2] + m[11],
+    ]
+}
+
+/// Per-vertex weights as the skinning routine takes them.
+#[derive(Clone, Copy, Debug)]
+pub enum Weights<'a> {
+    /// Dense, row-major N x h: `w[i * h + j] = w_ij`.
+    Dense(&'a [f32]),
+    /// At most `influences` (K) weights per vertex: vertex i's s-th influence is handle
+    /// `handles[i * K + s]` with weight `values[i * K + s]`, in increasing handle order, then
+    /// unused slots of weight 0.
+    Sparse {
+        /// K, slots per vertex.
+        influences: usize,
+        /// Handle of each slot, N x K.
+        handles: &'a [u32],
+        /// Weight of each slot, N x K.
+        values: &'a [f32],
+    },
+}
+
+impl<'a> From<&'a [f32]> for Weights<'a> {
+    fn from(w: &'a [f32]) -> Self {
+        Weights::Dense(w)
+    }
+}
+
+impl<'a> From<&'a Vec<f32>> for Weights<'a> {
+    fn from(w: &'a Vec<f32>) -> Self {
+        Weights::Dense(w)
+    }
+}
+
+impl<'a, const K: usize> From<&'a [f32; K]> for Weights<'a> {
+    fn from(w: &'a [f32; K]) -> Self {
+        Weights::Dense(w)
+    }
+}
+
+impl Weights<'_> {
+    /// The dense N x h matrix (for a GPU path that wants one layout).
+    pub fn to_dense(&self, vertices: usize, handles: usize) -> Vec<f32> {
+        match *self {
+            Weights::Dense(w) => w.to_vec(),
+            Weights::Sparse {
+                influences,
+                handles: idx,
+                values,
+            } => {
+                let mut w = vec![0f32; vertices * handles];
+                for i in 0..vertices {
+                    for s in i * influences..(i + 1) * influences {
+                        if let Some(x) = w.get_mut(i * handles + idx[s] as usize) {
+                            *x += values[s];
+                        }
+                    }
+                }
+                w
+            }
+        }
+    }
+}
+
+/// Why [`skin`] refused its arguments (lengths that disagree, a handle past the matrices).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("skinning: {0}")]
+pub struct SkinError(String);
+
+/// Skins one frame into a caller-owned buffer:
+///
+/// `v_i = (sum_j w_ij T_j) [r_i; 1]`
+///
+/// with `rest[i] = r_i`, the weights `w_ij` ([`Weights`]: dense N x h, or K sparse influences
+/// per vertex) and `matrices[j] = T_j` for this frame, in the exact arithmetic of the module
+/// documentation. Runs on all cores with the `parallel` feature; the result is the same on any
+/// thread count.
+pub fn skin<'a>(
+    rest: &[[f32; 3]],
+    weights: impl Into<Weights<'a>>,
+    matrices: &[Affine],
+    out: &mut [[f32; 3]],
+) -> Result<(), SkinError> {
+    let n = rest.len();
+    if out.len() != n {
+        return Err(SkinError(format!(
+            "{} output positions for {n} vertices",
+            out.len()
+        )));
+    }
+    let h = matrices.len();
+    match weights.into() {
+        Weights::Dense(w) => {
+            if w.len() != n * h {
+                return Err(SkinError(format!(
+                    "{} dense weights for {n} vertices x {h} handles",
+                    w.len()
+                )));
+            }
+            if h == 0 {
+                out.fill([0.0; 3]);
+                return Ok(());
+            }
+            for_chunks(rest, out, |first, rest, out| {
+                dense_block(rest, &w[first * h..(first + rest.len()) * h], matrices, out)
+            });
+        }
+        Weights::Sparse {
+            influences: k,
+            handles,
+            values,
+        } => {
+            if handles.len() != n * k || values.len() != n * k {
+                return Err(SkinError(format!(
+                    "{} handles and {} weights for {n} vertices x {k} influences",
+                    handles.len(),
+                    values.len()
+                )));
+            }
+            if let Some(&j) = handles.iter().find(|&&j| j as usize >= h) {
+                return Err(SkinError(format!("an influence on handle {j} of {h}")));
+            }
+            if k == 0 {
+                out.fill([0.0; 3]);
+                return Ok(());
+            }
+            for_chunks(rest, out, |first, rest, out| {
+                let range = first * k..(first + rest.len()) * k;
+                sparse_block(
+                    rest,
+                    k,
+                    &handles[range.clone()],
+                    &values[range],
+                    matrices,
+                    out,
+                )
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Runs `f(first vertex, rest, out)` over fixed blocks of [`CHUNK`] vertices, on all cores with
+/// the `parallel` feature.
+fn for_chunks(
+    rest: &[[f32; 3]],
+    out: &mut [[f32; 3]],
+    f: impl Fn(usize, &[[f32; 3]], &mut [[f32; 3]]) + Sync + Send,
+) {
+    #[cfg(feature = "parallel")]
+    {
+        use rayon::prelude::*;
+        out.par_chunks_mut(CHUNK)
+            .zip(rest.par_chunks(CHUNK))
+            .enumerate()
+            .for_each(|(c, (out, rest))| f(c * CHUNK, rest, out));
+    }
+    #[cfg(not(feature = "parallel"))]
+    {
+        for (c, (out, rest)) in out.chunks_mut(CHUNK).zip(rest.chunks(CHUNK)).enumerate() {
+            f(c * CHUNK, rest, out);
+        }
+    }
+}
+
+/// One vertex, sparse: blend its K matrices in slot order, then apply.
+#[inline(always)]
+fn sparse_block(
+    rest: &[[f32; 3]],
+    k: usize,
+    handles: &[u32],
+    values: &[f32],
+    matrices: &[Affine],
+    out: &mut [[f32; 3]],
+) {
+    for (((o, r), idx), val) in out
+        .iter_mut()
+        .zip(rest)
+        .zip(handles.chunks_exact(k))
+        .zip(values.chunks_exact(k))
+    {
+        let mut b = [0f32; 12];
+        for (&j, &w) in idx.iter().zip(val) {
+            let m = &matrices[j as usize];
+            for e in 0..12 {
+                b[e] += w * m[e];
+            }
+        }
+        *o = transform_point(&b, r);
+    }
+}
+
+/// Dense weights: the widest vertex-lane kernel the CPU runs.
+fn dense_block(rest: &[[f32; 3]], w: &[f32], matrices: &[Affine], out: &mut [[f32; 3]]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU has AVX (checked just above); the function needs nothing else.
+            unsafe { dense_avx(rest, w, matrices, out) };
+            return;
+        }
+    }
+    dense_lanes::<4>(rest, w, matrices, out);
+}
+
+/// [`dense_lanes`] with 8 lanes, compiled for AVX (8-wide multiplies and adds; AVX has no
+/// fused multiply-add, so the arithmetic is the scalar formula's, lane by lane).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+fn dense_avx(rest: &[[f32; 3]], w: &[f32], matrices: &[Affine], out: &mut [[f32; 3]]) {
+    dense_lanes::<8>(rest, w, matrices, out);
+}
+
+/// Dense skinning, `L` vertices at a time: lane l accumulates vertex l's blended matrix over
+/// handles 0..h in order (12 accumulators of L lanes), then each lane is applied to its rest
+/// position. A last partial group of vertices runs through the same code with unused lanes
+/// of weight zero.
+#[inline(always)]
+fn dense_lanes<const L: usize>(
+    rest: &[[f32; 3]],
+    w: &[f32],
+    matrices: &[Affine],
+    out: &mut [[f32; 3]],
+) {
+    let h = matrices.len();
+    let mut wt = vec![[0f32; L]; h];
+    for (group, (rest, out)) in rest.chunks(L).zip(out.chunks_mut(L)).enumerate() {
+        let lanes = rest.len();
+        let rows = &w[group * L * h..(group * L + lanes) * h];
+        for (l, row) in rows.chunks_exact(h).enumerate() {
+            for (j, &x) in row.iter().enumerate() {
+                wt[j][l] = x;
+            }
+        }
+        if lanes < L {
+            for wj in wt.iter_mut() {
+                wj[lanes..].fill(0.0);
+            }
+        }
+        let mut acc = [[0f32; L]; 12];
+        for (m, wj) in matrices.iter().zip(&wt) {
+            for e in 0..12 {
+                let t = m[e];
+                for l in 0..L {
+                    acc[e][l] += wj[l] * t;
+                }
+            }
+        }
+        for (l, (o, r)) in out.iter_mut().zip(rest).enumerate() {
+            let b: Affine = std::array::from_fn(|e| acc[e][l]);
+            *o = transform_point(&b, r);
+        }
+    }
+}
+
+/// The formula of the module documentation, one vertex at a time, with no vectorisation to
+/// rely on: what the fast paths must reproduce bit for bit.
+pub fn skin_reference(
+    rest: &[[f32; 3]],
+    weights: Weights<'_>,
+    matrices: &[Affine],
+    out: &mut [[f32; 3]],
+) {
+    let h = matrices.len();
+    for (i, (o, r)) in out.iter_mut().zip(rest).enumerate() {
+        let mut b = [0f32; 12];
+        let mut add = |j: usize, w: f32| {
+            for e in 0..12 {
+                b[e] += w * matrices[j][e];
+            }
+        };
+        match weights {
+            Weights::Dense(w) => (0..h).for_each(|j| add(j, w[i * h + j])),
+            Weights::Sparse {
+                influences: k,
+                handles,
+                values,
+            } => (0..k).for_each(|s| add(handles[i * k + s] as usize, values[i * k + s])),
+        }
+        *o = transform_point(&b, r);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn blends_matrices_by_weight() {
+        // Two handles: identity and a translation by (2, 0, 0); half-half moves by (1, 0, 0).
+        let mut shift = IDENTITY;
+        shift[3] = 2.0;
+        let rest = [[1.0, 2.0, 3.0], [0.0, 0.0, 0.0]];
+        let weights = [0.5, 0.5, 0.0, 1.0];
+        let mut out = [[0.0; 3]; 2];
+        skin(&rest, &weights, &[IDENTITY, shift], &mut out).unwrap();
+        assert_eq!(out, [[2.0, 2.0, 3.0], [2.0, 0.0, 0.0]]);
+    }
+
+    #[test]
+    fn applies_the_linear_part() {
+        // Rotation by 90 degrees about z: (x, y, z) -> (-y, x, z), plus translation (0, 0, 1).
+        let m = [0.0, -1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0];
+        let mut out = [[0.0; 3]];
+        skin(&[[1.0, 2.0, 3.0]], &[1.0], &[m], &mut out).unwrap();
+        assert_eq!(out, [[-2.0, 1.0, 4.0]]);
+    }
+
+    #[test]
+    fn sparse_matches_dense() {
+        // Three handles, two vertices with two influences each (one padding slot of weight 0).
+        let mut shift = IDENTITY;
+        shift[3] = 2.0;
+        let mut lift = IDENTITY;
+        lift[11] = 4.0;
+        let rest = [[1.0, 2.0, 3.0], [0.0, 1.0, 0.0]];
+        let sparse = Weights::Sparse {
+            influences: 2,
+            handles: &[0, 2, 1, 0],
+            values: &[0.25, 0.75, 1.0, 0.0],
+        };
+        let mut out = [[0.0; 3]; 2];
+        skin(&rest, sparse, &[IDENTITY, shift, lift], &mut out).unwrap();
+        // Vertex 0: 0.25 r + 0.75 (r + 4 z) = r + 3 z; vertex 1: r + 2 x.
+        assert_eq!(out, [[1.0, 2.0, 6.0], [2.0, 1.0, 0.0]]);
+        assert_eq!(sparse.to_dense(2, 3), vec![0.25, 0.0, 0.75, 0.0, 1.0, 0.0]);
+    }
+
+    #[test]
+    fn the_blend_order_is_the_specified_one() {
+        // With u = 2^-23 (one ulp of 1): in handle order 1 + 0.6u rounds to 1 + u, and
+        // (1 + u) + 0.6u to 1 + 2u; summed the other way round, 0.6u + 0.6u = 1.2u and
+        // 1 + 1.2u rounds to 1 + u. Rest at the origin, so v = B[3], the blended translation.
+        let u = 2f32.powi(-23);
+        let t = |x: f32| {
+            let mut m = [0f32; 12];
+            m[3] = x;
+            m
+        };
+        let mut out = [[0f32; 3]];
+        skin(
+            &[[0.0; 3]],
+            &[1.0, 1.0, 1.0],
+            &[t(1.0), t(0.6 * u), t(0.6 * u)],
+            &mut out,
+        )
+        .unwrap();
+        assert_eq!(out[0][0], 1.0 + 2.0 * u);
+        skin(
+            &[[0.0; 3]],
+            &[1.0, 1.0, 1.0],
+            &[t(0.6 * u), t(0.6 * u), t(1.0)],
+            &mut out,
+        )
+        .unwrap();
+        assert_eq!(out[0][0], 1.0 + u);
+    }
+
+    #[test]
+    fn fast_paths_reproduce_the_reference_bit_for_bit() {
+        // Awkward sizes (partial lane groups and chunks) and values with real rounding.
+        let mut state = 1u32;
+        let mut next = || {
+            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
+            (state >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        };
+        for (n, h) in [(1, 1), (7, 3), (1031, 30), (2050, 5)] {
+            let rest: Vec<[f32; 3]> = (0..n)
+                .map(|_| [next() * 9.0, next(), next() * 3.0])
+                .collect();
+            let weights: Vec<f32> = (0..n * h).map(|_| next() + 0.5).collect();
+            let matrices: Vec<Affine> = (0..h)
+                .map(|_| std::array::from_fn(|_| next() * 2.0))
+                .collect();
+            let mut fast = vec![[0f32; 3]; n];
+            let mut slow = vec![[0f32; 3]; n];
+            skin(&rest, &weights, &matrices, &mut fast).unwrap();
+            skin_reference(&rest, Weights::Dense(&weights), &matrices, &mut slow);
+            assert_eq!(fast, slow, "dense n {n} h {h}");
+            let k = h.min(4);
+            let handles: Vec<u32> = (0..n * k).map(|s| ((s % k) * h / k) as u32).collect();
+            let values: Vec<f32> = (0..n * k).map(|_| next() + 0.5).collect();
+            let sparse = Weights::Sparse {
+                influences: k,
+                handles: &handles,
+                values: &values,
+            };
+            skin(&rest, sparse, &matrices, &mut fast).unwrap();
+            skin_reference(&rest, sparse, &matrices, &mut slow);
+            assert_eq!(fast, slow, "sparse n {n} h {h}");
+            // The same weights stored densely skin to the same bits.
+            let dense = sparse.to_dense(n, h);
+            skin(&rest, &dense, &matrices, &mut slow).unwrap();
+            assert_eq!(fast, slow, "sparse against dense n {n} h {h}");
+        }
+    }
+
+    #[test]
+    fn wrong_lengths_are_errors() {
+        let mut out = [[0f32; 3]; 1];
+        assert!(skin(&[[0.0; 3]; 2], &[1.0, 1.0], &[IDENTITY], &mut out).is_err());
+        let mut out = [[0f32; 3]; 2];
+        assert!(skin(&[[0.0; 3]; 2], &[1.0], &[IDENTITY], &mut out).is_err());
+        let sparse = Weights::Sparse {
+            influences: 1,
+            handles: &[0, 1],
+            values: &[1.0, 1.0],
+        };
+        assert!(skin(&[[0.0; 3]; 2], sparse, &[IDENTITY], &mut out).is_err());
+    }
+}
