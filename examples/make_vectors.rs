@@ -1,0 +1,401 @@
+//! Writes the conformance vectors of `format-spec.md` (section 6) into
+//! `player/tests/vectors/`: small `.fsk` files covering every coding, each with the positions a
+//! conforming decoder must produce, and a few broken files with the frames that come out
+//! before their error.
+//!
+//! The expected positions are computed here from the integers and floats that were encoded,
+//! with a plain transcription of section 6 (no decoder, no fast path), so that the player's
+//! tests compare it against an independent expectation.
+//!
+//! Run: `cargo run --release --example make_vectors` (rewrites the vectors; commit them only
+//! when the bitstream changes on purpose).
+
+use std::path::Path;
+
+use flatskin::container::{QuantisedRig, RestData};
+use flatskin::player::chunk;
+use flatskin::skinning::Affine;
+use flatskin::{
+    Animation, Cache, EncodeOptions, Mesh, Quantisation, Rig, Timing, encode, quantise,
+};
+use serde_json::json;
+
+/// A bumpy 10 x 10 grid animated by a known 10-handle rig over 20 frames, with smooth weights
+/// so that vertices blend several handles.
+fn clip() -> (Animation, Rig) {
+    let (nx, h, frames) = (10usize, 10usize, 20usize);
+    let mut positions = Vec::new();
+    for y in 0..nx {
+        for x in 0..nx {
+            let (u, v) = (x as f32 / (nx - 1) as f32, y as f32 / (nx - 1) as f32);
+            positions.push([u, v, 0.2 * (6.0 * u).sin() * (5.0 * v).cos()]);
+        }
+    }
+    let mut triangles = Vec::new();
+    for y in 0..nx - 1 {
+        for x in 0..nx - 1 {
+            let a = (y * nx + x) as u32;
+            triangles.push([a, a + 1, a + nx as u32]);
+            triangles.push([a + 1, a + nx as u32 + 1, a + nx as u32]);
+        }
+    }
+    let mut state = 7u64;
+    let mut next = || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((state >> 40) as f32) / (1u64 << 24) as f32
+    };
+    let n = positions.len();
+    let centres: Vec<[f32; 3]> = (0..h)
+        .map(|_| positions[(next() * n as f32) as usize % n])
+        .collect();
+    let mut weights = Vec::new();
+    for p in &positions {
+        let raw: Vec<f64> = centres
+            .iter()
+            .map(|c| {
+                (-(0..3)
+                    .map(|a| (p[a] - c[a]) as f64 * (p[a] - c[a]) as f64)
+                    .sum::<f64>()
+                    / 0.03)
+                    .exp()
+            })
+            .collect();
+        let s: f64 = raw.iter().sum();
+        weights.extend(raw.iter().map(|w| (w / s) as f32));
+    }
+    let mut transforms: Vec<Affine> = Vec::new();
+    for f in 0..frames {
+        for j in 0..h {
+            let mut m = flatskin::skinning::IDENTITY;
+            let phase = 0.3 * f as f32 + j as f32;
+            for (e, x) in m.iter_mut().enumerate() {
+                *x += 0.2 * (phase + e as f32).sin() * if e % 4 == 3 { 1.5 } else { 1.0 };
+            }
+            transforms.push(m);
+        }
+    }
+    let rig = Rig::new(positions.clone(), h, weights, transforms).unwrap();
+    let cache = Cache {
+        vertices: n,
+        positions: rig.skin_all(),
+        timing: Timing {
+            start_frame: 1.0,
+            sample_rate: 1.0,
+            fps: 30.0,
+            frame_times: None,
+        },
+    };
+    let a = Animation::new(
+        Mesh {
+            positions,
+            triangles,
+        },
+        cache,
+    )
+    .unwrap();
+    (a, rig)
+}
+
+/// Section 6, transcribed: the blend in increasing handle order (multiply, then add, in f32),
+/// then each row as ((b0 x + b1 y) + b2 z) + b3.
+fn skin(rest: &[[f32; 3]], influences: &[Vec<(usize, f32)>], matrices: &[Affine]) -> Vec<[f32; 3]> {
+    rest.iter()
+        .zip(influences)
+        .map(|(r, inf)| {
+            let mut b = [0f32; 12];
+            for &(j, w) in inf {
+                for e in 0..12 {
+                    let product = w * matrices[j][e];
+                    b[e] += product;
+                }
+            }
+            std::array::from_fn(|row| {
+                let (x, y, z) = (
+                    b[4 * row] * r[0],
+                    b[4 * row + 1] * r[1],
+                    b[4 * row + 2] * r[2],
+                );
+                ((x + y) + z) + b[4 * row + 3]
+            })
+        })
+        .collect()
+}
+
+/// Expected positions of every frame of a lossless rig.
+fn expected_lossless(rig: &Rig) -> Vec<[f32; 3]> {
+    let h = rig.handles();
+    let influences: Vec<Vec<(usize, f32)>> = rig
+        .weights()
+        .chunks_exact(h)
+        .map(|row| row.iter().copied().enumerate().collect())
+        .collect();
+    (0..rig.frames())
+        .flat_map(|p| skin(rig.rest(), &influences, rig.frame_transforms(p)))
+        .collect()
+}
+
+/// Expected positions of every frame of a quantised rig, from its integers.
+fn expected_quantised(q: &QuantisedRig) -> Vec<[f32; 3]> {
+    let rest: Vec<[f32; 3]> = match q.rest() {
+        RestData::Float(f) => f.clone(),
+        RestData::Grid(g) => g
+            .q()
+            .iter()
+            .map(|v| {
+                std::array::from_fn(|a| {
+                    let product = g.step() * v[a] as f32;
+                    g.origin()[a] + product
+                })
+            })
+            .collect(),
+    };
+    let w = q.weights();
+    let unit = 1.0 / (1u32 << w.bits()) as f32;
+    let mut influences = Vec::new();
+    let mut s = 0;
+    for &c in w.counts() {
+        let inf: Vec<(usize, f32)> = (s..s + c as usize)
+            .map(|t| (w.handles()[t] as usize, w.q()[t] as f32 * unit))
+            .collect();
+        s += c as usize;
+        influences.push(inf);
+    }
+    let steps = q.matrices().steps();
+    let matrices: Vec<Affine> = q
+        .matrices()
+        .q()
+        .iter()
+        .map(|m| {
+            std::array::from_fn(|e| m[e] as f32 * if e % 4 == 3 { steps[1] } else { steps[0] })
+        })
+        .collect();
+    let h = q.handles();
+    (0..q.frames())
+        .flat_map(|p| skin(&rest, &influences, &matrices[p * h..(p + 1) * h]))
+        .collect()
+}
+
+fn bytes_of(positions: &[[f32; 3]]) -> Vec<u8> {
+    positions
+        .iter()
+        .flatten()
+        .flat_map(|x| x.to_le_bytes())
+        .collect()
+}
+
+/// The chunks of a file: (type, offset, payload range).
+fn chunks(file: &[u8]) -> Vec<([u8; 4], usize, std::ops::Range<usize>)> {
+    let mut out = Vec::new();
+    let mut at = 12;
+    while at + 8 <= file.len() {
+        let kind: [u8; 4] = file[at..at + 4].try_into().unwrap();
+        let len = u32::from_le_bytes(file[at + 4..at + 8].try_into().unwrap()) as usize;
+        out.push((kind, at, at + 8..at + 8 + len));
+        at += 12 + len;
+    }
+    out
+}
+
+/// What [`rebuild`] does to a chunk: keep, replace or drop it.
+type Edit<'a> = &'a mut dyn FnMut(&[u8; 4], &[u8]) -> Option<([u8; 4], Vec<u8>)>;
+
+/// Rebuilds a file from its chunks, with `edit` replacing or dropping payloads (CRCs
+/// recomputed): the index and FEND are first made to match the new offsets, then edited.
+fn rebuild(file: &[u8], minor: u16, edit: Edit) -> Vec<u8> {
+    let mut out = file[..12].to_vec();
+    out[10..12].copy_from_slice(&minor.to_le_bytes());
+    let mut groups: Vec<(u32, u64)> = Vec::new();
+    let mut index_at = 0u64;
+    for (kind, _, range) in chunks(file) {
+        let mut payload = file[range].to_vec();
+        match &kind {
+            b"indx" => {
+                payload = (groups.len() as u32).to_le_bytes().to_vec();
+                for (first, offset) in &groups {
+                    payload.extend(first.to_le_bytes());
+                    payload.extend(offset.to_le_bytes());
+                }
+            }
+            b"FEND" => payload = index_at.to_le_bytes().to_vec(),
+            _ => {}
+        }
+        if let Some((kind, payload)) = edit(&kind, &payload) {
+            match &kind {
+                b"GRUP" => groups.push((
+                    u32::from_le_bytes(payload[..4].try_into().unwrap()),
+                    out.len() as u64,
+                )),
+                b"indx" => index_at = out.len() as u64,
+                _ => {}
+            }
+            chunk::write_chunk(&mut out, &kind, &payload).unwrap();
+        }
+    }
+    out
+}
+
+fn main() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("player/tests/vectors");
+    std::fs::create_dir_all(&dir).unwrap();
+    let (a, rig) = clip();
+    let (n, p, h) = (rig.vertices(), rig.frames(), rig.handles());
+    let mut manifest = Vec::new();
+    let mut write =
+        |name: &str, file: &[u8], frames: &[[f32; 3]], error: Option<&str>, what: &str| {
+            std::fs::write(dir.join(format!("{name}.fsk")), file).unwrap();
+            std::fs::write(dir.join(format!("{name}.f32")), bytes_of(frames)).unwrap();
+            manifest.push(json!({
+                "name": name, "what": what, "vertices": n, "frames": p, "handles": h,
+                "decoded_frames": frames.len() / n, "error": error,
+            }));
+            eprintln!("{name}: {} bytes, {} frames", file.len(), frames.len() / n);
+        };
+    let encode_with = |data: flatskin::container::RigData, group: usize, prediction: Option<u8>| {
+        let mut out = Vec::new();
+        let options = EncodeOptions {
+            frames_per_group: group,
+            prediction,
+            ..EncodeOptions::default()
+        };
+        encode(&mut out, data, &a.timing, &a.triangles, &options).unwrap();
+        out
+    };
+    let lossless = expected_lossless(&rig);
+    let file = encode_with((&rig).into(), 16, None);
+    write(
+        "lossless-g16",
+        &file,
+        &lossless,
+        None,
+        "float32 everything, groups of 16, tric",
+    );
+    let lossless_g16 = file.clone();
+    write(
+        "lossless-g1",
+        &encode_with((&rig).into(), 1, None),
+        &lossless,
+        None,
+        "float32 everything, groups of 1",
+    );
+    // Version 1.0 as the 1.0 encoder wrote it: topo (raw u32 triangles) instead of tric.
+    let topo: Vec<u8> = a
+        .triangles
+        .iter()
+        .flatten()
+        .flat_map(|i| i.to_le_bytes())
+        .collect();
+    let v10 = rebuild(&lossless_g16, 0, &mut |kind, payload| {
+        if kind == b"tric" {
+            Some((*b"topo", zstd::bulk::compress(&topo, 3).unwrap()))
+        } else {
+            Some((*kind, payload.to_vec()))
+        }
+    });
+    write(
+        "v1.0-topo",
+        &v10,
+        &lossless,
+        None,
+        "a 1.0 file: codings 0, topo",
+    );
+    let quantised = |influences: usize, rest_bits: u8| {
+        quantise(
+            &rig,
+            &a,
+            &Quantisation {
+                influences,
+                weight_bits: 12,
+                rest_bits,
+                matrix_bits: 13,
+                closed_loop: true,
+            },
+        )
+        .unwrap()
+    };
+    let dense = quantised(255, 14);
+    let dense_file = encode_with((&dense).into(), 16, Some(2));
+    write(
+        "dense-o2",
+        &dense_file,
+        &expected_quantised(&dense),
+        None,
+        "quantised, K = h, grid rest, prediction order 2",
+    );
+    let k4 = quantised(4, 14);
+    write(
+        "sparse4-o0",
+        &encode_with((&k4).into(), 16, Some(0)),
+        &expected_quantised(&k4),
+        None,
+        "quantised, K = 4, prediction order 0",
+    );
+    let k8 = quantised(8, 14);
+    write(
+        "sparse8-o1-g1",
+        &encode_with((&k8).into(), 1, Some(1)),
+        &expected_quantised(&k8),
+        None,
+        "quantised, K = 8, prediction order 1, groups of 1",
+    );
+    let float_rest = quantised(4, 0);
+    write(
+        "float-rest",
+        &encode_with((&float_rest).into(), 16, None),
+        &expected_quantised(&float_rest),
+        None,
+        "quantised weights and matrices, rest coding 0",
+    );
+
+    // Broken files: the frames before the error, then the error.
+    let expected_dense = expected_quantised(&dense);
+    let table = chunks(&dense_file);
+    let second_group = table.iter().filter(|c| &c.0 == b"GRUP").nth(1).unwrap().1;
+    write(
+        "cut-in-group-2",
+        &dense_file[..second_group + 20],
+        &expected_dense[..16 * n],
+        Some("truncated"),
+        "cut 20 bytes into the second group: its 16 first frames, then the truncation",
+    );
+    let stale = rebuild(&dense_file, 1, &mut |kind, payload| {
+        let mut payload = payload.to_vec();
+        if kind == b"indx" {
+            // The second entry's offset, off by one.
+            payload[4 + 12 + 4] ^= 1;
+        }
+        Some((*kind, payload))
+    });
+    write(
+        "stale-index",
+        &stale,
+        &expected_dense,
+        Some("index"),
+        "an indx entry with a wrong offset: every frame, then the error",
+    );
+    let mut trailing = lossless_g16.clone();
+    trailing.extend([0u8, 1, 2]);
+    write(
+        "trailing-bytes",
+        &trailing,
+        &lossless,
+        Some("after FEND"),
+        "3 bytes after FEND: every frame, then the error",
+    );
+    let no_head_topology = rebuild(&lossless_g16, 1, &mut |kind, payload| {
+        (kind != b"tric").then(|| (*kind, payload.to_vec()))
+    });
+    write(
+        "missing-topology",
+        &no_head_topology,
+        &[],
+        Some("no topology chunk precedes"),
+        "HEAD declares triangles but the file has no topology chunk",
+    );
+    std::fs::write(
+        dir.join("vectors.json"),
+        serde_json::to_string_pretty(&json!({"vectors": manifest})).unwrap() + "\n",
+    )
+    .unwrap();
+}

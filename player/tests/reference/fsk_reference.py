@@ -1,0 +1,371 @@
+#!/usr/bin/env python3
+"""A .fsk decoder written from format-spec.md alone, sharing no code with flatskin: the
+independent implementation the conformance vectors are checked against.
+
+    fsk_reference.py FILE.fsk OUT.f32
+
+writes the decoded frames (P x N x 3 little-endian float32, frame-major) to OUT.f32 and prints
+one JSON line: {"frames": decoded, "error": null or the message}. Exit status 0 either way
+(an error is a result to compare, not a failure of the script).
+
+Needs numpy (float32 arithmetic: every ufunc rounds on its own, none fuses) and zstandard.
+"""
+
+import json
+import struct
+import sys
+import zlib
+
+import numpy as np
+import zstandard
+
+F32 = np.float32
+MAX_Q = 1 << 24
+
+
+class Bad(Exception):
+    """The file breaks a rule of the spec."""
+
+
+class Cut(Exception):
+    """The bytes stop early."""
+
+
+def decompress(data, expected):
+    """Section 3.2: exactly one zstd frame, running to the end, of `expected` bytes."""
+    try:
+        params = zstandard.get_frame_parameters(data)
+        if params.content_size not in (zstandard.CONTENTSIZE_UNKNOWN, expected):
+            raise Bad("zstd content size %d, expected %d" % (params.content_size, expected))
+        obj = zstandard.ZstdDecompressor().decompressobj()
+        out = obj.decompress(data)
+    except zstandard.ZstdError as e:
+        raise Bad("zstd: %s" % e)
+    if not obj.eof:
+        raise Bad("zstd frame incomplete")
+    if obj.unused_data:
+        raise Bad("bytes after the zstd frame")
+    if len(out) != expected:
+        raise Bad("decompressed %d bytes, expected %d" % (len(out), expected))
+    return out
+
+
+class Ints:
+    """Section 4.1: LEB128 varints, shortest form, < 2^32; zigzag for signed values."""
+
+    def __init__(self, raw, at=0):
+        self.raw, self.at = raw, at
+
+    def u(self):
+        v = 0
+        for k in range(5):
+            if self.at >= len(self.raw):
+                raise Bad("integer stream ends early")
+            b = self.raw[self.at]
+            self.at += 1
+            v |= (b & 0x7F) << (7 * k)
+            if b & 0x80 == 0:
+                if k > 0 and b == 0:
+                    raise Bad("varint not in its shortest form")
+                if v >= 1 << 32:
+                    raise Bad("varint beyond 32 bits")
+                return v
+        raise Bad("varint longer than 5 bytes")
+
+    def s(self):
+        u = self.u()
+        return (u >> 1) ^ -(u & 1)
+
+    def done(self):
+        return self.at == len(self.raw)
+
+
+def stream(payload, at, bound):
+    """An integer stream: u32 length L (at most `bound`), then L compressed bytes."""
+    if len(payload) < at + 4:
+        raise Bad("payload too short")
+    (length,) = struct.unpack_from("<I", payload, at)
+    if length > bound:
+        raise Bad("integer stream of %d bytes, bound %d" % (length, bound))
+    return decompress(payload[at + 4:], length)
+
+
+def floats(raw):
+    v = np.frombuffer(raw, dtype="<f4").astype(F32)
+    if not np.all(np.isfinite(v)):
+        raise Bad("non-finite float")
+    return v
+
+
+def read_rest(payload, coding, n):
+    if coding == 0:
+        return floats(decompress(payload, 12 * n)).reshape(n, 3)
+    if len(payload) < 16:
+        raise Bad("REST too short")
+    head = floats(payload[:16])
+    origin, step = head[:3], head[3]
+    if not step > 0:
+        raise Bad("grid step not positive")
+    r = Ints(stream(payload, 16, 15 * n))
+    q = np.zeros((n, 3), dtype=np.int64)
+    prev = [0, 0, 0]
+    for i in range(n):
+        for a in range(3):
+            prev[a] += r.s()
+            if abs(prev[a]) > MAX_Q:
+                raise Bad("grid coordinate beyond 2^24")
+            q[i, a] = prev[a]
+    if not r.done():
+        raise Bad("bytes after the last vertex")
+    # Section 6: r = o + (s * q), each operation rounded to f32.
+    return origin[None, :] + step * q.astype(F32)
+
+
+def read_weights(payload, coding, n, h):
+    """Returns a list, per vertex, of (handle, weight as f32), in increasing handle order."""
+    if coding == 0:
+        w = floats(decompress(payload, 4 * n * h)).reshape(n, h)
+        return [[(j, w[i, j]) for j in range(h)] for i in range(n)]
+    if len(payload) < 2:
+        raise Bad("WGHT too short")
+    b, k = payload[0], payload[1]
+    if not 1 <= b <= 16:
+        raise Bad("weight precision %d bits" % b)
+    if not 1 <= k <= min(h, 255):
+        raise Bad("K = %d" % k)
+    raw = stream(payload, 2, 6 * n + 10 * n * k)
+    if len(raw) < n:
+        raise Bad("counts cut short")
+    counts = list(raw[:n])
+    if any(c < 1 or c > k for c in counts) or max(counts) != k:
+        raise Bad("a count outside 1..=K, or K not the largest")
+    r = Ints(raw, n)
+    handles = []
+    for c in counts:
+        hs = []
+        for s in range(c):
+            v = r.u()
+            j = v if s == 0 else hs[-1] + 1 + v
+            if j >= h:
+                raise Bad("handle beyond h")
+            hs.append(j)
+        handles.append(hs)
+    parents = [0] * n
+    for i in range(1, n):
+        back = r.u()
+        if back > i - 1:
+            raise Bad("parent not earlier")
+        parents[i] = i - 1 - back
+    one = 1 << b
+    q = []
+    for i in range(n):
+        pred = dict(zip(handles[parents[i]], q[parents[i]])) if i > 0 else {}
+        qi, total = [], 0
+        for j in handles[i][:-1]:
+            v = pred[j] + r.s() if j in pred else r.u() + 1
+            if not 1 <= v < one:
+                raise Bad("weight outside 1..2^b-1")
+            qi.append(v)
+            total += v
+        if one - total < 1:
+            raise Bad("weights exceed one")
+        qi.append(one - total)
+        q.append(qi)
+    if not r.done():
+        raise Bad("bytes after the last weight")
+    unit = F32(1.0) / F32(one)
+    return [[(j, F32(v) * unit) for j, v in zip(handles[i], q[i])] for i in range(n)]
+
+
+def read_triangles(payload, kind, t, n):
+    if kind == b"topo":
+        idx = np.frombuffer(decompress(payload, 12 * t), dtype="<u4")
+        if np.any(idx >= n):
+            raise Bad("triangle index out of range")
+        return idx.reshape(t, 3)
+    r = Ints(stream(payload, 0, 15 * t))
+    out, prev = [], 0
+    for _ in range(t):
+        a = prev + r.s()
+        b, c = a + r.s(), a + r.s()
+        if min(a, b, c) < 0 or max(a, b, c) >= n:
+            raise Bad("triangle index out of range")
+        out.append((a, b, c))
+        prev = a
+    if not r.done():
+        raise Bad("bytes after the last triangle")
+    return out
+
+
+def read_group(payload, coding, h, count):
+    if coding == 0:
+        return floats(decompress(payload[8:], 48 * h * count)).reshape(count, h, 12)
+    if len(payload) < 17:
+        raise Bad("GRUP too short")
+    steps = floats(payload[8:16])
+    if not (steps[0] > 0 and steps[1] > 0):
+        raise Bad("matrix step not positive")
+    order = payload[16]
+    if order > 2:
+        raise Bad("prediction order %d" % order)
+    r = Ints(stream(payload, 17, 60 * h * count))
+    q = np.zeros((count, h, 12), dtype=np.int64)
+    for f in range(count):
+        for j in range(h):
+            for e in range(12):
+                o = min(order, f)
+                pred = 0 if o == 0 else (q[f - 1, j, e] if o == 1 else 2 * q[f - 1, j, e] - q[f - 2, j, e])
+                v = int(pred) + r.s()
+                if abs(v) > MAX_Q:
+                    raise Bad("matrix element beyond 2^24")
+                q[f, j, e] = v
+    if not r.done():
+        raise Bad("bytes after the last matrix")
+    scale = np.array([steps[1] if e % 4 == 3 else steps[0] for e in range(12)], dtype=F32)
+    return q.astype(F32) * scale
+
+
+def skin(rest, influences, matrices):
+    """Section 6, vectorised over vertices (each element of a float32 array op is rounded on
+    its own): B accumulates w * T in each vertex's handle order, then the rows are applied."""
+    n = len(rest)
+    k = max(len(inf) for inf in influences)
+    idx = np.zeros((n, k), dtype=np.int64)
+    wts = np.zeros((n, k), dtype=F32)
+    for i, inf in enumerate(influences):
+        for s, (j, w) in enumerate(inf):
+            idx[i, s], wts[i, s] = j, w
+    b = np.zeros((n, 12), dtype=F32)
+    for s in range(k):
+        # Slots past a vertex's count have weight 0: adding +-0 changes nothing.
+        b = b + wts[:, s:s + 1] * matrices[idx[:, s]]
+    x, y, z = rest[:, 0], rest[:, 1], rest[:, 2]
+    out = np.empty((n, 3), dtype=F32)
+    for row in range(3):
+        out[:, row] = ((b[:, 4 * row] * x + b[:, 4 * row + 1] * y) + b[:, 4 * row + 2] * z) + b[:, 4 * row + 3]
+    return out
+
+
+def decode(data, emit):
+    """Decodes `data`, calling emit(frame positions) per frame; raises Bad or Cut."""
+    if len(data) < 12:
+        raise Cut("the signature")
+    if data[:8] != b"\x89FSK\r\n\x1a\n":
+        raise Bad("not a flatskin file")
+    major, minor = struct.unpack_from("<HH", data, 8)
+    if major != 1:
+        raise Bad("unsupported version %d.%d" % (major, minor))
+    at = 12
+
+    def chunk():
+        nonlocal at
+        if at + 8 > len(data):
+            raise Cut("a chunk header at %d" % at)
+        kind = data[at:at + 4]
+        (length,) = struct.unpack_from("<I", data, at + 4)
+        if not all(65 <= c <= 90 or 97 <= c <= 122 for c in kind):
+            raise Bad("chunk type not four letters")
+        if length > 1 << 30:
+            raise Bad("chunk length")
+        if at + 12 + length > len(data):
+            raise Cut("chunk %s at %d" % (kind.decode(), at))
+        payload = data[at + 8:at + 8 + length]
+        (crc,) = struct.unpack_from("<I", data, at + 8 + length)
+        if zlib.crc32(kind + payload) != crc:
+            raise Bad("CRC mismatch in %s" % kind.decode())
+        offset = at
+        at += 12 + length
+        return kind, offset, payload
+
+    kind, _, head = chunk()
+    if kind != b"HEAD" or len(head) < 36:
+        raise Bad("the first chunk must be HEAD of at least 36 bytes")
+    n, p, h, g, t = struct.unpack_from("<5I", head, 0)
+    timing = struct.unpack_from("<3f", head, 20)
+    cw, cm, cr = head[32], head[33], head[34]
+    if not (1 <= n <= 1 << 26 and 1 <= p <= 1 << 24 and 1 <= h <= 4096 and n * h <= 1 << 28
+            and 1 <= g <= 4096 and t <= 1 << 28):
+        raise Bad("HEAD counts beyond the limits")
+    if not all(np.isfinite(timing)):
+        raise Bad("non-finite timing")
+    if max(cw, cm, cr) > 1:
+        raise Bad("unknown coding")
+    if minor == 0 and max(cw, cm, cr) == 1:
+        raise Bad("coding 1 in a 1.0 file")
+
+    rest = weights = triangles = None
+    while rest is None or weights is None:
+        kind, _, payload = chunk()
+        if kind in (b"tric", b"topo"):
+            if t == 0 or triangles is not None or rest is not None or weights is not None:
+                raise Bad("misplaced topology chunk")
+            triangles = read_triangles(payload, kind, t, n)
+        elif kind in (b"REST", b"WGHT"):
+            if t > 0 and triangles is None:
+                raise Bad("no topology chunk precedes %s" % kind.decode())
+            if kind == b"REST":
+                if rest is not None:
+                    raise Bad("second REST")
+                rest = read_rest(payload, cr, n)
+            else:
+                if weights is not None:
+                    raise Bad("second WGHT")
+                weights = read_weights(payload, cw, n, h)
+        elif kind in (b"HEAD", b"GRUP", b"indx", b"FEND") or kind[0] < 97:
+            raise Bad("chunk %s out of place or unknown critical" % kind.decode())
+
+    groups, index_at, nxt = [], None, 0
+    while True:
+        kind, offset, payload = chunk()
+        if kind == b"GRUP":
+            if index_at is not None or len(payload) < 8:
+                raise Bad("GRUP after the index, or too short")
+            first, count = struct.unpack_from("<II", payload, 0)
+            if first != nxt or not 1 <= count <= g or first + count > p:
+                raise Bad("group range")
+            groups.append((first, offset))
+            frames = read_group(payload, cm, h, count)
+            for f in range(count):
+                emit(skin(rest, weights, frames[f]))
+            nxt = first + count
+        elif kind == b"indx":
+            if index_at is not None or nxt < p:
+                raise Bad("misplaced indx")
+            (cnt,) = struct.unpack_from("<I", payload, 0)
+            if len(payload) != 4 + 12 * cnt:
+                raise Bad("indx length")
+            entries = [struct.unpack_from("<IQ", payload, 4 + 12 * e) for e in range(cnt)]
+            if entries != groups:
+                raise Bad("the index does not list the groups")
+            index_at = offset
+        elif kind == b"FEND":
+            if nxt < p or len(payload) != 8:
+                raise Bad("FEND before the last frame, or of the wrong size")
+            (points,) = struct.unpack_from("<Q", payload, 0)
+            if points != (index_at or 0):
+                raise Bad("FEND's index offset is wrong")
+            if at != len(data):
+                raise Bad("%d bytes after FEND" % (len(data) - at))
+            return
+        elif kind in (b"HEAD", b"REST", b"WGHT", b"tric", b"topo") or kind[0] < 97:
+            raise Bad("chunk %s out of place or unknown critical" % kind.decode())
+
+
+def main():
+    data = open(sys.argv[1], "rb").read()
+    frames = []
+    error = None
+    try:
+        decode(data, frames.append)
+    except Cut as e:
+        error = "truncated: " + str(e)
+    except Bad as e:
+        error = str(e)
+    with open(sys.argv[2], "wb") as out:
+        for f in frames:
+            out.write(np.ascontiguousarray(f, dtype="<f4").tobytes())
+    print(json.dumps({"frames": len(frames), "error": error}))
+
+
+if __name__ == "__main__":
+    main()
