@@ -1,14 +1,79 @@
-//! Decode throughput at horse-gallop's size (N = 8431, P = 48, h = 30): lossless dense f32
-//! weights, quantised dense weights, and quantised sparse weights (K = 8 and K = 4). Criterion
-//! reports vertex-frames per second; the baseline in the same process copies the same number of
-//! output bytes (the physical bound), and the printed table gives medians and ratios to it.
+//! Decode throughput at horse-gallop's size (N = 8431, P = 48, h = 30; the clip from
+//! ../shared/corpus when present): lossless dense f32 weights, quantised dense weights, and
+//! quantised sparse weights (K = 8 and K = 4), through the native player on 1 and 2 threads
+//! and through its wasm32 build in Node (one thread), against a copy of the output bytes
+//! measured in the same process. Prints a table of medians, and the .wasm's size; criterion
+//! then times the native frames.
+//!
+//! `cargo bench --bench decode` (the wasm column needs node and the wasm32-unknown-unknown
+//! target; without them it says so and is left out).
 
 mod common;
 
 use std::io::Cursor;
+use std::path::{Path, PathBuf};
+use std::process::Command;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use flatskin::{Decoder, EncodeOptions, Quantisation, encode, quantise};
+
+/// Builds the player for wasm32 into its own target folder; `None` without the target.
+fn wasm_player() -> Option<PathBuf> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let target = root.join("target/wasm-bench");
+    let ok = Command::new(env!("CARGO"))
+        .current_dir(root)
+        .args([
+            "build",
+            "--release",
+            "--target",
+            "wasm32-unknown-unknown",
+            "--no-default-features",
+            "-p",
+            "flatskin-player",
+            "--target-dir",
+        ])
+        .arg(&target)
+        .output()
+        .is_ok_and(|o| o.status.success());
+    ok.then(|| target.join("wasm32-unknown-unknown/release/flatskin_player.wasm"))
+}
+
+/// Frames of an open file in Node, M vertex-frames/s per file (in order), or why not.
+fn wasm_throughput(files: &[(String, Vec<u8>)]) -> Result<(u64, Vec<(f64, f64)>), String> {
+    let wasm = wasm_player().ok_or("the wasm32-unknown-unknown target is not installed")?;
+    let size = std::fs::metadata(&wasm).map_err(|e| e.to_string())?.len();
+    let dir = std::env::temp_dir().join(format!("flatskin-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+    let mut paths = Vec::new();
+    for (k, (_, bytes)) in files.iter().enumerate() {
+        let p = dir.join(format!("{k}.fsk"));
+        std::fs::write(&p, bytes).map_err(|e| e.to_string())?;
+        paths.push(p);
+    }
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("player/tests/wasm/bench.mjs");
+    let out = Command::new("node")
+        .arg(script)
+        .arg(&wasm)
+        .arg("15")
+        .args(&paths)
+        .output()
+        .map_err(|e| format!("node: {e}"))?;
+    if !out.status.success() {
+        return Err(String::from_utf8_lossy(&out.stderr).into_owned());
+    }
+    let rows = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            (
+                v["frames_of_open_file_mvfs"].as_f64().unwrap(),
+                v["open_and_all_frames_mvfs"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    Ok((size, rows))
+}
 
 fn bench(c: &mut Criterion) {
     let (a, rig) = common::horse();
@@ -42,7 +107,7 @@ fn bench(c: &mut Criterion) {
         let name = if k >= rig.handles() {
             "quantised, dense".to_string()
         } else {
-            format!("quantised, sparse K={k}")
+            format!("quantised, sparse K = {k}")
         };
         files.push((name, file));
     }
@@ -51,32 +116,57 @@ fn bench(c: &mut Criterion) {
     let mut sink = vec![[0f32; 3]; n * p];
     let copy_s = common::median(&mut || sink.copy_from_slice(std::hint::black_box(&source)));
     let vf = (n * p) as f64;
+    let frames_on = |threads: usize, file: &[u8], frame: &mut Vec<[f32; 3]>| -> f64 {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut opened = Decoder::new(Cursor::new(file)).unwrap();
+            common::median(&mut || {
+                opened.seek(0).unwrap();
+                while opened.next_frame(frame).unwrap().is_some() {}
+            })
+        })
+    };
+    let wasm = wasm_throughput(&files);
     println!(
-        "| file | bytes | open + all frames, M vertex-frames/s | frames of an open file, M/s | x copy time |"
+        "decode, horse-gallop size (N = {n}, P = {p}, h = {}), M vertex-frames/s, medians:",
+        rig.handles()
     );
-    println!("|---|---:|---:|---:|---:|");
-    for (name, file) in &files {
-        let decode_s = common::median(&mut || {
-            let mut d = Decoder::new(Cursor::new(file)).unwrap();
-            while d.next_frame(&mut frame).unwrap().is_some() {}
-        });
-        let mut opened = Decoder::new(Cursor::new(file)).unwrap();
-        let frames_s = common::median(&mut || {
-            opened.seek(0).unwrap();
-            while opened.next_frame(&mut frame).unwrap().is_some() {}
-        });
+    println!(
+        "| file | bytes | native 1 thread | native 2 threads | wasm (Node) | wasm / native 1 thread | native 2 threads, open + all frames | wasm, open + all frames |"
+    );
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|");
+    for (k, (name, file)) in files.iter().enumerate() {
+        let one = vf / frames_on(1, file, &mut frame) / 1e6;
+        let two = vf / frames_on(2, file, &mut frame) / 1e6;
+        let whole =
+            vf / common::median(&mut || {
+                let mut d = Decoder::new(Cursor::new(file)).unwrap();
+                while d.next_frame(&mut frame).unwrap().is_some() {}
+            }) / 1e6;
+        let (w, w_whole) = match &wasm {
+            Ok((_, rows)) => (format!("{:.1}", rows[k].0), format!("{:.1}", rows[k].1)),
+            Err(_) => ("-".into(), "-".into()),
+        };
+        let ratio = match &wasm {
+            Ok((_, rows)) => format!("{:.2}", rows[k].0 / one),
+            Err(_) => "-".into(),
+        };
         println!(
-            "| {name} | {} | {:.1} | {:.1} | {:.1} |",
-            file.len(),
-            vf / decode_s / 1e6,
-            vf / frames_s / 1e6,
-            frames_s / copy_s
+            "| {name} | {} | {one:.1} | {two:.1} | {w} | {ratio} | {whole:.1} | {w_whole} |",
+            file.len()
         );
     }
     println!(
-        "copy of the output bytes: {:.1} M vertex-frames/s",
+        "copy of the output bytes: {:.1} M vertex-frames/s (native)",
         vf / copy_s / 1e6
     );
+    match &wasm {
+        Ok((size, _)) => println!("flatskin_player.wasm: {size} bytes"),
+        Err(e) => println!("wasm column left out: {e}"),
+    }
     let mut group = c.benchmark_group("decode horse-gallop size, h=30");
     group.throughput(Throughput::Elements((n * p) as u64));
     group.sample_size(20);

@@ -18,7 +18,7 @@ use crate::chunk::{self, Chunk, FEND, Framer, GRUP, HEAD, INDX, REST, TOPO, TRIC
 use crate::coding::{matrices, rest, triangles, weights};
 use crate::error::DecodeError;
 use crate::header::{self, Header, MatrixCoding, RestCoding, WeightCoding};
-use crate::skinning::{Affine, Weights, skin};
+use crate::skinning::{Affine, CpuWeights, Weights, skin};
 
 /// Limits a caller sets on what a file may make the decoder allocate (as the png crate's
 /// `Limits`). A file over them is refused when its header is read, before any allocation.
@@ -231,8 +231,8 @@ pub struct StreamDecoder {
     header: Option<Header>,
     rest: Option<Vec<[f32; 3]>>,
     weights: Option<StoredWeights>,
-    /// A dense copy of sparse weights when the dense path skins faster (K > h / 4).
-    dense_for_cpu: Option<Vec<f32>>,
+    /// The weights laid out for this CPU's skinning.
+    cpu: Option<CpuWeights>,
     triangles: Option<Vec<[u32; 3]>>,
     /// Whole, CRC-checked groups not yet decoded.
     pending: VecDeque<Chunk>,
@@ -268,7 +268,7 @@ impl StreamDecoder {
             header: None,
             rest: None,
             weights: None,
-            dense_for_cpu: None,
+            cpu: None,
             triangles: None,
             pending: VecDeque::new(),
             group: Vec::new(),
@@ -424,7 +424,13 @@ impl StreamDecoder {
                     }
                     self.rest = Some(match h.codings().rest {
                         RestCoding::F32 => rest::decode_f32(&c, n)?,
-                        RestCoding::Grid => rest::QuantisedRest::decode(&c, n)?.dequantise(),
+                        RestCoding::Grid => {
+                            let r = rest::QuantisedRest::decode(&c, n)?.dequantise();
+                            if r.iter().flatten().any(|x| !x.is_finite()) {
+                                return Err(c.malformed("a rest position o + s * q overflows f32"));
+                            }
+                            r
+                        }
                     });
                 } else {
                     if self.weights.is_some() {
@@ -455,15 +461,11 @@ impl StreamDecoder {
         Ok(())
     }
 
-    /// Chooses the CPU's weight layout: blending K matrices per vertex beats the dense
-    /// product only for K well below h (identical results either way).
+    /// Lays the weights out for the CPU's skinning (dense panels or sparse slots, whichever
+    /// is faster here; identical results either way).
     fn prepare_cpu(&mut self) {
         let (n, h) = (self.header_ref().vertices(), self.header_ref().handles());
-        if let Some(StoredWeights::Sparse { influences, .. }) = &self.weights
-            && 4 * influences > h
-        {
-            self.dense_for_cpu = Some(self.weights().to_dense(n, h));
-        }
+        self.cpu = CpuWeights::new(self.weights(), n, h).ok();
     }
 
     fn take_groups(&mut self, c: Chunk) -> Result<(), DecodeError> {
@@ -679,11 +681,10 @@ impl StreamDecoder {
         let mut matrices = std::mem::take(&mut self.scratch);
         let next = self.next_handles(&mut matrices);
         if let Ok(Next::Frame(_)) = next {
-            let weights = match &self.dense_for_cpu {
-                Some(d) => Weights::Dense(d),
-                None => self.weights(),
+            let skinned = match &self.cpu {
+                Some(cpu) => cpu.skin(self.rest(), &matrices, positions),
+                None => skin(self.rest(), self.weights(), &matrices, positions),
             };
-            let skinned = skin(self.rest(), weights, &matrices, positions);
             debug_assert!(skinned.is_ok(), "the decoder's own buffers agree");
         }
         self.scratch = matrices;
@@ -744,8 +745,8 @@ pub struct Decoder<R> {
     core: StreamDecoder,
     /// Offset of the first chunk after the static ones.
     after_static: u64,
-    /// The group table for seeking, read once.
-    table: Option<Vec<IndexEntry>>,
+    /// The group table for seeking, read once: each group and the frame after its last.
+    table: Option<Vec<(IndexEntry, usize)>>,
 }
 
 impl<R: Read> Decoder<R> {
@@ -914,20 +915,32 @@ impl<R: Read + Seek> Decoder<R> {
     fn locate(&mut self, frame: usize) -> Result<IndexEntry, DecodeError> {
         if self.table.is_none() {
             self.table = Some(match self.read_index() {
-                Ok(Some(t)) => t,
+                Ok(Some(t)) => self.with_ends(t),
                 _ => self.scan()?,
             });
         }
         let table = self.table.as_ref().expect("built above");
         table
             .iter()
-            .rev()
-            .find(|e| e.first_frame as usize <= frame)
-            .copied()
+            .find(|(e, end)| e.first_frame as usize <= frame && frame < *end)
+            .map(|(e, _)| *e)
             .ok_or_else(|| DecodeError::Seek {
                 frame,
-                reason: "no group holds it".into(),
+                reason: "no complete group of the file holds it".into(),
             })
+    }
+
+    /// Index entries with the frame after each group's last (the next group's first, P for
+    /// the last).
+    fn with_ends(&self, entries: Vec<IndexEntry>) -> Vec<(IndexEntry, usize)> {
+        let p = self.core.header_ref().frames();
+        let ends: Vec<usize> = entries
+            .iter()
+            .skip(1)
+            .map(|e| e.first_frame as usize)
+            .chain([p])
+            .collect();
+        entries.into_iter().zip(ends).collect()
     }
 
     /// The trailing index, or `None` when the file has none.
@@ -957,17 +970,30 @@ impl<R: Read + Seek> Decoder<R> {
 
     /// The groups found by reading chunk headers from the end of the rig onwards (payloads
     /// skipped); stops at `FEND` or wherever the file stops making sense.
-    fn scan(&mut self) -> Result<Vec<IndexEntry>, DecodeError> {
+    fn scan(&mut self) -> Result<Vec<(IndexEntry, usize)>, DecodeError> {
+        let end = self
+            .reader
+            .seek(SeekFrom::End(0))
+            .map_err(|source| DecodeError::Io { offset: 0, source })?;
         self.reposition(self.after_static)?;
         let mut table = Vec::new();
         loop {
             let at = self.offset;
             match chunk::peek_chunk(&mut self.reader, &mut self.offset, 8, header::MAX_CHUNK) {
+                // A chunk that runs past the end of the file is not there.
+                Ok((_, len, _)) if at + (chunk::FRAMING + len) as u64 > end => break,
                 Ok((kind, _, first)) if kind == GRUP && first.len() == 8 => {
-                    table.push(IndexEntry {
-                        first_frame: u32::from_le_bytes(first[..4].try_into().expect("4 bytes")),
-                        offset: at,
-                    });
+                    let field = |k: usize| {
+                        u32::from_le_bytes(first[4 * k..4 * k + 4].try_into().expect("4 bytes"))
+                    };
+                    let (start, count) = (field(0), field(1));
+                    table.push((
+                        IndexEntry {
+                            first_frame: start,
+                            offset: at,
+                        },
+                        start as usize + count as usize,
+                    ));
                 }
                 Ok((kind, _, _)) if kind == FEND => break,
                 Ok(_) => {}

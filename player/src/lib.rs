@@ -55,4 +55,4 @@ pub use coding::CodingError;
 pub use decoder::{Decoder, IndexEntry, Limits, Next, StreamDecoder};
 pub use error::DecodeError;
 pub use header::{Codings, Header, HeaderTiming, MatrixCoding, RestCoding, WeightCoding};
-pub use skinning::{Affine, IDENTITY, Weights, skin};
+pub use skinning::{Affine, CpuWeights, IDENTITY, Weights, skin};

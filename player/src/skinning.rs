@@ -198,9 +198,28 @@ fn for_chunks(
     }
 }
 
-/// One vertex, sparse: blend its K matrices in slot order, then apply.
+/// One vertex at a time, sparse: blend its K matrices in slot order, then apply.
 #[inline(always)]
 fn sparse_block(
+    rest: &[[f32; 3]],
+    k: usize,
+    handles: &[u32],
+    values: &[f32],
+    matrices: &[Affine],
+    out: &mut [[f32; 3]],
+) {
+    #[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
+    {
+        simd128::sparse(rest, k, handles, values, matrices, out);
+        return;
+    }
+    #[allow(unreachable_code)]
+    sparse_scalar(rest, k, handles, values, matrices, out);
+}
+
+/// [`sparse_block`] in portable code (vectorised by the compiler across the 12 elements).
+#[inline(always)]
+fn sparse_scalar(
     rest: &[[f32; 3]],
     k: usize,
     handles: &[u32],
@@ -225,55 +244,94 @@ fn sparse_block(
     }
 }
 
-/// Dense weights: the widest vertex-lane kernel the CPU runs.
-fn dense_block(rest: &[[f32; 3]], w: &[f32], matrices: &[Affine], out: &mut [[f32; 3]]) {
+/// Vertices per lane group of this CPU's dense kernel: 8 with AVX, 4 otherwise.
+fn lanes() -> usize {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx") {
+            return 8;
+        }
+    }
+    4
+}
+
+/// True when the dense kernel skins `k` influences per vertex faster than the sparse one
+/// (measured at h = 30: a sparse influence costs about 4.7 dense handles with AVX, 2.7 in wasm
+/// with simd128, about 3 elsewhere).
+fn dense_is_faster(k: usize, h: usize) -> bool {
+    let ratio = if lanes() == 8 { 5 } else { 3 };
+    ratio * k > h
+}
+
+/// Dense weights (row-major N x h) in panels of `l` vertices: panel g holds, handle after
+/// handle, the weights of vertices `g l .. g l + l - 1` (zero past the last vertex).
+fn panels(w: &[f32], n: usize, h: usize, l: usize) -> Vec<f32> {
+    let groups = n.div_ceil(l);
+    let mut out = vec![0f32; groups * h * l];
+    for (i, row) in w.chunks_exact(h).enumerate() {
+        let (g, lane) = (i / l, i % l);
+        for (j, &x) in row.iter().enumerate() {
+            out[(g * h + j) * l + lane] = x;
+        }
+    }
+    out
+}
+
+/// Dense weights (row-major) of a block: transposed into panels, then skinned.
+fn dense_block(rest: &[[f32; 3]], w: &[f32], matrices: &[Affine], out: &mut [[f32; 3]]) {
+    let (h, l) = (matrices.len(), lanes());
+    dense_panels(rest, &panels(w, rest.len(), h, l), l, matrices, out);
+}
+
+/// Dense skinning of a block whose weights are in panels of `l` lanes (`l` = [`lanes`]).
+fn dense_panels(
+    rest: &[[f32; 3]],
+    panels: &[f32],
+    l: usize,
+    matrices: &[Affine],
+    out: &mut [[f32; 3]],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if l == 8 && std::arch::is_x86_feature_detected!("avx") {
             // SAFETY: the CPU has AVX (checked just above); the function needs nothing else.
-            unsafe { dense_avx(rest, w, matrices, out) };
+            unsafe { dense_avx(rest, panels, matrices, out) };
             return;
         }
     }
-    dense_lanes::<4>(rest, w, matrices, out);
+    debug_assert_eq!(l, 4);
+    #[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
+    {
+        simd128::dense(rest, panels, matrices, out);
+        return;
+    }
+    #[allow(unreachable_code)]
+    dense_lanes::<4>(rest, panels, matrices, out);
 }
 
 /// [`dense_lanes`] with 8 lanes, compiled for AVX (8-wide multiplies and adds; AVX has no
 /// fused multiply-add, so the arithmetic is the scalar formula's, lane by lane).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx")]
-fn dense_avx(rest: &[[f32; 3]], w: &[f32], matrices: &[Affine], out: &mut [[f32; 3]]) {
-    dense_lanes::<8>(rest, w, matrices, out);
+fn dense_avx(rest: &[[f32; 3]], panels: &[f32], matrices: &[Affine], out: &mut [[f32; 3]]) {
+    dense_lanes::<8>(rest, panels, matrices, out);
 }
 
-/// Dense skinning, `L` vertices at a time: lane l accumulates vertex l's blended matrix over
-/// handles 0..h in order (12 accumulators of L lanes), then each lane is applied to its rest
-/// position. A last partial group of vertices runs through the same code with unused lanes
-/// of weight zero.
+/// Dense skinning, `L` vertices at a time from panels: lane l accumulates vertex l's blended
+/// matrix over handles 0..h in order (12 accumulators of L lanes), then each lane is applied
+/// to its rest position.
 #[inline(always)]
 fn dense_lanes<const L: usize>(
     rest: &[[f32; 3]],
-    w: &[f32],
+    panels: &[f32],
     matrices: &[Affine],
     out: &mut [[f32; 3]],
 ) {
     let h = matrices.len();
-    let mut wt = vec![[0f32; L]; h];
     for (group, (rest, out)) in rest.chunks(L).zip(out.chunks_mut(L)).enumerate() {
-        let lanes = rest.len();
-        let rows = &w[group * L * h..(group * L + lanes) * h];
-        for (l, row) in rows.chunks_exact(h).enumerate() {
-            for (j, &x) in row.iter().enumerate() {
-                wt[j][l] = x;
-            }
-        }
-        if lanes < L {
-            for wj in wt.iter_mut() {
-                wj[lanes..].fill(0.0);
-            }
-        }
+        let wt = &panels[group * h * L..(group + 1) * h * L];
         let mut acc = [[0f32; L]; 12];
-        for (m, wj) in matrices.iter().zip(&wt) {
+        for (m, wj) in matrices.iter().zip(wt.chunks_exact(L)) {
             for e in 0..12 {
                 let t = m[e];
                 for l in 0..L {
@@ -284,6 +342,218 @@ fn dense_lanes<const L: usize>(
         for (l, (o, r)) in out.iter_mut().zip(rest).enumerate() {
             let b: Affine = std::array::from_fn(|e| acc[e][l]);
             *o = transform_point(&b, r);
+        }
+    }
+}
+
+/// Weights laid out once for this CPU's fastest skinning (what a decoder keeps): dense
+/// weights in vertex-lane panels, or sparse slots where blending K matrices a vertex is
+/// faster. The same bits as [`skin`] on the weights it was made from.
+#[derive(Clone, Debug)]
+pub struct CpuWeights {
+    vertices: usize,
+    handles: usize,
+    layout: Layout,
+}
+
+#[derive(Clone, Debug)]
+enum Layout {
+    Panels {
+        lanes: usize,
+        data: Vec<f32>,
+    },
+    Sparse {
+        k: usize,
+        handles: Vec<u32>,
+        values: Vec<f32>,
+    },
+}
+
+impl CpuWeights {
+    /// Lays out `weights` of `vertices` vertices over `handles` handles.
+    pub fn new(
+        weights: Weights<'_>,
+        vertices: usize,
+        handles: usize,
+    ) -> Result<CpuWeights, SkinError> {
+        let l = lanes();
+        let layout = match weights {
+            Weights::Dense(w) => {
+                if w.len() != vertices * handles {
+                    return Err(SkinError(format!(
+                        "{} dense weights for {vertices} vertices x {handles} handles",
+                        w.len()
+                    )));
+                }
+                Layout::Panels {
+                    lanes: l,
+                    data: panels(w, vertices, handles, l),
+                }
+            }
+            Weights::Sparse {
+                influences: k,
+                handles: idx,
+                values,
+            } => {
+                if idx.len() != vertices * k || values.len() != vertices * k {
+                    return Err(SkinError(format!(
+                        "sparse weights are not {vertices} x {k}"
+                    )));
+                }
+                if let Some(&j) = idx.iter().find(|&&j| j as usize >= handles) {
+                    return Err(SkinError(format!(
+                        "an influence on handle {j} of {handles}"
+                    )));
+                }
+                if dense_is_faster(k, handles) {
+                    Layout::Panels {
+                        lanes: l,
+                        data: panels(&weights.to_dense(vertices, handles), vertices, handles, l),
+                    }
+                } else {
+                    Layout::Sparse {
+                        k,
+                        handles: idx.to_vec(),
+                        values: values.to_vec(),
+                    }
+                }
+            }
+        };
+        Ok(CpuWeights {
+            vertices,
+            handles,
+            layout,
+        })
+    }
+
+    /// Skins one frame (see [`skin`]): `rest` and `out` hold N positions, `matrices` h.
+    pub fn skin(
+        &self,
+        rest: &[[f32; 3]],
+        matrices: &[Affine],
+        out: &mut [[f32; 3]],
+    ) -> Result<(), SkinError> {
+        let (n, h) = (self.vertices, self.handles);
+        if rest.len() != n || out.len() != n || matrices.len() != h {
+            return Err(SkinError(format!(
+                "{} rest positions, {} outputs and {} matrices for weights of {n} vertices x {h} handles",
+                rest.len(),
+                out.len(),
+                matrices.len()
+            )));
+        }
+        match &self.layout {
+            Layout::Panels { lanes: l, data } => for_chunks(rest, out, |first, rest, out| {
+                let groups = rest.len().div_ceil(*l);
+                let start = first / l * h * l;
+                dense_panels(
+                    rest,
+                    &data[start..start + groups * h * l],
+                    *l,
+                    matrices,
+                    out,
+                )
+            }),
+            Layout::Sparse { k, handles, values } => for_chunks(rest, out, |first, rest, out| {
+                let range = first * k..(first + rest.len()) * k;
+                sparse_block(
+                    rest,
+                    *k,
+                    &handles[range.clone()],
+                    &values[range],
+                    matrices,
+                    out,
+                )
+            }),
+        }
+        Ok(())
+    }
+}
+
+/// wasm SIMD (simd128) kernels: `f32x4` multiplies and adds are IEEE per lane and simd128 has
+/// no fused multiply-add, so each lane computes exactly the scalar formula.
+#[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
+mod simd128 {
+    use super::{Affine, transform_point};
+    use core::arch::wasm32::*;
+
+    /// Dense, from panels of four: four vertices a lane each; the frame's matrix elements
+    /// splatted once.
+    pub fn dense(rest: &[[f32; 3]], panels: &[f32], matrices: &[Affine], out: &mut [[f32; 3]]) {
+        let h = matrices.len();
+        let splats: Vec<[v128; 12]> = matrices
+            .iter()
+            .map(|m| std::array::from_fn(|e| f32x4_splat(m[e])))
+            .collect();
+        for (group, (rest, out)) in rest.chunks(4).zip(out.chunks_mut(4)).enumerate() {
+            let lanes = rest.len();
+            let wt = &panels[group * h * 4..(group + 1) * h * 4];
+            let mut acc = [f32x4_splat(0.0); 12];
+            for (m, wj) in splats.iter().zip(wt.chunks_exact(4)) {
+                // SAFETY: `wj` is 4 f32 (16 bytes); v128_load reads unaligned memory.
+                let wv = unsafe { v128_load(wj.as_ptr().cast::<v128>()) };
+                for e in 0..12 {
+                    acc[e] = f32x4_add(acc[e], f32x4_mul(wv, m[e]));
+                }
+            }
+            let lane = |l: usize, a: usize| if l < lanes { rest[l][a] } else { 0.0 };
+            let coordinate = |a: usize| f32x4(lane(0, a), lane(1, a), lane(2, a), lane(3, a));
+            let (x, y, z) = (coordinate(0), coordinate(1), coordinate(2));
+            let mut v = [f32x4_splat(0.0); 3];
+            for (r, v) in v.iter_mut().enumerate() {
+                let xy = f32x4_add(f32x4_mul(acc[4 * r], x), f32x4_mul(acc[4 * r + 1], y));
+                *v = f32x4_add(f32x4_add(xy, f32x4_mul(acc[4 * r + 2], z)), acc[4 * r + 3]);
+            }
+            let get = |v: v128, l: usize| match l {
+                0 => f32x4_extract_lane::<0>(v),
+                1 => f32x4_extract_lane::<1>(v),
+                2 => f32x4_extract_lane::<2>(v),
+                _ => f32x4_extract_lane::<3>(v),
+            };
+            for (l, o) in out.iter_mut().enumerate() {
+                *o = [get(v[0], l), get(v[1], l), get(v[2], l)];
+            }
+        }
+    }
+
+    /// Sparse: one vertex at a time, its blended matrix as three rows of four.
+    pub fn sparse(
+        rest: &[[f32; 3]],
+        k: usize,
+        handles: &[u32],
+        values: &[f32],
+        matrices: &[Affine],
+        out: &mut [[f32; 3]],
+    ) {
+        let rows: Vec<[v128; 3]> = matrices
+            .iter()
+            .map(|m| {
+                std::array::from_fn(|r| f32x4(m[4 * r], m[4 * r + 1], m[4 * r + 2], m[4 * r + 3]))
+            })
+            .collect();
+        for (((o, r), idx), val) in out
+            .iter_mut()
+            .zip(rest)
+            .zip(handles.chunks_exact(k))
+            .zip(values.chunks_exact(k))
+        {
+            let mut b = [f32x4_splat(0.0); 3];
+            for (&j, &x) in idx.iter().zip(val) {
+                let (wv, m) = (f32x4_splat(x), &rows[j as usize]);
+                for q in 0..3 {
+                    b[q] = f32x4_add(b[q], f32x4_mul(wv, m[q]));
+                }
+            }
+            let blended: Affine = std::array::from_fn(|e| {
+                let row = b[e / 4];
+                match e % 4 {
+                    0 => f32x4_extract_lane::<0>(row),
+                    1 => f32x4_extract_lane::<1>(row),
+                    2 => f32x4_extract_lane::<2>(row),
+                    _ => f32x4_extract_lane::<3>(row),
+                }
+            });
+            *o = transform_point(&blended, r);
         }
     }
 }
@@ -427,6 +697,14 @@ mod tests {
             let dense = sparse.to_dense(n, h);
             skin(&rest, &dense, &matrices, &mut slow).unwrap();
             assert_eq!(fast, slow, "sparse against dense n {n} h {h}");
+            // And through the decoder's prepared layouts, whichever each chooses.
+            for w in [sparse, Weights::Dense(&dense)] {
+                CpuWeights::new(w, n, h)
+                    .unwrap()
+                    .skin(&rest, &matrices, &mut slow)
+                    .unwrap();
+                assert_eq!(fast, slow, "prepared n {n} h {h}");
+            }
         }
     }
 

@@ -266,3 +266,47 @@ pub fn fox_ground_truth() -> (flatskin::Animation, flatskin::Rig) {
     let rig = flatskin::Rig::new(a.rest.clone(), h, w, transforms).unwrap();
     (a, rig)
 }
+
+/// The chunks of a `.fsk` file, walked from its layout (not the library): (type, offset,
+/// payload range).
+pub fn fsk_chunks(file: &[u8]) -> Vec<([u8; 4], usize, std::ops::Range<usize>)> {
+    let mut out = Vec::new();
+    let mut at = 12;
+    while at + 8 <= file.len() {
+        let kind: [u8; 4] = file[at..at + 4].try_into().unwrap();
+        let len = u32::from_le_bytes(file[at + 4..at + 8].try_into().unwrap()) as usize;
+        if at + 12 + len > file.len() {
+            break;
+        }
+        out.push((kind, at, at + 8..at + 8 + len));
+        at += 12 + len;
+    }
+    out
+}
+
+/// One chunk's bytes with its CRC computed (crc32fast: CRC-32/ISO-HDLC).
+pub fn fsk_chunk(kind: &[u8; 4], payload: &[u8]) -> Vec<u8> {
+    let mut out = kind.to_vec();
+    out.extend((payload.len() as u32).to_le_bytes());
+    out.extend(payload);
+    let mut crc = crc32fast::Hasher::new();
+    crc.update(kind);
+    crc.update(payload);
+    out.extend(crc.finalize().to_le_bytes());
+    out
+}
+
+/// What [`fsk_rebuild`] does to a chunk: keep (maybe changed) or drop it.
+pub type ChunkEdit<'a> = &'a mut dyn FnMut(&[u8; 4], &[u8]) -> Option<([u8; 4], Vec<u8>)>;
+
+/// Rebuilds a file chunk by chunk: `edit` keeps (Some, maybe changed) or drops (None) each
+/// chunk; CRCs are recomputed, offsets in indx and FEND are left as `edit` makes them.
+pub fn fsk_rebuild(file: &[u8], edit: ChunkEdit) -> Vec<u8> {
+    let mut out = file[..12].to_vec();
+    for (kind, _, range) in fsk_chunks(file) {
+        if let Some((kind, payload)) = edit(&kind, &file[range]) {
+            out.extend(fsk_chunk(&kind, &payload));
+        }
+    }
+    out
+}

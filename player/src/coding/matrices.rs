@@ -163,7 +163,11 @@ pub fn decode_quantised_group(
     if !r.is_done() {
         return Err(chunk.malformed("bytes left after the last matrix"));
     }
-    Ok(QuantisedMatrices { steps, q }.dequantise())
+    let m = QuantisedMatrices { steps, q }.dequantise();
+    if m.iter().flatten().any(|x| !x.is_finite()) {
+        return Err(chunk.malformed("a matrix element q * s overflows f32"));
+    }
+    Ok(m)
 }
 
 /// Decodes a float32 group body (at payload offset 8) into `count * h` matrices.
