@@ -91,7 +91,11 @@ fn bench(c: &mut Criterion) {
     files.push(("lossless, dense f32".into(), file));
     for k in [255, 8, 4] {
         let q = Quantisation {
-            influences: k,
+            influences: if k >= 255 {
+                flatskin::Influences::All
+            } else {
+                flatskin::Influences::AtMost(k)
+            },
             ..Quantisation::default()
         };
         let quantised = quantise(&rig, &a, &q).unwrap();

@@ -17,7 +17,11 @@ fn bench(c: &mut Criterion) {
     println!("|---|---:|---:|---:|---:|---:|");
     for k in [255usize, 8] {
         let q = Quantisation {
-            influences: k,
+            influences: if k >= 255 {
+                flatskin::Influences::All
+            } else {
+                flatskin::Influences::AtMost(k)
+            },
             ..Quantisation::default()
         };
         let mut prepared = None;
@@ -45,9 +49,9 @@ fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("encode stages, horse-gallop size, h=30");
     group.sample_size(10);
     let q = Quantisation::default();
-    let prepared = prepare(&rig, &a, q.influences, true).unwrap();
+    let prepared = prepare(&rig, &a, q.influences.count(rig.handles()), true).unwrap();
     group.bench_function("prepare (dense closed loop)", |b| {
-        b.iter(|| prepare(&rig, &a, q.influences, true).unwrap())
+        b.iter(|| prepare(&rig, &a, q.influences.count(rig.handles()), true).unwrap())
     });
     group.bench_function("round at the default precision", |b| {
         b.iter(|| quantise_prepared(&prepared, &a, &q).unwrap())

@@ -1,4 +1,5 @@
-//! The fit on the clips of ../shared/corpus at the published handle counts: prints a table of
+//! The fit on the research clips (`FLATSKIN_CORPUS`, else ../shared/corpus; see
+//! docs/corpus.md) at the published handle counts: prints a table of
 //! E_RMS (against the targets), seconds per stage, wall time including reading the
 //! input, and peak memory (each clip runs in its own child process so its peak is its own).
 //! Plain alternation at the same iteration cap runs beside it as the in-process baseline.
@@ -32,6 +33,13 @@ fn peak_rss_mb() -> f64 {
 }
 
 /// Child: fit one clip and print one tab-separated result line.
+/// The folder of research clip folders: `FLATSKIN_CORPUS`, else `../shared/corpus`.
+fn corpus_dir() -> std::path::PathBuf {
+    std::env::var_os("FLATSKIN_CORPUS")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/corpus"))
+}
+
 fn child(spec: &str) {
     let mut parts = spec.split(':');
     let (clip, h, plain) = (
@@ -39,9 +47,7 @@ fn child(spec: &str) {
         parts.next().unwrap().parse::<usize>().unwrap(),
         parts.next() == Some("plain"),
     );
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/corpus")
-        .join(clip);
+    let dir = corpus_dir().join(clip);
     let clock = Instant::now();
     let a = load_animation(&Input::Clip(dir), &ReadOptions::default())
         .unwrap()
@@ -97,7 +103,7 @@ fn main() {
         .collect();
     let exe = std::env::current_exe().unwrap();
     let exe = exe.to_str().unwrap();
-    let corpus = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/corpus");
+    let corpus = corpus_dir();
     if !corpus.is_dir() {
         println!("skipping: {} not found", corpus.display());
         return;

@@ -305,7 +305,11 @@ fn main() {
             &rig,
             &a,
             &Quantisation {
-                influences,
+                influences: if influences >= 255 {
+                    flatskin::Influences::All
+                } else {
+                    flatskin::Influences::AtMost(influences)
+                },
                 weight_bits: 12,
                 rest_bits,
                 matrix_bits: 13,

@@ -48,13 +48,12 @@ impl Default for EncodeOptions {
 #[derive(Debug, thiserror::Error)]
 pub enum EncodeError {
     /// The writer or the compressor failed.
-    #[error("writing the container at offset {offset}: {source}")]
+    #[error("writing the container at offset {offset}: {error}")]
     Io {
         /// Bytes written before the failure.
         offset: u64,
-        /// The underlying error.
-        #[source]
-        source: std::io::Error,
+        /// The underlying error (in the message: not also a `source()`, so it is said once).
+        error: std::io::Error,
     },
     /// Rig data a decoder would refuse.
     #[error(transparent)]
@@ -209,7 +208,7 @@ impl<W: Write> Out<W> {
     fn bytes(&mut self, b: &[u8]) -> Result<(), EncodeError> {
         self.inner.write_all(b).map_err(|source| EncodeError::Io {
             offset: self.written,
-            source,
+            error: source,
         })?;
         self.written += b.len() as u64;
         Ok(())
@@ -227,7 +226,7 @@ impl<W: Write> Out<W> {
     fn io(&self, source: std::io::Error) -> EncodeError {
         EncodeError::Io {
             offset: self.written,
-            source,
+            error: source,
         }
     }
 }

@@ -37,5 +37,5 @@ pub use fit::{FitError, FitParams, fit};
 pub use flatskin_player::{DecodeError, Decoder, Limits, StreamDecoder};
 pub use formats::{FormatError, Input, ReadOptions, load_animation};
 pub use metrics::{ErrorReport, bpfv, bpfv_his, compare};
-pub use quantise::{Quantisation, QuantiseError, quantise};
+pub use quantise::{Influences, Quantisation, QuantiseError, quantise};
 pub use rig::{Rig, RigError};

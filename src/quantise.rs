@@ -50,11 +50,57 @@ const BLOCK: usize = 512;
 /// Alternations of sparse weights and matrices in the closed loop.
 const SPARSE_ROUNDS: usize = 6;
 
+/// How many weights a vertex may keep.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Influences {
+    /// All of the rig's handles (dense weights; at most 255, the format's K).
+    #[default]
+    All,
+    /// At most K, 1 ..= 255.
+    AtMost(usize),
+}
+
+impl Influences {
+    /// The effective K for a rig of `handles` handles: `min(K, h)`, and at most 255.
+    pub fn count(self, handles: usize) -> usize {
+        match self {
+            Influences::All => handles.min(255),
+            Influences::AtMost(k) => k.min(handles).min(255),
+        }
+    }
+}
+
+impl std::fmt::Display for Influences {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Influences::All => write!(f, "all"),
+            Influences::AtMost(k) => write!(f, "{k}"),
+        }
+    }
+}
+
+impl std::str::FromStr for Influences {
+    type Err = String;
+
+    /// `all`, or a count 1 ..= 255.
+    fn from_str(s: &str) -> Result<Influences, String> {
+        if s.eq_ignore_ascii_case("all") {
+            return Ok(Influences::All);
+        }
+        match s.parse::<usize>() {
+            Ok(k @ 1..=255) => Ok(Influences::AtMost(k)),
+            _ => Err(format!(
+                "{s:?} is not \"all\" or a number of influences in 1..=255"
+            )),
+        }
+    }
+}
+
 /// Quantisation settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Quantisation {
-    /// K: at most this many weights per vertex, 1 ..= 255 (at least h: dense weights).
-    pub influences: usize,
+    /// K: at most this many weights per vertex (all handles: dense weights).
+    pub influences: Influences,
     /// Weight precision b_w in bits (weights are multiples of `2^-b_w`), 1 ..= 16.
     pub weight_bits: u8,
     /// Rest-pose grid: `2^b_r` steps across the largest extent, 1 ..= 24; 0 keeps the rest
@@ -70,7 +116,7 @@ pub struct Quantisation {
 impl Default for Quantisation {
     fn default() -> Self {
         Quantisation {
-            influences: 255,
+            influences: Influences::All,
             weight_bits: 12,
             rest_bits: 13,
             matrix_bits: 13,
@@ -102,7 +148,7 @@ pub enum QuantiseError {
     },
     /// The quantised data failed the format's checks (a bug in the quantiser).
     #[error("quantisation produced data a decoder would refuse: {0}")]
-    Invalid(#[from] CodingError),
+    Invalid(CodingError),
     /// The rig was not fitted to this animation.
     #[error(
         "the rig has {rig_vertices} vertices x {rig_frames} frames, the animation {vertices} x {frames}"
@@ -119,6 +165,12 @@ pub enum QuantiseError {
     },
 }
 
+impl From<CodingError> for QuantiseError {
+    fn from(e: CodingError) -> Self {
+        QuantiseError::Invalid(e)
+    }
+}
+
 fn check(q: &Quantisation) -> Result<(), QuantiseError> {
     let bad = |setting, value: usize, lo: usize, hi: usize, range| {
         if value < lo || value > hi {
@@ -131,7 +183,9 @@ fn check(q: &Quantisation) -> Result<(), QuantiseError> {
             Ok(())
         }
     };
-    bad("influences", q.influences, 1, 255, "1..=255")?;
+    if let Influences::AtMost(k) = q.influences {
+        bad("influences", k, 1, 255, "1..=255")?;
+    }
     bad(
         "weight bits",
         q.weight_bits as usize,
@@ -179,7 +233,8 @@ pub fn quantise(
     settings: &Quantisation,
 ) -> Result<QuantisedRig, QuantiseError> {
     check(settings)?;
-    let prepared = prepare(rig, animation, settings.influences, settings.closed_loop)?;
+    let k = settings.influences.count(rig.handles());
+    let prepared = prepare(rig, animation, k, settings.closed_loop)?;
     quantise_prepared(&prepared, animation, settings)
 }
 
@@ -192,7 +247,7 @@ pub fn prepare(
     closed_loop: bool,
 ) -> Result<Prepared, QuantiseError> {
     check(&Quantisation {
-        influences,
+        influences: Influences::AtMost(influences),
         ..Quantisation::default()
     })?;
     let (n, p, h) = (rig.vertices(), rig.frames(), rig.handles());

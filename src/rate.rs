@@ -35,7 +35,7 @@ pub enum RateError {
     /// Decoding the container written failed (a bug: the encoder wrote what the player
     /// refuses).
     #[error("decoding the encoder's own file: {0}")]
-    Decode(#[from] DecodeError),
+    Decode(DecodeError),
     /// Decoded and reference shapes differ (a bug).
     #[error(transparent)]
     Metrics(#[from] MetricsError),
@@ -50,6 +50,12 @@ pub enum RateError {
         /// The closest encoding, as text.
         best: String,
     },
+}
+
+impl From<DecodeError> for RateError {
+    fn from(e: DecodeError) -> Self {
+        RateError::Decode(e)
+    }
 }
 
 /// An encoding and what decoding it gives.
@@ -322,7 +328,7 @@ pub fn influence_counts(sparse: &[usize], h: usize) -> Vec<usize> {
 pub fn rung(k: usize, influences: usize, closed_loop: bool) -> Quantisation {
     let (weight_bits, rest_bits, matrix_bits) = LADDER[k.min(LADDER.len() - 1)];
     Quantisation {
-        influences,
+        influences: quantise::Influences::AtMost(influences),
         weight_bits,
         rest_bits,
         matrix_bits,

@@ -214,3 +214,255 @@ fn outputs_replace_files_only_when_complete() {
         "left over: {names:?}"
     );
 }
+
+#[test]
+fn bad_options_fail_before_any_work_and_say_their_range() {
+    let dir = tempfile::tempdir().unwrap();
+    let clip = fox_copy(dir.path());
+    let out = dir.path().join("x.fsk");
+    for (args, expect) in [
+        (vec!["--group", "0"], "--group"),
+        (vec!["--tolerance", "nan"], "--tolerance"),
+        (vec!["--target-erms", "nan"], "--target-erms"),
+        (vec!["--target-bpfv", "0"], "--target-bpfv"),
+        (vec!["--weight-bits", "1000"], "1..=16"),
+        (vec!["--weight-bits", "0"], "1..=16"),
+        (vec!["--rest-bits", "25"], "0..=24"),
+        (vec!["--influences", "0"], "1..=255"),
+        (vec!["--influences", "300"], "1..=255"),
+        (vec!["--iterations", "0"], "--iterations"),
+        (
+            vec!["--target-erms", "1", "--candidates", "8,0"],
+            "--candidates",
+        ),
+        (vec!["--target-erms", "1", "-H", "8"], "--candidates"),
+    ] {
+        let mut all = vec!["encode", s(&clip), "-o", s(&out)];
+        all.extend(&args);
+        let e = flatskin_fails(&all);
+        assert!(e.contains(expect), "{args:?}: {e}");
+    }
+    assert!(!out.exists());
+}
+
+#[test]
+fn the_effective_settings_are_reported_in_plain_terms() {
+    let dir = tempfile::tempdir().unwrap();
+    let clip = fox_copy(dir.path());
+    let fsk = dir.path().join("fox.fsk");
+    // Dense by default: K is the handle count, not a sentinel.
+    let v: serde_json::Value = serde_json::from_str(
+        flatskin_ok(&[
+            "encode",
+            s(&clip),
+            "-H",
+            "6",
+            "--iterations",
+            "3",
+            "-o",
+            s(&fsk),
+            "--json",
+        ])
+        .trim(),
+    )
+    .unwrap();
+    assert_eq!(v["settings"]["influences"].as_u64(), Some(6), "{v}");
+    assert_eq!(v["settings"]["dense"].as_bool(), Some(true), "{v}");
+    let v: serde_json::Value = serde_json::from_str(
+        flatskin_ok(&[
+            "encode",
+            s(&clip),
+            "-H",
+            "6",
+            "--iterations",
+            "3",
+            "--influences",
+            "4",
+            "-o",
+            s(&fsk),
+            "--json",
+        ])
+        .trim(),
+    )
+    .unwrap();
+    assert_eq!(v["settings"]["influences"].as_u64(), Some(4), "{v}");
+    // Codings by name.
+    let info: serde_json::Value =
+        serde_json::from_str(flatskin_ok(&["info", s(&fsk), "--json"]).trim()).unwrap();
+    assert_eq!(
+        info["codings"]["weights"].as_str(),
+        Some("sparse-quantised"),
+        "{info}"
+    );
+    assert_eq!(info["codings"]["rest"].as_str(), Some("grid"), "{info}");
+    // Stage seconds by name.
+    let fit: serde_json::Value = serde_json::from_str(
+        flatskin_ok(&[
+            "fit",
+            s(&clip),
+            "-H",
+            "4",
+            "--iterations",
+            "2",
+            "-o",
+            s(&dir.path().join("f.pc2")),
+            "--json",
+        ])
+        .trim(),
+    )
+    .unwrap();
+    assert!(fit["stage_seconds"]["local_global"].is_f64(), "{fit}");
+    // The text summary is text.
+    let out = flatskin(&[
+        "encode",
+        s(&clip),
+        "-H",
+        "6",
+        "--iterations",
+        "3",
+        "-o",
+        s(&fsk),
+        "-q",
+    ]);
+    let text = String::from_utf8_lossy(&out.stderr);
+    let coding = text.lines().find(|l| l.starts_with("coding:")).unwrap();
+    assert!(
+        !coding.contains('{') && coding.contains("12-bit weights"),
+        "{coding}"
+    );
+    // f32 values print as the shortest decimal that reads back to them.
+    let pc2 = dir.path().join("t.pc2");
+    let mut b = b"POINTCACHE2\0".to_vec();
+    b.extend(1i32.to_le_bytes());
+    b.extend(3i32.to_le_bytes());
+    b.extend(0.05f32.to_le_bytes());
+    b.extend(0.1f32.to_le_bytes());
+    b.extend(1i32.to_le_bytes());
+    for x in [0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.3, 0.0] {
+        b.extend(x.to_le_bytes());
+    }
+    fs::write(&pc2, b).unwrap();
+    let json = flatskin_ok(&["info", s(&pc2), "--json"]);
+    assert!(
+        json.contains("\"start_frame\":0.05,") && json.contains("\"sample_rate\":0.1,"),
+        "{json}"
+    );
+    assert!(json.contains("1.3]") || json.contains("1.3,"), "{json}");
+}
+
+#[test]
+fn error_messages_name_the_problem_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let e = flatskin_fails(&["info", s(&dir.path().join("no-such-clip"))]);
+    assert!(
+        e.contains("not found") && !e.contains("unknown format"),
+        "{e}"
+    );
+    let e = flatskin_fails(&["info", s(&dir.path().join("missing.pc2"))]);
+    assert!(
+        e.contains("missing.pc2: not found") && !e.contains("os error"),
+        "{e}"
+    );
+    // A rest mesh that does not fit the frames: said once.
+    let mesh = dir.path().join("mesh.obj");
+    fs::write(&mesh, TRIANGLE_OBJ).unwrap();
+    let pc2 = dir.path().join("f.pc2");
+    fs::write(&pc2, pc2_bytes(4, 1, &[0.0; 12])).unwrap();
+    let e = flatskin_fails(&["info", s(&pc2), "--rest", s(&mesh)]);
+    let first = e.find("vertices").unwrap();
+    assert!(!e[first + 8..].contains("vertices but"), "said twice: {e}");
+    // A PC2 header claiming 2^31 - 1 points of 2^31 - 1 samples: the claimed size itself.
+    let big = dir.path().join("big.pc2");
+    fs::write(&big, pc2_bytes(i32::MAX, i32::MAX, &[])).unwrap();
+    let e = flatskin_fails(&["info", s(&big)]);
+    assert!(
+        e.contains("55340232169589047340") && !e.contains("18446744073709551615"),
+        "{e}"
+    );
+    // A damaged .fsk is talked about as a .fsk.
+    let fsk = dir.path().join("bad.fsk");
+    fs::write(&fsk, b"garbage, not a container").unwrap();
+    let e = flatskin_fails(&["info", s(&fsk)]);
+    assert!(
+        e.contains(".fsk") && e.contains("not a flatskin file"),
+        "{e}"
+    );
+}
+
+#[test]
+fn progress_without_a_terminal_is_plain_lines_unless_quiet() {
+    let dir = tempfile::tempdir().unwrap();
+    let clip = fox_copy(dir.path());
+    let fsk = dir.path().join("fox.fsk");
+    // The tests' stderr is a pipe, not a terminal.
+    let out = flatskin(&[
+        "encode",
+        s(&clip),
+        "-H",
+        "6",
+        "--iterations",
+        "3",
+        "-o",
+        s(&fsk),
+    ]);
+    let text = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        text.contains("fit: one-ring fits") && text.contains("fit: local/global"),
+        "{text}"
+    );
+    assert!(
+        text.contains("quantising:"),
+        "the stage after the fit says what it does: {text}"
+    );
+    let out = flatskin(&[
+        "encode",
+        s(&clip),
+        "-H",
+        "6",
+        "--iterations",
+        "3",
+        "-o",
+        s(&fsk),
+        "--quiet",
+    ]);
+    let text = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !text.contains("fit:") && !text.contains("quantising:"),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_static_clip_gets_one_identity_handle() {
+    // Every frame the same pose, which is not the rest mesh's.
+    let dir = tempfile::tempdir().unwrap();
+    let fox = flatskin::formats::read_pc2(&corpus("fox-skinned").join("frames.pc2")).unwrap();
+    let pose = fox.frame(60).to_vec();
+    let cache = flatskin::Cache {
+        vertices: pose.len(),
+        positions: pose.repeat(10),
+        timing: flatskin::Timing::default(),
+    };
+    let pc2 = dir.path().join("static.pc2");
+    flatskin::formats::write_pc2(&pc2, &cache).unwrap();
+    let mesh = corpus("fox-skinned").join("mesh.obj");
+    let fsk = dir.path().join("static.fsk");
+    let v: serde_json::Value = serde_json::from_str(
+        flatskin_ok(&[
+            "encode",
+            s(&pc2),
+            "--rest",
+            s(&mesh),
+            "-H",
+            "8",
+            "--lossless",
+            "-o",
+            s(&fsk),
+            "--json",
+        ])
+        .trim(),
+    )
+    .unwrap();
+    assert_eq!(v["handles"].as_u64(), Some(1), "{v}");
+    assert_eq!(v["erms"].as_f64(), Some(0.0), "{v}");
+}

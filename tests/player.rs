@@ -22,7 +22,7 @@ fn quantised_file() -> (flatskin::Animation, Vec<u8>) {
         &rig,
         &a,
         &Quantisation {
-            influences: 4,
+            influences: flatskin::Influences::AtMost(4),
             ..Quantisation::default()
         },
     )

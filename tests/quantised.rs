@@ -34,7 +34,7 @@ fn the_foxs_true_rig_survives_fine_quantisation() {
     let (a, rig) = common::fox_ground_truth();
     let (n, h) = (a.vertices(), rig.handles());
     let q = Quantisation {
-        influences: 4,
+        influences: flatskin::Influences::AtMost(4),
         weight_bits: 14,
         rest_bits: 18,
         matrix_bits: 18,
@@ -92,7 +92,7 @@ fn closed_loop_beats_open_loop_when_sparsifying() {
     // The fox's true rig has up to 4 influences per vertex: keep 2.
     let (a, rig) = common::fox_ground_truth();
     let q = Quantisation {
-        influences: 2,
+        influences: flatskin::Influences::AtMost(2),
         weight_bits: 8,
         rest_bits: 12,
         matrix_bits: 12,

@@ -1,15 +1,25 @@
-//! Shared by the decode and encode benches: horse-gallop fitted with h = 30 (3 iterations:
-//! the coding cost depends on the sizes, not on the fit's quality) when ../shared/corpus is
-//! present, else a synthetic animation of the same size.
+//! Shared by the benches: where the research clips are (`FLATSKIN_CORPUS`, else
+//! ../shared/corpus; see docs/corpus.md), and horse-gallop fitted with h = 30 (3 iterations:
+//! the coding cost depends on the sizes, not on the fit's quality) when it is there, else a
+//! synthetic animation of the same size.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use flatskin::fit::{FitParams, fit};
 use flatskin::skinning::{Affine, IDENTITY};
 use flatskin::{Animation, Cache, Input, Mesh, ReadOptions, Rig, Timing, load_animation};
 
+/// The folder of research clip folders: `FLATSKIN_CORPUS`, else `../shared/corpus`.
+#[allow(dead_code)]
+pub fn research_corpus() -> PathBuf {
+    std::env::var_os("FLATSKIN_CORPUS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/corpus"))
+}
+
+#[allow(dead_code)]
 pub fn horse() -> (Animation, Rig) {
-    let clip = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/corpus/horse-gallop");
+    let clip = research_corpus().join("horse-gallop");
     if clip.join("frames.pc2").is_file() {
         let a = load_animation(&Input::Clip(clip), &ReadOptions::default())
             .unwrap()
@@ -22,7 +32,10 @@ pub fn horse() -> (Animation, Rig) {
         let rig = fit(&a, &params).unwrap();
         return (a, rig);
     }
-    eprintln!("../shared/corpus/horse-gallop not found: a synthetic rig of the same size");
+    eprintln!(
+        "{} not found (FLATSKIN_CORPUS, docs/corpus.md): a synthetic rig of the same size",
+        clip.display()
+    );
     let (n, p, h) = (8431, 48, 30);
     let rest: Vec<[f32; 3]> = (0..n)
         .map(|i| [i as f32 * 1e-4, (i % 89) as f32 * 1e-2, 0.3])

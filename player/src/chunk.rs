@@ -233,7 +233,7 @@ pub fn read_exact_at<R: Read>(
             Err(source) => {
                 return Err(DecodeError::Io {
                     offset: *offset + got as u64,
-                    source,
+                    error: source,
                 });
             }
         }
@@ -304,7 +304,7 @@ pub fn peek_chunk<R: Read + std::io::Seek>(
     r.seek(std::io::SeekFrom::Current(skip))
         .map_err(|source| DecodeError::Io {
             offset: *offset,
-            source,
+            error: source,
         })?;
     *offset += skip as u64;
     Ok((kind, len, first))

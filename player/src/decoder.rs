@@ -798,7 +798,7 @@ impl<R: Read> Decoder<R> {
                         )),
                         Err(source) => Err(DecodeError::Io {
                             offset: self.offset,
-                            source,
+                            error: source,
                         }),
                     }
                 } else {
@@ -906,7 +906,10 @@ impl<R: Read + Seek> Decoder<R> {
     fn reposition(&mut self, offset: u64) -> Result<(), DecodeError> {
         self.reader
             .seek(SeekFrom::Start(offset))
-            .map_err(|source| DecodeError::Io { offset, source })?;
+            .map_err(|source| DecodeError::Io {
+                offset,
+                error: source,
+            })?;
         self.offset = offset;
         Ok(())
     }
@@ -948,7 +951,10 @@ impl<R: Read + Seek> Decoder<R> {
         let end = self
             .reader
             .seek(SeekFrom::End(0))
-            .map_err(|source| DecodeError::Io { offset: 0, source })?;
+            .map_err(|source| DecodeError::Io {
+                offset: 0,
+                error: source,
+            })?;
         if end < TAIL_LEN as u64 {
             return Ok(None);
         }
@@ -974,7 +980,10 @@ impl<R: Read + Seek> Decoder<R> {
         let end = self
             .reader
             .seek(SeekFrom::End(0))
-            .map_err(|source| DecodeError::Io { offset: 0, source })?;
+            .map_err(|source| DecodeError::Io {
+                offset: 0,
+                error: source,
+            })?;
         self.reposition(self.after_static)?;
         let mut table = Vec::new();
         loop {

@@ -4,13 +4,12 @@
 #[derive(Debug, thiserror::Error)]
 pub enum DecodeError {
     /// The reader failed.
-    #[error("i/o error at offset {offset}: {source}")]
+    #[error("i/o error at offset {offset}: {error}")]
     Io {
         /// Where.
         offset: u64,
-        /// The underlying error.
-        #[source]
-        source: std::io::Error,
+        /// The underlying error (in the message: not also a `source()`, so it is said once).
+        error: std::io::Error,
     },
     /// The stream ended early.
     #[error("truncated: the stream ends at offset {offset}, inside {what}")]
@@ -106,9 +105,9 @@ impl DecodeError {
     pub fn duplicate(&self) -> DecodeError {
         use DecodeError::*;
         match self {
-            Io { offset, source } => Io {
+            Io { offset, error } => Io {
                 offset: *offset,
-                source: std::io::Error::new(source.kind(), source.to_string()),
+                error: std::io::Error::new(error.kind(), error.to_string()),
             },
             Truncated { offset, what } => Truncated {
                 offset: *offset,

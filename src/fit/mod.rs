@@ -131,7 +131,7 @@ pub enum FitError {
     Internal,
     /// The fitted rig is not valid (non-finite values: degenerate input).
     #[error("the fit produced an invalid rig: {0}")]
-    Rig(#[from] RigError),
+    Rig(RigError),
 }
 
 /// A stage of the fit, for progress reports.
@@ -188,6 +188,12 @@ pub struct FitReport {
     pub seconds: [f64; 4],
 }
 
+impl From<RigError> for FitError {
+    fn from(e: RigError) -> Self {
+        FitError::Rig(e)
+    }
+}
+
 /// A fitted rig with its report.
 #[derive(Clone, Debug)]
 pub struct Fitted {
@@ -240,6 +246,9 @@ pub fn fit_with_progress(
     progress: &mut dyn FnMut(&Progress),
 ) -> Result<Fitted, FitError> {
     check(animation, params)?;
+    if let Some(fitted) = static_clip(animation, params) {
+        return Ok(fitted);
+    }
     let rest: Vec<[f32; 3]> = match params.rest_pose {
         RestPose::Input => animation.rest.clone(),
         RestPose::Frame(f) => animation.frame(f).to_vec(),
@@ -381,6 +390,39 @@ pub fn fit_with_progress(
             simplex_outside: outside_weights.len(),
             simplex_iterations: simplex.iterations,
             seconds,
+        },
+    })
+}
+
+/// A clip whose frames are all the same, bit for bit: one identity handle, with that frame
+/// as the rest pose (exact; no other rig is smaller).
+fn static_clip(animation: &Animation, params: &FitParams) -> Option<Fitted> {
+    let first = animation.frame(0);
+    if (1..animation.frames()).any(|p| animation.frame(p) != first) {
+        return None;
+    }
+    let n = animation.vertices();
+    let rig = Rig::new(
+        first.to_vec(),
+        1,
+        vec![1.0; n],
+        vec![crate::skinning::IDENTITY; animation.frames()],
+    )
+    .ok()?;
+    Some(Fitted {
+        rig,
+        report: FitReport {
+            handles_requested: params.handles,
+            handles: 1,
+            pca_vertices: (0, 0),
+            iterations: 0,
+            accelerated_steps: 0,
+            erms_flat: 0.0,
+            erms: 0.0,
+            simplex_volume_ratio: 1.0,
+            simplex_iterations: 0,
+            simplex_outside: 0,
+            seconds: [0.0; 4],
         },
     })
 }

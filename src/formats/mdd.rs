@@ -52,7 +52,7 @@ pub fn read_mdd(
         return Err(invalid(
             path,
             Problem::SizeMismatch {
-                expected: u64::try_from(plain).unwrap_or(u64::MAX),
+                expected: plain,
                 actual: len,
                 layout: format!("8 + 4 x {frames} frames + 12 x {points} points x {frames} frames"),
             },

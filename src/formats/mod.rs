@@ -24,13 +24,12 @@ pub use sequence::{read_sequence, write_sequence};
 #[derive(Debug, thiserror::Error)]
 pub enum FormatError {
     /// The operating system refused (missing file, permissions, ...).
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {}", path.display(), describe(error))]
     Io {
         /// The file.
         path: PathBuf,
-        /// The underlying error.
-        #[source]
-        source: std::io::Error,
+        /// The underlying error (in the message: not also a `source()`, so it is said once).
+        error: std::io::Error,
     },
     /// The file's content is invalid.
     #[error("{}: {problem}", path.display())]
@@ -41,15 +40,14 @@ pub enum FormatError {
         problem: Problem,
     },
     /// The rest mesh and the frames do not fit together.
-    #[error("{} with {}: {source}", frames.display(), rest.display())]
+    #[error("{} with {}: {problem}", frames.display(), rest.display())]
     Inconsistent {
         /// The rest mesh file.
         rest: PathBuf,
         /// The frames file or sequence.
         frames: PathBuf,
         /// What does not fit.
-        #[source]
-        source: AnimationError,
+        problem: AnimationError,
     },
 }
 
@@ -69,11 +67,11 @@ pub enum Problem {
     /// File size does not match what the header declares.
     #[error(
         "{} file: the header declares {expected} bytes ({layout}) but the file has {actual}",
-        if actual < expected { "truncated" } else { "oversized" }
+        if (*actual as u128) < *expected { "truncated" } else { "oversized" }
     )]
     SizeMismatch {
-        /// Size implied by the header.
-        expected: u64,
+        /// Size implied by the header (two 31-bit counts can claim more than 2^64 bytes).
+        expected: u128,
         /// Actual size.
         actual: u64,
         /// How the expected size was computed.
@@ -190,10 +188,20 @@ pub enum Problem {
     },
 }
 
+/// An i/o error in plain words: "not found" rather than "No such file or directory (os error
+/// 2)".
+fn describe(e: &std::io::Error) -> String {
+    match e.kind() {
+        std::io::ErrorKind::NotFound => "not found".into(),
+        std::io::ErrorKind::PermissionDenied => "permission denied".into(),
+        _ => e.to_string(),
+    }
+}
+
 pub(crate) fn io_err(path: &Path, source: std::io::Error) -> FormatError {
     FormatError::Io {
         path: path.to_path_buf(),
-        source,
+        error: source,
     }
 }
 
@@ -335,9 +343,9 @@ impl CacheKind {
             _ if path.is_dir() || sequence::is_printf_pattern(&s) || sequence::is_glob(&s) => {
                 Ok(CacheKind::ObjSequence)
             }
-            Some("obj") if !path.exists() => Err(io_err(
+            _ if !path.exists() => Err(io_err(
                 path,
-                std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+                std::io::Error::new(std::io::ErrorKind::NotFound, "not found"),
             )),
             _ => Err(invalid(
                 path,
@@ -508,7 +516,7 @@ pub fn load_animation(
         Animation::new(mesh, loaded.cache).map_err(|source| FormatError::Inconsistent {
             rest: rest_name,
             frames: frames.clone(),
-            source,
+            problem: source,
         })?;
     Ok(LoadedAnimation {
         animation,

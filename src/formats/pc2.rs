@@ -60,7 +60,6 @@ pub fn read_pc2(path: &Path) -> Result<Cache, FormatError> {
     // Both counts are below 2^31, so the product fits in u128; compare before allocating.
     let expected = HEADER as u128 + 12 * points as u128 * samples as u128;
     if len as u128 != expected {
-        let expected = u64::try_from(expected).unwrap_or(u64::MAX);
         return Err(invalid(
             path,
             Problem::SizeMismatch {

@@ -11,15 +11,20 @@ pub fn corpus(clip: &str) -> PathBuf {
         .join(clip)
 }
 
-/// A clip of ../shared/corpus, or None (with a message) when that folder is absent.
+/// A research clip (docs/corpus.md) from `FLATSKIN_CORPUS`, else `../shared/corpus`, or None
+/// with a plain message when it is not there.
 pub fn shared_clip(clip: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/corpus")
-        .join(clip);
+    let root = std::env::var_os("FLATSKIN_CORPUS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/corpus"));
+    let p = root.join(clip);
     if p.join("frames.pc2").is_file() {
         Some(p)
     } else {
-        eprintln!("skipping: {} not found (../shared is absent)", p.display());
+        eprintln!(
+            "skipping: research clip {} not found (set FLATSKIN_CORPUS, see docs/corpus.md)",
+            p.display()
+        );
         None
     }
 }

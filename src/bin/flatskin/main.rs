@@ -83,9 +83,11 @@ enum Command {
         output: PathBuf,
         #[command(flatten)]
         fit: FitArgs,
-        /// Frames per group (each group decodes on its own; smaller groups seek finer).
-        #[arg(long, default_value_t = flatskin::EncodeOptions::default().frames_per_group)]
-        group: usize,
+        /// Frames per group, 1..=4096 (each group decodes on its own; smaller groups seek
+        /// finer and stream sooner).
+        #[arg(long, default_value_t = flatskin::EncodeOptions::default().frames_per_group as u32,
+            value_parser = clap::value_parser!(u32).range(1..=4096))]
+        group: u32,
         #[command(flatten)]
         coding: CodingArgs,
         /// Print one JSON object (on stdout) instead of the text summary.
@@ -139,14 +141,14 @@ enum Command {
 /// Parameters of the fit.
 #[derive(Args)]
 struct FitArgs {
-    /// Number of handles h.
-    #[arg(long, short = 'H', default_value_t = 16)]
-    handles: usize,
+    /// Number of handles h [default: 16; rate control chooses it (see --candidates)].
+    #[arg(long, short = 'H', value_parser = clap::value_parser!(u32).range(1..=4096))]
+    handles: Option<u32>,
     /// Cap on local/global iterations [default: 1.3e8 / (N h^2), clamped to 20..=200].
-    #[arg(long)]
-    iterations: Option<usize>,
-    /// Stop when an iteration lowers the energy by less than this fraction.
-    #[arg(long, default_value_t = FitParams::default().tolerance)]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    iterations: Option<u32>,
+    /// Stop when an iteration lowers the energy by less than this fraction (>= 0).
+    #[arg(long, default_value_t = FitParams::default().tolerance, value_parser = non_negative)]
     tolerance: f64,
     /// Weigh vertices by the smallest eigenvalue of their Gram matrix (HIS's s_i).
     #[arg(long)]
@@ -162,11 +164,38 @@ struct FitArgs {
     fixed_rest: bool,
 }
 
+/// The default handle count.
+const DEFAULT_HANDLES: usize = 16;
+
+/// A finite number >= 0.
+fn non_negative(s: &str) -> std::result::Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
+        _ => Err(format!("{s:?} is not a finite number >= 0")),
+    }
+}
+
+/// A finite number > 0.
+fn positive(s: &str) -> std::result::Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        _ => Err(format!("{s:?} is not a finite number > 0")),
+    }
+}
+
+/// A handle count for --candidates, >= 1.
+fn handle_count(s: &str) -> std::result::Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(h @ 1..=4096) => Ok(h),
+        _ => Err(format!("{s:?} is not a handle count in 1..=4096")),
+    }
+}
+
 impl FitArgs {
     fn params(&self) -> FitParams {
         FitParams {
-            handles: self.handles,
-            max_iterations: self.iterations,
+            handles: self.handles.map_or(DEFAULT_HANDLES, |h| h as usize),
+            max_iterations: self.iterations.map(|i| i as usize),
             tolerance: self.tolerance,
             vertex_weighting: self.vertex_weighting,
             acceleration: !self.no_acceleration,
@@ -182,35 +211,38 @@ struct CodingArgs {
     /// Store everything as 32-bit floats (dense weights; the paper's convention).
     #[arg(long, conflicts_with_all = ["target_erms", "target_bpfv"])]
     lossless: bool,
-    /// At most this many weights per vertex (K; 255 or more than the handles: dense).
-    #[arg(long, default_value_t = Quantisation::default().influences)]
-    influences: usize,
-    /// Weight precision in bits (weights are multiples of 2^-bits and sum exactly to 1)
-    /// [default: automatic: the coarsest of 12..=16 bits, with rest and matrices two and one
-    /// bits finer, whose decoded E_RMS is within 1.2x of the float rig's].
-    #[arg(long)]
+    /// At most this many weights per vertex: `all` (every handle: dense weights) or K in
+    /// 1..=255.
+    #[arg(long, default_value = "all")]
+    influences: flatskin::Influences,
+    /// Weight precision in bits, 1..=16 (weights are multiples of 2^-bits and sum exactly to
+    /// one) [default: automatic: the coarsest of 12..=16 bits, with rest and matrices two
+    /// and one bits finer, whose decoded E_RMS is within 1.2x of the float rig's].
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=16))]
     weight_bits: Option<u8>,
-    /// Rest-pose grid: 2^bits steps across the largest extent of the rest pose (0: keep it in
-    /// f32) [default: automatic; 13 with an explicit --weight-bits].
-    #[arg(long)]
+    /// Rest-pose grid, 0..=24: 2^bits steps across the largest extent of the rest pose (0:
+    /// keep it in f32) [default: automatic; 13 with an explicit --weight-bits].
+    #[arg(long, value_parser = clap::value_parser!(u8).range(0..=24))]
     rest_bits: Option<u8>,
-    /// Matrix precision: translation step = rest diagonal / 2^bits [default: automatic; 13
-    /// with an explicit --weight-bits].
-    #[arg(long)]
+    /// Matrix precision, 1..=24: translation step = rest diagonal / 2^bits [default:
+    /// automatic; 13 with an explicit --weight-bits].
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=24))]
     matrix_bits: Option<u8>,
     /// Round only (no refit of the matrices after quantising weights and rest); by default
     /// both are tried and the lower error kept.
     #[arg(long)]
     open_loop: bool,
-    /// Rate control: the smallest file with E_RMS at most this (picks handles and precisions).
-    #[arg(long, conflicts_with = "target_bpfv")]
+    /// Rate control: the smallest file with E_RMS at most this (> 0; picks handles and
+    /// precisions).
+    #[arg(long, conflicts_with = "target_bpfv", value_parser = positive)]
     target_erms: Option<f64>,
-    /// Rate control: the lowest E_RMS within this many bits per vertex per frame (whole file).
-    #[arg(long)]
+    /// Rate control: the lowest E_RMS within this many bits per vertex per frame (whole
+    /// file, > 0).
+    #[arg(long, value_parser = positive)]
     target_bpfv: Option<f64>,
     /// Handle counts rate control tries [default: 6, 10, 16, 24, 32, 48, 64, within the clip's
     /// limits].
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', value_parser = handle_count)]
     candidates: Option<Vec<usize>>,
 }
 
@@ -383,8 +415,8 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
             "{}",
             json!({"version": format!("{}.{}", version.0, version.1), "vertices": n, "frames": p, "handles": h,
                 "frames_per_group": header.frames_per_group(), "triangles": header.triangles(),
-                "start_frame": t.start_frame, "sample_rate": t.sample_rate,
-                "fps": t.fps, "bytes": bytes, "bpfv": metrics::bpfv(bytes, n, p),
+                "start_frame": f32_json(t.start_frame), "sample_rate": f32_json(t.sample_rate),
+                "fps": f32_json(t.fps), "bytes": bytes, "bpfv": metrics::bpfv(bytes, n, p),
                 "bpfv_his": metrics::bpfv_his(h, n, p), "chunks": chunks,
                 "codings": {"weights": c.weights.name(), "matrices": c.matrices.name(),
                     "rest": c.rest.name()}})
@@ -429,7 +461,9 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
 }
 
 fn info(args: &InputArgs, as_json: bool) -> Result<()> {
-    if let Some(p) = args.input.as_deref().filter(|p| is_fsk(p)) {
+    // A .fsk by its name (even damaged: its errors then speak of .fsk) or by its signature.
+    let named_fsk = |p: &Path| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("fsk"));
+    if let Some(p) = args.input.as_deref().filter(|p| named_fsk(p) || is_fsk(p)) {
         return info_fsk(p, as_json);
     }
     let input = args.input()?;
@@ -443,9 +477,9 @@ fn info(args: &InputArgs, as_json: bool) -> Result<()> {
     if as_json {
         let v = json!({
             "vertices": n, "frames": p, "triangles": a.triangles.len(),
-            "rest_bounds": {"min": rest.min, "max": rest.max}, "rest_diagonal": rest.diagonal(),
-            "frame_bounds": {"min": all.min, "max": all.max},
-            "start_frame": t.start_frame, "sample_rate": t.sample_rate, "fps": t.fps,
+            "rest_bounds": {"min": f32x3_json(rest.min), "max": f32x3_json(rest.max)}, "rest_diagonal": rest.diagonal(),
+            "frame_bounds": {"min": f32x3_json(all.min), "max": f32x3_json(all.max)},
+            "start_frame": f32_json(t.start_frame), "sample_rate": f32_json(t.sample_rate), "fps": f32_json(t.fps),
             "duration_s": t.seconds(p.saturating_sub(1)) - t.seconds(0),
             "raw_bytes": raw, "bytes_on_disk": disk,
         });
@@ -561,10 +595,54 @@ fn convert(args: &InputArgs, output: &Path) -> Result<()> {
     Ok(())
 }
 
-/// A progress bar on stderr that follows the fit's stages.
+/// Progress on stderr: a spinner on a terminal, plain timed lines otherwise (a log, a pipe),
+/// nothing when quiet.
+struct Status {
+    bar: ProgressBar,
+    plain: bool,
+    clock: std::time::Instant,
+}
+
+impl Status {
+    fn new(quiet: bool) -> Status {
+        use std::io::IsTerminal;
+        let terminal = std::io::stderr().is_terminal();
+        let bar = if quiet || !terminal {
+            ProgressBar::hidden()
+        } else {
+            let b = ProgressBar::new_spinner();
+            b.enable_steady_tick(std::time::Duration::from_millis(200));
+            b
+        };
+        Status {
+            bar,
+            plain: !quiet && !terminal,
+            clock: std::time::Instant::now(),
+        }
+    }
+
+    fn say(&self, message: String) {
+        if self.plain {
+            eprintln!("{:8.1} s  {message}", self.clock.elapsed().as_secs_f64());
+        } else {
+            self.bar.set_message(message);
+        }
+    }
+
+    fn finish(&self) {
+        self.bar.finish_and_clear();
+    }
+}
+
+/// A progress bar on stderr that follows the fit's stages (plain lines at each stage and
+/// every tenth iteration without a terminal).
 fn fit_progress(quiet: bool, trace: bool) -> (ProgressBar, impl FnMut(&Progress)) {
+    use std::io::IsTerminal;
     let clock = std::time::Instant::now();
-    let bar = if quiet {
+    let terminal = std::io::stderr().is_terminal();
+    let plain = !quiet && !terminal && !trace;
+    let mut last_stage = None;
+    let bar = if quiet || !terminal {
         ProgressBar::hidden()
     } else {
         ProgressBar::new(0)
@@ -581,6 +659,24 @@ fn fit_progress(quiet: bool, trace: bool) -> (ProgressBar, impl FnMut(&Progress)
             Stage::Flat => "local/global",
             Stage::Simplex => "min-volume simplex",
         };
+        if plain
+            && (last_stage != Some(p.stage) || (p.iteration > 0 && p.iteration.is_multiple_of(10)))
+        {
+            last_stage = Some(p.stage);
+            eprintln!(
+                "{:8.1} s  fit: {stage}{}{}",
+                clock.elapsed().as_secs_f64(),
+                if p.iteration > 0 {
+                    format!(
+                        ", iteration {} of at most {}",
+                        p.iteration, p.max_iterations
+                    )
+                } else {
+                    String::new()
+                },
+                p.erms.map_or(String::new(), |e| format!(", E_RMS {e:.4}"))
+            );
+        }
         if trace {
             b.suspend(|| {
                 eprintln!(
@@ -647,7 +743,9 @@ fn fit(
             "vertices": n, "frames": p, "handles": h, "erms": r.erms, "erms_centered": r.erms_centered,
             "kg": r.kg, "max_err_pct_diag": r.max_err_pct_diag, "bpfv_his": metrics::bpfv_his(h, n, p),
             "seconds": seconds, "iterations": rep.iterations, "erms_flat": rep.erms_flat,
-            "simplex_volume_ratio": rep.simplex_volume_ratio, "simplex_iterations": rep.simplex_iterations, "stage_seconds": rep.seconds,
+            "simplex_volume_ratio": rep.simplex_volume_ratio, "simplex_iterations": rep.simplex_iterations, "simplex_outside": rep.simplex_outside,
+            "stage_seconds": {"one_ring_fits": rep.seconds[0], "pca": rep.seconds[1],
+                "local_global": rep.seconds[2], "simplex": rep.seconds[3]},
         });
         println!("{v}");
     } else {
@@ -691,9 +789,47 @@ fn default_candidates(a: &Animation) -> Vec<usize> {
         .collect()
 }
 
-fn quantisation_json(q: &Quantisation) -> serde_json::Value {
-    json!({"influences": q.influences, "weight_bits": q.weight_bits, "rest_bits": q.rest_bits,
-        "matrix_bits": q.matrix_bits, "closed_loop": q.closed_loop})
+/// The settings JSON of [`quantisation_json`] in words.
+fn settings_text(q: &serde_json::Value) -> String {
+    let n = |k: &str| q[k].as_u64().unwrap_or(0);
+    let rest = match n("rest_bits") {
+        0 => "float32 rest pose".to_string(),
+        b => format!("{b}-bit rest grid"),
+    };
+    format!(
+        "K = {}{}, {}-bit weights, {rest}, {}-bit matrices, {}",
+        n("influences"),
+        if q["dense"].as_bool() == Some(true) {
+            " (all handles: dense)"
+        } else {
+            ""
+        },
+        n("weight_bits"),
+        n("matrix_bits"),
+        if q["closed_loop"].as_bool() == Some(true) {
+            "closed loop"
+        } else {
+            "open loop"
+        }
+    )
+}
+
+/// An f32 as the shortest decimal that reads back to it (0.05, not 0.05000000074505806).
+fn f32_json(x: f32) -> serde_json::Value {
+    json!(x.to_string().parse::<f64>().unwrap_or(x as f64))
+}
+
+/// Three f32 as [`f32_json`] values.
+fn f32x3_json(v: [f32; 3]) -> serde_json::Value {
+    json!(v.map(f32_json))
+}
+
+/// The settings as used with `handles` handles: the effective K (`dense` when it is every
+/// handle).
+fn quantisation_json(q: &Quantisation, handles: usize) -> serde_json::Value {
+    let k = q.influences.count(handles);
+    json!({"influences": k, "dense": k == handles, "weight_bits": q.weight_bits,
+        "rest_bits": q.rest_bits, "matrix_bits": q.matrix_bits, "closed_loop": q.closed_loop})
 }
 
 fn encode(
@@ -706,6 +842,11 @@ fn encode(
     quiet: bool,
 ) -> Result<()> {
     let clock = std::time::Instant::now();
+    if let (Some(target), Some(h)) = (coding.target(), args.handles) {
+        bail!(
+            "--handles {h} and {target}: rate control chooses the handle count; give the counts to try with --candidates (for example --candidates {h})"
+        );
+    }
     input.check_output(output, Writes::Container)?;
     let options = flatskin::EncodeOptions {
         frames_per_group: group,
@@ -722,13 +863,8 @@ fn encode(
             .candidates
             .clone()
             .unwrap_or_else(|| default_candidates(&a));
-        let bar = if quiet || as_json {
-            ProgressBar::hidden()
-        } else {
-            ProgressBar::new_spinner()
-        };
-        bar.enable_steady_tick(std::time::Duration::from_millis(200));
-        let mut progress = |m: &str| bar.set_message(format!("rate control: {m}"));
+        let bar = Status::new(quiet || as_json);
+        let mut progress = |m: &str| bar.say(format!("rate control: {m}"));
         let choice = rate::control(
             &a,
             target,
@@ -738,15 +874,18 @@ fn encode(
             &mut progress,
         )
         .with_context(|| format!("{}: rate control for {target}", input.name()))?;
-        bar.finish_and_clear();
+        bar.finish();
         summary.insert("target".into(), json!(target.to_string()));
         summary.insert("coding".into(), json!("quantised"));
-        summary.insert("settings".into(), quantisation_json(&choice.settings));
+        summary.insert(
+            "settings".into(),
+            quantisation_json(&choice.settings, choice.handles),
+        );
         let trials: Vec<_> = choice
             .trials
             .iter()
             .map(|t| {
-                json!({"handles": t.handles, "settings": quantisation_json(&t.settings),
+                json!({"handles": t.handles, "settings": quantisation_json(&t.settings, t.handles),
                     "bytes": t.bytes, "bpfv": t.bpfv, "erms": t.erms})
             })
             .collect();
@@ -762,24 +901,19 @@ fn encode(
         } else if coding.open_loop {
             let q = coding.quantisation();
             summary.insert("coding".into(), json!("quantised"));
-            summary.insert("settings".into(), quantisation_json(&q));
+            summary.insert("settings".into(), quantisation_json(&q, rig.handles()));
             rate::encode_and_measure(rig, &a, &rate::Coding::Quantised(q), &options)?
         } else if coding.explicit_precision() {
             let (m, q, cmp) = rate::encode_best_loop(rig, &a, &coding.quantisation(), &options)?;
             summary.insert("coding".into(), json!("quantised"));
-            summary.insert("settings".into(), quantisation_json(&q));
+            summary.insert("settings".into(), quantisation_json(&q, rig.handles()));
             summary.insert("open_loop_erms".into(), json!(cmp.open_loop_erms));
             summary.insert("closed_loop_erms".into(), json!(cmp.closed_loop_erms));
             m
         } else {
-            let bar = if quiet || as_json {
-                ProgressBar::hidden()
-            } else {
-                ProgressBar::new_spinner()
-            };
-            bar.enable_steady_tick(std::time::Duration::from_millis(200));
-            let mut progress = |m: &str| bar.set_message(format!("quantising: {m}"));
-            let influences = coding.influences.min(rig.handles()).min(255);
+            let bar = Status::new(quiet || as_json);
+            let mut progress = |m: &str| bar.say(format!("quantising: {m}"));
+            let influences = coding.influences.count(rig.handles());
             let (m, q, trials) = rate::encode_near_rig(
                 rig,
                 &a,
@@ -789,15 +923,15 @@ fn encode(
                 &options,
                 &mut progress,
             )?;
-            bar.finish_and_clear();
+            bar.finish();
             summary.insert("coding".into(), json!("quantised"));
             summary.insert("precision".into(), json!("automatic"));
-            summary.insert("settings".into(), quantisation_json(&q));
+            summary.insert("settings".into(), quantisation_json(&q, rig.handles()));
             summary.insert("rig_erms".into(), json!(fitted.report.erms));
             let trials: Vec<_> = trials
                 .iter()
                 .map(|t| {
-                    json!({"settings": quantisation_json(&t.settings), "bytes": t.bytes,
+                    json!({"settings": quantisation_json(&t.settings, t.handles), "bytes": t.bytes,
                         "bpfv": t.bpfv, "erms": t.erms})
                 })
                 .collect();
@@ -836,7 +970,7 @@ fn encode(
             metrics::bpfv_his(h, n, p)
         );
         if let Some(q) = summary.get("settings") {
-            eprintln!("coding: {q}");
+            eprintln!("coding: {}", settings_text(q));
         }
         let loop_erms = |k: &str| summary.get(k).and_then(|v| v.as_f64());
         if let (Some(o), Some(c)) = (loop_erms("open_loop_erms"), loop_erms("closed_loop_erms")) {
@@ -1042,16 +1176,11 @@ fn rd(
             .file_stem()
             .map_or_else(|| "clip".to_string(), |s| s.to_string_lossy().into_owned());
         let a = load(&Input::from_path(input, None), &ReadOptions::default())?;
-        let bar = if quiet {
-            ProgressBar::hidden()
-        } else {
-            ProgressBar::new_spinner()
-        };
-        bar.enable_steady_tick(std::time::Duration::from_millis(200));
+        let bar = Status::new(quiet);
         let mut points = Vec::new();
         let prefix = format!("[{}/{}] {clip}", k + 1, inputs.len());
         let mut progress = |m: &str| {
-            bar.set_message(format!(
+            bar.say(format!(
                 "{prefix}: {m} ({:.0} s)",
                 clock.elapsed().as_secs_f64()
             ))
@@ -1070,7 +1199,7 @@ fn rd(
         if let Some(e) = failure {
             return Err(anyhow::Error::new(e).context(format!("{}", csv_path.display())));
         }
-        bar.finish_and_clear();
+        bar.finish();
         let svg_path = output.join(format!("{clip}.svg"));
         std::fs::write(&svg_path, flatskin::rd::svg(&clip, &points))
             .with_context(|| format!("{}", svg_path.display()))?;
@@ -1116,7 +1245,7 @@ fn run(cli: Cli) -> Result<()> {
             coding,
             json,
             quiet,
-        } => encode(input, output, args, coding, *group, *json, *quiet),
+        } => encode(input, output, args, coding, *group as usize, *json, *quiet),
         Command::Decode {
             input,
             output,
