@@ -273,5 +273,8 @@ fn cli_fit_writes_the_reconstruction_and_a_json_summary() {
         "-o",
         s(&out),
     ]);
-    assert!(err.contains("at least 1"), "{err}");
+    assert!(
+        err.contains("--handles") && err.contains("1..=4096"),
+        "{err}"
+    );
 }

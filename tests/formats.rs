@@ -300,10 +300,7 @@ mod bad_input {
         assert!(e.contains("empty") && e.contains("no OBJ files"), "{e}");
         let missing = dir.path().join("missing.pc2");
         let e = flatskin_fails(&["info", missing.to_str().unwrap()]);
-        assert!(
-            e.contains("missing.pc2") && e.contains("No such file"),
-            "{e}"
-        );
+        assert!(e.contains("missing.pc2") && e.contains("not found"), "{e}");
         let e = flatskin_fails(&["info", dir.path().join("none_%04d.obj").to_str().unwrap()]);
         assert!(e.contains("no OBJ files"), "{e}");
         let txt = write(&dir, "x.txt", b"hello");

@@ -337,7 +337,10 @@ fn bad_coding_settings_are_refused_before_the_fit() {
         "-o",
         s(&out),
     ]);
-    assert!(err.contains("weight bits = 20 is outside 1..=16"), "{err}");
+    assert!(
+        err.contains("--weight-bits") && err.contains("20 is not in 1..=16"),
+        "{err}"
+    );
     assert!(!out.exists());
 }
 

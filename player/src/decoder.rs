@@ -246,6 +246,8 @@ pub struct StreamDecoder {
     /// Groups read in order from the start, for checking the index (None after a seek).
     seen: Option<Vec<IndexEntry>>,
     index_offset: Option<u64>,
+    /// Offset of the first byte after the chunk that completed the rig.
+    rig_end: Option<u64>,
     /// The first error, reported once the frames before it are out.
     error: Option<DecodeError>,
     scratch: Vec<Affine>,
@@ -277,6 +279,7 @@ impl StreamDecoder {
             expect_first: 0,
             seen: Some(Vec::new()),
             index_offset: None,
+            rig_end: None,
             error: None,
             scratch: Vec::new(),
         }
@@ -453,6 +456,7 @@ impl StreamDecoder {
                 }
                 if self.rest.is_some() && self.weights.is_some() {
                     self.prepare_cpu();
+                    self.rig_end = Some(c.offset() + (chunk::FRAMING + c.payload().len()) as u64);
                     self.stage = Stage::Groups;
                 }
             }
@@ -597,6 +601,46 @@ impl StreamDecoder {
     /// Index of the frame the next call hands out.
     pub fn position(&self) -> usize {
         self.next
+    }
+
+    /// The file offset right after the rig's chunks: the bytes `0..rig_end` are all a second
+    /// decoder needs before a group fetched on its own ([`StreamDecoder::seek_to_group`]).
+    pub fn rig_end(&self) -> Option<u64> {
+        self.rig_end
+    }
+
+    /// Skins any h matrices (a frame's, or ones a player interpolated) with the rig, as
+    /// [`StreamDecoder::next_frame`] skins a frame's.
+    pub fn skin(&self, matrices: &[Affine], positions: &mut [[f32; 3]]) -> Result<(), DecodeError> {
+        let Some(cpu) = self.cpu.as_ref().filter(|_| self.has_rig()) else {
+            return Err(DecodeError::BufferLength {
+                what: "matrices (the rig is not in yet)",
+                expected: 0,
+                found: matrices.len(),
+            });
+        };
+        let (n, h) = (self.header_ref().vertices(), self.header_ref().handles());
+        if matrices.len() != h {
+            return Err(DecodeError::BufferLength {
+                what: "matrices",
+                expected: h,
+                found: matrices.len(),
+            });
+        }
+        if positions.len() != n {
+            return Err(DecodeError::BufferLength {
+                what: "positions",
+                expected: n,
+                found: positions.len(),
+            });
+        }
+        // The lengths are checked above, so the layout's own check cannot fail.
+        cpu.skin(self.rest(), matrices, positions)
+            .map_err(|_| DecodeError::BufferLength {
+                what: "positions",
+                expected: n,
+                found: positions.len(),
+            })
     }
 
     /// Bytes taken in so far (the offset of the next byte expected).
