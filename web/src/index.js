@@ -1,0 +1,282 @@
+// flatskin web player: stream a .fsk into the browser with the wasm build of flatskin-player.
+//
+//   import { open } from 'flatskin-player';
+//   const player = await open('clip.fsk', { onProgress: (loaded, total) => {} });
+//   await player.ready;                 // the rig is in: rest pose, weights, triangles
+//   const m = await player.seek(10);    // frame 10's handle matrices (12 h floats)
+//
+// Frames become available group by group while the rest of the file is still downloading.
+// seek(p) of a frame that has not arrived fetches its group alone with an HTTP Range request
+// (found through the file's trailing index) when the server supports ranges, and otherwise
+// waits for the stream. Every failure rejects with the decoder's message; nothing hangs.
+
+import initWasm, { FskDecoder, parseIndex, parseTail } from '../pkg/flatskin_web.js';
+
+let wasm = null;
+
+/** Loads the wasm module once (from `wasmUrl`, or next to the bindings). */
+export function init(wasmUrl) {
+  wasm ??= initWasm(wasmUrl ? { module_or_path: wasmUrl } : undefined);
+  return wasm;
+}
+
+/**
+ * Opens a .fsk from a URL (string or URL) or a ReadableStream of bytes. Resolves at once with
+ * the Player; `player.ready` resolves when the rig is in (or rejects with the decoder's error).
+ * Options: `onProgress(loadedBytes, totalBytes, framesAvailable)`, `maxBytes` (what the file
+ * may make the decoder allocate), `totalBytes` (for a stream), `wasmUrl`.
+ */
+export async function open(source, options = {}) {
+  await init(options.wasmUrl);
+  const player = new Player(options);
+  if (typeof source === 'string' || source instanceof URL) {
+    player._start(player._openUrl(String(source)));
+  } else {
+    player.total = options.totalBytes ?? 0;
+    player._start(player._pump(source));
+  }
+  return player;
+}
+
+/** A .fsk being streamed: the rig, and each frame's handle matrices as they arrive. */
+export class Player {
+  constructor({ maxBytes = 0, onProgress = null } = {}) {
+    this.decoder = new FskDecoder(maxBytes);
+    this.onProgress = onProgress;
+    this.url = null;
+    /** Bytes received so far, and the file's size when known (0: unknown). */
+    this.loaded = 0;
+    this.total = 0;
+    /** Each decoded frame's h matrices (Float32Array of 12 h), by frame index. */
+    this.matrices = [];
+    /** The decoder's error message, once the stream broke (frames before it stay). */
+    this.error = null;
+    /** True once the whole stream has been decoded. */
+    this.done = false;
+    this._waiters = new Map();
+    this._prefix = [];
+    this._rig = null;
+    this._index = undefined;
+    this.ready = new Promise((resolve, reject) => {
+      this._readyResolve = resolve;
+      this._readyReject = reject;
+    });
+    this.ready.catch(() => {});
+  }
+
+  _start(pumping) {
+    pumping.catch((e) => this._fail(e));
+  }
+
+  /** N, P, h, K (weight slots per vertex as stored), frames per second (0: unknown). */
+  get vertices() { return this.decoder.vertices; }
+  get frames() { return this.decoder.frames; }
+  get handles() { return this.decoder.handles; }
+  get influences() { return this.decoder.influences; }
+  get fps() { return this.decoder.fps; }
+  /** Whole-file bits per vertex per frame (once the size is known). */
+  get bpfv() { return this.total ? (8 * this.total) / (this.vertices * this.frames) : NaN; }
+
+  /** The rig in the file's layout: rest (3N), triangles (3T), K slots per vertex. */
+  get rig() { return this._rig; }
+
+  async _openUrl(url) {
+    this.url = url;
+    const response = await fetch(url);
+    if (!response.ok) throw new Error(`${url}: HTTP ${response.status} ${response.statusText}`);
+    this.total = Number(response.headers.get('content-length') ?? 0);
+    await this._pump(response.body);
+  }
+
+  async _pump(stream) {
+    const reader = stream.getReader();
+    for (;;) {
+      const { value, done } = await reader.read();
+      if (done) break;
+      this._push(value);
+      if (this.error) {
+        reader.cancel().catch(() => {});
+        return;
+      }
+    }
+    if (!this.total) this.total = this.loaded;
+    try {
+      this.decoder.finish();
+    } catch (e) {
+      this._drain();
+      this._fail(e);
+      return;
+    }
+    this._drain();
+    this.done = true;
+    this._settle();
+  }
+
+  _push(bytes) {
+    this.loaded += bytes.length;
+    if (!this._rig) this._prefix.push(bytes.slice());
+    let failure = null;
+    try {
+      this.decoder.push(bytes);
+    } catch (e) {
+      failure = e;
+    }
+    if (!this._rig && this.decoder.hasRig) this._rigArrived();
+    this._drain();
+    if (failure) this._fail(failure);
+    this.onProgress?.(this.loaded, this.total, this.matrices.length);
+  }
+
+  _rigArrived() {
+    const d = this.decoder;
+    // The bytes a second decoder needs before a group fetched on its own.
+    const end = d.rigEnd;
+    const prefix = new Uint8Array(end);
+    let at = 0;
+    for (const piece of this._prefix) {
+      const take = Math.min(piece.length, end - at);
+      prefix.set(piece.subarray(0, take), at);
+      at += take;
+      if (at >= end) break;
+    }
+    this._prefix = prefix;
+    this._rig = {
+      rest: d.rest(),
+      triangles: d.triangles(),
+      influences: d.influences,
+      slotHandles: d.slotHandles(),
+      slotWeights: d.slotWeights(),
+      weightCoding: d.weightCoding,
+    };
+    this._readyResolve(this);
+  }
+
+  /** Takes every frame the decoder has into `matrices`. */
+  _drain(decoder = this.decoder) {
+    const out = new Float32Array(12 * this.handles);
+    for (;;) {
+      let p;
+      try {
+        p = decoder.nextHandles(out);
+      } catch (e) {
+        if (decoder === this.decoder) this._fail(e);
+        else throw e;
+        return;
+      }
+      if (p < 0) return;
+      if (!this.matrices[p]) {
+        this.matrices[p] = out.slice();
+        for (const w of this._waiters.get(p) ?? []) w.resolve(this.matrices[p]);
+        this._waiters.delete(p);
+      }
+    }
+  }
+
+  _fail(e) {
+    if (this.error) return;
+    this.error = e?.message ?? String(e);
+    const err = new Error(this.error);
+    this._readyReject(err);
+    for (const [, list] of this._waiters) for (const w of list) w.reject(err);
+    this._waiters.clear();
+  }
+
+  /** After the stream ended: frames still awaited will never come. */
+  _settle() {
+    for (const [p, list] of this._waiters) {
+      for (const w of list) w.reject(new Error(`frame ${p} is not in the file (${this.frames} frames)`));
+    }
+    this._waiters.clear();
+  }
+
+  /** A promise of frame p's matrices once its group has arrived. */
+  frameReady(p) {
+    if (this.matrices[p]) return Promise.resolve(this.matrices[p]);
+    if (this.error) return Promise.reject(new Error(this.error));
+    if (this.done || (this.frames && (p < 0 || p >= this.frames))) {
+      return Promise.reject(new Error(`frame ${p} is not in the file (${this.frames} frames)`));
+    }
+    return new Promise((resolve, reject) => {
+      if (!this._waiters.has(p)) this._waiters.set(p, []);
+      this._waiters.get(p).push({ resolve, reject });
+    });
+  }
+
+  /**
+   * Frame p's matrices: at once when its group is in; else, when the file came from a URL
+   * whose server takes Range requests, by fetching its group alone through the trailing
+   * index; else once the stream brings it.
+   */
+  async seek(p) {
+    await this.ready;
+    if (!Number.isInteger(p) || p < 0 || p >= this.frames) {
+      throw new Error(`frame ${p} is not in the file (${this.frames} frames)`);
+    }
+    if (this.matrices[p]) return this.matrices[p];
+    if (this.url && !this.done && !this.error) {
+      const entry = await this._groupOf(p).catch(() => null);
+      if (entry) {
+        await this._fetchGroup(entry);
+        if (this.matrices[p]) return this.matrices[p];
+      }
+    }
+    return this.frameReady(p);
+  }
+
+  /** The group holding frame p from the trailing index (fetched once), or null. */
+  async _groupOf(p) {
+    if (this._index === undefined) this._index = await this._fetchIndex().catch(() => null);
+    if (!this._index) return null;
+    const { entries, indexOffset } = this._index;
+    for (let k = entries.length - 1; k >= 0; k--) {
+      if (entries[k].first <= p) {
+        const end = k + 1 < entries.length ? entries[k + 1].offset : indexOffset;
+        return { ...entries[k], end };
+      }
+    }
+    return null;
+  }
+
+  async _range(start, end) {
+    const response = await fetch(this.url, { headers: { Range: `bytes=${start}-${end}` } });
+    if (response.status !== 206) throw new Error(`${this.url}: no byte ranges (HTTP ${response.status})`);
+    return { bytes: new Uint8Array(await response.arrayBuffer()), response };
+  }
+
+  async _fetchIndex() {
+    const response = await fetch(this.url, { headers: { Range: 'bytes=-20' } });
+    if (response.status !== 206) return null;
+    const size = Number((response.headers.get('content-range') ?? '').split('/')[1]);
+    if (!size) return null;
+    const tail = new Uint8Array(await response.arrayBuffer());
+    const indexOffset = parseTail(tail, size);
+    if (indexOffset < 0) return null;
+    const { bytes } = await this._range(indexOffset, size - 21);
+    const flat = parseIndex(bytes, indexOffset);
+    const entries = [];
+    for (let k = 0; k < flat.length; k += 2) entries.push({ first: flat[k], offset: flat[k + 1] });
+    return { entries, indexOffset };
+  }
+
+  /** Decodes one group fetched by range with a decoder of its own (the rig's bytes first). */
+  async _fetchGroup(entry) {
+    const { bytes } = await this._range(entry.offset, entry.end - 1);
+    const side = new FskDecoder(0);
+    try {
+      side.push(this._prefix);
+      side.seekToGroup(entry.first, entry.offset, entry.first);
+      side.push(bytes);
+      this._drain(side);
+    } finally {
+      side.free();
+    }
+  }
+
+  /** Skins frame p's matrices (or any 12 h floats) on the CPU: 3N floats. */
+  positions(matricesOrFrame, out = new Float32Array(3 * this.vertices)) {
+    const m = typeof matricesOrFrame === 'number' ? this.matrices[matricesOrFrame] : matricesOrFrame;
+    if (!m) throw new Error(`frame ${matricesOrFrame} has not arrived`);
+    this.decoder.skin(m, out);
+    return out;
+  }
+}

@@ -1,0 +1,154 @@
+// The web player in real headless Chromium, served from 127.0.0.1 by the test itself:
+// the wasm decode against the native decode, the GPU's skinning against both, a screenshot
+// of the mesh, streaming (first frame before the file is in), seeking by Range while it
+// downloads, and the decoder's errors on the page.
+import assert from 'node:assert/strict';
+import fs from 'node:fs';
+import path from 'node:path';
+import { after, before, describe, test } from 'node:test';
+
+import { launch } from './browser.mjs';
+import { diagonal, fixtures, web } from './fixtures.mjs';
+import { serve } from './server.mjs';
+
+if (!fs.existsSync(path.join(web, 'pkg', 'flatskin_web_bg.wasm'))) {
+  throw new Error('pkg/ is missing: run `npm run build` first');
+}
+
+let server, browser, fx;
+const results = path.join(web, 'test-results');
+
+before(async () => {
+  fx = fixtures();
+  server = await serve({ root: web, files: fx.dir });
+  browser = await launch();
+  fs.mkdirSync(results, { recursive: true });
+});
+
+after(async () => {
+  await browser?.close();
+  await server?.close();
+  if (fx) fs.rmSync(fx.dir, { recursive: true, force: true });
+});
+
+/** Opens the demo on a file and waits for `flatskin.ready` (or the page's error). */
+async function demo(name, query = '') {
+  const page = await browser.newPage({ viewport: { width: 640, height: 480 } });
+  const messages = [];
+  page.on('console', (m) => messages.push(m.text()));
+  page.on('pageerror', (e) => messages.push(String(e)));
+  await page.goto(`${server.url}/demo/index.html?src=/files/${name}.fsk${query}`);
+  await page.waitForFunction(() => window.flatskin && (window.flatskin.vertices || window.flatskin.error), null, { timeout: 60000 });
+  const error = await page.evaluate(() => window.flatskin.error);
+  assert.equal(error, null, `${name}: ${error}\n${messages.join('\n')}`);
+  await page.evaluate(() => window.flatskin.ready);
+  return page;
+}
+
+const bits = (a) => new Uint32Array(Float32Array.from(a).buffer);
+
+for (const name of ['cloth', 'fox4', 'foxf32']) {
+  describe(`${name}`, () => {
+    test('the wasm decode is the native decode, bit for bit, at the first, middle and last frames', async () => {
+      const { reference } = fx.files[name];
+      const page = await demo(name);
+      const n = reference.vertices;
+      for (const p of [0, Math.floor(reference.frames / 2), reference.frames - 1]) {
+        const got = await page.evaluate(async (p) => {
+          await window.flatskin.seek(p);
+          return Array.from(window.flatskin.cpuPositions());
+        }, p);
+        const want = reference.positions.subarray(3 * n * p, 3 * n * (p + 1));
+        assert.deepEqual(bits(got), bits(want), `frame ${p}`);
+      }
+      await page.close();
+    });
+
+    test('the GPU skins within 1e-4 of the bounding-box diagonal', async () => {
+      const { reference } = fx.files[name];
+      const page = await demo(name);
+      const n = reference.vertices;
+      const d = diagonal(reference);
+      for (const p of [0, Math.floor(reference.frames / 2), reference.frames - 1]) {
+        const got = await page.evaluate(async (p) => {
+          await window.flatskin.seek(p);
+          return Array.from(window.flatskin.gpuPositions());
+        }, p);
+        const want = reference.positions.subarray(3 * n * p, 3 * n * (p + 1));
+        let worst = 0;
+        for (let k = 0; k < want.length; k++) worst = Math.max(worst, Math.abs(got[k] - want[k]));
+        assert.ok(worst <= 1e-4 * d, `frame ${p}: ${worst} against ${1e-4 * d}`);
+      }
+      await page.close();
+    });
+  });
+}
+
+test('a screenshot shows the mesh', async () => {
+  const page = await demo('fox4');
+  await page.evaluate(() => window.flatskin.seek(40));
+  await page.screenshot({ path: path.join(results, 'fox4.png') });
+  // Pixels of the canvas that are not the background.
+  const covered = await page.evaluate(() => {
+    const view = document.getElementById('view');
+    const c = document.createElement('canvas');
+    c.width = view.width;
+    c.height = view.height;
+    const g = c.getContext('2d');
+    g.drawImage(view, 0, 0);
+    const d = g.getImageData(0, 0, c.width, c.height).data;
+    let count = 0;
+    for (let k = 0; k < d.length; k += 4) {
+      if (Math.abs(d[k] - 0x1d) + Math.abs(d[k + 1] - 0x20) + Math.abs(d[k + 2] - 0x26) > 30) count++;
+    }
+    return count / (d.length / 4);
+  });
+  assert.ok(covered > 0.02, `only ${(covered * 100).toFixed(2)} % of the canvas shows the mesh`);
+  await page.close();
+});
+
+test('with the server throttled, the first frame is shown before the file has arrived', async () => {
+  const size = fs.statSync(fx.files.cloth.file).size;
+  // About 4 s for the whole file.
+  const page = await demo('cloth', `?throttle=${Math.ceil(size / 4)}`);
+  await page.waitForFunction(() => window.flatskin.shown >= 0, null, { timeout: 30000 });
+  const { loaded, total } = await page.evaluate(() => ({
+    loaded: window.flatskin.loadedAtFirstFrame,
+    total: window.flatskin.totalBytes,
+  }));
+  assert.equal(total, size);
+  assert.ok(loaded < size, `the first frame came after ${loaded} of ${size} bytes`);
+  await page.close();
+});
+
+test('seeking while it downloads fetches the frame group by Range', async () => {
+  const size = fs.statSync(fx.files.cloth.file).size;
+  const page = await demo('cloth', `?throttle=${Math.ceil(size / 20)}`);
+  const last = fx.files.cloth.reference.frames - 1;
+  const shown = await page.evaluate(async (p) => {
+    await window.flatskin.seek(p);
+    return { shown: window.flatskin.shown, loaded: window.flatskin.player.loaded, done: window.flatskin.player.done };
+  }, last);
+  assert.equal(shown.shown, last);
+  assert.ok(!shown.done && shown.loaded < size, `the stream had ${shown.loaded} of ${size} bytes`);
+  assert.ok(server.log.some((e) => e.status === 206), 'no Range request was made');
+  const n = fx.files.cloth.reference.vertices;
+  const got = await page.evaluate(() => Array.from(window.flatskin.cpuPositions()));
+  const want = fx.files.cloth.reference.positions.subarray(3 * n * last, 3 * n * (last + 1));
+  assert.deepEqual(bits(got), bits(want));
+  await page.close();
+});
+
+for (const [name, expected] of [
+  ['cut', 'truncated'],
+  ['corrupt', 'CRC'],
+]) {
+  test(`a ${name} file gives the decoder's error on the page`, async () => {
+    const page = await browser.newPage();
+    await page.goto(`${server.url}/demo/index.html?src=/files/${name}.fsk`);
+    await page.waitForFunction(() => window.flatskin && window.flatskin.error, null, { timeout: 30000 });
+    const shown = await page.evaluate(() => document.getElementById('error').textContent);
+    assert.ok(shown.includes(expected), `${name}: ${shown}`);
+    await page.close();
+  });
+}
