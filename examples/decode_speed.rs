@@ -26,7 +26,10 @@ fn main() {
         let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
         let mut speeds = Vec::new();
         for threads in [1, 2] {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
             let s = pool.install(|| {
                 let mut d = Decoder::new(Cursor::new(&bytes)).unwrap();
                 let (n, p) = (d.header().vertices(), d.header().frames());
