@@ -990,15 +990,16 @@ impl<R: Read + Seek> Decoder<R> {
         entries.into_iter().zip(ends).collect()
     }
 
+    /// The file's length (the reader's end).
+    fn file_len(&mut self) -> Result<u64, DecodeError> {
+        self.reader
+            .seek(SeekFrom::End(0))
+            .map_err(|error| DecodeError::Io { offset: 0, error })
+    }
+
     /// The trailing index, or `None` when the file has none.
     fn read_index(&mut self) -> Result<Option<Vec<IndexEntry>>, DecodeError> {
-        let end = self
-            .reader
-            .seek(SeekFrom::End(0))
-            .map_err(|source| DecodeError::Io {
-                offset: 0,
-                error: source,
-            })?;
+        let end = self.file_len()?;
         if end < TAIL_LEN as u64 {
             return Ok(None);
         }
@@ -1021,13 +1022,7 @@ impl<R: Read + Seek> Decoder<R> {
     /// The groups found by reading chunk headers from the end of the rig onwards (payloads
     /// skipped); stops at `FEND` or wherever the file stops making sense.
     fn scan(&mut self) -> Result<Vec<(IndexEntry, usize)>, DecodeError> {
-        let end = self
-            .reader
-            .seek(SeekFrom::End(0))
-            .map_err(|source| DecodeError::Io {
-                offset: 0,
-                error: source,
-            })?;
+        let end = self.file_len()?;
         self.reposition(self.after_static)?;
         let mut table = Vec::new();
         loop {

@@ -169,6 +169,17 @@ fn limit(field: &'static str, value: u64, min: u64, max: u64) -> Result<u64, Dec
     }
 }
 
+/// The format's ranges of N, P, h, G and T (and N h).
+fn check_counts([n, p, h, g, t]: [u64; 5]) -> Result<(), DecodeError> {
+    limit("vertices", n, 1, MAX_VERTICES)?;
+    limit("frames", p, 1, MAX_FRAMES)?;
+    limit("handles", h, 1, MAX_HANDLES)?;
+    limit("vertices x handles", n * h, 1, MAX_WEIGHTS)?;
+    limit("frames per group", g, 1, MAX_GROUP)?;
+    limit("triangles", t, 0, MAX_TRIANGLES)?;
+    Ok(())
+}
+
 impl Header {
     /// A header for version `MAJOR.MINOR` (what the encoder writes), checking every count against the format's limits (N, P, h >= 1, G >= 1) and that the timing is
     /// finite.
@@ -182,12 +193,7 @@ impl Header {
         timing: HeaderTiming,
         codings: Codings,
     ) -> Result<Header, DecodeError> {
-        let n = limit("vertices", vertices as u64, 1, MAX_VERTICES)?;
-        limit("frames", frames as u64, 1, MAX_FRAMES)?;
-        let h = limit("handles", handles as u64, 1, MAX_HANDLES)?;
-        limit("vertices x handles", n * h, 1, MAX_WEIGHTS)?;
-        limit("frames per group", frames_per_group as u64, 1, MAX_GROUP)?;
-        limit("triangles", triangles as u64, 0, MAX_TRIANGLES)?;
+        check_counts([vertices, frames, handles, frames_per_group, triangles].map(|x| x as u64))?;
         if !(timing.start_frame.is_finite()
             && timing.sample_rate.is_finite()
             && timing.fps.is_finite())
@@ -279,12 +285,8 @@ impl Header {
         }
         let u = |k: usize| u32::from_le_bytes(payload[4 * k..4 * k + 4].try_into().unwrap()) as u64;
         let f = |k: usize| f32::from_le_bytes(payload[4 * k..4 * k + 4].try_into().unwrap());
-        let n = limit("vertices", u(0), 1, MAX_VERTICES)?;
-        let p = limit("frames", u(1), 1, MAX_FRAMES)?;
-        let h = limit("handles", u(2), 1, MAX_HANDLES)?;
-        limit("vertices x handles", n * h, 1, MAX_WEIGHTS)?;
-        let g = limit("frames per group", u(3), 1, MAX_GROUP)?;
-        let t = limit("triangles", u(4), 0, MAX_TRIANGLES)?;
+        let [n, p, h, g, t] = [u(0), u(1), u(2), u(3), u(4)];
+        check_counts([n, p, h, g, t])?;
         let timing = HeaderTiming {
             start_frame: f(5),
             sample_rate: f(6),

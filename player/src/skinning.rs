@@ -159,20 +159,32 @@ pub fn skin<'a>(
                 out.fill([0.0; 3]);
                 return Ok(());
             }
-            for_chunks(rest, out, |first, rest, out| {
-                let range = first * k..(first + rest.len()) * k;
-                sparse_block(
-                    rest,
-                    k,
-                    &handles[range.clone()],
-                    &values[range],
-                    matrices,
-                    out,
-                )
-            });
+            sparse_frame(rest, k, handles, values, matrices, out);
         }
     }
     Ok(())
+}
+
+/// Sparse skinning of a whole frame, over fixed blocks of vertices.
+fn sparse_frame(
+    rest: &[[f32; 3]],
+    k: usize,
+    handles: &[u32],
+    values: &[f32],
+    matrices: &[Affine],
+    out: &mut [[f32; 3]],
+) {
+    for_chunks(rest, out, |first, rest, out| {
+        let range = first * k..(first + rest.len()) * k;
+        sparse_block(
+            rest,
+            k,
+            &handles[range.clone()],
+            &values[range],
+            matrices,
+            out,
+        )
+    });
 }
 
 /// Runs `f(first vertex, rest, out)` over fixed blocks of [`CHUNK`] vertices, on all cores with
@@ -454,17 +466,9 @@ impl CpuWeights {
                     out,
                 )
             }),
-            Layout::Sparse { k, handles, values } => for_chunks(rest, out, |first, rest, out| {
-                let range = first * k..(first + rest.len()) * k;
-                sparse_block(
-                    rest,
-                    *k,
-                    &handles[range.clone()],
-                    &values[range],
-                    matrices,
-                    out,
-                )
-            }),
+            Layout::Sparse { k, handles, values } => {
+                sparse_frame(rest, *k, handles, values, matrices, out)
+            }
         }
         Ok(())
     }

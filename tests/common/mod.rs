@@ -148,6 +148,35 @@ pub fn write_noisy_clip(
     let mesh = bumpy_grid(nx, nx);
     let n = mesh.positions.len();
     let mut rng = Lcg(7);
+    let rig = random_rig(&mesh, handles, frames, tau, &mut rng);
+    let mut positions = rig.skin_all();
+    for v in positions.iter_mut() {
+        for x in v.iter_mut() {
+            *x += noise * (rng.next() - 0.5);
+        }
+    }
+    std::fs::create_dir_all(dir).unwrap();
+    let cache = flatskin::Cache {
+        vertices: n,
+        positions,
+        timing: flatskin::Timing::default(),
+    };
+    flatskin::formats::write_pc2(&dir.join("frames.pc2"), &cache).unwrap();
+    flatskin::formats::write_obj(&dir.join("mesh.obj"), &mesh.positions, &mesh.triangles).unwrap();
+}
+
+/// A random LBS rig over `mesh`: `handles` centres picked among its vertices, each vertex's
+/// weights a softmax of `-d^2 / tau` over its distances to them (in f64, shifted so it never
+/// underflows: each vertex follows its nearest centre, blending smoothly with the next ones
+/// near the borders), and random affine matrices near the identity.
+pub fn random_rig(
+    mesh: &flatskin::Mesh,
+    handles: usize,
+    frames: usize,
+    tau: f64,
+    rng: &mut Lcg,
+) -> flatskin::Rig {
+    let n = mesh.positions.len();
     let centres: Vec<[f32; 3]> = (0..handles)
         .map(|_| mesh.positions[(rng.next() * n as f32) as usize % n])
         .collect();
@@ -171,21 +200,7 @@ pub fn write_noisy_clip(
         }
         transforms.push(m);
     }
-    let rig = flatskin::Rig::new(mesh.positions.clone(), handles, weights, transforms).unwrap();
-    let mut positions = rig.skin_all();
-    for v in positions.iter_mut() {
-        for x in v.iter_mut() {
-            *x += noise * (rng.next() - 0.5);
-        }
-    }
-    std::fs::create_dir_all(dir).unwrap();
-    let cache = flatskin::Cache {
-        vertices: n,
-        positions,
-        timing: flatskin::Timing::default(),
-    };
-    flatskin::formats::write_pc2(&dir.join("frames.pc2"), &cache).unwrap();
-    flatskin::formats::write_obj(&dir.join("mesh.obj"), &mesh.positions, &mesh.triangles).unwrap();
+    flatskin::Rig::new(mesh.positions.clone(), handles, weights, transforms).unwrap()
 }
 
 /// An animation made by a known random LBS rig: `handles` handles with smooth, localised
@@ -199,34 +214,7 @@ pub fn synthetic_clip(
 ) -> (flatskin::Animation, flatskin::Rig) {
     let mut rng = Lcg(seed);
     let n = mesh.positions.len();
-    let centres: Vec<[f32; 3]> = (0..handles)
-        .map(|_| mesh.positions[(rng.next() * n as f32) as usize % n])
-        .collect();
-    let mut weights = Vec::with_capacity(n * handles);
-    for v in &mesh.positions {
-        // Softmax of -d^2 / tau (in f64, shifted so it never underflows): each vertex follows
-        // its nearest centre, blending smoothly with the next ones near the borders.
-        let d2: Vec<f64> = centres
-            .iter()
-            .map(|c| (0..3).map(|a| (v[a] as f64 - c[a] as f64).powi(2)).sum())
-            .collect();
-        let best = d2.iter().cloned().fold(f64::INFINITY, f64::min);
-        let raw: Vec<f64> = d2.iter().map(|d| (-(d - best) / 0.0002).exp()).collect();
-        let s: f64 = raw.iter().sum();
-        weights.extend(raw.iter().map(|w| (w / s) as f32));
-    }
-    let mut transforms = Vec::with_capacity(frames * handles);
-    for _ in 0..frames {
-        for _ in 0..handles {
-            let mut m = flatskin::skinning::IDENTITY;
-            for (k, x) in m.iter_mut().enumerate() {
-                let amp = if k % 4 == 3 { 0.3 } else { 0.25 };
-                *x += amp * (rng.next() - 0.5);
-            }
-            transforms.push(m);
-        }
-    }
-    let rig = flatskin::Rig::new(mesh.positions.clone(), handles, weights, transforms).unwrap();
+    let rig = random_rig(&mesh, handles, frames, 0.0002, &mut rng);
     let cache = flatskin::Cache {
         vertices: n,
         positions: rig.skin_all(),
