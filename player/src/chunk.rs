@@ -22,6 +22,10 @@ pub const TOPO: [u8; 4] = *b"topo";
 pub const TRIC: [u8; 4] = *b"tric";
 /// A group of frames' handle matrices.
 pub const GRUP: [u8; 4] = *b"GRUP";
+/// The position layer's presence and coding (critical, static, version 1.2).
+pub const PGRD: [u8; 4] = *b"PGRD";
+/// A group of frames' positions (critical, right after its `GRUP`, version 1.2).
+pub const PGRP: [u8; 4] = *b"PGRP";
 /// Seek index (ancillary).
 pub const INDX: [u8; 4] = *b"indx";
 /// End marker.

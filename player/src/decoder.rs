@@ -14,7 +14,10 @@
 use std::collections::VecDeque;
 use std::io::{Read, Seek, SeekFrom};
 
-use crate::chunk::{self, Chunk, FEND, Framer, GRUP, HEAD, INDX, REST, TOPO, TRIC, WGHT};
+use crate::chunk::{
+    self, Chunk, FEND, Framer, GRUP, HEAD, INDX, PGRD, PGRP, REST, TOPO, TRIC, WGHT,
+};
+use crate::coding::positions::{self, PositionGroup, Traversal};
 use crate::coding::{matrices, rest, triangles, weights};
 use crate::error::DecodeError;
 use crate::header::{self, Header, MatrixCoding, RestCoding, WeightCoding};
@@ -73,6 +76,17 @@ impl Limits {
         24 * n + weights + 27 * t + 156 * h * g
     }
 
+    /// The bytes a position layer (`PGRD`) adds at most: the traversal, and a group's grid
+    /// points with the buffers of one frame's coding.
+    pub fn layer_bytes_needed(header: &Header) -> u64 {
+        let (n, g, t) = (
+            header.vertices() as u64,
+            header.frames_per_group() as u64,
+            header.triangles() as u64,
+        );
+        Traversal::bytes_needed(n, t) + 12 * n * g + 88 * n
+    }
+
     fn check(&self, header: &Header) -> Result<(), DecodeError> {
         let over = |field, value: u64, limit: usize| {
             if value > limit as u64 {
@@ -89,6 +103,18 @@ impl Limits {
         over("handles", header.handles() as u64, self.max_handles)?;
         over("frames", header.frames() as u64, self.max_frames)?;
         over("bytes needed", Limits::bytes_needed(header), self.max_bytes)
+    }
+
+    fn check_layer(&self, header: &Header) -> Result<(), DecodeError> {
+        let needed = Limits::bytes_needed(header) + Limits::layer_bytes_needed(header);
+        if needed > self.max_bytes as u64 {
+            return Err(DecodeError::Limit {
+                field: "bytes needed (with the position layer)",
+                value: needed,
+                limit: self.max_bytes as u64,
+            });
+        }
+        Ok(())
     }
 }
 
@@ -234,11 +260,17 @@ pub struct StreamDecoder {
     /// The weights laid out for this CPU's skinning.
     cpu: Option<CpuWeights>,
     triangles: Option<Vec<[u32; 3]>>,
-    /// Whole, CRC-checked groups not yet decoded.
-    pending: VecDeque<Chunk>,
+    /// The position layer's traversal, when the file has a `PGRD`.
+    layer: Option<Traversal>,
+    /// A `GRUP` waiting for its `PGRP` (files with a position layer).
+    awaiting: Option<Chunk>,
+    /// Whole, CRC-checked groups not yet decoded, with their `PGRP`.
+    pending: VecDeque<(Chunk, Option<Chunk>)>,
     /// Matrices of the group in hand, frame-major, and its first frame.
     group: Vec<Affine>,
     group_first: usize,
+    /// The positions of the group in hand (files with a position layer).
+    group_positions: Option<PositionGroup>,
     /// Next frame to hand out.
     next: usize,
     /// First frame the next `GRUP` chunk must start at.
@@ -272,9 +304,12 @@ impl StreamDecoder {
             weights: None,
             cpu: None,
             triangles: None,
+            layer: None,
+            awaiting: None,
             pending: VecDeque::new(),
             group: Vec::new(),
             group_first: 0,
+            group_positions: None,
             next: 0,
             expect_first: 0,
             seen: Some(Vec::new()),
@@ -414,6 +449,28 @@ impl StreamDecoder {
                     triangles::decode_topo(&c, t, n)?
                 });
             }
+            PGRD => {
+                if self.version < (1, 2) {
+                    return Err(c.malformed(format!(
+                        "a position layer in a file marked {}.{} (layers are 1.2)",
+                        self.version.0, self.version.1
+                    )));
+                }
+                if self.layer.is_some() {
+                    return Err(c.malformed("a second PGRD chunk"));
+                }
+                if self.rest.is_some() || self.weights.is_some() {
+                    return Err(c.malformed("PGRD must come before REST and WGHT"));
+                }
+                if t > 0 && self.triangles.is_none() {
+                    return Err(c.malformed(format!(
+                        "HEAD declares {t} triangles, but no topology chunk precedes PGRD"
+                    )));
+                }
+                positions::parse_layer(&c)?;
+                self.limits.check_layer(&h)?;
+                self.layer = Some(Traversal::new(n, self.triangles.as_deref().unwrap_or(&[])));
+            }
             REST | WGHT => {
                 if t > 0 && self.triangles.is_none() {
                     return Err(c.malformed(format!(
@@ -478,6 +535,33 @@ impl StreamDecoder {
             self.header_ref().frames_per_group(),
         );
         match c.kind() {
+            _ if self.awaiting.is_some() && c.kind() != PGRP => {
+                let g = self.awaiting.as_ref().expect("checked");
+                return Err(c.malformed(format!(
+                    "the GRUP at offset {} must be followed by its PGRP",
+                    g.offset()
+                )));
+            }
+            PGRP => {
+                let Some(g) = self.awaiting.take() else {
+                    return Err(c.malformed(if self.layer.is_none() {
+                        "PGRP in a file without PGRD"
+                    } else {
+                        "PGRP not right after its GRUP"
+                    }));
+                };
+                let (first, count) = positions::group_range(&c)?;
+                let expected = group_range(&g)?;
+                if (first, count) != expected {
+                    return Err(c.malformed(format!(
+                        "positions of frames {first}..{}, but its GRUP holds {}..{}",
+                        first + count,
+                        expected.0,
+                        expected.0 + expected.1
+                    )));
+                }
+                self.pending.push_back((g, Some(c)));
+            }
             GRUP => {
                 if self.stage == Stage::Index {
                     return Err(c.malformed("a group after the index"));
@@ -499,7 +583,11 @@ impl StreamDecoder {
                         offset: c.offset(),
                     });
                 }
-                self.pending.push_back(c);
+                if self.layer.is_some() {
+                    self.awaiting = Some(c);
+                } else {
+                    self.pending.push_back((c, None));
+                }
             }
             INDX => {
                 if self.stage == Stage::Index {
@@ -548,7 +636,7 @@ impl StreamDecoder {
 
     /// Skips an ancillary chunk; refuses a misplaced known chunk or an unknown critical one.
     fn other(&self, c: &Chunk) -> Result<(), DecodeError> {
-        if [HEAD, REST, WGHT, GRUP, FEND, INDX, TRIC, TOPO].contains(&c.kind()) {
+        if [HEAD, REST, WGHT, GRUP, FEND, INDX, TRIC, TOPO, PGRD, PGRP].contains(&c.kind()) {
             Err(c.malformed("chunk out of order"))
         } else if c.is_critical() {
             Err(DecodeError::UnknownCritical {
@@ -596,6 +684,13 @@ impl StreamDecoder {
     /// Triangles, when the file carries them.
     pub fn triangles(&self) -> Option<&[[u32; 3]]> {
         self.triangles.as_deref()
+    }
+
+    /// True when the file has a position layer (`PGRD`, known once the rig is in): its frames
+    /// ([`StreamDecoder::next_frame`]) are then the layer's positions, and the rig (with
+    /// [`StreamDecoder::next_handles`]) is the approximation the layer was predicted from.
+    pub fn has_positions(&self) -> bool {
+        self.layer.is_some()
     }
 
     /// Index of the frame the next call hands out.
@@ -685,7 +780,7 @@ impl StreamDecoder {
                 self.next += 1;
                 return Ok(Next::Frame(self.next - 1));
             }
-            let Some(c) = self.pending.pop_front() else {
+            let Some((c, layer)) = self.pending.pop_front() else {
                 return match &self.error {
                     Some(e) => Err(e.duplicate()),
                     None => Ok(Next::NeedData),
@@ -695,11 +790,19 @@ impl StreamDecoder {
             let decoded = match self.header_ref().codings().matrices {
                 MatrixCoding::F32 => matrices::decode_f32_group(&c, h, count),
                 MatrixCoding::Quantised => matrices::decode_quantised_group(&c, h, count),
-            };
+            }
+            .and_then(|m| {
+                let positions = match &layer {
+                    Some(l) => Some(self.decode_positions(l, &m, count)?),
+                    None => None,
+                };
+                Ok((m, positions))
+            });
             match decoded {
-                Ok(m) => {
+                Ok((m, positions)) => {
                     self.group = m;
                     self.group_first = first;
+                    self.group_positions = positions;
                 }
                 Err(e) => {
                     // This group is the first broken part: later chunks are dropped.
@@ -711,7 +814,23 @@ impl StreamDecoder {
         }
     }
 
-    /// Skins the next frame into `positions` (N).
+    /// Decodes a group's `PGRP` with its matrices `m` (the rig anchors skin them).
+    fn decode_positions(
+        &self,
+        c: &Chunk,
+        m: &[Affine],
+        count: usize,
+    ) -> Result<PositionGroup, DecodeError> {
+        let h = self.header_ref().handles();
+        let traversal = self.layer.as_ref().expect("a layer");
+        let mut rig = |k: usize, out: &mut [[f32; 3]]| -> Result<(), DecodeError> {
+            self.skin(&m[k * h..(k + 1) * h], out)
+        };
+        PositionGroup::decode(c, count, traversal, &mut rig)
+    }
+
+    /// The next frame's positions into `positions` (N): the rig skinned with the frame's
+    /// matrices, or, in a file with a position layer, the layer's positions.
     pub fn next_frame(&mut self, positions: &mut [[f32; 3]]) -> Result<Next, DecodeError> {
         if let Some(h) = &self.header
             && positions.len() != h.vertices()
@@ -724,7 +843,9 @@ impl StreamDecoder {
         }
         let mut matrices = std::mem::take(&mut self.scratch);
         let next = self.next_handles(&mut matrices);
-        if let Ok(Next::Frame(_)) = next {
+        if let (Ok(Next::Frame(p)), Some(layer)) = (&next, &self.group_positions) {
+            layer.frame(p - self.group_first, positions);
+        } else if let Ok(Next::Frame(_)) = next {
             let skinned = match &self.cpu {
                 Some(cpu) => cpu.skin(self.rest(), &matrices, positions),
                 None => skin(self.rest(), self.weights(), &matrices, positions),
@@ -759,7 +880,9 @@ impl StreamDecoder {
         self.framer = Framer::at(entry.offset);
         self.stage = Stage::Groups;
         self.pending.clear();
+        self.awaiting = None;
         self.group.clear();
+        self.group_positions = None;
         self.group_first = entry.first_frame as usize;
         self.expect_first = entry.first_frame as usize;
         self.next = frame;
@@ -873,6 +996,12 @@ impl<R: Read> Decoder<R> {
     /// Triangles, when the file carries them.
     pub fn triangles(&self) -> Option<&[[u32; 3]]> {
         self.core.triangles()
+    }
+
+    /// True when the file has a position layer (see [`StreamDecoder::has_positions`]): the
+    /// frames are then the layer's positions, not the rig's skinning.
+    pub fn has_positions(&self) -> bool {
+        self.core.has_positions()
     }
 
     /// Index of the frame the next call hands out.

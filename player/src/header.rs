@@ -8,7 +8,7 @@ pub const SIGNATURE: [u8; 8] = [0x89, b'F', b'S', b'K', 0x0D, 0x0A, 0x1A, 0x0A];
 /// Major version written and read.
 pub const MAJOR: u16 = 1;
 /// Minor version written: 1.1 adds the quantised codings and the `tric` topology chunk.
-pub const MINOR: u16 = 1;
+pub const MINOR: u16 = 2;
 
 /// Largest vertex count N.
 pub const MAX_VERTICES: u64 = 1 << 26;

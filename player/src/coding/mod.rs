@@ -6,6 +6,8 @@
 //! exists is one a decoder accepts.
 
 pub mod matrices;
+pub mod positions;
+pub mod range;
 pub mod rest;
 pub mod triangles;
 pub mod weights;

@@ -1,0 +1,963 @@
+//! The position layer (`PGRD`, `PGRP`; `format-spec.md` section 4.2, version 1.2): every
+//! frame's positions on a uniform grid, `x = o + s q` per axis, predicted in time and in
+//! space and range-coded (section [`super::range`]).
+//!
+//! Vertices are coded in a breadth-first traversal of the mesh ([`Traversal`]). Frame `k` of
+//! a group names an *anchor* `A` ([`Anchor`]): nothing, an earlier frame of the group, the
+//! linear extrapolation of the two before it, the rig's own frame on the grid, or the previous
+//! frame moved by the rig. Vertex `v`'s prediction corrects the anchor by how its already
+//! decoded neighbours `D(v)` moved away from theirs:
+//!
+//! ```text
+//! pred(v) = A(v) + rdiv(sum_{u in D(v)} (q(u) - A(u)), |D(v)|) + rdiv(sum_{u in D(v)} e(u), 2 |D(v)|)
+//! rdiv(x, k) = floor((2x + k) / 2k)
+//! ```
+//!
+//! (`pred(v) = A(v)` when `D(v)` is empty; `e(u)` the neighbours' residuals in this frame:
+//! half their mean is what the motion correction left over), per axis in exact integers.
+//! The residual `q(v) - pred(v)` is coded in one of 45 adaptive magnitude contexts (the axis,
+//! how large the neighbours' residuals were, how large this vertex's was in the frame before)
+//! and one of 27 sign contexts (the axis, the neighbours' signs, the vertex's sign before).
+//! The encoder and the decoder ([`code_frame`]) and the encoder's estimates
+//! ([`estimate_frame`]) share one prediction, so they cannot differ.
+
+use super::range::{Decoder as RangeDecoder, Encoder as RangeEncoder, Integers};
+use super::{CodingError, invalid};
+use crate::chunk::Chunk;
+use crate::error::DecodeError;
+use crate::header::MAX_QUANTISED;
+
+/// The position coding of `PGRD` this decoder knows: 1, predictive integer grid.
+pub const POSITION_CODING: u8 = 1;
+
+/// The farthest back a [`Anchor::Frame`] reaches.
+pub const MAX_DISTANCE: usize = 255;
+
+/// Bytes of a `PGRP` payload before its frames' anchors: first frame, count, origin, step.
+pub const GROUP_HEAD: usize = 24;
+
+/// Magnitude contexts of the residual coder: 3 temporal classes x 5 spatial classes x 3 axes.
+pub const CONTEXTS: usize = 45;
+
+/// Sign contexts: 3 classes of the neighbours' residual signs x 3 of the vertex's sign in the
+/// frame before x 3 axes.
+pub const SIGN_CONTEXTS: usize = 27;
+
+/// What frame `k` of a group is predicted from, before the spatial correction.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Anchor {
+    /// `A = 0`: the frame from its own decoded neighbours alone (mode 0).
+    None,
+    /// `A = q_(k-d)`: an earlier frame of the group, `1 <= d <= min(k, 255)` (mode 1).
+    Frame(u8),
+    /// `A = 2 q_(k-1) - q_(k-2)`: linear extrapolation, `k >= 2` (mode 2).
+    Linear,
+    /// `A = R_k`: the rig's frame on the grid (mode 3).
+    Rig,
+    /// `A = q_(k-1) + R_k - R_(k-1)`: the previous frame moved as the rig moves, `k >= 1`
+    /// (mode 4).
+    RigMotion,
+}
+
+impl Anchor {
+    /// The two bytes of the anchor in `PGRP`: mode, then distance (0 unless mode 1).
+    pub fn to_bytes(self) -> [u8; 2] {
+        match self {
+            Anchor::None => [0, 0],
+            Anchor::Frame(d) => [1, d],
+            Anchor::Linear => [2, 0],
+            Anchor::Rig => [3, 0],
+            Anchor::RigMotion => [4, 0],
+        }
+    }
+
+    /// Reads an anchor of frame `k` (0-based in its group); `Err` says what is wrong.
+    pub fn from_bytes(bytes: [u8; 2], k: usize) -> Result<Anchor, String> {
+        let a = match bytes {
+            [0, 0] => Anchor::None,
+            [1, d] => Anchor::Frame(d),
+            [2, 0] => Anchor::Linear,
+            [3, 0] => Anchor::Rig,
+            [4, 0] => Anchor::RigMotion,
+            [m @ 0..=4, d] => return Err(format!("mode {m} with distance {d} (must be 0)")),
+            [m, _] => return Err(format!("unknown anchor mode {m}")),
+        };
+        a.check(k)?;
+        Ok(a)
+    }
+
+    /// Whether frame `k` of a group may use this anchor (the frames it reads exist).
+    pub fn check(self, k: usize) -> Result<(), String> {
+        let ok = match self {
+            Anchor::None | Anchor::Rig => true,
+            Anchor::Frame(d) => d >= 1 && d as usize <= k,
+            Anchor::Linear => k >= 2,
+            Anchor::RigMotion => k >= 1,
+        };
+        if ok {
+            Ok(())
+        } else {
+            Err(format!("anchor {self:?} for frame {k} of its group"))
+        }
+    }
+
+    /// Whether the anchor reads the rig's frames.
+    pub fn uses_rig(self) -> bool {
+        matches!(self, Anchor::Rig | Anchor::RigMotion)
+    }
+}
+
+/// The grid of a group: `x[a] = origin[a] + step * q[a]`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Grid {
+    origin: [f32; 3],
+    step: f32,
+}
+
+impl Grid {
+    /// Checks that the origin is finite and the step finite and positive.
+    pub fn new(origin: [f32; 3], step: f32) -> Result<Grid, CodingError> {
+        if !(origin.iter().all(|x| x.is_finite()) && step.is_finite() && step > 0.0) {
+            return Err(invalid(
+                "position grid",
+                format!("origin {origin:?} and step {step} must be finite, the step positive"),
+            ));
+        }
+        Ok(Grid { origin, step })
+    }
+
+    /// Origin `o`.
+    pub fn origin(&self) -> [f32; 3] {
+        self.origin
+    }
+    /// Step `s`.
+    pub fn step(&self) -> f32 {
+        self.step
+    }
+
+    /// The position of grid point `q`: `o[a] + s * q[a]`, an f32 product then an f32 sum.
+    #[inline]
+    pub fn position(&self, q: [i32; 3]) -> [f32; 3] {
+        std::array::from_fn(|a| self.origin[a] + self.step * q[a] as f32)
+    }
+
+    /// The grid point nearest `x` as a decoder computes it for the rig anchor:
+    /// `round_half_even((x[a] - o[a]) / s)` in f32, clamped to `[-2^24, 2^24]`, and 0 for a
+    /// NaN.
+    #[inline]
+    pub fn nearest(&self, x: [f32; 3]) -> [i32; 3] {
+        std::array::from_fn(|a| {
+            let g = (x[a] - self.origin[a]) / self.step;
+            if g.is_nan() {
+                0
+            } else {
+                g.round_ties_even()
+                    .clamp(-(MAX_QUANTISED as f32), MAX_QUANTISED as f32) as i32
+            }
+        })
+    }
+}
+
+/// The coding order of the vertices and each vertex's already-coded neighbours: a
+/// breadth-first traversal of the triangles' edges, from the lowest-numbered unvisited vertex,
+/// neighbours visited in increasing index.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Traversal {
+    order: Vec<u32>,
+    /// `earlier[start[k]..start[k + 1]]`: the neighbours of `order[k]` coded before it.
+    start: Vec<u32>,
+    earlier: Vec<u32>,
+}
+
+impl Traversal {
+    /// The traversal of N vertices over `triangles` (indices `>= n` and repeated corners add
+    /// no edge).
+    pub fn new(n: usize, triangles: &[[u32; 3]]) -> Traversal {
+        // Undirected edges, as a CSR of sorted, distinct neighbour lists.
+        let edges = |t: &[u32; 3]| {
+            [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])]
+                .into_iter()
+                .filter(move |&(a, b)| a != b && (a as usize) < n && (b as usize) < n)
+        };
+        let mut degree = vec![0u32; n + 1];
+        for t in triangles {
+            for (a, b) in edges(t) {
+                degree[a as usize] += 1;
+                degree[b as usize] += 1;
+            }
+        }
+        let mut offsets = vec![0usize; n + 1];
+        for v in 0..n {
+            offsets[v + 1] = offsets[v] + degree[v] as usize;
+        }
+        let mut fill = offsets.clone();
+        let mut adjacency = vec![0u32; offsets[n]];
+        for t in triangles {
+            for (a, b) in edges(t) {
+                adjacency[fill[a as usize]] = b;
+                fill[a as usize] += 1;
+                adjacency[fill[b as usize]] = a;
+                fill[b as usize] += 1;
+            }
+        }
+        // Sort and deduplicate each list in place, compacting.
+        let mut compact = vec![0usize; n + 1];
+        let mut w = 0;
+        for v in 0..n {
+            let list = &mut adjacency[offsets[v]..offsets[v + 1]];
+            list.sort_unstable();
+            let start = w;
+            let mut last = u32::MAX;
+            for k in offsets[v]..offsets[v + 1] {
+                let u = adjacency[k];
+                if u != last {
+                    adjacency[w] = u;
+                    w += 1;
+                    last = u;
+                }
+            }
+            compact[v] = start;
+        }
+        compact[n] = w;
+        let neighbours = |v: usize| &adjacency[compact[v]..compact[v + 1]];
+        // Breadth first; `order` is also the queue.
+        let mut rank = vec![u32::MAX; n];
+        let mut order: Vec<u32> = Vec::with_capacity(n);
+        let mut head = 0;
+        for seed in 0..n {
+            if rank[seed] != u32::MAX {
+                continue;
+            }
+            rank[seed] = order.len() as u32;
+            order.push(seed as u32);
+            while head < order.len() {
+                let v = order[head] as usize;
+                head += 1;
+                for &u in neighbours(v) {
+                    if rank[u as usize] == u32::MAX {
+                        rank[u as usize] = order.len() as u32;
+                        order.push(u);
+                    }
+                }
+            }
+        }
+        let mut start = Vec::with_capacity(n + 1);
+        let mut earlier = Vec::new();
+        start.push(0u32);
+        for &v in &order {
+            let v = v as usize;
+            earlier.extend(
+                neighbours(v)
+                    .iter()
+                    .copied()
+                    .filter(|&u| rank[u as usize] < rank[v]),
+            );
+            start.push(earlier.len() as u32);
+        }
+        Traversal {
+            order,
+            start,
+            earlier,
+        }
+    }
+
+    /// The vertices in coding order.
+    pub fn order(&self) -> &[u32] {
+        &self.order
+    }
+
+    /// The neighbours coded before the `k`-th vertex of the order, in increasing index.
+    #[inline]
+    pub fn earlier(&self, k: usize) -> &[u32] {
+        &self.earlier[self.start[k] as usize..self.start[k + 1] as usize]
+    }
+
+    /// Bytes a traversal of N vertices and T triangles may allocate, at most.
+    pub fn bytes_needed(n: u64, t: u64) -> u64 {
+        // Degrees, offsets (twice), compact offsets, rank, order, start: about 40 N; the
+        // adjacency 24 T, the earlier lists at most as much.
+        40 * n + 48 * t
+    }
+}
+
+/// `floor((2x + k) / 2k)`: `x / k` rounded to nearest, halves up.
+#[inline]
+fn rdiv(x: i64, k: i64) -> i64 {
+    (2 * x + k).div_euclid(2 * k)
+}
+
+/// Spatial class of a residual from the neighbours' residual magnitudes `sum` over `k`.
+#[inline]
+fn spatial_class(sum: i64, k: i64) -> usize {
+    if k == 0 || sum == 0 {
+        0
+    } else if sum <= k {
+        1
+    } else if sum <= 3 * k {
+        2
+    } else if sum <= 8 * k {
+        3
+    } else {
+        4
+    }
+}
+
+/// Temporal class from the vertex's residual in the frame before.
+#[inline]
+fn temporal_class(previous: i32) -> usize {
+    match previous.unsigned_abs() {
+        0 => 0,
+        1..=2 => 1,
+        _ => 2,
+    }
+}
+
+/// What codes one residual: the encoder writes `value - prediction`, the decoder reads the
+/// residual and sets `value`, an estimator counts.
+pub trait ResidualCoder {
+    /// What a failure is.
+    type Error;
+    /// Codes the residual of `value` (the encoder's target, or the decoder's output) given
+    /// the prediction, in magnitude context `context` (< [`CONTEXTS`]) and sign context
+    /// `sign` (< [`SIGN_CONTEXTS`]); returns the residual.
+    fn code(
+        &mut self,
+        context: usize,
+        sign: usize,
+        prediction: i64,
+        value: &mut i32,
+    ) -> Result<i32, Self::Error>;
+}
+
+/// Codes one frame: every vertex in traversal order, axes x, y, z, with the prediction of the
+/// module documentation. `anchor` is the frame's anchor field (N); `previous` the residuals of
+/// the frame before in the group (zeros for its first); `residual` receives this frame's.
+pub fn code_frame<C: ResidualCoder>(
+    traversal: &Traversal,
+    anchor: &[[i32; 3]],
+    q: &mut [[i32; 3]],
+    previous: &[[i32; 3]],
+    residual: &mut [[i32; 3]],
+    coder: &mut C,
+) -> Result<(), C::Error> {
+    for (k, &v) in traversal.order.iter().enumerate() {
+        let v = v as usize;
+        let near = traversal.earlier(k);
+        let count = near.len() as i64;
+        for a in 0..3 {
+            let prediction = predict(near, anchor, q, v, a);
+            let (mut activity, mut signs, mut sum) = (0i64, 0i64, 0i64);
+            for &u in near {
+                let r = residual[u as usize][a] as i64;
+                activity += r.abs();
+                signs += r.signum();
+                sum += r;
+            }
+            // Half the neighbours' mean residual: what the motion correction left over.
+            let prediction = if count == 0 {
+                prediction
+            } else {
+                prediction + rdiv(sum, 2 * count)
+            };
+            let before = previous[v][a];
+            let context = (temporal_class(before) * 5 + spatial_class(activity, count)) * 3 + a;
+            let sign = (((signs.signum() + 1) * 3 + before.signum() as i64 + 1) * 3) as usize + a;
+            residual[v][a] = coder.code(context, sign, prediction, &mut q[v][a])?;
+        }
+    }
+    Ok(())
+}
+
+/// The prediction of axis `a` of vertex `v` from its coded neighbours `near`:
+/// `A(v) + rdiv(sum (q(u) - A(u)), |near|)`.
+#[inline]
+fn predict(near: &[u32], anchor: &[[i32; 3]], q: &[[i32; 3]], v: usize, a: usize) -> i64 {
+    if near.is_empty() {
+        return anchor[v][a] as i64;
+    }
+    let moved: i64 = near
+        .iter()
+        .map(|&u| q[u as usize][a] as i64 - anchor[u as usize][a] as i64)
+        .sum();
+    anchor[v][a] as i64 + rdiv(moved, near.len() as i64)
+}
+
+/// The encoder's cost estimate of coding frame `q` with anchor field `anchor`: about
+/// `1 + 2 log2 |r|` bits a residual, summed over every `stride`-th vertex of the traversal
+/// (the prediction needs only `q`, which the encoder knows whole).
+pub fn estimate_frame(
+    traversal: &Traversal,
+    anchor: &[[i32; 3]],
+    q: &[[i32; 3]],
+    stride: usize,
+) -> f64 {
+    let mut bits = 0u64;
+    for k in (0..traversal.order.len()).step_by(stride.max(1)) {
+        let v = traversal.order[k] as usize;
+        let near = traversal.earlier(k);
+        for a in 0..3 {
+            let r = q[v][a] as i64 - predict(near, anchor, q, v, a);
+            bits += 1 + 2 * (64 - r.unsigned_abs().leading_zeros()) as u64;
+        }
+    }
+    bits as f64
+}
+
+/// The rig's frames `k` and `k - 1` on the grid, where an anchor reads them.
+pub type RigPoints<'a> = (Option<&'a [[i32; 3]]>, Option<&'a [[i32; 3]]>);
+
+/// Fills `out` (N) with frame `k`'s anchor field: `frames` holds the group's frames before
+/// `k` (frame-major, N each), `rig` the rig's frames `k` and `k - 1` on the grid where the
+/// anchor reads them.
+pub fn anchor_field(
+    anchor: Anchor,
+    k: usize,
+    frames: &[[i32; 3]],
+    rig: RigPoints<'_>,
+    out: &mut [[i32; 3]],
+) {
+    let n = out.len();
+    let frame = |back: usize| &frames[(k - back) * n..(k - back + 1) * n];
+    let combine = |out: &mut [[i32; 3]], f: &dyn Fn(usize, usize) -> i64| {
+        for (v, o) in out.iter_mut().enumerate() {
+            for a in 0..3 {
+                // At most 3 * 2^24 in magnitude: fits.
+                o[a] = f(v, a) as i32;
+            }
+        }
+    };
+    match anchor {
+        Anchor::None => out.fill([0; 3]),
+        Anchor::Frame(d) => out.copy_from_slice(frame(d as usize)),
+        Anchor::Linear => {
+            let (a1, a2) = (frame(1), frame(2));
+            combine(out, &|v, a| 2 * a1[v][a] as i64 - a2[v][a] as i64);
+        }
+        Anchor::Rig => out.copy_from_slice(rig.0.expect("the rig frame")),
+        Anchor::RigMotion => {
+            let (now, before, last) = (rig.0.expect("rig k"), rig.1.expect("rig k-1"), frame(1));
+            combine(out, &|v, a| {
+                last[v][a] as i64 + now[v][a] as i64 - before[v][a] as i64
+            });
+        }
+    }
+}
+
+/// The range encoder behind [`encode_group`].
+struct Writer {
+    encoder: RangeEncoder,
+    models: Integers,
+}
+
+impl ResidualCoder for Writer {
+    type Error = CodingError;
+    fn code(
+        &mut self,
+        context: usize,
+        sign: usize,
+        prediction: i64,
+        value: &mut i32,
+    ) -> Result<i32, CodingError> {
+        let r = *value as i64 - prediction;
+        let r = i32::try_from(r)
+            .ok()
+            .filter(|r| r.unsigned_abs() < 1 << 31)
+            .ok_or_else(|| invalid("positions", format!("residual {r} beyond 2^31")))?;
+        self.models.encode(&mut self.encoder, context, sign, r);
+        Ok(r)
+    }
+}
+
+/// The range decoder behind [`PositionGroup::decode`].
+struct Reader<'a> {
+    decoder: RangeDecoder<'a>,
+    models: Integers,
+}
+
+impl ResidualCoder for Reader<'_> {
+    type Error = String;
+    fn code(
+        &mut self,
+        context: usize,
+        sign: usize,
+        prediction: i64,
+        value: &mut i32,
+    ) -> Result<i32, String> {
+        let r = self.models.decode(&mut self.decoder, context, sign);
+        let q = prediction + r as i64;
+        if q.abs() > MAX_QUANTISED {
+            return Err(format!("a grid coordinate of {q} is beyond 2^24"));
+        }
+        *value = q as i32;
+        Ok(r)
+    }
+}
+
+/// Converts a rig frame to the grid ([`Grid::nearest`]).
+pub fn rig_on_grid(grid: &Grid, rig: &[[f32; 3]], out: &mut Vec<[i32; 3]>) {
+    out.clear();
+    out.extend(rig.iter().map(|&x| grid.nearest(x)));
+}
+
+/// Supplies the rig's frame `k` of a group (N positions, as the decoder skins them).
+pub type RigFrames<'a, E> = &'a mut dyn FnMut(usize, &mut [[f32; 3]]) -> Result<(), E>;
+
+/// Codes frames `frames` (N each, the group's, frame-major) with their anchors as a `PGRP`
+/// payload starting at frame `first`. `rig` skins the group's frame k, for the rig anchors.
+pub fn encode_group(
+    first: usize,
+    grid: &Grid,
+    anchors: &[Anchor],
+    frames: &[[i32; 3]],
+    traversal: &Traversal,
+    rig: RigFrames<'_, CodingError>,
+) -> Result<Vec<u8>, CodingError> {
+    let n = traversal.order.len();
+    let c = anchors.len();
+    if frames.len() != n * c || c == 0 {
+        return Err(invalid(
+            "positions",
+            format!(
+                "{} grid points for {c} frames of {n} vertices",
+                frames.len()
+            ),
+        ));
+    }
+    if let Some(p) = frames
+        .iter()
+        .position(|q| q.iter().any(|&x| (x as i64).abs() > MAX_QUANTISED))
+    {
+        return Err(invalid(
+            "positions",
+            format!("grid point {p} is beyond 2^24 steps"),
+        ));
+    }
+    let mut out = Vec::with_capacity(GROUP_HEAD + 2 * c + n * c);
+    out.extend((first as u32).to_le_bytes());
+    out.extend((c as u32).to_le_bytes());
+    for o in grid.origin {
+        out.extend(o.to_le_bytes());
+    }
+    out.extend(grid.step.to_le_bytes());
+    for (k, a) in anchors.iter().enumerate() {
+        a.check(k).map_err(|e| invalid("positions", e))?;
+        out.extend(a.to_bytes());
+    }
+    let mut writer = Writer {
+        encoder: RangeEncoder::new(),
+        models: Integers::new(CONTEXTS, SIGN_CONTEXTS),
+    };
+    let mut scratch = FrameScratch::new(n);
+    for (k, &anchor) in anchors.iter().enumerate() {
+        scratch.anchor(anchor, k, frames, grid, &mut *rig)?;
+        let mut q = frames[k * n..(k + 1) * n].to_vec();
+        scratch.code(traversal, &mut q, &mut writer)?;
+    }
+    out.extend(writer.encoder.finish());
+    Ok(out)
+}
+
+/// Buffers of one frame's coding: the anchor field, the rig frames on the grid, residuals.
+struct FrameScratch {
+    anchor: Vec<[i32; 3]>,
+    rig_now: Vec<[i32; 3]>,
+    rig_before: Vec<[i32; 3]>,
+    /// Which group frame `rig_now` / `rig_before` hold.
+    rig_frames: (Option<usize>, Option<usize>),
+    skinned: Vec<[f32; 3]>,
+    previous: Vec<[i32; 3]>,
+    residual: Vec<[i32; 3]>,
+}
+
+impl FrameScratch {
+    fn new(n: usize) -> FrameScratch {
+        FrameScratch {
+            anchor: vec![[0; 3]; n],
+            rig_now: Vec::new(),
+            rig_before: Vec::new(),
+            rig_frames: (None, None),
+            skinned: vec![[0.0; 3]; n],
+            previous: vec![[0; 3]; n],
+            residual: vec![[0; 3]; n],
+        }
+    }
+
+    /// Makes `rig_now` the rig's frame `k` on the grid, keeping the frame it held before in
+    /// `rig_before` (so `k - 1` then `k` leaves both).
+    fn rig<E>(&mut self, k: usize, grid: &Grid, rig: RigFrames<'_, E>) -> Result<(), E> {
+        if self.rig_frames.0 == Some(k) {
+            return Ok(());
+        }
+        if self.rig_frames.1 != Some(k) {
+            rig(k, &mut self.skinned)?;
+            rig_on_grid(grid, &self.skinned, &mut self.rig_before);
+            self.rig_frames.1 = Some(k);
+        }
+        std::mem::swap(&mut self.rig_now, &mut self.rig_before);
+        self.rig_frames = (self.rig_frames.1, self.rig_frames.0);
+        Ok(())
+    }
+
+    fn anchor<E>(
+        &mut self,
+        anchor: Anchor,
+        k: usize,
+        frames: &[[i32; 3]],
+        grid: &Grid,
+        rig: RigFrames<'_, E>,
+    ) -> Result<(), E> {
+        if anchor == Anchor::RigMotion {
+            self.rig(k - 1, grid, &mut *rig)?;
+            self.rig(k, grid, &mut *rig)?;
+            debug_assert_eq!(self.rig_frames, (Some(k), Some(k - 1)));
+        } else if anchor == Anchor::Rig {
+            self.rig(k, grid, rig)?;
+        }
+        anchor_field(
+            anchor,
+            k,
+            frames,
+            (Some(&self.rig_now[..]), Some(&self.rig_before[..])),
+            &mut self.anchor,
+        );
+        Ok(())
+    }
+
+    fn code<C: ResidualCoder>(
+        &mut self,
+        traversal: &Traversal,
+        q: &mut [[i32; 3]],
+        coder: &mut C,
+    ) -> Result<(), C::Error> {
+        code_frame(
+            traversal,
+            &self.anchor,
+            q,
+            &self.previous,
+            &mut self.residual,
+            coder,
+        )?;
+        std::mem::swap(&mut self.previous, &mut self.residual);
+        Ok(())
+    }
+}
+
+/// A decoded `PGRP`: the group's frames on its grid.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PositionGroup {
+    first: usize,
+    grid: Grid,
+    anchors: Vec<Anchor>,
+    q: Vec<[i32; 3]>,
+}
+
+/// A `PGRP` payload's first frame and frame count.
+pub fn group_range(c: &Chunk) -> Result<(usize, usize), DecodeError> {
+    let p = c.payload();
+    if p.len() < GROUP_HEAD {
+        return Err(c.malformed("payload too short"));
+    }
+    let field = |k: usize| u32::from_le_bytes(p[4 * k..4 * k + 4].try_into().expect("4")) as usize;
+    Ok((field(0), field(1)))
+}
+
+impl PositionGroup {
+    /// Decodes a `PGRP` chunk of a group of `count` frames of `traversal`'s N vertices; `rig`
+    /// skins the group's frame k for the rig anchors. The caller has checked the first frame
+    /// and count against the group's `GRUP`.
+    pub fn decode(
+        c: &Chunk,
+        count: usize,
+        traversal: &Traversal,
+        rig: RigFrames<'_, DecodeError>,
+    ) -> Result<PositionGroup, DecodeError> {
+        let n = traversal.order.len();
+        let p = c.payload();
+        let (first, c_stored) = group_range(c)?;
+        if c_stored != count {
+            return Err(c.malformed(format!("{c_stored} frames, but its group has {count}")));
+        }
+        let f = |k: usize| f32::from_le_bytes(p[8 + 4 * k..12 + 4 * k].try_into().expect("4"));
+        let grid = Grid::new([f(0), f(1), f(2)], f(3)).map_err(|e| c.malformed(e.problem))?;
+        let body = GROUP_HEAD + 2 * count;
+        if p.len() < body {
+            return Err(c.malformed("payload too short for its anchors"));
+        }
+        let anchors = (0..count)
+            .map(|k| Anchor::from_bytes([p[GROUP_HEAD + 2 * k], p[GROUP_HEAD + 2 * k + 1]], k))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| c.malformed(e))?;
+        let decoder = RangeDecoder::new(&p[body..])
+            .ok_or_else(|| c.malformed("the range-coded stream must start with a 0 byte"))?;
+        let mut reader = Reader {
+            decoder,
+            models: Integers::new(CONTEXTS, SIGN_CONTEXTS),
+        };
+        let mut q = vec![[0i32; 3]; n * count];
+        let mut scratch = FrameScratch::new(n);
+        for (k, &anchor) in anchors.iter().enumerate() {
+            let (before, now) = q.split_at_mut(k * n);
+            scratch.anchor(anchor, k, before, &grid, &mut *rig)?;
+            scratch
+                .code(traversal, &mut now[..n], &mut reader)
+                .map_err(|e| c.malformed(format!("frame {}: {e}", first + k)))?;
+            if reader.decoder.overrun() > 0 {
+                return Err(c.malformed(format!(
+                    "the range-coded stream ends inside frame {}",
+                    first + k
+                )));
+            }
+        }
+        if reader.decoder.unread() > 0 {
+            return Err(c.malformed(format!(
+                "{} bytes after the last residual",
+                reader.decoder.unread()
+            )));
+        }
+        if let Some(bad) = q
+            .iter()
+            .position(|&x| grid.position(x).iter().any(|v| !v.is_finite()))
+        {
+            return Err(c.malformed(format!(
+                "position o + s * q of vertex {} in frame {} overflows f32",
+                bad % n,
+                first + bad / n
+            )));
+        }
+        Ok(PositionGroup {
+            first,
+            grid,
+            anchors,
+            q,
+        })
+    }
+
+    /// The group's first frame.
+    pub fn first(&self) -> usize {
+        self.first
+    }
+    /// Frames in the group.
+    pub fn count(&self) -> usize {
+        self.anchors.len()
+    }
+    /// The group's grid.
+    pub fn grid(&self) -> &Grid {
+        &self.grid
+    }
+    /// Each frame's anchor.
+    pub fn anchors(&self) -> &[Anchor] {
+        &self.anchors
+    }
+    /// Grid points, frame-major.
+    pub fn q(&self) -> &[[i32; 3]] {
+        &self.q
+    }
+
+    /// Writes frame `k` of the group (0-based) into `positions` (N).
+    pub fn frame(&self, k: usize, positions: &mut [[f32; 3]]) {
+        let n = positions.len();
+        for (x, &q) in positions.iter_mut().zip(&self.q[k * n..(k + 1) * n]) {
+            *x = self.grid.position(q);
+        }
+    }
+}
+
+/// Parses a `PGRD` payload: exactly one byte, the position coding.
+pub fn parse_layer(c: &Chunk) -> Result<u8, DecodeError> {
+    match c.payload() {
+        [POSITION_CODING] => Ok(POSITION_CODING),
+        [other] => Err(c.malformed(format!(
+            "unknown position coding {other} (this decoder knows {POSITION_CODING})"
+        ))),
+        p => Err(c.malformed(format!("payload of {} bytes (must be 1)", p.len()))),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::chunk::Framer;
+    use crate::chunk::{PGRP, write_chunk};
+
+    /// A 6 x 6 grid of vertices, two triangles per cell.
+    fn sheet() -> (usize, Vec<[u32; 3]>) {
+        let w = 6u32;
+        let mut t = Vec::new();
+        for y in 0..w - 1 {
+            for x in 0..w - 1 {
+                let v = y * w + x;
+                t.push([v, v + 1, v + w]);
+                t.push([v + 1, v + w + 1, v + w]);
+            }
+        }
+        ((w * w) as usize, t)
+    }
+
+    #[test]
+    fn traversal_is_breadth_first_with_earlier_neighbours() {
+        // A fan around vertex 2 plus an isolated vertex 5: 0-1-2, 2-3-4 and 2-4-0.
+        let t = Traversal::new(6, &[[0, 1, 2], [2, 3, 4], [2, 4, 0]]);
+        // From 0: neighbours 1, 2, 4 (sorted); then from 1: none new; from 2: 3; then 5.
+        assert_eq!(t.order(), &[0, 1, 2, 4, 3, 5]);
+        assert_eq!(t.earlier(0), &[] as &[u32]);
+        assert_eq!(t.earlier(1), &[0]);
+        assert_eq!(t.earlier(2), &[0, 1]);
+        assert_eq!(t.earlier(3), &[0, 2]); // vertex 4
+        assert_eq!(t.earlier(4), &[2, 4]); // vertex 3
+        assert_eq!(t.earlier(5), &[] as &[u32]);
+    }
+
+    #[test]
+    fn prediction_by_hand() {
+        // Vertex order 0, 1, 2 on one triangle; anchor 10 everywhere; q = 13, 16, 20 on x.
+        let t = Traversal::new(3, &[[0, 1, 2]]);
+        let anchor = vec![[10, 0, 0]; 3];
+        let mut q = vec![[13, 0, 0], [16, 0, 0], [20, 0, 0]];
+        struct Record(Vec<i64>);
+        impl ResidualCoder for Record {
+            type Error = ();
+            fn code(&mut self, _: usize, _: usize, p: i64, v: &mut i32) -> Result<i32, ()> {
+                self.0.push(p);
+                Ok(*v - p as i32)
+            }
+        }
+        let mut r = Record(Vec::new());
+        let (prev, mut res) = (vec![[0; 3]; 3], vec![[0; 3]; 3]);
+        code_frame(&t, &anchor, &mut q, &prev, &mut res, &mut r).unwrap();
+        // x predictions: vertex 0: the anchor, 10 (residual 3); vertex 1: 10 + (13 - 10) plus
+        // half the neighbours' mean residual, rdiv(3, 2) = floor(8 / 4) = 2: 15 (residual 1);
+        // vertex 2: 10 + rdiv((13 - 10) + (16 - 10), 2) = 10 + floor(20 / 4) = 15 (4.5 rounds
+        // up), plus rdiv(3 + 1, 4) = floor(12 / 8) = 1: 16 (residual 4).
+        assert_eq!(r.0[0], 10);
+        assert_eq!(r.0[3], 15);
+        assert_eq!(r.0[6], 16);
+        assert_eq!(res[2][0], 4);
+        // The estimate leaves the residual correction out: residuals 3, 3, 5 on x cost
+        // (1 + 2 * 2) + (1 + 2 * 2) + (1 + 2 * 3); y and z are 0 (1 bit each).
+        assert_eq!(estimate_frame(&t, &anchor, &q, 1), 17.0 + 6.0);
+        assert_eq!(rdiv(-3, 2), -1); // -1.5 rounds up to -1
+        assert_eq!(rdiv(-5, 2), -2);
+        assert_eq!(rdiv(7, 3), 2);
+    }
+
+    /// Frames of a wave on the sheet, on the grid.
+    fn wave(n: usize, frames: usize) -> Vec<[i32; 3]> {
+        (0..frames * n)
+            .map(|i| {
+                let (k, v) = ((i / n) as f64, (i % n) as f64);
+                let (x, y) = (v % 6.0, (v / 6.0).floor());
+                [
+                    (x * 100.0) as i32,
+                    (y * 100.0 + 7.0 * k) as i32,
+                    (30.0 * (x * 0.7 + k * 0.4).sin()) as i32 - 5 * k as i32,
+                ]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn groups_round_trip_with_every_anchor() {
+        let (n, tri) = sheet();
+        let t = Traversal::new(n, &tri);
+        let grid = Grid::new([0.5, -1.0, 2.0], 0.01).unwrap();
+        let q = wave(n, 6);
+        let anchors = [
+            Anchor::Rig,
+            Anchor::RigMotion,
+            Anchor::Linear,
+            Anchor::Frame(3),
+            Anchor::None,
+            Anchor::Frame(1),
+        ];
+        // A rig that is the data moved by 0.003 in z: the rig anchors see it on the grid.
+        let truth = q.clone();
+        let mut rig = |k: usize, out: &mut [[f32; 3]]| -> Result<(), CodingError> {
+            for (v, o) in out.iter_mut().enumerate() {
+                let mut x = grid.position(truth[k * n + v]);
+                x[2] += 0.003;
+                *o = x;
+            }
+            Ok(())
+        };
+        let payload = encode_group(32, &grid, &anchors, &q, &t, &mut rig).unwrap();
+        let mut framed = Vec::new();
+        write_chunk(&mut framed, &PGRP, &payload).unwrap();
+        let mut framer = Framer::at(100);
+        framer.push(&framed);
+        let chunk = framer.next_chunk(1 << 30).unwrap().unwrap();
+        let mut rig_d = |k: usize, out: &mut [[f32; 3]]| -> Result<(), DecodeError> {
+            rig(k, out).map_err(|e| DecodeError::malformed(&PGRP, 0, e.problem))
+        };
+        let g = PositionGroup::decode(&chunk, 6, &t, &mut rig_d).unwrap();
+        assert_eq!(g.first(), 32);
+        assert_eq!(g.anchors(), &anchors);
+        assert_eq!(g.q(), &q[..]);
+        let mut x = vec![[0f32; 3]; n];
+        g.frame(2, &mut x);
+        assert_eq!(x[7], grid.position(q[2 * n + 7]));
+        // Truncated or padded streams are refused, naming the problem.
+        for (cut, word) in [
+            (payload.len() - 1, "ends inside"),
+            (payload.len() + 1, "after the last"),
+        ] {
+            let mut p = payload.clone();
+            p.resize(cut, 0);
+            let mut framed = Vec::new();
+            write_chunk(&mut framed, &PGRP, &p).unwrap();
+            let mut framer = Framer::at(0);
+            framer.push(&framed);
+            let chunk = framer.next_chunk(1 << 30).unwrap().unwrap();
+            let e = PositionGroup::decode(&chunk, 6, &t, &mut rig_d).unwrap_err();
+            assert!(e.to_string().contains(word), "{e}");
+        }
+    }
+
+    #[test]
+    fn repeated_frames_cost_almost_nothing() {
+        let (n, tri) = sheet();
+        let t = Traversal::new(n, &tri);
+        let grid = Grid::new([0.0; 3], 1.0).unwrap();
+        let once = wave(n, 4);
+        let mut q = once.clone();
+        q.extend_from_slice(&once);
+        let mut none = |_: usize, _: &mut [[f32; 3]]| -> Result<(), CodingError> { unreachable!() };
+        let first = [
+            Anchor::None,
+            Anchor::Frame(1),
+            Anchor::Linear,
+            Anchor::Linear,
+        ];
+        let a: Vec<Anchor> = first.iter().copied().chain([Anchor::Frame(4); 4]).collect();
+        let both = encode_group(0, &grid, &a, &q, &t, &mut none).unwrap().len();
+        let half = encode_group(0, &grid, &first, &once, &t, &mut none)
+            .unwrap()
+            .len();
+        // The repeats' 432 coordinates cost under half a bit each (every residual is 0).
+        assert!(
+            both < half + 27,
+            "{both} bytes for 8 frames, {half} for the first 4"
+        );
+    }
+
+    #[test]
+    fn anchors_are_checked() {
+        assert!(Anchor::from_bytes([1, 0], 3).is_err());
+        assert!(Anchor::from_bytes([1, 4], 3).is_err());
+        assert_eq!(Anchor::from_bytes([1, 3], 3), Ok(Anchor::Frame(3)));
+        assert!(Anchor::from_bytes([2, 0], 1).is_err());
+        assert!(Anchor::from_bytes([4, 0], 0).is_err());
+        assert!(Anchor::from_bytes([3, 1], 0).is_err());
+        assert!(Anchor::from_bytes([5, 0], 9).is_err());
+        assert_eq!(Anchor::from_bytes([3, 0], 0), Ok(Anchor::Rig));
+    }
+
+    #[test]
+    fn nearest_grid_point_rounds_half_to_even_and_clamps() {
+        let g = Grid::new([0.0; 3], 0.5).unwrap();
+        assert_eq!(g.nearest([0.25, 0.75, -0.25]), [0, 2, 0]);
+        assert_eq!(
+            g.nearest([f32::INFINITY, f32::NAN, -1e30]),
+            [1 << 24, 0, -(1 << 24)]
+        );
+    }
+}
