@@ -3,22 +3,25 @@
 //! bitstream has one definition; this module only chooses what to write and compresses it
 //! (zstd, which the player never needs).
 //!
-//! Chunk order: `HEAD`, `tric` (when there are triangles), `REST`, `WGHT`, `GRUP`..., `indx`,
-//! `FEND`.
+//! Chunk order: `HEAD`, `tric` (when there are triangles), `PGRD` (with a position layer),
+//! `REST`, `WGHT`, `GRUP` (each followed by its `PGRP` with a layer)..., `indx`, `FEND`.
 
 use std::io::Write;
 
 use crate::animation::Timing;
 use crate::player::DecodeError;
-use crate::player::chunk::{self, FEND, GRUP, HEAD, INDX, REST, TRIC, WGHT};
+use crate::player::chunk::{self, FEND, GRUP, HEAD, INDX, PGRD, PGRP, REST, TRIC, WGHT};
 use crate::player::coding::matrices::{self, QuantisedMatrices};
+use crate::player::coding::positions::{self, Grid, Traversal};
 use crate::player::coding::rest::{self, QuantisedRest};
 use crate::player::coding::weights::{self, QuantisedWeights};
 use crate::player::coding::{CodingError, triangles};
 use crate::player::header::{
     self, Codings, Header, HeaderTiming, MatrixCoding, RestCoding, WeightCoding,
 };
+use crate::player::skinning::{Affine, CpuWeights, Weights};
 use crate::player::stream::Compress;
+use crate::positions::PositionLayer;
 use crate::rig::Rig;
 
 /// Options of the encoder.
@@ -32,6 +35,10 @@ pub struct EncodeOptions {
     /// The prediction order of quantised matrices in every group (0, 1 or 2); `None` picks,
     /// per group, the one that compresses best.
     pub prediction: Option<u8>,
+    /// Frames per group of a file with a position layer: longer, since the layer predicts
+    /// each frame from earlier ones of its group (a repeated motion costs almost nothing
+    /// within one).
+    pub position_frames_per_group: usize,
 }
 
 impl Default for EncodeOptions {
@@ -40,6 +47,7 @@ impl Default for EncodeOptions {
             frames_per_group: 16,
             zstd_level: 9,
             prediction: None,
+            position_frames_per_group: 64,
         }
     }
 }
@@ -61,6 +69,9 @@ pub enum EncodeError {
     /// Counts beyond the format's limits.
     #[error("the rig does not fit the format: {0}")]
     Limits(DecodeError),
+    /// A position layer that does not fit the rig.
+    #[error("the position layer does not fit the rig: {0}")]
+    Layer(String),
 }
 
 /// The rest pose of a quantised rig: on a grid (rest coding 1) or as f32 (rest coding 0).
@@ -189,6 +200,88 @@ impl<'a> From<&'a QuantisedRig> for RigData<'a> {
     }
 }
 
+impl QuantisedRig {
+    /// The one-handle rig of a file whose frames are all in its position layer: every
+    /// weight 1 on handle 0, identity matrices, and a rest pose at the grid's origin (the
+    /// layer never predicts from it, so it costs almost nothing).
+    pub fn for_positions(
+        vertices: usize,
+        frames: usize,
+        grid: &Grid,
+    ) -> Result<QuantisedRig, CodingError> {
+        let rest = QuantisedRest::new(grid.origin(), grid.step(), vec![[0; 3]; vertices])?;
+        let weights = QuantisedWeights::new(
+            1,
+            1,
+            vec![1; vertices],
+            vec![0; vertices],
+            vec![2; vertices],
+            // Each vertex's parent is the one before it: the parent stream is all zeros.
+            (0..vertices as u32).map(|i| i.saturating_sub(1)).collect(),
+        )?;
+        let identity = [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0];
+        let matrices = QuantisedMatrices::new([1.0, 1.0], vec![identity; frames])?;
+        QuantisedRig::new(RestData::Grid(rest), weights, matrices)
+    }
+}
+
+/// A rig as a decoder reconstructs it, to skin any frame with the decoder's arithmetic (the
+/// position layer's rig anchors, `format-spec.md` section 4.2).
+pub struct DecodedRig {
+    rest: Vec<[f32; 3]>,
+    cpu: CpuWeights,
+    matrices: Vec<Affine>,
+    handles: usize,
+}
+
+impl DecodedRig {
+    /// Dequantises (or copies) the rest pose, weights and matrices.
+    pub fn new<'a>(rig: impl Into<RigData<'a>>) -> Result<DecodedRig, EncodeError> {
+        let bad = |e: crate::player::skinning::SkinError| {
+            EncodeError::Invalid(CodingError {
+                what: "weights",
+                problem: e.to_string(),
+            })
+        };
+        Ok(match rig.into() {
+            RigData::Lossless(r) => DecodedRig {
+                rest: r.rest().to_vec(),
+                cpu: CpuWeights::new(Weights::Dense(r.weights()), r.vertices(), r.handles())
+                    .map_err(bad)?,
+                matrices: r.transforms().to_vec(),
+                handles: r.handles(),
+            },
+            RigData::Quantised(q) => {
+                let (influences, handles, values) = q.weights().dequantise();
+                DecodedRig {
+                    rest: q.rest().dequantise(),
+                    cpu: CpuWeights::new(
+                        Weights::Sparse {
+                            influences,
+                            handles: &handles,
+                            values: &values,
+                        },
+                        q.vertices(),
+                        q.handles(),
+                    )
+                    .map_err(bad)?,
+                    matrices: q.matrices().dequantise(),
+                    handles: q.handles(),
+                }
+            }
+        })
+    }
+
+    /// Frame `p` as a decoder skins it, into `out` (N).
+    pub fn frame(&self, p: usize, out: &mut [[f32; 3]]) {
+        let h = self.handles;
+        let skinned = self
+            .cpu
+            .skin(&self.rest, &self.matrices[p * h..(p + 1) * h], out);
+        debug_assert!(skinned.is_ok(), "the rig's own buffers agree");
+    }
+}
+
 /// zstd compression at a level, for the player's codings.
 struct Zstd(i32);
 
@@ -231,7 +324,8 @@ impl<W: Write> Out<W> {
     }
 }
 
-/// Writes a rig as a container (version 1.1). Returns the bytes written.
+/// Writes a rig as a container (version 1.2, without a position layer: a 1.1 decoder reads
+/// it). Returns the bytes written.
 pub fn encode<'a, W: Write>(
     writer: W,
     rig: impl Into<RigData<'a>>,
@@ -239,15 +333,38 @@ pub fn encode<'a, W: Write>(
     triangles: &[[u32; 3]],
     options: &EncodeOptions,
 ) -> Result<u64, EncodeError> {
+    encode_layered(writer, rig, None, timing, triangles, options)
+}
+
+/// Writes a rig and, when given, a position layer on top of it (its frames are then the
+/// layer's; the rig is the layer's predictor, or [`QuantisedRig::for_positions`]). The layer
+/// sets the frames per group. Returns the bytes written.
+pub fn encode_layered<'a, W: Write>(
+    writer: W,
+    rig: impl Into<RigData<'a>>,
+    layer: Option<&PositionLayer>,
+    timing: &Timing,
+    triangles: &[[u32; 3]],
+    options: &EncodeOptions,
+) -> Result<u64, EncodeError> {
     let rig = rig.into();
-    let g = options
-        .frames_per_group
+    let g = layer
+        .map_or(options.frames_per_group, |l| l.frames_per_group())
         .clamp(1, header::MAX_GROUP as usize);
     let (n, p, h) = match rig {
         RigData::Lossless(r) => (r.vertices(), r.frames(), r.handles()),
         RigData::Quantised(q) => (q.vertices(), q.frames(), q.handles()),
     };
     triangles::check(triangles, n)?;
+    if let Some(l) = layer
+        && (l.vertices() != n || l.frames() != p)
+    {
+        return Err(EncodeError::Layer(format!(
+            "{} frames of {} vertices on a rig of {p} frames of {n}",
+            l.frames(),
+            l.vertices()
+        )));
+    }
     let codings = match rig {
         RigData::Lossless(_) => Codings::F32,
         RigData::Quantised(q) => Codings {
@@ -284,6 +401,13 @@ pub fn encode<'a, W: Write>(
         let payload = triangles::encode(triangles, &mut z).map_err(|e| w.io(e))?;
         w.chunk(&TRIC, &payload)?;
     }
+    let layer = match layer {
+        Some(l) => {
+            w.chunk(&PGRD, &[positions::POSITION_CODING])?;
+            Some((l, Traversal::new(n, triangles), DecodedRig::new(rig)?))
+        }
+        None => None,
+    };
     let payload = match rig {
         RigData::Lossless(r) => rest::encode_f32(r.rest(), &mut z),
         RigData::Quantised(q) => match q.rest() {
@@ -320,6 +444,21 @@ pub fn encode<'a, W: Write>(
         .map_err(|e| w.io(e))?;
         payload.extend(body);
         index.push((first as u32, w.chunk(&GRUP, &payload)?));
+        if let Some((l, traversal, decoded)) = &layer {
+            let mut skin = |k: usize, out: &mut [[f32; 3]]| -> Result<(), CodingError> {
+                decoded.frame(first + k, out);
+                Ok(())
+            };
+            let payload = positions::encode_group(
+                first,
+                l.grid(),
+                &l.anchors()[first..first + count],
+                &l.points()[first * n..(first + count) * n],
+                traversal,
+                &mut skin,
+            )?;
+            w.chunk(&PGRP, &payload)?;
+        }
     }
     let mut payload = Vec::with_capacity(4 + 12 * index.len());
     payload.extend((index.len() as u32).to_le_bytes());

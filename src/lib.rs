@@ -20,6 +20,7 @@ pub mod container;
 pub mod fit;
 pub mod formats;
 pub mod metrics;
+pub mod positions;
 pub mod quantise;
 pub mod rate;
 pub mod rd;

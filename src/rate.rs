@@ -7,10 +7,12 @@ use std::io::Cursor;
 use std::time::Instant;
 
 use crate::animation::Animation;
-use crate::container::{self, EncodeError, EncodeOptions};
+use crate::container::{self, DecodedRig, EncodeError, EncodeOptions, QuantisedRig, RigData};
 use crate::fit::{self, FitError, FitParams};
 use crate::metrics::{self, ErrorAccumulator, ErrorReport, MetricsError};
+use crate::player::coding::positions::Traversal;
 use crate::player::{DecodeError, Decoder, Limits};
+use crate::positions::{self as layer, PositionError, PositionLayer};
 use crate::quantise::{self, Quantisation, QuantiseError};
 use crate::rig::Rig;
 
@@ -42,6 +44,9 @@ pub enum RateError {
     /// The fit failed.
     #[error(transparent)]
     Fit(#[from] FitError),
+    /// The position layer could not be made.
+    #[error(transparent)]
+    Positions(#[from] PositionError),
     /// No setting reaches the target.
     #[error("no encoding tried reaches {target} (best: {best})")]
     Unreachable {
@@ -143,6 +148,48 @@ pub fn encode_prepared(
     write_and_measure((&quantised).into(), animation, options)
 }
 
+/// Encodes the animation's positions on a grid of `step` as a position layer on top of `rig`
+/// (the layer then also predicts from the rig's motion), or alone on the one-handle rig of
+/// [`QuantisedRig::for_positions`], in groups of `options.position_frames_per_group`; then
+/// decodes and measures it.
+pub fn encode_positions(
+    animation: &Animation,
+    step: f64,
+    rig: Option<RigData>,
+    options: &EncodeOptions,
+) -> Result<Measured, RateError> {
+    let frames_per_group = options.position_frames_per_group;
+    let (n, p) = (animation.vertices(), animation.frames());
+    let grid = layer::grid_for(animation, step)?;
+    let points = layer::quantise_frames(animation, &grid);
+    let traversal = Traversal::new(n, &animation.triangles);
+    let alone;
+    let (rig, rig_points) = match rig {
+        Some(r) => {
+            let decoded = DecodedRig::new(r)?;
+            let points = layer::rig_points(&grid, n, p, &mut |f, out| decoded.frame(f, out));
+            (r, Some(points))
+        }
+        None => {
+            alone = QuantisedRig::for_positions(n, p, &grid).map_err(EncodeError::from)?;
+            (RigData::Quantised(&alone), None)
+        }
+    };
+    let g = frames_per_group.max(1);
+    let anchors = layer::choose_anchors(&points, n, g, &traversal, rig_points.as_deref());
+    let layer = PositionLayer::new(grid, n, points, anchors, g)?;
+    let mut bytes = Vec::new();
+    container::encode_layered(
+        &mut bytes,
+        rig,
+        Some(&layer),
+        &animation.timing,
+        &animation.triangles,
+        options,
+    )?;
+    measure(bytes, animation)
+}
+
 /// Open- and closed-loop E_RMS of one setting.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LoopComparison {
@@ -217,13 +264,13 @@ pub fn encode_near_rig(
             settings.weight_bits, settings.rest_bits, settings.matrix_bits
         ));
         let m = encode_prepared(&prepared, animation, &settings, options)?;
-        trials.push(Trial {
-            handles: rig.handles(),
-            settings,
-            bytes: m.bytes.len(),
-            bpfv: m.bpfv,
-            erms: m.errors.erms,
-        });
+        trials.push(Trial::of(
+            Layout::Rig {
+                handles: rig.handles(),
+                settings,
+            },
+            &m,
+        ));
         let previous = kept.as_ref().map_or(f64::INFINITY, |(b, _)| b.errors.erms);
         let plateau = m.errors.erms > PLATEAU * previous;
         let within = m.errors.erms <= bound * rig_erms;
@@ -262,28 +309,98 @@ impl std::fmt::Display for Target {
     }
 }
 
+/// What a file carries.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Layout {
+    /// A quantised rig alone.
+    Rig {
+        /// Handles.
+        handles: usize,
+        /// Quantisation.
+        settings: Quantisation,
+    },
+    /// A position layer alone on a grid of this step (on the one-handle rig).
+    Positions {
+        /// Grid step.
+        step: f64,
+    },
+    /// A quantised rig with a position layer on top, which also predicts from the rig.
+    RigAndPositions {
+        /// Handles.
+        handles: usize,
+        /// Quantisation of the rig.
+        settings: Quantisation,
+        /// Grid step of the layer.
+        step: f64,
+    },
+}
+
+impl Layout {
+    /// The rig's handles (1 for positions alone).
+    pub fn handles(&self) -> usize {
+        match self {
+            Layout::Rig { handles, .. } | Layout::RigAndPositions { handles, .. } => *handles,
+            Layout::Positions { .. } => 1,
+        }
+    }
+    /// The rig's quantisation, when the file has a fitted rig.
+    pub fn settings(&self) -> Option<Quantisation> {
+        match self {
+            Layout::Rig { settings, .. } | Layout::RigAndPositions { settings, .. } => {
+                Some(*settings)
+            }
+            Layout::Positions { .. } => None,
+        }
+    }
+    /// The layer's grid step, when the file has a position layer.
+    pub fn step(&self) -> Option<f64> {
+        match self {
+            Layout::Positions { step } | Layout::RigAndPositions { step, .. } => Some(*step),
+            Layout::Rig { .. } => None,
+        }
+    }
+    /// `rig`, `positions` or `rig+positions`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Layout::Rig { .. } => "rig",
+            Layout::Positions { .. } => "positions",
+            Layout::RigAndPositions { .. } => "rig+positions",
+        }
+    }
+}
+
 /// One encoding rate control tried.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Trial {
-    /// Handles.
-    pub handles: usize,
-    /// Quantisation.
-    pub settings: Quantisation,
+    /// What the file carried.
+    pub layout: Layout,
     /// Whole-file bytes.
     pub bytes: usize,
     /// Whole-file bpfv.
     pub bpfv: f64,
     /// Decoded E_RMS.
     pub erms: f64,
+    /// Decoded worst vertex error, percent of the rest diagonal.
+    pub max_error: f64,
+}
+
+impl Trial {
+    fn of(layout: Layout, m: &Measured) -> Trial {
+        Trial {
+            layout,
+            bytes: m.bytes.len(),
+            bpfv: m.bpfv,
+            erms: m.errors.erms,
+            max_error: m.errors.max_err_pct_diag,
+        }
+    }
 }
 
 /// Rate control's result.
 #[derive(Clone, Debug)]
 pub struct Choice {
-    /// Handles chosen.
-    pub handles: usize,
-    /// Quantisation chosen.
-    pub settings: Quantisation,
+    /// What the chosen file carries.
+    pub layout: Layout,
     /// The chosen encoding.
     pub measured: Measured,
     /// Everything tried, in order.
@@ -336,14 +453,164 @@ pub fn rung(k: usize, influences: usize, closed_loop: bool) -> Quantisation {
     }
 }
 
-/// Chooses handles and precisions for `target`: for each handle count of `handles` (fitted with
-/// the other fields of `params`) and each K of [`INFLUENCES`] and K = h (closed loop), walks the
-/// precision ladder ([`LADDER`]) and keeps, over all, the smallest file reaching the error (or
-/// the lowest error within the rate). Every candidate is measured by decoding its bytes. A
-/// ladder is left at the first rung over the rate, under the error, or improving the error by
-/// less than 2% ([`PLATEAU`]: the rig's model error is reached). The
-/// handle counts are tried in order, stopping after two in a row that do not improve on the
-/// best encoding so far.
+/// Whether `m` meets `target`.
+fn meets(target: Target, m: &Measured) -> bool {
+    match target {
+        Target::Erms(e) => m.errors.erms <= e,
+        Target::Bpfv(r) => m.bpfv <= r,
+    }
+}
+
+/// Whether `m` (meeting the target) is better than `than`: smaller for an error target,
+/// lower error for a rate target.
+fn better(target: Target, m: &Measured, than: &Measured) -> bool {
+    match target {
+        Target::Erms(_) => m.bytes.len() < than.bytes.len(),
+        Target::Bpfv(_) => m.errors.erms < than.errors.erms,
+    }
+}
+
+/// A rig within this factor of an error target is tried as the base of a position layer.
+pub const BASE_ERROR: f64 = 4.0;
+
+/// Tries of the step searches.
+const STEP_TRIES: usize = 8;
+
+/// The position layer alone, at the coarsest grid meeting `target`: for an error, the step of
+/// [`layer::step_for_erms`] scaled by the error it gave (the error is proportional to the
+/// step); for a rate, a secant search on `log2 s` (about 3 bpfv a halving). Returns the
+/// best encoding meeting the target, if any, and the closest tried.
+pub fn positions_search(
+    animation: &Animation,
+    target: Target,
+    options: &EncodeOptions,
+    progress: ControlProgress,
+    trials: &mut Vec<Trial>,
+) -> Result<(Option<(f64, Measured)>, Trial), RateError> {
+    let mut best: Option<(f64, Measured)> = None;
+    let mut closest: Option<Trial> = None;
+    let mut try_step = |step: f64,
+                        trials: &mut Vec<Trial>,
+                        progress: &mut dyn FnMut(&str)|
+     -> Result<Measured, RateError> {
+        let m = encode_positions(animation, step, None, options)?;
+        progress(&format!(
+            "positions, step {step:.3e}: {:.3} bpfv, E_RMS {:.4}",
+            m.bpfv, m.errors.erms
+        ));
+        let t = Trial::of(Layout::Positions { step }, &m);
+        let dist = |t: &Trial| match target {
+            Target::Erms(e) => (t.erms / e).ln().abs(),
+            Target::Bpfv(b) => (t.bpfv / b).ln().abs(),
+        };
+        if closest.as_ref().is_none_or(|c| dist(&t) < dist(c)) {
+            closest = Some(t.clone());
+        }
+        trials.push(t);
+        Ok(m)
+    };
+    let keep = |step: f64, m: Measured, best: &mut Option<(f64, Measured)>| {
+        if meets(target, &m) && best.as_ref().is_none_or(|(_, b)| better(target, &m, b)) {
+            *best = Some((step, m));
+        }
+    };
+    match target {
+        Target::Erms(e) => {
+            let mut step = layer::step_for_erms(animation, e);
+            for _ in 0..STEP_TRIES {
+                let m = try_step(step, trials, progress)?;
+                let ratio = e / m.errors.erms.max(f64::MIN_POSITIVE);
+                let done = m.errors.erms <= e && ratio < 1.002;
+                keep(step, m, &mut best);
+                if done {
+                    break;
+                }
+                // Aim just under the target.
+                step *= ratio * 0.999;
+            }
+        }
+        Target::Bpfv(rate) => {
+            // (log2 step, bpfv) of the tries; bits fall as the step grows.
+            let mut tried: Vec<(f64, f64)> = Vec::new();
+            let mut x = layer::step_for_erms(animation, 0.1).log2();
+            for _ in 0..STEP_TRIES {
+                let m = try_step(x.exp2(), trials, progress)?;
+                let b = m.bpfv;
+                keep(x.exp2(), m, &mut best);
+                tried.push((x, b));
+                if b <= rate && b > rate * 0.995 {
+                    break;
+                }
+                let aim = rate * 0.998;
+                // The closest tries on either side of the rate, else the last two.
+                let over = tried
+                    .iter()
+                    .filter(|t| t.1 > rate)
+                    .min_by(|a, b| a.1.total_cmp(&b.1));
+                let under = tried
+                    .iter()
+                    .filter(|t| t.1 <= rate)
+                    .max_by(|a, b| a.1.total_cmp(&b.1));
+                x = match (over, under) {
+                    (Some(&(x0, b0)), Some(&(x1, b1))) => {
+                        let t = ((b0 - aim) / (b0 - b1)).clamp(0.05, 0.95);
+                        x0 + t * (x1 - x0)
+                    }
+                    _ => {
+                        // Extrapolate along the last slope (at least 0.25 bpfv a doubling),
+                        // at most four doublings at a time.
+                        let slope = match tried.as_slice() {
+                            [.., (x0, b0), (x1, b1)] if (x1 - x0).abs() > 1e-12 => {
+                                ((b1 - b0) / (x1 - x0)).min(-0.25)
+                            }
+                            _ => -3.0,
+                        };
+                        x + ((aim - b) / slope).clamp(-4.0, 4.0)
+                    }
+                };
+            }
+        }
+    }
+    Ok((best, closest.expect("at least one try")))
+}
+
+/// The rig's float E_RMS (skinned with the fitted rig, before quantisation): a floor no
+/// quantisation of it goes below.
+fn float_erms(rig: &Rig, animation: &Animation) -> Result<f64, RateError> {
+    Ok(metrics::compare(animation, &rig.skin_all())?.erms)
+}
+
+/// Whether fitting more handles can reach `needed`: the float errors of the last two fits,
+/// extrapolated as a power law `E(h) = c h^-a`, still miss it at `largest` handles.
+fn more_handles_can_reach(fits: &[(usize, f64)], needed: f64, largest: usize) -> bool {
+    let [.., (h1, e1), (h2, e2)] = fits else {
+        return true;
+    };
+    if *e2 <= needed {
+        return true;
+    }
+    if e2 >= e1 || h2 <= h1 {
+        // Not improving with handles: no more will.
+        return false;
+    }
+    let a = (e1 / e2).ln() / (*h2 as f64 / *h1 as f64).ln();
+    let predicted = e2 * (largest as f64 / *h2 as f64).powf(-a);
+    predicted <= needed
+}
+
+/// Chooses what to write for `target`, over the whole rate-distortion curve: the position
+/// layer alone ([`positions_search`]), quantised rigs (each handle count of `handles` fitted
+/// with the other fields of `params`, each K of [`INFLUENCES`] and K = h, closed loop, up the
+/// precision ladder [`LADDER`]), and a rig with a layer on top. Keeps the smallest file
+/// reaching the error, or the lowest error within the rate; every candidate is measured by
+/// decoding its bytes.
+///
+/// Rigs are only fitted while they can win: a rig must beat the layer alone (be smaller at an
+/// error target, lower at a rate target). A handle count whose float rig misses the error the
+/// rig needs skips its ladders; the fits stop once the last two, extrapolated as a power law
+/// in h, miss it at the largest count, or after two counts in a row that do not improve on
+/// the best. A ladder is left at the first rung over the rate, under the error, or improving
+/// the error by less than 2% ([`PLATEAU`]).
 pub fn control(
     animation: &Animation,
     target: Target,
@@ -353,27 +620,57 @@ pub fn control(
     progress: ControlProgress,
 ) -> Result<Choice, RateError> {
     let mut trials = Vec::new();
-    let mut best: Option<(usize, Quantisation, Measured)> = None;
-    let better = |m: &Measured, b: &Option<(usize, Quantisation, Measured)>| -> bool {
-        let ok = match target {
-            Target::Erms(e) => m.errors.erms <= e,
-            Target::Bpfv(r) => m.bpfv <= r,
-        };
-        ok && b.as_ref().is_none_or(|(_, _, b)| match target {
-            Target::Erms(_) => m.bytes.len() < b.bytes.len(),
-            Target::Bpfv(_) => m.errors.erms < b.errors.erms,
-        })
+    let (positions, mut closest) =
+        positions_search(animation, target, options, &mut *progress, &mut trials)?;
+    let mut best: Option<(Layout, Measured)> =
+        positions.map(|(step, m)| (Layout::Positions { step }, m));
+    // What a rig must beat: below the layer's rate at an error target; below its error at a
+    // rate target.
+    let needed = match (target, &best) {
+        (Target::Erms(e), _) => e,
+        (Target::Bpfv(_), Some((_, m))) => m.errors.erms,
+        (Target::Bpfv(_), None) => f64::INFINITY,
     };
-    let mut closest: Option<Trial> = None;
+    let consider = |layout: Layout,
+                    m: Measured,
+                    best: &mut Option<(Layout, Measured)>,
+                    trials: &mut Vec<Trial>,
+                    closest: &mut Trial| {
+        let t = Trial::of(layout, &m);
+        let dist = |t: &Trial| match target {
+            Target::Erms(e) => (t.erms / e).ln().abs(),
+            Target::Bpfv(b) => (t.bpfv / b).ln().abs(),
+        };
+        if dist(&t) < dist(closest) {
+            *closest = t.clone();
+        }
+        trials.push(t);
+        if meets(target, &m) && best.as_ref().is_none_or(|(_, b)| better(target, &m, b)) {
+            *best = Some((layout, m));
+        }
+    };
+    let largest = handles.iter().copied().max().unwrap_or(1);
+    let mut fits: Vec<(usize, f64)> = Vec::new();
+    // The smallest rig within a few times the error the target needs: the base for a rig
+    // with a position layer on top (its rig anchors then predict the residual motion).
+    let mut base: Option<(usize, Quantisation, QuantisedRig, usize)> = None;
     let mut strikes = 0;
     for &h in handles {
-        // Two handle counts in a row that did not improve on the best: more handles will not.
+        // Two handle counts in a row that did not improve on the best: more will not.
         if strikes >= 2 {
             break;
         }
-        let best_before = best
-            .as_ref()
-            .map(|(_, _, m)| (m.bytes.len(), m.errors.erms));
+        if !more_handles_can_reach(&fits, needed, largest) {
+            progress(&format!(
+                "no rig of up to {largest} handles reaches E_RMS {needed:.4} (float rigs: {})",
+                fits.iter()
+                    .map(|(h, e)| format!("{h} handles {e:.4}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ));
+            break;
+        }
+        let best_before = best.as_ref().map(|(_, m)| (m.bytes.len(), m.errors.erms));
         progress(&format!("fitting {h} handles"));
         let rig = match fit::fit(
             animation,
@@ -383,17 +680,26 @@ pub fn control(
             },
         ) {
             Ok(r) => r,
-            // With one candidate its failure is the answer; with several, try the others.
-            Err(e) if handles.len() == 1 => return Err(e.into()),
+            // With one candidate and nothing else, its failure is the answer.
+            Err(e) if handles.len() == 1 && best.is_none() => return Err(e.into()),
             Err(_) => continue,
         };
+        let floor = float_erms(&rig, animation)?;
+        fits.push((h, floor));
+        if floor > needed {
+            progress(&format!(
+                "h {h}: the float rig's E_RMS {floor:.4} misses {needed:.4}; no quantisation of it can reach it"
+            ));
+            continue;
+        }
         for influences in influence_counts(&INFLUENCES, h) {
             progress(&format!("h {h}: sparse refit, K = {influences}"));
             let prepared = quantise::prepare(&rig, animation, influences, true)?;
             let mut previous = f64::INFINITY;
             for k in 0..LADDER.len() {
                 let settings = rung(k, influences, true);
-                let m = encode_prepared(&prepared, animation, &settings, options)?;
+                let quantised = quantise::quantise_prepared(&prepared, animation, &settings)?;
+                let m = write_and_measure((&quantised).into(), animation, options)?;
                 // The rig's model error reached: finer rungs only add bits.
                 let plateau = m.errors.erms > PLATEAU * previous;
                 previous = m.errors.erms;
@@ -401,26 +707,31 @@ pub fn control(
                     "h {h}, K {influences}, rung {k}: {:.3} bpfv, E_RMS {:.4}",
                     m.bpfv, m.errors.erms
                 ));
-                let trial = Trial {
-                    handles: h,
-                    settings,
-                    bytes: m.bytes.len(),
-                    bpfv: m.bpfv,
-                    erms: m.errors.erms,
-                };
-                let dist = |t: &Trial| match target {
-                    Target::Erms(e) => t.erms / e,
-                    Target::Bpfv(b) => t.bpfv / b,
-                };
-                if closest.as_ref().is_none_or(|c| dist(&trial) < dist(c)) {
-                    closest = Some(trial.clone());
+                if let Target::Erms(e) = target
+                    && m.errors.erms > e
+                    && m.errors.erms <= BASE_ERROR * e
+                    && base.as_ref().is_none_or(|b| m.bytes.len() < b.3)
+                {
+                    base = Some((h, settings, quantised, m.bytes.len()));
                 }
-                trials.push(trial);
-                let over_rate = matches!(target, Target::Bpfv(b) if m.bpfv > b);
+                let over_rate = match target {
+                    Target::Bpfv(b) => m.bpfv > b,
+                    // Larger than the best so far: finer rungs only grow.
+                    Target::Erms(_) => best
+                        .as_ref()
+                        .is_some_and(|(_, b)| m.bytes.len() >= b.bytes.len()),
+                };
                 let reached_error = matches!(target, Target::Erms(e) if m.errors.erms <= e);
-                if better(&m, &best) {
-                    best = Some((h, settings, m));
-                }
+                consider(
+                    Layout::Rig {
+                        handles: h,
+                        settings,
+                    },
+                    m,
+                    &mut best,
+                    &mut trials,
+                    &mut closest,
+                );
                 // Finer rungs only cost more bits: stop at the first over the rate or under
                 // the error.
                 if over_rate || reached_error || plateau {
@@ -428,30 +739,91 @@ pub fn control(
                 }
             }
         }
-        let best_after = best
-            .as_ref()
-            .map(|(_, _, m)| (m.bytes.len(), m.errors.erms));
+        let best_after = best.as_ref().map(|(_, m)| (m.bytes.len(), m.errors.erms));
         if best_before.is_some() && best_before == best_after {
             strikes += 1;
         } else {
             strikes = 0;
         }
     }
+    if let (Some((handles, settings, rig, _)), Some(Layout::Positions { step })) =
+        (base, best.as_ref().map(|(l, _)| *l))
+    {
+        progress(&format!("h {handles} with a position layer on top"));
+        let m = encode_positions(animation, step, Some((&rig).into()), options)?;
+        progress(&format!(
+            "h {handles} + positions: {:.3} bpfv, E_RMS {:.4}",
+            m.bpfv, m.errors.erms
+        ));
+        consider(
+            Layout::RigAndPositions {
+                handles,
+                settings,
+                step,
+            },
+            m,
+            &mut best,
+            &mut trials,
+            &mut closest,
+        );
+    }
     match best {
-        Some((handles, settings, measured)) => Ok(Choice {
-            handles,
-            settings,
+        Some((layout, measured)) => Ok(Choice {
+            layout,
             measured,
             trials,
         }),
         None => Err(RateError::Unreachable {
             target: target.to_string(),
-            best: closest.map_or("nothing".into(), |c| {
-                format!(
-                    "{} handles, {:.3} bpfv, E_RMS {:.4}",
-                    c.handles, c.bpfv, c.erms
-                )
-            }),
+            best: format!(
+                "{} ({} handles), {:.3} bpfv, E_RMS {:.4}",
+                closest.layout.name(),
+                closest.layout.handles(),
+                closest.bpfv,
+                closest.erms
+            ),
         }),
     }
+}
+
+/// The position layer alone with every vertex within `percent` of the rest diagonal of its
+/// reference (`--max-error`), by construction: the grid step of
+/// [`layer::step_for_max_error`], checked by decoding (and refined should f32 rounding
+/// ever cross the bound). With `erms`, also at most that E_RMS (the finer grid of the two).
+pub fn max_error(
+    animation: &Animation,
+    percent: f64,
+    erms: Option<f64>,
+    options: &EncodeOptions,
+    progress: ControlProgress,
+) -> Result<Choice, RateError> {
+    let mut trials = Vec::new();
+    let mut step = layer::step_for_max_error(animation, percent);
+    if let Some(e) = erms {
+        step = step.min(layer::step_for_erms(animation, e) * 0.999);
+    }
+    for _ in 0..STEP_TRIES {
+        let m = encode_positions(animation, step, None, options)?;
+        progress(&format!(
+            "positions, step {step:.3e}: {:.3} bpfv, max error {:.5} %",
+            m.bpfv, m.errors.max_err_pct_diag
+        ));
+        trials.push(Trial::of(Layout::Positions { step }, &m));
+        let within =
+            m.errors.max_err_pct_diag <= percent && erms.is_none_or(|e| m.errors.erms <= e);
+        if within {
+            return Ok(Choice {
+                layout: Layout::Positions { step },
+                measured: m,
+                trials,
+            });
+        }
+        step *= 0.99;
+    }
+    Err(RateError::Unreachable {
+        target: format!("max error <= {percent} %"),
+        best: trials.last().map_or("nothing".into(), |t| {
+            format!("max error {:.6} %", t.max_error)
+        }),
+    })
 }

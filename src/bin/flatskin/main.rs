@@ -84,10 +84,10 @@ enum Command {
         #[command(flatten)]
         fit: FitArgs,
         /// Frames per group, 1..=4096 (each group decodes on its own; smaller groups seek
-        /// finer and stream sooner).
-        #[arg(long, default_value_t = flatskin::EncodeOptions::default().frames_per_group as u32,
-            value_parser = clap::value_parser!(u32).range(1..=4096))]
-        group: u32,
+        /// finer and stream sooner) [default: 16 for a rig, 64 with a position layer, whose
+        /// frames predict from earlier ones of their group].
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..=4096))]
+        group: Option<u32>,
         #[command(flatten)]
         coding: CodingArgs,
         /// Print one JSON object (on stdout) instead of the text summary.
@@ -232,14 +232,20 @@ struct CodingArgs {
     /// both are tried and the lower error kept.
     #[arg(long)]
     open_loop: bool,
-    /// Rate control: the smallest file with E_RMS at most this (> 0; picks handles and
-    /// precisions).
+    /// Rate control: the smallest file with E_RMS at most this (> 0), at any rate: a rig,
+    /// the positions on a grid (a position layer), or both (picks handles, precisions and the
+    /// grid).
     #[arg(long, conflicts_with = "target_bpfv", value_parser = positive)]
     target_erms: Option<f64>,
     /// Rate control: the lowest E_RMS within this many bits per vertex per frame (whole
-    /// file, > 0).
+    /// file, > 0), as --target-erms chooses.
     #[arg(long, value_parser = positive)]
     target_bpfv: Option<f64>,
+    /// Every decoded vertex within this percent of the rest pose's bounding-box diagonal of
+    /// its input position (> 0), by construction: the positions on a grid fine enough,
+    /// checked by decoding. With --target-erms, both hold.
+    #[arg(long, conflicts_with_all = ["target_bpfv", "lossless"], value_parser = positive)]
+    max_error: Option<f64>,
     /// Handle counts rate control tries [default: 6, 10, 16, 24, 32, 48, 64, within the clip's
     /// limits].
     #[arg(long, value_delimiter = ',', value_parser = handle_count)]
@@ -406,6 +412,7 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
     let header = head.expect("HEAD read first");
     let (n, p, h) = (header.vertices(), header.frames(), header.handles());
     let (c, t) = (header.codings(), header.timing());
+    let layer = table.iter().any(|(t, _, _)| t == "PGRD");
     if as_json {
         let chunks: Vec<_> = table
             .iter()
@@ -419,7 +426,7 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
                 "fps": f32_json(t.fps), "bytes": bytes, "bpfv": metrics::bpfv(bytes, n, p),
                 "bpfv_his": metrics::bpfv_his(h, n, p), "chunks": chunks,
                 "codings": {"weights": c.weights.name(), "matrices": c.matrices.name(),
-                    "rest": c.rest.name()}})
+                    "rest": c.rest.name(), "positions": if layer { "predictive-grid" } else { "none" }}})
         );
         return Ok(());
     }
@@ -434,6 +441,16 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
         c.matrices.name(),
         c.rest.name()
     );
+    if layer {
+        println!(
+            "positions           a position layer (predictive grid): the frames are its positions{}",
+            if h == 1 {
+                ""
+            } else {
+                ", predicted from the rig"
+            }
+        );
+    }
     println!(
         "timing              start frame {}, sample rate {}, {} fps",
         t.start_frame, t.sample_rate, t.fps
@@ -444,18 +461,29 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
         metrics::bpfv_his(h, n, p)
     );
     println!("chunks:");
-    let mut groups = (0usize, 0u64);
+    // Group chunks: the first three of each type, then a total.
+    let mut groups: Vec<(&str, usize, u64)> = Vec::new();
     for (t, o, l) in &table {
-        if t == "GRUP" {
-            groups = (groups.0 + 1, groups.1 + l + 12);
-            if groups.0 > 3 {
+        if t == "GRUP" || t == "PGRP" {
+            let g = match groups.iter_mut().find(|g| g.0 == t) {
+                Some(g) => g,
+                None => {
+                    groups.push((t, 0, 0));
+                    groups.last_mut().expect("pushed")
+                }
+            };
+            g.1 += 1;
+            g.2 += l + 12;
+            if g.1 > 3 {
                 continue;
             }
         }
         println!("  {t}  offset {o:>10}  payload {l:>10} bytes");
     }
-    if groups.0 > 3 {
-        println!("  ... {} GRUP chunks in all, {} bytes", groups.0, groups.1);
+    for (t, count, total) in groups {
+        if count > 3 {
+            println!("  ... {count} {t} chunks in all, {total} bytes");
+        }
     }
     Ok(())
 }
@@ -832,12 +860,24 @@ fn quantisation_json(q: &Quantisation, handles: usize) -> serde_json::Value {
         "rest_bits": q.rest_bits, "matrix_bits": q.matrix_bits, "closed_loop": q.closed_loop})
 }
 
+/// The JSON of a layout rate control chose or tried.
+fn layout_json(l: &rate::Layout) -> serde_json::Value {
+    let mut v = json!({"layout": l.name(), "handles": l.handles()});
+    if let Some(q) = l.settings() {
+        v["settings"] = quantisation_json(&q, l.handles());
+    }
+    if let Some(s) = l.step() {
+        v["step"] = json!(s);
+    }
+    v
+}
+
 fn encode(
     input: &InputArgs,
     output: &Path,
     args: &FitArgs,
     coding: &CodingArgs,
-    group: usize,
+    group: Option<usize>,
     as_json: bool,
     quiet: bool,
 ) -> Result<()> {
@@ -847,17 +887,35 @@ fn encode(
             "--handles {h} and {target}: rate control chooses the handle count; give the counts to try with --candidates (for example --candidates {h})"
         );
     }
+    if let (Some(e), Some(h)) = (coding.max_error, args.handles) {
+        bail!(
+            "--handles {h} and --max-error {e}: the error bound is met by the positions on a grid, without a fitted rig"
+        );
+    }
     input.check_output(output, Writes::Container)?;
+    let defaults = flatskin::EncodeOptions::default();
     let options = flatskin::EncodeOptions {
-        frames_per_group: group,
-        ..Default::default()
+        frames_per_group: group.unwrap_or(defaults.frames_per_group),
+        position_frames_per_group: group.unwrap_or(defaults.position_frames_per_group),
+        ..defaults
     };
     if !coding.lossless && coding.target().is_none() {
         // Refuse bad settings before a fit that may take minutes.
         coding.quantisation().validate()?;
     }
     let mut summary = serde_json::Map::new();
-    let (a, h, measured) = if let Some(target) = coding.target() {
+    let (a, h, measured) = if let Some(percent) = coding.max_error {
+        let a = input.load()?;
+        let bar = Status::new(quiet || as_json);
+        let mut progress = |m: &str| bar.say(format!("max error: {m}"));
+        let choice = rate::max_error(&a, percent, coding.target_erms, &options, &mut progress)
+            .with_context(|| format!("{}: --max-error {percent}", input.name()))?;
+        bar.finish();
+        summary.insert("max_error".into(), json!(percent));
+        summary.insert("coding".into(), json!("positions"));
+        summary.insert("chosen".into(), layout_json(&choice.layout));
+        (a, 1, choice.measured)
+    } else if let Some(target) = coding.target() {
         let a = input.load()?;
         let candidates = coding
             .candidates
@@ -876,21 +934,28 @@ fn encode(
         .with_context(|| format!("{}: rate control for {target}", input.name()))?;
         bar.finish();
         summary.insert("target".into(), json!(target.to_string()));
-        summary.insert("coding".into(), json!("quantised"));
-        summary.insert(
-            "settings".into(),
-            quantisation_json(&choice.settings, choice.handles),
-        );
+        summary.insert("coding".into(), json!(choice.layout.name()));
+        summary.insert("chosen".into(), layout_json(&choice.layout));
+        if let Some(q) = choice.layout.settings() {
+            summary.insert(
+                "settings".into(),
+                quantisation_json(&q, choice.layout.handles()),
+            );
+        }
         let trials: Vec<_> = choice
             .trials
             .iter()
             .map(|t| {
-                json!({"handles": t.handles, "settings": quantisation_json(&t.settings, t.handles),
-                    "bytes": t.bytes, "bpfv": t.bpfv, "erms": t.erms})
+                let mut v = layout_json(&t.layout);
+                v["bytes"] = json!(t.bytes);
+                v["bpfv"] = json!(t.bpfv);
+                v["erms"] = json!(t.erms);
+                v["max_err_pct_diag"] = json!(t.max_error);
+                v
             })
             .collect();
         summary.insert("trials".into(), json!(trials));
-        (a, choice.handles, choice.measured)
+        (a, choice.layout.handles(), choice.measured)
     } else {
         let a = input.load()?;
         let fitted = fit_loaded(&a, args, quiet || as_json, false)?;
@@ -931,7 +996,7 @@ fn encode(
             let trials: Vec<_> = trials
                 .iter()
                 .map(|t| {
-                    json!({"settings": quantisation_json(&t.settings, t.handles), "bytes": t.bytes,
+                    json!({"settings": quantisation_json(&t.layout.settings().unwrap_or_default(), t.layout.handles()), "bytes": t.bytes,
                         "bpfv": t.bpfv, "erms": t.erms})
                 })
                 .collect();
@@ -964,11 +1029,36 @@ fn encode(
         }
         println!("{}", serde_json::Value::Object(summary));
     } else {
-        eprintln!(
-            "encoded {n} vertices x {p} frames with {h} handles in {seconds:.2} s: {bytes} bytes, {:.3} bpfv ({:.3} in HIS's convention)",
-            measured.bpfv,
-            metrics::bpfv_his(h, n, p)
-        );
+        let layout = summary
+            .get("chosen")
+            .and_then(|c| c["layout"].as_str())
+            .unwrap_or("rig");
+        if layout == "positions" {
+            eprintln!(
+                "encoded {n} vertices x {p} frames as positions in {seconds:.2} s: {bytes} bytes, {:.3} bpfv",
+                measured.bpfv
+            );
+        } else {
+            eprintln!(
+                "encoded {n} vertices x {p} frames with {h} handles in {seconds:.2} s: {bytes} bytes, {:.3} bpfv ({:.3} in HIS's convention)",
+                measured.bpfv,
+                metrics::bpfv_his(h, n, p)
+            );
+        }
+        if let Some(c) = summary.get("chosen") {
+            let grid = c["step"]
+                .as_f64()
+                .map(|s| format!(" on a grid of step {s:.4e}"))
+                .unwrap_or_default();
+            let trials = summary
+                .get("trials")
+                .and_then(|t| t.as_array())
+                .map_or(String::new(), |t| format!(" after {} trials", t.len()));
+            eprintln!(
+                "chosen: {}{grid}{trials}",
+                c["layout"].as_str().unwrap_or("?")
+            );
+        }
         if let Some(q) = summary.get("settings") {
             eprintln!("coding: {}", settings_text(q));
         }
@@ -1245,7 +1335,15 @@ fn run(cli: Cli) -> Result<()> {
             coding,
             json,
             quiet,
-        } => encode(input, output, args, coding, *group as usize, *json, *quiet),
+        } => encode(
+            input,
+            output,
+            args,
+            coding,
+            group.map(|g| g as usize),
+            *json,
+            *quiet,
+        ),
         Command::Decode {
             input,
             output,
