@@ -12,8 +12,10 @@
 
 use std::path::Path;
 
-use flatskin::container::{QuantisedRig, RestData};
+use flatskin::container::{QuantisedRig, RestData, encode_layered};
 use flatskin::player::chunk;
+use flatskin::player::coding::positions::{Anchor, Grid};
+use flatskin::positions::{PositionLayer, grid_for, quantise_frames};
 use flatskin::skinning::Affine;
 use flatskin::{
     Animation, Cache, EncodeOptions, Mesh, Quantisation, Rig, Timing, encode, quantise,
@@ -174,6 +176,19 @@ fn expected_quantised(q: &QuantisedRig) -> Vec<[f32; 3]> {
     let h = q.handles();
     (0..q.frames())
         .flat_map(|p| skin(&rest, &influences, &matrices[p * h..(p + 1) * h]))
+        .collect()
+}
+
+/// Expected positions of a position layer: section 6, `x[a] = o[a] + (s * q[a])`.
+fn expected_layer(grid: &Grid, points: &[[i32; 3]]) -> Vec<[f32; 3]> {
+    points
+        .iter()
+        .map(|q| {
+            std::array::from_fn(|a| {
+                let product = grid.step() * q[a] as f32;
+                grid.origin()[a] + product
+            })
+        })
         .collect()
 }
 
@@ -352,7 +367,82 @@ fn main() {
         "quantised weights and matrices, rest coding 0",
     );
 
+    // Position layers. Anchors are set by hand so that every mode occurs, in groups of 8
+    // (the last group holds 4 frames).
+    let step = 2e-3;
+    let grid = grid_for(&a, step).unwrap();
+    let points = quantise_frames(&a, &grid);
+    let expected_points = expected_layer(&grid, &points);
+    let layered = |rig: flatskin::container::RigData, pattern: &[Anchor]| {
+        let anchors: Vec<Anchor> = (0..p).map(|f| pattern[f % pattern.len()]).collect();
+        let layer = PositionLayer::new(grid, n, points.clone(), anchors, pattern.len()).unwrap();
+        let mut out = Vec::new();
+        let options = EncodeOptions {
+            prediction: Some(2),
+            ..EncodeOptions::default()
+        };
+        encode_layered(
+            &mut out,
+            rig,
+            Some(&layer),
+            &a.timing,
+            &a.triangles,
+            &options,
+        )
+        .unwrap();
+        out
+    };
+    let alone = QuantisedRig::for_positions(n, p, &grid).unwrap();
+    let plain = [
+        Anchor::None,
+        Anchor::Frame(1),
+        Anchor::Linear,
+        Anchor::Frame(3),
+        Anchor::Frame(1),
+        Anchor::Linear,
+        Anchor::Frame(2),
+        Anchor::Frame(7),
+    ];
+    let positions_file = layered((&alone).into(), &plain);
+    write(
+        "positions-g8",
+        &positions_file,
+        &expected_points,
+        None,
+        "a position layer alone (a one-handle placeholder rig), anchors 0, 1, 2, groups of 8",
+    );
+    let on_rig = [
+        Anchor::Rig,
+        Anchor::RigMotion,
+        Anchor::Linear,
+        Anchor::Frame(2),
+        Anchor::None,
+        Anchor::Rig,
+        Anchor::RigMotion,
+        Anchor::Frame(5),
+    ];
+    write(
+        "rig-layer-g8",
+        &layered((&dense).into(), &on_rig),
+        &expected_points,
+        None,
+        "a position layer on a dense quantised rig: every anchor mode, rig anchors included",
+    );
+
     // Broken files: the frames before the error, then the error.
+    let second_layer = chunks(&positions_file)
+        .iter()
+        .filter(|c| &c.0 == b"PGRP")
+        .nth(1)
+        .unwrap()
+        .1;
+    write(
+        "cut-in-pgrp-2",
+        &positions_file[..second_layer + 40],
+        &expected_points[..8 * n],
+        Some("truncated"),
+        "cut 40 bytes into the second PGRP: the first group's 8 frames, then the truncation",
+    );
     let expected_dense = expected_quantised(&dense);
     let table = chunks(&dense_file);
     let second_group = table.iter().filter(|c| &c.0 == b"GRUP").nth(1).unwrap().1;

@@ -177,9 +177,13 @@ fn the_push_decoder_reproduces_every_vector_from_any_split() {
 #[test]
 fn skinning_the_rig_as_stored_gives_the_same_bits() {
     // The GPU path's inputs: rest, weights in the file's own layout (sparse slots for
-    // quantised files, never expanded), each frame's matrices.
+    // quantised files, never expanded), each frame's matrices. Files with a position layer
+    // hand out the layer's positions instead (the rig only predicts them).
     for v in vectors().iter().filter(|v| v.error.is_none()) {
         let mut d = Decoder::new(Cursor::new(&v.file)).unwrap();
+        if d.has_positions() {
+            continue;
+        }
         let h = d.header().handles();
         let mut matrices = vec![[0f32; 12]; h];
         let mut frame = vec![[0f32; 3]; v.vertices];

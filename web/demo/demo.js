@@ -31,7 +31,8 @@ async function main() {
   const { vertices: n, frames: p, handles: h, influences: k } = player;
   Object.assign(api, { vertices: n, frames: p });
   const describe = () =>
-    `${src.split('/').pop().split('?')[0]}: N ${n}, P ${p}, h ${h}, K ${k}${k === h ? ' (dense)' : ''}, ` +
+    `${src.split('/').pop().split('?')[0]}: N ${n}, P ${p}, ` +
+    `${player.hasPositions ? 'position layer' : `h ${h}, K ${k}${k === h ? ' (dense)' : ''}`}, ` +
     `${player.total ? `${player.total} bytes, ${player.bpfv.toFixed(3)} bpfv` : 'size unknown'}`;
   $('info').textContent = describe();
 
@@ -46,8 +47,9 @@ async function main() {
   scene.add(sun);
   const skinned = createMesh(THREE, player);
   scene.add(skinned.mesh);
-  // Frame the rest pose.
-  const rest = player.rig.rest;
+  // Frame the rest pose (a file with a position layer: its first frame, as its rest pose may
+  // be a placeholder).
+  const rest = player.hasPositions ? await player.frameReady(0) : player.rig.rest;
   const box = new THREE.Box3().setFromBufferAttribute(new THREE.BufferAttribute(rest, 3));
   const centre = box.getCenter(new THREE.Vector3());
   const radius = box.getSize(new THREE.Vector3()).length() / 2 || 1;
@@ -73,8 +75,8 @@ async function main() {
   let playing = true;
   let current = -1;
   const waiting = new Map();
-  const show = (frame, matrices) => {
-    skinned.show(matrices);
+  const show = (frame, data) => {
+    skinned.show(data);
     renderer.render(scene, camera);
     current = frame;
     api.shown = frame;
@@ -85,18 +87,20 @@ async function main() {
     waiting.delete(frame);
   };
   api.seek = async (frame) => {
-    const matrices = await player.seek(frame);
+    const data = await player.seek(frame);
     playing = false;
     button.textContent = 'play';
     return new Promise((resolve) => {
       waiting.set(frame, [...(waiting.get(frame) ?? []), resolve]);
-      show(frame, matrices);
+      show(frame, data);
     });
   };
   api.cpuPositions = () => player.positions(current);
+  // A layer's positions are drawn as decoded: there is no GPU skinning to read back.
   api.gpuPositions = () => {
+    if (player.hasPositions) return player.positions(current);
     readback ??= new GpuReadback(player);
-    return readback.positions(player.matrices[current]);
+    return readback.positions(player.decoded[current]);
   };
   button.onclick = () => {
     playing = !playing;
@@ -111,8 +115,9 @@ async function main() {
   const tick = (now) => {
     if (playing) {
       const want = Math.floor(((now - start) / 1000) * rate) % p;
-      if (want !== current && player.matrices[want]) show(want, player.matrices[want]);
-      else if (!player.matrices[want] && player.matrices[(current + 1) % p]) show((current + 1) % p, player.matrices[(current + 1) % p]);
+      const next = (current + 1) % p;
+      if (want !== current && player.decoded[want]) show(want, player.decoded[want]);
+      else if (!player.decoded[want] && player.decoded[next]) show(next, player.decoded[next]);
     } else {
       start = now - (current / rate) * 1000;
     }

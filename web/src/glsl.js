@@ -51,7 +51,7 @@ void fskSkin(vec3 r, vec3 n, out vec3 position, out vec3 normal) {
 // The h matrices as the player gives them (12 h floats, row-major 3x4 each) are already the
 // texels of fskMatrices in order: texel (r, j) is row r of handle j.
 
-/** Rest normals from positions and triangles (area-weighted). */
+/** Vertex normals from positions and triangles (area-weighted): the rest pose's or a frame's. */
 export function restNormals(rest, triangles) {
   const n = new Float32Array(rest.length);
   for (let t = 0; t < triangles.length; t += 3) {

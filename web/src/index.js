@@ -3,7 +3,8 @@
 //   import { open } from 'flatskin-player';
 //   const player = await open('clip.fsk', { onProgress: (loaded, total) => {} });
 //   await player.ready;                 // the rig is in: rest pose, weights, triangles
-//   const m = await player.seek(10);    // frame 10's handle matrices (12 h floats)
+//   const m = await player.seek(10);    // frame 10: its handle matrices (12 h floats), or
+//                                       // its positions (3N floats) when player.hasPositions
 //
 // Frames become available group by group while the rest of the file is still downloading.
 // seek(p) of a frame that has not arrived fetches its group alone with an HTTP Range request
@@ -38,7 +39,10 @@ export async function open(source, options = {}) {
   return player;
 }
 
-/** A .fsk being streamed: the rig, and each frame's handle matrices as they arrive. */
+/**
+ * A .fsk being streamed: the rig, and each frame as it arrives: its handle matrices, or, in a
+ * file with a position layer (`hasPositions`), its decoded positions.
+ */
 export class Player {
   constructor({ maxBytes = 0, onProgress = null } = {}) {
     this.decoder = new FskDecoder(maxBytes);
@@ -47,8 +51,13 @@ export class Player {
     /** Bytes received so far, and the file's size when known (0: unknown). */
     this.loaded = 0;
     this.total = 0;
-    /** Each decoded frame's h matrices (Float32Array of 12 h), by frame index. */
-    this.matrices = [];
+    /**
+     * Each decoded frame by index: its h matrices (Float32Array of 12 h), or its positions
+     * (Float32Array of 3 N) when the file has a position layer.
+     */
+    this.decoded = [];
+    /** True when the file has a position layer (known with the rig). */
+    this.hasPositions = false;
     /** The decoder's error message, once the stream broke (frames before it stay). */
     this.error = null;
     /** True once the whole stream has been decoded. */
@@ -124,7 +133,7 @@ export class Player {
     if (!this._rig && this.decoder.hasRig) this._rigArrived();
     this._drain();
     if (failure) this._fail(failure);
-    this.onProgress?.(this.loaded, this.total, this.matrices.length);
+    this.onProgress?.(this.loaded, this.total, this.decoded.length);
   }
 
   _rigArrived() {
@@ -140,6 +149,7 @@ export class Player {
       if (at >= end) break;
     }
     this._prefix = prefix;
+    this.hasPositions = d.hasPositions;
     this._rig = {
       rest: d.rest(),
       triangles: d.triangles(),
@@ -151,22 +161,24 @@ export class Player {
     this._readyResolve(this);
   }
 
-  /** Takes every frame the decoder has into `matrices`. */
+  /** Takes every frame the decoder has into `decoded`. */
   _drain(decoder = this.decoder) {
-    const out = new Float32Array(12 * this.handles);
+    if (!decoder.hasRig) return;
+    const layer = decoder.hasPositions;
+    const out = new Float32Array(layer ? 3 * this.vertices : 12 * this.handles);
     for (;;) {
       let p;
       try {
-        p = decoder.nextHandles(out);
+        p = layer ? decoder.nextFrame(out) : decoder.nextHandles(out);
       } catch (e) {
         if (decoder === this.decoder) this._fail(e);
         else throw e;
         return;
       }
       if (p < 0) return;
-      if (!this.matrices[p]) {
-        this.matrices[p] = out.slice();
-        for (const w of this._waiters.get(p) ?? []) w.resolve(this.matrices[p]);
+      if (!this.decoded[p]) {
+        this.decoded[p] = out.slice();
+        for (const w of this._waiters.get(p) ?? []) w.resolve(this.decoded[p]);
         this._waiters.delete(p);
       }
     }
@@ -189,9 +201,9 @@ export class Player {
     this._waiters.clear();
   }
 
-  /** A promise of frame p's matrices once its group has arrived. */
+  /** A promise of frame p (as in `decoded`) once its group has arrived. */
   frameReady(p) {
-    if (this.matrices[p]) return Promise.resolve(this.matrices[p]);
+    if (this.decoded[p]) return Promise.resolve(this.decoded[p]);
     if (this.error) return Promise.reject(new Error(this.error));
     if (this.done || (this.frames && (p < 0 || p >= this.frames))) {
       return Promise.reject(new Error(`frame ${p} is not in the file (${this.frames} frames)`));
@@ -203,21 +215,21 @@ export class Player {
   }
 
   /**
-   * Frame p's matrices: at once when its group is in; else, when the file came from a URL
-   * whose server takes Range requests, by fetching its group alone through the trailing
-   * index; else once the stream brings it.
+   * Frame p (its matrices, or its positions with a layer): at once when its group is in;
+   * else, when the file came from a URL whose server takes Range requests, by fetching its
+   * group alone through the trailing index; else once the stream brings it.
    */
   async seek(p) {
     await this.ready;
     if (!Number.isInteger(p) || p < 0 || p >= this.frames) {
       throw new Error(`frame ${p} is not in the file (${this.frames} frames)`);
     }
-    if (this.matrices[p]) return this.matrices[p];
+    if (this.decoded[p]) return this.decoded[p];
     if (this.url && !this.done && !this.error) {
       const entry = await this._groupOf(p).catch(() => null);
       if (entry) {
         await this._fetchGroup(entry);
-        if (this.matrices[p]) return this.matrices[p];
+        if (this.decoded[p]) return this.decoded[p];
       }
     }
     return this.frameReady(p);
@@ -272,11 +284,16 @@ export class Player {
     }
   }
 
-  /** Skins frame p's matrices (or any 12 h floats) on the CPU: 3N floats. */
+  /**
+   * Frame p's positions (3N floats): skinned on the CPU from its matrices, or the layer's
+   * positions in a file with a position layer. Also skins any 12 h floats given instead of p.
+   */
   positions(matricesOrFrame, out = new Float32Array(3 * this.vertices)) {
-    const m = typeof matricesOrFrame === 'number' ? this.matrices[matricesOrFrame] : matricesOrFrame;
+    const frame = typeof matricesOrFrame === 'number';
+    const m = frame ? this.decoded[matricesOrFrame] : matricesOrFrame;
     if (!m) throw new Error(`frame ${matricesOrFrame} has not arrived`);
-    this.decoder.skin(m, out);
+    if (frame && this.hasPositions) out.set(m);
+    else this.decoder.skin(m, out);
     return out;
   }
 }

@@ -1,7 +1,9 @@
 // A three.js mesh that skins a flatskin rig in its vertex shader: the frame's h affine 3x4
 // matrices (shear included, no TRS decomposition) in a float data texture rewritten each
 // frame; K <= 4 weights as vertex attributes, more (and dense weights) in slot textures;
-// normals skinned with the same matrices. Frames are shown as decoded (no interpolation).
+// normals skinned with the same matrices. Frames are shown as decoded (no interpolation). A
+// file with a position layer has no skinning to do: its frames' positions (and normals from
+// them) are uploaded as they are shown.
 //
 //   import * as THREE from 'three';
 //   import { createMesh } from 'flatskin-player/three';
@@ -18,6 +20,7 @@ import { SKIN_GLSL, restNormals, slotData } from './glsl.js';
 export function createMesh(THREE, player, options = {}) {
   const rig = player.rig;
   if (!rig) throw new Error('the rig has not arrived yet: await player.ready first');
+  if (player.hasPositions) return positionMesh(THREE, player, options);
   const n = player.vertices;
   const h = player.handles;
   const geometry = new THREE.BufferGeometry();
@@ -71,7 +74,7 @@ export function createMesh(THREE, player, options = {}) {
   mesh.frustumCulled = false;
   return {
     mesh,
-    /** Shows a frame: its h matrices (12 h floats). */
+    /** Shows a frame: its h matrices (12 h floats, as `player.seek` gives them). */
     show(frameMatrices) {
       matrices.image.data.set(frameMatrices);
       matrices.needsUpdate = true;
@@ -80,6 +83,40 @@ export function createMesh(THREE, player, options = {}) {
       geometry.dispose();
       material.dispose();
       for (const t of textures) t.dispose();
+    },
+  };
+}
+
+/** The mesh of a file with a position layer: each frame's positions go to the GPU as they are. */
+function positionMesh(THREE, player, options) {
+  const { triangles } = player.rig;
+  const n = player.vertices;
+  const geometry = new THREE.BufferGeometry();
+  const position = new THREE.BufferAttribute(new Float32Array(3 * n), 3);
+  position.setUsage(THREE.DynamicDrawUsage);
+  geometry.setAttribute('position', position);
+  const normal = new THREE.BufferAttribute(new Float32Array(3 * n), 3);
+  normal.setUsage(THREE.DynamicDrawUsage);
+  geometry.setAttribute('normal', normal);
+  if (triangles.length) geometry.setIndex(new THREE.BufferAttribute(triangles, 1));
+  const material =
+    options.material ??
+    new THREE.MeshStandardMaterial({ color: options.color ?? 0x9aa7b8, roughness: 0.6, metalness: 0.05, side: THREE.DoubleSide });
+  const mesh = new THREE.Mesh(geometry, material);
+  mesh.frustumCulled = false;
+  return {
+    mesh,
+    /** Shows a frame: its positions (3 N floats, as `player.seek` gives them). */
+    show(framePositions) {
+      position.array.set(framePositions);
+      position.needsUpdate = true;
+      if (triangles.length) normal.array.set(restNormals(framePositions, triangles));
+      else for (let k = 2; k < 3 * n; k += 3) normal.array[k] = 1;
+      normal.needsUpdate = true;
+    },
+    dispose() {
+      geometry.dispose();
+      material.dispose();
     },
   };
 }

@@ -43,6 +43,7 @@ export function fixtures() {
   make('cloth', 'cloth-drape', ['-H', '16', '--group', '4'], 'quantised, dense (K = h = 16: slot textures)');
   make('fox4', 'fox-skinned', ['-H', '12', '--influences', '4', '--group', '8'], 'quantised, K = 4 (vertex attributes)');
   make('foxf32', 'fox-skinned', ['-H', '8', '--lossless', '--group', '16'], 'lossless float32, dense');
+  make('clothpos', 'cloth-drape', ['--max-error', '0.05', '--group', '8'], 'a position layer alone');
   const cloth = fs.readFileSync(out.cloth.file);
   const cut = path.join(dir, 'cut.fsk');
   fs.writeFileSync(cut, cloth.subarray(0, Math.floor(cloth.length * 0.6)));

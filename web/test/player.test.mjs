@@ -47,7 +47,7 @@ async function demo(name, query = '') {
 
 const bits = (a) => new Uint32Array(Float32Array.from(a).buffer);
 
-for (const name of ['cloth', 'fox4', 'foxf32']) {
+for (const name of ['cloth', 'fox4', 'foxf32', 'clothpos']) {
   describe(`${name}`, () => {
     test('the wasm decode is the native decode, bit for bit, at the first, middle and last frames', async () => {
       const { reference } = fx.files[name];
@@ -64,7 +64,7 @@ for (const name of ['cloth', 'fox4', 'foxf32']) {
       await page.close();
     });
 
-    test('the GPU skins within 1e-4 of the bounding-box diagonal', async () => {
+    test('the GPU skins within 1e-4 of the bounding-box diagonal', { skip: name === 'clothpos' && 'a position layer has no skinning' }, async () => {
       const { reference } = fx.files[name];
       const page = await demo(name);
       const n = reference.vertices;
@@ -84,28 +84,31 @@ for (const name of ['cloth', 'fox4', 'foxf32']) {
   });
 }
 
-test('a screenshot shows the mesh', async () => {
-  const page = await demo('fox4');
-  await page.evaluate(() => window.flatskin.seek(40));
-  await page.screenshot({ path: path.join(results, 'fox4.png') });
-  // Pixels of the canvas that are not the background.
-  const covered = await page.evaluate(() => {
-    const view = document.getElementById('view');
-    const c = document.createElement('canvas');
-    c.width = view.width;
-    c.height = view.height;
-    const g = c.getContext('2d');
-    g.drawImage(view, 0, 0);
-    const d = g.getImageData(0, 0, c.width, c.height).data;
-    let count = 0;
-    for (let k = 0; k < d.length; k += 4) {
-      if (Math.abs(d[k] - 0x1d) + Math.abs(d[k + 1] - 0x20) + Math.abs(d[k + 2] - 0x26) > 30) count++;
-    }
-    return count / (d.length / 4);
+for (const name of ['fox4', 'clothpos']) {
+  test(`${name}: a screenshot shows the mesh`, async () => {
+    const page = await demo(name);
+    const frame = Math.min(40, fx.files[name].reference.frames - 1);
+    await page.evaluate((p) => window.flatskin.seek(p), frame);
+    await page.screenshot({ path: path.join(results, `${name}.png`) });
+    // Pixels of the canvas that are not the background.
+    const covered = await page.evaluate(() => {
+      const view = document.getElementById('view');
+      const c = document.createElement('canvas');
+      c.width = view.width;
+      c.height = view.height;
+      const g = c.getContext('2d');
+      g.drawImage(view, 0, 0);
+      const d = g.getImageData(0, 0, c.width, c.height).data;
+      let count = 0;
+      for (let k = 0; k < d.length; k += 4) {
+        if (Math.abs(d[k] - 0x1d) + Math.abs(d[k + 1] - 0x20) + Math.abs(d[k + 2] - 0x26) > 30) count++;
+      }
+      return count / (d.length / 4);
+    });
+    assert.ok(covered > 0.02, `only ${(covered * 100).toFixed(2)} % of the canvas shows the mesh`);
+    await page.close();
   });
-  assert.ok(covered > 0.02, `only ${(covered * 100).toFixed(2)} % of the canvas shows the mesh`);
-  await page.close();
-});
+}
 
 test('with the server throttled, the first frame is shown before the file has arrived', async () => {
   const size = fs.statSync(fx.files.cloth.file).size;
@@ -121,23 +124,25 @@ test('with the server throttled, the first frame is shown before the file has ar
   await page.close();
 });
 
-test('seeking while it downloads fetches the frame group by Range', async () => {
-  const size = fs.statSync(fx.files.cloth.file).size;
-  const page = await demo('cloth', `?throttle=${Math.ceil(size / 20)}`);
-  const last = fx.files.cloth.reference.frames - 1;
-  const shown = await page.evaluate(async (p) => {
-    await window.flatskin.seek(p);
-    return { shown: window.flatskin.shown, loaded: window.flatskin.player.loaded, done: window.flatskin.player.done };
-  }, last);
-  assert.equal(shown.shown, last);
-  assert.ok(!shown.done && shown.loaded < size, `the stream had ${shown.loaded} of ${size} bytes`);
-  assert.ok(server.log.some((e) => e.status === 206), 'no Range request was made');
-  const n = fx.files.cloth.reference.vertices;
-  const got = await page.evaluate(() => Array.from(window.flatskin.cpuPositions()));
-  const want = fx.files.cloth.reference.positions.subarray(3 * n * last, 3 * n * (last + 1));
-  assert.deepEqual(bits(got), bits(want));
-  await page.close();
-});
+for (const name of ['cloth', 'clothpos']) {
+  test(`${name}: seeking while it downloads fetches the frame group by Range`, async () => {
+    const size = fs.statSync(fx.files[name].file).size;
+    const page = await demo(name, `?throttle=${Math.ceil(size / 20)}`);
+    const last = fx.files[name].reference.frames - 1;
+    const shown = await page.evaluate(async (p) => {
+      await window.flatskin.seek(p);
+      return { shown: window.flatskin.shown, loaded: window.flatskin.player.loaded, done: window.flatskin.player.done };
+    }, last);
+    assert.equal(shown.shown, last);
+    assert.ok(!shown.done && shown.loaded < size, `the stream had ${shown.loaded} of ${size} bytes`);
+    assert.ok(server.log.some((e) => e.status === 206 && e.path.endsWith(`/${name}.fsk`)), 'no Range request was made');
+    const n = fx.files[name].reference.vertices;
+    const got = await page.evaluate(() => Array.from(window.flatskin.cpuPositions()));
+    const want = fx.files[name].reference.positions.subarray(3 * n * last, 3 * n * (last + 1));
+    assert.deepEqual(bits(got), bits(want));
+    await page.close();
+  });
+}
 
 for (const [name, expected] of [
   ['cut', 'truncated'],

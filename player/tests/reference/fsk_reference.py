@@ -225,6 +225,221 @@ def read_group(payload, coding, h, count):
     return q.astype(F32) * scale
 
 
+def traversal(triangles, n):
+    """Section 4.2: the breadth-first order and each vertex's earlier neighbours D(v)."""
+    nb = [set() for _ in range(n)]
+    for tri in (triangles if triangles is not None else []):
+        a, b, c = (int(x) for x in tri)
+        for u, v in ((a, b), (b, c), (c, a)):
+            if u != v:
+                nb[u].add(v)
+                nb[v].add(u)
+    nb = [sorted(x) for x in nb]
+    order, seen = [], [False] * n
+    for seed in range(n):
+        if seen[seed]:
+            continue
+        seen[seed] = True
+        queue, head = [seed], 0
+        while head < len(queue):
+            v = queue[head]
+            head += 1
+            order.append(v)
+            for u in nb[v]:
+                if not seen[u]:
+                    seen[u] = True
+                    queue.append(u)
+    place = [0] * n
+    for k, v in enumerate(order):
+        place[v] = k
+    earlier = [[u for u in nb[v] if place[u] < place[v]] for v in order]
+    return order, earlier
+
+
+class Range:
+    """Section 4.2's range decoder (the LZMA arithmetic), with adaptive probabilities."""
+
+    def __init__(self, data):
+        if len(data) < 1 or data[0] != 0:
+            raise Bad("the range-coded stream must start with a 0 byte")
+        self.data, self.at, self.over = data, 1, 0
+        self.range, self.code = 0xFFFFFFFF, 0
+        for _ in range(4):
+            self.code = ((self.code << 8) | self.byte()) & 0xFFFFFFFF
+
+    def byte(self):
+        if self.at < len(self.data):
+            self.at += 1
+            return self.data[self.at - 1]
+        self.over += 1
+        return 0
+
+    def norm(self):
+        while self.range < 1 << 24:
+            self.range = (self.range << 8) & 0xFFFFFFFF
+            self.code = ((self.code << 8) | self.byte()) & 0xFFFFFFFF
+
+    def bit(self, probs, i):
+        p = probs[i]
+        bound = (self.range >> 11) * p
+        if self.code < bound:
+            self.range = bound
+            probs[i] = p + ((2048 - p) >> 5)
+            b = 0
+        else:
+            self.code -= bound
+            self.range -= bound
+            probs[i] = p - (p >> 5)
+            b = 1
+        self.norm()
+        return b
+
+    def direct(self):
+        self.range >>= 1
+        b = 0
+        if self.code >= self.range:
+            self.code -= self.range
+            b = 1
+        self.norm()
+        return b
+
+
+class Residuals:
+    """The residual binarisation of section 4.2, probabilities reset per PGRP."""
+
+    def __init__(self, rc):
+        self.rc = rc
+        self.z = [1024] * 45
+        self.g = [1024] * 27
+        self.len = [[1024] * 32 for _ in range(45)]
+        self.high = [[[1024] * 4 for _ in range(32)] for _ in range(45)]
+
+    def read(self, m, g):
+        rc = self.rc
+        if rc.bit(self.z, m) == 0:
+            return 0
+        negative = rc.bit(self.g, g)
+        c = 0
+        while c < 31 and rc.bit(self.len[m], c) == 1:
+            c += 1
+        mag, t = 1, 1
+        for _ in range(min(c, 2)):
+            b = rc.bit(self.high[m][c], t)
+            mag, t = 2 * mag + b, 2 * t + b
+        for _ in range(c - min(c, 2)):
+            mag = 2 * mag + rc.direct()
+        mag = min(mag, (1 << 31) - 1)
+        return -mag if negative else mag
+
+
+def sgn(x):
+    return (x > 0) - (x < 0)
+
+
+def rdiv(x, k):
+    return (2 * x + k) // (2 * k)
+
+
+def on_grid(x, origin, step):
+    """R: a rig position brought to the grid in f32, rounded half even, clamped, NaN -> 0."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        g = (x - origin[None, :]) / step
+    r = np.rint(g.astype(np.float64))
+    r = np.where(np.isnan(r), 0.0, np.clip(r, -MAX_Q, MAX_Q))
+    return r.astype(np.int64)
+
+
+def read_positions(payload, first, count, order, earlier, rig):
+    """A PGRP: returns the group's frames as f32 positions (count x N x 3). `rig(k)` skins the
+    group's frame k."""
+    if len(payload) < 24 + 2 * count:
+        raise Bad("PGRP too short")
+    f0, c0 = struct.unpack_from("<II", payload, 0)
+    if f0 != first or c0 != count:
+        raise Bad("PGRP of frames %d+%d, but its GRUP holds %d+%d" % (f0, c0, first, count))
+    head = np.frombuffer(payload[8:24], dtype="<f4").astype(F32)
+    if not np.all(np.isfinite(head)) or not head[3] > 0:
+        raise Bad("grid origin or step not finite, or step not positive")
+    origin, step = head[:3], head[3]
+    anchors = []
+    for k in range(count):
+        mode, d = payload[24 + 2 * k], payload[25 + 2 * k]
+        ok = ((mode == 0 and d == 0) or (mode == 1 and 1 <= d <= k) or (mode == 2 and d == 0 and k >= 2)
+              or (mode == 3 and d == 0) or (mode == 4 and d == 0 and k >= 1))
+        if not ok:
+            raise Bad("anchor (%d, %d) not valid at frame %d of its group" % (mode, d, k))
+        anchors.append((mode, d))
+    rc = Range(payload[24 + 2 * count:])
+    res = Residuals(rc)
+    n = len(order)
+    q = np.zeros((count, n, 3), dtype=np.int64)
+    rig_q = {}
+
+    def rig_frame(k):
+        if k not in rig_q:
+            rig_q[k] = on_grid(rig(k), origin, step)
+        return rig_q[k]
+
+    before = [[0, 0, 0] for _ in range(n)]  # residuals of the frame before, per vertex
+    for k, (mode, d) in enumerate(anchors):
+        if mode == 0:
+            a = np.zeros((n, 3), dtype=np.int64)
+        elif mode == 1:
+            a = q[k - d]
+        elif mode == 2:
+            a = 2 * q[k - 1] - q[k - 2]
+        elif mode == 3:
+            a = rig_frame(k)
+        else:
+            a = q[k - 1] + rig_frame(k) - rig_frame(k - 1)
+        a = a.tolist()
+        qk = [[0, 0, 0] for _ in range(n)]
+        e = [[0, 0, 0] for _ in range(n)]
+        for v, dv in zip(order, earlier):
+            kv = len(dv)
+            for axis in range(3):
+                if kv == 0:
+                    pred, s_abs, nsg = a[v][axis], 0, 0
+                else:
+                    moved = sum(qk[u][axis] - a[u][axis] for u in dv)
+                    es = sum(e[u][axis] for u in dv)
+                    pred = a[v][axis] + rdiv(moved, kv) + rdiv(es, 2 * kv)
+                    s_abs = sum(abs(e[u][axis]) for u in dv)
+                    nsg = sum(sgn(e[u][axis]) for u in dv)
+                if kv == 0 or s_abs == 0:
+                    sigma = 0
+                elif s_abs <= kv:
+                    sigma = 1
+                elif s_abs <= 3 * kv:
+                    sigma = 2
+                elif s_abs <= 8 * kv:
+                    sigma = 3
+                else:
+                    sigma = 4
+                prev = before[v][axis] if k > 0 else 0
+                tau = 0 if prev == 0 else (1 if abs(prev) <= 2 else 2)
+                m = (5 * tau + sigma) * 3 + axis
+                g = (3 * (sgn(nsg) + 1) + sgn(prev) + 1) * 3 + axis
+                r = res.read(m, g)
+                value = pred + r
+                if abs(value) > MAX_Q:
+                    raise Bad("grid point beyond 2^24 in frame %d" % (first + k))
+                qk[v][axis] = value
+                e[v][axis] = r
+        if rc.over > 0:
+            raise Bad("the range-coded stream ends inside frame %d" % (first + k))
+        q[k] = np.array(qk, dtype=np.int64)
+        before = e
+    if rc.at != len(rc.data):
+        raise Bad("%d bytes after the last residual" % (len(rc.data) - rc.at))
+    # Section 6: x = o + (s * q), each operation rounded to f32.
+    with np.errstate(over="ignore"):
+        x = origin[None, None, :] + step * q.astype(F32)
+    if not np.all(np.isfinite(x)):
+        raise Bad("a position o + s * q overflows f32")
+    return x
+
+
 def skin(rest, influences, matrices):
     """Section 6, vectorised over vertices (each element of a float32 array op is rounded on
     its own): B accumulates w * T in each vertex's handle order, then the rows are applied."""
@@ -294,12 +509,21 @@ def decode(data, emit):
         raise Bad("coding 1 in a 1.0 file")
 
     rest = weights = triangles = None
+    layer = False
     while rest is None or weights is None:
         kind, _, payload = chunk()
         if kind in (b"tric", b"topo"):
             if t == 0 or triangles is not None or rest is not None or weights is not None:
                 raise Bad("misplaced topology chunk")
             triangles = read_triangles(payload, kind, t, n)
+        elif kind == b"PGRD":
+            if minor < 2:
+                raise Bad("a position layer in a file marked 1.%d" % minor)
+            if layer or rest is not None or weights is not None or (t > 0 and triangles is None):
+                raise Bad("PGRD out of place")
+            if len(payload) != 1 or payload[0] != 1:
+                raise Bad("unknown position coding %s" % list(payload))
+            layer = True
         elif kind in (b"REST", b"WGHT"):
             if t > 0 and triangles is None:
                 raise Bad("no topology chunk precedes %s" % kind.decode())
@@ -311,9 +535,11 @@ def decode(data, emit):
                 if weights is not None:
                     raise Bad("second WGHT")
                 weights = read_weights(payload, cw, n, h)
-        elif kind in (b"HEAD", b"GRUP", b"indx", b"FEND") or kind[0] < 97:
+        elif kind in (b"HEAD", b"GRUP", b"PGRP", b"indx", b"FEND") or kind[0] < 97:
             raise Bad("chunk %s out of place or unknown critical" % kind.decode())
 
+    if layer:
+        order, earlier = traversal(triangles, n)
     groups, index_at, nxt = [], None, 0
     while True:
         kind, offset, payload = chunk()
@@ -325,9 +551,20 @@ def decode(data, emit):
                 raise Bad("group range")
             groups.append((first, offset))
             frames = read_group(payload, cm, h, count)
-            for f in range(count):
-                emit(skin(rest, weights, frames[f]))
+            if layer:
+                kind2, _, payload2 = chunk()
+                if kind2 != b"PGRP":
+                    raise Bad("the GRUP at %d must be followed by its PGRP" % offset)
+                xs = read_positions(payload2, first, count, order, earlier,
+                                    lambda k: skin(rest, weights, frames[k]))
+                for f in range(count):
+                    emit(xs[f])
+            else:
+                for f in range(count):
+                    emit(skin(rest, weights, frames[f]))
             nxt = first + count
+        elif kind == b"PGRP":
+            raise Bad("PGRP in a file without PGRD, or not right after a GRUP")
         elif kind == b"indx":
             if index_at is not None or nxt < p:
                 raise Bad("misplaced indx")
@@ -347,7 +584,7 @@ def decode(data, emit):
             if at != len(data):
                 raise Bad("%d bytes after FEND" % (len(data) - at))
             return
-        elif kind in (b"HEAD", b"REST", b"WGHT", b"tric", b"topo") or kind[0] < 97:
+        elif kind in (b"HEAD", b"REST", b"WGHT", b"tric", b"topo", b"PGRD") or kind[0] < 97:
             raise Bad("chunk %s out of place or unknown critical" % kind.decode())
 
 

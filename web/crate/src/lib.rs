@@ -63,6 +63,13 @@ impl FskDecoder {
         self.inner.has_rig()
     }
 
+    /// True when the file has a position layer (known with the rig): its frames are then the
+    /// layer's positions (`nextFrame`), and the rig is only what they were predicted from.
+    #[wasm_bindgen(getter, js_name = hasPositions)]
+    pub fn has_positions(&self) -> bool {
+        self.inner.has_positions()
+    }
+
     fn count(&self, f: impl Fn(&flatskin_player::Header) -> usize) -> u32 {
         self.inner.header().map_or(0, |h| f(h) as u32)
     }
