@@ -429,6 +429,34 @@ fn main() {
         "a position layer on a dense quantised rig: every anchor mode, rig anchors included",
     );
 
+    // Position coding 2 (float32, lossless) on the dense rig, the rig anchors reading the
+    // keys of the rig's floats; a -0, a subnormal and a large coordinate among the inputs.
+    let mut exact = a.clone();
+    exact.positions[3 * n + 5][0] = -0.0;
+    exact.positions[4 * n + 6][1] = 1e-40;
+    exact.positions[9 * n + 7][2] = -3.0e7;
+    let float_grid = Grid::float32();
+    let keys = quantise_frames(&exact, &float_grid);
+    let anchors: Vec<Anchor> = (0..p).map(|f| on_rig[f % on_rig.len()]).collect();
+    let layer = PositionLayer::new(float_grid, n, keys, anchors, on_rig.len()).unwrap();
+    let mut float_file = Vec::new();
+    encode_layered(
+        &mut float_file,
+        &dense,
+        Some(&layer),
+        &exact.timing,
+        &exact.triangles,
+        &EncodeOptions::default(),
+    )
+    .unwrap();
+    write(
+        "float32-rig-layer-g8",
+        &float_file,
+        &exact.positions,
+        None,
+        "position coding 2 (float32, bit for bit, -0 and a subnormal included) on a dense rig",
+    );
+
     // Broken files: the frames before the error, then the error.
     let second_layer = chunks(&positions_file)
         .iter()

@@ -403,7 +403,7 @@ pub fn encode_layered<'a, W: Write>(
     }
     let layer = match layer {
         Some(l) => {
-            w.chunk(&PGRD, &[positions::POSITION_CODING])?;
+            w.chunk(&PGRD, &[l.grid().coding()])?;
             Some((l, Traversal::new(n, triangles), DecodedRig::new(rig)?))
         }
         None => None,

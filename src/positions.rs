@@ -9,7 +9,7 @@
 use crate::animation::Animation;
 use crate::player::coding::CodingError;
 use crate::player::coding::positions::{
-    Anchor, Grid, MAX_DISTANCE, Traversal, anchor_field, estimate_frame, rig_on_grid,
+    Anchor, FLOAT_CODING, Grid, MAX_DISTANCE, Traversal, anchor_field, estimate_frame, rig_on_grid,
 };
 use crate::player::header::MAX_QUANTISED;
 
@@ -65,8 +65,26 @@ pub fn grid_for(animation: &Animation, step: f64) -> Result<Grid, PositionError>
     Ok(Grid::new(b.min, s)?)
 }
 
-/// Every frame on the grid: `q = round((x - o) / s)` per axis (frame-major, N per frame).
+/// The finest step [`grid_for`] accepts for an animation (2^24 - 2 steps across its largest
+/// extent); finer needs the lossless float32 coding ([`Grid::float32`]).
+pub fn finest_step(animation: &Animation) -> f64 {
+    let b = animation.frame_bounds();
+    let extent = (0..3)
+        .map(|a| b.max[a] as f64 - b.min[a] as f64)
+        .fold(0.0, f64::max);
+    extent / (MAX_QUANTISED - 2) as f64
+}
+
+/// Every frame on the grid: `q = round((x - o) / s)` per axis (frame-major, N per frame); on
+/// the float32 grid, each coordinate's key (`float_key`: lossless).
 pub fn quantise_frames(animation: &Animation, grid: &Grid) -> Vec<[i32; 3]> {
+    if grid.coding() == FLOAT_CODING {
+        return animation
+            .positions
+            .iter()
+            .map(|&x| grid.nearest(x))
+            .collect();
+    }
     let (o, s) = (grid.origin(), grid.step() as f64);
     animation
         .positions
@@ -105,7 +123,7 @@ impl PositionLayer {
         }
         if frames
             .iter()
-            .any(|q| q.iter().any(|&x| (x as i64).abs() > MAX_QUANTISED))
+            .any(|q| q.iter().any(|&x| !grid.holds(x as i64)))
         {
             return Err(bad("a grid point beyond 2^24 steps".into()));
         }

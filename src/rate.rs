@@ -10,7 +10,7 @@ use crate::animation::Animation;
 use crate::container::{self, DecodedRig, EncodeError, EncodeOptions, QuantisedRig, RigData};
 use crate::fit::{self, FitError, FitParams};
 use crate::metrics::{self, ErrorAccumulator, ErrorReport, MetricsError};
-use crate::player::coding::positions::Traversal;
+use crate::player::coding::positions::{Grid, Traversal};
 use crate::player::{DecodeError, Decoder, Limits};
 use crate::positions::{self as layer, PositionError, PositionLayer};
 use crate::quantise::{self, Quantisation, QuantiseError};
@@ -160,7 +160,11 @@ pub fn encode_positions(
 ) -> Result<Measured, RateError> {
     let frames_per_group = options.position_frames_per_group;
     let (n, p) = (animation.vertices(), animation.frames());
-    let grid = layer::grid_for(animation, step)?;
+    let grid = if step == 0.0 {
+        Grid::float32()
+    } else {
+        layer::grid_for(animation, step)?
+    };
     let points = layer::quantise_frames(animation, &grid);
     let traversal = Traversal::new(n, &animation.triangles);
     let alone;
@@ -319,9 +323,10 @@ pub enum Layout {
         /// Quantisation.
         settings: Quantisation,
     },
-    /// A position layer alone on a grid of this step (on the one-handle rig).
+    /// A position layer alone on a grid of this step (on the one-handle rig); step 0: the
+    /// float32 positions bit for bit (position coding 2, lossless).
     Positions {
-        /// Grid step.
+        /// Grid step (0: lossless).
         step: f64,
     },
     /// A quantised rig with a position layer on top, which also predicts from the rig.
@@ -489,14 +494,23 @@ pub fn positions_search(
 ) -> Result<(Option<(f64, Measured)>, Trial), RateError> {
     let mut best: Option<(f64, Measured)> = None;
     let mut closest: Option<Trial> = None;
+    let finest = layer::finest_step(animation);
     let mut try_step = |step: f64,
                         trials: &mut Vec<Trial>,
                         progress: &mut dyn FnMut(&str)|
-     -> Result<Measured, RateError> {
+     -> Result<(f64, Measured), RateError> {
+        // Finer than a grid can be: the float32 positions themselves.
+        let step = if step < finest { 0.0 } else { step };
         let m = encode_positions(animation, step, None, options)?;
         progress(&format!(
-            "positions, step {step:.3e}: {:.3} bpfv, E_RMS {:.4}",
-            m.bpfv, m.errors.erms
+            "positions, {}: {:.3} bpfv, E_RMS {:.4}",
+            if step == 0.0 {
+                "float32 (lossless)".to_string()
+            } else {
+                format!("step {step:.3e}")
+            },
+            m.bpfv,
+            m.errors.erms
         ));
         let t = Trial::of(Layout::Positions { step }, &m);
         let dist = |t: &Trial| match target {
@@ -507,7 +521,7 @@ pub fn positions_search(
             closest = Some(t.clone());
         }
         trials.push(t);
-        Ok(m)
+        Ok((step, m))
     };
     let keep = |step: f64, m: Measured, best: &mut Option<(f64, Measured)>| {
         if meets(target, &m) && best.as_ref().is_none_or(|(_, b)| better(target, &m, b)) {
@@ -518,10 +532,10 @@ pub fn positions_search(
         Target::Erms(e) => {
             let mut step = layer::step_for_erms(animation, e);
             for _ in 0..STEP_TRIES {
-                let m = try_step(step, trials, progress)?;
+                let (used, m) = try_step(step, trials, progress)?;
                 let ratio = e / m.errors.erms.max(f64::MIN_POSITIVE);
-                let done = m.errors.erms <= e && ratio < 1.002;
-                keep(step, m, &mut best);
+                let done = m.errors.erms <= e && (ratio < 1.002 || used == 0.0);
+                keep(used, m, &mut best);
                 if done {
                     break;
                 }
@@ -534,11 +548,12 @@ pub fn positions_search(
             let mut tried: Vec<(f64, f64)> = Vec::new();
             let mut x = layer::step_for_erms(animation, 0.1).log2();
             for _ in 0..STEP_TRIES {
-                let m = try_step(x.exp2(), trials, progress)?;
+                let (used, m) = try_step(x.exp2(), trials, progress)?;
                 let b = m.bpfv;
-                keep(x.exp2(), m, &mut best);
+                keep(used, m, &mut best);
                 tried.push((x, b));
-                if b <= rate && b > rate * 0.995 {
+                // Within the rate and as fine as it gets (lossless).
+                if b <= rate && (b > rate * 0.995 || used == 0.0) {
                     break;
                 }
                 let aim = rate * 0.998;
@@ -631,6 +646,14 @@ pub fn control(
         (Target::Bpfv(_), Some((_, m))) => m.errors.erms,
         (Target::Bpfv(_), None) => f64::INFINITY,
     };
+    // The float32 positions are exact: nothing beats an error of 0.
+    if let (0.0, Some((layout, measured))) = (needed, &best) {
+        return Ok(Choice {
+            layout: *layout,
+            measured: measured.clone(),
+            trials,
+        });
+    }
     let consider = |layout: Layout,
                     m: Measured,
                     best: &mut Option<(Layout, Measured)>,

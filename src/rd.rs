@@ -15,7 +15,14 @@
 //! - `flatskin-open`: the fitted dense rig rounded open-loop at the three finest rungs of the
 //!   precision ladder;
 //! - `flatskin`: closed-loop rigs with K influences (the sweep's K values below h, and K = h,
-//!   dense) at the precision ladder.
+//!   dense) at the precision ladder;
+//! - `flatskin-positions`: the position layer alone (format 1.2), its grid step chosen for
+//!   each of the sweep's `position_errors` (`positions::step_for_erms`), then measured; 0:
+//!   the float32 positions bit for bit (position coding 2);
+//! - `flatskin-rig+positions`: the layer on the largest h's dense closed-loop rig (a middle
+//!   rung), at the position errors below that rig's own.
+//!
+//! `flatskin` in the plots is the lower envelope of all four flatskin methods.
 
 use std::time::Instant;
 
@@ -26,6 +33,7 @@ use crate::container::EncodeOptions;
 use crate::fit::{self, FitParams};
 use crate::metrics::{self, ErrorAccumulator, ErrorReport};
 use crate::player::varint::{VarintReader, put_varint, unzigzag, zigzag};
+use crate::positions::step_for_erms;
 use crate::quantise;
 use crate::rate::{self, Coding, LADDER, Measured, RateError};
 
@@ -87,6 +95,9 @@ pub struct Sweep {
     pub position_bits: Vec<u8>,
     /// Ranks of the PCA baseline.
     pub pca_ranks: Vec<usize>,
+    /// E_RMS aimed at by the position layer's points (the grid step follows from each; 0:
+    /// lossless).
+    pub position_errors: Vec<f64>,
     /// Container options.
     pub options: EncodeOptions,
 }
@@ -96,8 +107,11 @@ impl Default for Sweep {
         Sweep {
             handles: vec![12, 24, 40],
             influences: rate::INFLUENCES.to_vec(),
-            position_bits: vec![8, 10, 12, 14, 16],
+            position_bits: vec![8, 10, 12, 14, 16, 18, 20],
             pca_ranks: vec![2, 4, 8, 16, 32, 64],
+            position_errors: vec![
+                100.0, 30.0, 10.0, 3.0, 1.0, 0.3, 0.1, 0.03, 0.01, 0.003, 0.001, 0.0003, 0.0,
+            ],
             options: EncodeOptions::default(),
         }
     }
@@ -348,7 +362,28 @@ pub fn sweep_clip(
             m.decode_seconds,
         )
     };
-    for &h in sweep.handles.iter().filter(|&&h| h <= n && h <= 3 * p) {
+    for &e in &sweep.position_errors {
+        progress(&format!("position layer, E_RMS {e}"));
+        let step = step_for_erms(animation, e);
+        let clock = Instant::now();
+        let m = rate::encode_positions(animation, step, None, &sweep.options)?;
+        point(mk(
+            "flatskin-positions",
+            format!("step={step:.4e}"),
+            m.bytes.len() as u64,
+            None,
+            m.errors,
+            clock.elapsed().as_secs_f64(),
+            m.decode_seconds,
+        ));
+    }
+    let fitted: Vec<usize> = sweep
+        .handles
+        .iter()
+        .copied()
+        .filter(|&h| h <= n && h <= 3 * p)
+        .collect();
+    for &h in &fitted {
         progress(&format!("fitting {h} handles"));
         let clock = Instant::now();
         let rig = fit::fit(
@@ -395,6 +430,36 @@ pub fn sweep_clip(
                     h,
                     &m,
                     fit_s + prep_s + clock.elapsed().as_secs_f64(),
+                ));
+            }
+        }
+        if Some(&h) == fitted.last() {
+            let clock = Instant::now();
+            let prepared = quantise::prepare(&rig, animation, h.min(255), true)?;
+            let q = rate::rung(LADDER.len() / 2, h.min(255), true);
+            let quantised = quantise::quantise_prepared(&prepared, animation, &q)?;
+            let rig_only = rate::encode_prepared(&prepared, animation, &q, &sweep.options)?;
+            let base_s = fit_s + clock.elapsed().as_secs_f64();
+            for &e in sweep
+                .position_errors
+                .iter()
+                .filter(|&&e| e < rig_only.errors.erms)
+            {
+                progress(&format!("h {h} with a position layer, E_RMS {e}"));
+                let clock = Instant::now();
+                let step = step_for_erms(animation, e);
+                let m = rate::encode_positions(
+                    animation,
+                    step,
+                    Some((&quantised).into()),
+                    &sweep.options,
+                )?;
+                point(from_measured(
+                    "flatskin-rig+positions",
+                    format!("{} step={step:.4e}", settings_text(h, &q)),
+                    h,
+                    &m,
+                    base_s + clock.elapsed().as_secs_f64(),
                 ));
             }
         }
@@ -455,7 +520,8 @@ pub fn svg(clip: &str, points: &[Point]) -> String {
     const T: f64 = 40.0;
     const B: f64 = 50.0;
     let colours = [
-        "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2",
+        "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf",
+        "#bcbd22",
     ];
     let mut methods: Vec<&str> = Vec::new();
     for p in points {
@@ -561,6 +627,32 @@ pub fn svg(clip: &str, points: &[Point]) -> String {
         };
         s += &format!(
             "<line x1=\"{}\" y1=\"{legend_y:.1}\" x2=\"{}\" y2=\"{legend_y:.1}\" stroke=\"{colour}\" stroke-width=\"3\"/>\n<text x=\"{}\" y=\"{:.1}\">{label}</text>\n",
+            W - R + 12.0,
+            W - R + 36.0,
+            W - R + 42.0,
+            legend_y + 4.0
+        );
+        legend_y += 20.0;
+    }
+    // flatskin's envelope over all its codings: the curve a user gets from rate control.
+    let ours = pareto(
+        points
+            .iter()
+            .filter(|p| p.method.starts_with("flatskin") && p.errors.erms > 0.0)
+            .map(|p| (p.bpfv, p.errors.erms))
+            .collect(),
+    );
+    if ours.len() > 1 {
+        let path: Vec<String> = ours
+            .iter()
+            .map(|&(x, y)| format!("{:.1},{:.1}", px(x), py(y)))
+            .collect();
+        s += &format!(
+            "<polyline points=\"{}\" fill=\"none\" stroke=\"black\" stroke-width=\"1.5\" stroke-dasharray=\"6 3\"/>\n",
+            path.join(" ")
+        );
+        s += &format!(
+            "<line x1=\"{}\" y1=\"{legend_y:.1}\" x2=\"{}\" y2=\"{legend_y:.1}\" stroke=\"black\" stroke-width=\"1.5\" stroke-dasharray=\"6 3\"/>\n<text x=\"{}\" y=\"{:.1}\">flatskin envelope (all codings)</text>\n",
             W - R + 12.0,
             W - R + 36.0,
             W - R + 42.0,

@@ -257,10 +257,15 @@ fn chunk_order_rules_of_the_layer() {
     old[10..12].copy_from_slice(&1u16.to_le_bytes());
     fails(&old, "marked 1.1");
     // An unknown position coding.
-    let coding2 = fsk_rebuild(&file, &mut |k, p| {
+    let coding3 = fsk_rebuild(&file, &mut |k, p| {
+        Some((*k, if k == b"PGRD" { vec![3] } else { p.to_vec() }))
+    });
+    fails(&coding3, "unknown position coding 3");
+    // A grid file relabelled as position coding 2 (float32): its grids are refused.
+    let relabelled = fsk_rebuild(&file, &mut |k, p| {
         Some((*k, if k == b"PGRD" { vec![2] } else { p.to_vec() }))
     });
-    fails(&coding2, "unknown position coding 2");
+    fails(&relabelled, "needs grid origin 0, 0, 0 and step 1");
     // A PGRP of other frames than its GRUP's.
     let shifted = fsk_rebuild(&file, &mut |k, p| {
         let mut p = p.to_vec();
@@ -319,6 +324,59 @@ fn seeking_in_a_layered_file_gives_the_sequential_frames() {
         assert_eq!(d.next_frame(&mut frame).unwrap(), Some(target));
         assert_eq!(frame, expected[target * n..(target + 1) * n]);
     }
+}
+
+/// Position coding 2: the input's float32 bits come back exactly, odd values included, alone
+/// and on a rig, and rate control at E_RMS 0 chooses it.
+#[test]
+fn lossless_positions_give_back_every_bit() {
+    let mut a = clip();
+    let n = a.vertices();
+    a.positions[2 * n + 3][0] = -0.0;
+    a.positions[3 * n + 4][1] = 1e-41;
+    a.positions[5 * n + 6][2] = -2.5e6;
+    a.positions[7 * n + 8][0] = f32::MAX;
+    let same = |frames: &[[f32; 3]]| {
+        frames.len() == a.positions.len()
+            && frames
+                .iter()
+                .zip(&a.positions)
+                .all(|(x, y)| x.map(f32::to_bits) == y.map(f32::to_bits))
+    };
+    for group in [1, 5, 64] {
+        let m = rate::encode_positions(&a, 0.0, None, &options(group)).unwrap();
+        let (frames, end) = decode_all(&m.bytes);
+        end.unwrap();
+        assert!(same(&frames), "groups of {group}");
+    }
+    let (b, rig) = synthetic_clip(bumpy_grid(9, 8), 4, 10, 3);
+    let q = flatskin::quantise(&rig, &b, &flatskin::Quantisation::default()).unwrap();
+    let m = rate::encode_positions(&b, 0.0, Some((&q).into()), &options(4)).unwrap();
+    let (frames, end) = decode_all(&m.bytes);
+    end.unwrap();
+    assert!(
+        frames
+            .iter()
+            .zip(&b.positions)
+            .all(|(x, y)| x.map(f32::to_bits) == y.map(f32::to_bits))
+    );
+    let c = rate::control(
+        &a,
+        Target::Erms(0.0),
+        &[4],
+        &flatskin::FitParams::default(),
+        &EncodeOptions::default(),
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_eq!(c.layout, Layout::Positions { step: 0.0 });
+    assert!(same(&decode_all(&c.measured.bytes).0));
+    // Smaller than the raw float32 frames, header and triangles included.
+    assert!(
+        c.measured.bytes.len() < 12 * a.positions.len(),
+        "{} bytes",
+        c.measured.bytes.len()
+    );
 }
 
 #[test]

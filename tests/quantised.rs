@@ -218,9 +218,19 @@ fn rd_writes_every_method_and_a_plot() {
         "flatskin-lossless",
         "flatskin-open",
         "flatskin",
+        "flatskin-positions",
+        "flatskin-rig+positions",
     ] {
         assert!(rows.iter().any(|r| r[1] == method), "no {method}");
     }
+    // The position layer lands where its step was aimed: E_RMS 0.01 within 5%, from
+    // step = sqrt(12) E d / 2000 (a uniform grid's error is step / sqrt(12) per coordinate).
+    let aimed = rows
+        .iter()
+        .find(|r| r[1] == "flatskin-positions" && r[6].parse::<f64>().unwrap() < 0.0106)
+        .map(|r| r[6].parse::<f64>().unwrap())
+        .unwrap();
+    assert!(aimed > 0.0095, "{aimed}");
     let erms = |method: &str, settings: &str| -> f64 {
         rows.iter()
             .find(|r| r[1] == method && r[2] == settings)
@@ -234,6 +244,7 @@ fn rd_writes_every_method_and_a_plot() {
     assert!(erms("quantised-positions", "bits=8") > erms("quantised-positions", "bits=12"));
     let svg = fs::read_to_string(out.join("fox-skinned.svg")).unwrap();
     assert!(svg.starts_with("<svg") && svg.contains("flatskin-lossless") && svg.contains("pca"));
+    assert!(svg.contains("flatskin envelope (all codings)"));
 }
 
 /// Rewrites byte `at` of the payload of the first chunk of type `kind`, fixing its CRC.

@@ -260,8 +260,8 @@ pub struct StreamDecoder {
     /// The weights laid out for this CPU's skinning.
     cpu: Option<CpuWeights>,
     triangles: Option<Vec<[u32; 3]>>,
-    /// The position layer's traversal, when the file has a `PGRD`.
-    layer: Option<Traversal>,
+    /// The position layer's coding and traversal, when the file has a `PGRD`.
+    layer: Option<(u8, Traversal)>,
     /// A `GRUP` waiting for its `PGRP` (files with a position layer).
     awaiting: Option<Chunk>,
     /// Whole, CRC-checked groups not yet decoded, with their `PGRP`.
@@ -467,9 +467,12 @@ impl StreamDecoder {
                         "HEAD declares {t} triangles, but no topology chunk precedes PGRD"
                     )));
                 }
-                positions::parse_layer(&c)?;
+                let coding = positions::parse_layer(&c)?;
                 self.limits.check_layer(&h)?;
-                self.layer = Some(Traversal::new(n, self.triangles.as_deref().unwrap_or(&[])));
+                self.layer = Some((
+                    coding,
+                    Traversal::new(n, self.triangles.as_deref().unwrap_or(&[])),
+                ));
             }
             REST | WGHT => {
                 if t > 0 && self.triangles.is_none() {
@@ -822,11 +825,11 @@ impl StreamDecoder {
         count: usize,
     ) -> Result<PositionGroup, DecodeError> {
         let h = self.header_ref().handles();
-        let traversal = self.layer.as_ref().expect("a layer");
+        let (coding, traversal) = self.layer.as_ref().expect("a layer");
         let mut rig = |k: usize, out: &mut [[f32; 3]]| -> Result<(), DecodeError> {
             self.skin(&m[k * h..(k + 1) * h], out)
         };
-        PositionGroup::decode(c, count, traversal, &mut rig)
+        PositionGroup::decode(c, *coding, count, traversal, &mut rig)
     }
 
     /// The next frame's positions into `positions` (N): the rig skinned with the frame's

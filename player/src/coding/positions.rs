@@ -27,8 +27,12 @@ use crate::chunk::Chunk;
 use crate::error::DecodeError;
 use crate::header::MAX_QUANTISED;
 
-/// The position coding of `PGRD` this decoder knows: 1, predictive integer grid.
-pub const POSITION_CODING: u8 = 1;
+/// Position coding 1 of `PGRD`: positions on a uniform grid, `x = o + s q`.
+pub const GRID_CODING: u8 = 1;
+
+/// Position coding 2 of `PGRD`: the float32 positions themselves, bit for bit (lossless): `q`
+/// is the order-preserving integer [`float_key`] of each coordinate's bits.
+pub const FLOAT_CODING: u8 = 2;
 
 /// The farthest back a [`Anchor::Frame`] reaches.
 pub const MAX_DISTANCE: usize = 255;
@@ -107,11 +111,36 @@ impl Anchor {
     }
 }
 
-/// The grid of a group: `x[a] = origin[a] + step * q[a]`.
+/// The order-preserving integer of an f32's bits: `b` for a sign bit of 0, `!(b & 0x7FFFFFFF)`
+/// (that is `-(b & 0x7FFFFFFF) - 1`) for a sign bit of 1, so that -0 (key -1) and +0 (key 0)
+/// stay apart and larger floats have larger keys.
+#[inline]
+pub fn float_key(x: f32) -> i32 {
+    let b = x.to_bits();
+    if b >> 31 == 0 {
+        b as i32
+    } else {
+        !((b & 0x7FFF_FFFF) as i32)
+    }
+}
+
+/// The f32 of a key (the inverse of [`float_key`] on every i32).
+#[inline]
+pub fn key_float(k: i32) -> f32 {
+    if k >= 0 {
+        f32::from_bits(k as u32)
+    } else {
+        f32::from_bits((!k) as u32 | 0x8000_0000)
+    }
+}
+
+/// The grid of a group: `x[a] = origin[a] + step * q[a]` (position coding 1), or the
+/// float32 keys themselves, `x[a] = key_float(q[a])` (position coding 2, lossless).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Grid {
     origin: [f32; 3],
     step: f32,
+    float_bits: bool,
 }
 
 impl Grid {
@@ -123,7 +152,40 @@ impl Grid {
                 format!("origin {origin:?} and step {step} must be finite, the step positive"),
             ));
         }
-        Ok(Grid { origin, step })
+        Ok(Grid {
+            origin,
+            step,
+            float_bits: false,
+        })
+    }
+
+    /// The lossless "grid" of position coding 2: every f32 is a point (origin 0, step 1 in
+    /// `PGRP`, unused).
+    pub fn float32() -> Grid {
+        Grid {
+            origin: [0.0; 3],
+            step: 1.0,
+            float_bits: true,
+        }
+    }
+
+    /// The `PGRD` position coding this grid belongs to: [`GRID_CODING`] or [`FLOAT_CODING`].
+    pub fn coding(&self) -> u8 {
+        if self.float_bits {
+            FLOAT_CODING
+        } else {
+            GRID_CODING
+        }
+    }
+
+    /// Whether `q` is a point of this grid: within 2^24 steps (coding 1); any i32 (coding 2).
+    #[inline]
+    pub fn holds(&self, q: i64) -> bool {
+        if self.float_bits {
+            i32::try_from(q).is_ok()
+        } else {
+            q.abs() <= MAX_QUANTISED
+        }
     }
 
     /// Origin `o`.
@@ -138,14 +200,20 @@ impl Grid {
     /// The position of grid point `q`: `o[a] + s * q[a]`, an f32 product then an f32 sum.
     #[inline]
     pub fn position(&self, q: [i32; 3]) -> [f32; 3] {
+        if self.float_bits {
+            return q.map(key_float);
+        }
         std::array::from_fn(|a| self.origin[a] + self.step * q[a] as f32)
     }
 
     /// The grid point nearest `x` as a decoder computes it for the rig anchor:
     /// `round_half_even((x[a] - o[a]) / s)` in f32, clamped to `[-2^24, 2^24]`, and 0 for a
-    /// NaN.
+    /// NaN. On the float32 grid: the key of `x` ([`float_key`]), 0 for a NaN.
     #[inline]
     pub fn nearest(&self, x: [f32; 3]) -> [i32; 3] {
+        if self.float_bits {
+            return x.map(|v| if v.is_nan() { 0 } else { float_key(v) });
+        }
         std::array::from_fn(|a| {
             let g = (x[a] - self.origin[a]) / self.step;
             if g.is_nan() {
@@ -421,8 +489,8 @@ pub fn anchor_field(
     let combine = |out: &mut [[i32; 3]], f: &dyn Fn(usize, usize) -> i64| {
         for (v, o) in out.iter_mut().enumerate() {
             for a in 0..3 {
-                // At most 3 * 2^24 in magnitude: fits.
-                o[a] = f(v, a) as i32;
+                // Within 3 * 2^24 on a grid; float keys are clamped to i32.
+                o[a] = f(v, a).clamp(i32::MIN as i64, i32::MAX as i64) as i32;
             }
         }
     };
@@ -458,11 +526,9 @@ impl ResidualCoder for Writer {
         prediction: i64,
         value: &mut i32,
     ) -> Result<i32, CodingError> {
-        let r = *value as i64 - prediction;
-        let r = i32::try_from(r)
-            .ok()
-            .filter(|r| r.unsigned_abs() < 1 << 31)
-            .ok_or_else(|| invalid("positions", format!("residual {r} beyond 2^31")))?;
+        // Modulo 2^32 (section 4.2): exact on a grid (|q| <= 2^24), the wrapped difference of
+        // two keys in coding 2.
+        let r = (*value as i64 - prediction) as i32;
         self.models.encode(&mut self.encoder, context, sign, r);
         Ok(r)
     }
@@ -472,6 +538,8 @@ impl ResidualCoder for Writer {
 struct Reader<'a> {
     decoder: RangeDecoder<'a>,
     models: Integers,
+    /// Position coding 2: keys wrap modulo 2^32 instead of being bounded by 2^24.
+    float_bits: bool,
 }
 
 impl ResidualCoder for Reader<'_> {
@@ -485,10 +553,13 @@ impl ResidualCoder for Reader<'_> {
     ) -> Result<i32, String> {
         let r = self.models.decode(&mut self.decoder, context, sign);
         let q = prediction + r as i64;
-        if q.abs() > MAX_QUANTISED {
+        if self.float_bits {
+            *value = q as i32;
+        } else if q.abs() > MAX_QUANTISED {
             return Err(format!("a grid coordinate of {q} is beyond 2^24"));
+        } else {
+            *value = q as i32;
         }
-        *value = q as i32;
         Ok(r)
     }
 }
@@ -525,7 +596,7 @@ pub fn encode_group(
     }
     if let Some(p) = frames
         .iter()
-        .position(|q| q.iter().any(|&x| (x as i64).abs() > MAX_QUANTISED))
+        .position(|q| q.iter().any(|&x| !grid.holds(x as i64)))
     {
         return Err(invalid(
             "positions",
@@ -662,11 +733,13 @@ pub fn group_range(c: &Chunk) -> Result<(usize, usize), DecodeError> {
 }
 
 impl PositionGroup {
-    /// Decodes a `PGRP` chunk of a group of `count` frames of `traversal`'s N vertices; `rig`
+    /// Decodes a `PGRP` chunk of a group of `count` frames of `traversal`'s N vertices, in
+    /// position `coding` ([`GRID_CODING`] or [`FLOAT_CODING`], from `PGRD`); `rig`
     /// skins the group's frame k for the rig anchors. The caller has checked the first frame
     /// and count against the group's `GRUP`.
     pub fn decode(
         c: &Chunk,
+        coding: u8,
         count: usize,
         traversal: &Traversal,
         rig: RigFrames<'_, DecodeError>,
@@ -678,7 +751,16 @@ impl PositionGroup {
             return Err(c.malformed(format!("{c_stored} frames, but its group has {count}")));
         }
         let f = |k: usize| f32::from_le_bytes(p[8 + 4 * k..12 + 4 * k].try_into().expect("4"));
-        let grid = Grid::new([f(0), f(1), f(2)], f(3)).map_err(|e| c.malformed(e.problem))?;
+        let grid = if coding == FLOAT_CODING {
+            if [f(0), f(1), f(2), f(3)].map(f32::to_bits) != [0, 0, 0, 1f32.to_bits()] {
+                return Err(c.malformed(
+                    "position coding 2 (float32) needs grid origin 0, 0, 0 and step 1",
+                ));
+            }
+            Grid::float32()
+        } else {
+            Grid::new([f(0), f(1), f(2)], f(3)).map_err(|e| c.malformed(e.problem))?
+        };
         let body = GROUP_HEAD + 2 * count;
         if p.len() < body {
             return Err(c.malformed("payload too short for its anchors"));
@@ -692,6 +774,7 @@ impl PositionGroup {
         let mut reader = Reader {
             decoder,
             models: Integers::new(CONTEXTS, SIGN_CONTEXTS),
+            float_bits: coding == FLOAT_CODING,
         };
         let mut q = vec![[0i32; 3]; n * count];
         let mut scratch = FrameScratch::new(n);
@@ -765,9 +848,10 @@ impl PositionGroup {
 /// Parses a `PGRD` payload: exactly one byte, the position coding.
 pub fn parse_layer(c: &Chunk) -> Result<u8, DecodeError> {
     match c.payload() {
-        [POSITION_CODING] => Ok(POSITION_CODING),
+        [GRID_CODING] => Ok(GRID_CODING),
+        [FLOAT_CODING] => Ok(FLOAT_CODING),
         [other] => Err(c.malformed(format!(
-            "unknown position coding {other} (this decoder knows {POSITION_CODING})"
+            "unknown position coding {other} (this decoder knows {GRID_CODING} and {FLOAT_CODING})"
         ))),
         p => Err(c.malformed(format!("payload of {} bytes (must be 1)", p.len()))),
     }
@@ -888,7 +972,7 @@ mod tests {
         let mut rig_d = |k: usize, out: &mut [[f32; 3]]| -> Result<(), DecodeError> {
             rig(k, out).map_err(|e| DecodeError::malformed(&PGRP, 0, e.problem))
         };
-        let g = PositionGroup::decode(&chunk, 6, &t, &mut rig_d).unwrap();
+        let g = PositionGroup::decode(&chunk, GRID_CODING, 6, &t, &mut rig_d).unwrap();
         assert_eq!(g.first(), 32);
         assert_eq!(g.anchors(), &anchors);
         assert_eq!(g.q(), &q[..]);
@@ -907,7 +991,7 @@ mod tests {
             let mut framer = Framer::at(0);
             framer.push(&framed);
             let chunk = framer.next_chunk(1 << 30).unwrap().unwrap();
-            let e = PositionGroup::decode(&chunk, 6, &t, &mut rig_d).unwrap_err();
+            let e = PositionGroup::decode(&chunk, GRID_CODING, 6, &t, &mut rig_d).unwrap_err();
             assert!(e.to_string().contains(word), "{e}");
         }
     }
@@ -949,6 +1033,42 @@ mod tests {
         assert!(Anchor::from_bytes([3, 1], 0).is_err());
         assert!(Anchor::from_bytes([5, 0], 9).is_err());
         assert_eq!(Anchor::from_bytes([3, 0], 0), Ok(Anchor::Rig));
+    }
+
+    #[test]
+    fn float_keys_keep_the_order_and_every_bit() {
+        // Hand-computed keys: +0 is 0, -0 is -1, 1.0 is its bits 0x3F800000, -1.0 is
+        // -(0x3F800000) - 1.
+        assert_eq!(float_key(0.0), 0);
+        assert_eq!(float_key(-0.0), -1);
+        assert_eq!(float_key(1.0), 0x3F80_0000);
+        assert_eq!(float_key(-1.0), -0x3F80_0001);
+        let xs = [
+            f32::MIN,
+            -1e30,
+            -1.0,
+            -1e-40,
+            -0.0,
+            0.0,
+            1e-45,
+            1e-40,
+            0.5,
+            1.0,
+            3.0e7,
+            f32::MAX,
+        ];
+        for w in xs.windows(2) {
+            assert!(float_key(w[0]) < float_key(w[1]), "{w:?}");
+        }
+        for x in xs {
+            assert_eq!(key_float(float_key(x)).to_bits(), x.to_bits());
+        }
+        let g = Grid::float32();
+        assert_eq!(g.nearest([f32::NAN, -0.0, 2.0]), [0, -1, 0x4000_0000]);
+        assert_eq!(
+            g.position([-1, 0, 0x4000_0000]).map(f32::to_bits),
+            [0x8000_0000, 0, 2f32.to_bits()]
+        );
     }
 
     #[test]

@@ -224,7 +224,8 @@ impl Integers {
         }
     }
 
-    /// Codes `v` (|v| < 2^31) in magnitude context `c` and sign context `s`.
+    /// Codes `v` (any i32; -2^31 as the magnitude 2^31) in magnitude context `c` and sign
+    /// context `s`.
     pub fn encode(&mut self, e: &mut Encoder, c: usize, s: usize, v: i32) {
         e.bit(&mut self.zero[c], v != 0);
         if v == 0 {
@@ -283,9 +284,9 @@ impl Integers {
         if direct > 0 {
             m = (m << direct) | d.direct(direct);
         }
-        // Magnitudes of 2^31 and more only come from malformed streams: saturate.
-        let m = m.min(i32::MAX as u32) as i32;
-        if negative { -m } else { m }
+        // Modulo 2^32: -2^31 is the magnitude 2^31 with its sign; larger ones wrap.
+        let m = m as i32;
+        if negative { m.wrapping_neg() } else { m }
     }
 }
 

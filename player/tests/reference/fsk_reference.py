@@ -328,8 +328,26 @@ class Residuals:
             mag, t = 2 * mag + b, 2 * t + b
         for _ in range(c - min(c, 2)):
             mag = 2 * mag + rc.direct()
-        mag = min(mag, (1 << 31) - 1)
-        return -mag if negative else mag
+        return wrap32(-mag if negative else mag)
+
+
+def wrap32(x):
+    """x reduced modulo 2^32 into [-2^31, 2^31 - 1]."""
+    return ((x + (1 << 31)) % (1 << 32)) - (1 << 31)
+
+
+def key(x):
+    """Position coding 2: the order-preserving integer of an f32's bits (NaN: 0)."""
+    if np.isnan(x):
+        return 0
+    b = int(np.array([x], dtype="<f4").view("<u4")[0])
+    return b if b < 1 << 31 else -(b & 0x7FFFFFFF) - 1
+
+
+def unkey(q):
+    """The f32 of a key."""
+    b = q if q >= 0 else ((-q - 1) | 0x80000000)
+    return np.array([b], dtype="<u4").view("<f4")[0]
 
 
 def sgn(x):
@@ -349,7 +367,7 @@ def on_grid(x, origin, step):
     return r.astype(np.int64)
 
 
-def read_positions(payload, first, count, order, earlier, rig):
+def read_positions(payload, first, count, order, earlier, rig, coding):
     """A PGRP: returns the group's frames as f32 positions (count x N x 3). `rig(k)` skins the
     group's frame k."""
     if len(payload) < 24 + 2 * count:
@@ -361,6 +379,8 @@ def read_positions(payload, first, count, order, earlier, rig):
     if not np.all(np.isfinite(head)) or not head[3] > 0:
         raise Bad("grid origin or step not finite, or step not positive")
     origin, step = head[:3], head[3]
+    if coding == 2 and list(head) != [0, 0, 0, 1]:
+        raise Bad("position coding 2 needs grid origin 0, 0, 0 and step 1")
     anchors = []
     for k in range(count):
         mode, d = payload[24 + 2 * k], payload[25 + 2 * k]
@@ -377,7 +397,11 @@ def read_positions(payload, first, count, order, earlier, rig):
 
     def rig_frame(k):
         if k not in rig_q:
-            rig_q[k] = on_grid(rig(k), origin, step)
+            x = rig(k)
+            if coding == 2:
+                rig_q[k] = np.array([[key(v) for v in row] for row in x], dtype=np.int64)
+            else:
+                rig_q[k] = on_grid(x, origin, step)
         return rig_q[k]
 
     before = [[0, 0, 0] for _ in range(n)]  # residuals of the frame before, per vertex
@@ -392,7 +416,7 @@ def read_positions(payload, first, count, order, earlier, rig):
             a = rig_frame(k)
         else:
             a = q[k - 1] + rig_frame(k) - rig_frame(k - 1)
-        a = a.tolist()
+        a = np.clip(a, -(1 << 31), (1 << 31) - 1).tolist()
         qk = [[0, 0, 0] for _ in range(n)]
         e = [[0, 0, 0] for _ in range(n)]
         for v, dv in zip(order, earlier):
@@ -422,7 +446,9 @@ def read_positions(payload, first, count, order, earlier, rig):
                 g = (3 * (sgn(nsg) + 1) + sgn(prev) + 1) * 3 + axis
                 r = res.read(m, g)
                 value = pred + r
-                if abs(value) > MAX_Q:
+                if coding == 2:
+                    value = wrap32(value)
+                elif abs(value) > MAX_Q:
                     raise Bad("grid point beyond 2^24 in frame %d" % (first + k))
                 qk[v][axis] = value
                 e[v][axis] = r
@@ -432,9 +458,12 @@ def read_positions(payload, first, count, order, earlier, rig):
         before = e
     if rc.at != len(rc.data):
         raise Bad("%d bytes after the last residual" % (len(rc.data) - rc.at))
-    # Section 6: x = o + (s * q), each operation rounded to f32.
-    with np.errstate(over="ignore"):
-        x = origin[None, None, :] + step * q.astype(F32)
+    if coding == 2:
+        x = np.array([[[unkey(int(c)) for c in v] for v in frame] for frame in q], dtype=F32)
+    else:
+        # Section 6: x = o + (s * q), each operation rounded to f32.
+        with np.errstate(over="ignore"):
+            x = origin[None, None, :] + step * q.astype(F32)
     if not np.all(np.isfinite(x)):
         raise Bad("a position o + s * q overflows f32")
     return x
@@ -509,7 +538,7 @@ def decode(data, emit):
         raise Bad("coding 1 in a 1.0 file")
 
     rest = weights = triangles = None
-    layer = False
+    layer = 0
     while rest is None or weights is None:
         kind, _, payload = chunk()
         if kind in (b"tric", b"topo"):
@@ -521,9 +550,9 @@ def decode(data, emit):
                 raise Bad("a position layer in a file marked 1.%d" % minor)
             if layer or rest is not None or weights is not None or (t > 0 and triangles is None):
                 raise Bad("PGRD out of place")
-            if len(payload) != 1 or payload[0] != 1:
+            if len(payload) != 1 or payload[0] not in (1, 2):
                 raise Bad("unknown position coding %s" % list(payload))
-            layer = True
+            layer = payload[0]
         elif kind in (b"REST", b"WGHT"):
             if t > 0 and triangles is None:
                 raise Bad("no topology chunk precedes %s" % kind.decode())
@@ -556,7 +585,7 @@ def decode(data, emit):
                 if kind2 != b"PGRP":
                     raise Bad("the GRUP at %d must be followed by its PGRP" % offset)
                 xs = read_positions(payload2, first, count, order, earlier,
-                                    lambda k: skin(rest, weights, frames[k]))
+                                    lambda k: skin(rest, weights, frames[k]), layer)
                 for f in range(count):
                     emit(xs[f])
             else:

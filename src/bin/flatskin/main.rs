@@ -232,19 +232,20 @@ struct CodingArgs {
     /// both are tried and the lower error kept.
     #[arg(long)]
     open_loop: bool,
-    /// Rate control: the smallest file with E_RMS at most this (> 0), at any rate: a rig,
+    /// Rate control: the smallest file with E_RMS at most this (>= 0), at any rate: a rig,
     /// the positions on a grid (a position layer), or both (picks handles, precisions and the
-    /// grid).
-    #[arg(long, conflicts_with = "target_bpfv", value_parser = positive)]
+    /// grid); 0 keeps the float32 positions bit for bit (lossless).
+    #[arg(long, conflicts_with = "target_bpfv", value_parser = non_negative)]
     target_erms: Option<f64>,
     /// Rate control: the lowest E_RMS within this many bits per vertex per frame (whole
     /// file, > 0), as --target-erms chooses.
     #[arg(long, value_parser = positive)]
     target_bpfv: Option<f64>,
     /// Every decoded vertex within this percent of the rest pose's bounding-box diagonal of
-    /// its input position (> 0), by construction: the positions on a grid fine enough,
-    /// checked by decoding. With --target-erms, both hold.
-    #[arg(long, conflicts_with_all = ["target_bpfv", "lossless"], value_parser = positive)]
+    /// its input position (>= 0), by construction: the positions on a grid fine enough,
+    /// checked by decoding (0: the float32 positions bit for bit). With --target-erms, both
+    /// hold.
+    #[arg(long, conflicts_with_all = ["target_bpfv", "lossless"], value_parser = non_negative)]
     max_error: Option<f64>,
     /// Handle counts rate control tries [default: 6, 10, 16, 24, 32, 48, 64, within the clip's
     /// limits].
@@ -1048,7 +1049,13 @@ fn encode(
         if let Some(c) = summary.get("chosen") {
             let grid = c["step"]
                 .as_f64()
-                .map(|s| format!(" on a grid of step {s:.4e}"))
+                .map(|s| {
+                    if s == 0.0 {
+                        " as float32, bit for bit (lossless)".to_string()
+                    } else {
+                        format!(" on a grid of step {s:.4e}")
+                    }
+                })
                 .unwrap_or_default();
             let trials = summary
                 .get("trials")
