@@ -589,24 +589,37 @@ pub fn svg(clip: &str, points: &[Point]) -> String {
         (T + H - B) / 2.0,
         (T + H - B) / 2.0
     );
+    // The polyline points of the lower envelope of points with E_RMS > 0, when it has two.
+    let envelope = |pts: &mut dyn Iterator<Item = &Point>| -> Option<String> {
+        let env = pareto(
+            pts.filter(|p| p.errors.erms > 0.0)
+                .map(|p| (p.bpfv, p.errors.erms))
+                .collect(),
+        );
+        (env.len() > 1).then(|| {
+            env.iter()
+                .map(|&(x, y)| format!("{:.1},{:.1}", px(x), py(y)))
+                .collect::<Vec<_>>()
+                .join(" ")
+        })
+    };
+    // A legend entry at height y: a line drawn with `stroke` (SVG attributes), then the label.
+    let legend = |y: f64, stroke: &str, label: &str| {
+        format!(
+            "<line x1=\"{}\" y1=\"{y:.1}\" x2=\"{}\" y2=\"{y:.1}\" {stroke}/>\n<text x=\"{}\" y=\"{:.1}\">{label}</text>\n",
+            W - R + 12.0,
+            W - R + 36.0,
+            W - R + 42.0,
+            y + 4.0
+        )
+    };
     let mut legend_y = T + 10.0;
     for (c, method) in methods.iter().enumerate() {
         let colour = colours[c % colours.len()];
         let mine: Vec<&Point> = points.iter().filter(|p| p.method == *method).collect();
-        let env = pareto(
-            mine.iter()
-                .filter(|p| p.errors.erms > 0.0)
-                .map(|p| (p.bpfv, p.errors.erms))
-                .collect(),
-        );
-        if env.len() > 1 {
-            let path: Vec<String> = env
-                .iter()
-                .map(|&(x, y)| format!("{:.1},{:.1}", px(x), py(y)))
-                .collect();
+        if let Some(path) = envelope(&mut mine.iter().copied()) {
             s += &format!(
-                "<polyline points=\"{}\" fill=\"none\" stroke=\"{colour}\" stroke-width=\"2\"/>\n",
-                path.join(" ")
+                "<polyline points=\"{path}\" fill=\"none\" stroke=\"{colour}\" stroke-width=\"2\"/>\n"
             );
         }
         for p in mine.iter().filter(|p| p.errors.erms > 0.0) {
@@ -625,39 +638,18 @@ pub fn svg(clip: &str, points: &[Point]) -> String {
             Some(p) => format!("{method} (E_RMS 0 at {:.2} bpfv)", p.bpfv),
             None => method.to_string(),
         };
-        s += &format!(
-            "<line x1=\"{}\" y1=\"{legend_y:.1}\" x2=\"{}\" y2=\"{legend_y:.1}\" stroke=\"{colour}\" stroke-width=\"3\"/>\n<text x=\"{}\" y=\"{:.1}\">{label}</text>\n",
-            W - R + 12.0,
-            W - R + 36.0,
-            W - R + 42.0,
-            legend_y + 4.0
+        s += &legend(
+            legend_y,
+            &format!("stroke=\"{colour}\" stroke-width=\"3\""),
+            &label,
         );
         legend_y += 20.0;
     }
     // flatskin's envelope over all its codings: the curve a user gets from rate control.
-    let ours = pareto(
-        points
-            .iter()
-            .filter(|p| p.method.starts_with("flatskin") && p.errors.erms > 0.0)
-            .map(|p| (p.bpfv, p.errors.erms))
-            .collect(),
-    );
-    if ours.len() > 1 {
-        let path: Vec<String> = ours
-            .iter()
-            .map(|&(x, y)| format!("{:.1},{:.1}", px(x), py(y)))
-            .collect();
-        s += &format!(
-            "<polyline points=\"{}\" fill=\"none\" stroke=\"black\" stroke-width=\"1.5\" stroke-dasharray=\"6 3\"/>\n",
-            path.join(" ")
-        );
-        s += &format!(
-            "<line x1=\"{}\" y1=\"{legend_y:.1}\" x2=\"{}\" y2=\"{legend_y:.1}\" stroke=\"black\" stroke-width=\"1.5\" stroke-dasharray=\"6 3\"/>\n<text x=\"{}\" y=\"{:.1}\">flatskin envelope (all codings)</text>\n",
-            W - R + 12.0,
-            W - R + 36.0,
-            W - R + 42.0,
-            legend_y + 4.0
-        );
+    let dashed = "stroke=\"black\" stroke-width=\"1.5\" stroke-dasharray=\"6 3\"";
+    if let Some(path) = envelope(&mut points.iter().filter(|p| p.method.starts_with("flatskin"))) {
+        s += &format!("<polyline points=\"{path}\" fill=\"none\" {dashed}/>\n");
+        s += &legend(legend_y, dashed, "flatskin envelope (all codings)");
         legend_y += 20.0;
     }
     let mut seen: Vec<&str> = Vec::new();

@@ -53,9 +53,7 @@ export function createMesh(THREE, player, options = {}) {
     geometry.setAttribute('fskIndex', new THREE.BufferAttribute(slots.index, 4));
     geometry.setAttribute('fskWeight', new THREE.BufferAttribute(slots.weight, 4));
   }
-  const material =
-    options.material ??
-    new THREE.MeshStandardMaterial({ color: options.color ?? 0x9aa7b8, roughness: 0.6, metalness: 0.05, side: THREE.DoubleSide });
+  const material = options.material ?? defaultMaterial(THREE, options);
   material.onBeforeCompile = (shader) => {
     Object.assign(shader.uniforms, uniforms);
     shader.vertexShader =
@@ -99,9 +97,7 @@ function positionMesh(THREE, player, options) {
   normal.setUsage(THREE.DynamicDrawUsage);
   geometry.setAttribute('normal', normal);
   if (triangles.length) geometry.setIndex(new THREE.BufferAttribute(triangles, 1));
-  const material =
-    options.material ??
-    new THREE.MeshStandardMaterial({ color: options.color ?? 0x9aa7b8, roughness: 0.6, metalness: 0.05, side: THREE.DoubleSide });
+  const material = options.material ?? defaultMaterial(THREE, options);
   const mesh = new THREE.Mesh(geometry, material);
   mesh.frustumCulled = false;
   return {
@@ -119,4 +115,9 @@ function positionMesh(THREE, player, options) {
       material.dispose();
     },
   };
+}
+
+/** The material both meshes use unless `options.material` is given. */
+function defaultMaterial(THREE, options) {
+  return new THREE.MeshStandardMaterial({ color: options.color ?? 0x9aa7b8, roughness: 0.6, metalness: 0.05, side: THREE.DoubleSide });
 }

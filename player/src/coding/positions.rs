@@ -553,13 +553,11 @@ impl ResidualCoder for Reader<'_> {
     ) -> Result<i32, String> {
         let r = self.models.decode(&mut self.decoder, context, sign);
         let q = prediction + r as i64;
-        if self.float_bits {
-            *value = q as i32;
-        } else if q.abs() > MAX_QUANTISED {
+        // Coding 2 keys wrap modulo 2^32; grid points must lie within 2^24.
+        if !self.float_bits && q.abs() > MAX_QUANTISED {
             return Err(format!("a grid coordinate of {q} is beyond 2^24"));
-        } else {
-            *value = q as i32;
         }
+        *value = q as i32;
         Ok(r)
     }
 }
