@@ -10,7 +10,8 @@
 //! `flatskin-player`: container reading, the streaming [`Decoder`] and the one [`skinning`]
 //! routine), with [`metrics`] measuring the result. The player depends on nothing here; the
 //! encoder writes with the player's types. [`rate`] measures encodings by decoding them and
-//! chooses settings for a target; [`rd`] is the rate-distortion sweep with its baselines.
+//! chooses settings for a target; [`rd`] is the rate-distortion sweep with its baselines;
+//! [`gltf`] exports a `.fsk` rig as a skinned glTF 2.0 mesh for engines.
 #![warn(missing_docs)]
 // Index loops read like the equations in numeric code.
 #![allow(clippy::needless_range_loop)]
@@ -19,6 +20,7 @@ pub mod animation;
 pub mod container;
 pub mod fit;
 pub mod formats;
+pub mod gltf;
 pub mod metrics;
 pub mod positions;
 pub mod quantise;
@@ -39,4 +41,4 @@ pub use flatskin_player::{DecodeError, Decoder, Limits, StreamDecoder};
 pub use formats::{FormatError, Input, ReadOptions, load_animation};
 pub use metrics::{ErrorReport, bpfv, bpfv_his, compare};
 pub use quantise::{Influences, Quantisation, QuantiseError, quantise};
-pub use rig::{Rig, RigError};
+pub use rig::{Rig, RigError, Transform};

@@ -29,23 +29,19 @@
 //! Steps 1-3 ([`prepare`]) do not depend on the precisions: a sweep prepares once per K and
 //! rounds ([`quantise_prepared`]) at every precision.
 
-use nalgebra::DMatrix;
 use rayon::prelude::*;
 
 use crate::animation::{Aabb, Animation};
 use crate::container::{QuantisedRig, RestData};
+use crate::fit::handles::{Sparse, fit_handles, rest_positions};
 use crate::fit::weights::{nonnegative_weights, normal_equations, pair_moments};
 use crate::player::coding::CodingError;
 use crate::player::coding::matrices::{QuantisedMatrices, matrix_step};
 use crate::player::coding::rest::QuantisedRest;
 use crate::player::coding::weights::{QuantisedWeights, influence_starts};
 use crate::player::header::{MAX_QUANTISED, MAX_WEIGHT_BITS};
-use crate::rig::Rig;
+use crate::rig::{Rig, Transform};
 use crate::topology::OneRings;
-
-/// Vertices per parallel block of the least-squares sums (fixed, so results do not depend on
-/// the thread count).
-const BLOCK: usize = 512;
 
 /// Alternations of sparse weights and matrices in the closed loop.
 const SPARSE_ROUNDS: usize = 6;
@@ -197,9 +193,6 @@ fn check(q: &Quantisation) -> Result<(), QuantiseError> {
     bad("matrix bits", q.matrix_bits as usize, 1, 24, "1..=24")
 }
 
-/// Sparse weights during quantisation: per vertex, (handle, weight) pairs.
-type Sparse = Vec<Vec<(u32, f64)>>;
-
 /// A rig made sparse (steps 1-3 of the module documentation), before rounding: what
 /// [`quantise_prepared`] rounds at any precision. Preparing is the expensive part; one
 /// preparation serves every precision of a sweep.
@@ -208,6 +201,7 @@ pub struct Prepared {
     handles: usize,
     influences: usize,
     closed_loop: bool,
+    kind: Transform,
     diagonal: f64,
     rest: Vec<[f64; 3]>,
     sparse: Sparse,
@@ -251,6 +245,7 @@ pub fn prepare(
         ..Quantisation::default()
     })?;
     let (n, p, h) = (rig.vertices(), rig.frames(), rig.handles());
+    let kind = rig.transform();
     if n != animation.vertices() || p != animation.frames() {
         return Err(QuantiseError::Shape {
             rig_vertices: n,
@@ -294,7 +289,7 @@ pub fn prepare(
 
     // 3. Closed loop: alternate sparse weights, rest positions and matrices.
     if closed_loop {
-        transforms = refit_transforms(&rest_c, &sparse, animation, h, &transforms);
+        transforms = fit_handles(kind, &rest_c, &sparse, animation, h, &transforms);
         // Candidates: each vertex's largest fitted weights, twice K of them.
         let candidates: Vec<Vec<u32>> = rig
             .weights()
@@ -311,8 +306,8 @@ pub fn prepare(
                 &candidates,
                 &sparse,
             );
-            refit_rest(&mut rest_c, &sparse, animation, h, &transforms);
-            transforms = refit_transforms(&rest_c, &sparse, animation, h, &transforms);
+            rest_positions(&mut rest_c, &sparse, animation, h, &transforms);
+            transforms = fit_handles(kind, &rest_c, &sparse, animation, h, &transforms);
         }
     }
 
@@ -320,6 +315,7 @@ pub fn prepare(
         handles: h,
         influences,
         closed_loop,
+        kind,
         diagonal: bounds.diagonal().max(f64::MIN_POSITIVE),
         rest: rest_c,
         sparse,
@@ -368,7 +364,14 @@ pub fn quantise_prepared(
                     .collect()
             })
             .collect();
-        transforms = refit_transforms(&rest_hat, &rounded, animation, h, &transforms);
+        transforms = fit_handles(
+            prepared.kind,
+            &rest_hat,
+            &rounded,
+            animation,
+            h,
+            &transforms,
+        );
     }
     // 6. Matrices.
     let diagonal = prepared.diagonal;
@@ -571,128 +574,6 @@ fn split(w: &Integers) -> impl Iterator<Item = (&[u32], &[u32])> {
         s += c as usize;
         (&w.handles[range.clone()], &w.q[range])
     })
-}
-
-/// The global step on sparse weights: for every frame, the matrices minimising
-/// `sum_i |sum_j w_ij T_j [r_i; 1] - v_i|^2`, from the normal equations
-/// `(G + lambda I) X = B + lambda X_0` with `G = sum_i a_i a_i^T`, `a_i = w_i (x) [r_i; 1]`
-/// (4h entries), one right-hand side per frame and coordinate, and a tiny `lambda` that pulls
-/// handles without vertices to their previous matrices `X_0`.
-fn refit_transforms(
-    rest: &[[f64; 3]],
-    sparse: &Sparse,
-    animation: &Animation,
-    h: usize,
-    previous: &[[f64; 12]],
-) -> Vec<[f64; 12]> {
-    let (n, p) = (rest.len(), animation.frames());
-    let m = 4 * h;
-    let blocks: Vec<(DMatrix<f64>, DMatrix<f64>)> = (0..n.div_ceil(BLOCK))
-        .into_par_iter()
-        .map(|b| {
-            let mut g = DMatrix::<f64>::zeros(m, m);
-            let mut rhs = DMatrix::<f64>::zeros(m, 3 * p);
-            let mut a = Vec::new();
-            for i in b * BLOCK..(n.min((b + 1) * BLOCK)) {
-                let r = [rest[i][0], rest[i][1], rest[i][2], 1.0];
-                a.clear();
-                for &(j, w) in &sparse[i] {
-                    for c in 0..4 {
-                        a.push((4 * j as usize + c, w * r[c]));
-                    }
-                }
-                for &(k, x) in &a {
-                    for &(l, y) in &a {
-                        g[(k, l)] += x * y;
-                    }
-                }
-                for f in 0..p {
-                    let v = animation.frame(f)[i];
-                    for &(k, x) in &a {
-                        for c in 0..3 {
-                            rhs[(k, 3 * f + c)] += x * v[c] as f64;
-                        }
-                    }
-                }
-            }
-            (g, rhs)
-        })
-        .collect();
-    let mut g = DMatrix::<f64>::zeros(m, m);
-    let mut rhs = DMatrix::<f64>::zeros(m, 3 * p);
-    for (gb, rb) in blocks {
-        g += gb;
-        rhs += rb;
-    }
-    let lambda = 1e-9 * (g.trace() / m as f64).max(f64::MIN_POSITIVE);
-    for k in 0..m {
-        g[(k, k)] += lambda;
-    }
-    for f in 0..p {
-        for j in 0..h {
-            for row in 0..3 {
-                for c in 0..4 {
-                    rhs[(4 * j + c, 3 * f + row)] += lambda * previous[f * h + j][4 * row + c];
-                }
-            }
-        }
-    }
-    let Some(chol) = g.cholesky() else {
-        return previous.to_vec();
-    };
-    let x = chol.solve(&rhs);
-    let mut out = vec![[0f64; 12]; p * h];
-    for f in 0..p {
-        for j in 0..h {
-            for row in 0..3 {
-                for c in 0..4 {
-                    out[f * h + j][4 * row + c] = x[(4 * j + c, 3 * f + row)];
-                }
-            }
-        }
-    }
-    out
-}
-
-/// The rest-pose step: every vertex's rest position given its weights and the matrices,
-/// `min_r sum_p |B_ip r + c_ip - v_ip|^2` with `[B_ip | c_ip] = sum_j w_ij T_jp` (a 3x3 solve;
-/// a vertex whose normal matrix is singular keeps its position).
-fn refit_rest(
-    rest: &mut [[f64; 3]],
-    sparse: &Sparse,
-    animation: &Animation,
-    h: usize,
-    transforms: &[[f64; 12]],
-) {
-    let p = animation.frames();
-    rest.par_iter_mut().enumerate().for_each(|(i, r)| {
-        let mut n = nalgebra::Matrix3::<f64>::zeros();
-        let mut rhs = nalgebra::Vector3::<f64>::zeros();
-        for f in 0..p {
-            let mut b = [0f64; 12];
-            for &(j, w) in &sparse[i] {
-                let t = &transforms[f * h + j as usize];
-                for e in 0..12 {
-                    b[e] += w * t[e];
-                }
-            }
-            let v = animation.frame(f)[i];
-            for x in 0..3 {
-                let row = nalgebra::Vector3::new(b[4 * x], b[4 * x + 1], b[4 * x + 2]);
-                n += row * row.transpose();
-                rhs += row * (v[x] as f64 - b[4 * x + 3]);
-            }
-        }
-        let ridge = 1e-9 * n.trace().max(f64::MIN_POSITIVE);
-        let current = nalgebra::Vector3::new(r[0], r[1], r[2]);
-        n += nalgebra::Matrix3::identity() * ridge;
-        rhs += current * ridge;
-        if let Some(x) = n.cholesky().map(|c| c.solve(&rhs))
-            && x.iter().all(|v| v.is_finite())
-        {
-            *r = [x[0], x[1], x[2]];
-        }
-    });
 }
 
 /// Error-aware rounding (the closed loop for the weights themselves): every vertex's integer

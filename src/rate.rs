@@ -15,6 +15,7 @@ use crate::player::{DecodeError, Decoder, Limits};
 use crate::positions::{self as layer, PositionError, PositionLayer};
 use crate::quantise::{self, Quantisation, QuantiseError};
 use crate::rig::Rig;
+use crate::rig::Transform;
 
 /// How a rig is coded in the container.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -236,6 +237,11 @@ pub fn encode_best_loop(
 /// costs at most this much of the quality the fit paid for.
 pub const RIG_ERROR_BOUND: f64 = 1.2;
 
+/// The least matrix precision of the default encoding for rigid and similarity rigs: their
+/// decoded matrices stay similarities within [`crate::gltf::SIMILARITY_TOLERANCE`], so that
+/// glTF export writes each handle as one joint.
+pub const SIMILARITY_MATRIX_BITS: u8 = 16;
+
 /// The rung of [`LADDER`] the default encoding starts from: 12-bit weights.
 pub const DEFAULT_RUNG: usize = 6;
 
@@ -262,7 +268,10 @@ pub fn encode_near_rig(
     let mut trials = Vec::new();
     let mut kept: Option<(Measured, Quantisation)> = None;
     for k in DEFAULT_RUNG..LADDER.len() {
-        let settings = rung(k, influences, true);
+        let mut settings = rung(k, influences, true);
+        if rig.transform() != Transform::Affine {
+            settings.matrix_bits = settings.matrix_bits.max(SIMILARITY_MATRIX_BITS);
+        }
         progress(&format!(
             "{}-bit weights, {}-bit rest, {}-bit matrices",
             settings.weight_bits, settings.rest_bits, settings.matrix_bits

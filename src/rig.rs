@@ -35,6 +35,41 @@ pub enum RigError {
     },
 }
 
+/// What a handle's matrices may be. Rigid and similarity handles are what an engine's
+/// translation-rotation-scale animation carries exactly; affine handles are the most general.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Transform {
+    /// Any 3x4 matrix `[A | t]`.
+    #[default]
+    Affine,
+    /// `[s R | t]`: a rotation `R`, a uniform scale `s > 0` and a translation.
+    Similarity,
+    /// `[R | t]`: a rotation and a translation.
+    Rigid,
+}
+
+impl std::str::FromStr for Transform {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "affine" => Ok(Transform::Affine),
+            "similarity" => Ok(Transform::Similarity),
+            "rigid" => Ok(Transform::Rigid),
+            _ => Err(format!("{s:?} is not affine, similarity or rigid")),
+        }
+    }
+}
+
+impl std::fmt::Display for Transform {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Transform::Affine => "affine",
+            Transform::Similarity => "similarity",
+            Transform::Rigid => "rigid",
+        })
+    }
+}
+
 /// A Linear Blend Skinning rig:
 ///
 /// `v_ip = sum_j w_ij T_jp [r_i; 1]`
@@ -47,6 +82,7 @@ pub struct Rig {
     handles: usize,
     weights: Vec<f32>,
     transforms: Vec<Affine>,
+    kind: Transform,
 }
 
 impl Rig {
@@ -89,7 +125,20 @@ impl Rig {
             handles,
             weights,
             transforms,
+            kind: Transform::Affine,
         })
+    }
+
+    /// The same rig, declaring that its handles are of kind `kind` (the fit that made it kept
+    /// them so; later refits, such as the quantiser's closed loop, keep the kind).
+    pub fn with_transform(mut self, kind: Transform) -> Rig {
+        self.kind = kind;
+        self
+    }
+
+    /// The kind of its handles.
+    pub fn transform(&self) -> Transform {
+        self.kind
     }
 
     /// Number of vertices N.

@@ -12,10 +12,12 @@
 
 mod anderson;
 mod flat;
+pub(crate) mod handles;
 mod init;
 mod linalg;
 mod problem;
 mod simplex;
+mod sparse;
 pub(crate) mod weights;
 
 use std::time::Instant;
@@ -24,7 +26,7 @@ use nalgebra::DMatrix;
 
 use crate::animation::Animation;
 use crate::metrics;
-use crate::rig::{Rig, RigError};
+use crate::rig::{Rig, RigError, Transform};
 use crate::skinning::Affine;
 use crate::topology::OneRings;
 use problem::Problem;
@@ -62,6 +64,29 @@ pub struct FitParams {
     /// Optimise the rest positions too, alternating with weights and handles (Kavan et al.
     /// 2010): the codec stores whatever rest pose fits best.
     pub rest_update: bool,
+    /// At most this many weights per vertex, fitted as a sparse rig (the `sparse` fit:
+    /// clustering, then alternating K-sparse weights and handles) instead of the dense flat
+    /// intersection; `None`: dense.
+    pub influences: Option<usize>,
+    /// The kind of the handles. Anything but [`Transform::Affine`] takes the sparse fit (with
+    /// K = h when `influences` is `None`).
+    pub transform: Transform,
+}
+
+impl FitParams {
+    /// True when the sparse fit serves these parameters.
+    pub fn is_sparse(&self) -> bool {
+        self.influences.is_some() || self.transform != Transform::Affine
+    }
+
+    /// The sparse fit's iteration cap: the one given, or `2e8 / (N P h)` clamped to 60..=300
+    /// (an iteration costs about `N P h`: small clips get more of them).
+    pub fn sparse_iteration_cap(&self, vertices: usize, frames: usize) -> usize {
+        self.max_iterations.unwrap_or_else(|| {
+            let cost = (vertices * frames * self.handles) as f64;
+            ((2e8 / cost.max(1.0)) as usize).clamp(60, 300)
+        })
+    }
 }
 
 impl FitParams {
@@ -87,6 +112,8 @@ impl Default for FitParams {
             acceleration: true,
             rest_pose: RestPose::Input,
             rest_update: true,
+            influences: None,
+            transform: Transform::Affine,
         }
     }
 }
@@ -145,6 +172,10 @@ pub enum Stage {
     Flat,
     /// Step 4: minimum-volume simplex.
     Simplex,
+    /// Sparse fit: clustering the vertices by motion.
+    Clustering,
+    /// Sparse fit: alternating sparse weights, rest positions and handles.
+    Sparse,
 }
 
 /// A progress report.
@@ -177,14 +208,15 @@ pub struct FitReport {
     pub erms_flat: f64,
     /// E_RMS of the final rig, by skinning it (f32) and comparing with the input.
     pub erms: f64,
-    /// Volume of the final simplex relative to the feasible start simplex.
+    /// Volume of the final simplex relative to the feasible start simplex (1 for a sparse fit).
     pub simplex_volume_ratio: f64,
     /// Newton iterations of the simplex solve.
     pub simplex_iterations: usize,
     /// Vertices left outside the simplex (wild affine weights far from the others), whose
     /// weights were then fitted on their own, non-negative, against the final handles.
     pub simplex_outside: usize,
-    /// Seconds per stage: local fits, PCA, flat, simplex.
+    /// Seconds per stage: local fits, PCA, flat, simplex (sparse fit: clustering, 0,
+    /// alternation, 0).
     pub seconds: [f64; 4],
 }
 
@@ -253,6 +285,9 @@ pub fn fit_with_progress(
         RestPose::Input => animation.rest.clone(),
         RestPose::Frame(f) => animation.frame(f).to_vec(),
     };
+    if params.is_sparse() {
+        return fit_sparse(animation, &rest, params, progress);
+    }
     let cap = params.iteration_cap(animation.vertices());
     let report = |stage, iteration, erms| Progress {
         stage,
@@ -367,15 +402,7 @@ pub fn fit_with_progress(
         with_weights(rig, &outside_weights)?
     };
     seconds[3] = clock.elapsed().as_secs_f64();
-    // The encoder's error check: skin every frame with the one skinning routine.
-    let mut acc = metrics::ErrorAccumulator::for_animation(animation);
-    let mut frame = vec![[0f32; 3]; animation.vertices()];
-    for p in 0..rig.frames() {
-        rig.skin_frame(p, &mut frame);
-        acc.add_frame(animation.frame(p), &frame)
-            .map_err(|_| FitError::Internal)?;
-    }
-    let erms = acc.report().erms;
+    let erms = rig_erms(&rig, animation)?;
     Ok(Fitted {
         rig,
         report: FitReport {
@@ -392,6 +419,102 @@ pub fn fit_with_progress(
             seconds,
         },
     })
+}
+
+/// The sparse fit (module `sparse`), reported like the dense one.
+fn fit_sparse(
+    animation: &Animation,
+    rest: &[[f32; 3]],
+    params: &FitParams,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<Fitted, FitError> {
+    let h = params.handles;
+    let k = params.influences.unwrap_or(h).clamp(1, h);
+    let cap = params.sparse_iteration_cap(animation.vertices(), animation.frames());
+    let pb = sparse::SparseParams {
+        handles: h,
+        influences: k,
+        kind: params.transform,
+        iterations: cap,
+        tolerance: params.tolerance,
+        rest_update: params.rest_update,
+        acceleration: params.acceleration,
+    };
+    let d = animation.rest_bounds().diagonal().max(f64::MIN_POSITIVE);
+    let scale =
+        1000.0 / (d / 2.0) / (3.0 * (animation.vertices() * animation.frames()) as f64).sqrt();
+    progress(&Progress {
+        stage: Stage::Clustering,
+        iteration: 0,
+        max_iterations: cap,
+        erms: None,
+    });
+    let clock = Instant::now();
+    let mut clustered = 0.0;
+    let fitted = sparse::fit(animation, rest, &pb, &mut |iteration, energy| {
+        if iteration == 0 {
+            clustered = clock.elapsed().as_secs_f64();
+        }
+        progress(&Progress {
+            stage: Stage::Sparse,
+            iteration,
+            max_iterations: cap,
+            erms: Some(energy.max(0.0).sqrt() * scale),
+        });
+    });
+    let seconds = [
+        clustered,
+        0.0,
+        clock.elapsed().as_secs_f64() - clustered,
+        0.0,
+    ];
+    let mut weights = vec![0f32; animation.vertices() * h];
+    for (i, row) in fitted.sparse.iter().enumerate() {
+        for &(j, w) in row {
+            weights[i * h + j as usize] = w as f32;
+        }
+    }
+    let rig = Rig::new(
+        fitted.rest.iter().map(|r| r.map(|x| x as f32)).collect(),
+        h,
+        weights,
+        fitted
+            .transforms
+            .iter()
+            .map(|t| t.map(|x| x as f32))
+            .collect(),
+    )?
+    .with_transform(params.transform);
+    let erms = rig_erms(&rig, animation)?;
+    Ok(Fitted {
+        rig,
+        report: FitReport {
+            handles_requested: h,
+            handles: h,
+            pca_vertices: (0, 0),
+            iterations: fitted.iterations,
+            accelerated_steps: 0,
+            erms_flat: fitted.energy.max(0.0).sqrt() * scale,
+            erms,
+            simplex_volume_ratio: 1.0,
+            simplex_iterations: 0,
+            simplex_outside: 0,
+            seconds,
+        },
+    })
+}
+
+/// The encoder's error check: E_RMS of a rig, skinning every frame with the one skinning
+/// routine.
+fn rig_erms(rig: &Rig, animation: &Animation) -> Result<f64, FitError> {
+    let mut acc = metrics::ErrorAccumulator::for_animation(animation);
+    let mut frame = vec![[0f32; 3]; animation.vertices()];
+    for p in 0..rig.frames() {
+        rig.skin_frame(p, &mut frame);
+        acc.add_frame(animation.frame(p), &frame)
+            .map_err(|_| FitError::Internal)?;
+    }
+    Ok(acc.report().erms)
 }
 
 /// A clip whose frames are all the same, bit for bit: one identity handle, with that frame

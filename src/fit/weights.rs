@@ -126,12 +126,23 @@ pub(crate) fn nonnegative_weights(
     k: usize,
 ) -> Vec<(u32, f64)> {
     let (gram, b) = normal_equations(m, h, rest, cand, animation, i, transforms);
+    nonnegative_solve(&gram, &b, cand, k)
+}
+
+/// The constrained least squares of [`nonnegative_weights`] on given normal equations over
+/// the candidates `cand`: `min w^T G w - 2 b^T w`, `sum w = 1`, `w >= 0`, `|supp w| <= k`.
+pub(crate) fn nonnegative_solve(
+    gram: &[f64],
+    b: &[f64],
+    cand: &[usize],
+    k: usize,
+) -> Vec<(u32, f64)> {
     let c = cand.len();
     let trace: f64 = (0..c).map(|x| gram[x * c + x]).sum();
     let ridge = 1e-10 * (trace / c as f64).max(f64::MIN_POSITIVE);
     let mut active: Vec<usize> = (0..c).collect();
     loop {
-        let Some((w, cost)) = solve_on(&gram, &b, c, &active, ridge) else {
+        let Some((w, cost)) = solve_on(gram, b, c, &active, ridge) else {
             // Singular even with the ridge: the single best handle.
             let x = (0..c)
                 .max_by(|&x, &y| {

@@ -128,6 +128,16 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
+    /// Export a .fsk rig as glTF 2.0 (.glb or .gltf): a skinned mesh, its skin and one
+    /// animation with a key per frame, for engines and DCC tools. Needs at most 8 influences
+    /// per vertex (encode with --influences 4 for most engines, or 8).
+    Export {
+        /// The .fsk file.
+        input: PathBuf,
+        /// The .glb (binary) or .gltf (JSON, buffer embedded) file to write.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
     /// Convert between .pc2, .mdd and OBJ sequences (chosen by the output's name).
     Convert {
         #[command(flatten)]
@@ -162,6 +172,16 @@ struct FitArgs {
     /// Keep the rest pose fixed (by default it is optimised with weights and handles).
     #[arg(long)]
     fixed_rest: bool,
+    /// At most this many weights per vertex: `all` (every handle: dense weights, the flat
+    /// intersection fit) or K in 1..=255, fitted as a sparse rig (clustering, then
+    /// alternating K-sparse weights and handles; engines play K <= 4, or 8 in two sets).
+    #[arg(long, default_value = "all")]
+    influences: flatskin::Influences,
+    /// Handle kind: affine (any 3x4 matrix), similarity (rotation, uniform scale,
+    /// translation) or rigid (rotation, translation: what TRS animation carries exactly).
+    /// Similarity and rigid take the sparse fit.
+    #[arg(long, default_value = "affine")]
+    transform: flatskin::Transform,
 }
 
 /// The default handle count.
@@ -201,6 +221,11 @@ impl FitArgs {
             acceleration: !self.no_acceleration,
             rest_pose: self.rest_frame.map_or(RestPose::Input, RestPose::Frame),
             rest_update: !self.fixed_rest,
+            influences: match self.influences {
+                flatskin::Influences::All => None,
+                flatskin::Influences::AtMost(k) => Some(k),
+            },
+            transform: self.transform,
         }
     }
 }
@@ -211,10 +236,6 @@ struct CodingArgs {
     /// Store everything as 32-bit floats (dense weights; the paper's convention).
     #[arg(long, conflicts_with_all = ["target_erms", "target_bpfv"])]
     lossless: bool,
-    /// At most this many weights per vertex: `all` (every handle: dense weights) or K in
-    /// 1..=255.
-    #[arg(long, default_value = "all")]
-    influences: flatskin::Influences,
     /// Weight precision in bits, 1..=16 (weights are multiples of 2^-bits and sum exactly to
     /// one) [default: automatic: the coarsest of 12..=16 bits, with rest and matrices two
     /// and one bits finer, whose decoded E_RMS is within 1.2x of the float rig's].
@@ -254,9 +275,9 @@ struct CodingArgs {
 }
 
 impl CodingArgs {
-    fn quantisation(&self) -> Quantisation {
+    fn quantisation(&self, influences: flatskin::Influences) -> Quantisation {
         Quantisation {
-            influences: self.influences,
+            influences,
             weight_bits: self
                 .weight_bits
                 .unwrap_or(Quantisation::default().weight_bits),
@@ -687,6 +708,8 @@ fn fit_progress(quiet: bool, trace: bool) -> (ProgressBar, impl FnMut(&Progress)
             Stage::Pca => "PCA start",
             Stage::Flat => "local/global",
             Stage::Simplex => "min-volume simplex",
+            Stage::Clustering => "clustering by motion",
+            Stage::Sparse => "sparse alternation",
         };
         if plain
             && (last_stage != Some(p.stage) || (p.iteration > 0 && p.iteration.is_multiple_of(10)))
@@ -902,7 +925,7 @@ fn encode(
     };
     if !coding.lossless && coding.target().is_none() {
         // Refuse bad settings before a fit that may take minutes.
-        coding.quantisation().validate()?;
+        coding.quantisation(args.influences).validate()?;
     }
     let mut summary = serde_json::Map::new();
     let (a, h, measured) = if let Some(percent) = coding.max_error {
@@ -965,12 +988,13 @@ fn encode(
             summary.insert("coding".into(), json!("lossless"));
             rate::encode_and_measure(rig, &a, &rate::Coding::Lossless, &options)?
         } else if coding.open_loop {
-            let q = coding.quantisation();
+            let q = coding.quantisation(args.influences);
             summary.insert("coding".into(), json!("quantised"));
             summary.insert("settings".into(), quantisation_json(&q, rig.handles()));
             rate::encode_and_measure(rig, &a, &rate::Coding::Quantised(q), &options)?
         } else if coding.explicit_precision() {
-            let (m, q, cmp) = rate::encode_best_loop(rig, &a, &coding.quantisation(), &options)?;
+            let (m, q, cmp) =
+                rate::encode_best_loop(rig, &a, &coding.quantisation(args.influences), &options)?;
             summary.insert("coding".into(), json!("quantised"));
             summary.insert("settings".into(), quantisation_json(&q, rig.handles()));
             summary.insert("open_loop_erms".into(), json!(cmp.open_loop_erms));
@@ -979,7 +1003,7 @@ fn encode(
         } else {
             let bar = Status::new(quiet || as_json);
             let mut progress = |m: &str| bar.say(format!("quantising: {m}"));
-            let influences = coding.influences.count(rig.handles());
+            let influences = args.influences.count(rig.handles());
             let (m, q, trials) = rate::encode_near_rig(
                 rig,
                 &a,
@@ -1154,6 +1178,51 @@ fn decode_frames<R: std::io::Read>(
         }
     }
     (positions, None)
+}
+
+fn export(input: &Path, output: &Path) -> Result<()> {
+    let packing = match output
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .as_deref()
+    {
+        Some("glb") => flatskin::gltf::Packing::Glb,
+        Some("gltf") => flatskin::gltf::Packing::Gltf,
+        _ => bail!(
+            "{}: export writes glTF 2.0; name the output *.glb (binary) or *.gltf (JSON)",
+            output.display()
+        ),
+    };
+    let folder = output
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    if !folder.is_dir() {
+        bail!(
+            "{}: the folder {} does not exist",
+            output.display(),
+            folder.display()
+        );
+    }
+    output::refuse_inputs(&[output.to_path_buf()], &[input.to_path_buf()])?;
+    let name = input.display().to_string();
+    let file = std::fs::File::open(input).with_context(|| name.clone())?;
+    let (bytes, report) = flatskin::gltf::export(std::io::BufReader::new(file), packing)
+        .with_context(|| name.clone())?;
+    formats::write_file(output, |w| std::io::Write::write_all(w, &bytes))?;
+    eprintln!(
+        "wrote {}: {} handles ({} joints: {} rigid or similarity, {} affine as two-node chains), {} influences per vertex, {} keys {:.4} s apart, {} bytes",
+        output.display(),
+        report.handles,
+        report.joints,
+        report.single_joints,
+        report.chains,
+        report.influence_slots,
+        report.frames,
+        report.frame_seconds,
+        bytes.len()
+    );
+    Ok(())
 }
 
 fn decode(input: &Path, output: &Path, range: Option<FrameRange>) -> Result<()> {
@@ -1334,6 +1403,7 @@ fn run(cli: Cli) -> Result<()> {
             *json,
         ),
         Command::Convert { input, output } => convert(input, output),
+        Command::Export { input, output } => export(input, output),
         Command::Encode {
             input,
             output,

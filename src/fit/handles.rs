@@ -1,0 +1,308 @@
+//! The handle and rest-pose steps of an alternation on sparse weights, shared by the sparse
+//! fit and the quantiser's closed loop: for given weights, the best handle matrices of each
+//! kind ([`Transform`]), and the best rest positions.
+
+use nalgebra::{DMatrix, Matrix3, Vector3};
+use rayon::prelude::*;
+
+use crate::animation::Animation;
+use crate::rig::Transform;
+
+/// Vertices per parallel block of the least-squares sums (fixed, so results do not depend on
+/// the thread count).
+const BLOCK: usize = 512;
+
+/// Sparse weights: per vertex, (handle, weight) pairs.
+pub(crate) type Sparse = Vec<Vec<(u32, f64)>>;
+
+/// The handle step for handles of kind `kind`: [`affine_handles`] or [`rigid_handles`].
+pub(crate) fn fit_handles(
+    kind: Transform,
+    rest: &[[f64; 3]],
+    sparse: &Sparse,
+    animation: &Animation,
+    h: usize,
+    previous: &[[f64; 12]],
+) -> Vec<[f64; 12]> {
+    match kind {
+        Transform::Affine => affine_handles(rest, sparse, animation, h, previous),
+        Transform::Rigid | Transform::Similarity => {
+            rigid_handles(kind, rest, sparse, animation, h, previous, 1)
+        }
+    }
+}
+
+/// The global step on sparse weights: for every frame, the matrices minimising
+/// `sum_i |sum_j w_ij T_j [r_i; 1] - v_i|^2`, from the normal equations
+/// `(G + lambda I) X = B + lambda X_0` with `G = sum_i a_i a_i^T`, `a_i = w_i (x) [r_i; 1]`
+/// (4h entries), one right-hand side per frame and coordinate, and a tiny `lambda` that pulls
+/// handles without vertices to their previous matrices `X_0`.
+pub(crate) fn affine_handles(
+    rest: &[[f64; 3]],
+    sparse: &Sparse,
+    animation: &Animation,
+    h: usize,
+    previous: &[[f64; 12]],
+) -> Vec<[f64; 12]> {
+    let (n, p) = (rest.len(), animation.frames());
+    let m = 4 * h;
+    let blocks: Vec<(DMatrix<f64>, DMatrix<f64>)> = (0..n.div_ceil(BLOCK))
+        .into_par_iter()
+        .map(|b| {
+            let mut g = DMatrix::<f64>::zeros(m, m);
+            let mut rhs = DMatrix::<f64>::zeros(m, 3 * p);
+            let mut a = Vec::new();
+            for i in b * BLOCK..(n.min((b + 1) * BLOCK)) {
+                let r = [rest[i][0], rest[i][1], rest[i][2], 1.0];
+                a.clear();
+                for &(j, w) in &sparse[i] {
+                    for c in 0..4 {
+                        a.push((4 * j as usize + c, w * r[c]));
+                    }
+                }
+                for &(k, x) in &a {
+                    for &(l, y) in &a {
+                        g[(k, l)] += x * y;
+                    }
+                }
+                for f in 0..p {
+                    let v = animation.frame(f)[i];
+                    for &(k, x) in &a {
+                        for c in 0..3 {
+                            rhs[(k, 3 * f + c)] += x * v[c] as f64;
+                        }
+                    }
+                }
+            }
+            (g, rhs)
+        })
+        .collect();
+    let mut g = DMatrix::<f64>::zeros(m, m);
+    let mut rhs = DMatrix::<f64>::zeros(m, 3 * p);
+    for (gb, rb) in blocks {
+        g += gb;
+        rhs += rb;
+    }
+    let lambda = 1e-9 * (g.trace() / m as f64).max(f64::MIN_POSITIVE);
+    for k in 0..m {
+        g[(k, k)] += lambda;
+    }
+    for f in 0..p {
+        for j in 0..h {
+            for row in 0..3 {
+                for c in 0..4 {
+                    rhs[(4 * j + c, 3 * f + row)] += lambda * previous[f * h + j][4 * row + c];
+                }
+            }
+        }
+    }
+    let Some(chol) = g.cholesky() else {
+        return previous.to_vec();
+    };
+    let x = chol.solve(&rhs);
+    let mut out = vec![[0f64; 12]; p * h];
+    for f in 0..p {
+        for j in 0..h {
+            for row in 0..3 {
+                for c in 0..4 {
+                    out[f * h + j][4 * row + c] = x[(4 * j + c, 3 * f + row)];
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The rest-pose step: every vertex's rest position given its weights and the matrices,
+/// `min_r sum_p |B_ip r + c_ip - v_ip|^2` with `[B_ip | c_ip] = sum_j w_ij T_jp` (a 3x3 solve;
+/// a vertex whose normal matrix is singular keeps its position).
+pub(crate) fn rest_positions(
+    rest: &mut [[f64; 3]],
+    sparse: &Sparse,
+    animation: &Animation,
+    h: usize,
+    transforms: &[[f64; 12]],
+) {
+    let p = animation.frames();
+    rest.par_iter_mut().enumerate().for_each(|(i, r)| {
+        let mut n = nalgebra::Matrix3::<f64>::zeros();
+        let mut rhs = nalgebra::Vector3::<f64>::zeros();
+        for f in 0..p {
+            let mut b = [0f64; 12];
+            for &(j, w) in &sparse[i] {
+                let t = &transforms[f * h + j as usize];
+                for e in 0..12 {
+                    b[e] += w * t[e];
+                }
+            }
+            let v = animation.frame(f)[i];
+            for x in 0..3 {
+                let row = nalgebra::Vector3::new(b[4 * x], b[4 * x + 1], b[4 * x + 2]);
+                n += row * row.transpose();
+                rhs += row * (v[x] as f64 - b[4 * x + 3]);
+            }
+        }
+        let ridge = 1e-9 * n.trace().max(f64::MIN_POSITIVE);
+        let current = nalgebra::Vector3::new(r[0], r[1], r[2]);
+        n += nalgebra::Matrix3::identity() * ridge;
+        rhs += current * ridge;
+        if let Some(x) = n.cholesky().map(|c| c.solve(&rhs))
+            && x.iter().all(|v| v.is_finite())
+        {
+            *r = [x[0], x[1], x[2]];
+        }
+    });
+}
+
+/// The handle step for rigid or similarity handles (`T = [s R | t]`, `R` a rotation, `s = 1`
+/// for rigid, `s > 0` for similarity), by block coordinate descent as in SSDR (Le and Deng
+/// 2012): `sweeps` passes over the handles, each frame on its own; handle `j` minimises
+///
+/// `sum_i |w_ij T_j [r_i; 1] - q_i|^2`, `q_i = v_i - sum_{l != j} w_il T_l [r_i; 1]`,
+///
+/// a weighted Procrustes problem (weights `w_ij^2`, targets `q_i / w_ij`) solved by the SVD of
+/// `sum_i w_ij q_i (r_i - c)^T` with `c` the `w^2`-weighted centroid of the rest positions.
+/// Handles without vertices keep their previous matrices.
+pub(crate) fn rigid_handles(
+    kind: Transform,
+    rest: &[[f64; 3]],
+    sparse: &Sparse,
+    animation: &Animation,
+    h: usize,
+    previous: &[[f64; 12]],
+    sweeps: usize,
+) -> Vec<[f64; 12]> {
+    // Per handle, its vertices and weights, and the w^2-weighted centroid and spread.
+    let mut members: Vec<Vec<(u32, f64)>> = vec![Vec::new(); h];
+    for (i, row) in sparse.iter().enumerate() {
+        for &(j, w) in row {
+            if w > 0.0 {
+                members[j as usize].push((i as u32, w));
+            }
+        }
+    }
+    let moments: Vec<(f64, [f64; 3], f64)> = members
+        .iter()
+        .map(|m| {
+            let mass: f64 = m.iter().map(|&(_, w)| w * w).sum();
+            let mut c = [0f64; 3];
+            for &(i, w) in m {
+                for a in 0..3 {
+                    c[a] += w * w * rest[i as usize][a];
+                }
+            }
+            if mass > 0.0 {
+                c = c.map(|x| x / mass);
+            }
+            let spread: f64 = m
+                .iter()
+                .map(|&(i, w)| {
+                    w * w
+                        * (0..3)
+                            .map(|a| (rest[i as usize][a] - c[a]).powi(2))
+                            .sum::<f64>()
+                })
+                .sum();
+            (mass, c, spread)
+        })
+        .collect();
+    let mut out = previous.to_vec();
+    out.par_chunks_mut(h).enumerate().for_each(|(f, frame)| {
+        let v = animation.frame(f);
+        // The current reconstruction of every vertex of the frame.
+        let mut u: Vec<[f64; 3]> = rest
+            .iter()
+            .zip(sparse)
+            .map(|(r, row)| {
+                let mut x = [0f64; 3];
+                for &(j, w) in row {
+                    let y = apply(&frame[j as usize], r);
+                    for a in 0..3 {
+                        x[a] += w * y[a];
+                    }
+                }
+                x
+            })
+            .collect();
+        for _ in 0..sweeps {
+            for j in 0..h {
+                let (mass, c, spread) = moments[j];
+                if mass <= 0.0 {
+                    continue;
+                }
+                let old = frame[j];
+                // sum_i w q_i (r_i - c)^T and the weighted target centroid sum_i w q_i / mass.
+                let mut cross = Matrix3::<f64>::zeros();
+                let mut target = Vector3::<f64>::zeros();
+                for &(i, w) in &members[j] {
+                    let (i, r) = (i as usize, &rest[i as usize]);
+                    let own = apply(&old, r);
+                    let q = Vector3::from_fn(|a, _| v[i][a] as f64 - (u[i][a] - w * own[a]));
+                    let d = Vector3::new(r[0] - c[0], r[1] - c[1], r[2] - c[2]);
+                    cross += w * q * d.transpose();
+                    target += w * q;
+                }
+                target /= mass;
+                let Some(new) = procrustes(kind, &cross, &target, &c, spread) else {
+                    continue;
+                };
+                for &(i, w) in &members[j] {
+                    let (i, r) = (i as usize, &rest[i as usize]);
+                    let (a0, a1) = (apply(&old, r), apply(&new, r));
+                    for a in 0..3 {
+                        u[i][a] += w * (a1[a] - a0[a]);
+                    }
+                }
+                frame[j] = new;
+            }
+        }
+    });
+    out
+}
+
+/// The weighted Procrustes solution `[s R | t]` from the cross-covariance
+/// `sum_i a_i (y_i - y_c)(x_i - c)^T`, the target centroid `y_c`, the source centroid `c` and
+/// spread `sum_i a_i |x_i - c|^2`: `R = U diag(1, 1, det(U V^T)) V^T` from the SVD
+/// `U S V^T` of the cross-covariance, `s = tr(diag(1, 1, det) S) / spread` for a similarity
+/// (1 for rigid), `t = y_c - s R c`. `None` when the SVD fails or the result is not finite.
+pub(crate) fn procrustes(
+    kind: Transform,
+    cross: &Matrix3<f64>,
+    target: &Vector3<f64>,
+    c: &[f64; 3],
+    spread: f64,
+) -> Option<[f64; 12]> {
+    let svd = cross.svd(true, true);
+    let (uu, vt) = (svd.u?, svd.v_t?);
+    let sign = if (uu * vt).determinant() < 0.0 {
+        -1.0
+    } else {
+        1.0
+    };
+    let rot = uu * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, sign)) * vt;
+    let scale = match kind {
+        Transform::Similarity if spread > 0.0 => {
+            let s =
+                (svd.singular_values[0] + svd.singular_values[1] + sign * svd.singular_values[2])
+                    / spread;
+            if s > 0.0 { s } else { 1.0 }
+        }
+        _ => 1.0,
+    };
+    let t = target - scale * rot * Vector3::new(c[0], c[1], c[2]);
+    let mut out = [0f64; 12];
+    for row in 0..3 {
+        for col in 0..3 {
+            out[4 * row + col] = scale * rot[(row, col)];
+        }
+        out[4 * row + 3] = t[row];
+    }
+    out.iter().all(|x| x.is_finite()).then_some(out)
+}
+
+/// `T [r; 1]` for a row-major 3x4 matrix.
+pub(crate) fn apply(t: &[f64; 12], r: &[f64; 3]) -> [f64; 3] {
+    std::array::from_fn(|a| {
+        t[4 * a] * r[0] + t[4 * a + 1] * r[1] + t[4 * a + 2] * r[2] + t[4 * a + 3]
+    })
+}

@@ -1,0 +1,612 @@
+//! Sparse rigs fitted as such: at most K influences per vertex and handles of one kind
+//! ([`Transform`]: affine, similarity or rigid), the rig an engine plays.
+//!
+//! The flat-intersection fit finds the best dense rig, whose handles sit at the corners of a
+//! simplex around the data; truncating its weights to K loses much (horse-gallop, h = 30:
+//! E_RMS 0.16 dense, 2.3 at K = 4). A sparse rig wants handles that each follow one part of
+//! the mesh, so this fit starts from a clustering of the vertices by their motion and
+//! alternates cheap steps on the sparse problem itself, as Smooth Skinning Decomposition with
+//! Rigid Bones (Le and Deng 2012) and Kavan et al. (2010) do:
+//!
+//! 1. **Seeds**: k-means++ over the vertices, where a seed is the rigid motion of a vertex's
+//!    one-ring (Procrustes, frame by frame) and a vertex's distance to it is its error
+//!    `e(i, T) = sum_p |T_p [r_i; 1] - v_ip|^2`.
+//! 2. **Clusters**: Lloyd rounds: every vertex goes to the handle that explains it best, every
+//!    handle is refitted to its vertices (rigid, or similarity for the other kinds).
+//! 3. **Alternation** from one-hot weights, until the energy stops falling:
+//!    - weights: per vertex, `min sum_p |sum_j w_j T_jp [r_i; 1] - v_ip|^2` with `w >= 0`,
+//!      `sum w = 1`, at most K non-zero, among the handles of its own and its neighbours'
+//!      supports and the two that explain it best alone;
+//!    - rest positions given weights and handles (optional);
+//!    - handles given weights: affine by least squares, rigid and similarity by block
+//!      coordinate descent on weighted Procrustes problems ([`handles`](super::handles)).
+
+use nalgebra::{DMatrix, Matrix3, Vector3};
+use rayon::prelude::*;
+
+use super::anderson::Anderson;
+use super::handles::{Sparse, apply, fit_handles, procrustes, rigid_handles};
+use super::linalg::SplitMix;
+use super::weights::{nonnegative_solve, pair_moments};
+use crate::animation::Animation;
+use crate::rig::Transform;
+use crate::topology::OneRings;
+
+/// Vertices per parallel block of the trajectory products.
+const BLOCK: usize = 512;
+
+/// Seeds drawn per handle by greedy k-means++.
+const SEED_DRAWS: usize = 4;
+
+/// An alternation has settled when an iteration gains less than this share of the energy.
+const SETTLED: f64 = 2e-3;
+
+/// Iterations between re-seedings at most.
+const RESEED_AFTER: usize = 10;
+
+/// Re-seedings of the least used handle at most.
+const RESEEDS: usize = 8;
+
+/// Lloyd rounds of the clustering.
+const LLOYD_ROUNDS: usize = 12;
+
+/// Handles that explain a vertex best alone among its candidates in the weight step.
+const SINGLES: usize = 4;
+
+/// Past steps mixed by Anderson acceleration.
+const ANDERSON_DEPTH: usize = 5;
+
+/// What the sparse fit produced (in the input's coordinates, f64).
+pub(crate) struct SparseRig {
+    pub rest: Vec<[f64; 3]>,
+    pub sparse: Sparse,
+    pub transforms: Vec<[f64; 12]>,
+    pub iterations: usize,
+    pub energy: f64,
+}
+
+/// The sum of squared errors of a sparse rig over every vertex and frame.
+pub(crate) fn energy(
+    rest: &[[f64; 3]],
+    sparse: &Sparse,
+    animation: &Animation,
+    h: usize,
+    transforms: &[[f64; 12]],
+) -> f64 {
+    (0..animation.frames())
+        .into_par_iter()
+        .map(|f| {
+            let v = animation.frame(f);
+            let t = &transforms[f * h..(f + 1) * h];
+            rest.iter()
+                .zip(sparse)
+                .zip(v)
+                .map(|((r, row), v)| {
+                    let mut x = [0f64; 3];
+                    for &(j, w) in row {
+                        let y = apply(&t[j as usize], r);
+                        for a in 0..3 {
+                            x[a] += w * y[a];
+                        }
+                    }
+                    (0..3).map(|a| (x[a] - v[a] as f64).powi(2)).sum::<f64>()
+                })
+                .sum::<f64>()
+        })
+        .sum()
+}
+
+/// The rigid motion of vertex `i`'s one-ring (with `i`), frame by frame (Procrustes).
+fn ring_motion(
+    rest: &[[f64; 3]],
+    rings: &OneRings,
+    animation: &Animation,
+    i: usize,
+) -> Vec<[f64; 12]> {
+    let members: Vec<usize> = std::iter::once(i)
+        .chain(rings.ring(i).iter().map(|&k| k as usize))
+        .collect();
+    let mass = members.len() as f64;
+    let mut c = [0f64; 3];
+    for &k in &members {
+        for a in 0..3 {
+            c[a] += rest[k][a] / mass;
+        }
+    }
+    let spread: f64 = members
+        .iter()
+        .map(|&k| (0..3).map(|a| (rest[k][a] - c[a]).powi(2)).sum::<f64>())
+        .sum();
+    (0..animation.frames())
+        .map(|f| {
+            let v = animation.frame(f);
+            let mut cross = Matrix3::<f64>::zeros();
+            let mut target = Vector3::<f64>::zeros();
+            for &k in &members {
+                let q = Vector3::from_fn(|a, _| v[k][a] as f64);
+                let d = Vector3::from_fn(|a, _| rest[k][a] - c[a]);
+                cross += q * d.transpose();
+                target += q / mass;
+            }
+            procrustes(Transform::Rigid, &cross, &target, &c, spread).unwrap_or(IDENTITY)
+        })
+        .collect()
+}
+
+/// The identity 3x4 matrix.
+const IDENTITY: [f64; 12] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+
+/// Every vertex's error under one handle's motion `t` (P matrices).
+fn errors_under(rest: &[[f64; 3]], animation: &Animation, t: &[[f64; 12]]) -> Vec<f64> {
+    (0..rest.len())
+        .into_par_iter()
+        .map(|i| {
+            (0..animation.frames())
+                .map(|f| {
+                    let y = apply(&t[f], &rest[i]);
+                    let v = animation.frame(f)[i];
+                    (0..3).map(|a| (y[a] - v[a] as f64).powi(2)).sum::<f64>()
+                })
+                .sum()
+        })
+        .collect()
+}
+
+/// Steps 1 and 2: h handles from a clustering of the vertices by motion, and every vertex's
+/// cluster.
+fn cluster(
+    rest: &[[f64; 3]],
+    rings: &OneRings,
+    animation: &Animation,
+    (frames, norms): (&DMatrix<f64>, &[f64]),
+    h: usize,
+    kind: Transform,
+) -> (Vec<[f64; 12]>, Vec<u32>) {
+    let (n, p) = (rest.len(), animation.frames());
+    let mut rng = SplitMix(0x5EED_F1A7);
+    // Handle-major while seeding: motion[j] = P matrices.
+    let mut motion: Vec<Vec<[f64; 12]>> = Vec::with_capacity(h);
+    let mut best = vec![f64::INFINITY; n];
+    let mut label = vec![0u32; n];
+    while motion.len() < h {
+        let total: f64 = best.iter().filter(|e| e.is_finite()).sum();
+        // Greedy k-means++: of a few seeds drawn in proportion to the error, the one that
+        // lowers the total most.
+        let draws = if motion.is_empty() || total <= 0.0 {
+            1
+        } else {
+            SEED_DRAWS
+        };
+        let mut chosen: Option<(f64, Vec<[f64; 12]>, Vec<f64>)> = None;
+        for _ in 0..draws {
+            let seed = if motion.is_empty() || total <= 0.0 {
+                (rng.next_u64() % n as u64) as usize
+            } else {
+                let mut x = rng.uniform() * total;
+                let mut pick = n - 1;
+                for (i, &e) in best.iter().enumerate() {
+                    x -= e;
+                    if x <= 0.0 {
+                        pick = i;
+                        break;
+                    }
+                }
+                pick
+            };
+            let t = ring_motion(rest, rings, animation, seed);
+            let e = errors_under(rest, animation, &t);
+            let after: f64 = e.iter().zip(&best).map(|(a, b)| a.min(*b)).sum();
+            if chosen.as_ref().is_none_or(|c| after < c.0) {
+                chosen = Some((after, t, e));
+            }
+        }
+        let (_, t, e) = chosen.expect("at least one draw");
+        let j = motion.len() as u32;
+        for i in 0..n {
+            if e[i] < best[i] {
+                best[i] = e[i];
+                label[i] = j;
+            }
+        }
+        motion.push(t);
+    }
+    let cluster_kind = if kind == Transform::Rigid {
+        Transform::Rigid
+    } else {
+        Transform::Similarity
+    };
+    // Frame-major from here on.
+    let mut transforms: Vec<[f64; 12]> = (0..p * h).map(|x| motion[x % h][x / h]).collect();
+    for _ in 0..LLOYD_ROUNDS {
+        let sparse: Sparse = label.iter().map(|&j| vec![(j, 1.0)]).collect();
+        transforms = rigid_handles(cluster_kind, rest, &sparse, animation, h, &transforms, 1);
+        // Reassign; an emptied handle takes the worst-explained vertex's ring.
+        let m = pair_moments(&transforms, h, p);
+        let products = trajectory_products(frames, &transforms, h);
+        let errors: Vec<(u32, f64)> = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                let b = projections(&products, &rest[i], i, h);
+                let r = [rest[i][0], rest[i][1], rest[i][2], 1.0];
+                let e = |j: usize| {
+                    let mm = &m[j * h + j];
+                    let mut g = 0.0;
+                    for a in 0..4 {
+                        for c in 0..4 {
+                            g += r[a] * mm[4 * a + c] * r[c];
+                        }
+                    }
+                    (g - 2.0 * b[j] + norms[i]).max(0.0)
+                };
+                let j = (0..h).min_by(|&x, &y| e(x).total_cmp(&e(y))).unwrap_or(0);
+                (j as u32, e(j))
+            })
+            .collect();
+        let changed = errors
+            .iter()
+            .zip(&label)
+            .filter(|(e, l)| e.0 != **l)
+            .count();
+        for (l, e) in label.iter_mut().zip(&errors) {
+            *l = e.0;
+        }
+        let mut count = vec![0usize; h];
+        for &l in &label {
+            count[l as usize] += 1;
+        }
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&a, &b| errors[b].1.total_cmp(&errors[a].1));
+        let mut worst = order.into_iter();
+        let mut reseeded = false;
+        for j in 0..h {
+            if count[j] == 0
+                && let Some(i) = worst.next()
+            {
+                let t = ring_motion(rest, rings, animation, i);
+                for f in 0..p {
+                    transforms[f * h + j] = t[f];
+                }
+                count[label[i] as usize] -= 1;
+                label[i] = j as u32;
+                reseeded = true;
+            }
+        }
+        if changed == 0 && !reseeded {
+            break;
+        }
+    }
+    (transforms, label)
+}
+
+/// The rest-pose step ([`rest_positions`](super::handles::rest_positions)) from the pair
+/// moments and the trajectory products, without a pass over the frames:
+/// `min_r r^T N r - 2 r^T c` with `N = sum_jl w_j w_l M_jl[0..3, 0..3]` and
+/// `c = sum_j w_j B[i, 4j + 0..3] - sum_jl w_j w_l M_jl[0..3, 3]`.
+fn rest_from_moments(
+    rest: &mut [[f64; 3]],
+    sparse: &Sparse,
+    m: &[[f64; 16]],
+    products: &DMatrix<f64>,
+    h: usize,
+) {
+    rest.par_iter_mut().enumerate().for_each(|(i, r)| {
+        let mut n = Matrix3::<f64>::zeros();
+        let mut c = Vector3::<f64>::zeros();
+        for &(j, wj) in &sparse[i] {
+            let j = j as usize;
+            for a in 0..3 {
+                c[a] += wj * products[(i, 4 * j + a)];
+            }
+            for &(l, wl) in &sparse[i] {
+                let l = l as usize;
+                let (mm, swap) = if j <= l {
+                    (&m[j * h + l], false)
+                } else {
+                    (&m[l * h + j], true)
+                };
+                let at = |x: usize, y: usize| if swap { mm[4 * y + x] } else { mm[4 * x + y] };
+                for a in 0..3 {
+                    for b in 0..3 {
+                        n[(a, b)] += wj * wl * at(a, b);
+                    }
+                    c[a] -= wj * wl * at(a, 3);
+                }
+            }
+        }
+        let ridge = 1e-9 * n.trace().max(f64::MIN_POSITIVE);
+        let current = Vector3::new(r[0], r[1], r[2]);
+        n += Matrix3::identity() * ridge;
+        c += current * ridge;
+        if let Some(x) = n.cholesky().map(|ch| ch.solve(&c))
+            && x.iter().all(|v| v.is_finite())
+        {
+            *r = [x[0], x[1], x[2]];
+        }
+    });
+}
+
+/// Candidate handles of vertex `i` for the weight step: its own and its neighbours' supports
+/// and the two handles that explain it best alone (sorted, without repeats).
+fn candidates(sparse: &Sparse, rings: &OneRings, i: usize, single: &[u32]) -> Vec<usize> {
+    let mut c: Vec<usize> = sparse[i].iter().map(|e| e.0 as usize).collect();
+    for &k in rings.ring(i) {
+        c.extend(sparse[k as usize].iter().map(|e| e.0 as usize));
+    }
+    c.extend(single.iter().map(|&j| j as usize));
+    c.sort_unstable();
+    c.dedup();
+    c
+}
+
+/// `B = F^T X` (N x 4h): `F` the frames (3P x N, one column per vertex), `X` (3P x 4h) the
+/// handle matrices stacked, `X[3p + a, 4j + c] = T_jp[a, c]`; so that a vertex's
+/// `b_j = sum_p (T_jp [r; 1]) . v_ip = sum_c [r; 1]_c B[i, 4j + c]`, for every handle at the
+/// cost of one matrix product.
+fn trajectory_products(frames: &DMatrix<f64>, transforms: &[[f64; 12]], h: usize) -> DMatrix<f64> {
+    let p = frames.nrows() / 3;
+    let x = DMatrix::<f64>::from_fn(3 * p, 4 * h, |row, col| {
+        let (f, a, j, c) = (row / 3, row % 3, col / 4, col % 4);
+        transforms[f * h + j][4 * a + c]
+    });
+    let n = frames.ncols();
+    let parts: Vec<DMatrix<f64>> = (0..n.div_ceil(BLOCK))
+        .into_par_iter()
+        .map(|b| {
+            let (s, len) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
+            frames.columns(s, len).transpose() * &x
+        })
+        .collect();
+    let mut out = DMatrix::<f64>::zeros(n, 4 * h);
+    for (b, part) in parts.into_iter().enumerate() {
+        out.rows_mut(b * BLOCK, part.nrows()).copy_from(&part);
+    }
+    out
+}
+
+/// Vertex `i`'s `b_j` for every handle from [`trajectory_products`].
+fn projections(products: &DMatrix<f64>, rest: &[f64; 3], i: usize, h: usize) -> Vec<f64> {
+    (0..h)
+        .map(|j| {
+            (0..3)
+                .map(|c| rest[c] * products[(i, 4 * j + c)])
+                .sum::<f64>()
+                + products[(i, 4 * j + 3)]
+        })
+        .collect()
+}
+
+/// The `count` handles that explain a vertex best alone, by
+/// `e(i, T_j) = [r; 1]^T M_jj [r; 1] - 2 b_j + const`.
+fn best_singles(m: &[[f64; 16]], rest: &[f64; 3], b: &[f64], h: usize, count: usize) -> Vec<u32> {
+    let r = [rest[0], rest[1], rest[2], 1.0];
+    let e: Vec<f64> = (0..h)
+        .map(|j| {
+            let mm = &m[j * h + j];
+            let mut g = 0.0;
+            for a in 0..4 {
+                for c in 0..4 {
+                    g += r[a] * mm[4 * a + c] * r[c];
+                }
+            }
+            g - 2.0 * b[j]
+        })
+        .collect();
+    let mut order: Vec<u32> = (0..h as u32).collect();
+    order.sort_by(|&x, &y| e[x as usize].total_cmp(&e[y as usize]));
+    order.truncate(count);
+    order
+}
+
+/// A vertex's Gram matrix over `support` from the pair moments:
+/// `G_xy = [r; 1]^T M_jl [r; 1]`.
+fn gram_on(m: &[[f64; 16]], h: usize, rest: &[f64; 3], support: &[usize]) -> Vec<f64> {
+    let r = [rest[0], rest[1], rest[2], 1.0];
+    let c = support.len();
+    let mut gram = vec![0f64; c * c];
+    for x in 0..c {
+        for y in x..c {
+            let (j, l) = (support[x], support[y]);
+            let mm = &m[j.min(l) * h + j.max(l)];
+            let mut g = 0.0;
+            for a in 0..4 {
+                for e in 0..4 {
+                    g += r[a] * mm[4 * a + e] * r[e];
+                }
+            }
+            gram[x * c + y] = g;
+            gram[y * c + x] = g;
+        }
+    }
+    gram
+}
+
+/// True when an iteration from `before` to `after` gained at most `tolerance` of it.
+fn next_stops(before: f64, after: f64, tolerance: f64) -> bool {
+    before - after <= tolerance * before
+}
+
+/// Moves the handle of least total weight to the vertex whose one-ring the rig explains
+/// worst, with that one-ring's rigid motion (the next weight step picks it up there).
+fn reseed(
+    rest: &[[f64; 3]],
+    sparse: &Sparse,
+    rings: &OneRings,
+    animation: &Animation,
+    h: usize,
+    transforms: &mut [[f64; 12]],
+) {
+    let p = animation.frames();
+    let errors: Vec<f64> = (0..rest.len())
+        .into_par_iter()
+        .map(|i| {
+            (0..p)
+                .map(|f| {
+                    let mut x = [0f64; 3];
+                    for &(j, w) in &sparse[i] {
+                        let y = apply(&transforms[f * h + j as usize], &rest[i]);
+                        for a in 0..3 {
+                            x[a] += w * y[a];
+                        }
+                    }
+                    let v = animation.frame(f)[i];
+                    (0..3).map(|a| (x[a] - v[a] as f64).powi(2)).sum::<f64>()
+                })
+                .sum()
+        })
+        .collect();
+    let ring_error = |i: usize| {
+        errors[i]
+            + rings
+                .ring(i)
+                .iter()
+                .map(|&k| errors[k as usize])
+                .sum::<f64>()
+    };
+    let Some(worst) = (0..rest.len()).max_by(|&a, &b| ring_error(a).total_cmp(&ring_error(b)))
+    else {
+        return;
+    };
+    let mut mass = vec![0f64; h];
+    for row in sparse {
+        for &(j, w) in row {
+            mass[j as usize] += w;
+        }
+    }
+    let Some(least) = (0..h).min_by(|&a, &b| mass[a].total_cmp(&mass[b])) else {
+        return;
+    };
+    let t = ring_motion(rest, rings, animation, worst);
+    for f in 0..p {
+        transforms[f * h + least] = t[f];
+    }
+}
+
+/// Settings of the sparse fit.
+pub(crate) struct SparseParams {
+    pub handles: usize,
+    pub influences: usize,
+    pub kind: Transform,
+    pub iterations: usize,
+    pub tolerance: f64,
+    pub rest_update: bool,
+    pub acceleration: bool,
+}
+
+/// Fits a sparse rig (see the module documentation); `progress(iteration, energy)` after
+/// the clustering (iteration 0) and every alternation.
+pub(crate) fn fit(
+    animation: &Animation,
+    rest: &[[f32; 3]],
+    params: &SparseParams,
+    progress: &mut dyn FnMut(usize, f64),
+) -> SparseRig {
+    let (h, k, kind) = (params.handles, params.influences.max(1), params.kind);
+    let p = animation.frames();
+    let mut rest: Vec<[f64; 3]> = rest.iter().map(|r| r.map(f64::from)).collect();
+    let rings = OneRings::new(rest.len(), &animation.triangles);
+    let frames = DMatrix::<f64>::from_fn(3 * p, rest.len(), |row, i| {
+        animation.frame(row / 3)[i][row % 3] as f64
+    });
+    let norms: Vec<f64> = (0..rest.len())
+        .map(|i| frames.column(i).norm_squared())
+        .collect();
+    let (mut transforms, label) = cluster(&rest, &rings, animation, (&frames, &norms), h, kind);
+    let mut sparse: Sparse = label.iter().map(|&j| vec![(j, 1.0)]).collect();
+    transforms = fit_handles(kind, &rest, &sparse, animation, h, &transforms);
+    let mut e = energy(&rest, &sparse, animation, h, &transforms);
+    progress(0, e);
+    let step = |rest: &[[f64; 3]], sparse: &Sparse, transforms: &[[f64; 12]]| {
+        let m = pair_moments(transforms, h, p);
+        let products = trajectory_products(&frames, transforms, h);
+        let next: Sparse = (0..rest.len())
+            .into_par_iter()
+            .map(|i| {
+                let b = projections(&products, &rest[i], i, h);
+                let single = best_singles(&m, &rest[i], &b, h, SINGLES);
+                let cand = candidates(sparse, &rings, i, &single);
+                let gram = gram_on(&m, h, &rest[i], &cand);
+                let bc: Vec<f64> = cand.iter().map(|&j| b[j]).collect();
+                nonnegative_solve(&gram, &bc, &cand, k)
+            })
+            .collect();
+        let mut rest = rest.to_vec();
+        if params.rest_update {
+            rest_from_moments(&mut rest, &next, &m, &products, h);
+        }
+        let transforms = fit_handles(kind, &rest, &next, animation, h, transforms);
+        let e = energy(&rest, &next, animation, h, &transforms);
+        (rest, next, transforms, e)
+    };
+    let pack = |rest: &[[f64; 3]], transforms: &[[f64; 12]]| {
+        let v: Vec<f64> = transforms
+            .iter()
+            .flatten()
+            .chain(rest.iter().flatten())
+            .copied()
+            .collect();
+        DMatrix::from_vec(v.len(), 1, v)
+    };
+    let unpack = |x: &DMatrix<f64>| {
+        let s = x.as_slice();
+        let t = p * h * 12;
+        let transforms: Vec<[f64; 12]> = s[..t]
+            .chunks_exact(12)
+            .map(|c| std::array::from_fn(|e| c[e]))
+            .collect();
+        let rest: Vec<[f64; 3]> = s[t..].chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+        (rest, transforms)
+    };
+    let mut anderson = Anderson::new(ANDERSON_DEPTH);
+    let mut iterations = 0;
+    let mut best = (rest.clone(), sparse.clone(), transforms.clone(), e);
+    let (mut reseeds, mut since) = (0, 0);
+    while iterations < params.iterations {
+        iterations += 1;
+        since += 1;
+        let before = e;
+        let (r1, w1, t1, e1) = step(&rest, &sparse, &transforms);
+        let mut next = (r1, w1, t1, e1);
+        if params.acceleration
+            && let Some(x) = anderson.propose(&pack(&rest, &transforms), &pack(&next.0, &next.2))
+        {
+            let (rx, tx) = unpack(&x);
+            let mixed = step(&rx, &next.1, &tx);
+            if mixed.3 < next.3 {
+                next = mixed;
+            } else {
+                anderson.reset();
+            }
+        }
+        let settled =
+            next.3 > before || before - next.3 <= SETTLED * before || since >= RESEED_AFTER;
+        if next.3 <= before {
+            (rest, sparse, transforms, e) = next;
+        }
+        if e < best.3 {
+            best = (rest.clone(), sparse.clone(), transforms.clone(), e);
+        }
+        progress(iterations, e);
+        if settled && reseeds < RESEEDS.min(h) && h > 1 {
+            // Escape the local minimum: the least used handle moves to where the rig
+            // explains the mesh worst.
+            (rest, sparse, transforms) = (best.0.clone(), best.1.clone(), best.2.clone());
+            reseed(&rest, &sparse, &rings, animation, h, &mut transforms);
+            e = energy(&rest, &sparse, animation, h, &transforms);
+            anderson.reset();
+            reseeds += 1;
+            since = 0;
+            continue;
+        }
+        if next_stops(before, e, params.tolerance) {
+            break;
+        }
+    }
+    let (rest, sparse, transforms, e) = best;
+    SparseRig {
+        rest,
+        sparse,
+        transforms,
+        iterations,
+        energy: e,
+    }
+}

@@ -1,0 +1,706 @@
+//! glTF 2.0 export of a `.fsk` rig: one skinned mesh, a skin and one animation that engines
+//! and DCC tools play (three.js, Babylon.js, Godot, Unity, Blender).
+//!
+//! What is written, from the decoded file:
+//!
+//! - the mesh: rest positions (`POSITION`), triangles, `JOINTS_0`/`WEIGHTS_0` (four
+//!   influences) and, when a vertex has five to eight, `JOINTS_1`/`WEIGHTS_1`;
+//! - the skin: a root joint with every handle's nodes below it; inverse bind matrices are the
+//!   identity, since the rest positions are already in the handles' space;
+//! - the animation: one key per frame (LINEAR), at `(s + p d) / fps` seconds for the file's
+//!   start frame `s`, frame step `d` and rate (24 frames per second when the file has none).
+//!
+//! glTF animates translation, rotation and scale. A handle whose matrices are similarities
+//! (`A = s R` within [`SIMILARITY_TOLERANCE`] of the rest diagonal on the vertices it moves)
+//! is one joint: translation, rotation `R`, uniform scale `s`. Any other affine handle is a
+//! chain of two nodes from the decomposition `A = U S V^T`: the parent carries the
+//! translation, rotation `U` and scale `S`, the child (the joint the weights name) rotation
+//! `V^T`, so that the child's world matrix is `[U S V^T | t] = [A | t]` exactly. Signs are
+//! chosen so both rotations are proper (`det = +1`): a reflection (`det A < 0`) becomes a
+//! negative third scale. From frame to frame the singular vectors keep their signs where
+//! they can and quaternions take the sign nearest the previous frame's, so interpolation
+//! between keys turns the short way.
+//!
+//! Non-uniform scale under a rotation is what an affine chain needs: three.js, Babylon.js
+//! and Blender compose it; Unreal Engine does not (its bones carry no shear), so for it
+//! encode with `--transform rigid` or `similarity`.
+
+use std::io::Read;
+
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use serde_json::{Value, json};
+
+use crate::player::skinning::{Affine, Weights};
+use crate::player::{DecodeError, Decoder, Limits};
+
+/// A handle is written as one joint when `max (s_max - s_min) * radius` over its frames (the
+/// spread of its singular values times the reach of its vertices) is at most this fraction
+/// of the rest pose's bounding-box diagonal.
+pub const SIMILARITY_TOLERANCE: f64 = 5e-5;
+
+/// The most influences per vertex glTF carries here (two sets of four).
+pub const MAX_INFLUENCES: usize = 8;
+
+/// Frames per second written when the file does not say.
+pub const DEFAULT_FPS: f64 = 24.0;
+
+/// Which glTF container to write.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Packing {
+    /// Binary glTF (`.glb`): the JSON and one binary chunk.
+    Glb,
+    /// JSON glTF (`.gltf`) with its buffer embedded as a base64 data URI.
+    Gltf,
+}
+
+/// Why a `.fsk` cannot be exported.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    /// The file does not decode.
+    #[error(transparent)]
+    Decode(#[from] DecodeError),
+    /// The file's frames come from a position layer, which glTF skinning cannot carry.
+    #[error(
+        "the file's frames are a position layer (from --target-erms or --max-error), which glTF skinning cannot carry: encode a rig, e.g. --handles 30 --influences 4"
+    )]
+    PositionLayer,
+    /// More influences than glTF carries.
+    #[error(
+        "a vertex has {found} influences; glTF carries at most {MAX_INFLUENCES} (engines play 4): re-encode with --influences 4 (or 8)"
+    )]
+    TooManyInfluences {
+        /// The most influences of any vertex.
+        found: usize,
+    },
+    /// No triangles.
+    #[error("the file has no triangles: a glTF mesh needs faces")]
+    NoTriangles,
+    /// The decoded file ended before its header's frame count.
+    #[error("the file ends after {decoded} of its {frames} frames")]
+    Truncated {
+        /// Frames decoded.
+        decoded: usize,
+        /// Frames the header announces.
+        frames: usize,
+    },
+}
+
+/// What was written.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ExportReport {
+    /// Handles of the rig.
+    pub handles: usize,
+    /// Handles written as one joint (similarities).
+    pub single_joints: usize,
+    /// Handles written as a two-node chain (general affine).
+    pub chains: usize,
+    /// Joints in the skin (with the root).
+    pub joints: usize,
+    /// Influence slots per vertex written: 4 or 8.
+    pub influence_slots: usize,
+    /// Frames (keys).
+    pub frames: usize,
+    /// Seconds between keys.
+    pub frame_seconds: f64,
+}
+
+/// A key of a one-joint handle: translation, rotation (x, y, z, w), uniform scale.
+type JointKey = ([f32; 3], [f32; 4], f32);
+
+/// A key of a two-node chain: the parent's translation, rotation and scale, the child's
+/// rotation.
+type ChainKey = ([f32; 3], [f32; 4], [f32; 3], [f32; 4]);
+
+/// One frame's `A = U S V^T` and translation.
+struct Decomposed {
+    u: Matrix3<f64>,
+    s: Vector3<f64>,
+    vt: Matrix3<f64>,
+    t: Vector3<f64>,
+}
+
+/// A handle's key values, frame by frame.
+enum Track {
+    /// One joint.
+    Joint(Vec<JointKey>),
+    /// A parent and a child node.
+    Chain(Vec<ChainKey>),
+}
+
+/// Reads a whole `.fsk` and writes it as glTF 2.0 (see the module documentation).
+pub fn export<R: Read>(
+    reader: R,
+    packing: Packing,
+) -> Result<(Vec<u8>, ExportReport), ExportError> {
+    let mut decoder = Decoder::with_limits(reader, Limits::none())?;
+    let header = decoder.header().clone();
+    if decoder.has_positions() {
+        return Err(ExportError::PositionLayer);
+    }
+    let (n, p, h) = (header.vertices(), header.frames(), header.handles());
+    let triangles = decoder
+        .triangles()
+        .filter(|t| !t.is_empty())
+        .ok_or(ExportError::NoTriangles)?
+        .to_vec();
+    let rest = decoder.rest().to_vec();
+    let influences = influences_of(decoder.weights(), n, h);
+    let most = influences.iter().map(Vec::len).max().unwrap_or(0);
+    if most > MAX_INFLUENCES {
+        return Err(ExportError::TooManyInfluences { found: most });
+    }
+    let slots = if most <= 4 { 4 } else { 8 };
+    let mut matrices = vec![[0f32; 12]; p * h];
+    let mut decoded = 0;
+    while decoded < p {
+        match decoder.next_handles(&mut matrices[decoded * h..(decoded + 1) * h])? {
+            Some(_) => decoded += 1,
+            None => break,
+        }
+    }
+    if decoded < p {
+        return Err(ExportError::Truncated { decoded, frames: p });
+    }
+    let timing = header.timing();
+    let fps = if timing.fps > 0.0 && timing.fps.is_finite() {
+        timing.fps as f64
+    } else {
+        DEFAULT_FPS
+    };
+    let step = if timing.sample_rate > 0.0 && timing.sample_rate.is_finite() {
+        timing.sample_rate as f64
+    } else {
+        1.0
+    };
+    let start = if timing.start_frame.is_finite() {
+        (timing.start_frame as f64).max(0.0)
+    } else {
+        0.0
+    };
+    let times: Vec<f32> = (0..p)
+        .map(|f| ((start + f as f64 * step) / fps) as f32)
+        .collect();
+
+    let diagonal = diagonal(&rest);
+    let tracks: Vec<Track> = (0..h)
+        .map(|j| {
+            let frames: Vec<&Affine> = (0..p).map(|f| &matrices[f * h + j]).collect();
+            let (centre, radius) = reach(&rest, &influences, j);
+            track(&frames, centre, radius, diagonal)
+        })
+        .collect();
+    let document = Document::build(&rest, &triangles, &influences, slots, &tracks, &times);
+    let report = ExportReport {
+        handles: h,
+        single_joints: tracks
+            .iter()
+            .filter(|t| matches!(t, Track::Joint(_)))
+            .count(),
+        chains: tracks
+            .iter()
+            .filter(|t| matches!(t, Track::Chain(_)))
+            .count(),
+        joints: document.joints,
+        influence_slots: slots,
+        frames: p,
+        frame_seconds: step / fps,
+    };
+    Ok((document.pack(packing), report))
+}
+
+/// Every vertex's (handle, weight) pairs with weight > 0, renormalised to sum to one in f32.
+fn influences_of(weights: Weights<'_>, n: usize, h: usize) -> Vec<Vec<(u32, f32)>> {
+    let rows: Vec<Vec<(u32, f32)>> = match weights {
+        Weights::Dense(w) => w
+            .chunks_exact(h)
+            .map(|row| {
+                row.iter()
+                    .enumerate()
+                    .filter(|e| *e.1 > 0.0)
+                    .map(|(j, &x)| (j as u32, x))
+                    .collect()
+            })
+            .collect(),
+        Weights::Sparse {
+            influences,
+            handles,
+            values,
+        } => (0..n)
+            .map(|i| {
+                let s = i * influences..(i + 1) * influences;
+                handles[s.clone()]
+                    .iter()
+                    .zip(&values[s])
+                    .filter(|e| *e.1 > 0.0)
+                    .map(|(&j, &x)| (j, x))
+                    .collect()
+            })
+            .collect(),
+    };
+    rows.into_iter()
+        .map(|mut row| {
+            // Largest first, so the first set holds the most important four.
+            row.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+            let sum: f64 = row.iter().map(|e| e.1 as f64).sum();
+            if sum > 0.0 {
+                for e in &mut row {
+                    e.1 = (e.1 as f64 / sum) as f32;
+                }
+                // The f32 sum exactly one where it can be: the rest on the largest.
+                let rest: f32 = row[1..].iter().map(|e| e.1).sum();
+                row[0].1 = 1.0 - rest;
+            }
+            row
+        })
+        .collect()
+}
+
+/// The rest pose's bounding-box diagonal.
+fn diagonal(rest: &[[f32; 3]]) -> f64 {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for r in rest {
+        for a in 0..3 {
+            lo[a] = lo[a].min(r[a] as f64);
+            hi[a] = hi[a].max(r[a] as f64);
+        }
+    }
+    (0..3)
+        .map(|a| (hi[a] - lo[a]).max(0.0).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// The centroid of the vertices handle `j` moves and their largest distance from it.
+fn reach(rest: &[[f32; 3]], influences: &[Vec<(u32, f32)>], j: usize) -> (Vector3<f64>, f64) {
+    let moved: Vec<Vector3<f64>> = rest
+        .iter()
+        .zip(influences)
+        .filter(|(_, row)| row.iter().any(|e| e.0 as usize == j))
+        .map(|(r, _)| Vector3::new(r[0] as f64, r[1] as f64, r[2] as f64))
+        .collect();
+    if moved.is_empty() {
+        return (Vector3::zeros(), 0.0);
+    }
+    let centre = moved.iter().sum::<Vector3<f64>>() / moved.len() as f64;
+    let radius = moved
+        .iter()
+        .map(|r| (r - centre).norm())
+        .fold(0.0, f64::max);
+    (centre, radius)
+}
+
+/// The 3x3 linear part and the translation of a 3x4 matrix.
+fn split(m: &Affine) -> (Matrix3<f64>, Vector3<f64>) {
+    (
+        Matrix3::from_fn(|r, c| m[4 * r + c] as f64),
+        Vector3::new(m[3] as f64, m[7] as f64, m[11] as f64),
+    )
+}
+
+/// A proper rotation's quaternion as glTF writes it (x, y, z, w), on the side of `previous`.
+fn quaternion(r: &Matrix3<f64>, previous: Option<[f32; 4]>) -> [f32; 4] {
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r));
+    let mut c = [q.i as f32, q.j as f32, q.k as f32, q.w as f32];
+    if let Some(prev) = previous
+        && (0..4).map(|k| c[k] * prev[k]).sum::<f32>() < 0.0
+    {
+        c = c.map(|x| -x);
+    }
+    c
+}
+
+/// A handle's keys: one joint when its matrices are similarities (see
+/// [`SIMILARITY_TOLERANCE`]), else a two-node chain from `A = U S V^T`.
+fn track(frames: &[&Affine], centre: Vector3<f64>, radius: f64, diagonal: f64) -> Track {
+    let svds: Vec<Decomposed> = frames
+        .iter()
+        .map(|m| {
+            let (a, t) = split(m);
+            let svd = a.svd(true, true);
+            Decomposed {
+                u: svd.u.unwrap_or_else(Matrix3::identity),
+                s: svd.singular_values,
+                vt: svd.v_t.unwrap_or_else(Matrix3::identity),
+                t,
+            }
+        })
+        .collect();
+    let similar = svds.iter().all(|Decomposed { u, s, vt, .. }| {
+        let spread = s.max() - s.min();
+        (u * vt).determinant() > 0.0 && spread * radius <= SIMILARITY_TOLERANCE * diagonal
+    });
+    if similar {
+        let mut previous = None;
+        let keys = frames
+            .iter()
+            .zip(&svds)
+            .map(|(m, Decomposed { u, s, vt, t })| {
+                let (a, _) = split(m);
+                let rotation = u * vt;
+                let scale = s.mean();
+                // The translation that best keeps the moved vertices where A puts them.
+                let t = t + (a - rotation * scale) * centre;
+                let q = quaternion(&rotation, previous);
+                previous = Some(q);
+                (t.map(|x| x as f32).into(), q, scale as f32)
+            })
+            .collect();
+        return Track::Joint(keys);
+    }
+    let mut previous: Option<(Matrix3<f64>, [f32; 4], [f32; 4])> = None;
+    let keys = svds
+        .into_iter()
+        .map(
+            |Decomposed {
+                 mut u,
+                 mut s,
+                 vt,
+                 t,
+             }| {
+                let mut v = vt.transpose();
+                // Column signs that follow the previous frame (u_k, v_k flip together).
+                if let Some((prev_u, _, _)) = &previous {
+                    for k in 0..3 {
+                        if u.column(k).dot(&prev_u.column(k)) < 0.0 {
+                            u.column_mut(k).neg_mut();
+                            v.column_mut(k).neg_mut();
+                        }
+                    }
+                }
+                // Proper rotations: a reflection goes into the third scale.
+                if u.determinant() < 0.0 {
+                    u.column_mut(2).neg_mut();
+                    s[2] = -s[2];
+                }
+                if v.determinant() < 0.0 {
+                    v.column_mut(2).neg_mut();
+                    s[2] = -s[2];
+                }
+                let qu = quaternion(&u, previous.as_ref().map(|p| p.1));
+                let qv = quaternion(&v.transpose(), previous.as_ref().map(|p| p.2));
+                previous = Some((u, qu, qv));
+                (
+                    t.map(|x| x as f32).into(),
+                    qu,
+                    s.map(|x| x as f32).into(),
+                    qv,
+                )
+            },
+        )
+        .collect();
+    Track::Chain(keys)
+}
+
+/// The glTF document being built: JSON parts and the one binary buffer.
+struct Document {
+    bin: Vec<u8>,
+    views: Vec<Value>,
+    accessors: Vec<Value>,
+    json: Value,
+    joints: usize,
+}
+
+/// glTF's `ARRAY_BUFFER` and `ELEMENT_ARRAY_BUFFER` targets.
+const ARRAY_BUFFER: u32 = 34962;
+const ELEMENT_ARRAY_BUFFER: u32 = 34963;
+/// Component types.
+const FLOAT: u32 = 5126;
+const UNSIGNED_SHORT: u32 = 5123;
+const UNSIGNED_INT: u32 = 5125;
+
+impl Document {
+    /// Appends a buffer view of `bytes` (4-byte aligned) and an accessor over it.
+    fn accessor(
+        &mut self,
+        bytes: Vec<u8>,
+        component: u32,
+        count: usize,
+        kind: &str,
+        target: Option<u32>,
+        bounds: Option<(Vec<f32>, Vec<f32>)>,
+    ) -> usize {
+        while !self.bin.len().is_multiple_of(4) {
+            self.bin.push(0);
+        }
+        let mut view =
+            json!({"buffer": 0, "byteOffset": self.bin.len(), "byteLength": bytes.len()});
+        if let Some(t) = target {
+            view["target"] = json!(t);
+        }
+        self.bin.extend_from_slice(&bytes);
+        self.views.push(view);
+        let mut acc = json!({"bufferView": self.views.len() - 1, "componentType": component,
+            "count": count, "type": kind});
+        if let Some((lo, hi)) = bounds {
+            acc["min"] = json!(lo);
+            acc["max"] = json!(hi);
+        }
+        self.accessors.push(acc);
+        self.accessors.len() - 1
+    }
+
+    /// A float accessor of `width`-component values, with bounds when asked.
+    fn floats(
+        &mut self,
+        values: &[f32],
+        width: usize,
+        kind: &str,
+        target: Option<u32>,
+        bounds: bool,
+    ) -> usize {
+        let count = values.len() / width;
+        let b = bounds.then(|| {
+            let mut lo = vec![f32::INFINITY; width];
+            let mut hi = vec![f32::NEG_INFINITY; width];
+            for v in values.chunks_exact(width) {
+                for k in 0..width {
+                    lo[k] = lo[k].min(v[k]);
+                    hi[k] = hi[k].max(v[k]);
+                }
+            }
+            (lo, hi)
+        });
+        let bytes = values.iter().flat_map(|x| x.to_le_bytes()).collect();
+        self.accessor(bytes, FLOAT, count, kind, target, b)
+    }
+
+    fn build(
+        rest: &[[f32; 3]],
+        triangles: &[[u32; 3]],
+        influences: &[Vec<(u32, f32)>],
+        slots: usize,
+        tracks: &[Track],
+        times: &[f32],
+    ) -> Document {
+        let mut d = Document {
+            bin: Vec::new(),
+            views: Vec::new(),
+            accessors: Vec::new(),
+            json: Value::Null,
+            joints: 0,
+        };
+        // Nodes: 0 the mesh, 1 the root joint, then per handle one node or a parent and child.
+        let mut nodes = vec![
+            json!({"name": "flatskin mesh", "mesh": 0, "skin": 0}),
+            json!({"name": "flatskin rig", "children": []}),
+        ];
+        let mut joints = vec![1usize];
+        let mut joint_of_handle = Vec::with_capacity(tracks.len());
+        let mut root_children = Vec::new();
+        let mut channels = Vec::new();
+        let mut samplers = Vec::new();
+        let time_accessor = d.floats(times, 1, "SCALAR", None, true);
+        let mut channel =
+            |d: &mut Document, node: usize, path: &str, values: Vec<f32>, width: usize| {
+                let kind = if width == 3 { "VEC3" } else { "VEC4" };
+                let out = d.floats(&values, width, kind, None, false);
+                samplers.push(
+                    json!({"input": time_accessor, "output": out, "interpolation": "LINEAR"}),
+                );
+                channels.push(
+                    json!({"sampler": samplers.len() - 1, "target": {"node": node, "path": path}}),
+                );
+            };
+        for (j, track) in tracks.iter().enumerate() {
+            match track {
+                Track::Joint(keys) => {
+                    let node = nodes.len();
+                    nodes.push(json!({"name": format!("handle {j}")}));
+                    root_children.push(node);
+                    joint_of_handle.push(joints.len());
+                    joints.push(node);
+                    channel(
+                        &mut d,
+                        node,
+                        "translation",
+                        keys.iter().flat_map(|k| k.0).collect(),
+                        3,
+                    );
+                    channel(
+                        &mut d,
+                        node,
+                        "rotation",
+                        keys.iter().flat_map(|k| k.1).collect(),
+                        4,
+                    );
+                    channel(
+                        &mut d,
+                        node,
+                        "scale",
+                        keys.iter().flat_map(|k| [k.2; 3]).collect(),
+                        3,
+                    );
+                }
+                Track::Chain(keys) => {
+                    let (parent, child) = (nodes.len(), nodes.len() + 1);
+                    nodes.push(json!({"name": format!("handle {j}"), "children": [child]}));
+                    nodes.push(json!({"name": format!("handle {j} (linear)")}));
+                    root_children.push(parent);
+                    joints.push(parent);
+                    joint_of_handle.push(joints.len());
+                    joints.push(child);
+                    channel(
+                        &mut d,
+                        parent,
+                        "translation",
+                        keys.iter().flat_map(|k| k.0).collect(),
+                        3,
+                    );
+                    channel(
+                        &mut d,
+                        parent,
+                        "rotation",
+                        keys.iter().flat_map(|k| k.1).collect(),
+                        4,
+                    );
+                    channel(
+                        &mut d,
+                        parent,
+                        "scale",
+                        keys.iter().flat_map(|k| k.2).collect(),
+                        3,
+                    );
+                    channel(
+                        &mut d,
+                        child,
+                        "rotation",
+                        keys.iter().flat_map(|k| k.3).collect(),
+                        4,
+                    );
+                }
+            }
+        }
+        nodes[1]["children"] = json!(root_children);
+
+        let positions: Vec<f32> = rest.iter().flatten().copied().collect();
+        let position = d.floats(&positions, 3, "VEC3", Some(ARRAY_BUFFER), true);
+        let indices: Vec<u8> = triangles
+            .iter()
+            .flatten()
+            .flat_map(|i| i.to_le_bytes())
+            .collect();
+        let index = d.accessor(
+            indices,
+            UNSIGNED_INT,
+            3 * triangles.len(),
+            "SCALAR",
+            Some(ELEMENT_ARRAY_BUFFER),
+            None,
+        );
+        let mut attributes = json!({"POSITION": position});
+        for set in 0..slots / 4 {
+            let mut js = Vec::with_capacity(8 * influences.len());
+            let mut ws = Vec::with_capacity(4 * influences.len());
+            for row in influences {
+                for s in 4 * set..4 * set + 4 {
+                    let (j, w) = row
+                        .get(s)
+                        .map(|&(j, w)| (joint_of_handle[j as usize] as u16, w))
+                        .unwrap_or((0, 0.0));
+                    js.extend_from_slice(&j.to_le_bytes());
+                    ws.push(w);
+                }
+            }
+            let ja = d.accessor(
+                js,
+                UNSIGNED_SHORT,
+                influences.len(),
+                "VEC4",
+                Some(ARRAY_BUFFER),
+                None,
+            );
+            let wa = d.floats(&ws, 4, "VEC4", Some(ARRAY_BUFFER), false);
+            attributes[format!("JOINTS_{set}")] = json!(ja);
+            attributes[format!("WEIGHTS_{set}")] = json!(wa);
+        }
+        d.joints = joints.len();
+        d.json = json!({
+            "asset": {"version": "2.0", "generator": concat!("flatskin ", env!("CARGO_PKG_VERSION"))},
+            "scene": 0,
+            "scenes": [{"nodes": [0, 1]}],
+            "nodes": nodes,
+            "meshes": [{"name": "flatskin mesh", "primitives": [{"attributes": attributes, "indices": index, "mode": 4}]}],
+            "skins": [{"name": "flatskin rig", "skeleton": 1, "joints": joints}],
+            "animations": [{"name": "flatskin", "samplers": samplers, "channels": channels}],
+        });
+        d
+    }
+
+    /// The finished file.
+    fn pack(mut self, packing: Packing) -> Vec<u8> {
+        while !self.bin.len().is_multiple_of(4) {
+            self.bin.push(0);
+        }
+        self.json["bufferViews"] = json!(self.views);
+        self.json["accessors"] = json!(self.accessors);
+        match packing {
+            Packing::Gltf => {
+                self.json["buffers"] = json!([{"byteLength": self.bin.len(),
+                    "uri": format!("data:application/octet-stream;base64,{}", base64(&self.bin))}]);
+                serde_json::to_vec_pretty(&self.json).expect("JSON of plain values")
+            }
+            Packing::Glb => {
+                self.json["buffers"] = json!([{"byteLength": self.bin.len()}]);
+                let mut text = serde_json::to_vec(&self.json).expect("JSON of plain values");
+                while !text.len().is_multiple_of(4) {
+                    text.push(b' ');
+                }
+                let total = 12 + 8 + text.len() + 8 + self.bin.len();
+                let mut out = Vec::with_capacity(total);
+                out.extend_from_slice(b"glTF");
+                out.extend_from_slice(&2u32.to_le_bytes());
+                out.extend_from_slice(&(total as u32).to_le_bytes());
+                out.extend_from_slice(&(text.len() as u32).to_le_bytes());
+                out.extend_from_slice(b"JSON");
+                out.extend_from_slice(&text);
+                out.extend_from_slice(&(self.bin.len() as u32).to_le_bytes());
+                out.extend_from_slice(b"BIN\0");
+                out.extend_from_slice(&self.bin);
+                out
+            }
+        }
+    }
+}
+
+/// Standard base64 with padding (RFC 4648).
+fn base64(bytes: &[u8]) -> String {
+    const TABLE: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for chunk in bytes.chunks(3) {
+        let b = [
+            chunk[0],
+            *chunk.get(1).unwrap_or(&0),
+            *chunk.get(2).unwrap_or(&0),
+        ];
+        let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
+        for k in 0..4 {
+            if k <= chunk.len() {
+                out.push(TABLE[(n >> (18 - 6 * k) & 63) as usize] as char);
+            } else {
+                out.push('=');
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn base64_matches_rfc_4648_vectors() {
+        for (plain, coded) in [
+            ("", ""),
+            ("f", "Zg=="),
+            ("fo", "Zm8="),
+            ("foo", "Zm9v"),
+            ("foob", "Zm9vYg=="),
+            ("fooba", "Zm9vYmE="),
+            ("foobar", "Zm9vYmFy"),
+        ] {
+            assert_eq!(base64(plain.as_bytes()), coded);
+        }
+    }
+}
