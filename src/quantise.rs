@@ -289,7 +289,7 @@ pub fn prepare(
 
     // 3. Closed loop: alternate sparse weights, rest positions and matrices.
     if closed_loop {
-        transforms = fit_handles(kind, &rest_c, &sparse, animation, h, &transforms);
+        transforms = fit_handles(kind, &rest_c, &sparse, animation, h, &transforms, None);
         // Candidates: each vertex's largest fitted weights, twice K of them.
         let candidates: Vec<Vec<u32>> = rig
             .weights()
@@ -307,7 +307,7 @@ pub fn prepare(
                 &sparse,
             );
             rest_positions(&mut rest_c, &sparse, animation, h, &transforms);
-            transforms = fit_handles(kind, &rest_c, &sparse, animation, h, &transforms);
+            transforms = fit_handles(kind, &rest_c, &sparse, animation, h, &transforms, None);
         }
     }
 
@@ -371,6 +371,7 @@ pub fn quantise_prepared(
             animation,
             h,
             &transforms,
+            None,
         );
     }
     // 6. Matrices.

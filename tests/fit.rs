@@ -278,3 +278,195 @@ fn cli_fit_writes_the_reconstruction_and_a_json_summary() {
         "{err}"
     );
 }
+
+/// A rig of rigid handles over a bumpy grid: each vertex follows its nearest of `handles`
+/// centres, blended with the second nearest near the borders (at most two influences), by
+/// rotations about random axes and translations.
+fn rigid_clip(handles: usize, frames: usize) -> (Animation, flatskin::Rig) {
+    let mesh = bumpy_grid(20, 20);
+    let n = mesh.positions.len();
+    let mut rng = Lcg(11);
+    let centres: Vec<[f32; 3]> = (0..handles)
+        .map(|_| mesh.positions[(rng.next() * n as f32) as usize % n])
+        .collect();
+    let mut weights = vec![0f32; n * handles];
+    for (i, v) in mesh.positions.iter().enumerate() {
+        let d: Vec<f32> = centres
+            .iter()
+            .map(|c| (0..3).map(|a| (v[a] - c[a]).powi(2)).sum::<f32>().sqrt())
+            .collect();
+        let mut order: Vec<usize> = (0..handles).collect();
+        order.sort_by(|&a, &b| d[a].total_cmp(&d[b]));
+        let (a, b) = (order[0], order[1]);
+        let gap = d[b] - d[a];
+        let w = (0.5 + gap / 0.1).min(1.0);
+        weights[i * handles + a] = w;
+        weights[i * handles + b] += 1.0 - w;
+    }
+    let mut transforms = Vec::new();
+    for f in 0..frames {
+        for j in 0..handles {
+            let axis = [0.3 + j as f32, 1.0, 0.5 * j as f32];
+            let norm = axis.iter().map(|x| x * x).sum::<f32>().sqrt();
+            let [x, y, z] = axis.map(|a| a / norm);
+            let angle = 0.6 * (f as f32 / frames as f32) * (1.0 + j as f32 * 0.3);
+            let (s, c) = angle.sin_cos();
+            let r = [
+                [
+                    c + x * x * (1.0 - c),
+                    x * y * (1.0 - c) - z * s,
+                    x * z * (1.0 - c) + y * s,
+                ],
+                [
+                    y * x * (1.0 - c) + z * s,
+                    c + y * y * (1.0 - c),
+                    y * z * (1.0 - c) - x * s,
+                ],
+                [
+                    z * x * (1.0 - c) - y * s,
+                    z * y * (1.0 - c) + x * s,
+                    c + z * z * (1.0 - c),
+                ],
+            ];
+            let t = [
+                0.1 * f as f32 / frames as f32,
+                0.05 * j as f32 * f as f32 / frames as f32,
+                0.0,
+            ];
+            transforms.push(std::array::from_fn(|e| {
+                let (row, col) = (e / 4, e % 4);
+                if col == 3 { t[row] } else { r[row][col] }
+            }));
+        }
+    }
+    let rig = flatskin::Rig::new(mesh.positions.clone(), handles, weights, transforms).unwrap();
+    let cache = Cache {
+        vertices: n,
+        positions: rig.skin_all(),
+        timing: Timing::default(),
+    };
+    (Animation::new(mesh, cache).unwrap(), rig)
+}
+
+/// `A^T A = s^2 I` for the 3x3 part of a 3x4 matrix, `det A > 0`; returns `s`.
+fn similarity_scale(m: &flatskin::skinning::Affine) -> f64 {
+    let a = |r: usize, c: usize| m[4 * r + c] as f64;
+    let ata: [[f64; 3]; 3] =
+        std::array::from_fn(|x| std::array::from_fn(|y| (0..3).map(|k| a(k, x) * a(k, y)).sum()));
+    let s2 = (ata[0][0] + ata[1][1] + ata[2][2]) / 3.0;
+    for x in 0..3 {
+        for y in 0..3 {
+            let expected = if x == y { s2 } else { 0.0 };
+            assert!(
+                (ata[x][y] - expected).abs() < 1e-5 * s2.max(1.0),
+                "A^T A = {ata:?}"
+            );
+        }
+    }
+    let det = a(0, 0) * (a(1, 1) * a(2, 2) - a(1, 2) * a(2, 1))
+        - a(0, 1) * (a(1, 0) * a(2, 2) - a(1, 2) * a(2, 0))
+        + a(0, 2) * (a(1, 0) * a(2, 1) - a(1, 1) * a(2, 0));
+    assert!(det > 0.0, "det {det}");
+    s2.sqrt()
+}
+
+#[test]
+fn sparse_rigid_fit_recovers_a_rigid_rig_with_rotations() {
+    let (a, truth) = rigid_clip(6, 24);
+    assert!(compare(&a, &truth.skin_all()).unwrap().erms < 1e-3);
+    for kind in [flatskin::Transform::Rigid, flatskin::Transform::Similarity] {
+        let params = FitParams {
+            handles: 6,
+            influences: Some(2),
+            transform: kind,
+            // The input's rest pose, as an engine's bind mesh.
+            rest_update: false,
+            ..FitParams::default()
+        };
+        let fitted = fit_with_progress(&a, &params, &mut |_| {}).unwrap();
+        let rig = &fitted.rig;
+        assert_eq!(rig.transform(), kind);
+        check_weights(rig);
+        for row in rig.weights().chunks_exact(6) {
+            assert!(row.iter().filter(|&&w| w > 0.0).count() <= 2, "{row:?}");
+        }
+        for m in rig.transforms() {
+            let s = similarity_scale(m);
+            if kind == flatskin::Transform::Rigid {
+                assert!((s - 1.0).abs() < 1e-5, "rigid handle with scale {s}");
+            }
+        }
+        let r = compare(&a, &rig.skin_all()).unwrap();
+        // Rigid handles meet the rig exactly; similarity ones converge more slowly to it.
+        let bound = if kind == flatskin::Transform::Rigid {
+            0.02
+        } else {
+            0.05
+        };
+        assert!(
+            r.erms < bound,
+            "{kind}: E_RMS {} for an exact rigid 2-influence rig",
+            r.erms
+        );
+    }
+}
+
+#[test]
+fn sparse_fit_recovers_the_fox_four_influence_rig() {
+    // The fox was made by a real 24-bone rig with at most 4 influences: the decoded file of a
+    // K = 4 fit must come close to it (issue 11: E_RMS <= 0.1), with at most 4 weights each.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("fox.fsk");
+    let clip = corpus("fox-skinned");
+    let json = flatskin_ok(&[
+        "encode",
+        s(&clip),
+        "-o",
+        s(&out),
+        "--handles",
+        "24",
+        "--influences",
+        "4",
+        "--json",
+        "-q",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let erms = v["erms"].as_f64().unwrap();
+    assert!(erms <= 0.1, "decoded E_RMS {erms}");
+    assert_eq!(v["settings"]["influences"], 4);
+    let d = flatskin::Decoder::new(std::fs::File::open(&out).unwrap()).unwrap();
+    let w = d.weights().to_dense(d.header().vertices(), 24);
+    for row in w.chunks_exact(24) {
+        assert!(row.iter().filter(|&&x| x > 0.0).count() <= 4);
+    }
+}
+
+#[test]
+fn sparse_fits_meet_the_issue_targets_on_horse_gallop() {
+    // Issue 11: horse-gallop h = 30, decoded at the default coding: K = 4 <= 1.0 (Kavan et
+    // al. 2010 publish 1.3), rigid K = 4 <= 1.5 (Dem Bones' rigid K = 8 measures 1.50).
+    let Some(clip) = shared_clip("horse-gallop") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    for (kind, bound) in [("affine", 1.0), ("rigid", 1.5)] {
+        let out = dir.path().join(format!("{kind}.fsk"));
+        let json = flatskin_ok(&[
+            "encode",
+            s(&clip),
+            "-o",
+            s(&out),
+            "--handles",
+            "30",
+            "--influences",
+            "4",
+            "--transform",
+            kind,
+            "--json",
+            "-q",
+        ]);
+        let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+        let erms = v["erms"].as_f64().unwrap();
+        assert!(erms <= bound, "{kind}: decoded E_RMS {erms} > {bound}");
+    }
+}

@@ -23,9 +23,10 @@ pub(crate) fn fit_handles(
     animation: &Animation,
     h: usize,
     previous: &[[f64; 12]],
+    frames: Option<&DMatrix<f64>>,
 ) -> Vec<[f64; 12]> {
     match kind {
-        Transform::Affine => affine_handles(rest, sparse, animation, h, previous),
+        Transform::Affine => affine_handles(rest, sparse, animation, h, previous, frames),
         Transform::Rigid | Transform::Similarity => {
             rigid_handles(kind, rest, sparse, animation, h, previous, 1)
         }
@@ -36,17 +37,55 @@ pub(crate) fn fit_handles(
 /// `sum_i |sum_j w_ij T_j [r_i; 1] - v_i|^2`, from the normal equations
 /// `(G + lambda I) X = B + lambda X_0` with `G = sum_i a_i a_i^T`, `a_i = w_i (x) [r_i; 1]`
 /// (4h entries), one right-hand side per frame and coordinate, and a tiny `lambda` that pulls
-/// handles without vertices to their previous matrices `X_0`.
+/// handles without vertices to their previous matrices `X_0`. With `frames` (the animation as
+/// a 3P x N matrix, one column per vertex) the right-hand sides are one matrix product
+/// `F D` with the N x 4h design `D` (rows `a_i`), else a pass over the frames.
 pub(crate) fn affine_handles(
     rest: &[[f64; 3]],
     sparse: &Sparse,
     animation: &Animation,
     h: usize,
     previous: &[[f64; 12]],
+    frames: Option<&DMatrix<f64>>,
 ) -> Vec<[f64; 12]> {
     let (n, p) = (rest.len(), animation.frames());
     let m = 4 * h;
-    let blocks: Vec<(DMatrix<f64>, DMatrix<f64>)> = (0..n.div_ceil(BLOCK))
+    let blocks: Vec<(DMatrix<f64>, DMatrix<f64>)> = if let Some(frames) = frames {
+        (0..n.div_ceil(BLOCK))
+            .into_par_iter()
+            .map(|b| {
+                let (s, len) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
+                let mut d = DMatrix::<f64>::zeros(len, m);
+                for i in s..s + len {
+                    let r = [rest[i][0], rest[i][1], rest[i][2], 1.0];
+                    for &(j, w) in &sparse[i] {
+                        for c in 0..4 {
+                            d[(i - s, 4 * j as usize + c)] = w * r[c];
+                        }
+                    }
+                }
+                let g = d.tr_mul(&d);
+                let rhs = (frames.columns(s, len) * &d).transpose();
+                (g, rhs)
+            })
+            .collect()
+    } else {
+        plain_sums(rest, sparse, animation, h)
+    };
+    solve_handles(blocks, h, p, previous)
+}
+
+/// The normal equations of [`affine_handles`] by a pass over the frames, per block of
+/// vertices.
+fn plain_sums(
+    rest: &[[f64; 3]],
+    sparse: &Sparse,
+    animation: &Animation,
+    h: usize,
+) -> Vec<(DMatrix<f64>, DMatrix<f64>)> {
+    let (n, p) = (rest.len(), animation.frames());
+    let m = 4 * h;
+    (0..n.div_ceil(BLOCK))
         .into_par_iter()
         .map(|b| {
             let mut g = DMatrix::<f64>::zeros(m, m);
@@ -76,7 +115,17 @@ pub(crate) fn affine_handles(
             }
             (g, rhs)
         })
-        .collect();
+        .collect()
+}
+
+/// Sums the blocks' normal equations in order and solves them for every frame's matrices.
+fn solve_handles(
+    blocks: Vec<(DMatrix<f64>, DMatrix<f64>)>,
+    h: usize,
+    p: usize,
+    previous: &[[f64; 12]],
+) -> Vec<[f64; 12]> {
+    let m = 4 * h;
     let mut g = DMatrix::<f64>::zeros(m, m);
     let mut rhs = DMatrix::<f64>::zeros(m, 3 * p);
     for (gb, rb) in blocks {

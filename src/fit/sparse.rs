@@ -65,44 +65,58 @@ pub(crate) struct SparseRig {
     pub energy: f64,
 }
 
-/// The sum of squared errors of a sparse rig over every vertex and frame.
-pub(crate) fn energy(
+/// A rig during the alternation: rest positions, weights, handles and its energy.
+type State = (Vec<[f64; 3]>, Sparse, Vec<[f64; 12]>, f64);
+
+/// What the weight and rest steps need of the handles: their pair moments and the trajectory
+/// products.
+struct Moments {
+    m: Vec<[f64; 16]>,
+    products: DMatrix<f64>,
+}
+
+/// The sum of squared errors from the moments: per vertex `w^T G w - 2 b . w + |v_i|^2`
+/// (`norms[i] = |v_i|^2` over all frames).
+fn energy_from(
+    moments: &Moments,
     rest: &[[f64; 3]],
     sparse: &Sparse,
-    animation: &Animation,
+    norms: &[f64],
     h: usize,
-    transforms: &[[f64; 12]],
 ) -> f64 {
-    (0..animation.frames())
+    (0..rest.len())
         .into_par_iter()
-        .map(|f| {
-            let v = animation.frame(f);
-            let t = &transforms[f * h..(f + 1) * h];
-            rest.iter()
-                .zip(sparse)
-                .zip(v)
-                .map(|((r, row), v)| {
-                    let mut x = [0f64; 3];
-                    for &(j, w) in row {
-                        let y = apply(&t[j as usize], r);
-                        for a in 0..3 {
-                            x[a] += w * y[a];
-                        }
-                    }
-                    (0..3).map(|a| (x[a] - v[a] as f64).powi(2)).sum::<f64>()
-                })
-                .sum::<f64>()
+        .map(|i| {
+            let support: Vec<usize> = sparse[i].iter().map(|e| e.0 as usize).collect();
+            let gram = gram_on(&moments.m, h, &rest[i], &support);
+            let c = support.len();
+            let r = &rest[i];
+            let mut e = norms[i];
+            for x in 0..c {
+                let wx = sparse[i][x].1;
+                let j = support[x];
+                let b = (0..3)
+                    .map(|a| r[a] * moments.products[(i, 4 * j + a)])
+                    .sum::<f64>()
+                    + moments.products[(i, 4 * j + 3)];
+                e -= 2.0 * wx * b;
+                for y in 0..c {
+                    e += wx * sparse[i][y].1 * gram[x * c + y];
+                }
+            }
+            e.max(0.0)
         })
         .sum()
 }
 
-/// The rigid motion of vertex `i`'s one-ring (with `i`), frame by frame (Procrustes).
-fn ring_motion(
+/// The rigid motion of vertex `i`'s one-ring (with `i`), frame by frame (Procrustes), and
+/// the mean squared error it leaves on the ring.
+fn ring_motion_of(
     rest: &[[f64; 3]],
     rings: &OneRings,
     animation: &Animation,
     i: usize,
-) -> Vec<[f64; 12]> {
+) -> (Vec<[f64; 12]>, f64) {
     let members: Vec<usize> = std::iter::once(i)
         .chain(rings.ring(i).iter().map(|&k| k as usize))
         .collect();
@@ -117,7 +131,8 @@ fn ring_motion(
         .iter()
         .map(|&k| (0..3).map(|a| (rest[k][a] - c[a]).powi(2)).sum::<f64>())
         .sum();
-    (0..animation.frames())
+    let mut misfit = 0.0;
+    let motion = (0..animation.frames())
         .map(|f| {
             let v = animation.frame(f);
             let mut cross = Matrix3::<f64>::zeros();
@@ -128,9 +143,32 @@ fn ring_motion(
                 cross += q * d.transpose();
                 target += q / mass;
             }
-            procrustes(Transform::Rigid, &cross, &target, &c, spread).unwrap_or(IDENTITY)
+            let t = procrustes(Transform::Rigid, &cross, &target, &c, spread).unwrap_or(IDENTITY);
+            for &k in &members {
+                let y = apply(&t, &rest[k]);
+                misfit += (0..3).map(|a| (y[a] - v[k][a] as f64).powi(2)).sum::<f64>();
+            }
+            t
         })
-        .collect()
+        .collect();
+    (motion, misfit / mass)
+}
+
+/// A seed near vertex `i`: the rigid motion of the one-ring, among `i`'s and its
+/// neighbours', that fits its own ring best (a vertex on the border of two parts moves with
+/// neither; a neighbour inside one of them does).
+fn ring_motion(
+    rest: &[[f64; 3]],
+    rings: &OneRings,
+    animation: &Animation,
+    i: usize,
+) -> Vec<[f64; 12]> {
+    std::iter::once(i)
+        .chain(rings.ring(i).iter().map(|&k| k as usize))
+        .map(|k| ring_motion_of(rest, rings, animation, k))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|m| m.0)
+        .unwrap_or_default()
 }
 
 /// The identity 3x4 matrix.
@@ -512,30 +550,48 @@ pub(crate) fn fit(
         .collect();
     let (mut transforms, label) = cluster(&rest, &rings, animation, (&frames, &norms), h, kind);
     let mut sparse: Sparse = label.iter().map(|&j| vec![(j, 1.0)]).collect();
-    transforms = fit_handles(kind, &rest, &sparse, animation, h, &transforms);
-    let mut e = energy(&rest, &sparse, animation, h, &transforms);
+    transforms = fit_handles(
+        kind,
+        &rest,
+        &sparse,
+        animation,
+        h,
+        &transforms,
+        Some(&frames),
+    );
+    let moments_of = |transforms: &[[f64; 12]]| Moments {
+        m: pair_moments(transforms, h, p),
+        products: trajectory_products(&frames, transforms, h),
+    };
+    let mut moments = moments_of(&transforms);
+    let mut e = energy_from(&moments, &rest, &sparse, &norms, h);
     progress(0, e);
-    let step = |rest: &[[f64; 3]], sparse: &Sparse, transforms: &[[f64; 12]]| {
-        let m = pair_moments(transforms, h, p);
-        let products = trajectory_products(&frames, transforms, h);
+    // One alternation from a state whose handles have the moments `at`.
+    let step = |rest: &[[f64; 3]],
+                sparse: &Sparse,
+                transforms: &[[f64; 12]],
+                at: &Moments,
+                rest_update: bool| {
+        let (m, products) = (&at.m, &at.products);
         let next: Sparse = (0..rest.len())
             .into_par_iter()
             .map(|i| {
-                let b = projections(&products, &rest[i], i, h);
-                let single = best_singles(&m, &rest[i], &b, h, SINGLES);
+                let b = projections(products, &rest[i], i, h);
+                let single = best_singles(m, &rest[i], &b, h, SINGLES);
                 let cand = candidates(sparse, &rings, i, &single);
-                let gram = gram_on(&m, h, &rest[i], &cand);
+                let gram = gram_on(m, h, &rest[i], &cand);
                 let bc: Vec<f64> = cand.iter().map(|&j| b[j]).collect();
                 nonnegative_solve(&gram, &bc, &cand, k)
             })
             .collect();
         let mut rest = rest.to_vec();
-        if params.rest_update {
-            rest_from_moments(&mut rest, &next, &m, &products, h);
+        if rest_update {
+            rest_from_moments(&mut rest, &next, m, products, h);
         }
-        let transforms = fit_handles(kind, &rest, &next, animation, h, transforms);
-        let e = energy(&rest, &next, animation, h, &transforms);
-        (rest, next, transforms, e)
+        let transforms = fit_handles(kind, &rest, &next, animation, h, transforms, Some(&frames));
+        let moments = moments_of(&transforms);
+        let e = energy_from(&moments, &rest, &next, &norms, h);
+        (rest, next, transforms, e, moments)
     };
     let pack = |rest: &[[f64; 3]], transforms: &[[f64; 12]]| {
         let v: Vec<f64> = transforms
@@ -558,19 +614,20 @@ pub(crate) fn fit(
     };
     let mut anderson = Anderson::new(ANDERSON_DEPTH);
     let mut iterations = 0;
-    let mut best = (rest.clone(), sparse.clone(), transforms.clone(), e);
-    let (mut reseeds, mut since) = (0, 0);
+    // The best state before the latest re-seeding (the alternation itself never rises).
+    let mut best: Option<State> = None;
+    let (mut reseeds, mut since, mut reseeding) = (0, 0, true);
+    let mut rest_moving = false;
     while iterations < params.iterations {
         iterations += 1;
         since += 1;
         let before = e;
-        let (r1, w1, t1, e1) = step(&rest, &sparse, &transforms);
-        let mut next = (r1, w1, t1, e1);
+        let mut next = step(&rest, &sparse, &transforms, &moments, rest_moving);
         if params.acceleration
             && let Some(x) = anderson.propose(&pack(&rest, &transforms), &pack(&next.0, &next.2))
         {
             let (rx, tx) = unpack(&x);
-            let mixed = step(&rx, &next.1, &tx);
+            let mixed = step(&rx, &next.1, &tx, &moments_of(&tx), rest_moving);
             if mixed.3 < next.3 {
                 next = mixed;
             } else {
@@ -580,18 +637,36 @@ pub(crate) fn fit(
         let settled =
             next.3 > before || before - next.3 <= SETTLED * before || since >= RESEED_AFTER;
         if next.3 <= before {
-            (rest, sparse, transforms, e) = next;
-        }
-        if e < best.3 {
-            best = (rest.clone(), sparse.clone(), transforms.clone(), e);
+            (rest, sparse, transforms, e, moments) = next;
         }
         progress(iterations, e);
-        if settled && reseeds < RESEEDS.min(h) && h > 1 {
-            // Escape the local minimum: the least used handle moves to where the rig
-            // explains the mesh worst.
-            (rest, sparse, transforms) = (best.0.clone(), best.1.clone(), best.2.clone());
+        if settled && params.rest_update && !rest_moving {
+            // The rest pose joins once weights and handles have settled on the input's: a
+            // rig that reproduces the clip exactly from its own rest pose is found that way,
+            // and moving the rest from there only lowers the error.
+            rest_moving = true;
+            anderson.reset();
+            since = 0;
+            continue;
+        }
+        if settled && reseeding && reseeds < RESEEDS.min(h) && h > 1 {
+            // Escape the local minimum: the least used handle of the best rig so far moves
+            // to where that rig explains the mesh worst. A re-seeding that did not pay ends
+            // them: the alternation goes on from the best rig.
+            match &best {
+                Some(b) if b.3 <= e => {
+                    (rest, sparse, transforms) = (b.0.clone(), b.1.clone(), b.2.clone());
+                    moments = moments_of(&transforms);
+                    e = b.3;
+                    anderson.reset();
+                    reseeding = false;
+                    continue;
+                }
+                _ => best = Some((rest.clone(), sparse.clone(), transforms.clone(), e)),
+            }
             reseed(&rest, &sparse, &rings, animation, h, &mut transforms);
-            e = energy(&rest, &sparse, animation, h, &transforms);
+            moments = moments_of(&transforms);
+            e = energy_from(&moments, &rest, &sparse, &norms, h);
             anderson.reset();
             reseeds += 1;
             since = 0;
@@ -601,7 +676,11 @@ pub(crate) fn fit(
             break;
         }
     }
-    let (rest, sparse, transforms, e) = best;
+    if let Some(b) = best
+        && b.3 < e
+    {
+        (rest, sparse, transforms, e) = b;
+    }
     SparseRig {
         rest,
         sparse,

@@ -1,0 +1,119 @@
+//! Sparse and rigid rigs against the dense fit, in one process, on the research clips
+//! (`FLATSKIN_CORPUS`, else ../shared/corpus): per clip the dense flat-intersection fit (the
+//! baseline), then `--influences K` fits of each handle kind; E_RMS of the float rig and of
+//! the file decoded at the default coding, the fit's median seconds over the repetitions
+//! (`FLATSKIN_BENCH_REPS`, default 1) and its ratio to the dense fit's, next to Dem Bones'
+//! numbers (rigid, K = 8, as measured for issue 11).
+//!
+//! `cargo bench --bench sparse` (all clips) or `cargo bench --bench sparse -- horse-gallop`.
+
+use std::time::Instant;
+
+use flatskin::EncodeOptions;
+use flatskin::fit::{FitParams, fit_with_progress};
+use flatskin::rate::{self, RIG_ERROR_BOUND};
+use flatskin::{Input, ReadOptions, Transform, load_animation};
+
+mod common;
+
+/// (clip, handles, Dem Bones rigid K = 8 E_RMS)
+const CLIPS: &[(&str, usize, Option<f64>)] = &[
+    ("horse-gallop", 30, Some(1.50)),
+    ("crane", 40, Some(1.91)),
+    ("samba", 30, Some(2.54)),
+    ("elastic-cow", 18, Some(4.77)),
+    ("elephant-gallop", 25, Some(1.00)),
+    ("fox-skinned", 24, None),
+];
+
+/// (influences, kind); `None`: the dense fit.
+const MODES: &[Option<(usize, Transform)>] = &[
+    None,
+    Some((4, Transform::Affine)),
+    Some((8, Transform::Affine)),
+    Some((4, Transform::Similarity)),
+    Some((4, Transform::Rigid)),
+    Some((8, Transform::Rigid)),
+];
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() {
+    let wanted: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
+    let reps: usize = std::env::var("FLATSKIN_BENCH_REPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1)
+        .max(1);
+    println!(
+        "| clip | h | K | kind | E_RMS rig | E_RMS decoded | bpfv | fit s (median of {reps}) | x dense | Dem Bones rigid K=8 |"
+    );
+    println!("|---|---:|---:|---|---:|---:|---:|---:|---:|---:|");
+    for &(clip, h, dem_bones) in CLIPS {
+        if !wanted.is_empty() && !wanted.iter().any(|w| w == clip) {
+            continue;
+        }
+        let dir = common::research_corpus().join(clip);
+        if !dir.join("frames.pc2").is_file() {
+            eprintln!("skipping {clip}: {} not found", dir.display());
+            continue;
+        }
+        let a = load_animation(&Input::Clip(dir), &ReadOptions::default())
+            .unwrap()
+            .animation;
+        let mut dense_seconds = f64::NAN;
+        for mode in MODES {
+            let params = FitParams {
+                handles: h,
+                influences: mode.map(|m| m.0),
+                transform: mode.map_or(Transform::Affine, |m| m.1),
+                ..FitParams::default()
+            };
+            let mut times = Vec::new();
+            let mut fitted = None;
+            for _ in 0..reps {
+                let clock = Instant::now();
+                let f = fit_with_progress(&a, &params, &mut |_| {}).unwrap();
+                times.push(clock.elapsed().as_secs_f64());
+                fitted = Some(f);
+            }
+            let f = fitted.unwrap();
+            let seconds = median(times);
+            if mode.is_none() {
+                dense_seconds = seconds;
+            }
+            let k = mode.map_or(f.rig.handles(), |m| m.0);
+            let (m, _, _) = rate::encode_near_rig(
+                &f.rig,
+                &a,
+                f.report.erms,
+                k,
+                RIG_ERROR_BOUND,
+                &EncodeOptions::default(),
+                &mut |_| {},
+            )
+            .unwrap();
+            let (kname, kind) = match mode {
+                None => ("all".to_string(), "affine (dense fit)".to_string()),
+                Some((k, t)) => (k.to_string(), t.to_string()),
+            };
+            let dem = match (mode, dem_bones) {
+                (Some((8, Transform::Rigid)), Some(d)) => format!("{d:.2}"),
+                _ => String::new(),
+            };
+            println!(
+                "| {clip} | {h} | {kname} | {kind} | {:.3} | {:.3} | {:.3} | {seconds:.2} | {:.2} | {dem} |",
+                f.report.erms,
+                m.errors.erms,
+                m.bpfv,
+                seconds / dense_seconds
+            );
+        }
+    }
+}
