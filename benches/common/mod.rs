@@ -70,6 +70,7 @@ pub fn horse() -> (Animation, Rig) {
 }
 
 /// Median seconds of 15 runs.
+#[allow(dead_code)]
 pub fn median(f: &mut dyn FnMut()) -> f64 {
     let mut t: Vec<f64> = (0..15)
         .map(|_| {
