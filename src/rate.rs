@@ -724,12 +724,20 @@ pub fn control(
             ));
             continue;
         }
-        for influences in influence_counts(&INFLUENCES, h) {
+        // A sparse fit's rig is coded at its own K; a dense one at each of the sweep's.
+        let counts = match params.influences {
+            Some(k) => vec![k.clamp(1, h)],
+            None => influence_counts(&INFLUENCES, h),
+        };
+        for influences in counts {
             progress(&format!("h {h}: sparse refit, K = {influences}"));
             let prepared = quantise::prepare(&rig, animation, influences, true)?;
             let mut previous = f64::INFINITY;
             for k in 0..LADDER.len() {
-                let settings = rung(k, influences, true);
+                let mut settings = rung(k, influences, true);
+                if rig.transform() != Transform::Affine {
+                    settings.matrix_bits = settings.matrix_bits.max(SIMILARITY_MATRIX_BITS);
+                }
                 let quantised = quantise::quantise_prepared(&prepared, animation, &settings)?;
                 let m = write_and_measure((&quantised).into(), animation, options)?;
                 // The rig's model error reached: finer rungs only add bits.

@@ -27,9 +27,12 @@ pub(crate) fn fit_handles(
 ) -> Vec<[f64; 12]> {
     match kind {
         Transform::Affine => affine_handles(rest, sparse, animation, h, previous, frames),
-        Transform::Rigid | Transform::Similarity => {
-            rigid_handles(kind, rest, sparse, animation, h, previous, 1)
-        }
+        Transform::Rigid | Transform::Similarity => match frames {
+            Some(frames) if h <= DENSE_PAIRS => {
+                rigid_handles_from_moments(kind, rest, sparse, frames, h, previous)
+            }
+            _ => rigid_handles(kind, rest, sparse, animation, h, previous, 1),
+        },
     }
 }
 
@@ -349,9 +352,206 @@ pub(crate) fn procrustes(
     out.iter().all(|x| x.is_finite()).then_some(out)
 }
 
+/// The most handles for which [`rigid_handles_from_moments`] keeps its pair sums dense.
+const DENSE_PAIRS: usize = 256;
+
+/// [`rigid_handles`] (one sweep) without a pass over the vertices per frame: with
+/// `Y = F D` (the frames, 3P x N, times the design `D[i, 4j + c] = w_ij [r_i; 1]_c`) and the
+/// frame-independent pair sums `S_jl = sum_i w_ij w_il [r_i; 1] (r_i - c_j)^T` and
+/// `s_jl = sum_i w_ij w_il [r_i; 1]` (`l != j`), handle `j`'s Procrustes problem in frame `p`
+/// has the cross-covariance `sum_i w_ij v_ip (r_i - c_j)^T - sum_l T_lp S_jl` and the target
+/// centroid `(sum_i w_ij v_ip - sum_l T_lp s_jl) / sum_i w_ij^2`, the same numbers up to
+/// round-off.
+pub(crate) fn rigid_handles_from_moments(
+    kind: Transform,
+    rest: &[[f64; 3]],
+    sparse: &Sparse,
+    frames: &DMatrix<f64>,
+    h: usize,
+    previous: &[[f64; 12]],
+) -> Vec<[f64; 12]> {
+    let n = rest.len();
+    let p = frames.nrows() / 3;
+    let m = 4 * h;
+    // Y = F D, summed over fixed vertex blocks in order.
+    let parts: Vec<DMatrix<f64>> = (0..n.div_ceil(BLOCK))
+        .into_par_iter()
+        .map(|b| {
+            let (s, len) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
+            let mut d = DMatrix::<f64>::zeros(len, m);
+            for i in s..s + len {
+                let r = [rest[i][0], rest[i][1], rest[i][2], 1.0];
+                for &(j, w) in &sparse[i] {
+                    for c in 0..4 {
+                        d[(i - s, 4 * j as usize + c)] = w * r[c];
+                    }
+                }
+            }
+            frames.columns(s, len) * d
+        })
+        .collect();
+    let mut y = DMatrix::<f64>::zeros(3 * p, m);
+    for part in parts {
+        y += part;
+    }
+    // Per handle: mass, centroid, spread; per pair: S_jl (4x3, row-major) and s_jl.
+    let mut mass = vec![0f64; h];
+    let mut centre = vec![[0f64; 3]; h];
+    for (r, row) in rest.iter().zip(sparse) {
+        for &(j, w) in row {
+            mass[j as usize] += w * w;
+            for a in 0..3 {
+                centre[j as usize][a] += w * w * r[a];
+            }
+        }
+    }
+    for j in 0..h {
+        if mass[j] > 0.0 {
+            centre[j] = centre[j].map(|x| x / mass[j]);
+        }
+    }
+    let mut spread = vec![0f64; h];
+    let mut pair_s = vec![[0f64; 12]; h * h];
+    let mut pair_v = vec![[0f64; 4]; h * h];
+    for (r, row) in rest.iter().zip(sparse) {
+        let rh = [r[0], r[1], r[2], 1.0];
+        for &(j, wj) in row {
+            let j = j as usize;
+            let c = centre[j];
+            let d = [r[0] - c[0], r[1] - c[1], r[2] - c[2]];
+            spread[j] += wj * wj * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+            for &(l, wl) in row {
+                let l = l as usize;
+                if l == j {
+                    continue;
+                }
+                let (ps, pv) = (&mut pair_s[j * h + l], &mut pair_v[j * h + l]);
+                for x in 0..4 {
+                    pv[x] += wj * wl * rh[x];
+                    for b in 0..3 {
+                        ps[3 * x + b] += wj * wl * rh[x] * d[b];
+                    }
+                }
+            }
+        }
+    }
+    let neighbours: Vec<Vec<usize>> = (0..h)
+        .map(|j| {
+            (0..h)
+                .filter(|&l| l != j && pair_v[j * h + l].iter().any(|&x| x != 0.0))
+                .collect()
+        })
+        .collect();
+    let mut out = previous.to_vec();
+    out.par_chunks_mut(h).enumerate().for_each(|(f, frame)| {
+        for j in 0..h {
+            if mass[j] <= 0.0 {
+                continue;
+            }
+            let c = centre[j];
+            let mut cross = Matrix3::<f64>::zeros();
+            let mut target = Vector3::<f64>::zeros();
+            for a in 0..3 {
+                let yv = y[(3 * f + a, 4 * j + 3)];
+                target[a] = yv;
+                for b in 0..3 {
+                    cross[(a, b)] = y[(3 * f + a, 4 * j + b)] - c[b] * yv;
+                }
+            }
+            for &l in &neighbours[j] {
+                let (t, ps, pv) = (&frame[l], &pair_s[j * h + l], &pair_v[j * h + l]);
+                for a in 0..3 {
+                    for x in 0..4 {
+                        target[a] -= t[4 * a + x] * pv[x];
+                        for b in 0..3 {
+                            cross[(a, b)] -= t[4 * a + x] * ps[3 * x + b];
+                        }
+                    }
+                }
+            }
+            target /= mass[j];
+            if let Some(new) = procrustes(kind, &cross, &target, &c, spread[j]) {
+                frame[j] = new;
+            }
+        }
+    });
+    out
+}
+
 /// `T [r; 1]` for a row-major 3x4 matrix.
 pub(crate) fn apply(t: &[f64; 12], r: &[f64; 3]) -> [f64; 3] {
     std::array::from_fn(|a| {
         t[4 * a] * r[0] + t[4 * a + 1] * r[1] + t[4 * a + 2] * r[2] + t[4 * a + 3]
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::animation::{Cache, Mesh, Timing};
+    use crate::fit::linalg::SplitMix;
+
+    #[test]
+    fn procrustes_from_moments_matches_the_pass_over_the_vertices() {
+        // Random rest pose, 2-3 influences per vertex over 5 handles, random frames.
+        let (n, p, h) = (60, 7, 5);
+        let mut rng = SplitMix(3);
+        let rest: Vec<[f32; 3]> = (0..n)
+            .map(|_| {
+                [
+                    rng.uniform() as f32,
+                    rng.uniform() as f32,
+                    rng.uniform() as f32,
+                ]
+            })
+            .collect();
+        let positions: Vec<[f32; 3]> = (0..n * p)
+            .map(|k| {
+                let r = rest[k % n];
+                std::array::from_fn(|a| r[a] + 0.3 * rng.normal() as f32)
+            })
+            .collect();
+        let animation = Animation::new(
+            Mesh {
+                positions: rest.clone(),
+                triangles: vec![[0, 1, 2]],
+            },
+            Cache {
+                vertices: n,
+                positions,
+                timing: Timing::default(),
+            },
+        )
+        .unwrap();
+        let rest: Vec<[f64; 3]> = rest.iter().map(|r| r.map(f64::from)).collect();
+        let sparse: Sparse = (0..n)
+            .map(|i| {
+                let k = 2 + i % 2;
+                let w: Vec<f64> = (0..k).map(|_| 0.2 + rng.uniform()).collect();
+                let s: f64 = w.iter().sum();
+                (0..k)
+                    .map(|x| (((i + 2 * x) % h) as u32, w[x] / s))
+                    .collect::<Vec<_>>()
+            })
+            .map(|mut row| {
+                row.sort_by_key(|e| e.0);
+                row
+            })
+            .collect();
+        let previous: Vec<[f64; 12]> = (0..p * h)
+            .map(|_| std::array::from_fn(|e| if e % 5 == 0 { 1.0 } else { 0.1 * rng.normal() }))
+            .collect();
+        let frames = DMatrix::<f64>::from_fn(3 * p, n, |row, i| {
+            animation.frame(row / 3)[i][row % 3] as f64
+        });
+        for kind in [Transform::Rigid, Transform::Similarity] {
+            let a = rigid_handles(kind, &rest, &sparse, &animation, h, &previous, 1);
+            let b = rigid_handles_from_moments(kind, &rest, &sparse, &frames, h, &previous);
+            for (x, y) in a.iter().zip(&b) {
+                for e in 0..12 {
+                    assert!((x[e] - y[e]).abs() < 1e-9, "{kind}: {x:?} vs {y:?}");
+                }
+            }
+        }
+    }
 }
