@@ -79,12 +79,12 @@ impl FitParams {
         self.influences.is_some() || self.transform != Transform::Affine
     }
 
-    /// The sparse fit's iteration cap: the one given, or `2e8 / (N P h)` clamped to 40..=300
+    /// The sparse fit's iteration cap: the one given, or `1e8 / (N P h)` clamped to 40..=300
     /// (an iteration costs about `N P h`: small clips get more of them).
     pub fn sparse_iteration_cap(&self, vertices: usize, frames: usize) -> usize {
         self.max_iterations.unwrap_or_else(|| {
             let cost = (vertices * frames * self.handles) as f64;
-            ((2e8 / cost.max(1.0)) as usize).clamp(40, 300)
+            ((1e8 / cost.max(1.0)) as usize).clamp(40, 300)
         })
     }
 }
