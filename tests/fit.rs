@@ -306,28 +306,10 @@ fn rigid_clip(handles: usize, frames: usize) -> (Animation, flatskin::Rig) {
     let mut transforms = Vec::new();
     for f in 0..frames {
         for j in 0..handles {
-            let axis = [0.3 + j as f32, 1.0, 0.5 * j as f32];
-            let norm = axis.iter().map(|x| x * x).sum::<f32>().sqrt();
-            let [x, y, z] = axis.map(|a| a / norm);
-            let angle = 0.6 * (f as f32 / frames as f32) * (1.0 + j as f32 * 0.3);
-            let (s, c) = angle.sin_cos();
-            let r = [
-                [
-                    c + x * x * (1.0 - c),
-                    x * y * (1.0 - c) - z * s,
-                    x * z * (1.0 - c) + y * s,
-                ],
-                [
-                    y * x * (1.0 - c) + z * s,
-                    c + y * y * (1.0 - c),
-                    y * z * (1.0 - c) - x * s,
-                ],
-                [
-                    z * x * (1.0 - c) - y * s,
-                    z * y * (1.0 - c) + x * s,
-                    c + z * z * (1.0 - c),
-                ],
-            ];
+            let axis = [0.3 + j as f64, 1.0, 0.5 * j as f64];
+            let norm = axis.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let angle = 0.6 * (f as f64 / frames as f64) * (1.0 + j as f64 * 0.3);
+            let r = rotation(axis.map(|a| a / norm), angle).map(|row| row.map(|x| x as f32));
             let t = [
                 0.1 * f as f32 / frames as f32,
                 0.05 * j as f32 * f as f32 / frames as f32,

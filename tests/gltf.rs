@@ -17,7 +17,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::{corpus, flatskin_fails, flatskin_ok, s};
+use common::{corpus, flatskin_fails, flatskin_ok, rotation, s};
 use flatskin::container::RigData;
 use flatskin::skinning::Affine;
 
@@ -246,29 +246,6 @@ fn unbase64(text: &str) -> Vec<u8> {
         out.extend_from_slice(&bytes[..3 - pad]);
     }
     out
-}
-
-/// A rotation about a unit axis by `angle`, as a 3x3 row-major matrix.
-fn rotation(axis: [f64; 3], angle: f64) -> [[f64; 3]; 3] {
-    let (s, c) = angle.sin_cos();
-    let [x, y, z] = axis;
-    [
-        [
-            c + x * x * (1.0 - c),
-            x * y * (1.0 - c) - z * s,
-            x * z * (1.0 - c) + y * s,
-        ],
-        [
-            y * x * (1.0 - c) + z * s,
-            c + y * y * (1.0 - c),
-            y * z * (1.0 - c) - x * s,
-        ],
-        [
-            z * x * (1.0 - c) - y * s,
-            z * y * (1.0 - c) + x * s,
-            c + z * z * (1.0 - c),
-        ],
-    ]
 }
 
 fn affine(a: [[f64; 3]; 3], t: [f64; 3]) -> Affine {

@@ -52,21 +52,12 @@ pub(crate) fn affine_handles(
     frames: Option<&DMatrix<f64>>,
 ) -> Vec<[f64; 12]> {
     let (n, p) = (rest.len(), animation.frames());
-    let m = 4 * h;
     let blocks: Vec<(DMatrix<f64>, DMatrix<f64>)> = if let Some(frames) = frames {
         (0..n.div_ceil(BLOCK))
             .into_par_iter()
             .map(|b| {
                 let (s, len) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
-                let mut d = DMatrix::<f64>::zeros(len, m);
-                for i in s..s + len {
-                    let r = [rest[i][0], rest[i][1], rest[i][2], 1.0];
-                    for &(j, w) in &sparse[i] {
-                        for c in 0..4 {
-                            d[(i - s, 4 * j as usize + c)] = w * r[c];
-                        }
-                    }
-                }
+                let d = design(rest, sparse, s, len, h);
                 let g = d.tr_mul(&d);
                 let rhs = (frames.columns(s, len) * &d).transpose();
                 (g, rhs)
@@ -76,6 +67,20 @@ pub(crate) fn affine_handles(
         plain_sums(rest, sparse, animation, h)
     };
     solve_handles(blocks, h, p, previous)
+}
+
+/// Rows `s .. s + len` of the design matrix `D[i, 4j + c] = w_ij [r_i; 1]_c` (N x 4h).
+fn design(rest: &[[f64; 3]], sparse: &Sparse, s: usize, len: usize, h: usize) -> DMatrix<f64> {
+    let mut d = DMatrix::<f64>::zeros(len, 4 * h);
+    for i in s..s + len {
+        let r = [rest[i][0], rest[i][1], rest[i][2], 1.0];
+        for &(j, w) in &sparse[i] {
+            for c in 0..4 {
+                d[(i - s, 4 * j as usize + c)] = w * r[c];
+            }
+        }
+    }
+    d
 }
 
 /// The normal equations of [`affine_handles`] by a pass over the frames, per block of
@@ -378,16 +383,7 @@ pub(crate) fn rigid_handles_from_moments(
         .into_par_iter()
         .map(|b| {
             let (s, len) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
-            let mut d = DMatrix::<f64>::zeros(len, m);
-            for i in s..s + len {
-                let r = [rest[i][0], rest[i][1], rest[i][2], 1.0];
-                for &(j, w) in &sparse[i] {
-                    for c in 0..4 {
-                        d[(i - s, 4 * j as usize + c)] = w * r[c];
-                    }
-                }
-            }
-            frames.columns(s, len) * d
+            frames.columns(s, len) * design(rest, sparse, s, len, h)
         })
         .collect();
     let mut y = DMatrix::<f64>::zeros(3 * p, m);

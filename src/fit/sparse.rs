@@ -27,7 +27,7 @@ use rayon::prelude::*;
 use super::anderson::Anderson;
 use super::handles::{Sparse, apply, fit_handles, procrustes, rigid_handles};
 use super::linalg::SplitMix;
-use super::weights::{nonnegative_solve, pair_moments};
+use super::weights::{gram_on, nonnegative_solve, pair_moments};
 use crate::animation::Animation;
 use crate::rig::Transform;
 use crate::topology::OneRings;
@@ -433,29 +433,6 @@ fn best_singles(m: &[[f64; 16]], rest: &[f64; 3], b: &[f64], h: usize, count: us
     order.sort_by(|&x, &y| e[x as usize].total_cmp(&e[y as usize]));
     order.truncate(count);
     order
-}
-
-/// A vertex's Gram matrix over `support` from the pair moments:
-/// `G_xy = [r; 1]^T M_jl [r; 1]`.
-fn gram_on(m: &[[f64; 16]], h: usize, rest: &[f64; 3], support: &[usize]) -> Vec<f64> {
-    let r = [rest[0], rest[1], rest[2], 1.0];
-    let c = support.len();
-    let mut gram = vec![0f64; c * c];
-    for x in 0..c {
-        for y in x..c {
-            let (j, l) = (support[x], support[y]);
-            let mm = &m[j.min(l) * h + j.max(l)];
-            let mut g = 0.0;
-            for a in 0..4 {
-                for e in 0..4 {
-                    g += r[a] * mm[4 * a + e] * r[e];
-                }
-            }
-            gram[x * c + y] = g;
-            gram[y * c + x] = g;
-        }
-    }
-    gram
 }
 
 /// True when an iteration from `before` to `after` gained at most `tolerance` of it.

@@ -28,18 +28,9 @@ pub(crate) fn pair_moments(transforms: &[[f64; 12]], h: usize, p: usize) -> Vec<
     m
 }
 
-/// A vertex's normal equations over the handles `support`: `G_xy = [r; 1]^T M_jl [r; 1]`
-/// (from [`pair_moments`]) and `b_x = sum_p (T_jp [r; 1]) . v_ip`, so that its error with
-/// weights `w` on `support` is `w^T G w - 2 b^T w + const`.
-pub(crate) fn normal_equations(
-    m: &[[f64; 16]],
-    h: usize,
-    rest: &[f64; 3],
-    support: &[usize],
-    animation: &Animation,
-    i: usize,
-    transforms: &[[f64; 12]],
-) -> (Vec<f64>, Vec<f64>) {
+/// A vertex's Gram matrix over the handles `support` (c x c, row-major) from the pair
+/// moments: `G_xy = [r; 1]^T M_jl [r; 1]`.
+pub(crate) fn gram_on(m: &[[f64; 16]], h: usize, rest: &[f64; 3], support: &[usize]) -> Vec<f64> {
     let r = [rest[0], rest[1], rest[2], 1.0];
     let c = support.len();
     let mut gram = vec![0f64; c * c];
@@ -57,6 +48,24 @@ pub(crate) fn normal_equations(
             gram[y * c + x] = g;
         }
     }
+    gram
+}
+
+/// A vertex's normal equations over the handles `support`: `G_xy = [r; 1]^T M_jl [r; 1]`
+/// (from [`pair_moments`]) and `b_x = sum_p (T_jp [r; 1]) . v_ip`, so that its error with
+/// weights `w` on `support` is `w^T G w - 2 b^T w + const`.
+pub(crate) fn normal_equations(
+    m: &[[f64; 16]],
+    h: usize,
+    rest: &[f64; 3],
+    support: &[usize],
+    animation: &Animation,
+    i: usize,
+    transforms: &[[f64; 12]],
+) -> (Vec<f64>, Vec<f64>) {
+    let r = [rest[0], rest[1], rest[2], 1.0];
+    let c = support.len();
+    let gram = gram_on(m, h, rest, support);
     let mut b = vec![0f64; c];
     for f in 0..animation.frames() {
         let v = animation.frame(f)[i];
