@@ -493,7 +493,7 @@ fn fit_sparse(
             handles: h,
             pca_vertices: (0, 0),
             iterations: fitted.iterations,
-            accelerated_steps: 0,
+            accelerated_steps: fitted.accelerated,
             erms_flat: fitted.energy.max(0.0).sqrt() * scale,
             erms,
             simplex_volume_ratio: 1.0,

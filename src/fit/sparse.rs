@@ -62,6 +62,7 @@ pub(crate) struct SparseRig {
     pub sparse: Sparse,
     pub transforms: Vec<[f64; 12]>,
     pub iterations: usize,
+    pub accelerated: usize,
     pub energy: f64,
 }
 
@@ -595,6 +596,7 @@ pub(crate) fn fit(
     let mut best: Option<State> = None;
     let (mut reseeds, mut since, mut reseeding) = (0, 0, true);
     let mut rest_moving = false;
+    let mut accelerated = 0;
     while iterations < params.iterations {
         iterations += 1;
         since += 1;
@@ -607,6 +609,7 @@ pub(crate) fn fit(
             let mixed = step(&rx, &next.1, &tx, &moments_of(&tx), rest_moving);
             if mixed.3 < next.3 {
                 next = mixed;
+                accelerated += 1;
             } else {
                 anderson.reset();
             }
@@ -663,6 +666,7 @@ pub(crate) fn fit(
         sparse,
         transforms,
         iterations,
+        accelerated,
         energy: e,
     }
 }

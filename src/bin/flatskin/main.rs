@@ -819,15 +819,26 @@ fn fit(
             r.max_err_pct_diag,
             metrics::bpfv_his(h, n, p)
         );
-        eprintln!(
-            "simplex volume {:.3e} of the start simplex; E_RMS before the simplex step {:.4}",
-            rep.simplex_volume_ratio, rep.erms_flat
-        );
         let s = rep.seconds;
-        eprintln!(
-            "seconds: one-ring fits {:.2}, PCA {:.2}, local/global {:.2}, simplex {:.2}",
-            s[0], s[1], s[2], s[3]
-        );
+        let params = args.params();
+        if params.is_sparse() {
+            eprintln!(
+                "sparse fit: at most {} influences, {} handles; seconds: clustering {:.2}, alternation {:.2}",
+                params.influences.unwrap_or(h).min(h),
+                params.transform,
+                s[0],
+                s[2]
+            );
+        } else {
+            eprintln!(
+                "simplex volume {:.3e} of the start simplex; E_RMS before the simplex step {:.4}",
+                rep.simplex_volume_ratio, rep.erms_flat
+            );
+            eprintln!(
+                "seconds: one-ring fits {:.2}, PCA {:.2}, local/global {:.2}, simplex {:.2}",
+                s[0], s[1], s[2], s[3]
+            );
+        }
         eprintln!("wrote {}", output.display());
     }
     Ok(())
