@@ -30,6 +30,7 @@ use std::io::Read;
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use serde_json::{Value, json};
 
+use crate::animation::Aabb;
 use crate::player::skinning::{Affine, Weights};
 use crate::player::{DecodeError, Decoder, Limits};
 
@@ -181,7 +182,7 @@ pub fn export<R: Read>(
         .map(|f| ((start + f as f64 * step) / fps) as f32)
         .collect();
 
-    let diagonal = diagonal(&rest);
+    let diagonal = Aabb::of(&rest).map_or(0.0, |b| b.diagonal());
     let tracks: Vec<Track> = (0..h)
         .map(|j| {
             let frames: Vec<&Affine> = (0..p).map(|f| &matrices[f * h + j]).collect();
@@ -253,22 +254,6 @@ fn influences_of(weights: Weights<'_>, n: usize, h: usize) -> Vec<Vec<(u32, f32)
             row
         })
         .collect()
-}
-
-/// The rest pose's bounding-box diagonal.
-fn diagonal(rest: &[[f32; 3]]) -> f64 {
-    let mut lo = [f64::INFINITY; 3];
-    let mut hi = [f64::NEG_INFINITY; 3];
-    for r in rest {
-        for a in 0..3 {
-            lo[a] = lo[a].min(r[a] as f64);
-            hi[a] = hi[a].max(r[a] as f64);
-        }
-    }
-    (0..3)
-        .map(|a| (hi[a] - lo[a]).max(0.0).powi(2))
-        .sum::<f64>()
-        .sqrt()
 }
 
 /// The centroid of the vertices handle `j` moves and their largest distance from it.

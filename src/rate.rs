@@ -268,10 +268,7 @@ pub fn encode_near_rig(
     let mut trials = Vec::new();
     let mut kept: Option<(Measured, Quantisation)> = None;
     for k in DEFAULT_RUNG..LADDER.len() {
-        let mut settings = rung(k, influences, true);
-        if rig.transform() != Transform::Affine {
-            settings.matrix_bits = settings.matrix_bits.max(SIMILARITY_MATRIX_BITS);
-        }
+        let settings = rig_rung(rig, k, influences);
         progress(&format!(
             "{}-bit weights, {}-bit rest, {}-bit matrices",
             settings.weight_bits, settings.rest_bits, settings.matrix_bits
@@ -453,6 +450,16 @@ pub fn influence_counts(sparse: &[usize], h: usize) -> Vec<usize> {
     let mut ks: Vec<usize> = sparse.iter().copied().filter(|&k| k < h).collect();
     ks.push(h.min(255));
     ks
+}
+
+/// Closed-loop ladder rung `k` for `rig` ([`rung`]), with matrices of at least
+/// [`SIMILARITY_MATRIX_BITS`] when its handles are rigid or similarities.
+pub fn rig_rung(rig: &Rig, k: usize, influences: usize) -> Quantisation {
+    let mut settings = rung(k, influences, true);
+    if rig.transform() != Transform::Affine {
+        settings.matrix_bits = settings.matrix_bits.max(SIMILARITY_MATRIX_BITS);
+    }
+    settings
 }
 
 /// The quantisation of ladder rung `k` with `influences` weights per vertex.
@@ -734,10 +741,7 @@ pub fn control(
             let prepared = quantise::prepare(&rig, animation, influences, true)?;
             let mut previous = f64::INFINITY;
             for k in 0..LADDER.len() {
-                let mut settings = rung(k, influences, true);
-                if rig.transform() != Transform::Affine {
-                    settings.matrix_bits = settings.matrix_bits.max(SIMILARITY_MATRIX_BITS);
-                }
+                let settings = rig_rung(&rig, k, influences);
                 let quantised = quantise::quantise_prepared(&prepared, animation, &settings)?;
                 let m = write_and_measure((&quantised).into(), animation, options)?;
                 // The rig's model error reached: finer rungs only add bits.

@@ -393,6 +393,31 @@ fn sparse_rigid_fit_recovers_a_rigid_rig_with_rotations() {
     }
 }
 
+/// `flatskin encode CLIP -o OUT --handles H --influences K --transform KIND --json`, parsed.
+fn encode_sparse(
+    clip: &std::path::Path,
+    out: &std::path::Path,
+    handles: &str,
+    influences: &str,
+    kind: &str,
+) -> serde_json::Value {
+    let json = flatskin_ok(&[
+        "encode",
+        s(clip),
+        "-o",
+        s(out),
+        "--handles",
+        handles,
+        "--influences",
+        influences,
+        "--transform",
+        kind,
+        "--json",
+        "-q",
+    ]);
+    serde_json::from_str(&json).unwrap()
+}
+
 #[test]
 fn sparse_fit_recovers_the_fox_four_influence_rig() {
     // The fox was made by a real 24-bone rig with at most 4 influences: the decoded file of a
@@ -400,19 +425,7 @@ fn sparse_fit_recovers_the_fox_four_influence_rig() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("fox.fsk");
     let clip = corpus("fox-skinned");
-    let json = flatskin_ok(&[
-        "encode",
-        s(&clip),
-        "-o",
-        s(&out),
-        "--handles",
-        "24",
-        "--influences",
-        "4",
-        "--json",
-        "-q",
-    ]);
-    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let v = encode_sparse(&clip, &out, "24", "4", "affine");
     let erms = v["erms"].as_f64().unwrap();
     assert!(erms <= 0.1, "decoded E_RMS {erms}");
     assert_eq!(v["settings"]["influences"], 4);
@@ -433,21 +446,7 @@ fn sparse_fits_meet_the_issue_targets_on_horse_gallop() {
     let dir = tempfile::tempdir().unwrap();
     for (kind, bound) in [("affine", 1.0), ("rigid", 1.5)] {
         let out = dir.path().join(format!("{kind}.fsk"));
-        let json = flatskin_ok(&[
-            "encode",
-            s(&clip),
-            "-o",
-            s(&out),
-            "--handles",
-            "30",
-            "--influences",
-            "4",
-            "--transform",
-            kind,
-            "--json",
-            "-q",
-        ]);
-        let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+        let v = encode_sparse(&clip, &out, "30", "4", kind);
         let erms = v["erms"].as_f64().unwrap();
         assert!(erms <= bound, "{kind}: decoded E_RMS {erms} > {bound}");
     }

@@ -16,7 +16,7 @@
 //! 3. **Alternation** from one-hot weights, until the energy stops falling:
 //!    - weights: per vertex, `min sum_p |sum_j w_j T_jp [r_i; 1] - v_ip|^2` with `w >= 0`,
 //!      `sum w = 1`, at most K non-zero, among the handles of its own and its neighbours'
-//!      supports and the two that explain it best alone;
+//!      supports and the four that explain it best alone;
 //!    - rest positions given weights and handles (optional);
 //!    - handles given weights: affine by least squares, rigid and similarity by block
 //!      coordinate descent on weighted Procrustes problems ([`handles`](super::handles)).
@@ -27,7 +27,7 @@ use rayon::prelude::*;
 use super::anderson::Anderson;
 use super::handles::{Sparse, apply, fit_handles, procrustes, rigid_handles};
 use super::linalg::SplitMix;
-use super::weights::{gram_on, nonnegative_solve, pair_moments};
+use super::weights::{gram_on, moment_form, nonnegative_solve, pair_moments};
 use crate::animation::Animation;
 use crate::rig::Transform;
 use crate::topology::OneRings;
@@ -76,8 +76,31 @@ struct Moments {
     products: DMatrix<f64>,
 }
 
-/// The sum of squared errors from the moments: per vertex `w^T G w - 2 b . w + |v_i|^2`
-/// (`norms[i] = |v_i|^2` over all frames).
+/// Vertex `i`'s squared error over all frames from the moments:
+/// `w^T G w - 2 b . w + |v_i|^2` (`norm = |v_i|^2`).
+fn vertex_energy(
+    moments: &Moments,
+    rest: &[f64; 3],
+    row: &[(u32, f64)],
+    norm: f64,
+    i: usize,
+    h: usize,
+) -> f64 {
+    let support: Vec<usize> = row.iter().map(|e| e.0 as usize).collect();
+    let gram = gram_on(&moments.m, h, rest, &support);
+    let c = support.len();
+    let mut e = norm;
+    for x in 0..c {
+        let wx = row[x].1;
+        e -= 2.0 * wx * projection(&moments.products, rest, i, support[x]);
+        for y in 0..c {
+            e += wx * row[y].1 * gram[x * c + y];
+        }
+    }
+    e.max(0.0)
+}
+
+/// The sum of squared errors over every vertex and frame ([`vertex_energy`]).
 fn energy_from(
     moments: &Moments,
     rest: &[[f64; 3]],
@@ -87,26 +110,7 @@ fn energy_from(
 ) -> f64 {
     (0..rest.len())
         .into_par_iter()
-        .map(|i| {
-            let support: Vec<usize> = sparse[i].iter().map(|e| e.0 as usize).collect();
-            let gram = gram_on(&moments.m, h, &rest[i], &support);
-            let c = support.len();
-            let r = &rest[i];
-            let mut e = norms[i];
-            for x in 0..c {
-                let wx = sparse[i][x].1;
-                let j = support[x];
-                let b = (0..3)
-                    .map(|a| r[a] * moments.products[(i, 4 * j + a)])
-                    .sum::<f64>()
-                    + moments.products[(i, 4 * j + 3)];
-                e -= 2.0 * wx * b;
-                for y in 0..c {
-                    e += wx * sparse[i][y].1 * gram[x * c + y];
-                }
-            }
-            e.max(0.0)
-        })
+        .map(|i| vertex_energy(moments, &rest[i], &sparse[i], norms[i], i, h))
         .sum()
 }
 
@@ -266,16 +270,8 @@ fn cluster(
             .into_par_iter()
             .map(|i| {
                 let b = projections(&products, &rest[i], i, h);
-                let r = [rest[i][0], rest[i][1], rest[i][2], 1.0];
                 let e = |j: usize| {
-                    let mm = &m[j * h + j];
-                    let mut g = 0.0;
-                    for a in 0..4 {
-                        for c in 0..4 {
-                            g += r[a] * mm[4 * a + c] * r[c];
-                        }
-                    }
-                    (g - 2.0 * b[j] + norms[i]).max(0.0)
+                    (moment_form(&m[j * h + j], &rest[i]) - 2.0 * b[j] + norms[i]).max(0.0)
                 };
                 let j = (0..h).min_by(|&x, &y| e(x).total_cmp(&e(y))).unwrap_or(0);
                 (j as u32, e(j))
@@ -365,7 +361,7 @@ fn rest_from_moments(
 }
 
 /// Candidate handles of vertex `i` for the weight step: its own and its neighbours' supports
-/// and the two handles that explain it best alone (sorted, without repeats).
+/// and the handles `single` that explain it best alone (sorted, without repeats).
 fn candidates(sparse: &Sparse, rings: &OneRings, i: usize, single: &[u32]) -> Vec<usize> {
     let mut c: Vec<usize> = sparse[i].iter().map(|e| e.0 as usize).collect();
     for &k in rings.ring(i) {
@@ -402,33 +398,24 @@ fn trajectory_products(frames: &DMatrix<f64>, transforms: &[[f64; 12]], h: usize
     out
 }
 
-/// Vertex `i`'s `b_j` for every handle from [`trajectory_products`].
+/// Vertex `i`'s `b_j = sum_c [r; 1]_c B[i, 4j + c]` from [`trajectory_products`].
+fn projection(products: &DMatrix<f64>, rest: &[f64; 3], i: usize, j: usize) -> f64 {
+    (0..3)
+        .map(|c| rest[c] * products[(i, 4 * j + c)])
+        .sum::<f64>()
+        + products[(i, 4 * j + 3)]
+}
+
+/// Vertex `i`'s `b_j` for every handle ([`projection`]).
 fn projections(products: &DMatrix<f64>, rest: &[f64; 3], i: usize, h: usize) -> Vec<f64> {
-    (0..h)
-        .map(|j| {
-            (0..3)
-                .map(|c| rest[c] * products[(i, 4 * j + c)])
-                .sum::<f64>()
-                + products[(i, 4 * j + 3)]
-        })
-        .collect()
+    (0..h).map(|j| projection(products, rest, i, j)).collect()
 }
 
 /// The `count` handles that explain a vertex best alone, by
 /// `e(i, T_j) = [r; 1]^T M_jj [r; 1] - 2 b_j + const`.
 fn best_singles(m: &[[f64; 16]], rest: &[f64; 3], b: &[f64], h: usize, count: usize) -> Vec<u32> {
-    let r = [rest[0], rest[1], rest[2], 1.0];
     let e: Vec<f64> = (0..h)
-        .map(|j| {
-            let mm = &m[j * h + j];
-            let mut g = 0.0;
-            for a in 0..4 {
-                for c in 0..4 {
-                    g += r[a] * mm[4 * a + c] * r[c];
-                }
-            }
-            g - 2.0 * b[j]
-        })
+        .map(|j| moment_form(&m[j * h + j], rest) - 2.0 * b[j])
         .collect();
     let mut order: Vec<u32> = (0..h as u32).collect();
     order.sort_by(|&x, &y| e[x as usize].total_cmp(&e[y as usize]));
@@ -442,10 +429,11 @@ fn next_stops(before: f64, after: f64, tolerance: f64) -> bool {
 }
 
 /// Moves the handle of least total weight to the vertex whose one-ring the rig explains
-/// worst, with that one-ring's rigid motion (the next weight step picks it up there).
+/// worst ([`vertex_energy`] from the handles' moments), with that one-ring's rigid motion (the
+/// next weight step picks it up there).
 fn reseed(
-    rest: &[[f64; 3]],
-    sparse: &Sparse,
+    (rest, sparse): (&[[f64; 3]], &Sparse),
+    (moments, norms): (&Moments, &[f64]),
     rings: &OneRings,
     animation: &Animation,
     h: usize,
@@ -454,21 +442,7 @@ fn reseed(
     let p = animation.frames();
     let errors: Vec<f64> = (0..rest.len())
         .into_par_iter()
-        .map(|i| {
-            (0..p)
-                .map(|f| {
-                    let mut x = [0f64; 3];
-                    for &(j, w) in &sparse[i] {
-                        let y = apply(&transforms[f * h + j as usize], &rest[i]);
-                        for a in 0..3 {
-                            x[a] += w * y[a];
-                        }
-                    }
-                    let v = animation.frame(f)[i];
-                    (0..3).map(|a| (x[a] - v[a] as f64).powi(2)).sum::<f64>()
-                })
-                .sum()
-        })
+        .map(|i| vertex_energy(moments, &rest[i], &sparse[i], norms[i], i, h))
         .collect();
     let ring_error = |i: usize| {
         errors[i]
@@ -644,7 +618,14 @@ pub(crate) fn fit(
                 }
                 _ => best = Some((rest.clone(), sparse.clone(), transforms.clone(), e)),
             }
-            reseed(&rest, &sparse, &rings, animation, h, &mut transforms);
+            reseed(
+                (&rest, &sparse),
+                (&moments, &norms),
+                &rings,
+                animation,
+                h,
+                &mut transforms,
+            );
             moments = moments_of(&transforms);
             e = energy_from(&moments, &rest, &sparse, &norms, h);
             anderson.reset();

@@ -28,22 +28,27 @@ pub(crate) fn pair_moments(transforms: &[[f64; 12]], h: usize, p: usize) -> Vec<
     m
 }
 
+/// `[r; 1]^T M [r; 1]` for a 4x4 row-major moment `M` (a pair moment's value at a vertex).
+pub(crate) fn moment_form(mm: &[f64; 16], rest: &[f64; 3]) -> f64 {
+    let r = [rest[0], rest[1], rest[2], 1.0];
+    let mut g = 0.0;
+    for a in 0..4 {
+        for e in 0..4 {
+            g += r[a] * mm[4 * a + e] * r[e];
+        }
+    }
+    g
+}
+
 /// A vertex's Gram matrix over the handles `support` (c x c, row-major) from the pair
 /// moments: `G_xy = [r; 1]^T M_jl [r; 1]`.
 pub(crate) fn gram_on(m: &[[f64; 16]], h: usize, rest: &[f64; 3], support: &[usize]) -> Vec<f64> {
-    let r = [rest[0], rest[1], rest[2], 1.0];
     let c = support.len();
     let mut gram = vec![0f64; c * c];
     for x in 0..c {
         for y in x..c {
             let (j, l) = (support[x], support[y]);
-            let mm = &m[j.min(l) * h + j.max(l)];
-            let mut g = 0.0;
-            for a in 0..4 {
-                for e in 0..4 {
-                    g += r[a] * mm[4 * a + e] * r[e];
-                }
-            }
+            let g = moment_form(&m[j.min(l) * h + j.max(l)], rest);
             gram[x * c + y] = g;
             gram[y * c + x] = g;
         }

@@ -1192,30 +1192,15 @@ fn decode_frames<R: std::io::Read>(
 }
 
 fn export(input: &Path, output: &Path) -> Result<()> {
-    let packing = match output
+    output::check(output, Writes::Gltf, &[input.to_path_buf()])?;
+    let packing = if output
         .extension()
-        .map(|e| e.to_string_lossy().to_ascii_lowercase())
-        .as_deref()
+        .is_some_and(|e| e.eq_ignore_ascii_case("gltf"))
     {
-        Some("glb") => flatskin::gltf::Packing::Glb,
-        Some("gltf") => flatskin::gltf::Packing::Gltf,
-        _ => bail!(
-            "{}: export writes glTF 2.0; name the output *.glb (binary) or *.gltf (JSON)",
-            output.display()
-        ),
+        flatskin::gltf::Packing::Gltf
+    } else {
+        flatskin::gltf::Packing::Glb
     };
-    let folder = output
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    if !folder.is_dir() {
-        bail!(
-            "{}: the folder {} does not exist",
-            output.display(),
-            folder.display()
-        );
-    }
-    output::refuse_inputs(&[output.to_path_buf()], &[input.to_path_buf()])?;
     let name = input.display().to_string();
     let file = std::fs::File::open(input).with_context(|| name.clone())?;
     let (bytes, report) = flatskin::gltf::export(std::io::BufReader::new(file), packing)

@@ -14,6 +14,8 @@ pub enum Writes {
     Container,
     /// Frames: `.pc2`, `.mdd` or an OBJ sequence (`fit`, `decode`, `convert`).
     Frames,
+    /// glTF 2.0: `.glb` or `.gltf` (`export`).
+    Gltf,
 }
 
 /// Every file an input names: the rest mesh, the frames file, or each file of an OBJ
@@ -94,6 +96,16 @@ pub fn check(output: &Path, writes: Writes, inputs: &[PathBuf]) -> Result<()> {
                 );
             }
             CacheKind::of_output(output)?;
+        }
+        Writes::Gltf => {
+            if !matches!(ext.as_deref(), Some("glb" | "gltf")) {
+                bail!(
+                    "{shown}: export writes glTF 2.0; name the output *.glb (binary) or *.gltf (JSON)"
+                );
+            }
+            if output.is_dir() {
+                bail!("{shown}: is a folder; name a .glb or .gltf file");
+            }
         }
     }
     let sequence = writes == Writes::Frames
