@@ -4,17 +4,21 @@
 //! [`Animation`], checking sizes against headers before allocating, and every error names the
 //! file and the problem.
 
+pub mod alembic;
 pub mod mdd;
 pub mod obj;
+mod ogawa;
 pub mod pc2;
 pub mod sequence;
 
+use std::fmt;
 use std::path::{Path, PathBuf};
 
 use byteorder::ByteOrder;
 
 use crate::animation::{Animation, AnimationError, Cache, Mesh};
 
+pub use alembic::{list_alembic_meshes, read_alembic};
 pub use mdd::{read_mdd, write_mdd};
 pub use obj::{read_obj, write_obj};
 pub use pc2::{read_pc2, write_pc2};
@@ -178,6 +182,23 @@ pub enum Problem {
         "clip folder without frames: expected frames.pc2, frames.mdd or a frames/ folder of OBJ files"
     )]
     NoFrames,
+    /// A container's structure is broken (an offset outside the file, a count too large for
+    /// the bytes that follow, a block of the wrong kind).
+    #[error("malformed {format} file: {detail}")]
+    Malformed {
+        /// Format name.
+        format: &'static str,
+        /// What is wrong, with the offset or name where it is.
+        detail: String,
+    },
+    /// Valid, but holding something this reader does not take.
+    #[error("{format}: {detail}")]
+    Unsupported {
+        /// Format name.
+        format: &'static str,
+        /// What was found, and what would be read instead.
+        detail: String,
+    },
     /// More than a header field can hold.
     #[error("too large for the format: {what} = {value}")]
     TooLarge {
@@ -306,13 +327,59 @@ pub enum MddRestFrame {
     Skip,
 }
 
+/// Which axis points up in a file's coordinates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum UpAxis {
+    /// Y up (Alembic, glTF, Maya, most engines).
+    Y,
+    /// Z up (Blender, 3ds Max, Unreal).
+    Z,
+}
+
+impl UpAxis {
+    /// The proper rotation taking coordinates with `self` up to coordinates with `to` up
+    /// (Y to Z: `(x, y, z) -> (x, -z, y)`; Z to Y: `(x, y, z) -> (x, z, -y)`), a turn of 90
+    /// degrees about X that keeps handedness and face orientation (unlike swapping Y and Z).
+    pub fn rotate(self, to: UpAxis, v: [f32; 3]) -> [f32; 3] {
+        match (self, to) {
+            (UpAxis::Y, UpAxis::Z) => [v[0], -v[2], v[1]],
+            (UpAxis::Z, UpAxis::Y) => [v[0], v[2], -v[1]],
+            _ => v,
+        }
+    }
+
+    fn other(self) -> UpAxis {
+        match self {
+            UpAxis::Y => UpAxis::Z,
+            UpAxis::Z => UpAxis::Y,
+        }
+    }
+}
+
+impl fmt::Display for UpAxis {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            UpAxis::Y => "Y",
+            UpAxis::Z => "Z",
+        })
+    }
+}
+
 /// Options for reading inputs.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Debug, Default)]
 pub struct ReadOptions {
     /// MDD extra rest block handling.
     pub mdd_rest_frame: MddRestFrame,
-    /// Swap Y and Z of every frame position (some old exporters swapped them).
+    /// Swap Y and Z of every frame position (a mirror: for files an old exporter wrote with
+    /// the two swapped; to change the up axis use [`ReadOptions::up`]).
     pub swap_yz: bool,
+    /// The up axis wanted: positions are rotated into it from the axis the file declares
+    /// (Alembic and glTF: Y; USD: its stage's `upAxis`), or, for formats that declare none
+    /// (PC2, MDD, OBJ), from the other axis. `None` keeps the coordinates as stored.
+    pub up: Option<UpAxis>,
+    /// The object to read from a file holding several meshes (Alembic, USD, glTF): its name
+    /// or its path; `None` reads the one with the most vertices.
+    pub object: Option<String>,
 }
 
 /// The kind of a frames file or sequence, from its name.
@@ -324,6 +391,8 @@ pub enum CacheKind {
     Mdd,
     /// OBJ sequence (folder, glob or printf pattern).
     ObjSequence,
+    /// Alembic (`.abc`, Ogawa): a mesh with its faces and every sample.
+    Alembic,
 }
 
 fn lowercase_extension(path: &Path) -> Option<String> {
@@ -340,6 +409,7 @@ impl CacheKind {
         match ext.as_deref() {
             Some("pc2") => Ok(CacheKind::Pc2),
             Some("mdd") => Ok(CacheKind::Mdd),
+            Some("abc") => Ok(CacheKind::Alembic),
             _ if path.is_dir() || sequence::is_printf_pattern(&s) || sequence::is_glob(&s) => {
                 Ok(CacheKind::ObjSequence)
             }
@@ -350,7 +420,7 @@ impl CacheKind {
             _ => Err(invalid(
                 path,
                 Problem::UnknownFormat {
-                    hint: "expected a .pc2 or .mdd file, or an OBJ sequence (a folder, a glob or a %d pattern)",
+                    hint: "expected a .pc2, .mdd or .abc file, or an OBJ sequence (a folder, a glob or a %d pattern)",
                 },
             )),
         }
@@ -390,15 +460,25 @@ pub struct LoadedCache {
     pub first_mesh: Option<Mesh>,
     /// Things worth telling the user (gaps, an MDD rest block), not errors.
     pub notes: Vec<String>,
+    /// The up axis the file declares, if its format has one.
+    pub up: Option<UpAxis>,
 }
 
-/// Reads a PC2, MDD or OBJ sequence by its name (see [`CacheKind::of`]).
+/// Reads a PC2, MDD, Alembic file or OBJ sequence by its name (see [`CacheKind::of`]), with
+/// `options`' axis changes applied.
 pub fn read_cache(path: &Path, options: &ReadOptions) -> Result<LoadedCache, FormatError> {
-    let mut loaded = match CacheKind::of(path)? {
+    let mut loaded = read_cache_as_stored(path, options)?;
+    orient(&mut loaded, path, options);
+    Ok(loaded)
+}
+
+fn read_cache_as_stored(path: &Path, options: &ReadOptions) -> Result<LoadedCache, FormatError> {
+    let loaded = match CacheKind::of(path)? {
         CacheKind::Pc2 => LoadedCache {
             cache: read_pc2(path)?,
             first_mesh: None,
             notes: Vec::new(),
+            up: None,
         },
         CacheKind::Mdd => {
             let (cache, note) = read_mdd(path, options.mdd_rest_frame)?;
@@ -406,6 +486,7 @@ pub fn read_cache(path: &Path, options: &ReadOptions) -> Result<LoadedCache, For
                 cache,
                 first_mesh: None,
                 notes: note.into_iter().collect(),
+                up: None,
             }
         }
         CacheKind::ObjSequence => {
@@ -414,15 +495,61 @@ pub fn read_cache(path: &Path, options: &ReadOptions) -> Result<LoadedCache, For
                 cache,
                 first_mesh: Some(mesh),
                 notes,
+                up: None,
             }
         }
+        CacheKind::Alembic => read_alembic(path, options.object.as_deref())?,
     };
+    if options.object.is_some() && loaded.first_mesh.is_none() {
+        return Err(invalid(
+            path,
+            Problem::Unsupported {
+                format: "--object",
+                detail: "picks a mesh in an Alembic, USD or glTF file; this file holds one".into(),
+            },
+        ));
+    }
+    Ok(loaded)
+}
+
+/// Applies `--swap-yz` and `--up` to what a reader returned; returns the rotation made, to
+/// turn a separate rest mesh the same way.
+fn orient(
+    loaded: &mut LoadedCache,
+    path: &Path,
+    options: &ReadOptions,
+) -> Option<(UpAxis, UpAxis)> {
+    let mut turned = None;
     if options.swap_yz {
         for v in &mut loaded.cache.positions {
             v.swap(1, 2);
         }
+        if let Some(m) = &mut loaded.first_mesh {
+            m.positions.iter_mut().for_each(|v| v.swap(1, 2));
+        }
     }
-    Ok(loaded)
+    if let Some(to) = options.up {
+        let from = loaded.up.unwrap_or(to.other());
+        if from == to {
+            loaded.notes.push(format!(
+                "{}: already {to} up (as the file declares); --up {} changes nothing",
+                path.display(),
+                to.to_string().to_lowercase()
+            ));
+        } else {
+            for v in &mut loaded.cache.positions {
+                *v = from.rotate(to, *v);
+            }
+            if let Some(m) = &mut loaded.first_mesh {
+                m.positions
+                    .iter_mut()
+                    .for_each(|v| *v = from.rotate(to, *v));
+            }
+            loaded.up = Some(to);
+            turned = Some((from, to));
+        }
+    }
+    turned
 }
 
 /// Writes a cache by the output's name (see [`CacheKind::of_output`]); OBJ sequences get
@@ -436,6 +563,12 @@ pub fn write_cache(
         CacheKind::Pc2 => write_pc2(path, cache).map(|_| vec![path.to_path_buf()]),
         CacheKind::Mdd => write_mdd(path, cache).map(|_| vec![path.to_path_buf()]),
         CacheKind::ObjSequence => write_sequence(path, cache, triangles),
+        CacheKind::Alembic => Err(invalid(
+            path,
+            Problem::UnknownFormat {
+                hint: "flatskin reads Alembic but does not write it: write .pc2, .mdd or an OBJ sequence",
+            },
+        )),
     }
 }
 
@@ -500,9 +633,21 @@ pub fn load_animation(
     options: &ReadOptions,
 ) -> Result<LoadedAnimation, FormatError> {
     let (rest, frames) = input.resolve()?;
-    let loaded = read_cache(&frames, options)?;
+    let mut loaded = read_cache_as_stored(&frames, options)?;
+    let turned = orient(&mut loaded, &frames, options);
     let (mesh, rest_name) = match (&rest, loaded.first_mesh) {
-        (Some(r), _) => (read_obj(r)?, r.clone()),
+        (Some(r), _) => {
+            let mut mesh = read_obj(r)?;
+            if options.swap_yz {
+                mesh.positions.iter_mut().for_each(|v| v.swap(1, 2));
+            }
+            if let Some((from, to)) = turned {
+                mesh.positions
+                    .iter_mut()
+                    .for_each(|v| *v = from.rotate(to, *v));
+            }
+            (mesh, r.clone())
+        }
         (None, Some(first)) => (first, frames.clone()),
         (None, None) => (
             Mesh {

@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use flatskin::fit::{FitParams, Progress, RestPose, Stage};
-use flatskin::formats::{self, Input, MddRestFrame, ReadOptions};
+use flatskin::formats::{self, Input, MddRestFrame, ReadOptions, UpAxis};
 use flatskin::{Animation, Quantisation, metrics, rate};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
@@ -304,13 +304,13 @@ impl CodingArgs {
 /// Where the animation comes from.
 #[derive(Args)]
 struct InputArgs {
-    /// Clip folder (mesh.obj + frames.pc2, frames.mdd or frames/), or a .pc2/.mdd file or an
-    /// OBJ sequence (folder, glob or %d pattern).
+    /// Clip folder (mesh.obj + frames.pc2, frames.mdd or frames/), or a .pc2, .mdd or .abc
+    /// file or an OBJ sequence (folder, glob or %d pattern).
     input: Option<PathBuf>,
     /// Rest mesh (OBJ); without one, the first frame is the rest pose.
     #[arg(long)]
     rest: Option<PathBuf>,
-    /// Frames (.pc2, .mdd or OBJ sequence), instead of INPUT.
+    /// Frames (.pc2, .mdd, .abc or OBJ sequence), instead of INPUT.
     #[arg(long, conflicts_with = "input")]
     frames: Option<PathBuf>,
     #[command(flatten)]
@@ -322,9 +322,28 @@ struct ReadArgs {
     /// Drop the extra rest block that older Blender MDD exporters wrote before the frames.
     #[arg(long)]
     mdd_skip_rest: bool,
-    /// Swap Y and Z of every frame (some old exporters swapped them).
+    /// Swap Y and Z of every frame: a mirror, for files an old exporter wrote with the two
+    /// swapped (to change the up axis, use --up).
     #[arg(long)]
     swap_yz: bool,
+    /// Rotate the positions to this up axis: from the axis the file declares (Alembic, glTF:
+    /// Y), or for PC2, MDD and OBJ (which declare none) from the other one. Without it,
+    /// coordinates stay as stored.
+    #[arg(long, value_enum)]
+    up: Option<Up>,
+    /// The mesh to read from an Alembic file holding several (its name or /path); default:
+    /// the one with the most vertices.
+    #[arg(long)]
+    object: Option<String>,
+}
+
+/// An up axis on the command line.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum Up {
+    /// Y up (Alembic, glTF, Maya).
+    Y,
+    /// Z up (Blender, 3ds Max, Unreal).
+    Z,
 }
 
 impl ReadArgs {
@@ -336,6 +355,11 @@ impl ReadArgs {
                 MddRestFrame::Keep
             },
             swap_yz: self.swap_yz,
+            up: self.up.map(|u| match u {
+                Up::Y => UpAxis::Y,
+                Up::Z => UpAxis::Z,
+            }),
+            object: self.object.clone(),
         }
     }
 }

@@ -1,0 +1,254 @@
+//! Scene-file readers (Alembic, glTF) against what their writers stored: a Maya-written
+//! Alembic file read by Blender's own importer (shared corpus), and files Blender 4.5 wrote
+//! from scenes whose evaluated positions it recorded (tests/data/blender, made by
+//! tests/blender/make_fixtures.py). Plus mutated files: errors, never panics.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::*;
+use flatskin::Aabb;
+use flatskin::formats::{self, FormatError, ReadOptions, UpAxis};
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/blender")
+        .join(name)
+}
+
+/// Little-endian float32 triples.
+fn f32_triples(path: &Path) -> Vec<[f32; 3]> {
+    let b = std::fs::read(path).unwrap();
+    b.chunks_exact(12)
+        .map(|c| {
+            let f = |j: usize| f32::from_le_bytes(c[j..j + 4].try_into().unwrap());
+            [f(0), f(4), f(8)]
+        })
+        .collect()
+}
+
+/// Largest distance between corresponding positions, over the reference's bounding-box
+/// diagonal.
+fn relative_error(got: &[[f32; 3]], want: &[[f32; 3]]) -> f64 {
+    assert_eq!(got.len(), want.len(), "position count");
+    let diagonal = Aabb::of(want).unwrap().diagonal();
+    let worst = got
+        .iter()
+        .zip(want)
+        .map(|(a, b)| {
+            ((a[0] - b[0]) as f64)
+                .hypot((a[1] - b[1]) as f64)
+                .hypot((a[2] - b[2]) as f64)
+        })
+        .fold(0.0, f64::max);
+    worst / diagonal
+}
+
+fn read(path: &Path, object: Option<&str>, up: Option<UpAxis>) -> formats::LoadedCache {
+    let options = ReadOptions {
+        object: object.map(str::to_string),
+        up,
+        ..ReadOptions::default()
+    };
+    formats::read_cache(path, &options).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// Triangles as sets of rotations (a triangle's first corner is arbitrary, its orientation is
+/// not), sorted.
+fn canonical(triangles: &[[u32; 3]]) -> Vec<[u32; 3]> {
+    let mut t: Vec<[u32; 3]> = triangles
+        .iter()
+        .map(|&[a, b, c]| {
+            let r = [[a, b, c], [b, c, a], [c, a, b]];
+            *r.iter().min().unwrap()
+        })
+        .collect();
+    t.sort();
+    t
+}
+
+mod alembic {
+    use super::*;
+
+    #[test]
+    fn maya_file_reads_as_blenders_importer_reads_it() {
+        let Some(clip) = shared_clip("maya-bone-anim") else {
+            return;
+        };
+        let loaded = read(&clip.join("anim.abc"), None, None);
+        let reference = formats::read_pc2(&clip.join("frames.pc2")).unwrap();
+        assert_eq!(loaded.cache.vertices, 754);
+        assert_eq!(loaded.cache.frames(), 400);
+        let e = relative_error(&loaded.cache.positions, &reference.positions);
+        assert!(e < 1e-5, "positions off by {e:e} of the diagonal");
+        // Faces as Blender's importer turned them (counter-clockwise), fanned like an OBJ.
+        let obj = formats::read_obj(&clip.join("mesh.obj")).unwrap();
+        let mesh = loaded.first_mesh.unwrap();
+        assert_eq!(canonical(&mesh.triangles), canonical(&obj.triangles));
+        assert_eq!(loaded.up, Some(UpAxis::Y));
+        // Maya's 24 fps from frame 1.
+        let t = &loaded.cache.timing;
+        assert_eq!((t.start_frame, t.sample_rate, t.fps), (1.0, 1.0, 24.0));
+    }
+
+    #[test]
+    fn blender_file_with_animated_parents_and_two_meshes() {
+        let abc = fixture("blender.abc");
+        // The largest mesh by default: the sphere under an animated, non-uniformly scaled Empty,
+        // with an animated shape key: P animated and two transforms.
+        let loaded = read(&abc, None, None);
+        let want = f32_triples(&fixture("blender.Blob.yup.f32"));
+        let e = relative_error(&loaded.cache.positions, &want);
+        assert!(e < 1e-5, "Blob off by {e:e}");
+        assert!(
+            loaded.notes.iter().any(|n| n.contains("/Box/Box")),
+            "{:?}",
+            loaded.notes
+        );
+        // The cube: one P sample, moved by its Xform over 12 frames.
+        let loaded = read(&abc, Some("Box"), None);
+        assert_eq!(loaded.cache.frames(), 12);
+        let want = f32_triples(&fixture("blender.Box.yup.f32"));
+        let e = relative_error(&loaded.cache.positions, &want);
+        assert!(e < 1e-5, "Box off by {e:e}");
+        // Blender's own Z-up coordinates, by turning the file's Y up to Z.
+        let loaded = read(&abc, Some("/Rig/Blob/Blob"), Some(UpAxis::Z));
+        let want = f32_triples(&fixture("blender.Blob.zup.f32"));
+        let e = relative_error(&loaded.cache.positions, &want);
+        assert!(e < 1e-5, "Blob (Z up) off by {e:e}");
+        assert_eq!(loaded.first_mesh.unwrap().positions, loaded.cache.frame(0));
+        let t = &loaded.cache.timing;
+        assert_eq!((t.start_frame, t.fps), (1.0, 24.0));
+    }
+
+    #[test]
+    fn a_missing_object_is_named_with_the_ones_there_are() {
+        let options = ReadOptions {
+            object: Some("Nope".into()),
+            ..ReadOptions::default()
+        };
+        let e = formats::read_cache(&fixture("blender.abc"), &options)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("blender.abc")
+                && e.contains("\"Nope\"")
+                && e.contains("/Box/Box (8 vertices)"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn encodes_straight_from_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("b.fsk");
+        flatskin_ok(&["encode", s(&fixture("blender.abc")), "-o", s(&out)]);
+        let info = flatskin_ok(&["info", s(&out)]);
+        assert!(info.contains("74"), "{info}");
+        // And the writer's refusal to overwrite its input holds for .abc too.
+        let e = flatskin_fails(&[
+            "convert",
+            s(&fixture("blender.abc")),
+            "-o",
+            s(&fixture("blender.abc")),
+        ]);
+        assert!(!e.is_empty());
+    }
+
+    #[test]
+    fn broken_files_get_errors_naming_them() {
+        let dir = tempfile::tempdir().unwrap();
+        let good = std::fs::read(fixture("blender.abc")).unwrap();
+        let cases: Vec<(&str, Vec<u8>, &str)> = vec![
+            ("empty.abc", Vec::new(), "truncated"),
+            (
+                "hdf5.abc",
+                b"\x89HDF\r\n\x1a\n and then some".to_vec(),
+                "HDF5",
+            ),
+            (
+                "text.abc",
+                b"not an alembic file at all".to_vec(),
+                "signature",
+            ),
+            (
+                "unfinished.abc",
+                {
+                    let mut b = good.clone();
+                    b[5] = 0;
+                    b
+                },
+                "did not close",
+            ),
+            ("half.abc", good[..good.len() / 2].to_vec(), "malformed"),
+        ];
+        for (name, bytes, says) in cases {
+            let p = dir.path().join(name);
+            std::fs::write(&p, bytes).unwrap();
+            let e = formats::read_cache(&p, &ReadOptions::default())
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(name) && e.contains(says), "{name}: {e}");
+        }
+    }
+
+    #[test]
+    fn thousands_of_mutations_never_panic() {
+        let dir = tempfile::tempdir().unwrap();
+        let good = std::fs::read(fixture("blender.abc")).unwrap();
+        let p = dir.path().join("m.abc");
+        let mut state = 0x2545f4914f6cdd1du64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let mut errors = 0;
+        for round in 0..3000 {
+            let mut b = good.clone();
+            match round % 4 {
+                // Flip a few bytes anywhere.
+                0 => {
+                    for _ in 0..1 + next() % 4 {
+                        let i = (next() % b.len() as u64) as usize;
+                        b[i] ^= 1 << (next() % 8);
+                    }
+                }
+                // Overwrite an aligned u64 (a count, an offset, a size) with a wild value.
+                1 => {
+                    let i = 8 * (next() % (b.len() as u64 / 8)) as usize;
+                    let v = match next() % 4 {
+                        0 => u64::MAX,
+                        1 => next() % b.len() as u64,
+                        2 => (1 << 63) | (next() % b.len() as u64),
+                        _ => next(),
+                    };
+                    b[i..i + 8].copy_from_slice(&v.to_le_bytes());
+                }
+                // Truncate.
+                2 => b.truncate((next() % b.len() as u64) as usize),
+                // Overwrite a u32 (a header's info, a name size, a count).
+                _ => {
+                    let i = (next() % (b.len() as u64 - 4)) as usize;
+                    let v = next() as u32 >> (next() % 32);
+                    b[i..i + 4].copy_from_slice(&v.to_le_bytes());
+                }
+            }
+            std::fs::write(&p, &b).unwrap();
+            if let Err(e) = formats::read_cache(&p, &ReadOptions::default()) {
+                errors += 1;
+                assert!(
+                    matches!(e, FormatError::Invalid { .. } | FormatError::Io { .. }),
+                    "{e}"
+                );
+                assert!(e.to_string().contains("m.abc"), "{e}");
+            }
+        }
+        assert!(
+            errors > 1000,
+            "only {errors} of 3000 mutations were refused"
+        );
+    }
+}
