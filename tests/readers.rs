@@ -252,3 +252,172 @@ mod alembic {
         );
     }
 }
+
+/// The reference's frames for each read vertex: glTF writers split vertices by corner
+/// attributes and reorder them, so each read vertex is matched to the reference vertex nearest
+/// to it in the first frame (within 1e-6 of the diagonal: copies share one trajectory), then
+/// every frame is compared.
+fn matched_error(got: &formats::LoadedCache, want: &[[f32; 3]], vertices: usize) -> f64 {
+    let frames = want.len() / vertices;
+    assert_eq!(got.cache.frames(), frames, "frames");
+    let diagonal = Aabb::of(want).unwrap().diagonal();
+    let d = |a: [f32; 3], b: [f32; 3]| {
+        ((a[0] - b[0]) as f64)
+            .hypot((a[1] - b[1]) as f64)
+            .hypot((a[2] - b[2]) as f64)
+    };
+    let mut worst = 0.0f64;
+    for (j, &p) in got.cache.frame(0).iter().enumerate() {
+        let (i, gap) = (0..vertices)
+            .map(|i| (i, d(p, want[i])))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap();
+        assert!(
+            gap < 1e-6 * diagonal,
+            "vertex {j} is no reference vertex ({gap:e} away)"
+        );
+        for f in 0..frames {
+            worst = worst.max(d(got.cache.frame(f)[j], want[f * vertices + i]));
+        }
+    }
+    worst / diagonal
+}
+
+mod gltf {
+    use super::*;
+
+    fn read_all(path: &Path, object: Option<&str>) -> formats::LoadedCache {
+        let options = ReadOptions {
+            object: object.map(str::to_string),
+            animation: Some("all".into()),
+            ..ReadOptions::default()
+        };
+        formats::read_cache(path, &options).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    #[test]
+    fn blender_morph_targets_under_animated_parents() {
+        let glb = fixture("blender_morph.glb");
+        // Blender writes one animation per action; all of them play the scene.
+        let blob = read_all(&glb, None);
+        let e = matched_error(&blob, &f32_triples(&fixture("blender.Blob.yup.f32")), 74);
+        assert!(e < 1e-5, "Blob off by {e:e}");
+        let box_ = read_all(&glb, Some("Box"));
+        let e = matched_error(&box_, &f32_triples(&fixture("blender.Box.yup.f32")), 8);
+        assert!(e < 1e-5, "Box off by {e:e}");
+        let t = &blob.cache.timing;
+        assert_eq!((t.fps, t.sample_rate), (24.0, 1.0));
+        // The first animation alone moves only the Empty, and the note says what else there is.
+        let first = read(&glb, None, None);
+        assert!(
+            first
+                .notes
+                .iter()
+                .any(|n| n.contains("BlobAction") && n.contains("--animation all")),
+            "{:?}",
+            first.notes
+        );
+        let e = formats::read_cache(
+            &glb,
+            &ReadOptions {
+                animation: Some("Walk".into()),
+                ..ReadOptions::default()
+            },
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("blender_morph.glb") && e.contains("RigAction"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn blender_skin() {
+        let limb = read(&fixture("blender_skin.glb"), None, None);
+        let e = matched_error(
+            &limb,
+            &f32_triples(&fixture("blender_skin.Limb.yup.f32")),
+            70,
+        );
+        assert!(e < 1e-5, "Limb off by {e:e}");
+        // Turned to Blender's Z up, it is what Blender held.
+        let limb = read(&fixture("blender_skin.glb"), None, Some(UpAxis::Z));
+        let e = matched_error(
+            &limb,
+            &f32_triples(&fixture("blender_skin.Limb.zup.f32")),
+            70,
+        );
+        assert!(e < 1e-5, "Limb (Z up) off by {e:e}");
+    }
+
+    #[test]
+    fn flatskins_own_export_reads_back_as_it_decodes() {
+        let dir = tempfile::tempdir().unwrap();
+        let fsk = dir.path().join("fox.fsk");
+        flatskin_ok(&[
+            "encode",
+            s(&corpus("fox-skinned")),
+            "-o",
+            s(&fsk),
+            "--influences",
+            "4",
+            "-q",
+        ]);
+        for ext in ["glb", "gltf"] {
+            let out = dir.path().join(format!("fox.{ext}"));
+            flatskin_ok(&["export", s(&fsk), "-o", s(&out)]);
+            let read = read(&out, None, None);
+            let mut decoder = flatskin::Decoder::new(std::fs::File::open(&fsk).unwrap()).unwrap();
+            let mut frame = vec![[0f32; 3]; decoder.header().vertices()];
+            let mut decoded = Vec::new();
+            while decoder.next_frame(&mut frame).unwrap().is_some() {
+                decoded.extend_from_slice(&frame);
+            }
+            // Same vertex order: the export writes the rest vertices as they are.
+            let e = relative_error(&read.cache.positions, &decoded);
+            assert!(e < 1e-5, "{ext}: off by {e:e}");
+        }
+    }
+
+    #[test]
+    fn thousands_of_mutations_never_panic() {
+        let dir = tempfile::tempdir().unwrap();
+        let good = std::fs::read(fixture("blender_skin.glb")).unwrap();
+        let p = dir.path().join("m.glb");
+        let mut state = 0x9e3779b97f4a7c15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let mut errors = 0;
+        for round in 0..2000 {
+            let mut b = good.clone();
+            match round % 3 {
+                0 => {
+                    for _ in 0..1 + next() % 4 {
+                        let i = (next() % b.len() as u64) as usize;
+                        b[i] ^= 1 << (next() % 8);
+                    }
+                }
+                1 => b.truncate((next() % b.len() as u64) as usize),
+                _ => {
+                    // A digit of the JSON changed: counts, offsets, indices.
+                    let digits: Vec<usize> = (20..b.len().min(3000))
+                        .filter(|&i| b[i].is_ascii_digit())
+                        .collect();
+                    let i = digits[(next() % digits.len() as u64) as usize];
+                    b[i] = b'0' + (next() % 10) as u8;
+                }
+            }
+            std::fs::write(&p, &b).unwrap();
+            if let Err(e) = formats::read_cache(&p, &ReadOptions::default()) {
+                errors += 1;
+                assert!(e.to_string().contains("m.glb"), "{e}");
+            }
+        }
+        assert!(errors > 500, "only {errors} of 2000 mutations were refused");
+    }
+}

@@ -1,10 +1,12 @@
-//! Input and output formats: OBJ meshes, OBJ sequences, Point Cache 2 and MDD.
+//! Input and output formats: OBJ meshes, OBJ sequences, Point Cache 2 and MDD; Alembic and
+//! glTF 2.0 in.
 //!
 //! Readers know no solver: they turn files into a [`Mesh`], a [`Cache`] or a whole
 //! [`Animation`], checking sizes against headers before allocating, and every error names the
 //! file and the problem.
 
 pub mod alembic;
+pub mod gltf;
 pub mod mdd;
 pub mod obj;
 mod ogawa;
@@ -19,6 +21,7 @@ use byteorder::ByteOrder;
 use crate::animation::{Animation, AnimationError, Cache, Mesh};
 
 pub use alembic::{list_alembic_meshes, read_alembic};
+pub use gltf::read_gltf;
 pub use mdd::{read_mdd, write_mdd};
 pub use obj::{read_obj, write_obj};
 pub use pc2::{read_pc2, write_pc2};
@@ -380,6 +383,9 @@ pub struct ReadOptions {
     /// The object to read from a file holding several meshes (Alembic, USD, glTF): its name
     /// or its path; `None` reads the one with the most vertices.
     pub object: Option<String>,
+    /// The glTF animation to play: its name or index, or `all` for every one at once;
+    /// `None` plays the first.
+    pub animation: Option<String>,
 }
 
 /// The kind of a frames file or sequence, from its name.
@@ -393,6 +399,8 @@ pub enum CacheKind {
     ObjSequence,
     /// Alembic (`.abc`, Ogawa): a mesh with its faces and every sample.
     Alembic,
+    /// glTF 2.0 (`.gltf`, `.glb`): a mesh evaluated at its first animation's keys.
+    Gltf,
 }
 
 fn lowercase_extension(path: &Path) -> Option<String> {
@@ -410,6 +418,7 @@ impl CacheKind {
             Some("pc2") => Ok(CacheKind::Pc2),
             Some("mdd") => Ok(CacheKind::Mdd),
             Some("abc") => Ok(CacheKind::Alembic),
+            Some("gltf" | "glb") => Ok(CacheKind::Gltf),
             _ if path.is_dir() || sequence::is_printf_pattern(&s) || sequence::is_glob(&s) => {
                 Ok(CacheKind::ObjSequence)
             }
@@ -420,7 +429,7 @@ impl CacheKind {
             _ => Err(invalid(
                 path,
                 Problem::UnknownFormat {
-                    hint: "expected a .pc2, .mdd or .abc file, or an OBJ sequence (a folder, a glob or a %d pattern)",
+                    hint: "expected a .pc2, .mdd, .abc, .gltf or .glb file, or an OBJ sequence (a folder, a glob or a %d pattern)",
                 },
             )),
         }
@@ -499,7 +508,21 @@ fn read_cache_as_stored(path: &Path, options: &ReadOptions) -> Result<LoadedCach
             }
         }
         CacheKind::Alembic => read_alembic(path, options.object.as_deref())?,
+        CacheKind::Gltf => read_gltf(
+            path,
+            options.object.as_deref(),
+            options.animation.as_deref(),
+        )?,
     };
+    if options.animation.is_some() && !matches!(CacheKind::of(path), Ok(CacheKind::Gltf)) {
+        return Err(invalid(
+            path,
+            Problem::Unsupported {
+                format: "--animation",
+                detail: "picks an animation of a glTF file".into(),
+            },
+        ));
+    }
     if options.object.is_some() && loaded.first_mesh.is_none() {
         return Err(invalid(
             path,
@@ -563,10 +586,10 @@ pub fn write_cache(
         CacheKind::Pc2 => write_pc2(path, cache).map(|_| vec![path.to_path_buf()]),
         CacheKind::Mdd => write_mdd(path, cache).map(|_| vec![path.to_path_buf()]),
         CacheKind::ObjSequence => write_sequence(path, cache, triangles),
-        CacheKind::Alembic => Err(invalid(
+        CacheKind::Alembic | CacheKind::Gltf => Err(invalid(
             path,
             Problem::UnknownFormat {
-                hint: "flatskin reads Alembic but does not write it: write .pc2, .mdd or an OBJ sequence",
+                hint: "flatskin reads Alembic and glTF caches but does not write them: write .pc2, .mdd or an OBJ sequence (or `flatskin export` for a skinned glTF)",
             },
         )),
     }

@@ -305,12 +305,12 @@ impl CodingArgs {
 #[derive(Args)]
 struct InputArgs {
     /// Clip folder (mesh.obj + frames.pc2, frames.mdd or frames/), or a .pc2, .mdd or .abc
-    /// file or an OBJ sequence (folder, glob or %d pattern).
+    /// file, a .gltf or .glb, or an OBJ sequence (folder, glob or %d pattern).
     input: Option<PathBuf>,
     /// Rest mesh (OBJ); without one, the first frame is the rest pose.
     #[arg(long)]
     rest: Option<PathBuf>,
-    /// Frames (.pc2, .mdd, .abc or OBJ sequence), instead of INPUT.
+    /// Frames (.pc2, .mdd, .abc, .gltf, .glb or OBJ sequence), instead of INPUT.
     #[arg(long, conflicts_with = "input")]
     frames: Option<PathBuf>,
     #[command(flatten)]
@@ -331,10 +331,14 @@ struct ReadArgs {
     /// coordinates stay as stored.
     #[arg(long, value_enum)]
     up: Option<Up>,
-    /// The mesh to read from an Alembic file holding several (its name or /path); default:
-    /// the one with the most vertices.
+    /// The mesh to read from an Alembic or glTF file holding several (its name or /path);
+    /// default: the one with the most vertices.
     #[arg(long)]
     object: Option<String>,
+    /// The glTF animation to play: its name or index, or `all` for every one at once (Blender
+    /// writes one per action); default: the first.
+    #[arg(long)]
+    animation: Option<String>,
 }
 
 /// An up axis on the command line.
@@ -360,6 +364,7 @@ impl ReadArgs {
                 Up::Z => UpAxis::Z,
             }),
             object: self.object.clone(),
+            animation: self.animation.clone(),
         }
     }
 }
