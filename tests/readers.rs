@@ -421,3 +421,91 @@ mod gltf {
         assert!(errors > 500, "only {errors} of 2000 mutations were refused");
     }
 }
+
+mod usd {
+    use super::*;
+
+    #[test]
+    fn blender_text_stage_in_its_own_z_up() {
+        let usda = fixture("blender.usda");
+        let blob = read(&usda, None, None);
+        assert_eq!(
+            blob.up,
+            Some(UpAxis::Z),
+            "Blender's stage says upAxis = \"Z\""
+        );
+        let e = relative_error(
+            &blob.cache.positions,
+            &f32_triples(&fixture("blender.Blob.zup.f32")),
+        );
+        assert!(e < 1e-5, "Blob off by {e:e}");
+        let t = &blob.cache.timing;
+        assert_eq!((t.start_frame, t.sample_rate, t.fps), (1.0, 1.0, 24.0));
+        // Rigid motion from the parent's ops alone (points not sampled).
+        let box_ = read(&usda, Some("Box"), None);
+        let e = relative_error(
+            &box_.cache.positions,
+            &f32_triples(&fixture("blender.Box.zup.f32")),
+        );
+        assert!(e < 1e-5, "Box off by {e:e}");
+        // Turned to Y up, it is what Blender's Alembic writer stored; and the faces are the
+        // same polygons as the Alembic file's (which stores them the other way round).
+        let y = read(&usda, None, Some(UpAxis::Y));
+        let e = relative_error(
+            &y.cache.positions,
+            &f32_triples(&fixture("blender.Blob.yup.f32")),
+        );
+        assert!(e < 1e-5, "Blob (Y up) off by {e:e}");
+        let abc = read(&fixture("blender.abc"), None, None);
+        assert_eq!(
+            canonical(&y.first_mesh.unwrap().triangles),
+            canonical(&abc.first_mesh.unwrap().triangles)
+        );
+    }
+
+    #[test]
+    fn binary_crate_files_are_refused_with_what_to_do() {
+        let e = formats::read_cache(&fixture("blender.usdc"), &ReadOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("blender.usdc") && e.contains(".usda"), "{e}");
+    }
+
+    #[test]
+    fn thousands_of_mutations_never_panic() {
+        let dir = tempfile::tempdir().unwrap();
+        let good = std::fs::read(fixture("blender.usda")).unwrap();
+        let p = dir.path().join("m.usda");
+        let mut state = 0x853c49e6748fea9bu64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let specials = b"()[]{}\"=:,.-9e#@<>!";
+        let mut errors = 0;
+        for round in 0..2000 {
+            let mut b = good.clone();
+            match round % 3 {
+                0 => {
+                    for _ in 0..1 + next() % 4 {
+                        let i = (next() % b.len() as u64) as usize;
+                        b[i] = specials[(next() % specials.len() as u64) as usize];
+                    }
+                }
+                1 => b.truncate((next() % b.len() as u64) as usize),
+                _ => {
+                    let i = (next() % b.len() as u64) as usize;
+                    b.remove(i);
+                }
+            }
+            std::fs::write(&p, &b).unwrap();
+            if let Err(e) = formats::read_cache(&p, &ReadOptions::default()) {
+                errors += 1;
+                assert!(e.to_string().contains("m.usda"), "{e}");
+            }
+        }
+        assert!(errors > 300, "only {errors} of 2000 mutations were refused");
+    }
+}

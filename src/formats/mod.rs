@@ -1,5 +1,5 @@
-//! Input and output formats: OBJ meshes, OBJ sequences, Point Cache 2 and MDD; Alembic and
-//! glTF 2.0 in.
+//! Input and output formats: OBJ meshes, OBJ sequences, Point Cache 2 and MDD; Alembic,
+//! glTF 2.0 and text USD in.
 //!
 //! Readers know no solver: they turn files into a [`Mesh`], a [`Cache`] or a whole
 //! [`Animation`], checking sizes against headers before allocating, and every error names the
@@ -12,6 +12,7 @@ pub mod obj;
 mod ogawa;
 pub mod pc2;
 pub mod sequence;
+pub mod usd;
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -26,6 +27,7 @@ pub use mdd::{read_mdd, write_mdd};
 pub use obj::{read_obj, write_obj};
 pub use pc2::{read_pc2, write_pc2};
 pub use sequence::{read_sequence, write_sequence};
+pub use usd::read_usd;
 
 /// An error while reading or writing a file; it always names the file.
 #[derive(Debug, thiserror::Error)]
@@ -401,6 +403,8 @@ pub enum CacheKind {
     Alembic,
     /// glTF 2.0 (`.gltf`, `.glb`): a mesh evaluated at its first animation's keys.
     Gltf,
+    /// USD (`.usda`, `.usd` holding text; `.usdc` is recognised and refused with a message).
+    Usd,
 }
 
 fn lowercase_extension(path: &Path) -> Option<String> {
@@ -419,6 +423,7 @@ impl CacheKind {
             Some("mdd") => Ok(CacheKind::Mdd),
             Some("abc") => Ok(CacheKind::Alembic),
             Some("gltf" | "glb") => Ok(CacheKind::Gltf),
+            Some("usd" | "usda" | "usdc" | "usdz") => Ok(CacheKind::Usd),
             _ if path.is_dir() || sequence::is_printf_pattern(&s) || sequence::is_glob(&s) => {
                 Ok(CacheKind::ObjSequence)
             }
@@ -429,7 +434,7 @@ impl CacheKind {
             _ => Err(invalid(
                 path,
                 Problem::UnknownFormat {
-                    hint: "expected a .pc2, .mdd, .abc, .gltf or .glb file, or an OBJ sequence (a folder, a glob or a %d pattern)",
+                    hint: "expected a .pc2, .mdd, .abc, .gltf, .glb or .usda file, or an OBJ sequence (a folder, a glob or a %d pattern)",
                 },
             )),
         }
@@ -473,7 +478,7 @@ pub struct LoadedCache {
     pub up: Option<UpAxis>,
 }
 
-/// Reads a PC2, MDD, Alembic file or OBJ sequence by its name (see [`CacheKind::of`]), with
+/// Reads a PC2, MDD, Alembic, glTF or USD file or an OBJ sequence by its name (see [`CacheKind::of`]), with
 /// `options`' axis changes applied.
 pub fn read_cache(path: &Path, options: &ReadOptions) -> Result<LoadedCache, FormatError> {
     let mut loaded = read_cache_as_stored(path, options)?;
@@ -513,6 +518,7 @@ fn read_cache_as_stored(path: &Path, options: &ReadOptions) -> Result<LoadedCach
             options.object.as_deref(),
             options.animation.as_deref(),
         )?,
+        CacheKind::Usd => read_usd(path, options.object.as_deref())?,
     };
     if options.animation.is_some() && !matches!(CacheKind::of(path), Ok(CacheKind::Gltf)) {
         return Err(invalid(
@@ -586,10 +592,10 @@ pub fn write_cache(
         CacheKind::Pc2 => write_pc2(path, cache).map(|_| vec![path.to_path_buf()]),
         CacheKind::Mdd => write_mdd(path, cache).map(|_| vec![path.to_path_buf()]),
         CacheKind::ObjSequence => write_sequence(path, cache, triangles),
-        CacheKind::Alembic | CacheKind::Gltf => Err(invalid(
+        CacheKind::Alembic | CacheKind::Gltf | CacheKind::Usd => Err(invalid(
             path,
             Problem::UnknownFormat {
-                hint: "flatskin reads Alembic and glTF caches but does not write them: write .pc2, .mdd or an OBJ sequence (or `flatskin export` for a skinned glTF)",
+                hint: "flatskin reads Alembic, glTF and USD caches but does not write them: write .pc2, .mdd or an OBJ sequence (or `flatskin export` for a skinned glTF)",
             },
         )),
     }

@@ -1,0 +1,988 @@
+//! USD point caches in the text form (`.usda`, or a `.usd` file holding text): a UsdGeomMesh's
+//! `points` time samples with its ancestors' `xformOp`s applied, as the stage means them.
+//!
+//! Read: the layer's `upAxis` (USD's default is Y; Blender writes Z), `timeCodesPerSecond`
+//! (default 24), every `def`/`over` prim, and on them `points` (default and `.timeSamples`),
+//! `faceVertexCounts`, `faceVertexIndices`, `orientation` and the transform ops listed in
+//! `xformOpOrder`: `translate`, `scale`, `rotateX|Y|Z`, the six `rotateXYZ`-style Euler
+//! orders, `orient` (a quaternion), `transform` (a matrix), each with an optional suffix and
+//! `!invert!`, and `!resetXformStack!`. The frames are the union of the time codes at which the
+//! mesh's points or its ancestors' ops are sampled; between samples values are interpolated
+//! linearly, outside them held (USD's rules). `leftHanded` faces are turned
+//! counter-clockwise; polygons are fan-triangulated from their first corner.
+//!
+//! Not read, with a message: the binary crate form (`.usdc`, or a `.usd` holding it), which
+//! the text form of the same stage replaces (Blender: export with the `.usda` extension);
+//! composition arcs (references, payloads, sublayers) are not followed, so a mesh they bring
+//! in is not seen; UsdSkel skinning and blend shapes (export the evaluated points instead).
+
+use std::path::Path;
+
+use nalgebra::{Matrix4, Quaternion, Rotation3, UnitQuaternion, Vector3};
+
+use super::{FormatError, LoadedCache, Problem, UpAxis, invalid, io_err};
+use crate::animation::{Cache, Mesh, Timing};
+
+/// Deeper nesting than this is refused (values and prims alike).
+const MAX_DEPTH: usize = 256;
+
+fn malformed(path: &Path, detail: impl Into<String>) -> FormatError {
+    invalid(
+        path,
+        Problem::Malformed {
+            format: "USD",
+            detail: detail.into(),
+        },
+    )
+}
+
+fn unsupported(path: &Path, detail: impl Into<String>) -> FormatError {
+    invalid(
+        path,
+        Problem::Unsupported {
+            format: "USD",
+            detail: detail.into(),
+        },
+    )
+}
+
+/// A parsed value: what a text layer can write on the right of `=`.
+#[derive(Clone, Debug, PartialEq)]
+enum Value {
+    Number(f64),
+    Text(String),
+    Tuple(Vec<Value>),
+    List(Vec<Value>),
+    /// Something read past (a dictionary, `None`, a path).
+    Other,
+}
+
+impl Value {
+    fn number(&self) -> Option<f64> {
+        match self {
+            Value::Number(x) => Some(*x),
+            _ => None,
+        }
+    }
+
+    /// A tuple of numbers, or a tuple of tuples (a matrix) flattened.
+    fn numbers(&self) -> Option<Vec<f64>> {
+        match self {
+            Value::Number(x) => Some(vec![*x]),
+            Value::Tuple(v) => {
+                let mut out = Vec::new();
+                for x in v {
+                    out.extend(x.numbers()?);
+                }
+                Some(out)
+            }
+            _ => None,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Default)]
+struct Attribute {
+    default: Option<Value>,
+    samples: Vec<(f64, Value)>,
+}
+
+impl Attribute {
+    /// The value at time code `t`: samples interpolated linearly between, held outside; the
+    /// default when there are none.
+    fn at(&self, t: f64) -> Option<Value> {
+        let s = &self.samples;
+        if s.is_empty() {
+            return self.default.clone();
+        }
+        let k = s.partition_point(|(x, _)| *x <= t);
+        if k == 0 {
+            return Some(s[0].1.clone());
+        }
+        if k == s.len() || s[k - 1].0 == t {
+            return Some(s[k - 1].1.clone());
+        }
+        let ((t0, a), (t1, b)) = (&s[k - 1], &s[k]);
+        let u = (t - t0) / (t1 - t0);
+        Some(lerp(a, b, u).unwrap_or_else(|| a.clone()))
+    }
+}
+
+fn lerp(a: &Value, b: &Value, u: f64) -> Option<Value> {
+    Some(match (a, b) {
+        (Value::Number(x), Value::Number(y)) => Value::Number(x + u * (y - x)),
+        (Value::Tuple(x), Value::Tuple(y)) if x.len() == y.len() => Value::Tuple(
+            x.iter()
+                .zip(y)
+                .map(|(p, q)| lerp(p, q, u))
+                .collect::<Option<_>>()?,
+        ),
+        (Value::List(x), Value::List(y)) if x.len() == y.len() => Value::List(
+            x.iter()
+                .zip(y)
+                .map(|(p, q)| lerp(p, q, u))
+                .collect::<Option<_>>()?,
+        ),
+        _ => return None,
+    })
+}
+
+#[derive(Clone, Debug, Default)]
+struct Prim {
+    kind: String,
+    path: String,
+    name: String,
+    attributes: Vec<(String, Attribute)>,
+    children: Vec<usize>,
+    parent: Option<usize>,
+}
+
+impl Prim {
+    fn attribute(&self, name: &str) -> Option<&Attribute> {
+        self.attributes
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|a| &a.1)
+    }
+}
+
+/// A text layer: its metadata and its prims (index 0 is the pseudo-root).
+struct Layer {
+    metadata: Vec<(String, Value)>,
+    prims: Vec<Prim>,
+}
+
+/// The tokenizer and recursive-descent parser of the text form.
+struct Parser<'a> {
+    s: &'a [u8],
+    at: usize,
+    depth: usize,
+}
+
+impl<'a> Parser<'a> {
+    fn line(&self) -> usize {
+        1 + self.s[..self.at.min(self.s.len())]
+            .iter()
+            .filter(|&&c| c == b'\n')
+            .count()
+    }
+
+    fn error(&self, message: impl Into<String>) -> Problem {
+        Problem::Parse {
+            line: self.line(),
+            message: message.into(),
+        }
+    }
+
+    fn skip_space(&mut self) {
+        while self.at < self.s.len() {
+            match self.s[self.at] {
+                b' ' | b'\t' | b'\r' | b'\n' => self.at += 1,
+                b'#' => {
+                    while self.at < self.s.len() && self.s[self.at] != b'\n' {
+                        self.at += 1;
+                    }
+                }
+                _ => break,
+            }
+        }
+    }
+
+    fn peek(&mut self) -> Option<u8> {
+        self.skip_space();
+        self.s.get(self.at).copied()
+    }
+
+    fn eat(&mut self, c: u8) -> bool {
+        if self.peek() == Some(c) {
+            self.at += 1;
+            true
+        } else {
+            false
+        }
+    }
+
+    fn expect(&mut self, c: u8) -> Result<(), Problem> {
+        if self.eat(c) {
+            Ok(())
+        } else {
+            Err(self.error(format!("expected '{}'", c as char)))
+        }
+    }
+
+    /// An identifier (namespaced with ':', as `xformOp:translate`, or `!invert!`-prefixed).
+    fn ident(&mut self) -> Option<String> {
+        self.skip_space();
+        let start = self.at;
+        while self.at < self.s.len()
+            && (self.s[self.at].is_ascii_alphanumeric() || b"_:!".contains(&self.s[self.at]))
+        {
+            self.at += 1;
+        }
+        (self.at > start && !self.s[start].is_ascii_digit())
+            .then(|| String::from_utf8_lossy(&self.s[start..self.at]).into_owned())
+            .or_else(|| {
+                self.at = start;
+                None
+            })
+    }
+
+    fn string(&mut self) -> Result<String, Problem> {
+        self.skip_space();
+        let quote = self
+            .s
+            .get(self.at)
+            .copied()
+            .ok_or_else(|| self.error("expected a string"))?;
+        if quote != b'"' && quote != b'\'' {
+            return Err(self.error("expected a string"));
+        }
+        let triple = self.s[self.at..].starts_with(&[quote; 3]);
+        let close: &[u8] = if triple {
+            &self.s[self.at..self.at + 3]
+        } else {
+            &self.s[self.at..self.at + 1]
+        };
+        let close = close.to_vec();
+        self.at += close.len();
+        let mut out = Vec::new();
+        while self.at < self.s.len() {
+            if self.s[self.at..].starts_with(&close) {
+                self.at += close.len();
+                return Ok(String::from_utf8_lossy(&out).into_owned());
+            }
+            if self.s[self.at] == b'\\' && self.at + 1 < self.s.len() {
+                self.at += 1;
+            }
+            out.push(self.s[self.at]);
+            self.at += 1;
+        }
+        Err(self.error("unterminated string"))
+    }
+
+    fn number(&mut self) -> Option<f64> {
+        self.skip_space();
+        let start = self.at;
+        while self.at < self.s.len()
+            && (self.s[self.at].is_ascii_alphanumeric() || b"+-.".contains(&self.s[self.at]))
+        {
+            self.at += 1;
+        }
+        let text = std::str::from_utf8(&self.s[start..self.at]).ok()?;
+        match text {
+            "inf" => Some(f64::INFINITY),
+            "-inf" => Some(f64::NEG_INFINITY),
+            "nan" => Some(f64::NAN),
+            _ => text.parse().ok(),
+        }
+        .or_else(|| {
+            self.at = start;
+            None
+        })
+    }
+
+    /// Skips one balanced (), [] or {} group, strings respected.
+    fn skip_group(&mut self) -> Result<(), Problem> {
+        let mut stack = Vec::new();
+        loop {
+            match self.peek() {
+                None => return Err(self.error("unbalanced brackets")),
+                Some(b'"' | b'\'') => {
+                    self.string()?;
+                }
+                Some(c @ (b'(' | b'[' | b'{')) => {
+                    stack.push(c);
+                    self.at += 1;
+                }
+                Some(c @ (b')' | b']' | b'}')) => {
+                    let open = stack
+                        .pop()
+                        .ok_or_else(|| self.error("unbalanced brackets"))?;
+                    if (open, c) != (b'(', b')')
+                        && (open, c) != (b'[', b']')
+                        && (open, c) != (b'{', b'}')
+                    {
+                        return Err(self.error("mismatched brackets"));
+                    }
+                    self.at += 1;
+                    if stack.is_empty() {
+                        return Ok(());
+                    }
+                }
+                Some(_) => self.at += 1,
+            }
+        }
+    }
+
+    fn value(&mut self) -> Result<Value, Problem> {
+        self.depth += 1;
+        if self.depth > MAX_DEPTH {
+            return Err(self.error("values nested too deep"));
+        }
+        let v = match self.peek() {
+            Some(b'(') | Some(b'[') => {
+                let close = if self.s[self.at] == b'(' { b')' } else { b']' };
+                let tuple = close == b')';
+                self.at += 1;
+                let mut items = Vec::new();
+                while !self.eat(close) {
+                    items.push(self.value()?);
+                    if !self.eat(b',') {
+                        self.expect(close)?;
+                        break;
+                    }
+                }
+                if tuple {
+                    Value::Tuple(items)
+                } else {
+                    Value::List(items)
+                }
+            }
+            Some(b'{') => {
+                self.skip_group()?;
+                Value::Other
+            }
+            Some(b'"' | b'\'') => Value::Text(self.string()?),
+            Some(b'@') => {
+                self.at += 1;
+                while self.at < self.s.len() && self.s[self.at] != b'@' {
+                    self.at += 1;
+                }
+                self.at = (self.at + 1).min(self.s.len());
+                while self.s.get(self.at) == Some(&b'@') {
+                    self.at += 1;
+                }
+                Value::Other
+            }
+            Some(b'<') => {
+                while self.at < self.s.len() && self.s[self.at] != b'>' {
+                    self.at += 1;
+                }
+                self.at = (self.at + 1).min(self.s.len());
+                Value::Other
+            }
+            _ => match self.number() {
+                Some(x) => Value::Number(x),
+                None => match self.ident() {
+                    Some(word) if word == "None" => Value::Other,
+                    Some(word) => Value::Text(word),
+                    None => return Err(self.error("expected a value")),
+                },
+            },
+        };
+        self.depth -= 1;
+        Ok(v)
+    }
+
+    /// `{ time: value, ... }`.
+    fn samples(&mut self) -> Result<Vec<(f64, Value)>, Problem> {
+        self.expect(b'{')?;
+        let mut out: Vec<(f64, Value)> = Vec::new();
+        while !self.eat(b'}') {
+            let t = self
+                .number()
+                .ok_or_else(|| self.error("expected a time code"))?;
+            self.expect(b':')?;
+            let v = self.value()?;
+            out.push((t, v));
+            if !self.eat(b',') {
+                self.expect(b'}')?;
+                break;
+            }
+        }
+        if out.iter().any(|(t, _)| !t.is_finite()) {
+            return Err(self.error("a non-finite time code"));
+        }
+        out.sort_by(|a, b| a.0.total_cmp(&b.0));
+        Ok(out)
+    }
+
+    /// `( key = value ... )` metadata: returns the simple `key = value` pairs.
+    fn metadata(&mut self) -> Result<Vec<(String, Value)>, Problem> {
+        self.expect(b'(')?;
+        let mut out = Vec::new();
+        loop {
+            match self.peek() {
+                Some(b')') => {
+                    self.at += 1;
+                    return Ok(out);
+                }
+                None => return Err(self.error("unterminated metadata")),
+                Some(b'"' | b'\'') => {
+                    self.string()?;
+                }
+                Some(b';' | b',') => self.at += 1,
+                _ => {
+                    let Some(mut key) = self.ident() else {
+                        return Err(self.error("expected metadata"));
+                    };
+                    if matches!(
+                        key.as_str(),
+                        "prepend" | "append" | "add" | "delete" | "reorder"
+                    ) {
+                        key = self
+                            .ident()
+                            .ok_or_else(|| self.error("expected metadata"))?;
+                    }
+                    if self.eat(b'=') {
+                        let v = self.value()?;
+                        out.push((key, v));
+                    } else if self.peek() == Some(b'{') {
+                        self.skip_group()?;
+                    } else {
+                        // `dictionary name = {...}`, `string name = ...` inside customData.
+                        let _ = self.ident();
+                        if self.eat(b'=') {
+                            self.value()?;
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The items of a prim's `{ ... }` into `layer`, under prim `parent`.
+    fn prim_body(&mut self, layer: &mut Layer, parent: usize) -> Result<(), Problem> {
+        self.depth += 1;
+        if self.depth > MAX_DEPTH {
+            return Err(self.error("prims nested too deep"));
+        }
+        loop {
+            match self.peek() {
+                Some(b'}') => {
+                    self.at += 1;
+                    break;
+                }
+                None => return Err(self.error("unterminated prim")),
+                _ => {}
+            }
+            let start = self.at;
+            let word = self
+                .ident()
+                .ok_or_else(|| self.error("expected a prim or a property"))?;
+            match word.as_str() {
+                "def" | "over" | "class" => self.prim(layer, parent, &word)?,
+                "variantSet" | "variantSets" => {
+                    while !matches!(self.peek(), Some(b'{') | None) {
+                        self.at += 1;
+                    }
+                    self.skip_group()?;
+                }
+                "reorder" => {
+                    let _ = self.ident();
+                    self.expect(b'=')?;
+                    self.value()?;
+                }
+                _ => {
+                    self.at = start;
+                    self.property(layer, parent)?;
+                }
+            }
+        }
+        self.depth -= 1;
+        Ok(())
+    }
+
+    fn prim(&mut self, layer: &mut Layer, parent: usize, specifier: &str) -> Result<(), Problem> {
+        let kind = if matches!(self.peek(), Some(b'"' | b'\'')) {
+            String::new()
+        } else {
+            self.ident()
+                .ok_or_else(|| self.error("expected a prim type or name"))?
+        };
+        let name = self.string()?;
+        if self.peek() == Some(b'(') {
+            self.metadata()?;
+        }
+        self.expect(b'{')?;
+        let index = layer.prims.len();
+        let path = format!(
+            "{}/{name}",
+            if parent == 0 {
+                ""
+            } else {
+                layer.prims[parent].path.as_str()
+            }
+        );
+        layer.prims.push(Prim {
+            kind: if specifier == "class" {
+                String::new()
+            } else {
+                kind
+            },
+            path,
+            name,
+            attributes: Vec::new(),
+            children: Vec::new(),
+            parent: Some(parent),
+        });
+        layer.prims[parent].children.push(index);
+        self.prim_body(layer, index)
+    }
+
+    fn property(&mut self, layer: &mut Layer, prim: usize) -> Result<(), Problem> {
+        let mut word = self
+            .ident()
+            .ok_or_else(|| self.error("expected a property"))?;
+        while matches!(
+            word.as_str(),
+            "custom" | "uniform" | "varying" | "config" | "prepend" | "append" | "add" | "delete"
+        ) {
+            word = self
+                .ident()
+                .ok_or_else(|| self.error("expected a property"))?;
+        }
+        if word == "rel" {
+            let _ = self.ident();
+            if self.eat(b'=') {
+                self.value()?;
+            }
+            if self.peek() == Some(b'(') {
+                self.metadata()?;
+            }
+            return Ok(());
+        }
+        // `type[]`, then the name.
+        if self.eat(b'[') {
+            self.expect(b']')?;
+        }
+        let name = self
+            .ident()
+            .ok_or_else(|| self.error(format!("expected a name after {word}")))?;
+        let mut field = None;
+        if self.eat(b'.') {
+            field = self.ident();
+        }
+        let mut attribute = Attribute::default();
+        if self.eat(b'=') {
+            match field.as_deref() {
+                Some("timeSamples") => attribute.samples = self.samples()?,
+                Some(_) => {
+                    self.value()?;
+                }
+                None => attribute.default = Some(self.value()?),
+            }
+        }
+        if self.peek() == Some(b'(') {
+            self.metadata()?;
+        }
+        let attributes = &mut layer.prims[prim].attributes;
+        match attributes.iter_mut().find(|(n, _)| *n == name) {
+            Some((_, a)) => {
+                if attribute.default.is_some() {
+                    a.default = attribute.default;
+                }
+                if !attribute.samples.is_empty() {
+                    a.samples = attribute.samples;
+                }
+            }
+            None => attributes.push((name, attribute)),
+        }
+        Ok(())
+    }
+
+    fn layer(&mut self) -> Result<Layer, Problem> {
+        if !self.s.starts_with(b"#usda") {
+            return Err(self.error("not a text USD layer (no #usda line)"));
+        }
+        while self.at < self.s.len() && self.s[self.at] != b'\n' {
+            self.at += 1;
+        }
+        let mut layer = Layer {
+            metadata: Vec::new(),
+            prims: vec![Prim::default()],
+        };
+        if self.peek() == Some(b'(') {
+            layer.metadata = self.metadata()?;
+        }
+        while let Some(c) = self.peek() {
+            let _ = c;
+            let word = self
+                .ident()
+                .ok_or_else(|| self.error("expected def, over or class"))?;
+            match word.as_str() {
+                "def" | "over" | "class" => self.prim(&mut layer, 0, &word)?,
+                other => return Err(self.error(format!("unexpected {other:?} at the top level"))),
+            }
+        }
+        Ok(layer)
+    }
+}
+
+/// The column-vector matrix of one xformOp at time `t`.
+fn op_matrix(name: &str, value: &Value) -> Option<Matrix4<f64>> {
+    let kind = name.strip_prefix("xformOp:")?;
+    let kind = kind.split(':').next()?;
+    let v = value.numbers()?;
+    let rot = |axis: usize, deg: f64| -> Matrix4<f64> {
+        let a = [Vector3::x_axis(), Vector3::y_axis(), Vector3::z_axis()][axis];
+        Rotation3::from_axis_angle(&a, deg.to_radians()).to_homogeneous()
+    };
+    Some(match (kind, v.len()) {
+        ("translate", 3) => Matrix4::new_translation(&Vector3::new(v[0], v[1], v[2])),
+        ("scale", 3) => Matrix4::new_nonuniform_scaling(&Vector3::new(v[0], v[1], v[2])),
+        ("rotateX", 1) => rot(0, v[0]),
+        ("rotateY", 1) => rot(1, v[0]),
+        ("rotateZ", 1) => rot(2, v[0]),
+        ("orient", 4) => UnitQuaternion::from_quaternion(Quaternion::new(v[0], v[1], v[2], v[3]))
+            .to_homogeneous(),
+        // Row-vector matrix, rows as written: its transpose acts on columns.
+        ("transform", 16) => Matrix4::from_row_slice(&v).transpose(),
+        (euler, 3) if euler.starts_with("rotate") && euler.len() == 9 => {
+            // rotateABC: A first, then B, then C, each by its own angle.
+            let mut m = Matrix4::identity();
+            for c in euler[6..].bytes() {
+                let axis = (c - b'X') as usize;
+                if axis > 2 {
+                    return None;
+                }
+                m = rot(axis, v[axis]) * m;
+            }
+            m
+        }
+        _ => return None,
+    })
+}
+
+/// The local transform of a prim at time code `t`, and whether it resets its parents'.
+fn local_transform(path: &Path, prim: &Prim, t: f64) -> Result<(Matrix4<f64>, bool), FormatError> {
+    let Some(order) = prim.attribute("xformOpOrder").and_then(|a| a.at(t)) else {
+        return Ok((Matrix4::identity(), false));
+    };
+    let Value::List(order) = order else {
+        return Err(malformed(
+            path,
+            format!("{}: xformOpOrder is not a list", prim.path),
+        ));
+    };
+    let mut m = Matrix4::identity();
+    let mut reset = false;
+    for (i, op) in order.iter().enumerate() {
+        let Value::Text(op) = op else {
+            return Err(malformed(
+                path,
+                format!("{}: xformOpOrder holds a non-name", prim.path),
+            ));
+        };
+        if op == "!resetXformStack!" {
+            reset |= i == 0;
+            continue;
+        }
+        let (inverse, name) = match op.strip_prefix("!invert!") {
+            Some(n) => (true, n),
+            None => (false, op.as_str()),
+        };
+        let value = prim.attribute(name).and_then(|a| a.at(t)).ok_or_else(|| {
+            malformed(
+                path,
+                format!("{}: {name} is listed but has no value", prim.path),
+            )
+        })?;
+        let mut op_m = op_matrix(name, &value).ok_or_else(|| {
+            unsupported(
+                path,
+                format!("{}: the transform op {name} = {value:?}", prim.path),
+            )
+        })?;
+        if inverse {
+            op_m = op_m.try_inverse().ok_or_else(|| {
+                malformed(path, format!("{}: {name} cannot be inverted", prim.path))
+            })?;
+        }
+        m *= op_m;
+    }
+    Ok((m, reset))
+}
+
+/// The number of points of a Mesh prim (its default, else its first sample).
+fn point_count(prim: &Prim) -> usize {
+    let points = prim.attribute("points");
+    let v = points.and_then(|a| {
+        a.default
+            .clone()
+            .or_else(|| a.samples.first().map(|s| s.1.clone()))
+    });
+    match v {
+        Some(Value::List(l)) => l.len(),
+        _ => 0,
+    }
+}
+
+fn vec3s(path: &Path, prim: &Prim, v: &Value) -> Result<Vec<[f64; 3]>, FormatError> {
+    let bad = || {
+        malformed(
+            path,
+            format!("{}: points are not a list of triples", prim.path),
+        )
+    };
+    let Value::List(l) = v else { return Err(bad()) };
+    l.iter()
+        .map(|p| match p.numbers() {
+            Some(n) if n.len() == 3 => Ok([n[0], n[1], n[2]]),
+            _ => Err(bad()),
+        })
+        .collect()
+}
+
+fn integers(path: &Path, prim: &Prim, name: &str) -> Result<Vec<i64>, FormatError> {
+    let bad = || {
+        malformed(
+            path,
+            format!("{}: {name} is not a list of integers", prim.path),
+        )
+    };
+    match prim.attribute(name).and_then(|a| a.at(f64::NEG_INFINITY)) {
+        Some(Value::List(l)) => l
+            .iter()
+            .map(|x| {
+                x.number()
+                    .filter(|x| x.fract() == 0.0)
+                    .map(|x| x as i64)
+                    .ok_or_else(bad)
+            })
+            .collect(),
+        _ => Err(unsupported(path, format!("{} has no {name}", prim.path))),
+    }
+}
+
+/// Reads a text USD layer's mesh animation (see the module documentation): `object` names the
+/// mesh prim (its name or path), else the mesh with the most points.
+pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, FormatError> {
+    let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
+    if bytes.starts_with(b"PXR-USDC") {
+        return Err(unsupported(
+            path,
+            "the binary crate form (usdc) is not read yet: save the stage as text (.usda; in \
+             Blender, export with the .usda extension) and read that",
+        ));
+    }
+    if bytes.starts_with(b"PK\x03\x04") {
+        return Err(unsupported(
+            path,
+            "a USDZ archive: unzip it and read its .usda layer",
+        ));
+    }
+    let mut parser = Parser {
+        s: &bytes,
+        at: 0,
+        depth: 0,
+    };
+    let layer = parser.layer().map_err(|p| invalid(path, p))?;
+    let meta = |key: &str| {
+        layer
+            .metadata
+            .iter()
+            .find(|(k, _)| k == key)
+            .map(|(_, v)| v)
+    };
+    let up = match meta("upAxis") {
+        Some(Value::Text(a)) if a == "Z" => UpAxis::Z,
+        Some(Value::Text(a)) if a == "Y" => UpAxis::Y,
+        None => UpAxis::Y,
+        Some(other) => return Err(unsupported(path, format!("upAxis {other:?}"))),
+    };
+    let tcps = meta("timeCodesPerSecond")
+        .and_then(Value::number)
+        .filter(|x| x.is_finite() && *x > 0.0)
+        .unwrap_or(24.0);
+
+    let meshes: Vec<usize> = (1..layer.prims.len())
+        .filter(|&i| layer.prims[i].kind == "Mesh")
+        .collect();
+    let list = || {
+        meshes
+            .iter()
+            .map(|&i| {
+                format!(
+                    "{} ({} points)",
+                    layer.prims[i].path,
+                    point_count(&layer.prims[i])
+                )
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    if meshes.is_empty() {
+        let skel = layer
+            .prims
+            .iter()
+            .any(|p| p.kind == "SkelRoot" || p.kind == "BlendShape");
+        return Err(unsupported(
+            path,
+            if skel {
+                "no Mesh prim outside UsdSkel: export the evaluated points (Blender: untick \
+                 Armatures and Shape Keys)"
+            } else {
+                "no Mesh prim"
+            },
+        ));
+    }
+    let chosen = match object {
+        Some(name) => *meshes
+            .iter()
+            .find(|&&i| layer.prims[i].name == name || layer.prims[i].path == name)
+            .ok_or_else(|| {
+                unsupported(
+                    path,
+                    format!("no mesh named {name:?}; the file has {}", list()),
+                )
+            })?,
+        None => *meshes
+            .iter()
+            .max_by_key(|&&i| point_count(&layer.prims[i]))
+            .expect("not empty"),
+    };
+    let mesh = &layer.prims[chosen];
+    let mut notes = Vec::new();
+    if meshes.len() > 1 {
+        notes.push(format!(
+            "{}: read {} ({} points){}; its meshes: {} (pick one with --object)",
+            path.display(),
+            mesh.path,
+            point_count(mesh),
+            if object.is_none() {
+                ", the largest"
+            } else {
+                ""
+            },
+            list()
+        ));
+    }
+    let mut chain = Vec::new();
+    let mut at = Some(chosen);
+    while let Some(i) = at {
+        if i == 0 {
+            break;
+        }
+        chain.push(i);
+        at = layer.prims[i].parent;
+    }
+    // The frames: every time code a point or transform sample sits at.
+    let mut times: Vec<f64> = mesh
+        .attribute("points")
+        .map(|a| a.samples.iter().map(|s| s.0).collect())
+        .unwrap_or_default();
+    for &i in &chain {
+        for (name, a) in &layer.prims[i].attributes {
+            if name.starts_with("xformOp") {
+                times.extend(a.samples.iter().map(|s| s.0));
+            }
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    times.dedup();
+    if times.is_empty() {
+        times.push(meta("startTimeCode").and_then(Value::number).unwrap_or(0.0));
+    }
+
+    let n = point_count(mesh);
+    if n == 0 {
+        return Err(unsupported(path, format!("{} has no points", mesh.path)));
+    }
+    let counts = integers(path, mesh, "faceVertexCounts")?;
+    let indices = integers(path, mesh, "faceVertexIndices")?;
+    let left = matches!(mesh.attribute("orientation").and_then(|a| a.at(0.0)), Some(Value::Text(o)) if o == "leftHanded");
+    let mut triangles = Vec::new();
+    let mut k = 0usize;
+    for &c in &counts {
+        let c = usize::try_from(c)
+            .map_err(|_| malformed(path, format!("{}: a face with {c} corners", mesh.path)))?;
+        let face = indices.get(k..k + c).ok_or_else(|| {
+            malformed(
+                path,
+                format!("{}: face counts add up to more than the indices", mesh.path),
+            )
+        })?;
+        k += c;
+        let mut face: Vec<u32> = face
+            .iter()
+            .map(|&i| {
+                u32::try_from(i)
+                    .ok()
+                    .filter(|&i| (i as usize) < n)
+                    .ok_or_else(|| {
+                        malformed(
+                            path,
+                            format!("{}: face index {i} outside its {n} points", mesh.path),
+                        )
+                    })
+            })
+            .collect::<Result<_, _>>()?;
+        if left {
+            face.reverse();
+        }
+        for j in 1..c.saturating_sub(1) {
+            triangles.push([face[0], face[j], face[j + 1]]);
+        }
+    }
+
+    let mut positions = Vec::with_capacity(n * times.len());
+    let points = mesh.attribute("points").expect("counted above");
+    for &t in &times {
+        let v = points
+            .at(t)
+            .ok_or_else(|| unsupported(path, "points without a value"))?;
+        let local = vec3s(path, mesh, &v)?;
+        if local.len() != n {
+            return Err(unsupported(
+                path,
+                format!(
+                    "{} has {} points at time {t} but {n} at the first: the topology changes",
+                    mesh.path,
+                    local.len()
+                ),
+            ));
+        }
+        let mut world = Matrix4::identity();
+        for &i in &chain {
+            let (m, reset) = local_transform(path, &layer.prims[i], t)?;
+            world = m * world;
+            if reset {
+                break;
+            }
+        }
+        positions.extend(local.iter().map(|p| {
+            let q = world.transform_point(&nalgebra::Point3::new(p[0], p[1], p[2]));
+            [q.x as f32, q.y as f32, q.z as f32]
+        }));
+    }
+    let even = times.len() >= 2 && {
+        let d = times[1] - times[0];
+        times
+            .windows(2)
+            .all(|w| (w[1] - w[0] - d).abs() <= 1e-6 * d.abs().max(1.0))
+    };
+    let timing = if times.len() == 1 || even {
+        Timing {
+            start_frame: times[0] as f32,
+            sample_rate: if even {
+                (times[1] - times[0]) as f32
+            } else {
+                1.0
+            },
+            fps: tcps as f32,
+            frame_times: None,
+        }
+    } else {
+        Timing {
+            fps: tcps as f32,
+            frame_times: Some(times.iter().map(|t| (t / tcps) as f32).collect()),
+            ..Timing::default()
+        }
+    };
+    let cache = Cache {
+        vertices: n,
+        positions,
+        timing,
+    };
+    super::check_finite(path, &cache)?;
+    Ok(LoadedCache {
+        first_mesh: Some(Mesh {
+            positions: cache.frame(0).to_vec(),
+            triangles,
+        }),
+        cache,
+        notes,
+        up: Some(up),
+    })
+}
