@@ -334,3 +334,76 @@ mod bad_input {
         assert!(e.contains("b.pc2") && e.contains("1 frames"), "{e}");
     }
 }
+
+#[test]
+fn blenders_counted_rest_frame_is_detected_and_skipped() {
+    // Blender 2.8+ with "rest frame": the header counts it, its time is 0, and it is the first
+    // frame evaluated again (bit for bit).
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("b.mdd");
+    let frames = [[0.5f32, 1.0, 2.0], [0.5, 1.5, 2.0], [0.5, 2.0, 2.5]];
+    let mut b = Vec::new();
+    b.extend_from_slice(&4i32.to_be_bytes());
+    b.extend_from_slice(&1i32.to_be_bytes());
+    for k in 0..4 {
+        b.extend_from_slice(&(k as f32 / 24.0).to_be_bytes());
+    }
+    for f in [frames[0], frames[0], frames[1], frames[2]] {
+        for c in f {
+            b.extend_from_slice(&c.to_be_bytes());
+        }
+    }
+    fs::write(&path, &b).unwrap();
+    let (kept, note) = formats::read_mdd(&path, MddRestFrame::Keep).unwrap();
+    assert_eq!(kept.frames(), 4);
+    assert!(note.unwrap().contains("--mdd-skip-rest"));
+    let (skipped, note) = formats::read_mdd(&path, MddRestFrame::Skip).unwrap();
+    assert_eq!(skipped.positions, frames.to_vec());
+    assert!(note.unwrap().contains("skipped frame 0"));
+    // Blender's frame 1 at 24 fps.
+    assert_eq!(
+        (skipped.timing.start_frame, skipped.timing.fps),
+        (1.0, 24.0)
+    );
+    // On a file without one, the option says it did nothing.
+    let plain = dir.path().join("p.mdd");
+    fs::write(&plain, mdd_bytes(2, 1, &[0.0, 0.0, 0.0, 1.0, 1.0, 1.0])).unwrap();
+    let (c, note) = formats::read_mdd(&plain, MddRestFrame::Skip).unwrap();
+    assert_eq!(c.frames(), 2);
+    assert!(note.unwrap().contains("nothing skipped"));
+}
+
+#[test]
+fn info_warns_when_a_frames_file_has_no_faces() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("a.pc2");
+    fs::write(&path, pc2_bytes(3, 2, &[0.0; 18])).unwrap();
+    let out = flatskin(&["info", s(&path)]);
+    assert!(out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no faces") && err.contains("--rest"), "{err}");
+    // A clip with faces gets no warning.
+    let out = flatskin(&["info", s(&corpus("cloth-drape"))]);
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("no faces"));
+}
+
+#[test]
+fn up_axis_is_a_rotation_not_a_mirror() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("a.pc2");
+    fs::write(&path, pc2_bytes(1, 1, &[1.0, 2.0, 3.0])).unwrap();
+    let read = |up| {
+        let options = ReadOptions {
+            up: Some(up),
+            ..ReadOptions::default()
+        };
+        formats::read_cache(&path, &options)
+            .unwrap()
+            .cache
+            .positions[0]
+    };
+    // A PC2 declares no axis: --up z takes it for Y up (Y -> Z: (x, y, z) -> (x, -z, y)),
+    // --up y for Z up ((x, y, z) -> (x, z, -y)); both keep handedness (det +1).
+    assert_eq!(read(formats::UpAxis::Z), [1.0, -3.0, 2.0]);
+    assert_eq!(read(formats::UpAxis::Y), [1.0, 3.0, -2.0]);
+}

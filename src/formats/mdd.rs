@@ -2,7 +2,9 @@
 //!
 //! Big-endian, no signature: `i32 numFrames F`, `i32 numPoints N`, `f32 x F` frame times in
 //! seconds, then `F * N * 3` f32. Size `8 + 4F + 12NF`. Older Blender exporters wrote one extra
-//! rest block (size `8 + 4F + 12N(F+1)`); it is detected and either kept as frame 0 or skipped.
+//! rest block (size `8 + 4F + 12N(F+1)`); newer ones (2.8 and later, with their "rest frame"
+//! option) count it in `F`, and it equals the next block bit for bit. Either is detected and
+//! kept as frame 0 (with a note) or skipped.
 
 use std::fs::File;
 use std::io::Read;
@@ -90,6 +92,42 @@ pub fn read_mdd(
                 ));
             }
         }
+    }
+    // Blender's exporter (2.8 and later, "rest frame" ticked) counts its rest block in the
+    // header: a well-formed file whose first block, evaluated at the first frame, equals the
+    // second bit for bit.
+    let n = points as usize;
+    let counted_rest = blocks == frames
+        && frames >= 2
+        && positions[..n]
+            .iter()
+            .zip(&positions[n..2 * n])
+            .all(|(a, b)| a.map(f32::to_bits) == b.map(f32::to_bits));
+    if counted_rest {
+        match rest_frame {
+            MddRestFrame::Keep => {
+                note = Some(format!(
+                    "{}: frames 0 and 1 are identical, as Blender's exporter writes its rest \
+                     frame; kept both (skip the first with --mdd-skip-rest)",
+                    path.display()
+                ));
+            }
+            MddRestFrame::Skip => {
+                positions.drain(..n);
+                times.remove(0);
+                frame_times = Some(times.clone());
+                note = Some(format!(
+                    "{}: skipped frame 0, Blender's rest frame (identical to frame 1)",
+                    path.display()
+                ));
+            }
+        }
+    } else if blocks == frames && rest_frame == MddRestFrame::Skip {
+        note = Some(format!(
+            "{}: --mdd-skip-rest found no rest block (as many blocks as frames, and the first \
+             two differ): nothing skipped",
+            path.display()
+        ));
     }
     if times.iter().any(|t| !t.is_finite()) {
         return Err(invalid(path, Problem::BadTiming));

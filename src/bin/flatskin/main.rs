@@ -582,6 +582,13 @@ fn info(args: &InputArgs, as_json: bool) -> Result<()> {
         );
         println!("on disk        {disk} bytes");
     }
+    if a.triangles.is_empty() {
+        eprintln!(
+            "warning: {} has no faces: fit and encode need them (each vertex's neighbours come \
+             from its triangles); give a rest mesh with faces with --rest MESH.obj",
+            args.name()
+        );
+    }
     Ok(())
 }
 
