@@ -1,4 +1,4 @@
-//! Scene-file readers (Alembic, glTF) against what their writers stored: a Maya-written
+//! Scene-file readers (Alembic, glTF, USD) against what their writers stored: a Maya-written
 //! Alembic file read by Blender's own importer (shared corpus), and files Blender 4.5 wrote
 //! from scenes whose evaluated positions it recorded (tests/data/blender, made by
 //! tests/blender/make_fixtures.py). Plus mutated files: errors, never panics.
@@ -464,15 +464,82 @@ mod usd {
     }
 
     #[test]
-    fn binary_crate_files_are_refused_with_what_to_do() {
-        let e = formats::read_cache(&fixture("blender.usdc"), &ReadOptions::default())
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("blender.usdc") && e.contains(".usda"), "{e}");
+    fn blender_binary_crate_file_reads_as_its_text_twin() {
+        let usdc = fixture("blender.usdc");
+        let text = read(&fixture("blender.usda"), None, None);
+        for object in ["Blob", "Box"] {
+            let binary = read(&usdc, Some(object), None);
+            let want = f32_triples(&fixture(&format!("blender.{object}.zup.f32")));
+            let e = relative_error(&binary.cache.positions, &want);
+            assert!(e < 1e-5, "{object} off by {e:e}");
+            assert_eq!(binary.up, Some(UpAxis::Z));
+            assert_eq!(
+                binary.cache.timing,
+                read(&fixture("blender.usda"), Some(object), None)
+                    .cache
+                    .timing
+            );
+        }
+        let binary = read(&usdc, None, None);
+        assert_eq!(
+            canonical(&binary.first_mesh.unwrap().triangles),
+            canonical(&text.first_mesh.unwrap().triangles)
+        );
     }
 
     #[test]
-    fn thousands_of_mutations_never_panic() {
+    fn thousands_of_crate_mutations_never_panic() {
+        let dir = tempfile::tempdir().unwrap();
+        let good = std::fs::read(fixture("blender.usdc")).unwrap();
+        let p = dir.path().join("m.usdc");
+        let mut state = 0x6a09e667f3bcc909u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let mut errors = 0;
+        for round in 0..3000 {
+            let mut b = good.clone();
+            match round % 4 {
+                0 => {
+                    for _ in 0..1 + next() % 4 {
+                        let i = (next() % b.len() as u64) as usize;
+                        b[i] ^= 1 << (next() % 8);
+                    }
+                }
+                1 => {
+                    // A wild u64: a count, an offset, a value representation.
+                    let i = (next() % (b.len() as u64 - 8)) as usize;
+                    let v = match next() % 3 {
+                        0 => u64::MAX >> (next() % 64),
+                        1 => next() % b.len() as u64,
+                        _ => next(),
+                    };
+                    b[i..i + 8].copy_from_slice(&v.to_le_bytes());
+                }
+                2 => b.truncate((next() % b.len() as u64) as usize),
+                _ => {
+                    let i = (next() % (b.len() as u64 - 4)) as usize;
+                    let v = next() as u32 >> (next() % 32);
+                    b[i..i + 4].copy_from_slice(&v.to_le_bytes());
+                }
+            }
+            std::fs::write(&p, &b).unwrap();
+            if let Err(e) = formats::read_cache(&p, &ReadOptions::default()) {
+                errors += 1;
+                assert!(e.to_string().contains("m.usdc"), "{e}");
+            }
+        }
+        assert!(
+            errors > 1000,
+            "only {errors} of 3000 mutations were refused"
+        );
+    }
+
+    #[test]
+    fn thousands_of_text_mutations_never_panic() {
         let dir = tempfile::tempdir().unwrap();
         let good = std::fs::read(fixture("blender.usda")).unwrap();
         let p = dir.path().join("m.usda");

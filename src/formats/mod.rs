@@ -403,7 +403,7 @@ pub enum CacheKind {
     Alembic,
     /// glTF 2.0 (`.gltf`, `.glb`): a mesh evaluated at its first animation's keys.
     Gltf,
-    /// USD (`.usda`, `.usd` holding text; `.usdc` is recognised and refused with a message).
+    /// USD (`.usd`, `.usda`, `.usdc`): a mesh's points samples, text or binary layers.
     Usd,
 }
 
@@ -434,7 +434,7 @@ impl CacheKind {
             _ => Err(invalid(
                 path,
                 Problem::UnknownFormat {
-                    hint: "expected a .pc2, .mdd, .abc, .gltf, .glb or .usda file, or an OBJ sequence (a folder, a glob or a %d pattern)",
+                    hint: "expected a .pc2, .mdd, .abc, .gltf, .glb, .usd, .usda or .usdc file, or an OBJ sequence (a folder, a glob or a %d pattern)",
                 },
             )),
         }

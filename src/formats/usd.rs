@@ -1,4 +1,4 @@
-//! USD point caches in the text form (`.usda`, or a `.usd` file holding text): a UsdGeomMesh's
+//! USD point caches (`.usd`, `.usda`, `.usdc`: text or binary crate layers): a UsdGeomMesh's
 //! `points` time samples with its ancestors' `xformOp`s applied, as the stage means them.
 //!
 //! Read: the layer's `upAxis` (USD's default is Y; Blender writes Z), `timeCodesPerSecond`
@@ -11,10 +11,10 @@
 //! linearly, outside them held (USD's rules). `leftHanded` faces are turned
 //! counter-clockwise; polygons are fan-triangulated from their first corner.
 //!
-//! Not read, with a message: the binary crate form (`.usdc`, or a `.usd` holding it), which
-//! the text form of the same stage replaces (Blender: export with the `.usda` extension);
-//! composition arcs (references, payloads, sublayers) are not followed, so a mesh they bring
-//! in is not seen; UsdSkel skinning and blend shapes (export the evaluated points instead).
+//! The binary form is read by [`crate_file`] into the same layer. Not read, with a message:
+//! USDZ archives; composition arcs (references, payloads, sublayers, variants) are not
+//! followed, so a mesh they bring in is not seen; UsdSkel skinning and blend shapes (export
+//! the evaluated points instead).
 
 use std::path::Path;
 
@@ -22,6 +22,8 @@ use nalgebra::{Matrix4, Quaternion, Rotation3, UnitQuaternion, Vector3};
 
 use super::{FormatError, LoadedCache, Problem, UpAxis, invalid, io_err};
 use crate::animation::{Cache, Mesh, Timing};
+
+mod crate_file;
 
 /// Deeper nesting than this is refused (values and prims alike).
 const MAX_DEPTH: usize = 256;
@@ -146,10 +148,58 @@ impl Prim {
     }
 }
 
-/// A text layer: its metadata and its prims (index 0 is the pseudo-root).
+/// A layer, from either form: its metadata and its prims (index 0 is the pseudo-root).
 struct Layer {
     metadata: Vec<(String, Value)>,
     prims: Vec<Prim>,
+}
+
+impl Layer {
+    /// A layer from flat specs: prims by path (with their type) and attributes by prim path.
+    fn from_specs(
+        path: &Path,
+        metadata: Vec<(String, Value)>,
+        mut specs: Vec<(String, String)>,
+        attributes: Vec<(String, String, Attribute)>,
+    ) -> Result<Layer, FormatError> {
+        // Parents before children.
+        specs.sort_by(|a, b| a.0.cmp(&b.0));
+        let mut layer = Layer {
+            metadata,
+            prims: vec![Prim::default()],
+        };
+        let mut index = std::collections::HashMap::new();
+        index.insert(String::from("/"), 0usize);
+        for (p, kind) in specs {
+            let Some((parent, name)) = p.rsplit_once('/') else {
+                continue;
+            };
+            let parent = if parent.is_empty() { "/" } else { parent };
+            let Some(&parent) = index.get(parent) else {
+                // A variant's prims and other paths outside the plain namespace.
+                continue;
+            };
+            let i = layer.prims.len();
+            layer.prims.push(Prim {
+                kind,
+                path: p.clone(),
+                name: name.to_string(),
+                attributes: Vec::new(),
+                children: Vec::new(),
+                parent: Some(parent),
+            });
+            layer.prims[parent].children.push(i);
+            if index.insert(p, i).is_some() {
+                return Err(malformed(path, "a prim is specified twice"));
+            }
+        }
+        for (prim, name, a) in attributes {
+            if let Some(&i) = index.get(prim.as_str()) {
+                layer.prims[i].attributes.push((name, a));
+            }
+        }
+        Ok(layer)
+    }
 }
 
 /// The tokenizer and recursive-descent parser of the text form.
@@ -749,25 +799,22 @@ fn integers(path: &Path, prim: &Prim, name: &str) -> Result<Vec<i64>, FormatErro
 /// mesh prim (its name or path), else the mesh with the most points.
 pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, FormatError> {
     let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
-    if bytes.starts_with(b"PXR-USDC") {
-        return Err(unsupported(
-            path,
-            "the binary crate form (usdc) is not read yet: save the stage as text (.usda; in \
-             Blender, export with the .usda extension) and read that",
-        ));
-    }
     if bytes.starts_with(b"PK\x03\x04") {
         return Err(unsupported(
             path,
-            "a USDZ archive: unzip it and read its .usda layer",
+            "a USDZ archive: unzip it and read its layer",
         ));
     }
-    let mut parser = Parser {
-        s: &bytes,
-        at: 0,
-        depth: 0,
+    let layer = if bytes.starts_with(b"PXR-USDC") {
+        crate_file::read_layer(path, &bytes)?
+    } else {
+        let mut parser = Parser {
+            s: &bytes,
+            at: 0,
+            depth: 0,
+        };
+        parser.layer().map_err(|p| invalid(path, p))?
     };
-    let layer = parser.layer().map_err(|p| invalid(path, p))?;
     let meta = |key: &str| {
         layer
             .metadata
