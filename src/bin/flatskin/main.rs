@@ -112,9 +112,12 @@ enum Command {
     /// Rate-distortion sweep: flatskin at several handle counts, sparsities and precisions,
     /// and the baselines, on every clip; writes DIR/rd.csv and DIR/CLIP.svg.
     Rd {
-        /// Clip folders (mesh.obj + frames.pc2, ...).
+        /// Clip folders (mesh.obj + frames.pc2, ...) or frames files (.pc2, .mdd, .abc,
+        /// .usd, .gltf, ...).
         #[arg(required = true)]
         inputs: Vec<PathBuf>,
+        #[command(flatten)]
+        read: ReadArgs,
         /// Output folder.
         #[arg(short, long)]
         output: PathBuf,
@@ -1355,6 +1358,7 @@ fn rd(
     output: &Path,
     handles: &[usize],
     influences: &[usize],
+    options: &ReadOptions,
     quiet: bool,
 ) -> Result<()> {
     use std::io::Write;
@@ -1373,7 +1377,7 @@ fn rd(
         let clip = input
             .file_stem()
             .map_or_else(|| "clip".to_string(), |s| s.to_string_lossy().into_owned());
-        let a = load(&Input::from_path(input, None), &ReadOptions::default())?;
+        let a = load(&Input::from_path(input, None), options)?;
         let bar = Status::new(quiet);
         let mut points = Vec::new();
         let prefix = format!("[{}/{}] {clip}", k + 1, inputs.len());
@@ -1464,7 +1468,8 @@ fn run(cli: Cli) -> Result<()> {
             handles,
             influences,
             quiet,
-        } => rd(inputs, output, handles, influences, *quiet),
+            read,
+        } => rd(inputs, output, handles, influences, &read.options(), *quiet),
         Command::Fit {
             input,
             output,
