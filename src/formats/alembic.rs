@@ -1,7 +1,7 @@
 //! Alembic (`.abc`, the Ogawa flavour every current writer uses): the `P` samples of a
 //! PolyMesh (or SubD) with its parents' transforms applied, as the writer meant them.
 //!
-//! On top of [`ogawa`](super::ogawa) an Alembic archive is: a root group with the archive
+//! On top of Ogawa (the container, `ogawa.rs`) an Alembic archive is: a root group with the archive
 //! version, the library version, the top object, the archive metadata, the time samplings and
 //! the indexed metadata. An object group holds its property compound (child 0), its child
 //! objects (1..=k) and a data block of the children's headers (last). A compound holds its

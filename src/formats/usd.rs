@@ -11,7 +11,7 @@
 //! linearly, outside them held (USD's rules). `leftHanded` faces are turned
 //! counter-clockwise; polygons are fan-triangulated from their first corner.
 //!
-//! The binary form is read by [`crate_file`] into the same layer. Not read, with a message:
+//! The binary form is read by `usd/crate_file.rs` into the same layer. Not read, with a message:
 //! USDZ archives; composition arcs (references, payloads, sublayers, variants) are not
 //! followed, so a mesh they bring in is not seen; UsdSkel skinning and blend shapes (export
 //! the evaluated points instead).
