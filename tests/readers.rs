@@ -488,6 +488,17 @@ mod usd {
     }
 
     #[test]
+    fn usdskel_meshes_are_refused_not_played_still() {
+        let e = formats::read_cache(&fixture("blender_skel.usda"), &ReadOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("blender_skel.usda") && e.contains("UsdSkel"),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn thousands_of_crate_mutations_never_panic() {
         let dir = tempfile::tempdir().unwrap();
         let good = std::fs::read(fixture("blender.usdc")).unwrap();

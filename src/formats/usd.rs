@@ -880,6 +880,21 @@ pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, Format
             .expect("not empty"),
     };
     let mesh = &layer.prims[chosen];
+    if mesh
+        .attributes
+        .iter()
+        .any(|(n, _)| n == "primvars:skel:jointIndices" || n == "skel:blendShapes")
+    {
+        return Err(unsupported(
+            path,
+            format!(
+                "{} is deformed by UsdSkel (a skeleton or blend shapes), which flatskin does not \
+                 evaluate: export the evaluated points instead (Blender: untick Armatures and \
+                 Shape Keys in the USD export)",
+                mesh.path
+            ),
+        ));
+    }
     let mut notes = Vec::new();
     if meshes.len() > 1 {
         notes.push(format!(

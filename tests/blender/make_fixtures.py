@@ -11,7 +11,8 @@ Blender itself evaluated at every frame (the reference a reader must reproduce):
   evaluated into point samples), and blender_morph.glb (glTF: the shape key as a morph
   target); all share the references blender.<object>.*.f32.
 - scene "skinned": a subdivided cylinder "Limb" deformed by a two-bone armature with an
-  animated bend, written as blender_skin.glb (glTF skin).
+  animated bend, written as blender_skin.glb (glTF skin), and as blender_skel.usda with the
+  USD writer's defaults (UsdSkel, which flatskin refuses).
 
 References, little-endian float32, P x N x 3, world positions of Blender's vertices at
 frames 1..P:
@@ -185,6 +186,11 @@ def main(out):
         export_animations=True, export_skins=True, export_normals=False,
         export_texcoords=False, export_materials="NONE", export_apply=False)
     write_refs(out, "blender_skin", frames, meta)
+    # With the USD writer's defaults the armature becomes UsdSkel, which readers must refuse
+    # rather than play as a still mesh.
+    bpy.ops.wm.usd_export(
+        filepath=os.path.join(out, "blender_skel.usda"), export_animation=True,
+        export_uvmaps=False, export_normals=False, export_materials=False)
 
     with open(os.path.join(out, "fixtures.json"), "w") as f:
         json.dump(meta, f, indent=1, sort_keys=True)
