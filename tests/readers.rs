@@ -68,6 +68,83 @@ fn canonical(triangles: &[[u32; 3]]) -> Vec<[u32; 3]> {
     t
 }
 
+/// The mutation tests' xorshift generator.
+struct Xorshift(u64);
+
+impl Xorshift {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+}
+
+/// Reads `rounds` mutations of the fixture `name` (each made by `mutate` from the round and the
+/// generator) through the reader its extension picks: each reads or is refused with an error
+/// naming the file, none panics. Returns how many were refused.
+fn refused_mutations(
+    name: &str,
+    rounds: usize,
+    seed: u64,
+    mutate: impl Fn(usize, &mut Vec<u8>, &mut Xorshift),
+) -> usize {
+    let dir = tempfile::tempdir().unwrap();
+    let good = std::fs::read(fixture(name)).unwrap();
+    let extension = Path::new(name).extension().unwrap().to_str().unwrap();
+    let p = dir.path().join(format!("m.{extension}"));
+    let mut r = Xorshift(seed);
+    let mut refused = 0;
+    for round in 0..rounds {
+        let mut b = good.clone();
+        mutate(round, &mut b, &mut r);
+        std::fs::write(&p, &b).unwrap();
+        if let Err(e) = formats::read_cache(&p, &ReadOptions::default()) {
+            refused += 1;
+            assert!(
+                matches!(e, FormatError::Invalid { .. } | FormatError::Io { .. }),
+                "{e}"
+            );
+            assert!(e.to_string().contains(&format!("m.{extension}")), "{e}");
+        }
+    }
+    refused
+}
+
+/// A mutation of a binary file: flipped bits, a wild u64 (a count, an offset, a size, a value
+/// representation: aligned or not), a truncation, or a wild u32 (a header's info, a name size).
+fn binary_mutation(round: usize, b: &mut Vec<u8>, r: &mut Xorshift) {
+    let len = b.len() as u64;
+    match round % 5 {
+        0 => {
+            for _ in 0..1 + r.next() % 4 {
+                let i = (r.next() % len) as usize;
+                b[i] ^= 1 << (r.next() % 8);
+            }
+        }
+        1 | 2 => {
+            let i = if round % 5 == 1 {
+                8 * (r.next() % (len / 8)) as usize
+            } else {
+                (r.next() % (len - 8)) as usize
+            };
+            let v = match r.next() % 5 {
+                0 => u64::MAX >> (r.next() % 64),
+                1 => r.next() % len,
+                2 => (1 << 63) | (r.next() % len),
+                _ => r.next(),
+            };
+            b[i..i + 8].copy_from_slice(&v.to_le_bytes());
+        }
+        3 => b.truncate((r.next() % len) as usize),
+        _ => {
+            let i = (r.next() % (len - 4)) as usize;
+            let v = r.next() as u32 >> (r.next() % 32);
+            b[i..i + 4].copy_from_slice(&v.to_le_bytes());
+        }
+    }
+}
+
 mod alembic {
     use super::*;
 
@@ -195,60 +272,10 @@ mod alembic {
 
     #[test]
     fn thousands_of_mutations_never_panic() {
-        let dir = tempfile::tempdir().unwrap();
-        let good = std::fs::read(fixture("blender.abc")).unwrap();
-        let p = dir.path().join("m.abc");
-        let mut state = 0x2545f4914f6cdd1du64;
-        let mut next = move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            state
-        };
-        let mut errors = 0;
-        for round in 0..3000 {
-            let mut b = good.clone();
-            match round % 4 {
-                // Flip a few bytes anywhere.
-                0 => {
-                    for _ in 0..1 + next() % 4 {
-                        let i = (next() % b.len() as u64) as usize;
-                        b[i] ^= 1 << (next() % 8);
-                    }
-                }
-                // Overwrite an aligned u64 (a count, an offset, a size) with a wild value.
-                1 => {
-                    let i = 8 * (next() % (b.len() as u64 / 8)) as usize;
-                    let v = match next() % 4 {
-                        0 => u64::MAX,
-                        1 => next() % b.len() as u64,
-                        2 => (1 << 63) | (next() % b.len() as u64),
-                        _ => next(),
-                    };
-                    b[i..i + 8].copy_from_slice(&v.to_le_bytes());
-                }
-                // Truncate.
-                2 => b.truncate((next() % b.len() as u64) as usize),
-                // Overwrite a u32 (a header's info, a name size, a count).
-                _ => {
-                    let i = (next() % (b.len() as u64 - 4)) as usize;
-                    let v = next() as u32 >> (next() % 32);
-                    b[i..i + 4].copy_from_slice(&v.to_le_bytes());
-                }
-            }
-            std::fs::write(&p, &b).unwrap();
-            if let Err(e) = formats::read_cache(&p, &ReadOptions::default()) {
-                errors += 1;
-                assert!(
-                    matches!(e, FormatError::Invalid { .. } | FormatError::Io { .. }),
-                    "{e}"
-                );
-                assert!(e.to_string().contains("m.abc"), "{e}");
-            }
-        }
+        let refused = refused_mutations("blender.abc", 3000, 0x2545f4914f6cdd1d, binary_mutation);
         assert!(
-            errors > 1000,
-            "only {errors} of 3000 mutations were refused"
+            refused > 1000,
+            "only {refused} of 3000 mutations were refused"
         );
     }
 }
@@ -382,43 +409,34 @@ mod gltf {
 
     #[test]
     fn thousands_of_mutations_never_panic() {
-        let dir = tempfile::tempdir().unwrap();
-        let good = std::fs::read(fixture("blender_skin.glb")).unwrap();
-        let p = dir.path().join("m.glb");
-        let mut state = 0x9e3779b97f4a7c15u64;
-        let mut next = move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            state
-        };
-        let mut errors = 0;
-        for round in 0..2000 {
-            let mut b = good.clone();
-            match round % 3 {
-                0 => {
-                    for _ in 0..1 + next() % 4 {
-                        let i = (next() % b.len() as u64) as usize;
-                        b[i] ^= 1 << (next() % 8);
+        let refused = refused_mutations(
+            "blender_skin.glb",
+            2000,
+            0x9e3779b97f4a7c15u64,
+            |round, b, r| {
+                match round % 3 {
+                    0 => {
+                        for _ in 0..1 + r.next() % 4 {
+                            let i = (r.next() % b.len() as u64) as usize;
+                            b[i] ^= 1 << (r.next() % 8);
+                        }
+                    }
+                    1 => b.truncate((r.next() % b.len() as u64) as usize),
+                    _ => {
+                        // A digit of the JSON changed: counts, offsets, indices.
+                        let digits: Vec<usize> = (20..b.len().min(3000))
+                            .filter(|&i| b[i].is_ascii_digit())
+                            .collect();
+                        let i = digits[(r.next() % digits.len() as u64) as usize];
+                        b[i] = b'0' + (r.next() % 10) as u8;
                     }
                 }
-                1 => b.truncate((next() % b.len() as u64) as usize),
-                _ => {
-                    // A digit of the JSON changed: counts, offsets, indices.
-                    let digits: Vec<usize> = (20..b.len().min(3000))
-                        .filter(|&i| b[i].is_ascii_digit())
-                        .collect();
-                    let i = digits[(next() % digits.len() as u64) as usize];
-                    b[i] = b'0' + (next() % 10) as u8;
-                }
-            }
-            std::fs::write(&p, &b).unwrap();
-            if let Err(e) = formats::read_cache(&p, &ReadOptions::default()) {
-                errors += 1;
-                assert!(e.to_string().contains("m.glb"), "{e}");
-            }
-        }
-        assert!(errors > 500, "only {errors} of 2000 mutations were refused");
+            },
+        );
+        assert!(
+            refused > 500,
+            "only {refused} of 2000 mutations were refused"
+        );
     }
 }
 
@@ -500,90 +518,37 @@ mod usd {
 
     #[test]
     fn thousands_of_crate_mutations_never_panic() {
-        let dir = tempfile::tempdir().unwrap();
-        let good = std::fs::read(fixture("blender.usdc")).unwrap();
-        let p = dir.path().join("m.usdc");
-        let mut state = 0x6a09e667f3bcc909u64;
-        let mut next = move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            state
-        };
-        let mut errors = 0;
-        for round in 0..3000 {
-            let mut b = good.clone();
-            match round % 4 {
-                0 => {
-                    for _ in 0..1 + next() % 4 {
-                        let i = (next() % b.len() as u64) as usize;
-                        b[i] ^= 1 << (next() % 8);
-                    }
-                }
-                1 => {
-                    // A wild u64: a count, an offset, a value representation.
-                    let i = (next() % (b.len() as u64 - 8)) as usize;
-                    let v = match next() % 3 {
-                        0 => u64::MAX >> (next() % 64),
-                        1 => next() % b.len() as u64,
-                        _ => next(),
-                    };
-                    b[i..i + 8].copy_from_slice(&v.to_le_bytes());
-                }
-                2 => b.truncate((next() % b.len() as u64) as usize),
-                _ => {
-                    let i = (next() % (b.len() as u64 - 4)) as usize;
-                    let v = next() as u32 >> (next() % 32);
-                    b[i..i + 4].copy_from_slice(&v.to_le_bytes());
-                }
-            }
-            std::fs::write(&p, &b).unwrap();
-            if let Err(e) = formats::read_cache(&p, &ReadOptions::default()) {
-                errors += 1;
-                assert!(e.to_string().contains("m.usdc"), "{e}");
-            }
-        }
+        let refused = refused_mutations("blender.usdc", 3000, 0x6a09e667f3bcc909, binary_mutation);
         assert!(
-            errors > 1000,
-            "only {errors} of 3000 mutations were refused"
+            refused > 1000,
+            "only {refused} of 3000 mutations were refused"
         );
     }
 
     #[test]
     fn thousands_of_text_mutations_never_panic() {
-        let dir = tempfile::tempdir().unwrap();
-        let good = std::fs::read(fixture("blender.usda")).unwrap();
-        let p = dir.path().join("m.usda");
-        let mut state = 0x853c49e6748fea9bu64;
-        let mut next = move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            state
-        };
         let specials = b"()[]{}\"=:,.-9e#@<>!";
-        let mut errors = 0;
-        for round in 0..2000 {
-            let mut b = good.clone();
-            match round % 3 {
+        let refused = refused_mutations(
+            "blender.usda",
+            2000,
+            0x853c49e6748fea9bu64,
+            |round, b, r| match round % 3 {
                 0 => {
-                    for _ in 0..1 + next() % 4 {
-                        let i = (next() % b.len() as u64) as usize;
-                        b[i] = specials[(next() % specials.len() as u64) as usize];
+                    for _ in 0..1 + r.next() % 4 {
+                        let i = (r.next() % b.len() as u64) as usize;
+                        b[i] = specials[(r.next() % specials.len() as u64) as usize];
                     }
                 }
-                1 => b.truncate((next() % b.len() as u64) as usize),
+                1 => b.truncate((r.next() % b.len() as u64) as usize),
                 _ => {
-                    let i = (next() % b.len() as u64) as usize;
+                    let i = (r.next() % b.len() as u64) as usize;
                     b.remove(i);
                 }
-            }
-            std::fs::write(&p, &b).unwrap();
-            if let Err(e) = formats::read_cache(&p, &ReadOptions::default()) {
-                errors += 1;
-                assert!(e.to_string().contains("m.usda"), "{e}");
-            }
-        }
-        assert!(errors > 300, "only {errors} of 2000 mutations were refused");
+            },
+        );
+        assert!(
+            refused > 300,
+            "only {refused} of 2000 mutations were refused"
+        );
     }
 }

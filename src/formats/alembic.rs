@@ -27,8 +27,8 @@ use std::path::Path;
 use nalgebra::{Matrix4, Rotation3, Unit, Vector3};
 
 use super::ogawa::{Node, Ogawa};
-use super::{FormatError, LoadedCache, Problem, invalid};
-use crate::animation::{Cache, Mesh, Timing};
+use super::{FormatError, LoadedCache, Problem, SceneMesh, choose_mesh, invalid};
+use crate::animation::{Cache, Timing};
 
 /// Nesting deeper than this is taken for a loop in the file.
 const MAX_DEPTH: usize = 256;
@@ -759,13 +759,6 @@ pub fn list_alembic_meshes(path: &Path) -> Result<Vec<(String, u64)>, FormatErro
 pub fn read_alembic(path: &Path, object: Option<&str>) -> Result<LoadedCache, FormatError> {
     let mut a = Archive::open(path)?;
     let meshes = a.meshes()?;
-    let names = || {
-        meshes
-            .iter()
-            .map(|m| format!("{} ({} vertices)", m.path, m.vertices))
-            .collect::<Vec<_>>()
-            .join(", ")
-    };
     if meshes.is_empty() {
         return Err(invalid(
             path,
@@ -775,36 +768,16 @@ pub fn read_alembic(path: &Path, object: Option<&str>) -> Result<LoadedCache, Fo
             },
         ));
     }
-    let chosen = match object {
-        Some(name) => meshes
-            .iter()
-            .find(|m| m.path == name || m.name == name || m.path.trim_start_matches('/') == name)
-            .ok_or_else(|| {
-                invalid(
-                    path,
-                    Problem::Unsupported {
-                        format: "Alembic",
-                        detail: format!("no mesh named {name:?}; the file has {}", names()),
-                    },
-                )
-            })?,
-        None => meshes.iter().max_by_key(|m| m.vertices).expect("not empty"),
-    };
-    let mut notes = Vec::new();
-    if meshes.len() > 1 {
-        notes.push(format!(
-            "{}: read {} ({} vertices){}; its meshes: {} (pick one with --object)",
-            path.display(),
-            chosen.path,
-            chosen.vertices,
-            if object.is_none() {
-                ", the largest"
-            } else {
-                ""
-            },
-            names()
-        ));
-    }
+    let offered: Vec<SceneMesh> = meshes
+        .iter()
+        .map(|m| SceneMesh {
+            label: m.path.clone(),
+            aliases: vec![m.name.clone()],
+            vertices: m.vertices,
+        })
+        .collect();
+    let (chosen, notes) = choose_mesh(path, "Alembic", &offered, object)?;
+    let chosen = &meshes[chosen];
     let geom = &chosen.geom;
     let find = |name: &str| geom.iter().find(|p| p.name == name).cloned();
     let no = |what: &str| {
@@ -963,17 +936,7 @@ pub fn read_alembic(path: &Path, object: Option<&str>) -> Result<LoadedCache, Fo
         positions,
         timing: timing_of(&sampling, &times),
     };
-    super::check_finite(path, &cache)?;
-    let first_mesh = Some(Mesh {
-        positions: cache.frame(0).to_vec(),
-        triangles,
-    });
-    Ok(LoadedCache {
-        cache,
-        first_mesh,
-        notes,
-        up: Some(super::UpAxis::Y),
-    })
+    LoadedCache::scene(path, cache, triangles, notes, super::UpAxis::Y)
 }
 
 /// The flatskin timing of samples at `times` seconds: uniform samplings keep their rate and

@@ -21,8 +21,8 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Matrix4, Quaternion, UnitQuaternion, Vector3, Vector4};
 use serde_json::Value;
 
-use super::{FormatError, LoadedCache, Problem, UpAxis, invalid, io_err};
-use crate::animation::{Cache, Mesh, Timing};
+use super::{FormatError, LoadedCache, Problem, SceneMesh, UpAxis, choose_mesh, invalid, io_err};
+use crate::animation::{Cache, Timing};
 
 /// Files larger than this are refused (glTF files are loaded whole, as their format intends).
 const MAX_FILE: u64 = 1 << 34;
@@ -527,47 +527,23 @@ pub fn read_gltf(
             Some((i, name, vertex_count(m)))
         })
         .collect();
-    let list = || {
-        candidates
-            .iter()
-            .map(|(_, n, v)| format!("{n} ({v} vertices)"))
-            .collect::<Vec<_>>()
-            .join(", ")
-    };
     if candidates.is_empty() {
         return Err(unsupported(path, "no node with a mesh"));
     }
-    let chosen = match object {
-        Some(name) => candidates
-            .iter()
-            .find(|(i, n, _)| {
-                n == name
-                    || meshes[nodes[*i]["mesh"].as_u64().unwrap_or(0) as usize]["name"].as_str()
-                        == Some(name)
-            })
-            .ok_or_else(|| {
-                unsupported(
-                    path,
-                    format!("no mesh named {name:?}; the file has {}", list()),
-                )
-            })?,
-        None => candidates.iter().max_by_key(|c| c.2).expect("not empty"),
-    };
-    let mut notes = Vec::new();
-    if candidates.len() > 1 {
-        notes.push(format!(
-            "{}: read {} ({} vertices){}; its meshes: {} (pick one with --object)",
-            path.display(),
-            chosen.1,
-            chosen.2,
-            if object.is_none() {
-                ", the largest"
-            } else {
-                ""
-            },
-            list()
-        ));
-    }
+    let offered: Vec<SceneMesh> = candidates
+        .iter()
+        .map(|(i, name, vertices)| SceneMesh {
+            label: name.clone(),
+            aliases: meshes[nodes[*i]["mesh"].as_u64().unwrap_or(0) as usize]["name"]
+                .as_str()
+                .map(str::to_string)
+                .into_iter()
+                .collect(),
+            vertices: *vertices,
+        })
+        .collect();
+    let (chosen, mut notes) = choose_mesh(path, "glTF", &offered, object)?;
+    let chosen = &candidates[chosen];
     let node_index = chosen.0;
     let node = &nodes[node_index];
     let mesh = &meshes[node["mesh"].as_u64().unwrap_or(0) as usize];
@@ -889,16 +865,7 @@ pub fn read_gltf(
         positions,
         timing: timing_of(&keys),
     };
-    super::check_finite(path, &cache)?;
-    Ok(LoadedCache {
-        first_mesh: Some(Mesh {
-            positions: cache.frame(0).to_vec(),
-            triangles,
-        }),
-        cache,
-        notes,
-        up: Some(UpAxis::Y),
-    })
+    LoadedCache::scene(path, cache, triangles, notes, UpAxis::Y)
 }
 
 /// Key times as flatskin timing: evenly spaced keys keep a rate (a whole number of frames a

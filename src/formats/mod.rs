@@ -478,6 +478,101 @@ pub struct LoadedCache {
     pub up: Option<UpAxis>,
 }
 
+/// A mesh a scene file (Alembic, USD, glTF) offers, for [`choose_mesh`].
+pub(crate) struct SceneMesh {
+    /// How messages name it (its path in the file).
+    pub label: String,
+    /// Other names `--object` may give for it (its plain name).
+    pub aliases: Vec<String>,
+    /// Its vertex count.
+    pub vertices: u64,
+}
+
+/// The mesh `object` names (its label or an alias), else the one with the most vertices, and a
+/// note listing the others when there are several. `meshes` must not be empty.
+pub(crate) fn choose_mesh(
+    path: &Path,
+    format: &'static str,
+    meshes: &[SceneMesh],
+    object: Option<&str>,
+) -> Result<(usize, Vec<String>), FormatError> {
+    let list = || {
+        meshes
+            .iter()
+            .map(|m| format!("{} ({} vertices)", m.label, m.vertices))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let chosen = match object {
+        Some(name) => meshes
+            .iter()
+            .position(|m| {
+                m.label == name
+                    || m.label.trim_start_matches('/') == name
+                    || m.aliases.iter().any(|a| a == name)
+            })
+            .ok_or_else(|| {
+                invalid(
+                    path,
+                    Problem::Unsupported {
+                        format,
+                        detail: format!("no mesh named {name:?}; the file has {}", list()),
+                    },
+                )
+            })?,
+        None => (0..meshes.len())
+            .max_by_key(|&i| meshes[i].vertices)
+            .ok_or_else(|| {
+                invalid(
+                    path,
+                    Problem::Unsupported {
+                        format,
+                        detail: "no mesh".into(),
+                    },
+                )
+            })?,
+    };
+    let mut notes = Vec::new();
+    if meshes.len() > 1 {
+        notes.push(format!(
+            "{}: read {} ({} vertices){}; its meshes: {} (pick one with --object)",
+            path.display(),
+            meshes[chosen].label,
+            meshes[chosen].vertices,
+            if object.is_none() {
+                ", the largest"
+            } else {
+                ""
+            },
+            list()
+        ));
+    }
+    Ok((chosen, notes))
+}
+
+impl LoadedCache {
+    /// What a scene reader returns: `cache` checked for non-finite coordinates, its first frame
+    /// with `triangles` as the rest mesh.
+    pub(crate) fn scene(
+        path: &Path,
+        cache: Cache,
+        triangles: Vec<[u32; 3]>,
+        notes: Vec<String>,
+        up: UpAxis,
+    ) -> Result<LoadedCache, FormatError> {
+        check_finite(path, &cache)?;
+        Ok(LoadedCache {
+            first_mesh: Some(Mesh {
+                positions: cache.frame(0).to_vec(),
+                triangles,
+            }),
+            cache,
+            notes,
+            up: Some(up),
+        })
+    }
+}
+
 /// Reads a PC2, MDD, Alembic, glTF or USD file or an OBJ sequence by its name (see [`CacheKind::of`]), with
 /// `options`' axis changes applied.
 pub fn read_cache(path: &Path, options: &ReadOptions) -> Result<LoadedCache, FormatError> {

@@ -20,8 +20,8 @@ use std::path::Path;
 
 use nalgebra::{Matrix4, Quaternion, Rotation3, UnitQuaternion, Vector3};
 
-use super::{FormatError, LoadedCache, Problem, UpAxis, invalid, io_err};
-use crate::animation::{Cache, Mesh, Timing};
+use super::{FormatError, LoadedCache, Problem, SceneMesh, UpAxis, choose_mesh, invalid, io_err};
+use crate::animation::{Cache, Timing};
 
 mod crate_file;
 
@@ -836,19 +836,6 @@ pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, Format
     let meshes: Vec<usize> = (1..layer.prims.len())
         .filter(|&i| layer.prims[i].kind == "Mesh")
         .collect();
-    let list = || {
-        meshes
-            .iter()
-            .map(|&i| {
-                format!(
-                    "{} ({} points)",
-                    layer.prims[i].path,
-                    point_count(&layer.prims[i])
-                )
-            })
-            .collect::<Vec<_>>()
-            .join(", ")
-    };
     if meshes.is_empty() {
         let skel = layer
             .prims
@@ -864,21 +851,16 @@ pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, Format
             },
         ));
     }
-    let chosen = match object {
-        Some(name) => *meshes
-            .iter()
-            .find(|&&i| layer.prims[i].name == name || layer.prims[i].path == name)
-            .ok_or_else(|| {
-                unsupported(
-                    path,
-                    format!("no mesh named {name:?}; the file has {}", list()),
-                )
-            })?,
-        None => *meshes
-            .iter()
-            .max_by_key(|&&i| point_count(&layer.prims[i]))
-            .expect("not empty"),
-    };
+    let offered: Vec<SceneMesh> = meshes
+        .iter()
+        .map(|&i| SceneMesh {
+            label: layer.prims[i].path.clone(),
+            aliases: vec![layer.prims[i].name.clone()],
+            vertices: point_count(&layer.prims[i]) as u64,
+        })
+        .collect();
+    let (chosen, notes) = choose_mesh(path, "USD", &offered, object)?;
+    let chosen = meshes[chosen];
     let mesh = &layer.prims[chosen];
     if mesh
         .attributes
@@ -893,21 +875,6 @@ pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, Format
                  Shape Keys in the USD export)",
                 mesh.path
             ),
-        ));
-    }
-    let mut notes = Vec::new();
-    if meshes.len() > 1 {
-        notes.push(format!(
-            "{}: read {} ({} points){}; its meshes: {} (pick one with --object)",
-            path.display(),
-            mesh.path,
-            point_count(mesh),
-            if object.is_none() {
-                ", the largest"
-            } else {
-                ""
-            },
-            list()
         ));
     }
     let mut chain = Vec::new();
@@ -1037,14 +1004,5 @@ pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, Format
         positions,
         timing,
     };
-    super::check_finite(path, &cache)?;
-    Ok(LoadedCache {
-        first_mesh: Some(Mesh {
-            positions: cache.frame(0).to_vec(),
-            triangles,
-        }),
-        cache,
-        notes,
-        up: Some(up),
-    })
+    LoadedCache::scene(path, cache, triangles, notes, up)
 }

@@ -214,6 +214,17 @@ impl<'a> Crate<'a> {
             .ok_or_else(|| self.bad(format!("token {index} of {}", self.tokens.len())))
     }
 
+    /// Token indices (u32 each) as a list of names.
+    fn token_list(&self, raw: &[u8]) -> Result<Value, FormatError> {
+        raw.chunks_exact(4)
+            .map(|c| {
+                let i = u32::from_le_bytes(c.try_into().expect("4")) as u64;
+                self.token(i).map(|t| Value::Text(t.to_string()))
+            })
+            .collect::<Result<_, _>>()
+            .map(Value::List)
+    }
+
     /// An array's element count at `at` (and where its elements start).
     fn array_header(&self, at: u64) -> Result<(u64, u64), FormatError> {
         let mut at = at;
@@ -394,26 +405,12 @@ impl<'a> Crate<'a> {
                     return Ok(Value::List(Vec::new()));
                 }
                 let (count, start) = self.array_header(payload)?;
-                let raw = self.raw(start, count, 4)?;
-                raw.chunks_exact(4)
-                    .map(|c| {
-                        let i = u32::from_le_bytes(c.try_into().expect("4")) as u64;
-                        self.token(i).map(|t| Value::Text(t.to_string()))
-                    })
-                    .collect::<Result<_, _>>()
-                    .map(Value::List)
+                self.token_list(self.raw(start, count, 4)?)
             }
             // A token vector (field values such as primChildren).
             41 => {
                 let n = self.count_at(payload, 4)?;
-                let raw = self.raw(payload + 8, n, 4)?;
-                raw.chunks_exact(4)
-                    .map(|c| {
-                        let i = u32::from_le_bytes(c.try_into().expect("4")) as u64;
-                        self.token(i).map(|t| Value::Text(t.to_string()))
-                    })
-                    .collect::<Result<_, _>>()
-                    .map(Value::List)
+                self.token_list(self.raw(payload + 8, n, 4)?)
             }
             // A double vector (time sample times).
             48 => {
