@@ -55,11 +55,43 @@ enum Value {
     Text(String),
     Tuple(Vec<Value>),
     List(Vec<Value>),
+    /// A list of numbers (`width` 1) or of numeric tuples of `width` each, flat: how point,
+    /// index and time arrays are held (a fraction of the memory of a list of values).
+    Array {
+        width: usize,
+        data: Vec<f64>,
+    },
     /// Something read past (a dictionary, `None`, a path).
     Other,
 }
 
 impl Value {
+    /// `items` as an [`Value::Array`] when they are all numbers or all numeric tuples of one
+    /// width, else as a list.
+    fn compact(items: Vec<Value>) -> Value {
+        let width = match items.first() {
+            Some(Value::Number(_)) => 1,
+            Some(Value::Tuple(t)) if !t.is_empty() => t.len(),
+            _ => return Value::List(items),
+        };
+        let mut data = Vec::with_capacity(items.len() * width);
+        for item in &items {
+            match item {
+                Value::Number(x) if width == 1 => data.push(*x),
+                Value::Tuple(t) if t.len() == width && width > 1 => {
+                    for x in t {
+                        match x {
+                            Value::Number(x) => data.push(*x),
+                            _ => return Value::List(items),
+                        }
+                    }
+                }
+                _ => return Value::List(items),
+            }
+        }
+        Value::Array { width, data }
+    }
+
     fn number(&self) -> Option<f64> {
         match self {
             Value::Number(x) => Some(*x),
@@ -119,6 +151,14 @@ fn lerp(a: &Value, b: &Value, u: f64) -> Option<Value> {
                 .map(|(p, q)| lerp(p, q, u))
                 .collect::<Option<_>>()?,
         ),
+        (Value::Array { width: w, data: x }, Value::Array { width: v, data: y })
+            if w == v && x.len() == y.len() =>
+        {
+            Value::Array {
+                width: *w,
+                data: x.iter().zip(y).map(|(p, q)| p + u * (q - p)).collect(),
+            }
+        }
         (Value::List(x), Value::List(y)) if x.len() == y.len() => Value::List(
             x.iter()
                 .zip(y)
@@ -385,7 +425,7 @@ impl<'a> Parser<'a> {
                 if tuple {
                     Value::Tuple(items)
                 } else {
-                    Value::List(items)
+                    Value::compact(items)
                 }
             }
             Some(b'{') => {
@@ -754,6 +794,7 @@ fn point_count(prim: &Prim) -> usize {
     });
     match v {
         Some(Value::List(l)) => l.len(),
+        Some(Value::Array { width, data }) => data.len() / width,
         _ => 0,
     }
 }
@@ -765,13 +806,13 @@ fn vec3s(path: &Path, prim: &Prim, v: &Value) -> Result<Vec<[f64; 3]>, FormatErr
             format!("{}: points are not a list of triples", prim.path),
         )
     };
-    let Value::List(l) = v else { return Err(bad()) };
-    l.iter()
-        .map(|p| match p.numbers() {
-            Some(n) if n.len() == 3 => Ok([n[0], n[1], n[2]]),
-            _ => Err(bad()),
-        })
-        .collect()
+    match v {
+        Value::Array { width: 3, data } => {
+            Ok(data.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
+        }
+        Value::List(l) if l.is_empty() => Ok(Vec::new()),
+        _ => Err(bad()),
+    }
 }
 
 fn integers(path: &Path, prim: &Prim, name: &str) -> Result<Vec<i64>, FormatError> {
@@ -782,15 +823,16 @@ fn integers(path: &Path, prim: &Prim, name: &str) -> Result<Vec<i64>, FormatErro
         )
     };
     match prim.attribute(name).and_then(|a| a.at(f64::NEG_INFINITY)) {
-        Some(Value::List(l)) => l
+        Some(Value::Array { width: 1, data }) => data
             .iter()
-            .map(|x| {
-                x.number()
-                    .filter(|x| x.fract() == 0.0)
-                    .map(|x| x as i64)
+            .map(|&x| {
+                (x.fract() == 0.0 && x.abs() < 9e15)
+                    .then_some(x as i64)
                     .ok_or_else(bad)
             })
             .collect(),
+        Some(Value::List(l)) if l.is_empty() => Ok(Vec::new()),
+        Some(_) => Err(bad()),
         _ => Err(unsupported(path, format!("{} has no {name}", prim.path))),
     }
 }

@@ -334,26 +334,23 @@ impl<'a> Crate<'a> {
                 }
                 return Ok(element(self.bytes(payload, size * n as u64)?));
             }
+            let flat = |data: Vec<f64>| Value::Array { width: n, data };
             if payload == 0 {
-                return Ok(Value::List(Vec::new()));
+                return Ok(flat(Vec::new()));
             }
             let (count, start) = self.array_header(payload)?;
             let integer = matches!(kind, Kind::I32 | Kind::U32 | Kind::I64 | Kind::U64) && n == 1;
             let float = matches!(kind, Kind::F16 | Kind::F32 | Kind::F64) && n == 1;
             if compressed && count >= 4 && integer && self.version >= (0, 5) {
                 let (v, _) = self.ints(start, count, size == 8)?;
-                return Ok(Value::List(
-                    v.into_iter().map(|x| Value::Number(x as f64)).collect(),
-                ));
+                return Ok(flat(v.into_iter().map(|x| x as f64).collect()));
             }
             if compressed && count >= 4 && float && self.version >= (0, 6) {
                 let code = *self.bytes(start, 1)?.first().expect("1 byte");
                 return match code {
                     b'i' => {
                         let (v, _) = self.ints(start + 1, count, false)?;
-                        Ok(Value::List(
-                            v.into_iter().map(|x| Value::Number(x as f64)).collect(),
-                        ))
+                        Ok(flat(v.into_iter().map(|x| x as f64).collect()))
                     }
                     b't' => {
                         let lut_n = self.u32_at(start + 1)? as u64;
@@ -366,21 +363,25 @@ impl<'a> Crate<'a> {
                         ix.into_iter()
                             .map(|i| {
                                 lut.get(i as usize)
-                                    .map(|&x| Value::Number(x))
+                                    .copied()
                                     .ok_or_else(|| self.bad("a compressed float outside its table"))
                             })
                             .collect::<Result<_, _>>()
-                            .map(Value::List)
+                            .map(flat)
                     }
                     _ => Err(self.bad(format!("unknown float array coding {code}"))),
                 };
             }
             let raw = self.raw(start, count, size * n as u64)?;
-            return Ok(Value::List(
-                raw.chunks_exact((size * n as u64) as usize)
-                    .map(element)
-                    .collect(),
-            ));
+            let mut data = Vec::with_capacity(count as usize * n);
+            for item in raw.chunks_exact((size * n as u64) as usize) {
+                let at = data.len();
+                data.extend(item.chunks_exact(size as usize).map(|c| kind.decode(c)));
+                if quaternion {
+                    data[at..].rotate_right(1);
+                }
+            }
+            return Ok(flat(data));
         }
         match ty {
             // Tokens and strings.
@@ -420,11 +421,10 @@ impl<'a> Crate<'a> {
                     return self.value(fake);
                 }
                 let raw = self.raw(start, count, 8)?;
-                Ok(Value::List(
-                    raw.chunks_exact(8)
-                        .map(|c| Value::Number(Kind::F64.decode(c)))
-                        .collect(),
-                ))
+                Ok(Value::Array {
+                    width: 1,
+                    data: raw.chunks_exact(8).map(|c| Kind::F64.decode(c)).collect(),
+                })
             }
             _ => Ok(Value::Other),
         }
@@ -441,7 +441,7 @@ impl<'a> Crate<'a> {
         };
         let times_at = jump(at)?;
         let times = match self.value(self.u64_at(times_at)?)? {
-            Value::List(t) => t,
+            Value::Array { width: 1, data } => data,
             _ => return Err(self.bad("time sample times are not doubles")),
         };
         let values_at = jump(times_at + 8)?;
@@ -450,11 +450,10 @@ impl<'a> Crate<'a> {
             return Err(self.bad("time samples: as many times as values expected"));
         }
         let mut out = Vec::with_capacity(times.len());
-        for (k, t) in times.iter().enumerate() {
-            let t = t
-                .number()
-                .filter(|t| t.is_finite())
-                .ok_or_else(|| self.bad("a time code"))?;
+        for (k, &t) in times.iter().enumerate() {
+            if !t.is_finite() {
+                return Err(self.bad("a time code"));
+            }
             let rep = self.u64_at(values_at + 8 + 8 * k as u64)?;
             if (rep >> 48) & 0xff == 46 {
                 return Err(self.bad("time samples inside time samples"));
