@@ -12,9 +12,11 @@
 //! The reader seeks and reads only what is asked for; every count and size is checked against
 //! the file's length before anything is allocated from it.
 
+use std::collections::HashMap;
 use std::fs::File;
-use std::io::{BufReader, Read, Seek, SeekFrom};
+use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 
 use super::{FormatError, Problem, invalid, io_err};
 
@@ -33,9 +35,14 @@ pub(crate) enum Node {
 /// An open Ogawa file.
 pub(crate) struct Ogawa {
     path: PathBuf,
-    file: BufReader<File>,
+    /// Unbuffered: reads are positioned and mostly small, or whole samples.
+    file: File,
     len: u64,
     root: u64,
+    /// Groups already read, by offset (a property's group is asked for at every sample).
+    groups: HashMap<u64, Rc<[Node]>>,
+    /// Children held in `groups`.
+    cached: usize,
 }
 
 impl Ogawa {
@@ -45,9 +52,11 @@ impl Ogawa {
         let len = file.metadata().map_err(|e| io_err(path, e))?.len();
         let mut o = Ogawa {
             path: path.to_path_buf(),
-            file: BufReader::with_capacity(1 << 16, file),
+            file,
             len,
             root: 0,
+            groups: HashMap::new(),
+            cached: 0,
         };
         if len < HEADER {
             return Err(invalid(
@@ -140,9 +149,12 @@ impl Ogawa {
     }
 
     /// The children of the group at `offset` (none for the empty group).
-    pub(crate) fn group(&mut self, offset: u64) -> Result<Vec<Node>, FormatError> {
+    pub(crate) fn group(&mut self, offset: u64) -> Result<Rc<[Node]>, FormatError> {
         if offset == 0 {
-            return Ok(Vec::new());
+            return Ok(Rc::from([]));
+        }
+        if let Some(g) = self.groups.get(&offset) {
+            return Ok(g.clone());
         }
         if offset < HEADER {
             return Err(self.malformed(format!("a group at offset {offset}, inside the header")));
@@ -157,7 +169,7 @@ impl Ogawa {
         }
         let mut raw = vec![0u8; 8 * n as usize];
         self.read_at(offset + 8, &mut raw)?;
-        Ok(raw
+        let nodes: Rc<[Node]> = raw
             .chunks_exact(8)
             .map(|c| {
                 let v = u64::from_le_bytes(c.try_into().expect("8 bytes"));
@@ -167,7 +179,13 @@ impl Ogawa {
                     Node::Group(v)
                 }
             })
-            .collect())
+            .collect();
+        // Bounded: a file that makes the reader visit more than this is read uncached.
+        if self.cached + nodes.len() <= 1 << 22 {
+            self.cached += nodes.len();
+            self.groups.insert(offset, nodes.clone());
+        }
+        Ok(nodes)
     }
 
     /// The size of the data block at `offset` (0 for the empty block), checked to fit in the
