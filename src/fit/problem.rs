@@ -116,26 +116,38 @@ impl<'a> Problem<'a> {
         let step = n.div_ceil(2048).max(1);
         let sample: Vec<usize> = (0..n).step_by(step).collect();
         let ds = DMatrix::from_fn(sample.len(), rows, |r, row| self.value(sample[r], row));
-        let gram = (ds.transpose() * &ds) * (n as f64 / sample.len() as f64);
-        let eig = gram.symmetric_eigen();
-        let mut order: Vec<usize> = (0..rows).collect();
-        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+        let weight = n as f64 / sample.len() as f64;
         // Keep directions until the rest holds less energy than half the allowance.
         let allowance =
             (TRUNCATION_ERMS / 1000.0).powi(2) * 3.0 * n as f64 * self.frames as f64 / 2.0;
-        let mut tail: f64 = eig.eigenvalues.iter().map(|&e| e.max(0.0)).sum();
+        // Directions (unit columns) with their energies, strongest first.
+        let (directions, energies, total) = if rows <= EXACT_BASIS_ROWS {
+            // The 3P x 3P Gram matrix's eigenvectors: exact, O(P^3).
+            let gram = (ds.transpose() * &ds) * weight;
+            let eig = gram.symmetric_eigen();
+            let mut order: Vec<usize> = (0..rows).collect();
+            order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+            let total: f64 = eig.eigenvalues.iter().map(|&e| e.max(0.0)).sum();
+            let v = DMatrix::from_fn(rows, rows, |r, c| eig.eigenvectors[(r, order[c])]);
+            let e = order.iter().map(|&i| eig.eigenvalues[i].max(0.0)).collect();
+            (v, e, total)
+        } else {
+            match randomized_directions(&ds, weight, allowance) {
+                Some(found) => found,
+                None => return None,
+            }
+        };
+        let mut tail = total;
         let mut k = 0;
-        while k < rows && tail > allowance {
-            tail -= eig.eigenvalues[order[k]].max(0.0);
+        while k < energies.len() && tail > allowance {
+            tail -= energies[k];
             k += 1;
         }
         let k = k.max(1);
         if 5 * k >= 4 * rows {
             return None;
         }
-        Some(DMatrix::from_fn(rows, k, |r, c| {
-            eig.eigenvectors[(r, order[c])]
-        }))
+        Some(directions.columns(0, k).into_owned())
     }
 
     /// `(D V)^T` (K x N), or `D^T` without a basis, streamed in blocks of vertices, with the
@@ -197,5 +209,115 @@ impl<'a> Problem<'a> {
     pub fn erms(&self, energy: f64) -> f64 {
         let total = energy.max(0.0) + self.truncation;
         1000.0 * (total / (3.0 * self.vertices as f64 * self.frames as f64)).sqrt()
+    }
+}
+
+/// Above this many rows (3P) the temporal basis comes from a randomised range finder instead
+/// of the exact 3P x 3P eigenproblem (cubic in P; 1,536 rows keep every corpus clip exact).
+const EXACT_BASIS_ROWS: usize = 1536;
+
+/// The strongest right singular directions of `ds` (S x R) by a randomised range finder with
+/// one power iteration (Halko, Martinsson, Tropp 2011): `Y = ds^T ds Omega`, `Q = qr(Y)`,
+/// `ds Q = U S W^T`, directions `Q W`, energies `weight * s^2`; the sketch width `l` doubles from
+/// 64 until the energy outside it is below `allowance`, as in the exact path. `O(S R l)` a
+/// try: linear in P. Returns (directions, energies, total energy), or `None` when the width
+/// reaches 4/5 of the rows (a basis would gain nothing).
+fn randomized_directions(
+    ds: &DMatrix<f64>,
+    weight: f64,
+    allowance: f64,
+) -> Option<(DMatrix<f64>, Vec<f64>, f64)> {
+    let rows = ds.ncols();
+    let total = ds.norm_squared() * weight;
+    // A fixed generator: the same basis on every run.
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut gaussian = move || {
+        let mut uniform = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let (u, v) = (uniform(), uniform());
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    };
+    let mut width = 64usize;
+    loop {
+        if 5 * width >= 4 * rows {
+            return None;
+        }
+        let omega = DMatrix::from_fn(rows, width, |_, _| gaussian());
+        let y = ds.transpose() * (ds * omega);
+        let q = y.qr().q();
+        let b = ds * &q;
+        let svd = b.svd(false, true);
+        let w_t = svd.v_t.as_ref().expect("asked for V^T");
+        let mut order: Vec<usize> = (0..svd.singular_values.len()).collect();
+        order.sort_by(|&a, &b| svd.singular_values[b].total_cmp(&svd.singular_values[a]));
+        let energies: Vec<f64> = order
+            .iter()
+            .map(|&i| svd.singular_values[i].powi(2) * weight)
+            .collect();
+        let captured: f64 = energies.iter().sum();
+        // Room for 10 directions of oversampling beyond those kept.
+        let mut tail = total;
+        let mut needed = 0;
+        while needed < energies.len() && tail > allowance {
+            tail -= energies[needed];
+            needed += 1;
+        }
+        if total - captured <= allowance && needed + 10 <= width {
+            let qw = &q * w_t.transpose();
+            let directions = DMatrix::from_fn(rows, order.len(), |r, c| qw[(r, order[c])]);
+            return Some((directions, energies, total));
+        }
+        width *= 2;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_randomised_finder_recovers_a_known_spectrum() {
+        // ds = U diag(sigma) V^T with orthonormal U (S x r), V (R x r) from QR of fixed
+        // matrices, singular values 2^-k: the energies must be sigma^2 (times the weight) and
+        // the directions span V's.
+        let (s, rows, r) = (300, 1800, 40);
+        let mut x = 1u64;
+        let mut next = || {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let u = DMatrix::from_fn(s, r, |_, _| next()).qr().q();
+        let v = DMatrix::from_fn(rows, r, |_, _| next()).qr().q();
+        let sigma: Vec<f64> = (0..r).map(|k| 0.5f64.powi(k as i32 / 4)).collect();
+        let ds = &u
+            * DMatrix::from_diagonal(&nalgebra::DVector::from_vec(sigma.clone()))
+            * v.transpose();
+        let weight = 3.0;
+        let total: f64 = sigma.iter().map(|x| x * x * weight).sum();
+        // Allow the energy of the weakest 8 directions to be left out.
+        let allowance = sigma[r - 8..].iter().map(|x| x * x * weight).sum::<f64>() * 1.01;
+        let (directions, energies, found_total) =
+            randomized_directions(&ds, weight, allowance).expect("a basis");
+        assert!((found_total - total).abs() < 1e-9 * total);
+        for k in 0..r - 8 {
+            let want = sigma[k] * sigma[k] * weight;
+            assert!(
+                (energies[k] - want).abs() < 1e-8 * total,
+                "energy {k}: {} vs {want}",
+                energies[k]
+            );
+        }
+        // Each of the strong directions lies in V's span.
+        for k in 0..r - 8 {
+            let d = directions.column(k);
+            let inside = (v.transpose() * d).norm();
+            assert!((inside - 1.0).abs() < 1e-8, "direction {k}: {inside}");
+        }
     }
 }
