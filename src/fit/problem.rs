@@ -132,10 +132,7 @@ impl<'a> Problem<'a> {
             let e = order.iter().map(|&i| eig.eigenvalues[i].max(0.0)).collect();
             (v, e, total)
         } else {
-            match randomized_directions(&ds, weight, allowance) {
-                Some(found) => found,
-                None => return None,
-            }
+            randomized_directions(&ds, weight, allowance)?
         };
         let mut tail = total;
         let mut k = 0;
