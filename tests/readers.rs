@@ -360,6 +360,25 @@ mod gltf {
     }
 
     #[test]
+    fn compressed_geometry_is_refused_not_read_as_zeros() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("draco.gltf");
+        std::fs::write(
+            &p,
+            r#"{"asset": {"version": "2.0"}, "extensionsUsed": ["KHR_draco_mesh_compression"],
+                "extensionsRequired": ["KHR_draco_mesh_compression"]}"#,
+        )
+        .unwrap();
+        let e = formats::read_cache(&p, &ReadOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("draco.gltf") && e.contains("KHR_draco_mesh_compression"),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn blender_skin() {
         let limb = read(&fixture("blender_skin.glb"), None, None);
         let e = matched_error(

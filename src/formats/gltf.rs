@@ -13,8 +13,9 @@
 //!
 //! Buffers: the GLB's binary chunk, `data:` URIs (base64) and files next to the `.gltf`.
 //! Every accessor is checked against its buffer view and buffer before anything is read;
-//! sparse accessors and normalised integer components are read. Refused with a message:
-//! points and lines, no animation, more than 4 influence sets... nothing is guessed.
+//! sparse accessors and normalised integer components (KHR_mesh_quantization) are read.
+//! Refused with a message: points and lines, no animation, more than 8 influences, and any
+//! other required extension (Draco, meshopt: their geometry would read as zeros).
 
 use std::path::{Path, PathBuf};
 
@@ -155,6 +156,24 @@ impl Document {
             return Err(unsupported(
                 path,
                 format!("asset version {version:?}; flatskin reads glTF 2.0"),
+            ));
+        }
+        // Extensions a reader must understand: compressed geometry would read as zeros.
+        let required: Vec<&str> = json["extensionsRequired"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter_map(Value::as_str)
+            .filter(|e| *e != "KHR_mesh_quantization")
+            .collect();
+        if !required.is_empty() {
+            return Err(unsupported(
+                path,
+                format!(
+                    "the file requires {}, which flatskin does not decode (re-export without \
+                     mesh compression)",
+                    required.join(", ")
+                ),
             ));
         }
         let mut buffers = Vec::new();
