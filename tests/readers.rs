@@ -218,11 +218,42 @@ mod alembic {
 
     #[test]
     fn encodes_straight_from_the_file() {
+        // Each writer's file encodes as it is, and decodes near what Blender evaluated.
         let dir = tempfile::tempdir().unwrap();
-        let out = dir.path().join("b.fsk");
-        flatskin_ok(&["encode", s(&fixture("blender.abc")), "-o", s(&out)]);
-        let info = flatskin_ok(&["info", s(&out)]);
-        assert!(info.contains("74"), "{info}");
+        for (file, extra, reference) in [
+            ("blender.abc", None, "blender.Blob.yup.f32"),
+            ("blender.usda", None, "blender.Blob.zup.f32"),
+            ("blender.usdc", None, "blender.Blob.zup.f32"),
+            (
+                "blender_morph.glb",
+                Some("--animation=all"),
+                "blender.Blob.yup.f32",
+            ),
+        ] {
+            let out = dir.path().join(format!("{file}.fsk"));
+            let back = dir.path().join(format!("{file}.pc2"));
+            let input = fixture(file);
+            let mut args = vec!["encode", s(&input), "-o", s(&out), "-q"];
+            args.extend(extra);
+            flatskin_ok(&args);
+            flatskin_ok(&["decode", s(&out), "-o", s(&back)]);
+            let decoded = formats::read_pc2(&back).unwrap();
+            let want = f32_triples(&fixture(reference));
+            let e = if file.ends_with(".glb") {
+                let options = ReadOptions {
+                    animation: Some("all".into()),
+                    ..ReadOptions::default()
+                };
+                let exact = formats::read_cache(&input, &options).unwrap();
+                matched_error_of(&decoded, exact.cache.frame(0), &want, 74)
+            } else {
+                relative_error(&decoded.positions, &want)
+            };
+            assert!(
+                e < 0.02,
+                "{file}: decoded {e:e} of the diagonal from Blender's positions"
+            );
+        }
         // And the writer's refusal to overwrite its input holds for .abc too.
         let e = flatskin_fails(&[
             "convert",
@@ -285,8 +316,19 @@ mod alembic {
 /// to it in the first frame (within 1e-6 of the diagonal: copies share one trajectory), then
 /// every frame is compared.
 fn matched_error(got: &formats::LoadedCache, want: &[[f32; 3]], vertices: usize) -> f64 {
+    matched_error_of(&got.cache, got.cache.frame(0), want, vertices)
+}
+
+/// [`matched_error`] of `cache`'s frames, the vertices matched by `first` (the exact first
+/// frame, when `cache` is a lossy copy).
+fn matched_error_of(
+    cache: &flatskin::Cache,
+    first: &[[f32; 3]],
+    want: &[[f32; 3]],
+    vertices: usize,
+) -> f64 {
     let frames = want.len() / vertices;
-    assert_eq!(got.cache.frames(), frames, "frames");
+    assert_eq!(cache.frames(), frames, "frames");
     let diagonal = Aabb::of(want).unwrap().diagonal();
     let d = |a: [f32; 3], b: [f32; 3]| {
         ((a[0] - b[0]) as f64)
@@ -294,7 +336,7 @@ fn matched_error(got: &formats::LoadedCache, want: &[[f32; 3]], vertices: usize)
             .hypot((a[2] - b[2]) as f64)
     };
     let mut worst = 0.0f64;
-    for (j, &p) in got.cache.frame(0).iter().enumerate() {
+    for (j, &p) in first.iter().enumerate() {
         let (i, gap) = (0..vertices)
             .map(|i| (i, d(p, want[i])))
             .min_by(|a, b| a.1.total_cmp(&b.1))
@@ -304,7 +346,7 @@ fn matched_error(got: &formats::LoadedCache, want: &[[f32; 3]], vertices: usize)
             "vertex {j} is no reference vertex ({gap:e} away)"
         );
         for f in 0..frames {
-            worst = worst.max(d(got.cache.frame(f)[j], want[f * vertices + i]));
+            worst = worst.max(d(cache.frame(f)[j], want[f * vertices + i]));
         }
     }
     worst / diagonal
