@@ -121,7 +121,7 @@ impl Property {
         if i < self.first_changed || (self.first_changed == 0 && self.last_changed == 0) {
             0
         } else if i >= self.last_changed {
-            self.last_changed - self.first_changed + 1
+            self.last_changed.saturating_sub(self.first_changed) + 1
         } else {
             i - self.first_changed + 1
         }

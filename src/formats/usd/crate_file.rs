@@ -532,7 +532,18 @@ pub(super) fn read_layer(path: &Path, b: &[u8]) -> Result<Layer, FormatError> {
             ),
         ));
     }
-    let toc = c.u64_at(16)?;
+    // Offsets from the file are checked to lie in it before anything is added to them.
+    let inside = |at: u64| -> Result<u64, FormatError> {
+        if at < b.len() as u64 {
+            Ok(at)
+        } else {
+            Err(malformed(
+                path,
+                format!("offset {at} is past the end of the file"),
+            ))
+        }
+    };
+    let toc = inside(c.u64_at(16)?)?;
     let sections_n = c.count_at(toc, 32)?;
     let mut sections = Vec::new();
     for k in 0..sections_n {
@@ -543,7 +554,7 @@ pub(super) fn read_layer(path: &Path, b: &[u8]) -> Result<Layer, FormatError> {
             .take_while(|&&x| x != 0)
             .map(|&x| x as char)
             .collect();
-        sections.push((name, c.u64_at(at + 16)?));
+        sections.push((name, inside(c.u64_at(at + 16)?)?));
     }
     let section = |name: &str| {
         sections
