@@ -406,4 +406,14 @@ fn up_axis_is_a_rotation_not_a_mirror() {
     // --up y for Z up ((x, y, z) -> (x, z, -y)); both keep handedness (det +1).
     assert_eq!(read(formats::UpAxis::Z), [1.0, -3.0, 2.0]);
     assert_eq!(read(formats::UpAxis::Y), [1.0, 3.0, -2.0]);
+    // The rest pose taken from the first frame turns once with the frames.
+    let options = ReadOptions {
+        up: Some(formats::UpAxis::Z),
+        ..ReadOptions::default()
+    };
+    let a = formats::load_animation(&Input::from_path(&path, None), &options)
+        .unwrap()
+        .animation;
+    assert_eq!(a.rest, vec![[1.0, -3.0, 2.0]]);
+    assert_eq!(a.frame(0), &[[1.0, -3.0, 2.0]]);
 }

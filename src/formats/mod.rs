@@ -573,16 +573,30 @@ impl LoadedCache {
     }
 }
 
-/// Reads a PC2, MDD, Alembic, glTF or USD file or an OBJ sequence by its name (see [`CacheKind::of`]), with
-/// `options`' axis changes applied.
+/// Reads a PC2, MDD, Alembic, glTF or USD file or an OBJ sequence by its name (see
+/// [`CacheKind::of`]), with `options`' axis changes applied.
 pub fn read_cache(path: &Path, options: &ReadOptions) -> Result<LoadedCache, FormatError> {
     let mut loaded = read_cache_as_stored(path, options)?;
-    orient(&mut loaded, path, options);
+    let orientation = Orientation::of(&mut loaded, path, options);
+    orientation.apply(&mut loaded.cache.positions);
+    if let Some(m) = &mut loaded.first_mesh {
+        orientation.apply(&mut m.positions);
+    }
     Ok(loaded)
 }
 
 fn read_cache_as_stored(path: &Path, options: &ReadOptions) -> Result<LoadedCache, FormatError> {
-    let loaded = match CacheKind::of(path)? {
+    let kind = CacheKind::of(path)?;
+    if options.animation.is_some() && kind != CacheKind::Gltf {
+        return Err(invalid(
+            path,
+            Problem::Unsupported {
+                format: "--animation",
+                detail: "picks an animation of a glTF file".into(),
+            },
+        ));
+    }
+    let loaded = match kind {
         CacheKind::Pc2 => LoadedCache {
             cache: read_pc2(path)?,
             first_mesh: None,
@@ -615,15 +629,6 @@ fn read_cache_as_stored(path: &Path, options: &ReadOptions) -> Result<LoadedCach
         )?,
         CacheKind::Usd => read_usd(path, options.object.as_deref())?,
     };
-    if options.animation.is_some() && !matches!(CacheKind::of(path), Ok(CacheKind::Gltf)) {
-        return Err(invalid(
-            path,
-            Problem::Unsupported {
-                format: "--animation",
-                detail: "picks an animation of a glTF file".into(),
-            },
-        ));
-    }
     if options.object.is_some() && loaded.first_mesh.is_none() {
         return Err(invalid(
             path,
@@ -636,44 +641,49 @@ fn read_cache_as_stored(path: &Path, options: &ReadOptions) -> Result<LoadedCach
     Ok(loaded)
 }
 
-/// Applies `--swap-yz` and `--up` to what a reader returned; returns the rotation made, to
-/// turn a separate rest mesh the same way.
-fn orient(
-    loaded: &mut LoadedCache,
-    path: &Path,
-    options: &ReadOptions,
-) -> Option<(UpAxis, UpAxis)> {
-    let mut turned = None;
-    if options.swap_yz {
-        for v in &mut loaded.cache.positions {
-            v.swap(1, 2);
+/// What `--swap-yz` and `--up` do to the positions of one input: worked out once from what the
+/// frames file declares, then applied alike to its frames, its first mesh and a separate rest
+/// mesh.
+struct Orientation {
+    swap_yz: bool,
+    /// (from, to), when the up axis changes.
+    turn: Option<(UpAxis, UpAxis)>,
+}
+
+impl Orientation {
+    /// The orientation `options` ask of `loaded`; records the new up axis in it, or a note when
+    /// `--up` asks for the axis the file already has.
+    fn of(loaded: &mut LoadedCache, path: &Path, options: &ReadOptions) -> Orientation {
+        let mut turn = None;
+        if let Some(to) = options.up {
+            let from = loaded.up.unwrap_or(to.other());
+            if from == to {
+                loaded.notes.push(format!(
+                    "{}: already {to} up (as the file declares); --up {} changes nothing",
+                    path.display(),
+                    to.to_string().to_lowercase()
+                ));
+            } else {
+                loaded.up = Some(to);
+                turn = Some((from, to));
+            }
         }
-        if let Some(m) = &mut loaded.first_mesh {
-            m.positions.iter_mut().for_each(|v| v.swap(1, 2));
+        Orientation {
+            swap_yz: options.swap_yz,
+            turn,
         }
     }
-    if let Some(to) = options.up {
-        let from = loaded.up.unwrap_or(to.other());
-        if from == to {
-            loaded.notes.push(format!(
-                "{}: already {to} up (as the file declares); --up {} changes nothing",
-                path.display(),
-                to.to_string().to_lowercase()
-            ));
-        } else {
-            for v in &mut loaded.cache.positions {
+
+    fn apply(&self, positions: &mut [[f32; 3]]) {
+        for v in positions {
+            if self.swap_yz {
+                v.swap(1, 2);
+            }
+            if let Some((from, to)) = self.turn {
                 *v = from.rotate(to, *v);
             }
-            if let Some(m) = &mut loaded.first_mesh {
-                m.positions
-                    .iter_mut()
-                    .for_each(|v| *v = from.rotate(to, *v));
-            }
-            loaded.up = Some(to);
-            turned = Some((from, to));
         }
     }
-    turned
 }
 
 /// Writes a cache by the output's name (see [`CacheKind::of_output`]); OBJ sequences get
@@ -758,20 +768,9 @@ pub fn load_animation(
 ) -> Result<LoadedAnimation, FormatError> {
     let (rest, frames) = input.resolve()?;
     let mut loaded = read_cache_as_stored(&frames, options)?;
-    let turned = orient(&mut loaded, &frames, options);
-    let (mesh, rest_name) = match (&rest, loaded.first_mesh) {
-        (Some(r), _) => {
-            let mut mesh = read_obj(r)?;
-            if options.swap_yz {
-                mesh.positions.iter_mut().for_each(|v| v.swap(1, 2));
-            }
-            if let Some((from, to)) = turned {
-                mesh.positions
-                    .iter_mut()
-                    .for_each(|v| *v = from.rotate(to, *v));
-            }
-            (mesh, r.clone())
-        }
+    let orientation = Orientation::of(&mut loaded, &frames, options);
+    let (mut mesh, rest_name) = match (&rest, loaded.first_mesh) {
+        (Some(r), _) => (read_obj(r)?, r.clone()),
         (None, Some(first)) => (first, frames.clone()),
         (None, None) => (
             Mesh {
@@ -781,6 +780,9 @@ pub fn load_animation(
             frames.clone(),
         ),
     };
+    // The rest mesh (from its own file, or the frames' first) and the frames, turned alike.
+    orientation.apply(&mut mesh.positions);
+    orientation.apply(&mut loaded.cache.positions);
     let animation =
         Animation::new(mesh, loaded.cache).map_err(|source| FormatError::Inconsistent {
             rest: rest_name,
