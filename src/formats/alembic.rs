@@ -27,7 +27,7 @@ use std::path::Path;
 use nalgebra::{Matrix4, Rotation3, Unit, Vector3};
 
 use super::ogawa::{Node, Ogawa};
-use super::{FormatError, LoadedCache, Problem, SceneMesh, choose_mesh, invalid};
+use super::{FormatError, LoadedCache, Problem, SceneMesh, choose_mesh, fan_polygons, invalid};
 use crate::animation::{Cache, Timing};
 
 /// Nesting deeper than this is taken for a loop in the file.
@@ -200,6 +200,8 @@ struct MeshEntry {
 
 struct Archive {
     o: Ogawa,
+    /// The top object's group.
+    top: u64,
     samplings: Vec<TimeSampling>,
     metadata: Vec<String>,
 }
@@ -222,28 +224,13 @@ fn metadata_value<'a>(metadata: &'a str, key: &str) -> Option<&'a str> {
 
 impl Archive {
     fn open(path: &Path) -> Result<Archive, FormatError> {
-        let mut head = [0u8; 8];
-        if let Ok(mut f) = std::fs::File::open(path)
-            && std::io::Read::read_exact(&mut f, &mut head).is_ok()
-            && head == [0x89, b'H', b'D', b'F', b'\r', b'\n', 0x1a, b'\n']
-        {
-            return Err(invalid(
-                path,
-                Problem::Unsupported {
-                    format: "Alembic",
-                    detail: "an HDF5 archive (Alembic's old back end); re-export it as Ogawa \
-                             (the default of every current writer)"
-                        .into(),
-                },
-            ));
-        }
         let mut o = Ogawa::open(path)?;
         let root = o.group(o.root())?;
         let data = |i: usize| match root.get(i) {
             Some(Node::Data(d)) => Some(*d),
             _ => None,
         };
-        let (Some(version), Some(_library), Some(Node::Group(_top)), Some(_meta)) =
+        let (Some(version), Some(_library), Some(Node::Group(top)), Some(_meta)) =
             (data(0), data(1), root.get(2).copied(), data(3))
         else {
             return Err(o.malformed("the root group is not an Alembic archive's"));
@@ -272,16 +259,10 @@ impl Archive {
         };
         Ok(Archive {
             o,
+            top,
             samplings,
             metadata,
         })
-    }
-
-    fn top(&mut self) -> Result<u64, FormatError> {
-        match self.o.group(self.o.root())?.get(2) {
-            Some(Node::Group(g)) => Ok(*g),
-            _ => Err(self.o.malformed("no top object")),
-        }
     }
 
     fn metadata_at(&self, index: u32, inline: Option<&[u8]>) -> Result<String, FormatError> {
@@ -548,7 +529,7 @@ impl Archive {
 
     /// Every PolyMesh and SubD in the archive, with its Xform ancestors.
     fn meshes(&mut self) -> Result<Vec<MeshEntry>, FormatError> {
-        let top = self.top()?;
+        let top = self.top;
         let mut out = Vec::new();
         let mut visited = 0usize;
         // (object group, path, xform ancestors nearest first, depth)
@@ -744,15 +725,6 @@ fn parse_indexed_metadata(b: &[u8]) -> Option<Vec<String>> {
     Some(out)
 }
 
-/// The meshes of an Alembic file, by path with their vertex counts (for `info` and messages).
-pub fn list_alembic_meshes(path: &Path) -> Result<Vec<(String, u64)>, FormatError> {
-    let mut a = Archive::open(path)?;
-    Ok(a.meshes()?
-        .into_iter()
-        .map(|m| (m.path, m.vertices))
-        .collect())
-}
-
 /// Reads the animation of one mesh of an Alembic file: `object` names it (its name or its full
 /// path, `/parent/name`), else the mesh with the most vertices. The first sample's positions
 /// and faces are the rest mesh.
@@ -843,36 +815,14 @@ pub fn read_alembic(path: &Path, object: Option<&str>) -> Result<LoadedCache, Fo
         let nc = a.array_len(&fc, 0)?;
         let indices = a.sample_bytes(&fi, 0, Some(4 * ni))?;
         let counts = a.sample_bytes(&fc, 0, Some(4 * nc))?;
-        let mut triangles = Vec::new();
-        let mut at = 0usize;
-        for c in counts.chunks_exact(4) {
-            let c = i32::from_le_bytes(c.try_into().expect("4 bytes"));
-            let bad = |detail: String| a.o.malformed(format!("mesh {}: {detail}", chosen.path));
-            let c = usize::try_from(c).map_err(|_| bad(format!("a face with {c} corners")))?;
-            if at + c > ni as usize {
-                return Err(bad(
-                    "face counts add up to more than the face indices".into()
-                ));
-            }
-            let face: Vec<u32> = indices[4 * at..4 * (at + c)]
-                .chunks_exact(4)
-                .rev()
-                .map(|b| i32::from_le_bytes(b.try_into().expect("4 bytes")))
-                .map(|i| {
-                    u32::try_from(i)
-                        .ok()
-                        .filter(|&i| (i as u64) < n)
-                        .ok_or_else(|| bad(format!("face index {i} outside its {n} vertices")))
-                })
-                .collect::<Result<_, _>>()?;
-            at += c;
-            // Written clockwise: reversed above (as Blender's importer orders the corners),
-            // then fanned from the first corner, as an OBJ of that polygon would be.
-            for k in 1..c.saturating_sub(1) {
-                triangles.push([face[0], face[k], face[k + 1]]);
-            }
-        }
-        triangles
+        let ints = |b: &[u8]| -> Vec<i64> {
+            b.chunks_exact(4)
+                .map(|c| i32::from_le_bytes(c.try_into().expect("4 bytes")) as i64)
+                .collect()
+        };
+        // Written clockwise: reversed, as Blender's importer orders the corners.
+        fan_polygons(ints(&counts), &ints(&indices), n, true)
+            .map_err(|e| a.o.malformed(format!("mesh {}: {e}", chosen.path)))?
     };
 
     let animated_xforms = !chosen.xforms.is_empty();

@@ -21,7 +21,7 @@ use byteorder::ByteOrder;
 
 use crate::animation::{Animation, AnimationError, Cache, Mesh};
 
-pub use alembic::{list_alembic_meshes, read_alembic};
+pub use alembic::read_alembic;
 pub use gltf::read_gltf;
 pub use mdd::{read_mdd, write_mdd};
 pub use obj::{read_obj, write_obj};
@@ -548,6 +548,44 @@ pub(crate) fn choose_mesh(
         ));
     }
     Ok((chosen, notes))
+}
+
+/// The triangles of polygons stored as corner counts and one list of vertex indices (Alembic,
+/// USD): each polygon's corners reversed when `reverse` (a clockwise writer), then fanned from
+/// its first corner, as an OBJ of that polygon would be. Polygons of fewer than 3 corners give
+/// none. The error says what is wrong (the caller names the file and the mesh).
+pub(crate) fn fan_polygons(
+    counts: impl IntoIterator<Item = i64>,
+    indices: &[i64],
+    vertices: u64,
+    reverse: bool,
+) -> Result<Vec<[u32; 3]>, String> {
+    let mut triangles = Vec::new();
+    let mut at = 0usize;
+    for c in counts {
+        let c = usize::try_from(c).map_err(|_| format!("a face with {c} corners"))?;
+        let face = at
+            .checked_add(c)
+            .and_then(|end| indices.get(at..end))
+            .ok_or("face counts add up to more than the face indices")?;
+        at += c;
+        let mut face: Vec<u32> = face
+            .iter()
+            .map(|&i| {
+                u32::try_from(i)
+                    .ok()
+                    .filter(|&i| (i as u64) < vertices)
+                    .ok_or_else(|| format!("face index {i} outside its {vertices} vertices"))
+            })
+            .collect::<Result<_, _>>()?;
+        if reverse {
+            face.reverse();
+        }
+        for k in 1..c.saturating_sub(1) {
+            triangles.push([face[0], face[k], face[k + 1]]);
+        }
+    }
+    Ok(triangles)
 }
 
 impl LoadedCache {

@@ -70,6 +70,17 @@ impl Ogawa {
         }
         let mut header = [0u8; HEADER as usize];
         o.read_at(0, &mut header)?;
+        if header.starts_with(&[0x89, b'H', b'D', b'F', b'\r', b'\n', 0x1a, b'\n']) {
+            return Err(invalid(
+                path,
+                Problem::Unsupported {
+                    format: "Alembic",
+                    detail: "an HDF5 archive (Alembic's old back end); re-export it as Ogawa \
+                             (the default of every current writer)"
+                        .into(),
+                },
+            ));
+        }
         if &header[..5] != b"Ogawa" {
             return Err(invalid(
                 path,

@@ -20,7 +20,10 @@ use std::path::Path;
 
 use nalgebra::{Matrix4, Quaternion, Rotation3, UnitQuaternion, Vector3};
 
-use super::{FormatError, LoadedCache, Problem, SceneMesh, UpAxis, choose_mesh, invalid, io_err};
+use super::{
+    FormatError, LoadedCache, Problem, SceneMesh, UpAxis, choose_mesh, fan_polygons, invalid,
+    io_err,
+};
 use crate::animation::{Cache, Timing};
 
 mod crate_file;
@@ -953,39 +956,8 @@ pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, Format
     let counts = integers(path, mesh, "faceVertexCounts")?;
     let indices = integers(path, mesh, "faceVertexIndices")?;
     let left = matches!(mesh.attribute("orientation").and_then(|a| a.at(0.0)), Some(Value::Text(o)) if o == "leftHanded");
-    let mut triangles = Vec::new();
-    let mut k = 0usize;
-    for &c in &counts {
-        let c = usize::try_from(c)
-            .map_err(|_| malformed(path, format!("{}: a face with {c} corners", mesh.path)))?;
-        let face = indices.get(k..k + c).ok_or_else(|| {
-            malformed(
-                path,
-                format!("{}: face counts add up to more than the indices", mesh.path),
-            )
-        })?;
-        k += c;
-        let mut face: Vec<u32> = face
-            .iter()
-            .map(|&i| {
-                u32::try_from(i)
-                    .ok()
-                    .filter(|&i| (i as usize) < n)
-                    .ok_or_else(|| {
-                        malformed(
-                            path,
-                            format!("{}: face index {i} outside its {n} points", mesh.path),
-                        )
-                    })
-            })
-            .collect::<Result<_, _>>()?;
-        if left {
-            face.reverse();
-        }
-        for j in 1..c.saturating_sub(1) {
-            triangles.push([face[0], face[j], face[j + 1]]);
-        }
-    }
+    let triangles = fan_polygons(counts, &indices, n as u64, left)
+        .map_err(|e| malformed(path, format!("{}: {e}", mesh.path)))?;
 
     let mut positions = Vec::with_capacity(n * times.len());
     let points = mesh.attribute("points").expect("counted above");
