@@ -18,11 +18,11 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+mod common;
+
+/// A research clip's folder, if it is there.
 fn corpus(clip: &str) -> Option<PathBuf> {
-    let root = std::env::var_os("FLATSKIN_CORPUS")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/corpus"));
-    let p = root.join(clip);
+    let p = common::research_corpus().join(clip);
     p.is_dir().then_some(p)
 }
 

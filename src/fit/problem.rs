@@ -125,22 +125,13 @@ impl<'a> Problem<'a> {
             // The 3P x 3P Gram matrix's eigenvectors: exact, O(P^3).
             let gram = (ds.transpose() * &ds) * weight;
             let eig = gram.symmetric_eigen();
-            let mut order: Vec<usize> = (0..rows).collect();
-            order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-            let total: f64 = eig.eigenvalues.iter().map(|&e| e.max(0.0)).sum();
-            let v = DMatrix::from_fn(rows, rows, |r, c| eig.eigenvectors[(r, order[c])]);
-            let e = order.iter().map(|&i| eig.eigenvalues[i].max(0.0)).collect();
-            (v, e, total)
+            let total = eig.eigenvalues.iter().map(|&e| e.max(0.0)).sum();
+            let (v, e) = strongest_first(eig.eigenvalues.as_slice(), &eig.eigenvectors);
+            (v, e.into_iter().map(|e| e.max(0.0)).collect(), total)
         } else {
             randomized_directions(&ds, weight, allowance)?
         };
-        let mut tail = total;
-        let mut k = 0;
-        while k < energies.len() && tail > allowance {
-            tail -= energies[k];
-            k += 1;
-        }
-        let k = k.max(1);
+        let k = directions_needed(total, &energies, allowance).max(1);
         if 5 * k >= 4 * rows {
             return None;
         }
@@ -209,6 +200,33 @@ impl<'a> Problem<'a> {
     }
 }
 
+/// How many of `energies` (strongest first) keep the energy of `total` left out of them
+/// within `allowance`.
+fn directions_needed(total: f64, energies: &[f64], allowance: f64) -> usize {
+    let mut tail = total;
+    let mut k = 0;
+    while k < energies.len() && tail > allowance {
+        tail -= energies[k];
+        k += 1;
+    }
+    k
+}
+
+/// `energies` in decreasing order.
+fn sorted_down(energies: &[f64]) -> Vec<f64> {
+    let mut e = energies.to_vec();
+    e.sort_by(|a, b| b.total_cmp(a));
+    e
+}
+
+/// The columns of `vectors` and their `energies`, strongest first.
+fn strongest_first(energies: &[f64], vectors: &DMatrix<f64>) -> (DMatrix<f64>, Vec<f64>) {
+    let mut order: Vec<usize> = (0..energies.len()).collect();
+    order.sort_by(|&a, &b| energies[b].total_cmp(&energies[a]));
+    let v = DMatrix::from_fn(vectors.nrows(), order.len(), |r, c| vectors[(r, order[c])]);
+    (v, order.iter().map(|&i| energies[i]).collect())
+}
+
 /// Above this many rows (3P) the temporal basis comes from a randomised range finder instead
 /// of the exact 3P x 3P eigenproblem (cubic in P; 1,536 rows keep every corpus clip exact).
 const EXACT_BASIS_ROWS: usize = 1536;
@@ -248,24 +266,13 @@ fn randomized_directions(
         let q = y.qr().q();
         let b = ds * &q;
         let svd = b.svd(false, true);
-        let w_t = svd.v_t.as_ref().expect("asked for V^T");
-        let mut order: Vec<usize> = (0..svd.singular_values.len()).collect();
-        order.sort_by(|&a, &b| svd.singular_values[b].total_cmp(&svd.singular_values[a]));
-        let energies: Vec<f64> = order
-            .iter()
-            .map(|&i| svd.singular_values[i].powi(2) * weight)
-            .collect();
+        let energies: Vec<f64> = svd.singular_values.iter().map(|s| s * s * weight).collect();
         let captured: f64 = energies.iter().sum();
+        let needed = directions_needed(total, &sorted_down(&energies), allowance);
         // Room for 10 directions of oversampling beyond those kept.
-        let mut tail = total;
-        let mut needed = 0;
-        while needed < energies.len() && tail > allowance {
-            tail -= energies[needed];
-            needed += 1;
-        }
         if total - captured <= allowance && needed + 10 <= width {
-            let qw = &q * w_t.transpose();
-            let directions = DMatrix::from_fn(rows, order.len(), |r, c| qw[(r, order[c])]);
+            let w_t = svd.v_t.as_ref().expect("asked for V^T");
+            let (directions, energies) = strongest_first(&energies, &(&q * w_t.transpose()));
             return Some((directions, energies, total));
         }
         width *= 2;
