@@ -33,8 +33,9 @@ use rayon::prelude::*;
 
 use crate::animation::{Aabb, Animation};
 use crate::container::{QuantisedRig, RestData};
-use crate::fit::handles::{Sparse, fit_handles, rest_positions};
-use crate::fit::weights::{nonnegative_weights, normal_equations, pair_moments};
+use crate::fit::frames::{Frames, projection, rest_from_products};
+use crate::fit::handles::{Sparse, fit_handles};
+use crate::fit::weights::{gram_on, nonnegative_solve, pair_moments};
 use crate::player::coding::CodingError;
 use crate::player::coding::matrices::{QuantisedMatrices, matrix_step};
 use crate::player::coding::rest::QuantisedRest;
@@ -289,7 +290,8 @@ pub fn prepare(
 
     // 3. Closed loop: alternate sparse weights, rest positions and matrices.
     if closed_loop {
-        transforms = fit_handles(kind, &rest_c, &sparse, animation, h, &transforms, None);
+        let frames = Frames::Streamed(animation);
+        transforms = fit_handles(kind, &rest_c, &sparse, animation, frames, h, &transforms);
         // Candidates: each vertex's largest fitted weights, twice K of them.
         let candidates: Vec<Vec<u32>> = rig
             .weights()
@@ -297,17 +299,16 @@ pub fn prepare(
             .map(|row| top_k(row, 2 * influences).iter().map(|e| e.0).collect())
             .collect();
         for _ in 0..SPARSE_ROUNDS {
-            sparse = sparse_weights(
+            (sparse, rest_c) = weights_and_rest(
+                frames,
                 &rest_c,
-                animation,
                 h,
                 influences,
                 &transforms,
                 &candidates,
                 &sparse,
             );
-            rest_positions(&mut rest_c, &sparse, animation, h, &transforms);
-            transforms = fit_handles(kind, &rest_c, &sparse, animation, h, &transforms, None);
+            transforms = fit_handles(kind, &rest_c, &sparse, animation, frames, h, &transforms);
         }
     }
 
@@ -369,9 +370,9 @@ pub fn quantise_prepared(
             &rest_hat,
             &rounded,
             animation,
+            Frames::Streamed(animation),
             h,
             &transforms,
-            None,
         );
     }
     // 6. Matrices.
@@ -594,9 +595,8 @@ fn refine_rounding(
     let one = (1u64 << w.bits) as f64;
     let starts = influence_starts(&w.counts);
     let handles = &w.handles;
-    let refined: Vec<Vec<u32>> = (0..w.counts.len())
-        .into_par_iter()
-        .map(|i| {
+    let refined: Vec<Vec<u32>> =
+        Frames::Streamed(animation).per_vertex(transforms, h, |i, products, row| {
             let range = starts[i]..starts[i + 1];
             let support = &handles[range.clone()];
             let mut q: Vec<i64> = w.q[range].iter().map(|&v| v as i64).collect();
@@ -605,8 +605,11 @@ fn refine_rounding(
                 return q.iter().map(|&v| v as u32).collect();
             }
             let support_idx: Vec<usize> = support.iter().map(|&j| j as usize).collect();
-            let (gram, b) =
-                normal_equations(&m, h, &rest[i], &support_idx, animation, i, transforms);
+            let gram = gram_on(&m, h, &rest[i], &support_idx);
+            let b: Vec<f64> = support_idx
+                .iter()
+                .map(|&j| projection(products, row, &rest[i], j))
+                .collect();
             // Gradient of E at x: 2 (G x - b); a move of one unit from l to j changes E by
             // (2 g_j - 2 g_l) / Q' + (G_jj + G_ll - 2 G_jl) / Q'^2 with g = G x - b.
             let mut g: Vec<f64> = (0..c)
@@ -643,8 +646,7 @@ fn refine_rounding(
                 }
             }
             q.iter().map(|&v| v as u32).collect()
-        })
-        .collect();
+        });
     // Weights moved to zero leave the support.
     let mut out = Integers {
         bits: w.bits,
@@ -667,35 +669,44 @@ fn refine_rounding(
     *w = out;
 }
 
-/// The local step with a sparsity limit: every vertex's weights, minimising
-/// `sum_p |sum_j w_j T_jp [r_i; 1] - v_ip|^2` with `sum_j w_j = 1`, `w >= 0` and at most `k`
-/// non-zero weights, over the vertex's candidate handles (`candidates[i]` and its current
-/// support), by backward elimination: solve on the support, drop the most negative weight
-/// (or, once none is negative, the smallest while more than `k` remain), repeat.
+/// One round of the closed loop's local steps, in one pass over the frames: every vertex's
+/// weights, minimising `sum_p |sum_j w_j T_jp [r_i; 1] - v_ip|^2` with `sum_j w_j = 1`,
+/// `w >= 0` and at most `k` non-zero weights, over the vertex's candidate handles
+/// (`candidates[i]` and its current support), by backward elimination (solve on the support,
+/// drop the most negative weight or, once none is negative, the smallest while more than `k`
+/// remain, repeat); then its rest position given those weights
+/// ([`rest_from_products`]).
 ///
-/// The normal equations come from `M_jl = sum_p T_jp^T T_lp` (4x4 per handle pair, once), so
-/// a vertex's Gram matrix is `G_jl = [r; 1]^T M_jl [r; 1]`.
-fn sparse_weights(
+/// Both come from the pair moments `M_jl = sum_p T_jp^T T_lp` (4x4 per handle pair, once: a
+/// vertex's Gram matrix is `G_jl = [r; 1]^T M_jl [r; 1]`) and the vertex's trajectory
+/// products ([`Frames::per_vertex`]), one matrix product per block of vertices.
+fn weights_and_rest(
+    frames: Frames,
     rest: &[[f64; 3]],
-    animation: &Animation,
     h: usize,
     k: usize,
     transforms: &[[f64; 12]],
     candidates: &[Vec<u32>],
     current: &Sparse,
-) -> Sparse {
-    let p = animation.frames();
-    let m = pair_moments(transforms, h, p);
-    (0..rest.len())
-        .into_par_iter()
-        .map(|i| {
+) -> (Sparse, Vec<[f64; 3]>) {
+    let m = pair_moments(transforms, h, frames.frames());
+    frames
+        .per_vertex(transforms, h, |i, products, row| {
             let mut cand: Vec<usize> = candidates[i].iter().map(|&j| j as usize).collect();
             cand.extend(current[i].iter().map(|&(j, _)| j as usize));
             cand.sort_unstable();
             cand.dedup();
-            nonnegative_weights(&m, h, &rest[i], &cand, animation, i, transforms, k)
+            let gram = gram_on(&m, h, &rest[i], &cand);
+            let b: Vec<f64> = cand
+                .iter()
+                .map(|&j| projection(products, row, &rest[i], j))
+                .collect();
+            let w = nonnegative_solve(&gram, &b, &cand, k);
+            let r = rest_from_products(&rest[i], &w, &m, h, products, row);
+            (w, r)
         })
-        .collect()
+        .into_iter()
+        .unzip()
 }
 
 #[cfg(test)]

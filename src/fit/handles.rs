@@ -5,68 +5,69 @@
 use nalgebra::{DMatrix, Matrix3, Vector3};
 use rayon::prelude::*;
 
+use super::frames::{Frames, block_sum};
 use crate::animation::Animation;
 use crate::rig::Transform;
-
-/// Vertices per parallel block of the least-squares sums (fixed, so results do not depend on
-/// the thread count).
-const BLOCK: usize = 512;
 
 /// Sparse weights: per vertex, (handle, weight) pairs.
 pub(crate) type Sparse = Vec<Vec<(u32, f64)>>;
 
-/// The handle step for handles of kind `kind`: [`affine_handles`] or [`rigid_handles`].
+/// The handle step for handles of kind `kind`: [`affine_handles`] or, for rigid and
+/// similarity handles, [`rigid_handles_from_moments`] (or [`rigid_handles`] past
+/// [`DENSE_PAIRS`] handles).
 pub(crate) fn fit_handles(
     kind: Transform,
     rest: &[[f64; 3]],
     sparse: &Sparse,
     animation: &Animation,
+    frames: Frames,
     h: usize,
     previous: &[[f64; 12]],
-    frames: Option<&DMatrix<f64>>,
 ) -> Vec<[f64; 12]> {
     match kind {
-        Transform::Affine => affine_handles(rest, sparse, animation, h, previous, frames),
-        Transform::Rigid | Transform::Similarity => match frames {
-            Some(frames) if h <= DENSE_PAIRS => {
-                rigid_handles_from_moments(kind, rest, sparse, frames, h, previous)
-            }
-            _ => rigid_handles(kind, rest, sparse, animation, h, previous, 1),
-        },
+        Transform::Affine => affine_handles(rest, sparse, frames, h, previous),
+        Transform::Rigid | Transform::Similarity if h <= DENSE_PAIRS => {
+            rigid_handles_from_moments(kind, rest, sparse, frames, h, previous)
+        }
+        Transform::Rigid | Transform::Similarity => {
+            rigid_handles(kind, rest, sparse, animation, h, previous, 1)
+        }
     }
 }
 
 /// The global step on sparse weights: for every frame, the matrices minimising
 /// `sum_i |sum_j w_ij T_j [r_i; 1] - v_i|^2`, from the normal equations
-/// `(G + lambda I) X = B + lambda X_0` with `G = sum_i a_i a_i^T`, `a_i = w_i (x) [r_i; 1]`
-/// (4h entries), one right-hand side per frame and coordinate, and a tiny `lambda` that pulls
-/// handles without vertices to their previous matrices `X_0`. With `frames` (the animation as
-/// a 3P x N matrix, one column per vertex) the right-hand sides are one matrix product
-/// `F D` with the N x 4h design `D` (rows `a_i`), else a pass over the frames.
+/// `(G + lambda I) X = B + lambda X_0` with `G = sum_i a_i a_i^T = D^T D`,
+/// `a_i = w_i (x) [r_i; 1]` (4h entries, the rows of the N x 4h design `D`), one right-hand
+/// side per frame and coordinate (`B = D^T F^T`, [`Frames::design_product`]), and a tiny
+/// `lambda` that pulls handles without vertices to their previous matrices `X_0`.
 pub(crate) fn affine_handles(
     rest: &[[f64; 3]],
     sparse: &Sparse,
-    animation: &Animation,
+    frames: Frames,
     h: usize,
     previous: &[[f64; 12]],
-    frames: Option<&DMatrix<f64>>,
 ) -> Vec<[f64; 12]> {
-    let (n, p) = (rest.len(), animation.frames());
-    let blocks: Vec<(DMatrix<f64>, DMatrix<f64>)> = if let Some(frames) = frames {
-        (0..n.div_ceil(BLOCK))
-            .into_par_iter()
-            .map(|b| {
-                let (s, len) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
-                let d = design(rest, sparse, s, len, h);
-                let g = d.tr_mul(&d);
-                let rhs = (frames.columns(s, len) * &d).transpose();
-                (g, rhs)
-            })
-            .collect()
-    } else {
-        plain_sums(rest, sparse, animation, h)
-    };
-    solve_handles(blocks, h, p, previous)
+    let (n, p) = (rest.len(), frames.frames());
+    let zero = Sums(
+        DMatrix::<f64>::zeros(4 * h, 4 * h),
+        DMatrix::<f64>::zeros(4 * h, 3 * p),
+    );
+    let sums = block_sum(n, zero, |s, len| {
+        let d = design(rest, sparse, s, len, h);
+        Sums(d.tr_mul(&d), frames.design_product(s, &d))
+    });
+    solve_handles(sums, h, p, previous)
+}
+
+/// The normal equations `(G, B)` of [`affine_handles`], summed block by block.
+struct Sums(DMatrix<f64>, DMatrix<f64>);
+
+impl std::ops::AddAssign for Sums {
+    fn add_assign(&mut self, other: Sums) {
+        self.0 += other.0;
+        self.1 += other.1;
+    }
 }
 
 /// Rows `s .. s + len` of the design matrix `D[i, 4j + c] = w_ij [r_i; 1]_c` (N x 4h).
@@ -83,63 +84,10 @@ fn design(rest: &[[f64; 3]], sparse: &Sparse, s: usize, len: usize, h: usize) ->
     d
 }
 
-/// The normal equations of [`affine_handles`] by a pass over the frames, per block of
-/// vertices.
-fn plain_sums(
-    rest: &[[f64; 3]],
-    sparse: &Sparse,
-    animation: &Animation,
-    h: usize,
-) -> Vec<(DMatrix<f64>, DMatrix<f64>)> {
-    let (n, p) = (rest.len(), animation.frames());
+/// Solves the summed normal equations of [`affine_handles`] for every frame's matrices.
+fn solve_handles(sums: Sums, h: usize, p: usize, previous: &[[f64; 12]]) -> Vec<[f64; 12]> {
     let m = 4 * h;
-    (0..n.div_ceil(BLOCK))
-        .into_par_iter()
-        .map(|b| {
-            let mut g = DMatrix::<f64>::zeros(m, m);
-            let mut rhs = DMatrix::<f64>::zeros(m, 3 * p);
-            let mut a = Vec::new();
-            for i in b * BLOCK..(n.min((b + 1) * BLOCK)) {
-                let r = [rest[i][0], rest[i][1], rest[i][2], 1.0];
-                a.clear();
-                for &(j, w) in &sparse[i] {
-                    for c in 0..4 {
-                        a.push((4 * j as usize + c, w * r[c]));
-                    }
-                }
-                for &(k, x) in &a {
-                    for &(l, y) in &a {
-                        g[(k, l)] += x * y;
-                    }
-                }
-                for f in 0..p {
-                    let v = animation.frame(f)[i];
-                    for &(k, x) in &a {
-                        for c in 0..3 {
-                            rhs[(k, 3 * f + c)] += x * v[c] as f64;
-                        }
-                    }
-                }
-            }
-            (g, rhs)
-        })
-        .collect()
-}
-
-/// Sums the blocks' normal equations in order and solves them for every frame's matrices.
-fn solve_handles(
-    blocks: Vec<(DMatrix<f64>, DMatrix<f64>)>,
-    h: usize,
-    p: usize,
-    previous: &[[f64; 12]],
-) -> Vec<[f64; 12]> {
-    let m = 4 * h;
-    let mut g = DMatrix::<f64>::zeros(m, m);
-    let mut rhs = DMatrix::<f64>::zeros(m, 3 * p);
-    for (gb, rb) in blocks {
-        g += gb;
-        rhs += rb;
-    }
+    let Sums(mut g, mut rhs) = sums;
     let lambda = 1e-9 * (g.trace() / m as f64).max(f64::MIN_POSITIVE);
     for k in 0..m {
         g[(k, k)] += lambda;
@@ -168,47 +116,6 @@ fn solve_handles(
         }
     }
     out
-}
-
-/// The rest-pose step: every vertex's rest position given its weights and the matrices,
-/// `min_r sum_p |B_ip r + c_ip - v_ip|^2` with `[B_ip | c_ip] = sum_j w_ij T_jp` (a 3x3 solve;
-/// a vertex whose normal matrix is singular keeps its position).
-pub(crate) fn rest_positions(
-    rest: &mut [[f64; 3]],
-    sparse: &Sparse,
-    animation: &Animation,
-    h: usize,
-    transforms: &[[f64; 12]],
-) {
-    let p = animation.frames();
-    rest.par_iter_mut().enumerate().for_each(|(i, r)| {
-        let mut n = nalgebra::Matrix3::<f64>::zeros();
-        let mut rhs = nalgebra::Vector3::<f64>::zeros();
-        for f in 0..p {
-            let mut b = [0f64; 12];
-            for &(j, w) in &sparse[i] {
-                let t = &transforms[f * h + j as usize];
-                for e in 0..12 {
-                    b[e] += w * t[e];
-                }
-            }
-            let v = animation.frame(f)[i];
-            for x in 0..3 {
-                let row = nalgebra::Vector3::new(b[4 * x], b[4 * x + 1], b[4 * x + 2]);
-                n += row * row.transpose();
-                rhs += row * (v[x] as f64 - b[4 * x + 3]);
-            }
-        }
-        let ridge = 1e-9 * n.trace().max(f64::MIN_POSITIVE);
-        let current = nalgebra::Vector3::new(r[0], r[1], r[2]);
-        n += nalgebra::Matrix3::identity() * ridge;
-        rhs += current * ridge;
-        if let Some(x) = n.cholesky().map(|c| c.solve(&rhs))
-            && x.iter().all(|v| v.is_finite())
-        {
-            *r = [x[0], x[1], x[2]];
-        }
-    });
 }
 
 /// The handle step for rigid or similarity handles (`T = [s R | t]`, `R` a rotation, `s = 1`
@@ -371,25 +278,18 @@ pub(crate) fn rigid_handles_from_moments(
     kind: Transform,
     rest: &[[f64; 3]],
     sparse: &Sparse,
-    frames: &DMatrix<f64>,
+    frames: Frames,
     h: usize,
     previous: &[[f64; 12]],
 ) -> Vec<[f64; 12]> {
     let n = rest.len();
-    let p = frames.nrows() / 3;
+    let p = frames.frames();
     let m = 4 * h;
-    // Y = F D, summed over fixed vertex blocks in order.
-    let parts: Vec<DMatrix<f64>> = (0..n.div_ceil(BLOCK))
-        .into_par_iter()
-        .map(|b| {
-            let (s, len) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
-            frames.columns(s, len) * design(rest, sparse, s, len, h)
-        })
-        .collect();
-    let mut y = DMatrix::<f64>::zeros(3 * p, m);
-    for part in parts {
-        y += part;
-    }
+    // Y = F D, summed over fixed vertex blocks in order (as its transpose D^T F^T).
+    let yt = block_sum(n, DMatrix::<f64>::zeros(m, 3 * p), |s, len| {
+        frames.design_product(s, &design(rest, sparse, s, len, h))
+    });
+    let y = yt.transpose();
     // Per handle: mass, centroid, spread; per pair: S_jl (4x3, row-major) and s_jl.
     let mut mass = vec![0f64; h];
     let mut centre = vec![[0f64; 3]; h];
@@ -542,10 +442,12 @@ mod tests {
         });
         for kind in [Transform::Rigid, Transform::Similarity] {
             let a = rigid_handles(kind, &rest, &sparse, &animation, h, &previous, 1);
-            let b = rigid_handles_from_moments(kind, &rest, &sparse, &frames, h, &previous);
-            for (x, y) in a.iter().zip(&b) {
-                for e in 0..12 {
-                    assert!((x[e] - y[e]).abs() < 1e-9, "{kind}: {x:?} vs {y:?}");
+            for frames in [Frames::Held(&frames), Frames::Streamed(&animation)] {
+                let b = rigid_handles_from_moments(kind, &rest, &sparse, frames, h, &previous);
+                for (x, y) in a.iter().zip(&b) {
+                    for e in 0..12 {
+                        assert!((x[e] - y[e]).abs() < 1e-9, "{kind}: {x:?} vs {y:?}");
+                    }
                 }
             }
         }

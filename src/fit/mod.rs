@@ -12,6 +12,7 @@
 
 mod anderson;
 mod flat;
+pub(crate) mod frames;
 pub(crate) mod handles;
 mod init;
 mod linalg;

@@ -25,15 +25,13 @@ use nalgebra::{DMatrix, Matrix3, Vector3};
 use rayon::prelude::*;
 
 use super::anderson::Anderson;
+use super::frames::{Frames, projection, rest_from_products, trajectory_products};
 use super::handles::{Sparse, apply, fit_handles, procrustes, rigid_handles};
 use super::linalg::SplitMix;
 use super::weights::{gram_on, moment_form, nonnegative_solve, pair_moments};
 use crate::animation::Animation;
 use crate::rig::Transform;
 use crate::topology::OneRings;
-
-/// Vertices per parallel block of the trajectory products.
-const BLOCK: usize = 512;
 
 /// Seeds drawn per handle by greedy k-means++.
 const SEED_DRAWS: usize = 4;
@@ -92,7 +90,7 @@ fn vertex_energy(
     let mut e = norm;
     for x in 0..c {
         let wx = row[x].1;
-        e -= 2.0 * wx * projection(&moments.products, rest, i, support[x]);
+        e -= 2.0 * wx * projection(&moments.products, i, rest, support[x]);
         for y in 0..c {
             e += wx * row[y].1 * gram[x * c + y];
         }
@@ -265,7 +263,7 @@ fn cluster(
         transforms = rigid_handles(cluster_kind, rest, &sparse, animation, h, &transforms, 1);
         // Reassign; an emptied handle takes the worst-explained vertex's ring.
         let m = pair_moments(&transforms, h, p);
-        let products = trajectory_products(frames, &transforms, h);
+        let products = trajectory_products(Frames::Held(frames), &transforms, h);
         let errors: Vec<(u32, f64)> = (0..n)
             .into_par_iter()
             .map(|i| {
@@ -313,53 +311,6 @@ fn cluster(
     (transforms, label)
 }
 
-/// The rest-pose step ([`rest_positions`](super::handles::rest_positions)) from the pair
-/// moments and the trajectory products, without a pass over the frames:
-/// `min_r r^T N r - 2 r^T c` with `N = sum_jl w_j w_l M_jl[0..3, 0..3]` and
-/// `c = sum_j w_j B[i, 4j + 0..3] - sum_jl w_j w_l M_jl[0..3, 3]`.
-fn rest_from_moments(
-    rest: &mut [[f64; 3]],
-    sparse: &Sparse,
-    m: &[[f64; 16]],
-    products: &DMatrix<f64>,
-    h: usize,
-) {
-    rest.par_iter_mut().enumerate().for_each(|(i, r)| {
-        let mut n = Matrix3::<f64>::zeros();
-        let mut c = Vector3::<f64>::zeros();
-        for &(j, wj) in &sparse[i] {
-            let j = j as usize;
-            for a in 0..3 {
-                c[a] += wj * products[(i, 4 * j + a)];
-            }
-            for &(l, wl) in &sparse[i] {
-                let l = l as usize;
-                let (mm, swap) = if j <= l {
-                    (&m[j * h + l], false)
-                } else {
-                    (&m[l * h + j], true)
-                };
-                let at = |x: usize, y: usize| if swap { mm[4 * y + x] } else { mm[4 * x + y] };
-                for a in 0..3 {
-                    for b in 0..3 {
-                        n[(a, b)] += wj * wl * at(a, b);
-                    }
-                    c[a] -= wj * wl * at(a, 3);
-                }
-            }
-        }
-        let ridge = 1e-9 * n.trace().max(f64::MIN_POSITIVE);
-        let current = Vector3::new(r[0], r[1], r[2]);
-        n += Matrix3::identity() * ridge;
-        c += current * ridge;
-        if let Some(x) = n.cholesky().map(|ch| ch.solve(&c))
-            && x.iter().all(|v| v.is_finite())
-        {
-            *r = [x[0], x[1], x[2]];
-        }
-    });
-}
-
 /// Candidate handles of vertex `i` for the weight step: its own and its neighbours' supports
 /// and the handles `single` that explain it best alone (sorted, without repeats).
 fn candidates(sparse: &Sparse, rings: &OneRings, i: usize, single: &[u32]) -> Vec<usize> {
@@ -373,42 +324,9 @@ fn candidates(sparse: &Sparse, rings: &OneRings, i: usize, single: &[u32]) -> Ve
     c
 }
 
-/// `B = F^T X` (N x 4h): `F` the frames (3P x N, one column per vertex), `X` (3P x 4h) the
-/// handle matrices stacked, `X[3p + a, 4j + c] = T_jp[a, c]`; so that a vertex's
-/// `b_j = sum_p (T_jp [r; 1]) . v_ip = sum_c [r; 1]_c B[i, 4j + c]`, for every handle at the
-/// cost of one matrix product.
-fn trajectory_products(frames: &DMatrix<f64>, transforms: &[[f64; 12]], h: usize) -> DMatrix<f64> {
-    let p = frames.nrows() / 3;
-    let x = DMatrix::<f64>::from_fn(3 * p, 4 * h, |row, col| {
-        let (f, a, j, c) = (row / 3, row % 3, col / 4, col % 4);
-        transforms[f * h + j][4 * a + c]
-    });
-    let n = frames.ncols();
-    let parts: Vec<DMatrix<f64>> = (0..n.div_ceil(BLOCK))
-        .into_par_iter()
-        .map(|b| {
-            let (s, len) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
-            frames.columns(s, len).transpose() * &x
-        })
-        .collect();
-    let mut out = DMatrix::<f64>::zeros(n, 4 * h);
-    for (b, part) in parts.into_iter().enumerate() {
-        out.rows_mut(b * BLOCK, part.nrows()).copy_from(&part);
-    }
-    out
-}
-
-/// Vertex `i`'s `b_j = sum_c [r; 1]_c B[i, 4j + c]` from [`trajectory_products`].
-fn projection(products: &DMatrix<f64>, rest: &[f64; 3], i: usize, j: usize) -> f64 {
-    (0..3)
-        .map(|c| rest[c] * products[(i, 4 * j + c)])
-        .sum::<f64>()
-        + products[(i, 4 * j + 3)]
-}
-
 /// Vertex `i`'s `b_j` for every handle ([`projection`]).
 fn projections(products: &DMatrix<f64>, rest: &[f64; 3], i: usize, h: usize) -> Vec<f64> {
-    (0..h).map(|j| projection(products, rest, i, j)).collect()
+    (0..h).map(|j| projection(products, i, rest, j)).collect()
 }
 
 /// The `count` handles that explain a vertex best alone, by
@@ -507,13 +425,13 @@ pub(crate) fn fit(
         &rest,
         &sparse,
         animation,
+        Frames::Held(&frames),
         h,
         &transforms,
-        Some(&frames),
     );
     let moments_of = |transforms: &[[f64; 12]]| Moments {
         m: pair_moments(transforms, h, p),
-        products: trajectory_products(&frames, transforms, h),
+        products: trajectory_products(Frames::Held(&frames), transforms, h),
     };
     let mut moments = moments_of(&transforms);
     let mut e = energy_from(&moments, &rest, &sparse, &norms, h);
@@ -538,9 +456,11 @@ pub(crate) fn fit(
             .collect();
         let mut rest = rest.to_vec();
         if rest_update {
-            rest_from_moments(&mut rest, &next, m, products, h);
+            rest.par_iter_mut().enumerate().for_each(|(i, r)| {
+                *r = rest_from_products(r, &next[i], m, h, products, i);
+            });
         }
-        let transforms = fit_handles(kind, &rest, &next, animation, h, transforms, Some(&frames));
+        let transforms = fit_handles(kind, &rest, &next, animation, Frames::Held(&frames), h, transforms);
         let moments = moments_of(&transforms);
         let e = energy_from(&moments, &rest, &next, &norms, h);
         (rest, next, transforms, e, moments)

@@ -1,0 +1,329 @@
+//! The frames as the least-squares steps on sparse weights read them: every step needs one of
+//! two matrix products with the animation `F` (3P x N, one column per vertex), and computes
+//! it over fixed blocks of vertices, either from a copy of the frames held in f64 or from
+//! blocks converted from the animation as they are needed ([`Frames::Streamed`]: no copy of
+//! the clip, one block per thread in memory).
+//!
+//! - the design product `D^T F^T` (4h x 3P) with the design `D[i, 4j + c] = w_ij [r_i; 1]_c`:
+//!   the right-hand sides of the handle step;
+//! - the trajectory products `B = F^T X` (N x 4h) with the handle matrices stacked,
+//!   `X[3p + a, 4j + c] = T_jp[a, c]`: a vertex's `b_j = sum_p (T_jp [r; 1]) . v_ip` for
+//!   every handle (`b_j = sum_c [r; 1]_c B[i, 4j + c]`), which with the pair moments
+//!   ([`pair_moments`](super::weights::pair_moments)) gives its normal equations in the
+//!   weights and in its rest position without a pass over the frames.
+
+use nalgebra::{DMatrix, Matrix3, Vector3};
+use rayon::prelude::*;
+
+use crate::animation::Animation;
+
+/// Vertices per block. Fixed, so that sums over blocks, taken in order, do not depend on the
+/// thread count.
+pub(crate) const BLOCK: usize = 512;
+
+/// Blocks whose contributions are computed at once before being added, in order, to a sum
+/// (bounds the memory of a reduction to this many partial results).
+const GROUP: usize = 4;
+
+/// f64 values of the frames converted at once per block at most (32 MiB): a streamed block of
+/// a long clip is converted a few hundred vertices at a time.
+const BLOCK_VALUES: usize = 1 << 22;
+
+/// Where the frames come from.
+#[derive(Clone, Copy)]
+pub(crate) enum Frames<'a> {
+    /// Every frame held in f64, 3P x N (one column per vertex).
+    Held(&'a DMatrix<f64>),
+    /// Converted from the animation block by block.
+    Streamed(&'a Animation),
+}
+
+impl Frames<'_> {
+    /// N.
+    pub(crate) fn vertices(&self) -> usize {
+        match self {
+            Frames::Held(f) => f.ncols(),
+            Frames::Streamed(a) => a.vertices(),
+        }
+    }
+
+    /// P.
+    pub(crate) fn frames(&self) -> usize {
+        match self {
+            Frames::Held(f) => f.nrows() / 3,
+            Frames::Streamed(a) => a.frames(),
+        }
+    }
+
+    /// `sum_{i in block} d_i^T v_i` (d.ncols() x 3P) for the block's rows `d` of a design
+    /// matrix: `D_b^T F_b^T`.
+    pub(crate) fn design_product(&self, s: usize, d: &DMatrix<f64>) -> DMatrix<f64> {
+        let len = d.nrows();
+        match self {
+            Frames::Held(f) => (f.columns(s, len) * d).transpose(),
+            Frames::Streamed(a) => {
+                let mut out = DMatrix::<f64>::zeros(d.ncols(), 3 * a.frames());
+                for (r, l) in pieces(len, a.frames()) {
+                    out += d.rows(r, l).transpose() * vertex_rows(a, s + r, l);
+                }
+                out
+            }
+        }
+    }
+
+    /// The trajectory products of vertices `s .. s + len`: `F_b^T X` (len x X.ncols()).
+    pub(crate) fn trajectory_rows(&self, s: usize, len: usize, x: &DMatrix<f64>) -> DMatrix<f64> {
+        match self {
+            Frames::Held(f) => f.columns(s, len).transpose() * x,
+            Frames::Streamed(a) => {
+                let mut out = DMatrix::<f64>::zeros(len, x.ncols());
+                for (r, l) in pieces(len, a.frames()) {
+                    out.rows_mut(r, l).copy_from(&(vertex_rows(a, s + r, l) * x));
+                }
+                out
+            }
+        }
+    }
+
+    /// Per vertex, `visit(i, products, row)` with `products` the trajectory products
+    /// ([`Frames::trajectory_rows`]) of `i`'s block for the handle matrices `transforms` and
+    /// `row` vertex `i`'s row in it; the results in vertex order.
+    pub(crate) fn per_vertex<T: Send>(
+        &self,
+        transforms: &[[f64; 12]],
+        h: usize,
+        visit: impl Fn(usize, &DMatrix<f64>, usize) -> T + Sync,
+    ) -> Vec<T> {
+        let (n, p) = (self.vertices(), self.frames());
+        let x = handle_stack(transforms, h, p);
+        let parts: Vec<Vec<T>> = (0..n.div_ceil(BLOCK))
+            .into_par_iter()
+            .map(|b| {
+                let (s, len) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
+                let products = self.trajectory_rows(s, len, &x);
+                (0..len).map(|r| visit(s + r, &products, r)).collect()
+            })
+            .collect();
+        parts.into_iter().flatten().collect()
+    }
+}
+
+/// A block of `len` vertices cut into runs of at most [`BLOCK_VALUES`] values over `p`
+/// frames: (offset, length) pairs.
+fn pieces(len: usize, p: usize) -> impl Iterator<Item = (usize, usize)> {
+    let step = (BLOCK_VALUES / (3 * p).max(1)).clamp(16, BLOCK);
+    (0..len).step_by(step).map(move |r| (r, step.min(len - r)))
+}
+
+/// Vertices `s .. s + len` of every frame as a len x 3P matrix (row `i - s`:
+/// `x_i0 y_i0 z_i0 x_i1 ...`), in f64.
+fn vertex_rows(animation: &Animation, s: usize, len: usize) -> DMatrix<f64> {
+    let p = animation.frames();
+    let mut out = DMatrix::<f64>::zeros(len, 3 * p);
+    let data = out.as_mut_slice();
+    for f in 0..p {
+        let v = &animation.frame(f)[s..s + len];
+        for a in 0..3 {
+            let column = &mut data[(3 * f + a) * len..(3 * f + a + 1) * len];
+            for (x, vi) in column.iter_mut().zip(v) {
+                *x = vi[a] as f64;
+            }
+        }
+    }
+    out
+}
+
+/// The handle matrices stacked, `X[3p + a, 4j + c] = T_jp[a, c]` (3P x 4h).
+pub(crate) fn handle_stack(transforms: &[[f64; 12]], h: usize, p: usize) -> DMatrix<f64> {
+    DMatrix::<f64>::from_fn(3 * p, 4 * h, |row, col| {
+        let (f, a, j, c) = (row / 3, row % 3, col / 4, col % 4);
+        transforms[f * h + j][4 * a + c]
+    })
+}
+
+/// The trajectory products of every vertex, `B = F^T X` (N x 4h), held.
+pub(crate) fn trajectory_products(
+    frames: Frames,
+    transforms: &[[f64; 12]],
+    h: usize,
+) -> DMatrix<f64> {
+    let (n, p) = (frames.vertices(), frames.frames());
+    let x = handle_stack(transforms, h, p);
+    let parts: Vec<DMatrix<f64>> = (0..n.div_ceil(BLOCK))
+        .into_par_iter()
+        .map(|b| {
+            let (s, len) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
+            frames.trajectory_rows(s, len, &x)
+        })
+        .collect();
+    let mut out = DMatrix::<f64>::zeros(n, 4 * h);
+    for (b, part) in parts.into_iter().enumerate() {
+        out.rows_mut(b * BLOCK, part.nrows()).copy_from(&part);
+    }
+    out
+}
+
+/// `b_j = sum_c [r; 1]_c B[row, 4j + c]` from trajectory products `products`.
+pub(crate) fn projection(products: &DMatrix<f64>, row: usize, rest: &[f64; 3], j: usize) -> f64 {
+    (0..3)
+        .map(|c| rest[c] * products[(row, 4 * j + c)])
+        .sum::<f64>()
+        + products[(row, 4 * j + 3)]
+}
+
+/// The rest-pose step for one vertex from the pair moments `m` and its trajectory products:
+/// `min_r sum_p |B_p r + c_p - v_p|^2` with `[B_p | c_p] = sum_j w_j T_jp`, that is
+/// `min_r r^T N r - 2 r^T c` with `N = sum_jl w_j w_l M_jl[0..3, 0..3]` and
+/// `c = sum_j w_j B[i, 4j + 0..3] - sum_jl w_j w_l M_jl[0..3, 3]`; a tiny ridge towards the
+/// current position `r`, which is kept when the system is singular.
+pub(crate) fn rest_from_products(
+    r: &[f64; 3],
+    weights: &[(u32, f64)],
+    m: &[[f64; 16]],
+    h: usize,
+    products: &DMatrix<f64>,
+    row: usize,
+) -> [f64; 3] {
+    let mut n = Matrix3::<f64>::zeros();
+    let mut c = Vector3::<f64>::zeros();
+    for &(j, wj) in weights {
+        let j = j as usize;
+        for a in 0..3 {
+            c[a] += wj * products[(row, 4 * j + a)];
+        }
+        for &(l, wl) in weights {
+            let l = l as usize;
+            let (mm, swap) = if j <= l {
+                (&m[j * h + l], false)
+            } else {
+                (&m[l * h + j], true)
+            };
+            let at = |x: usize, y: usize| if swap { mm[4 * y + x] } else { mm[4 * x + y] };
+            for a in 0..3 {
+                for b in 0..3 {
+                    n[(a, b)] += wj * wl * at(a, b);
+                }
+                c[a] -= wj * wl * at(a, 3);
+            }
+        }
+    }
+    let ridge = 1e-9 * n.trace().max(f64::MIN_POSITIVE);
+    n += Matrix3::identity() * ridge;
+    c += Vector3::new(r[0], r[1], r[2]) * ridge;
+    match n.cholesky().map(|ch| ch.solve(&c)) {
+        Some(x) if x.iter().all(|v| v.is_finite()) => [x[0], x[1], x[2]],
+        _ => *r,
+    }
+}
+
+/// `sum_b part(s_b, len_b)` over the vertex blocks, added in block order, with at most
+/// [`GROUP`] parts in memory at once.
+pub(crate) fn block_sum<T: Send + std::ops::AddAssign>(
+    n: usize,
+    zero: T,
+    part: impl Fn(usize, usize) -> T + Sync,
+) -> T {
+    let blocks = n.div_ceil(BLOCK);
+    let mut total = zero;
+    for group in (0..blocks).step_by(GROUP) {
+        let parts: Vec<T> = (group..blocks.min(group + GROUP))
+            .into_par_iter()
+            .map(|b| part(b * BLOCK, BLOCK.min(n - b * BLOCK)))
+            .collect();
+        for p in parts {
+            total += p;
+        }
+    }
+    total
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::animation::{Cache, Mesh, Timing};
+    use crate::fit::linalg::SplitMix;
+
+    fn clip(n: usize, p: usize) -> Animation {
+        let mut rng = SplitMix(7);
+        let frames: Vec<[f32; 3]> = (0..n * p)
+            .map(|_| std::array::from_fn(|_| rng.normal() as f32))
+            .collect();
+        Animation::new(
+            Mesh {
+                positions: frames[..n].to_vec(),
+                triangles: vec![],
+            },
+            Cache {
+                vertices: n,
+                positions: frames,
+                timing: Timing::default(),
+            },
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn streamed_products_equal_the_held_ones_and_the_definition() {
+        let (n, p, h) = (1100, 7, 3);
+        let a = clip(n, p);
+        let held = DMatrix::<f64>::from_fn(3 * p, n, |row, i| a.frame(row / 3)[i][row % 3] as f64);
+        let mut rng = SplitMix(3);
+        let t: Vec<[f64; 12]> = (0..p * h)
+            .map(|_| std::array::from_fn(|_| rng.normal()))
+            .collect();
+        let streamed = trajectory_products(Frames::Streamed(&a), &t, h);
+        let kept = trajectory_products(Frames::Held(&held), &t, h);
+        assert!((&streamed - &kept).amax() < 1e-12);
+        // b_j of vertex 1050 by the definition sum_p (T_jp [r; 1]) . v_ip.
+        let r = [0.3, -1.2, 0.7];
+        for j in 0..h {
+            let mut b = 0.0;
+            for f in 0..p {
+                let v = a.frame(f)[1050];
+                let m = &t[f * h + j];
+                for x in 0..3 {
+                    let u = m[4 * x] * r[0] + m[4 * x + 1] * r[1] + m[4 * x + 2] * r[2] + m[4 * x + 3];
+                    b += u * v[x] as f64;
+                }
+            }
+            assert!((projection(&streamed, 1050, &r, j) - b).abs() < 1e-10 * (1.0 + b.abs()));
+        }
+        // The design product, against sum_i d_i^T v_i.
+        let d = DMatrix::<f64>::from_fn(BLOCK.min(n - 512), 5, |_, _| rng.normal());
+        let got = Frames::Streamed(&a).design_product(512, &d);
+        let held_got = Frames::Held(&held).design_product(512, &d);
+        assert!((&got - &held_got).amax() < 1e-12);
+        let mut want = 0.0;
+        for r in 0..d.nrows() {
+            want += d[(r, 2)] * a.frame(4)[512 + r][1] as f64;
+        }
+        assert!((got[(2, 3 * 4 + 1)] - want).abs() < 1e-10);
+    }
+
+    #[test]
+    fn a_long_clip_is_converted_in_pieces_with_the_same_products() {
+        // 3P = 9,000 values a vertex: a 512-vertex block is converted 466 vertices at a time.
+        let (n, p, h) = (600, 3000, 2);
+        assert_eq!(pieces(512, p).collect::<Vec<_>>(), vec![(0, 466), (466, 46)]);
+        let a = clip(n, p);
+        let held = DMatrix::<f64>::from_fn(3 * p, n, |row, i| a.frame(row / 3)[i][row % 3] as f64);
+        let mut rng = SplitMix(5);
+        let t: Vec<[f64; 12]> = (0..p * h)
+            .map(|_| std::array::from_fn(|_| rng.normal()))
+            .collect();
+        let streamed = trajectory_products(Frames::Streamed(&a), &t, h);
+        let kept = trajectory_products(Frames::Held(&held), &t, h);
+        assert!((&streamed - &kept).amax() < 1e-9);
+        let d = DMatrix::<f64>::from_fn(512, 3, |_, _| rng.normal());
+        let got = Frames::Streamed(&a).design_product(0, &d);
+        let want = Frames::Held(&held).design_product(0, &d);
+        assert!((&got - &want).amax() < 1e-9);
+    }
+
+    #[test]
+    fn block_sums_add_every_block_once() {
+        let n = 512 * 19 + 3;
+        let total = block_sum(n, 0usize, |_, len| len);
+        assert_eq!(total, n);
+    }
+}
