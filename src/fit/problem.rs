@@ -15,7 +15,7 @@
 //! an E_RMS of [`TRUNCATION_ERMS`]. Only the principal directions that carry data are kept,
 //! which makes every product of the fit smaller by `3P / K`.
 
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, DMatrixViewMut};
 use rayon::prelude::*;
 
 use crate::animation::Animation;
@@ -23,8 +23,11 @@ use crate::animation::Animation;
 /// The largest E_RMS that dropping temporal directions may add (in quadrature).
 pub(crate) const TRUNCATION_ERMS: f64 = 0.01;
 
-/// Vertices per block when streaming the data from the f32 animation.
+/// Vertices per block when streaming the data from the f32 animation, at most.
 const BLOCK: usize = 1024;
+
+/// f64 values per streamed block at most (32 MiB): long clips take fewer vertices a block.
+const BLOCK_VALUES: usize = 1 << 22;
 
 /// The data of one fit.
 pub(crate) struct Problem<'a> {
@@ -115,7 +118,9 @@ impl<'a> Problem<'a> {
         let (n, rows) = (self.vertices, 3 * self.frames);
         let step = n.div_ceil(2048).max(1);
         let sample: Vec<usize> = (0..n).step_by(step).collect();
-        let ds = DMatrix::from_fn(sample.len(), rows, |r, row| self.value(sample[r], row));
+        let rows_of = |s: usize, len: usize| {
+            DMatrix::from_fn(len, rows, |r, row| self.value(sample[s + r], row))
+        };
         let weight = n as f64 / sample.len() as f64;
         // Keep directions until the rest holds less energy than half the allowance.
         let allowance =
@@ -123,13 +128,14 @@ impl<'a> Problem<'a> {
         // Directions (unit columns) with their energies, strongest first.
         let (directions, energies, total) = if rows <= EXACT_BASIS_ROWS {
             // The 3P x 3P Gram matrix's eigenvectors: exact, O(P^3).
+            let ds = rows_of(0, sample.len());
             let gram = (ds.transpose() * &ds) * weight;
             let eig = gram.symmetric_eigen();
             let total = eig.eigenvalues.iter().map(|&e| e.max(0.0)).sum();
             let (v, e) = strongest_first(eig.eigenvalues.as_slice(), &eig.eigenvectors);
             (v, e.into_iter().map(|e| e.max(0.0)).collect(), total)
         } else {
-            randomized_directions(&ds, weight, allowance)?
+            randomized_directions(sample.len(), rows, rows_of, weight, allowance)?
         };
         let k = directions_needed(total, &energies, allowance).max(1);
         if 5 * k >= 4 * rows {
@@ -143,12 +149,13 @@ impl<'a> Problem<'a> {
     fn project(&self, basis: Option<&DMatrix<f64>>) -> (DMatrix<f32>, f64) {
         let k = basis.map_or(3 * self.frames, |b| b.ncols());
         let mut out = DMatrix::zeros(k, self.vertices);
+        let block = (BLOCK_VALUES / (3 * self.frames)).clamp(16, BLOCK);
         let truncation: Vec<f64> = out
             .as_mut_slice()
-            .par_chunks_mut(BLOCK * k)
+            .par_chunks_mut(block * k)
             .enumerate()
             .map(|(b, chunk)| {
-                let (s, len) = (b * BLOCK, chunk.len() / k);
+                let (s, len) = (b * block, chunk.len() / k);
                 match basis {
                     Some(v) => {
                         let block = self.block(s, len);
@@ -231,19 +238,36 @@ fn strongest_first(energies: &[f64], vectors: &DMatrix<f64>) -> (DMatrix<f64>, V
 /// of the exact 3P x 3P eigenproblem (cubic in P; 1,536 rows keep every corpus clip exact).
 const EXACT_BASIS_ROWS: usize = 1536;
 
-/// The strongest right singular directions of `ds` (S x R) by a randomised range finder with
-/// one power iteration (Halko, Martinsson, Tropp 2011): `Y = ds^T ds Omega`, `Q = qr(Y)`,
-/// `ds Q = U S W^T`, directions `Q W`, energies `weight * s^2`; the sketch width `l` doubles from
-/// 64 until the energy outside it is below `allowance`, as in the exact path. `O(S R l)` a
-/// try: linear in P. Returns (directions, energies, total energy), or `None` when the width
-/// reaches 4/5 of the rows (a basis would gain nothing).
+/// Rows of the sample per block when the randomised range finder streams it.
+const SAMPLE_BLOCK: usize = 256;
+
+/// Sketch columns per parallel task in the randomised range finder.
+const SKETCH_CHUNK: usize = 32;
+
+/// The strongest right singular directions of the sample `D_s` (S x R, `count` rows, read
+/// block by block through `rows_of(start, len)`, never held whole) by a randomised range
+/// finder with one power iteration (Halko, Martinsson, Tropp 2011):
+/// `Y = D_s^T D_s Omega = sum_b D_b^T (D_b Omega)`, `Q = qr(Y)`, `D_s Q = U S W^T`,
+/// directions `Q W`, energies `weight * s^2`; the sketch width `l` doubles from 64 until the
+/// energy outside it is below `allowance`, as in the exact path. `O(S R l)` a try: linear in
+/// P; memory a few R x l matrices and one block. Returns (directions, energies, total
+/// energy), or `None` when the width reaches 4/5 of the rows (a basis would gain nothing).
 fn randomized_directions(
-    ds: &DMatrix<f64>,
+    count: usize,
+    rows: usize,
+    rows_of: impl Fn(usize, usize) -> DMatrix<f64>,
     weight: f64,
     allowance: f64,
 ) -> Option<(DMatrix<f64>, Vec<f64>, f64)> {
-    let rows = ds.ncols();
-    let total = ds.norm_squared() * weight;
+    let blocks: Vec<(usize, usize)> = (0..count)
+        .step_by(SAMPLE_BLOCK)
+        .map(|s| (s, SAMPLE_BLOCK.min(count - s)))
+        .collect();
+    let total = blocks
+        .iter()
+        .map(|&(s, len)| rows_of(s, len).norm_squared())
+        .sum::<f64>()
+        * weight;
     // A fixed generator: the same basis on every run.
     let mut state = 0x9e37_79b9_7f4a_7c15u64;
     let mut gaussian = move || {
@@ -262,9 +286,38 @@ fn randomized_directions(
             return None;
         }
         let omega = DMatrix::from_fn(rows, width, |_, _| gaussian());
-        let y = ds.transpose() * (ds * omega);
+        let mut y = DMatrix::<f64>::zeros(rows, width);
+        for &(s, len) in &blocks {
+            let d = rows_of(s, len);
+            let dt = d.transpose();
+            // Each task owns a run of Y's columns: Y_c += D_b^T (D_b Omega_c).
+            y.as_mut_slice()
+                .par_chunks_mut(rows * SKETCH_CHUNK)
+                .enumerate()
+                .for_each(|(c, yc)| {
+                    let cols = yc.len() / rows;
+                    let z = &d * omega.columns(c * SKETCH_CHUNK, cols);
+                    let mut yc = DMatrixViewMut::from_slice(yc, rows, cols);
+                    yc.gemm(1.0, &dt, &z, 1.0);
+                });
+        }
+        drop(omega);
         let q = y.qr().q();
-        let b = ds * &q;
+        let mut b = DMatrix::<f64>::zeros(count, width);
+        for &(s, len) in &blocks {
+            let d = rows_of(s, len);
+            let parts: Vec<DMatrix<f64>> = (0..width.div_ceil(SKETCH_CHUNK))
+                .into_par_iter()
+                .map(|c| {
+                    let cols = SKETCH_CHUNK.min(width - c * SKETCH_CHUNK);
+                    &d * q.columns(c * SKETCH_CHUNK, cols)
+                })
+                .collect();
+            for (c, part) in parts.iter().enumerate() {
+                b.view_mut((s, c * SKETCH_CHUNK), (len, part.ncols()))
+                    .copy_from(part);
+            }
+        }
         let svd = b.svd(false, true);
         let energies: Vec<f64> = svd.singular_values.iter().map(|s| s * s * weight).collect();
         let captured: f64 = energies.iter().sum();
@@ -307,7 +360,8 @@ mod tests {
         // Allow the energy of the weakest 8 directions to be left out.
         let allowance = sigma[r - 8..].iter().map(|x| x * x * weight).sum::<f64>() * 1.01;
         let (directions, energies, found_total) =
-            randomized_directions(&ds, weight, allowance).expect("a basis");
+            randomized_directions(s, rows, |a, len| ds.rows(a, len).into_owned(), weight, allowance)
+                .expect("a basis");
         assert!((found_total - total).abs() < 1e-9 * total);
         for k in 0..r - 8 {
             let want = sigma[k] * sigma[k] * weight;
