@@ -204,6 +204,13 @@ fn outputs_replace_files_only_when_complete() {
     assert!(e.contains("truncated"), "{e}");
     let partial = flatskin::formats::read_pc2(&out).unwrap();
     assert!(partial.frames() > 0 && partial.frames() < 126);
+    // MDD, whose header lists every frame's time before the positions, the same frames.
+    let mdd = dir.path().join("out.mdd");
+    let e = flatskin_fails(&["decode", s(&cut), "-o", s(&mdd)]);
+    assert!(e.contains("truncated"), "{e}");
+    let (short, _) =
+        flatskin::formats::read_mdd(&mdd, flatskin::formats::MddRestFrame::Keep).unwrap();
+    assert_eq!(short.positions, partial.positions);
     // No temporary files are left behind.
     let names: Vec<String> = fs::read_dir(dir.path())
         .unwrap()

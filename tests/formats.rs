@@ -417,3 +417,74 @@ fn up_axis_is_a_rotation_not_a_mirror() {
     assert_eq!(a.rest, vec![[1.0, -3.0, 2.0]]);
     assert_eq!(a.frame(0), &[[1.0, -3.0, 2.0]]);
 }
+
+#[test]
+fn a_cache_written_frame_by_frame_that_stops_short_holds_the_frames_that_came() {
+    // Five frames declared, three written: the PC2 and MDD read back as three frames with
+    // their values and timing; an OBJ sequence has three files.
+    let dir = tempfile::tempdir().unwrap();
+    let n = 4;
+    let frame = |p: usize| -> Vec<[f32; 3]> {
+        (0..n)
+            .map(|i| [i as f32, p as f32 * 0.5, -(i as f32) - p as f32])
+            .collect()
+    };
+    let timing = flatskin::Timing {
+        start_frame: 10.0,
+        sample_rate: 1.0,
+        fps: 30.0,
+        ..flatskin::Timing::default()
+    };
+    for name in ["short.pc2", "short.mdd", "seq/f_%03d.obj"] {
+        let path = dir.path().join(name);
+        let mut w =
+            formats::CacheWriter::create(&path, n, 5, &timing, &[[0, 1, 2], [0, 2, 3]]).unwrap();
+        for p in 0..3 {
+            w.write_frame(&frame(p)).unwrap();
+        }
+        // A frame of the wrong size is refused, naming the file.
+        let e = w.write_frame(&frame(0)[..3]).unwrap_err().to_string();
+        assert!(e.contains(name.split('/').next().unwrap()), "{e}");
+        let files = w.finish().unwrap();
+        assert_eq!(files.len(), if name.starts_with("seq") { 3 } else { 1 });
+        let read = formats::read_cache(&path, &ReadOptions::default())
+            .unwrap()
+            .cache;
+        assert_eq!(read.frames(), 3, "{name}");
+        for p in 0..3 {
+            assert_eq!(read.frame(p), &frame(p)[..], "{name} frame {p}");
+        }
+        if name.ends_with("pc2") {
+            assert_eq!(read.timing.start_frame, 10.0);
+        }
+        if name.ends_with("mdd") {
+            assert!((read.timing.seconds(2) - timing.seconds(2)).abs() < 1e-6);
+        }
+    }
+    // No temporaries are left beside the files.
+    let left: Vec<_> = fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|f| f.ends_with(".partial"))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+    // A writer dropped before finishing leaves neither the file nor a temporary.
+    let path = dir.path().join("dropped.pc2");
+    let mut w = formats::CacheWriter::create(&path, n, 5, &timing, &[]).unwrap();
+    w.write_frame(&frame(0)).unwrap();
+    drop(w);
+    assert!(!path.exists());
+    assert_eq!(
+        fs::read_dir(dir.path())
+            .unwrap()
+            .filter(|e| e
+                .as_ref()
+                .unwrap()
+                .file_name()
+                .to_string_lossy()
+                .ends_with(".partial"))
+            .count(),
+        0
+    );
+}

@@ -78,7 +78,8 @@ impl Frames<'_> {
             Frames::Streamed(a) => {
                 let mut out = DMatrix::<f64>::zeros(len, x.ncols());
                 for (r, l) in pieces(len, a.frames()) {
-                    out.rows_mut(r, l).copy_from(&(vertex_rows(a, s + r, l) * x));
+                    out.rows_mut(r, l)
+                        .copy_from(&(vertex_rows(a, s + r, l) * x));
                 }
                 out
             }
@@ -282,7 +283,8 @@ mod tests {
                 let v = a.frame(f)[1050];
                 let m = &t[f * h + j];
                 for x in 0..3 {
-                    let u = m[4 * x] * r[0] + m[4 * x + 1] * r[1] + m[4 * x + 2] * r[2] + m[4 * x + 3];
+                    let u =
+                        m[4 * x] * r[0] + m[4 * x + 1] * r[1] + m[4 * x + 2] * r[2] + m[4 * x + 3];
                     b += u * v[x] as f64;
                 }
             }
@@ -304,7 +306,10 @@ mod tests {
     fn a_long_clip_is_converted_in_pieces_with_the_same_products() {
         // 3P = 9,000 values a vertex: a 512-vertex block is converted 466 vertices at a time.
         let (n, p, h) = (600, 3000, 2);
-        assert_eq!(pieces(512, p).collect::<Vec<_>>(), vec![(0, 466), (466, 46)]);
+        assert_eq!(
+            pieces(512, p).collect::<Vec<_>>(),
+            vec![(0, 466), (466, 46)]
+        );
         let a = clip(n, p);
         let held = DMatrix::<f64>::from_fn(3 * p, n, |row, i| a.frame(row / 3)[i][row % 3] as f64);
         let mut rng = SplitMix(5);

@@ -359,9 +359,14 @@ mod tests {
         let total: f64 = sigma.iter().map(|x| x * x * weight).sum();
         // Allow the energy of the weakest 8 directions to be left out.
         let allowance = sigma[r - 8..].iter().map(|x| x * x * weight).sum::<f64>() * 1.01;
-        let (directions, energies, found_total) =
-            randomized_directions(s, rows, |a, len| ds.rows(a, len).into_owned(), weight, allowance)
-                .expect("a basis");
+        let (directions, energies, found_total) = randomized_directions(
+            s,
+            rows,
+            |a, len| ds.rows(a, len).into_owned(),
+            weight,
+            allowance,
+        )
+        .expect("a basis");
         assert!((found_total - total).abs() < 1e-9 * total);
         for k in 0..r - 8 {
             let want = sigma[k] * sigma[k] * weight;

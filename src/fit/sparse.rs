@@ -460,7 +460,15 @@ pub(crate) fn fit(
                 *r = rest_from_products(r, &next[i], m, h, products, i);
             });
         }
-        let transforms = fit_handles(kind, &rest, &next, animation, Frames::Held(&frames), h, transforms);
+        let transforms = fit_handles(
+            kind,
+            &rest,
+            &next,
+            animation,
+            Frames::Held(&frames),
+            h,
+            transforms,
+        );
         let moments = moments_of(&transforms);
         let e = energy_from(&moments, &rest, &next, &norms, h);
         (rest, next, transforms, e, moments)

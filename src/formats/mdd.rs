@@ -10,7 +10,7 @@ use std::fs::File;
 use std::io::Read;
 use std::path::Path;
 
-use byteorder::{BigEndian, ByteOrder, WriteBytesExt};
+use byteorder::{BigEndian, ByteOrder};
 
 use super::{FormatError, MddRestFrame, Problem, invalid, io_err};
 use crate::animation::{Cache, Timing};
@@ -166,19 +166,5 @@ fn timing_from_times(times: &[f32], frame_times: Option<Vec<f32>>) -> Timing {
 /// Writes an MDD file. Frame times are the stored ones when the cache came from an MDD with
 /// as many times as frames, else `Timing::seconds(p)`.
 pub fn write_mdd(path: &Path, cache: &Cache) -> Result<(), FormatError> {
-    let frames = super::header_count(path, "numFrames", cache.frames())?;
-    let points = super::header_count(path, "numPoints", cache.vertices)?;
-    super::write_file(path, |w| {
-        w.write_i32::<BigEndian>(frames)?;
-        w.write_i32::<BigEndian>(points)?;
-        for p in 0..cache.frames() {
-            w.write_f32::<BigEndian>(cache.timing.seconds(p))?;
-        }
-        for v in &cache.positions {
-            for c in v {
-                w.write_f32::<BigEndian>(*c)?;
-            }
-        }
-        Ok(())
-    })
+    super::write_frames(super::CacheKind::Mdd, path, cache, &[]).map(|_| ())
 }

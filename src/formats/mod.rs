@@ -13,6 +13,7 @@ mod ogawa;
 pub mod pc2;
 pub mod sequence;
 pub mod usd;
+mod writer;
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -28,6 +29,7 @@ pub use obj::{read_obj, write_obj};
 pub use pc2::{read_pc2, write_pc2};
 pub use sequence::{read_sequence, write_sequence};
 pub use usd::read_usd;
+pub use writer::CacheWriter;
 
 /// An error while reading or writing a file; it always names the file.
 #[derive(Debug, thiserror::Error)]
@@ -239,34 +241,31 @@ pub fn write_file<T>(
     path: &Path,
     write: impl FnOnce(&mut std::io::BufWriter<std::fs::File>) -> std::io::Result<T>,
 ) -> Result<T, FormatError> {
-    let name = path
-        .file_name()
-        .ok_or_else(|| {
-            io_err(
-                path,
-                std::io::Error::new(std::io::ErrorKind::InvalidInput, "not a file name"),
-            )
-        })?
-        .to_string_lossy();
-    let folder = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let temporary = folder.join(format!(".{name}.{}.partial", std::process::id()));
-    let result = (|| {
-        let file = std::fs::File::create(&temporary)?;
-        let mut w = std::io::BufWriter::new(file);
-        let value = write(&mut w)?;
-        std::io::Write::flush(&mut w)?;
-        w.get_ref().sync_all()?;
-        drop(w);
-        std::fs::rename(&temporary, path)?;
-        Ok(value)
-    })();
-    result.map_err(|e| {
-        let _ = std::fs::remove_file(&temporary);
-        io_err(path, e)
-    })
+    let mut partial = writer::Partial::create(path)?;
+    let value = write(partial.file()).map_err(|e| io_err(path, e))?;
+    partial.commit().map_err(|e| io_err(path, e))?;
+    Ok(value)
+}
+
+/// Writes a whole cache in the format `kind` through a [`CacheWriter`].
+pub(crate) fn write_frames(
+    kind: CacheKind,
+    path: &Path,
+    cache: &Cache,
+    triangles: &[[u32; 3]],
+) -> Result<Vec<PathBuf>, FormatError> {
+    let mut w = CacheWriter::of_kind(
+        kind,
+        path,
+        cache.vertices,
+        cache.frames(),
+        &cache.timing,
+        triangles,
+    )?;
+    for p in 0..cache.frames() {
+        w.write_frame(cache.frame(p))?;
+    }
+    w.finish()
 }
 
 pub(crate) fn invalid(path: &Path, problem: Problem) -> FormatError {
@@ -731,17 +730,7 @@ pub fn write_cache(
     cache: &Cache,
     triangles: &[[u32; 3]],
 ) -> Result<Vec<PathBuf>, FormatError> {
-    match CacheKind::of_output(path)? {
-        CacheKind::Pc2 => write_pc2(path, cache).map(|_| vec![path.to_path_buf()]),
-        CacheKind::Mdd => write_mdd(path, cache).map(|_| vec![path.to_path_buf()]),
-        CacheKind::ObjSequence => write_sequence(path, cache, triangles),
-        CacheKind::Alembic | CacheKind::Gltf | CacheKind::Usd => Err(invalid(
-            path,
-            Problem::UnknownFormat {
-                hint: "flatskin reads Alembic, glTF and USD caches but does not write them: write .pc2, .mdd or an OBJ sequence (or `flatskin export` for a skinned glTF)",
-            },
-        )),
-    }
+    write_frames(CacheKind::of_output(path)?, path, cache, triangles)
 }
 
 /// Where an animation comes from.

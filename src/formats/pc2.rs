@@ -5,10 +5,10 @@
 //! `numSamples * numPoints * 3` f32. The file size is exactly `32 + 12 * numPoints * numSamples`.
 
 use std::fs::File;
-use std::io::{Read, Write};
+use std::io::Read;
 use std::path::Path;
 
-use byteorder::{ByteOrder, LittleEndian, WriteBytesExt};
+use byteorder::{ByteOrder, LittleEndian};
 
 use super::{FormatError, Problem, invalid, io_err};
 use crate::animation::{Cache, Timing};
@@ -90,20 +90,5 @@ pub fn read_pc2(path: &Path) -> Result<Cache, FormatError> {
 
 /// Writes a PC2 file (version 1) with the cache's start frame and sample rate.
 pub fn write_pc2(path: &Path, cache: &Cache) -> Result<(), FormatError> {
-    let points = super::header_count(path, "numPoints", cache.vertices)?;
-    let samples = super::header_count(path, "numSamples", cache.frames())?;
-    super::write_file(path, |w| {
-        w.write_all(MAGIC)?;
-        w.write_i32::<LittleEndian>(1)?;
-        w.write_i32::<LittleEndian>(points)?;
-        w.write_f32::<LittleEndian>(cache.timing.start_frame)?;
-        w.write_f32::<LittleEndian>(cache.timing.sample_rate)?;
-        w.write_i32::<LittleEndian>(samples)?;
-        for v in &cache.positions {
-            for c in v {
-                w.write_f32::<LittleEndian>(*c)?;
-            }
-        }
-        Ok(())
-    })
+    super::write_frames(super::CacheKind::Pc2, path, cache, &[]).map(|_| ())
 }

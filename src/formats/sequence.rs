@@ -286,16 +286,7 @@ pub fn write_sequence(
     cache: &Cache,
     triangles: &[[u32; 3]],
 ) -> Result<Vec<PathBuf>, FormatError> {
-    let names = sequence_names(target, cache.frames(), &cache.timing);
-    for (p, path) in names.iter().enumerate() {
-        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty())
-            && (p == 0 || !parent.is_dir())
-        {
-            std::fs::create_dir_all(parent).map_err(|e| io_err(parent, e))?;
-        }
-        super::obj::write_obj(path, cache.frame(p), triangles)?;
-    }
-    Ok(names)
+    super::write_frames(super::CacheKind::ObjSequence, target, cache, triangles)
 }
 
 #[cfg(test)]

@@ -1033,6 +1033,10 @@ fn encode(
     } else {
         let a = input.load()?;
         let fitted = fit_loaded(&a, args, quiet || as_json, false)?;
+        summary.insert(
+            "fit_seconds".into(),
+            json!(fitted.report.seconds.iter().sum::<f64>()),
+        );
         let rig = &fitted.rig;
         let measured = if coding.lossless {
             summary.insert("coding".into(), json!("lossless"));
@@ -1099,6 +1103,7 @@ fn encode(
             ("max_err_pct_diag", json!(r.max_err_pct_diag)),
             ("seconds", json!(seconds)),
             ("decode_fps", json!(p as f64 / measured.decode_seconds)),
+            ("peak_memory_mib", json!(peak_memory_mib())),
         ] {
             summary.insert(k.into(), v);
         }
@@ -1108,14 +1113,19 @@ fn encode(
             .get("chosen")
             .and_then(|c| c["layout"].as_str())
             .unwrap_or("rig");
+        let fit_seconds = summary
+            .get("fit_seconds")
+            .and_then(|s| s.as_f64())
+            .map_or(String::new(), |s| format!(" (fit {s:.2} s)"));
+        let seconds = format!("{seconds:.2} s{fit_seconds}");
         if layout == "positions" {
             eprintln!(
-                "encoded {n} vertices x {p} frames as positions in {seconds:.2} s: {bytes} bytes, {:.3} bpfv",
+                "encoded {n} vertices x {p} frames as positions in {seconds}: {bytes} bytes, {:.3} bpfv",
                 measured.bpfv
             );
         } else {
             eprintln!(
-                "encoded {n} vertices x {p} frames with {h} handles in {seconds:.2} s: {bytes} bytes, {:.3} bpfv ({:.3} in HIS's convention)",
+                "encoded {n} vertices x {p} frames with {h} handles in {seconds}: {bytes} bytes, {:.3} bpfv ({:.3} in HIS's convention)",
                 measured.bpfv,
                 metrics::bpfv_his(h, n, p)
             );
@@ -1164,6 +1174,9 @@ fn encode(
             "decoded: E_RMS {:.4} (centered {:.4}), KG {:.4} %, max {:.4} % of diagonal",
             r.erms, r.erms_centered, r.kg, r.max_err_pct_diag
         );
+        if let Some(mib) = peak_memory_mib() {
+            eprintln!("peak memory: {mib} MiB");
+        }
         eprintln!("wrote {}", output.display());
     }
     Ok(())
@@ -1202,32 +1215,41 @@ fn parse_range(s: &str) -> std::result::Result<FrameRange, String> {
 /// Decodes frames `from..to` of an open decoder (frames before `from` are skipped without
 /// skinning, for a reader that cannot seek), returning their positions and the error that
 /// stopped decoding, if any.
+/// Why [`decode_frames`] stopped early.
+enum Stopped {
+    /// The file: truncated or corrupt past this point.
+    Decoding(flatskin::DecodeError),
+    /// The output could not be written.
+    Writing(formats::FormatError),
+}
+
+/// Decodes frames `from..to`, handing each to `write` as it comes out (no frame is kept).
 fn decode_frames<R: std::io::Read>(
     decoder: &mut flatskin::Decoder<R>,
     from: usize,
     to: usize,
-) -> (Vec<[f32; 3]>, Option<flatskin::DecodeError>) {
+    mut write: impl FnMut(&[[f32; 3]]) -> Result<(), formats::FormatError>,
+) -> Result<(), Stopped> {
     let n = decoder.header().vertices();
     let h = decoder.header().handles();
     let mut frame = vec![[0f32; 3]; n];
     let mut matrices = vec![[0f32; 12]; h];
-    let mut positions = Vec::new();
     // Without a seek (standard input), skip to `from` without skinning.
     while decoder.position() < from {
         match decoder.next_handles(&mut matrices) {
             Ok(Some(_)) => {}
-            Ok(None) => return (positions, None),
-            Err(e) => return (positions, Some(e)),
+            Ok(None) => return Ok(()),
+            Err(e) => return Err(Stopped::Decoding(e)),
         }
     }
     while decoder.position() < to {
         match decoder.next_frame(&mut frame) {
-            Ok(Some(_)) => positions.extend_from_slice(&frame),
+            Ok(Some(_)) => write(&frame).map_err(Stopped::Writing)?,
             Ok(None) => break,
-            Err(e) => return (positions, Some(e)),
+            Err(e) => return Err(Stopped::Decoding(e)),
         }
     }
-    (positions, None)
+    Ok(())
 }
 
 fn export(input: &Path, output: &Path) -> Result<()> {
@@ -1275,55 +1297,62 @@ fn decode(input: &Path, output: &Path, range: Option<FrameRange>) -> Result<()> 
         start: 0,
         end: None,
     });
-    let decoded = if stdin {
+    if stdin {
         let reader = std::io::BufReader::new(std::io::stdin().lock());
         let mut d = flatskin::Decoder::with_limits(reader, limits).with_context(|| name.clone())?;
-        let (header, triangles) = (d.header().clone(), d.triangles().map(<[_]>::to_vec));
-        let (from, to) = frame_span(&header, range, &name)?;
-        output::refuse_inputs(
-            &output::files_written(output, to - from, &header.timing().into())?,
-            &inputs,
-        )?;
-        let (positions, failure) = decode_frames(&mut d, from, to);
-        (header, triangles, from, to, positions, failure)
+        write_decoded(&mut d, Ok(()), range, &name, output, &inputs)
     } else {
         let file = std::fs::File::open(input).with_context(|| name.clone())?;
         let reader = std::io::BufReader::new(file);
         let mut d = flatskin::Decoder::with_limits(reader, limits).with_context(|| name.clone())?;
-        let (header, triangles) = (d.header().clone(), d.triangles().map(<[_]>::to_vec));
-        let (from, to) = frame_span(&header, range, &name)?;
-        output::refuse_inputs(
-            &output::files_written(output, to - from, &header.timing().into())?,
-            &inputs,
-        )?;
+        let from = range.start.min(d.header().frames());
         let seeked = if from > 0 { d.seek(from) } else { Ok(()) };
-        let (positions, failure) = match seeked {
-            Ok(()) => decode_frames(&mut d, from, to),
-            Err(e) => (Vec::new(), Some(e)),
-        };
-        (header, triangles, from, to, positions, failure)
-    };
-    let (header, triangles, from, to, positions, failure) = decoded;
+        write_decoded(&mut d, seeked, range, &name, output, &inputs)
+    }
+}
+
+/// Decodes the frames `range` asks for from `d` (already sought to its start, with
+/// `seeked` the outcome) and writes them to `output` as they come out: none is held beyond
+/// the one in hand. A decoding failure still writes the complete frames before it.
+fn write_decoded<R: std::io::Read>(
+    d: &mut flatskin::Decoder<R>,
+    seeked: Result<(), flatskin::DecodeError>,
+    range: FrameRange,
+    name: &str,
+    output: &Path,
+    inputs: &[PathBuf],
+) -> Result<()> {
+    let (header, triangles) = (d.header().clone(), d.triangles().map(<[_]>::to_vec));
+    let (from, to) = frame_span(&header, range, name)?;
+    let mut timing: flatskin::Timing = header.timing().into();
+    timing.start_frame = timing.frame_number(from) as f32;
+    output::refuse_inputs(&output::files_written(output, to - from, &timing)?, inputs)?;
     let n = header.vertices();
-    let frames = positions.len() / n;
+    let mut writer = formats::CacheWriter::create(
+        output,
+        n,
+        to - from,
+        &timing,
+        triangles.as_deref().unwrap_or(&[]),
+    )?;
+    let stopped = match seeked {
+        Ok(()) => decode_frames(d, from, to, |frame| writer.write_frame(frame)).err(),
+        Err(e) => Some(Stopped::Decoding(e)),
+    };
+    let frames = writer.written();
+    if let Some(Stopped::Writing(e)) = stopped {
+        return Err(anyhow::Error::new(e));
+    }
     if frames > 0 {
-        let mut timing: flatskin::Timing = header.timing().into();
-        timing.start_frame = (timing.frame_number(from)) as f32;
-        let cache = flatskin::Cache {
-            vertices: n,
-            positions,
-            timing,
-        };
-        formats::write_cache(output, &cache, triangles.as_deref().unwrap_or(&[]))?;
+        writer.finish()?;
         eprintln!(
             "wrote {frames} frames ({from}..{}) of {n} vertices to {}",
             from + frames,
             output.display()
         );
     }
-    match failure {
-        None => Ok(()),
-        Some(e) => Err(anyhow::Error::new(e).context(format!(
+    match stopped {
+        Some(Stopped::Decoding(e)) => Err(anyhow::Error::new(e).context(format!(
             "{name}: decoding stopped after {frames} of {} frames{}",
             to - from,
             if frames > 0 {
@@ -1332,6 +1361,7 @@ fn decode(input: &Path, output: &Path, range: Option<FrameRange>) -> Result<()> 
                 ""
             }
         ))),
+        _ => Ok(()),
     }
 }
 
@@ -1489,4 +1519,13 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// The process's peak resident memory in MiB (Linux: `VmHWM` of /proc/self/status), or
+/// `None` where the system does not say.
+fn peak_memory_mib() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib.div_ceil(1024))
 }

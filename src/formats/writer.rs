@@ -1,0 +1,302 @@
+//! Writing a cache frame by frame ([`CacheWriter`]): PC2, MDD and OBJ sequences, with no
+//! more than one frame held, so a decoder can write frames as they come out. Files appear
+//! whole or not at all: PC2 and MDD are written to a temporary file beside the target and
+//! renamed into place by [`CacheWriter::finish`] (dropped unfinished, the temporary is
+//! removed); an OBJ sequence writes each frame's file the same way.
+//!
+//! A writer declares its frame count up front (PC2 and MDD headers carry it). When fewer
+//! frames arrive, for instance because the decoding stopped at a truncated file, `finish`
+//! writes a file of the frames that did arrive: PC2 has its sample count rewritten in place;
+//! MDD, whose frame times precede the positions, is copied once more with the shorter table.
+
+use std::fs::File;
+use std::io::{BufWriter, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+
+use byteorder::{BigEndian, LittleEndian, WriteBytesExt};
+
+use super::sequence::sequence_names;
+use super::{CacheKind, FormatError, Problem, invalid, io_err};
+use crate::animation::Timing;
+
+/// A file being written under a temporary name beside its target.
+pub(crate) struct Partial {
+    target: PathBuf,
+    temporary: PathBuf,
+    file: Option<BufWriter<File>>,
+}
+
+impl Partial {
+    /// Creates the temporary file for `target`.
+    pub(crate) fn create(target: &Path) -> Result<Partial, FormatError> {
+        let name = target
+            .file_name()
+            .ok_or_else(|| {
+                io_err(
+                    target,
+                    std::io::Error::new(std::io::ErrorKind::InvalidInput, "not a file name"),
+                )
+            })?
+            .to_string_lossy();
+        let folder = target
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        // Unique within the process too: a writer may copy one temporary into another.
+        static SERIAL: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let serial = SERIAL.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let temporary = folder.join(format!(".{name}.{}.{serial}.partial", std::process::id()));
+        let file = File::create(&temporary).map_err(|e| io_err(target, e))?;
+        Ok(Partial {
+            target: target.to_path_buf(),
+            temporary,
+            file: Some(BufWriter::new(file)),
+        })
+    }
+
+    /// The buffered file.
+    pub(crate) fn file(&mut self) -> &mut BufWriter<File> {
+        self.file.as_mut().expect("open until committed")
+    }
+
+    /// Flushes, syncs and renames the file into place.
+    pub(crate) fn commit(mut self) -> std::io::Result<()> {
+        let mut w = self.file.take().expect("open until committed");
+        w.flush()?;
+        w.get_ref().sync_all()?;
+        drop(w);
+        std::fs::rename(&self.temporary, &self.target)
+    }
+}
+
+impl Drop for Partial {
+    fn drop(&mut self) {
+        if self.file.take().is_some() || self.temporary.exists() {
+            let _ = std::fs::remove_file(&self.temporary);
+        }
+    }
+}
+
+/// Where the frames go.
+enum Sink {
+    Pc2(Partial),
+    Mdd(Partial),
+    Sequence {
+        names: Vec<PathBuf>,
+        triangles: Vec<[u32; 3]>,
+    },
+}
+
+/// A cache written frame by frame (see the module documentation).
+pub struct CacheWriter {
+    path: PathBuf,
+    sink: Sink,
+    vertices: usize,
+    declared: usize,
+    written: usize,
+}
+
+/// PC2 header bytes before the sample count.
+const PC2_SAMPLES_AT: u64 = 28;
+
+impl CacheWriter {
+    /// Starts writing `frames` frames of `vertices` vertices to `path` (PC2, MDD, or an OBJ
+    /// sequence, which takes `triangles`; by the path as [`CacheKind::of_output`] reads it),
+    /// with the frame timing `timing` (PC2: start frame and rate; MDD: each frame's time;
+    /// a sequence: the frame numbers in its names).
+    pub fn create(
+        path: &Path,
+        vertices: usize,
+        frames: usize,
+        timing: &Timing,
+        triangles: &[[u32; 3]],
+    ) -> Result<CacheWriter, FormatError> {
+        let kind = CacheKind::of_output(path)?;
+        CacheWriter::of_kind(kind, path, vertices, frames, timing, triangles)
+    }
+
+    /// [`CacheWriter::create`] in the format `kind`, whatever the path's extension.
+    pub(crate) fn of_kind(
+        kind: CacheKind,
+        path: &Path,
+        vertices: usize,
+        frames: usize,
+        timing: &Timing,
+        triangles: &[[u32; 3]],
+    ) -> Result<CacheWriter, FormatError> {
+        let count = |what, value| super::header_count(path, what, value);
+        let sink = match kind {
+            CacheKind::Pc2 => {
+                let (points, samples) =
+                    (count("numPoints", vertices)?, count("numSamples", frames)?);
+                let mut partial = Partial::create(path)?;
+                let w = partial.file();
+                (|| {
+                    w.write_all(b"POINTCACHE2\0")?;
+                    w.write_i32::<LittleEndian>(1)?;
+                    w.write_i32::<LittleEndian>(points)?;
+                    w.write_f32::<LittleEndian>(timing.start_frame)?;
+                    w.write_f32::<LittleEndian>(timing.sample_rate)?;
+                    w.write_i32::<LittleEndian>(samples)
+                })()
+                .map_err(|e| io_err(path, e))?;
+                Sink::Pc2(partial)
+            }
+            CacheKind::Mdd => {
+                let (points, count) = (count("numPoints", vertices)?, count("numFrames", frames)?);
+                let mut partial = Partial::create(path)?;
+                let w = partial.file();
+                (|| {
+                    w.write_i32::<BigEndian>(count)?;
+                    w.write_i32::<BigEndian>(points)?;
+                    for p in 0..frames {
+                        w.write_f32::<BigEndian>(timing.seconds(p))?;
+                    }
+                    Ok(())
+                })()
+                .map_err(|e| io_err(path, e))?;
+                Sink::Mdd(partial)
+            }
+            CacheKind::ObjSequence => Sink::Sequence {
+                names: sequence_names(path, frames, timing),
+                triangles: triangles.to_vec(),
+            },
+            CacheKind::Alembic | CacheKind::Gltf | CacheKind::Usd => {
+                return Err(invalid(
+                    path,
+                    Problem::UnknownFormat {
+                        hint: "flatskin reads Alembic, glTF and USD caches but does not write them: write .pc2, .mdd or an OBJ sequence (or `flatskin export` for a skinned glTF)",
+                    },
+                ));
+            }
+        };
+        Ok(CacheWriter {
+            path: path.to_path_buf(),
+            sink,
+            vertices,
+            declared: frames,
+            written: 0,
+        })
+    }
+
+    /// Frames written so far.
+    pub fn written(&self) -> usize {
+        self.written
+    }
+
+    /// Writes the next frame (`vertices` positions); refuses a frame of another size or one
+    /// past the declared count.
+    pub fn write_frame(&mut self, frame: &[[f32; 3]]) -> Result<(), FormatError> {
+        if frame.len() != self.vertices || self.written >= self.declared {
+            return Err(io_err(
+                &self.path,
+                std::io::Error::new(
+                    std::io::ErrorKind::InvalidInput,
+                    format!(
+                        "frame {} of {} vertices, for a cache of {} frames of {} vertices",
+                        self.written,
+                        frame.len(),
+                        self.declared,
+                        self.vertices
+                    ),
+                ),
+            ));
+        }
+        let path = &self.path;
+        match &mut self.sink {
+            Sink::Pc2(partial) => {
+                write_floats::<LittleEndian>(partial.file(), frame).map_err(|e| io_err(path, e))?
+            }
+            Sink::Mdd(partial) => {
+                write_floats::<BigEndian>(partial.file(), frame).map_err(|e| io_err(path, e))?
+            }
+            Sink::Sequence { names, triangles } => {
+                let name = &names[self.written];
+                if let Some(parent) = name.parent().filter(|p| !p.as_os_str().is_empty())
+                    && (self.written == 0 || !parent.is_dir())
+                {
+                    std::fs::create_dir_all(parent).map_err(|e| io_err(parent, e))?;
+                }
+                super::obj::write_obj(name, frame, triangles)?;
+            }
+        }
+        self.written += 1;
+        Ok(())
+    }
+
+    /// Completes the cache with the frames written (a shorter header when fewer than declared
+    /// arrived) and returns the files written.
+    pub fn finish(self) -> Result<Vec<PathBuf>, FormatError> {
+        let CacheWriter {
+            path,
+            sink,
+            vertices,
+            declared,
+            written,
+        } = self;
+        let short = written < declared;
+        let err = |e| io_err(&path, e);
+        match sink {
+            Sink::Pc2(mut partial) => {
+                if short {
+                    let w = partial.file();
+                    w.flush().map_err(err)?;
+                    let f = w.get_mut();
+                    f.seek(SeekFrom::Start(PC2_SAMPLES_AT)).map_err(err)?;
+                    f.write_i32::<LittleEndian>(written as i32).map_err(err)?;
+                    f.seek(SeekFrom::End(0)).map_err(err)?;
+                }
+                partial.commit().map_err(err)?;
+                Ok(vec![path])
+            }
+            Sink::Mdd(mut partial) => {
+                if !short {
+                    partial.commit().map_err(err)?;
+                    return Ok(vec![path]);
+                }
+                // Copy header, the first `written` times and the frames into a new file.
+                partial.file().flush().map_err(err)?;
+                let mut old = File::open(&partial.temporary).map_err(err)?;
+                let mut times = vec![0u8; 4 * written];
+                old.seek(SeekFrom::Start(8)).map_err(err)?;
+                std::io::Read::read_exact(&mut old, &mut times).map_err(err)?;
+                old.seek(SeekFrom::Start(8 + 4 * declared as u64))
+                    .map_err(err)?;
+                drop(partial.file.take());
+                let mut fresh = Partial::create(&path)?;
+                let w = fresh.file();
+                w.write_i32::<BigEndian>(written as i32).map_err(err)?;
+                w.write_i32::<BigEndian>(vertices as i32).map_err(err)?;
+                w.write_all(&times).map_err(err)?;
+                let bytes = 12 * (vertices * written) as u64;
+                let copied =
+                    std::io::copy(&mut std::io::Read::take(&mut old, bytes), w).map_err(err)?;
+                if copied != bytes {
+                    return Err(err(std::io::ErrorKind::UnexpectedEof.into()));
+                }
+                drop(old);
+                drop(partial);
+                fresh.commit().map_err(err)?;
+                Ok(vec![path])
+            }
+            Sink::Sequence { mut names, .. } => {
+                names.truncate(written);
+                Ok(names)
+            }
+        }
+    }
+}
+
+/// A frame's coordinates as f32 in byte order `B`, into one buffer and one write.
+fn write_floats<B: byteorder::ByteOrder>(
+    w: &mut impl Write,
+    frame: &[[f32; 3]],
+) -> std::io::Result<()> {
+    let mut bytes = vec![0u8; 12 * frame.len()];
+    for (chunk, v) in bytes.chunks_exact_mut(12).zip(frame) {
+        for a in 0..3 {
+            B::write_f32(&mut chunk[4 * a..4 * a + 4], v[a]);
+        }
+    }
+    w.write_all(&bytes)
+}
