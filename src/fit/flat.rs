@@ -124,7 +124,7 @@ pub(crate) fn local_step(
 ) -> Local {
     let h = handles_of(w);
     let n = pb.vertices;
-    let dw = linalg::mul_tn_wide(w, &pb.data_t); // 4h x N: vertex i's column is contiguous
+    let wt = w.transpose();
     let blocks = gram_blocks(&(w.transpose() * w), h);
     let mut z = vec![0f64; n * h];
     let mut s = vec![1f64; n];
@@ -135,6 +135,8 @@ pub(crate) fn local_step(
         .zip(new_rest.par_chunks_mut(CHUNK))
         .enumerate()
         .map(|(chunk, ((z, s), new_rest))| {
+            // W^T d_i for the chunk's vertices (4h x len; vertex i's column is contiguous).
+            let dw = &wt * pb.data_t.columns(chunk * CHUNK, s.len()).map(f64::from);
             let mut gram = vec![0f64; h * h];
             let mut l = vec![0f64; h * h];
             let mut rhs = vec![0f64; h];
@@ -157,7 +159,7 @@ pub(crate) fn local_step(
                         *g += coef * k;
                     }
                 }
-                let col = dw.column(i);
+                let col = dw.column(local);
                 for j in 0..h {
                     rhs[j] = (0..4).map(|b| r[b] * col[b * h + j]).sum();
                 }
@@ -172,7 +174,7 @@ pub(crate) fn local_step(
                 let zb: f64 = zi.iter().zip(&rhs).map(|(a, b)| a * b).sum();
                 let mut e = zgz - 2.0 * zb + pb.norms[i];
                 if update_rest {
-                    let col = dw.column(i);
+                    let col = dw.column(local);
                     if let Some((moved, e_moved)) =
                         best_rest(&blocks, col.as_slice(), zi, h, pb.norms[i], &mut tmp)
                         && e_moved < e
@@ -236,6 +238,19 @@ fn best_rest(
     e.is_finite().then_some(([r[0], r[1], r[2], 1.0], e))
 }
 
+/// Vertices per block of the global step's sums (fixed: the same result on any thread count).
+const GLOBAL_BLOCK: usize = 512;
+
+/// The global step's normal equations `(A, B)`, summed block by block.
+struct Normal(DMatrix<f64>, DMatrix<f64>);
+
+impl std::ops::AddAssign for Normal {
+    fn add_assign(&mut self, other: Normal) {
+        self.0 += other.0;
+        self.1 += other.1;
+    }
+}
+
 /// The global step: the least-squares flat given affine weights `z` (row-major N x h).
 pub(crate) fn global_step(
     pb: &Problem<'_>,
@@ -246,31 +261,27 @@ pub(crate) fn global_step(
 ) -> DMatrix<f64> {
     let n = pb.vertices;
     let hh = 4 * h;
-    let mut u = DMatrix::zeros(n, hh);
-    u.as_mut_slice()
-        .par_chunks_mut(n)
-        .enumerate()
-        .for_each(|(c, col)| {
-            let (b, j) = (c / h, c % h);
-            for (i, x) in col.iter_mut().enumerate() {
-                *x = rest[i][b] * z[i * h + j];
-            }
+    // A = U^T S U and the right-hand sides D~^T S U (K x 4h), U[i, b h + j] = r_ib z_ij,
+    // summed over blocks of vertices: no N x 4h matrix is formed.
+    let zero = Normal(
+        DMatrix::zeros(hh, hh),
+        DMatrix::zeros(pb.data_t.nrows(), hh),
+    );
+    let Normal(a, rhs) = linalg::block_sum(n, GLOBAL_BLOCK, zero, |s0, len| {
+        let u = DMatrix::from_fn(len, hh, |r, c| {
+            let (i, b, j) = (s0 + r, c / h, c % h);
+            rest[i][b] * z[i * h + j]
         });
-    let weighted = s.iter().any(|&v| v != 1.0);
-    let su = if weighted {
         let mut su = u.clone();
-        for (i, &si) in s.iter().enumerate() {
-            su.row_mut(i).scale_mut(si);
+        for r in 0..len {
+            if s[s0 + r] != 1.0 {
+                su.row_mut(r).scale_mut(s[s0 + r]);
+            }
         }
-        Some(su)
-    } else {
-        None
-    };
-    let su_ref = su.as_ref().unwrap_or(&u);
-    let a = linalg::mul_tn(&u, su_ref);
-    let mut rhs = linalg::mul_wide_tall(&pb.data_t, su_ref).transpose(); // 4h x K
-    drop(su);
-    drop(u);
+        let rhs = pb.data_t.columns(s0, len).map(f64::from) * &su;
+        Normal(u.transpose() * su, rhs)
+    });
+    let mut rhs = rhs.transpose(); // 4h x K
     let a_rows: Vec<f64> = a.iter().copied().collect(); // symmetric: col-major = row-major
     let mut l = vec![0f64; hh * hh];
     linalg::cholesky_ridge(&a_rows, hh, &mut l);

@@ -15,15 +15,12 @@
 use nalgebra::{DMatrix, Matrix3, Vector3};
 use rayon::prelude::*;
 
+use super::linalg;
 use crate::animation::Animation;
 
 /// Vertices per block. Fixed, so that sums over blocks, taken in order, do not depend on the
 /// thread count.
 pub(crate) const BLOCK: usize = 512;
-
-/// Blocks whose contributions are computed at once before being added, in order, to a sum
-/// (bounds the memory of a reduction to this many partial results).
-const GROUP: usize = 4;
 
 /// f64 values of the frames converted at once per block at most (32 MiB): a streamed block of
 /// a long clip is converted a few hundred vertices at a time.
@@ -217,25 +214,14 @@ pub(crate) fn rest_from_products(
     }
 }
 
-/// `sum_b part(s_b, len_b)` over the vertex blocks, added in block order, with at most
-/// [`GROUP`] parts in memory at once.
+/// `sum_b part(s_b, len_b)` over the vertex blocks, added in block order, with a few parts
+/// in memory at once ([`linalg::block_sum`]).
 pub(crate) fn block_sum<T: Send + std::ops::AddAssign>(
     n: usize,
     zero: T,
     part: impl Fn(usize, usize) -> T + Sync,
 ) -> T {
-    let blocks = n.div_ceil(BLOCK);
-    let mut total = zero;
-    for group in (0..blocks).step_by(GROUP) {
-        let parts: Vec<T> = (group..blocks.min(group + GROUP))
-            .into_par_iter()
-            .map(|b| part(b * BLOCK, BLOCK.min(n - b * BLOCK)))
-            .collect();
-        for p in parts {
-            total += p;
-        }
-    }
-    total
+    linalg::block_sum(n, BLOCK, zero, part)
 }
 
 #[cfg(test)]

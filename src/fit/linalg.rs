@@ -8,39 +8,53 @@ use rayon::prelude::*;
 /// result, does not depend on the number of threads.
 const BLOCK: usize = 512;
 
-fn blocks(n: usize) -> Vec<(usize, usize)> {
-    (0..n.div_ceil(BLOCK))
-        .map(|b| (b * BLOCK, BLOCK.min(n - b * BLOCK)))
-        .collect()
+/// Blocks whose contributions are computed at once before being added, in order, to a sum
+/// (bounds the memory of a reduction to this many partial results).
+const GROUP: usize = 4;
+
+/// `sum_b part(s_b, len_b)` over the blocks of `block` items of `0..n`, added in block order
+/// (the same result on any thread count), with at most [`GROUP`] parts in memory at once.
+pub(crate) fn block_sum<T: Send + std::ops::AddAssign>(
+    n: usize,
+    block: usize,
+    zero: T,
+    part: impl Fn(usize, usize) -> T + Sync,
+) -> T {
+    let blocks = n.div_ceil(block);
+    let mut total = zero;
+    for group in (0..blocks).step_by(GROUP) {
+        let parts: Vec<T> = (group..blocks.min(group + GROUP))
+            .into_par_iter()
+            .map(|b| part(b * block, block.min(n - b * block)))
+            .collect();
+        for p in parts {
+            total += p;
+        }
+    }
+    total
 }
 
 /// `A^T B` for tall `A` and `B` (same rows), summed over fixed row blocks in order.
 pub fn mul_tn(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
     assert_eq!(a.nrows(), b.nrows());
-    let parts: Vec<DMatrix<f64>> = blocks(a.nrows())
-        .into_par_iter()
-        .map(|(s, len)| a.rows(s, len).transpose() * b.rows(s, len))
-        .collect();
-    let mut out = DMatrix::zeros(a.ncols(), b.ncols());
-    for part in parts {
-        out += part;
-    }
-    out
+    block_sum(
+        a.nrows(),
+        BLOCK,
+        DMatrix::zeros(a.ncols(), b.ncols()),
+        |s, len| a.rows(s, len).transpose() * b.rows(s, len),
+    )
 }
 
 /// `A B^T` for wide `A` and `B` (same columns, e.g. h x N), summed over fixed column blocks in
 /// order: no N x h transposed copy is made.
 pub fn mul_nt(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
     assert_eq!(a.ncols(), b.ncols());
-    let parts: Vec<DMatrix<f64>> = blocks(a.ncols())
-        .into_par_iter()
-        .map(|(s, len)| a.columns(s, len) * b.columns(s, len).transpose())
-        .collect();
-    let mut out = DMatrix::zeros(a.nrows(), b.nrows());
-    for part in parts {
-        out += part;
-    }
-    out
+    block_sum(
+        a.ncols(),
+        BLOCK,
+        DMatrix::zeros(a.nrows(), b.nrows()),
+        |s, len| a.columns(s, len) * b.columns(s, len).transpose(),
+    )
 }
 
 /// `sum_k a_k b_k`, with four partial sums so that it vectorises.
@@ -60,39 +74,6 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
         s += a[k] * b[k];
     }
     s
-}
-
-/// `A^T B` for wide `B` (K x N) split over its columns: `(A^T B)[:, blocks]`.
-pub fn mul_tn_wide(a: &DMatrix<f64>, b: &DMatrix<f32>) -> DMatrix<f64> {
-    let n = b.ncols();
-    let at = a.transpose();
-    let m = at.nrows();
-    let mut out = DMatrix::zeros(m, n);
-    out.as_mut_slice()
-        .par_chunks_mut(BLOCK * m)
-        .enumerate()
-        .for_each(|(k, chunk)| {
-            let s = k * BLOCK;
-            let len = chunk.len() / m;
-            let part = &at * b.columns(s, len).map(f64::from);
-            chunk.copy_from_slice(part.as_slice());
-        });
-    out
-}
-
-/// `A B` for wide `A` (K x N, stored in f32) and tall `B` (N x m), summed over fixed blocks
-/// of N in order.
-pub fn mul_wide_tall(a: &DMatrix<f32>, b: &DMatrix<f64>) -> DMatrix<f64> {
-    assert_eq!(a.ncols(), b.nrows());
-    let parts: Vec<DMatrix<f64>> = blocks(a.ncols())
-        .into_par_iter()
-        .map(|(s, len)| a.columns(s, len).map(f64::from) * b.rows(s, len))
-        .collect();
-    let mut out = DMatrix::zeros(a.nrows(), b.ncols());
-    for part in parts {
-        out += part;
-    }
-    out
 }
 
 /// In-place Cholesky `A = L L^T` of a row-major n x n SPD matrix (lower triangle written).
@@ -205,12 +186,8 @@ mod tests {
         let mut rng = SplitMix(1);
         let a = DMatrix::from_fn(5000, 7, |_, _| rng.normal());
         let b = DMatrix::from_fn(5000, 3, |_, _| rng.normal());
-        let c = DMatrix::from_fn(7, 4, |_, _| rng.normal());
         assert!((mul_tn(&a, &b) - a.tr_mul(&b)).amax() < 1e-9);
-        let wide = DMatrix::from_fn(3, 5000, |_, _| rng.normal() as f32);
-        let wide64 = wide.map(f64::from);
-        let k = c.rows(0, 3).into_owned(); // 3 x 4
-        assert!((mul_tn_wide(&k, &wide) - k.transpose() * &wide64).amax() < 1e-9);
-        assert!((mul_wide_tall(&wide, &a) - &wide64 * &a).amax() < 1e-9);
+        let (at, bt) = (a.transpose(), b.transpose());
+        assert!((mul_nt(&at, &bt) - &at * &b).amax() < 1e-9);
     }
 }

@@ -299,7 +299,7 @@ pub fn fit_with_progress(
     let mut seconds = [0f64; 4];
     let clock = Instant::now();
     progress(&report(Stage::LocalFits, 0, None));
-    let pb = Problem::new(animation, &rest);
+    let mut pb = Problem::new(animation, &rest);
     let rings = OneRings::new(pb.vertices, &animation.triangles);
     let fits = init::local_fits(&pb, &rings, params.handles);
     seconds[0] = clock.elapsed().as_secs_f64();
@@ -365,6 +365,9 @@ pub fn fit_with_progress(
 
     let clock = Instant::now();
     progress(&report(Stage::Simplex, iterations, Some(erms_flat)));
+    // The simplex works on the weights alone: the compressed data (as large as the clip)
+    // goes before it.
+    pb.release_data();
     let rest: Vec<[f32; 3]> = local
         .rest
         .iter()

@@ -99,6 +99,13 @@ impl<'a> Problem<'a> {
         pb
     }
 
+    /// Frees the compressed data (`data_t`, `norms`) once no step needs it; the
+    /// normalisation, the basis and the truncation stay.
+    pub fn release_data(&mut self) {
+        self.data_t = DMatrix::zeros(0, 0);
+        self.norms = Vec::new();
+    }
+
     /// Coordinate `row = 3p + a` of vertex `i`, normalised.
     #[inline]
     pub fn value(&self, i: usize, row: usize) -> f64 {

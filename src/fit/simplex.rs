@@ -394,7 +394,7 @@ fn sum_zero_basis(h: usize) -> DMatrix<f64> {
 pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[usize]) -> Simplex {
     let z = DMatrix::from_fn(h, n, |k, i| z_rows[i * h + k]);
     let mean = z.column_mean();
-    let mut zc = z.clone();
+    let mut zc = z;
     for mut col in zc.column_iter_mut() {
         col -= &mean;
     }
@@ -425,6 +425,7 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
     let v = sum_zero_basis(hp);
     let c = DMatrix::from_element(hp, 1, 1.0 / hp as f64);
     let mut coords = u.transpose() * &zc; // (h'-1) x N
+    drop(zc);
     for (r, s) in sigma.iter().enumerate() {
         coords.row_mut(r).scale_mut(1.0 / s);
     }
@@ -437,7 +438,6 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
     for mut col in zt.column_iter_mut() {
         col += &c;
     }
-    let zt_all = zt.clone();
     let mut sorted = norms.clone();
     sorted.sort_by(f64::total_cmp);
     let limit = OUTLIER_FACTOR * sorted[n / 2];
@@ -448,9 +448,10 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
     let kept: Vec<usize> = (0..n)
         .filter(|&i| norms[i] <= limit || enclose_anyway[i])
         .collect();
-    if kept.len() < n && kept.len() > hp {
-        zt = DMatrix::from_fn(hp, kept.len(), |r, c| zt_all[(r, kept[c])]);
-    }
+    // The cloud the simplex must enclose (all of `zt` unless some points are left out).
+    let enclosed = (kept.len() < n && kept.len() > hp)
+        .then(|| DMatrix::from_fn(hp, kept.len(), |r, c| zt[(r, kept[c])]));
+    let (zt_all, zt) = (&zt, enclosed.as_ref().unwrap_or(&zt));
     // Start from the original handles' simplex: vertex k is the image of e_k.
     let mut vertices = DMatrix::<f64>::identity(h, h);
     for mut col in vertices.column_iter_mut() {
@@ -473,23 +474,23 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
     // handles ended 300x the model's size away, so that every weight step cost 300x the error.
     let handles_start =
         if hp == h { vt.try_inverse() } else { None }.unwrap_or_else(|| DMatrix::identity(hp, hp));
-    let start = [handles_start, extreme_points(&zt)]
+    let start = [handles_start, extreme_points(zt)]
         .into_iter()
         .map(|mut q| {
-            push_facets(&mut q, &zt);
+            push_facets(&mut q, zt);
             let v = log_abs_det(&q).unwrap_or(f64::NEG_INFINITY);
             (q, v)
         })
         .max_by(|a, b| a.1.total_cmp(&b.1))
         .map(|(q, _)| q)
         .expect("two starts");
-    let (mut qt, iterations, start_log_det) = solve(&zt, start);
+    let (mut qt, iterations, start_log_det) = solve(zt, start);
     // Keep every column sum exactly one against round-off.
     for col in 0..hp {
         let fix = (1.0 - qt.column(col).sum()) / hp as f64;
         qt.column_mut(col).add_scalar_mut(fix);
     }
-    let w = &qt * &zt_all;
+    let w = &qt * zt_all;
     let mut weights = vec![0f64; n * hp];
     let mut outside = Vec::new();
     for i in 0..n {
