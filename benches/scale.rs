@@ -11,7 +11,9 @@
 //! of the decoded file), then the exponents `b` of `seconds ~ P^b` (samba rows) and
 //! `seconds ~ N^b` (elephant rows) by least squares on the logs.
 //!
-//! `cargo bench --bench scale` (FLATSKIN_CORPUS: where the corpus is, FLATSKIN_SCALE=full).
+//! `cargo bench --bench scale` (FLATSKIN_CORPUS: where the corpus is, FLATSKIN_SCALE=full);
+//! names after `--` encode only the clips whose label contains one of them
+//! (`cargo bench --bench scale -- "samba x8" "elephant s1"`).
 //! The machine should be otherwise idle: these are wall-clock seconds of single runs.
 
 use std::collections::HashMap;
@@ -154,6 +156,11 @@ fn exponent(points: &[(f64, f64)]) -> f64 {
 
 fn main() {
     let full = std::env::var("FLATSKIN_SCALE").is_ok_and(|v| v == "full");
+    let only: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with("--"))
+        .collect();
+    let wanted = |label: &str| only.is_empty() || only.iter().any(|o| label.contains(o.as_str()));
     let corpus = common::research_corpus();
     let dir = tempfile::tempdir().unwrap();
     let load = |clip: &str| {
@@ -179,12 +186,15 @@ fn main() {
             &[1, 2, 4, 8]
         };
         for &k in ks {
-            let cache = back_and_forth(&samba, k);
             let label = if k == 1 {
                 "samba".to_string()
             } else {
                 format!("samba x{k}")
             };
+            if !wanted(&label) {
+                continue;
+            }
+            let cache = back_and_forth(&samba, k);
             rows.push(run(
                 &label,
                 'P',
@@ -204,16 +214,28 @@ fn main() {
             timing: elephant.timing.clone(),
         };
         drop(elephant);
-        for level in 0..=levels {
-            if level > 0 {
-                (rest, triangles, cache) = subdivide(&rest, &triangles, &cache);
-            }
-            let label = if level == 0 {
+        let label = |level: usize| {
+            if level == 0 {
                 "elephant".to_string()
             } else {
                 format!("elephant s{level}")
-            };
-            rows.push(run(&label, 'N', dir.path(), &rest, &triangles, &cache));
+            }
+        };
+        let last = (0..=levels).filter(|&l| wanted(&label(l))).max();
+        for level in 0..=last.unwrap_or(0) {
+            if level > 0 {
+                (rest, triangles, cache) = subdivide(&rest, &triangles, &cache);
+            }
+            if wanted(&label(level)) {
+                rows.push(run(
+                    &label(level),
+                    'N',
+                    dir.path(),
+                    &rest,
+                    &triangles,
+                    &cache,
+                ));
+            }
         }
     }
     println!(

@@ -126,6 +126,9 @@ pub(crate) fn local_step(
     let n = pb.vertices;
     let wt = w.transpose();
     let blocks = gram_blocks(&(w.transpose() * w), h);
+    // The blocks as the columns of an h^2 x 10 matrix: a chunk's Gram matrices are one
+    // product with the chunk's coefficients r_b r_c (10 x len).
+    let stacked = DMatrix::from_fn(h * h, PAIRS.len(), |e, m| blocks[m][e]);
     let mut z = vec![0f64; n * h];
     let mut s = vec![1f64; n];
     let mut new_rest = rest.to_vec();
@@ -136,8 +139,14 @@ pub(crate) fn local_step(
         .enumerate()
         .map(|(chunk, ((z, s), new_rest))| {
             // W^T d_i for the chunk's vertices (4h x len; vertex i's column is contiguous).
-            let dw = &wt * pb.data_t.columns(chunk * CHUNK, s.len()).map(f64::from);
-            let mut gram = vec![0f64; h * h];
+            let start = chunk * CHUNK;
+            let dw = &wt * pb.data_t.columns(start, s.len()).map(f64::from);
+            // (G^T G)_jk = sum_{b <= c} r_b r_c K_bc[j, k], for every vertex of the chunk.
+            let coefs = DMatrix::from_fn(PAIRS.len(), s.len(), |m, c| {
+                let (r, (b, cc)) = (rest[start + c], PAIRS[m]);
+                r[b] * r[cc]
+            });
+            let grams = &stacked * coefs;
             let mut l = vec![0f64; h * h];
             let mut rhs = vec![0f64; h];
             let mut tmp = vec![0f64; h];
@@ -148,22 +157,15 @@ pub(crate) fn local_step(
                 .zip(new_rest.iter_mut())
                 .enumerate()
             {
-                let i = chunk * CHUNK + local;
+                let i = start + local;
                 let r = rest[i];
-                // (G^T G)_jk = sum_{b <= c} r_b r_c K_bc[j, k]
-                gram.fill(0.0);
-                for (m, block) in blocks.iter().enumerate() {
-                    let (b, c) = PAIRS[m];
-                    let coef = r[b] * r[c];
-                    for (g, k) in gram.iter_mut().zip(block) {
-                        *g += coef * k;
-                    }
-                }
+                let gram = grams.column(local);
+                let gram = gram.as_slice();
                 let col = dw.column(local);
                 for j in 0..h {
                     rhs[j] = (0..4).map(|b| r[b] * col[b * h + j]).sum();
                 }
-                linalg::cholesky_ridge(&gram, h, &mut l);
+                linalg::cholesky_ridge(gram, h, &mut l);
                 affine_solve(&l, h, &rhs, zi, &mut tmp);
                 // e = z^T G z - 2 z^T b + v^T v
                 let mut zgz = 0.0;

@@ -101,12 +101,14 @@ pub fn cholesky_solve(l: &[f64], n: usize, x: &mut [f64]) {
     for i in 0..n {
         x[i] = (x[i] - dot(&l[i * n..i * n + i], &x[..i])) / l[i * n + i];
     }
+    // L^T x = y by columns of L^T (rows of L, contiguous): x_i = y_i / L_ii, then
+    // y_k -= L_ik x_i for k < i.
     for i in (0..n).rev() {
-        let mut s = x[i];
-        for k in i + 1..n {
-            s -= l[k * n + i] * x[k];
+        let xi = x[i] / l[i * n + i];
+        x[i] = xi;
+        for (xk, lik) in x[..i].iter_mut().zip(&l[i * n..i * n + i]) {
+            *xk -= lik * xi;
         }
-        x[i] = s / l[i * n + i];
     }
 }
 
