@@ -12,7 +12,7 @@
 //! `seconds ~ N^b` (elephant rows) by least squares on the logs.
 //!
 //! `cargo bench --bench scale` (FLATSKIN_CORPUS: where the corpus is, FLATSKIN_SCALE=full);
-//! names after `--` encode only the clips whose label contains one of them
+//! names after `--` encode only the clips so named
 //! (`cargo bench --bench scale -- "samba x8" "elephant s1"`).
 //! The machine should be otherwise idle: these are wall-clock seconds of single runs.
 
@@ -160,7 +160,7 @@ fn main() {
         .skip(1)
         .filter(|a| !a.starts_with("--"))
         .collect();
-    let wanted = |label: &str| only.is_empty() || only.iter().any(|o| label.contains(o.as_str()));
+    let wanted = |label: &str| only.is_empty() || only.iter().any(|o| o == label);
     let corpus = common::research_corpus();
     let dir = tempfile::tempdir().unwrap();
     let load = |clip: &str| {
