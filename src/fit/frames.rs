@@ -22,10 +22,6 @@ use crate::animation::Animation;
 /// thread count.
 pub(crate) const BLOCK: usize = 512;
 
-/// f64 values of the frames converted at once per block at most (32 MiB): a streamed block of
-/// a long clip is converted a few hundred vertices at a time.
-const BLOCK_VALUES: usize = 1 << 22;
-
 /// Where the frames come from.
 #[derive(Clone, Copy)]
 pub(crate) enum Frames<'a> {
@@ -106,10 +102,10 @@ impl Frames<'_> {
     }
 }
 
-/// A block of `len` vertices cut into runs of at most [`BLOCK_VALUES`] values over `p`
-/// frames: (offset, length) pairs.
+/// A block of `len` vertices cut into runs of at most [`linalg::streamed_block`] vertices
+/// over `p` frames: (offset, length) pairs.
 fn pieces(len: usize, p: usize) -> impl Iterator<Item = (usize, usize)> {
-    let step = (BLOCK_VALUES / (3 * p).max(1)).clamp(16, BLOCK);
+    let step = linalg::streamed_block(3 * p, BLOCK);
     (0..len).step_by(step).map(move |r| (r, step.min(len - r)))
 }
 

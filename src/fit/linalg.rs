@@ -12,6 +12,15 @@ const BLOCK: usize = 512;
 /// (bounds the memory of a reduction to this many partial results).
 const GROUP: usize = 4;
 
+/// f64 values a streamed block converts at once, at most (32 MiB).
+const BLOCK_VALUES: usize = 1 << 22;
+
+/// Items per streamed block when each item carries `values` f64 values: as many as fit in
+/// [`BLOCK_VALUES`], at least 16 and at most `cap` (long clips take fewer vertices a block).
+pub(crate) fn streamed_block(values: usize, cap: usize) -> usize {
+    (BLOCK_VALUES / values.max(1)).clamp(16, cap)
+}
+
 /// `sum_b part(s_b, len_b)` over the blocks of `block` items of `0..n`, added in block order
 /// (the same result on any thread count), with at most [`GROUP`] parts in memory at once.
 pub(crate) fn block_sum<T: Send + std::ops::AddAssign>(

@@ -18,6 +18,7 @@
 use nalgebra::{DMatrix, DMatrixViewMut};
 use rayon::prelude::*;
 
+use super::linalg;
 use crate::animation::Animation;
 
 /// The largest E_RMS that dropping temporal directions may add (in quadrature).
@@ -25,9 +26,6 @@ pub(crate) const TRUNCATION_ERMS: f64 = 0.01;
 
 /// Vertices per block when streaming the data from the f32 animation, at most.
 const BLOCK: usize = 1024;
-
-/// f64 values per streamed block at most (32 MiB): long clips take fewer vertices a block.
-const BLOCK_VALUES: usize = 1 << 22;
 
 /// The data of one fit.
 pub(crate) struct Problem<'a> {
@@ -156,7 +154,7 @@ impl<'a> Problem<'a> {
     fn project(&self, basis: Option<&DMatrix<f64>>) -> (DMatrix<f32>, f64) {
         let k = basis.map_or(3 * self.frames, |b| b.ncols());
         let mut out = DMatrix::zeros(k, self.vertices);
-        let block = (BLOCK_VALUES / (3 * self.frames)).clamp(16, BLOCK);
+        let block = linalg::streamed_block(3 * self.frames, BLOCK);
         let truncation: Vec<f64> = out
             .as_mut_slice()
             .par_chunks_mut(block * k)

@@ -24,6 +24,8 @@ pub(crate) struct Partial {
     target: PathBuf,
     temporary: PathBuf,
     file: Option<BufWriter<File>>,
+    /// Renamed into place: nothing to clean up.
+    committed: bool,
 }
 
 impl Partial {
@@ -51,6 +53,7 @@ impl Partial {
             target: target.to_path_buf(),
             temporary,
             file: Some(BufWriter::new(file)),
+            committed: false,
         })
     }
 
@@ -65,13 +68,16 @@ impl Partial {
         w.flush()?;
         w.get_ref().sync_all()?;
         drop(w);
-        std::fs::rename(&self.temporary, &self.target)
+        std::fs::rename(&self.temporary, &self.target)?;
+        self.committed = true;
+        Ok(())
     }
 }
 
 impl Drop for Partial {
     fn drop(&mut self) {
-        if self.file.take().is_some() || self.temporary.exists() {
+        if !self.committed {
+            drop(self.file.take());
             let _ = std::fs::remove_file(&self.temporary);
         }
     }

@@ -1305,8 +1305,13 @@ fn decode(input: &Path, output: &Path, range: Option<FrameRange>) -> Result<()> 
         let file = std::fs::File::open(input).with_context(|| name.clone())?;
         let reader = std::io::BufReader::new(file);
         let mut d = flatskin::Decoder::with_limits(reader, limits).with_context(|| name.clone())?;
-        let from = range.start.min(d.header().frames());
-        let seeked = if from > 0 { d.seek(from) } else { Ok(()) };
+        // A start past the end is refused by `write_decoded` before any frame is read.
+        let from = range.start;
+        let seeked = if from > 0 && from < d.header().frames() {
+            d.seek(from)
+        } else {
+            Ok(())
+        };
         write_decoded(&mut d, seeked, range, &name, output, &inputs)
     }
 }
