@@ -9,9 +9,14 @@
 //! - Local step (z given W): per vertex, the KKT system
 //!   `[G^T G, 1; 1^T, 0] [z; mu] = [G^T v; 1]`, with `(G^T G)_jk = r^T C_jk r`,
 //!   `C = W^T W` (4h x 4h, once per iteration) and `G^T v = sum_b r_b (D W)[i, b h + j]`
-//!   (one product of the data D with W): O(16 h^2) per vertex, independent of P.
+//!   (one product of the data D with W): O(16 h^2) per vertex, independent of P. A vertex's
+//!   energy comes from the same quadratic form unless its affine weights are so large that
+//!   the form cancels (dense meshes), then from its residual; and the last weights, carried
+//!   through the global step, are kept where the new solve costs more, so the energy falls.
 //! - Global step (W given z): `A = sum_i s_i (r_i r_i^T) kron (z_i z_i^T)`, one 4h x 4h
-//!   Cholesky for all 3P rows, right-hand sides `U^T S D` with `U[i] = r_i kron z_i`.
+//!   Cholesky for all 3P rows, right-hand sides `U^T S D` with `U[i] = r_i kron z_i`, solved
+//!   for the correction to the current flat (damped when the plain step would not lower the
+//!   energy, see [`Normal::step`]).
 
 use nalgebra::{DMatrix, Matrix3, Matrix4, Vector4};
 use rayon::prelude::*;
@@ -115,12 +120,18 @@ fn gram_blocks(c: &DMatrix<f64>, h: usize) -> Vec<Vec<f64>> {
 /// i's trajectory is `M_i [r; 1]`, so `r` solves the 3x3 normal equations of
 /// `min |M_i [r; 1] - v_i|^2`, whose Gram `M_i^T M_i = [z^T C_bc z]` and right-hand side
 /// `M_i^T v_i = [z^T (W_b^T v_i)]` come from the same `C` and `D W` as the weights.
+///
+/// `previous`, affine weights of the same vertices over `w`'s handles (the last local step's,
+/// carried through the global step), is kept for a vertex whose new solve costs more: the
+/// solve of an ill-conditioned vertex can lose to its old weights, and with this the energy
+/// never rises above `E(w, previous)`.
 pub(crate) fn local_step(
     pb: &Problem<'_>,
     rest: &[[f64; 4]],
     w: &DMatrix<f64>,
     weighting: bool,
     update_rest: bool,
+    previous: Option<&[f64]>,
 ) -> Local {
     let h = handles_of(w);
     let n = pb.vertices;
@@ -139,58 +150,88 @@ pub(crate) fn local_step(
         .enumerate()
         .map(|(chunk, ((z, s), new_rest))| {
             // W^T d_i for the chunk's vertices (4h x len; vertex i's column is contiguous).
-            let start = chunk * CHUNK;
-            let dw = &wt * pb.data_t.columns(start, s.len()).map(f64::from);
+            let (start, len) = (chunk * CHUNK, s.len());
+            let data = pb.data_t.columns(start, len).map(f64::from);
+            let dw = &wt * &data;
             // (G^T G)_jk = sum_{b <= c} r_b r_c K_bc[j, k], for every vertex of the chunk.
-            let coefs = DMatrix::from_fn(PAIRS.len(), s.len(), |m, c| {
+            let coefs = DMatrix::from_fn(PAIRS.len(), len, |m, c| {
                 let (r, (b, cc)) = (rest[start + c], PAIRS[m]);
                 r[b] * r[cc]
             });
             let grams = &stacked * coefs;
+            let rests = &rest[start..start + len];
+            let norms = &pb.norms[start..start + len];
             let mut l = vec![0f64; h * h];
-            let mut rhs = vec![0f64; h];
+            let mut rhs = vec![0f64; len * h];
             let mut tmp = vec![0f64; h];
-            let mut energy = 0.0;
-            for (local, ((zi, si), ri)) in z
-                .chunks_exact_mut(h)
-                .zip(s.iter_mut())
-                .zip(new_rest.iter_mut())
-                .enumerate()
-            {
-                let i = start + local;
-                let r = rest[i];
-                let gram = grams.column(local);
+            // The weights, with their energies from the quadratic form.
+            let mut quadratic = Vec::with_capacity(len);
+            for (local, (zi, si)) in z.chunks_exact_mut(h).zip(s.iter_mut()).enumerate() {
+                let (r, gram) = (rests[local], grams.column(local));
                 let gram = gram.as_slice();
                 let col = dw.column(local);
-                for j in 0..h {
-                    rhs[j] = (0..4).map(|b| r[b] * col[b * h + j]).sum();
+                let b = &mut rhs[local * h..(local + 1) * h];
+                for (j, bj) in b.iter_mut().enumerate() {
+                    *bj = (0..4).map(|c| r[c] * col[c * h + j]).sum();
                 }
                 linalg::cholesky_ridge(gram, h, &mut l);
-                affine_solve(&l, h, &rhs, zi, &mut tmp);
-                // e = z^T G z - 2 z^T b + v^T v
-                let mut zgz = 0.0;
-                for j in 0..h {
-                    let gz: f64 = (0..h).map(|k| gram[j * h + k] * zi[k]).sum();
-                    zgz += zi[j] * gz;
-                }
-                let zb: f64 = zi.iter().zip(&rhs).map(|(a, b)| a * b).sum();
-                let mut e = zgz - 2.0 * zb + pb.norms[i];
-                if update_rest {
-                    let col = dw.column(local);
-                    if let Some((moved, e_moved)) =
-                        best_rest(&blocks, col.as_slice(), zi, h, pb.norms[i], &mut tmp)
-                        && e_moved < e
-                    {
-                        *ri = moved;
-                        e = e_moved;
-                    }
-                }
-                energy += e.max(0.0);
+                affine_solve(&l, h, b, zi, &mut tmp);
+                quadratic.push(quadratic_energy(gram, b, zi, norms[local]));
                 if weighting {
                     *si = smallest_eigenvalue(&l, h, &mut tmp);
                 }
             }
-            energy
+            let direct = |rests: &[[f64; 4]], z: &[f64]| chunk_energies(w, &data, rests, z);
+            let (mut e, mut wild) = resolve(&quadratic, false, || direct(rests, z));
+            if let Some(previous) = previous {
+                let old = &previous[start * h..(start + len) * h];
+                let quadratic: Vec<_> = (0..len)
+                    .map(|c| {
+                        let (gram, range) = (grams.column(c), c * h..(c + 1) * h);
+                        quadratic_energy(
+                            gram.as_slice(),
+                            &rhs[range.clone()],
+                            &old[range],
+                            norms[c],
+                        )
+                    })
+                    .collect();
+                let (e_old, wild_old) = resolve(&quadratic, wild, || direct(rests, old));
+                wild |= wild_old;
+                for (c, zi) in z.chunks_exact_mut(h).enumerate() {
+                    if e_old[c] < e[c] {
+                        zi.copy_from_slice(&old[c * h..(c + 1) * h]);
+                        e[c] = e_old[c];
+                    }
+                }
+            }
+            if update_rest {
+                let mut moved = rests.to_vec();
+                let quadratic: Vec<_> = (0..len)
+                    .map(|c| {
+                        let zi = &z[c * h..(c + 1) * h];
+                        best_rest(&blocks, dw.column(c).as_slice(), zi, h, norms[c], &mut tmp)
+                            .map_or((f64::INFINITY, 0.0), |(r, e, terms)| {
+                                moved[c] = r;
+                                // The 4 x 4 Gram came from z: it cancels as z's terms do.
+                                let g = grams.column(c);
+                                let scale = linalg::dot(&r, &r) / linalg::dot(&rests[c], &rests[c]);
+                                (
+                                    e,
+                                    terms.max(terms_bound(g.as_slice(), zi) * scale) / norms[c],
+                                )
+                            })
+                    })
+                    .collect();
+                let (e_moved, _) = resolve(&quadratic, wild, || direct(&moved, z));
+                for (c, r) in new_rest.iter_mut().enumerate() {
+                    if e_moved[c] < e[c] {
+                        *r = moved[c];
+                        e[c] = e_moved[c];
+                    }
+                }
+            }
+            e.iter().map(|x| x.max(0.0)).sum::<f64>()
         })
         .collect();
     if weighting {
@@ -210,8 +251,77 @@ pub(crate) fn local_step(
     }
 }
 
+/// Vertex energies from their quadratic forms are trusted while the terms summed are within
+/// this factor of the data, `|d|^2`: a dense fit's energy changes by a millionth per
+/// iteration, and past this the difference of the terms loses those digits.
+const CANCELLATION: f64 = 1e3;
+
+/// A vertex's energy `z^T G z - 2 z^T b + |d|^2` from its quadratic form, with the ratio of a
+/// bound on the terms summed to `|d|^2` (`norm`), see [`CANCELLATION`].
+fn quadratic_energy(gram: &[f64], b: &[f64], z: &[f64], norm: f64) -> (f64, f64) {
+    let h = z.len();
+    let mut zgz = 0.0;
+    for j in 0..h {
+        zgz += z[j] * linalg::dot(&gram[j * h..(j + 1) * h], z);
+    }
+    let e = zgz - 2.0 * linalg::dot(z, b) + norm;
+    let terms = terms_bound(gram, z) + 2.0 * linalg::dot(z, b).abs();
+    (e, terms / norm.max(1e-300))
+}
+
+/// A chunk's energies: the quadratic ones (with their term ratios, infinite where there is
+/// no candidate), or, when any vertex's terms pass [`CANCELLATION`] or `force` is set, the
+/// `direct` ones from the residuals. Returns them and whether they are the direct ones.
+fn resolve(
+    quadratic: &[(f64, f64)],
+    force: bool,
+    direct: impl FnOnce() -> Vec<f64>,
+) -> (Vec<f64>, bool) {
+    let wild = force
+        || quadratic
+            .iter()
+            .any(|&(e, ratio)| e.is_finite() && ratio > CANCELLATION);
+    if !wild {
+        return (quadratic.iter().map(|q| q.0).collect(), false);
+    }
+    let exact = direct();
+    let e = quadratic
+        .iter()
+        .zip(exact)
+        .map(|(&(q, _), x)| if q.is_finite() { x } else { q })
+        .collect();
+    (e, true)
+}
+
+/// `|W (r_i kron z_i) - d_i|^2` for the vertices of a chunk (`data`: K x len, `z`: row-major
+/// len x h), from the residuals in one product: exact however large the weights.
+fn chunk_energies(
+    w: &DMatrix<f64>,
+    data: &DMatrix<f64>,
+    rests: &[[f64; 4]],
+    z: &[f64],
+) -> Vec<f64> {
+    let h = handles_of(w);
+    let u = DMatrix::from_fn(4 * h, rests.len(), |c, i| {
+        rests[i][c / h] * z[i * h + c % h]
+    });
+    let residual = w * u - data;
+    residual.column_iter().map(|c| c.norm_squared()).collect()
+}
+
+/// `(sum_j |x_j| sqrt(A_jj))^2`, a bound on `sum_jk |x_j A_jk x_k|` for a positive
+/// semidefinite `A` (n x n, row-major), since `|A_jk| <= sqrt(A_jj A_kk)`.
+fn terms_bound(a: &[f64], x: &[f64]) -> f64 {
+    let n = x.len();
+    let s: f64 = (0..n)
+        .map(|j| x[j].abs() * a[j * n + j].max(0.0).sqrt())
+        .sum();
+    s * s
+}
+
 /// The least-squares rest position of one vertex given its weights `z` (see [`local_step`]),
-/// with its energy.
+/// with its energy and a bound on the terms of the energy's quadratic form (see
+/// [`accurate`]).
 fn best_rest(
     blocks: &[Vec<f64>],
     dw: &[f64],
@@ -219,7 +329,7 @@ fn best_rest(
     h: usize,
     norm: f64,
     tmp: &mut [f64],
-) -> Option<([f64; 4], f64)> {
+) -> Option<([f64; 4], f64, f64)> {
     let mut gram = Matrix4::zeros();
     for (m, block) in blocks.iter().enumerate() {
         let (b, c) = PAIRS[m];
@@ -237,39 +347,43 @@ fn best_rest(
     let r = (n3 + Matrix3::identity() * ridge).try_inverse()? * rhs;
     let x = Vector4::new(r[0], r[1], r[2], 1.0);
     let e = (x.transpose() * gram * x)[0] - 2.0 * x.dot(&mv) + norm;
-    e.is_finite().then_some(([r[0], r[1], r[2], 1.0], e))
+    let terms = terms_bound(gram.as_slice(), x.as_slice()) + 2.0 * x.dot(&mv).abs();
+    e.is_finite().then_some(([r[0], r[1], r[2], 1.0], e, terms))
 }
 
 /// Vertices per block of the global step's sums (fixed: the same result on any thread count).
 const GLOBAL_BLOCK: usize = 512;
 
-/// The global step's normal equations `(A, B)`, summed block by block.
-struct Normal(DMatrix<f64>, DMatrix<f64>);
+/// The global step's normal equations `A X = B` for the flat `X = W^T` given affine weights:
+/// `A = U^T S U` (4h x 4h) and `B^T = D~^T S U` (K x 4h), `U[i, b h + j] = r_ib z_ij`.
+pub(crate) struct Normal {
+    a: DMatrix<f64>,
+    bt: DMatrix<f64>,
+}
 
 impl std::ops::AddAssign for Normal {
     fn add_assign(&mut self, other: Normal) {
-        self.0 += other.0;
-        self.1 += other.1;
+        self.a += other.a;
+        self.bt += other.bt;
     }
 }
 
-/// The global step: the least-squares flat given affine weights `z` (row-major N x h).
-pub(crate) fn global_step(
+/// The global step's normal equations for affine weights `z` (row-major N x h) and vertex
+/// weights `s`, summed over blocks of vertices: no N x 4h matrix is formed.
+pub(crate) fn global_system(
     pb: &Problem<'_>,
     rest: &[[f64; 4]],
     z: &[f64],
     s: &[f64],
     h: usize,
-) -> DMatrix<f64> {
+) -> Normal {
     let n = pb.vertices;
     let hh = 4 * h;
-    // A = U^T S U and the right-hand sides D~^T S U (K x 4h), U[i, b h + j] = r_ib z_ij,
-    // summed over blocks of vertices: no N x 4h matrix is formed.
-    let zero = Normal(
-        DMatrix::zeros(hh, hh),
-        DMatrix::zeros(pb.data_t.nrows(), hh),
-    );
-    let Normal(a, rhs) = linalg::block_sum(n, GLOBAL_BLOCK, zero, |s0, len| {
+    let zero = Normal {
+        a: DMatrix::zeros(hh, hh),
+        bt: DMatrix::zeros(pb.data_t.nrows(), hh),
+    };
+    linalg::block_sum(n, GLOBAL_BLOCK, zero, |s0, len| {
         let u = DMatrix::from_fn(len, hh, |r, c| {
             let (i, b, j) = (s0 + r, c / h, c % h);
             rest[i][b] * z[i * h + j]
@@ -280,27 +394,53 @@ pub(crate) fn global_step(
                 su.row_mut(r).scale_mut(s[s0 + r]);
             }
         }
-        let rhs = pb.data_t.columns(s0, len).map(f64::from) * &su;
-        Normal(u.transpose() * su, rhs)
-    });
-    let mut rhs = rhs.transpose(); // 4h x K
-    let a_rows: Vec<f64> = a.iter().copied().collect(); // symmetric: col-major = row-major
-    let mut l = vec![0f64; hh * hh];
-    linalg::cholesky_ridge(&a_rows, hh, &mut l);
-    let rows = rhs.nrows();
-    rhs.as_mut_slice().par_chunks_mut(rows).for_each(|col| {
-        linalg::cholesky_solve(&l, hh, col);
-    });
-    rhs.transpose()
+        let bt = pb.data_t.columns(s0, len).map(f64::from) * &su;
+        Normal {
+            a: u.transpose() * su,
+            bt,
+        }
+    })
+}
+
+impl Normal {
+    /// The global step from the flat `w` (K x 4h) the weights came from: `w + Delta` with
+    /// `(A + lambda I) Delta^T = B - A w^T` and `lambda = damping * tr(A) / 4h`. With no
+    /// damping that is the least-squares flat; a damped step still lowers the energy, by
+    /// `-dE = 2 tr(Delta R^T) - tr(Delta A Delta^T) >= 0` (`R^T = B^T - w A`), which is
+    /// returned with it. Solving for the correction rather than the flat itself keeps the
+    /// step accurate when `A` is ill-conditioned (a few vertices with huge affine weights on a
+    /// dense mesh make its condition number 1e17): the round-off then scales with the step,
+    /// not with the flat.
+    pub(crate) fn step(&self, w: &DMatrix<f64>, damping: f64) -> (DMatrix<f64>, f64) {
+        let hh = self.a.nrows();
+        let residual = &self.bt - w * &self.a; // K x 4h
+        let trace = self.a.trace().abs();
+        let mut rows: Vec<f64> = self.a.iter().copied().collect(); // symmetric
+        for i in 0..hh {
+            rows[i * hh + i] += damping * trace / hh.max(1) as f64;
+        }
+        let mut l = vec![0f64; hh * hh];
+        linalg::cholesky_ridge(&rows, hh, &mut l);
+        let mut delta = residual.transpose(); // 4h x K
+        let k = delta.nrows();
+        delta.as_mut_slice().par_chunks_mut(k).for_each(|col| {
+            linalg::cholesky_solve(&l, hh, col);
+        });
+        let delta = delta.transpose(); // K x 4h
+        let gain = 2.0 * delta.dot(&residual) - delta.dot(&(&delta * &self.a));
+        (w + delta, -gain)
+    }
 }
 
 /// Re-centres the handles on their mean and scales the offsets to unit norm (the gauge of
 /// HIS): the same flat, so the same optimal energy, with a basis that neither collapses nor
-/// grows.
-pub(crate) fn normalise_gauge(w: &mut DMatrix<f64>) {
+/// grows. Returns the change of basis, to carry affine weights into the new gauge.
+pub(crate) fn normalise_gauge(w: &mut DMatrix<f64>) -> Gauge {
     let h = handles_of(w);
     if h < 2 {
-        return;
+        return Gauge {
+            scales: vec![1.0; h],
+        };
     }
     let rows = w.nrows();
     let mut norms = vec![0f64; h];
@@ -316,9 +456,11 @@ pub(crate) fn normalise_gauge(w: &mut DMatrix<f64>) {
             norms[j] += (w.column(b * h + j) - mean.column(b)).norm_squared();
         }
     }
+    let mut scales = vec![1f64; h];
     for j in 0..h {
         let norm = norms[j].sqrt();
         if norm > 0.0 {
+            scales[j] = norm;
             for b in 0..4 {
                 let m = mean.column(b).clone_owned();
                 let mut col = w.column_mut(b * h + j);
@@ -326,6 +468,193 @@ pub(crate) fn normalise_gauge(w: &mut DMatrix<f64>) {
                 col /= norm;
                 col += &m;
             }
+        }
+    }
+    Gauge { scales }
+}
+
+/// A change of handle basis made by [`normalise_gauge`]: new handles
+/// `f'_j = m + (f_j - m) / n_j` with `m` the old handles' mean.
+pub(crate) struct Gauge {
+    /// `n_j` (one where a handle was left as it was).
+    scales: Vec<f64>,
+}
+
+impl Gauge {
+    /// Affine weights over the old handles (row-major N x h) as weights over the new ones,
+    /// with the same reconstruction: since `m = sum_k n_k f'_k / sum_k n_k` and
+    /// `f_j = n_j f'_j + (1 - n_j) m`, `z'_k = n_k z_k + (n_k / sum n) sum_j (1 - n_j) z_j`.
+    pub(crate) fn carry(&self, z: &[f64]) -> Vec<f64> {
+        let n = &self.scales;
+        let total: f64 = n.iter().sum();
+        let mut out = z.to_vec();
+        if n.is_empty() {
+            return out;
+        }
+        for row in out.chunks_exact_mut(n.len()) {
+            let shift: f64 = row.iter().zip(n).map(|(zj, nj)| (1.0 - nj) * zj).sum();
+            for (zk, nk) in row.iter_mut().zip(n) {
+                *zk = nk * *zk + nk / total * shift;
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::animation::{Animation, Cache, Mesh, Timing};
+    use crate::fit::linalg::SplitMix;
+    use nalgebra::DVector;
+
+    fn clip(n: usize, p: usize) -> Animation {
+        let mut rng = SplitMix(11);
+        let frames: Vec<[f32; 3]> = (0..n * p)
+            .map(|_| std::array::from_fn(|_| rng.normal() as f32))
+            .collect();
+        Animation::new(
+            Mesh {
+                positions: frames[..n].to_vec(),
+                triangles: vec![],
+            },
+            Cache {
+                vertices: n,
+                positions: frames,
+                timing: Timing::default(),
+            },
+        )
+        .unwrap()
+    }
+
+    /// Random affine weights (rows summing to one), some far from the handles.
+    fn affine_weights(n: usize, h: usize, rng: &mut SplitMix) -> Vec<f64> {
+        let mut z = vec![0f64; n * h];
+        for (i, row) in z.chunks_exact_mut(h).enumerate() {
+            let spread = if i % 7 == 0 { 50.0 } else { 1.0 };
+            row.iter_mut().for_each(|x| *x = spread * rng.normal());
+            let shift = (row.iter().sum::<f64>() - 1.0) / h as f64;
+            row.iter_mut().for_each(|x| *x -= shift);
+        }
+        z
+    }
+
+    /// `sum_i |W (r_i kron z_i) - d_i|^2`, written out from the definition.
+    fn energy(pb: &Problem<'_>, w: &DMatrix<f64>, z: &[f64], h: usize) -> f64 {
+        energy_at(pb, &pb.rest, w, z, h)
+    }
+
+    /// The same with rest positions `rest`.
+    fn energy_at(
+        pb: &Problem<'_>,
+        rest: &[[f64; 4]],
+        w: &DMatrix<f64>,
+        z: &[f64],
+        h: usize,
+    ) -> f64 {
+        let mut total = 0.0;
+        for i in 0..pb.vertices {
+            for row in 0..w.nrows() {
+                let mut x = 0.0;
+                for b in 0..4 {
+                    for j in 0..h {
+                        x += w[(row, b * h + j)] * rest[i][b] * z[i * h + j];
+                    }
+                }
+                total += (x - pb.data_t[(row, i)] as f64).powi(2);
+            }
+        }
+        total
+    }
+
+    #[test]
+    fn carried_weights_reconstruct_the_same_points_in_the_new_gauge() {
+        let (k, h, n) = (9, 5, 40);
+        let mut rng = SplitMix(5);
+        let w = DMatrix::from_fn(k, 4 * h, |_, _| 3.0 * rng.normal());
+        let z = affine_weights(n, h, &mut rng);
+        let mut normalised = w.clone();
+        let carried = normalise_gauge(&mut normalised).carry(&z);
+        for i in 0..n {
+            let r = [rng.normal(), rng.normal(), rng.normal(), 1.0];
+            let point = |w: &DMatrix<f64>, z: &[f64]| {
+                DVector::from_fn(k, |row, _| {
+                    (0..4 * h)
+                        .map(|c| w[(row, c)] * r[c / h] * z[i * h + c % h])
+                        .sum::<f64>()
+                })
+            };
+            let (before, after) = (point(&w, &z), point(&normalised, &carried));
+            assert!(
+                (&before - &after).amax() < 1e-9 * (1.0 + before.amax()),
+                "vertex {i}"
+            );
+            let sum: f64 = carried[i * h..(i + 1) * h].iter().sum();
+            assert!((sum - 1.0).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn global_step_is_the_least_squares_flat_and_a_damped_step_lowers_the_energy_as_predicted() {
+        let (n, p, h) = (300, 6, 4);
+        let a = clip(n, p);
+        let pb = Problem::new(&a, &a.rest);
+        let mut rng = SplitMix(9);
+        let z = affine_weights(n, h, &mut rng);
+        let s = vec![1.0; n];
+        let k = pb.data_t.nrows();
+        let w = DMatrix::from_fn(k, 4 * h, |_, _| rng.normal());
+        let system = global_system(&pb, &pb.rest, &z, &s, h);
+        // Against an SVD least-squares solve of U X = D^T, U[i, b h + j] = r_ib z_ij.
+        let u = DMatrix::from_fn(n, 4 * h, |i, c| pb.rest[i][c / h] * z[i * h + c % h]);
+        let d = DMatrix::from_fn(n, k, |i, row| pb.data_t[(row, i)] as f64);
+        let want = u.svd(true, true).solve(&d, 1e-14).unwrap().transpose();
+        let (plain, _) = system.step(&w, 0.0);
+        assert!((&plain - &want).amax() < 1e-8 * (1.0 + want.amax()));
+        let e0 = energy(&pb, &w, &z, h);
+        for damping in [1e-6, 1e-2, 1.0] {
+            let (damped, change) = system.step(&w, damping);
+            let e1 = energy(&pb, &damped, &z, h);
+            assert!(e1 < e0, "damping {damping}: {e1} >= {e0}");
+            assert!(
+                ((e1 - e0) - change).abs() < 1e-8 * e0,
+                "damping {damping}: predicted {change}, got {}",
+                e1 - e0
+            );
+            assert!(e1 >= energy(&pb, &plain, &z, h) - 1e-9 * e0);
+        }
+    }
+
+    #[test]
+    fn local_energies_are_exact_with_wild_weights_and_never_above_the_carried_ones() {
+        let (n, p, h) = (600, 5, 6);
+        let a = clip(n, p);
+        let pb = Problem::new(&a, &a.rest);
+        let mut rng = SplitMix(21);
+        let k = pb.data_t.nrows();
+        // Two handles nearly alike: the vertices' Gram matrices are close to singular and
+        // their affine weights huge, so the quadratic form cancels.
+        let mut w = DMatrix::from_fn(k, 4 * h, |_, _| rng.normal());
+        for b in 0..4 {
+            for row in 0..k {
+                w[(row, b * h + 1)] = w[(row, b * h)] + 1e-7 * rng.normal();
+            }
+        }
+        let mut carried = affine_weights(n, h, &mut rng);
+        for row in carried.chunks_exact_mut(h).step_by(3) {
+            row[0] += 1e6;
+            row[1] -= 1e6;
+        }
+        let e_carried = energy(&pb, &w, &carried, h);
+        for update in [false, true] {
+            let local = local_step(&pb, &pb.rest, &w, false, update, Some(&carried));
+            let exact = energy_at(&pb, &local.rest, &w, &local.z, h);
+            assert!(
+                (local.energy - exact).abs() <= 1e-8 * exact,
+                "update {update}: reported {} against {exact}",
+                local.energy
+            );
+            assert!(exact <= e_carried * (1.0 + 1e-12), "{exact} > {e_carried}");
         }
     }
 }

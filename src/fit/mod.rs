@@ -35,6 +35,11 @@ use problem::Problem;
 /// Past steps mixed by Anderson acceleration.
 const ANDERSON_DEPTH: usize = 10;
 
+/// The global step's first damping (relative to the mean diagonal of its normal matrix) when a
+/// plain step raises the energy, and the largest tried before the fit counts as converged.
+const FIRST_DAMPING: f64 = 1e-12;
+const MAX_DAMPING: f64 = 1e-4;
+
 /// Which rest pose the rig uses. Only decoded frames count, so this is the codec's choice.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum RestPose {
@@ -314,16 +319,27 @@ pub fn fit_with_progress(
 
     let clock = Instant::now();
     let update = params.rest_update;
-    let mut local = flat::local_step(&pb, &pb.rest, &w, params.vertex_weighting, update);
+    let mut local = flat::local_step(&pb, &pb.rest, &w, params.vertex_weighting, update, None);
     progress(&report(Stage::Flat, 0, Some(pb.erms(local.energy))));
     let mut iterations = 0;
     let mut accelerated = 0;
     let mut anderson = anderson::Anderson::new(ANDERSON_DEPTH);
+    // The global step's damping (see `flat::Normal::step`): none until round-off in an
+    // ill-conditioned system makes a plain step raise the energy, then raised until the
+    // step lowers it, and relaxed tenfold after every step that does.
+    let mut damping = 0.0;
     while iterations < cap && h > 1 {
         iterations += 1;
         let before = local.energy;
-        let mut g = flat::global_step(&pb, &local.rest, &local.z, &local.s, h);
-        flat::normalise_gauge(&mut g);
+        let system = flat::global_system(&pb, &local.rest, &local.z, &local.s, h);
+        // The step, and the last weights carried into its gauge (the local step keeps them
+        // where its own solve costs more, so the energy cannot rise with an accurate step).
+        let damped = |w: &DMatrix<f64>, z: &[f64], damping: f64| {
+            let mut g = system.step(w, damping).0;
+            let carried = flat::normalise_gauge(&mut g).carry(z);
+            (g, carried)
+        };
+        let (mut g, mut carried) = damped(&w, &local.z, damping);
         let proposal = if params.acceleration {
             anderson.propose(&w, &g)
         } else {
@@ -332,7 +348,7 @@ pub fn fit_with_progress(
         let mut taken = false;
         if let Some(mut wx) = proposal {
             flat::normalise_gauge(&mut wx);
-            let lx = flat::local_step(&pb, &local.rest, &wx, params.vertex_weighting, update);
+            let lx = flat::local_step(&pb, &local.rest, &wx, params.vertex_weighting, update, None);
             if lx.energy < before {
                 w = wx;
                 local = lx;
@@ -343,7 +359,20 @@ pub fn fit_with_progress(
             }
         }
         if !taken {
-            let l1 = flat::local_step(&pb, &local.rest, &g, params.vertex_weighting, update);
+            let plain = |rest: &[[f64; 4]], g: &DMatrix<f64>, carried: &[f64]| {
+                flat::local_step(&pb, rest, g, params.vertex_weighting, update, Some(carried))
+            };
+            let mut l1 = plain(&local.rest, &g, &carried);
+            while l1.energy > before && damping < MAX_DAMPING {
+                damping = if damping == 0.0 {
+                    FIRST_DAMPING
+                } else {
+                    damping * 100.0
+                };
+                anderson.reset();
+                (g, carried) = damped(&w, &local.z, damping);
+                l1 = plain(&local.rest, &g, &carried);
+            }
             if l1.energy > before {
                 // Round-off at convergence: keep the best iterate.
                 break;
@@ -351,6 +380,11 @@ pub fn fit_with_progress(
             w = g;
             local = l1;
         }
+        damping = if damping > FIRST_DAMPING {
+            damping / 10.0
+        } else {
+            0.0
+        };
         progress(&report(
             Stage::Flat,
             iterations,
