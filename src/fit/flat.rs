@@ -121,17 +121,17 @@ fn gram_blocks(c: &DMatrix<f64>, h: usize) -> Vec<Vec<f64>> {
 /// `min |M_i [r; 1] - v_i|^2`, whose Gram `M_i^T M_i = [z^T C_bc z]` and right-hand side
 /// `M_i^T v_i = [z^T (W_b^T v_i)]` come from the same `C` and `D W` as the weights.
 ///
-/// `previous`, affine weights of the same vertices over `w`'s handles (the last local step's,
-/// carried through the global step), is kept for a vertex whose new solve costs more: the
-/// solve of an ill-conditioned vertex can lose to its old weights, and with this the energy
-/// never rises above `E(w, previous)`.
+/// `previous`, the last local step's affine weights and the change of gauge since (to carry
+/// them over `w`'s handles, [`Gauge::carry`]), is kept for a vertex whose new solve costs
+/// more: the solve of an ill-conditioned vertex can lose to its old weights, and with this
+/// the energy never rises above `E(w, previous)`.
 pub(crate) fn local_step(
     pb: &Problem<'_>,
     rest: &[[f64; 4]],
     w: &DMatrix<f64>,
     weighting: bool,
     update_rest: bool,
-    previous: Option<&[f64]>,
+    previous: Option<(&[f64], &Gauge)>,
 ) -> Local {
     let h = handles_of(w);
     let n = pb.vertices;
@@ -183,8 +183,9 @@ pub(crate) fn local_step(
             }
             let direct = |rests: &[[f64; 4]], z: &[f64]| chunk_energies(w, &data, rests, z);
             let (mut e, mut wild) = resolve(&quadratic, false, || direct(rests, z));
-            if let Some(previous) = previous {
-                let old = &previous[start * h..(start + len) * h];
+            if let Some((previous, gauge)) = previous {
+                let old = gauge.carry(&previous[start * h..(start + len) * h]);
+                let old = old.as_slice();
                 let quadratic: Vec<_> = (0..len)
                     .map(|c| {
                         let (gram, range) = (grams.column(c), c * h..(c + 1) * h);
@@ -647,7 +648,10 @@ mod tests {
         }
         let e_carried = energy(&pb, &w, &carried, h);
         for update in [false, true] {
-            let local = local_step(&pb, &pb.rest, &w, false, update, Some(&carried));
+            let same = Gauge {
+                scales: vec![1.0; h],
+            };
+            let local = local_step(&pb, &pb.rest, &w, false, update, Some((&carried, &same)));
             let exact = energy_at(&pb, &local.rest, &w, &local.z, h);
             assert!(
                 (local.energy - exact).abs() <= 1e-8 * exact,

@@ -332,14 +332,15 @@ pub fn fit_with_progress(
         iterations += 1;
         let before = local.energy;
         let system = flat::global_system(&pb, &local.rest, &local.z, &local.s, h);
-        // The step, and the last weights carried into its gauge (the local step keeps them
-        // where its own solve costs more, so the energy cannot rise with an accurate step).
-        let damped = |w: &DMatrix<f64>, z: &[f64], damping: f64| {
+        // The step, and its change of gauge: the plain step's local step gets the last
+        // weights carried into it and keeps them where its own solve costs more, so the
+        // energy cannot rise with an accurate step.
+        let damped = |w: &DMatrix<f64>, damping: f64| {
             let mut g = system.step(w, damping).0;
-            let carried = flat::normalise_gauge(&mut g).carry(z);
-            (g, carried)
+            let gauge = flat::normalise_gauge(&mut g);
+            (g, gauge)
         };
-        let (mut g, mut carried) = damped(&w, &local.z, damping);
+        let (mut g, mut gauge) = damped(&w, damping);
         let proposal = if params.acceleration {
             anderson.propose(&w, &g)
         } else {
@@ -359,10 +360,18 @@ pub fn fit_with_progress(
             }
         }
         if !taken {
-            let plain = |rest: &[[f64; 4]], g: &DMatrix<f64>, carried: &[f64]| {
-                flat::local_step(&pb, rest, g, params.vertex_weighting, update, Some(carried))
+            let plain = |local: &flat::Local, g: &DMatrix<f64>, gauge: &flat::Gauge| {
+                let previous = Some((local.z.as_slice(), gauge));
+                flat::local_step(
+                    &pb,
+                    &local.rest,
+                    g,
+                    params.vertex_weighting,
+                    update,
+                    previous,
+                )
             };
-            let mut l1 = plain(&local.rest, &g, &carried);
+            let mut l1 = plain(&local, &g, &gauge);
             while l1.energy > before && damping < MAX_DAMPING {
                 damping = if damping == 0.0 {
                     FIRST_DAMPING
@@ -370,8 +379,8 @@ pub fn fit_with_progress(
                     damping * 100.0
                 };
                 anderson.reset();
-                (g, carried) = damped(&w, &local.z, damping);
-                l1 = plain(&local.rest, &g, &carried);
+                (g, gauge) = damped(&w, damping);
+                l1 = plain(&local, &g, &gauge);
             }
             if l1.energy > before {
                 // Round-off at convergence: keep the best iterate.
