@@ -267,7 +267,8 @@ pub fn encode_near_rig(
     let prepared = quantise::prepare(rig, animation, influences, true)?;
     let mut trials = Vec::new();
     let mut kept: Option<(Measured, Quantisation)> = None;
-    for k in DEFAULT_RUNG..LADDER.len() {
+    let mut k = DEFAULT_RUNG;
+    while k < LADDER.len() {
         let settings = rig_rung(rig, k, influences);
         progress(&format!(
             "{}-bit weights, {}-bit rest, {}-bit matrices",
@@ -292,13 +293,33 @@ pub fn encode_near_rig(
             }
             break;
         }
+        let erms = m.errors.erms;
         kept = Some((m, settings));
         if within {
             break;
         }
+        k = next_rung(k, erms, rig_erms, bound);
     }
     let (m, q) = kept.expect("at least one rung");
     Ok((m, q, trials))
+}
+
+/// The rung to try after rung `k` decoded at `erms`, above `bound` times the float rig's
+/// `rig_erms`. The quantisation error `q = sqrt(erms^2 - rig_erms^2)` falls at most twofold
+/// per rung (every step halves), so reaching `q* = rig_erms sqrt(bound^2 - 1)` needs at
+/// least `log2(q / q*)` more rungs: the search skips all but the last of those it is sure
+/// to need, `max(1, floor(log2(q / q*)) - 1)` rungs ahead. A dense mesh whose handles spread
+/// far (12-bit weights at 18x the rig's error) then tries 12, 15 and 16 bits, not all five.
+pub fn next_rung(k: usize, erms: f64, rig_erms: f64, bound: f64) -> usize {
+    let quantisation = (erms * erms - rig_erms * rig_erms).max(0.0).sqrt();
+    let wanted = rig_erms * (bound * bound - 1.0).max(0.0).sqrt();
+    let ratio = quantisation / wanted;
+    let sure = if ratio.is_finite() && ratio > 1.0 {
+        ratio.log2().floor() as usize
+    } else {
+        0
+    };
+    k + sure.saturating_sub(1).max(1)
 }
 
 /// What rate control aims at.
@@ -870,4 +891,48 @@ pub fn max_error(
             format!("max error {:.6} %", t.max_error)
         }),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_precision_search_skips_only_rungs_it_is_sure_to_need() {
+        // Elephant s2 at 12 bits (rung 6): 4.48 against a rig of 0.25 with the 1.2 bound:
+        // q = 4.473, q* = 0.1658, ratio 26.97, log2 4.75: three rungs ahead (15 bits).
+        assert_eq!(next_rung(6, 4.48, 0.25, 1.2), 9);
+        // Then 0.83 at 15 bits: q = 0.791, ratio 4.77, log2 2.25: the next rung.
+        assert_eq!(next_rung(9, 0.83, 0.25, 1.2), 10);
+        assert_eq!(next_rung(6, 2.0, 0.25, 1.2), 8);
+        assert_eq!(next_rung(6, 0.31, 0.25, 1.2), 7);
+        // No float rig error to aim at: one rung at a time.
+        assert_eq!(next_rung(6, 1.0, 0.0, 1.2), 7);
+        assert_eq!(next_rung(6, 1.0, 0.5, 1.0), 7);
+        // Whenever the quantisation error halves per rung (the fastest it can fall), the
+        // coarsest rung within the bound is visited.
+        for &rig in &[0.01, 0.2, 1.0] {
+            for step in 0..200 {
+                let q0 = rig * 0.05 * 1.07f64.powi(step);
+                let erms = |k: usize| (q0.powi(2) / 4f64.powi(k as i32 - 6) + rig * rig).sqrt();
+                let first = (6..LADDER.len()).find(|&k| erms(k) <= 1.2 * rig);
+                let mut visited = vec![];
+                let mut k = 6;
+                while k < LADDER.len() {
+                    visited.push(k);
+                    if erms(k) <= 1.2 * rig {
+                        break;
+                    }
+                    k = next_rung(k, erms(k), rig, 1.2);
+                }
+                if let Some(first) = first {
+                    assert_eq!(
+                        visited.last(),
+                        Some(&first),
+                        "rig {rig}, q0 {q0}: {visited:?}"
+                    );
+                }
+            }
+        }
+    }
 }
