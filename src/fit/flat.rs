@@ -322,7 +322,7 @@ fn terms_bound(a: &[f64], x: &[f64]) -> f64 {
 
 /// The least-squares rest position of one vertex given its weights `z` (see [`local_step`]),
 /// with its energy and a bound on the terms of the energy's quadratic form (see
-/// [`accurate`]).
+/// [`CANCELLATION`]).
 fn best_rest(
     blocks: &[Vec<f64>],
     dw: &[f64],
@@ -505,28 +505,9 @@ impl Gauge {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::animation::{Animation, Cache, Mesh, Timing};
     use crate::fit::linalg::SplitMix;
+    use crate::fit::random_clip;
     use nalgebra::DVector;
-
-    fn clip(n: usize, p: usize) -> Animation {
-        let mut rng = SplitMix(11);
-        let frames: Vec<[f32; 3]> = (0..n * p)
-            .map(|_| std::array::from_fn(|_| rng.normal() as f32))
-            .collect();
-        Animation::new(
-            Mesh {
-                positions: frames[..n].to_vec(),
-                triangles: vec![],
-            },
-            Cache {
-                vertices: n,
-                positions: frames,
-                timing: Timing::default(),
-            },
-        )
-        .unwrap()
-    }
 
     /// Random affine weights (rows summing to one), some far from the handles.
     fn affine_weights(n: usize, h: usize, rng: &mut SplitMix) -> Vec<f64> {
@@ -598,7 +579,7 @@ mod tests {
     #[test]
     fn global_step_is_the_least_squares_flat_and_a_damped_step_lowers_the_energy_as_predicted() {
         let (n, p, h) = (300, 6, 4);
-        let a = clip(n, p);
+        let a = random_clip(n, p, 11);
         let pb = Problem::new(&a, &a.rest);
         let mut rng = SplitMix(9);
         let z = affine_weights(n, h, &mut rng);
@@ -629,7 +610,7 @@ mod tests {
     #[test]
     fn local_energies_are_exact_with_wild_weights_and_never_above_the_carried_ones() {
         let (n, p, h) = (600, 5, 6);
-        let a = clip(n, p);
+        let a = random_clip(n, p, 11);
         let pb = Problem::new(&a, &a.rest);
         let mut rng = SplitMix(21);
         let k = pb.data_t.nrows();

@@ -223,32 +223,13 @@ pub(crate) fn block_sum<T: Send + std::ops::AddAssign>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::animation::{Cache, Mesh, Timing};
     use crate::fit::linalg::SplitMix;
-
-    fn clip(n: usize, p: usize) -> Animation {
-        let mut rng = SplitMix(7);
-        let frames: Vec<[f32; 3]> = (0..n * p)
-            .map(|_| std::array::from_fn(|_| rng.normal() as f32))
-            .collect();
-        Animation::new(
-            Mesh {
-                positions: frames[..n].to_vec(),
-                triangles: vec![],
-            },
-            Cache {
-                vertices: n,
-                positions: frames,
-                timing: Timing::default(),
-            },
-        )
-        .unwrap()
-    }
+    use crate::fit::random_clip;
 
     #[test]
     fn streamed_products_equal_the_held_ones_and_the_definition() {
         let (n, p, h) = (1100, 7, 3);
-        let a = clip(n, p);
+        let a = random_clip(n, p, 7);
         let held = DMatrix::<f64>::from_fn(3 * p, n, |row, i| a.frame(row / 3)[i][row % 3] as f64);
         let mut rng = SplitMix(3);
         let t: Vec<[f64; 12]> = (0..p * h)
@@ -292,7 +273,7 @@ mod tests {
             pieces(512, p).collect::<Vec<_>>(),
             vec![(0, 466), (466, 46)]
         );
-        let a = clip(n, p);
+        let a = random_clip(n, p, 7);
         let held = DMatrix::<f64>::from_fn(3 * p, n, |row, i| a.frame(row / 3)[i][row % 3] as f64);
         let mut rng = SplitMix(5);
         let t: Vec<[f64; 12]> = (0..p * h)

@@ -717,3 +717,26 @@ fn to_rig(
     let weights: Vec<f32> = weights.iter().map(|&x| x as f32).collect();
     Ok(Rig::new(rest.to_vec(), h, weights, transforms)?)
 }
+
+/// A clip of `n` vertices over `p` frames with standard normal coordinates (the first frame
+/// is the rest pose), from `seed`: test data for the fit's steps.
+#[cfg(test)]
+pub(crate) fn random_clip(n: usize, p: usize, seed: u64) -> Animation {
+    use crate::animation::{Cache, Mesh, Timing};
+    let mut rng = linalg::SplitMix(seed);
+    let frames: Vec<[f32; 3]> = (0..n * p)
+        .map(|_| std::array::from_fn(|_| rng.normal() as f32))
+        .collect();
+    Animation::new(
+        Mesh {
+            positions: frames[..n].to_vec(),
+            triangles: vec![],
+        },
+        Cache {
+            vertices: n,
+            positions: frames,
+            timing: Timing::default(),
+        },
+    )
+    .unwrap()
+}
