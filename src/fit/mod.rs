@@ -597,8 +597,17 @@ fn static_clip(animation: &Animation, params: &FitParams) -> Option<Fitted> {
     })
 }
 
-/// The share of the flat's energy that the vertices left outside the simplex may add in all.
-const OUTSIDE_BUDGET: f64 = 0.01;
+/// The share of the flat's energy that the vertices left outside the simplex may add in all:
+/// their own non-negative weights raise E_RMS by at most sqrt(1.1) - 1 = 4.9%. The costlier
+/// ones are enclosed, and every point enclosed beyond the cloud widens the simplex, whose
+/// width sets the weight precision a file needs (a weight step moves a vertex by the step
+/// times the distance between the handles it blends). On elephant-gallop subdivided to 677k
+/// vertices (1,904 wild points, costing 2% of the energy with their own weights) a budget of
+/// 1% enclosed the 83 costliest: the handles went from at most 1,550 to 8,160 mesh extents
+/// away, and the default encode decoded at E_RMS 0.503 instead of 0.374 (16-bit weights),
+/// from a float rig at 0.2506 instead of 0.2489. The corpus's clips leave at most four points
+/// outside either way.
+const OUTSIDE_BUDGET: f64 = 0.1;
 
 /// For the vertices `outside` the simplex of `rig` (with their affine weights over its
 /// handles), their best non-negative weights ([`weights::nonnegative_weights`], least squares
@@ -739,4 +748,63 @@ pub(crate) fn random_clip(n: usize, p: usize, seed: u64) -> Animation {
         },
     )
     .unwrap()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::animation::{Cache, Mesh, Timing};
+    use crate::skinning;
+
+    #[test]
+    fn the_cheapest_wild_points_stay_outside_within_the_budget() {
+        // Two handles: the identity and a unit translation along x in every frame. Vertex i
+        // moves by alpha_i along x, beyond handle 1 (alpha > 1): its affine weights
+        // (1 - alpha, alpha) are exact, its best non-negative ones are (0, 1), which miss by
+        // alpha - 1 in each of the 4 frames: cost 4 (alpha - 1)^2 = 0.16, 1, 4.
+        let alphas = [1.2f32, 1.5, 2.0];
+        let rest: Vec<[f32; 3]> = vec![[0.0, 0.0, 0.0], [1.0, 2.0, 0.0], [0.0, 1.0, 3.0]];
+        let p = 4;
+        let mut translate = skinning::IDENTITY;
+        translate[3] = 1.0;
+        let transforms: Vec<Affine> = (0..p)
+            .flat_map(|_| [skinning::IDENTITY, translate])
+            .collect();
+        let rig = Rig::new(rest.clone(), 2, vec![0.5; 6], transforms).unwrap();
+        let positions: Vec<[f32; 3]> = (0..p)
+            .flat_map(|_| {
+                rest.iter()
+                    .zip(&alphas)
+                    .map(|(r, a)| [r[0] + a, r[1], r[2]])
+            })
+            .collect();
+        let animation = Animation::new(
+            Mesh {
+                positions: rest.clone(),
+                triangles: vec![],
+            },
+            Cache {
+                vertices: 3,
+                positions,
+                timing: Timing::default(),
+            },
+        )
+        .unwrap();
+        let outside: Vec<(usize, Vec<f64>)> = alphas
+            .iter()
+            .enumerate()
+            .map(|(i, &a)| (i, vec![1.0 - a as f64, a as f64]))
+            .collect();
+        let (forced, stay) = settle_outside(&rig, &animation, &outside, 1.2);
+        assert_eq!(forced, vec![2]);
+        let kept: Vec<usize> = stay.iter().map(|(i, _)| *i).collect();
+        assert_eq!(kept, vec![0, 1]);
+        for (_, w) in &stay {
+            let on = |j: u32| w.iter().find(|e| e.0 == j).map_or(0.0, |e| e.1);
+            assert!((on(1) - 1.0).abs() < 1e-9 && on(0).abs() < 1e-9, "{w:?}");
+        }
+        // A budget below the cheapest cost encloses all three.
+        let (forced, stay) = settle_outside(&rig, &animation, &outside, 0.1);
+        assert_eq!((forced, stay.len()), (vec![0, 1, 2], 0));
+    }
 }
