@@ -389,4 +389,10 @@ fn the_default_coding_stays_near_the_float_rig_on_a_big_mesh() {
         (w["erms"].as_f64().unwrap() - rig).abs() < 1e-6 * rig.max(1.0),
         "{w}"
     );
+    // Every single-rig encode reports its rig's error: a lossless file decodes to it exactly.
+    let own = w["rig_erms"].as_f64().expect("rig_erms with --lossless");
+    assert!(
+        (w["erms"].as_f64().unwrap() - own).abs() < 1e-6 * own.max(1.0),
+        "{w}"
+    );
 }

@@ -1037,6 +1037,7 @@ fn encode(
             "fit_seconds".into(),
             json!(fitted.report.seconds.iter().sum::<f64>()),
         );
+        summary.insert("rig_erms".into(), json!(fitted.report.erms));
         let rig = &fitted.rig;
         let measured = if coding.lossless {
             summary.insert("coding".into(), json!("lossless"));
@@ -1071,7 +1072,6 @@ fn encode(
             summary.insert("coding".into(), json!("quantised"));
             summary.insert("precision".into(), json!("automatic"));
             summary.insert("settings".into(), quantisation_json(&q, rig.handles()));
-            summary.insert("rig_erms".into(), json!(fitted.report.erms));
             let trials: Vec<_> = trials
                 .iter()
                 .map(|t| {
