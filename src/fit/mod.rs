@@ -731,19 +731,27 @@ fn to_rig(
 /// is the rest pose), from `seed`: test data for the fit's steps.
 #[cfg(test)]
 pub(crate) fn random_clip(n: usize, p: usize, seed: u64) -> Animation {
-    use crate::animation::{Cache, Mesh, Timing};
     let mut rng = linalg::SplitMix(seed);
     let frames: Vec<[f32; 3]> = (0..n * p)
         .map(|_| std::array::from_fn(|_| rng.normal() as f32))
         .collect();
+    clip_of(frames[..n].to_vec(), frames)
+}
+
+/// A clip without triangles: the rest pose `rest` and the frames `positions` (frame after
+/// frame, `rest.len()` vertices each).
+#[cfg(test)]
+pub(crate) fn clip_of(rest: Vec<[f32; 3]>, positions: Vec<[f32; 3]>) -> Animation {
+    use crate::animation::{Cache, Mesh, Timing};
+    let vertices = rest.len();
     Animation::new(
         Mesh {
-            positions: frames[..n].to_vec(),
+            positions: rest,
             triangles: vec![],
         },
         Cache {
-            vertices: n,
-            positions: frames,
+            vertices,
+            positions,
             timing: Timing::default(),
         },
     )
@@ -753,7 +761,6 @@ pub(crate) fn random_clip(n: usize, p: usize, seed: u64) -> Animation {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::animation::{Cache, Mesh, Timing};
     use crate::skinning;
 
     #[test]
@@ -778,18 +785,7 @@ mod tests {
                     .map(|(r, a)| [r[0] + a, r[1], r[2]])
             })
             .collect();
-        let animation = Animation::new(
-            Mesh {
-                positions: rest.clone(),
-                triangles: vec![],
-            },
-            Cache {
-                vertices: 3,
-                positions,
-                timing: Timing::default(),
-            },
-        )
-        .unwrap();
+        let animation = clip_of(rest, positions);
         let outside: Vec<(usize, Vec<f64>)> = alphas
             .iter()
             .enumerate()
