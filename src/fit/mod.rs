@@ -436,8 +436,7 @@ pub fn fit_with_progress(
         if !forced.is_empty() {
             simplex = simplex::min_volume_simplex(&local.z, pb.vertices, h, &forced);
             rig = build(&simplex)?;
-            let all: Vec<(usize, Vec<f64>)> = simplex.outside.clone();
-            let (_, solved) = settle_outside(&rig, animation, &all, f64::INFINITY);
+            let (_, solved) = settle_outside(&rig, animation, &simplex.outside, f64::INFINITY);
             outside_weights = solved;
         }
     }
