@@ -54,18 +54,6 @@ pub fn mul_tn(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
     )
 }
 
-/// `A B^T` for wide `A` and `B` (same columns, e.g. h x N), summed over fixed column blocks in
-/// order: no N x h transposed copy is made.
-pub fn mul_nt(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
-    assert_eq!(a.ncols(), b.ncols());
-    block_sum(
-        a.ncols(),
-        BLOCK,
-        DMatrix::zeros(a.nrows(), b.nrows()),
-        |s, len| a.columns(s, len) * b.columns(s, len).transpose(),
-    )
-}
-
 /// `sum_k a_k b_k`, with four partial sums so that it vectorises.
 #[inline]
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
@@ -198,7 +186,5 @@ mod tests {
         let a = DMatrix::from_fn(5000, 7, |_, _| rng.normal());
         let b = DMatrix::from_fn(5000, 3, |_, _| rng.normal());
         assert!((mul_tn(&a, &b) - a.tr_mul(&b)).amax() < 1e-9);
-        let (at, bt) = (a.transpose(), b.transpose());
-        assert!((mul_nt(&at, &bt) - &at * &b).amax() < 1e-9);
     }
 }

@@ -27,7 +27,7 @@
 //! The barrier runs three rounds (`t = N, 10 N, 100 N`): the volume is then within a few
 //! per cent of the local optimum, and any enclosing simplex is a correct answer.
 
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, DMatrixView};
 use rayon::prelude::*;
 
 use super::linalg;
@@ -67,13 +67,29 @@ fn log_abs_det(m: &DMatrix<f64>) -> Option<f64> {
 /// `w -> c + (w - c) / beta`, `c = 1/h`, i.e. `Q -> Q / beta + (1 - 1/beta)/h 1 1^T`.
 fn enclose(q: &mut DMatrix<f64>, z: &DMatrix<f64>) {
     let h = q.nrows() as f64;
-    let w = &*q * z;
-    let worst = w.iter().fold(0f64, |m, &x| m.max(1.0 - h * x));
+    let worst = blocks(z.ncols())
+        .into_par_iter()
+        .map(|(s, len)| {
+            let w = &*q * z.columns(s, len);
+            w.iter().fold(0f64, |m, &x| m.max(1.0 - h * x))
+        })
+        .reduce(|| 0.0, f64::max);
     let beta = worst.max(1.0) * (1.0 + 1e-6) + 1e-12;
     if beta > 1.0 {
         *q /= beta;
         q.add_scalar_mut((1.0 - 1.0 / beta) / h);
     }
+}
+
+/// Points per block when the cloud streams through a product (`Q Z` a block at a time, so
+/// that no second h x N matrix is made).
+const POINTS: usize = 512;
+
+/// The blocks `(start, len)` of [`POINTS`] points covering `0..n`.
+fn blocks(n: usize) -> Vec<(usize, usize)> {
+    (0..n.div_ceil(POINTS))
+        .map(|b| (b * POINTS, POINTS.min(n - b * POINTS)))
+        .collect()
 }
 
 /// Projects onto `1^T X = 0` (removes each column's mean), against round-off in the
@@ -90,12 +106,9 @@ fn project(x: &mut DMatrix<f64>) {
 /// product: with `P[i, (a, b)] = w_ai w_bi` (a <= b) and `V[i, k] = 1 / w_ik^2`,
 /// `B_k[a, b] = (V^T P)[k, (a, b)] / t`, summed over fixed blocks of points.
 fn barrier_blocks(w: &DMatrix<f64>, t: f64) -> Vec<DMatrix<f64>> {
-    const POINTS: usize = 512;
     let (h, n) = (w.nrows(), w.ncols());
     let pairs: Vec<(usize, usize)> = (0..h).flat_map(|a| (a..h).map(move |b| (a, b))).collect();
-    let chunks: Vec<(usize, usize)> = (0..n.div_ceil(POINTS))
-        .map(|c| (c * POINTS, POINTS.min(n - c * POINTS)))
-        .collect();
+    let chunks = blocks(n);
     let all = w.as_slice();
     let parts: Vec<DMatrix<f64>> = chunks
         .into_par_iter()
@@ -288,6 +301,16 @@ impl Newton {
     }
 }
 
+/// `(1/W) W^T` (h x h: entry `(a, b)` is `sum_i w_bi / w_ai`), summed over fixed blocks of
+/// points without an h x N matrix of reciprocals.
+fn reciprocal_product(w: &DMatrix<f64>) -> DMatrix<f64> {
+    let h = w.nrows();
+    linalg::block_sum(w.ncols(), POINTS, DMatrix::zeros(h, h), |s, len| {
+        let block = w.columns(s, len);
+        block.map(|x| 1.0 / x) * block.transpose()
+    })
+}
+
 /// Minimises `phi_t` on the points `z` (h x m) from a strictly feasible `q`, for increasing t.
 /// Returns the Newton iterations used.
 fn barrier(q: &mut DMatrix<f64>, z: &DMatrix<f64>, t0: f64, rounds: usize) -> usize {
@@ -302,8 +325,7 @@ fn barrier(q: &mut DMatrix<f64>, z: &DMatrix<f64>, t0: f64, rounds: usize) -> us
         for _ in 0..NEWTON_CAP {
             iterations += 1;
             let w = &*q * z;
-            let inv_w = w.map(|x| 1.0 / x);
-            let g = -&identity - linalg::mul_nt(&inv_w, &w) / t;
+            let g = -&identity - reciprocal_product(&w) / t;
             let newton = Newton::new(&w, t);
             let e = newton.direction(&g);
             let slope = g.dot(&e);
@@ -361,9 +383,25 @@ const NEWTON_TOLERANCE: f64 = 1e-5;
 /// every side: `w_k -> (w_k - m_k) / (1 - sum m)` with `m_k` a hair below `min_i w_ik`.
 fn push_facets(q: &mut DMatrix<f64>, z: &DMatrix<f64>) {
     let h = q.nrows();
-    let w = &*q * z;
-    let spread = w.amax().max(1e-300);
-    let m: Vec<f64> = (0..h).map(|k| w.row(k).min() - 1e-3 * spread).collect();
+    // Per facet the least weight, and the largest weight in magnitude, block by block.
+    let (lowest, spread) = blocks(z.ncols())
+        .into_par_iter()
+        .map(|(s, len)| {
+            let w = &*q * z.columns(s, len);
+            let lowest: Vec<f64> = (0..h).map(|k| w.row(k).min()).collect();
+            (lowest, w.amax())
+        })
+        .reduce(
+            || (vec![f64::INFINITY; h], 0.0),
+            |(a, sa), (b, sb)| {
+                (
+                    a.iter().zip(&b).map(|(x, y)| x.min(*y)).collect(),
+                    sa.max(sb),
+                )
+            },
+        );
+    let spread = spread.max(1e-300);
+    let m: Vec<f64> = lowest.iter().map(|l| l - 1e-3 * spread).collect();
     let total: f64 = m.iter().sum();
     for k in 0..h {
         let mut row = q.row_mut(k);
@@ -392,13 +430,21 @@ fn sum_zero_basis(h: usize) -> DMatrix<f64> {
 /// simplex has `h' < h` vertices. The simplex found, `S~`, maps back to
 /// `S = (A + b 1^T) S~` with `A = U diag(sigma) V^T`, `b = m - A c`.
 pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[usize]) -> Simplex {
-    let z = DMatrix::from_fn(h, n, |k, i| z_rows[i * h + k]);
+    // Column i is z_i; the cloud is only ever read a block at a time, so that besides the
+    // caller's rows at most the whitened cloud and the barrier's weights are N x h.
+    let z = DMatrixView::from_slice(z_rows, h, n);
     let mean = z.column_mean();
-    let mut zc = z;
-    for mut col in zc.column_iter_mut() {
-        col -= &mean;
-    }
-    let scatter = (&zc * zc.transpose()) / n as f64;
+    let centred = |s: usize, len: usize| {
+        let mut block = z.columns(s, len).into_owned();
+        for mut col in block.column_iter_mut() {
+            col -= &mean;
+        }
+        block
+    };
+    let scatter = linalg::block_sum(n, POINTS, DMatrix::zeros(h, h), |s, len| {
+        let block = centred(s, len);
+        &block * block.transpose()
+    }) / n as f64;
     let eig = scatter.symmetric_eigen();
     let mut order: Vec<usize> = (0..h).collect();
     order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
@@ -424,23 +470,41 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
     let sigma: Vec<f64> = dims.iter().map(|&k| eig.eigenvalues[k].sqrt()).collect();
     let v = sum_zero_basis(hp);
     let c = DMatrix::from_element(hp, 1, 1.0 / hp as f64);
-    let mut coords = u.transpose() * &zc; // (h'-1) x N
-    drop(zc);
+    // z~_i = c + P (z_i - m) with P = V diag(1/sigma) U^T (h' x h).
+    let mut whiten = u.transpose();
     for (r, s) in sigma.iter().enumerate() {
-        coords.row_mut(r).scale_mut(1.0 / s);
+        whiten.row_mut(r).scale_mut(1.0 / s);
     }
-    // Whitened distance from the mean: wild points (a vertex whose local system is nearly
-    // singular gets affine weights far along its weak direction, at almost no cost in
-    // reconstruction) are left out of the simplex and get their own non-negative weights
-    // afterwards (see `outside`).
-    let norms: Vec<f64> = coords.column_iter().map(|c| c.norm()).collect();
-    let mut zt = &v * coords;
-    for mut col in zt.column_iter_mut() {
-        col += &c;
-    }
+    let whiten = &v * whiten;
+    let whitened = |s: usize, len: usize| {
+        let mut block = &whiten * centred(s, len);
+        for mut col in block.column_iter_mut() {
+            col += &c;
+        }
+        block
+    };
+    let mut cloud = vec![0f64; hp * n];
+    cloud
+        .par_chunks_mut(hp * POINTS)
+        .zip(blocks(n))
+        .for_each(|(out, (s, len))| out.copy_from_slice(whitened(s, len).as_slice()));
+    // Whitened distance from the mean (`V` is orthonormal: |z~_i - c| = |diag(1/sigma) U^T
+    // (z_i - m)|): wild points (a vertex whose local system is nearly singular gets affine
+    // weights far along its weak direction, at almost no cost in reconstruction) are left out
+    // of the simplex and get their own non-negative weights afterwards (see `outside`).
+    let norms: Vec<f64> = cloud
+        .chunks_exact(hp)
+        .map(|p| {
+            p.iter()
+                .map(|x| (x - 1.0 / hp as f64).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect();
     let mut sorted = norms.clone();
     sorted.sort_by(f64::total_cmp);
     let limit = OUTLIER_FACTOR * sorted[n / 2];
+    drop(sorted);
     let mut enclose_anyway = vec![false; n];
     for &i in forced {
         enclose_anyway[i] = true;
@@ -448,20 +512,23 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
     let kept: Vec<usize> = (0..n)
         .filter(|&i| norms[i] <= limit || enclose_anyway[i])
         .collect();
-    // The cloud the simplex must enclose (all of `zt` unless some points are left out).
-    let enclosed = (kept.len() < n && kept.len() > hp)
-        .then(|| DMatrix::from_fn(hp, kept.len(), |r, c| zt[(r, kept[c])]));
-    let (zt_all, zt) = (&zt, enclosed.as_ref().unwrap_or(&zt));
+    drop(norms);
+    // The cloud the simplex must enclose: every point unless some are left out (compacted in
+    // place, in order).
+    if kept.len() < n && kept.len() > hp {
+        for (to, &i) in kept.iter().enumerate() {
+            cloud.copy_within(i * hp..(i + 1) * hp, to * hp);
+        }
+        cloud.truncate(kept.len() * hp);
+        cloud.shrink_to_fit();
+    }
+    let zt = DMatrix::from_vec(hp, cloud.len() / hp, cloud);
     // Start from the original handles' simplex: vertex k is the image of e_k.
     let mut vertices = DMatrix::<f64>::identity(h, h);
     for mut col in vertices.column_iter_mut() {
         col -= &mean;
     }
-    let mut vc = u.tr_mul(&vertices);
-    for (r, s) in sigma.iter().enumerate() {
-        vc.row_mut(r).scale_mut(1.0 / s);
-    }
-    let mut vt = &v * vc;
+    let mut vt = &whiten * vertices;
     for mut col in vt.column_iter_mut() {
         col += &c;
     }
@@ -474,41 +541,47 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
     // handles ended 300x the model's size away, so that every weight step cost 300x the error.
     let handles_start =
         if hp == h { vt.try_inverse() } else { None }.unwrap_or_else(|| DMatrix::identity(hp, hp));
-    let start = [handles_start, extreme_points(zt)]
+    let start = [handles_start, extreme_points(&zt)]
         .into_iter()
         .map(|mut q| {
-            push_facets(&mut q, zt);
+            push_facets(&mut q, &zt);
             let v = log_abs_det(&q).unwrap_or(f64::NEG_INFINITY);
             (q, v)
         })
         .max_by(|a, b| a.1.total_cmp(&b.1))
         .map(|(q, _)| q)
         .expect("two starts");
-    let (mut qt, iterations, start_log_det) = solve(zt, start);
+    let (mut qt, iterations, start_log_det) = solve(&zt, start);
+    drop(zt);
     // Keep every column sum exactly one against round-off.
     for col in 0..hp {
         let fix = (1.0 - qt.column(col).sum()) / hp as f64;
         qt.column_mut(col).add_scalar_mut(fix);
     }
-    let w = &qt * zt_all;
+    // Every point's weights `Q z~_i`, its whitened point made again a block at a time.
     let mut weights = vec![0f64; n * hp];
-    let mut outside = Vec::new();
-    for i in 0..n {
-        if (0..hp).any(|k| w[(k, i)] < -1e-9) {
-            outside.push((i, (0..hp).map(|k| w[(k, i)]).collect()));
-        }
-        let mut sum = 0.0;
-        for k in 0..hp {
-            let x = w[(k, i)].max(0.0);
-            weights[i * hp + k] = x;
-            sum += x;
-        }
-        if sum > 0.0 {
-            for k in 0..hp {
-                weights[i * hp + k] /= sum;
+    let outside: Vec<(usize, Vec<f64>)> = weights
+        .par_chunks_mut(hp * POINTS)
+        .zip(blocks(n))
+        .flat_map_iter(|(out, (s, len))| {
+            let w = &qt * whitened(s, len);
+            let mut outside = Vec::new();
+            for (local, (row, w)) in out.chunks_exact_mut(hp).zip(w.column_iter()).enumerate() {
+                if w.iter().any(|&x| x < -1e-9) {
+                    outside.push((s + local, w.iter().copied().collect()));
+                }
+                let mut sum = 0.0;
+                for (x, &wk) in row.iter_mut().zip(w.iter()) {
+                    *x = wk.max(0.0);
+                    sum += *x;
+                }
+                if sum > 0.0 {
+                    row.iter_mut().for_each(|x| *x /= sum);
+                }
             }
-        }
-    }
+            outside
+        })
+        .collect();
     let end_log_det = log_abs_det(&qt).unwrap_or(start_log_det);
     let st = qt
         .clone()
@@ -551,9 +624,9 @@ fn extreme_points(z: &DMatrix<f64>) -> DMatrix<f64> {
             return DMatrix::identity(h, h);
         }
         let u = residual.column(best) / norm;
-        // residual -= u (u^T residual), as one product.
-        let projection = u.transpose() * &residual;
-        residual -= &u * projection;
+        // residual -= u (u^T residual), in place.
+        let projection = residual.tr_mul(&u);
+        residual.ger(-1.0, &u, &projection, 1.0);
     }
     let s = DMatrix::from_fn(h, h, |k, j| z[(k, picked[j])]);
     s.try_inverse().unwrap_or_else(|| DMatrix::identity(h, h))
