@@ -34,7 +34,7 @@ use rayon::prelude::*;
 use crate::animation::{Aabb, Animation};
 use crate::container::{QuantisedRig, RestData};
 use crate::fit::frames::{Frames, projection, rest_from_products};
-use crate::fit::handles::{Sparse, fit_handles};
+use crate::fit::handles::{WeightRows, fit_handles};
 use crate::fit::weights::{gram_on, nonnegative_solve, pair_moments};
 use crate::player::coding::CodingError;
 use crate::player::coding::matrices::{QuantisedMatrices, matrix_step};
@@ -205,8 +205,82 @@ pub struct Prepared {
     kind: Transform,
     diagonal: f64,
     rest: Vec<[f64; 3]>,
-    sparse: Sparse,
+    sparse: Packed,
     transforms: Vec<[f64; 12]>,
+}
+
+/// Sparse weights packed row after row, in f32 (the rig's own precision): vertex `i`'s
+/// handles and weights at `starts[i] .. starts[i + 1]`. A dense 30-handle rig of 677k
+/// vertices takes 160 MiB so, against 340 MiB as a vector of rows.
+#[derive(Clone, Debug, PartialEq)]
+struct Packed {
+    starts: Vec<usize>,
+    handles: Vec<u32>,
+    weights: Vec<f32>,
+}
+
+impl Packed {
+    /// No rows yet, with room for `rows` rows of `entries` weights in all.
+    fn with_capacity(rows: usize, entries: usize) -> Packed {
+        let mut starts = Vec::with_capacity(rows + 1);
+        starts.push(0);
+        Packed {
+            starts,
+            handles: Vec::with_capacity(entries),
+            weights: Vec::with_capacity(entries),
+        }
+    }
+
+    /// Appends one vertex's (handle, weight) pairs.
+    fn push(&mut self, row: impl IntoIterator<Item = (u32, f64)>) {
+        for (j, w) in row {
+            self.handles.push(j);
+            self.weights.push(w as f32);
+        }
+        self.starts.push(self.handles.len());
+    }
+
+    /// Appends every row of `other`.
+    fn append(&mut self, other: &Packed) {
+        for i in 0..other.vertices() {
+            self.push(other.row(i));
+        }
+    }
+}
+
+impl WeightRows for Packed {
+    fn vertices(&self) -> usize {
+        self.starts.len() - 1
+    }
+
+    fn row(&self, i: usize) -> impl Iterator<Item = (u32, f64)> + Clone + '_ {
+        let range = self.starts[i]..self.starts[i + 1];
+        self.handles[range.clone()]
+            .iter()
+            .copied()
+            .zip(self.weights[range].iter().map(|&w| w as f64))
+    }
+}
+
+/// Rounded weights read as fractions `q / 2^bits`, for the matrices' refit.
+struct Fractions<'a> {
+    integers: &'a Integers,
+    starts: Vec<usize>,
+}
+
+impl WeightRows for Fractions<'_> {
+    fn vertices(&self) -> usize {
+        self.integers.counts.len()
+    }
+
+    fn row(&self, i: usize) -> impl Iterator<Item = (u32, f64)> + Clone + '_ {
+        let one = (1u64 << self.integers.bits) as f64;
+        let range = self.starts[i]..self.starts[i + 1];
+        self.integers.handles[range.clone()]
+            .iter()
+            .copied()
+            .zip(self.integers.q[range].iter().map(move |&q| q as f64 / one))
+    }
 }
 
 impl Prepared {
@@ -282,30 +356,22 @@ pub fn prepare(
         .collect();
 
     // 2. K largest weights, renormalised.
-    let mut sparse: Sparse = rig
-        .weights()
-        .chunks_exact(h)
-        .map(|row| top_k(row, influences))
-        .collect();
+    let mut sparse = Packed::with_capacity(n, n * influences.min(h));
+    for row in rig.weights().chunks_exact(h) {
+        sparse.push(top_k(row, influences));
+    }
 
     // 3. Closed loop: alternate sparse weights, rest positions and matrices.
     if closed_loop {
         let frames = Frames::Streamed(animation);
         transforms = fit_handles(kind, &rest_c, &sparse, animation, frames, h, &transforms);
-        // Candidates: each vertex's largest fitted weights, twice K of them.
-        let candidates: Vec<Vec<u32>> = rig
-            .weights()
-            .chunks_exact(h)
-            .map(|row| top_k(row, 2 * influences).iter().map(|e| e.0).collect())
-            .collect();
         for _ in 0..SPARSE_ROUNDS {
             (sparse, rest_c) = weights_and_rest(
                 frames,
                 &rest_c,
-                h,
+                (rig.weights(), h),
                 influences,
                 &transforms,
-                &candidates,
                 &sparse,
             );
             transforms = fit_handles(kind, &rest_c, &sparse, animation, frames, h, &transforms);
@@ -356,15 +422,10 @@ pub fn quantise_prepared(
     }
     let parents = choose_parents(&weights, &animation.triangles);
     if closed_loop {
-        let one = (1u64 << settings.weight_bits) as f64;
-        let rounded: Sparse = split(&weights)
-            .map(|(j, q)| {
-                j.iter()
-                    .zip(q)
-                    .map(|(&j, &q)| (j, q as f64 / one))
-                    .collect()
-            })
-            .collect();
+        let rounded = Fractions {
+            integers: &weights,
+            starts: influence_starts(&weights.counts),
+        };
         transforms = fit_handles(
             prepared.kind,
             &rest_hat,
@@ -487,15 +548,16 @@ struct Integers {
 
 /// Rounds sparse weights to multiples of `2^-bits` that sum exactly to one: floor every
 /// `w 2^bits`, then give the missing units to the largest remainders; zeros are dropped.
-fn round_weights(sparse: &Sparse, bits: u8) -> Integers {
+fn round_weights(sparse: &impl WeightRows, bits: u8) -> Integers {
     let one = 1u64 << bits;
     let mut out = Integers {
         bits,
-        counts: Vec::with_capacity(sparse.len()),
+        counts: Vec::with_capacity(sparse.vertices()),
         handles: Vec::new(),
         q: Vec::new(),
     };
-    for row in sparse {
+    for i in 0..sparse.vertices() {
+        let row: Vec<(u32, f64)> = sparse.row(i).collect();
         let sum: f64 = row.iter().map(|&(_, w)| w.max(0.0)).sum();
         let scaled: Vec<f64> = row
             .iter()
@@ -568,16 +630,6 @@ fn choose_parents(w: &Integers, triangles: &[[u32; 3]]) -> Vec<u32> {
         .collect()
 }
 
-/// Per vertex, its handles and integer weights.
-fn split(w: &Integers) -> impl Iterator<Item = (&[u32], &[u32])> {
-    let mut s = 0;
-    w.counts.iter().map(move |&c| {
-        let range = s..s + c as usize;
-        s += c as usize;
-        (&w.handles[range.clone()], &w.q[range])
-    })
-}
-
 /// Error-aware rounding (the closed loop for the weights themselves): every vertex's integer
 /// weights `q` (sum `2^b`, support fixed) are moved one unit at a time from one handle to
 /// another while that lowers the vertex's reconstruction error
@@ -595,118 +647,134 @@ fn refine_rounding(
     let one = (1u64 << w.bits) as f64;
     let starts = influence_starts(&w.counts);
     let handles = &w.handles;
-    let refined: Vec<Vec<u32>> =
-        Frames::Streamed(animation).per_vertex(transforms, h, |i, products, row| {
-            let range = starts[i]..starts[i + 1];
-            let support = &handles[range.clone()];
-            let mut q: Vec<i64> = w.q[range].iter().map(|&v| v as i64).collect();
-            let c = support.len();
-            if c < 2 {
-                return q.iter().map(|&v| v as u32).collect();
-            }
-            let support_idx: Vec<usize> = support.iter().map(|&j| j as usize).collect();
-            let gram = gram_on(&m, h, &rest[i], &support_idx);
-            let b: Vec<f64> = support_idx
-                .iter()
-                .map(|&j| projection(products, row, &rest[i], j))
-                .collect();
-            // Gradient of E at x: 2 (G x - b); a move of one unit from l to j changes E by
-            // (2 g_j - 2 g_l) / Q' + (G_jj + G_ll - 2 G_jl) / Q'^2 with g = G x - b.
-            let mut g: Vec<f64> = (0..c)
-                .map(|x| {
-                    (0..c)
-                        .map(|y| gram[x * c + y] * q[y] as f64 / one)
-                        .sum::<f64>()
-                        - b[x]
-                })
-                .collect();
-            for _ in 0..64 * c {
-                let mut best = (0.0, 0, 0);
-                for j in 0..c {
-                    for l in 0..c {
-                        if j == l || q[l] == 0 {
-                            continue;
-                        }
-                        let delta = 2.0 * (g[j] - g[l]) / one
-                            + (gram[j * c + j] + gram[l * c + l] - 2.0 * gram[j * c + l])
-                                / (one * one);
-                        if delta < best.0 {
-                            best = (delta, j, l);
-                        }
+    let refine = |i: usize, products: &nalgebra::DMatrix<f64>, row: usize| -> Vec<u32> {
+        let range = starts[i]..starts[i + 1];
+        let support = &handles[range.clone()];
+        let mut q: Vec<i64> = w.q[range].iter().map(|&v| v as i64).collect();
+        let c = support.len();
+        if c < 2 {
+            return q.iter().map(|&v| v as u32).collect();
+        }
+        let support_idx: Vec<usize> = support.iter().map(|&j| j as usize).collect();
+        let gram = gram_on(&m, h, &rest[i], &support_idx);
+        let b: Vec<f64> = support_idx
+            .iter()
+            .map(|&j| projection(products, row, &rest[i], j))
+            .collect();
+        // Gradient of E at x: 2 (G x - b); a move of one unit from l to j changes E by
+        // (2 g_j - 2 g_l) / Q' + (G_jj + G_ll - 2 G_jl) / Q'^2 with g = G x - b.
+        let mut g: Vec<f64> = (0..c)
+            .map(|x| {
+                (0..c)
+                    .map(|y| gram[x * c + y] * q[y] as f64 / one)
+                    .sum::<f64>()
+                    - b[x]
+            })
+            .collect();
+        for _ in 0..64 * c {
+            let mut best = (0.0, 0, 0);
+            for j in 0..c {
+                for l in 0..c {
+                    if j == l || q[l] == 0 {
+                        continue;
+                    }
+                    let delta = 2.0 * (g[j] - g[l]) / one
+                        + (gram[j * c + j] + gram[l * c + l] - 2.0 * gram[j * c + l]) / (one * one);
+                    if delta < best.0 {
+                        best = (delta, j, l);
                     }
                 }
-                if best.0 >= 0.0 {
-                    break;
-                }
-                let (_, j, l) = best;
-                q[j] += 1;
-                q[l] -= 1;
-                for x in 0..c {
-                    g[x] += (gram[x * c + j] - gram[x * c + l]) / one;
-                }
             }
-            q.iter().map(|&v| v as u32).collect()
-        });
-    // Weights moved to zero leave the support.
-    let mut out = Integers {
-        bits: w.bits,
-        counts: Vec::with_capacity(w.counts.len()),
-        handles: Vec::with_capacity(w.handles.len()),
-        q: Vec::with_capacity(w.q.len()),
-    };
-    for (i, q) in refined.iter().enumerate() {
-        let support = &w.handles[starts[i]..starts[i + 1]];
-        let mut count = 0u8;
-        for (&j, &v) in support.iter().zip(q) {
-            if v > 0 {
-                out.handles.push(j);
-                out.q.push(v);
-                count += 1;
+            if best.0 >= 0.0 {
+                break;
+            }
+            let (_, j, l) = best;
+            q[j] += 1;
+            q[l] -= 1;
+            for x in 0..c {
+                g[x] += (gram[x * c + j] - gram[x * c + l]) / one;
             }
         }
-        out.counts.push(count);
+        q.iter().map(|&v| v as u32).collect()
+    };
+    // The refined integers block by block, then back into `w` in place, where weights moved
+    // to zero leave the support.
+    let refined: Vec<Vec<u32>> =
+        Frames::Streamed(animation).per_block(transforms, h, |s, len, products| {
+            (0..len).flat_map(|r| refine(s + r, products, r)).collect()
+        });
+    let mut values = refined.into_iter().flatten();
+    let (mut read, mut write) = (0, 0);
+    for count in w.counts.iter_mut() {
+        let mut kept = 0u8;
+        for _ in 0..*count {
+            let v = values.next().expect("one refined integer per weight");
+            if v > 0 {
+                w.handles[write] = w.handles[read];
+                w.q[write] = v;
+                write += 1;
+                kept += 1;
+            }
+            read += 1;
+        }
+        *count = kept;
     }
-    *w = out;
+    w.handles.truncate(write);
+    w.q.truncate(write);
 }
 
 /// One round of the closed loop's local steps, in one pass over the frames: every vertex's
 /// weights, minimising `sum_p |sum_j w_j T_jp [r_i; 1] - v_ip|^2` with `sum_j w_j = 1`,
-/// `w >= 0` and at most `k` non-zero weights, over the vertex's candidate handles
-/// (`candidates[i]` and its current support), by backward elimination (solve on the support,
-/// drop the most negative weight or, once none is negative, the smallest while more than `k`
-/// remain, repeat); then its rest position given those weights
-/// ([`rest_from_products`]).
+/// `w >= 0` and at most `k` non-zero weights, over the vertex's candidate handles (its 2k
+/// largest fitted weights in `fitted`, N x h, and its current support), by backward
+/// elimination (solve on the support, drop the most negative weight or, once none is
+/// negative, the smallest while more than `k` remain, repeat); then its rest position given
+/// those weights ([`rest_from_products`]).
 ///
 /// Both come from the pair moments `M_jl = sum_p T_jp^T T_lp` (4x4 per handle pair, once: a
 /// vertex's Gram matrix is `G_jl = [r; 1]^T M_jl [r; 1]`) and the vertex's trajectory
-/// products ([`Frames::per_vertex`]), one matrix product per block of vertices.
+/// products ([`Frames::per_block`]), one matrix product per block of vertices. The weights
+/// are packed block by block, so that no vector of rows is ever held.
 fn weights_and_rest(
     frames: Frames,
     rest: &[[f64; 3]],
-    h: usize,
+    (fitted, h): (&[f32], usize),
     k: usize,
     transforms: &[[f64; 12]],
-    candidates: &[Vec<u32>],
-    current: &Sparse,
-) -> (Sparse, Vec<[f64; 3]>) {
+    current: &Packed,
+) -> (Packed, Vec<[f64; 3]>) {
     let m = pair_moments(transforms, h, frames.frames());
-    frames
-        .per_vertex(transforms, h, |i, products, row| {
-            let mut cand: Vec<usize> = candidates[i].iter().map(|&j| j as usize).collect();
-            cand.extend(current[i].iter().map(|&(j, _)| j as usize));
+    let blocks = frames.per_block(transforms, h, |s, len, products| {
+        let mut weights = Packed::with_capacity(len, len * k.min(h));
+        let mut rests = Vec::with_capacity(len);
+        for r in 0..len {
+            let i = s + r;
+            let mut cand: Vec<usize> = top_k(&fitted[i * h..(i + 1) * h], 2 * k)
+                .iter()
+                .map(|&(j, _)| j as usize)
+                .collect();
+            cand.extend(current.row(i).map(|(j, _)| j as usize));
             cand.sort_unstable();
             cand.dedup();
             let gram = gram_on(&m, h, &rest[i], &cand);
             let b: Vec<f64> = cand
                 .iter()
-                .map(|&j| projection(products, row, &rest[i], j))
+                .map(|&j| projection(products, r, &rest[i], j))
                 .collect();
             let w = nonnegative_solve(&gram, &b, &cand, k);
-            let r = rest_from_products(&rest[i], &w, &m, h, products, row);
-            (w, r)
-        })
-        .into_iter()
-        .unzip()
+            rests.push(rest_from_products(&rest[i], &w, &m, h, products, r));
+            weights.push(w);
+        }
+        (weights, rests)
+    });
+    let entries = blocks.iter().map(|(w, _)| w.handles.len()).sum();
+    let mut weights = Packed::with_capacity(rest.len(), entries);
+    let mut rests = Vec::with_capacity(rest.len());
+    for (w, r) in blocks {
+        weights.append(&w);
+        rests.extend(r);
+    }
+    (weights, rests)
 }
 
 #[cfg(test)]
@@ -715,7 +783,7 @@ mod tests {
 
     #[test]
     fn weights_round_to_exact_sums() {
-        let sparse: Sparse = vec![
+        let sparse: crate::fit::handles::Sparse = vec![
             vec![(0, 1.0 / 3.0), (2, 1.0 / 3.0), (5, 1.0 / 3.0)],
             vec![(1, 0.999), (3, 0.001)],
             vec![(4, 1.0)],
@@ -730,6 +798,35 @@ mod tests {
         for row in values.chunks_exact(k) {
             assert_eq!(row.iter().sum::<f32>(), 1.0);
         }
+    }
+
+    #[test]
+    fn packed_and_rounded_weights_read_back_by_rows() {
+        let rows = [vec![(0, 0.25), (2, 0.75)], vec![], vec![(1, 1.0)]];
+        let mut packed = Packed::with_capacity(3, 3);
+        for row in &rows {
+            packed.push(row.iter().copied());
+        }
+        let mut twice = Packed::with_capacity(0, 0);
+        twice.append(&packed);
+        twice.append(&packed);
+        assert_eq!(twice.vertices(), 6);
+        for i in 0..6 {
+            assert_eq!(twice.row(i).collect::<Vec<_>>(), rows[i % 3]);
+        }
+        let integers = Integers {
+            bits: 4,
+            counts: vec![2, 1],
+            handles: vec![0, 3, 1],
+            q: vec![4, 12, 16],
+        };
+        let fractions = Fractions {
+            starts: influence_starts(&integers.counts),
+            integers: &integers,
+        };
+        assert_eq!(fractions.vertices(), 2);
+        assert_eq!(fractions.row(0).collect::<Vec<_>>(), [(0, 0.25), (3, 0.75)]);
+        assert_eq!(fractions.row(1).collect::<Vec<_>>(), [(1, 1.0)]);
     }
 
     #[test]

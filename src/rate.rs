@@ -114,8 +114,13 @@ pub fn encode_and_measure(
     match coding {
         Coding::Lossless => write_and_measure(rig.into(), animation, options),
         Coding::Quantised(q) => {
-            let quantised = quantise::quantise(rig, animation, q)?;
-            write_and_measure((&quantised).into(), animation, options)
+            // The quantised rig goes before the decoder comes (each is O(N K)).
+            let bytes = write(
+                (&quantise::quantise(rig, animation, q)?).into(),
+                animation,
+                options,
+            )?;
+            measure(bytes, animation)
         }
     }
 }
@@ -126,6 +131,15 @@ fn write_and_measure(
     animation: &Animation,
     options: &EncodeOptions,
 ) -> Result<Measured, RateError> {
+    measure(write(rig, animation, options)?, animation)
+}
+
+/// Writes a container in memory.
+fn write(
+    rig: container::RigData,
+    animation: &Animation,
+    options: &EncodeOptions,
+) -> Result<Vec<u8>, RateError> {
     let mut bytes = Vec::new();
     container::encode(
         &mut bytes,
@@ -134,7 +148,7 @@ fn write_and_measure(
         &animation.triangles,
         options,
     )?;
-    measure(bytes, animation)
+    Ok(bytes)
 }
 
 /// Encodes a prepared rig ([`quantise::prepare`]) at the precisions of `settings`, then
@@ -145,8 +159,13 @@ pub fn encode_prepared(
     settings: &Quantisation,
     options: &EncodeOptions,
 ) -> Result<Measured, RateError> {
-    let quantised = quantise::quantise_prepared(prepared, animation, settings)?;
-    write_and_measure((&quantised).into(), animation, options)
+    // The quantised rig goes before the decoder comes (each is O(N K)).
+    let bytes = write(
+        (&quantise::quantise_prepared(prepared, animation, settings)?).into(),
+        animation,
+        options,
+    )?;
+    measure(bytes, animation)
 }
 
 /// Encodes the animation's positions on a grid of `step` as a position layer on top of `rig`

@@ -79,26 +79,25 @@ impl Frames<'_> {
         }
     }
 
-    /// Per vertex, `visit(i, products, row)` with `products` the trajectory products
-    /// ([`Frames::trajectory_rows`]) of `i`'s block for the handle matrices `transforms` and
-    /// `row` vertex `i`'s row in it; the results in vertex order.
-    pub(crate) fn per_vertex<T: Send>(
+    /// Per block of [`BLOCK`] vertices `s .. s + len`, `visit(s, len, products)` with the
+    /// block's trajectory products ([`Frames::trajectory_rows`]) for the handle matrices
+    /// `transforms`; the results in block order.
+    pub(crate) fn per_block<T: Send>(
         &self,
         transforms: &[[f64; 12]],
         h: usize,
-        visit: impl Fn(usize, &DMatrix<f64>, usize) -> T + Sync,
+        visit: impl Fn(usize, usize, &DMatrix<f64>) -> T + Sync,
     ) -> Vec<T> {
         let (n, p) = (self.vertices(), self.frames());
         let x = handle_stack(transforms, h, p);
-        let parts: Vec<Vec<T>> = (0..n.div_ceil(BLOCK))
+        (0..n.div_ceil(BLOCK))
             .into_par_iter()
             .map(|b| {
                 let (s, len) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
                 let products = self.trajectory_rows(s, len, &x);
-                (0..len).map(|r| visit(s + r, &products, r)).collect()
+                visit(s, len, &products)
             })
-            .collect();
-        parts.into_iter().flatten().collect()
+            .collect()
     }
 }
 

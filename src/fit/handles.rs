@@ -12,13 +12,33 @@ use crate::rig::Transform;
 /// Sparse weights: per vertex, (handle, weight) pairs.
 pub(crate) type Sparse = Vec<Vec<(u32, f64)>>;
 
+/// Sparse weights as the handle steps read them, vertex by vertex: [`Sparse`] rows, or a
+/// packed or quantised form (the quantiser's, which holds them for meshes of millions of
+/// vertices).
+pub(crate) trait WeightRows: Sync {
+    /// N.
+    fn vertices(&self) -> usize;
+    /// Vertex `i`'s (handle, weight) pairs.
+    fn row(&self, i: usize) -> impl Iterator<Item = (u32, f64)> + Clone + '_;
+}
+
+impl WeightRows for Sparse {
+    fn vertices(&self) -> usize {
+        self.len()
+    }
+
+    fn row(&self, i: usize) -> impl Iterator<Item = (u32, f64)> + Clone + '_ {
+        self[i].iter().copied()
+    }
+}
+
 /// The handle step for handles of kind `kind`: [`affine_handles`] or, for rigid and
 /// similarity handles, [`rigid_handles_from_moments`] (or [`rigid_handles`] past
 /// [`DENSE_PAIRS`] handles).
 pub(crate) fn fit_handles(
     kind: Transform,
     rest: &[[f64; 3]],
-    sparse: &Sparse,
+    sparse: &impl WeightRows,
     animation: &Animation,
     frames: Frames,
     h: usize,
@@ -43,7 +63,7 @@ pub(crate) fn fit_handles(
 /// `lambda` that pulls handles without vertices to their previous matrices `X_0`.
 pub(crate) fn affine_handles(
     rest: &[[f64; 3]],
-    sparse: &Sparse,
+    sparse: &impl WeightRows,
     frames: Frames,
     h: usize,
     previous: &[[f64; 12]],
@@ -71,11 +91,17 @@ impl std::ops::AddAssign for Sums {
 }
 
 /// Rows `s .. s + len` of the design matrix `D[i, 4j + c] = w_ij [r_i; 1]_c` (N x 4h).
-fn design(rest: &[[f64; 3]], sparse: &Sparse, s: usize, len: usize, h: usize) -> DMatrix<f64> {
+fn design(
+    rest: &[[f64; 3]],
+    sparse: &impl WeightRows,
+    s: usize,
+    len: usize,
+    h: usize,
+) -> DMatrix<f64> {
     let mut d = DMatrix::<f64>::zeros(len, 4 * h);
     for i in s..s + len {
         let r = [rest[i][0], rest[i][1], rest[i][2], 1.0];
-        for &(j, w) in &sparse[i] {
+        for (j, w) in sparse.row(i) {
             for c in 0..4 {
                 d[(i - s, 4 * j as usize + c)] = w * r[c];
             }
@@ -130,7 +156,7 @@ fn solve_handles(sums: Sums, h: usize, p: usize, previous: &[[f64; 12]]) -> Vec<
 pub(crate) fn rigid_handles(
     kind: Transform,
     rest: &[[f64; 3]],
-    sparse: &Sparse,
+    sparse: &impl WeightRows,
     animation: &Animation,
     h: usize,
     previous: &[[f64; 12]],
@@ -138,8 +164,8 @@ pub(crate) fn rigid_handles(
 ) -> Vec<[f64; 12]> {
     // Per handle, its vertices and weights, and the w^2-weighted centroid and spread.
     let mut members: Vec<Vec<(u32, f64)>> = vec![Vec::new(); h];
-    for (i, row) in sparse.iter().enumerate() {
-        for &(j, w) in row {
+    for i in 0..sparse.vertices() {
+        for (j, w) in sparse.row(i) {
             if w > 0.0 {
                 members[j as usize].push((i as u32, w));
             }
@@ -176,10 +202,10 @@ pub(crate) fn rigid_handles(
         // The current reconstruction of every vertex of the frame.
         let mut u: Vec<[f64; 3]> = rest
             .iter()
-            .zip(sparse)
-            .map(|(r, row)| {
+            .enumerate()
+            .map(|(i, r)| {
                 let mut x = [0f64; 3];
-                for &(j, w) in row {
+                for (j, w) in sparse.row(i) {
                     let y = apply(&frame[j as usize], r);
                     for a in 0..3 {
                         x[a] += w * y[a];
@@ -277,7 +303,7 @@ const DENSE_PAIRS: usize = 256;
 pub(crate) fn rigid_handles_from_moments(
     kind: Transform,
     rest: &[[f64; 3]],
-    sparse: &Sparse,
+    sparse: &impl WeightRows,
     frames: Frames,
     h: usize,
     previous: &[[f64; 12]],
@@ -293,8 +319,8 @@ pub(crate) fn rigid_handles_from_moments(
     // Per handle: mass, centroid, spread; per pair: S_jl (4x3, row-major) and s_jl.
     let mut mass = vec![0f64; h];
     let mut centre = vec![[0f64; 3]; h];
-    for (r, row) in rest.iter().zip(sparse) {
-        for &(j, w) in row {
+    for (i, r) in rest.iter().enumerate() {
+        for (j, w) in sparse.row(i) {
             mass[j as usize] += w * w;
             for a in 0..3 {
                 centre[j as usize][a] += w * w * r[a];
@@ -309,14 +335,15 @@ pub(crate) fn rigid_handles_from_moments(
     let mut spread = vec![0f64; h];
     let mut pair_s = vec![[0f64; 12]; h * h];
     let mut pair_v = vec![[0f64; 4]; h * h];
-    for (r, row) in rest.iter().zip(sparse) {
+    for (i, r) in rest.iter().enumerate() {
         let rh = [r[0], r[1], r[2], 1.0];
-        for &(j, wj) in row {
+        let row = sparse.row(i);
+        for (j, wj) in row.clone() {
             let j = j as usize;
             let c = centre[j];
             let d = [r[0] - c[0], r[1] - c[1], r[2] - c[2]];
             spread[j] += wj * wj * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
-            for &(l, wl) in row {
+            for (l, wl) in row.clone() {
                 let l = l as usize;
                 if l == j {
                     continue;
