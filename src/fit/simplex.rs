@@ -108,28 +108,22 @@ fn project(x: &mut DMatrix<f64>) {
 fn barrier_blocks(w: &DMatrix<f64>, t: f64) -> Vec<DMatrix<f64>> {
     let (h, n) = (w.nrows(), w.ncols());
     let pairs: Vec<(usize, usize)> = (0..h).flat_map(|a| (a..h).map(move |b| (a, b))).collect();
-    let chunks = blocks(n);
     let all = w.as_slice();
-    let parts: Vec<DMatrix<f64>> = chunks
-        .into_par_iter()
-        .map(|(s, len)| {
-            // The chunk's points are contiguous columns: point i's weights at i * h.
-            let wc = &all[s * h..(s + len) * h];
-            let mut p = vec![0f64; len * pairs.len()]; // len x pairs, column-major
-            for (m, &(a, b)) in pairs.iter().enumerate() {
-                let col = &mut p[m * len..(m + 1) * len];
-                for (i, x) in col.iter_mut().enumerate() {
-                    *x = wc[a + i * h] * wc[b + i * h];
-                }
+    // Summed a few blocks at a time (one partial h x h(h+1)/2 sum per block would be as large
+    // as the cloud).
+    let acc = linalg::block_sum(n, POINTS, DMatrix::zeros(h, pairs.len()), |s, len| {
+        // The block's points are contiguous columns: point i's weights at i * h.
+        let wc = &all[s * h..(s + len) * h];
+        let mut p = vec![0f64; len * pairs.len()]; // len x pairs, column-major
+        for (m, &(a, b)) in pairs.iter().enumerate() {
+            let col = &mut p[m * len..(m + 1) * len];
+            for (i, x) in col.iter_mut().enumerate() {
+                *x = wc[a + i * h] * wc[b + i * h];
             }
-            let v: Vec<f64> = wc.iter().map(|x| 1.0 / (x * x)).collect(); // h x len
-            DMatrix::from_vec(h, len, v) * DMatrix::from_vec(len, pairs.len(), p)
-        })
-        .collect();
-    let mut acc = DMatrix::zeros(h, pairs.len());
-    for part in parts {
-        acc += part;
-    }
+        }
+        let v: Vec<f64> = wc.iter().map(|x| 1.0 / (x * x)).collect(); // h x len
+        DMatrix::from_vec(h, len, v) * DMatrix::from_vec(len, pairs.len(), p)
+    });
     (0..h)
         .map(|k| {
             let mut b = DMatrix::zeros(h, h);
