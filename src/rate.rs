@@ -114,15 +114,20 @@ pub fn encode_and_measure(
     match coding {
         Coding::Lossless => write_and_measure(rig.into(), animation, options),
         Coding::Quantised(q) => {
-            // The quantised rig goes before the decoder comes (each is O(N K)).
-            let bytes = write(
-                (&quantise::quantise(rig, animation, q)?).into(),
-                animation,
-                options,
-            )?;
-            measure(bytes, animation)
+            write_quantised_and_measure(quantise::quantise(rig, animation, q), animation, options)
         }
     }
+}
+
+/// Writes a quantised rig in memory, then decodes and measures it. The rig goes before the
+/// decoder comes (each is O(N K)).
+fn write_quantised_and_measure(
+    quantised: Result<QuantisedRig, QuantiseError>,
+    animation: &Animation,
+    options: &EncodeOptions,
+) -> Result<Measured, RateError> {
+    let bytes = write((&quantised?).into(), animation, options)?;
+    measure(bytes, animation)
 }
 
 /// Writes a container in memory, then decodes and measures it.
@@ -159,13 +164,11 @@ pub fn encode_prepared(
     settings: &Quantisation,
     options: &EncodeOptions,
 ) -> Result<Measured, RateError> {
-    // The quantised rig goes before the decoder comes (each is O(N K)).
-    let bytes = write(
-        (&quantise::quantise_prepared(prepared, animation, settings)?).into(),
+    write_quantised_and_measure(
+        quantise::quantise_prepared(prepared, animation, settings),
         animation,
         options,
-    )?;
-    measure(bytes, animation)
+    )
 }
 
 /// Encodes the animation's positions on a grid of `step` as a position layer on top of `rig`
