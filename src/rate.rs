@@ -332,6 +332,8 @@ pub fn encode_near_rig(
 /// least `log2(q / q*)` more rungs: the search skips all but the last of those it is sure
 /// to need, `max(1, floor(log2(q / q*)) - 1)` rungs ahead. A dense mesh whose handles spread
 /// far (12-bit weights at 18x the rig's error) then tries 12, 15 and 16 bits, not all five.
+/// A skip never passes the last rung of [`LADDER`]: the finest precision is always tried
+/// before the search gives up (past the last rung, the next is `LADDER.len()`).
 pub fn next_rung(k: usize, erms: f64, rig_erms: f64, bound: f64) -> usize {
     let quantisation = (erms * erms - rig_erms * rig_erms).max(0.0).sqrt();
     let wanted = rig_erms * (bound * bound - 1.0).max(0.0).sqrt();
@@ -341,7 +343,9 @@ pub fn next_rung(k: usize, erms: f64, rig_erms: f64, bound: f64) -> usize {
     } else {
         0
     };
-    k + sure.saturating_sub(1).max(1)
+    (k + sure.saturating_sub(1).max(1))
+        .min(LADDER.len() - 1)
+        .max(k + 1)
 }
 
 /// What rate control aims at.
@@ -931,10 +935,14 @@ mod tests {
         // No float rig error to aim at: one rung at a time.
         assert_eq!(next_rung(6, 1.0, 0.0, 1.2), 7);
         assert_eq!(next_rung(6, 1.0, 0.5, 1.0), 7);
+        // Elephant s3 at 12 bits: 14.61 against 0.337, ratio 65.3, log2 6.03: five rungs
+        // ahead would pass the last (16 bits), which is tried instead; after it, none.
+        assert_eq!(next_rung(6, 14.61, 0.337, 1.2), LADDER.len() - 1);
+        assert_eq!(next_rung(LADDER.len() - 1, 14.61, 0.337, 1.2), LADDER.len());
         // Whenever the quantisation error halves per rung (the fastest it can fall), the
         // coarsest rung within the bound is visited.
         for &rig in &[0.01, 0.2, 1.0] {
-            for step in 0..200 {
+            for step in 0..300 {
                 let q0 = rig * 0.05 * 1.07f64.powi(step);
                 let erms = |k: usize| (q0.powi(2) / 4f64.powi(k as i32 - 6) + rig * rig).sqrt();
                 let first = (6..LADDER.len()).find(|&k| erms(k) <= 1.2 * rig);
@@ -947,13 +955,13 @@ mod tests {
                     }
                     k = next_rung(k, erms(k), rig, 1.2);
                 }
-                if let Some(first) = first {
-                    assert_eq!(
-                        visited.last(),
-                        Some(&first),
-                        "rig {rig}, q0 {q0}: {visited:?}"
-                    );
-                }
+                // The coarsest rung within the bound, or else the finest.
+                let expected = first.unwrap_or(LADDER.len() - 1);
+                assert_eq!(
+                    visited.last(),
+                    Some(&expected),
+                    "rig {rig}, q0 {q0}: {visited:?}"
+                );
             }
         }
     }
