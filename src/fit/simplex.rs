@@ -102,18 +102,40 @@ fn project(x: &mut DMatrix<f64>) {
     }
 }
 
-/// The barrier blocks `B_k = (1/t) sum_i w_i w_i^T / w_ik^2` for every k at once, as one
-/// product: with `P[i, (a, b)] = w_ai w_bi` (a <= b) and `V[i, k] = 1 / w_ik^2`,
-/// `B_k[a, b] = (V^T P)[k, (a, b)] / t`, summed over fixed blocks of points.
-fn barrier_blocks(w: &DMatrix<f64>, t: f64) -> Vec<DMatrix<f64>> {
-    let (h, n) = (w.nrows(), w.ncols());
-    let pairs: Vec<(usize, usize)> = (0..h).flat_map(|a| (a..h).map(move |b| (a, b))).collect();
-    let all = w.as_slice();
-    // Summed a few blocks at a time (one partial h x h(h+1)/2 sum per block would be as large
-    // as the cloud).
-    let acc = linalg::block_sum(n, POINTS, DMatrix::zeros(h, pairs.len()), |s, len| {
+/// What the barrier's gradient and Hessian need from the points at `Q`, with `W = Q Z`:
+/// `(1/W) W^T` (h x h: entry `(a, b)` is `sum_i w_bi / w_ai`) and `V^T P` (h x h(h+1)/2), with
+/// `P[i, (a, b)] = w_ai w_bi` (a <= b) and `V[i, k] = 1 / w_ik^2`, so that the barrier block
+/// `B_k[a, b] = (V^T P)[k, (a, b)] / t`.
+struct PointSums {
+    reciprocal: DMatrix<f64>,
+    pairs: DMatrix<f64>,
+}
+
+impl std::ops::AddAssign for PointSums {
+    fn add_assign(&mut self, other: PointSums) {
+        self.reciprocal += other.reciprocal;
+        self.pairs += other.pairs;
+    }
+}
+
+/// The pairs `(a, b)`, `a <= b`, of `h` handles, in the column order of [`PointSums::pairs`].
+fn handle_pairs(h: usize) -> Vec<(usize, usize)> {
+    (0..h).flat_map(|a| (a..h).map(move |b| (a, b))).collect()
+}
+
+/// [`PointSums`] at `q`, summed over fixed blocks of points, each block's `W` made from `z`
+/// as it goes (no h x N matrix besides the cloud).
+fn point_sums(q: &DMatrix<f64>, z: &DMatrix<f64>) -> PointSums {
+    let h = q.nrows();
+    let pairs = handle_pairs(h);
+    let zero = PointSums {
+        reciprocal: DMatrix::zeros(h, h),
+        pairs: DMatrix::zeros(h, pairs.len()),
+    };
+    linalg::block_sum(z.ncols(), POINTS, zero, |s, len| {
+        let w = q * z.columns(s, len);
         // The block's points are contiguous columns: point i's weights at i * h.
-        let wc = &all[s * h..(s + len) * h];
+        let wc = w.as_slice();
         let mut p = vec![0f64; len * pairs.len()]; // len x pairs, column-major
         for (m, &(a, b)) in pairs.iter().enumerate() {
             let col = &mut p[m * len..(m + 1) * len];
@@ -122,13 +144,23 @@ fn barrier_blocks(w: &DMatrix<f64>, t: f64) -> Vec<DMatrix<f64>> {
             }
         }
         let v: Vec<f64> = wc.iter().map(|x| 1.0 / (x * x)).collect(); // h x len
-        DMatrix::from_vec(h, len, v) * DMatrix::from_vec(len, pairs.len(), p)
-    });
+        PointSums {
+            reciprocal: w.map(|x| 1.0 / x) * w.transpose(),
+            pairs: DMatrix::from_vec(h, len, v) * DMatrix::from_vec(len, pairs.len(), p),
+        }
+    })
+}
+
+/// The barrier blocks `B_k = (1/t) sum_i w_i w_i^T / w_ik^2` for every k, from the sums
+/// `V^T P` of [`PointSums`].
+fn barrier_blocks(pairs: &DMatrix<f64>, t: f64) -> Vec<DMatrix<f64>> {
+    let h = pairs.nrows();
+    let order = handle_pairs(h);
     (0..h)
         .map(|k| {
             let mut b = DMatrix::zeros(h, h);
-            for (m, &(a, c)) in pairs.iter().enumerate() {
-                let x = acc[(k, m)] / t;
+            for (m, &(a, c)) in order.iter().enumerate() {
+                let x = pairs[(k, m)] / t;
                 b[(a, c)] = x;
                 b[(c, a)] = x;
             }
@@ -137,34 +169,54 @@ fn barrier_blocks(w: &DMatrix<f64>, t: f64) -> Vec<DMatrix<f64>> {
         .collect()
 }
 
-/// `sum log(1 + s d / x)` over paired values (the barrier's change along a step), or `None`
-/// when a ratio is not positive. Parallel over fixed chunks summed in order (the same result
-/// on any thread count), one logarithm per run of ratios whose product stays in range.
-fn log_ratio_sum(x: &[f64], d: &[f64], s: f64) -> Option<f64> {
+/// Along the direction `e` from `q`: every point's relative change of weight
+/// `r = (E W) / W` (h x N, the only h x N matrix the line search keeps), and the largest step
+/// `s` with every `1 + s r` positive, `min -1 / r` over negative `r`.
+fn step_ratios(q: &DMatrix<f64>, e: &DMatrix<f64>, z: &DMatrix<f64>) -> (Vec<f64>, f64) {
+    let h = q.nrows();
+    let mut ratios = vec![0f64; z.len()];
+    let s_max = ratios
+        .par_chunks_mut(h * POINTS)
+        .zip(blocks(z.ncols()))
+        .map(|(out, (s, len))| {
+            let w = q * z.columns(s, len);
+            let ew = e * &w;
+            let mut s_max = f64::INFINITY;
+            for ((r, x), dx) in out.iter_mut().zip(w.iter()).zip(ew.iter()) {
+                *r = dx / x;
+                if *r < 0.0 {
+                    s_max = s_max.min(-1.0 / *r);
+                }
+            }
+            s_max
+        })
+        .reduce(|| f64::INFINITY, f64::min);
+    (ratios, s_max)
+}
+
+/// `sum log(1 + s r)` over the ratios `r` (the barrier's change along a step), or `None`
+/// when a `1 + s r` is not positive. Parallel over fixed chunks summed in order (the same
+/// result on any thread count), one logarithm per run of factors whose product stays in range.
+fn log_ratio_sum(ratios: &[f64], s: f64) -> Option<f64> {
     const CHUNK: usize = 1 << 14;
     const RUN: usize = 16;
-    let parts: Vec<Option<f64>> = x
+    let parts: Vec<Option<f64>> = ratios
         .par_chunks(CHUNK)
-        .zip(d.par_chunks(CHUNK))
-        .map(|(x, d)| {
+        .map(|ratios| {
             let mut sum = 0.0;
-            for (x, d) in x.chunks(RUN).zip(d.chunks(RUN)) {
+            for run in ratios.chunks(RUN) {
                 let mut product = 1.0;
-                for (x, d) in x.iter().zip(d) {
-                    let ratio = 1.0 + s * d / x;
-                    if ratio <= 0.0 || !ratio.is_finite() {
+                for r in run {
+                    let factor = 1.0 + s * r;
+                    if factor <= 0.0 || !factor.is_finite() {
                         return None;
                     }
-                    product *= ratio;
+                    product *= factor;
                 }
                 if product.is_normal() {
                     sum += product.ln();
                 } else {
-                    sum += x
-                        .iter()
-                        .zip(d)
-                        .map(|(x, d)| (1.0 + s * d / x).ln())
-                        .sum::<f64>();
+                    sum += run.iter().map(|r| (1.0 + s * r).ln()).sum::<f64>();
                 }
             }
             Some(sum)
@@ -184,9 +236,9 @@ struct Newton {
 }
 
 impl Newton {
-    fn new(w: &DMatrix<f64>, t: f64) -> Newton {
-        let h = w.nrows();
-        let blocks = barrier_blocks(w, t);
+    fn new(pairs: &DMatrix<f64>, t: f64) -> Newton {
+        let h = pairs.nrows();
+        let blocks = barrier_blocks(pairs, t);
         let factors: Vec<Vec<f64>> = blocks
             .iter()
             .enumerate()
@@ -295,16 +347,6 @@ impl Newton {
     }
 }
 
-/// `(1/W) W^T` (h x h: entry `(a, b)` is `sum_i w_bi / w_ai`), summed over fixed blocks of
-/// points without an h x N matrix of reciprocals.
-fn reciprocal_product(w: &DMatrix<f64>) -> DMatrix<f64> {
-    let h = w.nrows();
-    linalg::block_sum(w.ncols(), POINTS, DMatrix::zeros(h, h), |s, len| {
-        let block = w.columns(s, len);
-        block.map(|x| 1.0 / x) * block.transpose()
-    })
-}
-
 /// Minimises `phi_t` on the points `z` (h x m) from a strictly feasible `q`, for increasing t.
 /// Returns the Newton iterations used.
 fn barrier(q: &mut DMatrix<f64>, z: &DMatrix<f64>, t0: f64, rounds: usize) -> usize {
@@ -318,9 +360,9 @@ fn barrier(q: &mut DMatrix<f64>, z: &DMatrix<f64>, t0: f64, rounds: usize) -> us
         }
         for _ in 0..NEWTON_CAP {
             iterations += 1;
-            let w = &*q * z;
-            let g = -&identity - reciprocal_product(&w) / t;
-            let newton = Newton::new(&w, t);
+            let sums = point_sums(q, z);
+            let g = -&identity - sums.reciprocal / t;
+            let newton = Newton::new(&sums.pairs, t);
             let e = newton.direction(&g);
             let slope = g.dot(&e);
             if -slope / 2.0 < NEWTON_TOLERANCE {
@@ -328,18 +370,12 @@ fn barrier(q: &mut DMatrix<f64>, z: &DMatrix<f64>, t0: f64, rounds: usize) -> us
             }
             // Largest step keeping every weight positive, then Armijo backtracking on
             // phi(s) - phi(0) = -log|det(I + sE)| - (1/t) sum log(1 + s (EW)/W).
-            let ew = &e * &w;
-            let mut s_max = f64::INFINITY;
-            for (x, dx) in w.iter().zip(ew.iter()) {
-                if *dx < 0.0 {
-                    s_max = s_max.min(-x / dx);
-                }
-            }
+            let (ratios, s_max) = step_ratios(q, &e, z);
             let mut step = (0.99 * s_max).min(1.0);
             let mut accepted = false;
             for _ in 0..30 {
                 let det = log_abs_det(&(&identity + &e * step));
-                let barrier = log_ratio_sum(w.as_slice(), ew.as_slice(), step);
+                let barrier = log_ratio_sum(&ratios, step);
                 if let (Some(barrier), Some(det)) = (barrier, det)
                     && -det - barrier / t <= 0.25 * step * slope
                 {
