@@ -505,7 +505,8 @@ impl StreamDecoder {
                         }
                         WeightCoding::SparseQuantised => {
                             let (influences, idx, values) =
-                                weights::QuantisedWeights::decode(&c, n, handles)?.dequantise();
+                                weights::QuantisedWeights::decode(&c, n, handles)?
+                                    .into_dequantised();
                             StoredWeights::Sparse {
                                 influences,
                                 handles: idx,

@@ -289,6 +289,20 @@ fn panels(w: &[f32], n: usize, h: usize, l: usize) -> Vec<f32> {
     out
 }
 
+/// Sparse weights (`k` slots a vertex) in the panels of [`panels`], without a dense copy
+/// between: slots on the same handle add up, in slot order, as in [`Weights::to_dense`].
+fn sparse_panels(k: usize, idx: &[u32], values: &[f32], n: usize, h: usize, l: usize) -> Vec<f32> {
+    let groups = n.div_ceil(l);
+    let mut out = vec![0f32; groups * h * l];
+    for (i, (idx, values)) in idx.chunks_exact(k).zip(values.chunks_exact(k)).enumerate() {
+        let (g, lane) = (i / l, i % l);
+        for (&j, &x) in idx.iter().zip(values) {
+            out[(g * h + j as usize) * l + lane] += x;
+        }
+    }
+    out
+}
+
 /// Dense weights (row-major) of a block: transposed into panels, then skinned.
 fn dense_block(rest: &[[f32; 3]], w: &[f32], matrices: &[Affine], out: &mut [[f32; 3]]) {
     let (h, l) = (matrices.len(), lanes());
@@ -420,7 +434,7 @@ impl CpuWeights {
                 if dense_is_faster(k, handles) {
                     Layout::Panels {
                         lanes: l,
-                        data: panels(&weights.to_dense(vertices, handles), vertices, handles, l),
+                        data: sparse_panels(k, idx, values, vertices, handles, l),
                     }
                 } else {
                     Layout::Sparse {

@@ -36,6 +36,32 @@ pub fn influence_starts(counts: &[u8]) -> Vec<usize> {
     starts
 }
 
+/// Spreads each vertex's influences (`counts[i]` of them, packed one vertex after another)
+/// to slots `i K ..`, the unused slots on handle 0 with weight 0, in the lists themselves:
+/// vertex i moves from `starts[i]` to `i K >= starts[i]`, the last vertex first, so nothing is
+/// overwritten before it has moved. The counts are at most K and sum to the lists' length
+/// (checked by [`QuantisedWeights::new`]).
+fn pad(
+    counts: &[u8],
+    k: usize,
+    mut handles: Vec<u32>,
+    mut values: Vec<f32>,
+) -> (Vec<u32>, Vec<f32>) {
+    let mut end = handles.len();
+    handles.resize(counts.len() * k, 0);
+    values.resize(counts.len() * k, 0.0);
+    for (i, &c) in counts.iter().enumerate().rev() {
+        let c = c as usize;
+        let start = end - c;
+        handles.copy_within(start..end, i * k);
+        values.copy_within(start..end, i * k);
+        handles[i * k + c..(i + 1) * k].fill(0);
+        values[i * k + c..(i + 1) * k].fill(0.0);
+        end = start;
+    }
+    (handles, values)
+}
+
 impl QuantisedWeights {
     /// Checks everything a decoder checks: `bits` in 1..=16; N >= 1 vertices, each with 1 to
     /// min(h, 255) influences; handles strictly increasing per vertex and `< h`; integer
@@ -172,20 +198,30 @@ impl QuantisedWeights {
     /// influences in handle order, then unused slots on handle 0 with weight 0. The weight of
     /// an influence is `q * 2^-b`, exact in f32.
     pub fn dequantise(&self) -> (usize, Vec<u32>, Vec<f32>) {
-        let k = self.influences();
-        let n = self.counts.len();
-        let scale = 1.0 / (1u32 << self.bits) as f32;
-        let mut handles = vec![0u32; n * k];
-        let mut values = vec![0f32; n * k];
-        let mut s = 0;
-        for (i, &c) in self.counts.iter().enumerate() {
-            for slot in 0..c as usize {
-                handles[i * k + slot] = self.handles[s];
-                values[i * k + slot] = self.q[s] as f32 * scale;
-                s += 1;
-            }
-        }
+        let scale = self.scale();
+        let values = self.q.iter().map(|&q| q as f32 * scale).collect();
+        let (handles, values) = pad(
+            &self.counts,
+            self.influences(),
+            self.handles.clone(),
+            values,
+        );
+        (self.influences(), handles, values)
+    }
+
+    /// [`QuantisedWeights::dequantise`], reusing this value's own lists for the padded ones
+    /// (what a decoder does: no second copy of the weights while it lays them out).
+    pub fn into_dequantised(self) -> (usize, Vec<u32>, Vec<f32>) {
+        let (scale, k) = (self.scale(), self.influences());
+        // u32 to f32 of the same size: collected in place.
+        let values = self.q.into_iter().map(|q| q as f32 * scale).collect();
+        let (handles, values) = pad(&self.counts, k, self.handles, values);
         (k, handles, values)
+    }
+
+    /// `2^-b`.
+    fn scale(&self) -> f32 {
+        1.0 / (1u32 << self.bits) as f32
     }
 
     /// The weight-coding-1 `WGHT` payload: bits, K, then one integer stream of counts (one byte
@@ -348,4 +384,30 @@ pub fn decode_dense(
         chunk,
         &stream::decompress_from(chunk, 0, 4 * vertices * handles)?,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn padded_weights_are_the_same_borrowed_or_in_place() {
+        // Three vertices of 2, 1 and 3 influences over 5 handles, 2-bit weights (quarters).
+        let w = QuantisedWeights::new(
+            2,
+            5,
+            vec![2, 1, 3],
+            vec![1, 4, 2, 0, 1, 3],
+            vec![1, 3, 4, 2, 1, 1],
+            vec![0, 0, 1],
+        )
+        .unwrap();
+        let expected = (
+            3,
+            vec![1, 4, 0, 2, 0, 0, 0, 1, 3],
+            vec![0.25, 0.75, 0.0, 1.0, 0.0, 0.0, 0.5, 0.25, 0.25],
+        );
+        assert_eq!(w.dequantise(), expected);
+        assert_eq!(w.into_dequantised(), expected);
+    }
 }
