@@ -33,7 +33,7 @@ use rayon::prelude::*;
 
 use crate::animation::{Aabb, Animation};
 use crate::container::{QuantisedRig, RestData};
-use crate::fit::frames::{Frames, projection, rest_from_products};
+use crate::fit::frames::{self, Frames, projection, rest_from_products};
 use crate::fit::handles::{WeightRows, fit_handles};
 use crate::fit::weights::{gram_on, nonnegative_solve, pair_moments};
 use crate::player::coding::CodingError;
@@ -242,9 +242,11 @@ impl Packed {
 
     /// Appends every row of `other`.
     fn append(&mut self, other: &Packed) {
-        for i in 0..other.vertices() {
-            self.push(other.row(i));
-        }
+        let base = self.handles.len();
+        self.handles.extend_from_slice(&other.handles);
+        self.weights.extend_from_slice(&other.weights);
+        self.starts
+            .extend(other.starts[1..].iter().map(|s| base + s));
     }
 }
 
@@ -647,13 +649,13 @@ fn refine_rounding(
     let one = (1u64 << w.bits) as f64;
     let starts = influence_starts(&w.counts);
     let handles = &w.handles;
-    let refine = |i: usize, products: &nalgebra::DMatrix<f64>, row: usize| -> Vec<u32> {
-        let range = starts[i]..starts[i + 1];
-        let support = &handles[range.clone()];
-        let mut q: Vec<i64> = w.q[range].iter().map(|&v| v as i64).collect();
+    // Vertex i's integers `out` (its range of `w.q`) refined in place.
+    let refine = |i: usize, products: &nalgebra::DMatrix<f64>, row: usize, out: &mut [u32]| {
+        let support = &handles[starts[i]..starts[i + 1]];
+        let mut q: Vec<i64> = out.iter().map(|&v| v as i64).collect();
         let c = support.len();
         if c < 2 {
-            return q.iter().map(|&v| v as u32).collect();
+            return;
         }
         let support_idx: Vec<usize> = support.iter().map(|&j| j as usize).collect();
         let gram = gram_on(&m, h, &rest[i], &support_idx);
@@ -695,20 +697,37 @@ fn refine_rounding(
                 g[x] += (gram[x * c + j] - gram[x * c + l]) / one;
             }
         }
-        q.iter().map(|&v| v as u32).collect()
+        for (o, &v) in out.iter_mut().zip(&q) {
+            *o = v as u32;
+        }
     };
-    // The refined integers block by block, then back into `w` in place, where weights moved
-    // to zero leave the support.
-    let refined: Vec<Vec<u32>> =
-        Frames::Streamed(animation).per_block(transforms, h, |s, len, products| {
-            (0..len).flat_map(|r| refine(s + r, products, r)).collect()
-        });
-    let mut values = refined.into_iter().flatten();
+    // The integers refined in place, each block of vertices on its own range of `w.q`; then
+    // the weights moved to zero leave the support.
+    let n = w.counts.len();
+    let mut parts = Vec::with_capacity(n.div_ceil(frames::BLOCK));
+    let mut tail: &mut [u32] = &mut w.q;
+    for s in (0..n).step_by(frames::BLOCK) {
+        let end = (s + frames::BLOCK).min(n);
+        let (part, rest) = tail.split_at_mut(starts[end] - starts[s]);
+        parts.push(part);
+        tail = rest;
+    }
+    Frames::Streamed(animation).per_block_with(transforms, h, parts, |s, len, products, part| {
+        for r in 0..len {
+            let i = s + r;
+            refine(
+                i,
+                products,
+                r,
+                &mut part[starts[i] - starts[s]..starts[i + 1] - starts[s]],
+            );
+        }
+    });
     let (mut read, mut write) = (0, 0);
     for count in w.counts.iter_mut() {
         let mut kept = 0u8;
         for _ in 0..*count {
-            let v = values.next().expect("one refined integer per weight");
+            let v = w.q[read];
             if v > 0 {
                 w.handles[write] = w.handles[read];
                 w.q[write] = v;

@@ -101,6 +101,28 @@ impl Frames<'_> {
     }
 }
 
+impl Frames<'_> {
+    /// [`Frames::per_block`] with one `part` of its own handed to each block's `visit` (a
+    /// block's share of an output written in place), in block order: `parts` has one entry
+    /// per block of [`BLOCK`] vertices.
+    pub(crate) fn per_block_with<T: Send>(
+        &self,
+        transforms: &[[f64; 12]],
+        h: usize,
+        parts: Vec<T>,
+        visit: impl Fn(usize, usize, &DMatrix<f64>, T) + Sync,
+    ) {
+        let (n, p) = (self.vertices(), self.frames());
+        debug_assert_eq!(parts.len(), n.div_ceil(BLOCK));
+        let x = handle_stack(transforms, h, p);
+        parts.into_par_iter().enumerate().for_each(|(b, part)| {
+            let (s, len) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
+            let products = self.trajectory_rows(s, len, &x);
+            visit(s, len, &products, part)
+        });
+    }
+}
+
 /// A block of `len` vertices cut into runs of at most [`linalg::streamed_block`] vertices
 /// over `p` frames: (offset, length) pairs.
 fn pieces(len: usize, p: usize) -> impl Iterator<Item = (usize, usize)> {
