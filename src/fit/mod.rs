@@ -312,6 +312,10 @@ pub fn fit_with_progress(
     let clock = Instant::now();
     progress(&report(Stage::Pca, 0, None));
     let start = init::pca_start(&pb, &rings, &fits.kept, params.handles);
+    // The one-rings and the PCA's vertex list are not needed past here (tens of MB at 1M
+    // vertices, held through the fit's largest stages otherwise).
+    let pca_vertices = (fits.kept.len(), fits.passed);
+    drop((rings, fits));
     let h = start.handles;
     let mut w = pb.compress(&start.flat);
     flat::normalise_gauge(&mut w);
@@ -454,7 +458,7 @@ pub fn fit_with_progress(
         report: FitReport {
             handles_requested: params.handles,
             handles: h,
-            pca_vertices: (fits.kept.len(), fits.passed),
+            pca_vertices,
             iterations,
             accelerated_steps: accelerated,
             erms_flat,
