@@ -367,6 +367,37 @@ fn main() {
         "quantised weights and matrices, rest coding 0",
     );
 
+    // Weight coding 2 (1.3): weights finer than 16 bits.
+    let fine = quantise(
+        &rig,
+        &a,
+        &Quantisation {
+            influences: flatskin::Influences::AtMost(8),
+            weight_bits: 20,
+            rest_bits: 22,
+            matrix_bits: 21,
+            closed_loop: true,
+        },
+    )
+    .unwrap();
+    let fine_file = encode_with((&fine).into(), 16, Some(2));
+    write(
+        "fine-weights-20",
+        &fine_file,
+        &expected_quantised(&fine),
+        None,
+        "quantised, K = 8, 20-bit weights (weight coding 2, 1.3)",
+    );
+    write(
+        "fine-weights-in-1.2",
+        &rebuild(&fine_file, 2, &mut |kind, payload| {
+            Some((*kind, payload.to_vec()))
+        }),
+        &[],
+        Some("weight coding 2 in a version 1.2 file"),
+        "weight coding 2 in a file marked 1.2 (coding 2 is 1.3): refused at HEAD",
+    );
+
     // Position layers. Anchors are set by hand so that every mode occurs, in groups of 8
     // (the last group holds 4 frames).
     let step = 2e-3;

@@ -368,7 +368,7 @@ pub fn encode_layered<'a, W: Write>(
     let codings = match rig {
         RigData::Lossless(_) => Codings::F32,
         RigData::Quantised(q) => Codings {
-            weights: WeightCoding::SparseQuantised,
+            weights: WeightCoding::quantised(q.weights().bits()),
             matrices: MatrixCoding::Quantised,
             rest: match q.rest() {
                 RestData::Grid(_) => RestCoding::Grid,

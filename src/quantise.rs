@@ -40,7 +40,7 @@ use crate::player::coding::CodingError;
 use crate::player::coding::matrices::{QuantisedMatrices, matrix_step};
 use crate::player::coding::rest::QuantisedRest;
 use crate::player::coding::weights::{QuantisedWeights, influence_starts};
-use crate::player::header::{MAX_QUANTISED, MAX_WEIGHT_BITS};
+use crate::player::header::{MAX_FINE_WEIGHT_BITS, MAX_QUANTISED};
 use crate::rig::{Rig, Transform};
 use crate::topology::OneRings;
 
@@ -187,8 +187,8 @@ fn check(q: &Quantisation) -> Result<(), QuantiseError> {
         "weight bits",
         q.weight_bits as usize,
         1,
-        MAX_WEIGHT_BITS as usize,
-        "1..=16",
+        MAX_FINE_WEIGHT_BITS as usize,
+        "1..=24",
     )?;
     bad("rest bits", q.rest_bits as usize, 0, 24, "0..=24 (0: f32)")?;
     bad("matrix bits", q.matrix_bits as usize, 1, 24, "1..=24")

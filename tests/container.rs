@@ -431,7 +431,7 @@ fn cli_encode_decode_and_info() {
     assert!((e["erms"].as_f64().unwrap() - v["erms"].as_f64().unwrap()).abs() < 1e-9);
     let info = flatskin_ok(&["info", s(&fsk)]);
     assert!(
-        info.contains("flatskin container 1.2")
+        info.contains("flatskin container 1.3")
             && info.contains("GRUP")
             && info.contains("handles             6"),
         "{info}"

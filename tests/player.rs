@@ -339,9 +339,11 @@ fn quantised_types_refuse_what_a_decoder_would_refuse() {
     let e =
         QuantisedWeights::new(12, 2, vec![1, 1], vec![0, 1], vec![4096, 4096], vec![]).unwrap_err();
     assert!(e.to_string().contains("parents"), "{e}");
-    // 20-bit weights (used to write a file the decoder refuses).
-    let e = QuantisedWeights::new(20, 2, vec![1], vec![0], vec![1 << 20], vec![0]).unwrap_err();
-    assert!(e.to_string().contains("precision 20"), "{e}");
+    // 25-bit weights, past what f32 holds exactly (20 bits used to write a file the decoder
+    // refused; since 1.3, weight coding 2 carries up to 24).
+    let e = QuantisedWeights::new(25, 2, vec![1], vec![0], vec![1 << 25], vec![0]).unwrap_err();
+    assert!(e.to_string().contains("precision 25"), "{e}");
+    assert!(QuantisedWeights::new(24, 2, vec![1], vec![0], vec![1 << 24], vec![0]).is_ok());
     // Weights that do not sum to 2^bits, handles out of order or past h, a later parent.
     assert!(QuantisedWeights::new(4, 2, vec![2], vec![0, 1], vec![8, 7], vec![0]).is_err());
     assert!(QuantisedWeights::new(4, 2, vec![2], vec![1, 0], vec![8, 8], vec![0]).is_err());

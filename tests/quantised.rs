@@ -1,4 +1,4 @@
-//! The quantised codings (format 1.1): the fox's true 4-influence rig through quantisation,
+//! The quantised codings (format 1.1, and weight coding 2 of 1.3): the fox's true 4-influence rig through quantisation,
 //! closed against open loop, malformed quantised files, rate control and the `rd` sweep.
 
 mod common;
@@ -85,6 +85,37 @@ fn the_foxs_true_rig_survives_fine_quantisation() {
     }
     let r = acc.report();
     assert!(r.erms < 0.05, "E_RMS {}", r.erms);
+}
+
+#[test]
+fn weights_finer_than_16_bits_use_weight_coding_2_and_keep_their_precision() {
+    let (a, rig) = common::fox_ground_truth();
+    let (n, h) = (a.vertices(), rig.handles());
+    for (bits, coding) in [
+        (16, WeightCoding::SparseQuantised),
+        (20, WeightCoding::SparseQuantisedFine),
+    ] {
+        let q = Quantisation {
+            influences: flatskin::Influences::AtMost(4),
+            weight_bits: bits,
+            rest_bits: 22,
+            matrix_bits: 21,
+            closed_loop: false,
+        };
+        let bytes = encode_quantised(&rig, &a, &q);
+        let d = Decoder::new(Cursor::new(&bytes)).unwrap();
+        assert_eq!(d.header().codings().weights, coding, "{bits} bits");
+        assert_eq!(d.header().version(), (1, 3));
+        // Every weight within one step 2^-bits of the true one (plus the f32 of the truth).
+        let step = 1.0 / (1u32 << bits) as f32;
+        let dense = d.weights().to_dense(n, h);
+        let worst = dense
+            .iter()
+            .zip(rig.weights())
+            .map(|(got, truth)| (got - truth).abs())
+            .fold(0f32, f32::max);
+        assert!(worst <= step + 1e-7, "{bits} bits: off by {worst}");
+    }
 }
 
 #[test]
@@ -344,12 +375,12 @@ fn bad_coding_settings_are_refused_before_the_fit() {
         "encode",
         s(&corpus("fox-skinned")),
         "--weight-bits",
-        "20",
+        "30",
         "-o",
         s(&out),
     ]);
     assert!(
-        err.contains("--weight-bits") && err.contains("20 is not in 1..=16"),
+        err.contains("--weight-bits") && err.contains("30 is not in 1..=24"),
         "{err}"
     );
     assert!(!out.exists());

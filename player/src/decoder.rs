@@ -71,7 +71,9 @@ impl Limits {
         let k = h.min(255);
         let weights = match header.codings().weights {
             WeightCoding::DenseF32 => 8 * n * h,
-            WeightCoding::SparseQuantised => (6 + 10 * k) * n + 21 * n * k + 4 * n * h,
+            WeightCoding::SparseQuantised | WeightCoding::SparseQuantisedFine => {
+                (6 + 10 * k) * n + 21 * n * k + 4 * n * h
+            }
         };
         24 * n + weights + 27 * t + 156 * h * g
     }
@@ -503,9 +505,10 @@ impl StreamDecoder {
                         WeightCoding::DenseF32 => {
                             StoredWeights::Dense(weights::decode_dense(&c, n, handles)?)
                         }
-                        WeightCoding::SparseQuantised => {
+                        coding @ (WeightCoding::SparseQuantised
+                        | WeightCoding::SparseQuantisedFine) => {
                             let (influences, idx, values) =
-                                weights::QuantisedWeights::decode(&c, n, handles)?
+                                weights::QuantisedWeights::decode(&c, coding, n, handles)?
                                     .into_dequantised();
                             StoredWeights::Sparse {
                                 influences,

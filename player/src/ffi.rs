@@ -10,7 +10,6 @@
 
 use crate::decoder::{IndexEntry, Limits, Next, StreamDecoder};
 use crate::error::DecodeError;
-use crate::header::{MatrixCoding, RestCoding, WeightCoding};
 use crate::skinning::{Affine, Weights};
 
 /// The decoder behind the C ABI's opaque pointer.
@@ -106,7 +105,7 @@ pub unsafe extern "C" fn fsk_finish(d: *mut FskDecoder) -> i64 {
 }
 
 /// Writes the header into `out[0..8]`: N, P, h, frames per group, T, then the weight, matrix
-/// and rest codings (0 or 1). Returns 0, or [`FSK_NEED_DATA`] before the header is in.
+/// and rest codings (the `HEAD` bytes: 0 or 1, and 2 for weights finer than 16 bits). Returns 0, or [`FSK_NEED_DATA`] before the header is in.
 ///
 /// # Safety
 /// `d` is a live decoder; `out` points at 8 writable u32.
@@ -121,16 +120,16 @@ pub unsafe extern "C" fn fsk_header(d: *mut FskDecoder, out: *mut u32) -> i64 {
     if out.is_null() {
         return FSK_ERROR;
     }
-    let c = h.codings();
+    let [weights, matrices, rest] = h.codings().to_bytes();
     let values = [
         h.vertices() as u32,
         h.frames() as u32,
         h.handles() as u32,
         h.frames_per_group() as u32,
         h.triangles() as u32,
-        (c.weights == WeightCoding::SparseQuantised) as u32,
-        (c.matrices == MatrixCoding::Quantised) as u32,
-        (c.rest == RestCoding::Grid) as u32,
+        weights as u32,
+        matrices as u32,
+        rest as u32,
     ];
     // SAFETY: the caller guarantees 8 writable u32 at out.
     unsafe { std::ptr::copy_nonoverlapping(values.as_ptr(), out, 8) };

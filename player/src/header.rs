@@ -7,8 +7,9 @@ use crate::error::DecodeError;
 pub const SIGNATURE: [u8; 8] = [0x89, b'F', b'S', b'K', 0x0D, 0x0A, 0x1A, 0x0A];
 /// Major version written and read.
 pub const MAJOR: u16 = 1;
-/// Minor version written: 1.1 adds the quantised codings and the `tric` topology chunk.
-pub const MINOR: u16 = 2;
+/// Minor version written: 1.1 adds the quantised codings and the `tric` topology chunk, 1.2
+/// the position layer, 1.3 weight coding 2 (quantised weights finer than 16 bits).
+pub const MINOR: u16 = 3;
 
 /// Largest vertex count N.
 pub const MAX_VERTICES: u64 = 1 << 26;
@@ -29,16 +30,23 @@ pub const MAX_CHUNK: u64 = 1 << 30;
 pub const HEAD_LEN: usize = 36;
 /// Largest magnitude of a quantised integer (rest grid, matrices): values stay exact in f32.
 pub const MAX_QUANTISED: i64 = 1 << 24;
-/// Largest weight precision, bits.
+/// Largest weight precision of weight coding 1, bits.
 pub const MAX_WEIGHT_BITS: u8 = 16;
+/// Largest weight precision of weight coding 2, bits: `q 2^-b` stays exact in f32.
+pub const MAX_FINE_WEIGHT_BITS: u8 = 24;
 
 /// How the weights are stored (`HEAD` byte 32).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum WeightCoding {
     /// Coding 0: dense N x h float32.
     DenseF32,
-    /// Coding 1 (1.1): at most K influences per vertex, integers on the simplex.
+    /// Coding 1 (1.1): at most K influences per vertex, integers on the simplex, precision
+    /// 1 ..= 16 bits.
     SparseQuantised,
+    /// Coding 2 (1.3): coding 1's payload with precision 1 ..= 24 bits, for rigs whose handles
+    /// spread far around the mesh (a weight step moves a vertex by the step times the
+    /// distance between the handles it blends).
+    SparseQuantisedFine,
 }
 
 /// How the handle matrices are stored (`HEAD` byte 33).
@@ -60,11 +68,36 @@ pub enum RestCoding {
 }
 
 impl WeightCoding {
-    /// The coding's name: `dense-f32` or `sparse-quantised`.
+    /// The coding's name: `dense-f32`, `sparse-quantised` or `sparse-quantised-fine`.
     pub fn name(self) -> &'static str {
         match self {
             WeightCoding::DenseF32 => "dense-f32",
             WeightCoding::SparseQuantised => "sparse-quantised",
+            WeightCoding::SparseQuantisedFine => "sparse-quantised-fine",
+        }
+    }
+
+    /// Whether the weights are integers on the simplex (codings 1 and 2).
+    pub fn is_quantised(self) -> bool {
+        self != WeightCoding::DenseF32
+    }
+
+    /// The largest weight precision of a quantised coding, bits (0 for dense f32).
+    pub fn max_bits(self) -> u8 {
+        match self {
+            WeightCoding::DenseF32 => 0,
+            WeightCoding::SparseQuantised => MAX_WEIGHT_BITS,
+            WeightCoding::SparseQuantisedFine => MAX_FINE_WEIGHT_BITS,
+        }
+    }
+
+    /// The quantised coding for weights of `bits` bits: coding 1 when it can hold them (so
+    /// that 1.1 and 1.2 decoders read the file), else coding 2.
+    pub fn quantised(bits: u8) -> WeightCoding {
+        if bits <= MAX_WEIGHT_BITS {
+            WeightCoding::SparseQuantised
+        } else {
+            WeightCoding::SparseQuantisedFine
         }
     }
 }
@@ -114,6 +147,7 @@ impl Codings {
             match self.weights {
                 WeightCoding::DenseF32 => 0,
                 WeightCoding::SparseQuantised => 1,
+                WeightCoding::SparseQuantisedFine => 2,
             },
             match self.matrices {
                 MatrixCoding::F32 => 0,
@@ -298,32 +332,32 @@ impl Header {
         {
             return Err(bad("non-finite timing".into()));
         }
-        let coding = |k: usize, what: &str| -> Result<u8, DecodeError> {
-            match payload[32 + k] {
-                c @ (0 | 1) => {
-                    if c == 1 && version.1 == 0 {
-                        Err(bad(format!(
-                            "{what} coding 1 in a version 1.0 file (coding 1 is 1.1)"
-                        )))
-                    } else {
-                        Ok(c)
-                    }
-                }
-                c => Err(bad(format!(
-                    "unknown {what} coding {c} (this decoder knows 0 and 1)"
+        // The codings each part knows, with the minor version that brought each one.
+        let coding = |k: usize, what: &str, known: &[u16]| -> Result<u8, DecodeError> {
+            let c = payload[32 + k];
+            match known.get(c as usize) {
+                Some(&since) if version.1 < since => Err(bad(format!(
+                    "{what} coding {c} in a version 1.{} file (coding {c} is 1.{since})",
+                    version.1
+                ))),
+                Some(_) => Ok(c),
+                None => Err(bad(format!(
+                    "unknown {what} coding {c} (this decoder knows 0 to {})",
+                    known.len() - 1
                 ))),
             }
         };
         let codings = Codings {
-            weights: match coding(0, "weight")? {
+            weights: match coding(0, "weight", &[0, 1, 3])? {
                 0 => WeightCoding::DenseF32,
-                _ => WeightCoding::SparseQuantised,
+                1 => WeightCoding::SparseQuantised,
+                _ => WeightCoding::SparseQuantisedFine,
             },
-            matrices: match coding(1, "matrix")? {
+            matrices: match coding(1, "matrix", &[0, 1])? {
                 0 => MatrixCoding::F32,
                 _ => MatrixCoding::Quantised,
             },
-            rest: match coding(2, "rest")? {
+            rest: match coding(2, "rest", &[0, 1])? {
                 0 => RestCoding::F32,
                 _ => RestCoding::Grid,
             },

@@ -5,7 +5,7 @@
 use super::{CodingError, invalid};
 use crate::chunk::Chunk;
 use crate::error::DecodeError;
-use crate::header::MAX_WEIGHT_BITS;
+use crate::header::{MAX_FINE_WEIGHT_BITS, WeightCoding};
 use crate::stream::{self, Compress};
 use crate::varint::{VarintReader, put_varint, zigzag};
 
@@ -63,7 +63,8 @@ fn pad(
 }
 
 impl QuantisedWeights {
-    /// Checks everything a decoder checks: `bits` in 1..=16; N >= 1 vertices, each with 1 to
+    /// Checks everything a decoder checks: `bits` in 1..=24 (1..=16 for weight coding 1, which
+    /// [`WeightCoding::quantised`] picks when it can); N >= 1 vertices, each with 1 to
     /// min(h, 255) influences; handles strictly increasing per vertex and `< h`; integer
     /// weights `>= 1` summing to `2^bits` per vertex; `parents[i] < i` (vertex 0's entry is
     /// ignored and written as 0).
@@ -76,10 +77,10 @@ impl QuantisedWeights {
         parents: Vec<u32>,
     ) -> Result<QuantisedWeights, CodingError> {
         let what = "quantised weights";
-        if bits == 0 || bits > MAX_WEIGHT_BITS {
+        if bits == 0 || bits > MAX_FINE_WEIGHT_BITS {
             return Err(invalid(
                 what,
-                format!("precision {bits} bits is outside 1..=16"),
+                format!("precision {bits} bits is outside 1..={MAX_FINE_WEIGHT_BITS}"),
             ));
         }
         let n = counts.len();
@@ -268,10 +269,11 @@ impl QuantisedWeights {
         Ok(out)
     }
 
-    /// Reads a weight-coding-1 `WGHT` chunk of a file with `vertices` vertices and `handles`
-    /// handles.
+    /// Reads a `WGHT` chunk of weight coding 1 or 2 (`coding`, which bounds the precision) of
+    /// a file with `vertices` vertices and `handles` handles.
     pub fn decode(
         chunk: &Chunk,
+        coding: WeightCoding,
         vertices: usize,
         handles: usize,
     ) -> Result<QuantisedWeights, DecodeError> {
@@ -279,8 +281,12 @@ impl QuantisedWeights {
             Some(&[b, k]) => (b, k as usize),
             _ => return Err(chunk.malformed("payload too short")),
         };
-        if bits == 0 || bits > MAX_WEIGHT_BITS {
-            return Err(chunk.malformed(format!("weight precision {bits} bits (1..=16)")));
+        let most = coding.max_bits();
+        if bits == 0 || bits > most {
+            return Err(chunk.malformed(format!(
+                "weight precision {bits} bits (1..={most} in weight coding {})",
+                coding.name()
+            )));
         }
         if k == 0 || k > handles {
             return Err(

@@ -129,8 +129,8 @@ def read_weights(payload, coding, n, h):
     if len(payload) < 2:
         raise Bad("WGHT too short")
     b, k = payload[0], payload[1]
-    if not 1 <= b <= 16:
-        raise Bad("weight precision %d bits" % b)
+    if not 1 <= b <= (16 if coding == 1 else 24):
+        raise Bad("weight precision %d bits in weight coding %d" % (b, coding))
     if not 1 <= k <= min(h, 255):
         raise Bad("K = %d" % k)
     raw = stream(payload, 2, 6 * n + 10 * n * k)
@@ -532,10 +532,12 @@ def decode(data, emit):
         raise Bad("HEAD counts beyond the limits")
     if not all(np.isfinite(timing)):
         raise Bad("non-finite timing")
-    if max(cw, cm, cr) > 1:
+    if cw > 2 or max(cm, cr) > 1:
         raise Bad("unknown coding")
-    if minor == 0 and max(cw, cm, cr) == 1:
+    if minor == 0 and max(cw, cm, cr) >= 1:
         raise Bad("coding 1 in a 1.0 file")
+    if minor < 3 and cw == 2:
+        raise Bad("weight coding 2 in a version 1.%d file" % minor)
 
     rest = weights = triangles = None
     layer = 0

@@ -239,10 +239,11 @@ struct CodingArgs {
     /// Store everything as 32-bit floats (dense weights; the paper's convention).
     #[arg(long, conflicts_with_all = ["target_erms", "target_bpfv"])]
     lossless: bool,
-    /// Weight precision in bits, 1..=16 (weights are multiples of 2^-bits and sum exactly to
-    /// one) [default: automatic: the coarsest of 12..=16 bits, with rest and matrices two
-    /// and one bits finer, whose decoded E_RMS is within 1.2x of the float rig's].
-    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=16))]
+    /// Weight precision in bits, 1..=24 (weights are multiples of 2^-bits and sum exactly to
+    /// one; past 16 bits the file needs a 1.3 decoder) [default: automatic: the coarsest of
+    /// 12..=20 bits, with rest and matrices two and one bits finer, whose decoded E_RMS is
+    /// within 1.2x of the float rig's].
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=24))]
     weight_bits: Option<u8>,
     /// Rest-pose grid, 0..=24: 2^bits steps across the largest extent of the rest pose (0:
     /// keep it in f32) [default: automatic; 13 with an explicit --weight-bits].
