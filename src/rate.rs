@@ -470,8 +470,11 @@ pub type ControlProgress<'a> = &'a mut dyn FnMut(&str);
 
 /// The precision ladder rate control and the `rd` sweep walk: `(b_w, b_r, b_m)` (weight,
 /// rest and matrix bits) from coarse to fine, the rest grid two bits and the matrices one bit
-/// finer than the weights (weight rounding dominates the error at equal bits).
-pub const LADDER: [(u8, u8, u8); 11] = [
+/// finer than the weights (weight rounding dominates the error at equal bits). Its last
+/// [`FINE_RUNGS`] rungs are finer than 16 bits (weight coding 2, format 1.3): a dense mesh
+/// whose handles spread far needs them to decode within the bound (elephant-gallop
+/// subdivided to 2.7M vertices: 16-bit weights decode at 6x the float rig's error).
+pub const LADDER: [(u8, u8, u8); 15] = [
     (6, 8, 7),
     (7, 9, 8),
     (8, 10, 9),
@@ -483,7 +486,15 @@ pub const LADDER: [(u8, u8, u8); 11] = [
     (14, 16, 15),
     (15, 17, 16),
     (16, 18, 17),
+    (17, 19, 18),
+    (18, 20, 19),
+    (19, 21, 20),
+    (20, 22, 21),
 ];
+
+/// The rungs of [`LADDER`] past 16-bit weights, at its end. The `rd` sweep leaves them out
+/// (at those rates a position layer is the better coding on the corpus).
+pub const FINE_RUNGS: usize = 4;
 
 /// Rate control leaves a precision ladder once a rung lowers the error by less than 2%.
 pub const PLATEAU: f64 = 0.98;
@@ -936,8 +947,12 @@ mod tests {
         assert_eq!(next_rung(6, 1.0, 0.0, 1.2), 7);
         assert_eq!(next_rung(6, 1.0, 0.5, 1.0), 7);
         // Elephant s3 at 12 bits: 14.61 against 0.337, ratio 65.3, log2 6.03: five rungs
-        // ahead would pass the last (16 bits), which is tried instead; after it, none.
-        assert_eq!(next_rung(6, 14.61, 0.337, 1.2), LADDER.len() - 1);
+        // ahead (17 bits); from 17 bits five more would pass the last (20 bits), which is
+        // tried instead; after it, none.
+        assert_eq!(next_rung(6, 14.61, 0.337, 1.2), 11);
+        assert_eq!(LADDER[11].0, 17);
+        assert_eq!(next_rung(11, 14.61, 0.337, 1.2), LADDER.len() - 1);
+        assert_eq!(LADDER[LADDER.len() - 1].0, 20);
         assert_eq!(next_rung(LADDER.len() - 1, 14.61, 0.337, 1.2), LADDER.len());
         // Whenever the quantisation error halves per rung (the fastest it can fall), the
         // coarsest rung within the bound is visited.

@@ -405,7 +405,8 @@ pub fn sweep_clip(
         ));
         // Dense open-loop rounding is only worth plotting at the finest precisions; the
         // closed-loop rigs walk the whole ladder.
-        let mut runs = vec![("flatskin-open", h.min(255), false, LADDER.len() - 3)];
+        let sweep_end = LADDER.len() - rate::FINE_RUNGS;
+        let mut runs = vec![("flatskin-open", h.min(255), false, sweep_end - 3)];
         runs.extend(
             rate::influence_counts(&sweep.influences, h)
                 .into_iter()
@@ -420,7 +421,7 @@ pub fn sweep_clip(
             let clock = Instant::now();
             let prepared = quantise::prepare(&rig, animation, kk, closed_loop)?;
             let prep_s = clock.elapsed().as_secs_f64();
-            for k in first_rung..LADDER.len() {
+            for k in first_rung..sweep_end {
                 let clock = Instant::now();
                 let q = rate::rung(k, kk, closed_loop);
                 let m = rate::encode_prepared(&prepared, animation, &q, &sweep.options)?;
@@ -436,7 +437,7 @@ pub fn sweep_clip(
         if Some(&h) == fitted.last() {
             let clock = Instant::now();
             let prepared = quantise::prepare(&rig, animation, h.min(255), true)?;
-            let q = rate::rung(LADDER.len() / 2, h.min(255), true);
+            let q = rate::rung(sweep_end / 2, h.min(255), true);
             let quantised = quantise::quantise_prepared(&prepared, animation, &q)?;
             let rig_only = rate::encode_prepared(&prepared, animation, &q, &sweep.options)?;
             let base_s = fit_s + clock.elapsed().as_secs_f64();
