@@ -261,6 +261,8 @@ pub struct StreamDecoder {
     weights: Option<StoredWeights>,
     /// The weights laid out for this CPU's skinning.
     cpu: Option<CpuWeights>,
+    /// Whether to make `cpu` (else frames are skinned from the file's own layout).
+    cpu_layout: bool,
     triangles: Option<Vec<[u32; 3]>>,
     /// The position layer's coding and traversal, when the file has a `PGRD`.
     layer: Option<(u8, Traversal)>,
@@ -305,6 +307,7 @@ impl StreamDecoder {
             rest: None,
             weights: None,
             cpu: None,
+            cpu_layout: true,
             triangles: None,
             layer: None,
             awaiting: None,
@@ -320,6 +323,17 @@ impl StreamDecoder {
             error: None,
             scratch: Vec::new(),
         }
+    }
+
+    /// Skins frames from the weights in the file's own layout ([`StreamDecoder::weights`])
+    /// instead of laying them out again for this CPU, so that they are held once: for a
+    /// caller that plays a file once and is short of memory (the encoder measuring its own
+    /// file: a dense 30-handle rig of 677k vertices holds 155 MiB of weights instead of 233).
+    /// Skinning is then slower, with the same result bit for bit. Frees the CPU layout if
+    /// the rig is already in.
+    pub fn skin_from_file_layout(&mut self) {
+        self.cpu_layout = false;
+        self.cpu = None;
     }
 
     /// Feeds the next bytes of the file, in pieces of any size. Chunks are taken in as soon
@@ -532,6 +546,9 @@ impl StreamDecoder {
     /// Lays the weights out for the CPU's skinning (dense panels or sparse slots, whichever
     /// is faster here; identical results either way).
     fn prepare_cpu(&mut self) {
+        if !self.cpu_layout {
+            return;
+        }
         let (n, h) = (self.header_ref().vertices(), self.header_ref().handles());
         self.cpu = CpuWeights::new(self.weights(), n, h).ok();
     }
@@ -714,13 +731,13 @@ impl StreamDecoder {
     /// Skins any h matrices (a frame's, or ones a player interpolated) with the rig, as
     /// [`StreamDecoder::next_frame`] skins a frame's.
     pub fn skin(&self, matrices: &[Affine], positions: &mut [[f32; 3]]) -> Result<(), DecodeError> {
-        let Some(cpu) = self.cpu.as_ref().filter(|_| self.has_rig()) else {
+        if !self.has_rig() {
             return Err(DecodeError::BufferLength {
                 what: "matrices (the rig is not in yet)",
                 expected: 0,
                 found: matrices.len(),
             });
-        };
+        }
         let (n, h) = (self.header_ref().vertices(), self.header_ref().handles());
         if matrices.len() != h {
             return Err(DecodeError::BufferLength {
@@ -737,12 +754,15 @@ impl StreamDecoder {
             });
         }
         // The lengths are checked above, so the layout's own check cannot fail.
-        cpu.skin(self.rest(), matrices, positions)
-            .map_err(|_| DecodeError::BufferLength {
-                what: "positions",
-                expected: n,
-                found: positions.len(),
-            })
+        match &self.cpu {
+            Some(cpu) => cpu.skin(self.rest(), matrices, positions),
+            None => skin(self.rest(), self.weights(), matrices, positions),
+        }
+        .map_err(|_| DecodeError::BufferLength {
+            what: "positions",
+            expected: n,
+            found: positions.len(),
+        })
     }
 
     /// Bytes taken in so far (the offset of the next byte expected).
@@ -930,13 +950,25 @@ impl<R: Read> Decoder<R> {
     }
 
     /// As [`Decoder::new`], with the caller's limits.
-    pub fn with_limits(mut reader: R, limits: Limits) -> Result<Decoder<R>, DecodeError> {
+    pub fn with_limits(reader: R, limits: Limits) -> Result<Decoder<R>, DecodeError> {
+        Decoder::open(reader, StreamDecoder::new(limits))
+    }
+
+    /// As [`Decoder::with_limits`], skinning from the weights in the file's own layout (see
+    /// [`StreamDecoder::skin_from_file_layout`]: the weights held once, slower skinning).
+    pub fn with_file_layout(reader: R, limits: Limits) -> Result<Decoder<R>, DecodeError> {
+        let mut core = StreamDecoder::new(limits);
+        core.skin_from_file_layout();
+        Decoder::open(reader, core)
+    }
+
+    /// Reads the start and the static chunks into `core`.
+    fn open(mut reader: R, mut core: StreamDecoder) -> Result<Decoder<R>, DecodeError> {
         let mut offset = 0;
         let mut start = [0u8; 12];
         chunk::read_exact_at(&mut reader, &mut start, &mut offset, &|| {
             "the signature".into()
         })?;
-        let mut core = StreamDecoder::new(limits);
         core.version = header::parse_start(&start)?;
         core.stage = Stage::Head;
         core.framer = Framer::at(12);

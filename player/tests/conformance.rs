@@ -75,9 +75,15 @@ fn check_end(v: &Vector, frames: usize, end: Result<(), String>) {
 fn the_pull_decoder_reproduces_every_vector() {
     let vs = vectors();
     assert!(vs.len() >= 10, "the vectors are missing");
-    for v in &vs {
+    // With the weights laid out for this CPU, and skinned from the file's own layout.
+    for (v, file_layout) in vs.iter().flat_map(|v| [(v, false), (v, true)]) {
         let n = v.vertices;
-        let mut d = match Decoder::new(Cursor::new(&v.file)) {
+        let open = if file_layout {
+            Decoder::with_file_layout(Cursor::new(&v.file), Limits::default())
+        } else {
+            Decoder::new(Cursor::new(&v.file))
+        };
+        let mut d = match open {
             Ok(d) => d,
             Err(e) => {
                 check_end(v, 0, Err(e.to_string()));
@@ -96,7 +102,11 @@ fn the_pull_decoder_reproduces_every_vector() {
                 Err(e) => break Err(e.to_string()),
             }
         };
-        assert!(same_bits(&out, &v.expected), "{}: positions differ", v.name);
+        assert!(
+            same_bits(&out, &v.expected),
+            "{} (file layout {file_layout}): positions differ",
+            v.name
+        );
         check_end(v, out.len() / n, end);
     }
 }

@@ -47,9 +47,12 @@ fn pad(
     mut handles: Vec<u32>,
     mut values: Vec<f32>,
 ) -> (Vec<u32>, Vec<f32>) {
-    let mut end = handles.len();
-    handles.resize(counts.len() * k, 0);
-    values.resize(counts.len() * k, 0.0);
+    let (mut end, padded) = (handles.len(), counts.len() * k);
+    // Exactly N K (a plain resize would double the capacity).
+    handles.reserve_exact(padded - end);
+    values.reserve_exact(padded - end);
+    handles.resize(padded, 0);
+    values.resize(padded, 0.0);
     for (i, &c) in counts.iter().enumerate().rev() {
         let c = c as usize;
         let start = end - c;
