@@ -90,7 +90,7 @@ fn main() {
             }
             let k = mode.map_or(f.rig.handles(), |m| m.0);
             let (m, _, _) = rate::encode_near_rig(
-                &f.rig,
+                f.rig,
                 &a,
                 f.report.erms,
                 k,

@@ -80,7 +80,8 @@ pub struct Measured {
 /// Decodes a container held in memory and measures it against `animation`.
 pub fn measure(bytes: Vec<u8>, animation: &Animation) -> Result<Measured, RateError> {
     let clock = Instant::now();
-    let mut decoder = Decoder::with_limits(Cursor::new(&bytes[..]), Limits::none())?;
+    // The weights in the file's layout only: the encoder's own peak is here.
+    let mut decoder = Decoder::with_file_layout(Cursor::new(&bytes[..]), Limits::none())?;
     let mut acc = ErrorAccumulator::for_animation(animation);
     let mut frame = vec![[0f32; 3]; animation.vertices()];
     let mut decoded = 0;
@@ -275,9 +276,10 @@ pub const DEFAULT_RUNG: usize = 6;
 /// The weight precision a rig needs is not a constant: it grows with the spread of the
 /// handles around the data (a weight step moves a vertex by the step times the distance
 /// between the handles it blends), which a fixed default cannot know. Returns the kept
-/// encoding, its settings and every trial.
+/// encoding, its settings and every trial. The rig is taken, so that its weights (N x h) go
+/// once the closed loop has made its own.
 pub fn encode_near_rig(
-    rig: &Rig,
+    rig: Rig,
     animation: &Animation,
     rig_erms: f64,
     influences: usize,
@@ -286,24 +288,20 @@ pub fn encode_near_rig(
     progress: ControlProgress,
 ) -> Result<(Measured, Quantisation, Vec<Trial>), RateError> {
     progress(&format!("closed loop, K = {influences}"));
-    let prepared = quantise::prepare(rig, animation, influences, true)?;
+    let prepared = quantise::prepare(&rig, animation, influences, true)?;
+    let (handles, transform) = (rig.handles(), rig.transform());
+    drop(rig);
     let mut trials = Vec::new();
     let mut kept: Option<(Measured, Quantisation)> = None;
     let mut k = DEFAULT_RUNG;
     while k < LADDER.len() {
-        let settings = rig_rung(rig, k, influences);
+        let settings = transform_rung(transform, k, influences);
         progress(&format!(
             "{}-bit weights, {}-bit rest, {}-bit matrices",
             settings.weight_bits, settings.rest_bits, settings.matrix_bits
         ));
         let m = encode_prepared(&prepared, animation, &settings, options)?;
-        trials.push(Trial::of(
-            Layout::Rig {
-                handles: rig.handles(),
-                settings,
-            },
-            &m,
-        ));
+        trials.push(Trial::of(Layout::Rig { handles, settings }, &m));
         let previous = kept.as_ref().map_or(f64::INFINITY, |(b, _)| b.errors.erms);
         let plateau = m.errors.erms > PLATEAU * previous;
         let within = m.errors.erms <= bound * rig_erms;
@@ -513,8 +511,13 @@ pub fn influence_counts(sparse: &[usize], h: usize) -> Vec<usize> {
 /// Closed-loop ladder rung `k` for `rig` ([`rung`]), with matrices of at least
 /// [`SIMILARITY_MATRIX_BITS`] when its handles are rigid or similarities.
 pub fn rig_rung(rig: &Rig, k: usize, influences: usize) -> Quantisation {
+    transform_rung(rig.transform(), k, influences)
+}
+
+/// [`rig_rung`] for a rig whose handles are of kind `transform`.
+fn transform_rung(transform: Transform, k: usize, influences: usize) -> Quantisation {
     let mut settings = rung(k, influences, true);
-    if rig.transform() != Transform::Affine {
+    if transform != Transform::Affine {
         settings.matrix_bits = settings.matrix_bits.max(SIMILARITY_MATRIX_BITS);
     }
     settings

@@ -1040,6 +1040,7 @@ fn encode(
         );
         summary.insert("rig_erms".into(), json!(fitted.report.erms));
         let rig = &fitted.rig;
+        let handles = rig.handles();
         let measured = if coding.lossless {
             summary.insert("coding".into(), json!("lossless"));
             rate::encode_and_measure(rig, &a, &rate::Coding::Lossless, &options)?
@@ -1059,9 +1060,9 @@ fn encode(
         } else {
             let bar = Status::new(quiet || as_json);
             let mut progress = |m: &str| bar.say(format!("quantising: {m}"));
-            let influences = args.influences.count(rig.handles());
+            let influences = args.influences.count(handles);
             let (m, q, trials) = rate::encode_near_rig(
-                rig,
+                fitted.rig,
                 &a,
                 fitted.report.erms,
                 influences,
@@ -1072,7 +1073,7 @@ fn encode(
             bar.finish();
             summary.insert("coding".into(), json!("quantised"));
             summary.insert("precision".into(), json!("automatic"));
-            summary.insert("settings".into(), quantisation_json(&q, rig.handles()));
+            summary.insert("settings".into(), quantisation_json(&q, handles));
             let trials: Vec<_> = trials
                 .iter()
                 .map(|t| {
@@ -1083,7 +1084,7 @@ fn encode(
             summary.insert("trials".into(), json!(trials));
             m
         };
-        (a, rig.handles(), measured)
+        (a, handles, measured)
     };
     formats::write_file(output, |w| std::io::Write::write_all(w, &measured.bytes))?;
     let seconds = clock.elapsed().as_secs_f64();
