@@ -438,6 +438,9 @@ pub fn fit_with_progress(
             settle_outside(&rig, animation, &simplex.outside, OUTSIDE_BUDGET * energy);
         outside_weights = solved;
         if !forced.is_empty() {
+            // The first solve's weights and rig (N x h each) go before the second solve makes
+            // its own: at 2.7M vertices they were 930 MiB of the fit's peak.
+            drop((rig, simplex));
             simplex = simplex::min_volume_simplex(&local.z, pb.vertices, h, &forced);
             rig = build(&simplex)?;
             let (_, solved) = settle_outside(&rig, animation, &simplex.outside, f64::INFINITY);
