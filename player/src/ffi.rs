@@ -105,7 +105,8 @@ pub unsafe extern "C" fn fsk_finish(d: *mut FskDecoder) -> i64 {
 }
 
 /// Writes the header into `out[0..8]`: N, P, h, frames per group, T, then the weight, matrix
-/// and rest codings (the `HEAD` bytes: 0 or 1, and 2 for weights finer than 16 bits). Returns 0, or [`FSK_NEED_DATA`] before the header is in.
+/// and rest codings (the `HEAD` bytes: 0 or 1, and 2 for weights finer than 16 bits).
+/// Returns 0, or [`FSK_NEED_DATA`] before the header is in.
 ///
 /// # Safety
 /// `d` is a live decoder; `out` points at 8 writable u32.

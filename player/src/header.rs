@@ -77,11 +77,6 @@ impl WeightCoding {
         }
     }
 
-    /// Whether the weights are integers on the simplex (codings 1 and 2).
-    pub fn is_quantised(self) -> bool {
-        self != WeightCoding::DenseF32
-    }
-
     /// The largest weight precision of a quantised coding, bits (0 for dense f32).
     pub fn max_bits(self) -> u8 {
         match self {

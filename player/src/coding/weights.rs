@@ -202,15 +202,10 @@ impl QuantisedWeights {
     /// influences in handle order, then unused slots on handle 0 with weight 0. The weight of
     /// an influence is `q * 2^-b`, exact in f32.
     pub fn dequantise(&self) -> (usize, Vec<u32>, Vec<f32>) {
-        let scale = self.scale();
+        let (scale, k) = (self.scale(), self.influences());
         let values = self.q.iter().map(|&q| q as f32 * scale).collect();
-        let (handles, values) = pad(
-            &self.counts,
-            self.influences(),
-            self.handles.clone(),
-            values,
-        );
-        (self.influences(), handles, values)
+        let (handles, values) = pad(&self.counts, k, self.handles.clone(), values);
+        (k, handles, values)
     }
 
     /// [`QuantisedWeights::dequantise`], reusing this value's own lists for the padded ones
