@@ -210,7 +210,7 @@ fn main() {
         let (mut rest, mut triangles) = (elephant.rest.clone(), elephant.triangles.clone());
         let mut cache = Cache {
             vertices: elephant.vertices(),
-            positions: elephant.positions.clone(),
+            positions: elephant.positions().to_vec(),
             timing: elephant.timing.clone(),
         };
         drop(elephant);

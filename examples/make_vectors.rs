@@ -462,10 +462,11 @@ fn main() {
 
     // Position coding 2 (float32, lossless) on the dense rig, the rig anchors reading the
     // keys of the rig's floats; a -0, a subnormal and a large coordinate among the inputs.
-    let mut exact = a.clone();
-    exact.positions[3 * n + 5][0] = -0.0;
-    exact.positions[4 * n + 6][1] = 1e-40;
-    exact.positions[9 * n + 7][2] = -3.0e7;
+    let mut cache = a.to_cache();
+    cache.positions[3 * n + 5][0] = -0.0;
+    cache.positions[4 * n + 6][1] = 1e-40;
+    cache.positions[9 * n + 7][2] = -3.0e7;
+    let exact = flatskin::Animation::new(a.mesh(), cache).unwrap();
     let float_grid = Grid::float32();
     let keys = quantise_frames(&exact, &float_grid);
     let anchors: Vec<Anchor> = (0..p).map(|f| on_rig[f % on_rig.len()]).collect();
@@ -483,7 +484,7 @@ fn main() {
     write(
         "float32-rig-layer-g8",
         &float_file,
-        &exact.positions,
+        exact.positions(),
         None,
         "position coding 2 (float32, bit for bit, -0 and a subnormal included) on a dense rig",
     );

@@ -2,6 +2,8 @@
 
 use std::fmt;
 
+use crate::mapped::MappedFrames;
+
 /// Frame timing, kept as metadata so that writers can give it back.
 ///
 /// Frame `p` (0-based) sits at frame number `start_frame + p * sample_rate`, that is at
@@ -182,6 +184,14 @@ pub enum AnimationError {
         /// Number of vertices.
         vertices: usize,
     },
+    /// The positions are not a whole number of frames.
+    #[error("{positions} positions are not whole frames of {vertices} vertices")]
+    PartialFrame {
+        /// Positions given.
+        positions: usize,
+        /// Vertices per frame.
+        vertices: usize,
+    },
     /// A coordinate is NaN or infinite.
     #[error("non-finite coordinate at frame {frame}, vertex {vertex}")]
     NonFinite {
@@ -211,34 +221,107 @@ impl fmt::Display for FrameRef {
 }
 
 /// A vertex animation: a rest pose with triangles (fixed topology) and P frames of the same N
-/// vertices, plus frame timing.
-#[derive(Clone, Debug, PartialEq)]
+/// vertices, plus frame timing. The frames are in memory, or read through a map of a file
+/// ([`MappedFrames`], for clips larger than memory): [`Animation::positions`] and
+/// [`Animation::frame`] serve both alike.
+#[derive(Debug)]
 pub struct Animation {
     /// Rest (reference) pose, N positions.
     pub rest: Vec<[f32; 3]>,
     /// Triangles over the N vertices (may be empty when the source had no faces).
     pub triangles: Vec<[u32; 3]>,
     /// P * N positions, frame-major: vertex `i` of frame `p` is `positions[p * N + i]`.
-    pub positions: Vec<[f32; 3]>,
+    positions: FrameStore,
     /// Frame timing.
     pub timing: Timing,
+}
+
+/// Where an animation's frames are.
+#[derive(Debug)]
+enum FrameStore {
+    Memory(Vec<[f32; 3]>),
+    Mapped(MappedFrames),
+}
+
+impl FrameStore {
+    fn positions(&self) -> &[[f32; 3]] {
+        match self {
+            FrameStore::Memory(v) => v,
+            FrameStore::Mapped(m) => m.positions(),
+        }
+    }
+}
+
+/// A copy holds its frames in memory, whatever the original did.
+impl Clone for Animation {
+    fn clone(&self) -> Self {
+        Animation {
+            rest: self.rest.clone(),
+            triangles: self.triangles.clone(),
+            positions: FrameStore::Memory(self.positions().to_vec()),
+            timing: self.timing.clone(),
+        }
+    }
+}
+
+/// Equal when the rest mesh, the frames and the timing are, wherever the frames are kept.
+impl PartialEq for Animation {
+    fn eq(&self, other: &Self) -> bool {
+        self.rest == other.rest
+            && self.triangles == other.triangles
+            && self.positions() == other.positions()
+            && self.timing == other.timing
+    }
 }
 
 impl Animation {
     /// Assembles an animation from a rest mesh and a cache, checking that they agree
     /// (same N, triangle indices in range, every coordinate finite, at least one frame).
     pub fn new(mesh: Mesh, cache: Cache) -> Result<Animation, AnimationError> {
+        let Cache {
+            vertices,
+            positions,
+            timing,
+        } = cache;
+        Animation::assemble(mesh, vertices, FrameStore::Memory(positions), timing)
+    }
+
+    /// Assembles an animation whose frames (`vertices` positions each, frame-major) are read
+    /// through a map, with the checks of [`Animation::new`]; also an error when the mapped
+    /// positions are not whole frames.
+    pub fn mapped(
+        mesh: Mesh,
+        vertices: usize,
+        frames: MappedFrames,
+        timing: Timing,
+    ) -> Result<Animation, AnimationError> {
+        let positions = frames.positions().len();
+        if vertices > 0 && !positions.is_multiple_of(vertices) {
+            return Err(AnimationError::PartialFrame {
+                positions,
+                vertices,
+            });
+        }
+        Animation::assemble(mesh, vertices, FrameStore::Mapped(frames), timing)
+    }
+
+    fn assemble(
+        mesh: Mesh,
+        vertices: usize,
+        positions: FrameStore,
+        timing: Timing,
+    ) -> Result<Animation, AnimationError> {
         let n = mesh.positions.len();
         if n == 0 {
             return Err(AnimationError::NoVertices);
         }
-        if cache.vertices != n {
+        if vertices != n {
             return Err(AnimationError::VertexCountMismatch {
                 rest: n,
-                frames: cache.vertices,
+                frames: vertices,
             });
         }
-        if cache.positions.is_empty() {
+        if positions.positions().is_empty() {
             return Err(AnimationError::NoFrames);
         }
         for (t, tri) in mesh.triangles.iter().enumerate() {
@@ -256,18 +339,28 @@ impl Animation {
                 vertex,
             });
         }
-        if let Some((p, vertex)) = cache.first_non_finite() {
+        if let Some(k) = first_non_finite(positions.positions()) {
             return Err(AnimationError::NonFinite {
-                frame: FrameRef::Frame(p),
-                vertex,
+                frame: FrameRef::Frame(k / n),
+                vertex: k % n,
             });
         }
         Ok(Animation {
             rest: mesh.positions,
             triangles: mesh.triangles,
-            positions: cache.positions,
-            timing: cache.timing,
+            positions,
+            timing,
         })
+    }
+
+    /// All P * N positions, frame-major: vertex `i` of frame `p` is `positions()[p * N + i]`.
+    pub fn positions(&self) -> &[[f32; 3]] {
+        self.positions.positions()
+    }
+
+    /// True when the frames are read through a map of a file rather than held in memory.
+    pub fn is_mapped(&self) -> bool {
+        matches!(self.positions, FrameStore::Mapped(_))
     }
 
     /// Number of vertices N.
@@ -277,7 +370,7 @@ impl Animation {
 
     /// Number of frames P.
     pub fn frames(&self) -> usize {
-        self.positions.len() / self.rest.len().max(1)
+        self.positions().len() / self.rest.len().max(1)
     }
 
     /// The N positions of frame `p`.
@@ -286,7 +379,7 @@ impl Animation {
     /// When `p >= self.frames()`.
     pub fn frame(&self, p: usize) -> &[[f32; 3]] {
         let n = self.vertices();
-        &self.positions[p * n..(p + 1) * n]
+        &self.positions()[p * n..(p + 1) * n]
     }
 
     /// Bounding box of the rest pose.
@@ -299,7 +392,7 @@ impl Animation {
 
     /// Bounding box over all frames.
     pub fn frame_bounds(&self) -> Aabb {
-        Aabb::of(&self.positions).unwrap_or(self.rest_bounds())
+        Aabb::of(self.positions()).unwrap_or(self.rest_bounds())
     }
 
     /// The rest mesh (rest pose and triangles).
@@ -314,7 +407,7 @@ impl Animation {
     pub fn to_cache(&self) -> Cache {
         Cache {
             vertices: self.vertices(),
-            positions: self.positions.clone(),
+            positions: self.positions().to_vec(),
             timing: self.timing.clone(),
         }
     }

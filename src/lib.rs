@@ -21,6 +21,7 @@ pub mod container;
 pub mod fit;
 pub mod formats;
 pub mod gltf;
+pub mod mapped;
 pub mod metrics;
 pub mod positions;
 pub mod quantise;

@@ -146,7 +146,7 @@ impl ErrorAccumulator {
 /// Compares a decoded sequence (P * N positions, frame-major) with the reference animation.
 pub fn compare(reference: &Animation, decoded: &[[f32; 3]]) -> Result<ErrorReport, MetricsError> {
     let n = reference.vertices();
-    if decoded.len() != reference.positions.len() {
+    if decoded.len() != reference.positions().len() {
         return Err(MetricsError::Frames {
             reference: reference.frames(),
             decoded: decoded.len() / n.max(1),
@@ -207,7 +207,7 @@ mod tests {
         let a = cube_animation();
         let offset = [0.25f32, 0.0, 0.0];
         let decoded: Vec<[f32; 3]> = a
-            .positions
+            .positions()
             .iter()
             .map(|v| [v[0] + offset[0], v[1], v[2]])
             .collect();
@@ -226,11 +226,11 @@ mod tests {
     #[test]
     fn identical_is_zero_and_shapes_are_checked() {
         let a = cube_animation();
-        let r = compare(&a, &a.positions).unwrap();
+        let r = compare(&a, a.positions()).unwrap();
         assert_eq!(r.erms, 0.0);
         assert_eq!(r.kg, 0.0);
         assert!(matches!(
-            compare(&a, &a.positions[..8]),
+            compare(&a, &a.positions()[..8]),
             Err(MetricsError::Frames { .. })
         ));
     }

@@ -80,14 +80,14 @@ pub fn finest_step(animation: &Animation) -> f64 {
 pub fn quantise_frames(animation: &Animation, grid: &Grid) -> Vec<[i32; 3]> {
     if grid.coding() == FLOAT_CODING {
         return animation
-            .positions
+            .positions()
             .iter()
             .map(|&x| grid.nearest(x))
             .collect();
     }
     let (o, s) = (grid.origin(), grid.step() as f64);
     animation
-        .positions
+        .positions()
         .iter()
         .map(|x| std::array::from_fn(|a| ((x[a] as f64 - o[a] as f64) / s).round() as i32))
         .collect()

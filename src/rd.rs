@@ -141,7 +141,7 @@ fn unzstd(bytes: &[u8], size: usize) -> Vec<u8> {
 pub fn raw_f32(animation: &Animation) -> (Vec<u8>, Vec<[f32; 3]>, f64, f64) {
     let clock = Instant::now();
     let raw: Vec<u8> = animation
-        .positions
+        .positions()
         .iter()
         .flatten()
         .flat_map(|x| x.to_le_bytes())
@@ -171,7 +171,7 @@ pub fn quantised_positions(animation: &Animation, bits: u8) -> (Vec<u8>, Vec<[f3
     let step = extent / ((1u64 << bits) - 1) as f64;
     let n = animation.vertices();
     let q: Vec<[i32; 3]> = animation
-        .positions
+        .positions()
         .iter()
         .map(|v| std::array::from_fn(|a| ((v[a] as f64 - b.min[a] as f64) / step).round() as i32))
         .collect();

@@ -17,17 +17,17 @@ use flatskin::{Animation, EncodeOptions, Quantisation, StreamDecoder, quantise};
 /// A 12 x 10 bumpy grid moved by a 5-handle rig over 20 frames, with its last 8 frames a
 /// repeat of frames 2..10 (a cyclic motion).
 fn clip() -> Animation {
-    let (mut a, _) = synthetic_clip(bumpy_grid(12, 10), 5, 20, 11);
+    let (a, _) = synthetic_clip(bumpy_grid(12, 10), 5, 20, 11);
     let n = a.vertices();
-    let again: Vec<[f32; 3]> = a.positions[2 * n..10 * n].to_vec();
-    a.positions[12 * n..20 * n].copy_from_slice(&again);
-    a
+    let mut cache = a.to_cache();
+    cache.positions.copy_within(2 * n..10 * n, 12 * n);
+    Animation::new(a.mesh(), cache).unwrap()
 }
 
 /// The grid a test expects: origin at every frame's per-axis minimum, as f32, and the step.
 fn expected_grid(a: &Animation, step: f64) -> ([f32; 3], f32) {
     let mut o = [f32::INFINITY; 3];
-    for x in &a.positions {
+    for x in a.positions() {
         for k in 0..3 {
             o[k] = o[k].min(x[k]);
         }
@@ -39,7 +39,7 @@ fn expected_grid(a: &Animation, step: f64) -> ([f32; 3], f32) {
 /// the rounding and f32 (product, then sum) for the reconstruction.
 fn expected_positions(a: &Animation, step: f64) -> Vec<[f32; 3]> {
     let (o, s) = expected_grid(a, step);
-    a.positions
+    a.positions()
         .iter()
         .map(|x| {
             std::array::from_fn(|k| {
@@ -94,7 +94,7 @@ fn positions_alone_decode_to_their_grid_points() {
         // Half a step per axis at most.
         let worst = frames
             .iter()
-            .zip(&a.positions)
+            .zip(a.positions())
             .flat_map(|(x, y)| (0..3).map(move |k| (x[k] - y[k]).abs()))
             .fold(0f32, f32::max);
         assert!(worst <= 0.5 * step as f32 * 1.001, "{worst}");
@@ -116,8 +116,9 @@ fn a_repeated_motion_costs_little_within_a_group() {
         "{anchors:?}"
     );
     let whole = rate::encode_positions(&a, step, None, &options(64)).unwrap();
-    let mut head = a.clone();
-    head.positions.truncate(12 * n);
+    let mut cache = a.to_cache();
+    cache.positions.truncate(12 * n);
+    let head = Animation::new(a.mesh(), cache).unwrap();
     let first = rate::encode_positions(&head, step, None, &options(64)).unwrap();
     // The 8 repeated frames add under a fifth of a bit per coordinate.
     let extra = whole.bytes.len() as f64 - first.bytes.len() as f64;
@@ -330,17 +331,19 @@ fn seeking_in_a_layered_file_gives_the_sequential_frames() {
 /// and on a rig, and rate control at E_RMS 0 chooses it.
 #[test]
 fn lossless_positions_give_back_every_bit() {
-    let mut a = clip();
+    let a = clip();
     let n = a.vertices();
-    a.positions[2 * n + 3][0] = -0.0;
-    a.positions[3 * n + 4][1] = 1e-41;
-    a.positions[5 * n + 6][2] = -2.5e6;
-    a.positions[7 * n + 8][0] = f32::MAX;
+    let mut cache = a.to_cache();
+    cache.positions[2 * n + 3][0] = -0.0;
+    cache.positions[3 * n + 4][1] = 1e-41;
+    cache.positions[5 * n + 6][2] = -2.5e6;
+    cache.positions[7 * n + 8][0] = f32::MAX;
+    let a = Animation::new(a.mesh(), cache).unwrap();
     let same = |frames: &[[f32; 3]]| {
-        frames.len() == a.positions.len()
+        frames.len() == a.positions().len()
             && frames
                 .iter()
-                .zip(&a.positions)
+                .zip(a.positions())
                 .all(|(x, y)| x.map(f32::to_bits) == y.map(f32::to_bits))
     };
     for group in [1, 5, 64] {
@@ -357,7 +360,7 @@ fn lossless_positions_give_back_every_bit() {
     assert!(
         frames
             .iter()
-            .zip(&b.positions)
+            .zip(b.positions())
             .all(|(x, y)| x.map(f32::to_bits) == y.map(f32::to_bits))
     );
     let c = rate::control(
@@ -373,7 +376,7 @@ fn lossless_positions_give_back_every_bit() {
     assert!(same(&decode_all(&c.measured.bytes).0));
     // Smaller than the raw float32 frames, header and triangles included.
     assert!(
-        c.measured.bytes.len() < 12 * a.positions.len(),
+        c.measured.bytes.len() < 12 * a.positions().len(),
         "{} bytes",
         c.measured.bytes.len()
     );
@@ -389,7 +392,7 @@ fn max_error_holds_by_construction() {
         end.unwrap();
         let worst = frames
             .iter()
-            .zip(&a.positions)
+            .zip(a.positions())
             .map(|(x, y)| {
                 (0..3)
                     .map(|k| (x[k] as f64 - y[k] as f64).powi(2))

@@ -29,7 +29,8 @@ const BLOCK: usize = 1024;
 
 /// The data of one fit.
 pub(crate) struct Problem<'a> {
-    animation: &'a Animation,
+    /// The animation's positions (frame-major), in memory or mapped.
+    positions: &'a [[f32; 3]],
     /// N.
     pub vertices: usize,
     /// P.
@@ -73,7 +74,7 @@ impl<'a> Problem<'a> {
             })
             .collect();
         let mut pb = Problem {
-            animation,
+            positions: animation.positions(),
             vertices: n,
             frames: p,
             rest: rest_h,
@@ -108,7 +109,7 @@ impl<'a> Problem<'a> {
     #[inline]
     pub fn value(&self, i: usize, row: usize) -> f64 {
         let (p, a) = (row / 3, row % 3);
-        (self.animation.positions[p * self.vertices + i][a] as f64 - self.center[a]) / self.scale
+        (self.positions[p * self.vertices + i][a] as f64 - self.center[a]) / self.scale
     }
 
     /// A block of `D` (vertices `start..start + len`, all 3P columns).

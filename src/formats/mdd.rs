@@ -14,13 +14,22 @@ use byteorder::{BigEndian, ByteOrder};
 
 use super::{FormatError, MddRestFrame, Problem, invalid, io_err};
 use crate::animation::{Cache, Timing};
+use crate::mapped::MappedFrames;
 
-/// Reads an MDD file. Returns the cache and, when the file held an extra rest block, a note
-/// saying what was done with it.
-pub fn read_mdd(
-    path: &Path,
-    rest_frame: MddRestFrame,
-) -> Result<(Cache, Option<String>), FormatError> {
+/// An MDD file opened, its header checked against its size and its frame times read.
+struct Opened {
+    reader: std::io::BufReader<File>,
+    /// Declared frames F.
+    frames: usize,
+    /// N.
+    points: usize,
+    /// Position blocks stored: F, or F + 1 with an extra rest block.
+    blocks: usize,
+    /// The F frame times.
+    times: Vec<f32>,
+}
+
+fn open(path: &Path) -> Result<Opened, FormatError> {
     let mut file = File::open(path).map_err(|e| io_err(path, e))?;
     let len = file.metadata().map_err(|e| io_err(path, e))?.len();
     if len < 8 {
@@ -67,8 +76,77 @@ pub fn read_mdd(
         .map_err(|e| io_err(path, e))?;
     let mut times = vec![0f32; frames as usize];
     BigEndian::read_f32_into(&raw_times, &mut times);
-    let mut positions =
-        super::read_positions::<BigEndian>(path, &mut reader, (blocks * points) as usize)?;
+    Ok(Opened {
+        reader,
+        frames: frames as usize,
+        points: points as usize,
+        blocks: blocks as usize,
+        times,
+    })
+}
+
+/// Positions a reader can drop a leading rest block from: a vector, or a spool.
+trait Blocks {
+    fn positions(&self) -> &[[f32; 3]];
+    fn drop_front(&mut self, count: usize);
+}
+
+impl Blocks for Vec<[f32; 3]> {
+    fn positions(&self) -> &[[f32; 3]] {
+        self
+    }
+    fn drop_front(&mut self, count: usize) {
+        self.drain(..count);
+    }
+}
+
+impl Blocks for MappedFrames {
+    fn positions(&self) -> &[[f32; 3]] {
+        MappedFrames::positions(self)
+    }
+    fn drop_front(&mut self, count: usize) {
+        self.skip_front(count);
+    }
+}
+
+/// Reads an MDD file. Returns the cache and, when the file held an extra rest block, a note
+/// saying what was done with it.
+pub fn read_mdd(
+    path: &Path,
+    rest_frame: MddRestFrame,
+) -> Result<(Cache, Option<String>), FormatError> {
+    let mut opened = open(path)?;
+    let mut positions = super::read_positions::<BigEndian>(
+        path,
+        &mut opened.reader,
+        opened.blocks * opened.points,
+    )?;
+    let points = opened.points;
+    let (timing, note) = settle(path, rest_frame, opened, &mut positions)?;
+    let cache = Cache {
+        vertices: points,
+        positions,
+        timing,
+    };
+    super::check_finite(path, &cache)?;
+    Ok((cache, note))
+}
+
+/// What the header's counts and the first blocks say about a rest block: drops it from
+/// `positions` when asked, and returns the timing and a note.
+fn settle(
+    path: &Path,
+    rest_frame: MddRestFrame,
+    opened: Opened,
+    positions: &mut impl Blocks,
+) -> Result<(Timing, Option<String>), FormatError> {
+    let Opened {
+        frames,
+        points,
+        blocks,
+        mut times,
+        ..
+    } = opened;
     let mut note = None;
     let mut frame_times = Some(times.clone());
     if blocks > frames {
@@ -84,7 +162,7 @@ pub fn read_mdd(
                 frame_times = None;
             }
             MddRestFrame::Skip => {
-                positions.drain(..points as usize);
+                positions.drop_front(points);
                 note = Some(format!(
                     "{}: skipped the extra rest block before the {} declared frames",
                     path.display(),
@@ -96,12 +174,12 @@ pub fn read_mdd(
     // Blender's exporter (2.8 and later, "rest frame" ticked) counts its rest block in the
     // header: a well-formed file whose first block, evaluated at the first frame, equals the
     // second bit for bit.
-    let n = points as usize;
+    let n = points;
     let counted_rest = blocks == frames
         && frames >= 2
-        && positions[..n]
+        && positions.positions()[..n]
             .iter()
-            .zip(&positions[n..2 * n])
+            .zip(&positions.positions()[n..2 * n])
             .all(|(a, b)| a.map(f32::to_bits) == b.map(f32::to_bits));
     if counted_rest {
         match rest_frame {
@@ -113,7 +191,7 @@ pub fn read_mdd(
                 ));
             }
             MddRestFrame::Skip => {
-                positions.drain(..n);
+                positions.drop_front(n);
                 times.remove(0);
                 frame_times = Some(times.clone());
                 note = Some(format!(
@@ -133,15 +211,30 @@ pub fn read_mdd(
         return Err(invalid(path, Problem::BadTiming));
     }
     let timing = timing_from_times(&times, frame_times);
-    let cache = Cache {
-        vertices: points as usize,
-        positions,
-        timing,
-    };
-    super::check_finite(path, &cache)?;
-    Ok((cache, note))
+    Ok((timing, note))
 }
 
+/// Maps an MDD file's frames (see [`crate::mapped`]): its big-endian floats are converted
+/// into a spool in `dir`, and a rest block is dealt with as [`read_mdd`] does. Returns the
+/// frames, N, the timing and the note; the positions are checked to be finite.
+pub(crate) fn map_mdd(
+    path: &Path,
+    rest_frame: MddRestFrame,
+    dir: &Path,
+) -> Result<(MappedFrames, usize, Timing, Option<String>), FormatError> {
+    let mut opened = open(path)?;
+    let points = opened.points;
+    let mut frames = super::spool(opened.blocks * points, dir)?;
+    if let Some(out) = frames.positions_mut() {
+        super::read_positions_into::<BigEndian>(path, &mut opened.reader, out)?;
+    }
+    let (timing, note) = settle(path, rest_frame, opened, &mut frames)?;
+    if let Some(k) = crate::animation::first_non_finite(frames.positions()) {
+        let (frame, vertex) = (k / points, k % points);
+        return Err(invalid(path, Problem::NonFinite { frame, vertex }));
+    }
+    Ok((frames, points, timing, note))
+}
 /// Infers frame rate and start frame from MDD times: `fps = 1 / (t1 - t0)` (snapped to a whole
 /// number within 1e-3), `start_frame = t0 * fps` (snapped likewise), `sample_rate = 1`.
 fn timing_from_times(times: &[f32], frame_times: Option<Vec<f32>>) -> Timing {

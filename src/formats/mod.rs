@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 use byteorder::ByteOrder;
 
 use crate::animation::{Animation, AnimationError, Cache, Mesh};
+use crate::mapped::MappedFrames;
 
 pub use alembic::read_alembic;
 pub use gltf::read_gltf;
@@ -296,22 +297,47 @@ pub(crate) fn read_positions<B: ByteOrder>(
     reader: &mut impl std::io::Read,
     count: usize,
 ) -> Result<Vec<[f32; 3]>, FormatError> {
+    let mut out = vec![[0f32; 3]; count];
+    read_positions_into::<B>(path, reader, &mut out)?;
+    Ok(out)
+}
+
+/// Fills `out` with packed xyz f32 triples in byte order `B`, a chunk at a time.
+pub(crate) fn read_positions_into<B: ByteOrder>(
+    path: &Path,
+    reader: &mut impl std::io::Read,
+    out: &mut [[f32; 3]],
+) -> Result<(), FormatError> {
     const CHUNK: usize = 1 << 16; // positions per read
-    let mut out = Vec::with_capacity(count);
-    let mut buf = vec![0u8; 12 * CHUNK.min(count)];
-    while out.len() < count {
-        let take = CHUNK.min(count - out.len());
-        let bytes = &mut buf[..12 * take];
+    let mut buf = vec![0u8; 12 * CHUNK.min(out.len())];
+    for part in out.chunks_mut(CHUNK) {
+        let bytes = &mut buf[..12 * part.len()];
         reader.read_exact(bytes).map_err(|e| io_err(path, e))?;
-        out.extend(bytes.chunks_exact(12).map(|c| {
-            [
+        for (v, c) in part.iter_mut().zip(bytes.chunks_exact(12)) {
+            *v = [
                 B::read_f32(&c[0..4]),
                 B::read_f32(&c[4..8]),
                 B::read_f32(&c[8..12]),
-            ]
-        }));
+            ];
+        }
     }
-    Ok(out)
+    Ok(())
+}
+
+/// A spool for `count` positions in `dir` (see [`MappedFrames::spool`]); errors name the
+/// folder and say what it was for.
+pub(crate) fn spool(count: usize, dir: &Path) -> Result<MappedFrames, FormatError> {
+    MappedFrames::spool(count, dir).map_err(|e| {
+        io_err(
+            dir,
+            std::io::Error::other(format!(
+                "cannot keep {} MiB of frames in a temporary file here ({}); set TMPDIR to a \
+                 folder with room",
+                (12 * count as u64) >> 20,
+                describe(&e)
+            )),
+        )
+    })
 }
 
 pub(crate) fn check_finite(path: &Path, cache: &Cache) -> Result<(), FormatError> {
@@ -387,6 +413,24 @@ pub struct ReadOptions {
     /// The glTF animation to play: its name or index, or `all` for every one at once;
     /// `None` plays the first.
     pub animation: Option<String>,
+    /// Where [`load_animation`] keeps the frames.
+    pub frames: FrameStorage,
+}
+
+/// Where [`load_animation`] keeps an animation's frames.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub enum FrameStorage {
+    /// Read into memory (the default).
+    #[default]
+    Memory,
+    /// Read through a memory map ([`crate::mapped`]), for clips larger than memory: a PC2
+    /// file's own bytes, or (MDD, or axes turned by [`ReadOptions::up`] or
+    /// [`ReadOptions::swap_yz`]) a converted copy in a temporary file in `spool_dir`. The
+    /// other formats are read into memory, with a note saying so.
+    Mapped {
+        /// The folder for temporary copies (the frames' size in bytes may be needed there).
+        spool_dir: PathBuf,
+    },
 }
 
 /// The kind of a frames file or sequence, from its name.
@@ -622,9 +666,13 @@ pub fn read_cache(path: &Path, options: &ReadOptions) -> Result<LoadedCache, For
     Ok(loaded)
 }
 
-fn read_cache_as_stored(path: &Path, options: &ReadOptions) -> Result<LoadedCache, FormatError> {
-    let kind = CacheKind::of(path)?;
-    if options.animation.is_some() && kind != CacheKind::Gltf {
+/// `--animation` is for glTF files only.
+fn check_animation_option(
+    path: &Path,
+    kind: &CacheKind,
+    options: &ReadOptions,
+) -> Result<(), FormatError> {
+    if options.animation.is_some() && *kind != CacheKind::Gltf {
         return Err(invalid(
             path,
             Problem::Unsupported {
@@ -633,6 +681,30 @@ fn read_cache_as_stored(path: &Path, options: &ReadOptions) -> Result<LoadedCach
             },
         ));
     }
+    Ok(())
+}
+
+/// `--object` is for files holding meshes (scenes) only.
+fn check_object_option(
+    path: &Path,
+    has_mesh: bool,
+    options: &ReadOptions,
+) -> Result<(), FormatError> {
+    if options.object.is_some() && !has_mesh {
+        return Err(invalid(
+            path,
+            Problem::Unsupported {
+                format: "--object",
+                detail: "picks a mesh in an Alembic, USD or glTF file; this file holds one".into(),
+            },
+        ));
+    }
+    Ok(())
+}
+
+fn read_cache_as_stored(path: &Path, options: &ReadOptions) -> Result<LoadedCache, FormatError> {
+    let kind = CacheKind::of(path)?;
+    check_animation_option(path, &kind, options)?;
     let loaded = match kind {
         CacheKind::Pc2 => LoadedCache {
             cache: read_pc2(path)?,
@@ -666,15 +738,7 @@ fn read_cache_as_stored(path: &Path, options: &ReadOptions) -> Result<LoadedCach
         )?,
         CacheKind::Usd => read_usd(path, options.object.as_deref())?,
     };
-    if options.object.is_some() && loaded.first_mesh.is_none() {
-        return Err(invalid(
-            path,
-            Problem::Unsupported {
-                format: "--object",
-                detail: "picks a mesh in an Alembic, USD or glTF file; this file holds one".into(),
-            },
-        ));
-    }
+    check_object_option(path, loaded.first_mesh.is_some(), options)?;
     Ok(loaded)
 }
 
@@ -691,17 +755,27 @@ impl Orientation {
     /// The orientation `options` ask of `loaded`; records the new up axis in it, or a note when
     /// `--up` asks for the axis the file already has.
     fn of(loaded: &mut LoadedCache, path: &Path, options: &ReadOptions) -> Orientation {
+        Orientation::of_parts(&mut loaded.up, &mut loaded.notes, path, options)
+    }
+
+    /// [`Orientation::of`] for a file declaring `up`, noting in `notes`.
+    fn of_parts(
+        up: &mut Option<UpAxis>,
+        notes: &mut Vec<String>,
+        path: &Path,
+        options: &ReadOptions,
+    ) -> Orientation {
         let mut turn = None;
         if let Some(to) = options.up {
-            let from = loaded.up.unwrap_or(to.other());
+            let from = up.unwrap_or(to.other());
             if from == to {
-                loaded.notes.push(format!(
+                notes.push(format!(
                     "{}: already {to} up (as the file declares); --up {} changes nothing",
                     path.display(),
                     to.to_string().to_lowercase()
                 ));
             } else {
-                loaded.up = Some(to);
+                *up = Some(to);
                 turn = Some((from, to));
             }
         }
@@ -709,6 +783,11 @@ impl Orientation {
             swap_yz: options.swap_yz,
             turn,
         }
+    }
+
+    /// True when the positions stay as stored.
+    fn is_identity(&self) -> bool {
+        !self.swap_yz && self.turn.is_none()
     }
 
     fn apply(&self, positions: &mut [[f32; 3]]) {
@@ -794,7 +873,20 @@ pub fn load_animation(
     options: &ReadOptions,
 ) -> Result<LoadedAnimation, FormatError> {
     let (rest, frames) = input.resolve()?;
+    let mut mapping_note = None;
+    if let FrameStorage::Mapped { spool_dir } = &options.frames {
+        let kind = CacheKind::of(&frames)?;
+        if matches!(kind, CacheKind::Pc2 | CacheKind::Mdd) {
+            return load_mapped(rest, &frames, kind, options, spool_dir);
+        }
+        mapping_note = Some(format!(
+            "{}: only PC2 and MDD frames can be read through a map; these are read into memory \
+             (convert them to PC2 first with `flatskin convert` for a clip larger than memory)",
+            frames.display()
+        ));
+    }
     let mut loaded = read_cache_as_stored(&frames, options)?;
+    loaded.notes.extend(mapping_note);
     let orientation = Orientation::of(&mut loaded, &frames, options);
     let (mut mesh, rest_name) = match (&rest, loaded.first_mesh) {
         (Some(r), _) => (read_obj(r)?, r.clone()),
@@ -820,6 +912,58 @@ pub fn load_animation(
         animation,
         notes: loaded.notes,
     })
+}
+
+/// [`load_animation`] for [`FrameStorage::Mapped`] and a PC2 or MDD file.
+fn load_mapped(
+    rest: Option<PathBuf>,
+    frames_path: &Path,
+    kind: CacheKind,
+    options: &ReadOptions,
+    spool_dir: &Path,
+) -> Result<LoadedAnimation, FormatError> {
+    check_animation_option(frames_path, &kind, options)?;
+    check_object_option(frames_path, false, options)?;
+    let (mut frames, n, timing, mut notes) = if kind == CacheKind::Mdd {
+        let (frames, n, timing, note) =
+            mdd::map_mdd(frames_path, options.mdd_rest_frame, spool_dir)?;
+        (frames, n, timing, note.into_iter().collect())
+    } else {
+        let (frames, n, timing) = pc2::map_pc2(frames_path, spool_dir)?;
+        (frames, n, timing, Vec::new())
+    };
+    let orientation = Orientation::of_parts(&mut None, &mut notes, frames_path, options);
+    let (mut mesh, rest_name) = match &rest {
+        Some(r) => (read_obj(r)?, r.clone()),
+        None => (
+            Mesh {
+                positions: frames.positions()[..n].to_vec(),
+                triangles: Vec::new(),
+            },
+            frames_path.to_path_buf(),
+        ),
+    };
+    orientation.apply(&mut mesh.positions);
+    if !orientation.is_identity() {
+        if !frames.is_spool() {
+            // The input is mapped read-only: turn a copy.
+            let mut copy = spool(frames.positions().len(), spool_dir)?;
+            if let Some(out) = copy.positions_mut() {
+                out.copy_from_slice(frames.positions());
+            }
+            frames = copy;
+        }
+        if let Some(out) = frames.positions_mut() {
+            orientation.apply(out);
+        }
+    }
+    let animation =
+        Animation::mapped(mesh, n, frames, timing).map_err(|source| FormatError::Inconsistent {
+            rest: rest_name,
+            frames: frames_path.to_path_buf(),
+            problem: source,
+        })?;
+    Ok(LoadedAnimation { animation, notes })
 }
 
 #[cfg(test)]

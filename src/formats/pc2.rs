@@ -12,12 +12,22 @@ use byteorder::{ByteOrder, LittleEndian};
 
 use super::{FormatError, Problem, invalid, io_err};
 use crate::animation::{Cache, Timing};
+use crate::mapped::MappedFrames;
 
 const MAGIC: &[u8; 12] = b"POINTCACHE2\0";
 const HEADER: u64 = 32;
 
-/// Reads a PC2 file, checking the header against the file size before allocating.
-pub fn read_pc2(path: &Path) -> Result<Cache, FormatError> {
+/// A PC2 file opened and its header checked against its size.
+struct Opened {
+    file: File,
+    points: usize,
+    samples: usize,
+    timing: Timing,
+}
+
+/// Opens a PC2 file and checks its header against the file size, before anything is
+/// allocated from it.
+fn open(path: &Path) -> Result<Opened, FormatError> {
     let mut file = File::open(path).map_err(|e| io_err(path, e))?;
     let len = file.metadata().map_err(|e| io_err(path, e))?.len();
     if len < HEADER {
@@ -72,20 +82,57 @@ pub fn read_pc2(path: &Path) -> Result<Cache, FormatError> {
     if !start_frame.is_finite() || !sample_rate.is_finite() {
         return Err(invalid(path, Problem::BadTiming));
     }
-    let mut reader = std::io::BufReader::new(file);
-    let positions =
-        super::read_positions::<LittleEndian>(path, &mut reader, (points * samples) as usize)?;
-    let cache = Cache {
-        vertices: points as usize,
-        positions,
+    Ok(Opened {
+        file,
+        points: points as usize,
+        samples: samples as usize,
         timing: Timing {
             start_frame,
             sample_rate,
             ..Timing::default()
         },
+    })
+}
+
+/// Reads a PC2 file, checking the header against the file size before allocating.
+pub fn read_pc2(path: &Path) -> Result<Cache, FormatError> {
+    let opened = open(path)?;
+    let mut reader = std::io::BufReader::new(opened.file);
+    let positions =
+        super::read_positions::<LittleEndian>(path, &mut reader, opened.points * opened.samples)?;
+    let cache = Cache {
+        vertices: opened.points,
+        positions,
+        timing: opened.timing,
     };
     super::check_finite(path, &cache)?;
     Ok(cache)
+}
+
+/// Maps a PC2 file's frames instead of reading them (see [`crate::mapped`]): the file's own
+/// bytes on a little-endian machine, else a converted copy in a spool in `dir`. Returns the
+/// frames, N and the timing; the positions are checked to be finite.
+pub(crate) fn map_pc2(
+    path: &Path,
+    dir: &Path,
+) -> Result<(MappedFrames, usize, Timing), FormatError> {
+    let opened = open(path)?;
+    let count = opened.points * opened.samples;
+    let frames = if cfg!(target_endian = "little") {
+        MappedFrames::map_input(&opened.file, HEADER, count).map_err(|e| io_err(path, e))?
+    } else {
+        let mut frames = super::spool(count, dir)?;
+        if let Some(out) = frames.positions_mut() {
+            let mut reader = std::io::BufReader::new(opened.file);
+            super::read_positions_into::<LittleEndian>(path, &mut reader, out)?;
+        }
+        frames
+    };
+    if let Some(k) = crate::animation::first_non_finite(frames.positions()) {
+        let (frame, vertex) = (k / opened.points, k % opened.points);
+        return Err(invalid(path, Problem::NonFinite { frame, vertex }));
+    }
+    Ok((frames, opened.points, opened.timing))
 }
 
 /// Writes a PC2 file (version 1) with the cache's start frame and sample rate.

@@ -1,5 +1,6 @@
 //! The `flatskin` command line.
 
+mod memory;
 mod output;
 
 use std::path::{Path, PathBuf};
@@ -8,7 +9,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use flatskin::fit::{FitParams, Progress, RestPose, Stage};
-use flatskin::formats::{self, Input, MddRestFrame, ReadOptions, UpAxis};
+use flatskin::formats::{self, FrameStorage, Input, MddRestFrame, ReadOptions, UpAxis};
 use flatskin::{Animation, Quantisation, metrics, rate};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
@@ -343,6 +344,13 @@ struct ReadArgs {
     /// writes one per action); default: the first.
     #[arg(long)]
     animation: Option<String>,
+    /// The memory this command may use: a size (512M, 8G), `auto` (the memory available, or
+    /// the control group's limit when lower) or `none`. When an encode of the frames (about
+    /// 3x their size) would not fit, PC2 and MDD frames are read through a map of the file
+    /// (MDD and turned axes: of a converted copy in TMPDIR) instead of into memory, and read
+    /// again on each pass. 0 always maps.
+    #[arg(long, default_value = "auto", value_parser = memory::parse)]
+    memory_limit: memory::Limit,
 }
 
 /// An up axis on the command line.
@@ -369,6 +377,7 @@ impl ReadArgs {
             }),
             object: self.object.clone(),
             animation: self.animation.clone(),
+            frames: FrameStorage::Memory,
         }
     }
 }
@@ -383,7 +392,7 @@ impl InputArgs {
     }
 
     fn load(&self) -> Result<Animation> {
-        load(&self.input()?, &self.read.options())
+        load(&self.input()?, &self.read)
     }
 
     /// Checks `output` against this input before any work (see [`output::check`]); returns
@@ -403,12 +412,39 @@ impl InputArgs {
     }
 }
 
-fn load(input: &Input, options: &ReadOptions) -> Result<Animation> {
-    let loaded = formats::load_animation(input, options)?;
+fn load(input: &Input, read: &ReadArgs) -> Result<Animation> {
+    let mut options = read.options();
+    options.frames = frame_storage(input, read.memory_limit);
+    let loaded = formats::load_animation(input, &options)?;
     for note in &loaded.notes {
         eprintln!("note: {note}");
     }
     Ok(loaded.animation)
+}
+
+/// Where to keep the frames: mapped when an encode of them (about
+/// [`memory::ENCODE_FACTOR`] times their size) would not fit in the memory limit.
+fn frame_storage(input: &Input, limit: memory::Limit) -> FrameStorage {
+    let Ok((_, frames)) = input.resolve() else {
+        return FrameStorage::Memory;
+    };
+    let size = std::fs::metadata(&frames).map_or(0, |m| m.len());
+    match memory::resolve(limit) {
+        Some((limit, source)) if size.saturating_mul(memory::ENCODE_FACTOR) > limit => {
+            eprintln!(
+                "note: {}: {} MiB of frames; an encode holds about {}x that, more than {source} \
+                 ({} MiB): the frames are read through a map of the file, not into memory",
+                frames.display(),
+                size >> 20,
+                memory::ENCODE_FACTOR,
+                limit >> 20
+            );
+            FrameStorage::Mapped {
+                spool_dir: std::env::temp_dir(),
+            }
+        }
+        _ => FrameStorage::Memory,
+    }
 }
 
 /// Bytes on disk of a file, or of all files a sequence or folder names.
@@ -550,7 +586,7 @@ fn info(args: &InputArgs, as_json: bool) -> Result<()> {
         return info_fsk(p, as_json);
     }
     let input = args.input()?;
-    let a = load(&input, &args.read.options())?;
+    let a = load(&input, &args.read)?;
     let (n, p) = (a.vertices(), a.frames());
     let rest = a.rest_bounds();
     let all = a.frame_bounds();
@@ -607,7 +643,7 @@ fn eval(
     as_json: bool,
 ) -> Result<()> {
     let options = read.options();
-    let a = load(&Input::from_path(reference, rest), &options)?;
+    let a = load(&Input::from_path(reference, rest), read)?;
     let d = formats::read_cache(decoded, &options)?;
     for note in &d.notes {
         eprintln!("note: {note}");
@@ -957,6 +993,7 @@ fn encode(
     quiet: bool,
 ) -> Result<()> {
     let clock = std::time::Instant::now();
+    let anonymous = memory::AnonymousPeak::start();
     if let (Some(target), Some(h)) = (coding.target(), args.handles) {
         bail!(
             "--handles {h} and {target}: rate control chooses the handle count; give the counts to try with --candidates (for example --candidates {h})"
@@ -1106,6 +1143,8 @@ fn encode(
             ("seconds", json!(seconds)),
             ("decode_fps", json!(p as f64 / measured.decode_seconds)),
             ("peak_memory_mib", json!(peak_memory_mib())),
+            ("peak_anonymous_mib", json!(anonymous.mib())),
+            ("frames_mapped", json!(a.is_mapped())),
         ] {
             summary.insert(k.into(), v);
         }
@@ -1176,8 +1215,13 @@ fn encode(
             "decoded: E_RMS {:.4} (centered {:.4}), KG {:.4} %, max {:.4} % of diagonal",
             r.erms, r.erms_centered, r.kg, r.max_err_pct_diag
         );
-        if let Some(mib) = peak_memory_mib() {
-            eprintln!("peak memory: {mib} MiB");
+        match (peak_memory_mib(), anonymous.mib()) {
+            (Some(mib), Some(anon)) if a.is_mapped() => eprintln!(
+                "peak memory: {mib} MiB, about {anon} MiB of it not the mapped frames' pages (which \
+                 the system drops when memory runs short)"
+            ),
+            (Some(mib), _) => eprintln!("peak memory: {mib} MiB"),
+            _ => {}
         }
         eprintln!("wrote {}", output.display());
     }
@@ -1395,7 +1439,7 @@ fn rd(
     output: &Path,
     handles: &[usize],
     influences: &[usize],
-    options: &ReadOptions,
+    options: &ReadArgs,
     quiet: bool,
 ) -> Result<()> {
     use std::io::Write;
@@ -1506,7 +1550,7 @@ fn run(cli: Cli) -> Result<()> {
             influences,
             quiet,
             read,
-        } => rd(inputs, output, handles, influences, &read.options(), *quiet),
+        } => rd(inputs, output, handles, influences, read, *quiet),
         Command::Fit {
             input,
             output,
