@@ -13,7 +13,10 @@
 //!
 //! `cargo bench --bench scale` (FLATSKIN_CORPUS: where the corpus is, FLATSKIN_SCALE=full);
 //! names after `--` encode only the clips so named
-//! (`cargo bench --bench scale -- "samba x8" "elephant s1"`).
+//! (`cargo bench --bench scale -- "samba x8" "elephant s1"`). `--mapped` also encodes each
+//! clip with its frames read through a map of the file (`--memory-limit 0`), checks that the
+//! file is the same byte for byte and adds a "(mapped)" row; the "anon MiB" column is the
+//! peak of the process's own (anonymous) memory, without the mapped file's pages.
 //! The machine should be otherwise idle: these are wall-clock seconds of single runs.
 
 use std::collections::HashMap;
@@ -95,53 +98,74 @@ struct Row {
     fit_s: f64,
     encode_s: f64,
     peak_mib: f64,
+    anonymous_mib: f64,
+    mapped: bool,
     rig_erms: f64,
     erms: f64,
 }
 
-/// Writes the clip, encodes it with the release binary and reads its JSON summary.
+/// Writes the clip, encodes it with the release binary (frames in memory, then, with
+/// `mapped`, read through a map: the same file is asserted) and reads the JSON summaries.
 fn run(
     label: &str,
     series: char,
     dir: &Path,
-    rest: &[[f32; 3]],
-    triangles: &[[u32; 3]],
+    (rest, triangles): (&[[f32; 3]], &[[u32; 3]]),
     cache: &Cache,
-) -> Row {
+    mapped: bool,
+) -> Vec<Row> {
     let clip = dir.join(label);
     std::fs::create_dir_all(&clip).unwrap();
     write_obj(&clip.join("mesh.obj"), rest, triangles).unwrap();
     write_pc2(&clip.join("frames.pc2"), cache).unwrap();
     let (n, p) = (cache.vertices, cache.frames());
     let raw_mb = (12 * n * p) as f64 / 1e6;
-    eprintln!("{label}: {n} vertices x {p} frames ({raw_mb:.0} MB), encoding ...");
-    let out = Command::new(env!("CARGO_BIN_EXE_flatskin"))
-        .arg("encode")
-        .arg(&clip)
-        .args(["-H", "30", "--json", "-o"])
-        .arg(dir.join(format!("{label}.fsk")))
-        .output()
-        .expect("run flatskin");
-    assert!(
-        out.status.success(),
-        "{label}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON summary");
-    std::fs::remove_dir_all(&clip).ok();
-    let num = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
-    Row {
-        label: label.into(),
-        series,
-        n,
-        p,
-        raw_mb,
-        fit_s: num("fit_seconds"),
-        encode_s: num("seconds"),
-        peak_mib: num("peak_memory_mib"),
-        rig_erms: num("rig_erms"),
-        erms: num("erms"),
+    let mut rows = Vec::new();
+    for map in [false, true].into_iter().take(1 + mapped as usize) {
+        let how = if map { " (mapped)" } else { "" };
+        eprintln!("{label}{how}: {n} vertices x {p} frames ({raw_mb:.0} MB), encoding ...");
+        let fsk = dir.join(format!("{label}{}.fsk", if map { "-mapped" } else { "" }));
+        let out = Command::new(env!("CARGO_BIN_EXE_flatskin"))
+            .arg("encode")
+            .arg(&clip)
+            .args(["-H", "30", "--json", "--memory-limit"])
+            .arg(if map { "0" } else { "none" })
+            .arg("-o")
+            .arg(&fsk)
+            .output()
+            .expect("run flatskin");
+        assert!(
+            out.status.success(),
+            "{label}{how}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON summary");
+        assert_eq!(v["frames_mapped"], map, "{label}{how}");
+        if map {
+            let memory = dir.join(format!("{label}.fsk"));
+            assert!(
+                std::fs::read(&memory).unwrap() == std::fs::read(&fsk).unwrap(),
+                "{label}: the mapped encode wrote a different file"
+            );
+        }
+        let num = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+        rows.push(Row {
+            label: format!("{label}{how}"),
+            series,
+            n,
+            p,
+            raw_mb,
+            fit_s: num("fit_seconds"),
+            encode_s: num("seconds"),
+            peak_mib: num("peak_memory_mib"),
+            anonymous_mib: num("peak_anonymous_mib"),
+            mapped: map,
+            rig_erms: num("rig_erms"),
+            erms: num("erms"),
+        });
     }
+    std::fs::remove_dir_all(&clip).ok();
+    rows
 }
 
 /// The slope of `ln y` against `ln x` by least squares.
@@ -156,6 +180,7 @@ fn exponent(points: &[(f64, f64)]) -> f64 {
 
 fn main() {
     let full = std::env::var("FLATSKIN_SCALE").is_ok_and(|v| v == "full");
+    let mapped = std::env::args().any(|a| a == "--mapped");
     let only: Vec<String> = std::env::args()
         .skip(1)
         .filter(|a| !a.starts_with("--"))
@@ -195,13 +220,13 @@ fn main() {
                 continue;
             }
             let cache = back_and_forth(&samba, k);
-            rows.push(run(
+            rows.extend(run(
                 &label,
                 'P',
                 dir.path(),
-                &samba.rest,
-                &samba.triangles,
+                (&samba.rest, &samba.triangles),
                 &cache,
+                mapped,
             ));
         }
     }
@@ -227,24 +252,24 @@ fn main() {
                 (rest, triangles, cache) = subdivide(&rest, &triangles, &cache);
             }
             if wanted(&label(level)) {
-                rows.push(run(
+                rows.extend(run(
                     &label(level),
                     'N',
                     dir.path(),
-                    &rest,
-                    &triangles,
+                    (&rest, &triangles),
                     &cache,
+                    mapped,
                 ));
             }
         }
     }
     println!(
-        "| clip | N | P | raw MB | fit s | encode s | peak MiB (x raw) | E_RMS float rig / decoded |"
+        "| clip | N | P | raw MB | fit s | encode s | peak MiB (x raw) | anon MiB (x raw) | E_RMS float rig / decoded |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|---|");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---|");
     for r in &rows {
         println!(
-            "| {} | {} | {} | {:.0} | {:.1} | {:.1} | {:.0} ({:.1}) | {:.3} / {:.3} |",
+            "| {} | {} | {} | {:.0} | {:.1} | {:.1} | {:.0} ({:.1}) | {:.0} ({:.1}) | {:.3} / {:.3} |",
             r.label,
             r.n,
             r.p,
@@ -253,6 +278,8 @@ fn main() {
             r.encode_s,
             r.peak_mib,
             r.peak_mib * 1.048_576 / r.raw_mb,
+            r.anonymous_mib,
+            r.anonymous_mib * 1.048_576 / r.raw_mb,
             r.rig_erms,
             r.erms
         );
@@ -260,7 +287,7 @@ fn main() {
     for (series, what) in [('P', "P (samba)"), ('N', "N (elephant)")] {
         let pts = |f: fn(&Row) -> f64| -> Vec<(f64, f64)> {
             rows.iter()
-                .filter(|r| r.series == series)
+                .filter(|r| r.series == series && !r.mapped)
                 .map(|r| (if series == 'P' { r.p } else { r.n } as f64, f(r)))
                 .collect()
         };

@@ -4,9 +4,10 @@
 //! [`Rig`]: h handles, per-vertex weights and one affine 3x4 matrix per handle per frame, so
 //! that `v_ip = sum_j w_ij T_jp [r_i; 1]` ([`skinning::skin`]).
 //!
-//! Data flows one way through the modules: [`formats`] (PC2, MDD, OBJ and OBJ sequences) ->
-//! [`Animation`] -> [`mod@fit`] -> [`Rig`] -> [`mod@quantise`] -> [`container`] (writes the
-//! `.fsk` bitstream of `format-spec.md`) -> the player ([`player`], the crate
+//! Data flows one way through the modules: [`formats`] (PC2, MDD, OBJ and OBJ sequences;
+//! frames in memory or read through a map of the file, [`mapped`]) -> [`Animation`] ->
+//! [`mod@fit`] -> [`Rig`] -> [`mod@quantise`] -> [`container`] (writes the `.fsk` bitstream
+//! of `format-spec.md`) -> the player ([`player`], the crate
 //! `flatskin-player`: container reading, the streaming [`Decoder`] and the one [`skinning`]
 //! routine), with [`metrics`] measuring the result. The player depends on nothing here; the
 //! encoder writes with the player's types. [`rate`] measures encodings by decoding them and

@@ -88,20 +88,16 @@ impl Frames<'_> {
         h: usize,
         visit: impl Fn(usize, usize, &DMatrix<f64>) -> T + Sync,
     ) -> Vec<T> {
-        let (n, p) = (self.vertices(), self.frames());
-        let x = handle_stack(transforms, h, p);
-        (0..n.div_ceil(BLOCK))
+        let x = handle_stack(transforms, h, self.frames());
+        (0..self.vertices().div_ceil(BLOCK))
             .into_par_iter()
             .map(|b| {
-                let (s, len) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
-                let products = self.trajectory_rows(s, len, &x);
+                let (s, len, products) = self.block_products(b, &x);
                 visit(s, len, &products)
             })
             .collect()
     }
-}
 
-impl Frames<'_> {
     /// [`Frames::per_block`] with one `part` of its own handed to each block's `visit` (a
     /// block's share of an output written in place), in block order: `parts` has one entry
     /// per block of [`BLOCK`] vertices.
@@ -112,14 +108,19 @@ impl Frames<'_> {
         parts: Vec<T>,
         visit: impl Fn(usize, usize, &DMatrix<f64>, T) + Sync,
     ) {
-        let (n, p) = (self.vertices(), self.frames());
-        debug_assert_eq!(parts.len(), n.div_ceil(BLOCK));
-        let x = handle_stack(transforms, h, p);
+        debug_assert_eq!(parts.len(), self.vertices().div_ceil(BLOCK));
+        let x = handle_stack(transforms, h, self.frames());
         parts.into_par_iter().enumerate().for_each(|(b, part)| {
-            let (s, len) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
-            let products = self.trajectory_rows(s, len, &x);
+            let (s, len, products) = self.block_products(b, &x);
             visit(s, len, &products, part)
         });
+    }
+
+    /// Block `b`'s first vertex, its length and its trajectory products
+    /// ([`Frames::trajectory_rows`]) with the stacked handle matrices `x`.
+    fn block_products(&self, b: usize, x: &DMatrix<f64>) -> (usize, usize, DMatrix<f64>) {
+        let (s, len) = (b * BLOCK, BLOCK.min(self.vertices() - b * BLOCK));
+        (s, len, self.trajectory_rows(s, len, x))
     }
 }
 

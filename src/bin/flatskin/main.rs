@@ -428,16 +428,25 @@ fn frame_storage(input: &Input, limit: memory::Limit) -> FrameStorage {
     let Ok((_, frames)) = input.resolve() else {
         return FrameStorage::Memory;
     };
-    let size = std::fs::metadata(&frames).map_or(0, |m| m.len());
+    let size = size_on_disk(input);
     match memory::resolve(limit) {
         Some((limit, source)) if size.saturating_mul(memory::ENCODE_FACTOR) > limit => {
+            let mappable = matches!(
+                formats::CacheKind::of(&frames),
+                Ok(formats::CacheKind::Pc2 | formats::CacheKind::Mdd)
+            );
             eprintln!(
-                "note: {}: {} MiB of frames; an encode holds about {}x that, more than {source} \
-                 ({} MiB): the frames are read through a map of the file, not into memory",
+                "note: {}: {} MiB on disk; an encode holds about {}x that, more than {source} \
+                 ({} MiB){}",
                 frames.display(),
                 size >> 20,
                 memory::ENCODE_FACTOR,
-                limit >> 20
+                limit >> 20,
+                if mappable {
+                    ": the frames are read through a map of the file, not into memory"
+                } else {
+                    ""
+                }
             );
             FrameStorage::Mapped {
                 spool_dir: std::env::temp_dir(),
