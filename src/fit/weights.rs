@@ -85,19 +85,30 @@ pub(crate) fn normal_equations(
     (gram, b)
 }
 
-/// Equality-constrained least squares on a support: the `w` minimising
-/// `w^T G w - 2 b^T w` with `sum w = 1` over `active` (a KKT solve) and the rise of that
-/// minimum when each weight is forced to zero, or `None` when singular.
-pub(crate) fn solve_on(
-    gram: &[f64],
-    b: &[f64],
-    h: usize,
-    active: &[usize],
-    ridge: f64,
-) -> Option<(Vec<f64>, Vec<f64>)> {
+/// Equality-constrained least squares on a support by a Cholesky factorisation of
+/// `G_S + ridge I`: the `w` minimising `w^T G w - 2 b^T w` with `sum w = 1` over `active` is
+/// `y - mu z` with `y = G^-1 b`, `z = G^-1 1` and `mu` making the sum one (the KKT system's
+/// solution, for a third of an inversion's work); `None` when not positive definite or not
+/// finite.
+fn weights_on(gram: &[f64], b: &[f64], h: usize, active: &[usize], ridge: f64) -> Option<Vec<f64>> {
+    let a = active.len();
+    let g = DMatrix::<f64>::from_fn(a, a, |x, y| {
+        gram[active[x] * h + active[y]] + if x == y { ridge } else { 0.0 }
+    });
+    let chol = g.cholesky()?;
+    let mut rhs = DMatrix::<f64>::from_fn(a, 2, |x, c| if c == 0 { b[active[x]] } else { 1.0 });
+    chol.solve_mut(&mut rhs);
+    let mu = (rhs.column(0).sum() - 1.0) / rhs.column(1).sum();
+    let w: Vec<f64> = (0..a).map(|x| rhs[(x, 0)] - mu * rhs[(x, 1)]).collect();
+    w.iter().all(|x| x.is_finite()).then_some(w)
+}
+
+/// The rise of [`weights_on`]'s minimum when each weight of `w` is forced to zero (one more
+/// equality constraint on the KKT system): `w_x^2 / (K^-1)_xx`, with `K` the KKT matrix
+/// `[[G_S + ridge I, 1], [1^T, 0]]`; `None` when singular.
+fn drop_costs(gram: &[f64], h: usize, active: &[usize], ridge: f64, w: &[f64]) -> Option<Vec<f64>> {
     let a = active.len();
     let mut kkt = DMatrix::<f64>::zeros(a + 1, a + 1);
-    let mut rhs = nalgebra::DVector::<f64>::zeros(a + 1);
     for (x, &s) in active.iter().enumerate() {
         for (y, &l) in active.iter().enumerate() {
             kkt[(x, y)] = gram[s * h + l];
@@ -105,18 +116,13 @@ pub(crate) fn solve_on(
         kkt[(x, x)] += ridge;
         kkt[(x, a)] = 1.0;
         kkt[(a, x)] = 1.0;
-        rhs[x] = b[s];
     }
-    rhs[a] = 1.0;
     let inverse = kkt.try_inverse()?;
-    let w = &inverse * rhs;
-    // Fixing w_x = 0 raises the objective by w_x^2 / (K^-1)_xx (one more equality
-    // constraint on the KKT system): the cost of dropping each handle.
-    let cost: Vec<f64> = (0..a)
-        .map(|x| w[x] * w[x] / inverse[(x, x)].max(f64::MIN_POSITIVE))
-        .collect();
-    let w: Vec<f64> = w.iter().take(a).copied().collect();
-    w.iter().all(|x| x.is_finite()).then_some((w, cost))
+    Some(
+        (0..a)
+            .map(|x| w[x] * w[x] / inverse[(x, x)].max(f64::MIN_POSITIVE))
+            .collect(),
+    )
 }
 
 /// A vertex's best non-negative weights over the handles `cand` (at most `k` of them), for
@@ -155,15 +161,18 @@ pub(crate) fn nonnegative_solve(
     let trace: f64 = (0..c).map(|x| gram[x * c + x]).sum();
     let ridge = 1e-10 * (trace / c as f64).max(f64::MIN_POSITIVE);
     let mut active: Vec<usize> = (0..c).collect();
+    let single_best = || {
+        // Singular even with the ridge: the single best handle.
+        let x = (0..c)
+            .max_by(|&x, &y| {
+                (2.0 * b[x] - gram[x * c + x]).total_cmp(&(2.0 * b[y] - gram[y * c + y]))
+            })
+            .unwrap_or(0);
+        vec![(cand[x] as u32, 1.0)]
+    };
     loop {
-        let Some((w, cost)) = solve_on(gram, b, c, &active, ridge) else {
-            // Singular even with the ridge: the single best handle.
-            let x = (0..c)
-                .max_by(|&x, &y| {
-                    (2.0 * b[x] - gram[x * c + x]).total_cmp(&(2.0 * b[y] - gram[y * c + y]))
-                })
-                .unwrap_or(0);
-            return vec![(cand[x] as u32, 1.0)];
+        let Some(w) = weights_on(gram, b, c, &active, ridge) else {
+            return single_best();
         };
         let (worst, value) = w
             .iter()
@@ -183,16 +192,19 @@ pub(crate) fn nonnegative_solve(
         }
         if value < 0.0 {
             active.remove(worst);
-        } else {
-            // Far above k: drop half of the excess, cheapest first, in one solve.
-            let drop = ((active.len() - k) / 2).max(1);
-            let mut order: Vec<usize> = (0..active.len()).collect();
-            order.sort_by(|&x, &y| cost[x].total_cmp(&cost[y]));
-            let mut gone: Vec<usize> = order[..drop].to_vec();
-            gone.sort_unstable_by(|a, b| b.cmp(a));
-            for x in gone {
-                active.remove(x);
-            }
+            continue;
+        }
+        // Far above k: drop half of the excess, cheapest first, in one solve.
+        let Some(cost) = drop_costs(gram, c, &active, ridge, &w) else {
+            return single_best();
+        };
+        let drop = ((active.len() - k) / 2).max(1);
+        let mut order: Vec<usize> = (0..active.len()).collect();
+        order.sort_by(|&x, &y| cost[x].total_cmp(&cost[y]));
+        let mut gone: Vec<usize> = order[..drop].to_vec();
+        gone.sort_unstable_by(|a, b| b.cmp(a));
+        for x in gone {
+            active.remove(x);
         }
     }
 }
