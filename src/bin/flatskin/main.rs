@@ -414,7 +414,7 @@ impl InputArgs {
 
 fn load(input: &Input, read: &ReadArgs) -> Result<Animation> {
     let mut options = read.options();
-    options.frames = frame_storage(input, read.memory_limit);
+    options.frames = frame_storage(input, read);
     let loaded = formats::load_animation(input, &options)?;
     for note in &loaded.notes {
         eprintln!("note: {note}");
@@ -424,7 +424,8 @@ fn load(input: &Input, read: &ReadArgs) -> Result<Animation> {
 
 /// Where to keep the frames: mapped when an encode of them (about
 /// [`memory::ENCODE_FACTOR`] times their size) would not fit in the memory limit.
-fn frame_storage(input: &Input, limit: memory::Limit) -> FrameStorage {
+fn frame_storage(input: &Input, read: &ReadArgs) -> FrameStorage {
+    let limit = read.memory_limit;
     let Ok((_, frames)) = input.resolve() else {
         return FrameStorage::Memory;
     };
@@ -448,9 +449,18 @@ fn frame_storage(input: &Input, limit: memory::Limit) -> FrameStorage {
                     ""
                 }
             );
-            FrameStorage::Mapped {
-                spool_dir: std::env::temp_dir(),
+            let spool_dir = std::env::temp_dir();
+            let spooled = matches!(formats::CacheKind::of(&frames), Ok(formats::CacheKind::Mdd))
+                || read.up.is_some()
+                || read.swap_yz;
+            if mappable && spooled && memory::is_in_memory(&spool_dir) {
+                eprintln!(
+                    "note: the converted copy of the frames goes to {}, a file system kept in \
+                     memory: set TMPDIR to a folder on disk",
+                    spool_dir.display()
+                );
             }
+            FrameStorage::Mapped { spool_dir }
         }
         _ => FrameStorage::Memory,
     }

@@ -111,6 +111,29 @@ fn control_group_limit() -> Option<u64> {
     limits.into_iter().min()
 }
 
+/// True when `path` lies on a file system kept in memory (tmpfs, ramfs), by the longest
+/// mount point of `mounts` (the text of /proc/self/mounts) that holds it.
+pub fn in_memory_file_system(path: &Path, mounts: &str) -> bool {
+    mounts
+        .lines()
+        .filter_map(|line| {
+            let mut fields = line.split_whitespace();
+            let (_, point, kind) = (fields.next()?, fields.next()?, fields.next()?);
+            // Spaces in mount points are written as \040.
+            let point = point.replace("\\040", " ");
+            path.starts_with(&point)
+                .then_some((point.len(), kind == "tmpfs" || kind == "ramfs"))
+        })
+        .max_by_key(|&(len, _)| len)
+        .is_some_and(|(_, memory)| memory)
+}
+
+/// [`in_memory_file_system`] for this machine's mounts (false where the system does not say).
+pub fn is_in_memory(path: &Path) -> bool {
+    let path = path.canonicalize().unwrap_or_else(|_| path.to_path_buf());
+    std::fs::read_to_string("/proc/self/mounts").is_ok_and(|m| in_memory_file_system(&path, &m))
+}
+
 /// The process's resident memory now, split as (anonymous, file-backed) bytes (Linux:
 /// `RssAnon`, `RssFile` of /proc/self/status).
 fn resident() -> Option<(u64, u64)> {
@@ -166,5 +189,19 @@ mod tests {
         assert!(parse("12 parsecs").unwrap_err().contains("unit"));
         assert!(parse("lots").is_err());
         assert!(parse("-1G").is_err());
+    }
+
+    #[test]
+    fn temporary_folders_in_memory_are_found_by_their_mount() {
+        let mounts = "/dev/vda / ext4 rw 0 0\n\
+                      tmpfs /tmp tmpfs rw 0 0\n\
+                      /dev/vdb /tmp/disk ext4 rw 0 0\n\
+                      tmpfs /run/my\\040space tmpfs rw 0 0\n";
+        assert!(in_memory_file_system(Path::new("/tmp"), mounts));
+        assert!(in_memory_file_system(Path::new("/tmp/x"), mounts));
+        assert!(!in_memory_file_system(Path::new("/tmp/disk/x"), mounts));
+        assert!(!in_memory_file_system(Path::new("/tmpfoo"), mounts));
+        assert!(!in_memory_file_system(Path::new("/work"), mounts));
+        assert!(in_memory_file_system(Path::new("/run/my space/s"), mounts));
     }
 }
