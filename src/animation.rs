@@ -283,7 +283,7 @@ impl Animation {
             positions,
             timing,
         } = cache;
-        Animation::assemble(mesh, vertices, FrameStore::Memory(positions), timing)
+        Animation::assemble(mesh, vertices, FrameStore::Memory(positions), timing, true)
     }
 
     /// Assembles an animation whose frames (`vertices` positions each, frame-major) are read
@@ -295,6 +295,27 @@ impl Animation {
         frames: MappedFrames,
         timing: Timing,
     ) -> Result<Animation, AnimationError> {
+        Animation::mapped_with(mesh, vertices, frames, timing, true)
+    }
+
+    /// [`Animation::mapped`] for frames a reader has already checked to be finite: a second
+    /// scan would read a file larger than memory from disk once more.
+    pub(crate) fn mapped_finite(
+        mesh: Mesh,
+        vertices: usize,
+        frames: MappedFrames,
+        timing: Timing,
+    ) -> Result<Animation, AnimationError> {
+        Animation::mapped_with(mesh, vertices, frames, timing, false)
+    }
+
+    fn mapped_with(
+        mesh: Mesh,
+        vertices: usize,
+        frames: MappedFrames,
+        timing: Timing,
+        scan: bool,
+    ) -> Result<Animation, AnimationError> {
         let positions = frames.positions().len();
         if vertices > 0 && !positions.is_multiple_of(vertices) {
             return Err(AnimationError::PartialFrame {
@@ -302,14 +323,17 @@ impl Animation {
                 vertices,
             });
         }
-        Animation::assemble(mesh, vertices, FrameStore::Mapped(frames), timing)
+        Animation::assemble(mesh, vertices, FrameStore::Mapped(frames), timing, scan)
     }
 
+    /// The checks of [`Animation::new`]; the frames' scan for non-finite values only with
+    /// `scan`.
     fn assemble(
         mesh: Mesh,
         vertices: usize,
         positions: FrameStore,
         timing: Timing,
+        scan: bool,
     ) -> Result<Animation, AnimationError> {
         let n = mesh.positions.len();
         if n == 0 {
@@ -339,7 +363,7 @@ impl Animation {
                 vertex,
             });
         }
-        if let Some(k) = first_non_finite(positions.positions()) {
+        if let Some(k) = first_non_finite(positions.positions()).filter(|_| scan) {
             return Err(AnimationError::NonFinite {
                 frame: FrameRef::Frame(k / n),
                 vertex: k % n,

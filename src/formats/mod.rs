@@ -888,30 +888,52 @@ pub fn load_animation(
     let mut loaded = read_cache_as_stored(&frames, options)?;
     loaded.notes.extend(mapping_note);
     let orientation = Orientation::of(&mut loaded, &frames, options);
-    let (mut mesh, rest_name) = match (&rest, loaded.first_mesh) {
-        (Some(r), _) => (read_obj(r)?, r.clone()),
-        (None, Some(first)) => (first, frames.clone()),
-        (None, None) => (
-            Mesh {
-                positions: loaded.cache.frame(0).to_vec(),
-                triangles: Vec::new(),
-            },
-            frames.clone(),
-        ),
-    };
+    let (mut mesh, rest_name) = rest_mesh(
+        rest.as_deref(),
+        loaded.first_mesh,
+        loaded.cache.frame(0),
+        &frames,
+    )?;
     // The rest mesh (from its own file, or the frames' first) and the frames, turned alike.
     orientation.apply(&mut mesh.positions);
     orientation.apply(&mut loaded.cache.positions);
-    let animation =
-        Animation::new(mesh, loaded.cache).map_err(|source| FormatError::Inconsistent {
-            rest: rest_name,
-            frames: frames.clone(),
-            problem: source,
-        })?;
+    let animation = Animation::new(mesh, loaded.cache)
+        .map_err(|problem| inconsistent(rest_name, &frames, problem))?;
     Ok(LoadedAnimation {
         animation,
         notes: loaded.notes,
     })
+}
+
+/// The rest mesh of an animation: from its own file, else the frames file's first mesh (a
+/// scene's, an OBJ sequence's), else its first frame without faces; with the file that
+/// messages about it name.
+fn rest_mesh(
+    rest: Option<&Path>,
+    first_mesh: Option<Mesh>,
+    first_frame: &[[f32; 3]],
+    frames: &Path,
+) -> Result<(Mesh, PathBuf), FormatError> {
+    Ok(match (rest, first_mesh) {
+        (Some(r), _) => (read_obj(r)?, r.to_path_buf()),
+        (None, Some(first)) => (first, frames.to_path_buf()),
+        (None, None) => (
+            Mesh {
+                positions: first_frame.to_vec(),
+                triangles: Vec::new(),
+            },
+            frames.to_path_buf(),
+        ),
+    })
+}
+
+/// A rest mesh and frames that do not fit together.
+fn inconsistent(rest: PathBuf, frames: &Path, problem: AnimationError) -> FormatError {
+    FormatError::Inconsistent {
+        rest,
+        frames: frames.to_path_buf(),
+        problem,
+    }
 }
 
 /// [`load_animation`] for [`FrameStorage::Mapped`] and a PC2 or MDD file.
@@ -933,16 +955,8 @@ fn load_mapped(
         (frames, n, timing, Vec::new())
     };
     let orientation = Orientation::of_parts(&mut None, &mut notes, frames_path, options);
-    let (mut mesh, rest_name) = match &rest {
-        Some(r) => (read_obj(r)?, r.clone()),
-        None => (
-            Mesh {
-                positions: frames.positions()[..n].to_vec(),
-                triangles: Vec::new(),
-            },
-            frames_path.to_path_buf(),
-        ),
-    };
+    let (mut mesh, rest_name) =
+        rest_mesh(rest.as_deref(), None, &frames.positions()[..n], frames_path)?;
     orientation.apply(&mut mesh.positions);
     if !orientation.is_identity() {
         if !frames.is_spool() {
@@ -957,12 +971,9 @@ fn load_mapped(
             orientation.apply(out);
         }
     }
-    let animation =
-        Animation::mapped(mesh, n, frames, timing).map_err(|source| FormatError::Inconsistent {
-            rest: rest_name,
-            frames: frames_path.to_path_buf(),
-            problem: source,
-        })?;
+    // The reader checked the frames to be finite (turning them keeps them so).
+    let animation = Animation::mapped_finite(mesh, n, frames, timing)
+        .map_err(|problem| inconsistent(rest_name, frames_path, problem))?;
     Ok(LoadedAnimation { animation, notes })
 }
 

@@ -425,45 +425,41 @@ fn load(input: &Input, read: &ReadArgs) -> Result<Animation> {
 /// Where to keep the frames: mapped when an encode of them (about
 /// [`memory::ENCODE_FACTOR`] times their size) would not fit in the memory limit.
 fn frame_storage(input: &Input, read: &ReadArgs) -> FrameStorage {
-    let limit = read.memory_limit;
+    let Some((limit, source)) = memory::resolve(read.memory_limit) else {
+        return FrameStorage::Memory;
+    };
     let Ok((_, frames)) = input.resolve() else {
         return FrameStorage::Memory;
     };
     let size = size_on_disk(input);
-    match memory::resolve(limit) {
-        Some((limit, source)) if size.saturating_mul(memory::ENCODE_FACTOR) > limit => {
-            let mappable = matches!(
-                formats::CacheKind::of(&frames),
-                Ok(formats::CacheKind::Pc2 | formats::CacheKind::Mdd)
-            );
-            eprintln!(
-                "note: {}: {} MiB on disk; an encode holds about {}x that, more than {source} \
-                 ({} MiB){}",
-                frames.display(),
-                size >> 20,
-                memory::ENCODE_FACTOR,
-                limit >> 20,
-                if mappable {
-                    ": the frames are read through a map of the file, not into memory"
-                } else {
-                    ""
-                }
-            );
-            let spool_dir = std::env::temp_dir();
-            let spooled = matches!(formats::CacheKind::of(&frames), Ok(formats::CacheKind::Mdd))
-                || read.up.is_some()
-                || read.swap_yz;
-            if mappable && spooled && memory::is_in_memory(&spool_dir) {
-                eprintln!(
-                    "note: the converted copy of the frames goes to {}, a file system kept in \
-                     memory: set TMPDIR to a folder on disk",
-                    spool_dir.display()
-                );
-            }
-            FrameStorage::Mapped { spool_dir }
-        }
-        _ => FrameStorage::Memory,
+    if size.saturating_mul(memory::ENCODE_FACTOR) <= limit {
+        return FrameStorage::Memory;
     }
+    let kind = formats::CacheKind::of(&frames);
+    let mappable = matches!(kind, Ok(formats::CacheKind::Pc2 | formats::CacheKind::Mdd));
+    eprintln!(
+        "note: {}: {} MiB on disk; an encode holds about {}x that, more than {source} \
+         ({} MiB){}",
+        frames.display(),
+        size >> 20,
+        memory::ENCODE_FACTOR,
+        limit >> 20,
+        if mappable {
+            ": the frames are read through a map of the file, not into memory"
+        } else {
+            ""
+        }
+    );
+    let spool_dir = std::env::temp_dir();
+    let spooled = matches!(kind, Ok(formats::CacheKind::Mdd)) || read.up.is_some() || read.swap_yz;
+    if mappable && spooled && memory::is_in_memory(&spool_dir) {
+        eprintln!(
+            "note: the converted copy of the frames goes to {}, a file system kept in memory: \
+             set TMPDIR to a folder on disk",
+            spool_dir.display()
+        );
+    }
+    FrameStorage::Mapped { spool_dir }
 }
 
 /// Bytes on disk of a file, or of all files a sequence or folder names.
