@@ -17,6 +17,8 @@
 //! clip with its frames read through a map of the file (`--memory-limit 0`), checks that the
 //! file is the same byte for byte and adds a "(mapped)" row; the "anon MiB" column is the
 //! peak of the process's own (anonymous) memory, without the mapped file's pages.
+//! `FLATSKIN_SCALE_DIR=DIR` writes the clips (and the `.fsk` files) to DIR and keeps them there,
+//! so that one clip can be encoded again by hand (`flatskin encode "DIR/elephant s2" -H 30`).
 //! The machine should be otherwise idle: these are wall-clock seconds of single runs.
 
 use std::collections::HashMap;
@@ -113,6 +115,7 @@ fn run(
     (rest, triangles): (&[[f32; 3]], &[[u32; 3]]),
     cache: &Cache,
     mapped: bool,
+    keep: bool,
 ) -> Vec<Row> {
     let clip = dir.join(label);
     std::fs::create_dir_all(&clip).unwrap();
@@ -164,7 +167,9 @@ fn run(
             erms: num("erms"),
         });
     }
-    std::fs::remove_dir_all(&clip).ok();
+    if !keep {
+        std::fs::remove_dir_all(&clip).ok();
+    }
     rows
 }
 
@@ -187,7 +192,10 @@ fn main() {
         .collect();
     let wanted = |label: &str| only.is_empty() || only.iter().any(|o| o == label);
     let corpus = common::research_corpus();
-    let dir = tempfile::tempdir().unwrap();
+    let temporary = tempfile::tempdir().unwrap();
+    let kept = std::env::var_os("FLATSKIN_SCALE_DIR").map(std::path::PathBuf::from);
+    let dir = kept.as_deref().unwrap_or(temporary.path());
+    std::fs::create_dir_all(dir).unwrap();
     let load = |clip: &str| {
         let path = corpus.join(clip);
         if !path.join("frames.pc2").is_file() {
@@ -223,10 +231,11 @@ fn main() {
             rows.extend(run(
                 &label,
                 'P',
-                dir.path(),
+                dir,
                 (&samba.rest, &samba.triangles),
                 &cache,
                 mapped,
+                kept.is_some(),
             ));
         }
     }
@@ -255,10 +264,11 @@ fn main() {
                 rows.extend(run(
                     &label(level),
                     'N',
-                    dir.path(),
+                    dir,
                     (&rest, &triangles),
                     &cache,
                     mapped,
+                    kept.is_some(),
                 ));
             }
         }
