@@ -18,7 +18,7 @@
 //!   for the correction to the current flat (damped when the plain step would not lower the
 //!   energy, see [`Normal::step`]).
 
-use nalgebra::{DMatrix, Matrix3, Matrix4, Vector4};
+use nalgebra::{DMatrix, DMatrixView, Matrix3, Matrix4, Vector4};
 use rayon::prelude::*;
 
 use super::linalg;
@@ -208,20 +208,35 @@ pub(crate) fn local_step(
             }
             if update_rest {
                 let mut moved = rests.to_vec();
+                // The rest's 4 x 4 Gram matrices as dot products of the trajectories
+                // M_i = [W_0 z_i, .., W_3 z_i] (four K x len products for the chunk), not as
+                // `z^T C_bc z` from C = W^T W: the affine weights in the flat's gauge are
+                // large (|z|_1 in the hundreds at a PCA start), and those forms cancel as
+                // |z|_1^2. On elephant-gallop subdivided to 677k vertices they differed in
+                // the ninth digit with the order of a sum, which moved the fit after 20
+                // iterations between 0.25 and 0.33 E_RMS.
+                let zc = DMatrixView::from_slice(z, h, len);
+                let m: [DMatrix<f64>; 4] = std::array::from_fn(|b| w.columns(b * h, h) * zc);
                 let quadratic: Vec<_> = (0..len)
                     .map(|c| {
                         let zi = &z[c * h..(c + 1) * h];
-                        best_rest(&blocks, dw.column(c).as_slice(), zi, h, norms[c], &mut tmp)
-                            .map_or((f64::INFINITY, 0.0), |(r, e, terms)| {
+                        let gram = Matrix4::from_fn(|b, cc| {
+                            linalg::dot(m[b].column(c).as_slice(), m[cc].column(c).as_slice())
+                        });
+                        best_rest(&gram, dw.column(c).as_slice(), zi, h, norms[c]).map_or(
+                            (f64::INFINITY, 0.0),
+                            |(r, e, terms)| {
                                 moved[c] = r;
-                                // The 4 x 4 Gram came from z: it cancels as z's terms do.
+                                // The right-hand side came from z (W_b^T d . z): it cancels
+                                // as z's terms do.
                                 let g = grams.column(c);
                                 let scale = linalg::dot(&r, &r) / linalg::dot(&rests[c], &rests[c]);
                                 (
                                     e,
                                     terms.max(terms_bound(g.as_slice(), zi) * scale) / norms[c],
                                 )
-                            })
+                            },
+                        )
                     })
                     .collect();
                 let (e_moved, _) = resolve(&quadratic, wild, || direct(&moved, z));
@@ -320,27 +335,16 @@ fn terms_bound(a: &[f64], x: &[f64]) -> f64 {
     s * s
 }
 
-/// The least-squares rest position of one vertex given its weights `z` (see [`local_step`]),
-/// with its energy and a bound on the terms of the energy's quadratic form (see
-/// [`CANCELLATION`]).
+/// The least-squares rest position of one vertex given its weights `z` (see [`local_step`])
+/// and its 4 x 4 Gram matrix `M_i^T M_i`, with its energy and a bound on the terms of the
+/// energy's quadratic form (see [`CANCELLATION`]).
 fn best_rest(
-    blocks: &[Vec<f64>],
+    gram: &Matrix4<f64>,
     dw: &[f64],
     z: &[f64],
     h: usize,
     norm: f64,
-    tmp: &mut [f64],
 ) -> Option<([f64; 4], f64, f64)> {
-    let mut gram = Matrix4::zeros();
-    for (m, block) in blocks.iter().enumerate() {
-        let (b, c) = PAIRS[m];
-        for j in 0..h {
-            tmp[j] = linalg::dot(&block[j * h..(j + 1) * h], z);
-        }
-        let q = linalg::dot(tmp, z) / if b == c { 1.0 } else { 2.0 };
-        gram[(b, c)] = q;
-        gram[(c, b)] = q;
-    }
     let mv = Vector4::from_fn(|b, _| linalg::dot(&dw[b * h..(b + 1) * h], z));
     let n3 = gram.fixed_view::<3, 3>(0, 0).into_owned();
     let ridge = 1e-12 * n3.trace().abs().max(1e-300);
