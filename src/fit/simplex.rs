@@ -553,6 +553,10 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
         cloud.shrink_to_fit();
     }
     let zt = DMatrix::from_vec(hp, cloud.len() / hp, cloud);
+    // The barrier runs on a subset of a large cloud ([`BARRIER_POINTS`]); the simplex it finds
+    // then has its facets moved onto the whole cloud.
+    let subset = barrier_subset(&zt);
+    let zb = subset.as_ref().unwrap_or(&zt);
     // Start from the original handles' simplex: vertex k is the image of e_k.
     let mut vertices = DMatrix::<f64>::identity(h, h);
     for mut col in vertices.column_iter_mut() {
@@ -571,17 +575,22 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
     // handles ended 300x the model's size away, so that every weight step cost 300x the error.
     let handles_start =
         if hp == h { vt.try_inverse() } else { None }.unwrap_or_else(|| DMatrix::identity(hp, hp));
-    let start = [handles_start, extreme_points(&zt)]
+    let start = [handles_start, extreme_points(zb)]
         .into_iter()
         .map(|mut q| {
-            push_facets(&mut q, &zt);
+            push_facets(&mut q, zb);
             let v = log_abs_det(&q).unwrap_or(f64::NEG_INFINITY);
             (q, v)
         })
         .max_by(|a, b| a.1.total_cmp(&b.1))
         .map(|(q, _)| q)
         .expect("two starts");
-    let (mut qt, iterations, start_log_det) = solve(&zt, start);
+    let (mut qt, iterations, start_log_det) = solve(zb, start);
+    if subset.is_some() {
+        drop(subset);
+        push_facets(&mut qt, &zt);
+        enclose(&mut qt, &zt);
+    }
     drop(zt);
     // Keep every column sum exactly one against round-off.
     for col in 0..hp {
@@ -631,6 +640,44 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
         volume_ratio: (start_log_det - end_log_det).exp(),
         iterations,
     }
+}
+
+/// Points at most in the cloud the barrier works on. Its cost per Newton step is
+/// `O(h^3)` per point (the barrier blocks), and a simplex is fixed by the cloud's extreme
+/// points: past this many, the barrier runs on the [`BARRIER_POINTS`]` / 2` points farthest
+/// from the cloud's centre and as many spread evenly over the others, and the simplex found
+/// has its facets moved onto the whole cloud ([`push_facets`]), which it then encloses. On
+/// elephant-gallop subdivided to 677k vertices (h = 30) the simplex took 80 of the fit's
+/// 310 s.
+const BARRIER_POINTS: usize = 1 << 16;
+
+/// The cloud the barrier runs on when `z` (h x m, whitened) has more than
+/// [`BARRIER_POINTS`] points, else `None` (the whole cloud).
+fn barrier_subset(z: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let (hp, m) = z.shape();
+    if m <= BARRIER_POINTS {
+        return None;
+    }
+    let centre = 1.0 / hp as f64;
+    let norms: Vec<f64> = z
+        .column_iter()
+        .map(|p| p.iter().map(|x| (x - centre).powi(2)).sum::<f64>())
+        .collect();
+    let mut order: Vec<usize> = (0..m).collect();
+    let far = BARRIER_POINTS / 2;
+    // Farthest first (ties by index, so that the subset does not depend on the sort).
+    order.select_nth_unstable_by(far, |&a, &b| norms[b].total_cmp(&norms[a]).then(a.cmp(&b)));
+    let mut chosen = vec![false; m];
+    for &i in &order[..far] {
+        chosen[i] = true;
+    }
+    let others: Vec<usize> = (0..m).filter(|&i| !chosen[i]).collect();
+    let spread = BARRIER_POINTS - far;
+    for k in 0..spread {
+        chosen[others[k * others.len() / spread]] = true;
+    }
+    let columns: Vec<usize> = (0..m).filter(|&i| chosen[i]).collect();
+    Some(z.select_columns(&columns))
 }
 
 /// A simplex spanned by h points of the cloud (`z`: h x N, homogeneous, columns summing to
@@ -734,6 +781,39 @@ mod tests {
         let simplex = min_volume_simplex(&z, n, h, &[]);
         assert_eq!(simplex.weights.len(), n * h);
         // Match the recovered handles to the true ones by the simplex's own vertices.
+        let order: Vec<usize> = (0..h)
+            .map(|k| {
+                (0..h)
+                    .max_by(|&a, &b| {
+                        simplex.weights[k * h + a].total_cmp(&simplex.weights[k * h + b])
+                    })
+                    .unwrap()
+            })
+            .collect();
+        let mut worst = 0f64;
+        for i in 0..n {
+            for k in 0..h {
+                let got = simplex.weights[i * h + order[k]];
+                worst = worst.max((got - truth[i * h + k]).abs());
+            }
+        }
+        assert!(worst < 0.02, "weights off by {worst}");
+    }
+
+    #[test]
+    fn a_cloud_past_the_barrier_subset_is_enclosed_by_the_true_simplex() {
+        // More points than the barrier takes: it runs on a subset, and the simplex it finds
+        // must still hold every point and be the generating one.
+        let (h, n) = (6, BARRIER_POINTS + 40_000);
+        let (z, truth) = skewed_cloud(h, n, 1e3);
+        let subset = barrier_subset(&DMatrix::from_column_slice(h, n, &z)).expect("a subset");
+        assert_eq!(subset.ncols(), BARRIER_POINTS);
+        let simplex = min_volume_simplex(&z, n, h, &[]);
+        assert!(
+            simplex.outside.is_empty(),
+            "{} points outside",
+            simplex.outside.len()
+        );
         let order: Vec<usize> = (0..h)
             .map(|k| {
                 (0..h)
