@@ -75,7 +75,7 @@ pub(crate) fn affine_handles(
     );
     let sums = block_sum(n, zero, |s, len| {
         let d = design(rest, sparse, s, len, h);
-        Sums(d.tr_mul(&d), frames.design_product(s, &d))
+        Sums(d.transpose() * &d, frames.design_product(s, &d))
     });
     solve_handles(sums, h, p, previous)
 }
