@@ -137,6 +137,9 @@ pub(crate) fn local_step(
     let n = pb.vertices;
     let wt = w.transpose();
     let blocks = gram_blocks(&(w.transpose() * w), h);
+    // W = Q R (Householder): the trajectories' dot products `(W_b z)^T (W_c z)` are
+    // `(R_b z)^T (R_c z)` with R at most 4h x 4h, whatever the number of data rows.
+    let triangle = w.clone().qr().r();
     // The blocks as the columns of an h^2 x 10 matrix: a chunk's Gram matrices are one
     // product with the chunk's coefficients r_b r_c (10 x len).
     let stacked = DMatrix::from_fn(h * h, PAIRS.len(), |e, m| blocks[m][e]);
@@ -209,14 +212,15 @@ pub(crate) fn local_step(
             if update_rest {
                 let mut moved = rests.to_vec();
                 // The rest's 4 x 4 Gram matrices as dot products of the trajectories
-                // M_i = [W_0 z_i, .., W_3 z_i] (four K x len products for the chunk), not as
+                // M_i = [W_0 z_i, .., W_3 z_i], in the coordinates of W's QR factorisation
+                // (four products of R's column blocks with the chunk's weights), not as
                 // `z^T C_bc z` from C = W^T W: the affine weights in the flat's gauge are
                 // large (|z|_1 in the hundreds at a PCA start), and those forms cancel as
                 // |z|_1^2. On elephant-gallop subdivided to 677k vertices they differed in
                 // the ninth digit with the order of a sum, which moved the fit after 20
                 // iterations between 0.25 and 0.33 E_RMS.
                 let zc = DMatrixView::from_slice(z, h, len);
-                let m: [DMatrix<f64>; 4] = std::array::from_fn(|b| w.columns(b * h, h) * zc);
+                let m: [DMatrix<f64>; 4] = std::array::from_fn(|b| triangle.columns(b * h, h) * zc);
                 let quadratic: Vec<_> = (0..len)
                     .map(|c| {
                         let zi = &z[c * h..(c + 1) * h];
