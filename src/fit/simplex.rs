@@ -25,7 +25,9 @@
 //! search keeps every weight strictly positive and requires Armijo decrease.
 //!
 //! The barrier runs three rounds (`t = N, 10 N, 100 N`): the volume is then within a few
-//! per cent of the local optimum, and any enclosing simplex is a correct answer.
+//! per cent of the local optimum, and any enclosing simplex is a correct answer. A cloud of
+//! more than [`BARRIER_POINTS`] points is solved on a subset of its extreme and spread
+//! points, and the simplex found then has its facets moved onto the whole cloud.
 
 use nalgebra::{DMatrix, DMatrixView};
 use rayon::prelude::*;
