@@ -526,12 +526,7 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
     // of the simplex and get their own non-negative weights afterwards (see `outside`).
     let norms: Vec<f64> = cloud
         .chunks_exact(hp)
-        .map(|p| {
-            p.iter()
-                .map(|x| (x - 1.0 / hp as f64).powi(2))
-                .sum::<f64>()
-                .sqrt()
-        })
+        .map(|p| squared_distance_from_centre(p).sqrt())
         .collect();
     let mut sorted = norms.clone();
     sorted.sort_by(f64::total_cmp);
@@ -644,6 +639,13 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
     }
 }
 
+/// `|p - c|^2` for a whitened point `p` (h' coordinates) and the centre `c = 1/h'`: in these
+/// coordinates the whitened distance from the cloud's mean.
+fn squared_distance_from_centre(p: &[f64]) -> f64 {
+    let centre = 1.0 / p.len() as f64;
+    p.iter().map(|x| (x - centre).powi(2)).sum()
+}
+
 /// Points at most in the cloud the barrier works on. Its cost per Newton step is
 /// `O(h^3)` per point (the barrier blocks), and a simplex is fixed by the cloud's extreme
 /// points: past this many, the barrier runs on the [`BARRIER_POINTS`]` / 2` points farthest
@@ -660,10 +662,10 @@ fn barrier_subset(z: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     if m <= BARRIER_POINTS {
         return None;
     }
-    let centre = 1.0 / hp as f64;
     let norms: Vec<f64> = z
-        .column_iter()
-        .map(|p| p.iter().map(|x| (x - centre).powi(2)).sum::<f64>())
+        .as_slice()
+        .chunks_exact(hp)
+        .map(squared_distance_from_centre)
         .collect();
     let mut order: Vec<usize> = (0..m).collect();
     let far = BARRIER_POINTS / 2;
@@ -775,6 +777,25 @@ mod tests {
         (z, w)
     }
 
+    /// The largest difference between the simplex's weights and the true ones (row-major
+    /// N x h), its handles matched to the true ones by the cloud's first h points (the true
+    /// simplex's vertices).
+    fn worst_weight_error(simplex: &Simplex, truth: &[f64], h: usize) -> f64 {
+        let w = &simplex.weights;
+        let order: Vec<usize> = (0..h)
+            .map(|k| {
+                (0..h)
+                    .max_by(|&a, &b| w[k * h + a].total_cmp(&w[k * h + b]))
+                    .unwrap()
+            })
+            .collect();
+        let order = &order;
+        w.chunks_exact(h)
+            .zip(truth.chunks_exact(h))
+            .flat_map(|(got, want)| (0..h).map(move |k| (got[order[k]] - want[k]).abs()))
+            .fold(0.0, f64::max)
+    }
+
     #[test]
     fn recovers_the_enclosing_simplex_from_a_far_start() {
         let (h, n) = (24, 5000);
@@ -782,23 +803,7 @@ mod tests {
         let (z, truth) = skewed_cloud(h, n, 1e5);
         let simplex = min_volume_simplex(&z, n, h, &[]);
         assert_eq!(simplex.weights.len(), n * h);
-        // Match the recovered handles to the true ones by the simplex's own vertices.
-        let order: Vec<usize> = (0..h)
-            .map(|k| {
-                (0..h)
-                    .max_by(|&a, &b| {
-                        simplex.weights[k * h + a].total_cmp(&simplex.weights[k * h + b])
-                    })
-                    .unwrap()
-            })
-            .collect();
-        let mut worst = 0f64;
-        for i in 0..n {
-            for k in 0..h {
-                let got = simplex.weights[i * h + order[k]];
-                worst = worst.max((got - truth[i * h + k]).abs());
-            }
-        }
+        let worst = worst_weight_error(&simplex, &truth, h);
         assert!(worst < 0.02, "weights off by {worst}");
     }
 
@@ -816,22 +821,7 @@ mod tests {
             "{} points outside",
             simplex.outside.len()
         );
-        let order: Vec<usize> = (0..h)
-            .map(|k| {
-                (0..h)
-                    .max_by(|&a, &b| {
-                        simplex.weights[k * h + a].total_cmp(&simplex.weights[k * h + b])
-                    })
-                    .unwrap()
-            })
-            .collect();
-        let mut worst = 0f64;
-        for i in 0..n {
-            for k in 0..h {
-                let got = simplex.weights[i * h + order[k]];
-                worst = worst.max((got - truth[i * h + k]).abs());
-            }
-        }
+        let worst = worst_weight_error(&simplex, &truth, h);
         assert!(worst < 0.02, "weights off by {worst}");
     }
 }
