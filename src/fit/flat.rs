@@ -118,8 +118,9 @@ fn gram_blocks(c: &DMatrix<f64>, h: usize) -> Vec<Vec<f64>> {
 /// pose `rest`; then, when `update_rest` is set, the optimal rest position of every vertex
 /// given its weights (Kavan et al. 2010): with `M_i = [W_0 z_i, .., W_3 z_i]` (3P x 4) vertex
 /// i's trajectory is `M_i [r; 1]`, so `r` solves the 3x3 normal equations of
-/// `min |M_i [r; 1] - v_i|^2`, whose Gram `M_i^T M_i = [z^T C_bc z]` and right-hand side
-/// `M_i^T v_i = [z^T (W_b^T v_i)]` come from the same `C` and `D W` as the weights.
+/// `min |M_i [r; 1] - v_i|^2`, whose Gram `M_i^T M_i = [(W_b z)^T (W_c z)]` comes from the
+/// trajectories (through `W = Q R`) and right-hand side `M_i^T v_i = [z^T (W_b^T v_i)]` from
+/// the same `D W` as the weights.
 ///
 /// `previous`, the last local step's affine weights and the change of gauge since (to carry
 /// them over `w`'s handles, [`Gauge::carry`]), is kept for a vertex whose new solve costs
@@ -136,10 +137,11 @@ pub(crate) fn local_step(
     let h = handles_of(w);
     let n = pb.vertices;
     let wt = w.transpose();
-    let blocks = gram_blocks(&(w.transpose() * w), h);
-    // W = Q R (Householder): the trajectories' dot products `(W_b z)^T (W_c z)` are
-    // `(R_b z)^T (R_c z)` with R at most 4h x 4h, whatever the number of data rows.
-    let triangle = w.clone().qr().r();
+    let blocks = gram_blocks(&(&wt * w), h);
+    // W = Q R (Householder), for the rest update only: the trajectories' dot products
+    // `(W_b z)^T (W_c z)` are `(R_b z)^T (R_c z)` with R at most 4h x 4h, whatever the number
+    // of data rows.
+    let triangle = update_rest.then(|| w.clone().qr().r());
     // The blocks as the columns of an h^2 x 10 matrix: a chunk's Gram matrices are one
     // product with the chunk's coefficients r_b r_c (10 x len).
     let stacked = DMatrix::from_fn(h * h, PAIRS.len(), |e, m| blocks[m][e]);
@@ -209,7 +211,7 @@ pub(crate) fn local_step(
                     }
                 }
             }
-            if update_rest {
+            if let Some(triangle) = &triangle {
                 let mut moved = rests.to_vec();
                 // The rest's 4 x 4 Gram matrices as dot products of the trajectories
                 // M_i = [W_0 z_i, .., W_3 z_i], in the coordinates of W's QR factorisation
