@@ -1,8 +1,9 @@
 //! The frames as the least-squares steps on sparse weights read them: every step needs one of
 //! two matrix products with the animation `F` (3P x N, one column per vertex), and computes
-//! it over fixed blocks of vertices, either from a copy of the frames held in f64 or from
+//! it over fixed blocks of vertices, either from a copy of the frames held in f64, from
 //! blocks converted from the animation as they are needed ([`Frames::Streamed`]: no copy of
-//! the clip, one block per thread in memory).
+//! the clip, one block per thread in memory), or from the frames in a temporal basis
+//! ([`Reduced`]: the products of its projection, cheaper by the basis' share of 3P).
 //!
 //! - the design product `D^T F^T` (4h x 3P) with the design `D[i, 4j + c] = w_ij [r_i; 1]_c`:
 //!   the right-hand sides of the handle step;
@@ -29,6 +30,39 @@ pub(crate) enum Frames<'a> {
     Held(&'a DMatrix<f64>),
     /// Converted from the animation block by block.
     Streamed(&'a Animation),
+    /// In a temporal basis ([`Reduced`]): the products are those of `U U^T F`.
+    Reduced(&'a Reduced),
+}
+
+/// The frames in a temporal basis: `F ~ U C` with `U` (3P x q, orthonormal columns) and
+/// `C = U^T F` (q x N). Every product of the steps is linear in `F`, so the steps on
+/// `U U^T F` cost `q / 3P` of theirs: `F D = U (C D)`, `F^T X = C^T (U^T X)`. What is
+/// lost is the frames' energy outside the basis, `|F|^2 - |C|^2`.
+pub(crate) struct Reduced {
+    basis: DMatrix<f64>,
+    coords: DMatrix<f64>,
+}
+
+impl Reduced {
+    /// The frames `f` (3P x N) in the basis `basis` (3P x q, orthonormal columns).
+    pub(crate) fn new(f: &DMatrix<f64>, basis: DMatrix<f64>) -> Reduced {
+        let q = basis.ncols();
+        let mut coords = DMatrix::<f64>::zeros(q, f.ncols());
+        coords
+            .as_mut_slice()
+            .par_chunks_mut(BLOCK * q)
+            .enumerate()
+            .for_each(|(b, out)| {
+                let c = basis.tr_mul(&f.columns(b * BLOCK, out.len() / q));
+                out.copy_from_slice(c.as_slice());
+            });
+        Reduced { basis, coords }
+    }
+
+    /// q, the basis' size.
+    pub(crate) fn rank(&self) -> usize {
+        self.basis.ncols()
+    }
 }
 
 impl Frames<'_> {
@@ -37,6 +71,7 @@ impl Frames<'_> {
         match self {
             Frames::Held(f) => f.ncols(),
             Frames::Streamed(a) => a.vertices(),
+            Frames::Reduced(r) => r.coords.ncols(),
         }
     }
 
@@ -45,6 +80,34 @@ impl Frames<'_> {
         match self {
             Frames::Held(f) => f.nrows() / 3,
             Frames::Streamed(a) => a.frames(),
+            Frames::Reduced(r) => r.basis.nrows() / 3,
+        }
+    }
+
+    /// The number of columns of [`Frames::design_product`]: 3P, or q in a basis.
+    pub(crate) fn design_width(&self) -> usize {
+        match self {
+            Frames::Reduced(r) => r.rank(),
+            _ => 3 * self.frames(),
+        }
+    }
+
+    /// A sum of [`Frames::design_product`]s over all 3P columns (m x 3P): in a basis, the
+    /// sum `D^T C^T` times `U^T`, once.
+    pub(crate) fn expand_design(&self, sum: DMatrix<f64>) -> DMatrix<f64> {
+        match self {
+            Frames::Reduced(r) => sum * r.basis.transpose(),
+            _ => sum,
+        }
+    }
+
+    /// The stacked handle matrices as [`Frames::trajectory_rows`] reads them: `X`, or
+    /// `U^T X` in a basis.
+    fn stack(&self, transforms: &[[f64; 12]], h: usize) -> DMatrix<f64> {
+        let x = handle_stack(transforms, h, self.frames());
+        match self {
+            Frames::Reduced(r) => r.basis.tr_mul(&x),
+            _ => x,
         }
     }
 
@@ -54,6 +117,7 @@ impl Frames<'_> {
         let len = d.nrows();
         match self {
             Frames::Held(f) => (f.columns(s, len) * d).transpose(),
+            Frames::Reduced(r) => (r.coords.columns(s, len) * d).transpose(),
             Frames::Streamed(a) => {
                 let mut out = DMatrix::<f64>::zeros(d.ncols(), 3 * a.frames());
                 for (r, l) in pieces(len, a.frames()) {
@@ -68,6 +132,7 @@ impl Frames<'_> {
     pub(crate) fn trajectory_rows(&self, s: usize, len: usize, x: &DMatrix<f64>) -> DMatrix<f64> {
         match self {
             Frames::Held(f) => f.columns(s, len).transpose() * x,
+            Frames::Reduced(r) => r.coords.columns(s, len).transpose() * x,
             Frames::Streamed(a) => {
                 let mut out = DMatrix::<f64>::zeros(len, x.ncols());
                 for (r, l) in pieces(len, a.frames()) {
@@ -88,7 +153,7 @@ impl Frames<'_> {
         h: usize,
         visit: impl Fn(usize, usize, &DMatrix<f64>) -> T + Sync,
     ) -> Vec<T> {
-        let x = handle_stack(transforms, h, self.frames());
+        let x = self.stack(transforms, h);
         (0..self.vertices().div_ceil(BLOCK))
             .into_par_iter()
             .map(|b| {
@@ -109,7 +174,7 @@ impl Frames<'_> {
         visit: impl Fn(usize, usize, &DMatrix<f64>, T) + Sync,
     ) {
         debug_assert_eq!(parts.len(), self.vertices().div_ceil(BLOCK));
-        let x = handle_stack(transforms, h, self.frames());
+        let x = self.stack(transforms, h);
         parts.into_par_iter().enumerate().for_each(|(b, part)| {
             let (s, len, products) = self.block_products(b, &x);
             visit(s, len, &products, part)
@@ -163,8 +228,8 @@ pub(crate) fn trajectory_products(
     transforms: &[[f64; 12]],
     h: usize,
 ) -> DMatrix<f64> {
-    let (n, p) = (frames.vertices(), frames.frames());
-    let x = handle_stack(transforms, h, p);
+    let n = frames.vertices();
+    let x = frames.stack(transforms, h);
     let parts: Vec<DMatrix<f64>> = (0..n.div_ceil(BLOCK))
         .into_par_iter()
         .map(|b| {
@@ -285,6 +350,36 @@ mod tests {
             want += d[(r, 2)] * a.frame(4)[512 + r][1] as f64;
         }
         assert!((got[(2, 3 * 4 + 1)] - want).abs() < 1e-10);
+    }
+
+    #[test]
+    fn reduced_products_are_those_of_the_projected_frames() {
+        // A random orthonormal basis of 9 of 3P = 21 directions; the products in it must be
+        // those of the held frames projected onto it, U U^T F, over more than one block.
+        let (n, p, h) = (1300, 7, 3);
+        let a = random_clip(n, p, 11);
+        let held = DMatrix::<f64>::from_fn(3 * p, n, |row, i| a.frame(row / 3)[i][row % 3] as f64);
+        let mut rng = SplitMix(9);
+        let basis = DMatrix::<f64>::from_fn(3 * p, 9, |_, _| rng.normal())
+            .qr()
+            .q();
+        let projected = &basis * (basis.transpose() * &held);
+        let reduced = Reduced::new(&held, basis);
+        let frames = Frames::Reduced(&reduced);
+        assert_eq!(
+            (frames.vertices(), frames.frames(), frames.design_width()),
+            (n, p, 9)
+        );
+        let t: Vec<[f64; 12]> = (0..p * h)
+            .map(|_| std::array::from_fn(|_| rng.normal()))
+            .collect();
+        let want = trajectory_products(Frames::Held(&projected), &t, h);
+        let got = trajectory_products(frames, &t, h);
+        assert!((&got - &want).amax() < 1e-9 * (1.0 + want.amax()));
+        let d = DMatrix::<f64>::from_fn(BLOCK.min(n - 1024), 5, |_, _| rng.normal());
+        let want = Frames::Held(&projected).design_product(1024, &d);
+        let got = frames.expand_design(frames.design_product(1024, &d));
+        assert!((&got - &want).amax() < 1e-9 * (1.0 + want.amax()));
     }
 
     #[test]

@@ -34,7 +34,7 @@ impl WeightRows for Sparse {
 
 /// The handle step for handles of kind `kind`: [`affine_handles`] or, for rigid and
 /// similarity handles, [`rigid_handles_from_moments`] (or [`rigid_handles`] past
-/// [`DENSE_PAIRS`] handles).
+/// [`DENSE_PAIRS`] handles, which reads the animation itself, whatever `frames` are).
 pub(crate) fn fit_handles(
     kind: Transform,
     rest: &[[f64; 3]],
@@ -50,7 +50,7 @@ pub(crate) fn fit_handles(
             rigid_handles_from_moments(kind, rest, sparse, frames, h, previous)
         }
         Transform::Rigid | Transform::Similarity => {
-            rigid_handles(kind, rest, sparse, animation, h, previous, 1)
+            rigid_handles(kind, rest, sparse, animation, h, previous, HANDLE_SWEEPS)
         }
     }
 }
@@ -71,13 +71,13 @@ pub(crate) fn affine_handles(
     let (n, p) = (rest.len(), frames.frames());
     let zero = Sums(
         DMatrix::<f64>::zeros(4 * h, 4 * h),
-        DMatrix::<f64>::zeros(4 * h, 3 * p),
+        DMatrix::<f64>::zeros(4 * h, frames.design_width()),
     );
-    let sums = block_sum(n, zero, |s, len| {
+    let Sums(g, b) = block_sum(n, zero, |s, len| {
         let d = design(rest, sparse, s, len, h);
         Sums(d.transpose() * &d, frames.design_product(s, &d))
     });
-    solve_handles(sums, h, p, previous)
+    solve_handles(Sums(g, frames.expand_design(b)), h, p, previous)
 }
 
 /// The normal equations `(G, B)` of [`affine_handles`], summed block by block.
@@ -290,10 +290,16 @@ pub(crate) fn procrustes(
     out.iter().all(|x| x.is_finite()).then_some(out)
 }
 
+/// Sweeps over the handles in [`rigid_handles_from_moments`]. Each is cheap once `Y = F D` is
+/// made, and a vertex blended from four handles couples them strongly: on crane (h = 40,
+/// K = 4, rigid) three sweeps instead of one take the sparse fit from E_RMS 2.065 to 2.020 in
+/// the same 40 iterations; ten give no more.
+const HANDLE_SWEEPS: usize = 3;
+
 /// The most handles for which [`rigid_handles_from_moments`] keeps its pair sums dense.
 const DENSE_PAIRS: usize = 256;
 
-/// [`rigid_handles`] (one sweep) without a pass over the vertices per frame: with
+/// [`rigid_handles`] ([`HANDLE_SWEEPS`] sweeps) without a pass over the vertices per frame: with
 /// `Y = F D` (the frames, 3P x N, times the design `D[i, 4j + c] = w_ij [r_i; 1]_c`) and the
 /// frame-independent pair sums `S_jl = sum_i w_ij w_il [r_i; 1] (r_i - c_j)^T` and
 /// `s_jl = sum_i w_ij w_il [r_i; 1]` (`l != j`), handle `j`'s Procrustes problem in frame `p`
@@ -309,13 +315,14 @@ pub(crate) fn rigid_handles_from_moments(
     previous: &[[f64; 12]],
 ) -> Vec<[f64; 12]> {
     let n = rest.len();
-    let p = frames.frames();
     let m = 4 * h;
     // Y = F D, summed over fixed vertex blocks in order (as its transpose D^T F^T).
-    let yt = block_sum(n, DMatrix::<f64>::zeros(m, 3 * p), |s, len| {
-        frames.design_product(s, &design(rest, sparse, s, len, h))
-    });
-    let y = yt.transpose();
+    let yt = block_sum(
+        n,
+        DMatrix::<f64>::zeros(m, frames.design_width()),
+        |s, len| frames.design_product(s, &design(rest, sparse, s, len, h)),
+    );
+    let y = frames.expand_design(yt).transpose();
     // Per handle: mass, centroid, spread; per pair: S_jl (4x3, row-major) and s_jl.
     let mut mass = vec![0f64; h];
     let mut centre = vec![[0f64; 3]; h];
@@ -367,7 +374,7 @@ pub(crate) fn rigid_handles_from_moments(
         .collect();
     let mut out = previous.to_vec();
     out.par_chunks_mut(h).enumerate().for_each(|(f, frame)| {
-        for j in 0..h {
+        for j in (0..HANDLE_SWEEPS).flat_map(|_| 0..h) {
             if mass[j] <= 0.0 {
                 continue;
             }
@@ -468,7 +475,15 @@ mod tests {
             animation.frame(row / 3)[i][row % 3] as f64
         });
         for kind in [Transform::Rigid, Transform::Similarity] {
-            let a = rigid_handles(kind, &rest, &sparse, &animation, h, &previous, 1);
+            let a = rigid_handles(
+                kind,
+                &rest,
+                &sparse,
+                &animation,
+                h,
+                &previous,
+                HANDLE_SWEEPS,
+            );
             for frames in [Frames::Held(&frames), Frames::Streamed(&animation)] {
                 let b = rigid_handles_from_moments(kind, &rest, &sparse, frames, h, &previous);
                 for (x, y) in a.iter().zip(&b) {

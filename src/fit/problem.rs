@@ -131,23 +131,7 @@ impl<'a> Problem<'a> {
         // Keep directions until the rest holds less energy than half the allowance.
         let allowance =
             (TRUNCATION_ERMS / 1000.0).powi(2) * 3.0 * n as f64 * self.frames as f64 / 2.0;
-        // Directions (unit columns) with their energies, strongest first.
-        let (directions, energies, total) = if rows <= EXACT_BASIS_ROWS {
-            // The 3P x 3P Gram matrix's eigenvectors: exact, O(P^3).
-            let ds = rows_of(0, sample.len());
-            let gram = (ds.transpose() * &ds) * weight;
-            let eig = gram.symmetric_eigen();
-            let total = eig.eigenvalues.iter().map(|&e| e.max(0.0)).sum();
-            let (v, e) = strongest_first(eig.eigenvalues.as_slice(), &eig.eigenvectors);
-            (v, e.into_iter().map(|e| e.max(0.0)).collect(), total)
-        } else {
-            randomized_directions(sample.len(), rows, rows_of, weight, allowance)?
-        };
-        let k = directions_needed(total, &energies, allowance).max(1);
-        if 5 * k >= 4 * rows {
-            return None;
-        }
-        Some(directions.columns(0, k).into_owned())
+        principal_directions(sample.len(), rows, rows_of, weight, allowance)
     }
 
     /// `(D V)^T` (K x N), or `D^T` without a basis, streamed in blocks of vertices, with the
@@ -211,6 +195,38 @@ impl<'a> Problem<'a> {
         let total = energy.max(0.0) + self.truncation;
         1000.0 * (total / (3.0 * self.vertices as f64 * self.frames as f64)).sqrt()
     }
+}
+
+/// The principal directions (3P x k, orthonormal columns, strongest first) of trajectories
+/// read as `rows_of(start, len)` (`len` rows of `count`, each of `rows` entries), as many as
+/// leave at most `allowance` of their energy (times `weight`: the sample's share of the whole)
+/// outside; `None` when that is nearly all of them (4/5 of the rows or more: no gain). Exact
+/// up to [`EXACT_BASIS_ROWS`] rows (the Gram matrix's eigenvectors), a randomised range
+/// finder past them.
+pub(crate) fn principal_directions(
+    count: usize,
+    rows: usize,
+    rows_of: impl Fn(usize, usize) -> DMatrix<f64>,
+    weight: f64,
+    allowance: f64,
+) -> Option<DMatrix<f64>> {
+    // Directions (unit columns) with their energies, strongest first.
+    let (directions, energies, total) = if rows <= EXACT_BASIS_ROWS {
+        // The 3P x 3P Gram matrix's eigenvectors: exact, O(P^3).
+        let ds = rows_of(0, count);
+        let gram = (ds.transpose() * &ds) * weight;
+        let eig = gram.symmetric_eigen();
+        let total = eig.eigenvalues.iter().map(|&e| e.max(0.0)).sum();
+        let (v, e) = strongest_first(eig.eigenvalues.as_slice(), &eig.eigenvectors);
+        (v, e.into_iter().map(|e| e.max(0.0)).collect(), total)
+    } else {
+        randomized_directions(count, rows, rows_of, weight, allowance)?
+    };
+    let k = directions_needed(total, &energies, allowance).max(1);
+    if 5 * k >= 4 * rows {
+        return None;
+    }
+    Some(directions.columns(0, k).into_owned())
 }
 
 /// How many of `energies` (strongest first) keep the energy of `total` left out of them

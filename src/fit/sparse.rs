@@ -20,14 +20,22 @@
 //!    - rest positions given weights and handles (optional);
 //!    - handles given weights: affine by least squares, rigid and similarity by block
 //!      coordinate descent on weighted Procrustes problems ([`handles`](super::handles)).
+//!
+//!    A vertex keeps its weights when the new support does worse (the support search is
+//!    greedy), so no step raises the energy. The alternation reads the frames in their
+//!    principal temporal directions, as many as leave out a thousandth of the error when the
+//!    basis is made (and again each time the error falls tenfold): on crane (3P = 525) 192
+//!    directions, so that its products cost a third; the last handle step reads the frames
+//!    themselves.
 
 use nalgebra::{DMatrix, Matrix3, Vector3};
 use rayon::prelude::*;
 
 use super::anderson::Anderson;
-use super::frames::{Frames, projection, rest_from_products, trajectory_products};
+use super::frames::{Frames, Reduced, projection, rest_from_products, trajectory_products};
 use super::handles::{Sparse, apply, fit_handles, procrustes, rigid_handles};
 use super::linalg::SplitMix;
+use super::problem::principal_directions;
 use super::weights::{gram_on, moment_form, nonnegative_solve, pair_moments};
 use crate::animation::Animation;
 use crate::rig::Transform;
@@ -177,16 +185,18 @@ fn ring_motion(
 /// The identity 3x4 matrix.
 const IDENTITY: [f64; 12] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
 
-/// Every vertex's error under one handle's motion `t` (P matrices).
-fn errors_under(rest: &[[f64; 3]], animation: &Animation, t: &[[f64; 12]]) -> Vec<f64> {
+/// Every vertex's error under one handle's motion `t` (P matrices), from the frames held
+/// (3P x N: a vertex's trajectory is one contiguous column).
+fn errors_under(rest: &[[f64; 3]], frames: &DMatrix<f64>, t: &[[f64; 12]]) -> Vec<f64> {
     (0..rest.len())
         .into_par_iter()
         .map(|i| {
-            (0..animation.frames())
-                .map(|f| {
-                    let y = apply(&t[f], &rest[i]);
-                    let v = animation.frame(f)[i];
-                    (0..3).map(|a| (y[a] - v[a] as f64).powi(2)).sum::<f64>()
+            let v = frames.column(i);
+            t.iter()
+                .enumerate()
+                .map(|(f, tf)| {
+                    let y = apply(tf, &rest[i]);
+                    (0..3).map(|a| (y[a] - v[3 * f + a]).powi(2)).sum::<f64>()
                 })
                 .sum()
         })
@@ -235,7 +245,7 @@ fn cluster(
                 pick
             };
             let t = ring_motion(rest, rings, animation, seed);
-            let e = errors_under(rest, animation, &t);
+            let e = errors_under(rest, frames, &t);
             let after: f64 = e.iter().zip(&best).map(|(a, b)| a.min(*b)).sum();
             if chosen.as_ref().is_none_or(|c| after < c.0) {
                 chosen = Some((after, t, e));
@@ -324,6 +334,24 @@ fn candidates(sparse: &Sparse, rings: &OneRings, i: usize, single: &[u32]) -> Ve
     c
 }
 
+/// `w^T G w - 2 b^T w` for weights `row` over handles among the candidates `cand`, with `G`
+/// and `b` over `cand` (a vertex's error up to a constant).
+fn objective(gram: &[f64], b: &[f64], cand: &[usize], row: &[(u32, f64)]) -> f64 {
+    let c = cand.len();
+    let at: Vec<(usize, f64)> = row
+        .iter()
+        .filter_map(|&(j, w)| cand.binary_search(&(j as usize)).ok().map(|x| (x, w)))
+        .collect();
+    let mut e = 0.0;
+    for &(x, wx) in &at {
+        e -= 2.0 * b[x] * wx;
+        for &(y, wy) in &at {
+            e += wx * wy * gram[x * c + y];
+        }
+    }
+    e
+}
+
 /// Vertex `i`'s `b_j` for every handle ([`projection`]).
 fn projections(products: &DMatrix<f64>, rest: &[f64; 3], i: usize, h: usize) -> Vec<f64> {
     (0..h).map(|j| projection(products, i, rest, j)).collect()
@@ -389,6 +417,39 @@ fn reseed(
     }
 }
 
+/// The share of the error that the temporal basis of the alternation may leave out when it is
+/// made ([`reduced_frames`]).
+const REDUCED_ALLOWANCE: f64 = 1e-3;
+
+/// The basis is made again once the error falls below this share of the one it was made for
+/// (its truncation is then 1% of the error).
+const REBUILD_FALL: f64 = 0.1;
+
+/// Vertices sampled for the temporal basis' directions, at most.
+const BASIS_SAMPLE: usize = 2048;
+
+/// The frames (3P x N) in their principal temporal directions, as many as leave out at most
+/// `allowance` of their energy ([`principal_directions`] on an even sample of the vertices),
+/// or `None` when that is nearly all of them.
+fn reduced_frames(frames: &DMatrix<f64>, allowance: f64) -> Option<Reduced> {
+    let (rows, n) = frames.shape();
+    let step = n.div_ceil(BASIS_SAMPLE).max(1);
+    let sample: Vec<usize> = (0..n).step_by(step).collect();
+    let rows_of =
+        |s: usize, len: usize| DMatrix::from_fn(len, rows, |r, row| frames[(row, sample[s + r])]);
+    let weight = n as f64 / sample.len() as f64;
+    let basis = principal_directions(sample.len(), rows, rows_of, weight, allowance)?;
+    Some(Reduced::new(frames, basis))
+}
+
+/// The frames the alternation reads: in the basis when there is one.
+fn data_of<'a>(reduced: &'a Option<(Reduced, f64)>, frames: &'a DMatrix<f64>) -> Frames<'a> {
+    match reduced {
+        Some((r, _)) => Frames::Reduced(r),
+        None => Frames::Held(frames),
+    }
+}
+
 /// Settings of the sparse fit.
 pub(crate) struct SparseParams {
     pub handles: usize,
@@ -429,15 +490,27 @@ pub(crate) fn fit(
         h,
         &transforms,
     );
-    let moments_of = |transforms: &[[f64; 12]]| Moments {
+    let exact_moments = |transforms: &[[f64; 12]]| Moments {
         m: pair_moments(transforms, h, p),
         products: trajectory_products(Frames::Held(&frames), transforms, h),
     };
-    let mut moments = moments_of(&transforms);
+    let mut moments = exact_moments(&transforms);
     let mut e = energy_from(&moments, &rest, &sparse, &norms, h);
+    // The alternation runs on the frames in a temporal basis that leaves out at most
+    // REDUCED_ALLOWANCE of the error when it is made, made again as the error falls.
+    let mut reduced = reduced_frames(&frames, REDUCED_ALLOWANCE * e).map(|r| (r, e));
+    let moments_of = |data: Frames, transforms: &[[f64; 12]]| Moments {
+        m: pair_moments(transforms, h, p),
+        products: trajectory_products(data, transforms, h),
+    };
+    if reduced.is_some() {
+        moments = moments_of(data_of(&reduced, &frames), &transforms);
+        e = energy_from(&moments, &rest, &sparse, &norms, h);
+    }
     progress(0, e);
     // One alternation from a state whose handles have the moments `at`.
-    let step = |rest: &[[f64; 3]],
+    let step = |data: Frames,
+                rest: &[[f64; 3]],
                 sparse: &Sparse,
                 transforms: &[[f64; 12]],
                 at: &Moments,
@@ -451,7 +524,14 @@ pub(crate) fn fit(
                 let cand = candidates(sparse, &rings, i, &single);
                 let gram = gram_on(m, h, &rest[i], &cand);
                 let bc: Vec<f64> = cand.iter().map(|&j| b[j]).collect();
-                nonnegative_solve(&gram, &bc, &cand, k)
+                let w = nonnegative_solve(&gram, &bc, &cand, k);
+                // The support search is greedy: keep the vertex's weights when they still do
+                // better, so that no step raises the energy.
+                if objective(&gram, &bc, &cand, &sparse[i]) < objective(&gram, &bc, &cand, &w) {
+                    sparse[i].clone()
+                } else {
+                    w
+                }
             })
             .collect();
         let mut rest = rest.to_vec();
@@ -460,16 +540,8 @@ pub(crate) fn fit(
                 *r = rest_from_products(r, &next[i], m, h, products, i);
             });
         }
-        let transforms = fit_handles(
-            kind,
-            &rest,
-            &next,
-            animation,
-            Frames::Held(&frames),
-            h,
-            transforms,
-        );
-        let moments = moments_of(&transforms);
+        let transforms = fit_handles(kind, &rest, &next, animation, data, h, transforms);
+        let moments = moments_of(data, &transforms);
         let e = energy_from(&moments, &rest, &next, &norms, h);
         (rest, next, transforms, e, moments)
     };
@@ -502,13 +574,24 @@ pub(crate) fn fit(
     while iterations < params.iterations {
         iterations += 1;
         since += 1;
+        if let Some((_, made_at)) = &reduced
+            && e < REBUILD_FALL * made_at
+        {
+            // The error fell well below the one the basis was made for: the basis is made
+            // again for it (all of the frames once that is nearly every direction).
+            reduced = reduced_frames(&frames, REDUCED_ALLOWANCE * e).map(|r| (r, e));
+            moments = moments_of(data_of(&reduced, &frames), &transforms);
+            e = energy_from(&moments, &rest, &sparse, &norms, h);
+            anderson.reset();
+        }
+        let data = data_of(&reduced, &frames);
         let before = e;
-        let mut next = step(&rest, &sparse, &transforms, &moments, rest_moving);
+        let mut next = step(data, &rest, &sparse, &transforms, &moments, rest_moving);
         if params.acceleration
             && let Some(x) = anderson.propose(&pack(&rest, &transforms), &pack(&next.0, &next.2))
         {
             let (rx, tx) = unpack(&x);
-            let mixed = step(&rx, &next.1, &tx, &moments_of(&tx), rest_moving);
+            let mixed = step(data, &rx, &next.1, &tx, &moments_of(data, &tx), rest_moving);
             if mixed.3 < next.3 {
                 next = mixed;
                 accelerated += 1;
@@ -538,7 +621,7 @@ pub(crate) fn fit(
             match &best {
                 Some(b) if b.3 <= e => {
                     (rest, sparse, transforms) = (b.0.clone(), b.1.clone(), b.2.clone());
-                    moments = moments_of(&transforms);
+                    moments = moments_of(data, &transforms);
                     e = b.3;
                     anderson.reset();
                     reseeding = false;
@@ -554,7 +637,7 @@ pub(crate) fn fit(
                 h,
                 &mut transforms,
             );
-            moments = moments_of(&transforms);
+            moments = moments_of(data, &transforms);
             e = energy_from(&moments, &rest, &sparse, &norms, h);
             anderson.reset();
             reseeds += 1;
@@ -569,6 +652,20 @@ pub(crate) fn fit(
         && b.3 < e
     {
         (rest, sparse, transforms, e) = b;
+    }
+    if reduced.is_some() {
+        // The handles for the frames themselves: a handle step on them only lowers the error
+        // (every block of it is solved exactly), and the energy without the basis.
+        transforms = fit_handles(
+            kind,
+            &rest,
+            &sparse,
+            animation,
+            Frames::Held(&frames),
+            h,
+            &transforms,
+        );
+        e = energy_from(&exact_moments(&transforms), &rest, &sparse, &norms, h);
     }
     SparseRig {
         rest,
