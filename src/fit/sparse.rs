@@ -481,15 +481,19 @@ pub(crate) fn fit(
         .collect();
     let (mut transforms, label) = cluster(&rest, &rings, animation, (&frames, &norms), h, kind);
     let mut sparse: Sparse = label.iter().map(|&j| vec![(j, 1.0)]).collect();
-    transforms = fit_handles(
-        kind,
-        &rest,
-        &sparse,
-        animation,
-        Frames::Held(&frames),
-        h,
-        &transforms,
-    );
+    // The handle step on the frames themselves.
+    let exact_handles = |rest: &[[f64; 3]], sparse: &Sparse, transforms: &[[f64; 12]]| {
+        fit_handles(
+            kind,
+            rest,
+            sparse,
+            animation,
+            Frames::Held(&frames),
+            h,
+            transforms,
+        )
+    };
+    transforms = exact_handles(&rest, &sparse, &transforms);
     let exact_moments = |transforms: &[[f64; 12]]| Moments {
         m: pair_moments(transforms, h, p),
         products: trajectory_products(Frames::Held(&frames), transforms, h),
@@ -656,15 +660,7 @@ pub(crate) fn fit(
     if reduced.is_some() {
         // The handles for the frames themselves: a handle step on them only lowers the error
         // (every block of it is solved exactly), and the energy without the basis.
-        transforms = fit_handles(
-            kind,
-            &rest,
-            &sparse,
-            animation,
-            Frames::Held(&frames),
-            h,
-            &transforms,
-        );
+        transforms = exact_handles(&rest, &sparse, &transforms);
         e = energy_from(&exact_moments(&transforms), &rest, &sparse, &norms, h);
     }
     SparseRig {
