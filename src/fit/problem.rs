@@ -121,17 +121,11 @@ impl<'a> Problem<'a> {
     /// keep the estimated truncation below [`TRUNCATION_ERMS`]; `None` when that is nearly
     /// all of them (no gain).
     fn temporal_basis(&self) -> Option<DMatrix<f64>> {
-        let (n, rows) = (self.vertices, 3 * self.frames);
-        let step = n.div_ceil(2048).max(1);
-        let sample: Vec<usize> = (0..n).step_by(step).collect();
-        let rows_of = |s: usize, len: usize| {
-            DMatrix::from_fn(len, rows, |r, row| self.value(sample[s + r], row))
-        };
-        let weight = n as f64 / sample.len() as f64;
+        let n = self.vertices;
         // Keep directions until the rest holds less energy than half the allowance.
         let allowance =
             (TRUNCATION_ERMS / 1000.0).powi(2) * 3.0 * n as f64 * self.frames as f64 / 2.0;
-        principal_directions(sample.len(), rows, rows_of, weight, allowance)
+        principal_directions(n, 3 * self.frames, |i, row| self.value(i, row), allowance)
     }
 
     /// `(D V)^T` (K x N), or `D^T` without a basis, streamed in blocks of vertices, with the
@@ -197,19 +191,28 @@ impl<'a> Problem<'a> {
     }
 }
 
-/// The principal directions (3P x k, orthonormal columns, strongest first) of trajectories
-/// read as `rows_of(start, len)` (`len` rows of `count`, each of `rows` entries), as many as
-/// leave at most `allowance` of their energy (times `weight`: the sample's share of the whole)
-/// outside; `None` when that is nearly all of them (4/5 of the rows or more: no gain). Exact
-/// up to [`EXACT_BASIS_ROWS`] rows (the Gram matrix's eigenvectors), a randomised range
-/// finder past them.
+/// Vertices sampled for [`principal_directions`], at most.
+const BASIS_SAMPLE: usize = 2048;
+
+/// The principal directions (`rows` x k, orthonormal columns, strongest first) of the `n`
+/// trajectories `value(i, row)`, estimated from an even sample of at most [`BASIS_SAMPLE`] of
+/// them: as many as leave at most `allowance` of the trajectories' energy outside; `None` when
+/// that is nearly all of them (4/5 of the rows or more: no gain). Exact up to
+/// [`EXACT_BASIS_ROWS`] rows (the Gram matrix's eigenvectors), a randomised range finder past
+/// them.
 pub(crate) fn principal_directions(
-    count: usize,
+    n: usize,
     rows: usize,
-    rows_of: impl Fn(usize, usize) -> DMatrix<f64>,
-    weight: f64,
+    value: impl Fn(usize, usize) -> f64,
     allowance: f64,
 ) -> Option<DMatrix<f64>> {
+    let step = n.div_ceil(BASIS_SAMPLE).max(1);
+    let sample: Vec<usize> = (0..n).step_by(step).collect();
+    let count = sample.len();
+    let rows_of =
+        |s: usize, len: usize| DMatrix::from_fn(len, rows, |r, row| value(sample[s + r], row));
+    // The sample's energies times its share of the whole.
+    let weight = n as f64 / count as f64;
     // Directions (unit columns) with their energies, strongest first.
     let (directions, energies, total) = if rows <= EXACT_BASIS_ROWS {
         // The 3P x 3P Gram matrix's eigenvectors: exact, O(P^3).

@@ -425,20 +425,12 @@ const REDUCED_ALLOWANCE: f64 = 1e-3;
 /// (its truncation is then 1% of the error).
 const REBUILD_FALL: f64 = 0.1;
 
-/// Vertices sampled for the temporal basis' directions, at most.
-const BASIS_SAMPLE: usize = 2048;
-
 /// The frames (3P x N) in their principal temporal directions, as many as leave out at most
-/// `allowance` of their energy ([`principal_directions`] on an even sample of the vertices),
-/// or `None` when that is nearly all of them.
+/// `allowance` of their energy ([`principal_directions`]), or `None` when that is nearly all
+/// of them.
 fn reduced_frames(frames: &DMatrix<f64>, allowance: f64) -> Option<Reduced> {
     let (rows, n) = frames.shape();
-    let step = n.div_ceil(BASIS_SAMPLE).max(1);
-    let sample: Vec<usize> = (0..n).step_by(step).collect();
-    let rows_of =
-        |s: usize, len: usize| DMatrix::from_fn(len, rows, |r, row| frames[(row, sample[s + r])]);
-    let weight = n as f64 / sample.len() as f64;
-    let basis = principal_directions(sample.len(), rows, rows_of, weight, allowance)?;
+    let basis = principal_directions(n, rows, |i, row| frames[(row, i)], allowance)?;
     Some(Reduced::new(frames, basis))
 }
 
@@ -494,19 +486,15 @@ pub(crate) fn fit(
         )
     };
     transforms = exact_handles(&rest, &sparse, &transforms);
-    let exact_moments = |transforms: &[[f64; 12]]| Moments {
-        m: pair_moments(transforms, h, p),
-        products: trajectory_products(Frames::Held(&frames), transforms, h),
-    };
-    let mut moments = exact_moments(&transforms);
-    let mut e = energy_from(&moments, &rest, &sparse, &norms, h);
-    // The alternation runs on the frames in a temporal basis that leaves out at most
-    // REDUCED_ALLOWANCE of the error when it is made, made again as the error falls.
-    let mut reduced = reduced_frames(&frames, REDUCED_ALLOWANCE * e).map(|r| (r, e));
     let moments_of = |data: Frames, transforms: &[[f64; 12]]| Moments {
         m: pair_moments(transforms, h, p),
         products: trajectory_products(data, transforms, h),
     };
+    let mut moments = moments_of(Frames::Held(&frames), &transforms);
+    let mut e = energy_from(&moments, &rest, &sparse, &norms, h);
+    // The alternation runs on the frames in a temporal basis that leaves out at most
+    // REDUCED_ALLOWANCE of the error when it is made, made again as the error falls.
+    let mut reduced = reduced_frames(&frames, REDUCED_ALLOWANCE * e).map(|r| (r, e));
     if reduced.is_some() {
         moments = moments_of(data_of(&reduced, &frames), &transforms);
         e = energy_from(&moments, &rest, &sparse, &norms, h);
@@ -661,7 +649,13 @@ pub(crate) fn fit(
         // The handles for the frames themselves: a handle step on them only lowers the error
         // (every block of it is solved exactly), and the energy without the basis.
         transforms = exact_handles(&rest, &sparse, &transforms);
-        e = energy_from(&exact_moments(&transforms), &rest, &sparse, &norms, h);
+        e = energy_from(
+            &moments_of(Frames::Held(&frames), &transforms),
+            &rest,
+            &sparse,
+            &norms,
+            h,
+        );
     }
     SparseRig {
         rest,
