@@ -437,6 +437,21 @@ fn sparse_fit_recovers_the_fox_four_influence_rig() {
 }
 
 #[test]
+fn sparse_rigid_fit_meets_the_issue_target_on_crane() {
+    // Issue 11: crane h = 40, rigid K = 4, decoded at the default coding: <= 1.91 (Dem Bones'
+    // rigid K = 8 measures 1.91). The block alternation ended at 2.02; this needs the joint
+    // Levenberg-Marquardt step.
+    let Some(clip) = shared_clip("crane") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("crane.fsk");
+    let v = encode_sparse(&clip, &out, "40", "4", "rigid");
+    let erms = v["erms"].as_f64().unwrap();
+    assert!(erms <= 1.91, "decoded E_RMS {erms} > 1.91");
+}
+
+#[test]
 fn sparse_fits_meet_the_issue_targets_on_horse_gallop() {
     // Issue 11: horse-gallop h = 30, decoded at the default coding: K = 4 <= 1.0 (Kavan et
     // al. 2010 publish 1.3), rigid K = 4 <= 1.5 (Dem Bones' rigid K = 8 measures 1.50).

@@ -91,7 +91,7 @@ impl std::ops::AddAssign for Sums {
 }
 
 /// Rows `s .. s + len` of the design matrix `D[i, 4j + c] = w_ij [r_i; 1]_c` (N x 4h).
-fn design(
+pub(crate) fn design(
     rest: &[[f64; 3]],
     sparse: &impl WeightRows,
     s: usize,
@@ -297,7 +297,7 @@ pub(crate) fn procrustes(
 const HANDLE_SWEEPS: usize = 3;
 
 /// The most handles for which [`rigid_handles_from_moments`] keeps its pair sums dense.
-const DENSE_PAIRS: usize = 256;
+pub(crate) const DENSE_PAIRS: usize = 256;
 
 /// [`rigid_handles`] ([`HANDLE_SWEEPS`] sweeps) without a pass over the vertices per frame: with
 /// `Y = F D` (the frames, 3P x N, times the design `D[i, 4j + c] = w_ij [r_i; 1]_c`) and the

@@ -16,6 +16,7 @@ pub(crate) mod frames;
 pub(crate) mod handles;
 mod init;
 mod linalg;
+mod newton;
 mod problem;
 mod simplex;
 mod sparse;
@@ -85,12 +86,27 @@ impl FitParams {
         self.influences.is_some() || self.transform != Transform::Affine
     }
 
-    /// The sparse fit's iteration cap: the one given, or `1e8 / (N P h)` clamped to 40..=300
-    /// (an iteration costs about `N P h`: small clips get more of them).
+    /// The sparse fit's iteration cap: the one given, or `h sqrt(P / K) / 4` clamped to
+    /// 20..=300, which on the bench's clips keeps the fit's time near a fixed share of the
+    /// dense fit's (a Levenberg-Marquardt iteration costs about `N h` in its products and
+    /// `N K^2` in its conjugate gradients; the dense fit's iterations cost `N h^2`, and it
+    /// has more work per frame): crane (h = 40, P = 175, K = 4) gets 66, samba (h = 30) 49,
+    /// horse-gallop (h = 30, P = 48) 25 at K = 4. Past 256 handles, where the fit alternates
+    /// without that step, `1e8 / (N P h)` clamped to 40..=300 (an alternation costs about
+    /// `N P h`: small clips get more of them).
     pub fn sparse_iteration_cap(&self, vertices: usize, frames: usize) -> usize {
         self.max_iterations.unwrap_or_else(|| {
-            let cost = (vertices * frames * self.handles) as f64;
-            ((1e8 / cost.max(1.0)) as usize).clamp(40, 300)
+            if self.handles <= 256 {
+                let k = self
+                    .influences
+                    .unwrap_or(self.handles)
+                    .clamp(1, self.handles.max(1));
+                let share = self.handles as f64 * (frames as f64 / k as f64).sqrt() / 4.0;
+                (share as usize).clamp(20, 300)
+            } else {
+                let cost = (vertices * frames * self.handles) as f64;
+                ((1e8 / cost.max(1.0)) as usize).clamp(40, 300)
+            }
         })
     }
 }
@@ -208,7 +224,8 @@ pub struct FitReport {
     pub pca_vertices: (usize, usize),
     /// Local/global iterations run.
     pub iterations: usize,
-    /// Anderson steps accepted.
+    /// Anderson steps accepted (in a sparse fit of at most 256 handles: Levenberg-Marquardt
+    /// steps kept).
     pub accelerated_steps: usize,
     /// E_RMS after step 3 (affine weights), from the fit's own energy.
     pub erms_flat: f64,

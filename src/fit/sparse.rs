@@ -16,25 +16,31 @@
 //! 3. **Alternation** from one-hot weights, until the energy stops falling:
 //!    - weights: per vertex, `min sum_p |sum_j w_j T_jp [r_i; 1] - v_ip|^2` with `w >= 0`,
 //!      `sum w = 1`, at most K non-zero, among the handles of its own and its neighbours'
-//!      supports and the four that explain it best alone;
-//!    - rest positions given weights and handles (optional);
-//!    - handles given weights: affine by least squares, rigid and similarity by block
-//!      coordinate descent on weighted Procrustes problems ([`handles`](super::handles)).
+//!      supports and the four that explain it best alone; a vertex keeps its weights when the
+//!      new support does worse (the support search is greedy), so no step raises the energy;
+//!    - then one Levenberg-Marquardt step on rest positions (once they move), weights on those
+//!      supports and handles together ([`newton`](super::newton)), kept when it lowers the
+//!      energy. Moving one block at a time (rest positions, then handles given weights:
+//!      affine by least squares, rigid and similarity by block coordinate descent on weighted
+//!      Procrustes problems, [`handles`](super::handles)) crawls along the valleys that couple
+//!      them: on crane (h = 40, rigid, K = 4) that alternation, Anderson-accelerated, reached
+//!      E_RMS 2.02 in 40 iterations and 1.96 in 120; with the joint step, 1.94 in 40 and 1.90
+//!      in 60. Past [`NEWTON_HANDLES`] handles the fit alternates the blocks with Anderson
+//!      acceleration.
 //!
-//!    A vertex keeps its weights when the new support does worse (the support search is
-//!    greedy), so no step raises the energy. The alternation reads the frames in their
-//!    principal temporal directions, as many as leave out a thousandth of the error when the
-//!    basis is made (and again each time the error falls tenfold): on crane (3P = 525) 192
-//!    directions, so that its products cost a third; the last handle step reads the frames
-//!    themselves.
+//!    The alternation reads the frames in their principal temporal directions, as many as
+//!    leave out a thousandth of the error when the basis is made (and again each time the
+//!    error falls tenfold): on crane (3P = 525) 192 directions, so that its products cost a
+//!    third; the last handle step reads the frames themselves.
 
 use nalgebra::{DMatrix, Matrix3, Vector3};
 use rayon::prelude::*;
 
 use super::anderson::Anderson;
 use super::frames::{Frames, Reduced, projection, rest_from_products, trajectory_products};
-use super::handles::{Sparse, apply, fit_handles, procrustes, rigid_handles};
+use super::handles::{DENSE_PAIRS, Sparse, apply, fit_handles, procrustes, rigid_handles};
 use super::linalg::SplitMix;
+use super::newton::Linearised;
 use super::problem::principal_directions;
 use super::weights::{gram_on, moment_form, nonnegative_solve, pair_moments};
 use crate::animation::Animation;
@@ -62,6 +68,23 @@ const SINGLES: usize = 4;
 /// Past steps mixed by Anderson acceleration.
 const ANDERSON_DEPTH: usize = 5;
 
+/// The most handles for which the fit takes Levenberg-Marquardt steps ([`Linearised`]: its
+/// products keep h^2 pair moments); past them it alternates with Anderson acceleration.
+const NEWTON_HANDLES: usize = DENSE_PAIRS;
+
+/// The Levenberg-Marquardt damping at the start, its floor, and its factors after a step that
+/// lowers the energy and after one that does not; tries per iteration at most.
+const LM_START: f64 = 1e-3;
+const LM_FLOOR: f64 = 1e-9;
+const LM_FALL: f64 = 0.3;
+const LM_RISE: f64 = 10.0;
+const LM_TRIES: usize = 4;
+
+/// Conjugate-gradient iterations of a Levenberg-Marquardt step at most: on crane (rigid, K = 4)
+/// 10 leave about half of the residual and reach E_RMS 1.90 in 60 iterations; 15 and 40 do
+/// better per iteration and worse per second.
+const LM_CONJUGATE_GRADIENTS: usize = 10;
+
 /// What the sparse fit produced (in the input's coordinates, f64).
 pub(crate) struct SparseRig {
     pub rest: Vec<[f64; 3]>,
@@ -74,6 +97,9 @@ pub(crate) struct SparseRig {
 
 /// A rig during the alternation: rest positions, weights, handles and its energy.
 type State = (Vec<[f64; 3]>, Sparse, Vec<[f64; 12]>, f64);
+
+/// A rig after a step: its [`State`] and its handles' moments.
+type Stepped = (Vec<[f64; 3]>, Sparse, Vec<[f64; 12]>, f64, Moments);
 
 /// What the weight and rest steps need of the handles: their pair moments and the trajectory
 /// products.
@@ -500,15 +526,11 @@ pub(crate) fn fit(
         e = energy_from(&moments, &rest, &sparse, &norms, h);
     }
     progress(0, e);
-    // One alternation from a state whose handles have the moments `at`.
-    let step = |data: Frames,
-                rest: &[[f64; 3]],
-                sparse: &Sparse,
-                transforms: &[[f64; 12]],
-                at: &Moments,
-                rest_update: bool| {
+    // The weight step: per vertex, the best weights on at most K of its candidates, given the
+    // handles (whose moments are `at`) and rest positions.
+    let weight_step = |rest: &[[f64; 3]], sparse: &Sparse, at: &Moments| -> Sparse {
         let (m, products) = (&at.m, &at.products);
-        let next: Sparse = (0..rest.len())
+        (0..rest.len())
             .into_par_iter()
             .map(|i| {
                 let b = projections(products, &rest[i], i, h);
@@ -525,7 +547,17 @@ pub(crate) fn fit(
                     w
                 }
             })
-            .collect();
+            .collect()
+    };
+    // One alternation from a state whose handles have the moments `at`.
+    let step = |data: Frames,
+                rest: &[[f64; 3]],
+                sparse: &Sparse,
+                transforms: &[[f64; 12]],
+                at: &Moments,
+                rest_update: bool| {
+        let (m, products) = (&at.m, &at.products);
+        let next = weight_step(rest, sparse, at);
         let mut rest = rest.to_vec();
         if rest_update {
             rest.par_iter_mut().enumerate().for_each(|(i, r)| {
@@ -537,6 +569,41 @@ pub(crate) fn fit(
         let e = energy_from(&moments, &rest, &next, &norms, h);
         (rest, next, transforms, e, moments)
     };
+    // A Levenberg-Marquardt step from a state of energy `e` with the moments `at`: the
+    // damping `lambda` falls after a step that lowers the energy and rises until one does (at
+    // most LM_TRIES times; `None` when none did).
+    let levenberg_marquardt = |data: Frames,
+                               (rest, sparse, transforms): (&[[f64; 3]], &Sparse, &[[f64; 12]]),
+                               (at, e): (&Moments, f64),
+                               rest_moving: bool,
+                               lambda: &mut f64|
+     -> Option<Stepped> {
+        let linear = Linearised::new(
+            kind,
+            data,
+            (rest, sparse, transforms),
+            (&at.m, &at.products),
+            h,
+            rest_moving,
+        );
+        for _ in 0..LM_TRIES {
+            let (rest, sparse, transforms) = linear.propose(*lambda, LM_CONJUGATE_GRADIENTS);
+            // A step too long for the linearisation may overflow (a similarity's scale is an
+            // exponential): it is refused like any that does not lower the energy.
+            let finite = transforms.iter().flatten().all(|x| x.is_finite())
+                && rest.iter().flatten().all(|x| x.is_finite());
+            let moments = moments_of(data, &transforms);
+            let after = energy_from(&moments, &rest, &sparse, &norms, h);
+            if finite && after.is_finite() && after < e {
+                *lambda = (*lambda * LM_FALL).max(LM_FLOOR);
+                return Some((rest, sparse, transforms, after, moments));
+            }
+            *lambda *= LM_RISE;
+        }
+        None
+    };
+    let newton = h <= NEWTON_HANDLES;
+    let mut lambda = LM_START;
     let pack = |rest: &[[f64; 3]], transforms: &[[f64; 12]]| {
         let v: Vec<f64> = transforms
             .iter()
@@ -578,24 +645,41 @@ pub(crate) fn fit(
         }
         let data = data_of(&reduced, &frames);
         let before = e;
-        let mut next = step(data, &rest, &sparse, &transforms, &moments, rest_moving);
-        if params.acceleration
-            && let Some(x) = anderson.propose(&pack(&rest, &transforms), &pack(&next.0, &next.2))
-        {
-            let (rx, tx) = unpack(&x);
-            let mixed = step(data, &rx, &next.1, &tx, &moments_of(data, &tx), rest_moving);
-            if mixed.3 < next.3 {
-                next = mixed;
+        if newton {
+            // The weights first (the handles and their moments stay), then rest positions,
+            // weights and handles together.
+            sparse = weight_step(&rest, &sparse, &moments);
+            e = energy_from(&moments, &rest, &sparse, &norms, h);
+            if let Some(next) = levenberg_marquardt(
+                data,
+                (&rest, &sparse, &transforms),
+                (&moments, e),
+                rest_moving,
+                &mut lambda,
+            ) {
+                (rest, sparse, transforms, e, moments) = next;
                 accelerated += 1;
-            } else {
-                anderson.reset();
+            }
+        } else {
+            let mut next = step(data, &rest, &sparse, &transforms, &moments, rest_moving);
+            if params.acceleration
+                && let Some(x) =
+                    anderson.propose(&pack(&rest, &transforms), &pack(&next.0, &next.2))
+            {
+                let (rx, tx) = unpack(&x);
+                let mixed = step(data, &rx, &next.1, &tx, &moments_of(data, &tx), rest_moving);
+                if mixed.3 < next.3 {
+                    next = mixed;
+                    accelerated += 1;
+                } else {
+                    anderson.reset();
+                }
+            }
+            if next.3 <= before {
+                (rest, sparse, transforms, e, moments) = next;
             }
         }
-        let settled =
-            next.3 > before || before - next.3 <= SETTLED * before || since >= RESEED_AFTER;
-        if next.3 <= before {
-            (rest, sparse, transforms, e, moments) = next;
-        }
+        let settled = e >= before || before - e <= SETTLED * before || since >= RESEED_AFTER;
         progress(iterations, e);
         if settled && params.rest_update && !rest_moving {
             // The rest pose joins once weights and handles have settled on the input's: a

@@ -158,7 +158,8 @@ struct FitArgs {
     /// Number of handles h [default: 16; rate control chooses it (see --candidates)].
     #[arg(long, short = 'H', value_parser = clap::value_parser!(u32).range(1..=4096))]
     handles: Option<u32>,
-    /// Cap on local/global iterations [default: 1.3e8 / (N h^2), clamped to 20..=200].
+    /// Cap on local/global iterations [default: 1.3e8 / (N h^2), clamped to 20..=200; for a
+    /// sparse fit (--influences, --transform): h sqrt(P / K) / 4, clamped to 20..=300].
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     iterations: Option<u32>,
     /// Stop when an iteration lowers the energy by less than this fraction (>= 0).
