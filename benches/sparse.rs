@@ -2,8 +2,9 @@
 //! (`FLATSKIN_CORPUS`, else ../shared/corpus): per clip the dense flat-intersection fit (the
 //! baseline), then `--influences K` fits of each handle kind; E_RMS of the float rig and of
 //! the file decoded at the default coding, the fit's median seconds over the repetitions
-//! (`FLATSKIN_BENCH_REPS`, default 1) and its ratio to the dense fit's, next to Dem Bones'
-//! numbers (rigid, K = 8, as measured for issue 11).
+//! (`FLATSKIN_BENCH_REPS`, default 1; at least 3 for the dense baseline, whose time varies
+//! most between runs on a shared machine) and its ratio to the dense fit's, next to Dem
+//! Bones' numbers (rigid, K = 8, as measured for issue 11).
 //!
 //! `cargo bench --bench sparse` (all clips) or `cargo bench --bench sparse -- horse-gallop`.
 
@@ -36,6 +37,9 @@ const MODES: &[Option<(usize, Transform)>] = &[
     Some((8, Transform::Rigid)),
 ];
 
+/// Runs of the dense fit at least: the baseline of every ratio.
+const DENSE_REPS: usize = 3;
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -52,7 +56,8 @@ fn main() {
         .unwrap_or(1)
         .max(1);
     println!(
-        "| clip | h | K | kind | E_RMS rig | E_RMS decoded | bpfv | fit s (median of {reps}) | x dense | Dem Bones rigid K=8 |"
+        "| clip | h | K | kind | E_RMS rig | E_RMS decoded | bpfv | fit s (median of {reps}, dense {}) | x dense | Dem Bones rigid K=8 |",
+        reps.max(DENSE_REPS)
     );
     println!("|---|---:|---:|---|---:|---:|---:|---:|---:|---:|");
     for &(clip, h, dem_bones) in CLIPS {
@@ -77,7 +82,12 @@ fn main() {
             };
             let mut times = Vec::new();
             let mut fitted = None;
-            for _ in 0..reps {
+            let runs = if mode.is_none() {
+                reps.max(DENSE_REPS)
+            } else {
+                reps
+            };
+            for _ in 0..runs {
                 let clock = Instant::now();
                 let f = fit_with_progress(&a, &params, &mut |_| {}).unwrap();
                 times.push(clock.elapsed().as_secs_f64());

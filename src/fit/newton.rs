@@ -183,7 +183,11 @@ impl VertexBlock {
     /// Free variables: 3 for a free rest position, one less than the support for the
     /// weights (the last one's change is minus the others').
     fn size(&self) -> usize {
-        usize::from(self.moves) * 3 + self.support.len() - 1
+        // A vertex without weights (the weight step can leave one) takes no part.
+        match self.support.len() {
+            0 => 0,
+            s => usize::from(self.moves) * 3 + s - 1,
+        }
     }
 
     /// `Z^T v` for a vector `v` over the rest position and every weight of the support,
@@ -224,6 +228,9 @@ impl VertexBlock {
     /// `Z y`: the rest position's change and every weight's.
     fn expand(&self, y: &DVector<f64>) -> ([f64; 3], Vec<f64>) {
         let s = self.support.len();
+        if s == 0 {
+            return ([0.0; 3], Vec::new());
+        }
         let o = if self.moves { 3 } else { 0 };
         let mut dw: Vec<f64> = (0..s - 1).map(|a| y[o + a]).collect();
         dw.push(-dw.iter().sum::<f64>());
@@ -892,12 +899,16 @@ mod tests {
             let rest: Vec<[f64; 3]> = (0..n)
                 .map(|_| [rng.normal(), rng.normal(), rng.normal()])
                 .collect();
-            let sparse: Sparse = (0..n)
+            let mut sparse: Sparse = (0..n)
                 .map(|i| {
                     let w = 0.2 + 0.6 * (rng.normal().abs().min(1.0));
                     vec![(i as u32 % 3, w), ((i as u32 + 1) % 3, 1.0 - w)]
                 })
                 .collect();
+            // A vertex without weights (sits at the origin, takes no part) and one bound to
+            // a single handle.
+            sparse[5].clear();
+            sparse[6] = vec![(2, 1.0)];
             let truth: Vec<[f64; 12]> = (0..p * h).map(|_| random_handle(kind, &mut rng)).collect();
             let frames = DMatrix::<f64>::from_fn(3 * p, n, |row, i| {
                 let (f, a) = (row / 3, row % 3);
@@ -916,7 +927,10 @@ mod tests {
                 .iter()
                 .map(|row| {
                     let d = 0.03 * rng.normal();
-                    vec![(row[0].0, row[0].1 + d), (row[1].0, row[1].1 - d)]
+                    match row.len() {
+                        2 => vec![(row[0].0, row[0].1 + d), (row[1].0, row[1].1 - d)],
+                        _ => row.clone(),
+                    }
                 })
                 .collect();
             let mut t: Vec<[f64; 12]> = truth
