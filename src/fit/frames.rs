@@ -17,6 +17,7 @@ use nalgebra::{DMatrix, Matrix3, Vector3};
 use rayon::prelude::*;
 
 use super::linalg;
+use super::weights::pair_moment;
 use crate::animation::Animation;
 
 /// Vertices per block. Fixed, so that sums over blocks, taken in order, do not depend on the
@@ -273,18 +274,12 @@ pub(crate) fn rest_from_products(
             c[a] += wj * products[(row, 4 * j + a)];
         }
         for &(l, wl) in weights {
-            let l = l as usize;
-            let (mm, swap) = if j <= l {
-                (&m[j * h + l], false)
-            } else {
-                (&m[l * h + j], true)
-            };
-            let at = |x: usize, y: usize| if swap { mm[4 * y + x] } else { mm[4 * x + y] };
+            let mm = pair_moment(m, h, j, l as usize);
             for a in 0..3 {
                 for b in 0..3 {
-                    n[(a, b)] += wj * wl * at(a, b);
+                    n[(a, b)] += wj * wl * mm[4 * a + b];
                 }
-                c[a] -= wj * wl * at(a, 3);
+                c[a] -= wj * wl * mm[4 * a + 3];
             }
         }
     }

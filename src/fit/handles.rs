@@ -324,21 +324,7 @@ pub(crate) fn rigid_handles_from_moments(
     );
     let y = frames.expand_design(yt).transpose();
     // Per handle: mass, centroid, spread; per pair: S_jl (4x3, row-major) and s_jl.
-    let mut mass = vec![0f64; h];
-    let mut centre = vec![[0f64; 3]; h];
-    for (i, r) in rest.iter().enumerate() {
-        for (j, w) in sparse.row(i) {
-            mass[j as usize] += w * w;
-            for a in 0..3 {
-                centre[j as usize][a] += w * w * r[a];
-            }
-        }
-    }
-    for j in 0..h {
-        if mass[j] > 0.0 {
-            centre[j] = centre[j].map(|x| x / mass[j]);
-        }
-    }
+    let (mass, centre) = centres(rest, sparse, h);
     let mut spread = vec![0f64; h];
     let mut pair_s = vec![[0f64; 12]; h * h];
     let mut pair_v = vec![[0f64; 4]; h * h];
@@ -406,6 +392,31 @@ pub(crate) fn rigid_handles_from_moments(
         }
     });
     out
+}
+
+/// Per handle, its mass `sum_i w_ij^2` and the `w^2`-weighted centroid of its vertices' rest
+/// positions (the origin for a handle without vertices).
+pub(crate) fn centres(
+    rest: &[[f64; 3]],
+    sparse: &impl WeightRows,
+    h: usize,
+) -> (Vec<f64>, Vec<[f64; 3]>) {
+    let mut mass = vec![0f64; h];
+    let mut centre = vec![[0f64; 3]; h];
+    for (i, r) in rest.iter().enumerate() {
+        for (j, w) in sparse.row(i) {
+            mass[j as usize] += w * w;
+            for a in 0..3 {
+                centre[j as usize][a] += w * w * r[a];
+            }
+        }
+    }
+    for j in 0..h {
+        if mass[j] > 0.0 {
+            centre[j] = centre[j].map(|x| x / mass[j]);
+        }
+    }
+    (mass, centre)
 }
 
 /// `T [r; 1]` for a row-major 3x4 matrix.

@@ -34,7 +34,8 @@ use nalgebra::{DMatrix, DVector, Vector3};
 use rayon::prelude::*;
 
 use super::frames::{BLOCK, Frames, block_sum};
-use super::handles::{Sparse, design};
+use super::handles::{Sparse, apply, centres, design};
+use super::weights::{moment_form, pair_moment};
 use crate::rig::Transform;
 
 /// The conjugate gradients stop when the residual has fallen by this share.
@@ -130,27 +131,6 @@ fn moved(kind: Transform, t: &M34, c: &M34, x: &[f64]) -> M34 {
             out
         }
     }
-}
-
-/// `M_jl` from moments stored for `j <= l` (`M_lj = M_jl^T`).
-fn pair(m: &[M4], h: usize, j: usize, l: usize) -> M4 {
-    if j <= l {
-        m[j * h + l]
-    } else {
-        let x = &m[l * h + j];
-        std::array::from_fn(|e| x[4 * (e % 4) + e / 4])
-    }
-}
-
-/// `a^T X b` for a 4x4 row-major `X`.
-fn form(x: &M4, a: &[f64; 4], b: &[f64; 4]) -> f64 {
-    let mut v = 0.0;
-    for r in 0..4 {
-        for c in 0..4 {
-            v += a[r] * x[4 * r + c] * b[c];
-        }
-    }
-    v
 }
 
 /// `X[0..3, ..] b` for a 4x4 row-major `X`.
@@ -281,16 +261,10 @@ impl<'a> Linearised<'a> {
         let d = parameters(kind);
         // Q_jl and the handles' w^2-weighted rest centres.
         let mut q = vec![[0f64; 16]; h * h];
-        let mut mass = vec![0f64; h];
-        let mut centre = vec![[0f64; 3]; h];
         for (i, r) in rest.iter().enumerate() {
             let rh = [r[0], r[1], r[2], 1.0];
             for &(j, wj) in &sparse[i] {
                 let j = j as usize;
-                mass[j] += wj * wj;
-                for a in 0..3 {
-                    centre[j][a] += wj * wj * r[a];
-                }
                 for &(l, wl) in &sparse[i] {
                     let l = l as usize;
                     if j > l {
@@ -305,11 +279,7 @@ impl<'a> Linearised<'a> {
                 }
             }
         }
-        for j in 0..h {
-            if mass[j] > 0.0 {
-                centre[j] = centre[j].map(|x| x / mass[j]);
-            }
-        }
+        let (_, centre) = centres(rest, sparse, h);
         let neighbours: Vec<Vec<usize>> = (0..h)
             .map(|j| {
                 (0..h)
@@ -324,7 +294,7 @@ impl<'a> Linearised<'a> {
                 let mut c = *t;
                 if kind != Transform::Affine {
                     let r = centre[e % h];
-                    let at = super::handles::apply(t, &r);
+                    let at = apply(t, &r);
                     for a in 0..3 {
                         c[4 * a + 3] -= at[a];
                     }
@@ -344,7 +314,7 @@ impl<'a> Linearised<'a> {
                 let mut g = vec![0f64; 3 + s];
                 for x in 0..s {
                     for y in 0..s {
-                        let mm = pair(m, h, support[x], support[y]);
+                        let mm = pair_moment(m, h, support[x], support[y]);
                         let (wx, wy) = (weights[x], weights[y]);
                         for a in 0..3 {
                             for b in 0..3 {
@@ -357,7 +327,7 @@ impl<'a> Linearised<'a> {
                             full[(a, 3 + y)] += wx * u[a];
                             g[a] += wx * wy * u[a];
                         }
-                        let f = form(&mm, &rh, &rh);
+                        let f = moment_form(&mm, &r);
                         full[(3 + x, 3 + y)] = f;
                         g[3 + x] += wy * f;
                     }
@@ -385,40 +355,13 @@ impl<'a> Linearised<'a> {
                 block
             })
             .collect();
-        // Y = F D (3P x 4h) and the handles' gradient and diagonal blocks.
+        // Y = F D (3P x 4h) for the handles' gradient, and their diagonal blocks.
         let yt = block_sum(
             n,
             DMatrix::<f64>::zeros(4 * h, data.design_width()),
             |s, len| data.design_product(s, &design(rest, sparse, s, len, h)),
         );
         let y = data.expand_design(yt).transpose();
-        let mut gradient = vec![0f64; p * h * d];
-        gradient
-            .par_chunks_mut(h * d)
-            .enumerate()
-            .for_each(|(f, out)| {
-                for j in 0..h {
-                    let mut gamma = [0f64; 12];
-                    for &l in &neighbours[j] {
-                        add_product(
-                            &mut gamma,
-                            &transforms[f * h + l],
-                            &q[j.min(l) * h + j.max(l)],
-                        );
-                    }
-                    for a in 0..3 {
-                        for c in 0..4 {
-                            gamma[4 * a + c] -= y[(3 * f + a, 4 * j + c)];
-                        }
-                    }
-                    adjoint(
-                        kind,
-                        &centred[f * h + j],
-                        &gamma,
-                        &mut out[j * d..(j + 1) * d],
-                    );
-                }
-            });
         let diagonal: Vec<Vec<f64>> = (0..p * h)
             .into_par_iter()
             .map(|e| {
@@ -442,7 +385,7 @@ impl<'a> Linearised<'a> {
                 out
             })
             .collect();
-        Linearised {
+        let mut linear = Linearised {
             kind,
             h,
             p,
@@ -452,9 +395,29 @@ impl<'a> Linearised<'a> {
             q,
             neighbours,
             vertices,
-            gradient,
+            gradient: Vec::new(),
             diagonal,
-        }
+        };
+        // dE/dT_jp = sum_l T_lp Q_lj - Y_p[.., 4j..4j + 4], then G^T.
+        let mut gradient = vec![0f64; p * h * d];
+        linear.add_adjoints(&mut gradient, |f, j| {
+            let mut gamma = [0f64; 12];
+            for &l in &linear.neighbours[j] {
+                add_product(
+                    &mut gamma,
+                    &transforms[f * h + l],
+                    &linear.q[j.min(l) * h + j.max(l)],
+                );
+            }
+            for a in 0..3 {
+                for c in 0..4 {
+                    gamma[4 * a + c] -= y[(3 * f + a, 4 * j + c)];
+                }
+            }
+            gamma
+        });
+        linear.gradient = gradient;
+        linear
     }
 
     /// `L_jp = G(x_jp)` for every handle and frame.

@@ -28,6 +28,17 @@ pub(crate) fn pair_moments(transforms: &[[f64; 12]], h: usize, p: usize) -> Vec<
     m
 }
 
+/// `M_jl` for any pair from the moments [`pair_moments`] stores for `j <= l`
+/// (`M_lj = M_jl^T`).
+pub(crate) fn pair_moment(m: &[[f64; 16]], h: usize, j: usize, l: usize) -> [f64; 16] {
+    if j <= l {
+        m[j * h + l]
+    } else {
+        let x = &m[l * h + j];
+        std::array::from_fn(|e| x[4 * (e % 4) + e / 4])
+    }
+}
+
 /// `[r; 1]^T M [r; 1]` for a 4x4 row-major moment `M` (a pair moment's value at a vertex).
 pub(crate) fn moment_form(mm: &[f64; 16], rest: &[f64; 3]) -> f64 {
     let r = [rest[0], rest[1], rest[2], 1.0];
