@@ -3,6 +3,7 @@
 use std::fmt;
 
 use crate::mapped::MappedFrames;
+use crate::player::Asset;
 
 /// Frame timing, kept as metadata so that writers can give it back.
 ///
@@ -192,6 +193,9 @@ pub enum AnimationError {
         /// Vertices per frame.
         vertices: usize,
     },
+    /// Tracks, meshes or attributes that do not fit the frames or the triangles.
+    #[error("{0}")]
+    Asset(String),
     /// A coordinate is NaN or infinite.
     #[error("non-finite coordinate at frame {frame}, vertex {vertex}")]
     NonFinite {
@@ -234,6 +238,9 @@ pub struct Animation {
     positions: FrameStore,
     /// Frame timing.
     pub timing: Timing,
+    /// Tracks, meshes, attributes, materials and images (empty: one unnamed animation of
+    /// bare geometry).
+    asset: Asset,
 }
 
 /// Where an animation's frames are.
@@ -260,6 +267,7 @@ impl Clone for Animation {
             triangles: self.triangles.clone(),
             positions: FrameStore::Memory(self.positions().to_vec()),
             timing: self.timing.clone(),
+            asset: self.asset.clone(),
         }
     }
 }
@@ -271,6 +279,7 @@ impl PartialEq for Animation {
             && self.triangles == other.triangles
             && self.positions() == other.positions()
             && self.timing == other.timing
+            && self.asset == other.asset
     }
 }
 
@@ -374,7 +383,23 @@ impl Animation {
             triangles: mesh.triangles,
             positions,
             timing,
+            asset: Asset::default(),
         })
+    }
+
+    /// The same animation carrying `asset` (its tracks, meshes, attributes, materials and
+    /// images), checked against its frames and triangles.
+    pub fn with_asset(mut self, asset: Asset) -> Result<Animation, AnimationError> {
+        asset
+            .fits(self.frames(), self.triangles.len())
+            .map_err(|e| AnimationError::Asset(e.to_string()))?;
+        self.asset = asset;
+        Ok(self)
+    }
+
+    /// Tracks, meshes, attributes, materials and images (empty for bare geometry).
+    pub fn asset(&self) -> &Asset {
+        &self.asset
     }
 
     /// All P * N positions, frame-major: vertex `i` of frame `p` is `positions()[p * N + i]`.

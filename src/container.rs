@@ -3,13 +3,16 @@
 //! bitstream has one definition; this module only chooses what to write and compresses it
 //! (zstd, which the player never needs).
 //!
-//! Chunk order: `HEAD`, `tric` (when there are triangles), `PGRD` (with a position layer),
+//! Chunk order: `HEAD`, `tric` (when there are triangles), the asset chunks (`trak`, `mesh`,
+//! `attr`..., `matl`, `imag`...; format 1.4), `PGRD` (with a position layer),
 //! `REST`, `WGHT`, `GRUP` (each followed by its `PGRP` with a layer)..., `indx`, `FEND`.
 
 use std::io::Write;
 
-use crate::animation::Timing;
+use crate::animation::{Animation, Timing};
+use crate::player::Asset;
 use crate::player::DecodeError;
+use crate::player::asset as player_asset;
 use crate::player::chunk::{self, FEND, GRUP, HEAD, INDX, PGRD, PGRP, REST, TRIC, WGHT};
 use crate::player::coding::matrices::{self, QuantisedMatrices};
 use crate::player::coding::positions::{self, Grid, Traversal};
@@ -282,6 +285,30 @@ impl DecodedRig {
     }
 }
 
+/// The asset chunks (`format-spec.md`, section 4.3), in the static part.
+fn write_asset<W: Write>(w: &mut Out<W>, asset: &Asset, z: &mut Zstd) -> Result<(), EncodeError> {
+    if !asset.tracks().is_empty() {
+        let payload = player_asset::encode_tracks(asset.tracks(), z).map_err(|e| w.io(e))?;
+        w.chunk(&player_asset::TRAK, &payload)?;
+    }
+    if let Some(parts) = asset.parts() {
+        let payload = player_asset::encode_parts(parts, z).map_err(|e| w.io(e))?;
+        w.chunk(&player_asset::MESH, &payload)?;
+    }
+    for a in asset.attributes() {
+        let payload = player_asset::encode_attribute(a, z).map_err(|e| w.io(e))?;
+        w.chunk(&player_asset::ATTR, &payload)?;
+    }
+    if let Some(m) = asset.materials() {
+        let payload = player_asset::encode_materials(m, z).map_err(|e| w.io(e))?;
+        w.chunk(&player_asset::MATL, &payload)?;
+    }
+    for image in asset.images() {
+        w.chunk(&player_asset::IMAG, &player_asset::encode_image(image))?;
+    }
+    Ok(())
+}
+
 /// zstd compression at a level, for the player's codings.
 struct Zstd(i32);
 
@@ -324,8 +351,8 @@ impl<W: Write> Out<W> {
     }
 }
 
-/// Writes a rig as a container (version 1.2, without a position layer: a 1.1 decoder reads
-/// it). Returns the bytes written.
+/// Writes a rig as a container (version 1.3, without a position layer or asset chunks: a
+/// 1.1 decoder reads it when its weights fit coding 1). Returns the bytes written.
 pub fn encode<'a, W: Write>(
     writer: W,
     rig: impl Into<RigData<'a>>,
@@ -333,7 +360,15 @@ pub fn encode<'a, W: Write>(
     triangles: &[[u32; 3]],
     options: &EncodeOptions,
 ) -> Result<u64, EncodeError> {
-    encode_layered(writer, rig, None, timing, triangles, options)
+    write(
+        writer,
+        rig.into(),
+        None,
+        timing,
+        triangles,
+        &Asset::default(),
+        options,
+    )
 }
 
 /// Writes a rig and, when given, a position layer on top of it (its frames are then the
@@ -347,24 +382,101 @@ pub fn encode_layered<'a, W: Write>(
     triangles: &[[u32; 3]],
     options: &EncodeOptions,
 ) -> Result<u64, EncodeError> {
-    let rig = rig.into();
-    let g = layer
-        .map_or(options.frames_per_group, |l| l.frames_per_group())
-        .clamp(1, header::MAX_GROUP as usize);
+    write(
+        writer,
+        rig.into(),
+        layer,
+        timing,
+        triangles,
+        &Asset::default(),
+        options,
+    )
+}
+
+/// Writes the rig (and layer) of `animation` with its timing, triangles and asset: its tracks,
+/// meshes, attributes, materials and images (format 1.4 when it has any), every track
+/// starting a frame group. Returns the bytes written.
+pub fn encode_animation<'a, W: Write>(
+    writer: W,
+    rig: impl Into<RigData<'a>>,
+    layer: Option<&PositionLayer>,
+    animation: &Animation,
+    options: &EncodeOptions,
+) -> Result<u64, EncodeError> {
+    write(
+        writer,
+        rig.into(),
+        layer,
+        &animation.timing,
+        &animation.triangles,
+        animation.asset(),
+        options,
+    )
+}
+
+/// The frame groups `(first, count)` of `frames` frames in groups of at most `g` (at least
+/// 1), a new group starting at each of `starts` (the tracks' first frames).
+pub fn group_spans(frames: usize, g: usize, starts: &[usize]) -> Vec<(usize, usize)> {
+    let g = g.max(1);
+    let mut spans = Vec::with_capacity(frames / g + starts.len() + 1);
+    let mut first = 0;
+    while first < frames {
+        let next_start = starts
+            .iter()
+            .copied()
+            .filter(|&s| s > first)
+            .min()
+            .unwrap_or(frames);
+        let count = g.min(next_start.min(frames) - first);
+        spans.push((first, count));
+        first += count;
+    }
+    spans
+}
+
+fn write<W: Write>(
+    writer: W,
+    rig: RigData<'_>,
+    layer: Option<&PositionLayer>,
+    timing: &Timing,
+    triangles: &[[u32; 3]],
+    asset: &Asset,
+    options: &EncodeOptions,
+) -> Result<u64, EncodeError> {
     let (n, p, h) = match rig {
         RigData::Lossless(r) => (r.vertices(), r.frames(), r.handles()),
         RigData::Quantised(q) => (q.vertices(), q.frames(), q.handles()),
     };
     triangles::check(triangles, n)?;
-    if let Some(l) = layer
-        && (l.vertices() != n || l.frames() != p)
-    {
-        return Err(EncodeError::Layer(format!(
-            "{} frames of {} vertices on a rig of {p} frames of {n}",
-            l.frames(),
-            l.vertices()
-        )));
-    }
+    asset.fits(p, triangles.len())?;
+    let starts = asset.track_starts();
+    let spans = match layer {
+        Some(l) => {
+            if l.vertices() != n || l.frames() != p {
+                return Err(EncodeError::Layer(format!(
+                    "{} frames of {} vertices on a rig of {p} frames of {n}",
+                    l.frames(),
+                    l.vertices()
+                )));
+            }
+            if let Some(s) = starts
+                .iter()
+                .find(|&&s| !l.spans().iter().any(|g| g.0 == s))
+            {
+                return Err(EncodeError::Layer(format!(
+                    "no group of the layer starts at frame {s}, where a track starts"
+                )));
+            }
+            l.spans().to_vec()
+        }
+        None => group_spans(p, options.frames_per_group, &starts),
+    };
+    let g = spans
+        .iter()
+        .map(|s| s.1)
+        .max()
+        .unwrap_or(1)
+        .clamp(1, header::MAX_GROUP as usize);
     let codings = match rig {
         RigData::Lossless(_) => Codings::F32,
         RigData::Quantised(q) => Codings {
@@ -395,12 +507,18 @@ pub fn encode_layered<'a, W: Write>(
         inner: writer,
         written: 0,
     };
-    w.bytes(&header::start_bytes(header::MINOR))?;
+    let minor = if asset.is_empty() {
+        header::MINOR_WITHOUT_ASSET
+    } else {
+        header::MINOR
+    };
+    w.bytes(&header::start_bytes(minor))?;
     w.chunk(&HEAD, &head.to_bytes())?;
     if !triangles.is_empty() {
         let payload = triangles::encode(triangles, &mut z).map_err(|e| w.io(e))?;
         w.chunk(&TRIC, &payload)?;
     }
+    write_asset(&mut w, asset, &mut z)?;
     let layer = match layer {
         Some(l) => {
             w.chunk(&PGRD, &[l.grid().coding()])?;
@@ -424,8 +542,7 @@ pub fn encode_layered<'a, W: Write>(
     .map_err(|e| w.io(e))?;
     w.chunk(&WGHT, &payload)?;
     let mut index = Vec::new();
-    for first in (0..p).step_by(g) {
-        let count = g.min(p - first);
+    for &(first, count) in &spans {
         let mut payload = Vec::new();
         payload.extend((first as u32).to_le_bytes());
         payload.extend((count as u32).to_le_bytes());

@@ -31,6 +31,7 @@ use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use serde_json::{Value, json};
 
 use crate::animation::Aabb;
+use crate::player::asset::{Asset, AttributeKind, ImageData, NO_MATERIAL};
 use crate::player::skinning::{Affine, Weights};
 use crate::player::{DecodeError, Decoder, Limits};
 
@@ -101,8 +102,75 @@ pub struct ExportReport {
     pub influence_slots: usize,
     /// Frames (keys).
     pub frames: usize,
-    /// Seconds between keys.
+    /// Mean seconds between keys of the first animation.
     pub frame_seconds: f64,
+    /// The animations written (one per track of the file).
+    pub animations: Vec<String>,
+}
+
+/// One glTF animation to write: a track's frames and their times.
+struct Clip {
+    name: String,
+    frames: std::ops::Range<usize>,
+    times: Vec<f32>,
+}
+
+impl Clip {
+    /// Mean seconds between its keys.
+    fn seconds(&self) -> f64 {
+        let n = self.times.len();
+        if n < 2 {
+            return 1.0 / DEFAULT_FPS;
+        }
+        (self.times[n - 1] as f64 - self.times[0] as f64) / (n - 1) as f64
+    }
+}
+
+/// The animations of a file: one per track at the track's own times, or (a file without
+/// tracks) one named "flatskin" with a key at `(s + p d) / fps` seconds for frame p (24 frames
+/// per second when the file has no rate). Times before 0 move to start at 0 (glTF's keys are
+/// not negative).
+fn clips_of(header: &crate::player::Header, asset: &Asset) -> Vec<Clip> {
+    let mut clips: Vec<Clip> = if asset.tracks().is_empty() {
+        let timing = header.timing();
+        let fps = if timing.fps > 0.0 && timing.fps.is_finite() {
+            timing.fps as f64
+        } else {
+            DEFAULT_FPS
+        };
+        let step = if timing.sample_rate > 0.0 && timing.sample_rate.is_finite() {
+            timing.sample_rate as f64
+        } else {
+            1.0
+        };
+        let start = timing.start_frame as f64;
+        vec![Clip {
+            name: "flatskin".into(),
+            frames: 0..header.frames(),
+            times: (0..header.frames())
+                .map(|f| ((start + f as f64 * step) / fps) as f32)
+                .collect(),
+        }]
+    } else {
+        asset
+            .tracks()
+            .iter()
+            .map(|t| Clip {
+                name: t.name().to_string(),
+                frames: t.range(),
+                times: (0..t.frames()).map(|k| t.seconds(k)).collect(),
+            })
+            .collect()
+    };
+    for c in &mut clips {
+        let first = c.times[0];
+        if first < 0.0 {
+            for t in &mut c.times {
+                *t -= first;
+            }
+        }
+    }
+    clips
 }
 
 /// A key of a one-joint handle: translation, rotation (x, y, z, w), uniform scale.
@@ -162,26 +230,8 @@ pub fn export<R: Read>(
     if decoded < p {
         return Err(ExportError::Truncated { decoded, frames: p });
     }
-    let timing = header.timing();
-    let fps = if timing.fps > 0.0 && timing.fps.is_finite() {
-        timing.fps as f64
-    } else {
-        DEFAULT_FPS
-    };
-    let step = if timing.sample_rate > 0.0 && timing.sample_rate.is_finite() {
-        timing.sample_rate as f64
-    } else {
-        1.0
-    };
-    let start = if timing.start_frame.is_finite() {
-        (timing.start_frame as f64).max(0.0)
-    } else {
-        0.0
-    };
-    let times: Vec<f32> = (0..p)
-        .map(|f| ((start + f as f64 * step) / fps) as f32)
-        .collect();
-
+    let asset = decoder.asset().clone();
+    let clips = clips_of(&header, &asset);
     let diagonal = Aabb::of(&rest).map_or(0.0, |b| b.diagonal());
     let tracks: Vec<Track> = (0..h)
         .map(|j| {
@@ -190,7 +240,17 @@ pub fn export<R: Read>(
             track(&frames, centre, radius, diagonal)
         })
         .collect();
-    let document = Document::build(&rest, &triangles, &influences, slots, &tracks, &times);
+    let document = Document::build(
+        &Skinned {
+            rest: &rest,
+            triangles: &triangles,
+            influences: &influences,
+            slots,
+        },
+        &tracks,
+        &clips,
+        &asset,
+    );
     let report = ExportReport {
         handles: h,
         single_joints: tracks
@@ -204,7 +264,8 @@ pub fn export<R: Read>(
         joints: document.joints,
         influence_slots: slots,
         frames: p,
-        frame_seconds: step / fps,
+        frame_seconds: clips[0].seconds(),
+        animations: clips.iter().map(|c| c.name.clone()).collect(),
     };
     Ok((document.pack(packing), report))
 }
@@ -377,6 +438,15 @@ fn track(frames: &[&Affine], centre: Vector3<f64>, radius: f64, diagonal: f64) -
     Track::Chain(keys)
 }
 
+/// The skinned mesh to write: rest positions, triangles, each vertex's influences and the
+/// influence slots (4 or 8).
+struct Skinned<'a> {
+    rest: &'a [[f32; 3]],
+    triangles: &'a [[u32; 3]],
+    influences: &'a [Vec<(u32, f32)>],
+    slots: usize,
+}
+
 /// The glTF document being built: JSON parts and the one binary buffer.
 struct Document {
     bin: Vec<u8>,
@@ -425,6 +495,17 @@ impl Document {
         self.accessors.len() - 1
     }
 
+    /// Appends a buffer view of `bytes` (4-byte aligned, no target: an image).
+    fn view(&mut self, bytes: Vec<u8>) -> usize {
+        while !self.bin.len().is_multiple_of(4) {
+            self.bin.push(0);
+        }
+        self.views
+            .push(json!({"buffer": 0, "byteOffset": self.bin.len(), "byteLength": bytes.len()}));
+        self.bin.extend_from_slice(&bytes);
+        self.views.len() - 1
+    }
+
     /// A float accessor of `width`-component values, with bounds when asked.
     fn floats(
         &mut self,
@@ -450,14 +531,7 @@ impl Document {
         self.accessor(bytes, FLOAT, count, kind, target, b)
     }
 
-    fn build(
-        rest: &[[f32; 3]],
-        triangles: &[[u32; 3]],
-        influences: &[Vec<(u32, f32)>],
-        slots: usize,
-        tracks: &[Track],
-        times: &[f32],
-    ) -> Document {
+    fn build(mesh: &Skinned, tracks: &[Track], clips: &[Clip], asset: &Asset) -> Document {
         let mut d = Document {
             bin: Vec::new(),
             views: Vec::new(),
@@ -465,28 +539,14 @@ impl Document {
             json: Value::Null,
             joints: 0,
         };
-        // Nodes: 0 the mesh, 1 the root joint, then per handle one node or a parent and child.
-        let mut nodes = vec![
-            json!({"name": "flatskin mesh", "mesh": 0, "skin": 0}),
-            json!({"name": "flatskin rig", "children": []}),
-        ];
-        let mut joints = vec![1usize];
+        // Nodes: 0 the root joint, then per handle one node or a parent and child, then one
+        // node per mesh.
+        let mut nodes = vec![json!({"name": "flatskin rig", "children": []})];
+        let mut joints = vec![0usize];
         let mut joint_of_handle = Vec::with_capacity(tracks.len());
         let mut root_children = Vec::new();
-        let mut channels = Vec::new();
-        let mut samplers = Vec::new();
-        let time_accessor = d.floats(times, 1, "SCALAR", None, true);
-        let mut channel =
-            |d: &mut Document, node: usize, path: &str, values: Vec<f32>, width: usize| {
-                let kind = if width == 3 { "VEC3" } else { "VEC4" };
-                let out = d.floats(&values, width, kind, None, false);
-                samplers.push(
-                    json!({"input": time_accessor, "output": out, "interpolation": "LINEAR"}),
-                );
-                channels.push(
-                    json!({"sampler": samplers.len() - 1, "target": {"node": node, "path": path}}),
-                );
-            };
+        // Per handle, the nodes its keys drive: (node, path, width, values a frame).
+        let mut drives: Vec<(usize, &str, usize, Vec<f32>)> = Vec::new();
         for (j, track) in tracks.iter().enumerate() {
             match track {
                 Track::Joint(keys) => {
@@ -495,27 +555,19 @@ impl Document {
                     root_children.push(node);
                     joint_of_handle.push(joints.len());
                     joints.push(node);
-                    channel(
-                        &mut d,
+                    drives.push((
                         node,
                         "translation",
-                        keys.iter().flat_map(|k| k.0).collect(),
                         3,
-                    );
-                    channel(
-                        &mut d,
-                        node,
-                        "rotation",
-                        keys.iter().flat_map(|k| k.1).collect(),
-                        4,
-                    );
-                    channel(
-                        &mut d,
+                        keys.iter().flat_map(|k| k.0).collect(),
+                    ));
+                    drives.push((node, "rotation", 4, keys.iter().flat_map(|k| k.1).collect()));
+                    drives.push((
                         node,
                         "scale",
-                        keys.iter().flat_map(|k| [k.2; 3]).collect(),
                         3,
-                    );
+                        keys.iter().flat_map(|k| [k.2; 3]).collect(),
+                    ));
                 }
                 Track::Chain(keys) => {
                     let (parent, child) = (nodes.len(), nodes.len() + 1);
@@ -525,61 +577,109 @@ impl Document {
                     joints.push(parent);
                     joint_of_handle.push(joints.len());
                     joints.push(child);
-                    channel(
-                        &mut d,
+                    drives.push((
                         parent,
                         "translation",
-                        keys.iter().flat_map(|k| k.0).collect(),
                         3,
-                    );
-                    channel(
-                        &mut d,
+                        keys.iter().flat_map(|k| k.0).collect(),
+                    ));
+                    drives.push((
                         parent,
                         "rotation",
-                        keys.iter().flat_map(|k| k.1).collect(),
                         4,
-                    );
-                    channel(
-                        &mut d,
-                        parent,
-                        "scale",
-                        keys.iter().flat_map(|k| k.2).collect(),
-                        3,
-                    );
-                    channel(
-                        &mut d,
+                        keys.iter().flat_map(|k| k.1).collect(),
+                    ));
+                    drives.push((parent, "scale", 3, keys.iter().flat_map(|k| k.2).collect()));
+                    drives.push((
                         child,
                         "rotation",
-                        keys.iter().flat_map(|k| k.3).collect(),
                         4,
-                    );
+                        keys.iter().flat_map(|k| k.3).collect(),
+                    ));
                 }
             }
         }
-        nodes[1]["children"] = json!(root_children);
+        nodes[0]["children"] = json!(root_children);
+        let animations: Vec<Value> = clips.iter().map(|c| d.animation(c, &drives)).collect();
+        let (attributes, vertices) = d.vertex_attributes(mesh, &joint_of_handle, asset);
+        let meshes = d.meshes(mesh.triangles, &vertices, attributes, asset);
+        let mut scene = vec![0usize];
+        for (k, m) in meshes.iter().enumerate() {
+            scene.push(nodes.len());
+            nodes.push(json!({"name": m["name"], "mesh": k, "skin": 0}));
+        }
+        d.joints = joints.len();
+        d.json = json!({
+            "asset": {"version": "2.0", "generator": concat!("flatskin ", env!("CARGO_PKG_VERSION"))},
+            "scene": 0,
+            "scenes": [{"nodes": scene}],
+            "nodes": nodes,
+            "meshes": meshes,
+            "skins": [{"name": "flatskin rig", "skeleton": 0, "joints": joints}],
+            "animations": animations,
+        });
+        d.materials(asset);
+        d
+    }
 
-        let positions: Vec<f32> = rest.iter().flatten().copied().collect();
-        let position = d.floats(&positions, 3, "VEC3", Some(ARRAY_BUFFER), true);
-        let indices: Vec<u8> = triangles
-            .iter()
-            .flatten()
-            .flat_map(|i| i.to_le_bytes())
-            .collect();
-        let index = d.accessor(
-            indices,
-            UNSIGNED_INT,
-            3 * triangles.len(),
-            "SCALAR",
-            Some(ELEMENT_ARRAY_BUFFER),
-            None,
-        );
+    /// A glTF animation of `clip`'s frames: a LINEAR key a frame on every driven node.
+    fn animation(&mut self, clip: &Clip, drives: &[(usize, &str, usize, Vec<f32>)]) -> Value {
+        let time = self.floats(&clip.times, 1, "SCALAR", None, true);
+        let (mut samplers, mut channels) = (Vec::new(), Vec::new());
+        for (node, path, width, values) in drives {
+            let frames = &values[clip.frames.start * width..clip.frames.end * width];
+            let kind = if *width == 3 { "VEC3" } else { "VEC4" };
+            let out = self.floats(frames, *width, kind, None, false);
+            samplers.push(json!({"input": time, "output": out, "interpolation": "LINEAR"}));
+            channels.push(
+                json!({"sampler": samplers.len() - 1, "target": {"node": node, "path": path}}),
+            );
+        }
+        json!({"name": clip.name, "samplers": samplers, "channels": channels})
+    }
+
+    /// The glTF vertices: rest vertex i is glTF vertex i with its first corner's attribute
+    /// values; a rest vertex whose corners carry other values (a UV seam) gets one more glTF
+    /// vertex per other combination. Returns the attributes' accessors and each corner's
+    /// glTF vertex.
+    fn vertex_attributes(
+        &mut self,
+        mesh: &Skinned,
+        joint_of_handle: &[usize],
+        asset: &Asset,
+    ) -> (Value, Vec<u32>) {
+        let n = mesh.rest.len();
+        let corner_attrs = asset.attributes();
+        let key = |c: usize| -> Vec<u32> { corner_attrs.iter().map(|a| a.corners()[c]).collect() };
+        let mut first: Vec<Option<Vec<u32>>> = vec![None; n];
+        let mut extra: std::collections::HashMap<(u32, Vec<u32>), u32> = Default::default();
+        let mut source: Vec<(usize, Option<usize>)> = (0..n).map(|v| (v, None)).collect();
+        let mut corners = Vec::with_capacity(3 * mesh.triangles.len());
+        for (c, &v) in mesh.triangles.iter().flatten().enumerate() {
+            let k = key(c);
+            let vertex = match &first[v as usize] {
+                None => {
+                    first[v as usize] = Some(k);
+                    source[v as usize].1 = Some(c);
+                    v
+                }
+                Some(f) if *f == k => v,
+                Some(_) => *extra.entry((v, k)).or_insert_with(|| {
+                    source.push((v as usize, Some(c)));
+                    (source.len() - 1) as u32
+                }),
+            };
+            corners.push(vertex);
+        }
+        let positions: Vec<f32> = source.iter().flat_map(|&(v, _)| mesh.rest[v]).collect();
+        let position = self.floats(&positions, 3, "VEC3", Some(ARRAY_BUFFER), true);
         let mut attributes = json!({"POSITION": position});
-        for set in 0..slots / 4 {
-            let mut js = Vec::with_capacity(8 * influences.len());
-            let mut ws = Vec::with_capacity(4 * influences.len());
-            for row in influences {
+        for set in 0..mesh.slots / 4 {
+            let mut js = Vec::with_capacity(8 * source.len());
+            let mut ws = Vec::with_capacity(4 * source.len());
+            for &(v, _) in &source {
                 for s in 4 * set..4 * set + 4 {
-                    let (j, w) = row
+                    let (j, w) = mesh.influences[v]
                         .get(s)
                         .map(|&(j, w)| (joint_of_handle[j as usize] as u16, w))
                         .unwrap_or((0, 0.0));
@@ -587,29 +687,140 @@ impl Document {
                     ws.push(w);
                 }
             }
-            let ja = d.accessor(
+            let ja = self.accessor(
                 js,
                 UNSIGNED_SHORT,
-                influences.len(),
+                source.len(),
                 "VEC4",
                 Some(ARRAY_BUFFER),
                 None,
             );
-            let wa = d.floats(&ws, 4, "VEC4", Some(ARRAY_BUFFER), false);
+            let wa = self.floats(&ws, 4, "VEC4", Some(ARRAY_BUFFER), false);
             attributes[format!("JOINTS_{set}")] = json!(ja);
             attributes[format!("WEIGHTS_{set}")] = json!(wa);
         }
-        d.joints = joints.len();
-        d.json = json!({
-            "asset": {"version": "2.0", "generator": concat!("flatskin ", env!("CARGO_PKG_VERSION"))},
-            "scene": 0,
-            "scenes": [{"nodes": [0, 1]}],
-            "nodes": nodes,
-            "meshes": [{"name": "flatskin mesh", "primitives": [{"attributes": attributes, "indices": index, "mode": 4}]}],
-            "skins": [{"name": "flatskin rig", "skeleton": 1, "joints": joints}],
-            "animations": [{"name": "flatskin", "samplers": samplers, "channels": channels}],
-        });
-        d
+        let (mut uv, mut colour, mut normal) = (0, 0, false);
+        for a in corner_attrs {
+            let name = match a.kind() {
+                AttributeKind::TexCoord => {
+                    uv += 1;
+                    format!("TEXCOORD_{}", uv - 1)
+                }
+                AttributeKind::Color => {
+                    colour += 1;
+                    format!("COLOR_{}", colour - 1)
+                }
+                AttributeKind::Normal if !normal => {
+                    normal = true;
+                    "NORMAL".to_string()
+                }
+                AttributeKind::Normal => continue,
+            };
+            let w = a.components();
+            let values: Vec<f32> = source
+                .iter()
+                .flat_map(|&(_, c)| match c {
+                    Some(c) => a.corner(c).to_vec(),
+                    None => vec![0.0; w],
+                })
+                .collect();
+            let kind = ["", "", "VEC2", "VEC3", "VEC4"][w];
+            attributes[name] = json!(self.floats(&values, w, kind, Some(ARRAY_BUFFER), false));
+        }
+        (attributes, corners)
+    }
+
+    /// One glTF mesh per mesh of the asset (one in all without), its triangles split into
+    /// one primitive per material, every primitive on the shared vertex accessors.
+    fn meshes(
+        &mut self,
+        triangles: &[[u32; 3]],
+        corners: &[u32],
+        attributes: Value,
+        asset: &Asset,
+    ) -> Vec<Value> {
+        let parts = asset.parts();
+        let names: Vec<String> =
+            parts.map_or_else(|| vec!["flatskin mesh".to_string()], |p| p.names().to_vec());
+        // (mesh, material) -> indices, in order of first appearance.
+        let mut groups: Vec<((u16, u16), Vec<u32>)> = Vec::new();
+        for t in 0..triangles.len() {
+            let id = parts.map_or((0, NO_MATERIAL), |p| {
+                (p.face_mesh()[t], p.face_material()[t])
+            });
+            let k = match groups.iter().position(|g| g.0 == id) {
+                Some(k) => k,
+                None => {
+                    groups.push((id, Vec::new()));
+                    groups.len() - 1
+                }
+            };
+            groups[k].1.extend_from_slice(&corners[3 * t..3 * t + 3]);
+        }
+        let mut meshes: Vec<Value> = Vec::new();
+        let mut mesh_of = vec![None; names.len()];
+        for ((mesh, material), indices) in groups {
+            let bytes = indices.iter().flat_map(|i| i.to_le_bytes()).collect();
+            let index = self.accessor(
+                bytes,
+                UNSIGNED_INT,
+                indices.len(),
+                "SCALAR",
+                Some(ELEMENT_ARRAY_BUFFER),
+                None,
+            );
+            let mut primitive = json!({"attributes": attributes, "indices": index, "mode": 4});
+            if material != NO_MATERIAL {
+                primitive["material"] = json!(material);
+            }
+            let k = *mesh_of[mesh as usize].get_or_insert_with(|| {
+                let name = names[mesh as usize].clone();
+                meshes.push(json!({"name": if name.is_empty() { format!("mesh {mesh}") } else { name }, "primitives": []}));
+                meshes.len() - 1
+            });
+            meshes[k]["primitives"]
+                .as_array_mut()
+                .expect("an array")
+                .push(primitive);
+        }
+        meshes
+    }
+
+    /// The asset's materials, textures, samplers and images (embedded in the buffer, or
+    /// by their relative paths), and the extensions they use.
+    fn materials(&mut self, asset: &Asset) {
+        let Some(doc) = asset
+            .materials()
+            .and_then(|m| serde_json::from_str::<Value>(m).ok())
+        else {
+            return;
+        };
+        let mut images = Vec::new();
+        for (i, image) in asset.images().iter().enumerate() {
+            let mut entry = match image.data() {
+                ImageData::Embedded(bytes) => {
+                    let view = self.view(bytes.clone());
+                    json!({"bufferView": view, "mimeType": image.mime()})
+                }
+                ImageData::External(uri) => json!({"uri": uri}),
+            };
+            let name = doc["images"][i]["name"].as_str().unwrap_or(image.name());
+            if !name.is_empty() {
+                entry["name"] = json!(name);
+            }
+            images.push(entry);
+        }
+        for key in ["materials", "textures", "samplers"] {
+            if let Some(a) = doc[key].as_array().filter(|a| !a.is_empty()) {
+                self.json[key] = json!(a);
+            }
+        }
+        if !images.is_empty() {
+            self.json["images"] = json!(images);
+        }
+        if let Some(used) = doc["extensionsUsed"].as_array().filter(|a| !a.is_empty()) {
+            self.json["extensionsUsed"] = json!(used);
+        }
     }
 
     /// The finished file.

@@ -100,7 +100,7 @@ pub struct PositionLayer {
     vertices: usize,
     frames: Vec<[i32; 3]>,
     anchors: Vec<Anchor>,
-    frames_per_group: usize,
+    spans: Vec<(usize, usize)>,
 }
 
 impl PositionLayer {
@@ -113,8 +113,32 @@ impl PositionLayer {
         anchors: Vec<Anchor>,
         frames_per_group: usize,
     ) -> Result<PositionLayer, PositionError> {
+        if frames_per_group == 0 {
+            return Err(PositionError::Grid("groups of 0 frames".into()));
+        }
+        let spans = crate::container::group_spans(anchors.len(), frames_per_group, &[]);
+        PositionLayer::in_groups(grid, vertices, frames, anchors, spans)
+    }
+
+    /// [`PositionLayer::new`] for the frame groups `spans` (`(first, count)`, covering the
+    /// frames in order; see [`crate::container::group_spans`]).
+    pub fn in_groups(
+        grid: Grid,
+        vertices: usize,
+        frames: Vec<[i32; 3]>,
+        anchors: Vec<Anchor>,
+        spans: Vec<(usize, usize)>,
+    ) -> Result<PositionLayer, PositionError> {
         let bad = |m: String| PositionError::Grid(m);
-        if vertices == 0 || frames.len() != vertices * anchors.len() || frames_per_group == 0 {
+        let covered = spans.iter().try_fold(0, |next, &(first, count)| {
+            (first == next && count > 0).then_some(first + count)
+        });
+        if covered != Some(anchors.len()) {
+            return Err(bad(
+                "frame groups that do not cover the frames in order".into()
+            ));
+        }
+        if vertices == 0 || frames.len() != vertices * anchors.len() {
             return Err(bad(format!(
                 "{} grid points for {} frames of {vertices} vertices",
                 frames.len(),
@@ -127,15 +151,17 @@ impl PositionLayer {
         {
             return Err(bad("a grid point beyond 2^24 steps".into()));
         }
-        for (p, a) in anchors.iter().enumerate() {
-            a.check(p % frames_per_group).map_err(bad)?;
+        for &(first, count) in &spans {
+            for k in 0..count {
+                anchors[first + k].check(k).map_err(bad)?;
+            }
         }
         Ok(PositionLayer {
             grid,
             vertices,
             frames,
             anchors,
-            frames_per_group,
+            spans,
         })
     }
 
@@ -159,9 +185,13 @@ impl PositionLayer {
     pub fn anchors(&self) -> &[Anchor] {
         &self.anchors
     }
-    /// The groups the anchors were chosen for.
+    /// The most frames of the groups the anchors were chosen for.
     pub fn frames_per_group(&self) -> usize {
-        self.frames_per_group
+        self.spans.iter().map(|s| s.1).max().unwrap_or(1)
+    }
+    /// The frame groups `(first, count)` the anchors were chosen for.
+    pub fn spans(&self) -> &[(usize, usize)] {
+        &self.spans
     }
     /// How many frames use each anchor mode (none, frame, linear, rig, rig motion).
     pub fn anchor_counts(&self) -> [usize; 5] {
@@ -187,13 +217,25 @@ pub fn choose_anchors(
     traversal: &Traversal,
     rig: Option<&[[i32; 3]]>,
 ) -> Vec<Anchor> {
+    let p = frames.len() / vertices.max(1);
+    let spans = crate::container::group_spans(p, frames_per_group, &[]);
+    choose_anchors_in(frames, vertices, &spans, traversal, rig)
+}
+
+/// [`choose_anchors`] for the frame groups `spans` (`(first, count)`).
+pub fn choose_anchors_in(
+    frames: &[[i32; 3]],
+    vertices: usize,
+    spans: &[(usize, usize)],
+    traversal: &Traversal,
+    rig: Option<&[[i32; 3]]>,
+) -> Vec<Anchor> {
     let n = vertices;
     let p = frames.len() / n.max(1);
     let stride = n.div_ceil(ESTIMATE_SAMPLES).max(1);
     let mut field = vec![[0i32; 3]; n];
     let mut anchors = Vec::with_capacity(p);
-    for first in (0..p).step_by(frames_per_group.max(1)) {
-        let count = frames_per_group.min(p - first);
+    for &(first, count) in spans {
         let group = &frames[first * n..(first + count) * n];
         for k in 0..count {
             let mut candidates = vec![Anchor::None];

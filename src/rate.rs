@@ -147,13 +147,7 @@ fn write(
     options: &EncodeOptions,
 ) -> Result<Vec<u8>, RateError> {
     let mut bytes = Vec::new();
-    container::encode(
-        &mut bytes,
-        rig,
-        &animation.timing,
-        &animation.triangles,
-        options,
-    )?;
+    container::encode_animation(&mut bytes, rig, None, animation, options)?;
     Ok(bytes)
 }
 
@@ -203,18 +197,11 @@ pub fn encode_positions(
             (RigData::Quantised(&alone), None)
         }
     };
-    let g = frames_per_group.max(1);
-    let anchors = layer::choose_anchors(&points, n, g, &traversal, rig_points.as_deref());
-    let layer = PositionLayer::new(grid, n, points, anchors, g)?;
+    let spans = container::group_spans(p, frames_per_group, &animation.asset().track_starts());
+    let anchors = layer::choose_anchors_in(&points, n, &spans, &traversal, rig_points.as_deref());
+    let layer = PositionLayer::in_groups(grid, n, points, anchors, spans)?;
     let mut bytes = Vec::new();
-    container::encode_layered(
-        &mut bytes,
-        rig,
-        Some(&layer),
-        &animation.timing,
-        &animation.triangles,
-        options,
-    )?;
+    container::encode_animation(&mut bytes, rig, Some(&layer), animation, options)?;
     measure(bytes, animation)
 }
 

@@ -14,6 +14,7 @@
 use std::collections::VecDeque;
 use std::io::{Read, Seek, SeekFrom};
 
+use crate::asset::{ATTR, Asset, AssetReader, IMAG, MATL, MESH, TRAK};
 use crate::chunk::{
     self, Chunk, FEND, Framer, GRUP, HEAD, INDX, PGRD, PGRP, REST, TOPO, TRIC, WGHT,
 };
@@ -287,6 +288,8 @@ pub struct StreamDecoder {
     /// The first error, reported once the frames before it are out.
     error: Option<DecodeError>,
     scratch: Vec<Affine>,
+    /// Tracks, meshes, attributes, materials and images (1.4), from the static part.
+    asset: AssetReader,
 }
 
 impl Default for StreamDecoder {
@@ -322,6 +325,7 @@ impl StreamDecoder {
             rig_end: None,
             error: None,
             scratch: Vec::new(),
+            asset: AssetReader::default(),
         }
     }
 
@@ -538,6 +542,7 @@ impl StreamDecoder {
                     self.stage = Stage::Groups;
                 }
             }
+            _ if self.asset.take(&c, self.version, h.frames(), t)? => {}
             _ => self.other(&c)?,
         }
         Ok(())
@@ -600,6 +605,20 @@ impl StreamDecoder {
                         self.expect_first
                     )));
                 }
+                if let Some(t) = self
+                    .asset
+                    .asset
+                    .tracks()
+                    .iter()
+                    .find(|t| first < t.first() && t.first() < first + count)
+                {
+                    return Err(c.malformed(format!(
+                        "group of frames {first}..{} crosses the start of track {:?} at frame {}",
+                        first + count,
+                        t.name(),
+                        t.first()
+                    )));
+                }
                 self.expect_first = first + count;
                 if let Some(seen) = &mut self.seen {
                     seen.push(IndexEntry {
@@ -660,7 +679,12 @@ impl StreamDecoder {
 
     /// Skips an ancillary chunk; refuses a misplaced known chunk or an unknown critical one.
     fn other(&self, c: &Chunk) -> Result<(), DecodeError> {
-        if [HEAD, REST, WGHT, GRUP, FEND, INDX, TRIC, TOPO, PGRD, PGRP].contains(&c.kind()) {
+        if [
+            HEAD, REST, WGHT, GRUP, FEND, INDX, TRIC, TOPO, PGRD, PGRP, TRAK, MESH, ATTR, MATL,
+            IMAG,
+        ]
+        .contains(&c.kind())
+        {
             Err(c.malformed("chunk out of order"))
         } else if c.is_critical() {
             Err(DecodeError::UnknownCritical {
@@ -708,6 +732,12 @@ impl StreamDecoder {
     /// Triangles, when the file carries them.
     pub fn triangles(&self) -> Option<&[[u32; 3]]> {
         self.triangles.as_deref()
+    }
+
+    /// Tracks, meshes, attributes, materials and images (1.4): complete once the rig is in
+    /// ([`StreamDecoder::has_rig`]); empty for older files.
+    pub fn asset(&self) -> &Asset {
+        &self.asset.asset
     }
 
     /// True when the file has a position layer (`PGRD`, known once the rig is in): its frames
@@ -1030,6 +1060,11 @@ impl<R: Read> Decoder<R> {
     /// The weights in the file's own layout (see [`StreamDecoder::weights`]).
     pub fn weights(&self) -> Weights<'_> {
         self.core.weights()
+    }
+
+    /// Tracks, meshes, attributes, materials and images (1.4; empty for older files).
+    pub fn asset(&self) -> &Asset {
+        self.core.asset()
     }
 
     /// Triangles, when the file carries them.

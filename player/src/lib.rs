@@ -5,6 +5,8 @@
 //!
 //! The modules follow the format (`format-spec.md`, normative):
 //!
+//! - [`asset`]: what a file carries besides the rig (1.4): tracks, meshes, face-varying
+//!   attributes, materials and images;
 //! - [`header`]: signature, version rule, `HEAD`, the format's limits;
 //! - [`chunk`]: chunk framing and CRCs, pushed or pulled;
 //! - [`stream`]: compressed payloads and integer streams; [`varint`]: their integers;
@@ -41,6 +43,7 @@
 // Index loops read like the equations in numeric code.
 #![allow(clippy::needless_range_loop)]
 
+pub mod asset;
 pub mod chunk;
 pub mod coding;
 pub mod decoder;
@@ -51,6 +54,7 @@ pub mod skinning;
 pub mod stream;
 pub mod varint;
 
+pub use asset::{Asset, Attribute, AttributeKind, Image, ImageData, Parts, Track, TrackTiming};
 pub use coding::CodingError;
 pub use decoder::{Decoder, IndexEntry, Limits, Next, StreamDecoder};
 pub use error::DecodeError;

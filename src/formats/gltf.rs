@@ -20,10 +20,14 @@
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Matrix4, Quaternion, UnitQuaternion, Vector3, Vector4};
-use serde_json::Value;
+use serde_json::{Value, json};
 
 use super::{FormatError, LoadedCache, Problem, SceneMesh, UpAxis, choose_mesh, invalid, io_err};
 use crate::animation::{Cache, Timing};
+use crate::player::CodingError;
+use crate::player::asset::{
+    Asset, Attribute, AttributeKind, Image, NO_MATERIAL, Parts, Track, TrackTiming,
+};
 
 /// Files larger than this are refused (glTF files are loaded whole, as their format intends).
 const MAX_FILE: u64 = 1 << 34;
@@ -510,16 +514,929 @@ impl Trs {
     }
 }
 
-/// Reads a glTF 2.0 file's mesh animation (see the module documentation).
+/// A mesh node's glTF vertices (every triangle primitive's, one after the other), before
+/// welding.
+struct NodeMesh {
+    node: usize,
+    name: String,
+    base: Vec<[f32; 3]>,
+    targets: Vec<Vec<[f32; 3]>>,
+    /// Eight (joint, weight) slots a vertex, when the node is skinned.
+    skin: Option<(usize, Vec<[u32; 8]>, Vec<[f32; 8]>)>,
+    default_weights: Vec<f32>,
+    /// Triangles over the node's vertices, with their glTF material.
+    triangles: Vec<[u32; 3]>,
+    materials: Vec<Option<usize>>,
+    /// Per-vertex attributes: glTF name, kind, components, values.
+    attributes: Vec<(String, AttributeKind, usize, Vec<f32>)>,
+}
+
+impl NodeMesh {
+    /// Identical for two vertices whose every frame is the same point: base position,
+    /// morph deltas and skin, bit for bit.
+    fn weld_key(&self, v: usize) -> Vec<u32> {
+        let mut key: Vec<u32> = self.base[v].iter().map(|x| x.to_bits()).collect();
+        for t in &self.targets {
+            key.extend(t[v].iter().map(|x| x.to_bits()));
+        }
+        if let Some((_, j, w)) = &self.skin {
+            key.extend(j[v]);
+            key.extend(w[v].iter().map(|x| x.to_bits()));
+        }
+        key
+    }
+
+    /// The most joints with a weight above 0 at any vertex.
+    fn influences(&self) -> usize {
+        self.skin.as_ref().map_or(0, |(_, _, w)| {
+            w.iter()
+                .map(|row| row.iter().filter(|&&x| x > 0.0).count())
+                .max()
+                .unwrap_or(0)
+        })
+    }
+}
+
+/// What a vertex attribute of this name is.
+fn attribute_kind(name: &str) -> Option<AttributeKind> {
+    if name.starts_with("TEXCOORD_") {
+        Some(AttributeKind::TexCoord)
+    } else if name.starts_with("COLOR_") {
+        Some(AttributeKind::Color)
+    } else if name == "NORMAL" {
+        Some(AttributeKind::Normal)
+    } else {
+        None
+    }
+}
+
+/// Node `node`'s mesh: positions, morph targets, skin, triangles, materials and attributes.
+fn load_node_mesh(doc: &Document, node: usize, name: String) -> Result<NodeMesh, FormatError> {
+    let path = doc.path.as_path();
+    let n_json = &doc.json["nodes"][node];
+    let mesh = &doc.json["meshes"][n_json["mesh"].as_u64().unwrap_or(0) as usize];
+    let skin_index = n_json["skin"].as_u64().map(|s| s as usize);
+    let mut m = NodeMesh {
+        node,
+        name,
+        base: Vec::new(),
+        targets: Vec::new(),
+        skin: skin_index.map(|s| (s, Vec::new(), Vec::new())),
+        default_weights: Vec::new(),
+        triangles: Vec::new(),
+        materials: Vec::new(),
+        attributes: Vec::new(),
+    };
+    let prims = mesh["primitives"].as_array().cloned().unwrap_or_default();
+    for (pi, prim) in prims.iter().enumerate() {
+        let mode = prim["mode"].as_u64().unwrap_or(4);
+        if mode != 4 {
+            return Err(unsupported(
+                path,
+                format!(
+                    "primitive {pi} of {} has mode {mode}; flatskin reads triangles (4)",
+                    m.name
+                ),
+            ));
+        }
+        let first = m.base.len();
+        let p = doc.floats(&prim["attributes"]["POSITION"], 3)?;
+        let n = p.len() / 3;
+        m.base.extend(p.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
+        load_targets(doc, &mut m, prim, pi, n)?;
+        if let Some((_, joints, weights)) = &mut m.skin {
+            load_skin(doc, prim, pi, n, joints, weights)?;
+        }
+        load_attributes(doc, &mut m, prim, pi, first, n)?;
+        let material = prim["material"].as_u64().map(|x| x as usize);
+        let before = m.triangles.len();
+        match prim.get("indices") {
+            Some(ix) => {
+                let ix = doc.integers(ix, 1)?;
+                for t in ix.chunks_exact(3) {
+                    if t.iter().any(|&i| i as usize >= n) {
+                        return Err(
+                            doc.bad(format!("primitive {pi}: an index past its {n} vertices"))
+                        );
+                    }
+                    let f = first as u32;
+                    m.triangles.push([f + t[0], f + t[1], f + t[2]]);
+                }
+            }
+            None => {
+                for t in 0..n / 3 {
+                    let t = (first + 3 * t) as u32;
+                    m.triangles.push([t, t + 1, t + 2]);
+                }
+            }
+        }
+        m.materials
+            .extend(std::iter::repeat_n(material, m.triangles.len() - before));
+    }
+    if m.base.is_empty() {
+        return Err(unsupported(path, format!("{} has no vertices", m.name)));
+    }
+    // A primitive without an attribute the others have gets zeros for it.
+    let total = m.base.len();
+    for a in &mut m.attributes {
+        a.3.resize(total * a.2, 0.0);
+    }
+    m.default_weights = n_json["weights"]
+        .as_array()
+        .or(mesh["weights"].as_array())
+        .map(|w| w.iter().map(|x| x.as_f64().unwrap_or(0.0) as f32).collect())
+        .unwrap_or_else(|| vec![0.0; m.targets.len()]);
+    Ok(m)
+}
+
+fn load_targets(
+    doc: &Document,
+    m: &mut NodeMesh,
+    prim: &Value,
+    pi: usize,
+    n: usize,
+) -> Result<(), FormatError> {
+    let tgts = prim["targets"].as_array().cloned().unwrap_or_default();
+    if pi == 0 {
+        m.targets = vec![Vec::new(); tgts.len()];
+    } else if tgts.len() != m.targets.len() {
+        return Err(doc.bad(format!(
+            "primitive {pi} has another number of morph targets"
+        )));
+    }
+    for (k, t) in tgts.iter().enumerate() {
+        let d = if t.get("POSITION").is_some() {
+            doc.floats(&t["POSITION"], 3)?
+        } else {
+            vec![0.0; 3 * n]
+        };
+        if d.len() != 3 * n {
+            return Err(doc.bad(format!("morph target {k} of primitive {pi}: wrong count")));
+        }
+        m.targets[k].extend(d.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
+    }
+    Ok(())
+}
+
+fn load_skin(
+    doc: &Document,
+    prim: &Value,
+    pi: usize,
+    n: usize,
+    joints: &mut Vec<[u32; 8]>,
+    weights: &mut Vec<[f32; 8]>,
+) -> Result<(), FormatError> {
+    let mut j = vec![[0u32; 8]; n];
+    let mut w = vec![[0f32; 8]; n];
+    let attributes = &prim["attributes"];
+    for set in 0..2 {
+        let (jk, wk) = (format!("JOINTS_{set}"), format!("WEIGHTS_{set}"));
+        if attributes.get(&jk).is_none() {
+            continue;
+        }
+        let jj = doc.integers(&attributes[&jk], 4)?;
+        let ww = doc.floats(&attributes[&wk], 4)?;
+        if jj.len() != 4 * n || ww.len() != 4 * n {
+            return Err(doc.bad(format!("primitive {pi}: {jk}/{wk} counts")));
+        }
+        for v in 0..n {
+            for c in 0..4 {
+                j[v][4 * set + c] = jj[4 * v + c];
+                w[v][4 * set + c] = ww[4 * v + c];
+            }
+        }
+    }
+    if attributes.get("JOINTS_2").is_some() {
+        return Err(unsupported(
+            &doc.path,
+            "more than 8 joint influences (JOINTS_2)",
+        ));
+    }
+    joints.extend(j);
+    weights.extend(w);
+    Ok(())
+}
+
+/// Appends primitive `pi`'s UV sets, colours and normals (its `n` vertices from `first`).
+fn load_attributes(
+    doc: &Document,
+    m: &mut NodeMesh,
+    prim: &Value,
+    pi: usize,
+    first: usize,
+    n: usize,
+) -> Result<(), FormatError> {
+    let Some(attributes) = prim["attributes"].as_object() else {
+        return Ok(());
+    };
+    let mut names: Vec<&String> = attributes.keys().collect();
+    names.sort();
+    for name in names {
+        let Some(kind) = attribute_kind(name) else {
+            continue;
+        };
+        let accessor =
+            &doc.json["accessors"][attributes[name].as_u64().unwrap_or(u64::MAX) as usize];
+        let components = match accessor["type"].as_str() {
+            Some("VEC2") => 2,
+            Some("VEC3") => 3,
+            Some("VEC4") => 4,
+            other => {
+                return Err(doc.bad(format!("primitive {pi}: {name} of type {other:?}")));
+            }
+        };
+        let values = doc.floats(&attributes[name], components)?;
+        if values.len() != n * components {
+            return Err(doc.bad(format!(
+                "primitive {pi} of {}: {name} has {} values for its {n} vertices",
+                m.name,
+                values.len() / components
+            )));
+        }
+        let slot = match m.attributes.iter().position(|a| &a.0 == name) {
+            Some(k) if m.attributes[k].2 == components => k,
+            Some(_) => {
+                return Err(doc.bad(format!(
+                    "primitive {pi} of {}: {name} with {components} components, another primitive's has {}",
+                    m.name,
+                    m.attributes.iter().find(|a| &a.0 == name).map_or(0, |a| a.2)
+                )));
+            }
+            None => {
+                m.attributes
+                    .push((name.clone(), kind, components, Vec::new()));
+                m.attributes.len() - 1
+            }
+        };
+        let a = &mut m.attributes[slot].3;
+        a.resize(first * components, 0.0);
+        a.extend_from_slice(&values);
+    }
+    Ok(())
+}
+
+/// A chosen animation's channels and the union of their key times.
+struct TrackChannels {
+    name: String,
+    channels: Vec<Channel>,
+    keys: Vec<f32>,
+}
+
+/// The channels of animations `chosen`, each morph-weights channel as wide as the mesh of
+/// the node it targets.
+fn track_channels(
+    doc: &Document,
+    chosen: &[usize],
+    name: String,
+) -> Result<TrackChannels, FormatError> {
+    let json = &doc.json;
+    let nodes = json["nodes"].as_array().map_or(0, Vec::len);
+    let targets_of = |node: usize| -> usize {
+        json["nodes"][node]["mesh"]
+            .as_u64()
+            .and_then(|m| json["meshes"][m as usize]["primitives"][0]["targets"].as_array())
+            .map_or(0, Vec::len)
+    };
+    let mut channels = Vec::new();
+    let mut keys: Vec<f32> = Vec::new();
+    for &a in chosen {
+        let animation = &json["animations"][a];
+        let samplers = animation["samplers"]
+            .as_array()
+            .cloned()
+            .unwrap_or_default();
+        for (ci, c) in animation["channels"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .enumerate()
+        {
+            let Some(target) = c["target"]["node"].as_u64().map(|t| t as usize) else {
+                continue;
+            };
+            if target >= nodes {
+                return Err(doc.bad(format!(
+                    "animation {name:?}, channel {ci}: node {target} does not exist"
+                )));
+            }
+            let path_name = c["target"]["path"].as_str().unwrap_or("").to_string();
+            let width = match path_name.as_str() {
+                "translation" | "scale" => 3,
+                "rotation" => 4,
+                "weights" => targets_of(target).max(1),
+                _ => continue,
+            };
+            let s = c["sampler"]
+                .as_u64()
+                .and_then(|s| samplers.get(s as usize))
+                .ok_or_else(|| doc.bad(format!("animation {name:?}, channel {ci}: no sampler")))?;
+            let times = doc.floats(&s["input"], 1)?;
+            let interpolation = s["interpolation"].as_str().unwrap_or("LINEAR").to_string();
+            let per_key = if interpolation == "CUBICSPLINE" { 3 } else { 1 };
+            let components = if path_name == "weights" { 1 } else { width };
+            let values = doc.floats(&s["output"], components)?;
+            if times.is_empty() || values.len() != times.len() * per_key * width {
+                return Err(doc.bad(format!(
+                    "animation {name:?}, channel {ci}: {} keys but {} values for {width} a key",
+                    times.len(),
+                    values.len()
+                )));
+            }
+            if times.iter().any(|t| !t.is_finite()) || times.windows(2).any(|w| w[1] < w[0]) {
+                return Err(doc.bad(format!(
+                    "animation {name:?}, channel {ci}: key times not increasing"
+                )));
+            }
+            keys.extend_from_slice(&times);
+            channels.push(Channel {
+                node: target,
+                path: path_name,
+                times,
+                values,
+                width,
+                interpolation,
+            });
+        }
+    }
+    keys.sort_by(f32::total_cmp);
+    keys.dedup_by(|a, b| (*a - *b).abs() <= 1e-6 * a.abs().max(1.0));
+    if keys.is_empty() {
+        return Err(unsupported(
+            &doc.path,
+            format!("animation {name:?} has no keys: a track needs at least one"),
+        ));
+    }
+    Ok(TrackChannels {
+        name,
+        channels,
+        keys,
+    })
+}
+
+/// The node tree's rest transforms and parents, for global matrices at any time.
+struct Scene {
+    parent: Vec<Option<usize>>,
+    rest: Vec<Trs>,
+}
+
+impl Scene {
+    fn of(doc: &Document) -> Scene {
+        let nodes = doc.json["nodes"].as_array().cloned().unwrap_or_default();
+        let mut parent = vec![None; nodes.len()];
+        for (i, n) in nodes.iter().enumerate() {
+            for c in n["children"].as_array().into_iter().flatten() {
+                if let Some(c) = c.as_u64().filter(|&c| (c as usize) < nodes.len()) {
+                    parent[c as usize] = Some(i);
+                }
+            }
+        }
+        Scene {
+            parent,
+            rest: nodes.iter().map(Trs::of).collect(),
+        }
+    }
+
+    /// Node `i`'s global matrix under the transforms `trs`.
+    fn global(
+        &self,
+        doc: &Document,
+        trs: &[Trs],
+        mut i: usize,
+    ) -> Result<Matrix4<f32>, FormatError> {
+        let mut m = trs[i].matrix();
+        let mut depth = 0;
+        while let Some(p) = self.parent[i] {
+            m = trs[p].matrix() * m;
+            i = p;
+            depth += 1;
+            if depth > trs.len() {
+                return Err(doc.bad("the node hierarchy has a loop"));
+            }
+        }
+        Ok(m)
+    }
+
+    /// True when node `i` or one of its ancestors is moved by a channel of `channels`.
+    fn moved(&self, channels: &[&Channel], mut i: usize) -> bool {
+        for _ in 0..=self.rest.len() {
+            if channels.iter().any(|c| c.node == i && c.path != "weights") {
+                return true;
+            }
+            match self.parent[i] {
+                Some(p) => i = p,
+                None => return false,
+            }
+        }
+        false
+    }
+}
+
+/// A skin's joints and their inverse bind matrices.
+fn skin_joints(
+    doc: &Document,
+    skin: usize,
+) -> Result<(Vec<usize>, Vec<Matrix4<f32>>), FormatError> {
+    let nodes = doc.json["nodes"].as_array().map_or(0, Vec::len);
+    let skin = &doc.json["skins"][skin];
+    let j: Vec<usize> = skin["joints"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(|j| j.as_u64().map(|j| j as usize).filter(|&j| j < nodes))
+        .collect::<Option<_>>()
+        .ok_or_else(|| doc.bad("a skin joint is not a node"))?;
+    let ibm = match skin.get("inverseBindMatrices") {
+        Some(a) => doc
+            .floats(a, 16)?
+            .chunks_exact(16)
+            .map(Matrix4::from_column_slice)
+            .collect(),
+        None => vec![Matrix4::identity(); j.len()],
+    };
+    if ibm.len() != j.len() {
+        return Err(doc.bad("the skin's inverse bind matrices do not match its joints"));
+    }
+    Ok((j, ibm))
+}
+
+/// The welded vertices: for every node's glTF vertex its welded index, and for every welded
+/// vertex one (node, vertex) it stands for.
+struct Weld {
+    of: Vec<Vec<u32>>,
+    representative: Vec<(usize, usize)>,
+}
+
+fn weld(meshes: &[NodeMesh]) -> Weld {
+    let mut of = Vec::with_capacity(meshes.len());
+    let mut representative = Vec::new();
+    for (k, m) in meshes.iter().enumerate() {
+        let mut seen: std::collections::HashMap<Vec<u32>, u32> = Default::default();
+        of.push(
+            (0..m.base.len())
+                .map(|v| {
+                    *seen.entry(m.weld_key(v)).or_insert_with(|| {
+                        representative.push((k, v));
+                        (representative.len() - 1) as u32
+                    })
+                })
+                .collect(),
+        );
+    }
+    Weld { of, representative }
+}
+
+/// The positions of every welded vertex at time `t` of `track` (rest: the bind pose, when
+/// `track` is `None`).
+fn evaluate(
+    doc: &Document,
+    scene: &Scene,
+    meshes: &[NodeMesh],
+    skins: &[(usize, Vec<usize>, Vec<Matrix4<f32>>)],
+    weld: &Weld,
+    track: Option<(&TrackChannels, f32)>,
+    out: &mut Vec<[f32; 3]>,
+) -> Result<(), FormatError> {
+    let mut trs = scene.rest.clone();
+    let mut morph: Vec<Vec<f32>> = meshes.iter().map(|m| m.default_weights.clone()).collect();
+    if let Some((track, t)) = track {
+        for c in &track.channels {
+            let v = c.sample(t);
+            let r = &mut trs[c.node];
+            match c.path.as_str() {
+                "translation" => r.t = Vector3::new(v[0], v[1], v[2]),
+                "scale" => r.s = Vector3::new(v[0], v[1], v[2]),
+                "rotation" => {
+                    r.r = UnitQuaternion::from_quaternion(Quaternion::new(v[3], v[0], v[1], v[2]))
+                }
+                _ => {
+                    for (k, m) in meshes.iter().enumerate() {
+                        if m.node == c.node {
+                            morph[k] = v.clone();
+                        }
+                    }
+                }
+            }
+            if c.path != "weights" {
+                r.matrix = None;
+            }
+        }
+    }
+    let mut skinning = Vec::with_capacity(skins.len());
+    for (s, joints, ibm) in skins {
+        let m: Vec<Matrix4<f32>> = match track {
+            // At rest the skin is at its bind pose: every joint matrix is the identity.
+            None => vec![Matrix4::identity(); joints.len()],
+            Some(_) => joints
+                .iter()
+                .zip(ibm)
+                .map(|(&j, ibm)| scene.global(doc, &trs, j).map(|g| g * ibm))
+                .collect::<Result<_, _>>()?,
+        };
+        skinning.push((*s, m));
+    }
+    let node_matrices: Vec<Matrix4<f32>> = meshes
+        .iter()
+        .map(|m| scene.global(doc, &trs, m.node))
+        .collect::<Result<_, _>>()?;
+    for &(k, v) in &weld.representative {
+        let m = &meshes[k];
+        let mut p = Vector3::new(m.base[v][0], m.base[v][1], m.base[v][2]);
+        for (t, target) in m.targets.iter().enumerate() {
+            let w = morph[k].get(t).copied().unwrap_or(0.0);
+            p += w * Vector3::new(target[v][0], target[v][1], target[v][2]);
+        }
+        let h = Vector4::new(p.x, p.y, p.z, 1.0);
+        let q = match &m.skin {
+            Some((s, joints, weights)) => {
+                let matrices = &skinning.iter().find(|x| x.0 == *s).expect("skin loaded").1;
+                let mut b = Matrix4::zeros();
+                for c in 0..8 {
+                    let w = weights[v][c];
+                    if w != 0.0 {
+                        b += matrices[joints[v][c] as usize] * w;
+                    }
+                }
+                b * h
+            }
+            None => node_matrices[k] * h,
+        };
+        out.push([q.x, q.y, q.z]);
+    }
+    Ok(())
+}
+
+/// The animations to read as tracks: every one (each a track), the one `animation` names,
+/// or with `"all"` every one played together as one track.
+fn chosen_tracks(
+    doc: &Document,
+    animation: Option<&str>,
+) -> Result<Vec<(String, Vec<usize>)>, FormatError> {
+    let count = doc.json["animations"].as_array().map_or(0, Vec::len);
+    if count == 0 {
+        return Err(unsupported(&doc.path, "no animation: nothing moves"));
+    }
+    let name_of = |i: usize| {
+        doc.json["animations"][i]["name"]
+            .as_str()
+            .filter(|n| !n.is_empty())
+            .map_or_else(|| format!("animation {i}"), str::to_string)
+    };
+    Ok(match animation {
+        None => {
+            let mut tracks: Vec<(String, Vec<usize>)> = Vec::new();
+            for i in 0..count {
+                let mut name = name_of(i);
+                if tracks.iter().any(|t| t.0 == name) {
+                    name = format!("{name} ({i})");
+                }
+                tracks.push((name, vec![i]));
+            }
+            tracks
+        }
+        Some("all") => vec![("all".to_string(), (0..count).collect())],
+        Some(a) => {
+            let i = (0..count)
+                .find(|&i| name_of(i) == a || a.parse() == Ok(i))
+                .ok_or_else(|| {
+                    unsupported(
+                        &doc.path,
+                        format!(
+                            "no animation {a:?}; the file has {} (or say all)",
+                            (0..count).map(name_of).collect::<Vec<_>>().join(", ")
+                        ),
+                    )
+                })?;
+            vec![(name_of(i), vec![i])]
+        }
+    })
+}
+
+/// Key times as a track's timing: evenly spaced keys (within a ten-thousandth of their step,
+/// or the times' own f32 rounding) keep a rate, a whole number of frames a second when they
+/// are within rounding of one; any others are kept, every one.
+fn track_timing(keys: &[f32]) -> TrackTiming {
+    let n = keys.len();
+    if n >= 2 {
+        let dt = (keys[n - 1] as f64 - keys[0] as f64) / (n - 1) as f64;
+        let even = keys.iter().enumerate().all(|(k, &t)| {
+            let expected = keys[0] as f64 + k as f64 * dt;
+            (t as f64 - expected).abs() <= 1e-4 * dt + 4.0 * (t.abs() as f64) * f32::EPSILON as f64
+        });
+        if even && dt > 0.0 {
+            let fps = 1.0 / dt;
+            let fps = if (fps - fps.round()).abs() < 1e-3 * fps {
+                fps.round()
+            } else {
+                fps
+            };
+            return TrackTiming::Uniform {
+                fps: fps as f32,
+                start: keys[0],
+            };
+        }
+        return TrackTiming::Times(keys.to_vec());
+    }
+    TrackTiming::Uniform {
+        fps: DEFAULT_FPS,
+        start: keys[0],
+    }
+}
+
+/// Frames per second of a track whose single key gives no rate.
+const DEFAULT_FPS: f32 = 24.0;
+
+/// The whole animation's timing (what PC2 and MDD writers keep): the first track's rate, or
+/// every key time when the file is one track with uneven keys.
+fn animation_timing(tracks: &[Track]) -> Timing {
+    match tracks[0].timing() {
+        TrackTiming::Uniform { fps, start } => Timing {
+            start_frame: start * fps,
+            sample_rate: 1.0,
+            fps: *fps,
+            frame_times: None,
+        },
+        TrackTiming::Times(t) => {
+            let rate = (t.len() - 1).max(1) as f32 / (t[t.len() - 1] - t[0]).max(f32::EPSILON);
+            Timing {
+                start_frame: t[0] * rate,
+                sample_rate: 1.0,
+                fps: rate,
+                frame_times: (tracks.len() == 1).then(|| t.clone()),
+            }
+        }
+    }
+}
+
+/// Per-corner attributes of the welded asset: each glTF vertex attribute name becomes one
+/// face-varying attribute, its distinct values (bit for bit) indexed by every corner. A node
+/// without it gets zeros.
+fn corner_attributes(meshes: &[NodeMesh]) -> Result<Vec<Attribute>, CodingError> {
+    let mut names: Vec<(String, AttributeKind, usize)> = Vec::new();
+    for m in meshes {
+        for a in &m.attributes {
+            if !names.iter().any(|n| n.0 == a.0) {
+                names.push((a.0.clone(), a.1, a.2));
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for (name, kind, components) in names {
+        let mut values: Vec<f32> = Vec::new();
+        let mut index: std::collections::HashMap<Vec<u32>, u32> = Default::default();
+        let mut corners = Vec::new();
+        for m in meshes {
+            let a = m
+                .attributes
+                .iter()
+                .find(|a| a.0 == name && a.2 == components);
+            for tri in &m.triangles {
+                for &v in tri {
+                    let value: Vec<f32> = match a {
+                        Some(a) => {
+                            a.3[v as usize * components..(v as usize + 1) * components].to_vec()
+                        }
+                        None => vec![0.0; components],
+                    };
+                    let key: Vec<u32> = value.iter().map(|x| x.to_bits()).collect();
+                    let i = *index.entry(key).or_insert_with(|| {
+                        values.extend_from_slice(&value);
+                        (values.len() / components - 1) as u32
+                    });
+                    corners.push(i);
+                }
+            }
+        }
+        out.push(Attribute::new(kind, name, components, values, corners)?);
+    }
+    Ok(out)
+}
+
+/// The materials document (glTF's own `materials`, `textures`, `samplers` and `images`, the
+/// material extensions it uses) and the images' bytes.
+fn materials_of(doc: &Document) -> Result<(Option<String>, Vec<Image>), FormatError> {
+    let json = &doc.json;
+    let materials = json["materials"].as_array().cloned().unwrap_or_default();
+    let mut images = Vec::new();
+    let mut described = Vec::new();
+    for (i, im) in json["images"].as_array().into_iter().flatten().enumerate() {
+        let name = im["name"].as_str().unwrap_or("").to_string();
+        let bad = |e: CodingError| {
+            invalid(
+                &doc.path,
+                Problem::Unsupported {
+                    format: "glTF",
+                    detail: format!("image {i}: {}", e.problem),
+                },
+            )
+        };
+        let image = if let Some(view) = im["bufferView"].as_u64() {
+            let (bytes, _) = doc.view(view, 0)?;
+            Image::embedded(name, bytes.to_vec()).map_err(bad)?
+        } else if let Some(uri) = im["uri"].as_str() {
+            if uri.starts_with("data:") {
+                let comma = uri.find(',').unwrap_or(uri.len());
+                let bytes = base64_decode(&uri[comma + 1..])
+                    .ok_or_else(|| doc.bad(format!("image {i}: bad base64")))?;
+                Image::embedded(name, bytes).map_err(bad)?
+            } else {
+                let file = doc
+                    .path
+                    .parent()
+                    .unwrap_or(Path::new("."))
+                    .join(percent_decode(uri));
+                match std::fs::read(&file) {
+                    Ok(bytes) => Image::embedded(name, bytes).map_err(bad)?,
+                    Err(_) => Image::external(name, im["mimeType"].as_str().unwrap_or(""), uri)
+                        .map_err(bad)?,
+                }
+            }
+        } else {
+            return Err(doc.bad(format!("image {i} has neither a buffer view nor a uri")));
+        };
+        described.push(json!({"name": image.name(), "mimeType": image.mime()}));
+        images.push(image);
+    }
+    if materials.is_empty() && images.is_empty() {
+        return Ok((None, images));
+    }
+    let used: Vec<Value> = json["extensionsUsed"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter(|e| {
+            e.as_str().is_some_and(|e| {
+                e.starts_with("KHR_materials_")
+                    || e.starts_with("KHR_texture_")
+                    || e.starts_with("EXT_texture_")
+            })
+        })
+        .cloned()
+        .collect();
+    let mut document = json!({
+        "materials": materials,
+        "textures": json["textures"].as_array().cloned().unwrap_or_default(),
+        "samplers": json["samplers"].as_array().cloned().unwrap_or_default(),
+        "images": described,
+    });
+    if !used.is_empty() {
+        document["extensionsUsed"] = json!(used);
+    }
+    Ok((Some(document.to_string()), images))
+}
+
+/// What a reader saw of a skin: the most influences of a vertex and the joints.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SkinSummary {
+    /// The most joints with a weight above zero at one vertex.
+    pub influences: usize,
+    /// Joints of the skins the asset's meshes use.
+    pub joints: usize,
+}
+
+/// Reads a glTF 2.0 file's animated meshes as one asset (see the module documentation).
 ///
-/// `animation` picks the animation by name or index, or `"all"` to play every one together;
-/// `None` plays the first.
+/// `object` picks one mesh node (its name or its mesh's); `None` takes every node that
+/// deforms (skinned, morphed by an animation, or moved by an animated node). `animation`
+/// picks one animation by name or index, or `"all"` to play every one together as one track;
+/// `None` reads every animation as a track.
 pub fn read_gltf(
     path: &Path,
     object: Option<&str>,
     animation: Option<&str>,
 ) -> Result<LoadedCache, FormatError> {
     let doc = Document::open(path)?;
+    let scene = Scene::of(&doc);
+    let tracks: Vec<TrackChannels> = chosen_tracks(&doc, animation)?
+        .into_iter()
+        .map(|(name, chosen)| track_channels(&doc, &chosen, name))
+        .collect::<Result<_, _>>()?;
+    let all_channels: Vec<&Channel> = tracks.iter().flat_map(|t| &t.channels).collect();
+    let (chosen, mut notes) = chosen_nodes(&doc, &scene, &all_channels, object)?;
+    let meshes: Vec<NodeMesh> = chosen
+        .into_iter()
+        .map(|(node, name)| load_node_mesh(&doc, node, name))
+        .collect::<Result<_, _>>()?;
+    let mut skins = Vec::new();
+    for m in &meshes {
+        if let Some((s, joints, _)) = &m.skin
+            && !skins
+                .iter()
+                .any(|x: &(usize, Vec<usize>, Vec<Matrix4<f32>>)| x.0 == *s)
+        {
+            let (j, ibm) = skin_joints(&doc, *s)?;
+            if joints.iter().flatten().any(|&k| k as usize >= j.len()) {
+                return Err(doc.bad("a vertex names a joint the skin does not have"));
+            }
+            skins.push((*s, j, ibm));
+        }
+    }
+    let weld = weld(&meshes);
+    let n = weld.representative.len();
+    let mut rest = Vec::with_capacity(n);
+    evaluate(&doc, &scene, &meshes, &skins, &weld, None, &mut rest)?;
+    let frames: usize = tracks.iter().map(|t| t.keys.len()).sum();
+    let mut positions = Vec::with_capacity(n * frames);
+    let mut stored = Vec::with_capacity(tracks.len());
+    for t in &tracks {
+        let first = positions.len() / n;
+        for &key in &t.keys {
+            evaluate(
+                &doc,
+                &scene,
+                &meshes,
+                &skins,
+                &weld,
+                Some((t, key)),
+                &mut positions,
+            )?;
+        }
+        let track = Track::new(t.name.clone(), first, t.keys.len(), track_timing(&t.keys))
+            .map_err(|e| doc.bad(e.to_string()))?;
+        stored.push(track);
+    }
+    let triangles: Vec<[u32; 3]> = meshes
+        .iter()
+        .zip(&weld.of)
+        .flat_map(|(m, of)| m.triangles.iter().map(move |t| t.map(|v| of[v as usize])))
+        .collect();
+    let asset = asset_of(&doc, &meshes, stored, frames, triangles.len())?;
+    if tracks.len() > 1 {
+        notes.push(format!(
+            "{}: read {} tracks ({}); --animation NAME reads one",
+            path.display(),
+            tracks.len(),
+            tracks
+                .iter()
+                .map(|t| t.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+    }
+    let skin = (!skins.is_empty()).then(|| SkinSummary {
+        influences: meshes.iter().map(NodeMesh::influences).max().unwrap_or(0),
+        joints: skins.iter().map(|s| s.1.len()).sum(),
+    });
+    let cache = Cache {
+        vertices: n,
+        positions,
+        timing: animation_timing(asset.tracks()),
+    };
+    let mut loaded = LoadedCache::scene(path, cache, triangles, notes, UpAxis::Y)?;
+    if let Some(m) = &mut loaded.first_mesh {
+        m.positions = rest;
+    }
+    loaded.asset = asset;
+    loaded.skin = skin;
+    Ok(loaded)
+}
+
+/// The asset's tracks, meshes with their faces' materials, attributes, materials and images.
+fn asset_of(
+    doc: &Document,
+    meshes: &[NodeMesh],
+    tracks: Vec<Track>,
+    frames: usize,
+    triangles: usize,
+) -> Result<Asset, FormatError> {
+    let bad = |e: CodingError| doc.bad(e.to_string());
+    let (materials, images) = materials_of(doc)?;
+    let material_count = doc.json["materials"].as_array().map_or(0, Vec::len);
+    let mut names = Vec::new();
+    let (mut face_mesh, mut face_material) = (Vec::new(), Vec::new());
+    for (k, m) in meshes.iter().enumerate() {
+        names.push(m.name.chars().take(64).collect());
+        face_mesh.extend(std::iter::repeat_n(k as u16, m.triangles.len()));
+        for &mat in &m.materials {
+            face_material.push(match mat {
+                Some(i) if i < material_count => i as u16,
+                Some(i) => return Err(doc.bad(format!("{}: material {i} does not exist", m.name))),
+                None => NO_MATERIAL,
+            });
+        }
+    }
+    let parts = Parts::new(names, material_count, face_mesh, face_material).map_err(bad)?;
+    let attributes = corner_attributes(meshes).map_err(bad)?;
+    Asset::new(
+        tracks,
+        Some(parts),
+        attributes,
+        materials,
+        images,
+        frames,
+        triangles,
+    )
+    .map_err(bad)
+}
+
+/// The mesh nodes to read: the one `object` names, else every node that deforms under
+/// `channels` (skinned, morphed, or moved by an animated node), with a note naming the
+/// still ones left out; when none deforms, the largest.
+fn chosen_nodes(
+    doc: &Document,
+    scene: &Scene,
+    channels: &[&Channel],
+    object: Option<&str>,
+) -> Result<(Vec<(usize, String)>, Vec<String>), FormatError> {
     let json = &doc.json;
     let nodes = json["nodes"].as_array().cloned().unwrap_or_default();
     let meshes = json["meshes"].as_array().cloned().unwrap_or_default();
@@ -547,7 +1464,7 @@ pub fn read_gltf(
         })
         .collect();
     if candidates.is_empty() {
-        return Err(unsupported(path, "no node with a mesh"));
+        return Err(unsupported(&doc.path, "no node with a mesh"));
     }
     let offered: Vec<SceneMesh> = candidates
         .iter()
@@ -561,357 +1478,36 @@ pub fn read_gltf(
             vertices: *vertices,
         })
         .collect();
-    let (chosen, mut notes) = choose_mesh(path, "glTF", &offered, object)?;
-    let chosen = &candidates[chosen];
-    let node_index = chosen.0;
-    let node = &nodes[node_index];
-    let mesh = &meshes[node["mesh"].as_u64().unwrap_or(0) as usize];
-
-    // The mesh: every triangle primitive, one after the other.
-    let mut base: Vec<[f32; 3]> = Vec::new();
-    let mut targets: Vec<Vec<[f32; 3]>> = Vec::new();
-    let mut joints: Vec<[u32; 8]> = Vec::new();
-    let mut weights: Vec<[f32; 8]> = Vec::new();
-    let mut triangles = Vec::new();
-    let skinned = node["skin"].as_u64();
-    for (pi, prim) in mesh["primitives"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .enumerate()
-    {
-        let mode = prim["mode"].as_u64().unwrap_or(4);
-        if mode != 4 {
-            return Err(unsupported(
-                path,
-                format!(
-                    "primitive {pi} of {} has mode {mode}; flatskin reads triangles (4)",
-                    chosen.1
-                ),
-            ));
-        }
-        let first = base.len() as u32;
-        let p = doc.floats(&prim["attributes"]["POSITION"], 3)?;
-        let n = p.len() / 3;
-        base.extend(p.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
-        let tgts = prim["targets"].as_array().cloned().unwrap_or_default();
-        if pi == 0 {
-            targets = vec![Vec::new(); tgts.len()];
-        } else if tgts.len() != targets.len() {
-            return Err(doc.bad(format!(
-                "primitive {pi} has another number of morph targets"
-            )));
-        }
-        for (k, t) in tgts.iter().enumerate() {
-            let d = if t.get("POSITION").is_some() {
-                doc.floats(&t["POSITION"], 3)?
-            } else {
-                vec![0.0; 3 * n]
-            };
-            if d.len() != 3 * n {
-                return Err(doc.bad(format!("morph target {k} of primitive {pi}: wrong count")));
-            }
-            targets[k].extend(d.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
-        }
-        if skinned.is_some() {
-            let mut j = vec![[0u32; 8]; n];
-            let mut w = vec![[0f32; 8]; n];
-            for set in 0..2 {
-                let (jk, wk) = (format!("JOINTS_{set}"), format!("WEIGHTS_{set}"));
-                let attributes = &prim["attributes"];
-                if attributes.get(&jk).is_none() {
-                    continue;
-                }
-                let jj = doc.integers(&attributes[&jk], 4)?;
-                let ww = doc.floats(&attributes[&wk], 4)?;
-                if jj.len() != 4 * n || ww.len() != 4 * n {
-                    return Err(doc.bad(format!("primitive {pi}: {jk}/{wk} counts")));
-                }
-                for v in 0..n {
-                    for c in 0..4 {
-                        j[v][4 * set + c] = jj[4 * v + c];
-                        w[v][4 * set + c] = ww[4 * v + c];
-                    }
-                }
-            }
-            if prim["attributes"].get("JOINTS_2").is_some() {
-                return Err(unsupported(path, "more than 8 joint influences (JOINTS_2)"));
-            }
-            joints.extend(j);
-            weights.extend(w);
-        }
-        match prim.get("indices") {
-            Some(ix) => {
-                let ix = doc.integers(ix, 1)?;
-                for t in ix.chunks_exact(3) {
-                    if t.iter().any(|&i| i as usize >= n) {
-                        return Err(
-                            doc.bad(format!("primitive {pi}: an index past its {n} vertices"))
-                        );
-                    }
-                    triangles.push([first + t[0], first + t[1], first + t[2]]);
-                }
-            }
-            None => {
-                for t in 0..n / 3 {
-                    let t = first + 3 * t as u32;
-                    triangles.push([t, t + 1, t + 2]);
-                }
-            }
-        }
+    if object.is_some() {
+        let (k, notes) = choose_mesh(&doc.path, "glTF", &offered, object)?;
+        return Ok((vec![(candidates[k].0, candidates[k].1.clone())], notes));
     }
-    if base.is_empty() {
-        return Err(unsupported(path, format!("{} has no vertices", chosen.1)));
-    }
-
-    // The chosen animations' channels and key times.
-    let animations = json["animations"].as_array().cloned().unwrap_or_default();
-    if animations.is_empty() {
-        return Err(unsupported(path, "no animation: nothing moves"));
-    }
-    let name_of = |i: usize| {
-        animations[i]["name"]
-            .as_str()
-            .map_or_else(|| format!("{i}"), str::to_string)
+    let deforms = |i: usize| {
+        nodes[i].get("skin").is_some()
+            || channels.iter().any(|c| c.node == i && c.path == "weights")
+            || scene.moved(channels, i)
     };
-    let chosen_animations: Vec<usize> = match animation {
-        None => vec![0],
-        Some("all") => (0..animations.len()).collect(),
-        Some(a) => vec![
-            (0..animations.len())
-                .find(|&i| name_of(i) == a || a.parse() == Ok(i))
-                .ok_or_else(|| {
-                    unsupported(
-                        path,
-                        format!(
-                            "no animation {a:?}; the file has {} (or say all)",
-                            (0..animations.len())
-                                .map(name_of)
-                                .collect::<Vec<_>>()
-                                .join(", ")
-                        ),
-                    )
-                })?,
-        ],
-    };
-    if animations.len() > 1 && chosen_animations.len() == 1 {
+    let (moving, still): (Vec<_>, Vec<_>) = candidates.iter().partition(|c| deforms(c.0));
+    let mut notes = Vec::new();
+    if moving.is_empty() {
+        let (k, notes) = choose_mesh(&doc.path, "glTF", &offered, None)?;
+        return Ok((vec![(candidates[k].0, candidates[k].1.clone())], notes));
+    }
+    if !still.is_empty() {
         notes.push(format!(
-            "{}: played animation {} of {} ({}); --animation NAME picks another, --animation all \
-             plays them together (Blender writes one per action)",
-            path.display(),
-            name_of(chosen_animations[0]),
-            animations.len(),
-            (0..animations.len())
-                .map(name_of)
+            "{}: left out {} mesh{} that no animation moves: {} (--object NAME reads one)",
+            doc.path.display(),
+            still.len(),
+            if still.len() == 1 { "" } else { "es" },
+            still
+                .iter()
+                .map(|c| c.1.as_str())
                 .collect::<Vec<_>>()
                 .join(", ")
         ));
     }
-    let mut channels = Vec::new();
-    let mut keys: Vec<f32> = Vec::new();
-    for (animation, ci, c) in chosen_animations.iter().flat_map(|&a| {
-        animations[a]["channels"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .enumerate()
-            .map(move |(ci, c)| (a, ci, c))
-    }) {
-        let samplers = animations[animation]["samplers"]
-            .as_array()
-            .cloned()
-            .unwrap_or_default();
-        let Some(target) = c["target"]["node"].as_u64() else {
-            continue;
-        };
-        let path_name = c["target"]["path"].as_str().unwrap_or("").to_string();
-        let s = c["sampler"]
-            .as_u64()
-            .and_then(|s| samplers.get(s as usize))
-            .ok_or_else(|| doc.bad(format!("channel {ci}: no sampler")))?;
-        let times = doc.floats(&s["input"], 1)?;
-        let width = match path_name.as_str() {
-            "translation" | "scale" => 3,
-            "rotation" => 4,
-            "weights" => targets.len().max(1),
-            _ => continue,
-        };
-        let interpolation = s["interpolation"].as_str().unwrap_or("LINEAR").to_string();
-        let per_key = if interpolation == "CUBICSPLINE" { 3 } else { 1 };
-        // Weights come as one scalar per target per key.
-        let components = match path_name.as_str() {
-            "weights" => 1,
-            _ => width,
-        };
-        let values = doc.floats(&s["output"], components)?;
-        if times.is_empty() || values.len() != times.len() * per_key * width {
-            return Err(doc.bad(format!(
-                "channel {ci}: {} keys but {} values",
-                times.len(),
-                values.len()
-            )));
-        }
-        if times.iter().any(|t| !t.is_finite()) || times.windows(2).any(|w| w[1] < w[0]) {
-            return Err(doc.bad(format!("channel {ci}: key times not increasing")));
-        }
-        if (target as usize) >= nodes.len() {
-            return Err(doc.bad(format!("channel {ci}: node {target} does not exist")));
-        }
-        keys.extend_from_slice(&times);
-        channels.push(Channel {
-            node: target as usize,
-            path: path_name,
-            times,
-            values,
-            width,
-            interpolation,
-        });
-    }
-    keys.sort_by(f32::total_cmp);
-    keys.dedup_by(|a, b| (*a - *b).abs() <= 1e-6 * a.abs().max(1.0));
-    if keys.is_empty() {
-        return Err(unsupported(path, "the first animation has no keys"));
-    }
-
-    // Parents, for global matrices.
-    let mut parent = vec![None; nodes.len()];
-    for (i, n) in nodes.iter().enumerate() {
-        for c in n["children"].as_array().into_iter().flatten() {
-            if let Some(c) = c.as_u64().filter(|&c| (c as usize) < nodes.len()) {
-                parent[c as usize] = Some(i);
-            }
-        }
-    }
-    let rest: Vec<Trs> = nodes.iter().map(Trs::of).collect();
-    let skin = skinned.map(|s| &json["skins"][s as usize]);
-    let (joint_nodes, inverse_binds): (Vec<usize>, Vec<Matrix4<f32>>) = match skin {
-        Some(skin) => {
-            let j: Vec<usize> = skin["joints"]
-                .as_array()
-                .into_iter()
-                .flatten()
-                .map(|j| j.as_u64().map(|j| j as usize).filter(|&j| j < nodes.len()))
-                .collect::<Option<_>>()
-                .ok_or_else(|| doc.bad("a skin joint is not a node"))?;
-            let ibm = match skin.get("inverseBindMatrices") {
-                Some(a) => doc
-                    .floats(a, 16)?
-                    .chunks_exact(16)
-                    .map(Matrix4::from_column_slice)
-                    .collect(),
-                None => vec![Matrix4::identity(); j.len()],
-            };
-            if ibm.len() != j.len() {
-                return Err(doc.bad("the skin's inverse bind matrices do not match its joints"));
-            }
-            if joints.iter().flatten().any(|&k| k as usize >= j.len()) {
-                return Err(doc.bad("a vertex names a joint the skin does not have"));
-            }
-            (j, ibm)
-        }
-        None => (Vec::new(), Vec::new()),
-    };
-    let default_weights: Vec<f32> = node["weights"]
-        .as_array()
-        .or(mesh["weights"].as_array())
-        .map(|w| w.iter().map(|x| x.as_f64().unwrap_or(0.0) as f32).collect())
-        .unwrap_or_else(|| vec![0.0; targets.len()]);
-
-    let n = base.len();
-    let mut positions = Vec::with_capacity(n * keys.len());
-    for &t in &keys {
-        let mut trs = rest.clone();
-        let mut morph = default_weights.clone();
-        for c in &channels {
-            let v = c.sample(t);
-            let r = &mut trs[c.node];
-            match c.path.as_str() {
-                "translation" => r.t = Vector3::new(v[0], v[1], v[2]),
-                "scale" => r.s = Vector3::new(v[0], v[1], v[2]),
-                "rotation" => {
-                    r.r = UnitQuaternion::from_quaternion(Quaternion::new(v[3], v[0], v[1], v[2]))
-                }
-                _ if c.node == node_index => morph = v,
-                _ => {}
-            }
-            if c.path != "weights" {
-                r.matrix = None;
-            }
-        }
-        let global = |mut i: usize| -> Result<Matrix4<f32>, FormatError> {
-            let mut m = trs[i].matrix();
-            let mut depth = 0;
-            while let Some(p) = parent[i] {
-                m = trs[p].matrix() * m;
-                i = p;
-                depth += 1;
-                if depth > nodes.len() {
-                    return Err(doc.bad("the node hierarchy has a loop"));
-                }
-            }
-            Ok(m)
-        };
-        let skinning: Vec<Matrix4<f32>> = joint_nodes
-            .iter()
-            .zip(&inverse_binds)
-            .map(|(&j, ibm)| global(j).map(|g| g * ibm))
-            .collect::<Result<_, _>>()?;
-        let node_matrix = global(node_index)?;
-        for v in 0..n {
-            let mut p = Vector3::new(base[v][0], base[v][1], base[v][2]);
-            for (k, target) in targets.iter().enumerate() {
-                let w = morph.get(k).copied().unwrap_or(0.0);
-                p += w * Vector3::new(target[v][0], target[v][1], target[v][2]);
-            }
-            let h = Vector4::new(p.x, p.y, p.z, 1.0);
-            let q = if skin.is_some() {
-                let mut m = Matrix4::zeros();
-                for c in 0..8 {
-                    let w = weights[v][c];
-                    if w != 0.0 {
-                        m += skinning[joints[v][c] as usize] * w;
-                    }
-                }
-                m * h
-            } else {
-                node_matrix * h
-            };
-            positions.push([q.x, q.y, q.z]);
-        }
-    }
-    let cache = Cache {
-        vertices: n,
-        positions,
-        timing: timing_of(&keys),
-    };
-    LoadedCache::scene(path, cache, triangles, notes, UpAxis::Y)
-}
-
-/// Key times as flatskin timing: evenly spaced keys keep a rate (a whole number of frames a
-/// second when they are within rounding of one), others every time.
-fn timing_of(keys: &[f32]) -> Timing {
-    if keys.len() >= 2 {
-        let dt = (keys[keys.len() - 1] - keys[0]) as f64 / (keys.len() - 1) as f64;
-        let even = keys
-            .windows(2)
-            .all(|w| ((w[1] - w[0]) as f64 - dt).abs() <= 1e-3 * dt);
-        if even && dt > 0.0 {
-            let fps = 1.0 / dt;
-            let fps = if (fps - fps.round()).abs() < 1e-3 {
-                fps.round()
-            } else {
-                fps
-            };
-            return Timing {
-                start_frame: (keys[0] as f64 * fps) as f32,
-                sample_rate: 1.0,
-                fps: fps as f32,
-                frame_times: None,
-            };
-        }
-    }
-    Timing {
-        frame_times: Some(keys.to_vec()),
-        ..Timing::default()
-    }
+    Ok((
+        moving.into_iter().map(|c| (c.0, c.1.clone())).collect(),
+        notes,
+    ))
 }

@@ -519,6 +519,10 @@ pub struct LoadedCache {
     pub notes: Vec<String>,
     /// The up axis the file declares, if its format has one.
     pub up: Option<UpAxis>,
+    /// Tracks, meshes, attributes, materials and images, from formats that carry them.
+    pub asset: crate::player::Asset,
+    /// The skin a glTF file's meshes use, when they use one.
+    pub skin: Option<gltf::SkinSummary>,
 }
 
 /// A mesh a scene file (Alembic, USD, glTF) offers, for [`choose_mesh`].
@@ -650,6 +654,8 @@ impl LoadedCache {
             cache,
             notes,
             up: Some(up),
+            asset: Default::default(),
+            skin: None,
         })
     }
 }
@@ -711,6 +717,8 @@ fn read_cache_as_stored(path: &Path, options: &ReadOptions) -> Result<LoadedCach
             first_mesh: None,
             notes: Vec::new(),
             up: None,
+            asset: Default::default(),
+            skin: None,
         },
         CacheKind::Mdd => {
             let (cache, note) = read_mdd(path, options.mdd_rest_frame)?;
@@ -719,6 +727,8 @@ fn read_cache_as_stored(path: &Path, options: &ReadOptions) -> Result<LoadedCach
                 first_mesh: None,
                 notes: note.into_iter().collect(),
                 up: None,
+                asset: Default::default(),
+                skin: None,
             }
         }
         CacheKind::ObjSequence => {
@@ -728,6 +738,8 @@ fn read_cache_as_stored(path: &Path, options: &ReadOptions) -> Result<LoadedCach
                 first_mesh: Some(mesh),
                 notes,
                 up: None,
+                asset: Default::default(),
+                skin: None,
             }
         }
         CacheKind::Alembic => read_alembic(path, options.object.as_deref())?,
@@ -865,6 +877,8 @@ pub struct LoadedAnimation {
     pub animation: Animation,
     /// Notes for the user (not errors).
     pub notes: Vec<String>,
+    /// The skin a glTF file's meshes use, when they use one.
+    pub skin: Option<gltf::SkinSummary>,
 }
 
 /// Reads an animation (see [`Input`]).
@@ -898,10 +912,12 @@ pub fn load_animation(
     orientation.apply(&mut mesh.positions);
     orientation.apply(&mut loaded.cache.positions);
     let animation = Animation::new(mesh, loaded.cache)
+        .and_then(|a| a.with_asset(loaded.asset))
         .map_err(|problem| inconsistent(rest_name, &frames, problem))?;
     Ok(LoadedAnimation {
         animation,
         notes: loaded.notes,
+        skin: loaded.skin,
     })
 }
 
@@ -974,7 +990,11 @@ fn load_mapped(
     // The reader checked the frames to be finite (turning them keeps them so).
     let animation = Animation::mapped_finite(mesh, n, frames, timing)
         .map_err(|problem| inconsistent(rest_name, frames_path, problem))?;
-    Ok(LoadedAnimation { animation, notes })
+    Ok(LoadedAnimation {
+        animation,
+        notes,
+        skin: None,
+    })
 }
 
 #[cfg(test)]

@@ -153,7 +153,7 @@ enum Command {
 }
 
 /// Parameters of the fit.
-#[derive(Args)]
+#[derive(Args, Clone)]
 struct FitArgs {
     /// Number of handles h [default: 16; rate control chooses it (see --candidates)].
     #[arg(long, short = 'H', value_parser = clap::value_parser!(u32).range(1..=4096))]
@@ -180,8 +180,10 @@ struct FitArgs {
     /// At most this many weights per vertex: `all` (every handle: dense weights, the flat
     /// intersection fit) or K in 1..=255, fitted as a sparse rig (clustering, then
     /// alternating K-sparse weights and handles; engines play K <= 4, or 8 in two sets).
-    #[arg(long, default_value = "all")]
-    influences: flatskin::Influences,
+    /// [default: all; for an animated glTF asset its skin's own count when at most 8, else 4,
+    /// so that `export` can write the file]
+    #[arg(long)]
+    influences: Option<flatskin::Influences>,
     /// Handle kind: affine (any 3x4 matrix), similarity (rotation, uniform scale,
     /// translation) or rigid (rotation, translation: what TRS animation carries exactly).
     /// Similarity and rigid take the sparse fit.
@@ -217,6 +219,47 @@ fn handle_count(s: &str) -> std::result::Result<usize, String> {
 }
 
 impl FitArgs {
+    /// The influences asked for (all by default).
+    fn influences(&self) -> flatskin::Influences {
+        self.influences.unwrap_or(flatskin::Influences::All)
+    }
+
+    /// These arguments with the defaults of an animated glTF asset for what was not given:
+    /// a rig that `export` can write (at most 4 influences, or the skin's own count where it is
+    /// at most 8) and, for a skinned one, a handle per joint; with a note saying so.
+    fn for_asset(&self, loaded: &formats::LoadedAnimation, quiet: bool) -> FitArgs {
+        let mut args = self.clone();
+        if loaded.animation.asset().is_empty() {
+            return args;
+        }
+        let mut said = Vec::new();
+        if let Some(skin) = loaded.skin
+            && args.handles.is_none()
+        {
+            args.handles = Some(skin.joints.clamp(1, 4096) as u32);
+            said.push(format!(
+                "{} handles (its joints)",
+                skin.joints.clamp(1, 4096)
+            ));
+        }
+        if args.influences.is_none() {
+            let k = loaded
+                .skin
+                .map(|s| s.influences)
+                .filter(|&k| (1..=flatskin::gltf::MAX_INFLUENCES).contains(&k))
+                .unwrap_or(4);
+            args.influences = Some(flatskin::Influences::AtMost(k));
+            said.push(format!("at most {k} influences"));
+        }
+        if !said.is_empty() && !quiet {
+            eprintln!(
+                "note: an animated asset: {}, so that `flatskin export` can write it (--handles and --influences change them)",
+                said.join(" and ")
+            );
+        }
+        args
+    }
+
     fn params(&self) -> FitParams {
         FitParams {
             handles: self.handles.map_or(DEFAULT_HANDLES, |h| h as usize),
@@ -226,7 +269,7 @@ impl FitArgs {
             acceleration: !self.no_acceleration,
             rest_pose: self.rest_frame.map_or(RestPose::Input, RestPose::Frame),
             rest_update: !self.fixed_rest,
-            influences: match self.influences {
+            influences: match self.influences() {
                 flatskin::Influences::All => None,
                 flatskin::Influences::AtMost(k) => Some(k),
             },
@@ -393,6 +436,11 @@ impl InputArgs {
     }
 
     fn load(&self) -> Result<Animation> {
+        Ok(self.load_with_notes()?.animation)
+    }
+
+    /// The animation with what the reader saw (its notes printed).
+    fn load_with_notes(&self) -> Result<formats::LoadedAnimation> {
         load(&self.input()?, &self.read)
     }
 
@@ -413,14 +461,14 @@ impl InputArgs {
     }
 }
 
-fn load(input: &Input, read: &ReadArgs) -> Result<Animation> {
+fn load(input: &Input, read: &ReadArgs) -> Result<formats::LoadedAnimation> {
     let mut options = read.options();
     options.frames = frame_storage(input, read);
     let loaded = formats::load_animation(input, &options)?;
     for note in &loaded.notes {
         eprintln!("note: {note}");
     }
-    Ok(loaded.animation)
+    Ok(loaded)
 }
 
 /// Where to keep the frames: mapped when an encode of them (about
@@ -485,6 +533,122 @@ fn is_fsk(path: &Path) -> bool {
         && magic == flatskin::player::header::SIGNATURE
 }
 
+/// A file's tracks, meshes, attributes, materials and images, for `info`.
+fn asset_json(asset: &flatskin::player::Asset) -> serde_json::Value {
+    use flatskin::player::{AttributeKind, ImageData, TrackTiming};
+    let tracks: Vec<_> = asset
+        .tracks()
+        .iter()
+        .map(|t| {
+            let rate = match t.timing() {
+                TrackTiming::Uniform { fps, .. } => json!(f32_json(*fps)),
+                TrackTiming::Times(_) => json!("explicit key times"),
+            };
+            json!({"name": t.name(), "first_frame": t.first(), "frames": t.frames(),
+                "fps": rate, "start_seconds": f32_json(t.seconds(0)), "duration_seconds": f32_json(t.duration())})
+        })
+        .collect();
+    let meshes: Vec<_> = asset.parts().map_or(Vec::new(), |parts| {
+        parts
+            .names()
+            .iter()
+            .enumerate()
+            .map(|(k, name)| {
+                let faces = parts
+                    .face_mesh()
+                    .iter()
+                    .filter(|&&m| m as usize == k)
+                    .count();
+                json!({"name": name, "triangles": faces})
+            })
+            .collect()
+    });
+    let attributes: Vec<_> = asset
+        .attributes()
+        .iter()
+        .map(|a| {
+            let kind = match a.kind() {
+                AttributeKind::TexCoord => "uv",
+                AttributeKind::Color => "color",
+                AttributeKind::Normal => "normal",
+            };
+            json!({"name": a.name(), "kind": kind, "components": a.components(),
+                "values": a.values().len() / a.components()})
+        })
+        .collect();
+    let materials: Vec<String> = asset
+        .materials()
+        .and_then(|m| serde_json::from_str::<serde_json::Value>(m).ok())
+        .and_then(|m| m["materials"].as_array().cloned())
+        .unwrap_or_default()
+        .iter()
+        .enumerate()
+        .map(|(i, m)| {
+            m["name"]
+                .as_str()
+                .map_or_else(|| format!("material {i}"), str::to_string)
+        })
+        .collect();
+    let images: Vec<_> = asset
+        .images()
+        .iter()
+        .map(|i| match i.data() {
+            ImageData::Embedded(b) => json!({"name": i.name(), "type": i.mime(), "bytes": b.len()}),
+            ImageData::External(uri) => json!({"name": i.name(), "type": i.mime(), "uri": uri}),
+        })
+        .collect();
+    json!({"tracks": tracks, "meshes": meshes, "attributes": attributes, "materials": materials, "images": images})
+}
+
+/// Prints [`asset_json`]'s parts as `info` text.
+fn print_asset(a: &serde_json::Value) {
+    let list = |key: &str| a[key].as_array().cloned().unwrap_or_default();
+    for t in list("tracks") {
+        let rate = match t["fps"].as_f64() {
+            Some(fps) => format!("{fps} fps"),
+            None => "explicit key times".into(),
+        };
+        println!(
+            "track               {}: {} frames from frame {}, {rate}, {:.3} s",
+            t["name"].as_str().unwrap_or(""),
+            t["frames"],
+            t["first_frame"],
+            t["duration_seconds"].as_f64().unwrap_or(0.0)
+        );
+    }
+    for m in list("meshes") {
+        println!(
+            "mesh                {}: {} triangles",
+            m["name"].as_str().unwrap_or(""),
+            m["triangles"]
+        );
+    }
+    for at in list("attributes") {
+        println!(
+            "attribute           {} ({}, {} components, {} values)",
+            at["name"].as_str().unwrap_or(""),
+            at["kind"].as_str().unwrap_or(""),
+            at["components"],
+            at["values"]
+        );
+    }
+    for m in list("materials") {
+        println!("material            {}", m.as_str().unwrap_or(""));
+    }
+    for i in list("images") {
+        println!(
+            "image               {} ({}, {})",
+            i["name"]
+                .as_str()
+                .filter(|n| !n.is_empty())
+                .unwrap_or("unnamed"),
+            i["type"].as_str().unwrap_or(""),
+            i.get("bytes")
+                .map_or_else(|| i["uri"].to_string(), |b| format!("{b} bytes"))
+        );
+    }
+}
+
 /// `info` for a .fsk file: header, chunk table, sizes, rates.
 fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
     use flatskin::player::{chunk, header};
@@ -520,6 +684,13 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
     let (n, p, h) = (header.vertices(), header.frames(), header.handles());
     let (c, t) = (header.codings(), header.timing());
     let layer = table.iter().any(|(t, _, _)| t == "PGRD");
+    let file = std::fs::File::open(path).with_context(|| format!("{}", path.display()))?;
+    let asset =
+        flatskin::Decoder::with_limits(std::io::BufReader::new(file), flatskin::Limits::none())
+            .with_context(name)?
+            .asset()
+            .clone();
+    let described = asset_json(&asset);
     if as_json {
         let chunks: Vec<_> = table
             .iter()
@@ -533,7 +704,10 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
                 "fps": f32_json(t.fps), "bytes": bytes, "bpfv": metrics::bpfv(bytes, n, p),
                 "bpfv_his": metrics::bpfv_his(h, n, p), "chunks": chunks,
                 "codings": {"weights": c.weights.name(), "matrices": c.matrices.name(),
-                    "rest": c.rest.name(), "positions": if layer { "predictive-grid" } else { "none" }}})
+                    "rest": c.rest.name(), "positions": if layer { "predictive-grid" } else { "none" }},
+                "tracks": described["tracks"], "meshes": described["meshes"],
+                "attributes": described["attributes"], "materials": described["materials"],
+                "images": described["images"]})
         );
         return Ok(());
     }
@@ -567,6 +741,7 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
         metrics::bpfv(bytes, n, p),
         metrics::bpfv_his(h, n, p)
     );
+    print_asset(&described);
     println!("chunks:");
     // Group chunks: the first three of each type, then a total.
     let mut groups: Vec<(&str, usize, u64)> = Vec::new();
@@ -602,7 +777,7 @@ fn info(args: &InputArgs, as_json: bool) -> Result<()> {
         return info_fsk(p, as_json);
     }
     let input = args.input()?;
-    let a = load(&input, &args.read)?;
+    let a = load(&input, &args.read)?.animation;
     let (n, p) = (a.vertices(), a.frames());
     let rest = a.rest_bounds();
     let all = a.frame_bounds();
@@ -659,7 +834,7 @@ fn eval(
     as_json: bool,
 ) -> Result<()> {
     let options = read.options();
-    let a = load(&Input::from_path(reference, rest), read)?;
+    let a = load(&Input::from_path(reference, rest), read)?.animation;
     let d = formats::read_cache(decoded, &options)?;
     for note in &d.notes {
         eprintln!("note: {note}");
@@ -1029,7 +1204,7 @@ fn encode(
     };
     if !coding.lossless && coding.target().is_none() {
         // Refuse bad settings before a fit that may take minutes.
-        coding.quantisation(args.influences).validate()?;
+        coding.quantisation(args.influences()).validate()?;
     }
     let mut summary = serde_json::Map::new();
     let (a, h, measured) = if let Some(percent) = coding.max_error {
@@ -1085,7 +1260,9 @@ fn encode(
         summary.insert("trials".into(), json!(trials));
         (a, choice.layout.handles(), choice.measured)
     } else {
-        let a = input.load()?;
+        let loaded = input.load_with_notes()?;
+        let args = &args.for_asset(&loaded, quiet || as_json);
+        let a = loaded.animation;
         let fitted = fit_loaded(&a, args, quiet || as_json, false)?;
         summary.insert(
             "fit_seconds".into(),
@@ -1098,13 +1275,13 @@ fn encode(
             summary.insert("coding".into(), json!("lossless"));
             rate::encode_and_measure(rig, &a, &rate::Coding::Lossless, &options)?
         } else if coding.open_loop {
-            let q = coding.quantisation(args.influences);
+            let q = coding.quantisation(args.influences());
             summary.insert("coding".into(), json!("quantised"));
             summary.insert("settings".into(), quantisation_json(&q, rig.handles()));
             rate::encode_and_measure(rig, &a, &rate::Coding::Quantised(q), &options)?
         } else if coding.explicit_precision() {
             let (m, q, cmp) =
-                rate::encode_best_loop(rig, &a, &coding.quantisation(args.influences), &options)?;
+                rate::encode_best_loop(rig, &a, &coding.quantisation(args.influences()), &options)?;
             summary.insert("coding".into(), json!("quantised"));
             summary.insert("settings".into(), quantisation_json(&q, rig.handles()));
             summary.insert("open_loop_erms".into(), json!(cmp.open_loop_erms));
@@ -1113,7 +1290,7 @@ fn encode(
         } else {
             let bar = Status::new(quiet || as_json);
             let mut progress = |m: &str| bar.say(format!("quantising: {m}"));
-            let influences = args.influences.count(handles);
+            let influences = args.influences().count(handles);
             let (m, q, trials) = rate::encode_near_rig(
                 fitted.rig,
                 &a,
@@ -1474,7 +1651,7 @@ fn rd(
         let clip = input
             .file_stem()
             .map_or_else(|| "clip".to_string(), |s| s.to_string_lossy().into_owned());
-        let a = load(&Input::from_path(input, None), options)?;
+        let a = load(&Input::from_path(input, None), options)?.animation;
         let bar = Status::new(quiet);
         let mut points = Vec::new();
         let prefix = format!("[{}/{}] {clip}", k + 1, inputs.len());
