@@ -235,6 +235,9 @@ mod alembic {
             let input = fixture(file);
             let mut args = vec!["encode", s(&input), "-o", s(&out), "-q"];
             args.extend(extra);
+            if file.ends_with(".glb") {
+                args.push("--object=Blob");
+            }
             flatskin_ok(&args);
             flatskin_ok(&["decode", s(&out), "-o", s(&back)]);
             let decoded = formats::read_pc2(&back).unwrap();
@@ -242,6 +245,7 @@ mod alembic {
             let e = if file.ends_with(".glb") {
                 let options = ReadOptions {
                     animation: Some("all".into()),
+                    object: Some("Blob".into()),
                     ..ReadOptions::default()
                 };
                 let exact = formats::read_cache(&input, &options).unwrap();
@@ -368,7 +372,7 @@ mod gltf {
     fn blender_morph_targets_under_animated_parents() {
         let glb = fixture("blender_morph.glb");
         // Blender writes one animation per action; all of them play the scene.
-        let blob = read_all(&glb, None);
+        let blob = read_all(&glb, Some("Blob"));
         let e = matched_error(&blob, &f32_triples(&fixture("blender.Blob.yup.f32")), 74);
         assert!(e < 1e-5, "Blob off by {e:e}");
         let box_ = read_all(&glb, Some("Box"));
@@ -376,15 +380,27 @@ mod gltf {
         assert!(e < 1e-5, "Box off by {e:e}");
         let t = &blob.cache.timing;
         assert_eq!((t.fps, t.sample_rate), (24.0, 1.0));
-        // The first animation alone moves only the Empty, and the note says what else there is.
-        let first = read(&glb, None, None);
+        // Without options both deforming meshes are one asset, and every action a track.
+        let whole = read(&glb, None, None);
+        assert_eq!(whole.cache.vertices, 74 + 8);
+        let names: Vec<&str> = whole
+            .asset
+            .parts()
+            .unwrap()
+            .names()
+            .iter()
+            .map(String::as_str)
+            .collect();
+        assert_eq!(names.len(), 2, "{names:?}");
+        let tracks: Vec<&str> = whole.asset.tracks().iter().map(|t| t.name()).collect();
+        assert!(tracks.contains(&"BlobAction"), "{tracks:?}");
         assert!(
-            first
+            whole
                 .notes
                 .iter()
-                .any(|n| n.contains("BlobAction") && n.contains("--animation all")),
+                .any(|n| n.contains("tracks") && n.contains("BlobAction")),
             "{:?}",
-            first.notes
+            whole.notes
         );
         let e = formats::read_cache(
             &glb,

@@ -587,7 +587,7 @@ impl<'a> Body<'a> {
         Ok(u32::from_le_bytes(self.take(4)?.try_into().expect("4")))
     }
     fn f32s(&mut self, n: usize) -> Result<Vec<f32>, DecodeError> {
-        let bytes = self.take(n.checked_mul(4).unwrap_or(usize::MAX))?;
+        let bytes = self.take(n.saturating_mul(4))?;
         stream::f32_values(self.chunk, bytes)
     }
     fn name(&mut self) -> Result<String, DecodeError> {
@@ -854,18 +854,18 @@ impl AssetReader {
             }
         };
         let a = &mut self.asset;
-        match &kind {
-            &TRAK => {
+        match kind {
+            TRAK => {
                 once(self.seen_tracks)?;
                 self.seen_tracks = true;
                 a.tracks = decode_tracks(c, frames)?;
             }
-            &MESH => {
+            MESH => {
                 once(a.parts.is_some())?;
                 a.parts = Some(decode_parts(c, triangles)?);
             }
-            &ATTR => a.attributes.push(decode_attribute(c, triangles)?),
-            &MATL => {
+            ATTR => a.attributes.push(decode_attribute(c, triangles)?),
+            MATL => {
                 once(a.materials.is_some())?;
                 a.materials = Some(decode_materials(c)?);
             }

@@ -514,6 +514,23 @@ impl Trs {
     }
 }
 
+/// A skinned node's skin and each vertex's eight (joint, weight) slots.
+struct NodeSkin {
+    skin: usize,
+    joints: Vec<[u32; 8]>,
+    weights: Vec<[f32; 8]>,
+}
+
+/// A skin's joints (nodes) and their inverse bind matrices.
+struct Skin {
+    index: usize,
+    joints: Vec<usize>,
+    inverse_binds: Vec<Matrix4<f32>>,
+}
+
+/// Mesh nodes to read: (node, name).
+type ChosenNodes = Vec<(usize, String)>;
+
 /// A mesh node's glTF vertices (every triangle primitive's, one after the other), before
 /// welding.
 struct NodeMesh {
@@ -522,7 +539,7 @@ struct NodeMesh {
     base: Vec<[f32; 3]>,
     targets: Vec<Vec<[f32; 3]>>,
     /// Eight (joint, weight) slots a vertex, when the node is skinned.
-    skin: Option<(usize, Vec<[u32; 8]>, Vec<[f32; 8]>)>,
+    skin: Option<NodeSkin>,
     default_weights: Vec<f32>,
     /// Triangles over the node's vertices, with their glTF material.
     triangles: Vec<[u32; 3]>,
@@ -539,17 +556,18 @@ impl NodeMesh {
         for t in &self.targets {
             key.extend(t[v].iter().map(|x| x.to_bits()));
         }
-        if let Some((_, j, w)) = &self.skin {
-            key.extend(j[v]);
-            key.extend(w[v].iter().map(|x| x.to_bits()));
+        if let Some(skin) = &self.skin {
+            key.extend(skin.joints[v]);
+            key.extend(skin.weights[v].iter().map(|x| x.to_bits()));
         }
         key
     }
 
     /// The most joints with a weight above 0 at any vertex.
     fn influences(&self) -> usize {
-        self.skin.as_ref().map_or(0, |(_, _, w)| {
-            w.iter()
+        self.skin.as_ref().map_or(0, |skin| {
+            skin.weights
+                .iter()
                 .map(|row| row.iter().filter(|&&x| x > 0.0).count())
                 .max()
                 .unwrap_or(0)
@@ -581,7 +599,11 @@ fn load_node_mesh(doc: &Document, node: usize, name: String) -> Result<NodeMesh,
         name,
         base: Vec::new(),
         targets: Vec::new(),
-        skin: skin_index.map(|s| (s, Vec::new(), Vec::new())),
+        skin: skin_index.map(|skin| NodeSkin {
+            skin,
+            joints: Vec::new(),
+            weights: Vec::new(),
+        }),
         default_weights: Vec::new(),
         triangles: Vec::new(),
         materials: Vec::new(),
@@ -604,8 +626,8 @@ fn load_node_mesh(doc: &Document, node: usize, name: String) -> Result<NodeMesh,
         let n = p.len() / 3;
         m.base.extend(p.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
         load_targets(doc, &mut m, prim, pi, n)?;
-        if let Some((_, joints, weights)) = &mut m.skin {
-            load_skin(doc, prim, pi, n, joints, weights)?;
+        if let Some(skin) = &mut m.skin {
+            load_skin(doc, prim, pi, n, &mut skin.joints, &mut skin.weights)?;
         }
         load_attributes(doc, &mut m, prim, pi, first, n)?;
         let material = prim["material"].as_u64().map(|x| x as usize);
@@ -932,12 +954,9 @@ impl Scene {
 }
 
 /// A skin's joints and their inverse bind matrices.
-fn skin_joints(
-    doc: &Document,
-    skin: usize,
-) -> Result<(Vec<usize>, Vec<Matrix4<f32>>), FormatError> {
+fn skin_joints(doc: &Document, index: usize) -> Result<Skin, FormatError> {
     let nodes = doc.json["nodes"].as_array().map_or(0, Vec::len);
-    let skin = &doc.json["skins"][skin];
+    let skin = &doc.json["skins"][index];
     let j: Vec<usize> = skin["joints"]
         .as_array()
         .into_iter()
@@ -956,7 +975,11 @@ fn skin_joints(
     if ibm.len() != j.len() {
         return Err(doc.bad("the skin's inverse bind matrices do not match its joints"));
     }
-    Ok((j, ibm))
+    Ok(Skin {
+        index,
+        joints: j,
+        inverse_binds: ibm,
+    })
 }
 
 /// The welded vertices: for every node's glTF vertex its welded index, and for every welded
@@ -991,7 +1014,7 @@ fn evaluate(
     doc: &Document,
     scene: &Scene,
     meshes: &[NodeMesh],
-    skins: &[(usize, Vec<usize>, Vec<Matrix4<f32>>)],
+    skins: &[Skin],
     weld: &Weld,
     track: Option<(&TrackChannels, f32)>,
     out: &mut Vec<[f32; 3]>,
@@ -1022,17 +1045,18 @@ fn evaluate(
         }
     }
     let mut skinning = Vec::with_capacity(skins.len());
-    for (s, joints, ibm) in skins {
+    for skin in skins {
         let m: Vec<Matrix4<f32>> = match track {
             // At rest the skin is at its bind pose: every joint matrix is the identity.
-            None => vec![Matrix4::identity(); joints.len()],
-            Some(_) => joints
+            None => vec![Matrix4::identity(); skin.joints.len()],
+            Some(_) => skin
+                .joints
                 .iter()
-                .zip(ibm)
+                .zip(&skin.inverse_binds)
                 .map(|(&j, ibm)| scene.global(doc, &trs, j).map(|g| g * ibm))
                 .collect::<Result<_, _>>()?,
         };
-        skinning.push((*s, m));
+        skinning.push((skin.index, m));
     }
     let node_matrices: Vec<Matrix4<f32>> = meshes
         .iter()
@@ -1047,13 +1071,17 @@ fn evaluate(
         }
         let h = Vector4::new(p.x, p.y, p.z, 1.0);
         let q = match &m.skin {
-            Some((s, joints, weights)) => {
-                let matrices = &skinning.iter().find(|x| x.0 == *s).expect("skin loaded").1;
+            Some(skin) => {
+                let matrices = &skinning
+                    .iter()
+                    .find(|x| x.0 == skin.skin)
+                    .expect("skin loaded")
+                    .1;
                 let mut b = Matrix4::zeros();
                 for c in 0..8 {
-                    let w = weights[v][c];
+                    let w = skin.weights[v][c];
                     if w != 0.0 {
-                        b += matrices[joints[v][c] as usize] * w;
+                        b += matrices[skin.joints[v][c] as usize] * w;
                     }
                 }
                 b * h
@@ -1111,28 +1139,29 @@ fn chosen_tracks(
     })
 }
 
-/// Key times as a track's timing: evenly spaced keys (within a ten-thousandth of their step,
-/// or the times' own f32 rounding) keep a rate, a whole number of frames a second when they
-/// are within rounding of one; any others are kept, every one.
+/// Key times as a track's timing: a rate (a whole number of frames a second when the keys are
+/// within rounding of one) when `start + k / fps`, evaluated in f32 as players do, gives every
+/// key bit for bit; otherwise every key time, as stored.
 fn track_timing(keys: &[f32]) -> TrackTiming {
     let n = keys.len();
     if n >= 2 {
         let dt = (keys[n - 1] as f64 - keys[0] as f64) / (n - 1) as f64;
-        let even = keys.iter().enumerate().all(|(k, &t)| {
-            let expected = keys[0] as f64 + k as f64 * dt;
-            (t as f64 - expected).abs() <= 1e-4 * dt + 4.0 * (t.abs() as f64) * f32::EPSILON as f64
-        });
-        if even && dt > 0.0 {
-            let fps = 1.0 / dt;
-            let fps = if (fps - fps.round()).abs() < 1e-3 * fps {
-                fps.round()
-            } else {
-                fps
-            };
-            return TrackTiming::Uniform {
-                fps: fps as f32,
+        let fps = 1.0 / dt;
+        let candidates = [fps.round(), fps];
+        for fps in candidates.map(|f| f as f32) {
+            let timing = TrackTiming::Uniform {
+                fps,
                 start: keys[0],
             };
+            let exact = fps.is_finite()
+                && fps > 0.0
+                && keys
+                    .iter()
+                    .enumerate()
+                    .all(|(k, &t)| keys[0] + k as f32 / fps == t);
+            if exact {
+                return timing;
+            }
         }
         return TrackTiming::Times(keys.to_vec());
     }
@@ -1316,18 +1345,25 @@ pub fn read_gltf(
         .into_iter()
         .map(|(node, name)| load_node_mesh(&doc, node, name))
         .collect::<Result<_, _>>()?;
-    let mut skins = Vec::new();
+    let mut skins: Vec<Skin> = Vec::new();
     for m in &meshes {
-        if let Some((s, joints, _)) = &m.skin
-            && !skins
+        if let Some(node_skin) = &m.skin {
+            let k = match skins.iter().position(|x| x.index == node_skin.skin) {
+                Some(k) => k,
+                None => {
+                    skins.push(skin_joints(&doc, node_skin.skin)?);
+                    skins.len() - 1
+                }
+            };
+            let count = skins[k].joints.len();
+            if node_skin
+                .joints
                 .iter()
-                .any(|x: &(usize, Vec<usize>, Vec<Matrix4<f32>>)| x.0 == *s)
-        {
-            let (j, ibm) = skin_joints(&doc, *s)?;
-            if joints.iter().flatten().any(|&k| k as usize >= j.len()) {
+                .flatten()
+                .any(|&j| j as usize >= count)
+            {
                 return Err(doc.bad("a vertex names a joint the skin does not have"));
             }
-            skins.push((*s, j, ibm));
         }
     }
     let weld = weld(&meshes);
@@ -1374,7 +1410,7 @@ pub fn read_gltf(
     }
     let skin = (!skins.is_empty()).then(|| SkinSummary {
         influences: meshes.iter().map(NodeMesh::influences).max().unwrap_or(0),
-        joints: skins.iter().map(|s| s.1.len()).sum(),
+        joints: skins.iter().map(|s| s.joints.len()).sum(),
     });
     let cache = Cache {
         vertices: n,
@@ -1436,7 +1472,7 @@ fn chosen_nodes(
     scene: &Scene,
     channels: &[&Channel],
     object: Option<&str>,
-) -> Result<(Vec<(usize, String)>, Vec<String>), FormatError> {
+) -> Result<(ChosenNodes, Vec<String>), FormatError> {
     let json = &doc.json;
     let nodes = json["nodes"].as_array().cloned().unwrap_or_default();
     let meshes = json["meshes"].as_array().cloned().unwrap_or_default();
