@@ -579,3 +579,73 @@ fn a_group_across_a_track_start_and_asset_chunks_in_a_1_3_file_are_refused() {
         "the frames before it first: {e}"
     );
 }
+
+#[test]
+fn decode_track_writes_one_track_at_its_own_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let fsk = dir.path().join("fox.fsk");
+    flatskin_ok(&["encode", s(&fox_glb()), "-o", s(&fsk), "-q"]);
+    let (all, walk) = (dir.path().join("all.pc2"), dir.path().join("walk.pc2"));
+    flatskin_ok(&["decode", s(&fsk), "-o", s(&all)]);
+    flatskin_ok(&["decode", s(&fsk), "--track", "Walk", "-o", s(&walk)]);
+    let (all, walk) = (
+        flatskin::formats::read_pc2(&all).unwrap(),
+        flatskin::formats::read_pc2(&walk).unwrap(),
+    );
+    // Walk is the original's second animation: after Survey's keys.
+    let survey = Gltf::read(&fox_glb()).animation_keys()[0].1.len();
+    let frames = Gltf::read(&fox_glb()).animation_keys()[1].1.len();
+    assert_eq!(walk.frames(), frames);
+    let n = all.vertices;
+    assert_eq!(
+        walk.positions,
+        all.positions[survey * n..(survey + frames) * n]
+    );
+    let e = flatskin_fails(&[
+        "decode",
+        s(&fsk),
+        "--track",
+        "Trot",
+        "-o",
+        s(&dir.path().join("x.pc2")),
+    ]);
+    assert!(
+        e.contains("no track \"Trot\"") && e.contains("Survey, Walk, Run"),
+        "{e}"
+    );
+}
+
+#[test]
+fn blender_sees_the_foxs_uvs_material_image_and_three_actions() {
+    let Some(python) = std::env::var_os("FLATSKIN_BLENDER_PYTHON") else {
+        return skip("FLATSKIN_BLENDER_PYTHON (a Python with bpy 4.5) not set");
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let (fsk, glb) = (dir.path().join("fox.fsk"), dir.path().join("fox.glb"));
+    flatskin_ok(&["encode", s(&fox_glb()), "-o", s(&fsk), "-q"]);
+    flatskin_ok(&["export", s(&fsk), "-o", s(&glb)]);
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/blender/inspect_gltf.py");
+    let seen = |file: &Path| -> serde_json::Value {
+        let out = Command::new(&python)
+            .arg(&script)
+            .arg(file)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "blender: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let text = String::from_utf8_lossy(&out.stdout);
+        serde_json::from_str(text.lines().last().unwrap()).unwrap()
+    };
+    let (original, exported) = (seen(&fox_glb()), seen(&glb));
+    // The same UV layer values, material with its image texture, image and actions.
+    assert_eq!(exported, original);
+    assert_eq!(
+        original["actions"].as_array().unwrap().len(),
+        3,
+        "{original}"
+    );
+    assert_eq!(original["materials"][0]["textured"], true);
+}

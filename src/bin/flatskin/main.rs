@@ -109,6 +109,9 @@ enum Command {
         /// by seeking.
         #[arg(long, value_parser = parse_range)]
         frames: Option<FrameRange>,
+        /// Only the track of this name (see `flatskin info`), at its own timing.
+        #[arg(long, conflicts_with = "frames")]
+        track: Option<String>,
     },
     /// Rate-distortion sweep: flatskin at several handle counts, sparsities and precisions,
     /// and the baselines, on every clip; writes DIR/rd.csv and DIR/CLIP.svg.
@@ -1507,7 +1510,7 @@ fn export(input: &Path, output: &Path) -> Result<()> {
         .with_context(|| name.clone())?;
     formats::write_file(output, |w| std::io::Write::write_all(w, &bytes))?;
     eprintln!(
-        "wrote {}: {} handles ({} joints: {} rigid or similarity, {} affine as two-node chains), {} influences per vertex, {} keys {:.4} s apart, {} bytes",
+        "wrote {}: {} handles ({} joints: {} rigid or similarity, {} affine as two-node chains), {} influences per vertex, {} keys in {} animation{} ({}), {} bytes",
         output.display(),
         report.handles,
         report.joints,
@@ -1515,13 +1518,67 @@ fn export(input: &Path, output: &Path) -> Result<()> {
         report.chains,
         report.influence_slots,
         report.frames,
-        report.frame_seconds,
+        report.animations.len(),
+        if report.animations.len() == 1 {
+            ""
+        } else {
+            "s"
+        },
+        report.animations.join(", "),
         bytes.len()
     );
     Ok(())
 }
 
-fn decode(input: &Path, output: &Path, range: Option<FrameRange>) -> Result<()> {
+/// The frames and timing of the track named `name`, or `range` at the file's timing.
+fn track_span<R: std::io::Read>(
+    d: &flatskin::Decoder<R>,
+    track: Option<&str>,
+    range: FrameRange,
+    file: &str,
+) -> Result<(FrameRange, Option<flatskin::Timing>)> {
+    let Some(name) = track else {
+        return Ok((range, None));
+    };
+    let tracks = d.asset().tracks();
+    let Some(t) = d.asset().track(name) else {
+        let names: Vec<&str> = tracks.iter().map(|t| t.name()).collect();
+        bail!(
+            "{file}: no track {name:?}; {}",
+            if names.is_empty() {
+                "the file has no tracks (it is one animation)".to_string()
+            } else {
+                format!("the file has {}", names.join(", "))
+            }
+        );
+    };
+    let timing = match t.timing() {
+        flatskin::player::TrackTiming::Uniform { fps, start } => flatskin::Timing {
+            start_frame: start * fps,
+            sample_rate: 1.0,
+            fps: *fps,
+            frame_times: None,
+        },
+        flatskin::player::TrackTiming::Times(times) => flatskin::Timing {
+            start_frame: 0.0,
+            sample_rate: 1.0,
+            fps: (t.frames() - 1).max(1) as f32 / t.duration().max(f32::EPSILON),
+            frame_times: Some(times.clone()),
+        },
+    };
+    let range = FrameRange {
+        start: t.first(),
+        end: Some(t.first() + t.frames()),
+    };
+    Ok((range, Some(timing)))
+}
+
+fn decode(
+    input: &Path,
+    output: &Path,
+    range: Option<FrameRange>,
+    track: Option<&str>,
+) -> Result<()> {
     let name = input.display().to_string();
     let stdin = input == Path::new("-");
     let inputs: Vec<PathBuf> = if stdin {
@@ -1539,11 +1596,13 @@ fn decode(input: &Path, output: &Path, range: Option<FrameRange>) -> Result<()> 
     if stdin {
         let reader = std::io::BufReader::new(std::io::stdin().lock());
         let mut d = flatskin::Decoder::with_limits(reader, limits).with_context(|| name.clone())?;
-        write_decoded(&mut d, Ok(()), range, &name, output, &inputs)
+        let (range, timing) = track_span(&d, track, range, &name)?;
+        write_decoded(&mut d, Ok(()), range, timing, &name, output, &inputs)
     } else {
         let file = std::fs::File::open(input).with_context(|| name.clone())?;
         let reader = std::io::BufReader::new(file);
         let mut d = flatskin::Decoder::with_limits(reader, limits).with_context(|| name.clone())?;
+        let (range, timing) = track_span(&d, track, range, &name)?;
         // A start past the end is refused by `write_decoded` before any frame is read.
         let from = range.start;
         let seeked = if from > 0 && from < d.header().frames() {
@@ -1551,25 +1610,30 @@ fn decode(input: &Path, output: &Path, range: Option<FrameRange>) -> Result<()> 
         } else {
             Ok(())
         };
-        write_decoded(&mut d, seeked, range, &name, output, &inputs)
+        write_decoded(&mut d, seeked, range, timing, &name, output, &inputs)
     }
 }
 
 /// Decodes the frames `range` asks for from `d` (already sought to its start, with
-/// `seeked` the outcome) and writes them to `output` as they come out: none is held beyond
-/// the one in hand. A decoding failure still writes the complete frames before it.
+/// `seeked` the outcome) and writes them to `output` as they come out, at `timing` (a
+/// track's) or the header's: none is held beyond the one in hand. A decoding failure still
+/// writes the complete frames before it.
 fn write_decoded<R: std::io::Read>(
     d: &mut flatskin::Decoder<R>,
     seeked: Result<(), flatskin::DecodeError>,
     range: FrameRange,
+    timing: Option<flatskin::Timing>,
     name: &str,
     output: &Path,
     inputs: &[PathBuf],
 ) -> Result<()> {
     let (header, triangles) = (d.header().clone(), d.triangles().map(<[_]>::to_vec));
     let (from, to) = frame_span(&header, range, name)?;
-    let mut timing: flatskin::Timing = header.timing().into();
-    timing.start_frame = timing.frame_number(from) as f32;
+    let timing = timing.unwrap_or_else(|| {
+        let mut timing: flatskin::Timing = header.timing().into();
+        timing.start_frame = timing.frame_number(from) as f32;
+        timing
+    });
     output::refuse_inputs(&output::files_written(output, to - from, &timing)?, inputs)?;
     let n = header.vertices();
     let mut writer = formats::CacheWriter::create(
@@ -1735,7 +1799,8 @@ fn run(cli: Cli) -> Result<()> {
             input,
             output,
             frames,
-        } => decode(input, output, *frames),
+            track,
+        } => decode(input, output, *frames, track.as_deref()),
         Command::Rd {
             inputs,
             output,
