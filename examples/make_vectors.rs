@@ -13,8 +13,10 @@
 use std::path::Path;
 
 use flatskin::container::{QuantisedRig, RestData, encode_layered};
+use flatskin::player::asset::encode_tracks;
 use flatskin::player::chunk;
 use flatskin::player::coding::positions::{Anchor, Grid};
+use flatskin::player::{Asset, Attribute, AttributeKind, Image, Parts, Track, TrackTiming};
 use flatskin::positions::{PositionLayer, grid_for, quantise_frames};
 use flatskin::skinning::Affine;
 use flatskin::{
@@ -249,6 +251,54 @@ fn rebuild(file: &[u8], minor: u16, edit: Edit) -> Vec<u8> {
         }
     }
     out
+}
+
+/// zstd at level 3, for chunks rebuilt here.
+struct Zstd;
+
+impl flatskin::player::stream::Compress for Zstd {
+    fn compress(&mut self, raw: &[u8]) -> std::io::Result<Vec<u8>> {
+        zstd::bulk::compress(raw, 3)
+    }
+}
+
+/// The asset of the `asset-tracks` vector, on `a`'s 20 frames and triangles.
+fn fixture_asset(a: &flatskin::Animation) -> Asset {
+    let t = a.triangles.len();
+    let times: Vec<f32> = (0..13)
+        .map(|k| 0.5 + k as f32 * 0.04 + (k % 3) as f32 * 1e-3)
+        .collect();
+    let tracks = vec![
+        Track::new(
+            "first",
+            0,
+            7,
+            TrackTiming::Uniform {
+                fps: 30.0,
+                start: 0.0,
+            },
+        )
+        .unwrap(),
+        Track::new("second", 7, 13, TrackTiming::Times(times)).unwrap(),
+    ];
+    let ids = |k: usize| (0..t).map(|f| ((f + k) % 2) as u16).collect();
+    let parts = Parts::new(vec!["left".into(), "right".into()], 2, ids(0), ids(1)).unwrap();
+    let uv: Vec<f32> = a.rest.iter().flat_map(|r| [r[0], r[1]]).collect();
+    let corners = a.triangles.iter().flatten().copied().collect();
+    let attribute = Attribute::new(AttributeKind::TexCoord, "TEXCOORD_0", 2, uv, corners).unwrap();
+    let materials = r#"{"materials":[{"name":"left","pbrMetallicRoughness":{"baseColorTexture":{"index":0}}},{"name":"right","doubleSided":true}],"textures":[{"source":0}],"samplers":[],"images":[{"name":"dot","mimeType":"image/png"}]}"#;
+    let png = b"\x89PNG\r\n\x1a\n\0\0\0\rIHDR\0\0\0\x01\0\0\0\x01\x08\x02\0\0\0\x90wS\xde".to_vec();
+    let image = Image::embedded("dot", png).unwrap();
+    Asset::new(
+        tracks,
+        Some(parts),
+        vec![attribute],
+        Some(materials.into()),
+        vec![image],
+        a.frames(),
+        t,
+    )
+    .unwrap()
 }
 
 fn main() {
@@ -547,6 +597,83 @@ fn main() {
         Some("no topology chunk precedes"),
         "HEAD declares triangles but the file has no topology chunk",
     );
+    // The asset chunks (1.4) on the dense rig: two tracks (the second with explicit key
+    // times), two meshes and materials, a UV set, the materials document and an image.
+    let asset = fixture_asset(&a);
+    let with_asset = a.clone().with_asset(asset).unwrap();
+    let mut asset_file = Vec::new();
+    let options = EncodeOptions {
+        frames_per_group: 16,
+        prediction: Some(2),
+        ..EncodeOptions::default()
+    };
+    flatskin::container::encode_animation(&mut asset_file, &dense, None, &with_asset, &options)
+        .unwrap();
+    write(
+        "asset-tracks",
+        &asset_file,
+        &expected_dense,
+        None,
+        "1.4: tracks (groups start at each), meshes, a UV set, materials and an image",
+    );
+    let marked_1_3 = rebuild(&asset_file, 3, &mut |kind, payload| {
+        Some((*kind, payload.to_vec()))
+    });
+    write(
+        "asset-in-1.3",
+        &marked_1_3,
+        &[],
+        Some("1.4 chunk"),
+        "the asset file marked 1.3: its trak chunk is an error",
+    );
+    let crossing = rebuild(&asset_file, 4, &mut |kind, payload| {
+        if kind != b"trak" {
+            return Some((*kind, payload.to_vec()));
+        }
+        // The second track from frame 10, inside the group of frames 7..20.
+        let tracks = [
+            Track::new(
+                "first",
+                0,
+                10,
+                TrackTiming::Uniform {
+                    fps: 30.0,
+                    start: 0.0,
+                },
+            )
+            .unwrap(),
+            Track::new(
+                "second",
+                10,
+                10,
+                TrackTiming::Uniform {
+                    fps: 30.0,
+                    start: 0.0,
+                },
+            )
+            .unwrap(),
+        ];
+        Some((*kind, encode_tracks(&tracks, &mut Zstd).unwrap()))
+    });
+    write(
+        "group-across-track",
+        &crossing,
+        &expected_dense[..7 * n],
+        Some("crosses the start of track"),
+        "a track starting inside a group: the frames before that group, then the error",
+    );
+    let summary = json!({
+        "tracks": [["first", 0, 7], ["second", 7, 13]],
+        "meshes": ["left", "right"],
+        "attributes": [[0, "TEXCOORD_0", n]],
+        "materials": 2,
+        "images": ["image/png"],
+    });
+    for m in &mut manifest {
+        if m["name"] == "asset-tracks" {
+            m["asset"] = summary.clone();
+        }
+    }
     std::fs::write(
         dir.join("vectors.json"),
         serde_json::to_string_pretty(&json!({"vectors": manifest})).unwrap() + "\n",

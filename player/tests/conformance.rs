@@ -227,3 +227,51 @@ fn seeking_gives_the_frames_of_a_sequential_decode() {
         }
     }
 }
+
+/// What a decoder reads of a file's asset, in the manifest's form.
+fn asset_summary(a: &flatskin_player::Asset) -> serde_json::Value {
+    use flatskin_player::AttributeKind;
+    let kind = |k: AttributeKind| match k {
+        AttributeKind::TexCoord => 0,
+        AttributeKind::Color => 1,
+        AttributeKind::Normal => 2,
+    };
+    serde_json::json!({
+        "tracks": a.tracks().iter().map(|t| serde_json::json!([t.name(), t.first(), t.frames()])).collect::<Vec<_>>(),
+        "meshes": a.parts().map_or(Vec::new(), |p| p.names().to_vec()),
+        "attributes": a.attributes().iter().map(|x| serde_json::json!([kind(x.kind()), x.name(), x.values().len() / x.components()])).collect::<Vec<_>>(),
+        "materials": a.materials().and_then(|m| serde_json::from_str::<serde_json::Value>(m).ok()).and_then(|m| m["materials"].as_array().map(Vec::len)).unwrap_or(0),
+        "images": a.images().iter().map(|i| i.mime()).collect::<Vec<_>>(),
+    })
+}
+
+#[test]
+fn the_asset_chunks_read_as_the_manifest_says() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/vectors");
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("vectors.json")).unwrap()).unwrap();
+    let mut checked = 0;
+    for v in manifest["vectors"].as_array().unwrap() {
+        let Some(want) = v.get("asset") else { continue };
+        let name = v["name"].as_str().unwrap();
+        let file = std::fs::read(dir.join(format!("{name}.fsk"))).unwrap();
+        // Pull, and push a byte at a time: the asset is whole once the rig is in.
+        let pulled = Decoder::new(Cursor::new(&file)).unwrap();
+        assert_eq!(&asset_summary(pulled.asset()), want, "{name}");
+        let mut pushed = StreamDecoder::new(Limits::default());
+        let mut at = 0;
+        while !pushed.has_rig() {
+            pushed.push(&file[at..at + 1]).unwrap();
+            at += 1;
+        }
+        assert_eq!(pushed.asset(), pulled.asset(), "{name}: push and pull");
+        let times: Vec<f32> = (0..13)
+            .map(|k| 0.5 + k as f32 * 0.04 + (k % 3) as f32 * 1e-3)
+            .collect();
+        let second = pulled.asset().track("second").unwrap();
+        assert_eq!(second.timing(), &flatskin_player::TrackTiming::Times(times));
+        assert_eq!(second.seconds(12), 0.5 + 12.0 * 0.04);
+        checked += 1;
+    }
+    assert!(checked > 0, "no vector carries an asset");
+}

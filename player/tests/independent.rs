@@ -27,6 +27,8 @@ struct Expected {
     name: String,
     decoded_frames: usize,
     error: Option<String>,
+    /// What the file's asset chunks hold (1.4 vectors).
+    asset: Option<serde_json::Value>,
 }
 
 fn manifest() -> Vec<Expected> {
@@ -40,6 +42,7 @@ fn manifest() -> Vec<Expected> {
             name: v["name"].as_str().unwrap().into(),
             decoded_frames: v["decoded_frames"].as_u64().unwrap() as usize,
             error: v["error"].as_str().map(str::to_string),
+            asset: v.get("asset").cloned(),
         })
         .collect()
 }
@@ -96,6 +99,9 @@ fn the_python_decoder_written_from_the_spec_agrees_bit_for_bit() {
             "python, {}: positions differ",
             e.name
         );
+        if let Some(asset) = &e.asset {
+            assert_eq!(&line["asset"], asset, "python, {}: the asset", e.name);
+        }
     }
 }
 

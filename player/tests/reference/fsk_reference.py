@@ -490,7 +490,132 @@ def skin(rest, influences, matrices):
     return out
 
 
-def decode(data, emit):
+def read_body(payload, bound):
+    """A body (section 4.3): u32 raw length L <= bound, then one zstd frame of L bytes."""
+    if len(payload) < 4:
+        raise Bad("a body shorter than its length field")
+    (length,) = struct.unpack_from("<I", payload, 0)
+    if length > bound:
+        raise Bad("a body of %d bytes, at most %d" % (length, bound))
+    return decompress(payload[4:], length)
+
+
+class Fields:
+    """Reads a body's fields in order; running past its end or leaving bytes is an error."""
+
+    def __init__(self, raw):
+        self.raw, self.at = raw, 0
+
+    def take(self, n):
+        if self.at + n > len(self.raw):
+            raise Bad("the body ends early")
+        b = self.raw[self.at:self.at + n]
+        self.at += n
+        return b
+
+    def u8(self):
+        return self.take(1)[0]
+
+    def u32(self):
+        return struct.unpack("<I", self.take(4))[0]
+
+    def f32s(self, n):
+        v = np.frombuffer(self.take(4 * n), dtype="<f4")
+        if not np.all(np.isfinite(v)):
+            raise Bad("non-finite value")
+        return v
+
+    def name(self):
+        return self.take(self.u8()).decode("utf-8")
+
+    def done(self):
+        if self.at != len(self.raw):
+            raise Bad("%d bytes after the body's last field" % (len(self.raw) - self.at))
+
+
+def read_tracks(payload, p):
+    f = Fields(read_body(payload, 4 + 273 * p))
+    count = f.u32()
+    if not 1 <= count <= p:
+        raise Bad("%d tracks for %d frames" % (count, p))
+    tracks, nxt = [], 0
+    for _ in range(count):
+        name, first, frames, kind = f.name(), f.u32(), f.u32(), None
+        kind = f.u8()
+        if not 1 <= frames <= p:
+            raise Bad("a track of %d frames" % frames)
+        if kind == 0:
+            fps, start = f.f32s(2)
+            if not fps > 0:
+                raise Bad("a track of %r frames per second" % fps)
+        elif kind == 1:
+            times = f.f32s(frames)
+            if np.any(np.diff(times) <= 0):
+                raise Bad("key times not increasing")
+        else:
+            raise Bad("track timing %d" % kind)
+        if first != nxt or name in [t[0] for t in tracks]:
+            raise Bad("tracks out of order or named twice")
+        nxt = first + frames
+        tracks.append([name, first, frames])
+    if nxt != p:
+        raise Bad("tracks cover %d frames of %d" % (nxt, p))
+    f.done()
+    return tracks
+
+
+def read_parts(payload, t):
+    f = Fields(read_body(payload, 8 + 4096 * 256 + 4 * t))
+    m = f.u32()
+    if not 1 <= m <= 4096:
+        raise Bad("%d meshes" % m)
+    names = [f.name() for _ in range(m)]
+    materials = f.u32()
+    if materials > 4096:
+        raise Bad("%d materials" % materials)
+    mesh = np.frombuffer(f.take(2 * t), dtype="<u2")
+    material = np.frombuffer(f.take(2 * t), dtype="<u2")
+    if np.any(mesh >= m) or np.any((material >= materials) & (material != 65535)):
+        raise Bad("a face id out of range")
+    f.done()
+    return names
+
+
+def read_attribute(payload, t):
+    f = Fields(read_body(payload, 262 + 60 * t))
+    kind, w, name, count = f.u8(), f.u8(), f.name(), f.u32()
+    if (kind, w) not in ((0, 2), (1, 3), (1, 4), (2, 3)) or count > 3 * t:
+        raise Bad("attribute %r: kind %d, %d components, %d values" % (name, kind, w, count))
+    f.f32s(count * w)
+    corners = np.frombuffer(f.take(12 * t), dtype="<u4")
+    if np.any(corners >= count):
+        raise Bad("attribute %r: a corner index out of range" % name)
+    f.done()
+    return [kind, name, count]
+
+
+SIGNATURES = {"image/png": b"\x89PNG\r\n\x1a\n", "image/jpeg": b"\xff\xd8\xff",
+              "image/ktx2": b"\xabKTX 20\xbb\r\n\x1a\n"}
+
+
+def read_image(payload):
+    f = Fields(payload)
+    f.name()
+    mime, storage = f.name(), f.u8()
+    rest = payload[f.at:]
+    if storage == 0:
+        webp = mime == "image/webp" and rest[:4] == b"RIFF" and rest[8:12] == b"WEBP"
+        if not (webp or (mime in SIGNATURES and rest.startswith(SIGNATURES[mime]))):
+            raise Bad("an image whose bytes are not its %r" % mime)
+    elif storage != 1 or not 1 <= len(rest) <= 4096:
+        raise Bad("image storage %d" % storage)
+    return mime
+
+
+ASSET = (b"trak", b"mesh", b"attr", b"matl", b"imag")
+
+
+def decode(data, emit, asset=None):
     """Decodes `data`, calling emit(frame positions) per frame; raises Bad or Cut."""
     if len(data) < 12:
         raise Cut("the signature")
@@ -541,9 +666,28 @@ def decode(data, emit):
 
     rest = weights = triangles = None
     layer = 0
+    asset = {} if asset is None else asset
     while rest is None or weights is None:
         kind, _, payload = chunk()
-        if kind in (b"tric", b"topo"):
+        if kind in ASSET:
+            if minor < 4:
+                raise Bad("%s is a 1.4 chunk, in a file marked 1.%d" % (kind.decode(), minor))
+            key = {b"trak": "tracks", b"mesh": "meshes", b"matl": "materials"}.get(kind)
+            if key in asset:
+                raise Bad("a second %s chunk" % kind.decode())
+            if kind in (b"mesh", b"attr") and t == 0:
+                raise Bad("%s without triangles" % kind.decode())
+            if kind == b"trak":
+                asset["tracks"] = read_tracks(payload, p)
+            elif kind == b"mesh":
+                asset["meshes"] = read_parts(payload, t)
+            elif kind == b"attr":
+                asset.setdefault("attributes", []).append(read_attribute(payload, t))
+            elif kind == b"matl":
+                asset["materials"] = json.loads(read_body(payload, 1 << 24).decode("utf-8"))
+            else:
+                asset.setdefault("images", []).append(read_image(payload))
+        elif kind in (b"tric", b"topo"):
             if t == 0 or triangles is not None or rest is not None or weights is not None:
                 raise Bad("misplaced topology chunk")
             triangles = read_triangles(payload, kind, t, n)
@@ -580,6 +724,10 @@ def decode(data, emit):
             first, count = struct.unpack_from("<II", payload, 0)
             if first != nxt or not 1 <= count <= g or first + count > p:
                 raise Bad("group range")
+            for name, start, _ in asset.get("tracks", []):
+                if first < start < first + count:
+                    raise Bad("group of frames %d..%d crosses the start of track %r"
+                              % (first, first + count, name))
             groups.append((first, offset))
             frames = read_group(payload, cm, h, count)
             if layer:
@@ -615,7 +763,7 @@ def decode(data, emit):
             if at != len(data):
                 raise Bad("%d bytes after FEND" % (len(data) - at))
             return
-        elif kind in (b"HEAD", b"REST", b"WGHT", b"tric", b"topo", b"PGRD") or kind[0] < 97:
+        elif kind in (b"HEAD", b"REST", b"WGHT", b"tric", b"topo", b"PGRD") + ASSET or kind[0] < 97:
             raise Bad("chunk %s out of place or unknown critical" % kind.decode())
 
 
@@ -623,8 +771,9 @@ def main():
     data = open(sys.argv[1], "rb").read()
     frames = []
     error = None
+    asset = {}
     try:
-        decode(data, frames.append)
+        decode(data, frames.append, asset)
     except Cut as e:
         error = "truncated: " + str(e)
     except Bad as e:
@@ -632,7 +781,11 @@ def main():
     with open(sys.argv[2], "wb") as out:
         for f in frames:
             out.write(np.ascontiguousarray(f, dtype="<f4").tobytes())
-    print(json.dumps({"frames": len(frames), "error": error}))
+    summary = {"tracks": asset.get("tracks", []), "meshes": asset.get("meshes", []),
+               "attributes": asset.get("attributes", []),
+               "materials": len(asset.get("materials", {}).get("materials", [])),
+               "images": asset.get("images", [])}
+    print(json.dumps({"frames": len(frames), "error": error, "asset": summary}))
 
 
 if __name__ == "__main__":
