@@ -902,7 +902,7 @@ pub fn load_animation(
     let mut loaded = read_cache_as_stored(&frames, options)?;
     loaded.notes.extend(mapping_note);
     let orientation = Orientation::of(&mut loaded, &frames, options);
-    let (mut mesh, rest_name) = rest_mesh(
+    let (mut mesh, rest_name, extras) = rest_mesh(
         rest.as_deref(),
         loaded.first_mesh,
         loaded.cache.frame(0),
@@ -911,8 +911,22 @@ pub fn load_animation(
     // The rest mesh (from its own file, or the frames' first) and the frames, turned alike.
     orientation.apply(&mut mesh.positions);
     orientation.apply(&mut loaded.cache.positions);
+    let mut asset = loaded.asset;
+    if asset.is_empty()
+        && let Some(mut extras) = extras
+    {
+        if let Some((normals, _)) = &mut extras.normals {
+            orientation.apply(normals);
+        }
+        asset = obj_asset(
+            &rest_name,
+            extras,
+            loaded.cache.frames(),
+            mesh.triangles.len(),
+        )?;
+    }
     let animation = Animation::new(mesh, loaded.cache)
-        .and_then(|a| a.with_asset(loaded.asset))
+        .and_then(|a| a.with_asset(asset))
         .map_err(|problem| inconsistent(rest_name, &frames, problem))?;
     Ok(LoadedAnimation {
         animation,
@@ -929,18 +943,91 @@ fn rest_mesh(
     first_mesh: Option<Mesh>,
     first_frame: &[[f32; 3]],
     frames: &Path,
-) -> Result<(Mesh, PathBuf), FormatError> {
+) -> Result<(Mesh, PathBuf, Option<obj::ObjExtras>), FormatError> {
     Ok(match (rest, first_mesh) {
-        (Some(r), _) => (read_obj(r)?, r.to_path_buf()),
-        (None, Some(first)) => (first, frames.to_path_buf()),
+        (Some(r), _) => {
+            let (mesh, extras) = obj::read_obj_with_extras(r)?;
+            (mesh, r.to_path_buf(), Some(extras))
+        }
+        (None, Some(first)) => (first, frames.to_path_buf(), None),
         (None, None) => (
             Mesh {
                 positions: first_frame.to_vec(),
                 triangles: Vec::new(),
             },
             frames.to_path_buf(),
+            None,
         ),
     })
+}
+
+/// The asset of a rest OBJ: its UVs (`TEXCOORD_0`) and normals (`NORMAL`) per corner, and,
+/// when it names materials, one mesh with each face's material; the materials document names
+/// them and keeps the `mtllib` files as references (`extras.mtllib`). Empty when the file has
+/// none of these.
+fn obj_asset(
+    path: &Path,
+    extras: obj::ObjExtras,
+    frames: usize,
+    triangles: usize,
+) -> Result<crate::player::Asset, FormatError> {
+    use crate::player::{Asset, Attribute, AttributeKind, Parts};
+    let bad = |e: crate::player::CodingError| {
+        invalid(
+            path,
+            Problem::Malformed {
+                format: "OBJ",
+                detail: e.to_string(),
+            },
+        )
+    };
+    let mut attributes = Vec::new();
+    if let Some((values, corners)) = extras.uv {
+        let flat = values.into_iter().flatten().collect();
+        attributes.push(
+            Attribute::new(AttributeKind::TexCoord, "TEXCOORD_0", 2, flat, corners).map_err(bad)?,
+        );
+    }
+    if let Some((values, corners)) = extras.normals {
+        let flat = values.into_iter().flatten().collect();
+        attributes
+            .push(Attribute::new(AttributeKind::Normal, "NORMAL", 3, flat, corners).map_err(bad)?);
+    }
+    let named = !extras.materials.is_empty() || !extras.libraries.is_empty();
+    let parts = (!extras.materials.is_empty())
+        .then(|| {
+            let name = path.file_stem().map_or_else(String::new, |s| {
+                s.to_string_lossy().chars().take(64).collect()
+            });
+            Parts::new(
+                vec![name],
+                extras.materials.len(),
+                vec![0; triangles],
+                extras.face_material,
+            )
+        })
+        .transpose()
+        .map_err(bad)?;
+    let materials = named.then(|| {
+        let list: Vec<serde_json::Value> = extras
+            .materials
+            .iter()
+            .map(|m| serde_json::json!({"name": m}))
+            .collect();
+        serde_json::json!({"materials": list, "textures": [], "samplers": [], "images": [],
+            "extras": {"mtllib": extras.libraries}})
+        .to_string()
+    });
+    Asset::new(
+        Vec::new(),
+        parts,
+        attributes,
+        materials,
+        Vec::new(),
+        frames,
+        triangles,
+    )
+    .map_err(bad)
 }
 
 /// A rest mesh and frames that do not fit together.
@@ -971,9 +1058,19 @@ fn load_mapped(
         (frames, n, timing, Vec::new())
     };
     let orientation = Orientation::of_parts(&mut None, &mut notes, frames_path, options);
-    let (mut mesh, rest_name) =
+    let (mut mesh, rest_name, extras) =
         rest_mesh(rest.as_deref(), None, &frames.positions()[..n], frames_path)?;
     orientation.apply(&mut mesh.positions);
+    let p = frames.positions().len() / n.max(1);
+    let asset = match extras {
+        Some(mut extras) => {
+            if let Some((normals, _)) = &mut extras.normals {
+                orientation.apply(normals);
+            }
+            obj_asset(&rest_name, extras, p, mesh.triangles.len())?
+        }
+        None => Default::default(),
+    };
     if !orientation.is_identity() {
         if !frames.is_spool() {
             // The input is mapped read-only: turn a copy.
@@ -989,6 +1086,7 @@ fn load_mapped(
     }
     // The reader checked the frames to be finite (turning them keeps them so).
     let animation = Animation::mapped_finite(mesh, n, frames, timing)
+        .and_then(|a| a.with_asset(asset))
         .map_err(|problem| inconsistent(rest_name, frames_path, problem))?;
     Ok(LoadedAnimation {
         animation,

@@ -9,7 +9,9 @@
 // Matrices: `fskMatrices`, an RGBA32F texture 3 wide (rows) and h high, rewritten each frame.
 // Weights: with at most 4 slots, the attributes `fskIndex` and `fskWeight`; with more
 // (FSK_TEXTURE_SLOTS defined, FSK_SLOTS slots), R32F textures of slot handles and weights laid
-// out 4096 wide, slot s of vertex i at texel i * FSK_SLOTS + s.
+// out 4096 wide, slot s of vertex i at texel i * FSK_SLOTS + s, i the rig's vertex: the
+// attribute `fskVertex` when FSK_VERTEX_ATTRIBUTE is defined (a mesh whose UV seams split
+// vertices), else gl_VertexID.
 
 export const SLOT_TEXTURE_WIDTH = 4096;
 
@@ -18,6 +20,12 @@ uniform highp sampler2D fskMatrices;
 #ifdef FSK_TEXTURE_SLOTS
 uniform highp sampler2D fskSlotHandle;
 uniform highp sampler2D fskSlotWeight;
+#ifdef FSK_VERTEX_ATTRIBUTE
+in float fskVertex;
+#define FSK_VERTEX int(fskVertex)
+#else
+#define FSK_VERTEX gl_VertexID
+#endif
 #else
 in vec4 fskIndex;
 in vec4 fskWeight;
@@ -33,7 +41,7 @@ void fskSkin(vec3 r, vec3 n, out vec3 position, out vec3 normal) {
   vec4 b0 = vec4(0.0), b1 = vec4(0.0), b2 = vec4(0.0);
 #ifdef FSK_TEXTURE_SLOTS
   for (int s = 0; s < FSK_SLOTS; ++s) {
-    int t = gl_VertexID * FSK_SLOTS + s;
+    int t = FSK_VERTEX * FSK_SLOTS + s;
     ivec2 at = ivec2(t % ${SLOT_TEXTURE_WIDTH}, t / ${SLOT_TEXTURE_WIDTH});
     fskBlend(int(texelFetch(fskSlotHandle, at, 0).r), texelFetch(fskSlotWeight, at, 0).r, b0, b1, b2);
   }

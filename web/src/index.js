@@ -39,6 +39,24 @@ export async function open(source, options = {}) {
   return player;
 }
 
+/** A track's description with its `seconds(k)`: the time of its frame k. */
+function track(t) {
+  return { ...t, seconds: (k) => (t.times ? t.times[k] : t.start + k / t.fps) };
+}
+
+/** The asset of a decoder whose rig is in. */
+function readAsset(d) {
+  const a = JSON.parse(d.asset());
+  return {
+    tracks: a.tracks.map(track),
+    meshes: a.meshes,
+    attributes: a.attributes.map((x, i) => ({ ...x, values: d.attributeValues(i), corners: d.attributeCorners(i) })),
+    faceMaterials: d.faceMaterials(),
+    materials: a.materials,
+    images: a.images.map((x, i) => ({ ...x, bytes: x.uri ? null : d.imageBytes(i) })),
+  };
+}
+
 /**
  * A .fsk being streamed: the rig, and each frame as it arrives: its handle matrices, or, in a
  * file with a position layer (`hasPositions`), its decoded positions.
@@ -88,6 +106,26 @@ export class Player {
 
   /** The rig in the file's layout: rest (3N), triangles (3T), K slots per vertex. */
   get rig() { return this._rig; }
+
+  /**
+   * The file's tracks (format 1.4), in frame order: `{ name, first, frames, fps, start,
+   * times, seconds(k) }` (frames `first .. first + frames - 1` of the file; `times` when the
+   * keys are uneven, else `fps` and `start`). One track for the whole file when it has none.
+   */
+  get tracks() {
+    const t = this._asset?.tracks ?? [];
+    return t.length ? t : [track({ name: '', first: 0, frames: this.frames, fps: this.fps > 0 ? this.fps : 24, start: 0, times: null })];
+  }
+
+  /**
+   * What the file carries besides the rig (format 1.4; empty lists for older files): `meshes`
+   * (names), `attributes` (`{ name, kind: 'uv' | 'color' | 'normal', components, values,
+   * corners }`, face-varying: corner `3 t + c` of triangle `t` has value `corners[3 t + c]`),
+   * `faceMaterials` (per triangle, 65535: none), `materials` (the glTF 2.0 materials document:
+   * `materials`, `textures`, `samplers`, `images`, or null) and `images` (`{ name, mime, uri,
+   * bytes }`).
+   */
+  get asset() { return this._asset; }
 
   async _openUrl(url) {
     this.url = url;
@@ -158,6 +196,7 @@ export class Player {
       slotWeights: d.slotWeights(),
       weightCoding: d.weightCoding,
     };
+    this._asset = readAsset(d);
     this._readyResolve(this);
   }
 

@@ -44,6 +44,8 @@ export function fixtures() {
   make('fox4', 'fox-skinned', ['-H', '12', '--influences', '4', '--group', '8'], 'quantised, K = 4 (vertex attributes)');
   make('foxf32', 'fox-skinned', ['-H', '8', '--lossless', '--group', '16'], 'lossless float32, dense');
   make('clothpos', 'cloth-drape', ['--max-error', '0.05', '--group', '8'], 'a position layer alone');
+  // The whole asset: the Fox's glTF encoded with no options (tracks, UVs, material, texture).
+  make('foxasset', path.join('fox-skinned', 'Fox.glb'), [], 'the whole Fox: 3 tracks, a UV set, a textured material');
   const cloth = fs.readFileSync(out.cloth.file);
   const cut = path.join(dir, 'cut.fsk');
   fs.writeFileSync(cut, cloth.subarray(0, Math.floor(cloth.length * 0.6)));

@@ -47,7 +47,7 @@ async function demo(name, query = '') {
 
 const bits = (a) => new Uint32Array(Float32Array.from(a).buffer);
 
-for (const name of ['cloth', 'fox4', 'foxf32', 'clothpos']) {
+for (const name of ['cloth', 'fox4', 'foxf32', 'clothpos', 'foxasset']) {
   describe(`${name}`, () => {
     test('the wasm decode is the native decode, bit for bit, at the first, middle and last frames', async () => {
       const { reference } = fx.files[name];
@@ -109,6 +109,44 @@ for (const name of ['fox4', 'clothpos']) {
     await page.close();
   });
 }
+
+test('the whole asset: tracks in the menu and the frame counter, the fox drawn with its texture', async () => {
+  const page = await demo('foxasset');
+  assert.deepEqual(await page.evaluate(() => window.flatskin.tracks), ['Survey', 'Walk', 'Run']);
+  await page.waitForFunction(() => window.flatskin.texturesLoaded, null, { timeout: 30000 });
+  // Frame 83 is Walk's first.
+  await page.evaluate(() => window.flatskin.seek(83));
+  assert.equal(await page.evaluate(() => document.getElementById('frame').textContent), 'frame 1 / 18 of Walk');
+  assert.equal(await page.evaluate(() => document.getElementById('track').selectedOptions[0].textContent), 'Walk');
+  const options = await page.evaluate(() => [...document.getElementById('track').options].map((o) => o.textContent));
+  assert.deepEqual(options, ['Survey', 'Walk', 'Run']);
+  await page.screenshot({ path: path.join(results, 'foxasset.png') });
+  // The fox's fur is orange: the texture is on (an untextured mesh is grey).
+  const orange = await page.evaluate(() => {
+    const view = document.getElementById('view');
+    const c = document.createElement('canvas');
+    c.width = view.width;
+    c.height = view.height;
+    const g = c.getContext('2d');
+    g.drawImage(view, 0, 0);
+    const d = g.getImageData(0, 0, c.width, c.height).data;
+    let count = 0;
+    for (let k = 0; k < d.length; k += 4) if (d[k] > d[k + 1] + 40 && d[k + 1] > d[k + 2] + 10) count++;
+    return count / (d.length / 4);
+  });
+  assert.ok(orange > 0.01, `only ${(orange * 100).toFixed(2)} % of the canvas is orange`);
+  await page.close();
+});
+
+test('the frame counter reads 1..P', async () => {
+  const page = await demo('cloth');
+  await page.evaluate(() => window.flatskin.seek(0));
+  const n = await page.evaluate(() => window.flatskin.frames);
+  assert.equal(await page.evaluate(() => document.getElementById('frame').textContent), `frame 1 / ${n}`);
+  await page.evaluate((p) => window.flatskin.seek(p), n - 1);
+  assert.equal(await page.evaluate(() => document.getElementById('frame').textContent), `frame ${n} / ${n}`);
+  await page.close();
+});
 
 test('with the server throttled, the first frame is shown before the file has arrived', async () => {
   const size = fs.statSync(fx.files.cloth.file).size;

@@ -12,6 +12,22 @@ fn js(e: DecodeError) -> JsError {
     JsError::new(&e.to_string())
 }
 
+/// `s` as a JSON string.
+fn json_string(s: &str) -> String {
+    let mut out = String::with_capacity(s.len() + 2);
+    out.push('"');
+    for c in s.chars() {
+        match c {
+            '"' => out.push_str("\\\""),
+            '\\' => out.push_str("\\\\"),
+            c if (c as u32) < 0x20 => out.push_str(&format!("\\u{:04x}", c as u32)),
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+    out
+}
+
 /// Frame index results of [`FskDecoder::next_handles`] and friends.
 const NEED_DATA: i32 = -1;
 const END: i32 = -2;
@@ -158,6 +174,134 @@ impl FskDecoder {
         match self.inner.weights() {
             Weights::Sparse { values, .. } => values.to_vec(),
             Weights::Dense(w) => w.to_vec(),
+        }
+    }
+
+    /// The file's asset (format 1.4) as JSON, once the rig is in: `tracks` (name, first frame,
+    /// frames, `fps` and `start` or every key time in `times`), `meshes` (names), `attributes`
+    /// (name, kind `uv`/`color`/`normal`, components), `materials` (the glTF 2.0 materials
+    /// document, or null) and `images` (name, media type, external `uri` or null). Empty lists
+    /// for older files.
+    pub fn asset(&self) -> String {
+        use flatskin_player::{AttributeKind, ImageData, TrackTiming};
+        let a = self.inner.asset();
+        let text = json_string;
+        let number = |x: f32| {
+            if x.is_finite() {
+                format!("{x}")
+            } else {
+                "0".into()
+            }
+        };
+        let tracks: Vec<String> = a
+            .tracks()
+            .iter()
+            .map(|t| {
+                let timing = match t.timing() {
+                    TrackTiming::Uniform { fps, start } => {
+                        format!(
+                            r#""fps":{},"start":{},"times":null"#,
+                            number(*fps),
+                            number(*start)
+                        )
+                    }
+                    TrackTiming::Times(times) => format!(
+                        r#""fps":0,"start":{},"times":[{}]"#,
+                        number(times[0]),
+                        times
+                            .iter()
+                            .map(|x| number(*x))
+                            .collect::<Vec<_>>()
+                            .join(",")
+                    ),
+                };
+                format!(
+                    r#"{{"name":{},"first":{},"frames":{},{timing}}}"#,
+                    text(t.name()),
+                    t.first(),
+                    t.frames()
+                )
+            })
+            .collect();
+        let meshes: Vec<String> = a
+            .parts()
+            .map_or(Vec::new(), |p| p.names().iter().map(|n| text(n)).collect());
+        let attributes: Vec<String> = a
+            .attributes()
+            .iter()
+            .map(|x| {
+                let kind = match x.kind() {
+                    AttributeKind::TexCoord => "uv",
+                    AttributeKind::Color => "color",
+                    AttributeKind::Normal => "normal",
+                };
+                format!(
+                    r#"{{"name":{},"kind":"{kind}","components":{}}}"#,
+                    text(x.name()),
+                    x.components()
+                )
+            })
+            .collect();
+        let images: Vec<String> = a
+            .images()
+            .iter()
+            .map(|i| {
+                let uri = match i.data() {
+                    ImageData::Embedded(_) => "null".to_string(),
+                    ImageData::External(u) => text(u),
+                };
+                format!(
+                    r#"{{"name":{},"mime":{},"uri":{uri}}}"#,
+                    text(i.name()),
+                    text(i.mime())
+                )
+            })
+            .collect();
+        format!(
+            r#"{{"tracks":[{}],"meshes":[{}],"attributes":[{}],"materials":{},"images":[{}]}}"#,
+            tracks.join(","),
+            meshes.join(","),
+            attributes.join(","),
+            a.materials().unwrap_or("null"),
+            images.join(",")
+        )
+    }
+
+    /// Attribute `i`'s distinct values (`components` floats each).
+    #[wasm_bindgen(js_name = attributeValues)]
+    pub fn attribute_values(&self, i: usize) -> Vec<f32> {
+        self.inner
+            .asset()
+            .attributes()
+            .get(i)
+            .map_or(Vec::new(), |a| a.values().to_vec())
+    }
+
+    /// Attribute `i`'s value index at every corner (3 per triangle).
+    #[wasm_bindgen(js_name = attributeCorners)]
+    pub fn attribute_corners(&self, i: usize) -> Vec<u32> {
+        self.inner
+            .asset()
+            .attributes()
+            .get(i)
+            .map_or(Vec::new(), |a| a.corners().to_vec())
+    }
+
+    /// Each triangle's material (65535: none; empty without meshes).
+    #[wasm_bindgen(js_name = faceMaterials)]
+    pub fn face_materials(&self) -> Vec<u16> {
+        self.inner
+            .asset()
+            .parts()
+            .map_or(Vec::new(), |p| p.face_material().to_vec())
+    }
+
+    /// Image `i`'s bytes (empty for an external image).
+    #[wasm_bindgen(js_name = imageBytes)]
+    pub fn image_bytes(&self, i: usize) -> Vec<u8> {
+        match self.inner.asset().images().get(i).map(|i| i.data()) {
+            Some(flatskin_player::ImageData::Embedded(b)) => b.clone(),
+            _ => Vec::new(),
         }
     }
 
