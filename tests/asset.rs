@@ -649,3 +649,61 @@ fn blender_sees_the_foxs_uvs_material_image_and_three_actions() {
     );
     assert_eq!(original["materials"][0]["textured"], true);
 }
+
+#[test]
+fn an_obj_rest_mesh_brings_its_uvs_and_material_names_to_the_file_and_the_export() {
+    let dir = tempfile::tempdir().unwrap();
+    let clip = dir.path().join("clip");
+    std::fs::create_dir(&clip).unwrap();
+    // A strip of two quads (6 vertices), textured, two materials.
+    std::fs::write(
+        clip.join("mesh.obj"),
+        "mtllib strip.mtl\nv 0 0 0\nv 1 0 0\nv 2 0 0\nv 0 1 0\nv 1 1 0\nv 2 1 0\n\
+         vt 0 0\nvt 0.5 0\nvt 1 0\nvt 0 1\nvt 0.5 1\nvt 1 1\n\
+         usemtl red\nf 1/1 2/2 5/5 4/4\nusemtl blue\nf 2/2 3/3 6/6 5/5\n",
+    )
+    .unwrap();
+    let mut coords = Vec::new();
+    for p in 0..8 {
+        for (x, y) in [
+            (0.0, 0.0),
+            (1.0, 0.0),
+            (2.0, 0.0),
+            (0.0, 1.0),
+            (1.0, 1.0),
+            (2.0, 1.0),
+        ] {
+            let bend = if x > 1.5 { 0.1 * p as f32 } else { 0.0 };
+            coords.extend([x, y, bend]);
+        }
+    }
+    std::fs::write(clip.join("frames.pc2"), common::pc2_bytes(6, 8, &coords)).unwrap();
+    let (fsk, glb) = (dir.path().join("s.fsk"), dir.path().join("s.glb"));
+    flatskin_ok(&[
+        "encode",
+        s(&clip),
+        "-o",
+        s(&fsk),
+        "-H",
+        "2",
+        "--influences",
+        "2",
+        "-q",
+    ]);
+    let info: serde_json::Value =
+        serde_json::from_str(&flatskin_ok(&["info", s(&fsk), "--json"])).unwrap();
+    assert_eq!(
+        info["materials"],
+        serde_json::json!(["red", "blue"]),
+        "{info}"
+    );
+    assert_eq!(info["attributes"][0]["kind"], "uv");
+    assert_eq!(info["attributes"][0]["values"], 6);
+    flatskin_ok(&["export", s(&fsk), "-o", s(&glb)]);
+    let g = Gltf::read(&glb);
+    let prims = g.json["meshes"][0]["primitives"].as_array().unwrap();
+    assert_eq!(prims.len(), 2, "one primitive per material");
+    // OBJ's v is up, glTF's down: vt (0.5, 1) is (0.5, 0).
+    assert!(g.uv_set().contains(&(0.5f32.to_bits(), 0f32.to_bits())));
+    assert!(g.uv_set().contains(&(1f32.to_bits(), 1f32.to_bits())));
+}
