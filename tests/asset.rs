@@ -707,3 +707,146 @@ fn an_obj_rest_mesh_brings_its_uvs_and_material_names_to_the_file_and_the_export
     assert!(g.uv_set().contains(&(0.5f32.to_bits(), 0f32.to_bits())));
     assert!(g.uv_set().contains(&(1f32.to_bits(), 1f32.to_bits())));
 }
+
+/// Per mesh of `asset`, its distinct UV values rounded to 1e-5 (glTF's convention).
+fn uvs_by_mesh(
+    asset: &flatskin::player::Asset,
+) -> std::collections::BTreeMap<String, std::collections::BTreeSet<(i64, i64)>> {
+    let uv = asset
+        .attributes()
+        .iter()
+        .find(|a| a.kind() == flatskin::player::AttributeKind::TexCoord)
+        .expect("a UV set");
+    let parts = asset.parts().expect("meshes");
+    let mut out =
+        std::collections::BTreeMap::<String, std::collections::BTreeSet<(i64, i64)>>::new();
+    for c in 0..uv.corners().len() {
+        let mesh = parts.names()[parts.face_mesh()[c / 3] as usize].clone();
+        let v = uv.corner(c);
+        let r = |x: f32| (x as f64 * 1e5).round() as i64;
+        out.entry(mesh).or_default().insert((r(v[0]), r(v[1])));
+    }
+    out
+}
+
+/// Triangles per material name of `asset`.
+fn triangles_by_material(
+    asset: &flatskin::player::Asset,
+) -> std::collections::BTreeMap<String, usize> {
+    let doc: serde_json::Value =
+        serde_json::from_str(asset.materials().expect("materials")).unwrap();
+    let mut out = std::collections::BTreeMap::new();
+    for &m in asset.parts().unwrap().face_material() {
+        let name = doc["materials"][m as usize]["name"]
+            .as_str()
+            .unwrap_or("none")
+            .to_string();
+        *out.entry(name).or_insert(0) += 1;
+    }
+    out
+}
+
+#[test]
+fn a_blender_character_reads_from_gltf_alembic_and_usd_with_its_uvs_and_materials() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/blender");
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("asset.json")).unwrap()).unwrap();
+    // Blender's UVs (origin bottom-left) in glTF's convention: (u, 1 - v).
+    let blender = |mesh: &str| -> std::collections::BTreeSet<(i64, i64)> {
+        meta["meshes"][mesh]["uv"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|uv| {
+                let (u, v) = (uv[0].as_f64().unwrap(), uv[1].as_f64().unwrap());
+                ((u * 1e5).round() as i64, ((1.0 - v) * 1e5).round() as i64)
+            })
+            .collect()
+    };
+    let read = |file: &str, object: Option<&str>| {
+        let options = flatskin::ReadOptions {
+            object: object.map(str::to_string),
+            ..Default::default()
+        };
+        flatskin::formats::read_cache(&dir.join(file), &options)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .asset
+    };
+    // glTF: both meshes in one asset, every action a track, the image.
+    let gltf = read("asset.glb", None);
+    let uvs = uvs_by_mesh(&gltf);
+    assert_eq!(uvs["Body"], blender("Body"), "glTF Body UVs");
+    assert_eq!(uvs["Hat"], blender("Hat"), "glTF Hat UVs");
+    let tracks: Vec<&str> = gltf.tracks().iter().map(|t| t.name()).collect();
+    assert_eq!(tracks, ["BodyBob", "HatSpin"]);
+    assert_eq!(gltf.images().len(), 1);
+    let by_material = triangles_by_material(&gltf);
+    // The cube's 6 faces: 3 of Skin, 3 of Cloth, 2 triangles each; the cone's are Felt.
+    assert_eq!(
+        (by_material["Skin"], by_material["Cloth"]),
+        (6, 6),
+        "{by_material:?}"
+    );
+    assert!(by_material["Felt"] > 0);
+    // Alembic and USD (text and crate): the Body's UVs and its two materials, the Hat's UVs.
+    for file in ["asset.abc", "asset.usda", "asset.usdc"] {
+        let body = read(file, Some("Body"));
+        assert_eq!(
+            uvs_by_mesh(&body)["Body"],
+            blender("Body"),
+            "{file} Body UVs"
+        );
+        let by_material = triangles_by_material(&body);
+        assert_eq!(
+            (by_material["Skin"], by_material["Cloth"]),
+            (6, 6),
+            "{file}: {by_material:?}"
+        );
+        let hat = read(file, Some("Hat"));
+        let hat_uvs = hat
+            .attributes()
+            .iter()
+            .find(|a| a.kind() == flatskin::player::AttributeKind::TexCoord)
+            .map(|uv| {
+                (0..uv.corners().len())
+                    .map(|c| {
+                        let v = uv.corner(c);
+                        (
+                            (v[0] as f64 * 1e5).round() as i64,
+                            (v[1] as f64 * 1e5).round() as i64,
+                        )
+                    })
+                    .collect::<std::collections::BTreeSet<_>>()
+            });
+        assert_eq!(hat_uvs, Some(blender("Hat")), "{file} Hat UVs");
+    }
+}
+
+#[test]
+fn usd_composition_arcs_parse_and_are_named_as_not_followed() {
+    // Valid syntax that the text reader refused ("expected metadata", "expected ']'").
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("composed.usda");
+    std::fs::write(
+        &path,
+        "#usda 1.0\n(\n    upAxis = \"Y\"\n)\n\ndef Xform \"World\" (\n    prepend references = @a.usd@</t>\n)\n{\n\
+         def Mesh \"Tri\" (\n        payload = @a.usd@</M>\n    )\n    {\n        int[] faceVertexCounts = [3]\n\
+         int[] faceVertexIndices = [0, 1, 2]\n\
+         point3f[] points.timeSamples = { 1: [(0, 0, 0), (1, 0, 0), (0, 1, 0)], 2: [(0, 0, 1), (1, 0, 1), (0, 1, 1)] }\n    }\n\
+         def Xform \"Props\" (\n        references = [@a.usd@</t> (offset = 2), @b.usd@, @@@c d.usd@@@]\n    )\n    {\n    }\n}\n",
+    )
+    .unwrap();
+    let loaded =
+        flatskin::formats::read_cache(&path, &Default::default()).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!((loaded.cache.vertices, loaded.cache.frames()), (3, 2));
+    assert!(
+        loaded
+            .notes
+            .iter()
+            .any(|n| n.contains("composition is not followed")
+                && n.contains("/World/Props (references)")
+                && n.contains("/World/Tri (payload)")),
+        "{:?}",
+        loaded.notes
+    );
+}

@@ -196,6 +196,8 @@ struct MeshEntry {
     geom: Vec<Property>,
     xforms: Vec<Vec<Property>>,
     vertices: u64,
+    /// Its face sets: name and the `.faces` property (face indices).
+    face_sets: Vec<(String, Property)>,
 }
 
 struct Archive {
@@ -574,7 +576,22 @@ impl Archive {
                             geom,
                             xforms: chain.clone(),
                             vertices,
+                            face_sets: Vec::new(),
                         });
+                    }
+                } else if schema.starts_with("AbcGeom_FaceSet") {
+                    let props = self.object_properties(child.group)?;
+                    if let Some(f) = props
+                        .iter()
+                        .find(|p| p.name == ".faceset" && p.kind == Kind::Compound)
+                    {
+                        let faceset = self.compound(f.group)?;
+                        if let (Some(faces), Some(mesh)) = (
+                            faceset.into_iter().find(|p| p.name == ".faces"),
+                            out.iter_mut().find(|m| m.path == path),
+                        ) {
+                            mesh.face_sets.push((child.name.clone(), faces));
+                        }
                     }
                 }
                 stack.push((child.group, child.path, chain, depth + 1));
@@ -799,7 +816,7 @@ pub fn read_alembic(path: &Path, object: Option<&str>) -> Result<LoadedCache, Fo
         .ok_or_else(|| a.o.malformed("more samples than the time sampling lists"))?;
 
     // Faces from the first sample.
-    let triangles = {
+    let (counts, indices) = {
         let (fi, fc) = (
             find(".faceIndices").ok_or_else(|| no(".faceIndices"))?,
             find(".faceCounts").ok_or_else(|| no(".faceCounts"))?,
@@ -815,15 +832,13 @@ pub fn read_alembic(path: &Path, object: Option<&str>) -> Result<LoadedCache, Fo
         let nc = a.array_len(&fc, 0)?;
         let indices = a.sample_bytes(&fi, 0, Some(4 * ni))?;
         let counts = a.sample_bytes(&fc, 0, Some(4 * nc))?;
-        let ints = |b: &[u8]| -> Vec<i64> {
-            b.chunks_exact(4)
-                .map(|c| i32::from_le_bytes(c.try_into().expect("4 bytes")) as i64)
-                .collect()
-        };
-        // Written clockwise: reversed, as Blender's importer orders the corners.
-        fan_polygons(ints(&counts), &ints(&indices), n, true)
-            .map_err(|e| a.o.malformed(format!("mesh {}: {e}", chosen.path)))?
+        (ints(&counts), ints(&indices))
     };
+    // Written clockwise: reversed, as Blender's importer orders the corners.
+    let triangles = fan_polygons(counts.iter().copied(), &indices, n, true)
+        .map_err(|e| a.o.malformed(format!("mesh {}: {e}", chosen.path)))?;
+    let corners = super::fan_corners(&counts, true);
+    let asset = mesh_asset(&mut a, chosen, &corners, frames as usize)?;
 
     let animated_xforms = !chosen.xforms.is_empty();
     let mut positions: Vec<[f32; 3]> = Vec::new();
@@ -886,7 +901,109 @@ pub fn read_alembic(path: &Path, object: Option<&str>) -> Result<LoadedCache, Fo
         positions,
         timing: timing_of(&sampling, &times),
     };
-    LoadedCache::scene(path, cache, triangles, notes, super::UpAxis::Y)
+    let mut loaded = LoadedCache::scene(path, cache, triangles, notes, super::UpAxis::Y)?;
+    loaded.asset = asset;
+    Ok(loaded)
+}
+
+/// Little-endian int32 values.
+fn ints(b: &[u8]) -> Vec<i64> {
+    b.chunks_exact(4)
+        .map(|c| i32::from_le_bytes(c.try_into().expect("4 bytes")) as i64)
+        .collect()
+}
+
+/// The asset of one mesh: its UVs (`uv`: face-varying, indexed or not; turned to glTF's
+/// convention, `(u, 1 - v)`) and, with face sets, one material per face set and each
+/// triangle's. Empty when it has neither.
+fn mesh_asset(
+    a: &mut Archive,
+    mesh: &MeshEntry,
+    corners: &[(usize, [usize; 3])],
+    frames: usize,
+) -> Result<crate::player::Asset, FormatError> {
+    use crate::player::AttributeKind;
+    use crate::player::asset::NO_MATERIAL;
+    let file = a.o.path().to_path_buf();
+    let bad = |what: String| a_malformed(&file, &mesh.path, what);
+    let mut attributes = Vec::new();
+    if let Some(uv) = mesh.geom.iter().find(|p| p.name == "uv").cloned() {
+        let (vals, index) = match uv.kind {
+            Kind::Compound => {
+                let parts = a.compound(uv.group)?;
+                let vals = parts.iter().find(|p| p.name == ".vals").cloned();
+                let index = parts.iter().find(|p| p.name == ".indices").cloned();
+                (vals, index)
+            }
+            _ => (Some(uv), None),
+        };
+        let vals = vals.ok_or_else(|| bad("uv without .vals".into()))?;
+        if vals.kind != Kind::Array || vals.pod != Pod::F32 || vals.extent != 2 || vals.samples == 0
+        {
+            return Err(bad("uv values are not float32 x 2".into()));
+        }
+        let count = a.array_len(&vals, 0)?;
+        let raw = a.sample_bytes(&vals, 0, Some(8 * count))?;
+        let values: Vec<f32> = raw
+            .chunks_exact(8)
+            .flat_map(|c| {
+                let f = |j: usize| f32::from_le_bytes(c[j..j + 4].try_into().expect("4"));
+                [f(0), 1.0 - f(4)]
+            })
+            .collect();
+        let per_corner: Vec<u32> = match index {
+            Some(ix) => {
+                if ix.kind != Kind::Array || ix.pod.bytes() != Some(4) {
+                    return Err(bad("uv indices are not 32-bit".into()));
+                }
+                let len = a.array_len(&ix, 0)?;
+                let raw = a.sample_bytes(&ix, 0, Some(4 * len))?;
+                raw.chunks_exact(4)
+                    .map(|c| u32::from_le_bytes(c.try_into().expect("4")))
+                    .collect()
+            }
+            None => (0..count as u32).collect(),
+        };
+        attributes.push((
+            AttributeKind::TexCoord,
+            "uv".to_string(),
+            2,
+            values,
+            per_corner,
+        ));
+    }
+    let polygons = corners.iter().map(|c| c.0).max().map_or(0, |m| m + 1);
+    let mut of_face = vec![NO_MATERIAL; polygons];
+    let mut names = Vec::new();
+    for (k, (name, faces)) in mesh.face_sets.iter().enumerate() {
+        if faces.kind != Kind::Array || faces.pod != Pod::I32 {
+            return Err(bad(format!("face set {name}: faces are not int32")));
+        }
+        let len = a.array_len(faces, 0)?;
+        let raw = a.sample_bytes(faces, 0, Some(4 * len))?;
+        for f in ints(&raw) {
+            let slot = usize::try_from(f)
+                .ok()
+                .and_then(|f| of_face.get_mut(f))
+                .ok_or_else(|| bad(format!("face set {name}: face {f} is not a face")))?;
+            *slot = k as u16;
+        }
+        names.push(name.clone());
+    }
+    super::scene_asset(
+        &file, &mesh.name, attributes, &names, &of_face, corners, frames,
+    )
+}
+
+/// A malformed-mesh error of the mesh at `mesh` in the archive `file`.
+fn a_malformed(file: &Path, mesh: &str, what: String) -> FormatError {
+    FormatError::Invalid {
+        path: file.to_path_buf(),
+        problem: Problem::Malformed {
+            format: "Alembic",
+            detail: format!("mesh {mesh}: {what}"),
+        },
+    }
 }
 
 /// The flatskin timing of samples at `times` seconds: uniform samplings keep their rate and

@@ -635,6 +635,111 @@ pub(crate) fn fan_polygons(
     Ok(triangles)
 }
 
+/// For every triangle of [`fan_polygons`]`(counts, .., reverse)`, its polygon and the
+/// positions of its three corners in the file's face-varying order (the order of the face
+/// indices): what face-varying data (UVs, normals) and per-face data index.
+pub(crate) fn fan_corners(counts: &[i64], reverse: bool) -> Vec<(usize, [usize; 3])> {
+    let mut out = Vec::new();
+    let mut at = 0usize;
+    for (face, &c) in counts.iter().enumerate() {
+        let c = c.max(0) as usize;
+        let corner = |k: usize| if reverse { at + c - 1 - k } else { at + k };
+        for k in 1..c.saturating_sub(1) {
+            out.push((face, [corner(0), corner(k), corner(k + 1)]));
+        }
+        at += c;
+    }
+    out
+}
+
+/// A face-varying attribute of a scene mesh as read: kind, name, components, values and the
+/// value of each of the file's corners (in face-index order).
+pub(crate) type SceneAttribute = (
+    crate::player::AttributeKind,
+    String,
+    usize,
+    Vec<f32>,
+    Vec<u32>,
+);
+
+/// The asset of one mesh of a scene file (Alembic, USD): its face-varying attributes at the
+/// triangles' corners (`corners` from [`fan_corners`]) and, when `materials` is not empty,
+/// the mesh with each triangle's material (`polygon_material`, per polygon: an index into
+/// `materials` or `NO_MATERIAL`), the materials document naming them.
+pub(crate) fn scene_asset(
+    path: &Path,
+    mesh: &str,
+    attributes: Vec<SceneAttribute>,
+    materials: &[String],
+    polygon_material: &[u16],
+    corners: &[(usize, [usize; 3])],
+    frames: usize,
+) -> Result<crate::player::Asset, FormatError> {
+    use crate::player::{Asset, Attribute, Parts};
+    let bad = |detail: String| {
+        invalid(
+            path,
+            Problem::Malformed {
+                format: "scene",
+                detail: format!("mesh {mesh}: {detail}"),
+            },
+        )
+    };
+    let mut out = Vec::new();
+    for (kind, name, components, values, per_corner) in attributes {
+        let at = |k: usize| {
+            per_corner
+                .get(k)
+                .copied()
+                .ok_or_else(|| bad(format!("{name} has {} corners", per_corner.len())))
+        };
+        let indices = corners
+            .iter()
+            .flat_map(|(_, c)| c.map(at))
+            .collect::<Result<Vec<u32>, _>>()?;
+        let a = Attribute::new(kind, name, components, values, indices)
+            .map_err(|e| bad(e.to_string()))?;
+        out.push(a);
+    }
+    let (parts, document) = if materials.is_empty() {
+        (None, None)
+    } else {
+        let face_material = corners
+            .iter()
+            .map(|(p, _)| {
+                polygon_material
+                    .get(*p)
+                    .copied()
+                    .unwrap_or(crate::player::asset::NO_MATERIAL)
+            })
+            .collect();
+        let parts = Parts::new(
+            vec![mesh.chars().take(64).collect()],
+            materials.len(),
+            vec![0; corners.len()],
+            face_material,
+        )
+        .map_err(|e| bad(e.to_string()))?;
+        let list: Vec<serde_json::Value> = materials
+            .iter()
+            .map(|m| serde_json::json!({"name": m}))
+            .collect();
+        let doc =
+            serde_json::json!({"materials": list, "textures": [], "samplers": [], "images": []});
+        (Some(parts), Some(doc.to_string()))
+    };
+    Asset::new(
+        Vec::new(),
+        parts,
+        out,
+        document,
+        Vec::new(),
+        frames,
+        corners.len(),
+    )
+    .map_err(|e| bad(e.to_string()))
+}
+
 impl LoadedCache {
     /// What a scene reader returns: `cache` checked for non-finite coordinates, its first frame
     /// with `triangles` as the rest mesh.

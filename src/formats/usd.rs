@@ -64,7 +64,9 @@ enum Value {
         width: usize,
         data: Vec<f64>,
     },
-    /// Something read past (a dictionary, `None`, a path).
+    /// A prim or property path (`</root/_materials/Skin>`), as written.
+    Path(String),
+    /// Something read past (a dictionary, `None`, an asset path).
     Other,
 }
 
@@ -122,6 +124,8 @@ impl Value {
 struct Attribute {
     default: Option<Value>,
     samples: Vec<(f64, Value)>,
+    /// A primvar's `interpolation` metadata (`faceVarying`, `vertex`, `uniform`, ...).
+    interpolation: Option<String>,
 }
 
 impl Attribute {
@@ -180,6 +184,9 @@ struct Prim {
     attributes: Vec<(String, Attribute)>,
     children: Vec<usize>,
     parent: Option<usize>,
+    /// The composition arcs its metadata names (references, payload, inherits, ...), which
+    /// are not followed.
+    arcs: Vec<String>,
 }
 
 impl Prim {
@@ -230,6 +237,7 @@ impl Layer {
                 attributes: Vec::new(),
                 children: Vec::new(),
                 parent: Some(parent),
+                arcs: Vec::new(),
             });
             layer.prims[parent].children.push(i);
             if index.insert(p, i).is_some() {
@@ -420,6 +428,10 @@ impl<'a> Parser<'a> {
                 let mut items = Vec::new();
                 while !self.eat(close) {
                     items.push(self.value()?);
+                    // A reference or payload's layer offset: `@a.usd@ (offset = 2)`.
+                    if !tuple && self.peek() == Some(b'(') {
+                        self.skip_group()?;
+                    }
                     if !self.eat(b',') {
                         self.expect(close)?;
                         break;
@@ -437,23 +449,25 @@ impl<'a> Parser<'a> {
             }
             Some(b'"' | b'\'') => Value::Text(self.string()?),
             Some(b'@') => {
-                self.at += 1;
-                while self.at < self.s.len() && self.s[self.at] != b'@' {
-                    self.at += 1;
-                }
-                self.at = (self.at + 1).min(self.s.len());
-                while self.s.get(self.at) == Some(&b'@') {
-                    self.at += 1;
+                // `@path@` or `@@@path@@@`, then maybe a prim path: `@a.usd@</Model>`.
+                let delimiter: &[u8] = if self.s[self.at..].starts_with(b"@@@") {
+                    b"@@@"
+                } else {
+                    b"@"
+                };
+                self.at += delimiter.len();
+                let rest = &self.s[self.at..];
+                let end = rest
+                    .windows(delimiter.len())
+                    .position(|w| w == delimiter)
+                    .ok_or_else(|| self.error("an asset path without its closing @"))?;
+                self.at += end + delimiter.len();
+                if self.s.get(self.at) == Some(&b'<') {
+                    self.path_text()?;
                 }
                 Value::Other
             }
-            Some(b'<') => {
-                while self.at < self.s.len() && self.s[self.at] != b'>' {
-                    self.at += 1;
-                }
-                self.at = (self.at + 1).min(self.s.len());
-                Value::Other
-            }
+            Some(b'<') => Value::Path(self.path_text()?),
             _ => match self.number() {
                 Some(x) => Value::Number(x),
                 None => match self.ident() {
@@ -465,6 +479,17 @@ impl<'a> Parser<'a> {
         };
         self.depth -= 1;
         Ok(v)
+    }
+
+    /// `<path>`: a prim or property path, as written between the brackets.
+    fn path_text(&mut self) -> Result<String, Problem> {
+        let start = self.at + 1;
+        let end = self.s[start..]
+            .iter()
+            .position(|&c| c == b'>')
+            .ok_or_else(|| self.error("a path without its closing >"))?;
+        self.at = start + end + 1;
+        Ok(String::from_utf8_lossy(&self.s[start..start + end]).into_owned())
     }
 
     /// `{ time: value, ... }`.
@@ -584,8 +609,19 @@ impl<'a> Parser<'a> {
                 .ok_or_else(|| self.error("expected a prim type or name"))?
         };
         let name = self.string()?;
+        let mut arcs = Vec::new();
         if self.peek() == Some(b'(') {
-            self.metadata()?;
+            arcs = self
+                .metadata()?
+                .into_iter()
+                .map(|(k, _)| k)
+                .filter(|k| {
+                    matches!(
+                        k.as_str(),
+                        "references" | "payload" | "inherits" | "specializes"
+                    )
+                })
+                .collect();
         }
         self.expect(b'{')?;
         let index = layer.prims.len();
@@ -608,6 +644,7 @@ impl<'a> Parser<'a> {
             attributes: Vec::new(),
             children: Vec::new(),
             parent: Some(parent),
+            arcs,
         });
         layer.prims[parent].children.push(index);
         self.prim_body(layer, index)
@@ -626,12 +663,24 @@ impl<'a> Parser<'a> {
                 .ok_or_else(|| self.error("expected a property"))?;
         }
         if word == "rel" {
-            let _ = self.ident();
+            // Kept as an attribute `rel:NAME` whose value is the target's path (the material
+            // bindings of meshes and subsets).
+            let name = self.ident();
+            let mut target = None;
             if self.eat(b'=') {
-                self.value()?;
+                target = Some(self.value()?);
             }
             if self.peek() == Some(b'(') {
                 self.metadata()?;
+            }
+            if let (Some(name), Some(target @ Value::Path(_))) = (name, target) {
+                layer.prims[prim].attributes.push((
+                    format!("rel:{name}"),
+                    Attribute {
+                        default: Some(target),
+                        ..Attribute::default()
+                    },
+                ));
             }
             return Ok(());
         }
@@ -657,7 +706,11 @@ impl<'a> Parser<'a> {
             }
         }
         if self.peek() == Some(b'(') {
-            self.metadata()?;
+            let metadata = self.metadata()?;
+            attribute.interpolation = metadata.into_iter().find_map(|(k, v)| match v {
+                Value::Text(t) if k == "interpolation" => Some(t),
+                _ => None,
+            });
         }
         let attributes = &mut layer.prims[prim].attributes;
         match attributes.iter_mut().find(|(n, _)| *n == name) {
@@ -667,6 +720,9 @@ impl<'a> Parser<'a> {
                 }
                 if !attribute.samples.is_empty() {
                     a.samples = attribute.samples;
+                }
+                if attribute.interpolation.is_some() {
+                    a.interpolation = attribute.interpolation;
                 }
             }
             None => attributes.push((name, attribute)),
@@ -904,7 +960,20 @@ pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, Format
             vertices: point_count(&layer.prims[i]) as u64,
         })
         .collect();
-    let (chosen, notes) = choose_mesh(path, "USD", &offered, object)?;
+    let (chosen, mut notes) = choose_mesh(path, "USD", &offered, object)?;
+    let composed: Vec<String> = layer
+        .prims
+        .iter()
+        .filter(|p| !p.arcs.is_empty())
+        .map(|p| format!("{} ({})", p.path, p.arcs.join(", ")))
+        .collect();
+    if !composed.is_empty() {
+        notes.push(format!(
+            "{}: composition is not followed: {} bring in other layers or prims, and a mesh they hold is not read",
+            path.display(),
+            composed.join(", ")
+        ));
+    }
     let chosen = meshes[chosen];
     let mesh = &layer.prims[chosen];
     if mesh
@@ -956,8 +1025,9 @@ pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, Format
     let counts = integers(path, mesh, "faceVertexCounts")?;
     let indices = integers(path, mesh, "faceVertexIndices")?;
     let left = matches!(mesh.attribute("orientation").and_then(|a| a.at(0.0)), Some(Value::Text(o)) if o == "leftHanded");
-    let triangles = fan_polygons(counts, &indices, n as u64, left)
+    let triangles = fan_polygons(counts.iter().copied(), &indices, n as u64, left)
         .map_err(|e| malformed(path, format!("{}: {e}", mesh.path)))?;
+    let corners = super::fan_corners(&counts, left);
 
     let mut positions = Vec::with_capacity(n * times.len());
     let points = mesh.attribute("points").expect("counted above");
@@ -1018,5 +1088,157 @@ pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, Format
         positions,
         timing,
     };
-    LoadedCache::scene(path, cache, triangles, notes, up)
+    let asset = mesh_asset(
+        path,
+        &layer,
+        chosen,
+        &counts,
+        &indices,
+        &corners,
+        times.len(),
+    )?;
+    let mut loaded = LoadedCache::scene(path, cache, triangles, notes, up)?;
+    loaded.asset = asset;
+    Ok(loaded)
+}
+
+/// The asset of Mesh prim `mesh`: its texture-coordinate primvars (`primvars:st` and any
+/// other of two components; turned to glTF's convention, `(u, 1 - v)`) and
+/// `primvars:displayColor`, each at its interpolation (faceVarying, vertex or varying,
+/// uniform, constant) and through its `:indices` when it has them; and its materials: the
+/// `GeomSubset` children of family `materialBind` (each a material, named by its binding's
+/// target, else by the subset), and the mesh's own binding for the other faces.
+fn mesh_asset(
+    path: &Path,
+    layer: &Layer,
+    mesh: usize,
+    counts: &[i64],
+    indices: &[i64],
+    corners: &[(usize, [usize; 3])],
+    frames: usize,
+) -> Result<crate::player::Asset, FormatError> {
+    use crate::player::AttributeKind;
+    use crate::player::asset::NO_MATERIAL;
+    let prim = &layer.prims[mesh];
+    // Every corner's point and face, in face-index order.
+    let mut face_of = Vec::with_capacity(indices.len());
+    for (f, &c) in counts.iter().enumerate() {
+        face_of.extend(std::iter::repeat_n(f, c.max(0) as usize));
+    }
+    let mut attributes = Vec::new();
+    for (name, a) in &prim.attributes {
+        let Some(short) = name.strip_prefix("primvars:") else {
+            continue;
+        };
+        if short.ends_with(":indices") || short.contains(':') {
+            continue;
+        }
+        let Some(Value::Array { width, data }) = a
+            .default
+            .clone()
+            .or_else(|| a.samples.first().map(|s| s.1.clone()))
+        else {
+            continue;
+        };
+        let kind = match (short, width) {
+            ("displayColor", 3) => AttributeKind::Color,
+            (_, 2) => AttributeKind::TexCoord,
+            _ => continue,
+        };
+        let count = data.len() / width;
+        let values: Vec<f32> = match kind {
+            AttributeKind::TexCoord => data
+                .chunks_exact(2)
+                .flat_map(|uv| [uv[0] as f32, (1.0 - uv[1]) as f32])
+                .collect(),
+            _ => data.iter().map(|&x| x as f32).collect(),
+        };
+        let own: Option<Vec<i64>> = prim
+            .attribute(&format!("{name}:indices"))
+            .map(|_| integers(path, prim, &format!("{name}:indices")))
+            .transpose()?;
+        let interpolation = a.interpolation.as_deref().unwrap_or("constant");
+        let mut per_corner = Vec::with_capacity(indices.len());
+        for (k, &point) in indices.iter().enumerate() {
+            let element = match interpolation {
+                "faceVarying" => k as i64,
+                "vertex" | "varying" => point,
+                "uniform" => face_of.get(k).copied().unwrap_or(0) as i64,
+                _ => 0,
+            };
+            let value = match &own {
+                Some(ix) => ix.get(element as usize).copied().unwrap_or(-1),
+                None => element,
+            };
+            let value = u32::try_from(value)
+                .ok()
+                .filter(|&v| (v as usize) < count)
+                .ok_or_else(|| {
+                    malformed(
+                        path,
+                        format!(
+                            "{}: {name} has no value {value} (it has {count}; {interpolation})",
+                            prim.path
+                        ),
+                    )
+                })?;
+            per_corner.push(value);
+        }
+        let components = width;
+        attributes.push((kind, short.to_string(), components, values, per_corner));
+    }
+    // Materials: the subsets', then the mesh's own binding for the faces they leave.
+    let target = |p: &Prim| match p
+        .attribute("rel:material:binding")
+        .and_then(|a| a.default.clone())
+    {
+        Some(Value::Path(t)) => t.rsplit('/').next().map(str::to_string),
+        _ => None,
+    };
+    let mut names: Vec<String> = Vec::new();
+    let id = |name: String, names: &mut Vec<String>| -> u16 {
+        match names.iter().position(|n| *n == name) {
+            Some(i) => i as u16,
+            None => {
+                names.push(name);
+                (names.len() - 1) as u16
+            }
+        }
+    };
+    let mut of_face = vec![NO_MATERIAL; counts.len()];
+    for &c in &prim.children {
+        let subset = &layer.prims[c];
+        let family = match subset
+            .attribute("familyName")
+            .and_then(|a| a.default.clone())
+        {
+            Some(Value::Text(f)) => f,
+            _ => "materialBind".into(),
+        };
+        if subset.kind != "GeomSubset" || family != "materialBind" {
+            continue;
+        }
+        let m = id(
+            target(subset).unwrap_or_else(|| subset.name.clone()),
+            &mut names,
+        );
+        for f in integers(path, subset, "indices")? {
+            let slot = usize::try_from(f)
+                .ok()
+                .and_then(|f| of_face.get_mut(f))
+                .ok_or_else(|| {
+                    malformed(path, format!("{}: face {f} is not a face", subset.path))
+                })?;
+            *slot = m;
+        }
+    }
+    if let Some(own) = target(prim) {
+        let m = id(own, &mut names);
+        for slot in of_face.iter_mut().filter(|s| **s == NO_MATERIAL) {
+            *slot = m;
+        }
+    }
+    super::scene_asset(
+        path, &prim.name, attributes, &names, &of_face, corners, frames,
+    )
 }

@@ -735,6 +735,11 @@ pub(super) fn read_layer(path: &Path, b: &[u8]) -> Result<Layer, FormatError> {
                 if let Some(rep) = field("timeSamples") {
                     a.samples = c.samples(rep)?;
                 }
+                if let Some(rep) = field("interpolation")
+                    && let Value::Text(t) = c.value(rep)?
+                {
+                    a.interpolation = Some(t);
+                }
                 attributes.push((prim.to_string(), name.to_string(), a));
             }
             _ => {}
