@@ -953,6 +953,35 @@ impl Scene {
     }
 }
 
+/// A node that is not skinned has its rest pose in the scene (its global matrix applied):
+/// its authored normals are turned alike (by the inverse transpose, renormalised; left as
+/// stored, bit for bit, when the matrix has no rotation or scale).
+fn rest_normals(doc: &Document, scene: &Scene, m: &mut NodeMesh) -> Result<(), FormatError> {
+    if m.skin.is_some() {
+        return Ok(());
+    }
+    let g = scene.global(doc, &scene.rest, m.node)?;
+    let linear: nalgebra::Matrix3<f32> = g.fixed_view::<3, 3>(0, 0).into_owned();
+    if linear == nalgebra::Matrix3::identity() {
+        return Ok(());
+    }
+    let Some(turn) = linear.try_inverse().map(|i| i.transpose()) else {
+        return Ok(());
+    };
+    for a in m
+        .attributes
+        .iter_mut()
+        .filter(|a| a.1 == AttributeKind::Normal)
+    {
+        for v in a.3.chunks_exact_mut(3) {
+            let n = turn * Vector3::new(v[0], v[1], v[2]);
+            let n = n.try_normalize(0.0).unwrap_or(n);
+            v.copy_from_slice(&[n.x, n.y, n.z]);
+        }
+    }
+    Ok(())
+}
+
 /// A skin's joints and their inverse bind matrices.
 fn skin_joints(doc: &Document, index: usize) -> Result<Skin, FormatError> {
     let nodes = doc.json["nodes"].as_array().map_or(0, Vec::len);
@@ -1341,10 +1370,13 @@ pub fn read_gltf(
         .collect::<Result<_, _>>()?;
     let all_channels: Vec<&Channel> = tracks.iter().flat_map(|t| &t.channels).collect();
     let (chosen, mut notes) = chosen_nodes(&doc, &scene, &all_channels, object)?;
-    let meshes: Vec<NodeMesh> = chosen
+    let mut meshes: Vec<NodeMesh> = chosen
         .into_iter()
         .map(|(node, name)| load_node_mesh(&doc, node, name))
         .collect::<Result<_, _>>()?;
+    for m in &mut meshes {
+        rest_normals(&doc, &scene, m)?;
+    }
     let mut skins: Vec<Skin> = Vec::new();
     for m in &meshes {
         if let Some(node_skin) = &m.skin {
