@@ -360,15 +360,7 @@ pub fn encode<'a, W: Write>(
     triangles: &[[u32; 3]],
     options: &EncodeOptions,
 ) -> Result<u64, EncodeError> {
-    write(
-        writer,
-        rig.into(),
-        None,
-        timing,
-        triangles,
-        &Asset::default(),
-        options,
-    )
+    encode_layered(writer, rig, None, timing, triangles, options)
 }
 
 /// Writes a rig and, when given, a position layer on top of it (its frames are then the

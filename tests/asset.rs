@@ -91,6 +91,20 @@ impl Gltf {
     }
 }
 
+/// `flatskin info FILE --json`.
+fn info_json(fsk: &Path) -> serde_json::Value {
+    serde_json::from_str(&flatskin_ok(&["info", s(fsk), "--json"])).unwrap()
+}
+
+/// The `name` of every object of the array `list`.
+fn names(list: &serde_json::Value) -> Vec<&str> {
+    list.as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["name"].as_str().unwrap())
+        .collect()
+}
+
 fn fox_glb() -> PathBuf {
     corpus("fox-skinned").join("Fox.glb")
 }
@@ -110,15 +124,8 @@ fn the_fox_survives_encode_and_export_with_no_options() {
     flatskin_ok(&["export", s(&fsk), "-o", s(&glb)]);
 
     // What info says of the file: three tracks, one UV set, one material, one image.
-    let info: serde_json::Value =
-        serde_json::from_str(&flatskin_ok(&["info", s(&fsk), "--json"])).unwrap();
-    let names: Vec<&str> = info["tracks"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|t| t["name"].as_str().unwrap())
-        .collect();
-    assert_eq!(names, ["Survey", "Walk", "Run"], "{info}");
+    let info = info_json(&fsk);
+    assert_eq!(names(&info["tracks"]), ["Survey", "Walk", "Run"], "{info}");
     assert_eq!(info["attributes"].as_array().unwrap().len(), 1, "{info}");
     assert_eq!(info["attributes"][0]["kind"], "uv");
     assert_eq!(info["materials"], serde_json::json!(["fox_material"]));
@@ -435,27 +442,14 @@ fn a_character_of_several_meshes_is_one_asset() {
     let path = write_character(dir.path(), PNG);
     let (fsk, glb) = (dir.path().join("c.fsk"), dir.path().join("c.glb"));
     flatskin_ok(&["encode", s(&path), "-o", s(&fsk), "-q"]);
-    let info: serde_json::Value =
-        serde_json::from_str(&flatskin_ok(&["info", s(&fsk), "--json"])).unwrap();
+    let info = info_json(&fsk);
     assert_eq!(info["vertices"], 8, "both meshes' vertices: {info}");
-    let meshes: Vec<&str> = info["meshes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|m| m["name"].as_str().unwrap())
-        .collect();
-    assert_eq!(meshes, ["Body", "Hat"]);
+    assert_eq!(names(&info["meshes"]), ["Body", "Hat"]);
     assert_eq!(info["materials"], serde_json::json!(["skin", "felt"]));
     assert_eq!(info["tracks"].as_array().unwrap().len(), 2);
     flatskin_ok(&["export", s(&fsk), "-o", s(&glb)]);
     let g = Gltf::read(&glb);
-    let names: Vec<&str> = g.json["meshes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|m| m["name"].as_str().unwrap())
-        .collect();
-    assert_eq!(names, ["Body", "Hat"]);
+    assert_eq!(names(&g.json["meshes"]), ["Body", "Hat"]);
     assert_eq!(g.json["meshes"][1]["primitives"][0]["material"], 1);
     assert_eq!(g.json["materials"][1]["doubleSided"], true);
     let v = g.json["images"][0]["bufferView"].as_u64().unwrap() as usize;
@@ -690,8 +684,7 @@ fn an_obj_rest_mesh_brings_its_uvs_and_material_names_to_the_file_and_the_export
         "2",
         "-q",
     ]);
-    let info: serde_json::Value =
-        serde_json::from_str(&flatskin_ok(&["info", s(&fsk), "--json"])).unwrap();
+    let info = info_json(&fsk);
     assert_eq!(
         info["materials"],
         serde_json::json!(["red", "blue"]),

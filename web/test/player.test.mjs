@@ -47,6 +47,28 @@ async function demo(name, query = '') {
 
 const bits = (a) => new Uint32Array(Float32Array.from(a).buffer);
 
+/**
+ * The share of the demo canvas's pixels that are `kind`: 'mesh' (not the background) or
+ * 'orange' (the fox's fur: red above green above blue).
+ */
+function canvasShare(page, kind) {
+  return page.evaluate((kind) => {
+    const view = document.getElementById('view');
+    const c = document.createElement('canvas');
+    c.width = view.width;
+    c.height = view.height;
+    const g = c.getContext('2d');
+    g.drawImage(view, 0, 0);
+    const d = g.getImageData(0, 0, c.width, c.height).data;
+    const is = kind === 'orange'
+      ? (r, gr, b) => r > gr + 40 && gr > b + 10
+      : (r, gr, b) => Math.abs(r - 0x1d) + Math.abs(gr - 0x20) + Math.abs(b - 0x26) > 30;
+    let count = 0;
+    for (let k = 0; k < d.length; k += 4) if (is(d[k], d[k + 1], d[k + 2])) count++;
+    return count / (d.length / 4);
+  }, kind);
+}
+
 for (const name of ['cloth', 'fox4', 'foxf32', 'clothpos', 'foxasset']) {
   describe(`${name}`, () => {
     test('the wasm decode is the native decode, bit for bit, at the first, middle and last frames', async () => {
@@ -90,21 +112,7 @@ for (const name of ['fox4', 'clothpos']) {
     const frame = Math.min(40, fx.files[name].reference.frames - 1);
     await page.evaluate((p) => window.flatskin.seek(p), frame);
     await page.screenshot({ path: path.join(results, `${name}.png`) });
-    // Pixels of the canvas that are not the background.
-    const covered = await page.evaluate(() => {
-      const view = document.getElementById('view');
-      const c = document.createElement('canvas');
-      c.width = view.width;
-      c.height = view.height;
-      const g = c.getContext('2d');
-      g.drawImage(view, 0, 0);
-      const d = g.getImageData(0, 0, c.width, c.height).data;
-      let count = 0;
-      for (let k = 0; k < d.length; k += 4) {
-        if (Math.abs(d[k] - 0x1d) + Math.abs(d[k + 1] - 0x20) + Math.abs(d[k + 2] - 0x26) > 30) count++;
-      }
-      return count / (d.length / 4);
-    });
+    const covered = await canvasShare(page, 'mesh');
     assert.ok(covered > 0.02, `only ${(covered * 100).toFixed(2)} % of the canvas shows the mesh`);
     await page.close();
   });
@@ -122,18 +130,7 @@ test('the whole asset: tracks in the menu and the frame counter, the fox drawn w
   assert.deepEqual(options, ['Survey', 'Walk', 'Run']);
   await page.screenshot({ path: path.join(results, 'foxasset.png') });
   // The fox's fur is orange: the texture is on (an untextured mesh is grey).
-  const orange = await page.evaluate(() => {
-    const view = document.getElementById('view');
-    const c = document.createElement('canvas');
-    c.width = view.width;
-    c.height = view.height;
-    const g = c.getContext('2d');
-    g.drawImage(view, 0, 0);
-    const d = g.getImageData(0, 0, c.width, c.height).data;
-    let count = 0;
-    for (let k = 0; k < d.length; k += 4) if (d[k] > d[k + 1] + 40 && d[k + 1] > d[k + 2] + 10) count++;
-    return count / (d.length / 4);
-  });
+  const orange = await canvasShare(page, 'orange');
   assert.ok(orange > 0.01, `only ${(orange * 100).toFixed(2)} % of the canvas is orange`);
   await page.close();
 });
