@@ -812,6 +812,28 @@ fn a_blender_character_reads_from_gltf_alembic_and_usd_with_its_uvs_and_material
                     .collect::<std::collections::BTreeSet<_>>()
             });
         assert_eq!(hat_uvs, Some(blender("Hat")), "{file} Hat UVs");
+        // Without --object, both moving meshes are one asset, each with its own UVs.
+        let whole = read(file, None);
+        let uvs = uvs_by_mesh(&whole);
+        assert_eq!(
+            (&uvs["Body"], &uvs["Hat"]),
+            (&blender("Body"), &blender("Hat")),
+            "{file}"
+        );
+        let by_material = triangles_by_material(&whole);
+        assert_eq!(
+            (by_material["Skin"], by_material["Cloth"]),
+            (6, 6),
+            "{file}: {by_material:?}"
+        );
+        // The crate reader does not decode relationships: the Hat's own binding (no subset)
+        // is read from the text layer only.
+        if file != "asset.usdc" {
+            assert!(
+                by_material.get("Felt") > Some(&0),
+                "{file}: {by_material:?}"
+            );
+        }
     }
 }
 

@@ -172,16 +172,31 @@ mod alembic {
     #[test]
     fn blender_file_with_animated_parents_and_two_meshes() {
         let abc = fixture("blender.abc");
-        // The largest mesh by default: the sphere under an animated, non-uniformly scaled Empty,
-        // with an animated shape key: P animated and two transforms.
-        let loaded = read(&abc, None, None);
+        // Both meshes move: by default they are one asset, the cube's vertices first (paths
+        // in order), and a note names them.
+        let both = read(&abc, None, None);
+        assert_eq!(both.cache.vertices, 8 + 74);
+        let names = both.asset.parts().unwrap().names().to_vec();
+        assert_eq!(names, ["Box", "Blob"]);
+        assert!(
+            both.notes
+                .iter()
+                .any(|n| n.contains("/Box/Box") && n.contains("one asset")),
+            "{:?}",
+            both.notes
+        );
+        // The sphere under an animated, non-uniformly scaled Empty, with an animated shape
+        // key: P animated and two transforms.
+        let loaded = read(&abc, Some("Blob"), None);
         let want = f32_triples(&fixture("blender.Blob.yup.f32"));
         let e = relative_error(&loaded.cache.positions, &want);
         assert!(e < 1e-5, "Blob off by {e:e}");
-        assert!(
-            loaded.notes.iter().any(|n| n.contains("/Box/Box")),
-            "{:?}",
-            loaded.notes
+        let blob_in_both: Vec<[f32; 3]> = (0..12)
+            .flat_map(|f| both.cache.frame(f)[8..].to_vec())
+            .collect();
+        assert_eq!(
+            blob_in_both, loaded.cache.positions,
+            "the asset holds the Blob as read alone"
         );
         // The cube: one P sample, moved by its Xform over 12 frames.
         let loaded = read(&abc, Some("Box"), None);
@@ -235,9 +250,8 @@ mod alembic {
             let input = fixture(file);
             let mut args = vec!["encode", s(&input), "-o", s(&out), "-q"];
             args.extend(extra);
-            if file.ends_with(".glb") {
-                args.push("--object=Blob");
-            }
+            // Each file holds Box and Blob, both moving: the Blob alone.
+            args.push("--object=Blob");
             flatskin_ok(&args);
             flatskin_ok(&["decode", s(&out), "-o", s(&back)]);
             let decoded = formats::read_pc2(&back).unwrap();
@@ -523,7 +537,7 @@ mod usd {
     #[test]
     fn blender_text_stage_in_its_own_z_up() {
         let usda = fixture("blender.usda");
-        let blob = read(&usda, None, None);
+        let blob = read(&usda, Some("Blob"), None);
         assert_eq!(
             blob.up,
             Some(UpAxis::Z),
@@ -545,13 +559,13 @@ mod usd {
         assert!(e < 1e-5, "Box off by {e:e}");
         // Turned to Y up, it is what Blender's Alembic writer stored; and the faces are the
         // same polygons as the Alembic file's (which stores them the other way round).
-        let y = read(&usda, None, Some(UpAxis::Y));
+        let y = read(&usda, Some("Blob"), Some(UpAxis::Y));
         let e = relative_error(
             &y.cache.positions,
             &f32_triples(&fixture("blender.Blob.yup.f32")),
         );
         assert!(e < 1e-5, "Blob (Y up) off by {e:e}");
-        let abc = read(&fixture("blender.abc"), None, None);
+        let abc = read(&fixture("blender.abc"), Some("Blob"), None);
         assert_eq!(
             canonical(&y.first_mesh.unwrap().triangles),
             canonical(&abc.first_mesh.unwrap().triangles)

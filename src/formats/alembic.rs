@@ -757,6 +757,56 @@ pub fn read_alembic(path: &Path, object: Option<&str>) -> Result<LoadedCache, Fo
             },
         ));
     }
+    let (chosen, notes) = chosen_meshes(path, &mut a, &meshes, object)?;
+    // The frames: the clock of the chosen mesh with the most samples (its P's, or an
+    // ancestor transform's when it has more: a rigid object moved by its Xform has one P).
+    let mut clock: Option<(TimeSampling, u32)> = None;
+    let mut vertices = 0u128;
+    for m in &chosen {
+        let c = a.clock(path, m)?;
+        vertices += m.vertices as u128;
+        if clock.as_ref().is_none_or(|best| c.1 > best.1) {
+            clock = Some(c);
+        }
+    }
+    let (sampling, frames) = clock.expect("at least one mesh");
+    // The frames are held in memory: refuse what a file of this size cannot mean.
+    let bound = (1u128 << 30) + 64 * a.o.len() as u128;
+    let total = vertices * 12 * frames as u128;
+    if total > bound {
+        return Err(a.o.malformed(format!(
+            "{frames} samples of {vertices} vertices ({total} bytes) from a file of {} bytes",
+            a.o.len()
+        )));
+    }
+    let times: Vec<f64> = (0..frames)
+        .map(|i| sampling.time(i))
+        .collect::<Option<_>>()
+        .ok_or_else(|| a.o.malformed("more samples than the time sampling lists"))?;
+    let parts = chosen
+        .iter()
+        .map(|m| read_mesh(&mut a, path, m, &times))
+        .collect::<Result<Vec<_>, _>>()?;
+    let (n, positions, triangles, asset) = super::merge_parts(path, parts, times.len())?;
+    let cache = Cache {
+        vertices: n,
+        positions,
+        timing: timing_of(&sampling, &times),
+    };
+    let mut loaded = LoadedCache::scene(path, cache, triangles, notes, super::UpAxis::Y)?;
+    loaded.asset = asset;
+    Ok(loaded)
+}
+
+/// The meshes to read: the one `object` names; else every mesh that moves (its `P` or an
+/// ancestor's transform has several samples), with a note naming the still ones left out;
+/// when none moves, the largest.
+fn chosen_meshes<'m>(
+    path: &Path,
+    a: &mut Archive,
+    meshes: &'m [MeshEntry],
+    object: Option<&str>,
+) -> Result<(Vec<&'m MeshEntry>, Vec<String>), FormatError> {
     let offered: Vec<SceneMesh> = meshes
         .iter()
         .map(|m| SceneMesh {
@@ -765,56 +815,63 @@ pub fn read_alembic(path: &Path, object: Option<&str>) -> Result<LoadedCache, Fo
             vertices: m.vertices,
         })
         .collect();
+    if object.is_none() && meshes.len() > 1 {
+        let mut moving = Vec::new();
+        let mut still = Vec::new();
+        for m in meshes {
+            let moves = match a.clock(path, m) {
+                Ok((_, samples)) => samples > 1,
+                Err(_) => false,
+            };
+            if moves {
+                moving.push(m);
+            } else {
+                still.push(m.path.as_str());
+            }
+        }
+        if moving.len() > 1 {
+            let mut notes = vec![format!(
+                "{}: read {} meshes that move as one asset: {} (--object NAME reads one)",
+                path.display(),
+                moving.len(),
+                moving
+                    .iter()
+                    .map(|m| m.path.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )];
+            if !still.is_empty() {
+                notes.push(format!(
+                    "{}: left out {} that no sample moves: {}",
+                    path.display(),
+                    if still.len() == 1 { "a mesh" } else { "meshes" },
+                    still.join(", ")
+                ));
+            }
+            return Ok((moving, notes));
+        }
+    }
     let (chosen, notes) = choose_mesh(path, "Alembic", &offered, object)?;
-    let chosen = &meshes[chosen];
+    Ok((vec![&meshes[chosen]], notes))
+}
+
+/// A mesh's frames at `times`: `P` at the sample nearest each time, with its Xform ancestors
+/// applied; its faces (from the first sample) and its asset.
+fn read_mesh(
+    a: &mut Archive,
+    path: &Path,
+    chosen: &MeshEntry,
+    times: &[f64],
+) -> Result<super::ScenePart, FormatError> {
     let geom = &chosen.geom;
     let find = |name: &str| geom.iter().find(|p| p.name == name).cloned();
-    let no = |what: &str| {
-        invalid(
-            path,
-            Problem::Unsupported {
-                format: "Alembic",
-                detail: format!("mesh {} has no {what}", chosen.path),
-            },
-        )
-    };
+    let no = |what: &str| no_part(path, chosen, what);
     let p = find("P").ok_or_else(|| no("P (positions)"))?;
-    if p.kind != Kind::Array || p.pod != Pod::F32 || p.extent != 3 {
-        return Err(no("P of float32 x 3"));
-    }
-    if p.samples == 0 {
-        return Err(no("samples"));
-    }
     let n = chosen.vertices;
     if n == 0 {
         return Err(no("vertices"));
     }
-    // The frames are held in memory: refuse what a file of this size cannot mean.
-    let bound = (1u128 << 30) + 64 * a.o.len() as u128;
-    // The frames: the samples of P, or of an ancestor's transform when it has more (a rigid
-    // object moved by its Xform has one P sample).
     let p_sampling = a.sampling(&p)?.clone();
-    let mut clock = (p_sampling.clone(), p.samples);
-    for x in &chosen.xforms {
-        if let Some(v) = x.iter().find(|q| q.name == ".vals")
-            && v.samples > clock.1
-        {
-            clock = (a.sampling(v)?.clone(), v.samples);
-        }
-    }
-    let (sampling, frames) = clock;
-    let total = (n as u128) * 12 * frames as u128;
-    if total > bound {
-        return Err(a.o.malformed(format!(
-            "{frames} samples of {n} vertices ({total} bytes) from a file of {} bytes",
-            a.o.len()
-        )));
-    }
-    let times: Vec<f64> = (0..frames)
-        .map(|i| sampling.time(i))
-        .collect::<Option<_>>()
-        .ok_or_else(|| a.o.malformed("more samples than the time sampling lists"))?;
-
     // Faces from the first sample.
     let (counts, indices) = {
         let (fi, fc) = (
@@ -838,7 +895,7 @@ pub fn read_alembic(path: &Path, object: Option<&str>) -> Result<LoadedCache, Fo
     let triangles = fan_polygons(counts.iter().copied(), &indices, n, true)
         .map_err(|e| a.o.malformed(format!("mesh {}: {e}", chosen.path)))?;
     let corners = super::fan_corners(&counts, true);
-    let asset = mesh_asset(&mut a, chosen, &corners, frames as usize)?;
+    let asset = mesh_asset(a, chosen, &corners, times.len())?;
 
     let animated_xforms = !chosen.xforms.is_empty();
     let mut positions: Vec<[f32; 3]> = Vec::new();
@@ -896,14 +953,52 @@ pub fn read_alembic(path: &Path, object: Option<&str>) -> Result<LoadedCache, Fo
             positions.extend_from_slice(&local);
         }
     }
-    let cache = Cache {
+    Ok(super::ScenePart {
+        name: chosen.name.clone(),
         vertices: n as usize,
         positions,
-        timing: timing_of(&sampling, &times),
-    };
-    let mut loaded = LoadedCache::scene(path, cache, triangles, notes, super::UpAxis::Y)?;
-    loaded.asset = asset;
-    Ok(loaded)
+        triangles,
+        asset,
+    })
+}
+
+/// A mesh "has no" error.
+fn no_part(path: &Path, mesh: &MeshEntry, what: &str) -> FormatError {
+    invalid(
+        path,
+        Problem::Unsupported {
+            format: "Alembic",
+            detail: format!("mesh {} has no {what}", mesh.path),
+        },
+    )
+}
+
+impl Archive {
+    /// A mesh's clock: the time sampling and count of its `P`'s samples, or of an ancestor
+    /// transform's when it has more; an error when it has no float32 x 3 `P` with samples.
+    fn clock(&mut self, path: &Path, m: &MeshEntry) -> Result<(TimeSampling, u32), FormatError> {
+        let p = m
+            .geom
+            .iter()
+            .find(|p| p.name == "P")
+            .cloned()
+            .ok_or_else(|| no_part(path, m, "P (positions)"))?;
+        if p.kind != Kind::Array || p.pod != Pod::F32 || p.extent != 3 {
+            return Err(no_part(path, m, "P of float32 x 3"));
+        }
+        if p.samples == 0 {
+            return Err(no_part(path, m, "samples"));
+        }
+        let mut clock = (self.sampling(&p)?.clone(), p.samples);
+        for x in &m.xforms {
+            if let Some(v) = x.iter().find(|q| q.name == ".vals")
+                && v.samples > clock.1
+            {
+                clock = (self.sampling(v)?.clone(), v.samples);
+            }
+        }
+        Ok(clock)
+    }
 }
 
 /// Little-endian int32 values.

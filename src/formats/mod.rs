@@ -740,6 +740,141 @@ pub(crate) fn scene_asset(
     .map_err(|e| bad(e.to_string()))
 }
 
+/// One mesh of a scene file as read: its name, its frames (frame-major, `vertices` a frame),
+/// its triangles and its asset (attributes, materials; no tracks).
+pub(crate) struct ScenePart {
+    pub name: String,
+    pub vertices: usize,
+    pub positions: Vec<[f32; 3]>,
+    pub triangles: Vec<[u32; 3]>,
+    pub asset: crate::player::Asset,
+}
+
+/// Several meshes of one scene as one asset: their vertices one mesh after the other, every
+/// frame; their triangles; each face's mesh; attributes of the same name joined (a mesh
+/// without one gets a zero value); materials joined by name. One mesh comes back as it is.
+/// Returns N, the positions, the triangles and the asset.
+pub(crate) fn merge_parts(
+    path: &Path,
+    mut parts: Vec<ScenePart>,
+    frames: usize,
+) -> Result<(usize, Vec<[f32; 3]>, Vec<[u32; 3]>, crate::player::Asset), FormatError> {
+    use crate::player::asset::NO_MATERIAL;
+    use crate::player::{Asset, Attribute, Parts};
+    if parts.len() == 1 {
+        let p = parts.pop().expect("one part");
+        return Ok((p.vertices, p.positions, p.triangles, p.asset));
+    }
+    let bad = |e: crate::player::CodingError| {
+        invalid(
+            path,
+            Problem::Malformed {
+                format: "scene",
+                detail: e.to_string(),
+            },
+        )
+    };
+    let n: usize = parts.iter().map(|p| p.vertices).sum();
+    let mut positions = Vec::with_capacity(n * frames);
+    for f in 0..frames {
+        for p in &parts {
+            positions.extend_from_slice(&p.positions[f * p.vertices..(f + 1) * p.vertices]);
+        }
+    }
+    let (mut triangles, mut face_mesh, mut face_material) = (Vec::new(), Vec::new(), Vec::new());
+    let mut materials: Vec<String> = Vec::new();
+    let mut offset = 0u32;
+    for (k, p) in parts.iter().enumerate() {
+        triangles.extend(p.triangles.iter().map(|t| t.map(|v| v + offset)));
+        offset += p.vertices as u32;
+        face_mesh.extend(std::iter::repeat_n(k as u16, p.triangles.len()));
+        let names: Vec<String> = p
+            .asset
+            .materials()
+            .and_then(|m| serde_json::from_str::<serde_json::Value>(m).ok())
+            .and_then(|m| m["materials"].as_array().cloned())
+            .unwrap_or_default()
+            .iter()
+            .map(|m| m["name"].as_str().unwrap_or("").to_string())
+            .collect();
+        let ids: Vec<u16> = names
+            .into_iter()
+            .map(|name| match materials.iter().position(|m| *m == name) {
+                Some(i) => i as u16,
+                None => {
+                    materials.push(name);
+                    (materials.len() - 1) as u16
+                }
+            })
+            .collect();
+        match p.asset.parts() {
+            Some(own) => face_material.extend(
+                own.face_material()
+                    .iter()
+                    .map(|&m| ids.get(m as usize).copied().unwrap_or(NO_MATERIAL)),
+            ),
+            None => face_material.extend(std::iter::repeat_n(NO_MATERIAL, p.triangles.len())),
+        }
+    }
+    // Attributes by (kind, name, components), in order of first appearance.
+    let mut keys: Vec<(crate::player::AttributeKind, String, usize)> = Vec::new();
+    for p in &parts {
+        for a in p.asset.attributes() {
+            let key = (a.kind(), a.name().to_string(), a.components());
+            if !keys.contains(&key) {
+                keys.push(key);
+            }
+        }
+    }
+    let mut attributes = Vec::new();
+    for (kind, name, components) in keys {
+        let (mut values, mut corners) = (Vec::new(), Vec::new());
+        for p in &parts {
+            let base = (values.len() / components) as u32;
+            match p
+                .asset
+                .attributes()
+                .iter()
+                .find(|a| a.kind() == kind && a.name() == name && a.components() == components)
+            {
+                Some(a) => {
+                    values.extend_from_slice(a.values());
+                    corners.extend(a.corners().iter().map(|&c| c + base));
+                }
+                None => {
+                    values.extend(std::iter::repeat_n(0.0, components));
+                    corners.extend(std::iter::repeat_n(base, 3 * p.triangles.len()));
+                }
+            }
+        }
+        attributes.push(Attribute::new(kind, name, components, values, corners).map_err(bad)?);
+    }
+    let names = parts
+        .iter()
+        .map(|p| p.name.chars().take(64).collect())
+        .collect();
+    let parts = Parts::new(names, materials.len(), face_mesh, face_material).map_err(bad)?;
+    let document = (!materials.is_empty()).then(|| {
+        let list: Vec<serde_json::Value> = materials
+            .iter()
+            .map(|m| serde_json::json!({"name": m}))
+            .collect();
+        serde_json::json!({"materials": list, "textures": [], "samplers": [], "images": []})
+            .to_string()
+    });
+    let asset = Asset::new(
+        Vec::new(),
+        Some(parts),
+        attributes,
+        document,
+        Vec::new(),
+        frames,
+        triangles.len(),
+    )
+    .map_err(bad)?;
+    Ok((n, positions, triangles, asset))
+}
+
 impl LoadedCache {
     /// What a scene reader returns: `cache` checked for non-finite coordinates, its first frame
     /// with `triangles` as the rest mesh.

@@ -960,7 +960,7 @@ pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, Format
             vertices: point_count(&layer.prims[i]) as u64,
         })
         .collect();
-    let (chosen, mut notes) = choose_mesh(path, "USD", &offered, object)?;
+    let (chosen, mut notes) = chosen_meshes(path, &layer, &meshes, &offered, object)?;
     let composed: Vec<String> = layer
         .prims
         .iter()
@@ -974,91 +974,21 @@ pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, Format
             composed.join(", ")
         ));
     }
-    let chosen = meshes[chosen];
-    let mesh = &layer.prims[chosen];
-    if mesh
-        .attributes
+    // The frames: every time code a chosen mesh's points or transforms are sampled at.
+    let mut times: Vec<f64> = chosen
         .iter()
-        .any(|(n, _)| n == "primvars:skel:jointIndices" || n == "skel:blendShapes")
-    {
-        return Err(unsupported(
-            path,
-            format!(
-                "{} is deformed by UsdSkel (a skeleton or blend shapes), which flatskin does not \
-                 evaluate: export the evaluated points instead (Blender: untick Armatures and \
-                 Shape Keys in the USD export)",
-                mesh.path
-            ),
-        ));
-    }
-    let mut chain = Vec::new();
-    let mut at = Some(chosen);
-    while let Some(i) = at {
-        if i == 0 {
-            break;
-        }
-        chain.push(i);
-        at = layer.prims[i].parent;
-    }
-    // The frames: every time code a point or transform sample sits at.
-    let mut times: Vec<f64> = mesh
-        .attribute("points")
-        .map(|a| a.samples.iter().map(|s| s.0).collect())
-        .unwrap_or_default();
-    for &i in &chain {
-        for (name, a) in &layer.prims[i].attributes {
-            if name.starts_with("xformOp") {
-                times.extend(a.samples.iter().map(|s| s.0));
-            }
-        }
-    }
+        .flat_map(|&m| sample_times(&layer, m))
+        .collect();
     times.sort_by(f64::total_cmp);
     times.dedup();
     if times.is_empty() {
         times.push(meta("startTimeCode").and_then(Value::number).unwrap_or(0.0));
     }
-
-    let n = point_count(mesh);
-    if n == 0 {
-        return Err(unsupported(path, format!("{} has no points", mesh.path)));
-    }
-    let counts = integers(path, mesh, "faceVertexCounts")?;
-    let indices = integers(path, mesh, "faceVertexIndices")?;
-    let left = matches!(mesh.attribute("orientation").and_then(|a| a.at(0.0)), Some(Value::Text(o)) if o == "leftHanded");
-    let triangles = fan_polygons(counts.iter().copied(), &indices, n as u64, left)
-        .map_err(|e| malformed(path, format!("{}: {e}", mesh.path)))?;
-    let corners = super::fan_corners(&counts, left);
-
-    let mut positions = Vec::with_capacity(n * times.len());
-    let points = mesh.attribute("points").expect("counted above");
-    for &t in &times {
-        let v = points
-            .at(t)
-            .ok_or_else(|| unsupported(path, "points without a value"))?;
-        let local = vec3s(path, mesh, &v)?;
-        if local.len() != n {
-            return Err(unsupported(
-                path,
-                format!(
-                    "{} has {} points at time {t} but {n} at the first: the topology changes",
-                    mesh.path,
-                    local.len()
-                ),
-            ));
-        }
-        let mut world = Matrix4::identity();
-        for &i in &chain {
-            let (m, reset) = local_transform(path, &layer.prims[i], t)?;
-            world = m * world;
-            if reset {
-                break;
-            }
-        }
-        positions.extend(local.iter().map(|p| {
-            let q = world.transform_point(&nalgebra::Point3::new(p[0], p[1], p[2]));
-            [q.x as f32, q.y as f32, q.z as f32]
-        }));
-    }
+    let parts = chosen
+        .iter()
+        .map(|&m| read_mesh(path, &layer, m, &times))
+        .collect::<Result<Vec<_>, _>>()?;
+    let (n, positions, triangles, asset) = super::merge_parts(path, parts, times.len())?;
     let even = times.len() >= 2 && {
         let d = times[1] - times[0];
         times
@@ -1088,18 +1018,165 @@ pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, Format
         positions,
         timing,
     };
+    let mut loaded = LoadedCache::scene(path, cache, triangles, notes, up)?;
+    loaded.asset = asset;
+    Ok(loaded)
+}
+
+/// Prim `mesh` and its ancestors, nearest first (not the pseudo-root).
+fn ancestry(layer: &Layer, mesh: usize) -> Vec<usize> {
+    let mut chain = Vec::new();
+    let mut at = Some(mesh);
+    while let Some(i) = at {
+        if i == 0 {
+            break;
+        }
+        chain.push(i);
+        at = layer.prims[i].parent;
+    }
+    chain
+}
+
+/// The time codes a mesh's points or its ancestors' transforms are sampled at.
+fn sample_times(layer: &Layer, mesh: usize) -> Vec<f64> {
+    let mut times: Vec<f64> = layer.prims[mesh]
+        .attribute("points")
+        .map(|a| a.samples.iter().map(|s| s.0).collect())
+        .unwrap_or_default();
+    for i in ancestry(layer, mesh) {
+        for (name, a) in &layer.prims[i].attributes {
+            if name.starts_with("xformOp") {
+                times.extend(a.samples.iter().map(|s| s.0));
+            }
+        }
+    }
+    times
+}
+
+/// The Mesh prims to read: the one `object` names; else every one whose points or
+/// transforms are sampled at more than one time code, with a note naming the still ones
+/// left out; when none moves, the largest.
+fn chosen_meshes(
+    path: &Path,
+    layer: &Layer,
+    meshes: &[usize],
+    offered: &[SceneMesh],
+    object: Option<&str>,
+) -> Result<(Vec<usize>, Vec<String>), FormatError> {
+    if object.is_none() && meshes.len() > 1 {
+        let moves = |m: usize| {
+            let mut t = sample_times(layer, m);
+            t.sort_by(f64::total_cmp);
+            t.dedup();
+            t.len() > 1
+        };
+        let (moving, still): (Vec<usize>, Vec<usize>) = meshes.iter().partition(|&&m| moves(m));
+        if moving.len() > 1 {
+            let label = |m: &usize| layer.prims[*m].path.clone();
+            let mut notes = vec![format!(
+                "{}: read {} meshes that move as one asset: {} (--object NAME reads one)",
+                path.display(),
+                moving.len(),
+                moving.iter().map(label).collect::<Vec<_>>().join(", ")
+            )];
+            if !still.is_empty() {
+                notes.push(format!(
+                    "{}: left out {} that no sample moves: {}",
+                    path.display(),
+                    if still.len() == 1 { "a mesh" } else { "meshes" },
+                    still.iter().map(label).collect::<Vec<_>>().join(", ")
+                ));
+            }
+            return Ok((moving, notes));
+        }
+    }
+    let (chosen, notes) = choose_mesh(path, "USD", offered, object)?;
+    Ok((vec![meshes[chosen]], notes))
+}
+
+/// Mesh prim `chosen` at `times`: its points with its ancestors' transforms applied, its
+/// faces and its asset.
+fn read_mesh(
+    path: &Path,
+    layer: &Layer,
+    chosen: usize,
+    times: &[f64],
+) -> Result<super::ScenePart, FormatError> {
+    let mesh = &layer.prims[chosen];
+    if mesh
+        .attributes
+        .iter()
+        .any(|(n, _)| n == "primvars:skel:jointIndices" || n == "skel:blendShapes")
+    {
+        return Err(unsupported(
+            path,
+            format!(
+                "{} is deformed by UsdSkel (a skeleton or blend shapes), which flatskin does not \
+                 evaluate: export the evaluated points instead (Blender: untick Armatures and \
+                 Shape Keys in the USD export)",
+                mesh.path
+            ),
+        ));
+    }
+    let chain = ancestry(layer, chosen);
+    let n = point_count(mesh);
+    if n == 0 {
+        return Err(unsupported(path, format!("{} has no points", mesh.path)));
+    }
+    let counts = integers(path, mesh, "faceVertexCounts")?;
+    let indices = integers(path, mesh, "faceVertexIndices")?;
+    let left = matches!(mesh.attribute("orientation").and_then(|a| a.at(0.0)), Some(Value::Text(o)) if o == "leftHanded");
+    let triangles = fan_polygons(counts.iter().copied(), &indices, n as u64, left)
+        .map_err(|e| malformed(path, format!("{}: {e}", mesh.path)))?;
+    let corners = super::fan_corners(&counts, left);
+    let mut positions = Vec::with_capacity(n * times.len());
+    let points = mesh
+        .attribute("points")
+        .ok_or_else(|| unsupported(path, format!("{} has no points", mesh.path)))?;
+    for &t in times {
+        let v = points
+            .at(t)
+            .ok_or_else(|| unsupported(path, "points without a value"))?;
+        let local = vec3s(path, mesh, &v)?;
+        if local.len() != n {
+            return Err(unsupported(
+                path,
+                format!(
+                    "{} has {} points at time {t} but {n} at the first: the topology changes",
+                    mesh.path,
+                    local.len()
+                ),
+            ));
+        }
+        let mut world = Matrix4::identity();
+        for &i in &chain {
+            let (m, reset) = local_transform(path, &layer.prims[i], t)?;
+            world = m * world;
+            if reset {
+                break;
+            }
+        }
+        positions.extend(local.iter().map(|p| {
+            let q = world.transform_point(&nalgebra::Point3::new(p[0], p[1], p[2]));
+            [q.x as f32, q.y as f32, q.z as f32]
+        }));
+    }
     let asset = mesh_asset(
         path,
-        &layer,
+        layer,
         chosen,
         &counts,
         &indices,
         &corners,
         times.len(),
     )?;
-    let mut loaded = LoadedCache::scene(path, cache, triangles, notes, up)?;
-    loaded.asset = asset;
-    Ok(loaded)
+    Ok(super::ScenePart {
+        name: mesh.name.clone(),
+        vertices: n,
+        positions,
+        triangles,
+        asset,
+    })
 }
 
 /// The asset of Mesh prim `mesh`: its texture-coordinate primvars (`primvars:st` and any
