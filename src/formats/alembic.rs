@@ -787,7 +787,13 @@ pub fn read_alembic(path: &Path, object: Option<&str>) -> Result<LoadedCache, Fo
         .iter()
         .map(|m| read_mesh(&mut a, path, m, &times))
         .collect::<Result<Vec<_>, _>>()?;
-    let (n, positions, triangles, asset) = super::merge_parts(path, parts, times.len())?;
+    let super::ScenePart {
+        vertices: n,
+        positions,
+        triangles,
+        asset,
+        ..
+    } = super::merge_parts(path, parts, times.len())?;
     let cache = Cache {
         vertices: n,
         positions,

@@ -750,20 +750,19 @@ pub(crate) struct ScenePart {
     pub asset: crate::player::Asset,
 }
 
-/// Several meshes of one scene as one asset: their vertices one mesh after the other, every
-/// frame; their triangles; each face's mesh; attributes of the same name joined (a mesh
-/// without one gets a zero value); materials joined by name. One mesh comes back as it is.
-/// Returns N, the positions, the triangles and the asset.
+/// Several meshes of one scene as one asset (a part named by the first): their vertices one
+/// mesh after the other, every frame; their triangles; each face's mesh; attributes of the
+/// same name joined (a mesh without one gets a zero value); materials joined by name. One
+/// mesh comes back as it is.
 pub(crate) fn merge_parts(
     path: &Path,
     mut parts: Vec<ScenePart>,
     frames: usize,
-) -> Result<(usize, Vec<[f32; 3]>, Vec<[u32; 3]>, crate::player::Asset), FormatError> {
+) -> Result<ScenePart, FormatError> {
     use crate::player::asset::NO_MATERIAL;
     use crate::player::{Asset, Attribute, Parts};
     if parts.len() == 1 {
-        let p = parts.pop().expect("one part");
-        return Ok((p.vertices, p.positions, p.triangles, p.asset));
+        return Ok(parts.pop().expect("one part"));
     }
     let bad = |e: crate::player::CodingError| {
         invalid(
@@ -849,6 +848,7 @@ pub(crate) fn merge_parts(
         }
         attributes.push(Attribute::new(kind, name, components, values, corners).map_err(bad)?);
     }
+    let name = parts[0].name.clone();
     let names = parts
         .iter()
         .map(|p| p.name.chars().take(64).collect())
@@ -872,7 +872,13 @@ pub(crate) fn merge_parts(
         triangles.len(),
     )
     .map_err(bad)?;
-    Ok((n, positions, triangles, asset))
+    Ok(ScenePart {
+        name,
+        vertices: n,
+        positions,
+        triangles,
+        asset,
+    })
 }
 
 impl LoadedCache {

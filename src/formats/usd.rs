@@ -988,7 +988,13 @@ pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, Format
         .iter()
         .map(|&m| read_mesh(path, &layer, m, &times))
         .collect::<Result<Vec<_>, _>>()?;
-    let (n, positions, triangles, asset) = super::merge_parts(path, parts, times.len())?;
+    let super::ScenePart {
+        vertices: n,
+        positions,
+        triangles,
+        asset,
+        ..
+    } = super::merge_parts(path, parts, times.len())?;
     let even = times.len() >= 2 && {
         let d = times[1] - times[0];
         times
