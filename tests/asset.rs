@@ -812,6 +812,25 @@ fn a_blender_character_reads_from_gltf_alembic_and_usd_with_its_uvs_and_material
                     .collect::<std::collections::BTreeSet<_>>()
             });
         assert_eq!(hat_uvs, Some(blender("Hat")), "{file} Hat UVs");
+        if file == "asset.abc" {
+            // Blender's Alembic writer stores face-varying normals: unit vectors, a cube's six.
+            let n = body
+                .attributes()
+                .iter()
+                .find(|a| a.kind() == flatskin::player::AttributeKind::Normal)
+                .expect("N");
+            let distinct: std::collections::BTreeSet<[i64; 3]> = (0..n.corners().len())
+                .map(|c| {
+                    n.corner(c)
+                        .iter()
+                        .map(|x| x.round() as i64)
+                        .collect::<Vec<_>>()
+                        .try_into()
+                        .unwrap()
+                })
+                .collect();
+            assert_eq!(distinct.len(), 6, "{distinct:?}");
+        }
         // Without --object, both moving meshes are one asset, each with its own UVs.
         let whole = read(file, None);
         let uvs = uvs_by_mesh(&whole);

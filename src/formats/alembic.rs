@@ -1015,7 +1015,7 @@ fn ints(b: &[u8]) -> Vec<i64> {
 }
 
 /// The asset of one mesh: its UVs (`uv`: face-varying, indexed or not; turned to glTF's
-/// convention, `(u, 1 - v)`) and, with face sets, one material per face set and each
+/// convention, `(u, 1 - v)`), its normals (`N`, likewise) and, with face sets, one material per face set and each
 /// triangle's. Empty when it has neither.
 fn mesh_asset(
     a: &mut Archive,
@@ -1028,34 +1028,46 @@ fn mesh_asset(
     let file = a.o.path().to_path_buf();
     let bad = |what: String| a_malformed(&file, &mesh.path, what);
     let mut attributes = Vec::new();
-    if let Some(uv) = mesh.geom.iter().find(|p| p.name == "uv").cloned() {
-        let (vals, index) = match uv.kind {
+    for (name, kind, width) in [
+        ("uv", AttributeKind::TexCoord, 2u32),
+        ("N", AttributeKind::Normal, 3),
+    ] {
+        let Some(param) = mesh.geom.iter().find(|p| p.name == name).cloned() else {
+            continue;
+        };
+        let (vals, index) = match param.kind {
             Kind::Compound => {
-                let parts = a.compound(uv.group)?;
+                let parts = a.compound(param.group)?;
                 let vals = parts.iter().find(|p| p.name == ".vals").cloned();
                 let index = parts.iter().find(|p| p.name == ".indices").cloned();
                 (vals, index)
             }
-            _ => (Some(uv), None),
+            _ => (Some(param), None),
         };
-        let vals = vals.ok_or_else(|| bad("uv without .vals".into()))?;
-        if vals.kind != Kind::Array || vals.pod != Pod::F32 || vals.extent != 2 || vals.samples == 0
+        let vals = vals.ok_or_else(|| bad(format!("{name} without .vals")))?;
+        if vals.kind != Kind::Array
+            || vals.pod != Pod::F32
+            || vals.extent != width
+            || vals.samples == 0
         {
-            return Err(bad("uv values are not float32 x 2".into()));
+            return Err(bad(format!("{name} values are not float32 x {width}")));
         }
         let count = a.array_len(&vals, 0)?;
-        let raw = a.sample_bytes(&vals, 0, Some(8 * count))?;
-        let values: Vec<f32> = raw
-            .chunks_exact(8)
-            .flat_map(|c| {
-                let f = |j: usize| f32::from_le_bytes(c[j..j + 4].try_into().expect("4"));
-                [f(0), 1.0 - f(4)]
-            })
+        let raw = a.sample_bytes(&vals, 0, Some(4 * width as u64 * count))?;
+        let mut values: Vec<f32> = raw
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().expect("4")))
             .collect();
+        if kind == AttributeKind::TexCoord {
+            // Alembic's v runs up, glTF's down.
+            for uv in values.chunks_exact_mut(2) {
+                uv[1] = 1.0 - uv[1];
+            }
+        }
         let per_corner: Vec<u32> = match index {
             Some(ix) => {
                 if ix.kind != Kind::Array || ix.pod.bytes() != Some(4) {
-                    return Err(bad("uv indices are not 32-bit".into()));
+                    return Err(bad(format!("{name} indices are not 32-bit")));
                 }
                 let len = a.array_len(&ix, 0)?;
                 let raw = a.sample_bytes(&ix, 0, Some(4 * len))?;
@@ -1065,13 +1077,7 @@ fn mesh_asset(
             }
             None => (0..count as u32).collect(),
         };
-        attributes.push((
-            AttributeKind::TexCoord,
-            "uv".to_string(),
-            2,
-            values,
-            per_corner,
-        ));
+        attributes.push((kind, name.to_string(), width as usize, values, per_corner));
     }
     let polygons = corners.iter().map(|c| c.0).max().map_or(0, |m| m + 1);
     let mut of_face = vec![NO_MATERIAL; polygons];

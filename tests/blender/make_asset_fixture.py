@@ -11,7 +11,7 @@ with Blender's own writers:
 - "Hat": a cone with material "Felt" and its own UV map; its action "HatSpin" turns it.
 
 Written as asset.glb (glTF: one animation per action, images embedded), asset.abc (Alembic,
-UVs and face sets), asset.usda and asset.usdc (USD: primvars:st, materials, GeomSubsets), next to
+UVs, normals and face sets), asset.usda and asset.usdc (USD: primvars:st, materials, GeomSubsets), next to
 asset.json: what Blender holds of it (per mesh: vertex and face counts, the distinct UV
 values of its UV map, the materials its faces use; the actions and their frame ranges).
 """
@@ -87,7 +87,7 @@ def main(out):
     bpy.ops.export_scene.gltf(filepath=os.path.join(out, "asset.glb"), export_format="GLB",
                               export_animation_mode="ACTIONS", export_force_sampling=True)
     bpy.ops.wm.alembic_export(filepath=os.path.join(out, "asset.abc"), start=1, end=12,
-                              uvs=True, face_sets=True, normals=False)
+                              uvs=True, face_sets=True, normals=True)
     for ext in ("usda", "usdc"):
         bpy.ops.wm.usd_export(filepath=os.path.join(out, f"asset.{ext}"), export_animation=True,
                               export_uvmaps=True, export_materials=True, export_textures=False,
