@@ -492,6 +492,25 @@ fn bad_attributes_and_images_are_refused_naming_the_file() {
         "{e}"
     );
     assert!(!out.exists(), "nothing written");
+    // A track without keys: an animation with no channels.
+    let mut b = Builder::default();
+    let (p, _) = quad(&mut b, 0.0);
+    let ix = indices(&mut b);
+    let path = dir.path().join("keyless.gltf");
+    b.write(
+        serde_json::json!({
+            "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+            "meshes": [{"primitives": [{"attributes": {"POSITION": p}, "indices": ix}]}],
+            "animations": [{"name": "Idle", "samplers": [], "channels": []}]
+        }),
+        &path,
+    );
+    let e = flatskin_fails(&["encode", s(&path), "-o", s(&out), "-q"]);
+    assert!(
+        e.contains("keyless.gltf") && e.contains("\"Idle\" has no keys"),
+        "{e}"
+    );
+    assert!(!out.exists(), "nothing written");
 }
 
 #[test]
