@@ -903,3 +903,41 @@ fn usd_composition_arcs_parse_and_are_named_as_not_followed() {
         loaded.notes
     );
 }
+
+#[test]
+fn normals_turn_with_the_positions_under_up() {
+    let glb = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/blender/asset.glb");
+    let read = |up| {
+        let options = flatskin::ReadOptions {
+            up,
+            ..Default::default()
+        };
+        flatskin::formats::load_animation(
+            &flatskin::Input::Files {
+                rest: None,
+                frames: glb.clone(),
+            },
+            &options,
+        )
+        .unwrap()
+        .animation
+    };
+    let (y, z) = (read(None), read(Some(flatskin::formats::UpAxis::Z)));
+    let normals = |a: &flatskin::Animation| {
+        a.asset()
+            .attributes()
+            .iter()
+            .find(|x| x.kind() == flatskin::player::AttributeKind::Normal)
+            .expect("NORMAL")
+            .values()
+            .to_vec()
+    };
+    let turned: Vec<f32> = normals(&y)
+        .chunks_exact(3)
+        .flat_map(|v| {
+            flatskin::formats::UpAxis::Y.rotate(flatskin::formats::UpAxis::Z, [v[0], v[1], v[2]])
+        })
+        .collect();
+    assert_eq!(normals(&z), turned);
+    assert_ne!(normals(&z), normals(&y));
+}

@@ -1157,7 +1157,7 @@ pub fn load_animation(
     // The rest mesh (from its own file, or the frames' first) and the frames, turned alike.
     orientation.apply(&mut mesh.positions);
     orientation.apply(&mut loaded.cache.positions);
-    let mut asset = loaded.asset;
+    let mut asset = turn_normals(&frames, loaded.asset, &orientation)?;
     if asset.is_empty()
         && let Some(mut extras) = extras
     {
@@ -1179,6 +1179,67 @@ pub fn load_animation(
         notes: loaded.notes,
         skin: loaded.skin,
     })
+}
+
+/// `asset` with its normals turned as the positions are (`--up`, `--swap-yz`).
+fn turn_normals(
+    path: &Path,
+    asset: crate::player::Asset,
+    orientation: &Orientation,
+) -> Result<crate::player::Asset, FormatError> {
+    use crate::player::{Asset, Attribute, AttributeKind};
+    if orientation.is_identity()
+        || !asset
+            .attributes()
+            .iter()
+            .any(|a| a.kind() == AttributeKind::Normal)
+    {
+        return Ok(asset);
+    }
+    let bad = |e: crate::player::CodingError| {
+        invalid(
+            path,
+            Problem::Malformed {
+                format: "scene",
+                detail: e.to_string(),
+            },
+        )
+    };
+    let mut attributes = Vec::new();
+    for a in asset.attributes() {
+        let mut values = a.values().to_vec();
+        if a.kind() == AttributeKind::Normal {
+            let mut normals: Vec<[f32; 3]> =
+                values.chunks_exact(3).map(|v| [v[0], v[1], v[2]]).collect();
+            orientation.apply(&mut normals);
+            values = normals.into_iter().flatten().collect();
+        }
+        attributes.push(
+            Attribute::new(
+                a.kind(),
+                a.name(),
+                a.components(),
+                values,
+                a.corners().to_vec(),
+            )
+            .map_err(bad)?,
+        );
+    }
+    let frames: usize = asset.tracks().iter().map(|t| t.frames()).sum();
+    let triangles = asset
+        .attributes()
+        .first()
+        .map_or(0, |a| a.corners().len() / 3);
+    Asset::new(
+        asset.tracks().to_vec(),
+        asset.parts().cloned(),
+        attributes,
+        asset.materials().map(str::to_string),
+        asset.images().to_vec(),
+        frames,
+        triangles,
+    )
+    .map_err(bad)
 }
 
 /// The rest mesh of an animation: from its own file, else the frames file's first mesh (a
