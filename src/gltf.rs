@@ -1,14 +1,22 @@
-//! glTF 2.0 export of a `.fsk` rig: one skinned mesh, a skin and one animation that engines
-//! and DCC tools play (three.js, Babylon.js, Godot, Unity, Blender).
+//! glTF 2.0 export of a `.fsk` rig: the file's meshes on one skin, with their attributes,
+//! materials and images, and one animation per track, that engines and DCC tools play
+//! (three.js, Babylon.js, Godot, Unity, Blender).
 //!
 //! What is written, from the decoded file:
 //!
-//! - the mesh: rest positions (`POSITION`), triangles, `JOINTS_0`/`WEIGHTS_0` (four
-//!   influences) and, when a vertex has five to eight, `JOINTS_1`/`WEIGHTS_1`;
+//! - the meshes: one glTF mesh per mesh of a 1.4 asset (one in all otherwise), a primitive per
+//!   material, all on one set of vertices: the rest positions (`POSITION`), `JOINTS_0` /
+//!   `WEIGHTS_0` (four influences) and, when a vertex has five to eight, `JOINTS_1` /
+//!   `WEIGHTS_1`; the asset's UV sets (`TEXCOORD_n`), colours (`COLOR_n`) and normals, a rest
+//!   vertex whose corners carry different values becoming one glTF vertex per combination;
+//! - the materials, textures, samplers and images of the asset (images embedded in the buffer,
+//!   or by their relative paths), with the extensions they use;
 //! - the skin: a root joint with every handle's nodes below it; inverse bind matrices are the
 //!   identity, since the rest positions are already in the handles' space;
-//! - the animation: one key per frame (LINEAR), at `(s + p d) / fps` seconds for the file's
-//!   start frame `s`, frame step `d` and rate (24 frames per second when the file has none).
+//! - the animations: one per track, named as it is, with a LINEAR key per frame at the track's
+//!   own times; a file without tracks gets one, "flatskin", at `(s + p d) / fps` seconds for
+//!   the file's start frame `s`, frame step `d` and rate (24 frames per second when it has
+//!   none).
 //!
 //! glTF animates translation, rotation and scale. A handle whose matrices are similarities
 //! (`A = s R` within [`SIMILARITY_TOLERANCE`] of the rest diagonal on the vertices it moves)

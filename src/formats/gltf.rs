@@ -1,15 +1,18 @@
-//! glTF 2.0 input (`.gltf`, `.glb`): a mesh animated by morph-target weights, by a skin, or by
-//! its nodes, evaluated at every key time of the file's first animation.
+//! glTF 2.0 input (`.gltf`, `.glb`): the whole asset. Every mesh node that deforms (skinned,
+//! morphed by an animation's weights, or under an animated node), or the one `--object`
+//! names, with its triangle primitives; every animation as a track (or the one `--animation`
+//! names, or `all` played together as one), evaluated at its keys (the union of its
+//! samplers' inputs); UV sets, colours and normals as face-varying attributes; the
+//! materials, textures, samplers and images as they are.
 //!
-//! The mesh is the node with the most vertices (all its triangle primitives, their vertices
-//! one after the other, as stored: glTF keeps one vertex per distinct corner attribute set),
-//! or the node or mesh that `--object` names. At each key time (the union of the first
-//! animation's sampler inputs) its positions are
-//! `p = POSITION + sum_k w_k(t) * target_k.POSITION` (weights from the animation, else the
-//! node's, else the mesh's), then, for a skinned node,
+//! At a key time each vertex is `p = POSITION + sum_k w_k(t) * target_k.POSITION` (weights
+//! from the animation, else the node's, else the mesh's), then, for a skinned node,
 //! `sum_j W_j * (G_joint_j(t) * IBM_j) * p` with the joints' global matrices, otherwise
-//! `G_node(t) * p`. Channels interpolate as the spec says (STEP, LINEAR with slerp for
-//! rotations, CUBICSPLINE). Coordinates come out as stored: glTF is Y up, in metres.
+//! `G_node(t) * p`. The rest pose is the bind pose (every joint matrix the identity; a node's
+//! rest transform for one that is not skinned). glTF vertices with the same node, position,
+//! morph deltas and skin are one vertex (their corners keep their own attribute values).
+//! Channels interpolate as the spec says (STEP, LINEAR with slerp for rotations,
+//! CUBICSPLINE). Coordinates come out as stored: glTF is Y up, in metres.
 //!
 //! Buffers: the GLB's binary chunk, `data:` URIs (base64) and files next to the `.gltf`.
 //! Every accessor is checked against its buffer view and buffer before anything is read;
