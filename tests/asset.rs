@@ -864,14 +864,10 @@ fn a_blender_character_reads_from_gltf_alembic_and_usd_with_its_uvs_and_material
             (6, 6),
             "{file}: {by_material:?}"
         );
-        // The crate reader does not decode relationships: the Hat's own binding (no subset)
-        // is read from the text layer only.
-        if file != "asset.usdc" {
-            assert!(
-                by_material.get("Felt") > Some(&0),
-                "{file}: {by_material:?}"
-            );
-        }
+        assert!(
+            by_material.get("Felt") > Some(&0),
+            "{file}: {by_material:?}"
+        );
     }
 }
 

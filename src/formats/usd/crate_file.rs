@@ -28,6 +28,9 @@ const PAYLOAD: u64 = (1 << 48) - 1;
 const SPEC_ATTRIBUTE: u32 = 1;
 const SPEC_PRIM: u32 = 6;
 const SPEC_PSEUDO_ROOT: u32 = 7;
+const SPEC_RELATIONSHIP: u32 = 8;
+/// The value type of a path list op (a relationship's `targetPaths`).
+const PATH_LIST_OP: u8 = 34;
 
 struct Crate<'a> {
     path: &'a Path,
@@ -248,6 +251,47 @@ impl<'a> Crate<'a> {
 
     /// A value from its representation (arrays, scalars, inlined or not), as the text form
     /// would have it.
+    /// The first target of a path list op (`targetPaths`): of its explicit, added, prepended
+    /// or appended items, in the order the crate stores them (each list a `u64` count, then
+    /// that many `u32` path indices); `None` for another value type or an empty list.
+    fn first_target(
+        &self,
+        rep: u64,
+        paths: &[Option<String>],
+    ) -> Result<Option<String>, FormatError> {
+        let ty = ((rep >> 48) & 0xff) as u8;
+        if ty != PATH_LIST_OP || rep & INLINED != 0 {
+            return Ok(None);
+        }
+        let at = rep & PAYLOAD;
+        let header = *self.bytes(at, 1)?.first().expect("1 byte");
+        let mut pos = at + 1;
+        // Explicit, added, prepended, appended, deleted, ordered.
+        for (bit, targets) in [
+            (2u8, true),
+            (4, true),
+            (32, true),
+            (64, true),
+            (8, false),
+            (16, false),
+        ] {
+            if header & bit == 0 {
+                continue;
+            }
+            let n = self.u64_at(pos)?;
+            pos += 8;
+            if targets && n > 0 {
+                let index = self.u32_at(pos)? as usize;
+                return Ok(paths.get(index).cloned().flatten());
+            }
+            pos = n
+                .checked_mul(4)
+                .and_then(|b| pos.checked_add(b))
+                .ok_or_else(|| self.bad("a path list op runs past the file"))?;
+        }
+        Ok(None)
+    }
+
     fn value(&self, rep: u64) -> Result<Value, FormatError> {
         let ty = ((rep >> 48) & 0xff) as u8;
         let payload = rep & PAYLOAD;
@@ -741,6 +785,21 @@ pub(super) fn read_layer(path: &Path, b: &[u8]) -> Result<Layer, FormatError> {
                     a.interpolation = Some(t);
                 }
                 attributes.push((prim.to_string(), name.to_string(), a));
+            }
+            SPEC_RELATIONSHIP => {
+                // Kept as the text reader keeps it: `rel:NAME` holding its first target.
+                let Some((prim, name)) = p.rsplit_once('.') else {
+                    continue;
+                };
+                if let Some(rep) = field("targetPaths")
+                    && let Some(target) = c.first_target(rep, &paths)?
+                {
+                    let a = Attribute {
+                        default: Some(Value::Path(target)),
+                        ..Attribute::default()
+                    };
+                    attributes.push((prim.to_string(), format!("rel:{name}"), a));
+                }
             }
             _ => {}
         }
