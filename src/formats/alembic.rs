@@ -28,7 +28,7 @@ use nalgebra::{Matrix4, Rotation3, Unit, Vector3};
 
 use super::ogawa::{Node, Ogawa};
 use super::{FormatError, LoadedCache, Problem, SceneMesh, choose_mesh, fan_polygons, invalid};
-use crate::animation::{Cache, Timing};
+use crate::animation::Timing;
 
 /// Nesting deeper than this is taken for a loop in the file.
 const MAX_DEPTH: usize = 256;
@@ -787,21 +787,8 @@ pub fn read_alembic(path: &Path, object: Option<&str>) -> Result<LoadedCache, Fo
         .iter()
         .map(|m| read_mesh(&mut a, path, m, &times))
         .collect::<Result<Vec<_>, _>>()?;
-    let super::ScenePart {
-        vertices: n,
-        positions,
-        triangles,
-        asset,
-        ..
-    } = super::merge_parts(path, parts, times.len())?;
-    let cache = Cache {
-        vertices: n,
-        positions,
-        timing: timing_of(&sampling, &times),
-    };
-    let mut loaded = LoadedCache::scene(path, cache, triangles, notes, super::UpAxis::Y)?;
-    loaded.asset = asset;
-    Ok(loaded)
+    let timing = timing_of(&sampling, &times);
+    LoadedCache::of_parts(path, parts, timing, notes, super::UpAxis::Y)
 }
 
 /// The meshes to read: the one `object` names; else every mesh that moves (its `P` or an
@@ -832,28 +819,12 @@ fn chosen_meshes<'m>(
             if moves {
                 moving.push(m);
             } else {
-                still.push(m.path.as_str());
+                still.push(m.path.clone());
             }
         }
         if moving.len() > 1 {
-            let mut notes = vec![format!(
-                "{}: read {} meshes that move as one asset: {} (--object NAME reads one)",
-                path.display(),
-                moving.len(),
-                moving
-                    .iter()
-                    .map(|m| m.path.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            )];
-            if !still.is_empty() {
-                notes.push(format!(
-                    "{}: left out {} that no sample moves: {}",
-                    path.display(),
-                    if still.len() == 1 { "a mesh" } else { "meshes" },
-                    still.join(", ")
-                ));
-            }
+            let paths: Vec<String> = moving.iter().map(|m| m.path.clone()).collect();
+            let notes = super::moving_meshes_notes(path, &paths, &still);
             return Ok((moving, notes));
         }
     }

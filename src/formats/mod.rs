@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 
 use byteorder::ByteOrder;
 
-use crate::animation::{Animation, AnimationError, Cache, Mesh};
+use crate::animation::{Animation, AnimationError, Cache, Mesh, Timing};
 use crate::mapped::MappedFrames;
 
 pub use alembic::read_alembic;
@@ -635,6 +635,31 @@ pub(crate) fn fan_polygons(
     Ok(triangles)
 }
 
+/// Asset data (attributes, face ids, materials) of `path` that does not hold together.
+fn malformed_asset(path: &Path, format: &'static str, detail: String) -> FormatError {
+    invalid(path, Problem::Malformed { format, detail })
+}
+
+/// The notes of a scene file read as the meshes that move (`moving`, by path) with the still
+/// ones left out (`still`).
+pub(crate) fn moving_meshes_notes(path: &Path, moving: &[String], still: &[String]) -> Vec<String> {
+    let mut notes = vec![format!(
+        "{}: read {} meshes that move as one asset: {} (--object NAME reads one)",
+        path.display(),
+        moving.len(),
+        moving.join(", ")
+    )];
+    if !still.is_empty() {
+        notes.push(format!(
+            "{}: left out {} that no sample moves: {}",
+            path.display(),
+            if still.len() == 1 { "a mesh" } else { "meshes" },
+            still.join(", ")
+        ));
+    }
+    notes
+}
+
 /// For every triangle of [`fan_polygons`]`(counts, .., reverse)`, its polygon and the
 /// positions of its three corners in the file's face-varying order (the order of the face
 /// indices): what face-varying data (UVs, normals) and per-face data index.
@@ -676,15 +701,7 @@ pub(crate) fn scene_asset(
     frames: usize,
 ) -> Result<crate::player::Asset, FormatError> {
     use crate::player::{Asset, Attribute, Parts};
-    let bad = |detail: String| {
-        invalid(
-            path,
-            Problem::Malformed {
-                format: "scene",
-                detail: format!("mesh {mesh}: {detail}"),
-            },
-        )
-    };
+    let bad = |detail: String| malformed_asset(path, "scene", format!("mesh {mesh}: {detail}"));
     let mut out = Vec::new();
     for (kind, name, components, values, per_corner) in attributes {
         let at = |k: usize| {
@@ -764,15 +781,7 @@ pub(crate) fn merge_parts(
     if parts.len() == 1 {
         return Ok(parts.pop().expect("one part"));
     }
-    let bad = |e: crate::player::CodingError| {
-        invalid(
-            path,
-            Problem::Malformed {
-                format: "scene",
-                detail: e.to_string(),
-            },
-        )
-    };
+    let bad = |e: crate::player::CodingError| malformed_asset(path, "scene", e.to_string());
     let n: usize = parts.iter().map(|p| p.vertices).sum();
     let mut positions = Vec::with_capacity(n * frames);
     for f in 0..frames {
@@ -882,6 +891,29 @@ pub(crate) fn merge_parts(
 }
 
 impl LoadedCache {
+    /// What a scene reader returns for the meshes `parts` it read at the same `timing`: one
+    /// asset of them all ([`merge_parts`]), through [`LoadedCache::scene`].
+    pub(crate) fn of_parts(
+        path: &Path,
+        parts: Vec<ScenePart>,
+        timing: Timing,
+        notes: Vec<String>,
+        up: UpAxis,
+    ) -> Result<LoadedCache, FormatError> {
+        let frames = parts
+            .first()
+            .map_or(0, |p| p.positions.len() / p.vertices.max(1));
+        let merged = merge_parts(path, parts, frames)?;
+        let cache = Cache {
+            vertices: merged.vertices,
+            positions: merged.positions,
+            timing,
+        };
+        let mut loaded = LoadedCache::scene(path, cache, merged.triangles, notes, up)?;
+        loaded.asset = merged.asset;
+        Ok(loaded)
+    }
+
     /// What a scene reader returns: `cache` checked for non-finite coordinates, its first frame
     /// with `triangles` as the rest mesh.
     pub(crate) fn scene(
@@ -1196,15 +1228,7 @@ fn turn_normals(
     {
         return Ok(asset);
     }
-    let bad = |e: crate::player::CodingError| {
-        invalid(
-            path,
-            Problem::Malformed {
-                format: "scene",
-                detail: e.to_string(),
-            },
-        )
-    };
+    let bad = |e: crate::player::CodingError| malformed_asset(path, "scene", e.to_string());
     let mut attributes = Vec::new();
     for a in asset.attributes() {
         let mut values = a.values().to_vec();
@@ -1279,15 +1303,7 @@ fn obj_asset(
     triangles: usize,
 ) -> Result<crate::player::Asset, FormatError> {
     use crate::player::{Asset, Attribute, AttributeKind, Parts};
-    let bad = |e: crate::player::CodingError| {
-        invalid(
-            path,
-            Problem::Malformed {
-                format: "OBJ",
-                detail: e.to_string(),
-            },
-        )
-    };
+    let bad = |e: crate::player::CodingError| malformed_asset(path, "OBJ", e.to_string());
     let mut attributes = Vec::new();
     if let Some((values, corners)) = extras.uv {
         let flat = values.into_iter().flatten().collect();

@@ -24,7 +24,7 @@ use super::{
     FormatError, LoadedCache, Problem, SceneMesh, UpAxis, choose_mesh, fan_polygons, invalid,
     io_err,
 };
-use crate::animation::{Cache, Timing};
+use crate::animation::Timing;
 
 mod crate_file;
 
@@ -988,13 +988,6 @@ pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, Format
         .iter()
         .map(|&m| read_mesh(path, &layer, m, &times))
         .collect::<Result<Vec<_>, _>>()?;
-    let super::ScenePart {
-        vertices: n,
-        positions,
-        triangles,
-        asset,
-        ..
-    } = super::merge_parts(path, parts, times.len())?;
     let even = times.len() >= 2 && {
         let d = times[1] - times[0];
         times
@@ -1019,14 +1012,7 @@ pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, Format
             ..Timing::default()
         }
     };
-    let cache = Cache {
-        vertices: n,
-        positions,
-        timing,
-    };
-    let mut loaded = LoadedCache::scene(path, cache, triangles, notes, up)?;
-    loaded.asset = asset;
-    Ok(loaded)
+    LoadedCache::of_parts(path, parts, timing, notes, up)
 }
 
 /// Prim `mesh` and its ancestors, nearest first (not the pseudo-root).
@@ -1079,20 +1065,11 @@ fn chosen_meshes(
         let (moving, still): (Vec<usize>, Vec<usize>) = meshes.iter().partition(|&&m| moves(m));
         if moving.len() > 1 {
             let label = |m: &usize| layer.prims[*m].path.clone();
-            let mut notes = vec![format!(
-                "{}: read {} meshes that move as one asset: {} (--object NAME reads one)",
-                path.display(),
-                moving.len(),
-                moving.iter().map(label).collect::<Vec<_>>().join(", ")
-            )];
-            if !still.is_empty() {
-                notes.push(format!(
-                    "{}: left out {} that no sample moves: {}",
-                    path.display(),
-                    if still.len() == 1 { "a mesh" } else { "meshes" },
-                    still.iter().map(label).collect::<Vec<_>>().join(", ")
-                ));
-            }
+            let notes = super::moving_meshes_notes(
+                path,
+                &moving.iter().map(label).collect::<Vec<_>>(),
+                &still.iter().map(label).collect::<Vec<_>>(),
+            );
             return Ok((moving, notes));
         }
     }
