@@ -8,7 +8,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::{corpus, flatskin_fails, flatskin_ok, s};
+use common::{corpus, flatskin_fails, flatskin_ok, s, skip};
 
 /// A glTF file's JSON and binary chunk (or its one data-URI buffer).
 struct Gltf {
@@ -107,13 +107,6 @@ fn names(list: &serde_json::Value) -> Vec<&str> {
 
 fn fox_glb() -> PathBuf {
     corpus("fox-skinned").join("Fox.glb")
-}
-
-fn skip(what: &str) {
-    if std::env::var("FLATSKIN_REQUIRE_INDEPENDENT").is_ok_and(|v| v == "1") {
-        panic!("{what}, and FLATSKIN_REQUIRE_INDEPENDENT=1");
-    }
-    eprintln!("skipping: {what}");
 }
 
 #[test]
@@ -720,6 +713,12 @@ fn an_obj_rest_mesh_brings_its_uvs_and_material_names_to_the_file_and_the_export
     assert!(g.uv_set().contains(&(1f32.to_bits(), 1f32.to_bits())));
 }
 
+/// `x` in units of 1e-5, rounded: how UVs are compared with Blender's (which rounds to 5
+/// places).
+fn rounded(x: f64) -> i64 {
+    (x * 1e5).round() as i64
+}
+
 /// Per mesh of `asset`, its distinct UV values rounded to 1e-5 (glTF's convention).
 fn uvs_by_mesh(
     asset: &flatskin::player::Asset,
@@ -735,8 +734,9 @@ fn uvs_by_mesh(
     for c in 0..uv.corners().len() {
         let mesh = parts.names()[parts.face_mesh()[c / 3] as usize].clone();
         let v = uv.corner(c);
-        let r = |x: f32| (x as f64 * 1e5).round() as i64;
-        out.entry(mesh).or_default().insert((r(v[0]), r(v[1])));
+        out.entry(mesh)
+            .or_default()
+            .insert((rounded(v[0] as f64), rounded(v[1] as f64)));
     }
     out
 }
@@ -771,7 +771,7 @@ fn a_blender_character_reads_from_gltf_alembic_and_usd_with_its_uvs_and_material
             .iter()
             .map(|uv| {
                 let (u, v) = (uv[0].as_f64().unwrap(), uv[1].as_f64().unwrap());
-                ((u * 1e5).round() as i64, ((1.0 - v) * 1e5).round() as i64)
+                (rounded(u), rounded(1.0 - v))
             })
             .collect()
     };
@@ -815,22 +815,7 @@ fn a_blender_character_reads_from_gltf_alembic_and_usd_with_its_uvs_and_material
             "{file}: {by_material:?}"
         );
         let hat = read(file, Some("Hat"));
-        let hat_uvs = hat
-            .attributes()
-            .iter()
-            .find(|a| a.kind() == flatskin::player::AttributeKind::TexCoord)
-            .map(|uv| {
-                (0..uv.corners().len())
-                    .map(|c| {
-                        let v = uv.corner(c);
-                        (
-                            (v[0] as f64 * 1e5).round() as i64,
-                            (v[1] as f64 * 1e5).round() as i64,
-                        )
-                    })
-                    .collect::<std::collections::BTreeSet<_>>()
-            });
-        assert_eq!(hat_uvs, Some(blender("Hat")), "{file} Hat UVs");
+        assert_eq!(uvs_by_mesh(&hat)["Hat"], blender("Hat"), "{file} Hat UVs");
         if file == "asset.abc" {
             // Blender's Alembic writer stores face-varying normals: unit vectors, a cube's six.
             let n = body

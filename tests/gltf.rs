@@ -17,16 +17,9 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::{corpus, flatskin_fails, flatskin_ok, rotation, s};
+use common::{corpus, flatskin_fails, flatskin_ok, rotation, s, skip};
 use flatskin::container::RigData;
 use flatskin::skinning::Affine;
-
-fn skip(what: &str) {
-    if std::env::var("FLATSKIN_REQUIRE_INDEPENDENT").is_ok_and(|v| v == "1") {
-        panic!("{what}, and FLATSKIN_REQUIRE_INDEPENDENT=1");
-    }
-    eprintln!("skipping: {what}");
-}
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

@@ -29,6 +29,15 @@ pub fn shared_clip(clip: &str) -> Option<PathBuf> {
     }
 }
 
+/// Skips a check that needs a tool beyond Rust, with a message; a failure instead when
+/// `FLATSKIN_REQUIRE_INDEPENDENT=1` (CI), where every such check must run.
+pub fn skip(what: &str) {
+    if std::env::var("FLATSKIN_REQUIRE_INDEPENDENT").is_ok_and(|v| v == "1") {
+        panic!("{what}, and FLATSKIN_REQUIRE_INDEPENDENT=1");
+    }
+    eprintln!("skipping: {what}");
+}
+
 /// Runs the flatskin binary.
 pub fn flatskin(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_flatskin"))
