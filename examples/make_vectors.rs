@@ -253,6 +253,91 @@ fn rebuild(file: &[u8], minor: u16, edit: Edit) -> Vec<u8> {
     out
 }
 
+/// Writes one vector: its name, file, expected frames, expected error and description.
+type WriteVector<'a> = dyn FnMut(&str, &[u8], &[[f32; 3]], Option<&str>, &str) + 'a;
+
+/// The end-of-file and zstd-frame cases of sections 3.1, 3.2 and 5, made from the plain
+/// lossless file `file` (whose frames are `frames`): each hands out every frame it can, then
+/// its error, or decodes in full where the rule says the file is valid.
+fn end_of_file_vectors(file: &[u8], frames: &[[f32; 3]], write: &mut WriteVector) {
+    let minor = u16::from_le_bytes(file[10..12].try_into().unwrap());
+    let table = chunks(file);
+    let find = |kind: &[u8; 4]| table.iter().find(|c| &c.0 == kind).unwrap().clone();
+    write(
+        "no-fend",
+        &file[..file.len() - 20],
+        frames,
+        Some("truncated"),
+        "the file stops after indx, without FEND: every frame, then the truncation",
+    );
+    let wrong_fend = rebuild(file, minor, &mut |kind, payload| {
+        let mut payload = payload.to_vec();
+        if kind == b"FEND" {
+            payload[0] ^= 4;
+        }
+        Some((*kind, payload))
+    });
+    write(
+        "wrong-fend-offset",
+        &wrong_fend,
+        frames,
+        Some("index offset"),
+        "FEND names an offset 4 bytes off the indx chunk's: every frame, then the error",
+    );
+    let (_, index_at, index_payload) = find(b"indx");
+    let index_end = index_payload.end + 4;
+    let mut second = file[..index_end].to_vec();
+    second.extend_from_slice(&file[index_at..index_end]);
+    chunk::write_chunk(&mut second, b"FEND", &(index_at as u64).to_le_bytes()).unwrap();
+    write(
+        "second-index",
+        &second,
+        frames,
+        Some("a second indx chunk"),
+        "the indx chunk twice: every frame, then the error",
+    );
+    // REST again, compressed in streaming mode with a 16 MiB window: valid (section 3.2).
+    let (_, _, rest_payload) = find(b"REST");
+    let rest = zstd::stream::decode_all(&file[rest_payload]).unwrap();
+    let mut encoder = zstd::stream::Encoder::new(Vec::new(), 3).unwrap();
+    encoder.window_log(24).unwrap();
+    encoder.include_contentsize(false).unwrap();
+    std::io::Write::write_all(&mut encoder, &rest).unwrap();
+    let wide = encoder.finish().unwrap();
+    assert_eq!((wide[4] & 0x20, wide[5]), (0, 14 << 3), "a 16 MiB window");
+    let replace_rest = |frame: Vec<u8>| {
+        rebuild(file, minor, &mut |kind, payload| {
+            Some((
+                *kind,
+                if kind == b"REST" {
+                    frame.clone()
+                } else {
+                    payload.to_vec()
+                },
+            ))
+        })
+    };
+    write(
+        "large-window",
+        &replace_rest(wide.clone()),
+        frames,
+        None,
+        "REST as a zstd frame with a 16 MiB window (larger than its content): decodes",
+    );
+    // The same frame naming dictionary 7 (a one-byte Dictionary_ID after the window).
+    let mut named = wide[..6].to_vec();
+    named[4] |= 1;
+    named.push(7);
+    named.extend_from_slice(&wide[6..]);
+    write(
+        "dictionary-id",
+        &replace_rest(named),
+        &[],
+        Some("dictionary"),
+        "REST as a zstd frame that names dictionary 7: refused",
+    );
+}
+
 /// zstd at level 3, for chunks rebuilt here.
 struct Zstd;
 
@@ -587,6 +672,7 @@ fn main() {
         Some("after FEND"),
         "3 bytes after FEND: every frame, then the error",
     );
+    end_of_file_vectors(&lossless_g16, &lossless, &mut write);
     let no_head_topology = rebuild(&lossless_g16, 1, &mut |kind, payload| {
         (kind != b"tric").then(|| (*kind, payload.to_vec()))
     });

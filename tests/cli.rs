@@ -473,3 +473,51 @@ fn a_static_clip_gets_one_identity_handle() {
     assert_eq!(v["handles"].as_u64(), Some(1), "{v}");
     assert_eq!(v["erms"].as_f64(), Some(0.0), "{v}");
 }
+
+/// Section 5's end-of-file rules as `decode` and `info` apply them, on the conformance
+/// vectors built to break each: every frame is written, then the error, and the exit is a
+/// failure; `info` shows the file, then says it is not valid. A frame range that stops
+/// before the last frame does not read the tail (the spec allows it).
+#[test]
+fn decode_and_info_check_the_end_of_the_file() {
+    let vectors = Path::new(env!("CARGO_MANIFEST_DIR")).join("player/tests/vectors");
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        ("trailing-bytes", "after FEND"),
+        ("stale-index", "index"),
+        ("no-fend", "truncated"),
+        ("wrong-fend-offset", "index offset"),
+        ("second-index", "a second indx chunk"),
+    ];
+    for (name, error) in cases {
+        let fsk = vectors.join(format!("{name}.fsk"));
+        let out = dir.path().join(format!("{name}.pc2"));
+        let e = flatskin_fails(&["decode", s(&fsk), "-o", s(&out)]);
+        assert!(
+            e.contains(error) && e.contains("every frame was written"),
+            "{name}: {e}"
+        );
+        // All 20 frames of 100 vertices: the 32-byte PC2 header and the samples.
+        assert_eq!(
+            fs::metadata(&out).unwrap().len(),
+            32 + 20 * 100 * 12,
+            "{name}"
+        );
+        let e = flatskin_fails(&["info", s(&fsk)]);
+        assert!(
+            e.contains("not a valid .fsk file") && e.contains(error),
+            "{name}: {e}"
+        );
+        let json = flatskin(&["info", "--json", s(&fsk)]);
+        let v: serde_json::Value = serde_json::from_slice(&json.stdout).unwrap();
+        assert_eq!(v["valid"], false, "{name}");
+        assert!(v["error"].as_str().unwrap().contains(error), "{name}");
+        // Frames 0..10 of 20: the tail is never read.
+        let part = dir.path().join(format!("{name}-part.pc2"));
+        flatskin_ok(&["decode", s(&fsk), "-o", s(&part), "--frames", "0..10"]);
+    }
+    // A 16 MiB zstd window (section 3.2) is valid.
+    let wide = vectors.join("large-window.fsk");
+    flatskin_ok(&["decode", s(&wide), "-o", s(&dir.path().join("wide.pc2"))]);
+    assert!(flatskin_ok(&["info", s(&wide)]).contains("valid"));
+}

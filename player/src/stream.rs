@@ -21,12 +21,11 @@ pub trait Compress {
 /// for `chunk`'s errors. Decoding stops as soon as the frame holds more than `expected`.
 pub fn decompress(chunk: &Chunk, data: &[u8], expected: usize) -> Result<Vec<u8>, DecodeError> {
     let bad = |reason: String| chunk.malformed(reason);
-    let mut src = data;
+    let (head, mut src) = frame_header(data, expected).map_err(|e| bad(e.into()))?;
     let mut decoder = FrameDecoder::new();
-    // A window larger than the content is legal but never needed: bound what it may allocate.
-    decoder.set_max_window_size((expected as u64).max(1 << 23));
+    decoder.set_max_window_size(history(expected));
     decoder
-        .reset(&mut src)
+        .reset(&mut head.as_slice())
         .map_err(|e| bad(format!("zstd frame header: {e}")))?;
     let declared = decoder.content_size();
     if declared != 0 && declared != expected as u64 {
@@ -70,6 +69,57 @@ pub fn decompress(chunk: &Chunk, data: &[u8], expected: usize) -> Result<Vec<u8>
         )));
     }
     Ok(out)
+}
+
+/// The history a frame of `expected` bytes can need: its size, at least zstd's smallest
+/// window (1 KiB), rounded up to a power of two.
+fn history(expected: usize) -> u64 {
+    (expected as u64).max(1 << 10).next_power_of_two()
+}
+
+/// Splits a zstd frame into its header, as the decoder is to read it, and its blocks,
+/// applying section 3.2's rules on the header: a frame that names a dictionary is refused,
+/// and a window larger than the frame's `expected` content is lowered to [`history`] (no
+/// match can reach further back than the content itself), so that a legal but large window
+/// never makes the decoder reserve more than the content needs.
+fn frame_header(data: &[u8], expected: usize) -> Result<(Vec<u8>, &[u8]), &'static str> {
+    const MAGIC: [u8; 4] = [0x28, 0xB5, 0x2F, 0xFD];
+    if data.len() < 5 || data[..4] != MAGIC {
+        return Err("not a zstd frame (a compressed field is exactly one zstd frame)");
+    }
+    let descriptor = data[4];
+    let single_segment = descriptor & 0x20 != 0;
+    let dictionary_bytes = [0, 1, 2, 4][usize::from(descriptor & 3)];
+    let content_bytes = match descriptor >> 6 {
+        0 => usize::from(single_segment),
+        1 => 2,
+        2 => 4,
+        _ => 8,
+    };
+    let window_at = 5;
+    let dictionary_at = window_at + usize::from(!single_segment);
+    let len = dictionary_at + dictionary_bytes + content_bytes;
+    let mut head = data
+        .get(..len)
+        .ok_or("zstd frame header cut short")?
+        .to_vec();
+    if head[dictionary_at..dictionary_at + dictionary_bytes]
+        .iter()
+        .any(|&b| b != 0)
+    {
+        return Err("the zstd frame names a dictionary (compressed fields use none)");
+    }
+    if !single_segment {
+        let exponent = u32::from(head[window_at] >> 3);
+        let base = 1u64 << (10 + exponent);
+        let window = base + base / 8 * u64::from(head[window_at] & 7);
+        let needed = history(expected);
+        if window > needed {
+            // needed = 2^(10 + e): exponent e, mantissa 0.
+            head[window_at] = ((needed.trailing_zeros() - 10) as u8) << 3;
+        }
+    }
+    Ok((head, &data[len..]))
 }
 
 /// Decompresses `chunk.payload()[skip..]` (see [`decompress`]).

@@ -35,6 +35,8 @@ def decompress(data, expected):
     """Section 3.2: exactly one zstd frame, running to the end, of `expected` bytes."""
     try:
         params = zstandard.get_frame_parameters(data)
+        if params.dict_id != 0:
+            raise Bad("the zstd frame names dictionary %d" % params.dict_id)
         if params.content_size not in (zstandard.CONTENTSIZE_UNKNOWN, expected):
             raise Bad("zstd content size %d, expected %d" % (params.content_size, expected))
         obj = zstandard.ZstdDecompressor().decompressobj()
@@ -745,7 +747,9 @@ def decode(data, emit, asset=None):
         elif kind == b"PGRP":
             raise Bad("PGRP in a file without PGRD, or not right after a GRUP")
         elif kind == b"indx":
-            if index_at is not None or nxt < p:
+            if index_at is not None:
+                raise Bad("a second indx chunk")
+            if nxt < p:
                 raise Bad("misplaced indx")
             (cnt,) = struct.unpack_from("<I", payload, 0)
             if len(payload) != 4 + 12 * cnt:

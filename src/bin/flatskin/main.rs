@@ -669,8 +669,12 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
     let mut table = Vec::new();
     let mut head = None;
     loop {
-        let c =
-            chunk::read_chunk(&mut reader, &mut offset, header::MAX_CHUNK).with_context(name)?;
+        let c = match chunk::read_chunk(&mut reader, &mut offset, header::MAX_CHUNK) {
+            Ok(c) => c,
+            // Past HEAD, what was read is still shown, and the whole-file check reports this.
+            Err(_) if head.is_some() => break,
+            Err(e) => return Err(e).with_context(name),
+        };
         if head.is_none() {
             if c.kind() != chunk::HEAD {
                 return Err(c.malformed("the first chunk must be HEAD")).with_context(name);
@@ -687,13 +691,15 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
     let (n, p, h) = (header.vertices(), header.frames(), header.handles());
     let (c, t) = (header.codings(), header.timing());
     let layer = table.iter().any(|(t, _, _)| t == "PGRD");
-    let file = std::fs::File::open(path).with_context(|| format!("{}", path.display()))?;
-    let asset =
-        flatskin::Decoder::with_limits(std::io::BufReader::new(file), flatskin::Limits::none())
-            .with_context(name)?
-            .asset()
-            .clone();
+    let (asset, checked) = check_fsk(path)?;
     let described = asset_json(&asset);
+    let verdict = || match &checked {
+        Ok(()) => Ok(()),
+        Err(e) => Err(anyhow::anyhow!(
+            "{}: not a valid .fsk file: {e} (what is shown above was read before it)",
+            path.display()
+        )),
+    };
     if as_json {
         let chunks: Vec<_> = table
             .iter()
@@ -710,9 +716,10 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
                     "rest": c.rest.name(), "positions": if layer { "predictive-grid" } else { "none" }},
                 "tracks": described["tracks"], "meshes": described["meshes"],
                 "attributes": described["attributes"], "materials": described["materials"],
-                "images": described["images"]})
+                "images": described["images"], "valid": checked.is_ok(),
+                "error": checked.as_ref().err().map(|e| e.to_string())})
         );
-        return Ok(());
+        return verdict();
     }
     println!("flatskin container {}.{}", version.0, version.1);
     println!("vertices x frames   {n} x {p}");
@@ -770,7 +777,29 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
             println!("  ... {count} {t} chunks in all, {total} bytes");
         }
     }
-    Ok(())
+    if checked.is_ok() {
+        println!("check               valid: every chunk, frame, the index and FEND");
+    }
+    verdict()
+}
+
+/// Reads a whole `.fsk` file as a decoder does (every group's matrices, and positions with a
+/// layer), to its end: its asset, and whether every rule held, the end-of-file ones included.
+/// An error in the static part is this function's error; one after it is the second value.
+fn check_fsk(path: &Path) -> Result<(flatskin::player::Asset, Result<(), flatskin::DecodeError>)> {
+    let file = std::fs::File::open(path).with_context(|| format!("{}", path.display()))?;
+    let reader = std::io::BufReader::new(file);
+    let mut d = flatskin::Decoder::with_limits(reader, flatskin::Limits::none())
+        .with_context(|| format!("{}: not a readable .fsk file", path.display()))?;
+    let mut matrices = vec![[0f32; 12]; d.header().handles()];
+    let checked = loop {
+        match d.next_handles(&mut matrices) {
+            Ok(Some(_)) => {}
+            Ok(None) => break Ok(()),
+            Err(e) => break Err(e),
+        }
+    };
+    Ok((d.asset().clone(), checked))
 }
 
 fn info(args: &InputArgs, as_json: bool) -> Result<()> {
@@ -1491,6 +1520,15 @@ fn decode_frames<R: std::io::Read>(
             Err(e) => return Err(Stopped::Decoding(e)),
         }
     }
+    // Having handed out the last frame, read and check the rest of the file (indx, FEND,
+    // nothing after it: `format-spec.md`, section 5); a range that stops earlier does not.
+    if to == decoder.header().frames() {
+        while decoder
+            .next_handles(&mut matrices)
+            .map_err(Stopped::Decoding)?
+            .is_some()
+        {}
+    }
     Ok(())
 }
 
@@ -1660,6 +1698,11 @@ fn write_decoded<R: std::io::Read>(
         );
     }
     match stopped {
+        Some(Stopped::Decoding(e)) if frames == to - from => {
+            Err(anyhow::Error::new(e).context(format!(
+                "{name}: every frame was written, but the file is damaged after its last frame"
+            )))
+        }
         Some(Stopped::Decoding(e)) => Err(anyhow::Error::new(e).context(format!(
             "{name}: decoding stopped after {frames} of {} frames{}",
             to - from,
