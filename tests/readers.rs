@@ -643,3 +643,45 @@ mod usd {
         );
     }
 }
+
+/// Bytes in memory read as the same file on disk (the fuzz targets read this way), and a
+/// glTF that needs a file beside it says why it cannot be read from memory.
+#[test]
+fn bytes_in_memory_read_as_the_file_does() {
+    use flatskin::formats::{ReadOptions, read_cache, read_cache_bytes};
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/blender");
+    let options = ReadOptions::default();
+    for name in [
+        "asset.abc",
+        "asset.glb",
+        "asset.usda",
+        "asset.usdc",
+        "blender.abc",
+    ] {
+        let path = dir.join(name);
+        let disk = read_cache(&path, &options).unwrap();
+        let memory = read_cache_bytes(&path, std::fs::read(&path).unwrap(), &options).unwrap();
+        assert_eq!(memory.cache.positions, disk.cache.positions, "{name}");
+        assert_eq!(memory.asset, disk.asset, "{name}");
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let pc2 = tmp.path().join("c.pc2");
+    std::fs::write(&pc2, pc2_bytes(1, 2, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0])).unwrap();
+    let memory = read_cache_bytes(&pc2, std::fs::read(&pc2).unwrap(), &options).unwrap();
+    assert_eq!(
+        memory.cache.positions,
+        vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]
+    );
+    let gltf = br#"{"asset":{"version":"2.0"},"buffers":[{"uri":"data.bin","byteLength":4}]}"#;
+    let e = read_cache_bytes(Path::new("scene.gltf"), gltf.to_vec(), &options)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("scene.gltf") && e.contains("external file (data.bin)"),
+        "{e}"
+    );
+    let e = read_cache_bytes(Path::new("frames.txt"), vec![1, 2, 3], &options)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("frames.txt"), "{e}");
+}

@@ -27,7 +27,9 @@ use std::path::Path;
 use nalgebra::{Matrix4, Rotation3, Unit, Vector3};
 
 use super::ogawa::{Node, Ogawa};
-use super::{FormatError, LoadedCache, Problem, SceneMesh, choose_mesh, fan_polygons, invalid};
+use super::{
+    FormatError, LoadedCache, Problem, SceneMesh, Source, choose_mesh, fan_polygons, invalid,
+};
 use crate::animation::Timing;
 
 /// Nesting deeper than this is taken for a loop in the file.
@@ -225,8 +227,8 @@ fn metadata_value<'a>(metadata: &'a str, key: &str) -> Option<&'a str> {
 }
 
 impl Archive {
-    fn open(path: &Path) -> Result<Archive, FormatError> {
-        let mut o = Ogawa::open(path)?;
+    fn open(path: &Path, source: Source) -> Result<Archive, FormatError> {
+        let mut o = Ogawa::open(path, source)?;
         let root = o.group(o.root())?;
         let data = |i: usize| match root.get(i) {
             Some(Node::Data(d)) => Some(*d),
@@ -746,7 +748,16 @@ fn parse_indexed_metadata(b: &[u8]) -> Option<Vec<String>> {
 /// path, `/parent/name`), else the mesh with the most vertices. The first sample's positions
 /// and faces are the rest mesh.
 pub fn read_alembic(path: &Path, object: Option<&str>) -> Result<LoadedCache, FormatError> {
-    let mut a = Archive::open(path)?;
+    read_alembic_from(path, Source::open(path)?, object)
+}
+
+/// [`read_alembic`] of bytes from `source`, named `path` in messages.
+pub(crate) fn read_alembic_from(
+    path: &Path,
+    source: Source,
+    object: Option<&str>,
+) -> Result<LoadedCache, FormatError> {
+    let mut a = Archive::open(path, source)?;
     let meshes = a.meshes()?;
     if meshes.is_empty() {
         return Err(invalid(

@@ -25,7 +25,9 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Matrix4, Quaternion, UnitQuaternion, Vector3, Vector4};
 use serde_json::{Value, json};
 
-use super::{FormatError, LoadedCache, Problem, SceneMesh, UpAxis, choose_mesh, invalid, io_err};
+use super::{
+    FormatError, LoadedCache, Problem, SceneMesh, Source, UpAxis, choose_mesh, invalid, io_err,
+};
 use crate::animation::{Cache, Timing};
 use crate::player::CodingError;
 use crate::player::asset::{
@@ -37,6 +39,8 @@ const MAX_FILE: u64 = 1 << 34;
 
 struct Document {
     path: PathBuf,
+    /// Where its external files are (none for bytes in memory).
+    folder: Option<PathBuf>,
     json: Value,
     buffers: Vec<Vec<u8>>,
 }
@@ -88,12 +92,11 @@ fn base64_decode(text: &str) -> Option<Vec<u8>> {
 }
 
 impl Document {
-    fn open(path: &Path) -> Result<Document, FormatError> {
-        let len = std::fs::metadata(path).map_err(|e| io_err(path, e))?.len();
-        if len > MAX_FILE {
-            return Err(unsupported(path, format!("a file of {len} bytes")));
-        }
-        let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
+    /// Reads a glTF or GLB file from `source` (named `path`); its external buffers and
+    /// images are looked for beside it, or not at all when it is in memory.
+    fn open(path: &Path, source: Source) -> Result<Document, FormatError> {
+        let folder = source.folder(path).map(Path::to_path_buf);
+        let bytes = source.into_bytes(path, "glTF", MAX_FILE)?;
         let (json, bin) = if bytes.starts_with(b"glTF") {
             if bytes.len() < 20 {
                 return Err(invalid(
@@ -203,10 +206,16 @@ impl Document {
                         .ok_or_else(|| malformed(path, format!("buffer {i}: bad base64")))?
                 }
                 Some(uri) => {
-                    let file = path
-                        .parent()
-                        .unwrap_or(Path::new("."))
-                        .join(percent_decode(uri));
+                    let Some(folder) = &folder else {
+                        return Err(unsupported(
+                            path,
+                            format!(
+                                "buffer {i} is an external file ({uri}), and a file read \
+                                 from memory has no folder to find it in"
+                            ),
+                        ));
+                    };
+                    let file = folder.join(percent_decode(uri));
                     if std::fs::metadata(&file)
                         .map_err(|e| io_err(&file, e))?
                         .len()
@@ -230,6 +239,7 @@ impl Document {
         }
         Ok(Document {
             path: path.to_path_buf(),
+            folder,
             json,
             buffers,
         })
@@ -1300,14 +1310,10 @@ fn materials_of(doc: &Document) -> Result<(Option<String>, Vec<Image>), FormatEr
                     .ok_or_else(|| doc.bad(format!("image {i}: bad base64")))?;
                 Image::embedded(name, bytes).map_err(bad)?
             } else {
-                let file = doc
-                    .path
-                    .parent()
-                    .unwrap_or(Path::new("."))
-                    .join(percent_decode(uri));
-                match std::fs::read(&file) {
-                    Ok(bytes) => Image::embedded(name, bytes).map_err(bad)?,
-                    Err(_) => Image::external(name, im["mimeType"].as_str().unwrap_or(""), uri)
+                let file = doc.folder.as_ref().map(|f| f.join(percent_decode(uri)));
+                match file.map(std::fs::read) {
+                    Some(Ok(bytes)) => Image::embedded(name, bytes).map_err(bad)?,
+                    _ => Image::external(name, im["mimeType"].as_str().unwrap_or(""), uri)
                         .map_err(bad)?,
                 }
             }
@@ -1365,7 +1371,17 @@ pub fn read_gltf(
     object: Option<&str>,
     animation: Option<&str>,
 ) -> Result<LoadedCache, FormatError> {
-    let doc = Document::open(path)?;
+    read_gltf_from(path, Source::open(path)?, object, animation)
+}
+
+/// [`read_gltf`] of bytes from `source`, named `path` in messages.
+pub(crate) fn read_gltf_from(
+    path: &Path,
+    source: Source,
+    object: Option<&str>,
+    animation: Option<&str>,
+) -> Result<LoadedCache, FormatError> {
+    let doc = Document::open(path, source)?;
     let scene = Scene::of(&doc);
     let tracks: Vec<TrackChannels> = chosen_tracks(&doc, animation)?
         .into_iter()

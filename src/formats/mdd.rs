@@ -6,19 +6,18 @@
 //! option) count it in `F`, and it equals the next block bit for bit. Either is detected and
 //! kept as frame 0 (with a note) or skipped.
 
-use std::fs::File;
 use std::io::Read;
 use std::path::Path;
 
 use byteorder::{BigEndian, ByteOrder};
 
-use super::{FormatError, MddRestFrame, Problem, invalid, io_err};
+use super::{FormatError, MddRestFrame, Problem, Source, invalid, io_err};
 use crate::animation::{Cache, Timing};
 use crate::mapped::MappedFrames;
 
 /// An MDD file opened, its header checked against its size and its frame times read.
 struct Opened {
-    reader: std::io::BufReader<File>,
+    reader: std::io::BufReader<Source>,
     /// Declared frames F.
     frames: usize,
     /// N.
@@ -29,9 +28,8 @@ struct Opened {
     times: Vec<f32>,
 }
 
-fn open(path: &Path) -> Result<Opened, FormatError> {
-    let mut file = File::open(path).map_err(|e| io_err(path, e))?;
-    let len = file.metadata().map_err(|e| io_err(path, e))?.len();
+fn open(path: &Path, mut file: Source) -> Result<Opened, FormatError> {
+    let len = file.len();
     if len < 8 {
         return Err(invalid(
             path,
@@ -115,7 +113,16 @@ pub fn read_mdd(
     path: &Path,
     rest_frame: MddRestFrame,
 ) -> Result<(Cache, Option<String>), FormatError> {
-    let mut opened = open(path)?;
+    read_mdd_from(path, Source::open(path)?, rest_frame)
+}
+
+/// [`read_mdd`] of bytes from `source`, named `path` in messages.
+pub(crate) fn read_mdd_from(
+    path: &Path,
+    source: Source,
+    rest_frame: MddRestFrame,
+) -> Result<(Cache, Option<String>), FormatError> {
+    let mut opened = open(path, source)?;
     let mut positions = super::read_positions::<BigEndian>(
         path,
         &mut opened.reader,
@@ -222,7 +229,7 @@ pub(crate) fn map_mdd(
     rest_frame: MddRestFrame,
     dir: &Path,
 ) -> Result<(MappedFrames, usize, Timing, Option<String>), FormatError> {
-    let mut opened = open(path)?;
+    let mut opened = open(path, Source::open(path)?)?;
     let points = opened.points;
     let mut frames = super::spool(opened.blocks * points, dir)?;
     if let Some(out) = frames.positions_mut() {

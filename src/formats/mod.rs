@@ -395,6 +395,87 @@ impl fmt::Display for UpAxis {
     }
 }
 
+/// The bytes of one input file: the file itself, read as needed, or a copy in memory (see
+/// [`read_cache_bytes`]). Readers take one, so that what they do to untrusted bytes does not
+/// depend on where the bytes are.
+pub(crate) enum Source {
+    /// An open file and its length.
+    File(std::fs::File, u64),
+    /// Bytes in memory.
+    Memory(std::io::Cursor<Vec<u8>>),
+}
+
+impl Source {
+    /// Opens `path`.
+    pub(crate) fn open(path: &Path) -> Result<Source, FormatError> {
+        let file = std::fs::File::open(path).map_err(|e| io_err(path, e))?;
+        let len = file.metadata().map_err(|e| io_err(path, e))?.len();
+        Ok(Source::File(file, len))
+    }
+
+    /// The input's length in bytes.
+    pub(crate) fn len(&self) -> u64 {
+        match self {
+            Source::File(_, len) => *len,
+            Source::Memory(c) => c.get_ref().len() as u64,
+        }
+    }
+
+    /// The folder an input's relative references are found in: a file's own, none in memory.
+    pub(crate) fn folder<'a>(&self, path: &'a Path) -> Option<&'a Path> {
+        match self {
+            Source::File(..) => Some(path.parent().unwrap_or(Path::new("."))),
+            Source::Memory(_) => None,
+        }
+    }
+
+    /// All the bytes (read from the start), refusing inputs above `max` bytes first.
+    pub(crate) fn into_bytes(
+        self,
+        path: &Path,
+        format: &'static str,
+        max: u64,
+    ) -> Result<Vec<u8>, FormatError> {
+        let len = self.len();
+        if len > max {
+            return Err(invalid(
+                path,
+                Problem::Unsupported {
+                    format,
+                    detail: format!("a file of {len} bytes (at most {max} are read)"),
+                },
+            ));
+        }
+        match self {
+            Source::File(mut file, _) => {
+                use std::io::Read;
+                let mut bytes = Vec::with_capacity(len as usize);
+                file.read_to_end(&mut bytes).map_err(|e| io_err(path, e))?;
+                Ok(bytes)
+            }
+            Source::Memory(c) => Ok(c.into_inner()),
+        }
+    }
+}
+
+impl std::io::Read for Source {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        match self {
+            Source::File(f, _) => f.read(buf),
+            Source::Memory(c) => c.read(buf),
+        }
+    }
+}
+
+impl std::io::Seek for Source {
+    fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
+        match self {
+            Source::File(f, _) => f.seek(pos),
+            Source::Memory(c) => c.seek(pos),
+        }
+    }
+}
+
 /// Options for reading inputs.
 #[derive(Clone, Debug, Default)]
 pub struct ReadOptions {
@@ -986,12 +1067,53 @@ fn check_object_option(
     Ok(())
 }
 
+/// Reads a PC2, MDD, Alembic, glTF or USD file held in memory, as [`read_cache`] reads one
+/// on disk: `name`'s extension says the format, and messages name the file by it. Nothing
+/// else is read: a glTF buffer in an external file is an error (a GLB, or a `.gltf` whose
+/// buffers are `data:` URIs, is whole), and an external image stays a reference.
+pub fn read_cache_bytes(
+    name: &Path,
+    bytes: Vec<u8>,
+    options: &ReadOptions,
+) -> Result<LoadedCache, FormatError> {
+    let kind = match lowercase_extension(name).as_deref() {
+        Some("pc2" | "mdd" | "abc" | "gltf" | "glb" | "usd" | "usda" | "usdc") => {
+            CacheKind::of(name)?
+        }
+        _ => {
+            return Err(invalid(
+                name,
+                Problem::UnknownFormat {
+                    hint: "bytes in memory are read by their name's extension: .pc2, .mdd, .abc, .gltf, .glb, .usd, .usda or .usdc",
+                },
+            ));
+        }
+    };
+    let mut loaded = read_stored(name, kind, Some(bytes), options)?;
+    let orientation = Orientation::of(&mut loaded, name, options);
+    orientation.apply(&mut loaded.cache.positions);
+    Ok(loaded)
+}
+
 fn read_cache_as_stored(path: &Path, options: &ReadOptions) -> Result<LoadedCache, FormatError> {
-    let kind = CacheKind::of(path)?;
+    read_stored(path, CacheKind::of(path)?, None, options)
+}
+
+/// Reads a cache of `kind` from `memory`, or from the file at `path` when `None`.
+fn read_stored(
+    path: &Path,
+    kind: CacheKind,
+    memory: Option<Vec<u8>>,
+    options: &ReadOptions,
+) -> Result<LoadedCache, FormatError> {
     check_animation_option(path, &kind, options)?;
+    let source = || match memory {
+        Some(bytes) => Ok(Source::Memory(std::io::Cursor::new(bytes))),
+        None => Source::open(path),
+    };
     let loaded = match kind {
         CacheKind::Pc2 => LoadedCache {
-            cache: read_pc2(path)?,
+            cache: pc2::read_pc2_from(path, source()?)?,
             first_mesh: None,
             notes: Vec::new(),
             up: None,
@@ -999,7 +1121,7 @@ fn read_cache_as_stored(path: &Path, options: &ReadOptions) -> Result<LoadedCach
             skin: None,
         },
         CacheKind::Mdd => {
-            let (cache, note) = read_mdd(path, options.mdd_rest_frame)?;
+            let (cache, note) = mdd::read_mdd_from(path, source()?, options.mdd_rest_frame)?;
             LoadedCache {
                 cache,
                 first_mesh: None,
@@ -1020,13 +1142,16 @@ fn read_cache_as_stored(path: &Path, options: &ReadOptions) -> Result<LoadedCach
                 skin: None,
             }
         }
-        CacheKind::Alembic => read_alembic(path, options.object.as_deref())?,
-        CacheKind::Gltf => read_gltf(
+        CacheKind::Alembic => {
+            alembic::read_alembic_from(path, source()?, options.object.as_deref())?
+        }
+        CacheKind::Gltf => gltf::read_gltf_from(
             path,
+            source()?,
             options.object.as_deref(),
             options.animation.as_deref(),
         )?,
-        CacheKind::Usd => read_usd(path, options.object.as_deref())?,
+        CacheKind::Usd => usd::read_usd_from(path, source()?, options.object.as_deref())?,
     };
     check_object_option(path, loaded.first_mesh.is_some(), options)?;
     Ok(loaded)

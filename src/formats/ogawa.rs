@@ -13,12 +13,11 @@
 //! the file's length before anything is allocated from it.
 
 use std::collections::HashMap;
-use std::fs::File;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
-use super::{FormatError, Problem, invalid, io_err};
+use super::{FormatError, Problem, Source, invalid, io_err};
 
 const DATA_BIT: u64 = 0x8000_0000_0000_0000;
 const HEADER: u64 = 16;
@@ -36,7 +35,7 @@ pub(crate) enum Node {
 pub(crate) struct Ogawa {
     path: PathBuf,
     /// Unbuffered: reads are positioned and mostly small, or whole samples.
-    file: File,
+    file: Source,
     len: u64,
     root: u64,
     /// Groups already read, by offset (a property's group is asked for at every sample).
@@ -46,10 +45,10 @@ pub(crate) struct Ogawa {
 }
 
 impl Ogawa {
-    /// Opens `path` and checks its header: signature, frozen flag, version, root offset.
-    pub(crate) fn open(path: &Path) -> Result<Ogawa, FormatError> {
-        let file = File::open(path).map_err(|e| io_err(path, e))?;
-        let len = file.metadata().map_err(|e| io_err(path, e))?.len();
+    /// Reads `file` (named `path` in messages) and checks its header: signature, frozen flag,
+    /// version, root offset.
+    pub(crate) fn open(path: &Path, file: Source) -> Result<Ogawa, FormatError> {
+        let len = file.len();
         let mut o = Ogawa {
             path: path.to_path_buf(),
             file,

@@ -4,13 +4,12 @@
 //! `f32 startFrame`, `f32 sampleRate`, `i32 numSamples`, then
 //! `numSamples * numPoints * 3` f32. The file size is exactly `32 + 12 * numPoints * numSamples`.
 
-use std::fs::File;
 use std::io::Read;
 use std::path::Path;
 
 use byteorder::{ByteOrder, LittleEndian};
 
-use super::{FormatError, Problem, invalid, io_err};
+use super::{FormatError, Problem, Source, invalid, io_err};
 use crate::animation::{Cache, Timing};
 use crate::mapped::MappedFrames;
 
@@ -19,7 +18,7 @@ const HEADER: u64 = 32;
 
 /// A PC2 file opened and its header checked against its size.
 struct Opened {
-    file: File,
+    file: Source,
     points: usize,
     samples: usize,
     timing: Timing,
@@ -27,9 +26,8 @@ struct Opened {
 
 /// Opens a PC2 file and checks its header against the file size, before anything is
 /// allocated from it.
-fn open(path: &Path) -> Result<Opened, FormatError> {
-    let mut file = File::open(path).map_err(|e| io_err(path, e))?;
-    let len = file.metadata().map_err(|e| io_err(path, e))?.len();
+fn open(path: &Path, mut file: Source) -> Result<Opened, FormatError> {
+    let len = file.len();
     if len < HEADER {
         return Err(invalid(
             path,
@@ -96,7 +94,12 @@ fn open(path: &Path) -> Result<Opened, FormatError> {
 
 /// Reads a PC2 file, checking the header against the file size before allocating.
 pub fn read_pc2(path: &Path) -> Result<Cache, FormatError> {
-    let opened = open(path)?;
+    read_pc2_from(path, Source::open(path)?)
+}
+
+/// [`read_pc2`] of bytes from `source`, named `path` in messages.
+pub(crate) fn read_pc2_from(path: &Path, source: Source) -> Result<Cache, FormatError> {
+    let opened = open(path, source)?;
     let mut reader = std::io::BufReader::new(opened.file);
     let positions =
         super::read_positions::<LittleEndian>(path, &mut reader, opened.points * opened.samples)?;
@@ -116,18 +119,19 @@ pub(crate) fn map_pc2(
     path: &Path,
     dir: &Path,
 ) -> Result<(MappedFrames, usize, Timing), FormatError> {
-    let opened = open(path)?;
+    let opened = open(path, Source::open(path)?)?;
     let count = opened.points * opened.samples;
-    let frames = if cfg!(target_endian = "little") {
-        MappedFrames::map_input(&opened.file, HEADER, count).map_err(|e| io_err(path, e))?
-    } else {
-        let mut frames = super::spool(count, dir)?;
-        if let Some(out) = frames.positions_mut() {
-            let mut reader = std::io::BufReader::new(opened.file);
-            super::read_positions_into::<LittleEndian>(path, &mut reader, out)?;
-        }
-        frames
-    };
+    let frames =
+        if let (true, Source::File(file, _)) = (cfg!(target_endian = "little"), &opened.file) {
+            MappedFrames::map_input(file, HEADER, count).map_err(|e| io_err(path, e))?
+        } else {
+            let mut frames = super::spool(count, dir)?;
+            if let Some(out) = frames.positions_mut() {
+                let mut reader = std::io::BufReader::new(opened.file);
+                super::read_positions_into::<LittleEndian>(path, &mut reader, out)?;
+            }
+            frames
+        };
     if let Some(k) = crate::animation::first_non_finite(frames.positions()) {
         let (frame, vertex) = (k / opened.points, k % opened.points);
         return Err(invalid(path, Problem::NonFinite { frame, vertex }));

@@ -21,12 +21,15 @@ use std::path::Path;
 use nalgebra::{Matrix4, Quaternion, Rotation3, UnitQuaternion, Vector3};
 
 use super::{
-    FormatError, LoadedCache, Problem, SceneMesh, UpAxis, choose_mesh, fan_polygons, invalid,
-    io_err,
+    FormatError, LoadedCache, Problem, SceneMesh, Source, UpAxis, choose_mesh, fan_polygons,
+    invalid,
 };
 use crate::animation::Timing;
 
 mod crate_file;
+
+/// Layers larger than this are refused before they are read (4 GiB: a layer is read whole).
+const MAX_LAYER: u64 = 1 << 32;
 
 /// Deeper nesting than this is refused (values and prims alike).
 const MAX_DEPTH: usize = 256;
@@ -899,7 +902,16 @@ fn integers(path: &Path, prim: &Prim, name: &str) -> Result<Vec<i64>, FormatErro
 /// Reads a text USD layer's mesh animation (see the module documentation): `object` names the
 /// mesh prim (its name or path), else the mesh with the most points.
 pub fn read_usd(path: &Path, object: Option<&str>) -> Result<LoadedCache, FormatError> {
-    let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
+    read_usd_from(path, Source::open(path)?, object)
+}
+
+/// [`read_usd`] of bytes from `source`, named `path` in messages.
+pub(crate) fn read_usd_from(
+    path: &Path,
+    source: Source,
+    object: Option<&str>,
+) -> Result<LoadedCache, FormatError> {
+    let bytes = source.into_bytes(path, "USD", MAX_LAYER)?;
     if bytes.starts_with(b"PK\x03\x04") {
         return Err(unsupported(
             path,
