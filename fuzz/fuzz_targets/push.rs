@@ -47,7 +47,9 @@ fuzz_target!(|input: &[u8]| {
     let mut at = 0;
     let mut push_error = false;
     let mut drain = |d: &mut StreamDecoder, pushed: &mut Vec<u32>| -> bool {
-        let Some(n) = d.header().map(|h| h.vertices()) else { return false };
+        let Some(n) = d.header().map(|h| h.vertices()) else {
+            return false;
+        };
         f.resize(n, [0f32; 3]);
         loop {
             match d.next_frame(&mut f) {
@@ -67,6 +69,12 @@ fuzz_target!(|input: &[u8]| {
         push_error = d.finish().is_err();
         push_error |= drain(&mut d, &mut pushed);
     }
-    assert_eq!(pulled, pushed, "the push and pull decoders hand out different frames");
-    assert_eq!(pull_error, push_error, "one decoder failed, the other did not");
+    assert_eq!(
+        pulled, pushed,
+        "the push and pull decoders hand out different frames"
+    );
+    assert_eq!(
+        pull_error, push_error,
+        "one decoder failed, the other did not"
+    );
 });

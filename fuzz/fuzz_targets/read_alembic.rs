@@ -1,0 +1,10 @@
+//! Fuzz the Alembic (Ogawa) reader: any bytes read as `fuzz.abc` must give a cache or an error naming
+//! the file, never a panic, a hang or an allocation beyond what the bytes can mean.
+//! Run: `RUSTC_BOOTSTRAP=1 cargo fuzz run read_alembic fuzz/corpus/read_alembic` (see fuzz/README.md).
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+
+fuzz_target!(|data: &[u8]| {
+    flatskin_fuzz::read(data, "fuzz.abc");
+});
