@@ -45,7 +45,7 @@ fn encode(animation: Option<&str>, reps: usize) -> (usize, f64, f64, usize) {
     }
     seconds.sort_by(f64::total_cmp);
     let fitted = fitted.unwrap();
-    let (measured, _, _) = rate::encode_near_rig(
+    let measured = rate::encode_near_rig(
         fitted.rig,
         &a,
         fitted.report.erms,
@@ -54,7 +54,8 @@ fn encode(animation: Option<&str>, reps: usize) -> (usize, f64, f64, usize) {
         &EncodeOptions::default(),
         &mut |_| {},
     )
-    .unwrap();
+    .unwrap()
+    .measured;
     (
         measured.bytes.len(),
         seconds[seconds.len() / 2],

@@ -99,7 +99,7 @@ fn main() {
                 dense_seconds = seconds;
             }
             let k = mode.map_or(f.rig.handles(), |m| m.0);
-            let (m, _, _) = rate::encode_near_rig(
+            let m = rate::encode_near_rig(
                 f.rig,
                 &a,
                 f.report.erms,
@@ -108,7 +108,8 @@ fn main() {
                 &EncodeOptions::default(),
                 &mut |_| {},
             )
-            .unwrap();
+            .unwrap()
+            .measured;
             let (kname, kind) = match mode {
                 None => ("all".to_string(), "affine (dense fit)".to_string()),
                 Some((k, t)) => (k.to_string(), t.to_string()),

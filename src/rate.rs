@@ -255,16 +255,65 @@ pub const SIMILARITY_MATRIX_BITS: u8 = 16;
 /// The rung of [`LADDER`] the default encoding starts from: 12-bit weights.
 pub const DEFAULT_RUNG: usize = 6;
 
+/// Decoded E_RMS below which the default encoding stops refining: an RMS error of 1e-5 of
+/// the bounding-box diagonal (E_RMS is `1000 RMS / (d / 2)`). That is 10 µm on a character
+/// 1 m across, and a 26th of a pixel when the diagonal spans the width of a 4K frame (3,840
+/// pixels): nothing a render shows, and finer than any published rate-distortion point (the
+/// literature's finest is E_RMS 0.03). Without it a near-exact rig (a clip its own skeleton
+/// made) would drive the weights to 20 bits to stay within [`RIG_ERROR_BOUND`] of an error
+/// nobody can see; a user who wants less asks for it (`--target-erms`, `--lossless`).
+pub const FLOOR_ERMS: f64 = 0.02;
+
+/// Why the default encoding kept the precision it kept.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PrecisionReason {
+    /// Decoded within the bound times the float rig's error.
+    NearRig,
+    /// Decoded below [`FLOOR_ERMS`], though not yet near a rig finer still.
+    Floor,
+    /// Finer weights stopped paying (an improvement below 2%, [`PLATEAU`]).
+    Plateau,
+    /// The finest rung of [`LADDER`], still above the bound.
+    Finest,
+}
+
+impl std::fmt::Display for PrecisionReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            PrecisionReason::NearRig => "the coarsest near the float rig's error (within 1.2x)",
+            PrecisionReason::Floor => {
+                "the coarsest below E_RMS 0.02 (1e-5 of the diagonal: finer is invisible)"
+            }
+            PrecisionReason::Plateau => "finer weights improved the error by less than 2%",
+            PrecisionReason::Finest => "the finest precision, still above 1.2x the rig's error",
+        })
+    }
+}
+
+/// What [`encode_near_rig`] kept, and why.
+#[derive(Clone, Debug)]
+pub struct NearRig {
+    /// The encoding kept.
+    pub measured: Measured,
+    /// Its settings.
+    pub settings: Quantisation,
+    /// Every rung tried, in order.
+    pub trials: Vec<Trial>,
+    /// Why these settings.
+    pub reason: PrecisionReason,
+}
+
 /// The default encoding: closed-loop quantisation with `influences` weights per vertex at the
 /// coarsest rung of [`LADDER`], from [`DEFAULT_RUNG`] up, whose decoded E_RMS is at most
-/// `bound` times `rig_erms` (the float rig's), or where finer rungs stop paying (an
-/// improvement below 2%, [`PLATEAU`]: the sparse rig's own model error), or the last rung.
+/// `bound` times `rig_erms` (the float rig's) or below [`FLOOR_ERMS`], or where finer rungs
+/// stop paying (an improvement below 2%, [`PLATEAU`]: the sparse rig's own model error), or
+/// the last rung.
 ///
 /// The weight precision a rig needs is not a constant: it grows with the spread of the
 /// handles around the data (a weight step moves a vertex by the step times the distance
 /// between the handles it blends), which a fixed default cannot know. Returns the kept
-/// encoding, its settings and every trial. The rig is taken, so that its weights (N x h) go
-/// once the closed loop has made its own.
+/// encoding, its settings, every trial and the reason. The rig is taken, so that its weights
+/// (N x h) go once the closed loop has made its own.
 pub fn encode_near_rig(
     rig: Rig,
     animation: &Animation,
@@ -273,13 +322,14 @@ pub fn encode_near_rig(
     bound: f64,
     options: &EncodeOptions,
     progress: ControlProgress,
-) -> Result<(Measured, Quantisation, Vec<Trial>), RateError> {
+) -> Result<NearRig, RateError> {
     progress(&format!("closed loop, K = {influences}"));
     let prepared = quantise::prepare(&rig, animation, influences, true)?;
     let (handles, transform) = (rig.handles(), rig.transform());
     drop(rig);
     let mut trials = Vec::new();
     let mut kept: Option<(Measured, Quantisation)> = None;
+    let mut reason = PrecisionReason::Finest;
     let mut k = DEFAULT_RUNG;
     while k < LADDER.len() {
         let settings = transform_rung(transform, k, influences);
@@ -290,38 +340,49 @@ pub fn encode_near_rig(
         let m = encode_prepared(&prepared, animation, &settings, options)?;
         trials.push(Trial::of(Layout::Rig { handles, settings }, &m));
         let previous = kept.as_ref().map_or(f64::INFINITY, |(b, _)| b.errors.erms);
-        let plateau = m.errors.erms > PLATEAU * previous;
-        let within = m.errors.erms <= bound * rig_erms;
-        if plateau {
+        if m.errors.erms > PLATEAU * previous {
             // Finer weights no longer help: keep the coarser encoding unless this one is
             // still lower.
             if m.errors.erms < previous {
                 kept = Some((m, settings));
             }
+            reason = PrecisionReason::Plateau;
             break;
         }
         let erms = m.errors.erms;
         kept = Some((m, settings));
-        if within {
+        if erms <= bound * rig_erms {
+            reason = PrecisionReason::NearRig;
+            break;
+        }
+        if erms <= FLOOR_ERMS {
+            reason = PrecisionReason::Floor;
             break;
         }
         k = next_rung(k, erms, rig_erms, bound);
     }
-    let (m, q) = kept.expect("at least one rung");
-    Ok((m, q, trials))
+    let (measured, settings) = kept.expect("at least one rung");
+    Ok(NearRig {
+        measured,
+        settings,
+        trials,
+        reason,
+    })
 }
 
-/// The rung to try after rung `k` decoded at `erms`, above `bound` times the float rig's
-/// `rig_erms`. The quantisation error `q = sqrt(erms^2 - rig_erms^2)` falls at most twofold
-/// per rung (every step halves), so reaching `q* = rig_erms sqrt(bound^2 - 1)` needs at
-/// least `log2(q / q*)` more rungs: the search skips all but the last of those it is sure
+/// The rung to try after rung `k` decoded at `erms`, above the target `e* = max(bound
+/// rig_erms, FLOOR_ERMS)` (`bound` times the float rig's error, or the floor below which
+/// nothing shows, [`FLOOR_ERMS`]). The quantisation error `q = sqrt(erms^2 - rig_erms^2)`
+/// falls at most twofold per rung (every step halves), so reaching `q* = sqrt(e*^2 -
+/// rig_erms^2)` needs at least `log2(q / q*)` more rungs: the search skips all but the last of those it is sure
 /// to need, `max(1, floor(log2(q / q*)) - 1)` rungs ahead. A dense mesh whose handles spread
 /// far (12-bit weights at 18x the rig's error) then tries 12, 15 and 16 bits, not all five.
 /// A skip never passes the last rung of [`LADDER`]: the finest precision is always tried
 /// before the search gives up (past the last rung, the next is `LADDER.len()`).
 pub fn next_rung(k: usize, erms: f64, rig_erms: f64, bound: f64) -> usize {
     let quantisation = (erms * erms - rig_erms * rig_erms).max(0.0).sqrt();
-    let wanted = rig_erms * (bound * bound - 1.0).max(0.0).sqrt();
+    let target = (bound * rig_erms).max(FLOOR_ERMS);
+    let wanted = (target * target - rig_erms * rig_erms).max(0.0).sqrt();
     let ratio = quantisation / wanted;
     let sure = if ratio.is_finite() && ratio > 1.0 {
         ratio.log2().floor() as usize
@@ -933,8 +994,10 @@ mod tests {
         assert_eq!(next_rung(9, 0.83, 0.25, 1.2), 10);
         assert_eq!(next_rung(6, 2.0, 0.25, 1.2), 8);
         assert_eq!(next_rung(6, 0.31, 0.25, 1.2), 7);
-        // No float rig error to aim at: one rung at a time.
-        assert_eq!(next_rung(6, 1.0, 0.0, 1.2), 7);
+        // An exact float rig: the floor is the target (q* = 0.02, ratio 50, log2 5.6: four
+        // rungs ahead).
+        assert_eq!(next_rung(6, 1.0, 0.0, 1.2), 10);
+        // A bound of 1: no quantisation error to aim at, one rung at a time.
         assert_eq!(next_rung(6, 1.0, 0.5, 1.0), 7);
         // Elephant s3 at 12 bits: 14.61 against 0.337, ratio 65.3, log2 6.03: five rungs
         // ahead (17 bits); from 17 bits five more would pass the last (20 bits), which is
@@ -946,21 +1009,22 @@ mod tests {
         assert_eq!(next_rung(LADDER.len() - 1, 14.61, 0.337, 1.2), LADDER.len());
         // Whenever the quantisation error halves per rung (the fastest it can fall), the
         // coarsest rung within the bound is visited.
-        for &rig in &[0.01, 0.2, 1.0] {
+        for &rig in &[0.0f64, 0.001, 0.01, 0.2, 1.0] {
+            let target = (1.2 * rig).max(FLOOR_ERMS);
             for step in 0..300 {
-                let q0 = rig * 0.05 * 1.07f64.powi(step);
+                let q0 = rig.max(0.001) * 0.05 * 1.07f64.powi(step);
                 let erms = |k: usize| (q0.powi(2) / 4f64.powi(k as i32 - 6) + rig * rig).sqrt();
-                let first = (6..LADDER.len()).find(|&k| erms(k) <= 1.2 * rig);
+                let first = (6..LADDER.len()).find(|&k| erms(k) <= target);
                 let mut visited = vec![];
                 let mut k = 6;
                 while k < LADDER.len() {
                     visited.push(k);
-                    if erms(k) <= 1.2 * rig {
+                    if erms(k) <= target {
                         break;
                     }
                     k = next_rung(k, erms(k), rig, 1.2);
                 }
-                // The coarsest rung within the bound, or else the finest.
+                // The coarsest rung within the target, or else the finest.
                 let expected = first.unwrap_or(LADDER.len() - 1);
                 assert_eq!(
                     visited.last(),

@@ -427,3 +427,41 @@ fn the_default_coding_stays_near_the_float_rig_on_a_big_mesh() {
         "{w}"
     );
 }
+
+/// The default precision on a clip its own rig made (the fit is near exact): refining stops
+/// at the first rung below the floor of E_RMS 0.02 (1e-5 of the diagonal), not at 1.2x the
+/// float rig's error, which is far below anything visible and would cost 20-bit weights.
+#[test]
+fn automatic_precision_stops_at_the_visible_floor() {
+    let (a, _) = synthetic_clip(bumpy_grid(24, 24), 5, 30, 7);
+    let params = flatskin::FitParams {
+        handles: 5,
+        ..Default::default()
+    };
+    let rig = flatskin::fit(&a, &params).unwrap();
+    let rig_erms = flatskin::compare(&a, &rig.skin_all()).unwrap().erms;
+    assert!(rig_erms < 0.002, "the fit is near exact: {rig_erms}");
+    let kept = rate::encode_near_rig(
+        rig,
+        &a,
+        rig_erms,
+        5,
+        rate::RIG_ERROR_BOUND,
+        &EncodeOptions::default(),
+        &mut |_| {},
+    )
+    .unwrap();
+    let erms: Vec<f64> = kept.trials.iter().map(|t| t.erms).collect();
+    let last = *erms.last().unwrap();
+    assert!(last <= 0.02, "stops below the floor: {erms:?}");
+    assert!(
+        erms[..erms.len() - 1].iter().all(|&e| e > 0.02),
+        "the first below it: {erms:?}"
+    );
+    assert_eq!(kept.reason, rate::PrecisionReason::Floor, "{erms:?}");
+    assert!(
+        kept.settings.weight_bits <= 16,
+        "{:?}, {erms:?}",
+        kept.settings
+    );
+}

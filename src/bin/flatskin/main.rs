@@ -1107,8 +1107,10 @@ fn fit(
             );
         }
         eprintln!(
-            "fitted {h} handles to {n} vertices x {p} frames in {seconds:.2} s ({} iterations, {} accelerated)",
-            rep.iterations, rep.accelerated_steps
+            "fitted {} to {n} vertices x {p} frames in {seconds:.2} s ({} iterations, {} accelerated)",
+            plural(h, "handle"),
+            rep.iterations,
+            rep.accelerated_steps
         );
         eprintln!(
             "E_RMS {:.4} (centered {:.4}), KG {:.4} %, max {:.4} % of diagonal, {:.3} bpfv (HIS convention)",
@@ -1323,7 +1325,12 @@ fn encode(
             let bar = Status::new(quiet || as_json);
             let mut progress = |m: &str| bar.say(format!("quantising: {m}"));
             let influences = args.influences().count(handles);
-            let (m, q, trials) = rate::encode_near_rig(
+            let rate::NearRig {
+                measured: m,
+                settings: q,
+                trials,
+                reason,
+            } = rate::encode_near_rig(
                 fitted.rig,
                 &a,
                 fitted.report.erms,
@@ -1335,6 +1342,7 @@ fn encode(
             bar.finish();
             summary.insert("coding".into(), json!("quantised"));
             summary.insert("precision".into(), json!("automatic"));
+            summary.insert("precision_reason".into(), json!(reason.to_string()));
             summary.insert("settings".into(), quantisation_json(&q, handles));
             let trials: Vec<_> = trials
                 .iter()
@@ -1391,7 +1399,8 @@ fn encode(
             );
         } else {
             eprintln!(
-                "encoded {n} vertices x {p} frames with {h} handles in {seconds}: {bytes} bytes, {:.3} bpfv ({:.3} in HIS's convention)",
+                "encoded {n} vertices x {p} frames with {} in {seconds}: {bytes} bytes, {:.3} bpfv ({:.3} in HIS's convention)",
+                plural(h, "handle"),
                 measured.bpfv,
                 metrics::bpfv_his(h, n, p)
             );
@@ -1410,7 +1419,9 @@ fn encode(
             let trials = summary
                 .get("trials")
                 .and_then(|t| t.as_array())
-                .map_or(String::new(), |t| format!(" after {} trials", t.len()));
+                .map_or(String::new(), |t| {
+                    format!(" after {}", plural(t.len(), "trial"))
+                });
             eprintln!(
                 "chosen: {}{grid}{trials}",
                 c["layout"].as_str().unwrap_or("?")
@@ -1428,12 +1439,16 @@ fn encode(
             summary.get("trials").and_then(|t| t.as_array()),
         ) && summary.get("precision").is_some()
         {
+            let reason = summary
+                .get("precision_reason")
+                .and_then(|r| r.as_str())
+                .unwrap_or("");
             eprintln!(
-                "precision: the float rig decodes at E_RMS {rig_erms:.4}; {} precision{} tried for E_RMS <= {:.4} ({}x)",
-                trials.len(),
-                if trials.len() > 1 { "s" } else { "" },
+                "precision: the float rig decodes at E_RMS {rig_erms:.4}; {} tried for E_RMS <= {:.4} ({}x) or below {}; kept {reason}",
+                plural(trials.len(), "precision"),
                 rate::RIG_ERROR_BOUND * rig_erms,
-                rate::RIG_ERROR_BOUND
+                rate::RIG_ERROR_BOUND,
+                rate::FLOOR_ERMS
             );
         }
         eprintln!(
@@ -1880,4 +1895,13 @@ fn peak_memory_mib() -> Option<u64> {
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kib.div_ceil(1024))
+}
+
+/// `count` and `noun`, the noun plural unless the count is 1: "1 handle", "3 handles".
+fn plural(count: usize, noun: &str) -> String {
+    if count == 1 {
+        format!("1 {noun}")
+    } else {
+        format!("{count} {noun}s")
+    }
 }
