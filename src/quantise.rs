@@ -34,7 +34,7 @@ use rayon::prelude::*;
 use crate::animation::{Aabb, Animation};
 use crate::container::{QuantisedRig, RestData};
 use crate::fit::frames::{self, Frames, projection, rest_from_products};
-use crate::fit::handles::{WeightRows, fit_handles};
+use crate::fit::handles::{RestSpan, WeightRows, complete_handles_f64, fit_handles};
 use crate::fit::weights::{gram_on, nonnegative_solve, pair_moments};
 use crate::player::coding::CodingError;
 use crate::player::coding::matrices::{QuantisedMatrices, matrix_step};
@@ -363,10 +363,14 @@ pub fn prepare(
         sparse.push(top_k(row, influences));
     }
 
-    // 3. Closed loop: alternate sparse weights, rest positions and matrices.
+    // 3. Closed loop: alternate sparse weights, rest positions and matrices (a flat or
+    // linear rest pose kept on its span, and the handles completed off it after each refit,
+    // so they stay invertible: `fit::handles::complete_handles`).
     if closed_loop {
         let frames = Frames::Streamed(animation);
+        let span = RestSpan::of(&rest_c);
         transforms = fit_handles(kind, &rest_c, &sparse, animation, frames, h, &transforms);
+        complete_handles_f64(&rest_c, &mut transforms);
         for _ in 0..SPARSE_ROUNDS {
             (sparse, rest_c) = weights_and_rest(
                 frames,
@@ -376,7 +380,13 @@ pub fn prepare(
                 &transforms,
                 &sparse,
             );
+            if let Some(span) = &span {
+                for r in &mut rest_c {
+                    *r = span.project(*r);
+                }
+            }
             transforms = fit_handles(kind, &rest_c, &sparse, animation, frames, h, &transforms);
+            complete_handles_f64(&rest_c, &mut transforms);
         }
     }
 
@@ -437,6 +447,7 @@ pub fn quantise_prepared(
             h,
             &transforms,
         );
+        complete_handles_f64(&rest_hat, &mut transforms);
     }
     // 6. Matrices.
     let diagonal = prepared.diagonal;

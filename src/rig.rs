@@ -129,6 +129,11 @@ impl Rig {
         })
     }
 
+    /// The rest pose and the handle matrices, to change in place (kept finite by the caller).
+    pub(crate) fn rest_and_transforms_mut(&mut self) -> (&mut [[f32; 3]], &mut [Affine]) {
+        (&mut self.rest, &mut self.transforms)
+    }
+
     /// The same rig, declaring that its handles are of kind `kind` (the fit that made it kept
     /// them so; later refits, such as the quantiser's closed loop, keep the kind).
     pub fn with_transform(mut self, kind: Transform) -> Rig {

@@ -466,3 +466,79 @@ fn sparse_fits_meet_the_issue_targets_on_horse_gallop() {
         assert!(erms <= bound, "{kind}: decoded E_RMS {erms} > {bound}");
     }
 }
+
+/// The quick-start clip: a cloth whose rest pose is exactly flat.
+fn cloth() -> Animation {
+    load_animation(&Input::Clip(corpus("cloth-drape")), &ReadOptions::default())
+        .unwrap()
+        .animation
+}
+
+/// The best single affine motion of each frame, solved here independently: per frame, the
+/// least-squares `T` of `[r_i; 1]^T T^T = v_i^T` by nalgebra's SVD (which takes the minimum
+/// norm solution where a flat rest pose leaves it free). Returns its E_RMS.
+fn best_single_affine_erms(a: &Animation) -> f64 {
+    use nalgebra::DMatrix;
+    let n = a.vertices();
+    let design = DMatrix::from_fn(n, 4, |i, c| if c == 3 { 1.0 } else { a.rest[i][c] as f64 });
+    let svd = design.clone().svd(true, true);
+    let mut frames = Vec::with_capacity(n * a.frames());
+    for p in 0..a.frames() {
+        let target = DMatrix::from_fn(n, 3, |i, c| a.frame(p)[i][c] as f64);
+        let t = svd.solve(&target, 1e-12).unwrap();
+        let fitted = &design * t;
+        frames.extend((0..n).map(|i| std::array::from_fn(|c| fitted[(i, c)] as f32)));
+    }
+    compare(a, &frames).unwrap().erms
+}
+
+#[test]
+fn one_handle_is_the_best_single_affine_motion() {
+    let a = cloth();
+    let fitted = fit_with_progress(&a, &params(1, 50), &mut |_| {}).unwrap();
+    let best = best_single_affine_erms(&a);
+    let got = fitted.report.erms;
+    assert!(
+        got <= best * 1.0001,
+        "one handle: E_RMS {got}, the closed form {best}"
+    );
+    // Two handles do better still.
+    let two = fit_with_progress(&a, &params(2, 50), &mut |_| {}).unwrap();
+    assert!(two.report.erms < got, "{} vs {got}", two.report.erms);
+}
+
+/// The determinant of a handle's linear part.
+fn det(t: &[f32; 12]) -> f64 {
+    let m = nalgebra::Matrix3::from_fn(|r, c| t[4 * r + c] as f64);
+    m.determinant()
+}
+
+#[test]
+fn a_flat_rest_pose_gives_invertible_handles_and_the_same_frames() {
+    let a = cloth();
+    // The dense fit and one handle (the sparse affine fit's alternation moves a flat rest
+    // pose off its plane and finds near-singular handles of its own: not covered here).
+    for (h, sparse) in [(1, None), (8, None), (16, None)] {
+        let p = FitParams {
+            influences: sparse,
+            ..params(h, 30)
+        };
+        let fitted = fit_with_progress(&a, &p, &mut |_| {}).unwrap();
+        let rig = &fitted.rig;
+        // Invertible, and not barely (a handle left singular has a smallest singular value
+        // of 0, or of round-off: 1e-9 of the largest before this was fixed).
+        for t in rig.transforms() {
+            let m = nalgebra::Matrix3::from_fn(|r, c| t[4 * r + c] as f64);
+            let s = m.singular_values();
+            assert!(det(t) > 0.0 && s.min() > 1e-3 * s.max(), "h {h}: {s:?}");
+        }
+        // Completing the handles moved no vertex: the error of the rig as returned is the
+        // error the fit measured before completing them.
+        let erms = compare(&a, &rig.skin_all()).unwrap().erms;
+        assert!(
+            (erms - fitted.report.erms).abs() <= 1e-6 * fitted.report.erms,
+            "h {h}: {erms} after, {} before",
+            fitted.report.erms
+        );
+    }
+}

@@ -558,3 +558,53 @@ fn blender_plays_the_export_as_flatskin_decodes_it() {
         );
     }
 }
+
+/// The README's quick-start clip, a cloth whose rest pose is exactly flat, encoded with the
+/// defaults: every handle matrix in the file is invertible (the fit completes the direction
+/// the sheet does not span), and the exported glTF has no joint scaled to zero on any axis
+/// (a zero scale makes every engine's normals NaN, as the web demo's black cloth showed).
+#[test]
+fn a_flat_clip_exports_without_singular_joints() {
+    let dir = tempfile::tempdir().unwrap();
+    let fsk = dir.path().join("cloth.fsk");
+    let glb = dir.path().join("cloth.glb");
+    let clip = root().join("corpus/cloth-drape");
+    flatskin_ok(&[
+        "encode",
+        clip.to_str().unwrap(),
+        "-H",
+        "8",
+        "-o",
+        fsk.to_str().unwrap(),
+    ]);
+    let file = std::fs::File::open(&fsk).unwrap();
+    let mut d = flatskin::Decoder::new(std::io::BufReader::new(file)).unwrap();
+    let mut matrices = vec![[0f32; 12]; d.header().handles()];
+    while d.next_handles(&mut matrices).unwrap().is_some() {
+        for t in &matrices {
+            let a = nalgebra::Matrix3::from_fn(|r, c| t[4 * r + c] as f64);
+            let s = a.singular_values();
+            assert!(s.min() > 1e-3 * s.max(), "a singular handle: {s:?}");
+        }
+    }
+    flatskin_ok(&["export", fsk.to_str().unwrap(), "-o", glb.to_str().unwrap()]);
+    let g = Gltf::read(&std::fs::read(&glb).unwrap());
+    let mut scales = 0;
+    for animation in g.json["animations"].as_array().unwrap() {
+        for channel in animation["channels"].as_array().unwrap() {
+            if channel["target"]["path"] != "scale" {
+                continue;
+            }
+            let sampler = &animation["samplers"][channel["sampler"].as_u64().unwrap() as usize];
+            let (values, _) = g.accessor(sampler["output"].as_u64().unwrap());
+            scales += values.len();
+            assert!(values.iter().all(|s| s.abs() > 1e-6), "a zero scale key");
+        }
+    }
+    for node in g.json["nodes"].as_array().unwrap() {
+        if let Some(s) = node["scale"].as_array() {
+            assert!(s.iter().all(|x| x.as_f64().unwrap().abs() > 1e-6), "{node}");
+        }
+    }
+    assert!(scales > 0, "the affine joints are animated by scale keys");
+}

@@ -32,6 +32,169 @@ impl WeightRows for Sparse {
     }
 }
 
+/// Every vertex with weight 1 on the one handle: the rows of a one-handle rig.
+pub(crate) struct OneHandle(pub usize);
+
+impl WeightRows for OneHandle {
+    fn vertices(&self) -> usize {
+        self.0
+    }
+
+    fn row(&self, _: usize) -> impl Iterator<Item = (u32, f64)> + Clone + '_ {
+        std::iter::once((0, 1.0))
+    }
+}
+
+/// Below this fraction of the largest, a standard deviation of the rest pose along a
+/// direction is taken for none: a sheet flat to f32 round-off spans two directions.
+const FLAT: f64 = 1e-6;
+
+/// The rest pose's centroid `c` and an orthonormal basis of the directions it spans, then of
+/// those it does not (a flat sheet: its normal; a line: two; one point: all three), from the
+/// eigenvectors of its covariance: a direction whose standard deviation is below [`FLAT`]
+/// times the largest is not spanned.
+pub(crate) fn rest_span(rest: &[[f64; 3]]) -> ([f64; 3], Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
+    let n = rest.len().max(1) as f64;
+    let c: [f64; 3] = std::array::from_fn(|a| rest.iter().map(|r| r[a]).sum::<f64>() / n);
+    let mut cov = Matrix3::<f64>::zeros();
+    for r in rest {
+        let d = Vector3::from_fn(|a, _| r[a] - c[a]);
+        cov += d * d.transpose();
+    }
+    let eigen = cov.symmetric_eigen();
+    let largest = eigen.eigenvalues.max().max(0.0);
+    let mut order: Vec<usize> = (0..3).collect();
+    order.sort_by(|&a, &b| eigen.eigenvalues[b].total_cmp(&eigen.eigenvalues[a]));
+    let (mut spanned, mut missing) = (Vec::new(), Vec::new());
+    for k in order {
+        let v = eigen.eigenvectors.column(k).into_owned();
+        // Standard deviations compared: eigenvalues are their squares.
+        if largest > 0.0 && eigen.eigenvalues[k].max(0.0) > FLAT * FLAT * largest {
+            spanned.push(v);
+        } else {
+            missing.push(v);
+        }
+    }
+    (c, spanned, missing)
+}
+
+/// The affine span of a rest pose that spans fewer than three directions, to keep a rest
+/// update on it: moved off a flat sheet's plane, the rest positions give the handles' normal
+/// column data to fit, and an alternation of rest and handle steps then drifts to handles
+/// that collapse the normal (seen on cloth-drape: 1e-9 of their largest singular value after
+/// the quantiser's closed loop), the singular handles [`complete_handles`] removes.
+pub(crate) struct RestSpan {
+    centre: Vector3<f64>,
+    missing: Vec<Vector3<f64>>,
+}
+
+impl RestSpan {
+    /// The span of `rest`, or `None` when it spans all three directions.
+    pub(crate) fn of(rest: &[[f64; 3]]) -> Option<RestSpan> {
+        let (c, _, missing) = rest_span(rest);
+        (!missing.is_empty()).then(|| RestSpan {
+            centre: Vector3::from(c),
+            missing,
+        })
+    }
+
+    /// `r` moved onto the span (its components off it removed).
+    pub(crate) fn project(&self, r: [f64; 3]) -> [f64; 3] {
+        let mut x = Vector3::from(r);
+        for v in &self.missing {
+            x -= v * (x - self.centre).dot(v);
+        }
+        [x[0], x[1], x[2]]
+    }
+}
+
+/// Gives every handle an invertible linear part where the rest pose spans fewer than three
+/// directions, without moving the image of any rest position. Nothing in the data fixes
+/// `A v` for a direction `v` the rest pose does not span, and the fit leaves it at zero: the
+/// handle is singular, and a renderer's normals (the inverse transpose) are NaN. With `u_k`
+/// the spanned directions and `a_k = A u_k` their images:
+///
+/// - a sheet (`u_1, u_2`; normal `v = u_1 x u_2`): `A v = n / sqrt|n|`, `n = a_1 x a_2`, so
+///   `det A = |n|^(3/2) > 0` and the normal scales as the sheet's area elements do;
+/// - a line (`u_1`): `A v_1 = |a_1| p`, `A v_2 = |a_1| q`, with `(a_1 / |a_1|, p, q)` a
+///   right-handed orthonormal frame: `A` is `|a_1|` times a rotation across the line;
+/// - a point: `A = I`.
+///
+/// The translation then takes up the change at the centroid, `t' = t - (A' - A) c`, so
+/// `A' r + t' = A r + t` for every `r` in the rest pose's span (to round-off, and to [`FLAT`]
+/// times the extent for a pose flat only to that). A handle whose spanned images are
+/// themselves degenerate (a sheet mapped onto a line) is left as it is.
+pub(crate) fn complete_handles(rest: &[[f32; 3]], transforms: &mut [[f32; 12]]) {
+    let rest: Vec<[f64; 3]> = rest.iter().map(|r| r.map(f64::from)).collect();
+    let mut wide: Vec<[f64; 12]> = transforms.iter().map(|t| t.map(f64::from)).collect();
+    if complete_handles_f64(&rest, &mut wide) {
+        for (t, w) in transforms.iter_mut().zip(&wide) {
+            *t = w.map(|x| x as f32);
+        }
+    }
+}
+
+/// [`complete_handles`] in f64; returns whether the rest pose is degenerate (so that anything
+/// was done). Handles refitted after a completion (the quantiser's closed loop) need it again:
+/// the normal's column stays as it was while the spanned ones move, and can end up nearly in
+/// their plane.
+pub(crate) fn complete_handles_f64(rest: &[[f64; 3]], transforms: &mut [[f64; 12]]) -> bool {
+    let (c, spanned, missing) = rest_span(rest);
+    if missing.is_empty() {
+        return false;
+    }
+    let c = Vector3::from(c);
+    for t in transforms.iter_mut() {
+        let a = Matrix3::from_fn(|r, k| t[4 * r + k]);
+        let images: Vec<Vector3<f64>> = spanned.iter().map(|u| a * u).collect();
+        let columns: Option<Vec<Vector3<f64>>> = match images.as_slice() {
+            [a1, a2] => {
+                let n = a1.cross(a2);
+                // Oriented as u_1 x u_2, so det A > 0 in the basis (u_1, u_2, v).
+                let sign = missing[0].dot(&spanned[0].cross(&spanned[1])).signum();
+                (n.norm() > 0.0).then(|| vec![sign * n / n.norm().sqrt()])
+            }
+            [a1] => {
+                let s = a1.norm();
+                (s > 0.0).then(|| {
+                    let e = a1 / s;
+                    let p = e.cross(&least_aligned(&e)).normalize();
+                    let q = e.cross(&p);
+                    // (u_1, v_1, v_2) right-handed or not: keep det A > 0.
+                    let sign = missing[1].dot(&spanned[0].cross(&missing[0])).signum();
+                    vec![s * p, sign * s * q]
+                })
+            }
+            _ => Some(missing.clone()),
+        };
+        let Some(columns) = columns else {
+            continue;
+        };
+        // A' = A + sum_k (A' v_k - A v_k) v_k^T: unchanged on the spanned directions.
+        let mut delta = Matrix3::<f64>::zeros();
+        for (v, image) in missing.iter().zip(&columns) {
+            delta += (image - a * v) * v.transpose();
+        }
+        let shift = delta * c;
+        for r in 0..3 {
+            for k in 0..3 {
+                t[4 * r + k] = a[(r, k)] + delta[(r, k)];
+            }
+            t[4 * r + 3] -= shift[r];
+        }
+    }
+    true
+}
+
+/// The coordinate axis least aligned with `e` (a unit vector): one whose cross product with
+/// `e` is far from zero.
+fn least_aligned(e: &Vector3<f64>) -> Vector3<f64> {
+    let k = (0..3)
+        .min_by(|&a, &b| e[a].abs().total_cmp(&e[b].abs()))
+        .expect("three axes");
+    Vector3::from_fn(|a, _| if a == k { 1.0 } else { 0.0 })
+}
+
 /// The handle step for handles of kind `kind`: [`affine_handles`] or, for rigid and
 /// similarity handles, [`rigid_handles_from_moments`] (or [`rigid_handles`] past
 /// [`DENSE_PAIRS`] handles, which reads the animation itself, whatever `frames` are).

@@ -308,9 +308,74 @@ pub fn fit_with_progress(
         RestPose::Input => animation.rest.clone(),
         RestPose::Frame(f) => animation.frame(f).to_vec(),
     };
-    if params.is_sparse() {
-        return fit_sparse(animation, &rest, params, progress);
-    }
+    let mut fitted = if params.handles == 1 {
+        single_handle(animation, &rest, params)?
+    } else if params.is_sparse() {
+        fit_sparse(animation, &rest, params, progress)?
+    } else {
+        fit_dense(animation, rest, params, progress)?
+    };
+    // A flat or linear rest pose leaves the handles singular off its span: complete them.
+    let (rest, transforms) = fitted.rig.rest_and_transforms_mut();
+    handles::complete_handles(rest, transforms);
+    Ok(fitted)
+}
+
+/// One handle, in closed form: every frame's best motion of the rest pose of the handles'
+/// kind (affine: `T_p = argmin sum_i |T_p [r_i; 1] - v_ip|^2`, the normal equations of
+/// [`handles::affine_handles`] with every weight 1; rigid or similarity: the Procrustes
+/// solution). No iteration can do better with one handle and this rest pose.
+fn single_handle(
+    animation: &Animation,
+    rest: &[[f32; 3]],
+    params: &FitParams,
+) -> Result<Fitted, FitError> {
+    let clock = Instant::now();
+    let (n, p) = (animation.vertices(), animation.frames());
+    let rest64: Vec<[f64; 3]> = rest.iter().map(|r| r.map(f64::from)).collect();
+    let identity: [f64; 12] = crate::skinning::IDENTITY.map(f64::from);
+    let transforms = handles::fit_handles(
+        params.transform,
+        &rest64,
+        &handles::OneHandle(n),
+        animation,
+        frames::Frames::Streamed(animation),
+        1,
+        &vec![identity; p],
+    );
+    let rig = Rig::new(
+        rest.to_vec(),
+        1,
+        vec![1.0; n],
+        transforms.iter().map(|t| t.map(|x| x as f32)).collect(),
+    )?
+    .with_transform(params.transform);
+    let erms = rig_erms(&rig, animation)?;
+    Ok(Fitted {
+        rig,
+        report: FitReport {
+            handles_requested: params.handles,
+            handles: 1,
+            pca_vertices: (0, 0),
+            iterations: 0,
+            accelerated_steps: 0,
+            erms_flat: erms,
+            erms,
+            simplex_volume_ratio: 1.0,
+            simplex_iterations: 0,
+            simplex_outside: 0,
+            seconds: [0.0, 0.0, clock.elapsed().as_secs_f64(), 0.0],
+        },
+    })
+}
+
+/// The dense fit: flat intersection, then the minimum-volume simplex.
+fn fit_dense(
+    animation: &Animation,
+    rest: Vec<[f32; 3]>,
+    params: &FitParams,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<Fitted, FitError> {
     let cap = params.iteration_cap(animation.vertices());
     let report = |stage, iteration, erms| Progress {
         stage,
