@@ -521,3 +521,100 @@ fn decode_and_info_check_the_end_of_the_file() {
     flatskin_ok(&["decode", s(&wide), "-o", s(&dir.path().join("wide.pc2"))]);
     assert!(flatskin_ok(&["info", s(&wide)]).contains("valid"));
 }
+
+/// The rough edges a new user met (issue 32), each as that user would meet it.
+#[test]
+fn the_command_line_has_one_wording_per_cause_and_no_rough_edges() {
+    let dir = tempfile::tempdir().unwrap();
+    let clip = corpus("cloth-drape");
+    let fsk = dir.path().join("cloth.fsk");
+    let out = flatskin(&["encode", s(&clip), "-H", "1", "-o", s(&fsk)]);
+    let encoded = String::from_utf8_lossy(&out.stderr);
+    assert!(encoded.contains("with 1 handle in"), "{encoded}");
+    // A missing input is "not found", whatever the command.
+    let missing = dir.path().join("missing.fsk");
+    for args in [
+        vec!["info", s(&missing)],
+        vec!["decode", s(&missing), "-o", "x.pc2"],
+        vec!["export", s(&missing), "-o", "x.glb"],
+        vec!["eval", s(&clip), s(&missing)],
+    ] {
+        let e = flatskin_fails(&args);
+        assert!(
+            e.contains("missing.fsk: not found") && !e.contains("os error"),
+            "{args:?}: {e}"
+        );
+    }
+    // A closed pipe ends the program quietly (no panic, no backtrace).
+    for _ in 0..3 {
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_flatskin"))
+            .args(["info", s(&fsk)])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        drop(child.stdout.take());
+        let out = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!stderr.contains("panicked"), "{stderr}");
+    }
+    // `-o -` writes PC2 (or MDD) to standard output: the header and every frame.
+    let (n, p) = (2500u64, 41u64);
+    let out = flatskin(&["decode", s(&fsk), "-o", "-", "-q"]);
+    assert!(out.status.success());
+    assert_eq!(&out.stdout[..12], b"POINTCACHE2\0");
+    assert_eq!(out.stdout.len() as u64, 32 + 12 * n * p);
+    let out = flatskin(&["decode", s(&fsk), "-o", "-", "--format", "mdd", "-q"]);
+    assert_eq!(out.stdout.len() as u64, 8 + 4 * p + 12 * n * p);
+    assert!(!dir.path().join("-").exists() && !Path::new("-").exists());
+    // Outputs that cannot be written are refused before any work.
+    let file = dir.path().join("a-file");
+    fs::write(&file, b"x").unwrap();
+    let e = flatskin_fails(&["rd", s(&clip), "-o", s(&file), "-H", "2"]);
+    assert!(
+        e.contains("exists and is not a folder") && !e.contains("os error"),
+        "{e}"
+    );
+    let e = flatskin_fails(&["encode", s(&clip), "-o", "/proc/nope.fsk"]);
+    assert!(
+        e.contains("cannot write in /proc") && !e.contains("fit"),
+        "{e}"
+    );
+    // Settings that contradict each other are refused, not ignored.
+    flatskin_fails(&[
+        "encode",
+        s(&clip),
+        "--lossless",
+        "--weight-bits",
+        "12",
+        "-o",
+        s(&fsk),
+    ]);
+    // A backwards range says how to write it.
+    let e = flatskin_fails(&["decode", s(&fsk), "--frames", "20..10", "-o", "x.pc2"]);
+    assert!(e.contains("10..20"), "{e}");
+    // eval reads a .fsk itself, and its size gives bpfv.
+    let report = flatskin_ok(&["eval", s(&clip), s(&fsk)]);
+    assert!(
+        report.contains("E_RMS") && report.contains("bpfv"),
+        "{report}"
+    );
+    // --json and --quiet where a script needs them.
+    let out = flatskin(&[
+        "decode",
+        s(&fsk),
+        "-o",
+        s(&dir.path().join("d.pc2")),
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["frames"], 41);
+    let out = flatskin(&[
+        "convert",
+        s(&clip),
+        "-o",
+        s(&dir.path().join("c.mdd")),
+        "-q",
+    ]);
+    assert!(out.status.success() && out.stderr.is_empty(), "{out:?}");
+}

@@ -19,7 +19,7 @@ fn pc2_mdd_objseq_pc2_round_trip_is_bit_exact() {
         "convert",
         "--rest",
         s(&clip.join("mesh.obj")),
-        "--frames",
+        "--frames-file",
         s(&mdd),
         "-o",
         s(&seq),

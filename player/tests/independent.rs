@@ -20,7 +20,12 @@ fn skip(what: &str) {
     if std::env::var("FLATSKIN_REQUIRE_INDEPENDENT").is_ok_and(|v| v == "1") {
         panic!("{what}, and FLATSKIN_REQUIRE_INDEPENDENT=1");
     }
-    eprintln!("skipping: {what}");
+    // Past the test harness's capture (which shows a passing test as `ok`): a person reading
+    // the output sees that this check did not run.
+    let _ = std::io::Write::write_all(
+        &mut std::io::stderr(),
+        format!("SKIPPED (the test reports ok, but did not run this check): {what}\n").as_bytes(),
+    );
 }
 
 struct Expected {

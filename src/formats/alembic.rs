@@ -1100,8 +1100,10 @@ fn a_malformed(file: &Path, mesh: &str, what: String) -> FormatError {
 fn timing_of(sampling: &TimeSampling, times: &[f64]) -> Timing {
     if !sampling.is_acyclic() && sampling.times.len() == 1 {
         let fps = 1.0 / sampling.per_cycle;
-        // 1/24 stored as a double gives back 24 within rounding: say 24.
-        let fps = if (fps - fps.round()).abs() < 1e-6 {
+        // 1/24 stored as a double gives back 24 within rounding, and 1/30 computed in f32
+        // (as some exporters do) 29.999998: say 24 and 30 (within 1e-5 of the rate, well
+        // clear of 30000/1001 = 29.97).
+        let fps = if (fps - fps.round()).abs() < 1e-5 * fps.abs().max(1.0) {
             fps.round()
         } else {
             fps

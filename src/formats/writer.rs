@@ -87,6 +87,11 @@ impl Drop for Partial {
 enum Sink {
     Pc2(Partial),
     Mdd(Partial),
+    /// A stream (standard output): PC2 or MDD, its header written first, never revisited.
+    Stream {
+        out: Box<dyn Write>,
+        big_endian: bool,
+    },
     Sequence {
         names: Vec<PathBuf>,
         triangles: Vec<[u32; 3]>,
@@ -136,31 +141,14 @@ impl CacheWriter {
                 let (points, samples) =
                     (count("numPoints", vertices)?, count("numSamples", frames)?);
                 let mut partial = Partial::create(path)?;
-                let w = partial.file();
-                (|| {
-                    w.write_all(b"POINTCACHE2\0")?;
-                    w.write_i32::<LittleEndian>(1)?;
-                    w.write_i32::<LittleEndian>(points)?;
-                    w.write_f32::<LittleEndian>(timing.start_frame)?;
-                    w.write_f32::<LittleEndian>(timing.sample_rate)?;
-                    w.write_i32::<LittleEndian>(samples)
-                })()
-                .map_err(|e| io_err(path, e))?;
+                pc2_header(partial.file(), points, samples, timing).map_err(|e| io_err(path, e))?;
                 Sink::Pc2(partial)
             }
             CacheKind::Mdd => {
                 let (points, count) = (count("numPoints", vertices)?, count("numFrames", frames)?);
                 let mut partial = Partial::create(path)?;
-                let w = partial.file();
-                (|| {
-                    w.write_i32::<BigEndian>(count)?;
-                    w.write_i32::<BigEndian>(points)?;
-                    for p in 0..frames {
-                        w.write_f32::<BigEndian>(timing.seconds(p))?;
-                    }
-                    Ok(())
-                })()
-                .map_err(|e| io_err(path, e))?;
+                mdd_header(partial.file(), points, count, frames, timing)
+                    .map_err(|e| io_err(path, e))?;
                 Sink::Mdd(partial)
             }
             CacheKind::ObjSequence => Sink::Sequence {
@@ -179,6 +167,39 @@ impl CacheWriter {
         Ok(CacheWriter {
             path: path.to_path_buf(),
             sink,
+            vertices,
+            declared: frames,
+            written: 0,
+        })
+    }
+
+    /// Starts writing `frames` frames of `vertices` vertices to a stream, `out` (standard
+    /// output, named `name` in messages), as PC2, or as MDD when `mdd`. The header declares
+    /// `frames` frames and cannot be corrected later: if fewer arrive, the stream is short,
+    /// and the caller must say so (a failing exit).
+    pub fn to_stream(
+        out: Box<dyn Write>,
+        name: &Path,
+        mdd: bool,
+        vertices: usize,
+        frames: usize,
+        timing: &Timing,
+    ) -> Result<CacheWriter, FormatError> {
+        let count = |what, value| super::header_count(name, what, value);
+        let mut out = out;
+        if mdd {
+            let (points, count) = (count("numPoints", vertices)?, count("numFrames", frames)?);
+            mdd_header(&mut out, points, count, frames, timing).map_err(|e| io_err(name, e))?;
+        } else {
+            let (points, samples) = (count("numPoints", vertices)?, count("numSamples", frames)?);
+            pc2_header(&mut out, points, samples, timing).map_err(|e| io_err(name, e))?;
+        }
+        Ok(CacheWriter {
+            path: name.to_path_buf(),
+            sink: Sink::Stream {
+                out,
+                big_endian: mdd,
+            },
             vertices,
             declared: frames,
             written: 0,
@@ -216,6 +237,12 @@ impl CacheWriter {
             Sink::Mdd(partial) => {
                 write_floats::<BigEndian>(partial.file(), frame).map_err(|e| io_err(path, e))?
             }
+            Sink::Stream { out, big_endian } => if *big_endian {
+                write_floats::<BigEndian>(out, frame)
+            } else {
+                write_floats::<LittleEndian>(out, frame)
+            }
+            .map_err(|e| io_err(path, e))?,
             Sink::Sequence { names, triangles } => {
                 let name = &names[self.written];
                 if let Some(parent) = name.parent().filter(|p| !p.as_os_str().is_empty())
@@ -243,6 +270,10 @@ impl CacheWriter {
         let short = written < declared;
         let err = |e| io_err(&path, e);
         match sink {
+            Sink::Stream { mut out, .. } => {
+                out.flush().map_err(err)?;
+                Ok(vec![path])
+            }
             Sink::Pc2(mut partial) => {
                 if short {
                     let w = partial.file();
@@ -291,6 +322,37 @@ impl CacheWriter {
             }
         }
     }
+}
+
+/// A PC2 header: signature, version 1, the counts and the timing.
+fn pc2_header(
+    w: &mut impl Write,
+    points: i32,
+    samples: i32,
+    timing: &Timing,
+) -> std::io::Result<()> {
+    w.write_all(b"POINTCACHE2\0")?;
+    w.write_i32::<LittleEndian>(1)?;
+    w.write_i32::<LittleEndian>(points)?;
+    w.write_f32::<LittleEndian>(timing.start_frame)?;
+    w.write_f32::<LittleEndian>(timing.sample_rate)?;
+    w.write_i32::<LittleEndian>(samples)
+}
+
+/// An MDD header: the counts, then every frame's time in seconds.
+fn mdd_header(
+    w: &mut impl Write,
+    points: i32,
+    count: i32,
+    frames: usize,
+    timing: &Timing,
+) -> std::io::Result<()> {
+    w.write_i32::<BigEndian>(count)?;
+    w.write_i32::<BigEndian>(points)?;
+    for p in 0..frames {
+        w.write_f32::<BigEndian>(timing.seconds(p))?;
+    }
+    Ok(())
 }
 
 /// A frame's coordinates as f32 in byte order `B`, into one buffer and one write.

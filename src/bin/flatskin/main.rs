@@ -39,7 +39,8 @@ enum Command {
     Eval {
         /// Reference: a clip folder, or a .pc2/.mdd file or OBJ sequence (see --rest).
         reference: PathBuf,
-        /// Decoded frames: .pc2, .mdd or OBJ sequence, same vertex order as the reference.
+        /// Decoded frames: a .fsk (decoded here), or .pc2, .mdd or an OBJ sequence, in the
+        /// reference's vertex order.
         decoded: PathBuf,
         /// Rest mesh of the reference (its bounding-box diagonal normalises the errors).
         #[arg(long)]
@@ -98,13 +99,24 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
-    /// Decode a .fsk file (or - for standard input) to .pc2, .mdd or an OBJ sequence.
+    /// Decode a .fsk file (or - for standard input) to .pc2, .mdd or an OBJ sequence (or -
+    /// for standard output).
     Decode {
         /// The .fsk file, or - to read standard input.
         input: PathBuf,
-        /// Output: .pc2, .mdd, an OBJ sequence pattern with %d, or a folder.
+        /// Output: .pc2, .mdd, an OBJ sequence pattern with %d, a folder, or - to write PC2 (or
+        /// MDD, with --format) to standard output.
         #[arg(short, long)]
         output: PathBuf,
+        /// The format written to standard output (`-o -`): pc2 or mdd [default: pc2].
+        #[arg(long, value_enum)]
+        format: Option<StreamFormat>,
+        /// Print one JSON object (on stdout; not with `-o -`) instead of the text summary.
+        #[arg(long)]
+        json: bool,
+        /// No messages but errors.
+        #[arg(long, short)]
+        quiet: bool,
         /// Only frames A to B-1 (a half-open range A..B, as Rust writes it; A.. or ..B), found
         /// by seeking.
         #[arg(long, value_parser = parse_range)]
@@ -125,8 +137,8 @@ enum Command {
         /// Output folder.
         #[arg(short, long)]
         output: PathBuf,
-        /// Handle counts to fit.
-        #[arg(long, value_delimiter = ',', default_values_t = flatskin::rd::Sweep::default().handles)]
+        /// Handle counts to fit, comma-separated.
+        #[arg(long, short = 'H', value_delimiter = ',', default_values_t = flatskin::rd::Sweep::default().handles)]
         handles: Vec<usize>,
         /// Influences per vertex of the closed-loop rigs.
         #[arg(long, value_delimiter = ',', default_values_t = flatskin::rd::Sweep::default().influences)]
@@ -144,6 +156,12 @@ enum Command {
         /// The .glb (binary) or .gltf (JSON, buffer embedded) file to write.
         #[arg(short, long)]
         output: PathBuf,
+        /// Print one JSON object (on stdout) instead of the text summary.
+        #[arg(long)]
+        json: bool,
+        /// No messages but errors.
+        #[arg(long, short)]
+        quiet: bool,
     },
     /// Convert between .pc2, .mdd and OBJ sequences (chosen by the output's name).
     Convert {
@@ -152,7 +170,56 @@ enum Command {
         /// Output: .pc2, .mdd, an OBJ sequence pattern with %d (frame_%04d.obj) or a folder.
         #[arg(short, long)]
         output: PathBuf,
+        /// Print one JSON object (on stdout) instead of the text summary.
+        #[arg(long)]
+        json: bool,
+        /// No messages but errors.
+        #[arg(long, short)]
+        quiet: bool,
     },
+}
+
+/// What `decode -o -` writes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum StreamFormat {
+    /// Point Cache 2.
+    Pc2,
+    /// MDD.
+    Mdd,
+}
+
+/// How a command reports: text on stderr, one JSON object on stdout, or nothing but errors.
+#[derive(Clone, Copy, Debug)]
+struct Report {
+    json: bool,
+    quiet: bool,
+}
+
+impl Report {
+    /// Says `text` on stderr unless quiet or JSON.
+    fn say(self, text: impl std::fmt::Display) {
+        if !self.quiet && !self.json {
+            eprintln!("{text}");
+        }
+    }
+
+    /// Prints `value` on stdout when JSON was asked for.
+    fn json(self, value: serde_json::Value) {
+        if self.json {
+            println!("{value}");
+        }
+    }
+}
+
+/// Opens an input file, with the library's wording for what the system refused ("not
+/// found", ...).
+fn open_input(path: &Path) -> Result<std::fs::File> {
+    std::fs::File::open(path).map_err(|error| {
+        anyhow::Error::new(formats::FormatError::Io {
+            path: path.to_path_buf(),
+            error,
+        })
+    })
 }
 
 /// Parameters of the fit.
@@ -285,7 +352,7 @@ impl FitArgs {
 #[derive(Args)]
 struct CodingArgs {
     /// Store everything as 32-bit floats (dense weights; the paper's convention).
-    #[arg(long, conflicts_with_all = ["target_erms", "target_bpfv"])]
+    #[arg(long, conflicts_with_all = ["target_erms", "target_bpfv", "weight_bits", "rest_bits", "matrix_bits", "open_loop"])]
     lossless: bool,
     /// Weight precision in bits, 1..=24 (weights are multiples of 2^-bits and sum exactly to
     /// one; past 16 bits the file needs a 1.3 decoder) [default: automatic: the coarsest of
@@ -356,15 +423,17 @@ impl CodingArgs {
 /// Where the animation comes from.
 #[derive(Args)]
 struct InputArgs {
-    /// Clip folder (mesh.obj + frames.pc2, frames.mdd or frames/), or a .pc2, .mdd or .abc
-    /// file, a .gltf or .glb, or an OBJ sequence (folder, glob or %d pattern).
+    /// Clip folder (mesh.obj + frames.pc2, frames.mdd or frames/), or a .pc2, .mdd, .abc,
+    /// .gltf, .glb, .usd, .usda or .usdc file, or an OBJ sequence (folder, glob or %d
+    /// pattern).
     input: Option<PathBuf>,
     /// Rest mesh (OBJ); without one, the first frame is the rest pose.
     #[arg(long)]
     rest: Option<PathBuf>,
-    /// Frames (.pc2, .mdd, .abc, .gltf, .glb or OBJ sequence), instead of INPUT.
-    #[arg(long, conflicts_with = "input")]
-    frames: Option<PathBuf>,
+    /// Frames file (.pc2, .mdd, .abc, .gltf, .glb, .usd, .usda, .usdc or an OBJ sequence),
+    /// instead of INPUT (with --rest for its rest mesh).
+    #[arg(long, conflicts_with = "input", value_name = "FILE")]
+    frames_file: Option<PathBuf>,
     #[command(flatten)]
     read: ReadArgs,
 }
@@ -383,8 +452,8 @@ struct ReadArgs {
     /// coordinates stay as stored.
     #[arg(long, value_enum)]
     up: Option<Up>,
-    /// The mesh to read from an Alembic or glTF file holding several (its name or /path);
-    /// default: the one with the most vertices.
+    /// The mesh to read from an Alembic, USD or glTF file holding several (its name or
+    /// /path); default: every mesh that moves, merged into one.
     #[arg(long)]
     object: Option<String>,
     /// The glTF animation to play: its name or index, or `all` for every one at once (Blender
@@ -431,10 +500,10 @@ impl ReadArgs {
 
 impl InputArgs {
     fn input(&self) -> Result<Input> {
-        match (&self.input, &self.frames) {
+        match (&self.input, &self.frames_file) {
             (Some(p), None) | (None, Some(p)) => Ok(Input::from_path(p, self.rest.as_deref())),
-            (None, None) => bail!("no input: give a clip folder, a frames file, or --frames"),
-            (Some(_), Some(_)) => bail!("give either INPUT or --frames, not both"),
+            (None, None) => bail!("no input: give a clip folder, a frames file, or --frames-file"),
+            (Some(_), Some(_)) => bail!("give either INPUT or --frames-file, not both"),
         }
     }
 
@@ -459,19 +528,24 @@ impl InputArgs {
     fn name(&self) -> String {
         self.input
             .as_ref()
-            .or(self.frames.as_ref())
+            .or(self.frames_file.as_ref())
             .map_or_else(String::new, |p| p.display().to_string())
     }
 }
 
 fn load(input: &Input, read: &ReadArgs) -> Result<formats::LoadedAnimation> {
-    let mut options = read.options();
-    options.frames = frame_storage(input, read);
-    let loaded = formats::load_animation(input, &options)?;
+    let loaded = load_quietly(input, read)?;
     for note in &loaded.notes {
         eprintln!("note: {note}");
     }
     Ok(loaded)
+}
+
+/// [`load`] without printing the reader's notes (`--quiet`, `--json`).
+fn load_quietly(input: &Input, read: &ReadArgs) -> Result<formats::LoadedAnimation> {
+    let mut options = read.options();
+    options.frames = frame_storage(input, read);
+    Ok(formats::load_animation(input, &options)?)
 }
 
 /// Where to keep the frames: mapped when an encode of them (about
@@ -534,6 +608,22 @@ fn is_fsk(path: &Path) -> bool {
             .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic))
             .is_ok()
         && magic == flatskin::player::header::SIGNATURE
+}
+
+/// Every frame of a `.fsk` file, decoded: N and the positions (P x N).
+fn decode_all(path: &Path) -> Result<(usize, Vec<[f32; 3]>)> {
+    let file = open_input(path)?;
+    let name = || path.display().to_string();
+    let mut d =
+        flatskin::Decoder::with_limits(std::io::BufReader::new(file), flatskin::Limits::none())
+            .with_context(name)?;
+    let n = d.header().vertices();
+    let mut frame = vec![[0f32; 3]; n];
+    let mut positions = Vec::new();
+    while d.next_frame(&mut frame).with_context(name)?.is_some() {
+        positions.extend_from_slice(&frame);
+    }
+    Ok((n, positions))
 }
 
 /// A file's tracks, meshes, attributes, materials and images, for `info`.
@@ -656,7 +746,7 @@ fn print_asset(a: &serde_json::Value) {
 fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
     use flatskin::player::{chunk, header};
     let name = || format!("{}: not a readable .fsk file", path.display());
-    let file = std::fs::File::open(path).with_context(|| format!("{}", path.display()))?;
+    let file = open_input(path)?;
     let bytes = file.metadata().map(|m| m.len()).unwrap_or(0);
     let mut reader = std::io::BufReader::new(file);
     let mut offset = 0;
@@ -787,7 +877,7 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
 /// layer), to its end: its asset, and whether every rule held, the end-of-file ones included.
 /// An error in the static part is this function's error; one after it is the second value.
 fn check_fsk(path: &Path) -> Result<(flatskin::player::Asset, Result<(), flatskin::DecodeError>)> {
-    let file = std::fs::File::open(path).with_context(|| format!("{}", path.display()))?;
+    let file = open_input(path)?;
     let reader = std::io::BufReader::new(file);
     let mut d = flatskin::Decoder::with_limits(reader, flatskin::Limits::none())
         .with_context(|| format!("{}: not a readable .fsk file", path.display()))?;
@@ -867,22 +957,32 @@ fn eval(
 ) -> Result<()> {
     let options = read.options();
     let a = load(&Input::from_path(reference, rest), read)?.animation;
-    let d = formats::read_cache(decoded, &options)?;
-    for note in &d.notes {
-        eprintln!("note: {note}");
-    }
-    if d.cache.vertices != a.vertices() || d.cache.frames() != a.frames() {
+    // A .fsk is decoded here (and its size gives bpfv unless told otherwise).
+    let fsk = decoded
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("fsk"))
+        || is_fsk(decoded);
+    let (vertices, positions) = if fsk {
+        decode_all(decoded)?
+    } else {
+        let d = formats::read_cache(decoded, &options)?;
+        for note in &d.notes {
+            eprintln!("note: {note}");
+        }
+        (d.cache.vertices, d.cache.positions)
+    };
+    let frames = positions.len() / vertices.max(1);
+    if vertices != a.vertices() || frames != a.frames() {
         bail!(
-            "{}: {} vertices x {} frames, but the reference {} has {} x {}",
+            "{}: {vertices} vertices x {frames} frames, but the reference {} has {} x {}",
             decoded.display(),
-            d.cache.vertices,
-            d.cache.frames(),
             reference.display(),
             a.vertices(),
             a.frames()
         );
     }
-    let r = metrics::compare(&a, &d.cache.positions)?;
+    let r = metrics::compare(&a, &positions)?;
+    let file = file.or(fsk.then_some(decoded));
     let bytes = match (bytes, file) {
         (Some(b), _) => Some(b),
         (None, Some(f)) => Some(
@@ -922,15 +1022,19 @@ fn eval(
     Ok(())
 }
 
-fn convert(args: &InputArgs, output: &Path) -> Result<()> {
+fn convert(args: &InputArgs, output: &Path, report: Report) -> Result<()> {
     let inputs = args.check_output(output, Writes::Frames)?;
-    let a = args.load()?;
+    let a = if report.quiet || report.json {
+        load_quietly(&args.input()?, &args.read)?.animation
+    } else {
+        args.load()?
+    };
     output::refuse_inputs(
         &output::files_written(output, a.frames(), &a.timing)?,
         &inputs,
     )?;
     let written = formats::write_cache(output, &a.to_cache(), &a.triangles)?;
-    eprintln!(
+    report.say(format_args!(
         "wrote {} frames of {} vertices to {}{}",
         a.frames(),
         a.vertices(),
@@ -940,6 +1044,10 @@ fn convert(args: &InputArgs, output: &Path) -> Result<()> {
         } else {
             String::new()
         }
+    ));
+    report.json(
+        json!({"input": args.name(), "output": output.display().to_string(),
+        "vertices": a.vertices(), "frames": a.frames(), "files": written.len()}),
     );
     Ok(())
 }
@@ -1059,6 +1167,16 @@ fn fit_loaded(
     let (bar, mut callback) = fit_progress(quiet, trace);
     let fitted = flatskin::fit::fit_with_progress(a, &args.params(), &mut callback)?;
     bar.finish_and_clear();
+    let (got, asked) = (fitted.report.handles, fitted.report.handles_requested);
+    if got < asked && !quiet {
+        eprintln!(
+            "note: {} asked, {} fitted: the clip's motion supports no more (its one-ring \
+             motions span a flat of {} dimensions, or every frame is the same)",
+            plural(asked, "handle"),
+            got,
+            got.saturating_sub(1)
+        );
+    }
     Ok(fitted)
 }
 
@@ -1100,12 +1218,6 @@ fn fit(
         });
         println!("{v}");
     } else {
-        if h < rep.handles_requested {
-            eprintln!(
-                "note: the data supports only {h} handles ({} requested)",
-                rep.handles_requested
-            );
-        }
         eprintln!(
             "fitted {} to {n} vertices x {p} frames in {seconds:.2} s ({} iterations, {} accelerated)",
             plural(h, "handle"),
@@ -1489,11 +1601,20 @@ fn parse_range(s: &str) -> std::result::Result<FrameRange, String> {
         }
     };
     let (start, end) = (number(a)?.unwrap_or(0), number(b)?);
-    if end.is_some_and(|e| e <= start) {
-        return Err(format!(
-            "{s:?} is empty: the end is exclusive, so write {start}..{}",
-            start + 1
-        ));
+    match end {
+        Some(e) if e < start => {
+            return Err(format!(
+                "{s:?} runs backwards: write the first frame first ({e}..{start}), the end \
+                 exclusive"
+            ));
+        }
+        Some(e) if e == start => {
+            return Err(format!(
+                "{s:?} is empty: the end is exclusive, so frame {start} alone is {start}..{}",
+                start + 1
+            ));
+        }
+        _ => {}
     }
     Ok(FrameRange { start, end })
 }
@@ -1547,7 +1668,7 @@ fn decode_frames<R: std::io::Read>(
     Ok(())
 }
 
-fn export(input: &Path, output: &Path) -> Result<()> {
+fn export(input: &Path, output: &Path, report_to: Report) -> Result<()> {
     output::check(output, Writes::Gltf, &[input.to_path_buf()])?;
     let packing = if output
         .extension()
@@ -1558,27 +1679,28 @@ fn export(input: &Path, output: &Path) -> Result<()> {
         flatskin::gltf::Packing::Glb
     };
     let name = input.display().to_string();
-    let file = std::fs::File::open(input).with_context(|| name.clone())?;
+    let file = open_input(input)?;
     let (bytes, report) = flatskin::gltf::export(std::io::BufReader::new(file), packing)
         .with_context(|| name.clone())?;
     formats::write_file(output, |w| std::io::Write::write_all(w, &bytes))?;
-    eprintln!(
-        "wrote {}: {} handles ({} joints: {} rigid or similarity, {} affine as two-node chains), {} influences per vertex, {} keys in {} animation{} ({}), {} bytes",
+    report_to.say(format_args!(
+        "wrote {}: {} ({} joints: {} rigid or similarity, {} affine as two-node chains), {} influences per vertex, {} keys in {} ({}), {} bytes",
         output.display(),
-        report.handles,
+        plural(report.handles, "handle"),
         report.joints,
         report.single_joints,
         report.chains,
         report.influence_slots,
         report.frames,
-        report.animations.len(),
-        if report.animations.len() == 1 {
-            ""
-        } else {
-            "s"
-        },
+        plural(report.animations.len(), "animation"),
         report.animations.join(", "),
         bytes.len()
+    ));
+    report_to.json(
+        json!({"input": name, "output": output.display().to_string(),
+        "handles": report.handles, "joints": report.joints, "chains": report.chains,
+        "influences": report.influence_slots, "keys": report.frames,
+        "animations": report.animations, "bytes": bytes.len()}),
     );
     Ok(())
 }
@@ -1631,6 +1753,8 @@ fn decode(
     output: &Path,
     range: Option<FrameRange>,
     track: Option<&str>,
+    format: Option<StreamFormat>,
+    report: Report,
 ) -> Result<()> {
     let name = input.display().to_string();
     let stdin = input == Path::new("-");
@@ -1639,7 +1763,20 @@ fn decode(
     } else {
         vec![input.to_path_buf()]
     };
-    output::check(output, Writes::Frames, &inputs)?;
+    let stdout = output == Path::new("-");
+    match (stdout, format) {
+        (true, _) if report.json => bail!("--json prints on standard output: not with -o -"),
+        (false, Some(_)) => bail!(
+            "--format is for -o - (standard output); a file's name says its format (.pc2, .mdd)"
+        ),
+        (false, None) => output::check(output, Writes::Frames, &inputs)?,
+        (true, _) => {}
+    }
+    let sink = Sink {
+        output,
+        stream: stdout.then(|| format.unwrap_or(StreamFormat::Pc2)),
+        report,
+    };
     // The encoder's own files can be large: no limit beyond the format's.
     let limits = flatskin::Limits::none();
     let range = range.unwrap_or(FrameRange {
@@ -1650,9 +1787,9 @@ fn decode(
         let reader = std::io::BufReader::new(std::io::stdin().lock());
         let mut d = flatskin::Decoder::with_limits(reader, limits).with_context(|| name.clone())?;
         let (range, timing) = track_span(&d, track, range, &name)?;
-        write_decoded(&mut d, Ok(()), range, timing, &name, output, &inputs)
+        write_decoded(&mut d, Ok(()), range, timing, &name, &sink, &inputs)
     } else {
-        let file = std::fs::File::open(input).with_context(|| name.clone())?;
+        let file = open_input(input)?;
         let reader = std::io::BufReader::new(file);
         let mut d = flatskin::Decoder::with_limits(reader, limits).with_context(|| name.clone())?;
         let (range, timing) = track_span(&d, track, range, &name)?;
@@ -1663,8 +1800,15 @@ fn decode(
         } else {
             Ok(())
         };
-        write_decoded(&mut d, seeked, range, timing, &name, output, &inputs)
+        write_decoded(&mut d, seeked, range, timing, &name, &sink, &inputs)
     }
+}
+
+/// Where `decode` writes: a file or sequence, or standard output in a stream format.
+struct Sink<'a> {
+    output: &'a Path,
+    stream: Option<StreamFormat>,
+    report: Report,
 }
 
 /// Decodes the frames `range` asks for from `d` (already sought to its start, with
@@ -1677,9 +1821,10 @@ fn write_decoded<R: std::io::Read>(
     range: FrameRange,
     timing: Option<flatskin::Timing>,
     name: &str,
-    output: &Path,
+    sink: &Sink,
     inputs: &[PathBuf],
 ) -> Result<()> {
+    let output = sink.output;
     let (header, triangles) = (d.header().clone(), d.triangles().map(<[_]>::to_vec));
     let (from, to) = frame_span(&header, range, name)?;
     let timing = timing.unwrap_or_else(|| {
@@ -1687,15 +1832,27 @@ fn write_decoded<R: std::io::Read>(
         timing.start_frame = timing.frame_number(from) as f32;
         timing
     });
-    output::refuse_inputs(&output::files_written(output, to - from, &timing)?, inputs)?;
     let n = header.vertices();
-    let mut writer = formats::CacheWriter::create(
-        output,
-        n,
-        to - from,
-        &timing,
-        triangles.as_deref().unwrap_or(&[]),
-    )?;
+    let mut writer = match sink.stream {
+        Some(format) => formats::CacheWriter::to_stream(
+            Box::new(std::io::BufWriter::new(std::io::stdout().lock())),
+            Path::new("standard output"),
+            format == StreamFormat::Mdd,
+            n,
+            to - from,
+            &timing,
+        )?,
+        None => {
+            output::refuse_inputs(&output::files_written(output, to - from, &timing)?, inputs)?;
+            formats::CacheWriter::create(
+                output,
+                n,
+                to - from,
+                &timing,
+                triangles.as_deref().unwrap_or(&[]),
+            )?
+        }
+    };
     let stopped = match seeked {
         Ok(()) => decode_frames(d, from, to, |frame| writer.write_frame(frame)).err(),
         Err(e) => Some(Stopped::Decoding(e)),
@@ -1706,11 +1863,17 @@ fn write_decoded<R: std::io::Read>(
     }
     if frames > 0 {
         writer.finish()?;
-        eprintln!(
-            "wrote {frames} frames ({from}..{}) of {n} vertices to {}",
-            from + frames,
-            output.display()
-        );
+        let shown = match sink.stream {
+            Some(_) => "standard output".to_string(),
+            None => output.display().to_string(),
+        };
+        sink.report.say(format_args!(
+            "wrote {frames} frames ({from}..{}) of {n} vertices to {shown}",
+            from + frames
+        ));
+        sink.report
+            .json(json!({"input": name, "output": shown, "vertices": n,
+            "first_frame": from, "frames": frames, "complete": stopped.is_none()}));
     }
     match stopped {
         Some(Stopped::Decoding(e)) if frames == to - from => {
@@ -1758,7 +1921,11 @@ fn rd(
     quiet: bool,
 ) -> Result<()> {
     use std::io::Write;
-    std::fs::create_dir_all(output).with_context(|| format!("{}", output.display()))?;
+    output::check_folder(output)?;
+    std::fs::create_dir_all(output).map_err(|error| formats::FormatError::Io {
+        path: output.to_path_buf(),
+        error,
+    })?;
     let csv_path = output.join("rd.csv");
     let mut csv =
         std::fs::File::create(&csv_path).with_context(|| format!("{}", csv_path.display()))?;
@@ -1834,8 +2001,32 @@ fn run(cli: Cli) -> Result<()> {
             read,
             *json,
         ),
-        Command::Convert { input, output } => convert(input, output),
-        Command::Export { input, output } => export(input, output),
+        Command::Convert {
+            input,
+            output,
+            json,
+            quiet,
+        } => convert(
+            input,
+            output,
+            Report {
+                json: *json,
+                quiet: *quiet,
+            },
+        ),
+        Command::Export {
+            input,
+            output,
+            json,
+            quiet,
+        } => export(
+            input,
+            output,
+            Report {
+                json: *json,
+                quiet: *quiet,
+            },
+        ),
         Command::Encode {
             input,
             output,
@@ -1858,7 +2049,20 @@ fn run(cli: Cli) -> Result<()> {
             output,
             frames,
             track,
-        } => decode(input, output, *frames, track.as_deref()),
+            format,
+            json,
+            quiet,
+        } => decode(
+            input,
+            output,
+            *frames,
+            track.as_deref(),
+            *format,
+            Report {
+                json: *json,
+                quiet: *quiet,
+            },
+        ),
         Command::Rd {
             inputs,
             output,
@@ -1879,6 +2083,13 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn main() -> ExitCode {
+    // Rust ignores SIGPIPE, so a write to a closed pipe is an error, and println! panics on it:
+    // restore the default, which ends the program quietly as every Unix tool does.
+    #[cfg(unix)]
+    // SAFETY: called first, before any thread starts; SIG_DFL is a valid handler.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -126,6 +126,15 @@ pub fn check(output: &Path, writes: Writes, inputs: &[PathBuf]) -> Result<()> {
     if !folder.is_dir() {
         bail!("{shown}: the folder {} does not exist", folder.display());
     }
+    writable(folder).map_err(|e| {
+        let why = match e.kind() {
+            std::io::ErrorKind::PermissionDenied => "permission denied".to_string(),
+            // /proc and the like: the folder exists, but no file can be made in it.
+            std::io::ErrorKind::NotFound => "no files can be created there".to_string(),
+            _ => e.to_string(),
+        };
+        anyhow::anyhow!("{shown}: cannot write in {}: {why}", folder.display())
+    })?;
     if sequence && formats::sequence::is_printf_pattern(&s) {
         // A pattern's own folder may be created, but not over a file.
         if let Some(parent) = output.parent().filter(|p| p.exists() && !p.is_dir()) {
@@ -134,6 +143,33 @@ pub fn check(output: &Path, writes: Writes, inputs: &[PathBuf]) -> Result<()> {
     }
     if !sequence {
         refuse_inputs(&[output.to_path_buf()], inputs)?;
+    }
+    Ok(())
+}
+
+/// Whether a file can be created in `folder`, by creating (and removing) an empty one: the
+/// writers write a temporary file beside the output and rename it, so this is what they need.
+fn writable(folder: &Path) -> std::io::Result<()> {
+    let probe = folder.join(format!(".flatskin-probe-{}", std::process::id()));
+    std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&probe)?;
+    std::fs::remove_file(&probe)
+}
+
+/// Checks a folder a command creates (or fills): it is not a file, and its parent exists.
+pub fn check_folder(output: &Path) -> Result<()> {
+    let shown = output.display();
+    if output.exists() && !output.is_dir() {
+        bail!("{shown}: exists and is not a folder; name a folder to write into");
+    }
+    let parent = output
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    if !parent.is_dir() {
+        bail!("{shown}: the folder {} does not exist", parent.display());
     }
     Ok(())
 }
