@@ -353,8 +353,16 @@ fn single_handle(
     let erms = rig_erms(&rig, animation)?;
     Ok(Fitted {
         rig,
-        report: FitReport {
-            handles_requested: params.handles,
+        report: FitReport::one_handle(params.handles, erms, clock.elapsed().as_secs_f64()),
+    })
+}
+
+impl FitReport {
+    /// The report of a one-handle rig made without iterating (a closed form): its error and
+    /// the seconds it took.
+    fn one_handle(handles_requested: usize, erms: f64, seconds: f64) -> FitReport {
+        FitReport {
+            handles_requested,
             handles: 1,
             pca_vertices: (0, 0),
             iterations: 0,
@@ -364,9 +372,9 @@ fn single_handle(
             simplex_volume_ratio: 1.0,
             simplex_iterations: 0,
             simplex_outside: 0,
-            seconds: [0.0, 0.0, clock.elapsed().as_secs_f64(), 0.0],
-        },
-    })
+            seconds: [0.0, 0.0, seconds, 0.0],
+        }
+    }
 }
 
 /// The dense fit: flat intersection, then the minimum-volume simplex.
@@ -669,19 +677,7 @@ fn static_clip(animation: &Animation, params: &FitParams) -> Option<Fitted> {
     .ok()?;
     Some(Fitted {
         rig,
-        report: FitReport {
-            handles_requested: params.handles,
-            handles: 1,
-            pca_vertices: (0, 0),
-            iterations: 0,
-            accelerated_steps: 0,
-            erms_flat: 0.0,
-            erms: 0.0,
-            simplex_volume_ratio: 1.0,
-            simplex_iterations: 0,
-            simplex_outside: 0,
-            seconds: [0.0; 4],
-        },
+        report: FitReport::one_handle(params.handles, 0.0, 0.0),
     })
 }
 
