@@ -9,16 +9,23 @@ export RUSTC_BOOTSTRAP=1
 cargo fuzz build -O
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
+failed=()
 for t in $(cargo fuzz list); do
   mkdir -p "$work/$t"
   echo "== fuzz $t (${secs} s)"
+  status=0
   cargo fuzz run -O "$t" "$work/$t" "corpus/$t" -- \
     -max_total_time="$secs" -rss_limit_mb=2048 -malloc_limit_mb=1024 -timeout=20 \
-    -artifact_prefix="$work/" -print_final_stats=1 2>&1 |
-    grep -E '^(stat::number_of_executed_units|==[0-9]+==|SUMMARY|thread .* panicked)' || true
-  # cargo fuzz exits non-zero on a crash; pipefail would hide it behind grep: check again.
-  if ls "$work"/crash-* "$work"/oom-* "$work"/timeout-* >/dev/null 2>&1; then
-    echo "fuzz target $t failed: see the artifact above (rerun: cargo fuzz run -O $t)" >&2
-    exit 1
+    -artifact_prefix="$work/$t-" -print_final_stats=1 > "$work/$t.log" 2>&1 || status=$?
+  grep -E '^(stat::number_of_executed_units|SUMMARY)' "$work/$t.log" || true
+  if [ "$status" -ne 0 ]; then
+    # The panic or sanitizer report, and the input that caused it.
+    grep -E -A3 "panicked|ERROR: libFuzzer|ERROR: AddressSanitizer|Test unit written|Base64" \
+      "$work/$t.log" | head -40 >&2
+    failed+=("$t")
   fi
 done
+if [ "${#failed[@]}" -ne 0 ]; then
+  echo "fuzz targets failed: ${failed[*]} (rerun one: cargo fuzz run -O TARGET)" >&2
+  exit 1
+fi

@@ -370,7 +370,7 @@ pub fn prepare(
         let frames = Frames::Streamed(animation);
         let span = RestSpan::of(&rest_c);
         transforms = fit_handles(kind, &rest_c, &sparse, animation, frames, h, &transforms);
-        complete_handles_f64(&rest_c, &mut transforms);
+        complete_handles_f64(&rest_c, &sparse, h, &mut transforms);
         for _ in 0..SPARSE_ROUNDS {
             (sparse, rest_c) = weights_and_rest(
                 frames,
@@ -386,7 +386,7 @@ pub fn prepare(
                 }
             }
             transforms = fit_handles(kind, &rest_c, &sparse, animation, frames, h, &transforms);
-            complete_handles_f64(&rest_c, &mut transforms);
+            complete_handles_f64(&rest_c, &sparse, h, &mut transforms);
         }
     }
 
@@ -395,7 +395,7 @@ pub fn prepare(
         influences,
         closed_loop,
         kind,
-        diagonal: bounds.diagonal().max(f64::MIN_POSITIVE),
+        diagonal: scale_of(bounds.diagonal(), animation),
         rest: rest_c,
         sparse,
         transforms,
@@ -447,7 +447,7 @@ pub fn quantise_prepared(
             h,
             &transforms,
         );
-        complete_handles_f64(&rest_hat, &mut transforms);
+        complete_handles_f64(&rest_hat, &rounded, h, &mut transforms);
     }
     // 6. Matrices.
     let diagonal = prepared.diagonal;
@@ -496,6 +496,18 @@ pub fn quantise_prepared(
         weights,
         QuantisedMatrices::new(steps, q)?,
     )?)
+}
+
+/// The length the matrices' steps are fractions of: the rest pose's diagonal `d`, or, for a
+/// rest pose that is one point (`d = 0`, where a step of `0 / 2^bits` could code nothing), the
+/// diagonal of the frames' box, or 1 when every frame is that point too. (Found by the
+/// `roundtrip` fuzz target: eleven vertices at the origin failed to encode.)
+fn scale_of(diagonal: f64, animation: &Animation) -> f64 {
+    if diagonal > 0.0 {
+        return diagonal;
+    }
+    let frames = animation.frame_bounds().diagonal();
+    if frames > 0.0 { frames } else { 1.0 }
 }
 
 /// The rest pose on a grid of `2^bits` steps across its largest extent, from its box's corner.

@@ -129,9 +129,10 @@ impl Rig {
         })
     }
 
-    /// The rest pose and the handle matrices, to change in place (kept finite by the caller).
-    pub(crate) fn rest_and_transforms_mut(&mut self) -> (&mut [[f32; 3]], &mut [Affine]) {
-        (&mut self.rest, &mut self.transforms)
+    /// The rest pose and the weights, and the handle matrices to change in place (kept
+    /// finite by the caller).
+    pub(crate) fn parts_mut(&mut self) -> (&[[f32; 3]], &[f32], &mut [Affine]) {
+        (&self.rest, &self.weights, &mut self.transforms)
     }
 
     /// The same rig, declaring that its handles are of kind `kind` (the fit that made it kept

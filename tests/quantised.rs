@@ -465,3 +465,44 @@ fn automatic_precision_stops_at_the_visible_floor() {
         kept.settings
     );
 }
+
+/// Found by the `roundtrip` fuzz target: a clip whose vertices are all one point (here the
+/// origin, then moving together) gave the quantised matrices a step of 0 and failed to
+/// encode. It encodes, and decodes to its frames.
+#[test]
+fn a_clip_that_is_one_point_encodes_quantised() {
+    for motion in [0.0f32, 0.5] {
+        let n = 11;
+        let mesh = flatskin::Mesh {
+            positions: vec![[0.0; 3]; n],
+            triangles: (1..n as u32 - 1).map(|i| [0, i, i + 1]).collect(),
+        };
+        let positions: Vec<[f32; 3]> = (0..2)
+            .flat_map(|p| std::iter::repeat_n([motion * p as f32, 0.0, 0.0], n))
+            .collect();
+        let cache = flatskin::Cache {
+            vertices: n,
+            positions: positions.clone(),
+            timing: flatskin::Timing::default(),
+        };
+        let a = flatskin::Animation::new(mesh, cache).unwrap();
+        let params = flatskin::FitParams {
+            handles: 1,
+            ..Default::default()
+        };
+        let rig = flatskin::fit(&a, &params).unwrap();
+        for closed in [true, false] {
+            let coding = rate::Coding::Quantised(rate::rung(1, 1, closed));
+            let m = rate::encode_and_measure(&rig, &a, &coding, &EncodeOptions::default())
+                .unwrap_or_else(|e| panic!("motion {motion}, closed loop {closed}: {e}"));
+            let mut d = Decoder::new(Cursor::new(&m.bytes)).unwrap();
+            let mut frame = vec![[0f32; 3]; n];
+            for p in 0..2 {
+                d.next_frame(&mut frame).unwrap();
+                for v in &frame {
+                    assert!((v[0] - motion * p as f32).abs() < 1e-3, "{v:?}");
+                }
+            }
+        }
+    }
+}

@@ -112,67 +112,91 @@ impl RestSpan {
 /// directions, without moving the image of any rest position. Nothing in the data fixes
 /// `A v` for a direction `v` the rest pose does not span, and the fit leaves it at zero: the
 /// handle is singular, and a renderer's normals (the inverse transpose) are NaN. With `u_k`
-/// the spanned directions and `a_k = A u_k` their images:
+/// the spanned directions:
 ///
-/// - a sheet (`u_1, u_2`; normal `v = u_1 x u_2`): `A v = n / sqrt|n|`, `n = a_1 x a_2`, so
-///   `det A = |n|^(3/2) > 0` and the normal scales as the sheet's area elements do;
+/// - a sheet (`u_1, u_2`; normal `v`, oriented as `u_1 x u_2`): what a renderer draws at a
+///   vertex is its blended matrix `B = sum_j w_j A_j`, whose inverse transpose sends the
+///   rest normal `v` to `(b_1 x b_2) / det B` (`b_k = B u_k`): the right direction whatever
+///   `B v` is, but flipped where `det B = (b_1 x b_2) . B v < 0`. So the handles' normal
+///   columns `X_j = A_j v` are fitted, frame by frame, so that every vertex's blended column
+///   comes near `n / sqrt|n|` for its own `n = b_1 x b_2`: `det B = |n|^(3/2) > 0`, and the
+///   normal scales as the sheet's area elements do. That is the least-squares problem
+///   `(W^T W + lambda I) X = W^T T + lambda X_0` (`W` the weights, `T` the targets), whose
+///   small `lambda` pulls a handle with little support to its own `a_1 x a_2 /
+///   sqrt|a_1 x a_2|`;
 /// - a line (`u_1`): `A v_1 = |a_1| p`, `A v_2 = |a_1| q`, with `(a_1 / |a_1|, p, q)` a
 ///   right-handed orthonormal frame: `A` is `|a_1|` times a rotation across the line;
 /// - a point: `A = I`.
 ///
 /// The translation then takes up the change at the centroid, `t' = t - (A' - A) c`, so
 /// `A' r + t' = A r + t` for every `r` in the rest pose's span (to round-off, and to [`FLAT`]
-/// times the extent for a pose flat only to that). A handle whose spanned images are
-/// themselves degenerate (a sheet mapped onto a line) is left as it is.
-pub(crate) fn complete_handles(rest: &[[f32; 3]], transforms: &mut [[f32; 12]]) {
+/// times the extent for a pose flat only to that). `weights` are the rig's (`h` handles),
+/// `transforms` its P x h matrices.
+pub(crate) fn complete_handles(
+    rest: &[[f32; 3]],
+    weights: &[f32],
+    h: usize,
+    transforms: &mut [[f32; 12]],
+) {
     let rest: Vec<[f64; 3]> = rest.iter().map(|r| r.map(f64::from)).collect();
     let mut wide: Vec<[f64; 12]> = transforms.iter().map(|t| t.map(f64::from)).collect();
-    if complete_handles_f64(&rest, &mut wide) {
+    if complete_handles_f64(&rest, &DenseRows(weights, h), h, &mut wide) {
         for (t, w) in transforms.iter_mut().zip(&wide) {
             *t = w.map(|x| x as f32);
         }
     }
 }
 
-/// [`complete_handles`] in f64; returns whether the rest pose is degenerate (so that anything
-/// was done). Handles refitted after a completion (the quantiser's closed loop) need it again:
-/// the normal's column stays as it was while the spanned ones move, and can end up nearly in
-/// their plane.
-pub(crate) fn complete_handles_f64(rest: &[[f64; 3]], transforms: &mut [[f64; 12]]) -> bool {
+/// Dense weights (N x h, row-major) read as rows of their non-zero entries.
+struct DenseRows<'a>(&'a [f32], usize);
+
+impl WeightRows for DenseRows<'_> {
+    fn vertices(&self) -> usize {
+        self.0.len() / self.1.max(1)
+    }
+
+    fn row(&self, i: usize) -> impl Iterator<Item = (u32, f64)> + Clone + '_ {
+        let h = self.1;
+        self.0[i * h..(i + 1) * h]
+            .iter()
+            .enumerate()
+            .filter(|(_, w)| **w != 0.0)
+            .map(|(j, &w)| (j as u32, w as f64))
+    }
+}
+
+/// [`complete_handles`] in f64, on sparse or packed weights; returns whether the rest pose is
+/// degenerate (so that anything was done). Handles refitted after a completion (the
+/// quantiser's closed loop) need it again: the normal's column stays as it was while the
+/// spanned ones move, and can end up nearly in their plane.
+pub(crate) fn complete_handles_f64(
+    rest: &[[f64; 3]],
+    weights: &impl WeightRows,
+    h: usize,
+    transforms: &mut [[f64; 12]],
+) -> bool {
     let (c, spanned, missing) = rest_span(rest);
     if missing.is_empty() {
         return false;
     }
     let c = Vector3::from(c);
-    for t in transforms.iter_mut() {
-        let a = Matrix3::from_fn(|r, k| t[4 * r + k]);
-        let images: Vec<Vector3<f64>> = spanned.iter().map(|u| a * u).collect();
-        let columns: Option<Vec<Vector3<f64>>> = match images.as_slice() {
-            [a1, a2] => {
-                let n = a1.cross(a2);
-                // Oriented as u_1 x u_2, so det A > 0 in the basis (u_1, u_2, v).
-                let sign = missing[0].dot(&spanned[0].cross(&spanned[1])).signum();
-                (n.norm() > 0.0).then(|| vec![sign * n / n.norm().sqrt()])
-            }
-            [a1] => {
-                let s = a1.norm();
-                (s > 0.0).then(|| {
-                    let e = a1 / s;
-                    let p = e.cross(&least_aligned(&e)).normalize();
-                    let q = e.cross(&p);
-                    // (u_1, v_1, v_2) right-handed or not: keep det A > 0.
-                    let sign = missing[1].dot(&spanned[0].cross(&missing[0])).signum();
-                    vec![s * p, sign * s * q]
-                })
-            }
-            _ => Some(missing.clone()),
-        };
+    // Each handle's own completion first: the answer for a line or a point, the prior of a
+    // sheet's fit.
+    let mut columns: Vec<Option<Vec<Vector3<f64>>>> = transforms
+        .iter()
+        .map(|t| own_columns(&matrix(t), &spanned, &missing))
+        .collect();
+    if spanned.len() == 2 {
+        sheet_columns(weights, h, &spanned, missing[0], transforms, &mut columns);
+    }
+    for (t, columns) in transforms.iter_mut().zip(&columns) {
         let Some(columns) = columns else {
             continue;
         };
+        let a = matrix(t);
         // A' = A + sum_k (A' v_k - A v_k) v_k^T: unchanged on the spanned directions.
         let mut delta = Matrix3::<f64>::zeros();
-        for (v, image) in missing.iter().zip(&columns) {
+        for (v, image) in missing.iter().zip(columns) {
             delta += (image - a * v) * v.transpose();
         }
         let shift = delta * c;
@@ -184,6 +208,126 @@ pub(crate) fn complete_handles_f64(rest: &[[f64; 3]], transforms: &mut [[f64; 12
         }
     }
     true
+}
+
+/// The linear part of a 3x4 matrix.
+fn matrix(t: &[f64; 12]) -> Matrix3<f64> {
+    Matrix3::from_fn(|r, k| t[4 * r + k])
+}
+
+/// One handle's completion on its own (see [`complete_handles`]): the images of the missing
+/// directions, or `None` when its spanned images are degenerate themselves (a sheet mapped
+/// onto a line), which is left as it is.
+fn own_columns(
+    a: &Matrix3<f64>,
+    spanned: &[Vector3<f64>],
+    missing: &[Vector3<f64>],
+) -> Option<Vec<Vector3<f64>>> {
+    let images: Vec<Vector3<f64>> = spanned.iter().map(|u| a * u).collect();
+    match images.as_slice() {
+        [a1, a2] => {
+            let n = a1.cross(a2);
+            // Oriented as u_1 x u_2, so det A > 0 in the basis (u_1, u_2, v).
+            let sign = missing[0].dot(&spanned[0].cross(&spanned[1])).signum();
+            (n.norm() > 0.0).then(|| vec![sign * n / n.norm().sqrt()])
+        }
+        [a1] => {
+            let s = a1.norm();
+            (s > 0.0).then(|| {
+                let e = a1 / s;
+                let p = e.cross(&least_aligned(&e)).normalize();
+                let q = e.cross(&p);
+                // (u_1, v_1, v_2) right-handed or not: keep det A > 0.
+                let sign = missing[1].dot(&spanned[0].cross(&missing[0])).signum();
+                vec![s * p, sign * s * q]
+            })
+        }
+        _ => Some(missing.to_vec()),
+    }
+}
+
+/// A sheet's normal columns, fitted frame by frame to every vertex's own (see
+/// [`complete_handles`]); `columns` holds each handle's own completion (the prior) and gets
+/// the fit.
+fn sheet_columns(
+    weights: &impl WeightRows,
+    h: usize,
+    spanned: &[Vector3<f64>],
+    v: Vector3<f64>,
+    transforms: &[[f64; 12]],
+    columns: &mut [Option<Vec<Vector3<f64>>>],
+) {
+    let n = weights.vertices();
+    let sign = v.dot(&spanned[0].cross(&spanned[1])).signum();
+    let mut gram = DMatrix::<f64>::zeros(h, h);
+    for i in 0..n {
+        for (j, wj) in weights.row(i) {
+            for (k, wk) in weights.row(i) {
+                gram[(j as usize, k as usize)] += wj * wk;
+            }
+        }
+    }
+    let lambda = 1e-6 * (gram.trace() / h as f64).max(f64::MIN_POSITIVE);
+    for j in 0..h {
+        gram[(j, j)] += lambda;
+    }
+    let Some(chol) = gram.cholesky() else {
+        return;
+    };
+    let solved: Vec<Option<DMatrix<f64>>> = transforms
+        .par_chunks(h)
+        .zip(columns.par_chunks(h))
+        .map(|(frame, prior)| {
+            let images: Vec<[Vector3<f64>; 2]> = frame
+                .iter()
+                .map(|t| {
+                    let a = matrix(t);
+                    [a * spanned[0], a * spanned[1]]
+                })
+                .collect();
+            // Every vertex's own normal column, n / sqrt|n| (None where n = 0).
+            let targets: Vec<Option<Vector3<f64>>> = (0..n)
+                .map(|i| {
+                    let (mut b1, mut b2) = (Vector3::zeros(), Vector3::zeros());
+                    for (j, w) in weights.row(i) {
+                        b1 += w * images[j as usize][0];
+                        b2 += w * images[j as usize][1];
+                    }
+                    let normal = b1.cross(&b2);
+                    let size = normal.norm();
+                    (size > 0.0).then(|| sign * normal / size.sqrt())
+                })
+                .collect();
+            let mut rhs = DMatrix::<f64>::zeros(h, 3);
+            for (i, target) in targets.iter().enumerate() {
+                let Some(target) = target else {
+                    continue;
+                };
+                for (j, w) in weights.row(i) {
+                    for a in 0..3 {
+                        rhs[(j as usize, a)] += w * target[a];
+                    }
+                }
+            }
+            for (j, own) in prior.iter().enumerate() {
+                if let Some(own) = own {
+                    for a in 0..3 {
+                        rhs[(j, a)] += lambda * own[0][a];
+                    }
+                }
+            }
+            let x = chol.solve(&rhs);
+            x.iter().all(|e| e.is_finite()).then_some(x)
+        })
+        .collect();
+    for (f, x) in solved.iter().enumerate() {
+        let Some(x) = x else {
+            continue;
+        };
+        for j in 0..h {
+            columns[f * h + j] = Some(vec![Vector3::new(x[(j, 0)], x[(j, 1)], x[(j, 2)])]);
+        }
+    }
 }
 
 /// The coordinate axis least aligned with `e` (a unit vector): one whose cross product with

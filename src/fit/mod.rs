@@ -316,8 +316,9 @@ pub fn fit_with_progress(
         fit_dense(animation, rest, params, progress)?
     };
     // A flat or linear rest pose leaves the handles singular off its span: complete them.
-    let (rest, transforms) = fitted.rig.rest_and_transforms_mut();
-    handles::complete_handles(rest, transforms);
+    let h = fitted.rig.handles();
+    let (rest, weights, transforms) = fitted.rig.parts_mut();
+    handles::complete_handles(rest, weights, h, transforms);
     Ok(fitted)
 }
 

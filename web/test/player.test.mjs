@@ -48,8 +48,9 @@ async function demo(name, query = '') {
 const bits = (a) => new Uint32Array(Float32Array.from(a).buffer);
 
 /**
- * The share of the demo canvas's pixels that are `kind`: 'mesh' (not the background) or
- * 'orange' (the fox's fur: red above green above blue).
+ * The share of the demo canvas's pixels that are `kind`: 'mesh' (not the background),
+ * 'orange' (the fox's fur: red above green above blue) or 'dark' (mesh in shadow, or drawn
+ * black by NaN normals).
  */
 function canvasShare(page, kind) {
   return page.evaluate((kind) => {
@@ -62,7 +63,9 @@ function canvasShare(page, kind) {
     const d = g.getImageData(0, 0, c.width, c.height).data;
     const is = kind === 'orange'
       ? (r, gr, b) => r > gr + 40 && gr > b + 10
-      : (r, gr, b) => Math.abs(r - 0x1d) + Math.abs(gr - 0x20) + Math.abs(b - 0x26) > 30;
+      : kind === 'dark'
+        ? (r, gr, b) => Math.abs(r - 0x1d) + Math.abs(gr - 0x20) + Math.abs(b - 0x26) > 30 && r + gr + b < 200
+        : (r, gr, b) => Math.abs(r - 0x1d) + Math.abs(gr - 0x20) + Math.abs(b - 0x26) > 30;
     let count = 0;
     for (let k = 0; k < d.length; k += 4) if (is(d[k], d[k + 1], d[k + 2])) count++;
     return count / (d.length / 4);
@@ -106,14 +109,20 @@ for (const name of ['cloth', 'fox4', 'foxf32', 'clothpos', 'foxasset']) {
   });
 }
 
-for (const name of ['fox4', 'clothpos']) {
-  test(`${name}: a screenshot shows the mesh`, async () => {
+// The cloth's rest pose is exactly flat: a rig that left its handles singular there gave every
+// vertex a blended matrix of determinant 0, NaN normals, and a solid black sheet (98 % of its
+// pixels black); handles completed one by one, normals flipped in patches. Lit as its position
+// layer is (normals from the geometry), 0.8 % of either cloth is dark: thin creases.
+for (const name of ['fox4', 'clothpos', 'cloth']) {
+  test(`${name}: a screenshot shows the mesh, lit (no dark patches of NaN or flipped normals)`, async () => {
     const page = await demo(name);
     const frame = Math.min(40, fx.files[name].reference.frames - 1);
     await page.evaluate((p) => window.flatskin.seek(p), frame);
     await page.screenshot({ path: path.join(results, `${name}.png`) });
     const covered = await canvasShare(page, 'mesh');
     assert.ok(covered > 0.02, `only ${(covered * 100).toFixed(2)} % of the canvas shows the mesh`);
+    const dark = await canvasShare(page, 'dark');
+    assert.ok(dark < 0.05 * covered, `${((100 * dark) / covered).toFixed(2)} % of the mesh is dark`);
     await page.close();
   });
 }
