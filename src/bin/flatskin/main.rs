@@ -1164,8 +1164,19 @@ fn fit_loaded(
     quiet: bool,
     trace: bool,
 ) -> Result<flatskin::fit::Fitted> {
+    let params = args.params();
+    if let Some(k) = params.influences
+        && k > params.handles
+        && !quiet
+    {
+        eprintln!(
+            "note: --influences {k} with {}: a vertex has at most {} influences",
+            plural(params.handles, "handle"),
+            params.handles
+        );
+    }
     let (bar, mut callback) = fit_progress(quiet, trace);
-    let fitted = flatskin::fit::fit_with_progress(a, &args.params(), &mut callback)?;
+    let fitted = flatskin::fit::fit_with_progress(a, &params, &mut callback)?;
     bar.finish_and_clear();
     let (got, asked) = (fitted.report.handles, fitted.report.handles_requested);
     if got < asked && !quiet {
