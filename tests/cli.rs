@@ -617,4 +617,9 @@ fn the_command_line_has_one_wording_per_cause_and_no_rough_edges() {
         "-q",
     ]);
     assert!(out.status.success() && out.stderr.is_empty(), "{out:?}");
+    // info -q: no warning (an MDD alone has no faces, which info warns about otherwise).
+    let faceless = dir.path().join("c.mdd");
+    assert!(!flatskin(&["info", s(&faceless)]).stderr.is_empty());
+    let out = flatskin(&["info", s(&faceless), "-q"]);
+    assert!(out.status.success() && out.stderr.is_empty(), "{out:?}");
 }

@@ -34,6 +34,9 @@ enum Command {
         /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
+        /// No notes or warnings on stderr (errors still).
+        #[arg(long, short)]
+        quiet: bool,
     },
     /// Measure the error of a decoded animation against a reference (E_RMS, KG, ...).
     Eval {
@@ -146,6 +149,10 @@ enum Command {
         /// No progress messages.
         #[arg(long, short)]
         quiet: bool,
+        /// Print one JSON object (on stdout: the files written and the point count) instead
+        /// of the text lines.
+        #[arg(long)]
+        json: bool,
     },
     /// Export a .fsk rig as glTF 2.0 (.glb or .gltf): a skinned mesh, its skin and one
     /// animation with a key per frame, for engines and DCC tools. Needs at most 8 influences
@@ -892,14 +899,18 @@ fn check_fsk(path: &Path) -> Result<(flatskin::player::Asset, Result<(), flatski
     Ok((d.asset().clone(), checked))
 }
 
-fn info(args: &InputArgs, as_json: bool) -> Result<()> {
+fn info(args: &InputArgs, as_json: bool, quiet: bool) -> Result<()> {
     // A .fsk by its name (even damaged: its errors then speak of .fsk) or by its signature.
     let named_fsk = |p: &Path| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("fsk"));
     if let Some(p) = args.input.as_deref().filter(|p| named_fsk(p) || is_fsk(p)) {
         return info_fsk(p, as_json);
     }
     let input = args.input()?;
-    let a = load(&input, &args.read)?.animation;
+    let a = if quiet {
+        load_quietly(&input, &args.read)?.animation
+    } else {
+        load(&input, &args.read)?.animation
+    };
     let (n, p) = (a.vertices(), a.frames());
     let rest = a.rest_bounds();
     let all = a.frame_bounds();
@@ -935,7 +946,7 @@ fn info(args: &InputArgs, as_json: bool) -> Result<()> {
         );
         println!("on disk        {disk} bytes");
     }
-    if a.triangles.is_empty() {
+    if a.triangles.is_empty() && !quiet {
         eprintln!(
             "warning: {} has no faces: fit and encode need them (each vertex's neighbours come \
              from its triangles); give a rest mesh with faces with --rest MESH.obj",
@@ -1930,9 +1941,12 @@ fn rd(
     influences: &[usize],
     options: &ReadArgs,
     quiet: bool,
+    as_json: bool,
 ) -> Result<()> {
     use std::io::Write;
     output::check_folder(output)?;
+    let mut svgs = Vec::new();
+    let mut total = 0;
     std::fs::create_dir_all(output).map_err(|error| formats::FormatError::Io {
         path: output.to_path_buf(),
         error,
@@ -1987,14 +2001,24 @@ fn rd(
                 svg_path.display()
             );
         }
+        total += points.len();
+        svgs.push(svg_path.display().to_string());
     }
-    eprintln!("wrote {}", csv_path.display());
+    if as_json {
+        println!(
+            "{}",
+            json!({"csv": csv_path.display().to_string(), "svgs": svgs, "points": total,
+                "seconds": clock.elapsed().as_secs_f64()})
+        );
+    } else {
+        eprintln!("wrote {}", csv_path.display());
+    }
     Ok(())
 }
 
 fn run(cli: Cli) -> Result<()> {
     match &cli.command {
-        Command::Info { input, json } => info(input, *json),
+        Command::Info { input, json, quiet } => info(input, *json, *quiet),
         Command::Eval {
             reference,
             decoded,
@@ -2080,8 +2104,17 @@ fn run(cli: Cli) -> Result<()> {
             handles,
             influences,
             quiet,
+            json,
             read,
-        } => rd(inputs, output, handles, influences, read, *quiet),
+        } => rd(
+            inputs,
+            output,
+            handles,
+            influences,
+            read,
+            *quiet || *json,
+            *json,
+        ),
         Command::Fit {
             input,
             output,
