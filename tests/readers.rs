@@ -663,6 +663,16 @@ fn bytes_in_memory_read_as_the_file_does() {
         let memory = read_cache_bytes(&path, std::fs::read(&path).unwrap(), &options).unwrap();
         assert_eq!(memory.cache.positions, disk.cache.positions, "{name}");
         assert_eq!(memory.asset, disk.asset, "{name}");
+        // Turned to Z up, the rest mesh turns with the frames, as on disk.
+        let turned = ReadOptions {
+            up: Some(UpAxis::Z),
+            ..ReadOptions::default()
+        };
+        let disk = read_cache(&path, &turned).unwrap();
+        let memory = read_cache_bytes(&path, std::fs::read(&path).unwrap(), &turned).unwrap();
+        assert_eq!(memory.cache.positions, disk.cache.positions, "{name}");
+        let rest = |l: &formats::LoadedCache| l.first_mesh.as_ref().map(|m| m.positions.clone());
+        assert_eq!(rest(&memory), rest(&disk), "{name}: the rest mesh");
     }
     let tmp = tempfile::tempdir().unwrap();
     let pc2 = tmp.path().join("c.pc2");

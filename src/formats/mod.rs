@@ -541,13 +541,8 @@ impl CacheKind {
     /// sequence. An existing single `.obj` file is not a cache.
     pub fn of(path: &Path) -> Result<CacheKind, FormatError> {
         let s = path.to_string_lossy();
-        let ext = lowercase_extension(path);
-        match ext.as_deref() {
-            Some("pc2") => Ok(CacheKind::Pc2),
-            Some("mdd") => Ok(CacheKind::Mdd),
-            Some("abc") => Ok(CacheKind::Alembic),
-            Some("gltf" | "glb") => Ok(CacheKind::Gltf),
-            Some("usd" | "usda" | "usdc" | "usdz") => Ok(CacheKind::Usd),
+        match CacheKind::of_file_name(path) {
+            Some(kind) => Ok(kind),
             _ if path.is_dir() || sequence::is_printf_pattern(&s) || sequence::is_glob(&s) => {
                 Ok(CacheKind::ObjSequence)
             }
@@ -561,6 +556,18 @@ impl CacheKind {
                     hint: "expected a .pc2, .mdd, .abc, .gltf, .glb, .usd, .usda or .usdc file, or an OBJ sequence (a folder, a glob or a %d pattern)",
                 },
             )),
+        }
+    }
+
+    /// The kind a single file's name says (its extension), without looking at the disk.
+    fn of_file_name(path: &Path) -> Option<CacheKind> {
+        match lowercase_extension(path).as_deref()? {
+            "pc2" => Some(CacheKind::Pc2),
+            "mdd" => Some(CacheKind::Mdd),
+            "abc" => Some(CacheKind::Alembic),
+            "gltf" | "glb" => Some(CacheKind::Gltf),
+            "usd" | "usda" | "usdc" | "usdz" => Some(CacheKind::Usd),
+            _ => None,
         }
     }
 
@@ -1022,13 +1029,18 @@ impl LoadedCache {
 /// Reads a PC2, MDD, Alembic, glTF or USD file or an OBJ sequence by its name (see
 /// [`CacheKind::of`]), with `options`' axis changes applied.
 pub fn read_cache(path: &Path, options: &ReadOptions) -> Result<LoadedCache, FormatError> {
-    let mut loaded = read_cache_as_stored(path, options)?;
+    let loaded = read_cache_as_stored(path, options)?;
+    Ok(oriented(loaded, path, options))
+}
+
+/// `loaded` with `options`' axis changes applied to its frames and its first mesh.
+fn oriented(mut loaded: LoadedCache, path: &Path, options: &ReadOptions) -> LoadedCache {
     let orientation = Orientation::of(&mut loaded, path, options);
     orientation.apply(&mut loaded.cache.positions);
     if let Some(m) = &mut loaded.first_mesh {
         orientation.apply(&mut m.positions);
     }
-    Ok(loaded)
+    loaded
 }
 
 /// `--animation` is for glTF files only.
@@ -1076,23 +1088,16 @@ pub fn read_cache_bytes(
     bytes: Vec<u8>,
     options: &ReadOptions,
 ) -> Result<LoadedCache, FormatError> {
-    let kind = match lowercase_extension(name).as_deref() {
-        Some("pc2" | "mdd" | "abc" | "gltf" | "glb" | "usd" | "usda" | "usdc") => {
-            CacheKind::of(name)?
-        }
-        _ => {
-            return Err(invalid(
-                name,
-                Problem::UnknownFormat {
-                    hint: "bytes in memory are read by their name's extension: .pc2, .mdd, .abc, .gltf, .glb, .usd, .usda or .usdc",
-                },
-            ));
-        }
+    let Some(kind) = CacheKind::of_file_name(name) else {
+        return Err(invalid(
+            name,
+            Problem::UnknownFormat {
+                hint: "bytes in memory are read by their name's extension: .pc2, .mdd, .abc, .gltf, .glb, .usd, .usda or .usdc",
+            },
+        ));
     };
-    let mut loaded = read_stored(name, kind, Some(bytes), options)?;
-    let orientation = Orientation::of(&mut loaded, name, options);
-    orientation.apply(&mut loaded.cache.positions);
-    Ok(loaded)
+    let loaded = read_stored(name, kind, Some(bytes), options)?;
+    Ok(oriented(loaded, name, options))
 }
 
 fn read_cache_as_stored(path: &Path, options: &ReadOptions) -> Result<LoadedCache, FormatError> {
