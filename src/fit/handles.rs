@@ -49,10 +49,10 @@ impl WeightRows for OneHandle {
 /// direction is taken for none: a sheet flat to f32 round-off spans two directions.
 const FLAT: f64 = 1e-6;
 
-/// The rest pose's centroid `c` and an orthonormal basis of the directions it spans, then of
-/// those it does not (a flat sheet: its normal; a line: two; one point: all three), from the
-/// eigenvectors of its covariance: a direction whose standard deviation is below [`FLAT`]
-/// times the largest is not spanned.
+/// The rest pose's centroid `c` and a right-handed orthonormal basis: the directions it
+/// spans, then those it does not (a flat sheet: its normal, `u_1 x u_2`; a line: two; one
+/// point: all three), from the eigenvectors of its covariance: a direction whose standard
+/// deviation is below [`FLAT`] times the largest is not spanned.
 pub(crate) fn rest_span(rest: &[[f64; 3]]) -> ([f64; 3], Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
     let n = rest.len().max(1) as f64;
     let c: [f64; 3] = std::array::from_fn(|a| rest.iter().map(|r| r[a]).sum::<f64>() / n);
@@ -74,6 +74,14 @@ pub(crate) fn rest_span(rest: &[[f64; 3]]) -> ([f64; 3], Vec<Vector3<f64>>, Vec<
         } else {
             missing.push(v);
         }
+    }
+    // Right-handed: the last direction flipped if need be (a sign of no other consequence).
+    let basis: Vec<&Vector3<f64>> = spanned.iter().chain(&missing).collect();
+    if basis[0].dot(&basis[1].cross(basis[2])) < 0.0 {
+        let last = missing
+            .last_mut()
+            .unwrap_or_else(|| spanned.last_mut().expect("3 axes"));
+        *last = -*last;
     }
     (c, spanned, missing)
 }
@@ -114,7 +122,7 @@ impl RestSpan {
 /// handle is singular, and a renderer's normals (the inverse transpose) are NaN. With `u_k`
 /// the spanned directions:
 ///
-/// - a sheet (`u_1, u_2`; normal `v`, oriented as `u_1 x u_2`): what a renderer draws at a
+/// - a sheet (`u_1, u_2`; normal `v = u_1 x u_2`): what a renderer draws at a
 ///   vertex is its blended matrix `B = sum_j w_j A_j`, whose inverse transpose sends the
 ///   rest normal `v` to `(b_1 x b_2) / det B` (`b_k = B u_k`): the right direction whatever
 ///   `B v` is, but flipped where `det B = (b_1 x b_2) . B v < 0`. So the handles' normal
@@ -124,8 +132,9 @@ impl RestSpan {
 ///   `(W^T W + lambda I) X = W^T T + lambda X_0` (`W` the weights, `T` the targets), whose
 ///   small `lambda` pulls a handle with little support to its own `a_1 x a_2 /
 ///   sqrt|a_1 x a_2|`;
-/// - a line (`u_1`): `A v_1 = |a_1| p`, `A v_2 = |a_1| q`, with `(a_1 / |a_1|, p, q)` a
-///   right-handed orthonormal frame: `A` is `|a_1|` times a rotation across the line;
+/// - a line (`u_1`; `(u_1, v_1, v_2)` right-handed): `A v_1 = |a_1| p`, `A v_2 = |a_1| q`,
+///   with `(a_1 / |a_1|, p, q)` a right-handed orthonormal frame: `A` is `|a_1|` times a
+///   rotation across the line;
 /// - a point: `A = I`.
 ///
 /// The translation then takes up the change at the centroid, `t' = t - (A' - A) c`, so
@@ -187,7 +196,7 @@ pub(crate) fn complete_handles_f64(
         .map(|t| own_columns(&matrix(t), &spanned, &missing))
         .collect();
     if spanned.len() == 2 {
-        sheet_columns(weights, h, &spanned, missing[0], transforms, &mut columns);
+        sheet_columns(weights, h, &spanned, transforms, &mut columns);
     }
     for (t, columns) in transforms.iter_mut().zip(&columns) {
         let Some(columns) = columns else {
@@ -225,21 +234,17 @@ fn own_columns(
 ) -> Option<Vec<Vector3<f64>>> {
     let images: Vec<Vector3<f64>> = spanned.iter().map(|u| a * u).collect();
     match images.as_slice() {
+        // The basis (u_1, u_2, v) is right-handed: det A > 0.
         [a1, a2] => {
             let n = a1.cross(a2);
-            // Oriented as u_1 x u_2, so det A > 0 in the basis (u_1, u_2, v).
-            let sign = missing[0].dot(&spanned[0].cross(&spanned[1])).signum();
-            (n.norm() > 0.0).then(|| vec![sign * n / n.norm().sqrt()])
+            (n.norm() > 0.0).then(|| vec![n / n.norm().sqrt()])
         }
         [a1] => {
             let s = a1.norm();
             (s > 0.0).then(|| {
                 let e = a1 / s;
                 let p = e.cross(&least_aligned(&e)).normalize();
-                let q = e.cross(&p);
-                // (u_1, v_1, v_2) right-handed or not: keep det A > 0.
-                let sign = missing[1].dot(&spanned[0].cross(&missing[0])).signum();
-                vec![s * p, sign * s * q]
+                vec![s * p, s * e.cross(&p)]
             })
         }
         _ => Some(missing.to_vec()),
@@ -253,12 +258,10 @@ fn sheet_columns(
     weights: &impl WeightRows,
     h: usize,
     spanned: &[Vector3<f64>],
-    v: Vector3<f64>,
     transforms: &[[f64; 12]],
     columns: &mut [Option<Vec<Vector3<f64>>>],
 ) {
     let n = weights.vertices();
-    let sign = v.dot(&spanned[0].cross(&spanned[1])).signum();
     let mut gram = DMatrix::<f64>::zeros(h, h);
     for i in 0..n {
         for (j, wj) in weights.row(i) {
@@ -285,24 +288,20 @@ fn sheet_columns(
                     [a * spanned[0], a * spanned[1]]
                 })
                 .collect();
-            // Every vertex's own normal column, n / sqrt|n| (None where n = 0).
-            let targets: Vec<Option<Vector3<f64>>> = (0..n)
-                .map(|i| {
-                    let (mut b1, mut b2) = (Vector3::zeros(), Vector3::zeros());
-                    for (j, w) in weights.row(i) {
-                        b1 += w * images[j as usize][0];
-                        b2 += w * images[j as usize][1];
-                    }
-                    let normal = b1.cross(&b2);
-                    let size = normal.norm();
-                    (size > 0.0).then(|| sign * normal / size.sqrt())
-                })
-                .collect();
+            // W^T T: every vertex's own normal column, n / sqrt|n| (none where n = 0).
             let mut rhs = DMatrix::<f64>::zeros(h, 3);
-            for (i, target) in targets.iter().enumerate() {
-                let Some(target) = target else {
+            for i in 0..n {
+                let (mut b1, mut b2) = (Vector3::zeros(), Vector3::zeros());
+                for (j, w) in weights.row(i) {
+                    b1 += w * images[j as usize][0];
+                    b2 += w * images[j as usize][1];
+                }
+                let normal = b1.cross(&b2);
+                let size = normal.norm();
+                if size == 0.0 {
                     continue;
-                };
+                }
+                let target = normal / size.sqrt();
                 for (j, w) in weights.row(i) {
                     for a in 0..3 {
                         rhs[(j as usize, a)] += w * target[a];
