@@ -279,14 +279,26 @@ pub enum PrecisionReason {
 
 impl std::fmt::Display for PrecisionReason {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            PrecisionReason::NearRig => "the coarsest near the float rig's error (within 1.2x)",
-            PrecisionReason::Floor => {
-                "the coarsest below E_RMS 0.02 (1e-5 of the diagonal: finer is invisible)"
-            }
-            PrecisionReason::Plateau => "finer weights improved the error by less than 2%",
-            PrecisionReason::Finest => "the finest precision, still above 1.2x the rig's error",
-        })
+        let bound = RIG_ERROR_BOUND;
+        match self {
+            PrecisionReason::NearRig => write!(
+                f,
+                "the coarsest near the float rig's error (within {bound}x)"
+            ),
+            PrecisionReason::Floor => write!(
+                f,
+                "the coarsest below E_RMS {FLOOR_ERMS} (1e-5 of the diagonal: finer is invisible)"
+            ),
+            PrecisionReason::Plateau => write!(
+                f,
+                "finer weights improved the error by less than {:.0}%",
+                100.0 * (1.0 - PLATEAU)
+            ),
+            PrecisionReason::Finest => write!(
+                f,
+                "the finest precision, still above {bound}x the rig's error"
+            ),
+        }
     }
 }
 

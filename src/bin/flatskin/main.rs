@@ -617,6 +617,13 @@ fn is_fsk(path: &Path) -> bool {
         && magic == flatskin::player::header::SIGNATURE
 }
 
+/// A `.fsk` by its name (even damaged: its errors then speak of .fsk) or by its signature.
+fn names_fsk(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("fsk"))
+        || is_fsk(path)
+}
+
 /// Every frame of a `.fsk` file, decoded: N and the positions (P x N).
 fn decode_all(path: &Path) -> Result<(usize, Vec<[f32; 3]>)> {
     let file = open_input(path)?;
@@ -900,9 +907,7 @@ fn check_fsk(path: &Path) -> Result<(flatskin::player::Asset, Result<(), flatski
 }
 
 fn info(args: &InputArgs, as_json: bool, quiet: bool) -> Result<()> {
-    // A .fsk by its name (even damaged: its errors then speak of .fsk) or by its signature.
-    let named_fsk = |p: &Path| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("fsk"));
-    if let Some(p) = args.input.as_deref().filter(|p| named_fsk(p) || is_fsk(p)) {
+    if let Some(p) = args.input.as_deref().filter(|p| names_fsk(p)) {
         return info_fsk(p, as_json);
     }
     let input = args.input()?;
@@ -969,10 +974,7 @@ fn eval(
     let options = read.options();
     let a = load(&Input::from_path(reference, rest), read)?.animation;
     // A .fsk is decoded here (and its size gives bpfv unless told otherwise).
-    let fsk = decoded
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("fsk"))
-        || is_fsk(decoded);
+    let fsk = names_fsk(decoded);
     let (vertices, positions) = if fsk {
         decode_all(decoded)?
     } else {
