@@ -77,6 +77,83 @@ fn fox_skinned_recovers_its_true_24_bone_rig() {
     );
 }
 
+/// A clip made by a known rig whose handles come in near-duplicate pairs (`pairs` motions,
+/// each given to two handles `1e-4` apart) moving almost only in the rest pose's plane
+/// (out-of-plane translation `1e-4` a frame): the flat such a rig spans is nearly degenerate
+/// in many directions, as a real exporter's near-exact rig with many bones is.
+fn near_duplicate_clip(pairs: usize, frames: usize) -> (Animation, flatskin::Rig) {
+    let mesh = bumpy_grid(30, 30);
+    let n = mesh.positions.len();
+    let h = 2 * pairs;
+    let mut rng = Lcg(3);
+    let centres: Vec<[f32; 3]> = (0..h)
+        .map(|_| mesh.positions[(rng.next() * n as f32) as usize % n])
+        .collect();
+    let mut weights = Vec::with_capacity(n * h);
+    for v in &mesh.positions {
+        let d2: Vec<f64> = centres
+            .iter()
+            .map(|c| (0..3).map(|a| (v[a] as f64 - c[a] as f64).powi(2)).sum())
+            .collect();
+        let best = d2.iter().cloned().fold(f64::INFINITY, f64::min);
+        let raw: Vec<f64> = d2.iter().map(|d| (-(d - best) / 0.002).exp()).collect();
+        let s: f64 = raw.iter().sum();
+        weights.extend(raw.iter().map(|w| (w / s) as f32));
+    }
+    let mut transforms = vec![[0f32; 12]; frames * h];
+    for j in 0..pairs {
+        let (ax, ay, az, speed) = (rng.next(), rng.next(), rng.next(), rng.next());
+        let dup: Vec<f32> = (0..12).map(|_| 1e-4 * (rng.next() - 0.5)).collect();
+        for f in 0..frames {
+            let angle = speed * (f as f32 * 0.1).sin();
+            let (c, s) = (angle.cos(), angle.sin());
+            let m = [
+                c,
+                -s,
+                0.0,
+                0.1 * (ax - 0.5) * (f as f32 * 0.2).sin(),
+                s,
+                c,
+                0.0,
+                0.1 * (ay - 0.5) * (f as f32 * 0.15).cos(),
+                0.0,
+                0.0,
+                1.0,
+                1e-4 * (az - 0.5) * f as f32,
+            ];
+            transforms[f * h + j] = m;
+            transforms[f * h + j + pairs] = std::array::from_fn(|e| m[e] + dup[e]);
+        }
+    }
+    let rig = flatskin::Rig::new(mesh.positions.clone(), h, weights, transforms).unwrap();
+    let cache = Cache {
+        vertices: n,
+        positions: rig.skin_all(),
+        timing: Timing::default(),
+    };
+    (Animation::new(mesh, cache).unwrap(), rig)
+}
+
+#[test]
+fn dense_fit_does_not_stall_on_a_near_exact_rig_with_near_duplicate_handles() {
+    // Issue 32: the fit kept the data in a temporal basis that leaves out an E_RMS of 0.007,
+    // so on a near-exact rig the flat stopped moving at iteration 0 (E_RMS 0.00702 at
+    // iterations 0..3, then stop) however many iterations were allowed. The rig that made
+    // the clip reproduces it to round-off.
+    let (a, truth) = near_duplicate_clip(20, 48);
+    assert!(compare(&a, &truth.skin_all()).unwrap().erms < 1e-4);
+    let f = fit_with_progress(&a, &params(40, 60), &mut |_| {}).unwrap();
+    check_weights(&f.rig);
+    let r = compare(&a, &f.rig.skin_all()).unwrap();
+    assert!(
+        r.erms < 0.0005,
+        "E_RMS {} after {} iterations (flat {})",
+        r.erms,
+        f.report.iterations,
+        f.report.erms_flat
+    );
+}
+
 #[test]
 fn same_rig_on_any_thread_count() {
     let a = load_animation(&Input::Clip(corpus("fox-skinned")), &ReadOptions::default())

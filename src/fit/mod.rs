@@ -424,6 +424,14 @@ fn fit_dense(
     // step lowers it, and relaxed tenfold after every step that does.
     let mut damping = 0.0;
     while iterations < cap && h > 1 {
+        if let Some(refined) = pb.refine(&w, local.energy) {
+            // The rig fits better than the temporal basis keeps: a finer one, or the
+            // iterations would stall at its truncation.
+            w = refined;
+            local = flat::local_step(&pb, &local.rest, &w, params.vertex_weighting, update, None);
+            anderson.reset();
+            damping = 0.0;
+        }
         iterations += 1;
         let before = local.energy;
         let system = flat::global_system(&pb, &local.rest, &local.z, &local.s, h);
@@ -478,7 +486,11 @@ fn fit_dense(
                 l1 = plain(&local, &g, &gauge);
             }
             if l1.energy > before {
-                // Round-off at convergence: keep the best iterate.
+                // Round-off at convergence: keep the best iterate, unless the basis, not the
+                // rig, bounds the error (made finer at the top of the loop).
+                if pb.truncation_bounds(local.energy) {
+                    continue;
+                }
                 break;
             }
             w = g;
@@ -494,7 +506,8 @@ fn fit_dense(
             iterations,
             Some(pb.erms(local.energy)),
         ));
-        if before - local.energy <= params.tolerance * before {
+        if before - local.energy <= params.tolerance * before && !pb.truncation_bounds(local.energy)
+        {
             break;
         }
     }

@@ -13,7 +13,9 @@
 //!
 //! so the fit runs on `D V` (N x K) exactly, up to the fixed truncation energy, chosen below
 //! an E_RMS of [`TRUNCATION_ERMS`]. Only the principal directions that carry data are kept,
-//! which makes every product of the fit smaller by `3P / K`.
+//! which makes every product of the fit smaller by `3P / K`. A rig that fits better than the
+//! truncation would stall there (the error cannot fall below what the basis leaves out), so
+//! the basis is made again, finer, when the fit's error reaches it ([`Problem::refine`]).
 
 use nalgebra::{DMatrix, DMatrixViewMut};
 use rayon::prelude::*;
@@ -23,6 +25,9 @@ use crate::animation::Animation;
 
 /// The largest E_RMS that dropping temporal directions may add (in quadrature).
 pub(crate) const TRUNCATION_ERMS: f64 = 0.01;
+
+/// The share of the fit's error that a refined basis may leave out ([`Problem::refine`]).
+const REFINED_SHARE: f64 = 0.1;
 
 /// Vertices per block when streaming the data from the f32 animation, at most.
 const BLOCK: usize = 1024;
@@ -85,17 +90,47 @@ impl<'a> Problem<'a> {
             center,
             scale,
         };
-        let basis = pb.temporal_basis();
-        let (data_t, truncation) = pb.project(basis.as_ref());
-        pb.data_t = data_t;
-        pb.norms = pb
+        // Keep directions until the rest holds less energy than half the allowance.
+        let allowance = (TRUNCATION_ERMS / 1000.0).powi(2) * 3.0 * n as f64 * p as f64 / 2.0;
+        pb.take_basis(allowance);
+        pb
+    }
+
+    /// Makes the temporal basis leave out at most `allowance` of the trajectories' energy
+    /// and projects the data into it.
+    fn take_basis(&mut self, allowance: f64) {
+        let rows = 3 * self.frames;
+        let basis =
+            principal_directions(self.vertices, rows, |i, row| self.value(i, row), allowance);
+        let (data_t, truncation) = self.project(basis.as_ref());
+        self.data_t = data_t;
+        self.norms = self
             .data_t
             .column_iter()
             .map(|c| c.iter().map(|&x| (x as f64).powi(2)).sum())
             .collect();
-        pb.truncation = truncation;
-        pb.basis = basis;
-        pb
+        self.truncation = truncation;
+        self.basis = basis;
+    }
+
+    /// True when the basis leaves out more than `energy`, the fit's error in it, and holds
+    /// fewer than every direction ([`Problem::refine`] would make it again).
+    pub fn truncation_bounds(&self, energy: f64) -> bool {
+        self.basis.is_some() && energy < self.truncation
+    }
+
+    /// When the fit's error in the basis, `energy`, has fallen below the energy the basis
+    /// leaves out (the truncation, not the rig, then bounds the error: a near-exact rig),
+    /// makes the basis again, leaving out at most [`REFINED_SHARE`] of `energy` (every
+    /// direction once that is nearly all of them), and returns the flat `w` expressed in it;
+    /// `None` when the basis already serves `energy` or holds every direction.
+    pub fn refine(&mut self, w: &DMatrix<f64>, energy: f64) -> Option<DMatrix<f64>> {
+        if !self.truncation_bounds(energy) {
+            return None;
+        }
+        let full = self.expand(w);
+        self.take_basis(REFINED_SHARE * energy.max(0.0));
+        Some(self.compress(&full))
     }
 
     /// Frees the compressed data (`data_t`, `norms`) once no step needs it; the
@@ -115,17 +150,6 @@ impl<'a> Problem<'a> {
     /// A block of `D` (vertices `start..start + len`, all 3P columns).
     fn block(&self, start: usize, len: usize) -> DMatrix<f64> {
         DMatrix::from_fn(len, 3 * self.frames, |r, row| self.value(start + r, row))
-    }
-
-    /// The principal temporal directions of an evenly spread sample of vertices, as many as
-    /// keep the estimated truncation below [`TRUNCATION_ERMS`]; `None` when that is nearly
-    /// all of them (no gain).
-    fn temporal_basis(&self) -> Option<DMatrix<f64>> {
-        let n = self.vertices;
-        // Keep directions until the rest holds less energy than half the allowance.
-        let allowance =
-            (TRUNCATION_ERMS / 1000.0).powi(2) * 3.0 * n as f64 * self.frames as f64 / 2.0;
-        principal_directions(n, 3 * self.frames, |i, row| self.value(i, row), allowance)
     }
 
     /// `(D V)^T` (K x N), or `D^T` without a basis, streamed in blocks of vertices, with the
