@@ -470,6 +470,156 @@ fn sparse_rigid_fit_recovers_a_rigid_rig_with_rotations() {
     }
 }
 
+/// A random rigid rig with at most four influences a vertex over a bumpy 30 x 30 grid:
+/// `handles` bones centred at random vertices, each rotating about a random axis through its
+/// centre (up to about 75 degrees) and translating, 40 frames; a vertex's weights are a
+/// softmax of its squared distances to the centres, cut to the four largest (and those at
+/// least 2% of the largest), so most vertices follow one bone and the borders blend.
+fn random_rigid_k4_clip(seed: u64, handles: usize) -> (Animation, flatskin::Rig) {
+    let mesh = bumpy_grid(30, 30);
+    let (n, frames) = (mesh.positions.len(), 40);
+    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 77;
+    let mut next = move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((state >> 11) as f64) / (1u64 << 53) as f64
+    };
+    let centres: Vec<[f64; 3]> = (0..handles)
+        .map(|_| mesh.positions[(next() * n as f64) as usize % n].map(f64::from))
+        .collect();
+    let mut transforms = vec![[0f32; 12]; frames * handles];
+    for (j, c) in centres.iter().enumerate() {
+        let axis = [next() - 0.5, next() - 0.5, next() - 0.5];
+        let norm = axis.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let (amplitude, phase) = (0.3 + next(), next() * 6.0);
+        let shift = [next() - 0.5, next() - 0.5, next() - 0.5];
+        for f in 0..frames {
+            let t = f as f64 / frames as f64;
+            let r = rotation(axis.map(|a| a / norm), amplitude * (6.0 * t + phase).sin());
+            let drift = 0.3 * (3.0 * t + phase).sin();
+            transforms[f * handles + j] = std::array::from_fn(|e| {
+                let (row, col) = (e / 4, e % 4);
+                if col < 3 {
+                    r[row][col] as f32
+                } else {
+                    let rc: f64 = (0..3).map(|k| r[row][k] * c[k]).sum();
+                    (c[row] - rc + shift[row] * drift) as f32
+                }
+            });
+        }
+    }
+    let mut weights = vec![0f32; n * handles];
+    for (i, v) in mesh.positions.iter().enumerate() {
+        let d2: Vec<f64> = centres
+            .iter()
+            .map(|c| (0..3).map(|a| (v[a] as f64 - c[a]).powi(2)).sum())
+            .collect();
+        let best = d2.iter().cloned().fold(f64::INFINITY, f64::min);
+        let mut raw: Vec<(usize, f64)> = d2
+            .iter()
+            .enumerate()
+            .map(|(j, d)| (j, (-(d - best) / 0.01).exp()))
+            .collect();
+        raw.sort_by(|a, b| b.1.total_cmp(&a.1));
+        raw.truncate(4);
+        let cut = raw[0].1 * 0.02;
+        raw.retain(|e| e.1 >= cut);
+        let sum: f64 = raw.iter().map(|e| e.1).sum();
+        for (j, w) in raw {
+            weights[i * handles + j] = (w / sum) as f32;
+        }
+    }
+    let rig = flatskin::Rig::new(mesh.positions.clone(), handles, weights, transforms).unwrap();
+    let cache = Cache {
+        vertices: n,
+        positions: rig.skin_all(),
+        timing: Timing::default(),
+    };
+    (Animation::new(mesh, cache).unwrap(), rig)
+}
+
+#[test]
+fn sparse_rigid_fit_recovers_random_rigid_four_influence_rigs() {
+    // Issue 32: a rig that made the frames is found again, to about the round-off of the f32
+    // frames, from the clip alone (its own rest pose, weights and rotations unknown). Before,
+    // at most 20 iterations with the rest pose moving from the first settling: E_RMS 0.19,
+    // 0.002, 2.06 on these seeds.
+    for seed in [1, 2, 3] {
+        let (a, truth) = random_rigid_k4_clip(seed, 8);
+        assert!(compare(&a, &truth.skin_all()).unwrap().erms < 1e-4);
+        let params = FitParams {
+            handles: 8,
+            influences: Some(4),
+            transform: flatskin::Transform::Rigid,
+            ..FitParams::default()
+        };
+        let f = fit_with_progress(&a, &params, &mut |_| {}).unwrap();
+        let r = compare(&a, &f.rig.skin_all()).unwrap();
+        assert!(
+            r.erms < 1e-3,
+            "seed {seed}: E_RMS {} after {} iterations",
+            r.erms,
+            f.report.iterations
+        );
+    }
+}
+
+#[test]
+fn sparse_rigid_fit_finds_the_fox_skeleton() {
+    // Issue 32: the fox was made by 24 rigid bones (22 with vertices, 7 of them with no
+    // vertex of their own: only blends) with at most 4 influences. `-H 24 --influences 4
+    // --transform rigid` found an approximation of it (E_RMS 0.213: bones merged in pairs,
+    // spare handles unused); now it finds a rig as good as the skeleton. Against the
+    // frames the ground-truth rig makes: on the input's rest pose (the glTF bind pose, an
+    // engine's bind mesh) and, through the command line, with the rest pose free (the
+    // default) and the file decoded.
+    let (a, truth) = fox_ground_truth();
+    let made = truth.skin_all();
+    let params = FitParams {
+        handles: 24,
+        influences: Some(4),
+        transform: flatskin::Transform::Rigid,
+        rest_update: false,
+        ..FitParams::default()
+    };
+    let f = fit_with_progress(&a, &params, &mut |_| {}).unwrap();
+    let fitted = f.rig.skin_all();
+    let r = compare(&a, &fitted).unwrap();
+    assert!(r.erms <= 0.02, "E_RMS {}", r.erms);
+    let diagonal = a.rest_bounds().diagonal();
+    let worst = made
+        .iter()
+        .zip(&fitted)
+        .map(|(x, y)| {
+            (0..3)
+                .map(|c| (x[c] - y[c]) as f64)
+                .map(|d| d * d)
+                .sum::<f64>()
+        })
+        .fold(0.0, f64::max)
+        .sqrt();
+    assert!(
+        worst < 1e-4 * diagonal,
+        "a vertex is {worst} from the ground truth's"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("fox.fsk");
+    let v = encode_sparse(&corpus("fox-skinned"), &out, "24", "4", "rigid");
+    let mut d = flatskin::Decoder::new(std::fs::File::open(&out).unwrap()).unwrap();
+    let mut frame = vec![[0f32; 3]; a.vertices()];
+    let mut decoded = Vec::new();
+    while d.next_frame(&mut frame).unwrap().is_some() {
+        decoded.extend_from_slice(&frame);
+    }
+    let erms = compare(&a, &decoded).unwrap().erms;
+    assert!(
+        erms <= 0.02,
+        "decoded E_RMS {erms} (reported {})",
+        v["erms"]
+    );
+}
+
 /// `flatskin encode CLIP -o OUT --handles H --influences K --transform KIND --json`, parsed.
 fn encode_sparse(
     clip: &std::path::Path,

@@ -41,6 +41,18 @@ const ANDERSON_DEPTH: usize = 10;
 const FIRST_DAMPING: f64 = 1e-12;
 const MAX_DAMPING: f64 = 1e-4;
 
+/// Frames past which the sparse fit's iteration cap no longer grows
+/// ([`FitParams::sparse_iteration_cap`]).
+const SPARSE_FRAMES: usize = 256;
+
+/// The work (`N P h` times iterations) that the sparse fit's iteration cap allows a small
+/// clip ([`FitParams::sparse_iteration_cap`]).
+const SPARSE_WORK: f64 = 3e8;
+
+/// The E_RMS at which a sparse fit stops: its rig reproduces the clip to about the
+/// round-off of the f32 input (a ten-millionth of the half diagonal is `E_RMS 1e-4`).
+pub const EXACT_ERMS: f64 = 1e-4;
+
 /// Which rest pose the rig uses. Only decoded frames count, so this is the codec's choice.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum RestPose {
@@ -86,25 +98,31 @@ impl FitParams {
         self.influences.is_some() || self.transform != Transform::Affine
     }
 
-    /// The sparse fit's iteration cap: the one given, or `h sqrt(P / K) / 4` clamped to
-    /// 20..=300, which on the bench's clips keeps the fit's time near a fixed share of the
-    /// dense fit's (a Levenberg-Marquardt iteration costs about `N h` in its products and
-    /// `N K^2` in its conjugate gradients; the dense fit's iterations cost `N h^2`, and it
-    /// has more work per frame): crane (h = 40, P = 175, K = 4) gets 66, samba (h = 30) 49,
-    /// horse-gallop (h = 30, P = 48) 25 at K = 4. Past 256 handles, where the fit alternates
-    /// without that step, `1e8 / (N P h)` clamped to 40..=300 (an alternation costs about
-    /// `N P h`: small clips get more of them).
+    /// The sparse fit's iteration cap: the one given, or the larger of
+    /// `h sqrt(min(P, 256) / K) / 4` and `3e8 / (N P h)`, clamped to 20..=300. The first keeps
+    /// the fit's time near a fixed share of the dense fit's on the bench's clips (a
+    /// Levenberg-Marquardt iteration costs about `N h` in its products and `N K^2` in its
+    /// conjugate gradients; the dense fit's iterations cost `N h^2`, and it has more work per
+    /// frame): crane (h = 40, P = 175, K = 4) gets 66, samba (h = 30) 49, horse-gallop
+    /// (h = 30, P = 48) 25 at K = 4. It stops growing at 256 frames, past which an iteration's
+    /// own cost grows with P, so that the fit's time grows at most linearly in P. The second
+    /// gives small clips, whose iterations cost little (about `N P h`), the iterations that
+    /// finding a true rig takes (fox-skinned, 290 vertices: 300). Past 256 handles, where the
+    /// fit alternates without that step, `1e8 / (N P h)` clamped to 40..=300. A fit whose rig
+    /// is exact (E_RMS [`EXACT_ERMS`]) stops there.
     pub fn sparse_iteration_cap(&self, vertices: usize, frames: usize) -> usize {
         self.max_iterations.unwrap_or_else(|| {
+            let cost = (vertices * frames * self.handles) as f64;
             if self.handles <= 256 {
                 let k = self
                     .influences
                     .unwrap_or(self.handles)
                     .clamp(1, self.handles.max(1));
-                let share = self.handles as f64 * (frames as f64 / k as f64).sqrt() / 4.0;
-                (share as usize).clamp(20, 300)
+                let f = frames.min(SPARSE_FRAMES) as f64;
+                let share = self.handles as f64 * (f / k as f64).sqrt() / 4.0;
+                let small = SPARSE_WORK / cost.max(1.0);
+                (share.max(small) as usize).clamp(20, 300)
             } else {
-                let cost = (vertices * frames * self.handles) as f64;
                 ((1e8 / cost.max(1.0)) as usize).clamp(40, 300)
             }
         })
@@ -596,10 +614,15 @@ fn fit_sparse(
         tolerance: params.tolerance,
         rest_update: params.rest_update,
         acceleration: params.acceleration,
+        exact: 0.0,
     };
     let d = animation.rest_bounds().diagonal().max(f64::MIN_POSITIVE);
     let scale =
         1000.0 / (d / 2.0) / (3.0 * (animation.vertices() * animation.frames()) as f64).sqrt();
+    let pb = sparse::SparseParams {
+        exact: (EXACT_ERMS / scale).powi(2),
+        ..pb
+    };
     progress(&Progress {
         stage: Stage::Clustering,
         iteration: 0,

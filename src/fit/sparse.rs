@@ -56,8 +56,12 @@ const SETTLED: f64 = 2e-3;
 /// Iterations between re-seedings at most.
 const RESEED_AFTER: usize = 10;
 
-/// Re-seedings of the least used handle at most.
-const RESEEDS: usize = 8;
+/// Re-seedings in a row that do not pay end them.
+const RESEED_FAILURES: usize = 3;
+
+/// The rest pose joins the alternation after the re-seedings, or once `1 / REST_AFTER` of the
+/// iterations are spent.
+const REST_AFTER: usize = 3;
 
 /// Lloyd rounds of the clustering.
 const LLOYD_ROUNDS: usize = 12;
@@ -80,10 +84,12 @@ const LM_FALL: f64 = 0.3;
 const LM_RISE: f64 = 10.0;
 const LM_TRIES: usize = 4;
 
-/// Conjugate-gradient iterations of a Levenberg-Marquardt step at most: on crane (rigid, K = 4)
-/// 10 leave about half of the residual and reach E_RMS 1.90 in 60 iterations; 15 and 40 do
-/// better per iteration and worse per second.
-const LM_CONJUGATE_GRADIENTS: usize = 10;
+/// Conjugate-gradient iterations of a Levenberg-Marquardt step at most. On crane (rigid, K = 4)
+/// 10 leave about half of the residual and reach E_RMS 1.90 in 60 iterations, and more do
+/// better per iteration and worse per second; but near an exact rig the steps' accuracy
+/// decides whether the fit gets there (fox-skinned, rigid K = 4, h = 24, 60 iterations:
+/// E_RMS 0.24 with 10, 0.0024 with 20), and 20 cost crane about a third more time.
+const LM_CONJUGATE_GRADIENTS: usize = 20;
 
 /// What the sparse fit produced (in the input's coordinates, f64).
 pub(crate) struct SparseRig {
@@ -400,17 +406,17 @@ fn next_stops(before: f64, after: f64, tolerance: f64) -> bool {
     before - after <= tolerance * before
 }
 
-/// Moves the handle of least total weight to the vertex whose one-ring the rig explains
-/// worst ([`vertex_energy`] from the handles' moments), with that one-ring's rigid motion (the
-/// next weight step picks it up there).
+/// Moves the handle of least total weight, among those not in `skip`, to the vertex whose
+/// one-ring the rig explains worst ([`vertex_energy`] from the handles' moments), with that
+/// one-ring's rigid motion (the next weight step picks it up there); returns the handle.
 fn reseed(
     (rest, sparse): (&[[f64; 3]], &Sparse),
     (moments, norms): (&Moments, &[f64]),
     rings: &OneRings,
     animation: &Animation,
-    h: usize,
+    (h, skip): (usize, &[usize]),
     transforms: &mut [[f64; 12]],
-) {
+) -> Option<usize> {
     let p = animation.frames();
     let errors: Vec<f64> = (0..rest.len())
         .into_par_iter()
@@ -424,23 +430,21 @@ fn reseed(
                 .map(|&k| errors[k as usize])
                 .sum::<f64>()
     };
-    let Some(worst) = (0..rest.len()).max_by(|&a, &b| ring_error(a).total_cmp(&ring_error(b)))
-    else {
-        return;
-    };
+    let worst = (0..rest.len()).max_by(|&a, &b| ring_error(a).total_cmp(&ring_error(b)))?;
     let mut mass = vec![0f64; h];
     for row in sparse {
         for &(j, w) in row {
             mass[j as usize] += w;
         }
     }
-    let Some(least) = (0..h).min_by(|&a, &b| mass[a].total_cmp(&mass[b])) else {
-        return;
-    };
+    let least = (0..h)
+        .filter(|j| !skip.contains(j))
+        .min_by(|&a, &b| mass[a].total_cmp(&mass[b]))?;
     let t = ring_motion(rest, rings, animation, worst);
     for f in 0..p {
         transforms[f * h + least] = t[f];
     }
+    Some(least)
 }
 
 /// The share of the error that the temporal basis of the alternation may leave out when it is
@@ -477,6 +481,8 @@ pub(crate) struct SparseParams {
     pub tolerance: f64,
     pub rest_update: bool,
     pub acceleration: bool,
+    /// The energy at or below which the rig counts as exact and the fit stops.
+    pub exact: f64,
 }
 
 /// Fits a sparse rig (see the module documentation); `progress(iteration, energy)` after
@@ -628,6 +634,9 @@ pub(crate) fn fit(
     // The best state before the latest re-seeding (the alternation itself never rises).
     let mut best: Option<State> = None;
     let (mut reseeds, mut since, mut reseeding) = (0, 0, true);
+    // The handle the latest re-seeding moved, and those whose re-seedings did not pay since
+    // the last that did.
+    let (mut moved, mut failed): (Option<usize>, Vec<usize>) = (None, Vec::new());
     let mut rest_moving = false;
     let mut accelerated = 0;
     while iterations < params.iterations {
@@ -681,41 +690,60 @@ pub(crate) fn fit(
         }
         let settled = e >= before || before - e <= SETTLED * before || since >= RESEED_AFTER;
         progress(iterations, e);
-        if settled && params.rest_update && !rest_moving {
-            // The rest pose joins once weights and handles have settled on the input's: a
-            // rig that reproduces the clip exactly from its own rest pose is found that way,
-            // and moving the rest from there only lowers the error.
+        if e <= params.exact {
+            break;
+        }
+        if settled
+            && params.rest_update
+            && !rest_moving
+            && (!reseeding || REST_AFTER * iterations >= params.iterations)
+        {
+            // The rest pose joins once weights and handles have settled on the input's and
+            // the re-seedings are over (or a third of the iterations are spent): a rig that
+            // reproduces the clip exactly from its own rest pose is found that way, and
+            // moving the rest from there only lowers the error. Moved before, the rest pose
+            // bends around a misplaced handle, and a re-seeding pays less (fox-skinned,
+            // rigid K = 4, h = 24, 300 iterations: E_RMS 0.065 with the rest moving from
+            // the first settling, 0.0001 after 223 with it joining later).
             rest_moving = true;
             anderson.reset();
             since = 0;
             continue;
         }
-        if settled && reseeding && reseeds < RESEEDS.min(h) && h > 1 {
+        if settled && reseeding && h > 1 {
             // Escape the local minimum: the least used handle of the best rig so far moves
-            // to where that rig explains the mesh worst. A re-seeding that did not pay ends
-            // them: the alternation goes on from the best rig.
+            // to where that rig explains the mesh worst (at most h times). A re-seeding that
+            // did not pay is undone (the alternation goes on from the best rig) and the next
+            // moves another handle; RESEED_FAILURES of them in a row end the re-seedings.
             match &best {
                 Some(b) if b.3 <= e => {
                     (rest, sparse, transforms) = (b.0.clone(), b.1.clone(), b.2.clone());
                     moments = moments_of(data, &transforms);
                     e = b.3;
-                    anderson.reset();
-                    reseeding = false;
-                    continue;
+                    failed.extend(moved);
                 }
-                _ => best = Some((rest.clone(), sparse.clone(), transforms.clone(), e)),
+                _ => {
+                    best = Some((rest.clone(), sparse.clone(), transforms.clone(), e));
+                    failed.clear();
+                }
             }
-            reseed(
+            moved = None;
+            anderson.reset();
+            lambda = LM_START;
+            if reseeds >= h || failed.len() >= RESEED_FAILURES {
+                reseeding = false;
+                continue;
+            }
+            moved = reseed(
                 (&rest, &sparse),
                 (&moments, &norms),
                 &rings,
                 animation,
-                h,
+                (h, &failed),
                 &mut transforms,
             );
             moments = moments_of(data, &transforms);
             e = energy_from(&moments, &rest, &sparse, &norms, h);
-            anderson.reset();
             reseeds += 1;
             since = 0;
             continue;
