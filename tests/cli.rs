@@ -329,7 +329,6 @@ fn the_effective_settings_are_reported_in_plain_terms() {
         "3",
         "-o",
         s(&fsk),
-        "-q",
     ]);
     let text = String::from_utf8_lossy(&out.stderr);
     let coding = text.lines().find(|l| l.starts_with("coding:")).unwrap();
@@ -622,4 +621,32 @@ fn the_command_line_has_one_wording_per_cause_and_no_rough_edges() {
     assert!(!flatskin(&["info", s(&faceless)]).stderr.is_empty());
     let out = flatskin(&["info", s(&faceless), "-q"]);
     assert!(out.status.success() && out.stderr.is_empty(), "{out:?}");
+    // -q on fit, encode and eval: nothing on stderr (the summary included), the result on
+    // stdout or in the file.
+    let quiet_fsk = dir.path().join("q.fsk");
+    for args in [
+        vec![
+            "fit",
+            s(&clip),
+            "-H",
+            "4",
+            "-o",
+            s(&dir.path().join("q.pc2")),
+            "-q",
+        ],
+        vec!["encode", s(&clip), "-H", "4", "-o", s(&quiet_fsk), "-q"],
+        vec!["eval", s(&clip), s(&quiet_fsk), "-q"],
+    ] {
+        let out = flatskin(&args);
+        assert!(
+            out.status.success() && out.stderr.is_empty(),
+            "{args:?}: {out:?}"
+        );
+    }
+    assert!(quiet_fsk.is_file());
+    let out = flatskin(&["eval", s(&clip), s(&quiet_fsk), "-q"]);
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("E_RMS"),
+        "{out:?}"
+    );
 }

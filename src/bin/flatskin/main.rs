@@ -59,6 +59,9 @@ enum Command {
         /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
+        /// No notes or warnings on stderr (errors still).
+        #[arg(long, short)]
+        quiet: bool,
     },
     /// Fit a Linear Blend Skinning rig and write its reconstruction of every frame.
     Fit {
@@ -72,7 +75,7 @@ enum Command {
         /// Print one JSON object (on stdout) instead of the text summary.
         #[arg(long)]
         json: bool,
-        /// No progress bar.
+        /// No messages but errors (no progress, notes or summary).
         #[arg(long, short)]
         quiet: bool,
         /// Print every iteration's E_RMS and elapsed time to stderr.
@@ -98,7 +101,7 @@ enum Command {
         /// Print one JSON object (on stdout) instead of the text summary.
         #[arg(long)]
         json: bool,
-        /// No progress bar.
+        /// No messages but errors (no progress, notes or summary).
         #[arg(long, short)]
         quiet: bool,
     },
@@ -236,7 +239,8 @@ struct FitArgs {
     #[arg(long, short = 'H', value_parser = clap::value_parser!(u32).range(1..=4096))]
     handles: Option<u32>,
     /// Cap on local/global iterations [default: 1.3e8 / (N h^2), clamped to 20..=200; for a
-    /// sparse fit (--influences, --transform): h sqrt(P / K) / 4, clamped to 20..=300].
+    /// sparse fit (--influences, --transform): the larger of h sqrt(min(P, 256) / K) / 4 and
+    /// 3e8 / (N P h), clamped to 20..=300].
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     iterations: Option<u32>,
     /// Stop when an iteration lowers the energy by less than this fraction (>= 0).
@@ -514,13 +518,17 @@ impl InputArgs {
         }
     }
 
-    fn load(&self) -> Result<Animation> {
-        Ok(self.load_with_notes()?.animation)
+    fn load(&self, quiet: bool) -> Result<Animation> {
+        Ok(self.load_with_notes(quiet)?.animation)
     }
 
-    /// The animation with what the reader saw (its notes printed).
-    fn load_with_notes(&self) -> Result<formats::LoadedAnimation> {
-        load(&self.input()?, &self.read)
+    /// The animation with what the reader saw (its notes printed unless `quiet`).
+    fn load_with_notes(&self, quiet: bool) -> Result<formats::LoadedAnimation> {
+        if quiet {
+            load_quietly(&self.input()?, &self.read)
+        } else {
+            load(&self.input()?, &self.read)
+        }
     }
 
     /// Checks `output` against this input before any work (see [`output::check`]); returns
@@ -961,25 +969,29 @@ fn info(args: &InputArgs, as_json: bool, quiet: bool) -> Result<()> {
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
 fn eval(
     reference: &Path,
     decoded: &Path,
     rest: Option<&Path>,
-    bytes: Option<u64>,
-    file: Option<&Path>,
+    (bytes, file): (Option<u64>, Option<&Path>),
     read: &ReadArgs,
-    as_json: bool,
+    report: Report,
 ) -> Result<()> {
     let options = read.options();
-    let a = load(&Input::from_path(reference, rest), read)?.animation;
+    let reference_input = Input::from_path(reference, rest);
+    let a = if report.quiet {
+        load_quietly(&reference_input, read)?.animation
+    } else {
+        load(&reference_input, read)?.animation
+    };
+    let as_json = report.json;
     // A .fsk is decoded here (and its size gives bpfv unless told otherwise).
     let fsk = names_fsk(decoded);
     let (vertices, positions) = if fsk {
         decode_all(decoded)?
     } else {
         let d = formats::read_cache(decoded, &options)?;
-        for note in &d.notes {
+        for note in d.notes.iter().filter(|_| !report.quiet) {
             eprintln!("note: {note}");
         }
         (d.cache.vertices, d.cache.positions)
@@ -1037,11 +1049,7 @@ fn eval(
 
 fn convert(args: &InputArgs, output: &Path, report: Report) -> Result<()> {
     let inputs = args.check_output(output, Writes::Frames)?;
-    let a = if report.quiet || report.json {
-        load_quietly(&args.input()?, &args.read)?.animation
-    } else {
-        args.load()?
-    };
+    let a = args.load(report.quiet || report.json)?;
     output::refuse_inputs(
         &output::files_written(output, a.frames(), &a.timing)?,
         &inputs,
@@ -1214,7 +1222,7 @@ fn fit(
 ) -> Result<()> {
     let clock = std::time::Instant::now();
     let inputs = input.check_output(output, Writes::Frames)?;
-    let a = input.load()?;
+    let a = input.load(quiet || as_json)?;
     output::refuse_inputs(
         &output::files_written(output, a.frames(), &a.timing)?,
         &inputs,
@@ -1241,7 +1249,7 @@ fn fit(
                 "local_global": rep.seconds[2], "simplex": rep.seconds[3]},
         });
         println!("{v}");
-    } else {
+    } else if !quiet {
         eprintln!(
             "fitted {} to {n} vertices x {p} frames in {seconds:.2} s ({} iterations, {} accelerated)",
             plural(h, "handle"),
@@ -1378,7 +1386,7 @@ fn encode(
     }
     let mut summary = serde_json::Map::new();
     let (a, h, measured) = if let Some(percent) = coding.max_error {
-        let a = input.load()?;
+        let a = input.load(quiet || as_json)?;
         let bar = Status::new(quiet || as_json);
         let mut progress = |m: &str| bar.say(format!("max error: {m}"));
         let choice = rate::max_error(&a, percent, coding.target_erms, &options, &mut progress)
@@ -1389,7 +1397,7 @@ fn encode(
         summary.insert("chosen".into(), layout_json(&choice.layout));
         (a, 1, choice.measured)
     } else if let Some(target) = coding.target() {
-        let a = input.load()?;
+        let a = input.load(quiet || as_json)?;
         let candidates = coding
             .candidates
             .clone()
@@ -1430,7 +1438,7 @@ fn encode(
         summary.insert("trials".into(), json!(trials));
         (a, choice.layout.handles(), choice.measured)
     } else {
-        let loaded = input.load_with_notes()?;
+        let loaded = input.load_with_notes(quiet || as_json)?;
         let args = &args.for_asset(&loaded, quiet || as_json);
         let a = loaded.animation;
         let fitted = fit_loaded(&a, args, quiet || as_json, false)?;
@@ -1518,7 +1526,7 @@ fn encode(
             summary.insert(k.into(), v);
         }
         println!("{}", serde_json::Value::Object(summary));
-    } else {
+    } else if !quiet {
         let layout = summary
             .get("chosen")
             .and_then(|c| c["layout"].as_str())
@@ -2029,14 +2037,17 @@ fn run(cli: Cli) -> Result<()> {
             file,
             read,
             json,
+            quiet,
         } => eval(
             reference,
             decoded,
             rest.as_deref(),
-            *bytes,
-            file.as_deref(),
+            (*bytes, file.as_deref()),
             read,
-            *json,
+            Report {
+                json: *json,
+                quiet: *quiet,
+            },
         ),
         Command::Convert {
             input,
