@@ -743,9 +743,10 @@ fn det(t: &[f32; 12]) -> f64 {
 #[test]
 fn a_flat_rest_pose_gives_invertible_handles_and_the_same_frames() {
     let a = cloth();
-    // The dense fit and one handle (the sparse affine fit's alternation moves a flat rest
-    // pose off its plane and finds near-singular handles of its own: not covered here).
-    for (h, sparse) in [(1, None), (8, None), (16, None)] {
+    // The dense fit, one handle, and the sparse affine fit (whose alternation moved a flat
+    // rest pose off its plane and found near-singular handles of its own before the rest
+    // updates were kept on the plane).
+    for (h, sparse) in [(1, None), (8, None), (16, None), (8, Some(4))] {
         let p = FitParams {
             influences: sparse,
             ..params(h, 30)

@@ -28,6 +28,15 @@
 //!      in 60. Past [`NEWTON_HANDLES`] handles the fit alternates the blocks with Anderson
 //!      acceleration.
 //!
+//!    - when the energy settles (or every [`RESEED_AFTER`] iterations), the least used
+//!      handle moves to the one-ring the rig explains worst, with that ring's rigid motion;
+//!      a move that does not pay is undone and the next tries another handle. The rest
+//!      positions join only after these re-seedings (a rest pose bent around a misplaced
+//!      handle hides it), and a rest pose that spans fewer than three directions keeps its
+//!      rest positions on its span. A fit that reaches a rig reproducing the clip to f32
+//!      round-off stops there: on the fox (made by 24 rigid bones) and on random rigid
+//!      four-influence rigs this finds a rig as good as the one that made the frames.
+//!
 //!    The alternation reads the frames in their principal temporal directions, as many as
 //!    leave out a thousandth of the error when the basis is made (and again each time the
 //!    error falls tenfold): on crane (3P = 525) 192 directions, so that its products cost a
@@ -38,7 +47,9 @@ use rayon::prelude::*;
 
 use super::anderson::Anderson;
 use super::frames::{Frames, Reduced, projection, rest_from_products, trajectory_products};
-use super::handles::{DENSE_PAIRS, Sparse, apply, fit_handles, procrustes, rigid_handles};
+use super::handles::{
+    DENSE_PAIRS, RestSpan, Sparse, apply, fit_handles, procrustes, rigid_handles,
+};
 use super::linalg::SplitMix;
 use super::newton::Linearised;
 use super::problem::principal_directions;
@@ -497,6 +508,15 @@ pub(crate) fn fit(
     let p = animation.frames();
     let mut rest: Vec<[f64; 3]> = rest.iter().map(|r| r.map(f64::from)).collect();
     let rings = OneRings::new(rest.len(), &animation.triangles);
+    // A rest pose that spans fewer than three directions (a flat sheet) stays on its span:
+    // moved off it, the rest positions give the handles' normal columns data to fit, and the
+    // alternation drifts to handles that collapse the normal (cloth-drape, affine K = 4).
+    let span = RestSpan::of(&rest);
+    let on_span = |rest: &mut [[f64; 3]]| {
+        if let Some(span) = &span {
+            rest.iter_mut().for_each(|r| *r = span.project(*r));
+        }
+    };
     let frames = DMatrix::<f64>::from_fn(3 * p, rest.len(), |row, i| {
         animation.frame(row / 3)[i][row % 3] as f64
     });
@@ -569,6 +589,7 @@ pub(crate) fn fit(
             rest.par_iter_mut().enumerate().for_each(|(i, r)| {
                 *r = rest_from_products(r, &next[i], m, h, products, i);
             });
+            on_span(&mut rest);
         }
         let transforms = fit_handles(kind, &rest, &next, animation, data, h, transforms);
         let moments = moments_of(data, &transforms);
@@ -593,7 +614,8 @@ pub(crate) fn fit(
             rest_moving,
         );
         for _ in 0..LM_TRIES {
-            let (rest, sparse, transforms) = linear.propose(*lambda, LM_CONJUGATE_GRADIENTS);
+            let (mut rest, sparse, transforms) = linear.propose(*lambda, LM_CONJUGATE_GRADIENTS);
+            on_span(&mut rest);
             // A step too long for the linearisation may overflow (a similarity's scale is an
             // exponential): it is refused like any that does not lower the energy.
             let finite = transforms.iter().flatten().all(|x| x.is_finite())
