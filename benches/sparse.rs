@@ -7,6 +7,13 @@
 //! Bones' numbers (rigid, K = 8, as measured for issue 11).
 //!
 //! `cargo bench --bench sparse` (all clips) or `cargo bench --bench sparse -- horse-gallop`.
+//!
+//! `cargo bench --bench sparse -- --frames`: the fit's time against the clip's length (issue
+//! 32: the sparse fit's iteration cap grew as sqrt(P), so its time as P^1.5): elastic-cow's
+//! first 175 frames, then played 4 and 8 times over (P = 700, 1,400) with uniform noise of a
+//! thousandth of the rest diagonal on every coordinate, so no two passes repeat; per length
+//! the dense fit and the rigid K = 4 fit at h = 18, their seconds, E_RMS and iterations, and
+//! each time's ratio to the 175-frame one.
 
 use std::time::Instant;
 
@@ -45,7 +52,82 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// elastic-cow's first `base` frames played `passes` times, with noise (see the module
+/// documentation).
+fn long_clip(a: &flatskin::Animation, base: usize, passes: usize) -> flatskin::Animation {
+    let n = a.vertices();
+    let amplitude = 1e-3 * a.rest_bounds().diagonal() as f32;
+    let mut state = 0x5EED_u64;
+    let mut noise = move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        amplitude * (((state >> 40) as f32) / (1u64 << 24) as f32 - 0.5)
+    };
+    let mut positions = Vec::with_capacity(n * base * passes);
+    for _ in 0..passes {
+        for p in 0..base {
+            positions.extend(a.frame(p).iter().map(|v| v.map(|x| x + noise())));
+        }
+    }
+    let cache = flatskin::Cache {
+        vertices: n,
+        positions,
+        timing: flatskin::Timing::default(),
+    };
+    flatskin::Animation::new(a.mesh(), cache).unwrap()
+}
+
+/// The `--frames` table (see the module documentation).
+fn frames_table() {
+    let dir = common::research_corpus().join("elastic-cow");
+    if !dir.join("frames.pc2").is_file() {
+        eprintln!("skipping: {} not found", dir.display());
+        return;
+    }
+    let a = load_animation(&Input::Clip(dir), &ReadOptions::default())
+        .unwrap()
+        .animation;
+    println!("| P | fit | seconds | x P = 175 | E_RMS | iterations |");
+    println!("|---:|---|---:|---:|---:|---:|");
+    let mut first = [f64::NAN; 2];
+    for passes in [1, 4, 8] {
+        let clip = long_clip(&a, 175, passes);
+        for (m, (name, influences, kind)) in [
+            ("dense", None, Transform::Affine),
+            ("rigid K = 4", Some(4), Transform::Rigid),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let params = FitParams {
+                handles: 18,
+                influences,
+                transform: kind,
+                ..FitParams::default()
+            };
+            let clock = Instant::now();
+            let f = fit_with_progress(&clip, &params, &mut |_| {}).unwrap();
+            let seconds = clock.elapsed().as_secs_f64();
+            if passes == 1 {
+                first[m] = seconds;
+            }
+            println!(
+                "| {} | {name} | {seconds:.1} | {:.2} | {:.3} | {} |",
+                clip.frames(),
+                seconds / first[m],
+                f.report.erms,
+                f.report.iterations
+            );
+        }
+    }
+}
+
 fn main() {
+    if std::env::args().any(|a| a == "--frames") {
+        frames_table();
+        return;
+    }
     let wanted: Vec<String> = std::env::args()
         .skip(1)
         .filter(|a| !a.starts_with('-'))
