@@ -650,3 +650,31 @@ fn the_command_line_has_one_wording_per_cause_and_no_rough_edges() {
         "{out:?}"
     );
 }
+
+#[test]
+fn rd_json_names_the_files_it_wrote_and_its_points() {
+    // `rd --json`: one object on stdout naming the CSV and the plots, and how many points
+    // the CSV holds (read back here: one row each under the header), nothing on stderr.
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("rd");
+    let clip = corpus("fox-skinned");
+    let out = flatskin(&["rd", s(&clip), "-o", s(&out_dir), "-H", "4", "--json"]);
+    assert!(out.status.success() && out.stderr.is_empty(), "{out:?}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let csv = std::fs::read_to_string(v["csv"].as_str().unwrap()).unwrap();
+    assert!(csv.starts_with("clip,method,"), "{csv}");
+    let rows = csv
+        .lines()
+        .skip(1)
+        .filter(|l| l.starts_with("fox-skinned,"))
+        .count();
+    assert_eq!(v["points"].as_u64(), Some(rows as u64), "{v}");
+    assert!(rows > 3, "{csv}");
+    let svgs = v["svgs"].as_array().unwrap();
+    assert_eq!(svgs.len(), 1, "{v}");
+    assert!(
+        std::fs::read_to_string(svgs[0].as_str().unwrap())
+            .unwrap()
+            .contains("<svg")
+    );
+}
