@@ -621,6 +621,40 @@ fn sparse_rigid_fit_finds_the_fox_skeleton() {
     );
 }
 
+#[test]
+fn sparse_affine_fit_of_the_fox_keeps_its_blended_matrices_unmirrored() {
+    // What a renderer draws: a vertex whose blended 3x3 matrix has det <= 0 is shaded from
+    // behind (the web test's fox4 showed 5.2 % of the mesh dark when a 300-iteration affine
+    // fit had 1.5 % of them flipped). The input's own rig flips none.
+    let a = fox_ground_truth().0;
+    let params = FitParams {
+        handles: 12,
+        influences: Some(4),
+        ..FitParams::default()
+    };
+    let rig = fit_with_progress(&a, &params, &mut |_| {}).unwrap().rig;
+    let (n, h) = (a.vertices(), 12);
+    let mut flipped = 0;
+    for p in 0..a.frames() {
+        let t = rig.frame_transforms(p);
+        for i in 0..n {
+            let w = &rig.weights()[i * h..(i + 1) * h];
+            let b = nalgebra::Matrix3::from_fn(|r, c| {
+                w.iter()
+                    .zip(t)
+                    .map(|(&w, t)| w as f64 * t[4 * r + c] as f64)
+                    .sum::<f64>()
+            });
+            flipped += usize::from(b.determinant() <= 0.0);
+        }
+    }
+    let all = n * a.frames();
+    assert!(
+        flipped * 200 <= all,
+        "{flipped} of {all} blended matrices flip"
+    );
+}
+
 /// `flatskin encode CLIP -o OUT --handles H --influences K --transform KIND --json`, parsed.
 fn encode_sparse(
     clip: &std::path::Path,

@@ -99,15 +99,17 @@ impl FitParams {
     }
 
     /// The sparse fit's iteration cap: the one given, or the larger of
-    /// `h sqrt(min(P, 256) / K) / 4` and `3e8 / (N P h)`, clamped to 20..=300. The first keeps
+    /// `h sqrt(min(P, 256) / K) / 4` and (rigid and similarity handles) `3e8 / (N P h)`,
+    /// clamped to 20..=300. The first keeps
     /// the fit's time near a fixed share of the dense fit's on the bench's clips (a
     /// Levenberg-Marquardt iteration costs about `N h` in its products and `N K^2` in its
     /// conjugate gradients; the dense fit's iterations cost `N h^2`, and it has more work per
     /// frame): crane (h = 40, P = 175, K = 4) gets 66, samba (h = 30) 49, horse-gallop
     /// (h = 30, P = 48) 25 at K = 4. It stops growing at 256 frames, past which an iteration's
-    /// own cost grows with P, so that the fit's time grows at most linearly in P. The second
-    /// gives small clips, whose iterations cost little (about `N P h`), the iterations that
-    /// finding a true rig takes (fox-skinned, 290 vertices: 300). Past 256 handles, where the
+    /// own cost grows with P, so that the fit's time grows at most linearly in P. The second,
+    /// for rigid and similarity handles, gives small clips, whose iterations cost little (about
+    /// `N P h`), the iterations that finding a true rig takes (fox-skinned, 290 vertices:
+    /// 300); affine handles, which can mirror, overfit into mirrored ones on such runs. Past 256 handles, where the
     /// fit alternates without that step, `1e8 / (N P h)` clamped to 40..=300. A fit whose rig
     /// is exact (E_RMS [`EXACT_ERMS`]) stops there.
     pub fn sparse_iteration_cap(&self, vertices: usize, frames: usize) -> usize {
@@ -120,7 +122,14 @@ impl FitParams {
                     .clamp(1, self.handles.max(1));
                 let f = frames.min(SPARSE_FRAMES) as f64;
                 let share = self.handles as f64 * (f / k as f64).sqrt() / 4.0;
-                let small = SPARSE_WORK / cost.max(1.0);
+                // Affine handles are free to mirror, and a long run on a small clip overfits
+                // into handles that do (fox-skinned, h = 12, K = 4, 300 iterations: 1.5% of
+                // the blended matrices flip, some det -28; 0.1% after 100, 0.24% after 33).
+                let small = if self.transform == Transform::Affine {
+                    0.0
+                } else {
+                    SPARSE_WORK / cost.max(1.0)
+                };
                 (share.max(small) as usize).clamp(20, 300)
             } else {
                 ((1e8 / cost.max(1.0)) as usize).clamp(40, 300)

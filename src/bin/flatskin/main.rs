@@ -239,8 +239,8 @@ struct FitArgs {
     #[arg(long, short = 'H', value_parser = clap::value_parser!(u32).range(1..=4096))]
     handles: Option<u32>,
     /// Cap on local/global iterations [default: 1.3e8 / (N h^2), clamped to 20..=200; for a
-    /// sparse fit (--influences, --transform): the larger of h sqrt(min(P, 256) / K) / 4 and
-    /// 3e8 / (N P h), clamped to 20..=300].
+    /// sparse fit (--influences, --transform): h sqrt(min(P, 256) / K) / 4, for rigid and
+    /// similarity handles at least 3e8 / (N P h), clamped to 20..=300].
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     iterations: Option<u32>,
     /// Stop when an iteration lowers the energy by less than this fraction (>= 0).
