@@ -544,9 +544,9 @@ fn sparse_rigid_fit_recovers_random_rigid_four_influence_rigs() {
     // Issue 32: a rig that made the frames is found again, to about the round-off of the f32
     // frames, from the clip alone (its own rest pose, weights and rotations unknown). Before,
     // at most 20 iterations with the rest pose moving from the first settling: E_RMS 0.19,
-    // 0.002, 2.06 on seeds 1 to 3. Of seeds 1 to 8, all but seed 4 reach 1.1e-4 or less;
-    // seed 4 ends in a local minimum (0.033 after 300 iterations), left out here.
-    for seed in [1, 2, 3, 5, 8] {
+    // 0.002, 2.06 on seeds 1 to 3. Of seeds 1 to 8 all but seed 4 pass; seed 4 ends in a
+    // local minimum (E_RMS 0.0196 after 300 iterations), left out here.
+    for seed in [1, 2, 3, 5, 6, 7, 8] {
         let (a, truth) = random_rigid_k4_clip(seed, 8);
         assert!(compare(&a, &truth.skin_all()).unwrap().erms < 1e-4);
         let params = FitParams {
