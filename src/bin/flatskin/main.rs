@@ -524,11 +524,7 @@ impl InputArgs {
 
     /// The animation with what the reader saw (its notes printed unless `quiet`).
     fn load_with_notes(&self, quiet: bool) -> Result<formats::LoadedAnimation> {
-        if quiet {
-            load_quietly(&self.input()?, &self.read)
-        } else {
-            load(&self.input()?, &self.read)
-        }
+        load(&self.input()?, &self.read, quiet)
     }
 
     /// Checks `output` against this input before any work (see [`output::check`]); returns
@@ -548,19 +544,15 @@ impl InputArgs {
     }
 }
 
-fn load(input: &Input, read: &ReadArgs) -> Result<formats::LoadedAnimation> {
-    let loaded = load_quietly(input, read)?;
-    for note in &loaded.notes {
+/// Reads `input`, printing the reader's notes on stderr unless `quiet` (`--quiet`, `--json`).
+fn load(input: &Input, read: &ReadArgs, quiet: bool) -> Result<formats::LoadedAnimation> {
+    let mut options = read.options();
+    options.frames = frame_storage(input, read);
+    let loaded = formats::load_animation(input, &options)?;
+    for note in loaded.notes.iter().filter(|_| !quiet) {
         eprintln!("note: {note}");
     }
     Ok(loaded)
-}
-
-/// [`load`] without printing the reader's notes (`--quiet`, `--json`).
-fn load_quietly(input: &Input, read: &ReadArgs) -> Result<formats::LoadedAnimation> {
-    let mut options = read.options();
-    options.frames = frame_storage(input, read);
-    Ok(formats::load_animation(input, &options)?)
 }
 
 /// Where to keep the frames: mapped when an encode of them (about
@@ -919,11 +911,7 @@ fn info(args: &InputArgs, as_json: bool, quiet: bool) -> Result<()> {
         return info_fsk(p, as_json);
     }
     let input = args.input()?;
-    let a = if quiet {
-        load_quietly(&input, &args.read)?.animation
-    } else {
-        load(&input, &args.read)?.animation
-    };
+    let a = load(&input, &args.read, quiet)?.animation;
     let (n, p) = (a.vertices(), a.frames());
     let rest = a.rest_bounds();
     let all = a.frame_bounds();
@@ -978,12 +966,7 @@ fn eval(
     report: Report,
 ) -> Result<()> {
     let options = read.options();
-    let reference_input = Input::from_path(reference, rest);
-    let a = if report.quiet {
-        load_quietly(&reference_input, read)?.animation
-    } else {
-        load(&reference_input, read)?.animation
-    };
+    let a = load(&Input::from_path(reference, rest), read, report.quiet)?.animation;
     let as_json = report.json;
     // A .fsk is decoded here (and its size gives bpfv unless told otherwise).
     let fsk = names_fsk(decoded);
@@ -1975,7 +1958,7 @@ fn rd(
         let clip = input
             .file_stem()
             .map_or_else(|| "clip".to_string(), |s| s.to_string_lossy().into_owned());
-        let a = load(&Input::from_path(input, None), options)?.animation;
+        let a = load(&Input::from_path(input, None), options, false)?.animation;
         let bar = Status::new(quiet);
         let mut points = Vec::new();
         let prefix = format!("[{}/{}] {clip}", k + 1, inputs.len());
