@@ -615,6 +615,9 @@ fn fit_sparse(
     let h = params.handles;
     let k = params.influences.unwrap_or(h).clamp(1, h);
     let cap = params.sparse_iteration_cap(animation.vertices(), animation.frames());
+    let d = animation.rest_bounds().diagonal().max(f64::MIN_POSITIVE);
+    let scale =
+        1000.0 / (d / 2.0) / (3.0 * (animation.vertices() * animation.frames()) as f64).sqrt();
     let pb = sparse::SparseParams {
         handles: h,
         influences: k,
@@ -623,14 +626,7 @@ fn fit_sparse(
         tolerance: params.tolerance,
         rest_update: params.rest_update,
         acceleration: params.acceleration,
-        exact: 0.0,
-    };
-    let d = animation.rest_bounds().diagonal().max(f64::MIN_POSITIVE);
-    let scale =
-        1000.0 / (d / 2.0) / (3.0 * (animation.vertices() * animation.frames()) as f64).sqrt();
-    let pb = sparse::SparseParams {
         exact: (EXACT_ERMS / scale).powi(2),
-        ..pb
     };
     progress(&Progress {
         stage: Stage::Clustering,

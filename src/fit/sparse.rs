@@ -749,7 +749,6 @@ pub(crate) fn fit(
                     failed.clear();
                 }
             }
-            moved = None;
             anderson.reset();
             lambda = LM_START;
             if reseeds >= h || failed.len() >= RESEED_FAILURES {
