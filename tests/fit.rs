@@ -89,17 +89,7 @@ fn near_duplicate_clip(pairs: usize, frames: usize) -> (Animation, flatskin::Rig
     let centres: Vec<[f32; 3]> = (0..h)
         .map(|_| mesh.positions[(rng.next() * n as f32) as usize % n])
         .collect();
-    let mut weights = Vec::with_capacity(n * h);
-    for v in &mesh.positions {
-        let d2: Vec<f64> = centres
-            .iter()
-            .map(|c| (0..3).map(|a| (v[a] as f64 - c[a] as f64).powi(2)).sum())
-            .collect();
-        let best = d2.iter().cloned().fold(f64::INFINITY, f64::min);
-        let raw: Vec<f64> = d2.iter().map(|d| (-(d - best) / 0.002).exp()).collect();
-        let s: f64 = raw.iter().sum();
-        weights.extend(raw.iter().map(|w| (w / s) as f32));
-    }
+    let weights = softmax_weights(&mesh.positions, &centres, 0.002);
     let mut transforms = vec![[0f32; 12]; frames * h];
     for j in 0..pairs {
         let (ax, ay, az, speed) = (rng.next(), rng.next(), rng.next(), rng.next());
@@ -126,12 +116,7 @@ fn near_duplicate_clip(pairs: usize, frames: usize) -> (Animation, flatskin::Rig
         }
     }
     let rig = flatskin::Rig::new(mesh.positions.clone(), h, weights, transforms).unwrap();
-    let cache = Cache {
-        vertices: n,
-        positions: rig.skin_all(),
-        timing: Timing::default(),
-    };
-    (Animation::new(mesh, cache).unwrap(), rig)
+    (animation_of(mesh, &rig), rig)
 }
 
 #[test]
@@ -399,12 +384,7 @@ fn rigid_clip(handles: usize, frames: usize) -> (Animation, flatskin::Rig) {
         }
     }
     let rig = flatskin::Rig::new(mesh.positions.clone(), handles, weights, transforms).unwrap();
-    let cache = Cache {
-        vertices: n,
-        positions: rig.skin_all(),
-        timing: Timing::default(),
-    };
-    (Animation::new(mesh, cache).unwrap(), rig)
+    (animation_of(mesh, &rig), rig)
 }
 
 /// `A^T A = s^2 I` for the 3x3 part of a 3x4 matrix, `det A > 0`; returns `s`.
@@ -531,12 +511,7 @@ fn random_rigid_k4_clip(seed: u64, handles: usize) -> (Animation, flatskin::Rig)
         }
     }
     let rig = flatskin::Rig::new(mesh.positions.clone(), handles, weights, transforms).unwrap();
-    let cache = Cache {
-        vertices: n,
-        positions: rig.skin_all(),
-        timing: Timing::default(),
-    };
-    (Animation::new(mesh, cache).unwrap(), rig)
+    (animation_of(mesh, &rig), rig)
 }
 
 #[test]
@@ -607,18 +582,33 @@ fn sparse_rigid_fit_finds_the_fox_skeleton() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("fox.fsk");
     let v = encode_sparse(&corpus("fox-skinned"), &out, "24", "4", "rigid");
-    let mut d = flatskin::Decoder::new(std::fs::File::open(&out).unwrap()).unwrap();
-    let mut frame = vec![[0f32; 3]; a.vertices()];
-    let mut decoded = Vec::new();
-    while d.next_frame(&mut frame).unwrap().is_some() {
-        decoded.extend_from_slice(&frame);
-    }
-    let erms = compare(&a, &decoded).unwrap().erms;
+    let erms = compare(&a, &decode_frames(&out)).unwrap().erms;
     assert!(
         erms <= 0.02,
         "decoded E_RMS {erms} (reported {})",
         v["erms"]
     );
+}
+
+/// The vertex-frames whose blended 3x3 matrix `sum_j w_ij A_jp` has det <= 0: a renderer
+/// (the inverse transpose) shades them from behind.
+fn flipped_blends(rig: &flatskin::Rig) -> usize {
+    let (n, h) = (rig.vertices(), rig.handles());
+    let mut flipped = 0;
+    for p in 0..rig.frames() {
+        let t = rig.frame_transforms(p);
+        for i in 0..n {
+            let w = &rig.weights()[i * h..(i + 1) * h];
+            let b = nalgebra::Matrix3::from_fn(|r, c| {
+                w.iter()
+                    .zip(t)
+                    .map(|(&w, t)| w as f64 * t[4 * r + c] as f64)
+                    .sum::<f64>()
+            });
+            flipped += usize::from(b.determinant() <= 0.0);
+        }
+    }
+    flipped
 }
 
 #[test]
@@ -633,22 +623,8 @@ fn sparse_affine_fit_of_the_fox_keeps_its_blended_matrices_unmirrored() {
         ..FitParams::default()
     };
     let rig = fit_with_progress(&a, &params, &mut |_| {}).unwrap().rig;
-    let (n, h) = (a.vertices(), 12);
-    let mut flipped = 0;
-    for p in 0..a.frames() {
-        let t = rig.frame_transforms(p);
-        for i in 0..n {
-            let w = &rig.weights()[i * h..(i + 1) * h];
-            let b = nalgebra::Matrix3::from_fn(|r, c| {
-                w.iter()
-                    .zip(t)
-                    .map(|(&w, t)| w as f64 * t[4 * r + c] as f64)
-                    .sum::<f64>()
-            });
-            flipped += usize::from(b.determinant() <= 0.0);
-        }
-    }
-    let all = n * a.frames();
+    let flipped = flipped_blends(&rig);
+    let all = a.vertices() * a.frames();
     assert!(
         flipped * 200 <= all,
         "{flipped} of {all} blended matrices flip"
@@ -798,22 +774,7 @@ fn a_flat_rest_pose_gives_invertible_handles_and_the_same_frames() {
         }
         // What a renderer draws: every vertex's blended matrix keeps the sheet's orientation
         // (det > 0), so the inverse transpose sends its normal to the side it faces.
-        let mut flipped = 0;
-        for p in 0..a.frames() {
-            let t = rig.frame_transforms(p);
-            for i in 0..a.vertices() {
-                let w = &rig.weights()[i * rig.handles()..(i + 1) * rig.handles()];
-                let b = nalgebra::Matrix3::from_fn(|r, c| {
-                    w.iter()
-                        .zip(t)
-                        .map(|(&w, t)| w as f64 * t[4 * r + c] as f64)
-                        .sum::<f64>()
-                });
-                if b.determinant() <= 0.0 {
-                    flipped += 1;
-                }
-            }
-        }
+        let flipped = flipped_blends(rig);
         // (Least squares leaves a few where the cloth folds: 27 of 102,500 at h = 16.)
         let all = a.vertices() * a.frames();
         assert!(

@@ -194,17 +194,7 @@ pub fn random_rig(
     let centres: Vec<[f32; 3]> = (0..handles)
         .map(|_| mesh.positions[(rng.next() * n as f32) as usize % n])
         .collect();
-    let mut weights = Vec::with_capacity(n * handles);
-    for v in &mesh.positions {
-        let d2: Vec<f64> = centres
-            .iter()
-            .map(|c| (0..3).map(|a| (v[a] as f64 - c[a] as f64).powi(2)).sum())
-            .collect();
-        let best = d2.iter().cloned().fold(f64::INFINITY, f64::min);
-        let raw: Vec<f64> = d2.iter().map(|d| (-(d - best) / tau).exp()).collect();
-        let s: f64 = raw.iter().sum();
-        weights.extend(raw.iter().map(|w| (w / s) as f32));
-    }
+    let weights = softmax_weights(&mesh.positions, &centres, tau);
     let mut transforms = Vec::with_capacity(frames * handles);
     for _ in 0..frames * handles {
         let mut m = flatskin::skinning::IDENTITY;
@@ -217,6 +207,45 @@ pub fn random_rig(
     flatskin::Rig::new(mesh.positions.clone(), handles, weights, transforms).unwrap()
 }
 
+/// Per vertex, a softmax of `-d^2 / tau` over its squared distances `d^2` to `centres` (in
+/// f64, shifted so it never underflows: each vertex follows its nearest centre, blending
+/// smoothly with the next ones near the borders); N x centres, row-major.
+pub fn softmax_weights(positions: &[[f32; 3]], centres: &[[f32; 3]], tau: f64) -> Vec<f32> {
+    let mut weights = Vec::with_capacity(positions.len() * centres.len());
+    for v in positions {
+        let d2: Vec<f64> = centres
+            .iter()
+            .map(|c| (0..3).map(|a| (v[a] as f64 - c[a] as f64).powi(2)).sum())
+            .collect();
+        let best = d2.iter().cloned().fold(f64::INFINITY, f64::min);
+        let raw: Vec<f64> = d2.iter().map(|d| (-(d - best) / tau).exp()).collect();
+        let s: f64 = raw.iter().sum();
+        weights.extend(raw.iter().map(|w| (w / s) as f32));
+    }
+    weights
+}
+
+/// The animation `rig` makes of `mesh` (its rest mesh): every frame skinned, default timing.
+pub fn animation_of(mesh: flatskin::Mesh, rig: &flatskin::Rig) -> flatskin::Animation {
+    let cache = flatskin::Cache {
+        vertices: mesh.positions.len(),
+        positions: rig.skin_all(),
+        timing: flatskin::Timing::default(),
+    };
+    flatskin::Animation::new(mesh, cache).unwrap()
+}
+
+/// Every frame of the `.fsk` file at `path`, decoded by the player (P x N positions).
+pub fn decode_frames(path: &Path) -> Vec<[f32; 3]> {
+    let mut d = flatskin::Decoder::new(std::fs::File::open(path).unwrap()).unwrap();
+    let mut frame = vec![[0f32; 3]; d.header().vertices()];
+    let mut decoded = Vec::new();
+    while d.next_frame(&mut frame).unwrap().is_some() {
+        decoded.extend_from_slice(&frame);
+    }
+    decoded
+}
+
 /// An animation made by a known random LBS rig: `handles` handles with smooth, localised
 /// non-negative weights (each vertex mostly follows the nearest handle centre) and random
 /// affine matrices near the identity. Returns the animation and the rig.
@@ -227,14 +256,8 @@ pub fn synthetic_clip(
     seed: u64,
 ) -> (flatskin::Animation, flatskin::Rig) {
     let mut rng = Lcg(seed);
-    let n = mesh.positions.len();
     let rig = random_rig(&mesh, handles, frames, 0.0002, &mut rng);
-    let cache = flatskin::Cache {
-        vertices: n,
-        positions: rig.skin_all(),
-        timing: flatskin::Timing::default(),
-    };
-    (flatskin::Animation::new(mesh, cache).unwrap(), rig)
+    (animation_of(mesh, &rig), rig)
 }
 
 /// The fox clip and its ground-truth rig (24 bones, at most 4 influences per vertex):
