@@ -3,7 +3,7 @@
 //! meshes become one asset, and the glTF reader's defects stay fixed. Expectations come from
 //! the source file itself (its JSON and accessors, read here), never from flatskin's output.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -149,7 +149,7 @@ fn the_fox_survives_encode_and_export_with_no_options() {
 
 #[test]
 fn the_khronos_validator_accepts_the_whole_fox() {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let root = PathBuf::from(common::ROOT);
     if !root.join("web/node_modules/gltf-validator").is_dir() {
         return skip("gltf-validator not installed (run npm ci in web/)");
     }
@@ -630,7 +630,7 @@ fn blender_sees_the_foxs_uvs_material_image_and_three_actions() {
     let (fsk, glb) = (dir.path().join("fox.fsk"), dir.path().join("fox.glb"));
     flatskin_ok(&["encode", s(&fox_glb()), "-o", s(&fsk), "-q"]);
     flatskin_ok(&["export", s(&fsk), "-o", s(&glb)]);
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/blender/inspect_gltf.py");
+    let script = PathBuf::from(common::ROOT).join("tests/blender/inspect_gltf.py");
     let seen = |file: &Path| -> serde_json::Value {
         let out = Command::new(&python)
             .arg(&script)
@@ -760,7 +760,7 @@ fn triangles_by_material(
 
 #[test]
 fn a_blender_character_reads_from_gltf_alembic_and_usd_with_its_uvs_and_materials() {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/blender");
+    let dir = PathBuf::from(common::ROOT).join("tests/data/blender");
     let meta: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("asset.json")).unwrap()).unwrap();
     // Blender's UVs (origin bottom-left) in glTF's convention: (u, 1 - v).
@@ -887,7 +887,7 @@ fn usd_composition_arcs_parse_and_are_named_as_not_followed() {
 
 #[test]
 fn normals_turn_with_the_positions_under_up() {
-    let glb = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/blender/asset.glb");
+    let glb = PathBuf::from(common::ROOT).join("tests/data/blender/asset.glb");
     let read = |up| {
         let options = flatskin::ReadOptions {
             up,

@@ -1,7 +1,7 @@
 //! The command line as a user meets it: inputs are never destroyed, outputs are checked
 //! before any work, and files are replaced only once complete.
 
-mod common;
+use crate::common;
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -479,7 +479,7 @@ fn a_static_clip_gets_one_identity_handle() {
 /// before the last frame does not read the tail (the spec allows it).
 #[test]
 fn decode_and_info_check_the_end_of_the_file() {
-    let vectors = Path::new(env!("CARGO_MANIFEST_DIR")).join("player/tests/vectors");
+    let vectors = Path::new(common::ROOT).join("player/tests/vectors");
     let dir = tempfile::tempdir().unwrap();
     let cases = [
         ("trailing-bytes", "after FEND"),

@@ -1,7 +1,7 @@
 //! The .fsk container and the streaming decoder: exact round trips, streaming, truncation,
 //! corruption, limits, and thousands of mutated files without a panic.
 
-mod common;
+use crate::common;
 
 use std::cell::Cell;
 use std::io::{Cursor, Read};

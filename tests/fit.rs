@@ -1,7 +1,7 @@
 //! The fit against independent expectations: a known synthetic rig, the fox-skinned ground
 //! truth, the published numbers (in benches), and every degenerate case.
 
-mod common;
+use crate::common;
 
 use common::*;
 use flatskin::fit::{FitError, FitParams, fit_with_progress};

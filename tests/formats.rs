@@ -1,6 +1,6 @@
 //! Readers and writers end to end: exact round trips, and clear errors on bad input.
 
-mod common;
+use crate::common;
 
 use std::fs;
 

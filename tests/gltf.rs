@@ -12,7 +12,7 @@
 //! The validator and Blender skip with a message when absent, unless
 //! `FLATSKIN_REQUIRE_INDEPENDENT=1` (CI).
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -22,7 +22,7 @@ use flatskin::container::RigData;
 use flatskin::skinning::Affine;
 
 fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+    PathBuf::from(common::ROOT)
 }
 
 /// A parsed glTF file: its JSON and its binary buffer.

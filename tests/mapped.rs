@@ -1,7 +1,7 @@
 //! Frames read through a map of the file (`FrameStorage::Mapped`, `--memory-limit`): the
 //! same animation as when read into memory, from hand-written files.
 
-mod common;
+use crate::common;
 
 use std::fs;
 use std::path::Path;

@@ -3,7 +3,7 @@
 //! `decode --frames`, the encoder's checking constructors, and mutations that reach every
 //! parser (CRCs fixed up, streams re-compressed) with the push and pull decoders agreeing.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 use std::io::Cursor;

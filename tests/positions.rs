@@ -3,7 +3,7 @@
 //! chunk-order rules; truncation and seeking; `--max-error` and rate control over the whole
 //! curve.
 
-mod common;
+use crate::common;
 
 use std::io::Cursor;
 

@@ -1,7 +1,7 @@
 //! The quantised codings (format 1.1, and weight coding 2 of 1.3): the fox's true 4-influence rig through quantisation,
 //! closed against open loop, malformed quantised files, rate control and the `rd` sweep.
 
-mod common;
+use crate::common;
 
 use std::fs;
 use std::io::Cursor;

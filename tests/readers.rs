@@ -3,7 +3,7 @@
 //! from scenes whose evaluated positions it recorded (tests/data/blender, made by
 //! tests/blender/make_fixtures.py). Plus mutated files: errors, never panics.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 
@@ -12,7 +12,7 @@ use flatskin::Aabb;
 use flatskin::formats::{self, FormatError, ReadOptions, UpAxis};
 
 fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
+    Path::new(common::ROOT)
         .join("tests/data/blender")
         .join(name)
 }
@@ -649,7 +649,7 @@ mod usd {
 #[test]
 fn bytes_in_memory_read_as_the_file_does() {
     use flatskin::formats::{ReadOptions, read_cache, read_cache_bytes};
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/blender");
+    let dir = Path::new(common::ROOT).join("tests/data/blender");
     let options = ReadOptions::default();
     for name in [
         "asset.abc",

@@ -2,7 +2,7 @@
 //! ../shared/corpus); each test says plainly that it skips otherwise. They check the readers
 //! on real data against the clips' documented sizes, and one encode and decode end to end.
 
-mod common;
+use crate::common;
 
 use common::*;
 

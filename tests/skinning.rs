@@ -1,6 +1,6 @@
 //! The skinning routine reproduces a real rig: the fox-skinned ground truth.
 
-mod common;
+use crate::common;
 
 use flatskin::skinning::Affine;
 use flatskin::{Input, ReadOptions, Rig, load_animation};

@@ -4,11 +4,12 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+/// The repository's root (the suite is the CLI crate's test, so its manifest is `cli/`).
+pub const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+
 /// The repository's own corpus folder.
 pub fn corpus(clip: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("corpus")
-        .join(clip)
+    Path::new(ROOT).join("corpus").join(clip)
 }
 
 /// A research clip (docs/corpus.md) from `FLATSKIN_CORPUS`, else `../shared/corpus`, or None
@@ -16,7 +17,7 @@ pub fn corpus(clip: &str) -> PathBuf {
 pub fn shared_clip(clip: &str) -> Option<PathBuf> {
     let root = std::env::var_os("FLATSKIN_CORPUS")
         .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/corpus"));
+        .unwrap_or_else(|| Path::new(ROOT).join("../shared/corpus"));
     let p = root.join(clip);
     if p.join("frames.pc2").is_file() {
         Some(p)
