@@ -33,7 +33,7 @@ fn encode(animation: Option<&str>, reps: usize) -> (usize, f64, f64, usize) {
     let a = loaded.animation;
     let params = FitParams {
         handles: skin.joints,
-        influences: Some(skin.influences),
+        influences: flatskin::Influences::AtMost(skin.influences),
         ..FitParams::default()
     };
     let mut seconds = Vec::new();

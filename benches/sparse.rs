@@ -20,7 +20,7 @@ use std::time::Instant;
 use flatskin::EncodeOptions;
 use flatskin::fit::{FitParams, fit_with_progress};
 use flatskin::rate::{self, RIG_ERROR_BOUND};
-use flatskin::{Input, ReadOptions, Transform, load_animation};
+use flatskin::{Influences, Input, ReadOptions, Transform, load_animation};
 
 mod common;
 
@@ -102,7 +102,7 @@ fn frames_table() {
         {
             let params = FitParams {
                 handles: 18,
-                influences,
+                influences: influences.map_or(Influences::All, Influences::AtMost),
                 transform: kind,
                 ..FitParams::default()
             };
@@ -158,7 +158,7 @@ fn main() {
         for mode in MODES {
             let params = FitParams {
                 handles: h,
-                influences: mode.map(|m| m.0),
+                influences: mode.map_or(Influences::All, |m| Influences::AtMost(m.0)),
                 transform: mode.map_or(Transform::Affine, |m| m.1),
                 ..FitParams::default()
             };

@@ -41,57 +41,12 @@ use crate::player::coding::matrices::{QuantisedMatrices, matrix_step};
 use crate::player::coding::rest::QuantisedRest;
 use crate::player::coding::weights::{QuantisedWeights, influence_starts};
 use crate::player::header::{MAX_FINE_WEIGHT_BITS, MAX_QUANTISED};
+pub use crate::rig::Influences;
 use crate::rig::{Rig, Transform};
 use crate::topology::OneRings;
 
 /// Alternations of sparse weights and matrices in the closed loop.
 const SPARSE_ROUNDS: usize = 6;
-
-/// How many weights a vertex may keep.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-pub enum Influences {
-    /// All of the rig's handles (dense weights; at most 255, the format's K).
-    #[default]
-    All,
-    /// At most K, 1 ..= 255.
-    AtMost(usize),
-}
-
-impl Influences {
-    /// The effective K for a rig of `handles` handles: `min(K, h)`, and at most 255.
-    pub fn count(self, handles: usize) -> usize {
-        match self {
-            Influences::All => handles.min(255),
-            Influences::AtMost(k) => k.min(handles).min(255),
-        }
-    }
-}
-
-impl std::fmt::Display for Influences {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Influences::All => write!(f, "all"),
-            Influences::AtMost(k) => write!(f, "{k}"),
-        }
-    }
-}
-
-impl std::str::FromStr for Influences {
-    type Err = String;
-
-    /// `all`, or a count 1 ..= 255.
-    fn from_str(s: &str) -> Result<Influences, String> {
-        if s.eq_ignore_ascii_case("all") {
-            return Ok(Influences::All);
-        }
-        match s.parse::<usize>() {
-            Ok(k @ 1..=255) => Ok(Influences::AtMost(k)),
-            _ => Err(format!(
-                "{s:?} is not \"all\" or a number of influences in 1..=255"
-            )),
-        }
-    }
-}
 
 /// Quantisation settings.
 #[derive(Clone, Copy, Debug, PartialEq)]

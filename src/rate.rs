@@ -13,7 +13,7 @@ use crate::metrics::{self, ErrorAccumulator, ErrorReport, MetricsError};
 use crate::player::coding::positions::{Grid, Traversal};
 use crate::player::{DecodeError, Decoder, Limits};
 use crate::positions::{self as layer, PositionError, PositionLayer};
-use crate::quantise::{self, Quantisation, QuantiseError};
+use crate::quantise::{self, Influences, Quantisation, QuantiseError};
 use crate::rig::Rig;
 use crate::rig::Transform;
 
@@ -854,8 +854,8 @@ pub fn control(
         }
         // A sparse fit's rig is coded at its own K; a dense one at each of the sweep's.
         let counts = match params.influences {
-            Some(k) => vec![k.clamp(1, h)],
-            None => influence_counts(&INFLUENCES, h),
+            Influences::AtMost(k) => vec![k.clamp(1, h)],
+            Influences::All => influence_counts(&INFLUENCES, h),
         };
         for influences in counts {
             progress(&format!("h {h}: sparse refit, K = {influences}"));

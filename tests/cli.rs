@@ -678,3 +678,51 @@ fn rd_json_names_the_files_it_wrote_and_its_points() {
             .contains("<svg")
     );
 }
+
+/// A program built beside this test (`cargo test` builds the root crate's examples into
+/// `target/PROFILE/examples/`).
+fn example_binary(name: &str) -> std::path::PathBuf {
+    let exe = std::env::current_exe().expect("the test's path");
+    let profile = exe.parent().and_then(|deps| deps.parent()).expect("target/PROFILE");
+    let path = profile.join("examples").join(name);
+    assert!(
+        path.is_file(),
+        "{} is not built: run the suite with `cargo test --workspace` (it builds the examples) \
+         or `cargo build --release --example {name}` first",
+        path.display()
+    );
+    path
+}
+
+/// The library's encode pipeline with its defaults (examples/encode_in_memory.rs, which
+/// builds nothing by hand) writes the same bytes as `flatskin encode CLIP -o OUT.fsk`: on a
+/// clip folder, and on an animated glTF asset (whose handle and influence defaults come
+/// from its skin).
+#[test]
+fn the_encode_in_memory_example_writes_the_command_lines_bytes() {
+    let example = example_binary("encode_in_memory");
+    let dir = tempfile::tempdir().unwrap();
+    for input in [corpus("cloth-drape"), corpus("fox-skinned/Fox.glb")] {
+        let (cli, lib) = (dir.path().join("cli.fsk"), dir.path().join("lib.fsk"));
+        flatskin_ok(&[
+            "encode",
+            input.to_str().unwrap(),
+            "-o",
+            cli.to_str().unwrap(),
+            "-q",
+        ]);
+        let out = std::process::Command::new(&example)
+            .args([input.as_os_str(), lib.as_os_str()])
+            .output()
+            .expect("run the example");
+        assert!(
+            out.status.success(),
+            "encode_in_memory {}: {}",
+            input.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let (a, b) = (fs::read(&cli).unwrap(), fs::read(&lib).unwrap());
+        assert!(a.len() > 1000, "{}: {} bytes", input.display(), a.len());
+        assert!(a == b, "{}: the CLI wrote {} bytes, the library {}", input.display(), a.len(), b.len());
+    }
+}

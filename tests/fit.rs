@@ -416,7 +416,7 @@ fn sparse_rigid_fit_recovers_a_rigid_rig_with_rotations() {
     for kind in [flatskin::Transform::Rigid, flatskin::Transform::Similarity] {
         let params = FitParams {
             handles: 6,
-            influences: Some(2),
+            influences: flatskin::Influences::AtMost(2),
             transform: kind,
             // The input's rest pose, as an engine's bind mesh.
             rest_update: false,
@@ -526,7 +526,7 @@ fn sparse_rigid_fit_recovers_random_rigid_four_influence_rigs() {
         assert!(compare(&a, &truth.skin_all()).unwrap().erms < 1e-4);
         let params = FitParams {
             handles: 8,
-            influences: Some(4),
+            influences: flatskin::Influences::AtMost(4),
             transform: flatskin::Transform::Rigid,
             ..FitParams::default()
         };
@@ -554,7 +554,7 @@ fn sparse_rigid_fit_finds_the_fox_skeleton() {
     let made = truth.skin_all();
     let params = FitParams {
         handles: 24,
-        influences: Some(4),
+        influences: flatskin::Influences::AtMost(4),
         transform: flatskin::Transform::Rigid,
         rest_update: false,
         ..FitParams::default()
@@ -619,7 +619,7 @@ fn sparse_affine_fit_of_the_fox_keeps_its_blended_matrices_unmirrored() {
     let a = fox_ground_truth().0;
     let params = FitParams {
         handles: 12,
-        influences: Some(4),
+        influences: flatskin::Influences::AtMost(4),
         ..FitParams::default()
     };
     let rig = fit_with_progress(&a, &params, &mut |_| {}).unwrap().rig;
@@ -759,7 +759,7 @@ fn a_flat_rest_pose_gives_invertible_handles_and_the_same_frames() {
     // updates were kept on the plane).
     for (h, sparse) in [(1, None), (8, None), (16, None), (8, Some(4))] {
         let p = FitParams {
-            influences: sparse,
+            influences: sparse.map_or(flatskin::Influences::All, flatskin::Influences::AtMost),
             ..params(h, 30)
         };
         let fitted = fit_with_progress(&a, &p, &mut |_| {}).unwrap();

@@ -10,6 +10,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use flatskin::fit::{FitParams, Progress, RestPose, Stage};
 use flatskin::formats::{self, FrameStorage, Input, MddRestFrame, ReadOptions, UpAxis};
+use flatskin::pipeline::{self, Coded, EncodeSettings, Note, Strategy};
 use flatskin::{Animation, Quantisation, metrics, rate};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
@@ -272,9 +273,6 @@ struct FitArgs {
     transform: flatskin::Transform,
 }
 
-/// The default handle count.
-const DEFAULT_HANDLES: usize = 16;
-
 /// A finite number >= 0.
 fn non_negative(s: &str) -> std::result::Result<f64, String> {
     match s.parse::<f64>() {
@@ -300,61 +298,29 @@ fn handle_count(s: &str) -> std::result::Result<usize, String> {
 }
 
 impl FitArgs {
-    /// The influences asked for (all by default).
-    fn influences(&self) -> flatskin::Influences {
-        self.influences.unwrap_or(flatskin::Influences::All)
-    }
-
-    /// These arguments with the defaults of an animated glTF asset for what was not given:
-    /// a rig that `export` can write (at most 4 influences, or the skin's own count where it is
-    /// at most 8) and, for a skinned one, a handle per joint; with a note saying so.
-    fn for_asset(&self, loaded: &formats::LoadedAnimation, quiet: bool) -> FitArgs {
-        let mut args = self.clone();
-        if loaded.animation.asset().is_empty() {
-            return args;
-        }
-        let mut said = Vec::new();
-        if let Some(skin) = loaded.skin
-            && args.handles.is_none()
-        {
-            args.handles = Some(skin.joints.clamp(1, 4096) as u32);
-            said.push(format!(
-                "{} handles (its joints)",
-                skin.joints.clamp(1, 4096)
-            ));
-        }
-        if args.influences.is_none() {
-            let k = loaded
-                .skin
-                .map(|s| s.influences)
-                .filter(|&k| (1..=flatskin::gltf::MAX_INFLUENCES).contains(&k))
-                .unwrap_or(4);
-            args.influences = Some(flatskin::Influences::AtMost(k));
-            said.push(format!("at most {k} influences"));
-        }
-        if !said.is_empty() && !quiet {
-            eprintln!(
-                "note: an animated asset: {}, so that `flatskin export` can write it (--handles and --influences change them)",
-                said.join(" and ")
-            );
-        }
-        args
-    }
-
+    /// The fit's parameters (the `fit` command): the handles and influences given, else
+    /// the library's defaults.
     fn params(&self) -> FitParams {
-        FitParams {
-            handles: self.handles.map_or(DEFAULT_HANDLES, |h| h as usize),
-            max_iterations: self.iterations.map(|i| i as usize),
-            tolerance: self.tolerance,
-            vertex_weighting: self.vertex_weighting,
-            acceleration: !self.no_acceleration,
-            rest_pose: self.rest_frame.map_or(RestPose::Input, RestPose::Frame),
-            rest_update: !self.fixed_rest,
-            influences: match self.influences() {
-                flatskin::Influences::All => None,
-                flatskin::Influences::AtMost(k) => Some(k),
+        self.settings(Strategy::Automatic).fit_params()
+    }
+
+    /// The encode settings these arguments ask for with `strategy`.
+    fn settings(&self, strategy: Strategy) -> EncodeSettings {
+        EncodeSettings {
+            handles: self.handles.map(|h| h as usize),
+            influences: self.influences,
+            fit: FitParams {
+                max_iterations: self.iterations.map(|i| i as usize),
+                tolerance: self.tolerance,
+                vertex_weighting: self.vertex_weighting,
+                acceleration: !self.no_acceleration,
+                rest_pose: self.rest_frame.map_or(RestPose::Input, RestPose::Frame),
+                rest_update: !self.fixed_rest,
+                transform: self.transform,
+                ..FitParams::default()
             },
-            transform: self.transform,
+            strategy,
+            ..EncodeSettings::default()
         }
     }
 }
@@ -405,29 +371,35 @@ struct CodingArgs {
 }
 
 impl CodingArgs {
-    fn quantisation(&self, influences: flatskin::Influences) -> Quantisation {
-        Quantisation {
-            influences,
-            weight_bits: self
-                .weight_bits
-                .unwrap_or(Quantisation::default().weight_bits),
-            rest_bits: self.rest_bits.unwrap_or(Quantisation::default().rest_bits),
-            matrix_bits: self
-                .matrix_bits
-                .unwrap_or(Quantisation::default().matrix_bits),
-            closed_loop: !self.open_loop,
+    /// The strategy these flags ask for.
+    fn strategy(&self) -> Strategy {
+        let fixed = Quantisation::default();
+        if let Some(percent) = self.max_error {
+            Strategy::MaxError {
+                percent,
+                erms: self.target_erms,
+            }
+        } else if let Some(e) = self.target_erms {
+            Strategy::TargetErms(e)
+        } else if let Some(b) = self.target_bpfv {
+            Strategy::TargetBpfv(b)
+        } else if self.lossless {
+            Strategy::Lossless
+        } else if self.open_loop || self.explicit_precision() {
+            Strategy::Fixed {
+                weight_bits: self.weight_bits.unwrap_or(fixed.weight_bits),
+                rest_bits: self.rest_bits.unwrap_or(fixed.rest_bits),
+                matrix_bits: self.matrix_bits.unwrap_or(fixed.matrix_bits),
+                open_loop: self.open_loop,
+            }
+        } else {
+            Strategy::Automatic
         }
     }
 
     /// True when any precision was given: encode exactly at it (else automatic precision).
     fn explicit_precision(&self) -> bool {
         self.weight_bits.is_some() || self.rest_bits.is_some() || self.matrix_bits.is_some()
-    }
-
-    fn target(&self) -> Option<rate::Target> {
-        self.target_erms
-            .map(rate::Target::Erms)
-            .or(self.target_bpfv.map(rate::Target::Bpfv))
     }
 }
 
@@ -1161,6 +1133,42 @@ fn fit_progress(quiet: bool, trace: bool) -> (ProgressBar, impl FnMut(&Progress)
     (bar, callback)
 }
 
+/// A library note in the command line's words (its options as flags).
+fn note_text(note: &Note) -> String {
+    match note {
+        Note::AssetDefaults {
+            handles,
+            influences,
+        } => {
+            let said: Vec<String> = [
+                handles.map(|h| format!("{h} handles (its joints)")),
+                influences.map(|k| format!("at most {k} influences")),
+            ]
+            .into_iter()
+            .flatten()
+            .collect();
+            format!(
+                "an animated asset: {}, so that `flatskin export` can write it (--handles and --influences change them)",
+                said.join(" and ")
+            )
+        }
+        Note::InfluencesAboveHandles {
+            influences,
+            handles,
+        } => format!(
+            "--influences {influences} with {}: a vertex has at most {handles} influences",
+            plural(*handles, "handle")
+        ),
+        Note::FewerHandles { asked, fitted } => format!(
+            "{} asked, {fitted} fitted: the clip's motion supports no more (its one-ring \
+             motions span a flat of {} dimensions, or every frame is the same)",
+            plural(*asked, "handle"),
+            fitted.saturating_sub(1)
+        ),
+        other => other.to_string(),
+    }
+}
+
 /// Fits a rig, with a progress bar unless `quiet`.
 fn fit_loaded(
     a: &Animation,
@@ -1169,28 +1177,26 @@ fn fit_loaded(
     trace: bool,
 ) -> Result<flatskin::fit::Fitted> {
     let params = args.params();
-    if let Some(k) = params.influences
+    if let flatskin::Influences::AtMost(k) = params.influences
         && k > params.handles
         && !quiet
     {
-        eprintln!(
-            "note: --influences {k} with {}: a vertex has at most {} influences",
-            plural(params.handles, "handle"),
-            params.handles
-        );
+        let note = Note::InfluencesAboveHandles {
+            influences: k,
+            handles: params.handles,
+        };
+        eprintln!("note: {}", note_text(&note));
     }
     let (bar, mut callback) = fit_progress(quiet, trace);
     let fitted = flatskin::fit::fit_with_progress(a, &params, &mut callback)?;
     bar.finish_and_clear();
-    let (got, asked) = (fitted.report.handles, fitted.report.handles_requested);
-    if got < asked && !quiet {
-        eprintln!(
-            "note: {} asked, {} fitted: the clip's motion supports no more (its one-ring \
-             motions span a flat of {} dimensions, or every frame is the same)",
-            plural(asked, "handle"),
-            got,
-            got.saturating_sub(1)
-        );
+    let (fitted_handles, asked) = (fitted.report.handles, fitted.report.handles_requested);
+    if fitted_handles < asked && !quiet {
+        let note = Note::FewerHandles {
+            asked,
+            fitted: fitted_handles,
+        };
+        eprintln!("note: {}", note_text(&note));
     }
     Ok(fitted)
 }
@@ -1252,7 +1258,7 @@ fn fit(
         if params.is_sparse() {
             eprintln!(
                 "sparse fit: at most {} influences, {} handles; seconds: clustering {:.2}, alternation {:.2}",
-                params.influences.unwrap_or(h).min(h),
+                params.influences.asked(h).min(h),
                 params.transform,
                 s[0],
                 s[2]
@@ -1270,14 +1276,6 @@ fn fit(
         eprintln!("wrote {}", output.display());
     }
     Ok(())
-}
-
-/// Handle counts rate control tries by default, within the clip's limits.
-fn default_candidates(a: &Animation) -> Vec<usize> {
-    [6, 10, 16, 24, 32, 48, 64]
-        .into_iter()
-        .filter(|&h| h <= a.vertices() && h <= 3 * a.frames())
-        .collect()
 }
 
 /// The settings JSON of [`quantisation_json`] in words.
@@ -1335,78 +1333,88 @@ fn layout_json(l: &rate::Layout) -> serde_json::Value {
     v
 }
 
-fn encode(
-    input: &InputArgs,
-    output: &Path,
-    args: &FitArgs,
-    coding: &CodingArgs,
-    group: Option<usize>,
-    as_json: bool,
+/// The encode pipeline's progress on stderr: the fit's bar while it runs, then a status line
+/// for each step of a search; notes between them.
+struct EncodeDisplay<F: FnMut(&Progress)> {
     quiet: bool,
-) -> Result<()> {
-    let clock = std::time::Instant::now();
-    let anonymous = memory::AnonymousPeak::start();
-    if let (Some(target), Some(h)) = (coding.target(), args.handles) {
-        bail!(
-            "--handles {h} and {target}: rate control chooses the handle count; give the counts to try with --candidates (for example --candidates {h})"
-        );
-    }
-    if let (Some(e), Some(h)) = (coding.max_error, args.handles) {
-        bail!(
-            "--handles {h} and --max-error {e}: the error bound is met by the positions on a grid, without a fitted rig"
-        );
-    }
-    input.check_output(output, Writes::Container)?;
-    let defaults = flatskin::EncodeOptions::default();
-    let options = flatskin::EncodeOptions {
-        frames_per_group: group.unwrap_or(defaults.frames_per_group),
-        position_frames_per_group: group.unwrap_or(defaults.position_frames_per_group),
-        ..defaults
-    };
-    if !coding.lossless && coding.target().is_none() {
-        // Refuse bad settings before a fit that may take minutes.
-        coding.quantisation(args.influences()).validate()?;
-    }
-    let mut summary = serde_json::Map::new();
-    let (a, h, measured) = if let Some(percent) = coding.max_error {
-        let a = input.load(quiet || as_json)?;
-        let bar = Status::new(quiet || as_json);
-        let mut progress = |m: &str| bar.say(format!("max error: {m}"));
-        let choice = rate::max_error(&a, percent, coding.target_erms, &options, &mut progress)
-            .with_context(|| format!("{}: --max-error {percent}", input.name()))?;
-        bar.finish();
-        summary.insert("max_error".into(), json!(percent));
-        summary.insert("coding".into(), json!("positions"));
-        summary.insert("chosen".into(), layout_json(&choice.layout));
-        (a, 1, choice.measured)
-    } else if let Some(target) = coding.target() {
-        let a = input.load(quiet || as_json)?;
-        let candidates = coding
-            .candidates
-            .clone()
-            .unwrap_or_else(|| default_candidates(&a));
-        let bar = Status::new(quiet || as_json);
-        let mut progress = |m: &str| bar.say(format!("rate control: {m}"));
-        let choice = rate::control(
-            &a,
-            target,
-            &candidates,
-            &args.params(),
-            &options,
-            &mut progress,
-        )
-        .with_context(|| format!("{}: rate control for {target}", input.name()))?;
-        bar.finish();
-        summary.insert("target".into(), json!(target.to_string()));
-        summary.insert("coding".into(), json!(choice.layout.name()));
-        summary.insert("chosen".into(), layout_json(&choice.layout));
-        if let Some(q) = choice.layout.settings() {
-            summary.insert(
-                "settings".into(),
-                quantisation_json(&q, choice.layout.handles()),
-            );
+    fit: Option<(ProgressBar, F)>,
+    status: Option<Status>,
+}
+
+impl<F: FnMut(&Progress)> EncodeDisplay<F> {
+    fn show(&mut self, event: pipeline::Progress, make_fit: impl FnOnce() -> (ProgressBar, F)) {
+        match event {
+            pipeline::Progress::Fit(p) => (self.fit.get_or_insert_with(make_fit).1)(p),
+            pipeline::Progress::Note(n) => {
+                self.finish_fit();
+                if !self.quiet {
+                    eprintln!("note: {}", note_text(n));
+                }
+            }
+            pipeline::Progress::Step(m) => {
+                self.finish_fit();
+                let quiet = self.quiet;
+                self.status
+                    .get_or_insert_with(|| Status::new(quiet))
+                    .say(m.to_string());
+            }
         }
-        let trials: Vec<_> = choice
+    }
+
+    fn finish_fit(&mut self) {
+        if let Some((bar, _)) = &self.fit {
+            bar.finish_and_clear();
+        }
+    }
+
+    fn finish(&mut self) {
+        self.finish_fit();
+        if let Some(s) = &self.status {
+            s.finish();
+        }
+    }
+}
+
+/// What `encode --json` reports of the pipeline's result besides sizes and errors.
+fn encode_summary(
+    strategy: &Strategy,
+    e: &flatskin::Encoded,
+) -> serde_json::Map<String, serde_json::Value> {
+    let mut summary = serde_json::Map::new();
+    let mut put = |k: &str, v: serde_json::Value| summary.insert(k.into(), v);
+    match strategy {
+        Strategy::MaxError { percent, .. } => put("max_error", json!(percent)),
+        s => s.target().and_then(|t| put("target", json!(t.to_string()))),
+    };
+    put("coding", json!(e.coding_name()));
+    if let Coded::Chosen(layout) = &e.coded {
+        put("chosen", layout_json(layout));
+    }
+    if let Some(q) = e.settings() {
+        put("settings", quantisation_json(&q, e.handles));
+    }
+    if let Some(f) = &e.fit {
+        put("fit_seconds", json!(f.seconds.iter().sum::<f64>()));
+        put("rig_erms", json!(f.erms));
+    }
+    if let Some(l) = e.loops {
+        put("open_loop_erms", json!(l.open_loop_erms));
+        put("closed_loop_erms", json!(l.closed_loop_erms));
+    }
+    if let Some(reason) = e.precision {
+        put("precision", json!("automatic"));
+        put("precision_reason", json!(reason.to_string()));
+        let trials: Vec<_> = e
+            .trials
+            .iter()
+            .map(|t| {
+                json!({"settings": quantisation_json(&t.layout.settings().unwrap_or_default(), t.layout.handles()), "bytes": t.bytes,
+                    "bpfv": t.bpfv, "erms": t.erms})
+            })
+            .collect();
+        put("trials", json!(trials));
+    } else if strategy.target().is_some() {
+        let trials: Vec<_> = e
             .trials
             .iter()
             .map(|t| {
@@ -1418,71 +1426,68 @@ fn encode(
                 v
             })
             .collect();
-        summary.insert("trials".into(), json!(trials));
-        (a, choice.layout.handles(), choice.measured)
-    } else {
-        let loaded = input.load_with_notes(quiet || as_json)?;
-        let args = &args.for_asset(&loaded, quiet || as_json);
-        let a = loaded.animation;
-        let fitted = fit_loaded(&a, args, quiet || as_json, false)?;
-        summary.insert(
-            "fit_seconds".into(),
-            json!(fitted.report.seconds.iter().sum::<f64>()),
+        put("trials", json!(trials));
+    }
+    summary
+}
+
+fn encode(
+    input: &InputArgs,
+    output: &Path,
+    args: &FitArgs,
+    coding: &CodingArgs,
+    group: Option<usize>,
+    as_json: bool,
+    quiet: bool,
+) -> Result<()> {
+    let clock = std::time::Instant::now();
+    let anonymous = memory::AnonymousPeak::start();
+    let strategy = coding.strategy();
+    if let (Some(target), Some(h)) = (strategy.target(), args.handles) {
+        bail!(
+            "--handles {h} and {target}: rate control chooses the handle count; give the counts to try with --candidates (for example --candidates {h})"
         );
-        summary.insert("rig_erms".into(), json!(fitted.report.erms));
-        let rig = &fitted.rig;
-        let handles = rig.handles();
-        let measured = if coding.lossless {
-            summary.insert("coding".into(), json!("lossless"));
-            rate::encode_and_measure(rig, &a, &rate::Coding::Lossless, &options)?
-        } else if coding.open_loop {
-            let q = coding.quantisation(args.influences());
-            summary.insert("coding".into(), json!("quantised"));
-            summary.insert("settings".into(), quantisation_json(&q, rig.handles()));
-            rate::encode_and_measure(rig, &a, &rate::Coding::Quantised(q), &options)?
-        } else if coding.explicit_precision() {
-            let (m, q, cmp) =
-                rate::encode_best_loop(rig, &a, &coding.quantisation(args.influences()), &options)?;
-            summary.insert("coding".into(), json!("quantised"));
-            summary.insert("settings".into(), quantisation_json(&q, rig.handles()));
-            summary.insert("open_loop_erms".into(), json!(cmp.open_loop_erms));
-            summary.insert("closed_loop_erms".into(), json!(cmp.closed_loop_erms));
-            m
-        } else {
-            let bar = Status::new(quiet || as_json);
-            let mut progress = |m: &str| bar.say(format!("quantising: {m}"));
-            let influences = args.influences().count(handles);
-            let rate::NearRig {
-                measured: m,
-                settings: q,
-                trials,
-                reason,
-            } = rate::encode_near_rig(
-                fitted.rig,
-                &a,
-                fitted.report.erms,
-                influences,
-                rate::RIG_ERROR_BOUND,
-                &options,
-                &mut progress,
-            )?;
-            bar.finish();
-            summary.insert("coding".into(), json!("quantised"));
-            summary.insert("precision".into(), json!("automatic"));
-            summary.insert("precision_reason".into(), json!(reason.to_string()));
-            summary.insert("settings".into(), quantisation_json(&q, handles));
-            let trials: Vec<_> = trials
-                .iter()
-                .map(|t| {
-                    json!({"settings": quantisation_json(&t.layout.settings().unwrap_or_default(), t.layout.handles()), "bytes": t.bytes,
-                        "bpfv": t.bpfv, "erms": t.erms})
-                })
-                .collect();
-            summary.insert("trials".into(), json!(trials));
-            m
-        };
-        (a, handles, measured)
+    }
+    if let (Some(e), Some(h)) = (coding.max_error, args.handles) {
+        bail!(
+            "--handles {h} and --max-error {e}: the error bound is met by the positions on a grid, without a fitted rig"
+        );
+    }
+    input.check_output(output, Writes::Container)?;
+    let mut settings = args.settings(strategy);
+    settings.candidates = coding.candidates.clone();
+    let defaults = flatskin::EncodeOptions::default();
+    settings.container = flatskin::EncodeOptions {
+        frames_per_group: group.unwrap_or(defaults.frames_per_group),
+        position_frames_per_group: group.unwrap_or(defaults.position_frames_per_group),
+        ..defaults
     };
+    // Refuse bad settings before a fit that may take minutes.
+    settings.check()?;
+    let loaded = input.load_with_notes(quiet || as_json)?;
+    let mut display = EncodeDisplay {
+        quiet: quiet || as_json,
+        fit: None,
+        status: None,
+    };
+    let result = pipeline::encode(&loaded, &settings, &mut |p| {
+        display.show(p, || fit_progress(quiet || as_json, false))
+    });
+    display.finish();
+    let encoded = result.map_err(|e| {
+        let e = anyhow::Error::new(e);
+        match &strategy {
+            Strategy::MaxError { percent, .. } => {
+                e.context(format!("{}: --max-error {percent}", input.name()))
+            }
+            s => match s.target() {
+                Some(t) => e.context(format!("{}: rate control for {t}", input.name())),
+                None => e,
+            },
+        }
+    })?;
+    let mut summary = encode_summary(&strategy, &encoded);
+    let (a, h, measured) = (&loaded.animation, encoded.handles, &encoded.measured);
     formats::write_file(output, |w| std::io::Write::write_all(w, &measured.bytes))?;
     let seconds = clock.elapsed().as_secs_f64();
     let bytes = measured.bytes.len() as u64;

@@ -28,7 +28,7 @@ use nalgebra::DMatrix;
 
 use crate::animation::Animation;
 use crate::metrics;
-use crate::rig::{Rig, RigError, Transform};
+use crate::rig::{Influences, Rig, RigError, Transform};
 use crate::skinning::Affine;
 use crate::topology::OneRings;
 use problem::Problem;
@@ -85,17 +85,17 @@ pub struct FitParams {
     pub rest_update: bool,
     /// At most this many weights per vertex, fitted as a sparse rig (the `sparse` fit:
     /// clustering, then alternating K-sparse weights and handles) instead of the dense flat
-    /// intersection; `None`: dense.
-    pub influences: Option<usize>,
+    /// intersection; [`Influences::All`]: dense.
+    pub influences: Influences,
     /// The kind of the handles. Anything but [`Transform::Affine`] takes the sparse fit (with
-    /// K = h when `influences` is `None`).
+    /// K = h when `influences` is [`Influences::All`]).
     pub transform: Transform,
 }
 
 impl FitParams {
     /// True when the sparse fit serves these parameters.
     pub fn is_sparse(&self) -> bool {
-        self.influences.is_some() || self.transform != Transform::Affine
+        self.influences != Influences::All || self.transform != Transform::Affine
     }
 
     /// The sparse fit's iteration cap: the one given, or the larger of
@@ -118,7 +118,7 @@ impl FitParams {
             if self.handles <= 256 {
                 let k = self
                     .influences
-                    .unwrap_or(self.handles)
+                    .asked(self.handles)
                     .clamp(1, self.handles.max(1));
                 let f = frames.min(SPARSE_FRAMES) as f64;
                 let share = self.handles as f64 * (f / k as f64).sqrt() / 4.0;
@@ -161,7 +161,7 @@ impl Default for FitParams {
             acceleration: true,
             rest_pose: RestPose::Input,
             rest_update: true,
-            influences: None,
+            influences: Influences::All,
             transform: Transform::Affine,
         }
     }
@@ -613,7 +613,7 @@ fn fit_sparse(
     progress: &mut dyn FnMut(&Progress),
 ) -> Result<Fitted, FitError> {
     let h = params.handles;
-    let k = params.influences.unwrap_or(h).clamp(1, h);
+    let k = params.influences.asked(h).clamp(1, h);
     let cap = params.sparse_iteration_cap(animation.vertices(), animation.frames());
     let d = animation.rest_bounds().diagonal().max(f64::MIN_POSITIVE);
     let scale =
