@@ -83,8 +83,8 @@ fn bench(c: &mut Criterion) {
     encode(
         &mut file,
         &rig,
-        &a.timing,
-        &a.triangles,
+        a.timing(),
+        a.triangles(),
         &EncodeOptions::default(),
     )
     .unwrap();
@@ -103,8 +103,8 @@ fn bench(c: &mut Criterion) {
         encode(
             &mut file,
             &quantised,
-            &a.timing,
-            &a.triangles,
+            a.timing(),
+            a.triangles(),
             &EncodeOptions::default(),
         )
         .unwrap();

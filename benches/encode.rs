@@ -35,7 +35,7 @@ fn bench(c: &mut Criterion) {
         let mut file = Vec::new();
         let write_s = common::median(&mut || {
             file.clear();
-            encode(&mut file, &quantised, &a.timing, &a.triangles, &options).unwrap();
+            encode(&mut file, &quantised, a.timing(), a.triangles(), &options).unwrap();
         });
         let measure_s = common::median(&mut || {
             rate::measure(file.clone(), &a).unwrap();
@@ -60,12 +60,12 @@ fn bench(c: &mut Criterion) {
     group.bench_function("write the container", |b| {
         b.iter(|| {
             let mut file = Vec::new();
-            encode(&mut file, &quantised, &a.timing, &a.triangles, &options).unwrap();
+            encode(&mut file, &quantised, a.timing(), a.triangles(), &options).unwrap();
             file
         })
     });
     let mut file = Vec::new();
-    encode(&mut file, &quantised, &a.timing, &a.triangles, &options).unwrap();
+    encode(&mut file, &quantised, a.timing(), a.triangles(), &options).unwrap();
     group.bench_function("decode and measure", |b| {
         b.iter(|| rate::measure(file.clone(), &a).unwrap())
     });

@@ -43,7 +43,7 @@ fn back_and_forth(a: &Animation, k: usize) -> Cache {
     Cache {
         vertices: n,
         positions,
-        timing: a.timing.clone(),
+        timing: a.timing().clone(),
     }
 }
 
@@ -232,7 +232,7 @@ fn main() {
                 &label,
                 'P',
                 dir,
-                (&samba.rest, &samba.triangles),
+                (samba.rest(), samba.triangles()),
                 &cache,
                 mapped,
                 kept.is_some(),
@@ -241,11 +241,11 @@ fn main() {
     }
     if let Some(elephant) = load("elephant-gallop") {
         let levels = if full { 3 } else { 1 };
-        let (mut rest, mut triangles) = (elephant.rest.clone(), elephant.triangles.clone());
+        let (mut rest, mut triangles) = (elephant.rest().to_vec(), elephant.triangles().to_vec());
         let mut cache = Cache {
             vertices: elephant.vertices(),
             positions: elephant.positions().to_vec(),
-            timing: elephant.timing.clone(),
+            timing: elephant.timing().clone(),
         };
         drop(elephant);
         let label = |level: usize| {

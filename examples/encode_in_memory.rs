@@ -15,7 +15,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let [clip, out] = args.as_slice() else {
         return Err("usage: encode_in_memory CLIP_DIR OUT.fsk".into());
     };
-    let loaded = load_animation(&Input::from_path(Path::new(clip), None), &ReadOptions::default())?;
+    let loaded = load_animation(
+        &Input::from_path(Path::new(clip), None),
+        &ReadOptions::default(),
+    )?;
     let encoded = pipeline::encode(&loaded, &EncodeSettings::default(), &mut |_| {})?;
     std::fs::write(out, &encoded.measured.bytes)?;
     let m = &encoded.measured;

@@ -349,7 +349,7 @@ impl flatskin::player::stream::Compress for Zstd {
 
 /// The asset of the `asset-tracks` vector, on `a`'s 20 frames and triangles.
 fn fixture_asset(a: &flatskin::Animation) -> Asset {
-    let t = a.triangles.len();
+    let t = a.triangles().len();
     let times: Vec<f32> = (0..13)
         .map(|k| 0.5 + k as f32 * 0.04 + (k % 3) as f32 * 1e-3)
         .collect();
@@ -368,8 +368,8 @@ fn fixture_asset(a: &flatskin::Animation) -> Asset {
     ];
     let ids = |k: usize| (0..t).map(|f| ((f + k) % 2) as u16).collect();
     let parts = Parts::new(vec!["left".into(), "right".into()], 2, ids(0), ids(1)).unwrap();
-    let uv: Vec<f32> = a.rest.iter().flat_map(|r| [r[0], r[1]]).collect();
-    let corners = a.triangles.iter().flatten().copied().collect();
+    let uv: Vec<f32> = a.rest().iter().flat_map(|r| [r[0], r[1]]).collect();
+    let corners = a.triangles().iter().flatten().copied().collect();
     let attribute = Attribute::new(AttributeKind::TexCoord, "TEXCOORD_0", 2, uv, corners).unwrap();
     let materials = r#"{"materials":[{"name":"left","pbrMetallicRoughness":{"baseColorTexture":{"index":0}}},{"name":"right","doubleSided":true}],"textures":[{"source":0}],"samplers":[],"images":[{"name":"dot","mimeType":"image/png"}]}"#;
     let png = b"\x89PNG\r\n\x1a\n\0\0\0\rIHDR\0\0\0\x01\0\0\0\x01\x08\x02\0\0\0\x90wS\xde".to_vec();
@@ -409,7 +409,7 @@ fn main() {
             prediction,
             ..EncodeOptions::default()
         };
-        encode(&mut out, data, &a.timing, &a.triangles, &options).unwrap();
+        encode(&mut out, data, a.timing(), a.triangles(), &options).unwrap();
         out
     };
     let lossless = expected_lossless(&rig);
@@ -431,7 +431,7 @@ fn main() {
     );
     // Version 1.0 as the 1.0 encoder wrote it: topo (raw u32 triangles) instead of tric.
     let topo: Vec<u8> = a
-        .triangles
+        .triangles()
         .iter()
         .flatten()
         .flat_map(|i| i.to_le_bytes())
@@ -551,8 +551,8 @@ fn main() {
             &mut out,
             rig,
             Some(&layer),
-            &a.timing,
-            &a.triangles,
+            a.timing(),
+            a.triangles(),
             &options,
         )
         .unwrap();
@@ -611,8 +611,8 @@ fn main() {
         &mut float_file,
         &dense,
         Some(&layer),
-        &exact.timing,
-        &exact.triangles,
+        exact.timing(),
+        exact.triangles(),
         &EncodeOptions::default(),
     )
     .unwrap();

@@ -231,13 +231,13 @@ impl fmt::Display for FrameRef {
 #[derive(Debug)]
 pub struct Animation {
     /// Rest (reference) pose, N positions.
-    pub rest: Vec<[f32; 3]>,
+    rest: Vec<[f32; 3]>,
     /// Triangles over the N vertices (may be empty when the source had no faces).
-    pub triangles: Vec<[u32; 3]>,
+    triangles: Vec<[u32; 3]>,
     /// P * N positions, frame-major: vertex `i` of frame `p` is `positions[p * N + i]`.
     positions: FrameStore,
     /// Frame timing.
-    pub timing: Timing,
+    timing: Timing,
     /// Tracks, meshes, attributes, materials and images (empty: one unnamed animation of
     /// bare geometry).
     asset: Asset,
@@ -284,6 +284,21 @@ impl PartialEq for Animation {
 }
 
 impl Animation {
+    /// The rest (reference) pose: N positions.
+    pub fn rest(&self) -> &[[f32; 3]] {
+        &self.rest
+    }
+
+    /// The triangles over the N vertices (empty when the source had no faces).
+    pub fn triangles(&self) -> &[[u32; 3]] {
+        &self.triangles
+    }
+
+    /// The frame timing.
+    pub fn timing(&self) -> &Timing {
+        &self.timing
+    }
+
     /// Assembles an animation from a rest mesh and a cache, checking that they agree
     /// (same N, triangle indices in range, every coordinate finite, at least one frame).
     pub fn new(mesh: Mesh, cache: Cache) -> Result<Animation, AnimationError> {

@@ -399,8 +399,8 @@ pub fn encode_animation<'a, W: Write>(
         writer,
         rig.into(),
         layer,
-        &animation.timing,
-        &animation.triangles,
+        animation.timing(),
+        animation.triangles(),
         animation.asset(),
         options,
     )

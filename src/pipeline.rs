@@ -272,9 +272,10 @@ impl EncodeSettings {
     /// given to a strategy that chooses it, precisions out of range.
     pub fn check(&self) -> Result<(), PipelineError> {
         let chooses = match self.strategy {
-            Strategy::TargetErms(_) | Strategy::TargetBpfv(_) => {
-                self.strategy.target().map(|t| format!("rate control for {t}"))
-            }
+            Strategy::TargetErms(_) | Strategy::TargetBpfv(_) => self
+                .strategy
+                .target()
+                .map(|t| format!("rate control for {t}")),
             Strategy::MaxError { percent, .. } => Some(format!("a max error of {percent} %")),
             _ => None,
         };

@@ -361,7 +361,7 @@ mod tests {
         // Frames 0..5 move steadily; append frames 0 and 1 again.
         let again: Vec<[i32; 3]> = q[..8].to_vec();
         q.extend(again);
-        let t = Traversal::new(4, &a.triangles);
+        let t = Traversal::new(4, a.triangles());
         let anchors = choose_anchors(&q, 4, 16, &t, None);
         assert_eq!(anchors[2], Anchor::Linear);
         assert_eq!(anchors[4], Anchor::Linear);

@@ -387,7 +387,7 @@ pub fn quantise_prepared(
     if closed_loop {
         refine_rounding(&mut weights, &rest_hat, animation, h, &transforms);
     }
-    let parents = choose_parents(&weights, &animation.triangles);
+    let parents = choose_parents(&weights, animation.triangles());
     if closed_loop {
         let rounded = Fractions {
             integers: &weights,

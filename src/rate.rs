@@ -184,7 +184,7 @@ pub fn encode_positions(
         layer::grid_for(animation, step)?
     };
     let points = layer::quantise_frames(animation, &grid);
-    let traversal = Traversal::new(n, &animation.triangles);
+    let traversal = Traversal::new(n, animation.triangles());
     let alone;
     let (rig, rig_points) = match rig {
         Some(r) => {

@@ -683,7 +683,10 @@ fn rd_json_names_the_files_it_wrote_and_its_points() {
 /// `target/PROFILE/examples/`).
 fn example_binary(name: &str) -> std::path::PathBuf {
     let exe = std::env::current_exe().expect("the test's path");
-    let profile = exe.parent().and_then(|deps| deps.parent()).expect("target/PROFILE");
+    let profile = exe
+        .parent()
+        .and_then(|deps| deps.parent())
+        .expect("target/PROFILE");
     let path = profile.join("examples").join(name);
     assert!(
         path.is_file(),
@@ -723,6 +726,12 @@ fn the_encode_in_memory_example_writes_the_command_lines_bytes() {
         );
         let (a, b) = (fs::read(&cli).unwrap(), fs::read(&lib).unwrap());
         assert!(a.len() > 1000, "{}: {} bytes", input.display(), a.len());
-        assert!(a == b, "{}: the CLI wrote {} bytes, the library {}", input.display(), a.len(), b.len());
+        assert!(
+            a == b,
+            "{}: the CLI wrote {} bytes, the library {}",
+            input.display(),
+            a.len(),
+            b.len()
+        );
     }
 }

@@ -15,7 +15,7 @@ use flatskin::{Decoder, EncodeOptions, Rig, Timing, encode};
 
 fn small_rig() -> (Rig, Vec<[u32; 3]>) {
     let (a, rig) = synthetic_clip(bumpy_grid(10, 10), 4, 40, 21);
-    (rig, a.triangles)
+    (rig, a.triangles().to_vec())
 }
 
 fn encoded(rig: &Rig, triangles: &[[u32; 3]], group: usize) -> Vec<u8> {
@@ -353,7 +353,7 @@ fn seek_gives_the_same_frames_as_reading_in_order() {
 fn thousands_of_mutations_never_panic() {
     let (rig, tris) = {
         let (a, rig) = synthetic_clip(bumpy_grid(5, 5), 3, 12, 2);
-        (rig, a.triangles)
+        (rig, a.triangles().to_vec())
     };
     let bytes = encoded(&rig, &tris, 4);
     let mut rng = Lcg(99);

@@ -211,8 +211,17 @@ mod degenerate {
 
     #[test]
     fn mesh_without_faces() {
-        let mut a = small();
-        a.triangles.clear();
+        let a = small();
+        let mesh = flatskin::Mesh {
+            positions: a.rest().to_vec(),
+            triangles: Vec::new(),
+        };
+        let cache = flatskin::Cache {
+            vertices: a.vertices(),
+            positions: a.positions().to_vec(),
+            timing: a.timing().clone(),
+        };
+        let a = Animation::new(mesh, cache).unwrap();
         let e = fit(&a, &params(2, 5)).unwrap_err();
         assert_eq!(e, FitError::NoFaces);
         assert!(e.to_string().contains("triangles"));
@@ -260,10 +269,10 @@ mod degenerate {
         let n = a.vertices();
         // Append a vertex in no face (isolated) and a copy of vertex 0 with its own faces
         // (a duplicate, as at a UV seam), moving like the vertices they copy.
-        let mut rest = a.rest.clone();
-        rest.push(a.rest[5]);
-        rest.push(a.rest[0]);
-        let mut triangles = a.triangles.clone();
+        let mut rest = a.rest().to_vec();
+        rest.push(a.rest()[5]);
+        rest.push(a.rest()[0]);
+        let mut triangles = a.triangles().to_vec();
         triangles.push([n as u32 + 1, 1, 10]);
         let mut positions = Vec::new();
         for p in 0..a.frames() {
@@ -718,7 +727,11 @@ fn cloth() -> Animation {
 fn best_single_affine_erms(a: &Animation) -> f64 {
     use nalgebra::DMatrix;
     let n = a.vertices();
-    let design = DMatrix::from_fn(n, 4, |i, c| if c == 3 { 1.0 } else { a.rest[i][c] as f64 });
+    let design = DMatrix::from_fn(
+        n,
+        4,
+        |i, c| if c == 3 { 1.0 } else { a.rest()[i][c] as f64 },
+    );
     let svd = design.clone().svd(true, true);
     let mut frames = Vec::with_capacity(n * a.frames());
     for p in 0..a.frames() {

@@ -127,8 +127,8 @@ fn obj_sequence_numbering_gaps_and_first_frame_rest() {
     // Numeric order 1, 2, 4, 10 (lexical order would put 10 before 2).
     let xs: Vec<f32> = (0..4).map(|p| a.frame(p)[0][0]).collect();
     assert_eq!(xs, vec![-1.0, 0.0, 0.25, 0.5]);
-    assert_eq!(a.rest[0][0], -1.0, "first frame is the rest pose");
-    assert_eq!(a.triangles, vec![[0, 1, 2]]);
+    assert_eq!(a.rest()[0][0], -1.0, "first frame is the rest pose");
+    assert_eq!(a.triangles(), vec![[0, 1, 2]]);
     assert!(
         loaded.notes.iter().any(|n| n.contains("gap")),
         "{:?}",
@@ -414,7 +414,7 @@ fn up_axis_is_a_rotation_not_a_mirror() {
     let a = formats::load_animation(&Input::from_path(&path, None), &options)
         .unwrap()
         .animation;
-    assert_eq!(a.rest, vec![[1.0, -3.0, 2.0]]);
+    assert_eq!(a.rest(), vec![[1.0, -3.0, 2.0]]);
     assert_eq!(a.frame(0), &[[1.0, -3.0, 2.0]]);
 }
 

@@ -303,8 +303,8 @@ fn fsk_of(animation: &flatskin::Animation, rig: &flatskin::Rig) -> Vec<u8> {
     flatskin::encode(
         &mut out,
         RigData::Lossless(rig),
-        &animation.timing,
-        &animation.triangles,
+        animation.timing(),
+        animation.triangles(),
         &flatskin::EncodeOptions::default(),
     )
     .unwrap();

@@ -80,7 +80,7 @@ fn turned_axes_and_mdd_frames_go_through_a_spool_that_is_removed() {
     };
     let a = load(&pc2, None, &options).animation;
     assert_eq!(a.frame(1)[0], [0.5, 1.0, 0.25]);
-    assert_eq!(a.rest[0], [0.0, -0.0, 0.0]);
+    assert_eq!(a.rest()[0], [0.0, -0.0, 0.0]);
 
     // An MDD with an extra rest block (9s), kept or skipped as in memory.
     let mdd = dir.path().join("r.mdd");
@@ -119,7 +119,7 @@ fn turned_axes_and_mdd_frames_go_through_a_spool_that_is_removed() {
     )
     .animation;
     assert_eq!(a.frame(1)[1], [1.5, 0.25, -1.0]);
-    assert_eq!(a.timing.fps, 24.0);
+    assert_eq!(a.timing().fps, 24.0);
     drop(a);
     assert_eq!(
         fs::read_dir(spools.path()).unwrap().count(),

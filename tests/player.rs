@@ -32,7 +32,7 @@ fn quantised_file() -> (flatskin::Animation, Vec<u8>) {
         frames_per_group: 8,
         ..Default::default()
     };
-    encode(&mut bytes, &q, &a.timing, &a.triangles, &options).unwrap();
+    encode(&mut bytes, &q, a.timing(), a.triangles(), &options).unwrap();
     (a, bytes)
 }
 
@@ -353,7 +353,7 @@ fn quantised_types_refuse_what_a_decoder_would_refuse() {
     assert!(QuantisedMatrices::new([1.0, 1.0], vec![[1 << 25; 12]]).is_err());
     // A triangle index past N is refused by the writer (it used to be written).
     let (a, rig) = synthetic_clip(bumpy_grid(4, 4), 2, 3, 1);
-    let mut tris = a.triangles.clone();
+    let mut tris = a.triangles().to_vec();
     tris.push([0, 1, 16]);
     let e = encode(
         Vec::new(),
@@ -446,8 +446,8 @@ fn mutations_reach_every_parser_and_both_decoders_agree() {
         encode(
             &mut bytes,
             &rig,
-            &a.timing,
-            &a.triangles,
+            a.timing(),
+            a.triangles(),
             &EncodeOptions {
                 frames_per_group: 4,
                 ..Default::default()

@@ -108,7 +108,7 @@ fn a_repeated_motion_costs_little_within_a_group() {
     let step = 1e-4;
     let grid = layer::grid_for(&a, step).unwrap();
     let points = layer::quantise_frames(&a, &grid);
-    let t = Traversal::new(n, &a.triangles);
+    let t = Traversal::new(n, a.triangles());
     let anchors = layer::choose_anchors(&points, n, 64, &t, None);
     // Frames 12..20 repeat frames 2..10: each is predicted from its twin, 10 frames back.
     assert!(
@@ -163,8 +163,8 @@ fn every_anchor_decodes_on_a_rig() {
         &mut bytes,
         &q,
         Some(&l),
-        &a.timing,
-        &a.triangles,
+        a.timing(),
+        a.triangles(),
         &EncodeOptions::default(),
     )
     .unwrap();
@@ -189,8 +189,8 @@ fn every_anchor_decodes_on_a_rig() {
         Vec::new(),
         &q,
         Some(&short),
-        &a.timing,
-        &a.triangles,
+        a.timing(),
+        a.triangles(),
         &EncodeOptions::default(),
     )
     .unwrap_err();

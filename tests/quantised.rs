@@ -18,8 +18,8 @@ fn encode_quantised(rig: &Rig, a: &flatskin::Animation, q: &Quantisation) -> Vec
     flatskin::encode(
         &mut bytes,
         &quantised,
-        &a.timing,
-        &a.triangles,
+        a.timing(),
+        a.triangles(),
         &EncodeOptions {
             frames_per_group: 8,
             ..Default::default()

@@ -46,7 +46,7 @@ fn skinning_is_the_same_on_any_thread_count() {
     let transforms: Vec<Affine> = (0..h)
         .map(|j| std::array::from_fn(|k| ((j * 12 + k) as f32 * 0.37).sin()))
         .collect();
-    let rig = Rig::new(a.rest.clone(), h, weights, transforms).unwrap();
+    let rig = Rig::new(a.rest().to_vec(), h, weights, transforms).unwrap();
     let run = |threads: usize| {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)

@@ -887,12 +887,12 @@ fn info(args: &InputArgs, as_json: bool, quiet: bool) -> Result<()> {
     let (n, p) = (a.vertices(), a.frames());
     let rest = a.rest_bounds();
     let all = a.frame_bounds();
-    let t = &a.timing;
+    let t = &a.timing();
     let raw = 12 * n as u64 * p as u64;
     let disk = size_on_disk(&input);
     if as_json {
         let v = json!({
-            "vertices": n, "frames": p, "triangles": a.triangles.len(),
+            "vertices": n, "frames": p, "triangles": a.triangles().len(),
             "rest_bounds": {"min": f32x3_json(rest.min), "max": f32x3_json(rest.max)}, "rest_diagonal": rest.diagonal(),
             "frame_bounds": {"min": f32x3_json(all.min), "max": f32x3_json(all.max)},
             "start_frame": f32_json(t.start_frame), "sample_rate": f32_json(t.sample_rate), "fps": f32_json(t.fps),
@@ -903,7 +903,7 @@ fn info(args: &InputArgs, as_json: bool, quiet: bool) -> Result<()> {
     } else {
         println!("vertices       {n}");
         println!("frames         {p}");
-        println!("triangles      {}", a.triangles.len());
+        println!("triangles      {}", a.triangles().len());
         println!("rest bounds    {rest}  (diagonal {:.6})", rest.diagonal());
         println!("frame bounds   {all}");
         println!(
@@ -919,7 +919,7 @@ fn info(args: &InputArgs, as_json: bool, quiet: bool) -> Result<()> {
         );
         println!("on disk        {disk} bytes");
     }
-    if a.triangles.is_empty() && !quiet {
+    if a.triangles().is_empty() && !quiet {
         eprintln!(
             "warning: {} has no faces: fit and encode need them (each vertex's neighbours come \
              from its triangles); give a rest mesh with faces with --rest MESH.obj",
@@ -1006,10 +1006,10 @@ fn convert(args: &InputArgs, output: &Path, report: Report) -> Result<()> {
     let inputs = args.check_output(output, Writes::Frames)?;
     let a = args.load(report.quiet || report.json)?;
     output::refuse_inputs(
-        &output::files_written(output, a.frames(), &a.timing)?,
+        &output::files_written(output, a.frames(), a.timing())?,
         &inputs,
     )?;
-    let written = formats::write_cache(output, &a.to_cache(), &a.triangles)?;
+    let written = formats::write_cache(output, &a.to_cache(), a.triangles())?;
     report.say(format_args!(
         "wrote {} frames of {} vertices to {}{}",
         a.frames(),
@@ -1213,7 +1213,7 @@ fn fit(
     let inputs = input.check_output(output, Writes::Frames)?;
     let a = input.load(quiet || as_json)?;
     output::refuse_inputs(
-        &output::files_written(output, a.frames(), &a.timing)?,
+        &output::files_written(output, a.frames(), a.timing())?,
         &inputs,
     )?;
     let fitted = fit_loaded(&a, args, quiet || as_json, trace)?;
@@ -1221,9 +1221,9 @@ fn fit(
     let cache = flatskin::Cache {
         vertices: a.vertices(),
         positions: decoded,
-        timing: a.timing.clone(),
+        timing: a.timing().clone(),
     };
-    formats::write_cache(output, &cache, &a.triangles)?;
+    formats::write_cache(output, &cache, a.triangles())?;
     let seconds = clock.elapsed().as_secs_f64();
     let r = metrics::compare(&a, &cache.positions)?;
     let (n, p, h) = (a.vertices(), a.frames(), fitted.rig.handles());

@@ -590,7 +590,7 @@ mod tests {
     fn global_step_is_the_least_squares_flat_and_a_damped_step_lowers_the_energy_as_predicted() {
         let (n, p, h) = (300, 6, 4);
         let a = random_clip(n, p, 11);
-        let pb = Problem::new(&a, &a.rest);
+        let pb = Problem::new(&a, a.rest());
         let mut rng = SplitMix(9);
         let z = affine_weights(n, h, &mut rng);
         let s = vec![1.0; n];
@@ -621,7 +621,7 @@ mod tests {
     fn local_energies_are_exact_with_wild_weights_and_never_above_the_carried_ones() {
         let (n, p, h) = (600, 5, 6);
         let a = random_clip(n, p, 11);
-        let pb = Problem::new(&a, &a.rest);
+        let pb = Problem::new(&a, a.rest());
         let mut rng = SplitMix(21);
         let k = pb.data_t.nrows();
         // Two handles nearly alike: the vertices' Gram matrices are close to singular and

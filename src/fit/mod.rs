@@ -307,7 +307,7 @@ fn check(animation: &Animation, params: &FitParams) -> Result<(), FitError> {
             frames: p,
         });
     }
-    if animation.triangles.is_empty() {
+    if animation.triangles().is_empty() {
         return Err(FitError::NoFaces);
     }
     if let RestPose::Frame(f) = params.rest_pose
@@ -332,7 +332,7 @@ pub fn fit_with_progress(
         return Ok(fitted);
     }
     let rest: Vec<[f32; 3]> = match params.rest_pose {
-        RestPose::Input => animation.rest.clone(),
+        RestPose::Input => animation.rest().to_vec(),
         RestPose::Frame(f) => animation.frame(f).to_vec(),
     };
     let mut fitted = if params.handles == 1 {
@@ -423,7 +423,7 @@ fn fit_dense(
     let clock = Instant::now();
     progress(&report(Stage::LocalFits, 0, None));
     let mut pb = Problem::new(animation, &rest);
-    let rings = OneRings::new(pb.vertices, &animation.triangles);
+    let rings = OneRings::new(pb.vertices, animation.triangles());
     let fits = init::local_fits(&pb, &rings, params.handles);
     seconds[0] = clock.elapsed().as_secs_f64();
 

@@ -507,7 +507,7 @@ pub(crate) fn fit(
     let (h, k, kind) = (params.handles, params.influences.max(1), params.kind);
     let p = animation.frames();
     let mut rest: Vec<[f64; 3]> = rest.iter().map(|r| r.map(f64::from)).collect();
-    let rings = OneRings::new(rest.len(), &animation.triangles);
+    let rings = OneRings::new(rest.len(), animation.triangles());
     // A rest pose that spans fewer than three directions (a flat sheet) stays on its span:
     // moved off it, the rest positions give the handles' normal columns data to fit, and the
     // alternation drifts to handles that collapse the normal (cloth-drape, affine K = 4).

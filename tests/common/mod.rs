@@ -294,7 +294,7 @@ pub fn fox_ground_truth() -> (flatskin::Animation, flatskin::Rig) {
             std::array::from_fn(|k| f32::from_le_bytes(m[4 * k..4 * k + 4].try_into().unwrap()))
         })
         .collect();
-    let rig = flatskin::Rig::new(a.rest.clone(), h, w, transforms).unwrap();
+    let rig = flatskin::Rig::new(a.rest().to_vec(), h, w, transforms).unwrap();
     (a, rig)
 }
 
