@@ -30,13 +30,13 @@ fn wasm_player() -> Option<PathBuf> {
             "wasm32-unknown-unknown",
             "--no-default-features",
             "-p",
-            "flatskin-player",
+            "flatskin-capi",
             "--target-dir",
         ])
         .arg(&target)
         .output()
         .is_ok_and(|o| o.status.success());
-    ok.then(|| target.join("wasm32-unknown-unknown/release/flatskin_player.wasm"))
+    ok.then(|| target.join("wasm32-unknown-unknown/release/flatskin_capi.wasm"))
 }
 
 /// Frames of an open file in Node, M vertex-frames/s per file (in order), or why not.
@@ -168,7 +168,7 @@ fn bench(c: &mut Criterion) {
         vf / copy_s / 1e6
     );
     match &wasm {
-        Ok((size, _)) => println!("flatskin_player.wasm: {size} bytes"),
+        Ok((size, _)) => println!("flatskin_capi.wasm (the player's C ABI): {size} bytes"),
         Err(e) => println!("wasm column left out: {e}"),
     }
     let mut group = c.benchmark_group("decode horse-gallop size, h=30");

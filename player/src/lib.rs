@@ -1,7 +1,8 @@
 //! flatskin-player: plays `.fsk` mesh animations (Linear Blend Skinning rigs: `v_ip = sum_j
 //! w_ij T_jp [r_i; 1]`) anywhere: a game engine, a browser (wasm32), a DCC plug-in. It holds
 //! only what playback needs: container reading, the streaming decoder and the one skinning
-//! routine, with no encoder, no C code, and threads only with the `parallel` feature.
+//! routine, with no encoder, no C code, and threads only with the `parallel` feature. Its C
+//! ABI (engines, and the `.wasm` build) is the crate `flatskin-capi` (`capi/`).
 //!
 //! The modules follow the format (`format-spec.md`, normative):
 //!
@@ -15,7 +16,6 @@
 //! - [`decoder`]: [`StreamDecoder`] (push: bytes in pieces of any size) and [`Decoder`] (pull,
 //!   with seeking), the rig in the file's own layout for GPU skinning;
 //! - [`skinning`]: the one skinning routine, bit-exact across CPUs and wasm;
-//! - [`ffi`]: a C ABI over the push decoder (engines, and the `.wasm` build).
 //!
 //! ```no_run
 //! # fn main() -> Result<(), flatskin_player::DecodeError> {
@@ -48,7 +48,6 @@ pub mod chunk;
 pub mod coding;
 pub mod decoder;
 pub mod error;
-pub mod ffi;
 pub mod header;
 pub mod skinning;
 pub mod stream;

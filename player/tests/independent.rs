@@ -1,7 +1,7 @@
 //! The conformance vectors through two decoders that are not this crate's native build: the
 //! Python decoder written from format-spec.md alone (`tests/reference/fsk_reference.py`,
 //! numpy float32 arithmetic), and this crate compiled to wasm32 and run in Node through its C
-//! ABI. Both must reproduce every vector bit for bit, and fail the broken ones after the same
+//! ABI (the `flatskin-capi` crate). Both must reproduce every vector bit for bit, and fail the broken ones after the same
 //! frames.
 //!
 //! They need tools beyond Rust: `python3` with numpy and zstandard (or `FLATSKIN_PYTHON`
@@ -116,8 +116,9 @@ fn tempfile_dir(what: &str) -> PathBuf {
     dir
 }
 
-/// Builds this crate for wasm32 (release, no default features) into a target folder of its
-/// own; `None` when the target is not installed.
+/// Builds the player's C ABI (`flatskin-capi`, which the .wasm exports) for wasm32 (release,
+/// no default features) into a target folder of its own; `None` when the target is not
+/// installed.
 fn build_wasm() -> Option<PathBuf> {
     let target_dir = root().join("../target/wasm-tests");
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
@@ -130,7 +131,7 @@ fn build_wasm() -> Option<PathBuf> {
             "wasm32-unknown-unknown",
             "--no-default-features",
             "-p",
-            "flatskin-player",
+            "flatskin-capi",
             "--target-dir",
         ])
         .arg(&target_dir)
@@ -145,7 +146,7 @@ fn build_wasm() -> Option<PathBuf> {
         }
         panic!("the wasm build failed: {stderr}");
     }
-    Some(target_dir.join("wasm32-unknown-unknown/release/flatskin_player.wasm"))
+    Some(target_dir.join("wasm32-unknown-unknown/release/flatskin_capi.wasm"))
 }
 
 #[test]

@@ -3,7 +3,7 @@
 // all frames ("frames of an open file"), and separately the whole decode from the first
 // byte. Medians of `rounds`. Prints one JSON line per file.
 //
-//   node bench.mjs flatskin_player.wasm ROUNDS FILE.fsk...
+//   node bench.mjs flatskin_capi.wasm ROUNDS FILE.fsk...
 import fs from 'node:fs';
 
 const [wasmPath, rounds, ...files] = process.argv.slice(2);

@@ -2,7 +2,7 @@
 // code beyond this file), pushing each file in pieces, and prints one JSON line per vector:
 // {"name", "frames", "error", "mismatched_frames"}.
 //
-//   node conformance.mjs flatskin_player.wasm VECTORS_DIR [PIECE_BYTES]
+//   node conformance.mjs flatskin_capi.wasm VECTORS_DIR [PIECE_BYTES]
 import fs from 'node:fs';
 
 const [wasmPath, dir, piece = '997'] = process.argv.slice(2);

@@ -1,6 +1,7 @@
-//! A C ABI over the push decoder, for engines (link the `cdylib`) and for hosts of the `.wasm`
-//! build (JavaScript allocates with [`fsk_alloc`], copies bytes in, and reads results out of
-//! the module's memory).
+//! flatskin-capi: the C ABI of `flatskin-player`'s push decoder, for engines (link the
+//! shared or static library, include `include/flatskin.h`, which cbindgen generates from this
+//! file) and for hosts of the `.wasm` build (JavaScript allocates with [`fsk_alloc`], copies
+//! bytes in, and reads results out of the module's memory).
 //!
 //! A decoder is an opaque pointer from [`fsk_decoder_new`], freed by [`fsk_decoder_free`].
 //! Calls return 0 (or a frame index) on success and a negative value on error, the message of
@@ -8,9 +9,10 @@
 //! a write past its end. Arrays the decoder owns ([`fsk_rest`], ...) stay valid until the
 //! decoder is freed.
 
-use crate::decoder::{IndexEntry, Limits, Next, StreamDecoder};
-use crate::error::DecodeError;
-use crate::skinning::{Affine, Weights};
+#![warn(missing_docs)]
+
+use flatskin_player::{Affine, Weights};
+use flatskin_player::{DecodeError, IndexEntry, Limits, Next, StreamDecoder};
 
 /// The decoder behind the C ABI's opaque pointer.
 pub struct FskDecoder {
