@@ -8,7 +8,7 @@
 //! - the input itself, when its bytes are already the positions the codec uses (PC2's
 //!   little-endian xyz f32 triples, on a little-endian machine), mapped read-only;
 //! - a *spool*: a temporary file the reader writes converted positions into (MDD's big-endian
-//!   floats, axes turned by `--up`), mapped read-write so that the kernel writes its pages
+//!   floats, axes turned by `ReadOptions::up`), mapped read-write so that the kernel writes its pages
 //!   back to the file, not to memory. It is deleted at once (Unix: the map keeps its pages) or
 //!   when the frames are dropped.
 

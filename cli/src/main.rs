@@ -520,11 +520,30 @@ impl InputArgs {
 fn load(input: &Input, read: &ReadArgs, quiet: bool) -> Result<formats::LoadedAnimation> {
     let mut options = read.options();
     options.frames = frame_storage(input, read);
-    let loaded = formats::load_animation(input, &options)?;
+    let loaded = formats::load_animation(input, &options).map_err(flag_words)?;
     for note in loaded.notes.iter().filter(|_| !quiet) {
         eprintln!("note: {note}");
     }
     Ok(loaded)
+}
+
+/// A reader's error in the command line's words: a read option named as its flag.
+fn flag_words(e: formats::FormatError) -> anyhow::Error {
+    use formats::{FormatError, Problem, ReadOption};
+    if let FormatError::Invalid {
+        path,
+        problem: Problem::OptionNotApplicable { option, detail },
+    } = &e
+    {
+        let flag = match option {
+            ReadOption::Animation => "--animation",
+            ReadOption::Object => "--object",
+            ReadOption::Up => "--up",
+            _ => return e.into(),
+        };
+        return anyhow::anyhow!("{}: {flag}: {detail}", path.display());
+    }
+    e.into()
 }
 
 /// Where to keep the frames: mapped when an encode of them (about

@@ -63,6 +63,40 @@ pub enum FormatError {
     },
 }
 
+/// A [`ReadOptions`] field, as errors and notes name it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum ReadOption {
+    /// [`ReadOptions::animation`].
+    Animation,
+    /// [`ReadOptions::object`].
+    Object,
+    /// [`ReadOptions::up`].
+    Up,
+}
+
+impl ReadOption {
+    /// The field's path: `ReadOptions::animation`.
+    pub fn field(self) -> &'static str {
+        match self {
+            ReadOption::Animation => "ReadOptions::animation",
+            ReadOption::Object => "ReadOptions::object",
+            ReadOption::Up => "ReadOptions::up",
+        }
+    }
+}
+
+impl std::fmt::Display for ReadOption {
+    /// The option's name in words: `animation`, `object`, `up axis`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            ReadOption::Animation => "animation",
+            ReadOption::Object => "object",
+            ReadOption::Up => "up axis",
+        })
+    }
+}
+
 /// What is wrong with a file's content.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum Problem {
@@ -197,6 +231,14 @@ pub enum Problem {
         /// Format name.
         format: &'static str,
         /// What is wrong, with the offset or name where it is.
+        detail: String,
+    },
+    /// A read option given for a file it does not apply to.
+    #[error("the {option} option ({}) {detail}", option.field())]
+    OptionNotApplicable {
+        /// The option.
+        option: ReadOption,
+        /// What it does, and why not here.
         detail: String,
     },
     /// Valid, but holding something this reader does not take.
@@ -1043,7 +1085,7 @@ fn oriented(mut loaded: LoadedCache, path: &Path, options: &ReadOptions) -> Load
     loaded
 }
 
-/// `--animation` is for glTF files only.
+/// [`ReadOptions::animation`] is for glTF files only.
 fn check_animation_option(
     path: &Path,
     kind: &CacheKind,
@@ -1052,8 +1094,8 @@ fn check_animation_option(
     if options.animation.is_some() && *kind != CacheKind::Gltf {
         return Err(invalid(
             path,
-            Problem::Unsupported {
-                format: "--animation",
+            Problem::OptionNotApplicable {
+                option: ReadOption::Animation,
                 detail: "picks an animation of a glTF file".into(),
             },
         ));
@@ -1061,7 +1103,7 @@ fn check_animation_option(
     Ok(())
 }
 
-/// `--object` is for files holding meshes (scenes) only.
+/// [`ReadOptions::object`] is for files holding meshes (scenes) only.
 fn check_object_option(
     path: &Path,
     has_mesh: bool,
@@ -1070,8 +1112,8 @@ fn check_object_option(
     if options.object.is_some() && !has_mesh {
         return Err(invalid(
             path,
-            Problem::Unsupported {
-                format: "--object",
+            Problem::OptionNotApplicable {
+                option: ReadOption::Object,
                 detail: "picks a mesh in an Alembic, USD or glTF file; this file holds one".into(),
             },
         ));
@@ -1162,7 +1204,7 @@ fn read_stored(
     Ok(loaded)
 }
 
-/// What `--swap-yz` and `--up` do to the positions of one input: worked out once from what the
+/// What [`ReadOptions::swap_yz`] and [`ReadOptions::up`] do to the positions of one input: worked out once from what the
 /// frames file declares, then applied alike to its frames, its first mesh and a separate rest
 /// mesh.
 struct Orientation {
@@ -1173,7 +1215,7 @@ struct Orientation {
 
 impl Orientation {
     /// The orientation `options` ask of `loaded`; records the new up axis in it, or a note when
-    /// `--up` asks for the axis the file already has.
+    /// [`ReadOptions::up`] asks for the axis the file already has.
     fn of(loaded: &mut LoadedCache, path: &Path, options: &ReadOptions) -> Orientation {
         Orientation::of_parts(&mut loaded.up, &mut loaded.notes, path, options)
     }
@@ -1190,9 +1232,8 @@ impl Orientation {
             let from = up.unwrap_or(to.other());
             if from == to {
                 notes.push(format!(
-                    "{}: already {to} up (as the file declares); --up {} changes nothing",
+                    "{}: already {to} up (as the file declares); the up axis option changes nothing",
                     path.display(),
-                    to.to_string().to_lowercase()
                 ));
             } else {
                 *up = Some(to);
@@ -1343,7 +1384,8 @@ pub fn load_animation(
     })
 }
 
-/// `asset` with its normals turned as the positions are (`--up`, `--swap-yz`).
+/// `asset` with its normals turned as the positions are ([`ReadOptions::up`],
+/// [`ReadOptions::swap_yz`]).
 fn turn_normals(
     path: &Path,
     asset: crate::player::Asset,
