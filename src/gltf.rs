@@ -209,9 +209,9 @@ pub fn export<R: Read>(
     reader: R,
     packing: Packing,
 ) -> Result<(Vec<u8>, ExportReport), ExportError> {
-    let mut decoder = Decoder::with_limits(reader, Limits::none())?;
+    let mut decoder = Decoder::with_options(reader, Limits::none().into())?;
     let header = decoder.header().clone();
-    if decoder.has_positions() {
+    if decoder.has_position_layer() {
         return Err(ExportError::PositionLayer);
     }
     let (n, p, h) = (header.vertices(), header.frames(), header.handles());

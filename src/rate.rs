@@ -11,7 +11,7 @@ use crate::container::{self, DecodedRig, EncodeError, EncodeOptions, QuantisedRi
 use crate::fit::{self, FitError, FitParams};
 use crate::metrics::{self, ErrorAccumulator, ErrorReport, MetricsError};
 use crate::player::coding::positions::{Grid, Traversal};
-use crate::player::{DecodeError, Decoder, Limits};
+use crate::player::{DecodeError, Decoder, DecoderOptions, Limits, WeightLayout};
 use crate::positions::{self as layer, PositionError, PositionLayer};
 use crate::quantise::{self, Influences, Quantisation, QuantiseError};
 use crate::rig::Rig;
@@ -81,7 +81,13 @@ pub struct Measured {
 pub fn measure(bytes: Vec<u8>, animation: &Animation) -> Result<Measured, RateError> {
     let clock = Instant::now();
     // The weights in the file's layout only: the encoder's own peak is here.
-    let mut decoder = Decoder::with_file_layout(Cursor::new(&bytes[..]), Limits::none())?;
+    let mut decoder = Decoder::with_options(
+        Cursor::new(&bytes[..]),
+        DecoderOptions {
+            limits: Limits::none(),
+            weight_layout: WeightLayout::File,
+        },
+    )?;
     let mut acc = ErrorAccumulator::for_animation(animation);
     let mut frame = vec![[0f32; 3]; animation.vertices()];
     let mut decoded = 0;

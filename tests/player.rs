@@ -55,7 +55,7 @@ fn pull(bytes: &[u8]) -> (Vec<[f32; 3]>, Option<String>) {
 
 /// The same through the push decoder, fed in pieces of the given sizes.
 fn push(bytes: &[u8], sizes: &mut dyn FnMut() -> usize) -> (Vec<[f32; 3]>, Option<String>) {
-    let mut d = StreamDecoder::new(Limits::default());
+    let mut d = StreamDecoder::default();
     let mut out = Vec::new();
     let mut frame = Vec::new();
     let mut at = 0;
@@ -111,7 +111,7 @@ fn frames_come_out_of_the_push_decoder_as_soon_as_their_group_is_in() {
         .filter(|c| &c.0 == b"GRUP")
         .map(|c| c.2.end + 4)
         .collect();
-    let mut d = StreamDecoder::new(Limits::default());
+    let mut d = StreamDecoder::default();
     let n = 144;
     let mut frame = vec![[0f32; 3]; n];
     let mut handed = 0;
@@ -154,16 +154,16 @@ fn the_callers_limits_refuse_a_file_before_allocating() {
             ..Limits::default()
         },
     ] {
-        let e = Decoder::with_limits(Cursor::new(&bytes), limits)
+        let e = Decoder::with_options(Cursor::new(&bytes), limits.into())
             .err()
             .unwrap();
         assert!(matches!(e, DecodeError::Limit { .. }), "{e:?}");
-        let mut s = StreamDecoder::new(limits);
+        let mut s = StreamDecoder::new(limits.into());
         assert!(matches!(s.push(&bytes), Err(DecodeError::Limit { .. })));
         // The error stays.
         assert!(s.push(&[]).is_err() && s.finish().is_err());
     }
-    assert!(Decoder::with_limits(Cursor::new(&bytes), Limits::default()).is_ok());
+    assert!(Decoder::with_options(Cursor::new(&bytes), Limits::default().into()).is_ok());
 }
 
 #[test]
@@ -174,17 +174,19 @@ fn a_wrong_buffer_is_an_error_and_the_decoder_goes_on() {
     let mut short = vec![[0f32; 3]; n - 1];
     let e = d.next_frame(&mut short).unwrap_err();
     assert!(
-        matches!(e, DecodeError::BufferLength { expected, found, .. } if expected == n && found == n - 1),
+        matches!(e, DecodeError::Usage(flatskin::player::UsageError::BufferLength { expected, found, .. }) if expected == n && found == n - 1),
         "{e:?}"
     );
     let mut matrices = vec![[0f32; 12]; 3];
     assert!(matches!(
         d.next_handles(&mut matrices),
-        Err(DecodeError::BufferLength { .. })
+        Err(DecodeError::Usage(
+            flatskin::player::UsageError::BufferLength { .. }
+        ))
     ));
     let mut frame = vec![[0f32; 3]; n];
     assert_eq!(d.next_frame(&mut frame).unwrap(), Some(0));
-    let mut s = StreamDecoder::new(Limits::default());
+    let mut s = StreamDecoder::default();
     s.push(&bytes).unwrap();
     assert!(s.next_frame(&mut short).is_err());
     assert_eq!(s.next_frame(&mut frame).unwrap(), Next::Frame(0));
@@ -223,7 +225,10 @@ fn seek_works_without_an_index_and_a_failed_seek_changes_nothing() {
         // A seek past the end fails and leaves the decoder where it was.
         assert!(matches!(
             d.seek(30),
-            Err(DecodeError::Seek { frame: 30, .. })
+            Err(DecodeError::Usage(flatskin::player::UsageError::Seek {
+                frame: 30,
+                ..
+            }))
         ));
         assert_eq!(d.next_frame(&mut frame).unwrap(), Some(25));
         assert_eq!(frame, all[25 * n..26 * n]);

@@ -174,8 +174,8 @@ fn every_anchor_decodes_on_a_rig() {
     // The rig is still there for a GPU player, as the rig-only file has it.
     let mut d = StreamDecoder::default();
     d.push(&bytes).unwrap();
-    assert!(d.has_positions());
-    assert_eq!(d.rest().len(), n);
+    assert!(d.has_position_layer());
+    assert_eq!(d.rest().map(|r| r.len()), Some(n));
     // A layer that does not fit the rig is refused.
     let short = PositionLayer::new(
         grid,

@@ -12,7 +12,7 @@
 #![warn(missing_docs)]
 
 use flatskin_player::{Affine, Weights};
-use flatskin_player::{DecodeError, IndexEntry, Limits, Next, StreamDecoder};
+use flatskin_player::{DecodeError, IndexEntry, Limits, Next, StreamDecoder, UsageError};
 
 /// The decoder behind the C ABI's opaque pointer.
 pub struct FskDecoder {
@@ -50,7 +50,7 @@ pub extern "C" fn fsk_decoder_new(max_bytes: u64) -> *mut FskDecoder {
         limits.max_bytes = usize::try_from(max_bytes).unwrap_or(usize::MAX);
     }
     Box::into_raw(Box::new(FskDecoder {
-        inner: StreamDecoder::new(limits),
+        inner: StreamDecoder::new(limits.into()),
         message: String::new(),
         positions: Vec::new(),
         matrices: Vec::new(),
@@ -185,8 +185,9 @@ pub unsafe extern "C" fn fsk_influences(d: *mut FskDecoder) -> i64 {
         return FSK_NEED_DATA;
     }
     match d.inner.weights() {
-        Weights::Dense(_) => 0,
-        Weights::Sparse { influences, .. } => influences as i64,
+        Some(Weights::Dense(_)) => 0,
+        Some(Weights::Sparse { influences, .. }) => influences as i64,
+        None => FSK_NEED_DATA,
     }
 }
 
@@ -197,7 +198,10 @@ pub unsafe extern "C" fn fsk_influences(d: *mut FskDecoder) -> i64 {
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn fsk_rest(d: *mut FskDecoder) -> *const f32 {
     match decoder(d) {
-        Some(d) if d.inner.has_rig() => d.inner.rest().as_ptr().cast(),
+        Some(d) if d.inner.has_rig() => d
+            .inner
+            .rest()
+            .map_or(std::ptr::null(), |r| r.as_ptr().cast()),
         _ => std::ptr::null(),
     }
 }
@@ -208,7 +212,7 @@ pub unsafe extern "C" fn fsk_rest(d: *mut FskDecoder) -> *const f32 {
 /// `d` is a live decoder.
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn fsk_weights_dense(d: *mut FskDecoder) -> *const f32 {
-    match decoder(d).map(|d| d.inner.weights()) {
+    match decoder(d).and_then(|d| d.inner.weights()) {
         Some(Weights::Dense(w)) if !w.is_empty() => w.as_ptr(),
         _ => std::ptr::null(),
     }
@@ -221,7 +225,7 @@ pub unsafe extern "C" fn fsk_weights_dense(d: *mut FskDecoder) -> *const f32 {
 /// `d` is a live decoder.
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn fsk_weight_handles(d: *mut FskDecoder) -> *const u32 {
-    match decoder(d).map(|d| d.inner.weights()) {
+    match decoder(d).and_then(|d| d.inner.weights()) {
         Some(Weights::Sparse { handles, .. }) => handles.as_ptr(),
         _ => std::ptr::null(),
     }
@@ -233,7 +237,7 @@ pub unsafe extern "C" fn fsk_weight_handles(d: *mut FskDecoder) -> *const u32 {
 /// `d` is a live decoder.
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn fsk_weight_values(d: *mut FskDecoder) -> *const f32 {
-    match decoder(d).map(|d| d.inner.weights()) {
+    match decoder(d).and_then(|d| d.inner.weights()) {
         Some(Weights::Sparse { values, .. }) => values.as_ptr(),
         _ => std::ptr::null(),
     }
@@ -265,11 +269,11 @@ pub unsafe extern "C" fn fsk_next_frame(d: *mut FskDecoder, out: *mut f32, len: 
         return FSK_NEED_DATA;
     };
     if out.is_null() || len != 3 * n {
-        return d.record(DecodeError::BufferLength {
+        return d.record(DecodeError::Usage(UsageError::BufferLength {
             what: "f32 for positions",
             expected: 3 * n,
             found: len,
-        });
+        }));
     }
     d.positions.resize(n, [0.0; 3]);
     let mut positions = std::mem::take(&mut d.positions);
@@ -302,11 +306,11 @@ pub unsafe extern "C" fn fsk_next_handles(d: *mut FskDecoder, out: *mut f32, len
         return FSK_NEED_DATA;
     };
     if out.is_null() || len != 12 * h {
-        return d.record(DecodeError::BufferLength {
+        return d.record(DecodeError::Usage(UsageError::BufferLength {
             what: "f32 for matrices",
             expected: 12 * h,
             found: len,
-        });
+        }));
     }
     d.matrices.resize(h, [0.0; 12]);
     let mut matrices = std::mem::take(&mut d.matrices);

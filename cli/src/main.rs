@@ -619,9 +619,11 @@ fn names_fsk(path: &Path) -> bool {
 fn decode_all(path: &Path) -> Result<(usize, Vec<[f32; 3]>)> {
     let file = open_input(path)?;
     let name = || path.display().to_string();
-    let mut d =
-        flatskin::Decoder::with_limits(std::io::BufReader::new(file), flatskin::Limits::none())
-            .with_context(name)?;
+    let mut d = flatskin::Decoder::with_options(
+        std::io::BufReader::new(file),
+        flatskin::Limits::none().into(),
+    )
+    .with_context(name)?;
     let n = d.header().vertices();
     let mut frame = vec![[0f32; 3]; n];
     let mut positions = Vec::new();
@@ -884,7 +886,7 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
 fn check_fsk(path: &Path) -> Result<(flatskin::player::Asset, Result<(), flatskin::DecodeError>)> {
     let file = open_input(path)?;
     let reader = std::io::BufReader::new(file);
-    let mut d = flatskin::Decoder::with_limits(reader, flatskin::Limits::none())
+    let mut d = flatskin::Decoder::with_options(reader, flatskin::Limits::none().into())
         .with_context(|| format!("{}: not a readable .fsk file", path.display()))?;
     let mut matrices = vec![[0f32; 12]; d.header().handles()];
     let checked = loop {
@@ -1681,14 +1683,14 @@ fn decode_frames<R: std::io::Read>(
     let mut frame = vec![[0f32; 3]; n];
     let mut matrices = vec![[0f32; 12]; h];
     // Without a seek (standard input), skip to `from` without skinning.
-    while decoder.position() < from {
+    while decoder.next_frame_index() < from {
         match decoder.next_handles(&mut matrices) {
             Ok(Some(_)) => {}
             Ok(None) => return Ok(()),
             Err(e) => return Err(Stopped::Decoding(e)),
         }
     }
-    while decoder.position() < to {
+    while decoder.next_frame_index() < to {
         match decoder.next_frame(&mut frame) {
             Ok(Some(_)) => write(&frame).map_err(Stopped::Writing)?,
             Ok(None) => break,
@@ -1824,13 +1826,15 @@ fn decode(
     });
     if stdin {
         let reader = std::io::BufReader::new(std::io::stdin().lock());
-        let mut d = flatskin::Decoder::with_limits(reader, limits).with_context(|| name.clone())?;
+        let mut d =
+            flatskin::Decoder::with_options(reader, limits.into()).with_context(|| name.clone())?;
         let (range, timing) = track_span(&d, track, range, &name)?;
         write_decoded(&mut d, Ok(()), range, timing, &name, &sink, &inputs)
     } else {
         let file = open_input(input)?;
         let reader = std::io::BufReader::new(file);
-        let mut d = flatskin::Decoder::with_limits(reader, limits).with_context(|| name.clone())?;
+        let mut d =
+            flatskin::Decoder::with_options(reader, limits.into()).with_context(|| name.clone())?;
         let (range, timing) = track_span(&d, track, range, &name)?;
         // A start past the end is refused by `write_decoded` before any frame is read.
         let from = range.start;

@@ -12,7 +12,7 @@ fuzz_target!(|data: &[u8]| {
         max_bytes: 64 << 20,
         ..Limits::default()
     };
-    if let Ok(mut d) = Decoder::with_limits(std::io::Cursor::new(data), limits) {
+    if let Ok(mut d) = Decoder::with_options(std::io::Cursor::new(data), limits.into()) {
         let mut matrices = vec![[0f32; 12]; d.header().handles()];
         let mut positions = vec![[0f32; 3]; d.header().vertices()];
         let mut k = 0usize;

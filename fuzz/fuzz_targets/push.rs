@@ -27,7 +27,7 @@ fuzz_target!(|input: &[u8]| {
     };
     // Pull.
     let mut pulled = Vec::new();
-    let pull_error = match Decoder::with_limits(std::io::Cursor::new(data), limits()) {
+    let pull_error = match Decoder::with_options(std::io::Cursor::new(data), limits().into()) {
         Err(_) => true,
         Ok(mut d) => {
             let mut f = vec![[0f32; 3]; d.header().vertices()];
@@ -41,7 +41,7 @@ fuzz_target!(|input: &[u8]| {
         }
     };
     // Push, in random pieces.
-    let mut d = StreamDecoder::new(limits());
+    let mut d = StreamDecoder::new(limits().into());
     let mut pushed = Vec::new();
     let mut f = Vec::new();
     let mut at = 0;

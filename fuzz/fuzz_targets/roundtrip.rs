@@ -14,7 +14,8 @@ use libfuzzer_sys::fuzz_target;
 
 /// Every frame of a container, as the player decodes it.
 fn decoded(bytes: &[u8]) -> Vec<[f32; 3]> {
-    let mut d = Decoder::with_limits(Cursor::new(bytes), Limits::none()).expect("our own file");
+    let mut d =
+        Decoder::with_options(Cursor::new(bytes), Limits::none().into()).expect("our own file");
     let mut frame = vec![[0f32; 3]; d.header().vertices()];
     let mut out = Vec::new();
     while d.next_frame(&mut frame).expect("our own file").is_some() {

@@ -237,7 +237,7 @@ pub fn read_exact_at<R: Read>(
             Err(source) => {
                 return Err(DecodeError::Io {
                     offset: *offset + got as u64,
-                    error: source,
+                    error: source.into(),
                 });
             }
         }
@@ -308,7 +308,7 @@ pub fn peek_chunk<R: Read + std::io::Seek>(
     r.seek(std::io::SeekFrom::Current(skip))
         .map_err(|source| DecodeError::Io {
             offset: *offset,
-            error: source,
+            error: source.into(),
         })?;
     *offset += skip as u64;
     Ok((kind, len, first))

@@ -20,7 +20,7 @@ use crate::chunk::{
 };
 use crate::coding::positions::{self, PositionGroup, Traversal};
 use crate::coding::{matrices, rest, triangles, weights};
-use crate::error::DecodeError;
+use crate::error::{DecodeError, UsageError};
 use crate::header::{self, Header, MatrixCoding, RestCoding, WeightCoding};
 use crate::skinning::{Affine, CpuWeights, Weights, skin};
 
@@ -49,6 +49,41 @@ impl Default for Limits {
             max_bytes: 1 << 30,
         }
     }
+}
+
+/// How a decoder works: what a file may make it allocate, and how it holds the weights.
+/// `DecoderOptions::default()` is the default limits with the weights laid out for the CPU;
+/// `Limits::none().into()` the same without a memory limit.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DecoderOptions {
+    /// What a file may make the decoder allocate.
+    pub limits: Limits,
+    /// How the weights are held for skinning frames on the CPU.
+    pub weight_layout: WeightLayout,
+}
+
+impl From<Limits> for DecoderOptions {
+    /// These limits, with the default weight layout.
+    fn from(limits: Limits) -> Self {
+        DecoderOptions {
+            limits,
+            ..DecoderOptions::default()
+        }
+    }
+}
+
+/// How a decoder holds the weights for skinning frames on the CPU. Either gives the same
+/// frames, bit for bit; the file's own layout ([`StreamDecoder::weights`]) is kept either way.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum WeightLayout {
+    /// Laid out again for this CPU (dense panels or sparse slots, whichever skins faster
+    /// here): the weights held twice.
+    #[default]
+    Cpu,
+    /// Only in the file's own layout: held once, skinned slower. For a caller that plays a
+    /// file once and is short of memory (the encoder measuring its own file: a dense
+    /// 30-handle rig of 677k vertices holds 155 MiB of weights instead of 233).
+    File,
 }
 
 impl Limits {
@@ -294,15 +329,15 @@ pub struct StreamDecoder {
 
 impl Default for StreamDecoder {
     fn default() -> Self {
-        StreamDecoder::new(Limits::default())
+        StreamDecoder::new(DecoderOptions::default())
     }
 }
 
 impl StreamDecoder {
     /// A decoder for a whole file, starting at its first byte.
-    pub fn new(limits: Limits) -> StreamDecoder {
+    pub fn new(options: DecoderOptions) -> StreamDecoder {
         StreamDecoder {
-            limits,
+            limits: options.limits,
             framer: Framer::at(0),
             stage: Stage::Start,
             version: (0, 0),
@@ -310,7 +345,7 @@ impl StreamDecoder {
             rest: None,
             weights: None,
             cpu: None,
-            cpu_layout: true,
+            cpu_layout: options.weight_layout == WeightLayout::Cpu,
             triangles: None,
             layer: None,
             awaiting: None,
@@ -329,23 +364,12 @@ impl StreamDecoder {
         }
     }
 
-    /// Skins frames from the weights in the file's own layout ([`StreamDecoder::weights`])
-    /// instead of laying them out again for this CPU, so that they are held once: for a
-    /// caller that plays a file once and is short of memory (the encoder measuring its own
-    /// file: a dense 30-handle rig of 677k vertices holds 155 MiB of weights instead of 233).
-    /// Skinning is then slower, with the same result bit for bit. Frees the CPU layout if
-    /// the rig is already in.
-    pub fn skin_from_file_layout(&mut self) {
-        self.cpu_layout = false;
-        self.cpu = None;
-    }
-
     /// Feeds the next bytes of the file, in pieces of any size. Chunks are taken in as soon
     /// as they are whole. An error means the stream is broken there: no further bytes are
     /// used, but every frame before the error can still be taken out.
     pub fn push(&mut self, bytes: &[u8]) -> Result<(), DecodeError> {
         if let Some(e) = &self.error {
-            return Err(e.duplicate());
+            return Err(e.clone());
         }
         if self.stage == Stage::Done {
             if bytes.is_empty() {
@@ -395,7 +419,7 @@ impl StreamDecoder {
     /// the frames before the cut).
     pub fn finish(&mut self) -> Result<(), DecodeError> {
         if let Some(e) = &self.error {
-            return Err(e.duplicate());
+            return Err(e.clone());
         }
         if self.stage == Stage::Done {
             return Ok(());
@@ -413,7 +437,7 @@ impl StreamDecoder {
 
     /// Records the first error; returns a copy for the caller.
     fn fail(&mut self, e: DecodeError) -> DecodeError {
-        let copy = e.duplicate();
+        let copy = e.clone();
         if self.error.is_none() {
             self.error = Some(e);
         }
@@ -555,7 +579,8 @@ impl StreamDecoder {
             return;
         }
         let (n, h) = (self.header_ref().vertices(), self.header_ref().handles());
-        self.cpu = CpuWeights::new(self.weights(), n, h).ok();
+        let weights = self.weights().unwrap_or(Weights::Dense(&[]));
+        self.cpu = CpuWeights::new(weights, n, h).ok();
     }
 
     fn take_groups(&mut self, c: Chunk) -> Result<(), DecodeError> {
@@ -706,27 +731,26 @@ impl StreamDecoder {
         self.rest.is_some() && self.weights.is_some()
     }
 
-    /// Rest positions (N), once in (empty before).
-    pub fn rest(&self) -> &[[f32; 3]] {
-        self.rest.as_deref().unwrap_or(&[])
+    /// Rest positions (N), once in ([`StreamDecoder::has_rig`]).
+    pub fn rest(&self) -> Option<&[[f32; 3]]> {
+        self.rest.as_deref()
     }
 
     /// The weights in the file's own layout, once in: dense N x h for weight coding 0, K
-    /// (handle, weight) slots per vertex for weight coding 1 (empty dense before).
-    pub fn weights(&self) -> Weights<'_> {
-        match &self.weights {
-            Some(StoredWeights::Dense(w)) => Weights::Dense(w),
-            Some(StoredWeights::Sparse {
+    /// (handle, weight) slots per vertex for weight coding 1.
+    pub fn weights(&self) -> Option<Weights<'_>> {
+        Some(match self.weights.as_ref()? {
+            StoredWeights::Dense(w) => Weights::Dense(w),
+            StoredWeights::Sparse {
                 influences,
                 handles,
                 values,
-            }) => Weights::Sparse {
+            } => Weights::Sparse {
                 influences: *influences,
                 handles,
                 values,
             },
-            None => Weights::Dense(&[]),
-        }
+        })
     }
 
     /// Triangles, when the file carries them.
@@ -743,12 +767,12 @@ impl StreamDecoder {
     /// True when the file has a position layer (`PGRD`, known once the rig is in): its frames
     /// ([`StreamDecoder::next_frame`]) are then the layer's positions, and the rig (with
     /// [`StreamDecoder::next_handles`]) is the approximation the layer was predicted from.
-    pub fn has_positions(&self) -> bool {
+    pub fn has_position_layer(&self) -> bool {
         self.layer.is_some()
     }
 
     /// Index of the frame the next call hands out.
-    pub fn position(&self) -> usize {
+    pub fn next_frame_index(&self) -> usize {
         self.next
     }
 
@@ -762,36 +786,45 @@ impl StreamDecoder {
     /// [`StreamDecoder::next_frame`] skins a frame's.
     pub fn skin(&self, matrices: &[Affine], positions: &mut [[f32; 3]]) -> Result<(), DecodeError> {
         if !self.has_rig() {
-            return Err(DecodeError::BufferLength {
+            return Err(DecodeError::Usage(UsageError::BufferLength {
                 what: "matrices (the rig is not in yet)",
                 expected: 0,
                 found: matrices.len(),
-            });
+            }));
         }
         let (n, h) = (self.header_ref().vertices(), self.header_ref().handles());
         if matrices.len() != h {
-            return Err(DecodeError::BufferLength {
+            return Err(DecodeError::Usage(UsageError::BufferLength {
                 what: "matrices",
                 expected: h,
                 found: matrices.len(),
-            });
+            }));
         }
         if positions.len() != n {
-            return Err(DecodeError::BufferLength {
+            return Err(DecodeError::Usage(UsageError::BufferLength {
                 what: "positions",
                 expected: n,
                 found: positions.len(),
-            });
+            }));
         }
         // The lengths are checked above, so the layout's own check cannot fail.
+        // Before the rig is in, the empty rest pose fails the length check below.
+        let rest = self.rest().unwrap_or(&[]);
         match &self.cpu {
-            Some(cpu) => cpu.skin(self.rest(), matrices, positions),
-            None => skin(self.rest(), self.weights(), matrices, positions),
+            Some(cpu) => cpu.skin(rest, matrices, positions),
+            None => skin(
+                rest,
+                self.weights().unwrap_or(Weights::Dense(&[])),
+                matrices,
+                positions,
+            ),
         }
-        .map_err(|_| DecodeError::BufferLength {
-            what: "positions",
-            expected: n,
-            found: positions.len(),
+        .map_err(|_| {
+            DecodeError::Usage(UsageError::BufferLength {
+                what: "positions",
+                expected: n,
+                found: positions.len(),
+            })
         })
     }
 
@@ -809,21 +842,21 @@ impl StreamDecoder {
     pub fn next_handles(&mut self, matrices: &mut [Affine]) -> Result<Next, DecodeError> {
         let Some(header) = &self.header else {
             return match &self.error {
-                Some(e) => Err(e.duplicate()),
+                Some(e) => Err(e.clone()),
                 None => Ok(Next::NeedData),
             };
         };
         let (h, p) = (header.handles(), header.frames());
         if matrices.len() != h {
-            return Err(DecodeError::BufferLength {
+            return Err(DecodeError::Usage(UsageError::BufferLength {
                 what: "matrices",
                 expected: h,
                 found: matrices.len(),
-            });
+            }));
         }
         if self.next >= p {
             return match (&self.error, self.stage) {
-                (Some(e), _) => Err(e.duplicate()),
+                (Some(e), _) => Err(e.clone()),
                 (None, Stage::Done) => Ok(Next::End),
                 (None, _) => Ok(Next::NeedData),
             };
@@ -839,7 +872,7 @@ impl StreamDecoder {
             }
             let Some((c, layer)) = self.pending.pop_front() else {
                 return match &self.error {
-                    Some(e) => Err(e.duplicate()),
+                    Some(e) => Err(e.clone()),
                     None => Ok(Next::NeedData),
                 };
             };
@@ -864,7 +897,7 @@ impl StreamDecoder {
                 Err(e) => {
                     // This group is the first broken part: later chunks are dropped.
                     self.pending.clear();
-                    self.error = Some(e.duplicate());
+                    self.error = Some(e.clone());
                     return Err(e);
                 }
             }
@@ -892,20 +925,27 @@ impl StreamDecoder {
         if let Some(h) = &self.header
             && positions.len() != h.vertices()
         {
-            return Err(DecodeError::BufferLength {
+            return Err(DecodeError::Usage(UsageError::BufferLength {
                 what: "positions",
                 expected: h.vertices(),
                 found: positions.len(),
-            });
+            }));
         }
         let mut matrices = std::mem::take(&mut self.scratch);
         let next = self.next_handles(&mut matrices);
         if let (Ok(Next::Frame(p)), Some(layer)) = (&next, &self.group_positions) {
             layer.frame(p - self.group_first, positions);
         } else if let Ok(Next::Frame(_)) = next {
+            // A frame comes after the rig.
+            let rest = self.rest().unwrap_or(&[]);
             let skinned = match &self.cpu {
-                Some(cpu) => cpu.skin(self.rest(), &matrices, positions),
-                None => skin(self.rest(), self.weights(), &matrices, positions),
+                Some(cpu) => cpu.skin(rest, &matrices, positions),
+                None => skin(
+                    rest,
+                    self.weights().unwrap_or(Weights::Dense(&[])),
+                    &matrices,
+                    positions,
+                ),
             };
             debug_assert!(skinned.is_ok(), "the decoder's own buffers agree");
         }
@@ -919,20 +959,20 @@ impl StreamDecoder {
     /// groups read.
     pub fn seek_to_group(&mut self, entry: IndexEntry, frame: usize) -> Result<(), DecodeError> {
         if !self.has_rig() {
-            return Err(DecodeError::Seek {
+            return Err(DecodeError::Usage(UsageError::Seek {
                 frame,
                 reason: "the rig has not been read yet".into(),
-            });
+            }));
         }
         let p = self.header_ref().frames();
         if frame >= p || (frame as u64) < entry.first_frame as u64 {
-            return Err(DecodeError::Seek {
+            return Err(DecodeError::Usage(UsageError::Seek {
                 frame,
                 reason: format!(
                     "not in the group from frame {} of {p} frames",
                     entry.first_frame
                 ),
-            });
+            }));
         }
         self.framer = Framer::at(entry.offset);
         self.stage = Stage::Groups;
@@ -974,22 +1014,15 @@ pub struct Decoder<R> {
 }
 
 impl<R: Read> Decoder<R> {
-    /// Reads the signature, version, header and static chunks, with the default [`Limits`].
+    /// Reads the signature, version, header and static chunks, with the default
+    /// [`DecoderOptions`].
     pub fn new(reader: R) -> Result<Decoder<R>, DecodeError> {
-        Decoder::with_limits(reader, Limits::default())
+        Decoder::with_options(reader, DecoderOptions::default())
     }
 
-    /// As [`Decoder::new`], with the caller's limits.
-    pub fn with_limits(reader: R, limits: Limits) -> Result<Decoder<R>, DecodeError> {
-        Decoder::open(reader, StreamDecoder::new(limits))
-    }
-
-    /// As [`Decoder::with_limits`], skinning from the weights in the file's own layout (see
-    /// [`StreamDecoder::skin_from_file_layout`]: the weights held once, slower skinning).
-    pub fn with_file_layout(reader: R, limits: Limits) -> Result<Decoder<R>, DecodeError> {
-        let mut core = StreamDecoder::new(limits);
-        core.skin_from_file_layout();
-        Decoder::open(reader, core)
+    /// As [`Decoder::new`], with the caller's options (limits, weight layout).
+    pub fn with_options(reader: R, options: DecoderOptions) -> Result<Decoder<R>, DecodeError> {
+        Decoder::open(reader, StreamDecoder::new(options))
     }
 
     /// Reads the start and the static chunks into `core`.
@@ -1034,7 +1067,7 @@ impl<R: Read> Decoder<R> {
                         )),
                         Err(source) => Err(DecodeError::Io {
                             offset: self.offset,
-                            error: source,
+                            error: source.into(),
                         }),
                     }
                 } else {
@@ -1054,12 +1087,14 @@ impl<R: Read> Decoder<R> {
 
     /// Rest positions (N).
     pub fn rest(&self) -> &[[f32; 3]] {
-        self.core.rest()
+        // Opening reads the rig: it is in.
+        self.core.rest().unwrap_or(&[])
     }
 
     /// The weights in the file's own layout (see [`StreamDecoder::weights`]).
     pub fn weights(&self) -> Weights<'_> {
-        self.core.weights()
+        // Opening reads the rig: it is in.
+        self.core.weights().unwrap_or(Weights::Dense(&[]))
     }
 
     /// Tracks, meshes, attributes, materials and images (1.4; empty for older files).
@@ -1072,15 +1107,15 @@ impl<R: Read> Decoder<R> {
         self.core.triangles()
     }
 
-    /// True when the file has a position layer (see [`StreamDecoder::has_positions`]): the
+    /// True when the file has a position layer (see [`StreamDecoder::has_position_layer`]): the
     /// frames are then the layer's positions, not the rig's skinning.
-    pub fn has_positions(&self) -> bool {
-        self.core.has_positions()
+    pub fn has_position_layer(&self) -> bool {
+        self.core.has_position_layer()
     }
 
     /// Index of the frame the next call hands out.
-    pub fn position(&self) -> usize {
-        self.core.position()
+    pub fn next_frame_index(&self) -> usize {
+        self.core.next_frame_index()
     }
 
     /// Copies the next frame's h matrices into `matrices` and returns its index, or `None`
@@ -1115,10 +1150,10 @@ impl<R: Read + Seek> Decoder<R> {
     pub fn seek(&mut self, frame: usize) -> Result<(), DecodeError> {
         let p = self.core.header_ref().frames();
         if frame >= p {
-            return Err(DecodeError::Seek {
+            return Err(DecodeError::Usage(UsageError::Seek {
                 frame,
                 reason: format!("the file has {p} frames"),
-            });
+            }));
         }
         let resume = self.offset;
         let result = self.locate(frame).and_then(|entry| {
@@ -1140,11 +1175,11 @@ impl<R: Read + Seek> Decoder<R> {
             Err(e) => {
                 self.reposition(resume)?;
                 Err(match e {
-                    DecodeError::Seek { .. } => e,
-                    other => DecodeError::Seek {
+                    DecodeError::Usage(UsageError::Seek { .. }) => e,
+                    other => DecodeError::Usage(UsageError::Seek {
                         frame,
                         reason: other.to_string(),
-                    },
+                    }),
                 })
             }
         }
@@ -1155,7 +1190,7 @@ impl<R: Read + Seek> Decoder<R> {
             .seek(SeekFrom::Start(offset))
             .map_err(|source| DecodeError::Io {
                 offset,
-                error: source,
+                error: source.into(),
             })?;
         self.offset = offset;
         Ok(())
@@ -1174,9 +1209,11 @@ impl<R: Read + Seek> Decoder<R> {
             .iter()
             .find(|(e, end)| e.first_frame as usize <= frame && frame < *end)
             .map(|(e, _)| *e)
-            .ok_or_else(|| DecodeError::Seek {
-                frame,
-                reason: "no complete group of the file holds it".into(),
+            .ok_or_else(|| {
+                DecodeError::Usage(UsageError::Seek {
+                    frame,
+                    reason: "no complete group of the file holds it".into(),
+                })
             })
     }
 
@@ -1197,7 +1234,10 @@ impl<R: Read + Seek> Decoder<R> {
     fn file_len(&mut self) -> Result<u64, DecodeError> {
         self.reader
             .seek(SeekFrom::End(0))
-            .map_err(|error| DecodeError::Io { offset: 0, error })
+            .map_err(|error| DecodeError::Io {
+                offset: 0,
+                error: error.into(),
+            })
     }
 
     /// The trailing index, or `None` when the file has none.
@@ -1252,10 +1292,10 @@ impl<R: Read + Seek> Decoder<R> {
             }
         }
         if table.is_empty() {
-            return Err(DecodeError::Seek {
+            return Err(DecodeError::Usage(UsageError::Seek {
                 frame: 0,
                 reason: "no group found".into(),
-            });
+            }));
         }
         Ok(table)
     }
@@ -1271,13 +1311,13 @@ impl<R: Read + Seek> Decoder<R> {
         if ok {
             Ok(())
         } else {
-            Err(DecodeError::Seek {
+            Err(DecodeError::Usage(UsageError::Seek {
                 frame: entry.first_frame as usize,
                 reason: format!(
                     "no group from frame {} at offset {}",
                     entry.first_frame, entry.offset
                 ),
-            })
+            }))
         }
     }
 }

@@ -1,15 +1,22 @@
-//! The one error type of the player: what was wrong with the stream, and where.
+//! The player's errors: what was wrong with the stream, and where ([`DecodeError`]), or with
+//! the caller's request ([`UsageError`], inside [`DecodeError::Usage`]).
 
-/// An error reading a `.fsk` stream; offsets are bytes from the start of the file.
-#[derive(Debug, thiserror::Error)]
+use std::sync::Arc;
+
+/// An error reading a `.fsk` stream; offsets are bytes from the start of the file. Every
+/// variant but [`DecodeError::Usage`] is the file's (or its reader's); `Usage` is the
+/// caller's. A decoder reports its error again on every call after it (a clone).
+#[derive(Debug, Clone, thiserror::Error)]
+#[non_exhaustive]
 pub enum DecodeError {
     /// The reader failed.
     #[error("i/o error at offset {offset}: {error}")]
     Io {
         /// Where.
         offset: u64,
-        /// The underlying error (in the message: not also a `source()`, so it is said once).
-        error: std::io::Error,
+        /// The underlying error (in the message: not also a `source()`, so it is said once);
+        /// shared, so that the error can be reported again.
+        error: Arc<std::io::Error>,
     },
     /// The stream ended early.
     #[error("truncated: the stream ends at offset {offset}, inside {what}")]
@@ -69,6 +76,15 @@ pub enum DecodeError {
         /// What is wrong.
         reason: String,
     },
+    /// The caller's request, not the file, is wrong.
+    #[error(transparent)]
+    Usage(#[from] UsageError),
+}
+
+/// A caller's request that cannot be served (the file may be fine).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum UsageError {
     /// A caller's buffer of the wrong length (a programming error, reported, never a panic).
     #[error("buffer of {found} {what}, expected {expected}")]
     BufferLength {
@@ -100,64 +116,9 @@ impl DecodeError {
         }
     }
 
-    /// The same error again (an i/o error keeps its kind and message): a decoder reports its
-    /// error on every call after it.
-    pub fn duplicate(&self) -> DecodeError {
-        use DecodeError::*;
-        match self {
-            Io { offset, error } => Io {
-                offset: *offset,
-                error: std::io::Error::new(error.kind(), error.to_string()),
-            },
-            Truncated { offset, what } => Truncated {
-                offset: *offset,
-                what: what.clone(),
-            },
-            NotFlatskin => NotFlatskin,
-            UnsupportedVersion { major, minor } => UnsupportedVersion {
-                major: *major,
-                minor: *minor,
-            },
-            Crc { chunk, offset } => Crc {
-                chunk: chunk.clone(),
-                offset: *offset,
-            },
-            UnknownCritical { chunk, offset } => UnknownCritical {
-                chunk: chunk.clone(),
-                offset: *offset,
-            },
-            Limit {
-                field,
-                value,
-                limit,
-            } => Limit {
-                field,
-                value: *value,
-                limit: *limit,
-            },
-            Malformed {
-                chunk,
-                offset,
-                reason,
-            } => Malformed {
-                chunk: chunk.clone(),
-                offset: *offset,
-                reason: reason.clone(),
-            },
-            BufferLength {
-                what,
-                expected,
-                found,
-            } => BufferLength {
-                what,
-                expected: *expected,
-                found: *found,
-            },
-            Seek { frame, reason } => Seek {
-                frame: *frame,
-                reason: reason.clone(),
-            },
-        }
+    /// True for the caller's mistake ([`DecodeError::Usage`]), not the file's.
+    pub fn is_usage(&self) -> bool {
+        matches!(self, DecodeError::Usage(_))
     }
 
     /// True for an error that only says the stream stopped early (more bytes may still come).

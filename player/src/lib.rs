@@ -9,10 +9,11 @@
 //! - [`asset`]: what a file carries besides the rig (1.4): tracks, meshes, face-varying
 //!   attributes, materials and images;
 //! - [`header`]: signature, version rule, `HEAD`, the format's limits;
-//! - [`chunk`]: chunk framing and CRCs, pushed or pulled;
-//! - [`stream`]: compressed payloads and integer streams; [`varint`]: their integers;
-//! - [`coding`]: one module per payload coding (rest, weights, matrices, triangles), each
-//!   decoder beside its encoder, so the encoder writes with these types;
+//! - `chunk`: chunk framing and CRCs, pushed or pulled;
+//! - `stream`: compressed payloads and integer streams; `varint`: their integers;
+//! - `coding`: one module per payload coding (rest, weights, matrices, triangles), each
+//!   decoder beside its encoder, so the encoder writes with these types (these four are
+//!   public only with the `encoder` feature, which the `flatskin` encoder enables);
 //! - [`decoder`]: [`StreamDecoder`] (push: bytes in pieces of any size) and [`Decoder`] (pull,
 //!   with seeking), the rig in the file's own layout for GPU skinning;
 //! - [`skinning`]: the one skinning routine, bit-exact across CPUs and wasm;
@@ -44,18 +45,37 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod asset;
-pub mod chunk;
-pub mod coding;
 pub mod decoder;
 pub mod error;
 pub mod header;
 pub mod skinning;
+
+// The encoder's side of the format: public only with the `encoder` feature (the `flatskin`
+// crate writes with these types); without it their encoders are unused.
+#[cfg(feature = "encoder")]
+pub mod chunk;
+#[cfg(not(feature = "encoder"))]
+#[allow(dead_code)]
+mod chunk;
+#[cfg(feature = "encoder")]
+pub mod coding;
+#[cfg(not(feature = "encoder"))]
+#[allow(dead_code)]
+mod coding;
+#[cfg(feature = "encoder")]
 pub mod stream;
+#[cfg(not(feature = "encoder"))]
+#[allow(dead_code)]
+mod stream;
+#[cfg(feature = "encoder")]
 pub mod varint;
+#[cfg(not(feature = "encoder"))]
+#[allow(dead_code)]
+mod varint;
 
 pub use asset::{Asset, Attribute, AttributeKind, Image, ImageData, Parts, Track, TrackTiming};
 pub use coding::CodingError;
-pub use decoder::{Decoder, IndexEntry, Limits, Next, StreamDecoder};
-pub use error::DecodeError;
+pub use decoder::{Decoder, DecoderOptions, IndexEntry, Limits, Next, StreamDecoder, WeightLayout};
+pub use error::{DecodeError, UsageError};
 pub use header::{Codings, Header, HeaderTiming, MatrixCoding, RestCoding, WeightCoding};
 pub use skinning::{Affine, CpuWeights, IDENTITY, Weights, skin};

@@ -79,7 +79,13 @@ fn the_pull_decoder_reproduces_every_vector() {
     for (v, file_layout) in vs.iter().flat_map(|v| [(v, false), (v, true)]) {
         let n = v.vertices;
         let open = if file_layout {
-            Decoder::with_file_layout(Cursor::new(&v.file), Limits::default())
+            Decoder::with_options(
+                Cursor::new(&v.file),
+                flatskin_player::DecoderOptions {
+                    limits: Limits::default(),
+                    weight_layout: flatskin_player::WeightLayout::File,
+                },
+            )
         } else {
             Decoder::new(Cursor::new(&v.file))
         };
@@ -121,7 +127,7 @@ fn the_push_decoder_reproduces_every_vector_from_any_split() {
     for v in &vectors() {
         for round in 0..8 {
             let n = v.vertices;
-            let mut d = StreamDecoder::new(Limits::default());
+            let mut d = StreamDecoder::default();
             let mut out = Vec::new();
             let mut frame = vec![[0f32; 3]; n];
             let mut at = 0;
@@ -191,7 +197,7 @@ fn skinning_the_rig_as_stored_gives_the_same_bits() {
     // hand out the layer's positions instead (the rig only predicts them).
     for v in vectors().iter().filter(|v| v.error.is_none()) {
         let mut d = Decoder::new(Cursor::new(&v.file)).unwrap();
-        if d.has_positions() {
+        if d.has_position_layer() {
             continue;
         }
         let h = d.header().handles();
@@ -258,7 +264,7 @@ fn the_asset_chunks_read_as_the_manifest_says() {
         // Pull, and push a byte at a time: the asset is whole once the rig is in.
         let pulled = Decoder::new(Cursor::new(&file)).unwrap();
         assert_eq!(&asset_summary(pulled.asset()), want, "{name}");
-        let mut pushed = StreamDecoder::new(Limits::default());
+        let mut pushed = StreamDecoder::default();
         let mut at = 0;
         while !pushed.has_rig() {
             pushed.push(&file[at..at + 1]).unwrap();

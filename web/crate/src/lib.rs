@@ -50,7 +50,7 @@ impl FskDecoder {
             limits.max_bytes = max_bytes.min(usize::MAX as f64) as usize;
         }
         FskDecoder {
-            inner: StreamDecoder::new(limits),
+            inner: StreamDecoder::new(limits.into()),
             matrices: Vec::new(),
             positions: Vec::new(),
         }
@@ -83,7 +83,7 @@ impl FskDecoder {
     /// layer's positions (`nextFrame`), and the rig is only what they were predicted from.
     #[wasm_bindgen(getter, js_name = hasPositions)]
     pub fn has_positions(&self) -> bool {
-        self.inner.has_positions()
+        self.inner.has_position_layer()
     }
 
     fn count(&self, f: impl Fn(&flatskin_player::Header) -> usize) -> u32 {
@@ -138,14 +138,16 @@ impl FskDecoder {
     #[wasm_bindgen(getter)]
     pub fn influences(&self) -> u32 {
         match self.inner.weights() {
-            Weights::Sparse { influences, .. } => influences as u32,
-            Weights::Dense(_) => self.handles(),
+            Some(Weights::Sparse { influences, .. }) => influences as u32,
+            _ => self.handles(),
         }
     }
 
     /// Rest positions, 3N floats.
     pub fn rest(&self) -> Vec<f32> {
-        self.inner.rest().iter().flatten().copied().collect()
+        self.inner
+            .rest()
+            .map_or(Vec::new(), |r| r.iter().flatten().copied().collect())
     }
 
     /// Triangles, 3T indices (empty without topology).
@@ -160,8 +162,9 @@ impl FskDecoder {
     #[wasm_bindgen(js_name = slotHandles)]
     pub fn slot_handles(&self) -> Vec<u32> {
         match self.inner.weights() {
-            Weights::Sparse { handles, .. } => handles.to_vec(),
-            Weights::Dense(w) => {
+            None => Vec::new(),
+            Some(Weights::Sparse { handles, .. }) => handles.to_vec(),
+            Some(Weights::Dense(w)) => {
                 let h = self.handles() as usize;
                 (0..w.len()).map(|k| (k % h.max(1)) as u32).collect()
             }
@@ -172,8 +175,9 @@ impl FskDecoder {
     #[wasm_bindgen(js_name = slotWeights)]
     pub fn slot_weights(&self) -> Vec<f32> {
         match self.inner.weights() {
-            Weights::Sparse { values, .. } => values.to_vec(),
-            Weights::Dense(w) => w.to_vec(),
+            None => Vec::new(),
+            Some(Weights::Sparse { values, .. }) => values.to_vec(),
+            Some(Weights::Dense(w)) => w.to_vec(),
         }
     }
 
