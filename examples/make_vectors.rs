@@ -12,7 +12,8 @@
 
 use std::path::Path;
 
-use flatskin::container::{QuantisedRig, RestData, encode_layered};
+use flatskin::coded::{QuantisedRig, RestData};
+use flatskin::container::encode_layered;
 use flatskin::player::asset::encode_tracks;
 use flatskin::player::chunk;
 use flatskin::player::coding::positions::{Anchor, Grid};
@@ -402,7 +403,7 @@ fn main() {
             }));
             eprintln!("{name}: {} bytes, {} frames", file.len(), frames.len() / n);
         };
-    let encode_with = |data: flatskin::container::RigData, group: usize, prediction: Option<u8>| {
+    let encode_with = |data: flatskin::coded::RigData, group: usize, prediction: Option<u8>| {
         let mut out = Vec::new();
         let options = EncodeOptions {
             frames_per_group: group,
@@ -539,7 +540,7 @@ fn main() {
     let grid = grid_for(&a, step).unwrap();
     let points = quantise_frames(&a, &grid);
     let expected_points = expected_layer(&grid, &points);
-    let layered = |rig: flatskin::container::RigData, pattern: &[Anchor]| {
+    let layered = |rig: flatskin::coded::RigData, pattern: &[Anchor]| {
         let anchors: Vec<Anchor> = (0..p).map(|f| pattern[f % pattern.len()]).collect();
         let layer = PositionLayer::new(grid, n, points.clone(), anchors, pattern.len()).unwrap();
         let mut out = Vec::new();

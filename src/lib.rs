@@ -6,18 +6,20 @@
 //!
 //! Data flows one way through the modules: [`formats`] (PC2, MDD, OBJ and OBJ sequences;
 //! frames in memory or read through a map of the file, [`mapped`]) -> [`Animation`] ->
-//! [`mod@fit`] -> [`Rig`] -> [`mod@quantise`] -> [`container`] (writes the `.fsk` bitstream
+//! [`mod@fit`] -> [`Rig`] -> [`mod@quantise`] -> [`coded`] -> [`container`] (writes the `.fsk` bitstream
 //! of `format-spec.md`) -> the player ([`player`], the crate
 //! `flatskin-player`: container reading, the streaming [`Decoder`] and the one [`skinning`]
 //! routine), with [`metrics`] measuring the result. The player depends on nothing here; the
 //! encoder writes with the player's types. [`rate`] measures encodings by decoding them and
-//! chooses settings for a target; [`rd`] is the rate-distortion sweep with its baselines;
+//! chooses settings for a target; [`pipeline`] is the one encode entry point (the CLI's
+//! defaults); the rate-distortion sweep is the `flatskin-rd` crate;
 //! [`gltf`] exports a `.fsk` rig as a skinned glTF 2.0 mesh for engines.
 #![warn(missing_docs)]
 // Index loops read like the equations in numeric code.
 #![allow(clippy::needless_range_loop)]
 
 pub mod animation;
+pub mod coded;
 pub mod container;
 pub mod fit;
 pub mod formats;
@@ -28,7 +30,6 @@ pub mod pipeline;
 pub mod positions;
 pub mod quantise;
 pub mod rate;
-pub mod rd;
 pub mod rig;
 pub mod topology;
 

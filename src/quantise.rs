@@ -32,7 +32,7 @@
 use rayon::prelude::*;
 
 use crate::animation::{Aabb, Animation};
-use crate::container::{QuantisedRig, RestData};
+use crate::coded::{QuantisedRig, RestData};
 use crate::fit::frames::{self, Frames, projection, rest_from_products};
 use crate::fit::handles::{RestSpan, WeightRows, complete_handles_f64, fit_handles};
 use crate::fit::weights::{gram_on, nonnegative_solve, pair_moments};

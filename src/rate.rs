@@ -7,7 +7,8 @@ use std::io::Cursor;
 use std::time::Instant;
 
 use crate::animation::Animation;
-use crate::container::{self, DecodedRig, EncodeError, EncodeOptions, QuantisedRig, RigData};
+use crate::coded::{DecodedRig, QuantisedRig, RigData};
+use crate::container::{self, EncodeError, EncodeOptions};
 use crate::fit::{self, FitError, FitParams};
 use crate::metrics::{self, ErrorAccumulator, ErrorReport, MetricsError};
 use crate::player::coding::positions::{Grid, Traversal};
@@ -139,7 +140,7 @@ fn write_quantised_and_measure(
 
 /// Writes a container in memory, then decodes and measures it.
 fn write_and_measure(
-    rig: container::RigData,
+    rig: RigData,
     animation: &Animation,
     options: &EncodeOptions,
 ) -> Result<Measured, RateError> {
@@ -148,7 +149,7 @@ fn write_and_measure(
 
 /// Writes a container in memory.
 fn write(
-    rig: container::RigData,
+    rig: RigData,
     animation: &Animation,
     options: &EncodeOptions,
 ) -> Result<Vec<u8>, RateError> {
@@ -194,7 +195,7 @@ pub fn encode_positions(
     let alone;
     let (rig, rig_points) = match rig {
         Some(r) => {
-            let decoded = DecodedRig::new(r)?;
+            let decoded = DecodedRig::new(r).map_err(EncodeError::from)?;
             let points = layer::rig_points(&grid, n, p, &mut |f, out| decoded.frame(f, out));
             (r, Some(points))
         }

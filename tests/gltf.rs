@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use common::{corpus, flatskin_fails, flatskin_ok, rotation, s, skip};
-use flatskin::container::RigData;
+use flatskin::coded::RigData;
 use flatskin::skinning::Affine;
 
 fn root() -> PathBuf {

@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 use std::io::Cursor;
 
 use common::*;
-use flatskin::container::{QuantisedRig, RestData};
+use flatskin::coded::{QuantisedRig, RestData};
 use flatskin::player::coding::matrices::QuantisedMatrices;
 use flatskin::player::coding::weights::QuantisedWeights;
 use flatskin::player::{DecodeError, Limits, Next, StreamDecoder};

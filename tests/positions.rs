@@ -8,7 +8,8 @@ use crate::common;
 use std::io::Cursor;
 
 use common::{Lcg, bumpy_grid, corpus, flatskin_ok, fsk_chunks, fsk_rebuild, s, synthetic_clip};
-use flatskin::container::{self, QuantisedRig};
+use flatskin::coded::QuantisedRig;
+use flatskin::container;
 use flatskin::player::coding::positions::{Anchor, Grid, Traversal};
 use flatskin::positions::{self as layer, PositionLayer};
 use flatskin::rate::{self, Layout, Target};

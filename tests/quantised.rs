@@ -240,7 +240,7 @@ fn rd_writes_every_method_and_a_plot() {
     ]);
     let csv = fs::read_to_string(out.join("rd.csv")).unwrap();
     let mut lines = csv.lines();
-    assert_eq!(lines.next().unwrap(), flatskin::rd::CSV_HEADER);
+    assert_eq!(lines.next().unwrap(), flatskin_rd::CSV_HEADER);
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
     for method in [
         "raw-f32-zstd",

@@ -21,21 +21,23 @@ fn skip(what: &str) {
     eprintln!("SKIPPED (the test reports ok, but did not run this check): {what}");
 }
 
-/// This crate's static library: `cargo test` builds every crate type of the library, the
-/// `staticlib` beside the test binary's `deps/` folder.
+/// Builds this crate's static library (release) into a target folder of its own: `cargo
+/// test` builds the library as an rlib for this test, not necessarily its `staticlib`, and a
+/// build into the running test's own folder would wait on its lock.
 fn static_library() -> PathBuf {
-    let exe = std::env::current_exe().expect("the test's path");
-    let profile = exe
-        .parent()
-        .and_then(|deps| deps.parent())
-        .expect("target/PROFILE");
-    let library = profile.join("libflatskin_capi.a");
+    let target_dir = root().join("../target/capi-tests");
+    let out = Command::new(env!("CARGO"))
+        .current_dir(root())
+        .args(["build", "--release", "--lib", "-p", "flatskin-capi", "--target-dir"])
+        .arg(&target_dir)
+        .output()
+        .expect("run cargo");
     assert!(
-        library.is_file(),
-        "{} is not built (cargo builds it with this test; or run `cargo build -p flatskin-capi`)",
-        library.display()
+        out.status.success(),
+        "building the static library: {}",
+        String::from_utf8_lossy(&out.stderr)
     );
-    library
+    target_dir.join("release/libflatskin_capi.a")
 }
 
 /// Compiles the C program; None when there is no C compiler.

@@ -145,10 +145,10 @@ enum Command {
         #[arg(short, long)]
         output: PathBuf,
         /// Handle counts to fit, comma-separated.
-        #[arg(long, short = 'H', value_delimiter = ',', default_values_t = flatskin::rd::Sweep::default().handles)]
+        #[arg(long, short = 'H', value_delimiter = ',', default_values_t = flatskin_rd::Sweep::default().handles)]
         handles: Vec<usize>,
         /// Influences per vertex of the closed-loop rigs.
-        #[arg(long, value_delimiter = ',', default_values_t = flatskin::rd::Sweep::default().influences)]
+        #[arg(long, value_delimiter = ',', default_values_t = flatskin_rd::Sweep::default().influences)]
         influences: Vec<usize>,
         /// No progress messages.
         #[arg(long, short)]
@@ -1975,8 +1975,8 @@ fn rd(
     let csv_path = output.join("rd.csv");
     let mut csv =
         std::fs::File::create(&csv_path).with_context(|| format!("{}", csv_path.display()))?;
-    writeln!(csv, "{}", flatskin::rd::CSV_HEADER)?;
-    let sweep = flatskin::rd::Sweep {
+    writeln!(csv, "{}", flatskin_rd::CSV_HEADER)?;
+    let sweep = flatskin_rd::Sweep {
         handles: handles.to_vec(),
         influences: influences.to_vec(),
         ..Default::default()
@@ -1997,7 +1997,7 @@ fn rd(
             ))
         };
         let mut failure = None;
-        let mut on_point = |p: flatskin::rd::Point| {
+        let mut on_point = |p: flatskin_rd::Point| {
             if failure.is_none()
                 && let Err(e) = writeln!(csv, "{}", p.csv()).and_then(|_| csv.flush())
             {
@@ -2005,14 +2005,14 @@ fn rd(
             }
             points.push(p);
         };
-        flatskin::rd::sweep_clip(&clip, &a, &sweep, &mut progress, &mut on_point)
+        flatskin_rd::sweep_clip(&clip, &a, &sweep, &mut progress, &mut on_point)
             .with_context(|| format!("{}", input.display()))?;
         if let Some(e) = failure {
             return Err(anyhow::Error::new(e).context(format!("{}", csv_path.display())));
         }
         bar.finish();
         let svg_path = output.join(format!("{clip}.svg"));
-        std::fs::write(&svg_path, flatskin::rd::svg(&clip, &points))
+        std::fs::write(&svg_path, flatskin_rd::svg(&clip, &points))
             .with_context(|| format!("{}", svg_path.display()))?;
         if !quiet {
             eprintln!(

@@ -23,19 +23,25 @@
 //!   rung), at the position errors below that rig's own.
 //!
 //! `flatskin` in the plots is the lower envelope of all four flatskin methods.
+//!
+//! The sweep, its plotting and the published numbers it plots against live in this crate, out
+//! of the codec library (`flatskin`), whose public API it uses like any other program.
+#![warn(missing_docs)]
+// Index loops read like the equations in numeric code.
+#![allow(clippy::needless_range_loop)]
 
 use std::time::Instant;
 
 use nalgebra::DMatrix;
 
-use crate::animation::Animation;
-use crate::container::EncodeOptions;
-use crate::fit::{self, FitParams};
-use crate::metrics::{self, ErrorAccumulator, ErrorReport};
-use crate::player::varint::{VarintReader, put_varint, unzigzag, zigzag};
-use crate::positions::step_for_erms;
-use crate::quantise;
-use crate::rate::{self, Coding, LADDER, Measured, RateError};
+use flatskin::animation::Animation;
+use flatskin::container::EncodeOptions;
+use flatskin::fit::{self, FitParams};
+use flatskin::metrics::{self, ErrorAccumulator, ErrorReport};
+use flatskin::player::varint::{VarintReader, put_varint, unzigzag, zigzag};
+use flatskin::positions::step_for_erms;
+use flatskin::quantise;
+use flatskin::rate::{self, Coding, LADDER, Measured, RateError};
 
 /// One point of the sweep (a row of `rd.csv`).
 #[derive(Clone, Debug, PartialEq)]
