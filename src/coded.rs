@@ -1,7 +1,7 @@
 //! A rig in the form a container stores it, between the fit and the writer: lossless f32
 //! ([`Rig`]) or quantised ([`QuantisedRig`]: grid or float rest pose, quantised weights and
 //! matrices, agreeing on N, h and P), either as [`RigData`]; and as a decoder reconstructs it
-//! ([`DecodedRig`]), for the encoder's own predictions. [`crate::quantise`] makes these;
+//! ([`DecodedRig`]), for the encoder's own predictions. [`mod@crate::quantise`] makes these;
 //! [`crate::container`] writes them.
 
 use crate::player::coding::CodingError;

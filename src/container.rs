@@ -152,7 +152,7 @@ pub fn encode<'a, W: Write>(
 }
 
 /// Writes a rig and, when given, a position layer on top of it (its frames are then the
-/// layer's; the rig is the layer's predictor, or [`QuantisedRig::for_positions`]). The layer
+/// layer's; the rig is the layer's predictor, or [`crate::coded::QuantisedRig::for_positions`]). The layer
 /// sets the frames per group. Returns the bytes written.
 pub fn encode_layered<'a, W: Write>(
     writer: W,

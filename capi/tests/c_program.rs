@@ -28,7 +28,14 @@ fn static_library() -> PathBuf {
     let target_dir = root().join("../target/capi-tests");
     let out = Command::new(env!("CARGO"))
         .current_dir(root())
-        .args(["build", "--release", "--lib", "-p", "flatskin-capi", "--target-dir"])
+        .args([
+            "build",
+            "--release",
+            "--lib",
+            "-p",
+            "flatskin-capi",
+            "--target-dir",
+        ])
         .arg(&target_dir)
         .output()
         .expect("run cargo");
