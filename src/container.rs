@@ -12,7 +12,6 @@ use std::io::Write;
 use crate::animation::{Animation, Timing};
 use crate::coded::{DecodedRig, RestData, RigData};
 use crate::player::Asset;
-use crate::player::DecodeError;
 use crate::player::asset as player_asset;
 use crate::player::chunk::{self, FEND, GRUP, HEAD, INDX, PGRD, PGRP, REST, TRIC, WGHT};
 use crate::player::coding::positions::{self, Traversal};
@@ -21,6 +20,7 @@ use crate::player::header::{
     self, Codings, Header, HeaderTiming, MatrixCoding, RestCoding, WeightCoding,
 };
 use crate::player::stream::Compress;
+use crate::player::{DecodeError, IndexEntry};
 use crate::positions::PositionLayer;
 
 /// Options of the encoder.
@@ -323,9 +323,7 @@ fn write<W: Write>(
     w.chunk(&WGHT, &payload)?;
     let mut index = Vec::new();
     for &(first, count) in &spans {
-        let mut payload = Vec::new();
-        payload.extend((first as u32).to_le_bytes());
-        payload.extend((count as u32).to_le_bytes());
+        let mut payload = chunk::group_prefix(first, count).to_vec();
         let body = match rig {
             RigData::Lossless(r) => {
                 matrices::encode_f32_group(&r.transforms()[first * h..(first + count) * h], &mut z)
@@ -340,7 +338,10 @@ fn write<W: Write>(
         }
         .map_err(|e| w.io(e))?;
         payload.extend(body);
-        index.push((first as u32, w.chunk(&GRUP, &payload)?));
+        index.push(IndexEntry {
+            first_frame: first as u32,
+            offset: w.chunk(&GRUP, &payload)?,
+        });
         if let Some((l, traversal, decoded)) = &layer {
             let mut skin = |k: usize, out: &mut [[f32; 3]]| -> Result<(), CodingError> {
                 decoded.frame(first + k, out);
@@ -357,14 +358,8 @@ fn write<W: Write>(
             w.chunk(&PGRP, &payload)?;
         }
     }
-    let mut payload = Vec::with_capacity(4 + 12 * index.len());
-    payload.extend((index.len() as u32).to_le_bytes());
-    for (first, offset) in &index {
-        payload.extend(first.to_le_bytes());
-        payload.extend(offset.to_le_bytes());
-    }
-    let index_offset = w.chunk(&INDX, &payload)?;
-    w.chunk(&FEND, &index_offset.to_le_bytes())?;
+    let index_offset = w.chunk(&INDX, &chunk::index_payload(&index))?;
+    w.chunk(&FEND, &chunk::fend_payload(Some(index_offset)))?;
     w.inner.flush().map_err(|e| w.io(e))?;
     Ok(w.written)
 }

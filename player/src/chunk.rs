@@ -7,6 +7,7 @@
 
 use std::io::Read;
 
+use crate::decoder::IndexEntry;
 use crate::error::DecodeError;
 use crate::header::MAX_CHUNK;
 
@@ -330,6 +331,89 @@ pub fn write_chunk(out: &mut Vec<u8>, kind: &[u8; 4], payload: &[u8]) -> Result<
     out.extend_from_slice(payload);
     out.extend_from_slice(&crc(kind, payload).to_le_bytes());
     Ok(())
+}
+
+/// Bytes that begin a `GRUP` or `PGRP` payload: the group's first frame and frame count, two
+/// little-endian u32 (`format-spec.md`, sections 4.1 and 4.2).
+pub const GROUP_PREFIX: usize = 8;
+
+/// A group payload's prefix (see [`GROUP_PREFIX`]); [`group_range`] reads it.
+pub fn group_prefix(first: usize, count: usize) -> [u8; GROUP_PREFIX] {
+    let mut b = [0; GROUP_PREFIX];
+    b[..4].copy_from_slice(&(first as u32).to_le_bytes());
+    b[4..].copy_from_slice(&(count as u32).to_le_bytes());
+    b
+}
+
+/// A `GRUP` or `PGRP` chunk's first frame and frame count ([`group_prefix`] writes them).
+pub fn group_range(c: &Chunk) -> Result<(usize, usize), DecodeError> {
+    let p = c.payload();
+    if p.len() < GROUP_PREFIX {
+        return Err(c.malformed("payload too short"));
+    }
+    let field = |k: usize| u32::from_le_bytes(p[4 * k..4 * k + 4].try_into().expect("4")) as usize;
+    Ok((field(0), field(1)))
+}
+
+/// An `indx` payload: the entry count (u32), then each group's first frame (u32) and chunk
+/// offset (u64); [`index_entries`] reads it.
+pub fn index_payload(entries: &[IndexEntry]) -> Vec<u8> {
+    let mut payload = Vec::with_capacity(4 + 12 * entries.len());
+    payload.extend((entries.len() as u32).to_le_bytes());
+    for e in entries {
+        payload.extend(e.first_frame.to_le_bytes());
+        payload.extend(e.offset.to_le_bytes());
+    }
+    payload
+}
+
+/// The entries of an `indx` chunk ([`index_payload`] writes them), checked in order: first
+/// frames strictly increasing from 0, offsets increasing and before the index.
+pub fn index_entries(c: &Chunk) -> Result<Vec<IndexEntry>, DecodeError> {
+    let p = c.payload();
+    let count = p
+        .get(..4)
+        .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as usize)
+        .ok_or_else(|| c.malformed("payload too short"))?;
+    if p.len() as u64 != 4 + 12 * count as u64 {
+        return Err(c.malformed(format!("{} bytes do not hold {count} entries", p.len())));
+    }
+    let entries: Vec<IndexEntry> = p[4..]
+        .chunks_exact(12)
+        .map(|e| IndexEntry {
+            first_frame: u32::from_le_bytes(e[..4].try_into().expect("4 bytes")),
+            offset: u64::from_le_bytes(e[4..].try_into().expect("8 bytes")),
+        })
+        .collect();
+    let ordered = entries.first().is_none_or(|e| e.first_frame == 0)
+        && entries
+            .windows(2)
+            .all(|w| w[0].first_frame < w[1].first_frame && w[0].offset < w[1].offset)
+        && entries.last().is_none_or(|e| e.offset < c.offset());
+    if !ordered {
+        return Err(c.malformed("entries out of order"));
+    }
+    Ok(entries)
+}
+
+/// A `FEND` payload: the `indx` chunk's offset, u64 (0: the file has no index);
+/// [`fend_index_offset`] reads it.
+pub fn fend_payload(index_offset: Option<u64>) -> [u8; 8] {
+    index_offset.unwrap_or(0).to_le_bytes()
+}
+
+/// The `indx` offset a `FEND` chunk holds, `None` for 0 ([`fend_payload`] writes it).
+pub fn fend_index_offset(c: &Chunk) -> Result<Option<u64>, DecodeError> {
+    let p: [u8; 8] = c.payload().try_into().map_err(|_| {
+        c.malformed(format!(
+            "payload of {} bytes, expected 8",
+            c.payload().len()
+        ))
+    })?;
+    Ok(match u64::from_le_bytes(p) {
+        0 => None,
+        x => Some(x),
+    })
 }
 
 #[cfg(test)]

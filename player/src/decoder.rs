@@ -17,6 +17,7 @@ use std::io::{Read, Seek, SeekFrom};
 use crate::asset::{ATTR, Asset, AssetReader, IMAG, MATL, MESH, TRAK};
 use crate::chunk::{
     self, Chunk, FEND, Framer, GRUP, HEAD, INDX, PGRD, PGRP, REST, TOPO, TRIC, WGHT,
+    fend_index_offset, group_range, index_entries,
 };
 use crate::coding::positions::{self, PositionGroup, Traversal};
 use crate::coding::{matrices, rest, triangles, weights};
@@ -200,19 +201,6 @@ pub fn parse_tail(tail: &[u8], file_len: u64) -> Result<Option<u64>, DecodeError
     Ok(at)
 }
 
-fn fend_index_offset(c: &Chunk) -> Result<Option<u64>, DecodeError> {
-    let p: [u8; 8] = c.payload().try_into().map_err(|_| {
-        c.malformed(format!(
-            "payload of {} bytes, expected 8",
-            c.payload().len()
-        ))
-    })?;
-    Ok(match u64::from_le_bytes(p) {
-        0 => None,
-        x => Some(x),
-    })
-}
-
 /// The entries of an `indx` chunk given as bytes (the whole chunk, framing included), read at
 /// `offset`: for players that fetch byte ranges. Checks the entries' order (first frames
 /// strictly increasing from 0, offsets increasing and before the index).
@@ -229,33 +217,6 @@ pub fn parse_index(bytes: &[u8], offset: u64) -> Result<Vec<IndexEntry>, DecodeE
         return Err(c.malformed("expected the indx chunk here"));
     }
     index_entries(&c)
-}
-
-fn index_entries(c: &Chunk) -> Result<Vec<IndexEntry>, DecodeError> {
-    let p = c.payload();
-    let count = p
-        .get(..4)
-        .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as usize)
-        .ok_or_else(|| c.malformed("payload too short"))?;
-    if p.len() as u64 != 4 + 12 * count as u64 {
-        return Err(c.malformed(format!("{} bytes do not hold {count} entries", p.len())));
-    }
-    let entries: Vec<IndexEntry> = p[4..]
-        .chunks_exact(12)
-        .map(|e| IndexEntry {
-            first_frame: u32::from_le_bytes(e[..4].try_into().expect("4 bytes")),
-            offset: u64::from_le_bytes(e[4..].try_into().expect("8 bytes")),
-        })
-        .collect();
-    let ordered = entries.first().is_none_or(|e| e.first_frame == 0)
-        && entries
-            .windows(2)
-            .all(|w| w[0].first_frame < w[1].first_frame && w[0].offset < w[1].offset)
-        && entries.last().is_none_or(|e| e.offset < c.offset());
-    if !ordered {
-        return Err(c.malformed("entries out of order"));
-    }
-    Ok(entries)
 }
 
 /// Where the decoder is in the file.
@@ -604,7 +565,7 @@ impl StreamDecoder {
                         "PGRP not right after its GRUP"
                     }));
                 };
-                let (first, count) = positions::group_range(&c)?;
+                let (first, count) = group_range(&c)?;
                 let expected = group_range(&g)?;
                 if (first, count) != expected {
                     return Err(c.malformed(format!(
@@ -988,17 +949,6 @@ impl StreamDecoder {
         self.error = None;
         Ok(())
     }
-}
-
-/// A `GRUP` chunk's first frame and frame count.
-fn group_range(c: &Chunk) -> Result<(usize, usize), DecodeError> {
-    let field = |k: usize| {
-        c.payload()
-            .get(4 * k..4 * k + 4)
-            .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as usize)
-            .ok_or_else(|| c.malformed("payload too short"))
-    };
-    Ok((field(0)?, field(1)?))
 }
 
 /// The pull decoder: reads a `.fsk` stream from a reader, chunk by chunk, exactly as far as

@@ -23,7 +23,7 @@
 
 use super::range::{Decoder as RangeDecoder, Encoder as RangeEncoder, Integers};
 use super::{CodingError, invalid};
-use crate::chunk::Chunk;
+use crate::chunk::{Chunk, group_prefix, group_range};
 use crate::error::DecodeError;
 use crate::header::MAX_QUANTISED;
 
@@ -602,8 +602,7 @@ pub fn encode_group(
         ));
     }
     let mut out = Vec::with_capacity(GROUP_HEAD + 2 * c + n * c);
-    out.extend((first as u32).to_le_bytes());
-    out.extend((c as u32).to_le_bytes());
+    out.extend(group_prefix(first, c));
     for o in grid.origin {
         out.extend(o.to_le_bytes());
     }
@@ -720,16 +719,6 @@ pub struct PositionGroup {
     q: Vec<[i32; 3]>,
 }
 
-/// A `PGRP` payload's first frame and frame count.
-pub fn group_range(c: &Chunk) -> Result<(usize, usize), DecodeError> {
-    let p = c.payload();
-    if p.len() < GROUP_HEAD {
-        return Err(c.malformed("payload too short"));
-    }
-    let field = |k: usize| u32::from_le_bytes(p[4 * k..4 * k + 4].try_into().expect("4")) as usize;
-    Ok((field(0), field(1)))
-}
-
 impl PositionGroup {
     /// Decodes a `PGRP` chunk of a group of `count` frames of `traversal`'s N vertices, in
     /// position `coding` ([`GRID_CODING`] or [`FLOAT_CODING`], from `PGRD`); `rig`
@@ -745,6 +734,9 @@ impl PositionGroup {
         let n = traversal.order.len();
         let p = c.payload();
         let (first, c_stored) = group_range(c)?;
+        if p.len() < GROUP_HEAD {
+            return Err(c.malformed("payload too short"));
+        }
         if c_stored != count {
             return Err(c.malformed(format!("{c_stored} frames, but its group has {count}")));
         }
