@@ -4,16 +4,16 @@
 //! [`Rig`]: h handles, per-vertex weights and one affine 3x4 matrix per handle per frame, so
 //! that `v_ip = sum_j w_ij T_jp [r_i; 1]` ([`skinning::skin`]).
 //!
-//! Data flows one way through the modules: [`formats`] (PC2, MDD, OBJ and OBJ sequences;
-//! frames in memory or read through a map of the file, [`mapped`]) -> [`Animation`] ->
-//! [`mod@fit`] -> [`Rig`] -> [`mod@quantise`] -> [`coded`] -> [`container`] (writes the `.fsk` bitstream
-//! of `format-spec.md`) -> the player ([`player`], the crate
+//! Data flows one way through the modules: [`formats`] (PC2, MDD, OBJ and OBJ sequences,
+//! Alembic, USD, glTF; frames in memory or read through a map of the file, [`mapped`]) ->
+//! [`Animation`] -> [`mod@fit`] -> [`Rig`] -> [`mod@quantise`] -> [`coded`] (the rig as
+//! stored) -> [`container`] (writes the `.fsk` bitstream of `format-spec.md`) -> the player ([`player`], the crate
 //! `flatskin-player`: container reading, the streaming [`Decoder`] and the one [`skinning`]
 //! routine), with [`metrics`] measuring the result. The player depends on nothing here; the
 //! encoder writes with the player's types. [`rate`] measures encodings by decoding them and
 //! chooses settings for a target; [`pipeline`] is the one encode entry point (the CLI's
 //! defaults); the rate-distortion sweep is the `flatskin-rd` crate;
-//! [`gltf`] exports a `.fsk` rig as a skinned glTF 2.0 mesh for engines.
+//! [`export`] writes a `.fsk` rig as a skinned glTF 2.0 mesh for engines.
 #![warn(missing_docs)]
 // Index loops read like the equations in numeric code.
 #![allow(clippy::needless_range_loop)]
@@ -21,9 +21,9 @@
 pub mod animation;
 pub mod coded;
 pub mod container;
+pub mod export;
 pub mod fit;
 pub mod formats;
-pub mod gltf;
 pub mod mapped;
 pub mod metrics;
 pub mod pipeline;

@@ -17,9 +17,9 @@
 
 use crate::animation::Animation;
 use crate::container::EncodeOptions;
+use crate::export::gltf::MAX_INFLUENCES;
 use crate::fit::{self, FitError, FitParams, FitReport};
 use crate::formats::LoadedAnimation;
-use crate::gltf::MAX_INFLUENCES;
 use crate::quantise::{Quantisation, QuantiseError};
 use crate::rate::{self, Layout, LoopComparison, Measured, PrecisionReason, RateError, Trial};
 use crate::rig::Influences;

@@ -255,7 +255,7 @@ pub fn encode_best_loop(
 pub const RIG_ERROR_BOUND: f64 = 1.2;
 
 /// The least matrix precision of the default encoding for rigid and similarity rigs: their
-/// decoded matrices stay similarities within [`crate::gltf::SIMILARITY_TOLERANCE`], so that
+/// decoded matrices stay similarities within [`crate::export::gltf::SIMILARITY_TOLERANCE`], so that
 /// glTF export writes each handle as one joint.
 pub const SIMILARITY_MATRIX_BITS: u8 = 16;
 

@@ -314,12 +314,12 @@ fn fsk_of(animation: &flatskin::Animation, rig: &flatskin::Rig) -> Vec<u8> {
 #[test]
 fn export_plays_a_ground_truth_rig_by_the_specification() {
     for (most, packing) in [
-        (4, flatskin::gltf::Packing::Glb),
-        (6, flatskin::gltf::Packing::Gltf),
+        (4, flatskin::export::gltf::Packing::Glb),
+        (6, flatskin::export::gltf::Packing::Gltf),
     ] {
         let (animation, rig) = ground_truth(most);
         let fsk = fsk_of(&animation, &rig);
-        let (bytes, report) = flatskin::gltf::export(&fsk[..], packing).unwrap();
+        let (bytes, report) = flatskin::export::gltf::export(&fsk[..], packing).unwrap();
         let g = Gltf::read(&bytes);
         let h = rig.handles();
         // Rigid and similarity handles are one joint, the others two-node chains.
@@ -428,7 +428,10 @@ fn export_refuses_what_gltf_cannot_carry_with_a_message() {
     // Truncated files are errors, never panics.
     let bytes = fsk_of(&animation, &rig);
     for cut in [0, 12, bytes.len() / 3, bytes.len() / 2] {
-        assert!(flatskin::gltf::export(&bytes[..cut], flatskin::gltf::Packing::Glb).is_err());
+        assert!(
+            flatskin::export::gltf::export(&bytes[..cut], flatskin::export::gltf::Packing::Glb)
+                .is_err()
+        );
     }
 }
 

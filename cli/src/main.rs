@@ -1715,13 +1715,13 @@ fn export(input: &Path, output: &Path, report_to: Report) -> Result<()> {
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("gltf"))
     {
-        flatskin::gltf::Packing::Gltf
+        flatskin::export::gltf::Packing::Gltf
     } else {
-        flatskin::gltf::Packing::Glb
+        flatskin::export::gltf::Packing::Glb
     };
     let name = input.display().to_string();
     let file = open_input(input)?;
-    let (bytes, report) = flatskin::gltf::export(std::io::BufReader::new(file), packing)
+    let (bytes, report) = flatskin::export::gltf::export(std::io::BufReader::new(file), packing)
         .with_context(|| name.clone())?;
     formats::write_file(output, |w| std::io::Write::write_all(w, &bytes))?;
     report_to.say(format_args!(

@@ -25,6 +25,7 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Matrix4, Quaternion, UnitQuaternion, Vector3, Vector4};
 use serde_json::{Value, json};
 
+use super::gltf_bytes::{GLB_MAGIC, GlbError, base64_decode, glb_chunks};
 use super::{
     FormatError, LoadedCache, Problem, SceneMesh, Source, UpAxis, choose_mesh, invalid, io_err,
 };
@@ -65,90 +66,32 @@ fn malformed(path: &Path, detail: impl Into<String>) -> FormatError {
     )
 }
 
-/// Decodes standard base64 (RFC 4648, with or without padding).
-fn base64_decode(text: &str) -> Option<Vec<u8>> {
-    let mut out = Vec::with_capacity(text.len() / 4 * 3);
-    let mut acc = 0u32;
-    let mut bits = 0;
-    for c in text.bytes() {
-        let v = match c {
-            b'A'..=b'Z' => c - b'A',
-            b'a'..=b'z' => c - b'a' + 26,
-            b'0'..=b'9' => c - b'0' + 52,
-            b'+' | b'-' => 62,
-            b'/' | b'_' => 63,
-            b'=' => break,
-            b'\r' | b'\n' | b' ' => continue,
-            _ => return None,
-        };
-        acc = (acc << 6) | v as u32;
-        bits += 6;
-        if bits >= 8 {
-            bits -= 8;
-            out.push((acc >> bits) as u8);
-        }
-    }
-    Some(out)
-}
-
 impl Document {
     /// Reads a glTF or GLB file from `source` (named `path`); its external buffers and
     /// images are looked for beside it, or not at all when it is in memory.
     fn open(path: &Path, source: Source) -> Result<Document, FormatError> {
         let folder = source.folder(path).map(Path::to_path_buf);
         let bytes = source.into_bytes(path, "glTF", MAX_FILE)?;
-        let (json, bin) = if bytes.starts_with(b"glTF") {
-            if bytes.len() < 20 {
-                return Err(invalid(
+        let (json, bin) = if bytes.starts_with(GLB_MAGIC) {
+            let (json, bin) = glb_chunks(&bytes).map_err(|e| match e {
+                GlbError::Truncated(actual) => invalid(
                     path,
                     Problem::Truncated {
                         what: "GLB header",
                         expected: 20,
-                        actual: bytes.len() as u64,
+                        actual: actual as u64,
                     },
-                ));
-            }
-            let u = |i: usize| u32::from_le_bytes(bytes[i..i + 4].try_into().expect("4 bytes"));
-            if u(4) != 2 {
-                return Err(invalid(
+                ),
+                GlbError::Version(v) => invalid(
                     path,
                     Problem::UnsupportedVersion {
                         format: "GLB",
-                        version: u(4) as i64,
+                        version: v as i64,
                     },
-                ));
-            }
-            if u(8) as usize != bytes.len() {
-                return Err(malformed(
-                    path,
-                    format!(
-                        "the header says {} bytes, the file has {}",
-                        u(8),
-                        bytes.len()
-                    ),
-                ));
-            }
-            let mut chunks = Vec::new();
-            let mut at = 12usize;
-            while at + 8 <= bytes.len() {
-                let n = u(at) as usize;
-                let kind = u(at + 4);
-                let end = (at + 8)
-                    .checked_add(n)
-                    .filter(|&e| e <= bytes.len())
-                    .ok_or_else(|| malformed(path, format!("chunk at {at} runs past the end")))?;
-                chunks.push((kind, at + 8..end));
-                at = end;
-            }
-            let json = chunks
-                .iter()
-                .find(|c| c.0 == 0x4E4F_534A)
-                .ok_or_else(|| malformed(path, "no JSON chunk"))?;
-            let bin = chunks.iter().find(|c| c.0 == 0x004E_4942);
-            (
-                bytes[json.1.clone()].to_vec(),
-                bin.map(|b| bytes[b.1.clone()].to_vec()),
-            )
+                ),
+                GlbError::Malformed(m) => malformed(path, m),
+            })?;
+            (json.to_vec(), bin.map(<[u8]>::to_vec))
         } else {
             (bytes, None)
         };

@@ -7,6 +7,7 @@
 
 pub mod alembic;
 pub mod gltf;
+pub(crate) mod gltf_bytes;
 pub mod mdd;
 pub mod obj;
 mod ogawa;

@@ -39,6 +39,7 @@ use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use serde_json::{Value, json};
 
 use crate::animation::Aabb;
+use crate::formats::gltf_bytes::{FLOAT, UNSIGNED_INT, UNSIGNED_SHORT, base64_encode, write_glb};
 use crate::player::asset::{Asset, AttributeKind, ImageData, NO_MATERIAL};
 use crate::player::skinning::{Affine, Weights};
 use crate::player::{DecodeError, Decoder, Limits};
@@ -467,10 +468,6 @@ struct Document {
 /// glTF's `ARRAY_BUFFER` and `ELEMENT_ARRAY_BUFFER` targets.
 const ARRAY_BUFFER: u32 = 34962;
 const ELEMENT_ARRAY_BUFFER: u32 = 34963;
-/// Component types.
-const FLOAT: u32 = 5126;
-const UNSIGNED_SHORT: u32 = 5123;
-const UNSIGNED_INT: u32 = 5125;
 
 impl Document {
     /// Appends a buffer view of `bytes` (4-byte aligned) and an accessor over it.
@@ -841,70 +838,14 @@ impl Document {
         match packing {
             Packing::Gltf => {
                 self.json["buffers"] = json!([{"byteLength": self.bin.len(),
-                    "uri": format!("data:application/octet-stream;base64,{}", base64(&self.bin))}]);
+                    "uri": format!("data:application/octet-stream;base64,{}", base64_encode(&self.bin))}]);
                 serde_json::to_vec_pretty(&self.json).expect("JSON of plain values")
             }
             Packing::Glb => {
                 self.json["buffers"] = json!([{"byteLength": self.bin.len()}]);
-                let mut text = serde_json::to_vec(&self.json).expect("JSON of plain values");
-                while !text.len().is_multiple_of(4) {
-                    text.push(b' ');
-                }
-                let total = 12 + 8 + text.len() + 8 + self.bin.len();
-                let mut out = Vec::with_capacity(total);
-                out.extend_from_slice(b"glTF");
-                out.extend_from_slice(&2u32.to_le_bytes());
-                out.extend_from_slice(&(total as u32).to_le_bytes());
-                out.extend_from_slice(&(text.len() as u32).to_le_bytes());
-                out.extend_from_slice(b"JSON");
-                out.extend_from_slice(&text);
-                out.extend_from_slice(&(self.bin.len() as u32).to_le_bytes());
-                out.extend_from_slice(b"BIN\0");
-                out.extend_from_slice(&self.bin);
-                out
+                let text = serde_json::to_vec(&self.json).expect("JSON of plain values");
+                write_glb(&text, &self.bin)
             }
-        }
-    }
-}
-
-/// Standard base64 with padding (RFC 4648).
-fn base64(bytes: &[u8]) -> String {
-    const TABLE: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
-    for chunk in bytes.chunks(3) {
-        let b = [
-            chunk[0],
-            *chunk.get(1).unwrap_or(&0),
-            *chunk.get(2).unwrap_or(&0),
-        ];
-        let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
-        for k in 0..4 {
-            if k <= chunk.len() {
-                out.push(TABLE[(n >> (18 - 6 * k) & 63) as usize] as char);
-            } else {
-                out.push('=');
-            }
-        }
-    }
-    out
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn base64_matches_rfc_4648_vectors() {
-        for (plain, coded) in [
-            ("", ""),
-            ("f", "Zg=="),
-            ("fo", "Zm8="),
-            ("foo", "Zm9v"),
-            ("foob", "Zm9vYg=="),
-            ("fooba", "Zm9vYmE="),
-            ("foobar", "Zm9vYmFy"),
-        ] {
-            assert_eq!(base64(plain.as_bytes()), coded);
         }
     }
 }
