@@ -1299,24 +1299,24 @@ fn fit(
     Ok(())
 }
 
-/// The settings JSON of [`quantisation_json`] in words.
-fn settings_text(q: &serde_json::Value) -> String {
-    let n = |k: &str| q[k].as_u64().unwrap_or(0);
-    let rest = match n("rest_bits") {
+/// Settings with `handles` handles in words (the effective K; `dense` when it is every
+/// handle).
+fn settings_text(q: &Quantisation, handles: usize) -> String {
+    let k = q.influences.count(handles);
+    let rest = match q.rest_bits {
         0 => "float32 rest pose".to_string(),
         b => format!("{b}-bit rest grid"),
     };
     format!(
-        "K = {}{}, {}-bit weights, {rest}, {}-bit matrices, {}",
-        n("influences"),
-        if q["dense"].as_bool() == Some(true) {
+        "K = {k}{}, {}-bit weights, {rest}, {}-bit matrices, {}",
+        if k == handles {
             " (all handles: dense)"
         } else {
             ""
         },
-        n("weight_bits"),
-        n("matrix_bits"),
-        if q["closed_loop"].as_bool() == Some(true) {
+        q.weight_bits,
+        q.matrix_bits,
+        if q.closed_loop {
             "closed loop"
         } else {
             "open loop"
@@ -1452,6 +1452,66 @@ fn encode_summary(
     summary
 }
 
+/// The encode summary on stderr: what was written, chosen, coded and decoded.
+fn print_encoded(a: &Animation, strategy: &Strategy, e: &flatskin::Encoded, seconds: f64) {
+    let (n, p, h, m) = (a.vertices(), a.frames(), e.handles, &e.measured);
+    let bytes = m.bytes.len();
+    let fit_seconds = e.fit.as_ref().map_or(String::new(), |f| {
+        format!(" (fit {:.2} s)", f.seconds.iter().sum::<f64>())
+    });
+    let seconds = format!("{seconds:.2} s{fit_seconds}");
+    if let Coded::Chosen(rate::Layout::Positions { .. }) = e.coded {
+        eprintln!(
+            "encoded {n} vertices x {p} frames as positions in {seconds}: {bytes} bytes, {:.3} bpfv",
+            m.bpfv
+        );
+    } else {
+        eprintln!(
+            "encoded {n} vertices x {p} frames with {} in {seconds}: {bytes} bytes, {:.3} bpfv ({:.3} in HIS's convention)",
+            plural(h, "handle"),
+            m.bpfv,
+            metrics::bpfv_his(h, n, p)
+        );
+    }
+    if let Coded::Chosen(layout) = e.coded {
+        let grid = match layout.step() {
+            Some(0.0) => " as float32, bit for bit (lossless)".to_string(),
+            Some(s) => format!(" on a grid of step {s:.4e}"),
+            None => String::new(),
+        };
+        // Rate control reports its trials; a max-error encode its grid.
+        let trials = match strategy.target() {
+            Some(_) => format!(" after {}", plural(e.trials.len(), "trial")),
+            None => String::new(),
+        };
+        eprintln!("chosen: {}{grid}{trials}", layout.name());
+    }
+    if let Some(q) = e.settings() {
+        eprintln!("coding: {}", settings_text(&q, h));
+    }
+    if let Some(l) = e.loops {
+        eprintln!(
+            "E_RMS open loop {:.4}, closed loop {:.4} (kept the lower)",
+            l.open_loop_erms, l.closed_loop_erms
+        );
+    }
+    if let (Some(reason), Some(f)) = (e.precision, &e.fit) {
+        eprintln!(
+            "precision: the float rig decodes at E_RMS {:.4}; {} tried for E_RMS <= {:.4} ({}x) or below {}; kept {reason}",
+            f.erms,
+            plural(e.trials.len(), "precision"),
+            rate::RIG_ERROR_BOUND * f.erms,
+            rate::RIG_ERROR_BOUND,
+            rate::FLOOR_ERMS
+        );
+    }
+    let r = m.errors;
+    eprintln!(
+        "decoded: E_RMS {:.4} (centered {:.4}), KG {:.4} %, max {:.4} % of diagonal",
+        r.erms, r.erms_centered, r.kg, r.max_err_pct_diag
+    );
+}
+
 fn encode(
     input: &InputArgs,
     output: &Path,
@@ -1507,27 +1567,28 @@ fn encode(
             },
         }
     })?;
-    let mut summary = encode_summary(&strategy, &encoded);
-    let (a, h, measured) = (&loaded.animation, encoded.handles, &encoded.measured);
-    formats::write_file(output, |w| std::io::Write::write_all(w, &measured.bytes))?;
+    formats::write_file(output, |w| {
+        std::io::Write::write_all(w, &encoded.measured.bytes)
+    })?;
     let seconds = clock.elapsed().as_secs_f64();
-    let bytes = measured.bytes.len() as u64;
-    let r = measured.errors;
-    let (n, p) = (a.vertices(), a.frames());
+    let a = &loaded.animation;
     if as_json {
+        let mut summary = encode_summary(&strategy, &encoded);
+        let (n, p, h, m) = (a.vertices(), a.frames(), encoded.handles, &encoded.measured);
+        let r = m.errors;
         for (k, v) in [
             ("vertices", json!(n)),
             ("frames", json!(p)),
             ("handles", json!(h)),
-            ("bytes", json!(bytes)),
-            ("bpfv", json!(measured.bpfv)),
+            ("bytes", json!(m.bytes.len())),
+            ("bpfv", json!(m.bpfv)),
             ("bpfv_his", json!(metrics::bpfv_his(h, n, p))),
             ("erms", json!(r.erms)),
             ("erms_centered", json!(r.erms_centered)),
             ("kg", json!(r.kg)),
             ("max_err_pct_diag", json!(r.max_err_pct_diag)),
             ("seconds", json!(seconds)),
-            ("decode_fps", json!(p as f64 / measured.decode_seconds)),
+            ("decode_fps", json!(p as f64 / m.decode_seconds)),
             ("peak_memory_mib", json!(peak_memory_mib())),
             ("peak_anonymous_mib", json!(anonymous.mib())),
             ("frames_mapped", json!(a.is_mapped())),
@@ -1536,78 +1597,7 @@ fn encode(
         }
         println!("{}", serde_json::Value::Object(summary));
     } else if !quiet {
-        let layout = summary
-            .get("chosen")
-            .and_then(|c| c["layout"].as_str())
-            .unwrap_or("rig");
-        let fit_seconds = summary
-            .get("fit_seconds")
-            .and_then(|s| s.as_f64())
-            .map_or(String::new(), |s| format!(" (fit {s:.2} s)"));
-        let seconds = format!("{seconds:.2} s{fit_seconds}");
-        if layout == "positions" {
-            eprintln!(
-                "encoded {n} vertices x {p} frames as positions in {seconds}: {bytes} bytes, {:.3} bpfv",
-                measured.bpfv
-            );
-        } else {
-            eprintln!(
-                "encoded {n} vertices x {p} frames with {} in {seconds}: {bytes} bytes, {:.3} bpfv ({:.3} in HIS's convention)",
-                plural(h, "handle"),
-                measured.bpfv,
-                metrics::bpfv_his(h, n, p)
-            );
-        }
-        if let Some(c) = summary.get("chosen") {
-            let grid = c["step"]
-                .as_f64()
-                .map(|s| {
-                    if s == 0.0 {
-                        " as float32, bit for bit (lossless)".to_string()
-                    } else {
-                        format!(" on a grid of step {s:.4e}")
-                    }
-                })
-                .unwrap_or_default();
-            let trials = summary
-                .get("trials")
-                .and_then(|t| t.as_array())
-                .map_or(String::new(), |t| {
-                    format!(" after {}", plural(t.len(), "trial"))
-                });
-            eprintln!(
-                "chosen: {}{grid}{trials}",
-                c["layout"].as_str().unwrap_or("?")
-            );
-        }
-        if let Some(q) = summary.get("settings") {
-            eprintln!("coding: {}", settings_text(q));
-        }
-        let loop_erms = |k: &str| summary.get(k).and_then(|v| v.as_f64());
-        if let (Some(o), Some(c)) = (loop_erms("open_loop_erms"), loop_erms("closed_loop_erms")) {
-            eprintln!("E_RMS open loop {o:.4}, closed loop {c:.4} (kept the lower)");
-        }
-        if let (Some(rig_erms), Some(trials)) = (
-            loop_erms("rig_erms"),
-            summary.get("trials").and_then(|t| t.as_array()),
-        ) && summary.get("precision").is_some()
-        {
-            let reason = summary
-                .get("precision_reason")
-                .and_then(|r| r.as_str())
-                .unwrap_or("");
-            eprintln!(
-                "precision: the float rig decodes at E_RMS {rig_erms:.4}; {} tried for E_RMS <= {:.4} ({}x) or below {}; kept {reason}",
-                plural(trials.len(), "precision"),
-                rate::RIG_ERROR_BOUND * rig_erms,
-                rate::RIG_ERROR_BOUND,
-                rate::FLOOR_ERMS
-            );
-        }
-        eprintln!(
-            "decoded: E_RMS {:.4} (centered {:.4}), KG {:.4} %, max {:.4} % of diagonal",
-            r.erms, r.erms_centered, r.kg, r.max_err_pct_diag
-        );
+        print_encoded(a, &strategy, &encoded, seconds);
         match (peak_memory_mib(), anonymous.mib()) {
             (Some(mib), Some(anon)) if a.is_mapped() => eprintln!(
                 "peak memory: {mib} MiB, about {anon} MiB of it not the mapped frames' pages (which \
