@@ -779,48 +779,28 @@ pub fn control(
     progress: ControlProgress,
 ) -> Result<Choice, RateError> {
     let mut trials = Vec::new();
-    let (positions, mut closest) =
+    let (positions, closest) =
         positions_search(animation, target, options, &mut *progress, &mut trials)?;
-    let mut best: Option<(Layout, Measured)> =
-        positions.map(|(step, m)| (Layout::Positions { step }, m));
+    let mut search = Search {
+        target,
+        best: positions.map(|(step, m)| (Layout::Positions { step }, m)),
+        trials,
+        closest,
+        base: None,
+    };
     // What a rig must beat: below the layer's rate at an error target; below its error at a
     // rate target.
-    let needed = match (target, &best) {
+    let needed = match (target, &search.best) {
         (Target::Erms(e), _) => e,
         (Target::Bpfv(_), Some((_, m))) => m.errors.erms,
         (Target::Bpfv(_), None) => f64::INFINITY,
     };
     // The float32 positions are exact: nothing beats an error of 0.
-    if let (0.0, Some((layout, measured))) = (needed, &best) {
-        return Ok(Choice {
-            layout: *layout,
-            measured: measured.clone(),
-            trials,
-        });
+    if needed == 0.0 && search.best.is_some() {
+        return search.finish();
     }
-    let consider = |layout: Layout,
-                    m: Measured,
-                    best: &mut Option<(Layout, Measured)>,
-                    trials: &mut Vec<Trial>,
-                    closest: &mut Trial| {
-        let t = Trial::of(layout, &m);
-        let dist = |t: &Trial| match target {
-            Target::Erms(e) => (t.erms / e).ln().abs(),
-            Target::Bpfv(b) => (t.bpfv / b).ln().abs(),
-        };
-        if dist(&t) < dist(closest) {
-            *closest = t.clone();
-        }
-        trials.push(t);
-        if meets(target, &m) && best.as_ref().is_none_or(|(_, b)| better(target, &m, b)) {
-            *best = Some((layout, m));
-        }
-    };
     let largest = handles.iter().copied().max().unwrap_or(1);
     let mut fits: Vec<(usize, f64)> = Vec::new();
-    // The smallest rig within a few times the error the target needs: the base for a rig
-    // with a position layer on top (its rig anchors then predict the residual motion).
-    let mut base: Option<(usize, Quantisation, QuantisedRig, usize)> = None;
     let mut strikes = 0;
     for &h in handles {
         // Two handle counts in a row that did not improve on the best: more will not.
@@ -837,7 +817,7 @@ pub fn control(
             ));
             break;
         }
-        let best_before = best.as_ref().map(|(_, m)| (m.bytes.len(), m.errors.erms));
+        let best_before = search.best_size();
         progress(&format!("fitting {h} handles"));
         let rig = match fit::fit(
             animation,
@@ -848,7 +828,7 @@ pub fn control(
         ) {
             Ok(r) => r,
             // With one candidate and nothing else, its failure is the answer.
-            Err(e) if handles.len() == 1 && best.is_none() => return Err(e.into()),
+            Err(e) if handles.len() == 1 && search.best.is_none() => return Err(e.into()),
             Err(_) => continue,
         };
         let floor = float_erms(&rig, animation)?;
@@ -866,95 +846,168 @@ pub fn control(
         };
         for influences in counts {
             progress(&format!("h {h}: sparse refit, K = {influences}"));
-            let prepared = quantise::prepare(&rig, animation, influences, true)?;
-            let mut previous = f64::INFINITY;
-            for k in 0..LADDER.len() {
-                let settings = rig_rung(&rig, k, influences);
-                let quantised = quantise::quantise_prepared(&prepared, animation, &settings)?;
-                let m = write_and_measure((&quantised).into(), animation, options)?;
-                // The rig's model error reached: finer rungs only add bits.
-                let plateau = m.errors.erms > PLATEAU * previous;
-                previous = m.errors.erms;
-                progress(&format!(
-                    "h {h}, K {influences}, rung {k}: {:.3} bpfv, E_RMS {:.4}",
-                    m.bpfv, m.errors.erms
-                ));
-                if let Target::Erms(e) = target
-                    && m.errors.erms > e
-                    && m.errors.erms <= BASE_ERROR * e
-                    && base.as_ref().is_none_or(|b| m.bytes.len() < b.3)
-                {
-                    base = Some((h, settings, quantised, m.bytes.len()));
-                }
-                let over_rate = match target {
-                    Target::Bpfv(b) => m.bpfv > b,
-                    // Larger than the best so far: finer rungs only grow.
-                    Target::Erms(_) => best
-                        .as_ref()
-                        .is_some_and(|(_, b)| m.bytes.len() >= b.bytes.len()),
-                };
-                let reached_error = matches!(target, Target::Erms(e) if m.errors.erms <= e);
-                consider(
-                    Layout::Rig {
-                        handles: h,
-                        settings,
-                    },
-                    m,
-                    &mut best,
-                    &mut trials,
-                    &mut closest,
-                );
-                // Finer rungs only cost more bits: stop at the first over the rate or under
-                // the error.
-                if over_rate || reached_error || plateau {
-                    break;
-                }
-            }
+            search.ladder(&rig, h, influences, animation, options, &mut *progress)?;
         }
-        let best_after = best.as_ref().map(|(_, m)| (m.bytes.len(), m.errors.erms));
-        if best_before.is_some() && best_before == best_after {
+        if best_before.is_some() && best_before == search.best_size() {
             strikes += 1;
         } else {
             strikes = 0;
         }
     }
-    if let (Some((handles, settings, rig, _)), Some(Layout::Positions { step })) =
-        (base, best.as_ref().map(|(l, _)| *l))
-    {
+    search.layer_on_base(animation, options, progress)?;
+    search.finish()
+}
+
+/// Rate control's state: the best encoding that meets the target, everything tried, the
+/// trial closest to the target (for the error when none meets it), and the base for a rig
+/// with a position layer on top.
+struct Search {
+    target: Target,
+    best: Option<(Layout, Measured)>,
+    trials: Vec<Trial>,
+    closest: Trial,
+    /// The smallest rig within [`BASE_ERROR`] times the error the target needs: handles,
+    /// settings, the rig, its bytes.
+    base: Option<(usize, Quantisation, QuantisedRig, usize)>,
+}
+
+impl Search {
+    /// Records a trial, and keeps it when it meets the target better than the best so far.
+    fn consider(&mut self, layout: Layout, m: Measured) {
+        let t = Trial::of(layout, &m);
+        let dist = |t: &Trial| match self.target {
+            Target::Erms(e) => (t.erms / e).ln().abs(),
+            Target::Bpfv(b) => (t.bpfv / b).ln().abs(),
+        };
+        if dist(&t) < dist(&self.closest) {
+            self.closest = t.clone();
+        }
+        self.trials.push(t);
+        if meets(self.target, &m)
+            && self
+                .best
+                .as_ref()
+                .is_none_or(|(_, b)| better(self.target, &m, b))
+        {
+            self.best = Some((layout, m));
+        }
+    }
+
+    /// The best's bytes and error, to tell whether a handle count improved on it.
+    fn best_size(&self) -> Option<(usize, f64)> {
+        self.best
+            .as_ref()
+            .map(|(_, m)| (m.bytes.len(), m.errors.erms))
+    }
+
+    /// Walks [`LADDER`] for `rig` (fitted with `h` handles asked) at `influences`, from the
+    /// coarsest rung, until [`Search::rung_stops`] says finer rungs cannot win.
+    fn ladder(
+        &mut self,
+        rig: &Rig,
+        h: usize,
+        influences: usize,
+        animation: &Animation,
+        options: &EncodeOptions,
+        progress: ControlProgress,
+    ) -> Result<(), RateError> {
+        let prepared = quantise::prepare(rig, animation, influences, true)?;
+        let mut previous = f64::INFINITY;
+        for k in 0..LADDER.len() {
+            let settings = rig_rung(rig, k, influences);
+            let quantised = quantise::quantise_prepared(&prepared, animation, &settings)?;
+            let m = write_and_measure((&quantised).into(), animation, options)?;
+            // The rig's model error reached: finer rungs only add bits.
+            let plateau = m.errors.erms > PLATEAU * previous;
+            previous = m.errors.erms;
+            progress(&format!(
+                "h {h}, K {influences}, rung {k}: {:.3} bpfv, E_RMS {:.4}",
+                m.bpfv, m.errors.erms
+            ));
+            if let Target::Erms(e) = self.target
+                && m.errors.erms > e
+                && m.errors.erms <= BASE_ERROR * e
+                && self.base.as_ref().is_none_or(|b| m.bytes.len() < b.3)
+            {
+                self.base = Some((h, settings, quantised, m.bytes.len()));
+            }
+            let stops = self.rung_stops(&m) || plateau;
+            self.consider(
+                Layout::Rig {
+                    handles: h,
+                    settings,
+                },
+                m,
+            );
+            if stops {
+                break;
+            }
+        }
+        Ok(())
+    }
+
+    /// Finer rungs only cost more bits: the ladder stops at the first rung over the rate
+    /// (at an error target: no smaller than the best so far) or under the error.
+    fn rung_stops(&self, m: &Measured) -> bool {
+        let over_rate = match self.target {
+            Target::Bpfv(b) => m.bpfv > b,
+            Target::Erms(_) => self
+                .best
+                .as_ref()
+                .is_some_and(|(_, b)| m.bytes.len() >= b.bytes.len()),
+        };
+        let reached_error = matches!(self.target, Target::Erms(e) if m.errors.erms <= e);
+        over_rate || reached_error
+    }
+
+    /// When the layer alone is the best, tries it on top of the base rig (whose anchors then
+    /// predict the residual motion).
+    fn layer_on_base(
+        &mut self,
+        animation: &Animation,
+        options: &EncodeOptions,
+        progress: ControlProgress,
+    ) -> Result<(), RateError> {
+        let Some(Layout::Positions { step }) = self.best.as_ref().map(|(l, _)| *l) else {
+            return Ok(());
+        };
+        let Some((handles, settings, rig, _)) = self.base.take() else {
+            return Ok(());
+        };
         progress(&format!("h {handles} with a position layer on top"));
         let m = encode_positions(animation, step, Some((&rig).into()), options)?;
         progress(&format!(
             "h {handles} + positions: {:.3} bpfv, E_RMS {:.4}",
             m.bpfv, m.errors.erms
         ));
-        consider(
-            Layout::RigAndPositions {
-                handles,
-                settings,
-                step,
-            },
-            m,
-            &mut best,
-            &mut trials,
-            &mut closest,
-        );
+        let layout = Layout::RigAndPositions {
+            handles,
+            settings,
+            step,
+        };
+        self.consider(layout, m);
+        Ok(())
     }
-    match best {
-        Some((layout, measured)) => Ok(Choice {
-            layout,
-            measured,
-            trials,
-        }),
-        None => Err(RateError::Unreachable {
-            target: target.to_string(),
-            best: format!(
-                "{} ({} handles), {:.3} bpfv, E_RMS {:.4}",
-                closest.layout.name(),
-                closest.layout.handles(),
-                closest.bpfv,
-                closest.erms
-            ),
-        }),
+
+    /// The best, or the error naming the closest trial.
+    fn finish(self) -> Result<Choice, RateError> {
+        match self.best {
+            Some((layout, measured)) => Ok(Choice {
+                layout,
+                measured,
+                trials: self.trials,
+            }),
+            None => Err(RateError::Unreachable {
+                target: self.target.to_string(),
+                best: format!(
+                    "{} ({} handles), {:.3} bpfv, E_RMS {:.4}",
+                    self.closest.layout.name(),
+                    self.closest.layout.handles(),
+                    self.closest.bpfv,
+                    self.closest.erms
+                ),
+            }),
+        }
     }
 }
 
