@@ -557,199 +557,283 @@ fn half(h: u16) -> f64 {
 
 /// Reads a crate file's specs into a [`Layer`].
 pub(super) fn read_layer(path: &Path, b: &[u8]) -> Result<Layer, FormatError> {
-    if b.len() < 88 {
-        return Err(malformed(path, "shorter than a crate file's bootstrap"));
-    }
-    let mut c = Crate {
-        path,
-        b,
-        version: (b[8], b[9]),
-        tokens: Vec::new(),
-        strings: Vec::new(),
-    };
-    if b[8] != 0 || b[9] < 4 || b[9] > 10 {
-        return Err(super::unsupported(
-            path,
-            format!(
-                "crate version {}.{}.{} (flatskin reads 0.4 to 0.10)",
-                b[8], b[9], b[10]
-            ),
-        ));
-    }
-    // Offsets from the file are checked to lie in it before anything is added to them.
-    let inside = |at: u64| -> Result<u64, FormatError> {
-        if at < b.len() as u64 {
-            Ok(at)
-        } else {
-            Err(malformed(
-                path,
-                format!("offset {at} is past the end of the file"),
-            ))
-        }
-    };
-    let toc = inside(c.u64_at(16)?)?;
-    let sections_n = c.count_at(toc, 32)?;
-    let mut sections = Vec::new();
-    for k in 0..sections_n {
-        let at = toc + 8 + 32 * k;
-        let name = c.bytes(at, 16)?;
-        let name: String = name
-            .iter()
-            .take_while(|&&x| x != 0)
-            .map(|&x| x as char)
-            .collect();
-        sections.push((name, inside(c.u64_at(at + 16)?)?));
-    }
-    let section = |name: &str| {
-        sections
+    let mut c = Crate::bootstrap(path, b)?;
+    let sections = c.sections()?;
+    c.tokens = c.read_tokens(sections.at("TOKENS")?)?;
+    c.strings = c.read_strings(sections.at("STRINGS")?)?;
+    let fields = c.read_fields(sections.at("FIELDS")?)?;
+    let fieldsets = c.read_fieldsets(sections.at("FIELDSETS")?)?;
+    let paths = c.read_paths(sections.at("PATHS")?)?;
+    c.read_specs(sections.at("SPECS")?, &fields, &fieldsets, &paths)
+}
+
+/// The table of contents: each section's name and offset.
+struct Sections<'a> {
+    path: &'a Path,
+    list: Vec<(String, u64)>,
+}
+
+impl Sections<'_> {
+    /// The offset of section `name`.
+    fn at(&self, name: &str) -> Result<u64, FormatError> {
+        self.list
             .iter()
             .find(|s| s.0 == name)
             .map(|s| s.1)
-            .ok_or_else(|| malformed(path, format!("no {name} section")))
-    };
-
-    // TOKENS: count, decoded size, then the compressed NUL-separated names.
-    let at = section("TOKENS")?;
-    let n_tokens = c.u64_at(at)?;
-    let size = c.u64_at(at + 8)?;
-    if size > 255 * b.len() as u64 {
-        return Err(c.bad("a token table larger than the file can hold"));
+            .ok_or_else(|| malformed(self.path, format!("no {name} section")))
     }
-    let (names, _) = c.compressed(at + 16, size as usize)?;
-    let mut tokens: Vec<String> = names
-        .split(|&x| x == 0)
-        .map(|s| String::from_utf8_lossy(s).into_owned())
-        .collect();
-    if names.last() == Some(&0) {
-        tokens.pop();
+}
+
+/// What the specs add up to, for [`Layer::from_specs`].
+#[derive(Default)]
+struct Specs {
+    metadata: Vec<(String, Value)>,
+    prims: Vec<(String, String)>,
+    attributes: Vec<(String, String, Attribute)>,
+}
+
+impl<'a> Crate<'a> {
+    /// The bootstrap: a crate file's version, checked (0.4 to 0.10).
+    fn bootstrap(path: &'a Path, b: &'a [u8]) -> Result<Crate<'a>, FormatError> {
+        if b.len() < 88 {
+            return Err(malformed(path, "shorter than a crate file's bootstrap"));
+        }
+        if b[8] != 0 || b[9] < 4 || b[9] > 10 {
+            return Err(super::unsupported(
+                path,
+                format!(
+                    "crate version {}.{}.{} (flatskin reads 0.4 to 0.10)",
+                    b[8], b[9], b[10]
+                ),
+            ));
+        }
+        Ok(Crate {
+            path,
+            b,
+            version: (b[8], b[9]),
+            tokens: Vec::new(),
+            strings: Vec::new(),
+        })
     }
-    if tokens.len() as u64 != n_tokens {
-        return Err(c.bad(format!(
-            "{n_tokens} tokens declared, {} found",
-            tokens.len()
-        )));
-    }
-    c.tokens = tokens;
 
-    let at = section("STRINGS")?;
-    let n = c.count_at(at, 4)?;
-    c.strings = c
-        .raw(at + 8, n, 4)?
-        .chunks_exact(4)
-        .map(|x| u32::from_le_bytes(x.try_into().expect("4")))
-        .collect();
-
-    // FIELDS: token indices, then value representations.
-    let at = section("FIELDS")?;
-    let n_fields = c.u64_at(at)?;
-    let (names, next) = c.ints(at + 8, n_fields, false)?;
-    let limit = n_fields
-        .checked_mul(8)
-        .filter(|&l| l <= 255 * b.len() as u64)
-        .ok_or_else(|| c.bad("too many fields"))?;
-    let (reps, _) = c.compressed(next, limit as usize)?;
-    if reps.len() as u64 != 8 * n_fields {
-        return Err(c.bad("field values do not match the fields"));
-    }
-    let fields: Vec<(i64, u64)> = names
-        .iter()
-        .zip(reps.chunks_exact(8))
-        .map(|(&t, r)| (t, u64::from_le_bytes(r.try_into().expect("8"))))
-        .collect();
-
-    let at = section("FIELDSETS")?;
-    let n = c.u64_at(at)?;
-    let (fieldsets, _) = c.ints(at + 8, n, false)?;
-
-    // PATHS: a tree.
-    let at = section("PATHS")?;
-    let n_paths = c.count_at(at, 1)?;
-    let n_encoded = c.u64_at(at + 8)?;
-    let (path_index, next) = c.ints(at + 16, n_encoded, false)?;
-    let (element, next) = c.ints(next, n_encoded, false)?;
-    let (jumps, _) = c.ints(next, n_encoded, false)?;
-    let mut paths: Vec<Option<String>> = vec![None; n_paths as usize];
-    let bad_tree = || malformed(path, "a broken path tree");
-    let mut pending: Vec<(usize, Option<String>)> = vec![(0, None)];
-    let mut steps = 0usize;
-    while let Some((mut k, mut parent)) = pending.pop() {
-        loop {
-            steps += 1;
-            if k >= n_encoded as usize || steps > 4 * n_encoded as usize + 4 {
-                return Err(bad_tree());
-            }
-            let slot = usize::try_from(path_index[k])
-                .ok()
-                .filter(|&s| s < paths.len())
-                .ok_or_else(bad_tree)?;
-            let this = match &parent {
-                None => "/".to_string(),
-                Some(p) => {
-                    let e = element[k];
-                    let name = c.token(e.unsigned_abs())?;
-                    if e < 0 {
-                        format!("{p}.{name}")
-                    } else if name.starts_with('{') {
-                        format!("{p}{name}")
-                    } else if p == "/" {
-                        format!("/{name}")
-                    } else {
-                        format!("{p}/{name}")
-                    }
-                }
-            };
-            paths[slot] = Some(this.clone());
-            let j = jumps[k];
-            let (child, sibling) = (j > 0 || j == -1, j >= 0);
-            if child {
-                if sibling {
-                    let s = k.checked_add(j as usize).ok_or_else(bad_tree)?;
-                    pending.push((s, parent.clone()));
-                }
-                parent = Some(this);
-                k += 1;
-            } else if sibling {
-                k += 1;
-            } else {
-                break;
-            }
+    /// `at` when it lies in the file: offsets from the file are checked before anything is
+    /// added to them.
+    fn inside(&self, at: u64) -> Result<u64, FormatError> {
+        if at < self.b.len() as u64 {
+            Ok(at)
+        } else {
+            Err(malformed(
+                self.path,
+                format!("offset {at} is past the end of the file"),
+            ))
         }
     }
 
-    // SPECS.
-    let at = section("SPECS")?;
-    let n_specs = c.u64_at(at)?;
-    let (spec_path, next) = c.ints(at + 8, n_specs, false)?;
-    let (spec_set, next) = c.ints(next, n_specs, false)?;
-    let (spec_type, _) = c.ints(next, n_specs, false)?;
-    let mut metadata = Vec::new();
-    let mut prims: Vec<(String, String)> = Vec::new();
-    let mut attributes: Vec<(String, String, Attribute)> = Vec::new();
-    for s in 0..n_specs as usize {
-        let p = usize::try_from(spec_path[s])
-            .ok()
-            .and_then(|p| paths.get(p).cloned().flatten())
-            .ok_or_else(|| c.bad("a spec names no path"))?;
-        // The spec's fields: a run of the field sets up to the !0 marker.
+    /// The table of contents.
+    fn sections(&self) -> Result<Sections<'a>, FormatError> {
+        let toc = self.inside(self.u64_at(16)?)?;
+        let sections_n = self.count_at(toc, 32)?;
+        let mut list = Vec::new();
+        for k in 0..sections_n {
+            let at = toc + 8 + 32 * k;
+            let name: String = self
+                .bytes(at, 16)?
+                .iter()
+                .take_while(|&&x| x != 0)
+                .map(|&x| x as char)
+                .collect();
+            list.push((name, self.inside(self.u64_at(at + 16)?)?));
+        }
+        Ok(Sections {
+            path: self.path,
+            list,
+        })
+    }
+
+    /// TOKENS: count, decoded size, then the compressed NUL-separated names.
+    fn read_tokens(&self, at: u64) -> Result<Vec<String>, FormatError> {
+        let n_tokens = self.u64_at(at)?;
+        let size = self.u64_at(at + 8)?;
+        if size > 255 * self.b.len() as u64 {
+            return Err(self.bad("a token table larger than the file can hold"));
+        }
+        let (names, _) = self.compressed(at + 16, size as usize)?;
+        let mut tokens: Vec<String> = names
+            .split(|&x| x == 0)
+            .map(|s| String::from_utf8_lossy(s).into_owned())
+            .collect();
+        if names.last() == Some(&0) {
+            tokens.pop();
+        }
+        if tokens.len() as u64 != n_tokens {
+            return Err(self.bad(format!(
+                "{n_tokens} tokens declared, {} found",
+                tokens.len()
+            )));
+        }
+        Ok(tokens)
+    }
+
+    /// STRINGS: token indices.
+    fn read_strings(&self, at: u64) -> Result<Vec<u32>, FormatError> {
+        let n = self.count_at(at, 4)?;
+        Ok(self
+            .raw(at + 8, n, 4)?
+            .chunks_exact(4)
+            .map(|x| u32::from_le_bytes(x.try_into().expect("4")))
+            .collect())
+    }
+
+    /// FIELDS: token indices, then value representations.
+    fn read_fields(&self, at: u64) -> Result<Vec<(i64, u64)>, FormatError> {
+        let n_fields = self.u64_at(at)?;
+        let (names, next) = self.ints(at + 8, n_fields, false)?;
+        let limit = n_fields
+            .checked_mul(8)
+            .filter(|&l| l <= 255 * self.b.len() as u64)
+            .ok_or_else(|| self.bad("too many fields"))?;
+        let (reps, _) = self.compressed(next, limit as usize)?;
+        if reps.len() as u64 != 8 * n_fields {
+            return Err(self.bad("field values do not match the fields"));
+        }
+        Ok(names
+            .iter()
+            .zip(reps.chunks_exact(8))
+            .map(|(&t, r)| (t, u64::from_le_bytes(r.try_into().expect("8"))))
+            .collect())
+    }
+
+    /// FIELDSETS: runs of field indices, each ended by !0.
+    fn read_fieldsets(&self, at: u64) -> Result<Vec<i64>, FormatError> {
+        let n = self.u64_at(at)?;
+        Ok(self.ints(at + 8, n, false)?.0)
+    }
+
+    /// PATHS: a tree, walked depth first with its sibling jumps, into each path's text.
+    fn read_paths(&self, at: u64) -> Result<Vec<Option<String>>, FormatError> {
+        let (c, path) = (self, self.path);
+        let n_paths = c.count_at(at, 1)?;
+        let n_encoded = c.u64_at(at + 8)?;
+        let (path_index, next) = c.ints(at + 16, n_encoded, false)?;
+        let (element, next) = c.ints(next, n_encoded, false)?;
+        let (jumps, _) = c.ints(next, n_encoded, false)?;
+        let mut paths: Vec<Option<String>> = vec![None; n_paths as usize];
+        let bad_tree = || malformed(path, "a broken path tree");
+        let mut pending: Vec<(usize, Option<String>)> = vec![(0, None)];
+        let mut steps = 0usize;
+        while let Some((mut k, mut parent)) = pending.pop() {
+            loop {
+                steps += 1;
+                if k >= n_encoded as usize || steps > 4 * n_encoded as usize + 4 {
+                    return Err(bad_tree());
+                }
+                let slot = usize::try_from(path_index[k])
+                    .ok()
+                    .filter(|&s| s < paths.len())
+                    .ok_or_else(bad_tree)?;
+                let this = match &parent {
+                    None => "/".to_string(),
+                    Some(p) => {
+                        let e = element[k];
+                        let name = c.token(e.unsigned_abs())?;
+                        if e < 0 {
+                            format!("{p}.{name}")
+                        } else if name.starts_with('{') {
+                            format!("{p}{name}")
+                        } else if p == "/" {
+                            format!("/{name}")
+                        } else {
+                            format!("{p}/{name}")
+                        }
+                    }
+                };
+                paths[slot] = Some(this.clone());
+                let j = jumps[k];
+                let (child, sibling) = (j > 0 || j == -1, j >= 0);
+                if child {
+                    if sibling {
+                        let s = k.checked_add(j as usize).ok_or_else(bad_tree)?;
+                        pending.push((s, parent.clone()));
+                    }
+                    parent = Some(this);
+                    k += 1;
+                } else if sibling {
+                    k += 1;
+                } else {
+                    break;
+                }
+            }
+        }
+
+        Ok(paths)
+    }
+
+    /// The fields of the spec whose field sets start at `set`: a run up to the !0 marker.
+    fn spec_fields(
+        &self,
+        set: i64,
+        fields: &[(i64, u64)],
+        fieldsets: &[i64],
+    ) -> Result<Vec<(String, u64)>, FormatError> {
         let mut spec_fields = Vec::new();
-        let mut k = usize::try_from(spec_set[s]).map_err(|_| c.bad("a field set index"))?;
+        let mut k = usize::try_from(set).map_err(|_| self.bad("a field set index"))?;
         loop {
             let f = *fieldsets
                 .get(k)
-                .ok_or_else(|| c.bad("a field set runs past its section"))?;
+                .ok_or_else(|| self.bad("a field set runs past its section"))?;
             if f as u32 == u32::MAX {
                 break;
             }
             let (t, rep) = *fields
                 .get(f as usize)
-                .ok_or_else(|| c.bad("a field index"))?;
-            spec_fields.push((c.token(t as u64)?.to_string(), rep));
+                .ok_or_else(|| self.bad("a field index"))?;
+            spec_fields.push((self.token(t as u64)?.to_string(), rep));
             k += 1;
         }
+        Ok(spec_fields)
+    }
+
+    /// SPECS: each spec's path, field set and type, into the layer's metadata, prims and
+    /// attributes.
+    fn read_specs(
+        &self,
+        at: u64,
+        fields: &[(i64, u64)],
+        fieldsets: &[i64],
+        paths: &[Option<String>],
+    ) -> Result<Layer, FormatError> {
+        let n_specs = self.u64_at(at)?;
+        let (spec_path, next) = self.ints(at + 8, n_specs, false)?;
+        let (spec_set, next) = self.ints(next, n_specs, false)?;
+        let (spec_type, _) = self.ints(next, n_specs, false)?;
+        let mut specs = Specs::default();
+        for s in 0..n_specs as usize {
+            let p = usize::try_from(spec_path[s])
+                .ok()
+                .and_then(|p| paths.get(p).cloned().flatten())
+                .ok_or_else(|| self.bad("a spec names no path"))?;
+            let spec_fields = self.spec_fields(spec_set[s], fields, fieldsets)?;
+            self.add_spec(&mut specs, spec_type[s] as u32, p, &spec_fields, paths)?;
+        }
+        Layer::from_specs(self.path, specs.metadata, specs.prims, specs.attributes)
+    }
+
+    /// One spec of `kind` at path `p`, with its fields, into `specs`.
+    fn add_spec(
+        &self,
+        specs: &mut Specs,
+        kind: u32,
+        p: String,
+        spec_fields: &[(String, u64)],
+        paths: &[Option<String>],
+    ) -> Result<(), FormatError> {
+        let c = self;
+        let (metadata, prims, attributes) =
+            (&mut specs.metadata, &mut specs.prims, &mut specs.attributes);
         let field = |name: &str| spec_fields.iter().find(|f| f.0 == name).map(|f| f.1);
-        match spec_type[s] as u32 {
+        match kind {
             SPEC_PSEUDO_ROOT => {
-                for (name, rep) in &spec_fields {
+                for (name, rep) in spec_fields {
                     if matches!(
                         name.as_str(),
                         "upAxis" | "timeCodesPerSecond" | "startTimeCode" | "endTimeCode"
@@ -770,7 +854,7 @@ pub(super) fn read_layer(path: &Path, b: &[u8]) -> Result<Layer, FormatError> {
             }
             SPEC_ATTRIBUTE => {
                 let Some((prim, name)) = p.rsplit_once('.') else {
-                    continue;
+                    return Ok(());
                 };
                 let mut a = Attribute::default();
                 if let Some(rep) = field("default") {
@@ -789,10 +873,10 @@ pub(super) fn read_layer(path: &Path, b: &[u8]) -> Result<Layer, FormatError> {
             SPEC_RELATIONSHIP => {
                 // Kept as the text reader keeps it: `rel:NAME` holding its first target.
                 let Some((prim, name)) = p.rsplit_once('.') else {
-                    continue;
+                    return Ok(());
                 };
                 if let Some(rep) = field("targetPaths")
-                    && let Some(target) = c.first_target(rep, &paths)?
+                    && let Some(target) = c.first_target(rep, paths)?
                 {
                     let a = Attribute {
                         default: Some(Value::Path(target)),
@@ -803,8 +887,8 @@ pub(super) fn read_layer(path: &Path, b: &[u8]) -> Result<Layer, FormatError> {
             }
             _ => {}
         }
+        Ok(())
     }
-    Layer::from_specs(path, metadata, prims, attributes)
 }
 
 #[cfg(test)]
