@@ -292,141 +292,107 @@ impl<'a> Crate<'a> {
         Ok(None)
     }
 
+    /// A field's value from its representation `rep`: type (bits 48..56), flags (array,
+    /// inlined, compressed) and payload (an inlined value or an offset).
     fn value(&self, rep: u64) -> Result<Value, FormatError> {
         let ty = ((rep >> 48) & 0xff) as u8;
         let payload = rep & PAYLOAD;
         let (array, inlined, compressed) =
             (rep & ARRAY != 0, rep & INLINED != 0, rep & COMPRESSED != 0);
-        // Scalar component size and count, by type.
-        let shape: Option<(u64, usize, Kind)> = match ty {
-            1 => Some((1, 1, Kind::Bool)),
-            2 => Some((1, 1, Kind::U8)),
-            3 => Some((4, 1, Kind::I32)),
-            4 => Some((4, 1, Kind::U32)),
-            5 => Some((8, 1, Kind::I64)),
-            6 => Some((8, 1, Kind::U64)),
-            7 => Some((2, 1, Kind::F16)),
-            8 => Some((4, 1, Kind::F32)),
-            9 => Some((8, 1, Kind::F64)),
-            13 => Some((8, 4, Kind::F64)),
-            14 => Some((8, 9, Kind::F64)),
-            15 => Some((8, 16, Kind::F64)),
-            16 => Some((8, 4, Kind::F64)),
-            17 => Some((4, 4, Kind::F32)),
-            18 => Some((2, 4, Kind::F16)),
-            19 => Some((8, 2, Kind::F64)),
-            20 => Some((4, 2, Kind::F32)),
-            21 => Some((2, 2, Kind::F16)),
-            22 => Some((4, 2, Kind::I32)),
-            23 => Some((8, 3, Kind::F64)),
-            24 => Some((4, 3, Kind::F32)),
-            25 => Some((2, 3, Kind::F16)),
-            26 => Some((4, 3, Kind::I32)),
-            27 => Some((8, 4, Kind::F64)),
-            28 => Some((4, 4, Kind::F32)),
-            29 => Some((2, 4, Kind::F16)),
-            30 => Some((4, 4, Kind::I32)),
-            _ => None,
+        let Some(shape) = numeric_shape(ty) else {
+            return self.other_value(ty, payload, array, inlined, compressed);
         };
-        let quaternion = (16..=18).contains(&ty);
-        let matrix = (13..=15).contains(&ty);
-        if let Some((size, n, kind)) = shape {
-            let element = |bytes: &[u8]| -> Value {
-                let mut v: Vec<f64> = bytes
-                    .chunks_exact(size as usize)
-                    .map(|c| kind.decode(c))
-                    .collect();
-                if quaternion {
-                    // Stored (i, j, k, real); the text form writes (real, i, j, k).
-                    v.rotate_right(1);
-                }
-                if n == 1 {
-                    Value::Number(v[0])
-                } else {
-                    Value::Tuple(v.into_iter().map(Value::Number).collect())
-                }
-            };
-            if !array {
-                if inlined {
-                    let low = (payload as u32).to_le_bytes();
-                    if n == 1 {
-                        // Doubles are inlined as floats.
-                        let kind = if kind == Kind::F64 { Kind::F32 } else { kind };
-                        let size = if matches!(kind, Kind::F32 | Kind::I32 | Kind::U32) {
-                            4
-                        } else {
-                            size.min(4)
-                        };
-                        return Ok(Value::Number(kind.decode(&low[..size as usize])));
-                    }
-                    // Vectors inlined as one signed byte a component; matrices as a diagonal.
-                    let bytes = low.map(|b| b as i8 as f64);
-                    if matrix {
-                        let d = (n as f64).sqrt() as usize;
-                        let mut m = vec![0.0; n];
-                        for k in 0..d.min(4) {
-                            m[k * d + k] = bytes[k];
-                        }
-                        return Ok(Value::Tuple(m.into_iter().map(Value::Number).collect()));
-                    }
-                    return Ok(Value::Tuple(
-                        bytes[..n.min(4)]
-                            .iter()
-                            .map(|&x| Value::Number(x))
-                            .collect(),
-                    ));
-                }
-                return Ok(element(self.bytes(payload, size * n as u64)?));
+        let number = Number {
+            size: shape.0,
+            n: shape.1,
+            kind: shape.2,
+            quaternion: (16..=18).contains(&ty),
+            matrix: (13..=15).contains(&ty),
+        };
+        match (array, inlined) {
+            (false, true) => Ok(number.inlined(payload)),
+            (false, false) => {
+                Ok(number.element(self.bytes(payload, number.size * number.n as u64)?))
             }
-            let flat = |data: Vec<f64>| Value::Array { width: n, data };
-            if payload == 0 {
-                return Ok(flat(Vec::new()));
-            }
-            let (count, start) = self.array_header(payload)?;
-            let integer = matches!(kind, Kind::I32 | Kind::U32 | Kind::I64 | Kind::U64) && n == 1;
-            let float = matches!(kind, Kind::F16 | Kind::F32 | Kind::F64) && n == 1;
-            if compressed && count >= 4 && integer && self.version >= (0, 5) {
-                let (v, _) = self.ints(start, count, size == 8)?;
-                return Ok(flat(v.into_iter().map(|x| x as f64).collect()));
-            }
-            if compressed && count >= 4 && float && self.version >= (0, 6) {
-                let code = *self.bytes(start, 1)?.first().expect("1 byte");
-                return match code {
-                    b'i' => {
-                        let (v, _) = self.ints(start + 1, count, false)?;
-                        Ok(flat(v.into_iter().map(|x| x as f64).collect()))
-                    }
-                    b't' => {
-                        let lut_n = self.u32_at(start + 1)? as u64;
-                        let lut = self.raw(start + 5, lut_n, size)?;
-                        let lut: Vec<f64> = lut
-                            .chunks_exact(size as usize)
-                            .map(|c| kind.decode(c))
-                            .collect();
-                        let (ix, _) = self.ints(start + 5 + lut_n * size, count, false)?;
-                        ix.into_iter()
-                            .map(|i| {
-                                lut.get(i as usize)
-                                    .copied()
-                                    .ok_or_else(|| self.bad("a compressed float outside its table"))
-                            })
-                            .collect::<Result<_, _>>()
-                            .map(flat)
-                    }
-                    _ => Err(self.bad(format!("unknown float array coding {code}"))),
-                };
-            }
-            let raw = self.raw(start, count, size * n as u64)?;
-            let mut data = Vec::with_capacity(count as usize * n);
-            for item in raw.chunks_exact((size * n as u64) as usize) {
-                let at = data.len();
-                data.extend(item.chunks_exact(size as usize).map(|c| kind.decode(c)));
-                if quaternion {
-                    data[at..].rotate_right(1);
-                }
-            }
-            return Ok(flat(data));
+            (true, _) => self.numeric_array(&number, payload, compressed),
         }
+    }
+
+    /// A numeric array at `payload` (0: empty): raw, or (compressed, at least 4 elements)
+    /// integer-coded (0.5) or float-coded as integers or a lookup table (0.6).
+    fn numeric_array(
+        &self,
+        number: &Number,
+        payload: u64,
+        compressed: bool,
+    ) -> Result<Value, FormatError> {
+        let Number {
+            size,
+            n,
+            kind,
+            quaternion,
+            ..
+        } = *number;
+        let flat = |data: Vec<f64>| Value::Array { width: n, data };
+        if payload == 0 {
+            return Ok(flat(Vec::new()));
+        }
+        let (count, start) = self.array_header(payload)?;
+        let integer = matches!(kind, Kind::I32 | Kind::U32 | Kind::I64 | Kind::U64) && n == 1;
+        let float = matches!(kind, Kind::F16 | Kind::F32 | Kind::F64) && n == 1;
+        if compressed && count >= 4 && integer && self.version >= (0, 5) {
+            let (v, _) = self.ints(start, count, size == 8)?;
+            return Ok(flat(v.into_iter().map(|x| x as f64).collect()));
+        }
+        if compressed && count >= 4 && float && self.version >= (0, 6) {
+            let code = *self.bytes(start, 1)?.first().expect("1 byte");
+            return match code {
+                b'i' => {
+                    let (v, _) = self.ints(start + 1, count, false)?;
+                    Ok(flat(v.into_iter().map(|x| x as f64).collect()))
+                }
+                b't' => {
+                    let lut_n = self.u32_at(start + 1)? as u64;
+                    let lut = self.raw(start + 5, lut_n, size)?;
+                    let lut: Vec<f64> = lut
+                        .chunks_exact(size as usize)
+                        .map(|c| kind.decode(c))
+                        .collect();
+                    let (ix, _) = self.ints(start + 5 + lut_n * size, count, false)?;
+                    ix.into_iter()
+                        .map(|i| {
+                            lut.get(i as usize)
+                                .copied()
+                                .ok_or_else(|| self.bad("a compressed float outside its table"))
+                        })
+                        .collect::<Result<_, _>>()
+                        .map(flat)
+                }
+                _ => Err(self.bad(format!("unknown float array coding {code}"))),
+            };
+        }
+        let raw = self.raw(start, count, size * n as u64)?;
+        let mut data = Vec::with_capacity(count as usize * n);
+        for item in raw.chunks_exact((size * n as u64) as usize) {
+            let at = data.len();
+            data.extend(item.chunks_exact(size as usize).map(|c| kind.decode(c)));
+            if quaternion {
+                data[at..].rotate_right(1);
+            }
+        }
+        Ok(flat(data))
+    }
+
+    /// Tokens, strings, token vectors and double vectors; anything else is
+    /// [`Value::Other`].
+    fn other_value(
+        &self,
+        ty: u8,
+        payload: u64,
+        array: bool,
+        inlined: bool,
+        compressed: bool,
+    ) -> Result<Value, FormatError> {
         match ty {
             // Tokens and strings.
             10 | 11 if !array => {
@@ -506,6 +472,106 @@ impl<'a> Crate<'a> {
         }
         out.sort_by(|a, b| a.0.total_cmp(&b.0));
         Ok(out)
+    }
+}
+
+/// Component size in bytes, components, and kind of the numeric value types.
+fn numeric_shape(ty: u8) -> Option<(u64, usize, Kind)> {
+    match ty {
+        1 => Some((1, 1, Kind::Bool)),
+        2 => Some((1, 1, Kind::U8)),
+        3 => Some((4, 1, Kind::I32)),
+        4 => Some((4, 1, Kind::U32)),
+        5 => Some((8, 1, Kind::I64)),
+        6 => Some((8, 1, Kind::U64)),
+        7 => Some((2, 1, Kind::F16)),
+        8 => Some((4, 1, Kind::F32)),
+        9 => Some((8, 1, Kind::F64)),
+        13 => Some((8, 4, Kind::F64)),
+        14 => Some((8, 9, Kind::F64)),
+        15 => Some((8, 16, Kind::F64)),
+        16 => Some((8, 4, Kind::F64)),
+        17 => Some((4, 4, Kind::F32)),
+        18 => Some((2, 4, Kind::F16)),
+        19 => Some((8, 2, Kind::F64)),
+        20 => Some((4, 2, Kind::F32)),
+        21 => Some((2, 2, Kind::F16)),
+        22 => Some((4, 2, Kind::I32)),
+        23 => Some((8, 3, Kind::F64)),
+        24 => Some((4, 3, Kind::F32)),
+        25 => Some((2, 3, Kind::F16)),
+        26 => Some((4, 3, Kind::I32)),
+        27 => Some((8, 4, Kind::F64)),
+        28 => Some((4, 4, Kind::F32)),
+        29 => Some((2, 4, Kind::F16)),
+        30 => Some((4, 4, Kind::I32)),
+        _ => None,
+    }
+}
+
+/// The shape of a numeric value type.
+struct Number {
+    size: u64,
+    n: usize,
+    kind: Kind,
+    /// Stored (i, j, k, real); the text form writes (real, i, j, k).
+    quaternion: bool,
+    matrix: bool,
+}
+
+impl Number {
+    /// One value from its bytes.
+    fn element(&self, bytes: &[u8]) -> Value {
+        let mut v: Vec<f64> = bytes
+            .chunks_exact(self.size as usize)
+            .map(|c| self.kind.decode(c))
+            .collect();
+        if self.quaternion {
+            v.rotate_right(1);
+        }
+        if self.n == 1 {
+            Value::Number(v[0])
+        } else {
+            Value::Tuple(v.into_iter().map(Value::Number).collect())
+        }
+    }
+
+    /// A value inlined in the representation's low 32 bits.
+    fn inlined(&self, payload: u64) -> Value {
+        let Number {
+            size,
+            n,
+            kind,
+            matrix,
+            ..
+        } = *self;
+        let low = (payload as u32).to_le_bytes();
+        if n == 1 {
+            // Doubles are inlined as floats.
+            let kind = if kind == Kind::F64 { Kind::F32 } else { kind };
+            let size = if matches!(kind, Kind::F32 | Kind::I32 | Kind::U32) {
+                4
+            } else {
+                size.min(4)
+            };
+            return Value::Number(kind.decode(&low[..size as usize]));
+        }
+        // Vectors inlined as one signed byte a component; matrices as a diagonal.
+        let bytes = low.map(|b| b as i8 as f64);
+        if matrix {
+            let d = (n as f64).sqrt() as usize;
+            let mut m = vec![0.0; n];
+            for k in 0..d.min(4) {
+                m[k * d + k] = bytes[k];
+            }
+            return Value::Tuple(m.into_iter().map(Value::Number).collect());
+        }
+        Value::Tuple(
+            bytes[..n.min(4)]
+                .iter()
+                .map(|&x| Value::Number(x))
+                .collect(),
+        )
     }
 }
 
