@@ -520,16 +520,6 @@ pub fn pareto(mut pts: Vec<(f64, f64)>) -> Vec<(f64, f64)> {
 /// the line through its lower envelope, published points as crosses, a legend. Points with
 /// E_RMS 0 (lossless) cannot be on a log scale and are listed in the legend instead.
 pub fn svg(clip: &str, points: &[Point]) -> String {
-    const W: f64 = 820.0;
-    const H: f64 = 520.0;
-    const L: f64 = 70.0;
-    const R: f64 = 290.0;
-    const T: f64 = 40.0;
-    const B: f64 = 50.0;
-    let colours = [
-        "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf",
-        "#bcbd22",
-    ];
     let mut methods: Vec<&str> = Vec::new();
     for p in points {
         if !methods.contains(&p.method.as_str()) {
@@ -543,61 +533,119 @@ pub fn svg(clip: &str, points: &[Point]) -> String {
         .map(|p| (p.bpfv, p.errors.erms))
         .chain(refs.iter().map(|r| (r.1, r.2)))
         .collect();
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for &(x, y) in &plotted {
-        x0 = x0.min(x);
-        x1 = x1.max(x);
-        y0 = y0.min(y);
-        y1 = y1.max(y);
+    let plot = Plot::around(&plotted);
+    let mut s = plot.frame(clip);
+    let mut legend_y = T + 10.0;
+    for (c, method) in methods.iter().enumerate() {
+        let colour = COLOURS[c % COLOURS.len()];
+        let mine: Vec<&Point> = points.iter().filter(|p| p.method == *method).collect();
+        s += &plot.series(method, &mine, colour, legend_y);
+        legend_y += 20.0;
     }
-    if plotted.is_empty() {
-        (x0, x1, y0, y1) = (0.1, 10.0, 0.1, 10.0);
+    // flatskin's envelope over all its codings: the curve a user gets from rate control.
+    let dashed = "stroke=\"black\" stroke-width=\"1.5\" stroke-dasharray=\"6 3\"";
+    if let Some(path) =
+        plot.envelope(&mut points.iter().filter(|p| p.method.starts_with("flatskin")))
+    {
+        s += &format!("<polyline points=\"{path}\" fill=\"none\" {dashed}/>\n");
+        s += &legend(legend_y, dashed, "flatskin envelope (all codings)");
+        legend_y += 20.0;
     }
-    let (lx0, lx1) = (
-        x0.log10().floor(),
-        x1.log10().ceil().max(x0.log10().floor() + 1.0),
-    );
-    let (ly0, ly1) = (
-        y0.log10().floor(),
-        y1.log10().ceil().max(y0.log10().floor() + 1.0),
-    );
-    let px = |x: f64| L + (x.log10() - lx0) / (lx1 - lx0) * (W - L - R);
-    let py = |y: f64| H - B - (y.log10() - ly0) / (ly1 - ly0) * (H - T - B);
-    let mut s = format!(
-        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{W}\" height=\"{H}\" viewBox=\"0 0 {W} {H}\" font-family=\"sans-serif\" font-size=\"12\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n<text x=\"{}\" y=\"24\" font-size=\"16\" text-anchor=\"middle\">{clip}: E_RMS against whole-file bpfv</text>\n",
-        (L + W - R) / 2.0
-    );
-    // Grid and axes, one line per decade.
-    for d in lx0 as i32..=lx1 as i32 {
-        let x = px(10f64.powi(d));
-        s += &format!(
-            "<line x1=\"{x:.1}\" y1=\"{T}\" x2=\"{x:.1}\" y2=\"{}\" stroke=\"#ddd\"/>\n<text x=\"{x:.1}\" y=\"{}\" text-anchor=\"middle\">{}</text>\n",
-            H - B,
-            H - B + 16.0,
-            10f64.powi(d)
+    s += &plot.published(&refs, legend_y);
+    s += "</svg>\n";
+    s
+}
+
+/// The plot's size and margins (left, right: the legend, top, bottom).
+const W: f64 = 820.0;
+const H: f64 = 520.0;
+const L: f64 = 70.0;
+const R: f64 = 290.0;
+const T: f64 = 40.0;
+const B: f64 = 50.0;
+
+/// The methods' colours, in order.
+const COLOURS: [&str; 9] = [
+    "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf",
+    "#bcbd22",
+];
+
+/// Log-log axes from decade `lx0` to `lx1` (bpfv) and `ly0` to `ly1` (E_RMS).
+struct Plot {
+    lx0: f64,
+    lx1: f64,
+    ly0: f64,
+    ly1: f64,
+}
+
+impl Plot {
+    /// Whole decades around the points (0.1 to 10 on both axes without any).
+    fn around(plotted: &[(f64, f64)]) -> Plot {
+        let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for &(x, y) in plotted {
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+        }
+        if plotted.is_empty() {
+            (x0, x1, y0, y1) = (0.1, 10.0, 0.1, 10.0);
+        }
+        Plot {
+            lx0: x0.log10().floor(),
+            lx1: x1.log10().ceil().max(x0.log10().floor() + 1.0),
+            ly0: y0.log10().floor(),
+            ly1: y1.log10().ceil().max(y0.log10().floor() + 1.0),
+        }
+    }
+
+    fn px(&self, x: f64) -> f64 {
+        L + (x.log10() - self.lx0) / (self.lx1 - self.lx0) * (W - L - R)
+    }
+
+    fn py(&self, y: f64) -> f64 {
+        H - B - (y.log10() - self.ly0) / (self.ly1 - self.ly0) * (H - T - B)
+    }
+
+    /// The SVG's start: title, grid and axes (one line per decade), axis labels.
+    fn frame(&self, clip: &str) -> String {
+        let mut s = format!(
+            "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{W}\" height=\"{H}\" viewBox=\"0 0 {W} {H}\" font-family=\"sans-serif\" font-size=\"12\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n<text x=\"{}\" y=\"24\" font-size=\"16\" text-anchor=\"middle\">{clip}: E_RMS against whole-file bpfv</text>\n",
+            (L + W - R) / 2.0
         );
-    }
-    for d in ly0 as i32..=ly1 as i32 {
-        let y = py(10f64.powi(d));
+        for d in self.lx0 as i32..=self.lx1 as i32 {
+            let x = self.px(10f64.powi(d));
+            s += &format!(
+                "<line x1=\"{x:.1}\" y1=\"{T}\" x2=\"{x:.1}\" y2=\"{}\" stroke=\"#ddd\"/>\n<text x=\"{x:.1}\" y=\"{}\" text-anchor=\"middle\">{}</text>\n",
+                H - B,
+                H - B + 16.0,
+                10f64.powi(d)
+            );
+        }
+        for d in self.ly0 as i32..=self.ly1 as i32 {
+            let y = self.py(10f64.powi(d));
+            s += &format!(
+                "<line x1=\"{L}\" y1=\"{y:.1}\" x2=\"{}\" y2=\"{y:.1}\" stroke=\"#ddd\"/>\n<text x=\"{}\" y=\"{:.1}\" text-anchor=\"end\">{}</text>\n",
+                W - R,
+                L - 6.0,
+                y + 4.0,
+                10f64.powi(d)
+            );
+        }
         s += &format!(
-            "<line x1=\"{L}\" y1=\"{y:.1}\" x2=\"{}\" y2=\"{y:.1}\" stroke=\"#ddd\"/>\n<text x=\"{}\" y=\"{:.1}\" text-anchor=\"end\">{}</text>\n",
-            W - R,
-            L - 6.0,
-            y + 4.0,
-            10f64.powi(d)
+            "<rect x=\"{L}\" y=\"{T}\" width=\"{}\" height=\"{}\" fill=\"none\" stroke=\"black\"/>\n<text x=\"{}\" y=\"{}\" text-anchor=\"middle\">bits per vertex per frame (whole file, log)</text>\n<text x=\"18\" y=\"{}\" text-anchor=\"middle\" transform=\"rotate(-90 18 {})\">E_RMS (log)</text>\n",
+            W - L - R,
+            H - T - B,
+            (L + W - R) / 2.0,
+            H - 12.0,
+            (T + H - B) / 2.0,
+            (T + H - B) / 2.0
         );
+        s
     }
-    s += &format!(
-        "<rect x=\"{L}\" y=\"{T}\" width=\"{}\" height=\"{}\" fill=\"none\" stroke=\"black\"/>\n<text x=\"{}\" y=\"{}\" text-anchor=\"middle\">bits per vertex per frame (whole file, log)</text>\n<text x=\"18\" y=\"{}\" text-anchor=\"middle\" transform=\"rotate(-90 18 {})\">E_RMS (log)</text>\n",
-        W - L - R,
-        H - T - B,
-        (L + W - R) / 2.0,
-        H - 12.0,
-        (T + H - B) / 2.0,
-        (T + H - B) / 2.0
-    );
-    // The polyline points of the lower envelope of points with E_RMS > 0, when it has two.
-    let envelope = |pts: &mut dyn Iterator<Item = &Point>| -> Option<String> {
+
+    /// The polyline points of the lower envelope of points with E_RMS > 0, when it has two.
+    fn envelope(&self, pts: &mut dyn Iterator<Item = &Point>) -> Option<String> {
         let env = pareto(
             pts.filter(|p| p.errors.erms > 0.0)
                 .map(|p| (p.bpfv, p.errors.erms))
@@ -605,26 +653,16 @@ pub fn svg(clip: &str, points: &[Point]) -> String {
         );
         (env.len() > 1).then(|| {
             env.iter()
-                .map(|&(x, y)| format!("{:.1},{:.1}", px(x), py(y)))
+                .map(|&(x, y)| format!("{:.1},{:.1}", self.px(x), self.py(y)))
                 .collect::<Vec<_>>()
                 .join(" ")
         })
-    };
-    // A legend entry at height y: a line drawn with `stroke` (SVG attributes), then the label.
-    let legend = |y: f64, stroke: &str, label: &str| {
-        format!(
-            "<line x1=\"{}\" y1=\"{y:.1}\" x2=\"{}\" y2=\"{y:.1}\" {stroke}/>\n<text x=\"{}\" y=\"{:.1}\">{label}</text>\n",
-            W - R + 12.0,
-            W - R + 36.0,
-            W - R + 42.0,
-            y + 4.0
-        )
-    };
-    let mut legend_y = T + 10.0;
-    for (c, method) in methods.iter().enumerate() {
-        let colour = colours[c % colours.len()];
-        let mine: Vec<&Point> = points.iter().filter(|p| p.method == *method).collect();
-        if let Some(path) = envelope(&mut mine.iter().copied()) {
+    }
+
+    /// One method's envelope, its points and its legend entry at height `legend_y`.
+    fn series(&self, method: &str, mine: &[&Point], colour: &str, legend_y: f64) -> String {
+        let mut s = String::new();
+        if let Some(path) = self.envelope(&mut mine.iter().copied()) {
             s += &format!(
                 "<polyline points=\"{path}\" fill=\"none\" stroke=\"{colour}\" stroke-width=\"2\"/>\n"
             );
@@ -632,8 +670,8 @@ pub fn svg(clip: &str, points: &[Point]) -> String {
         for p in mine.iter().filter(|p| p.errors.erms > 0.0) {
             s += &format!(
                 "<circle cx=\"{:.1}\" cy=\"{:.1}\" r=\"2.5\" fill=\"{colour}\" fill-opacity=\"0.6\"><title>{} {}: {:.3} bpfv, E_RMS {:.4}</title></circle>\n",
-                px(p.bpfv),
-                py(p.errors.erms),
+                self.px(p.bpfv),
+                self.py(p.errors.erms),
                 p.method,
                 p.settings,
                 p.bpfv,
@@ -650,43 +688,51 @@ pub fn svg(clip: &str, points: &[Point]) -> String {
             &format!("stroke=\"{colour}\" stroke-width=\"3\""),
             &label,
         );
-        legend_y += 20.0;
+        s
     }
-    // flatskin's envelope over all its codings: the curve a user gets from rate control.
-    let dashed = "stroke=\"black\" stroke-width=\"1.5\" stroke-dasharray=\"6 3\"";
-    if let Some(path) = envelope(&mut points.iter().filter(|p| p.method.starts_with("flatskin"))) {
-        s += &format!("<polyline points=\"{path}\" fill=\"none\" {dashed}/>\n");
-        s += &legend(legend_y, dashed, "flatskin envelope (all codings)");
-        legend_y += 20.0;
-    }
-    let mut seen: Vec<&str> = Vec::new();
-    for (k, &(name, x, y)) in refs.iter().enumerate() {
-        let colour = if name.starts_with("Luo") {
-            "#000"
-        } else {
-            "#777"
-        };
-        let (cx, cy) = (px(x), py(y));
-        s += &format!(
-            "<path d=\"M{:.1},{:.1} l8,8 m0,-8 l-8,8\" stroke=\"{colour}\" stroke-width=\"2\"><title>{name}: {x} bpfv, E_RMS {y}</title></path>\n",
-            cx - 4.0,
-            cy - 4.0
-        );
-        if !seen.contains(&name) {
-            seen.push(name);
+
+    /// The literature's points as crosses, with a legend entry per publication from
+    /// `legend_y` down.
+    fn published(&self, refs: &[(&'static str, f64, f64)], mut legend_y: f64) -> String {
+        let mut s = String::new();
+        let mut seen: Vec<&str> = Vec::new();
+        for &(name, x, y) in refs {
+            let colour = if name.starts_with("Luo") {
+                "#000"
+            } else {
+                "#777"
+            };
+            let (cx, cy) = (self.px(x), self.py(y));
             s += &format!(
-                "<path d=\"M{:.1},{:.1} l8,8 m0,-8 l-8,8\" stroke=\"{colour}\" stroke-width=\"2\"/>\n<text x=\"{}\" y=\"{:.1}\">{name}</text>\n",
-                W - R + 20.0,
-                legend_y - 4.0,
-                W - R + 42.0,
-                legend_y + 4.0
+                "<path d=\"M{:.1},{:.1} l8,8 m0,-8 l-8,8\" stroke=\"{colour}\" stroke-width=\"2\"><title>{name}: {x} bpfv, E_RMS {y}</title></path>\n",
+                cx - 4.0,
+                cy - 4.0
             );
-            legend_y += 20.0;
+            if !seen.contains(&name) {
+                seen.push(name);
+                s += &format!(
+                    "<path d=\"M{:.1},{:.1} l8,8 m0,-8 l-8,8\" stroke=\"{colour}\" stroke-width=\"2\"/>\n<text x=\"{}\" y=\"{:.1}\">{name}</text>\n",
+                    W - R + 20.0,
+                    legend_y - 4.0,
+                    W - R + 42.0,
+                    legend_y + 4.0
+                );
+                legend_y += 20.0;
+            }
         }
-        let _ = k;
+        s
     }
-    s += "</svg>\n";
-    s
+}
+
+/// A legend entry at height y: a line drawn with `stroke` (SVG attributes), then the label.
+fn legend(y: f64, stroke: &str, label: &str) -> String {
+    format!(
+        "<line x1=\"{}\" y1=\"{y:.1}\" x2=\"{}\" y2=\"{y:.1}\" {stroke}/>\n<text x=\"{}\" y=\"{:.1}\">{label}</text>\n",
+        W - R + 12.0,
+        W - R + 36.0,
+        W - R + 42.0,
+        y + 4.0
+    )
 }
 
 #[cfg(test)]
