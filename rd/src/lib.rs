@@ -42,6 +42,7 @@ use flatskin::player::varint::{VarintReader, put_varint, unzigzag, zigzag};
 use flatskin::positions::step_for_erms;
 use flatskin::quantise;
 use flatskin::rate::{self, Coding, LADDER, Measured, RateError};
+use flatskin::rig::Rig;
 
 /// One point of the sweep (a row of `rd.csv`).
 #[derive(Clone, Debug, PartialEq)]
@@ -305,75 +306,19 @@ pub fn sweep_clip(
     progress: &mut dyn FnMut(&str),
     point: &mut dyn FnMut(Point),
 ) -> Result<(), RateError> {
-    let (n, p) = (animation.vertices(), animation.frames());
-    let mk =
-        |method: &str, settings: String, bytes: u64, bpfv_his, errors, encode_s, decode_s: f64| {
-            Point {
-                clip: clip.to_string(),
-                method: method.to_string(),
-                settings,
-                bytes,
-                bpfv: metrics::bpfv(bytes, n, p),
-                bpfv_his,
-                errors,
-                encode_s,
-                decode_fps: p as f64 / decode_s.max(1e-9),
-            }
-        };
-    progress("raw f32 + zstd");
-    let (bytes, decoded, enc, dec) = raw_f32(animation);
-    point(mk(
-        "raw-f32-zstd",
-        "zstd=19".into(),
-        bytes.len() as u64,
-        None,
-        errors_of(animation, &decoded),
-        enc,
-        dec,
-    ));
-    for &b in &sweep.position_bits {
-        progress(&format!("quantised positions, {b} bits"));
-        let (bytes, decoded, enc, dec) = quantised_positions(animation, b);
-        point(mk(
-            "quantised-positions",
-            format!("bits={b}"),
-            bytes.len() as u64,
-            None,
-            errors_of(animation, &decoded),
-            enc,
-            dec,
-        ));
-    }
-    for &r in sweep.pca_ranks.iter().filter(|&&r| r < p) {
-        progress(&format!("PCA, rank {r}"));
-        let (bytes, decoded, enc, dec) = pca(animation, r);
-        point(mk(
-            "pca",
-            format!("rank={r}"),
-            bytes.len() as u64,
-            None,
-            errors_of(animation, &decoded),
-            enc,
-            dec,
-        ));
-    }
-    let from_measured = |method: &str, settings: String, h: usize, m: &Measured, encode_s: f64| {
-        mk(
-            method,
-            settings,
-            m.bytes.len() as u64,
-            Some(metrics::bpfv_his(h, n, p)),
-            m.errors,
-            encode_s,
-            m.decode_seconds,
-        )
+    let mut out = Points {
+        clip,
+        vertices: animation.vertices(),
+        frames: animation.frames(),
+        point,
     };
+    baselines(animation, sweep, progress, &mut out);
     for &e in &sweep.position_errors {
         progress(&format!("position layer, E_RMS {e}"));
         let step = step_for_erms(animation, e);
         let clock = Instant::now();
         let m = rate::encode_positions(animation, step, None, &sweep.options)?;
-        point(mk(
+        out.emit(
             "flatskin-positions",
             format!("step={step:.4e}"),
             m.bytes.len() as u64,
@@ -381,8 +326,9 @@ pub fn sweep_clip(
             m.errors,
             clock.elapsed().as_secs_f64(),
             m.decode_seconds,
-        ));
+        );
     }
+    let (n, p) = (out.vertices, out.frames);
     let fitted: Vec<usize> = sweep
         .handles
         .iter()
@@ -400,76 +346,204 @@ pub fn sweep_clip(
             },
         )?;
         let fit_s = clock.elapsed().as_secs_f64();
+        rigs(animation, sweep, &rig, h, fit_s, progress, &mut out)?;
+        if Some(&h) == fitted.last() {
+            rig_and_layers(animation, sweep, &rig, h, fit_s, progress, &mut out)?;
+        }
+    }
+    Ok(())
+}
+
+/// Where the sweep's points go, with what a [`Point`] needs of its clip.
+struct Points<'a> {
+    clip: &'a str,
+    vertices: usize,
+    frames: usize,
+    point: &'a mut dyn FnMut(Point),
+}
+
+impl Points<'_> {
+    /// One point.
+    #[allow(clippy::too_many_arguments)]
+    fn emit(
+        &mut self,
+        method: &str,
+        settings: String,
+        bytes: u64,
+        bpfv_his: Option<f64>,
+        errors: ErrorReport,
+        encode_s: f64,
+        decode_s: f64,
+    ) {
+        let (n, p) = (self.vertices, self.frames);
+        (self.point)(Point {
+            clip: self.clip.to_string(),
+            method: method.to_string(),
+            settings,
+            bytes,
+            bpfv: metrics::bpfv(bytes, n, p),
+            bpfv_his,
+            errors,
+            encode_s,
+            decode_fps: p as f64 / decode_s.max(1e-9),
+        });
+    }
+
+    /// One point of an `h`-handle rig's encoding (with HIS's bpfv).
+    fn emit_rig(&mut self, method: &str, settings: String, h: usize, m: &Measured, encode_s: f64) {
+        let his = Some(metrics::bpfv_his(h, self.vertices, self.frames));
+        let bytes = m.bytes.len() as u64;
+        self.emit(
+            method,
+            settings,
+            bytes,
+            his,
+            m.errors,
+            encode_s,
+            m.decode_seconds,
+        );
+    }
+}
+
+/// The baselines: raw f32 with zstd, quantised positions, PCA.
+fn baselines(
+    animation: &Animation,
+    sweep: &Sweep,
+    progress: &mut dyn FnMut(&str),
+    out: &mut Points,
+) {
+    progress("raw f32 + zstd");
+    let (bytes, decoded, enc, dec) = raw_f32(animation);
+    let errors = errors_of(animation, &decoded);
+    out.emit(
+        "raw-f32-zstd",
+        "zstd=19".into(),
+        bytes.len() as u64,
+        None,
+        errors,
+        enc,
+        dec,
+    );
+    for &b in &sweep.position_bits {
+        progress(&format!("quantised positions, {b} bits"));
+        let (bytes, decoded, enc, dec) = quantised_positions(animation, b);
+        let errors = errors_of(animation, &decoded);
+        let settings = format!("bits={b}");
+        out.emit(
+            "quantised-positions",
+            settings,
+            bytes.len() as u64,
+            None,
+            errors,
+            enc,
+            dec,
+        );
+    }
+    let p = out.frames;
+    for &r in sweep.pca_ranks.iter().filter(|&&r| r < p) {
+        progress(&format!("PCA, rank {r}"));
+        let (bytes, decoded, enc, dec) = pca(animation, r);
+        let errors = errors_of(animation, &decoded);
+        out.emit(
+            "pca",
+            format!("rank={r}"),
+            bytes.len() as u64,
+            None,
+            errors,
+            enc,
+            dec,
+        );
+    }
+}
+
+/// One fitted rig's points (`h` handles asked): lossless, open-loop rounding at the finest rungs, and the
+/// closed-loop ladder at each of the sweep's influence counts.
+fn rigs(
+    animation: &Animation,
+    sweep: &Sweep,
+    rig: &Rig,
+    h: usize,
+    fit_s: f64,
+    progress: &mut dyn FnMut(&str),
+    out: &mut Points,
+) -> Result<(), RateError> {
+    let clock = Instant::now();
+    let m = rate::encode_and_measure(rig, animation, &Coding::Lossless, &sweep.options)?;
+    out.emit_rig(
+        "flatskin-lossless",
+        format!("h={h}"),
+        h,
+        &m,
+        fit_s + clock.elapsed().as_secs_f64(),
+    );
+    // Dense open-loop rounding is only worth plotting at the finest precisions; the
+    // closed-loop rigs walk the whole ladder.
+    let sweep_end = LADDER.len() - rate::FINE_RUNGS;
+    let mut runs = vec![("flatskin-open", h.min(255), false, sweep_end - 3)];
+    runs.extend(
+        rate::influence_counts(&sweep.influences, h)
+            .into_iter()
+            .map(|kk| ("flatskin", kk, true, 0)),
+    );
+    for (method, kk, closed_loop, first_rung) in runs {
+        progress(&if closed_loop {
+            format!("h {h}: closed-loop sparse refit, K = {kk}")
+        } else {
+            format!("h {h}: open-loop rounding")
+        });
         let clock = Instant::now();
-        let m = rate::encode_and_measure(&rig, animation, &Coding::Lossless, &sweep.options)?;
-        point(from_measured(
-            "flatskin-lossless",
-            format!("h={h}"),
+        let prepared = quantise::prepare(rig, animation, kk, closed_loop)?;
+        let prep_s = clock.elapsed().as_secs_f64();
+        for k in first_rung..sweep_end {
+            let clock = Instant::now();
+            let q = rate::rung(k, kk, closed_loop);
+            let m = rate::encode_prepared(&prepared, animation, &q, &sweep.options)?;
+            out.emit_rig(
+                method,
+                settings_text(h, &q),
+                h,
+                &m,
+                fit_s + prep_s + clock.elapsed().as_secs_f64(),
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The largest rig (dense, closed loop, a middle rung) with a position layer on top, at the
+/// sweep's position errors below the rig's own.
+fn rig_and_layers(
+    animation: &Animation,
+    sweep: &Sweep,
+    rig: &Rig,
+    h: usize,
+    fit_s: f64,
+    progress: &mut dyn FnMut(&str),
+    out: &mut Points,
+) -> Result<(), RateError> {
+    let sweep_end = LADDER.len() - rate::FINE_RUNGS;
+    let clock = Instant::now();
+    let prepared = quantise::prepare(rig, animation, h.min(255), true)?;
+    let q = rate::rung(sweep_end / 2, h.min(255), true);
+    let quantised = quantise::quantise_prepared(&prepared, animation, &q)?;
+    let rig_only = rate::encode_prepared(&prepared, animation, &q, &sweep.options)?;
+    let base_s = fit_s + clock.elapsed().as_secs_f64();
+    for &e in sweep
+        .position_errors
+        .iter()
+        .filter(|&&e| e < rig_only.errors.erms)
+    {
+        progress(&format!("h {h} with a position layer, E_RMS {e}"));
+        let clock = Instant::now();
+        let step = step_for_erms(animation, e);
+        let m = rate::encode_positions(animation, step, Some((&quantised).into()), &sweep.options)?;
+        out.emit_rig(
+            "flatskin-rig+positions",
+            format!("{} step={step:.4e}", settings_text(h, &q)),
             h,
             &m,
-            fit_s + clock.elapsed().as_secs_f64(),
-        ));
-        // Dense open-loop rounding is only worth plotting at the finest precisions; the
-        // closed-loop rigs walk the whole ladder.
-        let sweep_end = LADDER.len() - rate::FINE_RUNGS;
-        let mut runs = vec![("flatskin-open", h.min(255), false, sweep_end - 3)];
-        runs.extend(
-            rate::influence_counts(&sweep.influences, h)
-                .into_iter()
-                .map(|kk| ("flatskin", kk, true, 0)),
+            base_s + clock.elapsed().as_secs_f64(),
         );
-        for (method, kk, closed_loop, first_rung) in runs {
-            progress(&if closed_loop {
-                format!("h {h}: closed-loop sparse refit, K = {kk}")
-            } else {
-                format!("h {h}: open-loop rounding")
-            });
-            let clock = Instant::now();
-            let prepared = quantise::prepare(&rig, animation, kk, closed_loop)?;
-            let prep_s = clock.elapsed().as_secs_f64();
-            for k in first_rung..sweep_end {
-                let clock = Instant::now();
-                let q = rate::rung(k, kk, closed_loop);
-                let m = rate::encode_prepared(&prepared, animation, &q, &sweep.options)?;
-                point(from_measured(
-                    method,
-                    settings_text(h, &q),
-                    h,
-                    &m,
-                    fit_s + prep_s + clock.elapsed().as_secs_f64(),
-                ));
-            }
-        }
-        if Some(&h) == fitted.last() {
-            let clock = Instant::now();
-            let prepared = quantise::prepare(&rig, animation, h.min(255), true)?;
-            let q = rate::rung(sweep_end / 2, h.min(255), true);
-            let quantised = quantise::quantise_prepared(&prepared, animation, &q)?;
-            let rig_only = rate::encode_prepared(&prepared, animation, &q, &sweep.options)?;
-            let base_s = fit_s + clock.elapsed().as_secs_f64();
-            for &e in sweep
-                .position_errors
-                .iter()
-                .filter(|&&e| e < rig_only.errors.erms)
-            {
-                progress(&format!("h {h} with a position layer, E_RMS {e}"));
-                let clock = Instant::now();
-                let step = step_for_erms(animation, e);
-                let m = rate::encode_positions(
-                    animation,
-                    step,
-                    Some((&quantised).into()),
-                    &sweep.options,
-                )?;
-                point(from_measured(
-                    "flatskin-rig+positions",
-                    format!("{} step={step:.4e}", settings_text(h, &q)),
-                    h,
-                    &m,
-                    base_s + clock.elapsed().as_secs_f64(),
-                ));
-            }
-        }
     }
     Ok(())
 }
