@@ -16,7 +16,8 @@ use flatskin::{EncodeOptions, Input, ReadOptions, load_animation};
 
 /// One encode of the file (or of one track): bytes, median fit seconds, decoded E_RMS.
 fn encode(animation: Option<&str>, reps: usize) -> (usize, f64, f64, usize) {
-    let glb = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("corpus/fox-skinned/Fox.glb");
+    let glb = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+        .join("corpus/fox-skinned/Fox.glb");
     let options = ReadOptions {
         animation: animation.map(str::to_string),
         ..ReadOptions::default()
@@ -102,7 +103,8 @@ fn main() {
     )
     .unwrap();
     print!("{table}");
-    let out = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/results/asset.md");
+    let out = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+        .join("benches/results/asset.md");
     let text = format!(
         "# The whole asset against its tracks one by one\n\n`cargo bench --bench asset` ({reps} fits each, median; this machine, 2 cores). Every file \
          carries the mesh, its UVs, material and PNG (26,764 bytes of it); weights and rest pose are \

@@ -19,7 +19,7 @@ use flatskin::{Decoder, EncodeOptions, Quantisation, encode, quantise};
 
 /// Builds the player for wasm32 into its own target folder; `None` without the target.
 fn wasm_player() -> Option<PathBuf> {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let root = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
     let target = root.join("target/wasm-bench");
     let ok = Command::new(env!("CARGO"))
         .current_dir(root)
@@ -51,7 +51,8 @@ fn wasm_throughput(files: &[(String, Vec<u8>)]) -> Result<(u64, Vec<(f64, f64)>)
         std::fs::write(&p, bytes).map_err(|e| e.to_string())?;
         paths.push(p);
     }
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("player/tests/wasm/bench.mjs");
+    let script =
+        Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/..")).join("player/tests/wasm/bench.mjs");
     let out = Command::new("node")
         .arg(script)
         .arg(&wasm)

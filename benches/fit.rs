@@ -37,7 +37,9 @@ fn peak_rss_mb() -> f64 {
 fn corpus_dir() -> std::path::PathBuf {
     std::env::var_os("FLATSKIN_CORPUS")
         .map(std::path::PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/corpus"))
+        .unwrap_or_else(|| {
+            Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/..")).join("../shared/corpus")
+        })
 }
 
 fn child(spec: &str) {

@@ -78,7 +78,7 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(5)
         .max(1);
-    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/blender");
+    let fixtures = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/..")).join("tests/data/blender");
     let dir = tempfile::tempdir().unwrap();
     // (label, file, the PC2 of the same positions if any)
     let mut rows: Vec<(String, PathBuf, Option<PathBuf>)> = Vec::new();

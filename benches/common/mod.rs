@@ -14,7 +14,9 @@ use flatskin::{Animation, Cache, Input, Mesh, ReadOptions, Rig, Timing, load_ani
 pub fn research_corpus() -> PathBuf {
     std::env::var_os("FLATSKIN_CORPUS")
         .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/corpus"))
+        .unwrap_or_else(|| {
+            Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/..")).join("../shared/corpus")
+        })
 }
 
 #[allow(dead_code)]
