@@ -29,7 +29,7 @@
 //! more than [`BARRIER_POINTS`] points is solved on a subset of its extreme and spread
 //! points, and the simplex found then has its facets moved onto the whole cloud.
 
-use nalgebra::{DMatrix, DMatrixView};
+use nalgebra::{DMatrix, DMatrixView, DVector};
 use rayon::prelude::*;
 
 use super::linalg;
@@ -465,31 +465,9 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
     // Column i is z_i; the cloud is only ever read a block at a time, so that besides the
     // caller's rows at most the whitened cloud and the barrier's weights are N x h.
     let z = DMatrixView::from_slice(z_rows, h, n);
-    let mean = z.column_mean();
-    let centred = |s: usize, len: usize| {
-        let mut block = z.columns(s, len).into_owned();
-        for mut col in block.column_iter_mut() {
-            col -= &mean;
-        }
-        block
-    };
-    let scatter = linalg::block_sum(n, POINTS, DMatrix::zeros(h, h), |s, len| {
-        let block = centred(s, len);
-        &block * block.transpose()
-    }) / n as f64;
-    let eig = scatter.symmetric_eigen();
-    let mut order: Vec<usize> = (0..h).collect();
-    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-    let top = eig.eigenvalues[order[0]].max(0.0);
-    let dims: Vec<usize> = order
-        .iter()
-        .copied()
-        .filter(|&k| eig.eigenvalues[k] > 1e-18 * top && top > 0.0)
-        .take(h - 1)
-        .collect();
-    let hp = dims.len() + 1;
-    if hp == 1 {
+    let Some(wh) = Whitening::of(&z) else {
         // Every vertex has the same weights: one handle, F m.
+        let mean = z.column_mean();
         return Simplex {
             s: DMatrix::from_fn(h, 1, |k, _| mean[k]),
             weights: vec![1.0; n],
@@ -497,33 +475,146 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
             volume_ratio: 1.0,
             iterations: 0,
         };
-    }
-    let u = DMatrix::from_fn(h, hp - 1, |r, c| eig.eigenvectors[(r, dims[c])]);
-    let sigma: Vec<f64> = dims.iter().map(|&k| eig.eigenvalues[k].sqrt()).collect();
-    let v = sum_zero_basis(hp);
-    let c = DMatrix::from_element(hp, 1, 1.0 / hp as f64);
-    // z~_i = c + P (z_i - m) with P = V diag(1/sigma) U^T (h' x h).
-    let mut whiten = u.transpose();
-    for (r, s) in sigma.iter().enumerate() {
-        whiten.row_mut(r).scale_mut(1.0 / s);
-    }
-    let whiten = &v * whiten;
-    let whitened = |s: usize, len: usize| {
-        let mut block = &whiten * centred(s, len);
-        for mut col in block.column_iter_mut() {
-            col += &c;
-        }
-        block
     };
+    let hp = wh.dims();
     let mut cloud = vec![0f64; hp * n];
     cloud
         .par_chunks_mut(hp * POINTS)
         .zip(blocks(n))
-        .for_each(|(out, (s, len))| out.copy_from_slice(whitened(s, len).as_slice()));
-    // Whitened distance from the mean (`V` is orthonormal: |z~_i - c| = |diag(1/sigma) U^T
-    // (z_i - m)|): wild points (a vertex whose local system is nearly singular gets affine
-    // weights far along its weak direction, at almost no cost in reconstruction) are left out
-    // of the simplex and get their own non-negative weights afterwards (see `outside`).
+        .for_each(|(out, (s, len))| out.copy_from_slice(wh.whitened(&z, s, len).as_slice()));
+    let zt = enclosed_cloud(cloud, hp, forced);
+    // The barrier runs on a subset of a large cloud ([`BARRIER_POINTS`]); the simplex it finds
+    // then has its facets moved onto the whole cloud.
+    let subset = barrier_subset(&zt);
+    let zb = subset.as_ref().unwrap_or(&zt);
+    let start = start_simplex(&wh, h, zb);
+    let (mut qt, iterations, start_log_det) = solve(zb, start);
+    if subset.is_some() {
+        drop(subset);
+        push_facets(&mut qt, &zt);
+        enclose(&mut qt, &zt);
+    }
+    drop(zt);
+    // Keep every column sum exactly one against round-off.
+    for col in 0..hp {
+        let fix = (1.0 - qt.column(col).sum()) / hp as f64;
+        qt.column_mut(col).add_scalar_mut(fix);
+    }
+    let (weights, outside) = barycentric_weights(&qt, &wh, &z, n);
+    let end_log_det = log_abs_det(&qt).unwrap_or(start_log_det);
+    Simplex {
+        s: wh.handles(&qt),
+        weights,
+        outside,
+        volume_ratio: (start_log_det - end_log_det).exp(),
+        iterations,
+    }
+}
+
+/// The whitening of the weight cloud: `z~_i = c + P (z_i - m)` with `P = V diag(1/sigma)
+/// U^T` (h' x h), from the cloud's mean `m` and its principal directions `U` (those above
+/// round-off, at most h - 1), `V` an orthonormal basis of the sum-zero plane and `c` the
+/// uniform point.
+struct Whitening {
+    mean: DVector<f64>,
+    u: DMatrix<f64>,
+    sigma: Vec<f64>,
+    v: DMatrix<f64>,
+    c: DMatrix<f64>,
+    whiten: DMatrix<f64>,
+}
+
+impl Whitening {
+    /// The whitening of `z`'s columns; `None` when they are all the same point.
+    fn of(z: &DMatrixView<f64>) -> Option<Whitening> {
+        let (h, n) = z.shape();
+        let mean = z.column_mean();
+        let scatter = linalg::block_sum(n, POINTS, DMatrix::zeros(h, h), |s, len| {
+            let block = centred(z, &mean, s, len);
+            &block * block.transpose()
+        }) / n as f64;
+        let eig = scatter.symmetric_eigen();
+        let mut order: Vec<usize> = (0..h).collect();
+        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+        let top = eig.eigenvalues[order[0]].max(0.0);
+        let dims: Vec<usize> = order
+            .iter()
+            .copied()
+            .filter(|&k| eig.eigenvalues[k] > 1e-18 * top && top > 0.0)
+            .take(h - 1)
+            .collect();
+        let hp = dims.len() + 1;
+        if hp == 1 {
+            return None;
+        }
+        let u = DMatrix::from_fn(h, hp - 1, |r, c| eig.eigenvectors[(r, dims[c])]);
+        let sigma: Vec<f64> = dims.iter().map(|&k| eig.eigenvalues[k].sqrt()).collect();
+        let v = sum_zero_basis(hp);
+        let c = DMatrix::from_element(hp, 1, 1.0 / hp as f64);
+        let mut whiten = u.transpose();
+        for (r, s) in sigma.iter().enumerate() {
+            whiten.row_mut(r).scale_mut(1.0 / s);
+        }
+        let whiten = &v * whiten;
+        Some(Whitening {
+            mean,
+            u,
+            sigma,
+            v,
+            c,
+            whiten,
+        })
+    }
+
+    /// h': the simplex's vertices.
+    fn dims(&self) -> usize {
+        self.c.nrows()
+    }
+
+    /// Points `s..s + len` of `z`, whitened.
+    fn whitened(&self, z: &DMatrixView<f64>, s: usize, len: usize) -> DMatrix<f64> {
+        let mut block = &self.whiten * centred(z, &self.mean, s, len);
+        for mut col in block.column_iter_mut() {
+            col += &self.c;
+        }
+        block
+    }
+
+    /// The simplex back in weight space: `S = (A + b 1^T) Q^-1`, with `A = U diag(sigma)
+    /// V^T` and `b = m - A c` undoing the whitening.
+    fn handles(&self, qt: &DMatrix<f64>) -> DMatrix<f64> {
+        let hp = self.dims();
+        let st = qt
+            .clone()
+            .try_inverse()
+            .unwrap_or_else(|| DMatrix::identity(hp, hp));
+        let mut a = self.u.clone();
+        for (col, s) in self.sigma.iter().enumerate() {
+            a.column_mut(col).scale_mut(*s);
+        }
+        let a = a * self.v.transpose(); // h x h'
+        let b = &self.mean - &a * &self.c;
+        (&a + &b * DMatrix::from_element(1, hp, 1.0)) * st
+    }
+}
+
+/// Columns `s..s + len` of `z`, less `mean`.
+fn centred(z: &DMatrixView<f64>, mean: &DVector<f64>, s: usize, len: usize) -> DMatrix<f64> {
+    let mut block = z.columns(s, len).into_owned();
+    for mut col in block.column_iter_mut() {
+        col -= mean;
+    }
+    block
+}
+
+/// The whitened cloud (h' x N, column-major in `cloud`) the simplex must enclose: wild points
+/// left out, unless `forced` (a vertex whose local system is nearly singular gets affine
+/// weights far along its weak direction, at almost no cost in reconstruction; such points
+/// get their own non-negative weights afterwards, see `outside`). A point is wild past
+/// [`OUTLIER_FACTOR`] times the median whitened distance from the centre (`V` is
+/// orthonormal: `|z~_i - c| = |diag(1/sigma) U^T (z_i - m)|`).
+fn enclosed_cloud(mut cloud: Vec<f64>, hp: usize, forced: &[usize]) -> DMatrix<f64> {
+    let n = cloud.len() / hp;
     let norms: Vec<f64> = cloud
         .chunks_exact(hp)
         .map(|p| squared_distance_from_centre(p).sqrt())
@@ -540,8 +631,7 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
         .filter(|&i| norms[i] <= limit || enclose_anyway[i])
         .collect();
     drop(norms);
-    // The cloud the simplex must enclose: every point unless some are left out (compacted in
-    // place, in order).
+    // Every point unless some are left out (compacted in place, in order).
     if kept.len() < n && kept.len() > hp {
         for (to, &i) in kept.iter().enumerate() {
             cloud.copy_within(i * hp..(i + 1) * hp, to * hp);
@@ -549,19 +639,21 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
         cloud.truncate(kept.len() * hp);
         cloud.shrink_to_fit();
     }
-    let zt = DMatrix::from_vec(hp, cloud.len() / hp, cloud);
-    // The barrier runs on a subset of a large cloud ([`BARRIER_POINTS`]); the simplex it finds
-    // then has its facets moved onto the whole cloud.
-    let subset = barrier_subset(&zt);
-    let zb = subset.as_ref().unwrap_or(&zt);
+    DMatrix::from_vec(hp, cloud.len() / hp, cloud)
+}
+
+/// The barrier's start (h' x h', the inverse simplex `Q`): the better of two, each with its
+/// facets moved onto the cloud `zb`.
+fn start_simplex(wh: &Whitening, h: usize, zb: &DMatrix<f64>) -> DMatrix<f64> {
+    let hp = wh.dims();
     // Start from the original handles' simplex: vertex k is the image of e_k.
     let mut vertices = DMatrix::<f64>::identity(h, h);
     for mut col in vertices.column_iter_mut() {
-        col -= &mean;
+        col -= &wh.mean;
     }
-    let mut vt = &whiten * vertices;
+    let mut vt = &wh.whiten * vertices;
     for mut col in vt.column_iter_mut() {
-        col += &c;
+        col += &wh.c;
     }
     // Two starts, each with its facets moved onto the cloud, the smaller kept: the original
     // handles' simplex (with dropped directions the image has h points in h' dimensions:
@@ -572,7 +664,7 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
     // handles ended 300x the model's size away, so that every weight step cost 300x the error.
     let handles_start =
         if hp == h { vt.try_inverse() } else { None }.unwrap_or_else(|| DMatrix::identity(hp, hp));
-    let start = [handles_start, extreme_points(zb)]
+    [handles_start, extreme_points(zb)]
         .into_iter()
         .map(|mut q| {
             push_facets(&mut q, zb);
@@ -581,26 +673,25 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
         })
         .max_by(|a, b| a.1.total_cmp(&b.1))
         .map(|(q, _)| q)
-        .expect("two starts");
-    let (mut qt, iterations, start_log_det) = solve(zb, start);
-    if subset.is_some() {
-        drop(subset);
-        push_facets(&mut qt, &zt);
-        enclose(&mut qt, &zt);
-    }
-    drop(zt);
-    // Keep every column sum exactly one against round-off.
-    for col in 0..hp {
-        let fix = (1.0 - qt.column(col).sum()) / hp as f64;
-        qt.column_mut(col).add_scalar_mut(fix);
-    }
-    // Every point's weights `Q z~_i`, its whitened point made again a block at a time.
+        .expect("two starts")
+}
+
+/// Every point's weights `Q z~_i` (its whitened point made again a block at a time), clamped
+/// at zero and normalised, with the points that fell outside the simplex and their raw
+/// weights.
+fn barycentric_weights(
+    qt: &DMatrix<f64>,
+    wh: &Whitening,
+    z: &DMatrixView<f64>,
+    n: usize,
+) -> (Vec<f64>, Vec<(usize, Vec<f64>)>) {
+    let hp = wh.dims();
     let mut weights = vec![0f64; n * hp];
     let outside: Vec<(usize, Vec<f64>)> = weights
         .par_chunks_mut(hp * POINTS)
         .zip(blocks(n))
         .flat_map_iter(|(out, (s, len))| {
-            let w = &qt * whitened(s, len);
+            let w = qt * wh.whitened(z, s, len);
             let mut outside = Vec::new();
             for (local, (row, w)) in out.chunks_exact_mut(hp).zip(w.column_iter()).enumerate() {
                 if w.iter().any(|&x| x < -1e-9) {
@@ -618,25 +709,7 @@ pub(crate) fn min_volume_simplex(z_rows: &[f64], n: usize, h: usize, forced: &[u
             outside
         })
         .collect();
-    let end_log_det = log_abs_det(&qt).unwrap_or(start_log_det);
-    let st = qt
-        .clone()
-        .try_inverse()
-        .unwrap_or_else(|| DMatrix::identity(hp, hp));
-    let mut a = u.clone();
-    for (col, s) in sigma.iter().enumerate() {
-        a.column_mut(col).scale_mut(*s);
-    }
-    let a = a * v.transpose(); // h x h'
-    let b = &mean - &a * &c;
-    let s = (&a + &b * DMatrix::from_element(1, hp, 1.0)) * st;
-    Simplex {
-        s,
-        weights,
-        outside,
-        volume_ratio: (start_log_det - end_log_det).exp(),
-        iterations,
-    }
+    (weights, outside)
 }
 
 /// `|p - c|^2` for a whitened point `p` (h' coordinates) and the centre `c = 1/h'`: in these
