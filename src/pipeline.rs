@@ -70,18 +70,6 @@ pub enum Strategy {
 }
 
 impl Strategy {
-    /// [`Strategy::Fixed`] at the library's fixed precision ([`Quantisation::default`]'s
-    /// 12-bit weights, 13-bit rest and matrices), closed loop.
-    pub fn fixed_default() -> Strategy {
-        let q = Quantisation::default();
-        Strategy::Fixed {
-            weight_bits: q.weight_bits,
-            rest_bits: q.rest_bits,
-            matrix_bits: q.matrix_bits,
-            open_loop: false,
-        }
-    }
-
     /// Rate control's target, for the two rate-control strategies.
     pub fn target(&self) -> Option<rate::Target> {
         match *self {
@@ -178,26 +166,36 @@ pub enum Note {
     },
 }
 
+impl Note {
+    /// The defaults a [`Note::AssetDefaults`] took, in words ("24 handles (its joints) and at
+    /// most 4 influences"); empty for any other note.
+    pub fn defaults_taken(&self) -> String {
+        let Note::AssetDefaults {
+            handles,
+            influences,
+        } = self
+        else {
+            return String::new();
+        };
+        let said: Vec<String> = [
+            handles.map(|h| format!("{h} handles (its joints)")),
+            influences.map(|k| format!("at most {k} influences")),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        said.join(" and ")
+    }
+}
+
 impl std::fmt::Display for Note {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Note::AssetDefaults {
-                handles,
-                influences,
-            } => {
-                let said: Vec<String> = [
-                    handles.map(|h| format!("{h} handles (its joints)")),
-                    influences.map(|k| format!("at most {k} influences")),
-                ]
-                .into_iter()
-                .flatten()
-                .collect();
-                write!(
-                    f,
-                    "an animated asset: {}, so that glTF export can write it",
-                    said.join(" and ")
-                )
-            }
+            Note::AssetDefaults { .. } => write!(
+                f,
+                "an animated asset: {}, so that glTF export can write it",
+                self.defaults_taken()
+            ),
             Note::InfluencesAboveHandles {
                 influences,
                 handles,

@@ -1157,22 +1157,10 @@ fn fit_progress(quiet: bool, trace: bool) -> (ProgressBar, impl FnMut(&Progress)
 /// A library note in the command line's words (its options as flags).
 fn note_text(note: &Note) -> String {
     match note {
-        Note::AssetDefaults {
-            handles,
-            influences,
-        } => {
-            let said: Vec<String> = [
-                handles.map(|h| format!("{h} handles (its joints)")),
-                influences.map(|k| format!("at most {k} influences")),
-            ]
-            .into_iter()
-            .flatten()
-            .collect();
-            format!(
-                "an animated asset: {}, so that `flatskin export` can write it (--handles and --influences change them)",
-                said.join(" and ")
-            )
-        }
+        Note::AssetDefaults { .. } => format!(
+            "an animated asset: {}, so that `flatskin export` can write it (--handles and --influences change them)",
+            note.defaults_taken()
+        ),
         Note::InfluencesAboveHandles {
             influences,
             handles,
@@ -1354,6 +1342,28 @@ fn layout_json(l: &rate::Layout) -> serde_json::Value {
     v
 }
 
+/// A refusal of the encode settings in the command line's words: a handle count given to a
+/// strategy that chooses its own, as the flags that asked for both.
+fn settings_in_flags(e: pipeline::PipelineError, strategy: &Strategy) -> anyhow::Error {
+    let pipeline::PipelineError::HandlesChosen { handles: h, .. } = e else {
+        return e.into();
+    };
+    // A target E_RMS given with --max-error is named first, as --target-erms alone is.
+    let target = match *strategy {
+        Strategy::MaxError { erms: Some(e), .. } => Some(rate::Target::Erms(e)),
+        s => s.target(),
+    };
+    match (target, strategy) {
+        (Some(target), _) => anyhow::anyhow!(
+            "--handles {h} and {target}: rate control chooses the handle count; give the counts to try with --candidates (for example --candidates {h})"
+        ),
+        (None, Strategy::MaxError { percent, .. }) => anyhow::anyhow!(
+            "--handles {h} and --max-error {percent}: the error bound is met by the positions on a grid, without a fitted rig"
+        ),
+        _ => e.into(),
+    }
+}
+
 /// The encode pipeline's progress on stderr: the fit's bar while it runs, then a status line
 /// for each step of a search; notes between them.
 struct EncodeDisplay<F: FnMut(&Progress)> {
@@ -1403,10 +1413,12 @@ fn encode_summary(
 ) -> serde_json::Map<String, serde_json::Value> {
     let mut summary = serde_json::Map::new();
     let mut put = |k: &str, v: serde_json::Value| summary.insert(k.into(), v);
-    match strategy {
-        Strategy::MaxError { percent, .. } => put("max_error", json!(percent)),
-        s => s.target().and_then(|t| put("target", json!(t.to_string()))),
-    };
+    if let Strategy::MaxError { percent, .. } = strategy {
+        put("max_error", json!(percent));
+    }
+    if let Some(t) = strategy.target() {
+        put("target", json!(t.to_string()));
+    }
     put("coding", json!(e.coding_name()));
     if let Coded::Chosen(layout) = &e.coded {
         put("chosen", layout_json(layout));
@@ -1524,17 +1536,6 @@ fn encode(
     let clock = std::time::Instant::now();
     let anonymous = memory::AnonymousPeak::start();
     let strategy = coding.strategy();
-    if let (Some(target), Some(h)) = (strategy.target(), args.handles) {
-        bail!(
-            "--handles {h} and {target}: rate control chooses the handle count; give the counts to try with --candidates (for example --candidates {h})"
-        );
-    }
-    if let (Some(e), Some(h)) = (coding.max_error, args.handles) {
-        bail!(
-            "--handles {h} and --max-error {e}: the error bound is met by the positions on a grid, without a fitted rig"
-        );
-    }
-    input.check_output(output, Writes::Container)?;
     let mut settings = args.settings(strategy);
     settings.candidates = coding.candidates.clone();
     let defaults = flatskin::EncodeOptions::default();
@@ -1543,8 +1544,11 @@ fn encode(
         position_frames_per_group: group.unwrap_or(defaults.position_frames_per_group),
         ..defaults
     };
-    // Refuse bad settings before a fit that may take minutes.
-    settings.check()?;
+    // Refuse bad settings before any work (a fit may take minutes).
+    settings
+        .check()
+        .map_err(|e| settings_in_flags(e, &strategy))?;
+    input.check_output(output, Writes::Container)?;
     let loaded = input.load_with_notes(quiet || as_json)?;
     let mut display = EncodeDisplay {
         quiet: quiet || as_json,

@@ -456,8 +456,11 @@ fn baselines(
     }
 }
 
-/// One fitted rig's points (`h` handles asked): lossless, open-loop rounding at the finest rungs, and the
-/// closed-loop ladder at each of the sweep's influence counts.
+/// The ladder's rungs the sweep walks: all but the [`rate::FINE_RUNGS`] finest.
+const SWEEP_END: usize = LADDER.len() - rate::FINE_RUNGS;
+
+/// One fitted rig's points (`h` handles asked): lossless, open-loop rounding at the finest
+/// rungs, and the closed-loop ladder at each of the sweep's influence counts.
 fn rigs(
     animation: &Animation,
     sweep: &Sweep,
@@ -478,8 +481,7 @@ fn rigs(
     );
     // Dense open-loop rounding is only worth plotting at the finest precisions; the
     // closed-loop rigs walk the whole ladder.
-    let sweep_end = LADDER.len() - rate::FINE_RUNGS;
-    let mut runs = vec![("flatskin-open", h.min(255), false, sweep_end - 3)];
+    let mut runs = vec![("flatskin-open", h.min(255), false, SWEEP_END - 3)];
     runs.extend(
         rate::influence_counts(&sweep.influences, h)
             .into_iter()
@@ -494,7 +496,7 @@ fn rigs(
         let clock = Instant::now();
         let prepared = quantise::prepare(rig, animation, kk, closed_loop)?;
         let prep_s = clock.elapsed().as_secs_f64();
-        for k in first_rung..sweep_end {
+        for k in first_rung..SWEEP_END {
             let clock = Instant::now();
             let q = rate::rung(k, kk, closed_loop);
             let m = rate::encode_prepared(&prepared, animation, &q, &sweep.options)?;
@@ -521,10 +523,9 @@ fn rig_and_layers(
     progress: &mut dyn FnMut(&str),
     out: &mut Points,
 ) -> Result<(), RateError> {
-    let sweep_end = LADDER.len() - rate::FINE_RUNGS;
     let clock = Instant::now();
     let prepared = quantise::prepare(rig, animation, h.min(255), true)?;
-    let q = rate::rung(sweep_end / 2, h.min(255), true);
+    let q = rate::rung(SWEEP_END / 2, h.min(255), true);
     let quantised = quantise::quantise_prepared(&prepared, animation, &q)?;
     let rig_only = rate::encode_prepared(&prepared, animation, &q, &sweep.options)?;
     let base_s = fit_s + clock.elapsed().as_secs_f64();
