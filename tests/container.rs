@@ -78,10 +78,10 @@ fn round_trip_is_bit_exact_with_the_encoders_skinning() {
         assert_eq!(got, expect, "frame {p} differs");
     }
     assert_eq!(d.next_frame(&mut got).unwrap(), None);
-    // next_handles gives the stored matrices exactly.
+    // next_matrices gives the stored matrices exactly.
     let mut d = Decoder::new(Cursor::new(&bytes)).unwrap();
     for p in 0..rig.frames() {
-        assert_eq!(d.next_handles(&mut matrices).unwrap(), Some(p));
+        assert_eq!(d.next_matrices(&mut matrices).unwrap(), Some(p));
         assert_eq!(&matrices[..], rig.frame_transforms(p));
     }
 }
@@ -379,7 +379,7 @@ fn thousands_of_mutations_never_panic() {
         }
         if let Ok(mut d) = Decoder::new(Cursor::new(&b)) {
             if d.header().handles() == rig.handles() {
-                while let Ok(Some(_)) = d.next_handles(&mut matrices) {}
+                while let Ok(Some(_)) = d.next_matrices(&mut matrices) {}
             }
             let mut buf = vec![[0f32; 3]; d.header().vertices()];
             while let Ok(Some(_)) = d.next_frame(&mut buf) {}

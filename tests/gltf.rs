@@ -583,7 +583,7 @@ fn a_flat_clip_exports_without_singular_joints() {
     let file = std::fs::File::open(&fsk).unwrap();
     let mut d = flatskin::Decoder::new(std::io::BufReader::new(file)).unwrap();
     let mut matrices = vec![[0f32; 12]; d.header().handles()];
-    while d.next_handles(&mut matrices).unwrap().is_some() {
+    while d.next_matrices(&mut matrices).unwrap().is_some() {
         for t in &matrices {
             let a = nalgebra::Matrix3::from_fn(|r, c| t[4 * r + c] as f64);
             let s = a.singular_values();

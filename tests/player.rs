@@ -179,7 +179,7 @@ fn a_wrong_buffer_is_an_error_and_the_decoder_goes_on() {
     );
     let mut matrices = vec![[0f32; 12]; 3];
     assert!(matches!(
-        d.next_handles(&mut matrices),
+        d.next_matrices(&mut matrices),
         Err(DecodeError::Usage(
             flatskin::player::UsageError::BufferLength { .. }
         ))

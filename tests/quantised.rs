@@ -68,7 +68,7 @@ fn the_foxs_true_rig_survives_fine_quantisation() {
     let mut acc = flatskin::metrics::ErrorAccumulator::for_animation(&a);
     let mut d2 = Decoder::new(Cursor::new(&bytes)).unwrap();
     while let Some(p) = d.next_frame(&mut frame).unwrap() {
-        assert_eq!(d2.next_handles(&mut matrices).unwrap(), Some(p));
+        assert_eq!(d2.next_matrices(&mut matrices).unwrap(), Some(p));
         for i in 0..n {
             let mut blended = [0f32; 12];
             for j in 0..h {

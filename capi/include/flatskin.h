@@ -11,14 +11,18 @@
 #include <stdint.h>
 #include <stdlib.h>
 
-// `fsk_next_frame` / `fsk_next_handles`: the frame's group has not arrived yet.
+// `fsk_next_frame` / `fsk_next_matrices`: the frame's group has not arrived yet (and any
+// call that needs the header or the rig before it is in).
 #define FSK_NEED_DATA -1
 
-// `fsk_next_frame` / `fsk_next_handles`: every frame has been handed out.
+// `fsk_next_frame` / `fsk_next_matrices`: every frame has been handed out.
 #define FSK_END -2
 
 // Any call: an error; [`fsk_error`] has the message.
 #define FSK_ERROR -3
+
+// [`fsk_parse_tail`]: the file has no index.
+#define FSK_NO_INDEX -4
 
 // The decoder behind the C ABI's opaque pointer.
 typedef struct FskDecoder FskDecoder;
@@ -108,8 +112,9 @@ const float *fsk_weight_values(struct FskDecoder *d);
 // `d` is a live decoder.
 const uint32_t *fsk_triangles(struct FskDecoder *d);
 
-// Skins the next frame into `out` (`len` f32, which must be 3N). Returns the frame's index,
-// [`FSK_NEED_DATA`], [`FSK_END`] or [`FSK_ERROR`].
+// Skins the next frame into `out` (`len` f32, which must be 3N); in a file with a position
+// layer, the layer's positions. Returns the frame's index, [`FSK_NEED_DATA`], [`FSK_END`] or
+// [`FSK_ERROR`].
 //
 // # Safety
 // `d` is a live decoder; `out` points at `len` writable f32.
@@ -120,7 +125,36 @@ int64_t fsk_next_frame(struct FskDecoder *d, float *out, size_t len);
 //
 // # Safety
 // `d` is a live decoder; `out` points at `len` writable f32.
-int64_t fsk_next_handles(struct FskDecoder *d, float *out, size_t len);
+int64_t fsk_next_matrices(struct FskDecoder *d, float *out, size_t len);
+
+// Skins h matrices (`matrices_len` f32, which must be 12h) with the rig into `out`
+// (`out_len` f32, which must be 3N): x_i = sum_j w_ij M_j [r_i; 1]. Returns 0,
+// [`FSK_NEED_DATA`] before the rig is in, or [`FSK_ERROR`].
+//
+// # Safety
+// `d` is a live decoder; `matrices` points at `matrices_len` readable f32 and `out` at
+// `out_len` writable f32.
+int64_t fsk_skin(struct FskDecoder *d,
+                 const float *matrices,
+                 size_t matrices_len,
+                 float *out,
+                 size_t out_len);
+
+// 1 when the file has a position layer (its frames are then the layer's positions, and the
+// matrices only what they were predicted from), 0 when not, [`FSK_NEED_DATA`] before the rig
+// is in.
+//
+// # Safety
+// `d` is a live decoder.
+int64_t fsk_has_position_layer(struct FskDecoder *d);
+
+// The file offset right after the rig's chunks: the bytes a second decoder is pushed before a
+// group fetched on its own (see [`fsk_seek_to_group`]); [`FSK_NEED_DATA`] before the rig is
+// in.
+//
+// # Safety
+// `d` is a live decoder.
+int64_t fsk_rig_end(struct FskDecoder *d);
 
 // Makes the bytes pushed from now on start at the `GRUP` chunk at `offset` (first frame
 // `first_frame`, from the index), and `frame` the next frame handed out. Returns 0 or
@@ -132,6 +166,28 @@ int64_t fsk_seek_to_group(struct FskDecoder *d,
                           uint32_t first_frame,
                           uint64_t offset,
                           uint32_t frame);
+
+// Reads a file's last 20 bytes (its `FEND`; `len` must be 20) of a file of `file_len` bytes:
+// returns the offset of its `INDX` chunk, [`FSK_NO_INDEX`], or [`FSK_ERROR`] (not a `.fsk`
+// tail; the message is `d`'s).
+//
+// # Safety
+// `d` is a live decoder; `tail` points at `len` readable bytes.
+int64_t fsk_parse_tail(struct FskDecoder *d, const uint8_t *tail, size_t len, uint64_t file_len);
+
+// Reads an `INDX` chunk (`len` bytes at `chunk`, read at file offset `offset`): writes its
+// entries into `out` as pairs (a group's first frame, then its file offset), as many as `cap`
+// u64 hold, and returns how many groups it has (call with `cap` 0 to learn it), or
+// [`FSK_ERROR`].
+//
+// # Safety
+// `d` is a live decoder; `chunk` points at `len` readable bytes, `out` at `cap` writable u64.
+int64_t fsk_parse_index(struct FskDecoder *d,
+                        const uint8_t *chunk,
+                        size_t len,
+                        uint64_t offset,
+                        uint64_t *out,
+                        size_t cap);
 
 // Copies the last error's message (UTF-8, no terminating zero) into `buf` (at most `cap`
 // bytes) and returns its full length.
@@ -149,6 +205,49 @@ uint8_t *fsk_alloc(size_t len);
 // # Safety
 // `ptr` came from `fsk_alloc(len)` with this `len`, and is not used afterwards.
 void fsk_free(uint8_t *ptr, size_t len);
+
+// Copies the file's description, as JSON (UTF-8, no terminating zero), into `buf` (at most
+// `cap` bytes) and returns its full length, or [`FSK_NEED_DATA`] before the rig is in.
+//
+// The object has `codings` (the names of the `weights`, `matrices` and `rest` codings),
+// `tracks` (`name`, `first` frame, `frames`, and `fps` with `start`, or every key time in
+// `times`), `meshes` (names), `attributes` (`name`, `kind` `uv` / `color` / `normal`,
+// `components`; their arrays by index from [`fsk_attribute_values`] and
+// [`fsk_attribute_corners`]), `materials` (the glTF 2.0 materials document, or null) and
+// `images` (`name`, `mime`, an external `uri` or null; bytes from [`fsk_image_bytes`]).
+// The lists are empty for a file older than format 1.4.
+//
+// # Safety
+// `d` is a live decoder; `buf` points at `cap` writable bytes (or `cap` is 0).
+int64_t fsk_describe(struct FskDecoder *d, uint8_t *buf, size_t cap);
+
+// Attribute `i`'s distinct values (`components` f32 each, see [`fsk_describe`]) with their
+// count of f32 in `*len`; null for no such attribute. Valid until the decoder is freed.
+//
+// # Safety
+// `d` is a live decoder; `len` points at a writable usize (or is null).
+const float *fsk_attribute_values(struct FskDecoder *d, size_t i, size_t *len);
+
+// Attribute `i`'s value index at every triangle corner (3T: corner `c` of triangle `t` at
+// `3t + c`), with 3T in `*len`; null for no such attribute.
+//
+// # Safety
+// `d` is a live decoder; `len` points at a writable usize (or is null).
+const uint32_t *fsk_attribute_corners(struct FskDecoder *d, size_t i, size_t *len);
+
+// Each triangle's material (an index into the description's `materials.materials`; 65535:
+// none), with T in `*len`; null when the file names no meshes.
+//
+// # Safety
+// `d` is a live decoder; `len` points at a writable usize (or is null).
+const uint16_t *fsk_face_materials(struct FskDecoder *d, size_t *len);
+
+// Image `i`'s bytes (PNG or JPEG) with their count in `*len`; null for an external image
+// (its `uri` is in the description) or no such image.
+//
+// # Safety
+// `d` is a live decoder; `len` points at a writable usize (or is null).
+const uint8_t *fsk_image_bytes(struct FskDecoder *d, size_t i, size_t *len);
 
 #ifdef __cplusplus
 }  // extern "C"

@@ -11,6 +11,12 @@
 
 #![warn(missing_docs)]
 
+mod asset;
+
+pub use asset::{
+    fsk_attribute_corners, fsk_attribute_values, fsk_describe, fsk_face_materials, fsk_image_bytes,
+};
+
 use flatskin_player::{Affine, Weights};
 use flatskin_player::{DecodeError, IndexEntry, Limits, Next, StreamDecoder, UsageError};
 
@@ -22,12 +28,15 @@ pub struct FskDecoder {
     matrices: Vec<Affine>,
 }
 
-/// `fsk_next_frame` / `fsk_next_handles`: the frame's group has not arrived yet.
+/// `fsk_next_frame` / `fsk_next_matrices`: the frame's group has not arrived yet (and any
+/// call that needs the header or the rig before it is in).
 pub const FSK_NEED_DATA: i64 = -1;
-/// `fsk_next_frame` / `fsk_next_handles`: every frame has been handed out.
+/// `fsk_next_frame` / `fsk_next_matrices`: every frame has been handed out.
 pub const FSK_END: i64 = -2;
 /// Any call: an error; [`fsk_error`] has the message.
 pub const FSK_ERROR: i64 = -3;
+/// [`fsk_parse_tail`]: the file has no index.
+pub const FSK_NO_INDEX: i64 = -4;
 
 fn decoder<'a>(d: *mut FskDecoder) -> Option<&'a mut FskDecoder> {
     // SAFETY: the caller passes a pointer from fsk_decoder_new (or null), per this module's
@@ -79,13 +88,8 @@ pub unsafe extern "C" fn fsk_push(d: *mut FskDecoder, data: *const u8, len: usiz
     let Some(d) = decoder(d) else {
         return FSK_ERROR;
     };
-    let bytes = if len == 0 || data.is_null() {
-        &[][..]
-    } else {
-        // SAFETY: the caller guarantees len readable bytes at data.
-        unsafe { std::slice::from_raw_parts(data, len) }
-    };
-    match d.inner.push(bytes) {
+    // SAFETY: the caller guarantees len readable bytes at data.
+    match d.inner.push(unsafe { bytes(data, len) }) {
         Ok(()) => 0,
         Err(e) => d.record(e),
     }
@@ -255,8 +259,48 @@ pub unsafe extern "C" fn fsk_triangles(d: *mut FskDecoder) -> *const u32 {
     }
 }
 
-/// Skins the next frame into `out` (`len` f32, which must be 3N). Returns the frame's index,
-/// [`FSK_NEED_DATA`], [`FSK_END`] or [`FSK_ERROR`].
+impl FskDecoder {
+    /// The next frame's output: `count` items of `W` f32 that `take` writes (positions or
+    /// matrices), copied to the caller's `out` of `len` f32.
+    ///
+    /// # Safety
+    /// `out` points at `len` writable f32 (or is null).
+    unsafe fn next_into<const W: usize>(
+        &mut self,
+        out: *mut f32,
+        len: usize,
+        count: usize,
+        what: &'static str,
+        scratch: fn(&mut FskDecoder) -> &mut Vec<[f32; W]>,
+        take: fn(&mut StreamDecoder, &mut [[f32; W]]) -> Result<Next, DecodeError>,
+    ) -> i64 {
+        if out.is_null() || len != W * count {
+            return self.record(DecodeError::Usage(UsageError::BufferLength {
+                what,
+                expected: W * count,
+                found: len,
+            }));
+        }
+        let mut items = std::mem::take(scratch(self));
+        items.resize(count, [0.0; W]);
+        let code = match take(&mut self.inner, &mut items) {
+            Ok(Next::Frame(p)) => {
+                // SAFETY: the caller guarantees len = W * count writable f32 at out.
+                unsafe { std::ptr::copy_nonoverlapping(items.as_ptr().cast::<f32>(), out, len) };
+                p as i64
+            }
+            Ok(Next::NeedData) => FSK_NEED_DATA,
+            Ok(Next::End) => FSK_END,
+            Err(e) => self.record(e),
+        };
+        *scratch(self) = items;
+        code
+    }
+}
+
+/// Skins the next frame into `out` (`len` f32, which must be 3N); in a file with a position
+/// layer, the layer's positions. Returns the frame's index, [`FSK_NEED_DATA`], [`FSK_END`] or
+/// [`FSK_ERROR`].
 ///
 /// # Safety
 /// `d` is a live decoder; `out` points at `len` writable f32.
@@ -268,28 +312,9 @@ pub unsafe extern "C" fn fsk_next_frame(d: *mut FskDecoder, out: *mut f32, len: 
     let Some(n) = d.inner.header().map(|h| h.vertices()) else {
         return FSK_NEED_DATA;
     };
-    if out.is_null() || len != 3 * n {
-        return d.record(DecodeError::Usage(UsageError::BufferLength {
-            what: "f32 for positions",
-            expected: 3 * n,
-            found: len,
-        }));
-    }
-    d.positions.resize(n, [0.0; 3]);
-    let mut positions = std::mem::take(&mut d.positions);
-    let r = d.inner.next_frame(&mut positions);
-    let code = match r {
-        Ok(Next::Frame(p)) => {
-            // SAFETY: the caller guarantees len = 3N writable f32 at out.
-            unsafe { std::ptr::copy_nonoverlapping(positions.as_ptr().cast::<f32>(), out, len) };
-            p as i64
-        }
-        Ok(Next::NeedData) => FSK_NEED_DATA,
-        Ok(Next::End) => FSK_END,
-        Err(e) => d.record(e),
-    };
-    d.positions = positions;
-    code
+    let (what, take) = ("f32 for positions", StreamDecoder::next_frame);
+    // SAFETY: the caller guarantees len writable f32 at out.
+    unsafe { d.next_into(out, len, n, what, |d| &mut d.positions, take) }
 }
 
 /// Copies the next frame's h matrices (12 f32 each, row-major 3x4) into `out` (`len` f32,
@@ -298,34 +323,97 @@ pub unsafe extern "C" fn fsk_next_frame(d: *mut FskDecoder, out: *mut f32, len: 
 /// # Safety
 /// `d` is a live decoder; `out` points at `len` writable f32.
 #[unsafe(no_mangle)]
-pub unsafe extern "C" fn fsk_next_handles(d: *mut FskDecoder, out: *mut f32, len: usize) -> i64 {
+pub unsafe extern "C" fn fsk_next_matrices(d: *mut FskDecoder, out: *mut f32, len: usize) -> i64 {
     let Some(d) = decoder(d) else {
         return FSK_ERROR;
     };
     let Some(h) = d.inner.header().map(|h| h.handles()) else {
         return FSK_NEED_DATA;
     };
-    if out.is_null() || len != 12 * h {
-        return d.record(DecodeError::Usage(UsageError::BufferLength {
-            what: "f32 for matrices",
-            expected: 12 * h,
-            found: len,
-        }));
-    }
-    d.matrices.resize(h, [0.0; 12]);
-    let mut matrices = std::mem::take(&mut d.matrices);
-    let code = match d.inner.next_handles(&mut matrices) {
-        Ok(Next::Frame(p)) => {
-            // SAFETY: the caller guarantees len = 12h writable f32 at out.
-            unsafe { std::ptr::copy_nonoverlapping(matrices.as_ptr().cast::<f32>(), out, len) };
-            p as i64
-        }
-        Ok(Next::NeedData) => FSK_NEED_DATA,
-        Ok(Next::End) => FSK_END,
-        Err(e) => d.record(e),
+    let (what, take) = ("f32 for matrices", StreamDecoder::next_matrices);
+    // SAFETY: the caller guarantees len writable f32 at out.
+    unsafe { d.next_into(out, len, h, what, |d| &mut d.matrices, take) }
+}
+
+/// Skins h matrices (`matrices_len` f32, which must be 12h) with the rig into `out`
+/// (`out_len` f32, which must be 3N): x_i = sum_j w_ij M_j [r_i; 1]. Returns 0,
+/// [`FSK_NEED_DATA`] before the rig is in, or [`FSK_ERROR`].
+///
+/// # Safety
+/// `d` is a live decoder; `matrices` points at `matrices_len` readable f32 and `out` at
+/// `out_len` writable f32.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_skin(
+    d: *mut FskDecoder,
+    matrices: *const f32,
+    matrices_len: usize,
+    out: *mut f32,
+    out_len: usize,
+) -> i64 {
+    let Some(d) = decoder(d) else {
+        return FSK_ERROR;
     };
-    d.matrices = matrices;
-    code
+    let (Some(header), true) = (d.inner.header(), d.inner.has_rig()) else {
+        return FSK_NEED_DATA;
+    };
+    let (n, h) = (header.vertices(), header.handles());
+    let wrong = |what, expected, found| {
+        DecodeError::Usage(UsageError::BufferLength {
+            what,
+            expected,
+            found,
+        })
+    };
+    if matrices.is_null() || matrices_len != 12 * h {
+        return d.record(wrong("f32 for matrices", 12 * h, matrices_len));
+    }
+    if out.is_null() || out_len != 3 * n {
+        return d.record(wrong("f32 for positions", 3 * n, out_len));
+    }
+    // SAFETY: the caller guarantees matrices_len = 12h readable f32 at matrices.
+    let given = unsafe { std::slice::from_raw_parts(matrices, matrices_len) };
+    d.matrices.clear();
+    d.matrices.extend(
+        given
+            .chunks_exact(12)
+            .map(|m| <Affine>::try_from(m).expect("12 f32")),
+    );
+    d.positions.resize(n, [0.0; 3]);
+    if let Err(e) = d.inner.skin(&d.matrices, &mut d.positions) {
+        return d.record(e);
+    }
+    // SAFETY: the caller guarantees out_len = 3N writable f32 at out.
+    unsafe { std::ptr::copy_nonoverlapping(d.positions.as_ptr().cast::<f32>(), out, out_len) };
+    0
+}
+
+/// 1 when the file has a position layer (its frames are then the layer's positions, and the
+/// matrices only what they were predicted from), 0 when not, [`FSK_NEED_DATA`] before the rig
+/// is in.
+///
+/// # Safety
+/// `d` is a live decoder.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_has_position_layer(d: *mut FskDecoder) -> i64 {
+    match decoder(d) {
+        None => FSK_ERROR,
+        Some(d) if !d.inner.has_rig() => FSK_NEED_DATA,
+        Some(d) => d.inner.has_position_layer() as i64,
+    }
+}
+
+/// The file offset right after the rig's chunks: the bytes a second decoder is pushed before a
+/// group fetched on its own (see [`fsk_seek_to_group`]); [`FSK_NEED_DATA`] before the rig is
+/// in.
+///
+/// # Safety
+/// `d` is a live decoder.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_rig_end(d: *mut FskDecoder) -> i64 {
+    match decoder(d) {
+        None => FSK_ERROR,
+        Some(d) => d.inner.rig_end().map_or(FSK_NEED_DATA, |x| x as i64),
+    }
 }
 
 /// Makes the bytes pushed from now on start at the `GRUP` chunk at `offset` (first frame
@@ -351,6 +439,81 @@ pub unsafe extern "C" fn fsk_seek_to_group(
     match d.inner.seek_to_group(entry, frame as usize) {
         Ok(()) => 0,
         Err(e) => d.record(e),
+    }
+}
+
+/// Reads a file's last 20 bytes (its `FEND`; `len` must be 20) of a file of `file_len` bytes:
+/// returns the offset of its `INDX` chunk, [`FSK_NO_INDEX`], or [`FSK_ERROR`] (not a `.fsk`
+/// tail; the message is `d`'s).
+///
+/// # Safety
+/// `d` is a live decoder; `tail` points at `len` readable bytes.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_parse_tail(
+    d: *mut FskDecoder,
+    tail: *const u8,
+    len: usize,
+    file_len: u64,
+) -> i64 {
+    let Some(d) = decoder(d) else {
+        return FSK_ERROR;
+    };
+    // SAFETY: the caller guarantees len readable bytes at tail.
+    let tail = unsafe { bytes(tail, len) };
+    match flatskin_player::decoder::parse_tail(tail, file_len) {
+        Ok(Some(offset)) => i64::try_from(offset).unwrap_or(FSK_ERROR),
+        Ok(None) => FSK_NO_INDEX,
+        Err(e) => d.record(e),
+    }
+}
+
+/// Reads an `INDX` chunk (`len` bytes at `chunk`, read at file offset `offset`): writes its
+/// entries into `out` as pairs (a group's first frame, then its file offset), as many as `cap`
+/// u64 hold, and returns how many groups it has (call with `cap` 0 to learn it), or
+/// [`FSK_ERROR`].
+///
+/// # Safety
+/// `d` is a live decoder; `chunk` points at `len` readable bytes, `out` at `cap` writable u64.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn fsk_parse_index(
+    d: *mut FskDecoder,
+    chunk: *const u8,
+    len: usize,
+    offset: u64,
+    out: *mut u64,
+    cap: usize,
+) -> i64 {
+    let Some(d) = decoder(d) else {
+        return FSK_ERROR;
+    };
+    // SAFETY: the caller guarantees len readable bytes at chunk.
+    let chunk = unsafe { bytes(chunk, len) };
+    let entries = match flatskin_player::decoder::parse_index(chunk, offset) {
+        Ok(entries) => entries,
+        Err(e) => return d.record(e),
+    };
+    let pairs: Vec<u64> = entries
+        .iter()
+        .flat_map(|e| [u64::from(e.first_frame), e.offset])
+        .take(cap & !1)
+        .collect();
+    if !out.is_null() {
+        // SAFETY: the caller guarantees cap >= pairs.len() writable u64 at out.
+        unsafe { std::ptr::copy_nonoverlapping(pairs.as_ptr(), out, pairs.len()) };
+    }
+    entries.len() as i64
+}
+
+/// `len` bytes at `data` (none when `len` is 0 or `data` null).
+///
+/// # Safety
+/// `data` points at `len` readable bytes, or `len` is 0, or `data` is null.
+unsafe fn bytes<'a>(data: *const u8, len: usize) -> &'a [u8] {
+    if len == 0 || data.is_null() {
+        &[]
+    } else {
+        // SAFETY: per the contract.
+        unsafe { std::slice::from_raw_parts(data, len) }
     }
 }
 

@@ -890,7 +890,7 @@ fn check_fsk(path: &Path) -> Result<(flatskin::player::Asset, Result<(), flatski
         .with_context(|| format!("{}: not a readable .fsk file", path.display()))?;
     let mut matrices = vec![[0f32; 12]; d.header().handles()];
     let checked = loop {
-        match d.next_handles(&mut matrices) {
+        match d.next_matrices(&mut matrices) {
             Ok(Some(_)) => {}
             Ok(None) => break Ok(()),
             Err(e) => break Err(e),
@@ -1678,7 +1678,7 @@ fn decode_frames<R: std::io::Read>(
     let mut matrices = vec![[0f32; 12]; h];
     // Without a seek (standard input), skip to `from` without skinning.
     while decoder.next_frame_index() < from {
-        match decoder.next_handles(&mut matrices) {
+        match decoder.next_matrices(&mut matrices) {
             Ok(Some(_)) => {}
             Ok(None) => return Ok(()),
             Err(e) => return Err(Stopped::Decoding(e)),
@@ -1695,7 +1695,7 @@ fn decode_frames<R: std::io::Read>(
     // nothing after it: `format-spec.md`, section 5); a range that stops earlier does not.
     if to == decoder.header().frames() {
         while decoder
-            .next_handles(&mut matrices)
+            .next_matrices(&mut matrices)
             .map_err(Stopped::Decoding)?
             .is_some()
         {}

@@ -20,7 +20,7 @@ fuzz_target!(|data: &[u8]| {
             let r = if k % 2 == 0 {
                 d.next_frame(&mut positions)
             } else {
-                d.next_handles(&mut matrices)
+                d.next_matrices(&mut matrices)
             };
             match r {
                 Ok(Some(_)) => k += 1,

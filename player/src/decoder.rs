@@ -4,7 +4,7 @@
 //! `fetch` stream or a socket delivers them; [`Decoder`] pulls them from a [`Read`] and, when
 //! the reader can also [`Seek`], seeks. Both hand out the rig as stored as soon as its chunks
 //! are in (rest positions, weights in the file's own layout, triangles: what a GPU skinning
-//! path uploads), then each frame's h matrices ([`StreamDecoder::next_handles`]) or the
+//! path uploads), then each frame's h matrices ([`StreamDecoder::next_matrices`]) or the
 //! skinned positions ([`StreamDecoder::next_frame`], with [`crate::skinning::skin`]) as soon as
 //! the frame's group has arrived.
 //!
@@ -727,7 +727,7 @@ impl StreamDecoder {
 
     /// True when the file has a position layer (`PGRD`, known once the rig is in): its frames
     /// ([`StreamDecoder::next_frame`]) are then the layer's positions, and the rig (with
-    /// [`StreamDecoder::next_handles`]) is the approximation the layer was predicted from.
+    /// [`StreamDecoder::next_matrices`]) is the approximation the layer was predicted from.
     pub fn has_position_layer(&self) -> bool {
         self.layer.is_some()
     }
@@ -800,7 +800,7 @@ impl StreamDecoder {
     }
 
     /// Copies the next frame's h matrices (12 f32 each, row-major 3x4) into `matrices`.
-    pub fn next_handles(&mut self, matrices: &mut [Affine]) -> Result<Next, DecodeError> {
+    pub fn next_matrices(&mut self, matrices: &mut [Affine]) -> Result<Next, DecodeError> {
         let Some(header) = &self.header else {
             return match &self.error {
                 Some(e) => Err(e.clone()),
@@ -893,7 +893,7 @@ impl StreamDecoder {
             }));
         }
         let mut matrices = std::mem::take(&mut self.scratch);
-        let next = self.next_handles(&mut matrices);
+        let next = self.next_matrices(&mut matrices);
         if let (Ok(Next::Frame(p)), Some(layer)) = (&next, &self.group_positions) {
             layer.frame(p - self.group_first, positions);
         } else if let Ok(Next::Frame(_)) = next {
@@ -1070,9 +1070,9 @@ impl<R: Read> Decoder<R> {
 
     /// Copies the next frame's h matrices into `matrices` and returns its index, or `None`
     /// after the last frame of a well-ended stream.
-    pub fn next_handles(&mut self, matrices: &mut [Affine]) -> Result<Option<usize>, DecodeError> {
+    pub fn next_matrices(&mut self, matrices: &mut [Affine]) -> Result<Option<usize>, DecodeError> {
         loop {
-            match self.core.next_handles(matrices)? {
+            match self.core.next_matrices(matrices)? {
                 Next::Frame(p) => return Ok(Some(p)),
                 Next::End => return Ok(None),
                 Next::NeedData => self.read_more(),

@@ -31,7 +31,7 @@
 //!
 //! A GPU skins with the rig as stored: upload [`Decoder::rest`], [`Decoder::weights`] (K
 //! (handle, weight) slots per vertex, or dense) once, and each frame's h matrices from
-//! [`Decoder::next_handles`]; the vertex shader computes, for vertex i,
+//! [`Decoder::next_matrices`]; the vertex shader computes, for vertex i,
 //!
 //! ```text
 //! mat3x4 B = sum over slots s of w[i][s] * T[handle[i][s]];   // 12 multiply-adds per slot

@@ -204,7 +204,7 @@ fn skinning_the_rig_as_stored_gives_the_same_bits() {
         let mut matrices = vec![[0f32; 12]; h];
         let mut frame = vec![[0f32; 3]; v.vertices];
         let mut out = Vec::new();
-        while d.next_handles(&mut matrices).unwrap().is_some() {
+        while d.next_matrices(&mut matrices).unwrap().is_some() {
             skin(d.rest(), d.weights(), &matrices, &mut frame).unwrap();
             out.extend_from_slice(&frame);
         }

@@ -231,7 +231,7 @@ pub fn export<R: Read>(
     let mut matrices = vec![[0f32; 12]; p * h];
     let mut decoded = 0;
     while decoded < p {
-        match decoder.next_handles(&mut matrices[decoded * h..(decoded + 1) * h])? {
+        match decoder.next_matrices(&mut matrices[decoded * h..(decoded + 1) * h])? {
             Some(_) => decoded += 1,
             None => break,
         }

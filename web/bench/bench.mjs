@@ -35,8 +35,8 @@ const native = execFileSync('cargo', ['run', '--release', '-q', '--example', 'de
   .trim().split('\n').map((l) => JSON.parse(l));
 
 // Node.
-const { default: init, FskDecoder } = await import('../pkg/flatskin_web.js');
-await init({ module_or_path: fs.readFileSync(path.join(web, 'pkg', 'flatskin_web_bg.wasm')) });
+const { init, FskDecoder } = await import('../src/wasm.js');
+await init(fs.readFileSync(path.join(web, 'pkg', 'flatskin.wasm')));
 const nodeSpeed = (file) => {
   const bytes = fs.readFileSync(file);
   const times = [];
@@ -91,4 +91,4 @@ for (const [name, file, nat, k] of rows) {
 }
 console.log(`\nthrottled download (${size} bytes at ${rate} bytes/s): first frame shown after ${firstFrame.toFixed(2)} s with ${atFirst} bytes in; whole file after ${whole.toFixed(2)} s`);
 console.log(`render rate in headless Chromium with SwiftShader (software GL): ${renderFps}`);
-console.log(`pkg/flatskin_web_bg.wasm: ${fs.statSync(path.join(web, 'pkg', 'flatskin_web_bg.wasm')).size} bytes`);
+console.log(`pkg/flatskin.wasm: ${fs.statSync(path.join(web, 'pkg', 'flatskin.wasm')).size} bytes`);

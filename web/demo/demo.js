@@ -80,7 +80,7 @@ async function play(source, name) {
   const asset = player.asset;
   const describe = () =>
     `${name}: N ${n}, P ${p}, ` +
-    `${player.hasPositions ? 'position layer' : `h ${h}, K ${k}${k === h ? ' (dense)' : ''}`}, ` +
+    `${player.hasPositionLayer ? 'position layer' : `h ${h}, K ${k}${k === h ? ' (dense)' : ''}`}, ` +
     `${player.total ? `${player.total} bytes, ${player.bpfv.toFixed(3)} bpfv` : 'size unknown'}` +
     `${asset.meshes.length ? `, ${asset.meshes.length} mesh${asset.meshes.length > 1 ? 'es' : ''}` : ''}` +
     `${asset.attributes.length ? `, ${asset.attributes.map((a) => a.name).join(' ')}` : ''}` +
@@ -173,7 +173,7 @@ async function play(source, name) {
   api.cpuPositions = () => player.positions(current);
   // A layer's positions are drawn as decoded: there is no GPU skinning to read back.
   api.gpuPositions = () => {
-    if (player.hasPositions) return player.positions(current);
+    if (player.hasPositionLayer) return player.positions(current);
     readback ??= new GpuReadback(player);
     return readback.positions(player.decoded[current]);
   };

@@ -4,21 +4,23 @@
 //   const player = await open('clip.fsk', { onProgress: (loaded, total) => {} });
 //   await player.ready;                 // the rig is in: rest pose, weights, triangles
 //   const m = await player.seek(10);    // frame 10: its handle matrices (12 h floats), or
-//                                       // its positions (3N floats) when player.hasPositions
+//                                       // its positions (3N floats) when player.hasPositionLayer
 //
 // Frames become available group by group while the rest of the file is still downloading.
 // seek(p) of a frame that has not arrived fetches its group alone with an HTTP Range request
 // (found through the file's trailing index) when the server supports ranges, and otherwise
 // waits for the stream. Every failure rejects with the decoder's message; nothing hangs.
 
-import initWasm, { FskDecoder, parseIndex, parseTail } from '../pkg/flatskin_web.js';
+import { FskDecoder, init as initWasm, parseIndex, parseTail } from './wasm.js';
 
-let wasm = null;
+export { FskDecoder } from './wasm.js';
 
-/** Loads the wasm module once (from `wasmUrl`, or next to the bindings). */
-export function init(wasmUrl) {
-  wasm ??= initWasm(wasmUrl ? { module_or_path: wasmUrl } : undefined);
-  return wasm;
+/**
+ * Loads the wasm module once: from `wasm` (a URL, a Response, bytes or a compiled module),
+ * else from pkg/flatskin.wasm.
+ */
+export function init(wasm) {
+  return initWasm(wasm);
 }
 
 /**
@@ -45,8 +47,7 @@ function track(t) {
 }
 
 /** The asset of a decoder whose rig is in. */
-function readAsset(d) {
-  const a = JSON.parse(d.asset());
+function readAsset(d, a) {
   return {
     tracks: a.tracks.map(track),
     meshes: a.meshes,
@@ -59,7 +60,7 @@ function readAsset(d) {
 
 /**
  * A .fsk being streamed: the rig, and each frame as it arrives: its handle matrices, or, in a
- * file with a position layer (`hasPositions`), its decoded positions.
+ * file with a position layer (`hasPositionLayer`), its decoded positions.
  */
 export class Player {
   constructor({ maxBytes = 0, onProgress = null } = {}) {
@@ -75,7 +76,7 @@ export class Player {
      */
     this.decoded = [];
     /** True when the file has a position layer (known with the rig). */
-    this.hasPositions = false;
+    this.hasPositionLayer = false;
     /** The decoder's error message, once the stream broke (frames before it stay). */
     this.error = null;
     /** True once the whole stream has been decoded. */
@@ -187,28 +188,29 @@ export class Player {
       if (at >= end) break;
     }
     this._prefix = prefix;
-    this.hasPositions = d.hasPositions;
+    this.hasPositionLayer = d.hasPositionLayer;
+    const description = d.describe();
     this._rig = {
       rest: d.rest(),
       triangles: d.triangles(),
       influences: d.influences,
       slotHandles: d.slotHandles(),
       slotWeights: d.slotWeights(),
-      weightCoding: d.weightCoding,
+      weightCoding: description.codings.weights,
     };
-    this._asset = readAsset(d);
+    this._asset = readAsset(d, description);
     this._readyResolve(this);
   }
 
   /** Takes every frame the decoder has into `decoded`. */
   _drain(decoder = this.decoder) {
     if (!decoder.hasRig) return;
-    const layer = decoder.hasPositions;
+    const layer = decoder.hasPositionLayer;
     const out = new Float32Array(layer ? 3 * this.vertices : 12 * this.handles);
     for (;;) {
       let p;
       try {
-        p = layer ? decoder.nextFrame(out) : decoder.nextHandles(out);
+        p = layer ? decoder.nextFrame(out) : decoder.nextMatrices(out);
       } catch (e) {
         if (decoder === this.decoder) this._fail(e);
         else throw e;
@@ -303,10 +305,7 @@ export class Player {
     const indexOffset = parseTail(tail, size);
     if (indexOffset < 0) return null;
     const { bytes } = await this._range(indexOffset, size - 21);
-    const flat = parseIndex(bytes, indexOffset);
-    const entries = [];
-    for (let k = 0; k < flat.length; k += 2) entries.push({ first: flat[k], offset: flat[k + 1] });
-    return { entries, indexOffset };
+    return { entries: parseIndex(bytes, indexOffset), indexOffset };
   }
 
   /** Decodes one group fetched by range with a decoder of its own (the rig's bytes first). */
@@ -331,7 +330,7 @@ export class Player {
     const frame = typeof matricesOrFrame === 'number';
     const m = frame ? this.decoded[matricesOrFrame] : matricesOrFrame;
     if (!m) throw new Error(`frame ${matricesOrFrame} has not arrived`);
-    if (frame && this.hasPositions) out.set(m);
+    if (frame && this.hasPositionLayer) out.set(m);
     else this.decoder.skin(m, out);
     return out;
   }

@@ -22,7 +22,7 @@ import { SKIN_GLSL, restNormals, slotData } from './glsl.js';
 export function createMesh(THREE, player, options = {}) {
   const rig = player.rig;
   if (!rig) throw new Error('the rig has not arrived yet: await player.ready first');
-  if (player.hasPositions) return positionMesh(THREE, player, options);
+  if (player.hasPositionLayer) return positionMesh(THREE, player, options);
   const n = player.vertices;
   const h = player.handles;
   const asset = player.asset;

@@ -11,7 +11,7 @@ import { launch } from './browser.mjs';
 import { diagonal, fixtures, web } from './fixtures.mjs';
 import { serve } from './server.mjs';
 
-if (!fs.existsSync(path.join(web, 'pkg', 'flatskin_web_bg.wasm'))) {
+if (!fs.existsSync(path.join(web, 'pkg', 'flatskin.wasm'))) {
   throw new Error('pkg/ is missing: run `npm run build` first');
 }
 
