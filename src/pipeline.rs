@@ -24,6 +24,8 @@ use crate::quantise::{Quantisation, QuantiseError};
 use crate::rate::{self, Layout, LoopComparison, Measured, PrecisionReason, RateError, Trial};
 use crate::rig::Influences;
 
+pub use crate::progress::{Note, Progress};
+
 /// Handles of a fit when none are asked for (and the asset does not say).
 pub const DEFAULT_HANDLES: usize = 16;
 
@@ -127,89 +129,15 @@ pub enum PipelineError {
     Rate(#[from] RateError),
 }
 
-/// What [`encode`] reports on its way, for a progress display.
-#[derive(Clone, Copy, Debug)]
-pub enum Progress<'a> {
-    /// A default taken or a limit met, worth telling the user (not an error).
-    Note(&'a Note),
-    /// The fit's stage and iteration.
-    Fit(&'a fit::Progress),
-    /// A step of a search: a precision, grid step or handle count being tried.
-    Step(&'a str),
-}
-
-/// Something the encoder decided that the user did not ask for.
-#[derive(Clone, Debug, PartialEq)]
-#[non_exhaustive]
-pub enum Note {
-    /// An animated asset took defaults that glTF export can write: a handle per joint of its
-    /// skin (`handles`) and at most `influences` weights per vertex (each `None` when given).
-    AssetDefaults {
-        /// The handles taken (the skin's joints).
-        handles: Option<usize>,
-        /// The influences taken.
-        influences: Option<usize>,
-    },
-    /// More influences asked than there are handles: a vertex has at most h.
-    InfluencesAboveHandles {
-        /// K asked.
-        influences: usize,
-        /// h.
-        handles: usize,
-    },
-    /// The fit made fewer handles than asked: the clip's motion supports no more.
-    FewerHandles {
-        /// Handles asked for.
-        asked: usize,
-        /// Handles fitted.
-        fitted: usize,
-    },
-}
-
-impl Note {
-    /// The defaults a [`Note::AssetDefaults`] took, in words ("24 handles (its joints) and at
-    /// most 4 influences"); empty for any other note.
-    pub fn defaults_taken(&self) -> String {
-        let Note::AssetDefaults {
-            handles,
-            influences,
-        } = self
-        else {
-            return String::new();
-        };
-        let said: Vec<String> = [
-            handles.map(|h| format!("{h} handles (its joints)")),
-            influences.map(|k| format!("at most {k} influences")),
-        ]
-        .into_iter()
-        .flatten()
-        .collect();
-        said.join(" and ")
-    }
-}
-
-impl std::fmt::Display for Note {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Note::AssetDefaults { .. } => write!(
-                f,
-                "an animated asset: {}, so that glTF export can write it",
-                self.defaults_taken()
-            ),
-            Note::InfluencesAboveHandles {
-                influences,
-                handles,
-            } => write!(
-                f,
-                "{influences} influences with {handles} handles: a vertex has at most {handles}"
-            ),
-            Note::FewerHandles { asked, fitted } => write!(
-                f,
-                "{asked} handles asked, {fitted} fitted: the clip's motion supports no more (its \
-                 one-ring motions span a flat of {} dimensions, or every frame is the same)",
-                fitted.saturating_sub(1)
-            ),
-        }
+/// `progress`, with each step of a search named with `search` in front ("rate control: h 16,
+/// ...").
+fn prefixed<'b>(
+    search: &'b str,
+    progress: &'b mut dyn FnMut(Progress),
+) -> impl FnMut(Progress) + 'b {
+    move |p| match p {
+        Progress::Step(m) => progress(Progress::Step(&format!("{search}: {m}"))),
+        other => progress(other),
     }
 }
 
@@ -335,11 +263,11 @@ impl EncodeSettings {
         progress: &mut dyn FnMut(Progress),
     ) -> (Option<usize>, Option<Influences>) {
         let (mut handles, mut influences) = (self.handles, self.influences);
-        if loaded.animation.asset().is_empty() {
+        if loaded.animation().asset().is_empty() {
             return (handles, influences);
         }
         let mut note = (None, None);
-        if let Some(skin) = loaded.skin
+        if let Some(skin) = loaded.skin()
             && handles.is_none()
         {
             let h = skin.joints.clamp(1, 4096);
@@ -348,7 +276,7 @@ impl EncodeSettings {
         }
         if influences.is_none() {
             let k = loaded
-                .skin
+                .skin()
                 .map(|s| s.influences)
                 .filter(|&k| (1..=MAX_INFLUENCES).contains(&k))
                 .unwrap_or(4);
@@ -374,11 +302,11 @@ pub fn encode(
     progress: &mut dyn FnMut(Progress),
 ) -> Result<Encoded, PipelineError> {
     settings.check()?;
-    let a = &loaded.animation;
+    let a = loaded.animation();
     let options = &settings.container;
     let choice = match settings.strategy {
         Strategy::MaxError { percent, erms } => {
-            let mut step = |m: &str| progress(Progress::Step(&format!("max error: {m}")));
+            let mut step = prefixed("max error", progress);
             rate::max_error(a, percent, erms, options, &mut step)?
         }
         Strategy::TargetErms(_) | Strategy::TargetBpfv(_) => {
@@ -388,7 +316,7 @@ pub fn encode(
                 .clone()
                 .unwrap_or_else(|| default_candidates(a));
             let params = settings.params(None, settings.influences);
-            let mut step = |m: &str| progress(Progress::Step(&format!("rate control: {m}")));
+            let mut step = prefixed("rate control", progress);
             rate::control(a, target, &candidates, &params, options, &mut step)?
         }
         _ => return encode_one_rig(loaded, settings, progress),
@@ -419,7 +347,7 @@ fn encode_one_rig(
     settings: &EncodeSettings,
     progress: &mut dyn FnMut(Progress),
 ) -> Result<Encoded, PipelineError> {
-    let a = &loaded.animation;
+    let a = loaded.animation();
     let options = &settings.container;
     let (handles, influences) = settings.for_asset(loaded, progress);
     let params = settings.params(handles, influences);
@@ -458,7 +386,7 @@ fn encode_one_rig(
         }
         _ => {
             let k = params.influences.count(handles);
-            let mut step = |m: &str| progress(Progress::Step(&format!("quantising: {m}")));
+            let mut step = prefixed("quantising", progress);
             let bound = rate::RIG_ERROR_BOUND;
             let near = rate::encode_near_rig(rig, a, report.erms, k, bound, options, &mut step)?;
             precision = Some(near.reason);

@@ -14,6 +14,7 @@ use crate::metrics::{self, ErrorAccumulator, ErrorReport, MetricsError};
 use crate::player::coding::positions::{Grid, Traversal};
 use crate::player::{DecodeError, Decoder, DecoderOptions, Limits, WeightLayout};
 use crate::positions::{self as layer, PositionError, PositionLayer};
+use crate::progress::Progress;
 use crate::quantise::{self, Influences, Quantisation, QuantiseError};
 use crate::rig::Rig;
 use crate::rig::Transform;
@@ -340,9 +341,9 @@ pub fn encode_near_rig(
     influences: usize,
     bound: f64,
     options: &EncodeOptions,
-    progress: ControlProgress,
+    progress: &mut dyn FnMut(Progress),
 ) -> Result<NearRig, RateError> {
-    progress(&format!("closed loop, K = {influences}"));
+    tell(progress, &format!("closed loop, K = {influences}"));
     let prepared = quantise::prepare(&rig, animation, influences, true)?;
     let (handles, transform) = (rig.handles(), rig.transform());
     drop(rig);
@@ -352,10 +353,13 @@ pub fn encode_near_rig(
     let mut k = DEFAULT_RUNG;
     while k < LADDER.len() {
         let settings = transform_rung(transform, k, influences);
-        progress(&format!(
-            "{}-bit weights, {}-bit rest, {}-bit matrices",
-            settings.weight_bits, settings.rest_bits, settings.matrix_bits
-        ));
+        tell(
+            progress,
+            &format!(
+                "{}-bit weights, {}-bit rest, {}-bit matrices",
+                settings.weight_bits, settings.rest_bits, settings.matrix_bits
+            ),
+        );
         let m = encode_prepared(&prepared, animation, &settings, options)?;
         trials.push(Trial::of(Layout::Rig { handles, settings }, &m));
         let previous = kept.as_ref().map_or(f64::INFINITY, |(b, _)| b.errors.erms);
@@ -530,8 +534,10 @@ pub struct Choice {
     pub trials: Vec<Trial>,
 }
 
-/// Progress of rate control: a message per fit or trial.
-pub type ControlProgress<'a> = &'a mut dyn FnMut(&str);
+/// Tells `progress` of a step of a search (a fit or a trial).
+fn tell(progress: &mut dyn FnMut(Progress), message: &str) {
+    progress(Progress::Step(message));
+}
 
 /// The precision ladder rate control and the `rd` sweep walk: `(b_w, b_r, b_m)` (weight,
 /// rest and matrix bits) from coarse to fine, the rest grid two bits and the matrices one bit
@@ -633,7 +639,7 @@ pub fn positions_search(
     animation: &Animation,
     target: Target,
     options: &EncodeOptions,
-    progress: ControlProgress,
+    progress: &mut dyn FnMut(Progress),
     trials: &mut Vec<Trial>,
 ) -> Result<(Option<(f64, Measured)>, Trial), RateError> {
     let mut best: Option<(f64, Measured)> = None;
@@ -641,21 +647,24 @@ pub fn positions_search(
     let finest = layer::finest_step(animation);
     let mut try_step = |step: f64,
                         trials: &mut Vec<Trial>,
-                        progress: &mut dyn FnMut(&str)|
+                        progress: &mut dyn FnMut(Progress)|
      -> Result<(f64, Measured), RateError> {
         // Finer than a grid can be: the float32 positions themselves.
         let step = if step < finest { 0.0 } else { step };
         let m = encode_positions(animation, step, None, options)?;
-        progress(&format!(
-            "positions, {}: {:.3} bpfv, E_RMS {:.4}",
-            if step == 0.0 {
-                "float32 (lossless)".to_string()
-            } else {
-                format!("step {step:.3e}")
-            },
-            m.bpfv,
-            m.errors.erms
-        ));
+        tell(
+            progress,
+            &format!(
+                "positions, {}: {:.3} bpfv, E_RMS {:.4}",
+                if step == 0.0 {
+                    "float32 (lossless)".to_string()
+                } else {
+                    format!("step {step:.3e}")
+                },
+                m.bpfv,
+                m.errors.erms
+            ),
+        );
         let t = Trial::of(Layout::Positions { step }, &m);
         let dist = |t: &Trial| match target {
             Target::Erms(e) => (t.erms / e).ln().abs(),
@@ -776,7 +785,7 @@ pub fn control(
     handles: &[usize],
     params: &FitParams,
     options: &EncodeOptions,
-    progress: ControlProgress,
+    progress: &mut dyn FnMut(Progress),
 ) -> Result<Choice, RateError> {
     let mut trials = Vec::new();
     let (positions, closest) =
@@ -808,17 +817,20 @@ pub fn control(
             break;
         }
         if !more_handles_can_reach(&fits, needed, largest) {
-            progress(&format!(
-                "no rig of up to {largest} handles reaches E_RMS {needed:.4} (float rigs: {})",
-                fits.iter()
-                    .map(|(h, e)| format!("{h} handles {e:.4}"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ));
+            tell(
+                progress,
+                &format!(
+                    "no rig of up to {largest} handles reaches E_RMS {needed:.4} (float rigs: {})",
+                    fits.iter()
+                        .map(|(h, e)| format!("{h} handles {e:.4}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            );
             break;
         }
         let best_before = search.best_size();
-        progress(&format!("fitting {h} handles"));
+        tell(progress, &format!("fitting {h} handles"));
         let rig = match fit::fit(
             animation,
             &FitParams {
@@ -834,9 +846,12 @@ pub fn control(
         let floor = float_erms(&rig, animation)?;
         fits.push((h, floor));
         if floor > needed {
-            progress(&format!(
-                "h {h}: the float rig's E_RMS {floor:.4} misses {needed:.4}; no quantisation of it can reach it"
-            ));
+            tell(
+                progress,
+                &format!(
+                    "h {h}: the float rig's E_RMS {floor:.4} misses {needed:.4}; no quantisation of it can reach it"
+                ),
+            );
             continue;
         }
         // A sparse fit's rig is coded at its own K; a dense one at each of the sweep's.
@@ -845,7 +860,7 @@ pub fn control(
             Influences::All => influence_counts(&INFLUENCES, h),
         };
         for influences in counts {
-            progress(&format!("h {h}: sparse refit, K = {influences}"));
+            tell(progress, &format!("h {h}: sparse refit, K = {influences}"));
             search.ladder(&rig, h, influences, animation, options, &mut *progress)?;
         }
         if best_before.is_some() && best_before == search.best_size() {
@@ -909,7 +924,7 @@ impl Search {
         influences: usize,
         animation: &Animation,
         options: &EncodeOptions,
-        progress: ControlProgress,
+        progress: &mut dyn FnMut(Progress),
     ) -> Result<(), RateError> {
         let prepared = quantise::prepare(rig, animation, influences, true)?;
         let mut previous = f64::INFINITY;
@@ -920,10 +935,13 @@ impl Search {
             // The rig's model error reached: finer rungs only add bits.
             let plateau = m.errors.erms > PLATEAU * previous;
             previous = m.errors.erms;
-            progress(&format!(
-                "h {h}, K {influences}, rung {k}: {:.3} bpfv, E_RMS {:.4}",
-                m.bpfv, m.errors.erms
-            ));
+            tell(
+                progress,
+                &format!(
+                    "h {h}, K {influences}, rung {k}: {:.3} bpfv, E_RMS {:.4}",
+                    m.bpfv, m.errors.erms
+                ),
+            );
             if let Target::Erms(e) = self.target
                 && m.errors.erms > e
                 && m.errors.erms <= BASE_ERROR * e
@@ -966,7 +984,7 @@ impl Search {
         &mut self,
         animation: &Animation,
         options: &EncodeOptions,
-        progress: ControlProgress,
+        progress: &mut dyn FnMut(Progress),
     ) -> Result<(), RateError> {
         let Some(Layout::Positions { step }) = self.best.as_ref().map(|(l, _)| *l) else {
             return Ok(());
@@ -974,12 +992,18 @@ impl Search {
         let Some((handles, settings, rig, _)) = self.base.take() else {
             return Ok(());
         };
-        progress(&format!("h {handles} with a position layer on top"));
+        tell(
+            progress,
+            &format!("h {handles} with a position layer on top"),
+        );
         let m = encode_positions(animation, step, Some((&rig).into()), options)?;
-        progress(&format!(
-            "h {handles} + positions: {:.3} bpfv, E_RMS {:.4}",
-            m.bpfv, m.errors.erms
-        ));
+        tell(
+            progress,
+            &format!(
+                "h {handles} + positions: {:.3} bpfv, E_RMS {:.4}",
+                m.bpfv, m.errors.erms
+            ),
+        );
         let layout = Layout::RigAndPositions {
             handles,
             settings,
@@ -1020,7 +1044,7 @@ pub fn max_error(
     percent: f64,
     erms: Option<f64>,
     options: &EncodeOptions,
-    progress: ControlProgress,
+    progress: &mut dyn FnMut(Progress),
 ) -> Result<Choice, RateError> {
     let mut trials = Vec::new();
     let mut step = layer::step_for_max_error(animation, percent);
@@ -1029,10 +1053,13 @@ pub fn max_error(
     }
     for _ in 0..STEP_TRIES {
         let m = encode_positions(animation, step, None, options)?;
-        progress(&format!(
-            "positions, step {step:.3e}: {:.3} bpfv, max error {:.5} %",
-            m.bpfv, m.errors.max_err_pct_diag
-        ));
+        tell(
+            progress,
+            &format!(
+                "positions, step {step:.3e}: {:.3} bpfv, max error {:.5} %",
+                m.bpfv, m.errors.max_err_pct_diag
+            ),
+        );
         trials.push(Trial::of(Layout::Positions { step }, &m));
         let within =
             m.errors.max_err_pct_diag <= percent && erms.is_none_or(|e| m.errors.erms <= e);
