@@ -30,8 +30,8 @@ fn encode(animation: Option<&str>, reps: usize) -> (usize, f64, f64, usize) {
         &options,
     )
     .unwrap();
-    let skin = loaded.skin.expect("the fox is skinned");
-    let a = loaded.animation;
+    let skin = loaded.skin().expect("the fox is skinned");
+    let a = loaded.animation();
     let params = FitParams {
         handles: skin.joints,
         influences: flatskin::Influences::AtMost(skin.influences),
@@ -41,14 +41,14 @@ fn encode(animation: Option<&str>, reps: usize) -> (usize, f64, f64, usize) {
     let mut fitted = None;
     for _ in 0..reps {
         let clock = Instant::now();
-        fitted = Some(fit_with_progress(&a, &params, &mut |_| {}).unwrap());
+        fitted = Some(fit_with_progress(a, &params, &mut |_| {}).unwrap());
         seconds.push(clock.elapsed().as_secs_f64());
     }
     seconds.sort_by(f64::total_cmp);
     let fitted = fitted.unwrap();
     let measured = rate::encode_near_rig(
         fitted.rig,
-        &a,
+        a,
         fitted.report.erms,
         skin.influences,
         RIG_ERROR_BOUND,

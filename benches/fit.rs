@@ -53,7 +53,7 @@ fn child(spec: &str) {
     let clock = Instant::now();
     let a = load_animation(&Input::Clip(dir), &ReadOptions::default())
         .unwrap()
-        .animation;
+        .into_animation();
     let read = clock.elapsed().as_secs_f64();
     let params = FitParams {
         handles: h,

@@ -208,7 +208,7 @@ fn main() {
         Some(
             load_animation(&Input::Clip(path), &ReadOptions::default())
                 .unwrap()
-                .animation,
+                .into_animation(),
         )
     };
     let mut rows = Vec::new();

@@ -87,7 +87,7 @@ fn frames_table() {
     }
     let a = load_animation(&Input::Clip(dir), &ReadOptions::default())
         .unwrap()
-        .animation;
+        .into_animation();
     println!("| P | fit | seconds | x P = 175 | E_RMS | iterations |");
     println!("|---:|---|---:|---:|---:|---:|");
     let mut first = [f64::NAN; 2];
@@ -153,7 +153,7 @@ fn main() {
         }
         let a = load_animation(&Input::Clip(dir), &ReadOptions::default())
             .unwrap()
-            .animation;
+            .into_animation();
         let mut dense_seconds = f64::NAN;
         for mode in MODES {
             let params = FitParams {

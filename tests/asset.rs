@@ -359,7 +359,7 @@ fn a_morph_channel_is_counted_against_the_mesh_of_its_node() {
         loaded
             .notes
             .iter()
-            .any(|n| n.contains("left out") && n.contains('A'))
+            .any(|n| n.text().contains("left out") && n.text().contains('A'))
     );
 }
 
@@ -877,9 +877,9 @@ fn usd_composition_arcs_parse_and_are_named_as_not_followed() {
         loaded
             .notes
             .iter()
-            .any(|n| n.contains("composition is not followed")
-                && n.contains("/World/Props (references)")
-                && n.contains("/World/Tri (payload)")),
+            .any(|n| n.text().contains("composition is not followed")
+                && n.text().contains("/World/Props (references)")
+                && n.text().contains("/World/Tri (payload)")),
         "{:?}",
         loaded.notes
     );
@@ -901,7 +901,7 @@ fn normals_turn_with_the_positions_under_up() {
             &options,
         )
         .unwrap()
-        .animation
+        .into_animation()
     };
     let (y, z) = (read(None), read(Some(flatskin::formats::UpAxis::Z)));
     let normals = |a: &flatskin::Animation| {

@@ -62,7 +62,7 @@ fn simplex_step_keeps_the_error_and_reports_a_smaller_volume() {
 fn fox_skinned_recovers_its_true_24_bone_rig() {
     let a = load_animation(&Input::Clip(corpus("fox-skinned")), &ReadOptions::default())
         .unwrap()
-        .animation;
+        .into_animation();
     let f = fit_with_progress(&a, &params(24, 200), &mut |_| {}).unwrap();
     check_weights(&f.rig);
     let r = compare(&a, &f.rig.skin_all()).unwrap();
@@ -143,7 +143,7 @@ fn dense_fit_does_not_stall_on_a_near_exact_rig_with_near_duplicate_handles() {
 fn same_rig_on_any_thread_count() {
     let a = load_animation(&Input::Clip(corpus("fox-skinned")), &ReadOptions::default())
         .unwrap()
-        .animation;
+        .into_animation();
     let run = |threads: usize| {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -718,7 +718,7 @@ fn sparse_fits_meet_the_issue_targets_on_horse_gallop() {
 fn cloth() -> Animation {
     load_animation(&Input::Clip(corpus("cloth-drape")), &ReadOptions::default())
         .unwrap()
-        .animation
+        .into_animation()
 }
 
 /// The best single affine motion of each frame, solved here independently: per frame, the

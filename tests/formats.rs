@@ -98,7 +98,7 @@ fn mdd_extra_rest_block_is_detected_kept_or_skipped() {
     let (kept, note) = formats::read_mdd(&path, MddRestFrame::Keep).unwrap();
     assert_eq!(kept.frames(), 3);
     assert_eq!(kept.frame(0), &[[9.0, 9.0, 9.0]]);
-    assert!(note.unwrap().contains("extra rest block"));
+    assert!(note.unwrap().text().contains("extra rest block"));
     let (skipped, _) = formats::read_mdd(&path, MddRestFrame::Skip).unwrap();
     assert_eq!(skipped.positions, vec![[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]);
     assert_eq!(skipped.timing.fps, 24.0);
@@ -123,16 +123,16 @@ fn obj_sequence_numbering_gaps_and_first_frame_rest() {
         &ReadOptions::default(),
     )
     .unwrap();
-    let a = &loaded.animation;
+    let a = loaded.animation();
     // Numeric order 1, 2, 4, 10 (lexical order would put 10 before 2).
     let xs: Vec<f32> = (0..4).map(|p| a.frame(p)[0][0]).collect();
     assert_eq!(xs, vec![-1.0, 0.0, 0.25, 0.5]);
     assert_eq!(a.rest()[0][0], -1.0, "first frame is the rest pose");
     assert_eq!(a.triangles(), vec![[0, 1, 2]]);
     assert!(
-        loaded.notes.iter().any(|n| n.contains("gap")),
+        loaded.notes().iter().any(|n| n.text().contains("gap")),
         "{:?}",
-        loaded.notes
+        loaded.notes()
     );
     // Glob and printf patterns name the same sequence.
     for spec in ["pose_*.obj", "pose_%d.obj"] {
@@ -356,10 +356,17 @@ fn blenders_counted_rest_frame_is_detected_and_skipped() {
     fs::write(&path, &b).unwrap();
     let (kept, note) = formats::read_mdd(&path, MddRestFrame::Keep).unwrap();
     assert_eq!(kept.frames(), 4);
-    assert!(note.unwrap().contains("--mdd-skip-rest"));
+    let note = note.unwrap();
+    assert!(note.text().contains("identical"));
+    assert_eq!(
+        note.hint(),
+        Some(formats::Hint::SkipsRestFrame(
+            formats::ReadOption::MddRestFrame
+        ))
+    );
     let (skipped, note) = formats::read_mdd(&path, MddRestFrame::Skip).unwrap();
     assert_eq!(skipped.positions, frames.to_vec());
-    assert!(note.unwrap().contains("skipped frame 0"));
+    assert!(note.unwrap().text().contains("skipped frame 0"));
     // Blender's frame 1 at 24 fps.
     assert_eq!(
         (skipped.timing.start_frame, skipped.timing.fps),
@@ -370,7 +377,14 @@ fn blenders_counted_rest_frame_is_detected_and_skipped() {
     fs::write(&plain, mdd_bytes(2, 1, &[0.0, 0.0, 0.0, 1.0, 1.0, 1.0])).unwrap();
     let (c, note) = formats::read_mdd(&plain, MddRestFrame::Skip).unwrap();
     assert_eq!(c.frames(), 2);
-    assert!(note.unwrap().contains("nothing skipped"));
+    let note = note.unwrap();
+    assert!(note.text().contains("no rest block to skip"));
+    assert_eq!(
+        note.hint(),
+        Some(formats::Hint::ChangesNothing(
+            formats::ReadOption::MddRestFrame
+        ))
+    );
 }
 
 #[test]
@@ -413,7 +427,7 @@ fn up_axis_is_a_rotation_not_a_mirror() {
     };
     let a = formats::load_animation(&Input::from_path(&path, None), &options)
         .unwrap()
-        .animation;
+        .into_animation();
     assert_eq!(a.rest(), vec![[1.0, -3.0, 2.0]]);
     assert_eq!(a.frame(0), &[[1.0, -3.0, 2.0]]);
 }

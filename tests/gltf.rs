@@ -409,7 +409,10 @@ fn export_refuses_what_gltf_cannot_carry_with_a_message() {
         "-q",
     ]);
     let err = flatskin_fails(&["export", s(&layered), "-o", s(&dir.path().join("x.glb"))]);
-    assert!(err.contains("position layer"), "{err}");
+    assert!(
+        err.contains("position layer") && err.contains("--handles"),
+        "{err}"
+    );
     // Not a .fsk; a bad output name; the output over the input.
     let junk = dir.path().join("junk.fsk");
     std::fs::write(&junk, b"not a container at all").unwrap();

@@ -41,12 +41,12 @@ fn a_mapped_pc2_is_the_files_own_positions_and_the_same_animation_as_in_memory()
     let dir = tempfile::tempdir().unwrap();
     let spools = tempfile::tempdir().unwrap();
     let (rest, pc2) = triangle_clip(dir.path());
-    let a = load(&pc2, Some(&rest), &mapped(spools.path())).animation;
+    let a = load(&pc2, Some(&rest), &mapped(spools.path())).into_animation();
     assert!(a.is_mapped());
     let want: Vec<[f32; 3]> = COORDS.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
     assert_eq!(a.positions(), &want[..]);
     assert_eq!(a.frame(1)[2], [0.5, 1.25, -1.0]);
-    let b = load(&pc2, Some(&rest), &ReadOptions::default()).animation;
+    let b = load(&pc2, Some(&rest), &ReadOptions::default()).into_animation();
     assert!(!b.is_mapped());
     assert_eq!(a, b);
     assert_eq!(a.clone(), b, "a copy holds the same frames in memory");
@@ -65,12 +65,12 @@ fn turned_axes_and_mdd_frames_go_through_a_spool_that_is_removed() {
             swap_yz: up == UpAxis::Y,
             ..mapped(spools.path())
         };
-        let a = load(&pc2, Some(&rest), &options).animation;
+        let a = load(&pc2, Some(&rest), &options).into_animation();
         let memory = ReadOptions {
             frames: FrameStorage::Memory,
             ..options.clone()
         };
-        assert_eq!(a, load(&pc2, Some(&rest), &memory).animation);
+        assert_eq!(a, load(&pc2, Some(&rest), &memory).into_animation());
         assert!(a.is_mapped());
     }
     // Z up from (assumed) Y up: (x, y, z) -> (x, -z, y), by hand.
@@ -78,7 +78,7 @@ fn turned_axes_and_mdd_frames_go_through_a_spool_that_is_removed() {
         up: Some(UpAxis::Z),
         ..mapped(spools.path())
     };
-    let a = load(&pc2, None, &options).animation;
+    let a = load(&pc2, None, &options).into_animation();
     assert_eq!(a.frame(1)[0], [0.5, 1.0, 0.25]);
     assert_eq!(a.rest()[0], [0.0, -0.0, 0.0]);
 
@@ -98,10 +98,10 @@ fn turned_axes_and_mdd_frames_go_through_a_spool_that_is_removed() {
             ..options.clone()
         };
         let b = load(&mdd, Some(&rest), &memory);
-        assert_eq!(a.animation, b.animation);
-        assert_eq!(a.notes, b.notes);
+        assert_eq!(a.animation(), b.animation());
+        assert_eq!(a.notes(), b.notes());
         assert_eq!(
-            a.animation.frames(),
+            a.animation().frames(),
             if rest_frame == MddRestFrame::Keep {
                 3
             } else {
@@ -117,7 +117,7 @@ fn turned_axes_and_mdd_frames_go_through_a_spool_that_is_removed() {
             ..mapped(spools.path())
         },
     )
-    .animation;
+    .into_animation();
     assert_eq!(a.frame(1)[1], [1.5, 0.25, -1.0]);
     assert_eq!(a.timing().fps, 24.0);
     drop(a);
@@ -176,11 +176,14 @@ fn other_formats_asked_to_map_are_read_into_memory_with_a_note() {
         fs::write(seq.join(format!("f_{f:04}.obj")), TRIANGLE_OBJ).unwrap();
     }
     let loaded = load(&seq, None, &mapped(spools.path()));
-    assert!(!loaded.animation.is_mapped());
+    assert!(!loaded.animation().is_mapped());
     assert!(
-        loaded.notes.iter().any(|n| n.contains("only PC2 and MDD")),
+        loaded
+            .notes()
+            .iter()
+            .any(|n| n.text().contains("only PC2 and MDD")),
         "{:?}",
-        loaded.notes
+        loaded.notes()
     );
 }
 

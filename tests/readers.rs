@@ -181,7 +181,7 @@ mod alembic {
         assert!(
             both.notes
                 .iter()
-                .any(|n| n.contains("/Box/Box") && n.contains("one asset")),
+                .any(|n| n.text().contains("/Box/Box") && n.text().contains("one asset")),
             "{:?}",
             both.notes
         );
@@ -412,7 +412,7 @@ mod gltf {
             whole
                 .notes
                 .iter()
-                .any(|n| n.contains("tracks") && n.contains("BlobAction")),
+                .any(|n| n.text().contains("tracks") && n.text().contains("BlobAction")),
             "{:?}",
             whole.notes
         );

@@ -37,7 +37,7 @@ fn skinning_is_the_same_on_any_thread_count() {
     let clip = common::corpus("cloth-drape");
     let a = load_animation(&Input::Clip(clip), &ReadOptions::default())
         .unwrap()
-        .animation;
+        .into_animation();
     let h = 3;
     let n = a.vertices();
     let weights: Vec<f32> = (0..n * h)

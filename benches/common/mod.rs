@@ -25,7 +25,7 @@ pub fn horse() -> (Animation, Rig) {
     if clip.join("frames.pc2").is_file() {
         let a = load_animation(&Input::Clip(clip), &ReadOptions::default())
             .unwrap()
-            .animation;
+            .into_animation();
         let params = FitParams {
             handles: 30,
             max_iterations: Some(3),

@@ -491,7 +491,7 @@ impl InputArgs {
     }
 
     fn load(&self, quiet: bool) -> Result<Animation> {
-        Ok(self.load_with_notes(quiet)?.animation)
+        Ok(self.load_with_notes(quiet)?.into_animation())
     }
 
     /// The animation with what the reader saw (its notes printed unless `quiet`).
@@ -521,25 +521,51 @@ fn load(input: &Input, read: &ReadArgs, quiet: bool) -> Result<formats::LoadedAn
     let mut options = read.options();
     options.frames = frame_storage(input, read);
     let loaded = formats::load_animation(input, &options).map_err(flag_words)?;
-    for note in loaded.notes.iter().filter(|_| !quiet) {
-        eprintln!("note: {note}");
+    for note in loaded.notes().iter().filter(|_| !quiet) {
+        eprintln!("note: {}", note_words(note));
     }
     Ok(loaded)
 }
 
+/// A read option as its flag.
+fn flag(option: formats::ReadOption) -> Option<&'static str> {
+    use formats::ReadOption;
+    Some(match option {
+        ReadOption::Animation => "--animation",
+        ReadOption::Object => "--object",
+        ReadOption::Up => "--up",
+        ReadOption::MddRestFrame => "--mdd-skip-rest",
+        _ => return None,
+    })
+}
+
+/// A reader's note in the command line's words: its hint names the flag.
+fn note_words(note: &formats::ReadNote) -> String {
+    use formats::Hint;
+    match note.hint() {
+        Some(Hint::PicksOne(o)) if let Some(f) = flag(o) => {
+            format!("{}; {f} NAME reads one", note.text())
+        }
+        Some(Hint::ChangesNothing(o)) if let Some(f) = flag(o) => {
+            format!("{}; {f} changes nothing", note.text())
+        }
+        Some(Hint::SkipsRestFrame(o)) if let Some(f) = flag(o) => {
+            format!("{}; {f} skips the rest frame", note.text())
+        }
+        _ => note.to_string(),
+    }
+}
+
 /// A reader's error in the command line's words: a read option named as its flag.
 fn flag_words(e: formats::FormatError) -> anyhow::Error {
-    use formats::{FormatError, Problem, ReadOption};
+    use formats::{FormatError, Problem};
     if let FormatError::Invalid {
         path,
         problem: Problem::OptionNotApplicable { option, detail },
     } = &e
     {
-        let flag = match option {
-            ReadOption::Animation => "--animation",
-            ReadOption::Object => "--object",
-            ReadOption::Up => "--up",
-            _ => return e.into(),
+        let Some(flag) = flag(*option) else {
+            return e.into();
         };
         return anyhow::anyhow!("{}: {flag}: {detail}", path.display());
     }
@@ -904,7 +930,7 @@ fn info(args: &InputArgs, as_json: bool, quiet: bool) -> Result<()> {
         return info_fsk(p, as_json);
     }
     let input = args.input()?;
-    let a = load(&input, &args.read, quiet)?.animation;
+    let a = load(&input, &args.read, quiet)?.into_animation();
     let (n, p) = (a.vertices(), a.frames());
     let rest = a.rest_bounds();
     let all = a.frame_bounds();
@@ -959,7 +985,7 @@ fn eval(
     report: Report,
 ) -> Result<()> {
     let options = read.options();
-    let a = load(&Input::from_path(reference, rest), read, report.quiet)?.animation;
+    let a = load(&Input::from_path(reference, rest), read, report.quiet)?.into_animation();
     let as_json = report.json;
     // A .fsk is decoded here (and its size gives bpfv unless told otherwise).
     let fsk = names_fsk(decoded);
@@ -968,7 +994,7 @@ fn eval(
     } else {
         let d = formats::read_cache(decoded, &options)?;
         for note in d.notes.iter().filter(|_| !report.quiet) {
-            eprintln!("note: {note}");
+            eprintln!("note: {}", note_words(note));
         }
         (d.cache.vertices, d.cache.positions)
     };
@@ -1575,7 +1601,7 @@ fn encode(
         std::io::Write::write_all(w, &encoded.measured.bytes)
     })?;
     let seconds = clock.elapsed().as_secs_f64();
-    let a = &loaded.animation;
+    let a = loaded.animation();
     if as_json {
         let mut summary = encode_summary(&strategy, &encoded);
         let (n, p, h, m) = (a.vertices(), a.frames(), encoded.handles, &encoded.measured);
@@ -1980,7 +2006,7 @@ fn rd(
         let clip = input
             .file_stem()
             .map_or_else(|| "clip".to_string(), |s| s.to_string_lossy().into_owned());
-        let a = load(&Input::from_path(input, None), options, false)?.animation;
+        let a = load(&Input::from_path(input, None), options, false)?.into_animation();
         let bar = Status::new(quiet);
         let mut points = Vec::new();
         let prefix = format!("[{}/{}] {clip}", k + 1, inputs.len());
@@ -2155,10 +2181,34 @@ fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {e:#}{}", flags_for(&e));
             ExitCode::FAILURE
         }
     }
+}
+
+/// The flags that mend a library error, in the command line's words ("" for most errors).
+fn flags_for(e: &anyhow::Error) -> &'static str {
+    use flatskin::export::gltf::ExportError;
+    use flatskin::fit::FitError;
+    use flatskin::pipeline::PipelineError;
+    for cause in e.chain() {
+        let fit = cause
+            .downcast_ref::<FitError>()
+            .or_else(|| match cause.downcast_ref() {
+                Some(PipelineError::Fit(f)) => Some(f),
+                _ => None,
+            });
+        if let Some(FitError::NoFaces) = fit {
+            return " (--rest MESH.obj)";
+        }
+        match cause.downcast_ref::<ExportError>() {
+            Some(ExportError::PositionLayer) => return " (e.g. --handles 30 --influences 4)",
+            Some(ExportError::TooManyInfluences { .. }) => return " (--influences 4)",
+            _ => {}
+        }
+    }
+    ""
 }
 
 /// The process's peak resident memory in MiB (Linux: `VmHWM` of /proc/self/status), or

@@ -72,12 +72,12 @@ pub enum ExportError {
     Decode(#[from] DecodeError),
     /// The file's frames come from a position layer, which glTF skinning cannot carry.
     #[error(
-        "the file's frames are a position layer (from --target-erms or --max-error), which glTF skinning cannot carry: encode a rig, e.g. --handles 30 --influences 4"
+        "the file's frames are a position layer (chosen for a target error or a max error), which glTF skinning cannot carry: encode a rig (a handle count, at most 4 influences)"
     )]
     PositionLayer,
     /// More influences than glTF carries.
     #[error(
-        "a vertex has {found} influences; glTF carries at most {MAX_INFLUENCES} (engines play 4): re-encode with --influences 4 (or 8)"
+        "a vertex has {found} influences; glTF carries at most {MAX_INFLUENCES} (engines play 4): re-encode with at most 4 influences (or 8)"
     )]
     TooManyInfluences {
         /// The most influences of any vertex.

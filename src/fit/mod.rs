@@ -192,7 +192,7 @@ pub enum FitError {
     },
     /// The mesh has no triangles, so no one-rings.
     #[error(
-        "the mesh has no triangles: the fit finds each vertex's neighbours from its faces; give a rest mesh with faces (--rest)"
+        "the mesh has no triangles: the fit finds each vertex's neighbours from its faces; give a rest mesh with faces"
     )]
     NoFaces,
     /// The rest frame does not exist.

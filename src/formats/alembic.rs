@@ -810,7 +810,7 @@ fn chosen_meshes<'m>(
     a: &mut Archive,
     meshes: &'m [MeshEntry],
     object: Option<&str>,
-) -> Result<(Vec<&'m MeshEntry>, Vec<String>), FormatError> {
+) -> Result<(Vec<&'m MeshEntry>, Vec<super::ReadNote>), FormatError> {
     let offered: Vec<SceneMesh> = meshes
         .iter()
         .map(|m| SceneMesh {

@@ -45,6 +45,8 @@ pub enum ReadOption {
     Object,
     /// [`ReadOptions::up`](super::ReadOptions::up).
     Up,
+    /// [`ReadOptions::mdd_rest_frame`](super::ReadOptions::mdd_rest_frame).
+    MddRestFrame,
 }
 
 impl ReadOption {
@@ -54,6 +56,7 @@ impl ReadOption {
             ReadOption::Animation => "ReadOptions::animation",
             ReadOption::Object => "ReadOptions::object",
             ReadOption::Up => "ReadOptions::up",
+            ReadOption::MddRestFrame => "ReadOptions::mdd_rest_frame",
         }
     }
 }
@@ -65,7 +68,75 @@ impl std::fmt::Display for ReadOption {
             ReadOption::Animation => "animation",
             ReadOption::Object => "object",
             ReadOption::Up => "up axis",
+            ReadOption::MddRestFrame => "MDD rest frame",
         })
+    }
+}
+
+/// Something a reader noticed, worth telling the user (not an error): its text, and what a
+/// read option would do about it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReadNote {
+    text: String,
+    hint: Option<Hint>,
+}
+
+/// What a read option would do about a [`ReadNote`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Hint {
+    /// The note lists what the file offers; the option reads one of them by name.
+    PicksOne(ReadOption),
+    /// The option, as given, changes nothing.
+    ChangesNothing(ReadOption),
+    /// The option ([`super::MddRestFrame::Skip`]) leaves the rest frame out.
+    SkipsRestFrame(ReadOption),
+}
+
+impl ReadNote {
+    /// A note with nothing to add.
+    pub fn new(text: impl Into<String>) -> ReadNote {
+        ReadNote {
+            text: text.into(),
+            hint: None,
+        }
+    }
+
+    /// A note with what a read option would do.
+    pub fn with_hint(text: impl Into<String>, hint: Hint) -> ReadNote {
+        ReadNote {
+            text: text.into(),
+            hint: Some(hint),
+        }
+    }
+
+    /// The note without its hint.
+    pub fn text(&self) -> &str {
+        &self.text
+    }
+
+    /// What a read option would do.
+    pub fn hint(&self) -> Option<Hint> {
+        self.hint
+    }
+}
+
+impl From<String> for ReadNote {
+    fn from(text: String) -> ReadNote {
+        ReadNote::new(text)
+    }
+}
+
+impl std::fmt::Display for ReadNote {
+    /// The text, then the hint in library terms (`...; ReadOptions::object reads one`).
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.text)?;
+        match self.hint {
+            None => Ok(()),
+            Some(Hint::PicksOne(o)) => write!(f, "; {} reads one", o.field()),
+            Some(Hint::ChangesNothing(o)) => write!(f, "; {} changes nothing", o.field()),
+            Some(Hint::SkipsRestFrame(o)) => write!(f, "; {} skips the rest frame", o.field()),
+        }
     }
 }
 

@@ -27,7 +27,8 @@ use serde_json::{Value, json};
 
 use super::gltf_bytes::{GLB_MAGIC, GlbError, base64_decode, glb_chunks};
 use super::{
-    FormatError, LoadedCache, Problem, SceneMesh, Source, UpAxis, choose_mesh, invalid, io_err,
+    FormatError, Hint, LoadedCache, Problem, ReadNote, ReadOption, SceneMesh, Source, UpAxis,
+    choose_mesh, invalid, io_err,
 };
 use crate::animation::{Cache, Timing};
 use crate::player::CodingError;
@@ -1391,15 +1392,18 @@ pub(crate) fn read_gltf_from(
         .collect();
     let asset = asset_of(&doc, &meshes, stored, frames, triangles.len())?;
     if tracks.len() > 1 {
-        notes.push(format!(
-            "{}: read {} tracks ({}); --animation NAME reads one",
-            path.display(),
-            tracks.len(),
-            tracks
-                .iter()
-                .map(|t| t.name.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
+        notes.push(ReadNote::with_hint(
+            format!(
+                "{}: read {} tracks ({})",
+                path.display(),
+                tracks.len(),
+                tracks
+                    .iter()
+                    .map(|t| t.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            Hint::PicksOne(ReadOption::Animation),
         ));
     }
     let skin = (!skins.is_empty()).then(|| SkinSummary {
@@ -1466,7 +1470,7 @@ fn chosen_nodes(
     scene: &Scene,
     channels: &[&Channel],
     object: Option<&str>,
-) -> Result<(ChosenNodes, Vec<String>), FormatError> {
+) -> Result<(ChosenNodes, Vec<ReadNote>), FormatError> {
     let json = &doc.json;
     let nodes = json["nodes"].as_array().cloned().unwrap_or_default();
     let meshes = json["meshes"].as_array().cloned().unwrap_or_default();
@@ -1524,16 +1528,19 @@ fn chosen_nodes(
         return Ok((vec![(candidates[k].0, candidates[k].1.clone())], notes));
     }
     if !still.is_empty() {
-        notes.push(format!(
-            "{}: left out {} mesh{} that no animation moves: {} (--object NAME reads one)",
-            doc.path.display(),
-            still.len(),
-            if still.len() == 1 { "" } else { "es" },
-            still
-                .iter()
-                .map(|c| c.1.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
+        notes.push(ReadNote::with_hint(
+            format!(
+                "{}: left out {} mesh{} that no animation moves: {}",
+                doc.path.display(),
+                still.len(),
+                if still.len() == 1 { "" } else { "es" },
+                still
+                    .iter()
+                    .map(|c| c.1.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            Hint::PicksOne(ReadOption::Object),
         ));
     }
     Ok((

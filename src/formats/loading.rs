@@ -161,7 +161,7 @@ impl Orientation {
     /// [`Orientation::of`] for a file declaring `up`, noting in `notes`.
     fn of_parts(
         up: &mut Option<UpAxis>,
-        notes: &mut Vec<String>,
+        notes: &mut Vec<ReadNote>,
         path: &Path,
         options: &ReadOptions,
     ) -> Orientation {
@@ -169,9 +169,9 @@ impl Orientation {
         if let Some(to) = options.up {
             let from = up.unwrap_or(to.other());
             if from == to {
-                notes.push(format!(
-                    "{}: already {to} up (as the file declares); the up axis option changes nothing",
-                    path.display(),
+                notes.push(ReadNote::with_hint(
+                    format!("{}: already {to} up (as the file declares)", path.display()),
+                    Hint::ChangesNothing(ReadOption::Up),
                 ));
             } else {
                 *up = Some(to);
@@ -260,12 +260,43 @@ impl Input {
 /// An animation with what the readers noticed on the way.
 #[derive(Clone, Debug)]
 pub struct LoadedAnimation {
+    animation: Animation,
+    notes: Vec<ReadNote>,
+    skin: Option<gltf::SkinSummary>,
+}
+
+impl LoadedAnimation {
     /// The animation.
-    pub animation: Animation,
-    /// Notes for the user (not errors).
-    pub notes: Vec<String>,
-    /// The skin a glTF file's meshes use, when they use one.
-    pub skin: Option<gltf::SkinSummary>,
+    pub fn animation(&self) -> &Animation {
+        &self.animation
+    }
+
+    /// The animation, kept.
+    pub fn into_animation(self) -> Animation {
+        self.animation
+    }
+
+    /// Notes for the user (not errors): defaults the reader took, what it left out.
+    pub fn notes(&self) -> &[ReadNote] {
+        &self.notes
+    }
+
+    /// The skin a glTF file's meshes use, when they use one (its joints are the handle count
+    /// [`crate::pipeline::EncodeSettings::default`] takes for an animated asset).
+    pub fn skin(&self) -> Option<&gltf::SkinSummary> {
+        self.skin.as_ref()
+    }
+}
+
+/// An animation made in memory: no notes, no skin.
+impl From<Animation> for LoadedAnimation {
+    fn from(animation: Animation) -> LoadedAnimation {
+        LoadedAnimation {
+            animation,
+            notes: Vec::new(),
+            skin: None,
+        }
+    }
 }
 
 /// Reads an animation (see [`Input`]).
@@ -282,12 +313,12 @@ pub fn load_animation(
         }
         mapping_note = Some(format!(
             "{}: only PC2 and MDD frames can be read through a map; these are read into memory \
-             (convert them to PC2 first with `flatskin convert` for a clip larger than memory)",
+             (convert them to PC2 first for a clip larger than memory)",
             frames.display()
         ));
     }
     let mut loaded = read_cache_as_stored(&frames, options)?;
-    loaded.notes.extend(mapping_note);
+    loaded.notes.extend(mapping_note.map(ReadNote::new));
     let orientation = Orientation::of(&mut loaded, &frames, options);
     let (mut mesh, rest_name, extras) = rest_mesh(
         rest.as_deref(),

@@ -11,7 +11,9 @@ use std::path::Path;
 
 use byteorder::{BigEndian, ByteOrder};
 
-use super::{FormatError, MddRestFrame, Problem, Source, invalid, io_err};
+use super::{
+    FormatError, Hint, MddRestFrame, Problem, ReadNote, ReadOption, Source, invalid, io_err,
+};
 use crate::animation::{Cache, Timing};
 use crate::mapped::MappedFrames;
 
@@ -112,7 +114,7 @@ impl Blocks for MappedFrames {
 pub fn read_mdd(
     path: &Path,
     rest_frame: MddRestFrame,
-) -> Result<(Cache, Option<String>), FormatError> {
+) -> Result<(Cache, Option<ReadNote>), FormatError> {
     read_mdd_from(path, Source::open(path)?, rest_frame)
 }
 
@@ -121,7 +123,7 @@ pub(crate) fn read_mdd_from(
     path: &Path,
     source: Source,
     rest_frame: MddRestFrame,
-) -> Result<(Cache, Option<String>), FormatError> {
+) -> Result<(Cache, Option<ReadNote>), FormatError> {
     let mut opened = open(path, source)?;
     let mut positions = super::read_positions::<BigEndian>(
         path,
@@ -146,7 +148,7 @@ fn settle(
     rest_frame: MddRestFrame,
     opened: Opened,
     positions: &mut impl Blocks,
-) -> Result<(Timing, Option<String>), FormatError> {
+) -> Result<(Timing, Option<ReadNote>), FormatError> {
     let Opened {
         frames,
         points,
@@ -159,22 +161,25 @@ fn settle(
     if blocks > frames {
         match rest_frame {
             MddRestFrame::Keep => {
-                note = Some(format!(
-                    "{}: holds {} position blocks for {} declared frames (an extra rest block, \
-                     as older Blender exporters wrote); kept it as frame 0 (skip it with --mdd-skip-rest)",
-                    path.display(),
-                    blocks,
-                    frames
+                note = Some(ReadNote::with_hint(
+                    format!(
+                        "{}: holds {} position blocks for {} declared frames (an extra rest \
+                         block, as older Blender exporters wrote); kept it as frame 0",
+                        path.display(),
+                        blocks,
+                        frames
+                    ),
+                    Hint::SkipsRestFrame(ReadOption::MddRestFrame),
                 ));
                 frame_times = None;
             }
             MddRestFrame::Skip => {
                 positions.drop_front(points);
-                note = Some(format!(
+                note = Some(ReadNote::new(format!(
                     "{}: skipped the extra rest block before the {} declared frames",
                     path.display(),
                     frames
-                ));
+                )));
             }
         }
     }
@@ -191,27 +196,32 @@ fn settle(
     if counted_rest {
         match rest_frame {
             MddRestFrame::Keep => {
-                note = Some(format!(
-                    "{}: frames 0 and 1 are identical, as Blender's exporter writes its rest \
-                     frame; kept both (skip the first with --mdd-skip-rest)",
-                    path.display()
+                note = Some(ReadNote::with_hint(
+                    format!(
+                        "{}: frames 0 and 1 are identical, as Blender's exporter writes its \
+                         rest frame; kept both",
+                        path.display()
+                    ),
+                    Hint::SkipsRestFrame(ReadOption::MddRestFrame),
                 ));
             }
             MddRestFrame::Skip => {
                 positions.drop_front(n);
                 times.remove(0);
                 frame_times = Some(times.clone());
-                note = Some(format!(
+                note = Some(ReadNote::new(format!(
                     "{}: skipped frame 0, Blender's rest frame (identical to frame 1)",
                     path.display()
-                ));
+                )));
             }
         }
     } else if blocks == frames && rest_frame == MddRestFrame::Skip {
-        note = Some(format!(
-            "{}: --mdd-skip-rest found no rest block (as many blocks as frames, and the first \
-             two differ): nothing skipped",
-            path.display()
+        note = Some(ReadNote::with_hint(
+            format!(
+                "{}: no rest block to skip (as many blocks as frames, and the first two differ)",
+                path.display()
+            ),
+            Hint::ChangesNothing(ReadOption::MddRestFrame),
         ));
     }
     if times.iter().any(|t| !t.is_finite()) {
@@ -228,7 +238,7 @@ pub(crate) fn map_mdd(
     path: &Path,
     rest_frame: MddRestFrame,
     dir: &Path,
-) -> Result<(MappedFrames, usize, Timing, Option<String>), FormatError> {
+) -> Result<(MappedFrames, usize, Timing, Option<ReadNote>), FormatError> {
     let mut opened = open(path, Source::open(path)?)?;
     let points = opened.points;
     let mut frames = super::spool(opened.blocks * points, dir)?;

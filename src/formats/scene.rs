@@ -14,7 +14,7 @@ pub struct LoadedCache {
     /// For an OBJ sequence, the first frame as a mesh (its faces are the topology).
     pub first_mesh: Option<Mesh>,
     /// Things worth telling the user (gaps, an MDD rest block), not errors.
-    pub notes: Vec<String>,
+    pub notes: Vec<ReadNote>,
     /// The up axis the file declares, if its format has one.
     pub up: Option<UpAxis>,
     /// Tracks, meshes, attributes, materials and images, from formats that carry them.
@@ -40,7 +40,7 @@ pub(crate) fn choose_mesh(
     format: &'static str,
     meshes: &[SceneMesh],
     object: Option<&str>,
-) -> Result<(usize, Vec<String>), FormatError> {
+) -> Result<(usize, Vec<ReadNote>), FormatError> {
     let list = || {
         meshes
             .iter()
@@ -79,17 +79,20 @@ pub(crate) fn choose_mesh(
     };
     let mut notes = Vec::new();
     if meshes.len() > 1 {
-        notes.push(format!(
-            "{}: read {} ({} vertices){}; its meshes: {} (pick one with --object)",
-            path.display(),
-            meshes[chosen].label,
-            meshes[chosen].vertices,
-            if object.is_none() {
-                ", the largest"
-            } else {
-                ""
-            },
-            list()
+        notes.push(ReadNote::with_hint(
+            format!(
+                "{}: read {} ({} vertices){}; its meshes: {}",
+                path.display(),
+                meshes[chosen].label,
+                meshes[chosen].vertices,
+                if object.is_none() {
+                    ", the largest"
+                } else {
+                    ""
+                },
+                list()
+            ),
+            Hint::PicksOne(ReadOption::Object),
         ));
     }
     Ok((chosen, notes))
@@ -140,20 +143,27 @@ pub(crate) fn malformed_asset(path: &Path, format: &'static str, detail: String)
 
 /// The notes of a scene file read as the meshes that move (`moving`, by path) with the still
 /// ones left out (`still`).
-pub(crate) fn moving_meshes_notes(path: &Path, moving: &[String], still: &[String]) -> Vec<String> {
-    let mut notes = vec![format!(
-        "{}: read {} meshes that move as one asset: {} (--object NAME reads one)",
-        path.display(),
-        moving.len(),
-        moving.join(", ")
+pub(crate) fn moving_meshes_notes(
+    path: &Path,
+    moving: &[String],
+    still: &[String],
+) -> Vec<ReadNote> {
+    let mut notes = vec![ReadNote::with_hint(
+        format!(
+            "{}: read {} meshes that move as one asset: {}",
+            path.display(),
+            moving.len(),
+            moving.join(", ")
+        ),
+        Hint::PicksOne(ReadOption::Object),
     )];
     if !still.is_empty() {
-        notes.push(format!(
+        notes.push(ReadNote::new(format!(
             "{}: left out {} that no sample moves: {}",
             path.display(),
             if still.len() == 1 { "a mesh" } else { "meshes" },
             still.join(", ")
-        ));
+        )));
     }
     notes
 }
@@ -395,7 +405,7 @@ impl LoadedCache {
         path: &Path,
         parts: Vec<ScenePart>,
         timing: Timing,
-        notes: Vec<String>,
+        notes: Vec<ReadNote>,
         up: UpAxis,
     ) -> Result<LoadedCache, FormatError> {
         let frames = parts
@@ -418,7 +428,7 @@ impl LoadedCache {
         path: &Path,
         cache: Cache,
         triangles: Vec<[u32; 3]>,
-        notes: Vec<String>,
+        notes: Vec<ReadNote>,
         up: UpAxis,
     ) -> Result<LoadedCache, FormatError> {
         check_finite(path, &cache)?;

@@ -197,7 +197,7 @@ fn number_files(spec: &Path, files: Vec<PathBuf>) -> Result<Vec<SequenceFile>, F
 
 /// Reads an OBJ sequence. Returns the cache, the first file's mesh (its faces give the topology
 /// when no rest mesh is given) and notes on gaps in the numbering.
-pub fn read_sequence(spec: &Path) -> Result<(Cache, Mesh, Vec<String>), FormatError> {
+pub fn read_sequence(spec: &Path) -> Result<(Cache, Mesh, Vec<super::ReadNote>), FormatError> {
     let files = list_sequence(spec)?;
     let first = super::obj::read_obj(&files[0].path)?;
     let n = first.positions.len();
@@ -227,13 +227,13 @@ pub fn read_sequence(spec: &Path) -> Result<(Cache, Mesh, Vec<String>), FormatEr
     for w in files.windows(2) {
         let d = w[1].number - w[0].number;
         if d != step {
-            notes.push(format!(
+            notes.push(super::ReadNote::new(format!(
                 "{}: gap in the sequence: frames {} to {} are missing (after {})",
                 spec.display(),
                 w[0].number + step,
                 w[1].number - step,
                 w[0].path.display()
-            ));
+            )));
         }
     }
     let cache = Cache {

@@ -980,11 +980,11 @@ pub(crate) fn read_usd_from(
         .map(|p| format!("{} ({})", p.path, p.arcs.join(", ")))
         .collect();
     if !composed.is_empty() {
-        notes.push(format!(
+        notes.push(super::ReadNote::new(format!(
             "{}: composition is not followed: {} bring in other layers or prims, and a mesh they hold is not read",
             path.display(),
             composed.join(", ")
-        ));
+        )));
     }
     // The frames: every time code a chosen mesh's points or transforms are sampled at.
     let mut times: Vec<f64> = chosen
@@ -1066,7 +1066,7 @@ fn chosen_meshes(
     meshes: &[usize],
     offered: &[SceneMesh],
     object: Option<&str>,
-) -> Result<(Vec<usize>, Vec<String>), FormatError> {
+) -> Result<(Vec<usize>, Vec<super::ReadNote>), FormatError> {
     if object.is_none() && meshes.len() > 1 {
         let moves = |m: usize| {
             let mut t = sample_times(layer, m);

@@ -271,7 +271,7 @@ pub fn fox_ground_truth() -> (flatskin::Animation, flatskin::Rig) {
         &flatskin::ReadOptions::default(),
     )
     .unwrap()
-    .animation;
+    .into_animation();
     let h = 24;
     let mut w = Vec::new();
     for line in std::fs::read_to_string(clip.join("gt_weights.txt"))
