@@ -115,9 +115,6 @@ pub(crate) struct SparseRig {
 /// A rig during the alternation: rest positions, weights, handles and its energy.
 type State = (Vec<[f64; 3]>, Sparse, Vec<[f64; 12]>, f64);
 
-/// A rig after a step: its [`State`] and its handles' moments.
-type Stepped = (Vec<[f64; 3]>, Sparse, Vec<[f64; 12]>, f64, Moments);
-
 /// What the weight and rest steps need of the handles: their pair moments and the trajectory
 /// products.
 struct Moments {
@@ -496,75 +493,99 @@ pub(crate) struct SparseParams {
     pub exact: f64,
 }
 
-/// Fits a sparse rig (see the module documentation); `progress(iteration, energy)` after
-/// the clustering (iteration 0) and every alternation.
-pub(crate) fn fit(
-    animation: &Animation,
-    rest: &[[f32; 3]],
-    params: &SparseParams,
-    progress: &mut dyn FnMut(usize, f64),
-) -> SparseRig {
-    let (h, k, kind) = (params.handles, params.influences.max(1), params.kind);
-    let p = animation.frames();
-    let mut rest: Vec<[f64; 3]> = rest.iter().map(|r| r.map(f64::from)).collect();
-    let rings = OneRings::new(rest.len(), animation.triangles());
-    // A rest pose that spans fewer than three directions (a flat sheet) stays on its span:
-    // moved off it, the rest positions give the handles' normal columns data to fit, and the
-    // alternation drifts to handles that collapse the normal (cloth-drape, affine K = 4).
-    let span = RestSpan::of(&rest);
-    let on_span = |rest: &mut [[f64; 3]]| {
-        if let Some(span) = &span {
+/// What the alternation holds fixed: the clip, its frames (3P x N) and their squared norms,
+/// the one-rings, the rest pose's span and the settings.
+struct Alternation<'a> {
+    animation: &'a Animation,
+    frames: DMatrix<f64>,
+    norms: Vec<f64>,
+    rings: OneRings,
+    span: Option<RestSpan>,
+    kind: Transform,
+    h: usize,
+    k: usize,
+}
+
+impl<'a> Alternation<'a> {
+    fn new(animation: &'a Animation, rest: &[[f64; 3]], params: &SparseParams) -> Self {
+        let p = animation.frames();
+        let frames = DMatrix::<f64>::from_fn(3 * p, rest.len(), |row, i| {
+            animation.frame(row / 3)[i][row % 3] as f64
+        });
+        let norms = (0..rest.len())
+            .map(|i| frames.column(i).norm_squared())
+            .collect();
+        Alternation {
+            animation,
+            frames,
+            norms,
+            rings: OneRings::new(rest.len(), animation.triangles()),
+            // A rest pose that spans fewer than three directions (a flat sheet) stays on its
+            // span: moved off it, the rest positions give the handles' normal columns data to
+            // fit, and the alternation drifts to handles that collapse the normal
+            // (cloth-drape, affine K = 4).
+            span: RestSpan::of(rest),
+            kind: params.kind,
+            h: params.handles,
+            k: params.influences.max(1),
+        }
+    }
+
+    /// Keeps rest positions on the rest pose's span, when it has fewer than three directions.
+    fn on_span(&self, rest: &mut [[f64; 3]]) {
+        if let Some(span) = &self.span {
             rest.iter_mut().for_each(|r| *r = span.project(*r));
         }
-    };
-    let frames = DMatrix::<f64>::from_fn(3 * p, rest.len(), |row, i| {
-        animation.frame(row / 3)[i][row % 3] as f64
-    });
-    let norms: Vec<f64> = (0..rest.len())
-        .map(|i| frames.column(i).norm_squared())
-        .collect();
-    let (mut transforms, label) = cluster(&rest, &rings, animation, (&frames, &norms), h, kind);
-    let mut sparse: Sparse = label.iter().map(|&j| vec![(j, 1.0)]).collect();
-    // The handle step on the frames themselves.
-    let exact_handles = |rest: &[[f64; 3]], sparse: &Sparse, transforms: &[[f64; 12]]| {
+    }
+
+    /// The handle step on the frames themselves.
+    fn exact_handles(
+        &self,
+        rest: &[[f64; 3]],
+        sparse: &Sparse,
+        transforms: &[[f64; 12]],
+    ) -> Vec<[f64; 12]> {
+        let data = Frames::Held(&self.frames);
         fit_handles(
-            kind,
+            self.kind,
             rest,
             sparse,
-            animation,
-            Frames::Held(&frames),
-            h,
+            self.animation,
+            data,
+            self.h,
             transforms,
         )
-    };
-    transforms = exact_handles(&rest, &sparse, &transforms);
-    let moments_of = |data: Frames, transforms: &[[f64; 12]]| Moments {
-        m: pair_moments(transforms, h, p),
-        products: trajectory_products(data, transforms, h),
-    };
-    let mut moments = moments_of(Frames::Held(&frames), &transforms);
-    let mut e = energy_from(&moments, &rest, &sparse, &norms, h);
-    // The alternation runs on the frames in a temporal basis that leaves out at most
-    // REDUCED_ALLOWANCE of the error when it is made, made again as the error falls.
-    let mut reduced = reduced_frames(&frames, REDUCED_ALLOWANCE * e).map(|r| (r, e));
-    if reduced.is_some() {
-        moments = moments_of(data_of(&reduced, &frames), &transforms);
-        e = energy_from(&moments, &rest, &sparse, &norms, h);
     }
-    progress(0, e);
-    // The weight step: per vertex, the best weights on at most K of its candidates, given the
-    // handles (whose moments are `at`) and rest positions.
-    let weight_step = |rest: &[[f64; 3]], sparse: &Sparse, at: &Moments| -> Sparse {
-        let (m, products) = (&at.m, &at.products);
+
+    fn moments_of(&self, data: Frames, transforms: &[[f64; 12]]) -> Moments {
+        Moments {
+            m: pair_moments(transforms, self.h, self.animation.frames()),
+            products: trajectory_products(data, transforms, self.h),
+        }
+    }
+
+    fn energy(&self, moments: &Moments, rest: &[[f64; 3]], sparse: &Sparse) -> f64 {
+        energy_from(moments, rest, sparse, &self.norms, self.h)
+    }
+
+    /// The frames the alternation reads: in the basis when there is one.
+    fn data<'b>(&'b self, reduced: &'b Option<(Reduced, f64)>) -> Frames<'b> {
+        data_of(reduced, &self.frames)
+    }
+
+    /// The weight step: per vertex, the best weights on at most K of its candidates, given
+    /// the handles (whose moments are `at`) and rest positions.
+    fn weight_step(&self, rest: &[[f64; 3]], sparse: &Sparse, at: &Moments) -> Sparse {
+        let (m, products, h) = (&at.m, &at.products, self.h);
         (0..rest.len())
             .into_par_iter()
             .map(|i| {
                 let b = projections(products, &rest[i], i, h);
                 let single = best_singles(m, &rest[i], &b, h, SINGLES);
-                let cand = candidates(sparse, &rings, i, &single);
+                let cand = candidates(sparse, &self.rings, i, &single);
                 let gram = gram_on(m, h, &rest[i], &cand);
                 let bc: Vec<f64> = cand.iter().map(|&j| b[j]).collect();
-                let w = nonnegative_solve(&gram, &bc, &cand, k);
+                let w = nonnegative_solve(&gram, &bc, &cand, self.k);
                 // The support search is greedy: keep the vertex's weights when they still do
                 // better, so that no step raises the energy.
                 if objective(&gram, &bc, &cand, &sparse[i]) < objective(&gram, &bc, &cand, &w) {
@@ -574,228 +595,383 @@ pub(crate) fn fit(
                 }
             })
             .collect()
-    };
-    // One alternation from a state whose handles have the moments `at`.
-    let step = |data: Frames,
-                rest: &[[f64; 3]],
-                sparse: &Sparse,
-                transforms: &[[f64; 12]],
-                at: &Moments,
-                rest_update: bool| {
-        let (m, products) = (&at.m, &at.products);
-        let next = weight_step(rest, sparse, at);
-        let mut rest = rest.to_vec();
+    }
+
+    /// One alternation (weights, rest positions when they move, handles) from `from`, whose
+    /// handles have the moments `from.moments`.
+    fn step(&self, data: Frames, from: Borrowed, moments: &Moments, rest_update: bool) -> Rig {
+        let (m, products) = (&moments.m, &moments.products);
+        let next = self.weight_step(from.rest, from.sparse, moments);
+        let mut rest = from.rest.to_vec();
         if rest_update {
             rest.par_iter_mut().enumerate().for_each(|(i, r)| {
-                *r = rest_from_products(r, &next[i], m, h, products, i);
+                *r = rest_from_products(r, &next[i], m, self.h, products, i);
             });
-            on_span(&mut rest);
+            self.on_span(&mut rest);
         }
-        let transforms = fit_handles(kind, &rest, &next, animation, data, h, transforms);
-        let moments = moments_of(data, &transforms);
-        let e = energy_from(&moments, &rest, &next, &norms, h);
-        (rest, next, transforms, e, moments)
-    };
-    // A Levenberg-Marquardt step from a state of energy `e` with the moments `at`: the
-    // damping `lambda` falls after a step that lowers the energy and rises until one does (at
-    // most LM_TRIES times; `None` when none did).
-    let levenberg_marquardt = |data: Frames,
-                               (rest, sparse, transforms): (&[[f64; 3]], &Sparse, &[[f64; 12]]),
-                               (at, e): (&Moments, f64),
-                               rest_moving: bool,
-                               lambda: &mut f64|
-     -> Option<Stepped> {
-        let linear = Linearised::new(
-            kind,
+        let transforms = fit_handles(
+            self.kind,
+            &rest,
+            &next,
+            self.animation,
             data,
-            (rest, sparse, transforms),
-            (&at.m, &at.products),
-            h,
+            self.h,
+            from.transforms,
+        );
+        let moments = self.moments_of(data, &transforms);
+        let e = self.energy(&moments, &rest, &next);
+        Rig {
+            rest,
+            sparse: next,
+            transforms,
+            e,
+            moments,
+        }
+    }
+
+    /// A Levenberg-Marquardt step from `from`: the damping `lambda` falls after a step that
+    /// lowers the energy and rises until one does (at most LM_TRIES times; `None` when none
+    /// did).
+    fn levenberg_marquardt(
+        &self,
+        data: Frames,
+        from: &Rig,
+        rest_moving: bool,
+        lambda: &mut f64,
+    ) -> Option<Rig> {
+        let linear = Linearised::new(
+            self.kind,
+            data,
+            (&from.rest, &from.sparse, &from.transforms),
+            (&from.moments.m, &from.moments.products),
+            self.h,
             rest_moving,
         );
         for _ in 0..LM_TRIES {
             let (mut rest, sparse, transforms) = linear.propose(*lambda, LM_CONJUGATE_GRADIENTS);
-            on_span(&mut rest);
+            self.on_span(&mut rest);
             // A step too long for the linearisation may overflow (a similarity's scale is an
             // exponential): it is refused like any that does not lower the energy.
             let finite = transforms.iter().flatten().all(|x| x.is_finite())
                 && rest.iter().flatten().all(|x| x.is_finite());
-            let moments = moments_of(data, &transforms);
-            let after = energy_from(&moments, &rest, &sparse, &norms, h);
-            if finite && after.is_finite() && after < e {
+            let moments = self.moments_of(data, &transforms);
+            let e = self.energy(&moments, &rest, &sparse);
+            if finite && e.is_finite() && e < from.e {
                 *lambda = (*lambda * LM_FALL).max(LM_FLOOR);
-                return Some((rest, sparse, transforms, after, moments));
+                return Some(Rig {
+                    rest,
+                    sparse,
+                    transforms,
+                    e,
+                    moments,
+                });
             }
             *lambda *= LM_RISE;
         }
         None
-    };
-    let newton = h <= NEWTON_HANDLES;
-    let mut lambda = LM_START;
-    let pack = |rest: &[[f64; 3]], transforms: &[[f64; 12]]| {
-        let v: Vec<f64> = transforms
-            .iter()
-            .flatten()
-            .chain(rest.iter().flatten())
-            .copied()
-            .collect();
-        DMatrix::from_vec(v.len(), 1, v)
-    };
-    let unpack = |x: &DMatrix<f64>| {
-        let s = x.as_slice();
-        let t = p * h * 12;
-        let transforms: Vec<[f64; 12]> = s[..t]
-            .chunks_exact(12)
-            .map(|c| std::array::from_fn(|e| c[e]))
-            .collect();
-        let rest: Vec<[f64; 3]> = s[t..].chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-        (rest, transforms)
-    };
-    let mut anderson = Anderson::new(ANDERSON_DEPTH);
-    let mut iterations = 0;
-    // The best state before the latest re-seeding (the alternation itself never rises).
-    let mut best: Option<State> = None;
-    let (mut reseeds, mut since, mut reseeding) = (0, 0, true);
-    // The handle the latest re-seeding moved, and those whose re-seedings did not pay since
-    // the last that did.
-    let (mut moved, mut failed): (Option<usize>, Vec<usize>) = (None, Vec::new());
-    let mut rest_moving = false;
-    let mut accelerated = 0;
-    while iterations < params.iterations {
-        iterations += 1;
-        since += 1;
+    }
+
+    /// An iteration for at most [`NEWTON_HANDLES`] handles: the weights first (the handles
+    /// and their moments stay), then rest positions, weights and handles together.
+    fn newton_iteration(&self, data: Frames, rig: &mut Rig, run: &mut Run) {
+        rig.sparse = self.weight_step(&rig.rest, &rig.sparse, &rig.moments);
+        rig.e = self.energy(&rig.moments, &rig.rest, &rig.sparse);
+        if let Some(next) = self.levenberg_marquardt(data, rig, run.rest_moving, &mut run.lambda) {
+            *rig = next;
+            run.accelerated += 1;
+        }
+    }
+
+    /// An iteration past [`NEWTON_HANDLES`] handles: an alternation, Anderson-accelerated when
+    /// `acceleration`, kept when it does not raise the energy.
+    fn accelerated_iteration(
+        &self,
+        data: Frames,
+        rig: &mut Rig,
+        run: &mut Run,
+        acceleration: bool,
+    ) {
+        let p = self.animation.frames();
+        let before = rig.e;
+        let mut next = self.step(data, rig.borrowed(), &rig.moments, run.rest_moving);
+        if acceleration
+            && let Some(x) = run.anderson.propose(
+                &pack(&rig.rest, &rig.transforms),
+                &pack(&next.rest, &next.transforms),
+            )
+        {
+            let (rx, tx) = unpack(&x, p, self.h);
+            let from = Borrowed {
+                rest: &rx,
+                sparse: &next.sparse,
+                transforms: &tx,
+            };
+            let mixed = self.step(data, from, &self.moments_of(data, &tx), run.rest_moving);
+            if mixed.e < next.e {
+                next = mixed;
+                run.accelerated += 1;
+            } else {
+                run.anderson.reset();
+            }
+        }
+        if next.e <= before {
+            *rig = next;
+        }
+    }
+
+    /// The end of the re-seedings' round: a re-seeding that did not pay is undone (the
+    /// alternation goes on from the best rig) and the next moves another handle; the least
+    /// used handle of the best rig so far moves to where that rig explains the mesh worst (at
+    /// most h times), until RESEED_FAILURES in a row did not pay.
+    fn reseed_round(&self, data: Frames, rig: &mut Rig, run: &mut Run) {
+        match &run.best {
+            Some(b) if b.3 <= rig.e => {
+                (rig.rest, rig.sparse, rig.transforms) = (b.0.clone(), b.1.clone(), b.2.clone());
+                rig.moments = self.moments_of(data, &rig.transforms);
+                rig.e = b.3;
+                run.failed.extend(run.moved);
+            }
+            _ => {
+                let (rest, sparse, transforms) =
+                    (rig.rest.clone(), rig.sparse.clone(), rig.transforms.clone());
+                run.best = Some((rest, sparse, transforms, rig.e));
+                run.failed.clear();
+            }
+        }
+        run.anderson.reset();
+        run.lambda = LM_START;
+        if run.reseeds >= self.h || run.failed.len() >= RESEED_FAILURES {
+            run.reseeding = false;
+            return;
+        }
+        run.moved = reseed(
+            (&rig.rest, &rig.sparse),
+            (&rig.moments, &self.norms),
+            &self.rings,
+            self.animation,
+            (self.h, &run.failed),
+            &mut rig.transforms,
+        );
+        rig.moments = self.moments_of(data, &rig.transforms);
+        rig.e = self.energy(&rig.moments, &rig.rest, &rig.sparse);
+        run.reseeds += 1;
+        run.since = 0;
+    }
+}
+
+/// A rig during the alternation: rest positions, weights, handles, its energy and its
+/// handles' moments.
+struct Rig {
+    rest: Vec<[f64; 3]>,
+    sparse: Sparse,
+    transforms: Vec<[f64; 12]>,
+    e: f64,
+    moments: Moments,
+}
+
+/// A rig's rest positions, weights and handles, borrowed.
+#[derive(Clone, Copy)]
+struct Borrowed<'a> {
+    rest: &'a [[f64; 3]],
+    sparse: &'a Sparse,
+    transforms: &'a [[f64; 12]],
+}
+
+impl Rig {
+    fn borrowed(&self) -> Borrowed<'_> {
+        Borrowed {
+            rest: &self.rest,
+            sparse: &self.sparse,
+            transforms: &self.transforms,
+        }
+    }
+}
+
+/// The alternation's schedule: iterations, re-seedings, the rest pose joining, acceleration.
+struct Run {
+    iterations: usize,
+    accelerated: usize,
+    anderson: Anderson,
+    lambda: f64,
+    /// The best state before the latest re-seeding (the alternation itself never rises).
+    best: Option<State>,
+    reseeds: usize,
+    /// Iterations since the latest re-seeding (or the rest pose joining).
+    since: usize,
+    reseeding: bool,
+    /// The handle the latest re-seeding moved, and those whose re-seedings did not pay since
+    /// the last that did.
+    moved: Option<usize>,
+    failed: Vec<usize>,
+    rest_moving: bool,
+}
+
+impl Run {
+    fn new() -> Run {
+        Run {
+            iterations: 0,
+            accelerated: 0,
+            anderson: Anderson::new(ANDERSON_DEPTH),
+            lambda: LM_START,
+            best: None,
+            reseeds: 0,
+            since: 0,
+            reseeding: true,
+            moved: None,
+            failed: Vec::new(),
+            rest_moving: false,
+        }
+    }
+
+    /// Whether the rest pose joins now: once weights and handles have settled on the input's
+    /// and the re-seedings are over (or a third of the iterations are spent). A rig that
+    /// reproduces the clip exactly from its own rest pose is found that way, and moving the
+    /// rest from there only lowers the error. Moved before, the rest pose bends around a
+    /// misplaced handle, and a re-seeding pays less (fox-skinned, rigid K = 4, h = 24, 300
+    /// iterations: E_RMS 0.065 with the rest moving from the first settling, 0.0001 after 223
+    /// with it joining later).
+    fn rest_joins(&self, settled: bool, params: &SparseParams) -> bool {
+        settled
+            && params.rest_update
+            && !self.rest_moving
+            && (!self.reseeding || REST_AFTER * self.iterations >= params.iterations)
+    }
+}
+
+/// Rest positions and handles as one column (Anderson acceleration's unknowns).
+fn pack(rest: &[[f64; 3]], transforms: &[[f64; 12]]) -> DMatrix<f64> {
+    let v: Vec<f64> = transforms
+        .iter()
+        .flatten()
+        .chain(rest.iter().flatten())
+        .copied()
+        .collect();
+    DMatrix::from_vec(v.len(), 1, v)
+}
+
+/// [`pack`]'s column back as rest positions and the P h handles.
+fn unpack(x: &DMatrix<f64>, p: usize, h: usize) -> (Vec<[f64; 3]>, Vec<[f64; 12]>) {
+    let s = x.as_slice();
+    let t = p * h * 12;
+    let transforms: Vec<[f64; 12]> = s[..t]
+        .chunks_exact(12)
+        .map(|c| std::array::from_fn(|e| c[e]))
+        .collect();
+    let rest: Vec<[f64; 3]> = s[t..].chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    (rest, transforms)
+}
+
+/// Fits a sparse rig (see the module documentation); `progress(iteration, energy)` after
+/// the clustering (iteration 0) and every alternation.
+pub(crate) fn fit(
+    animation: &Animation,
+    rest: &[[f32; 3]],
+    params: &SparseParams,
+    progress: &mut dyn FnMut(usize, f64),
+) -> SparseRig {
+    let rest: Vec<[f64; 3]> = rest.iter().map(|r| r.map(f64::from)).collect();
+    let alt = Alternation::new(animation, &rest, params);
+    let (mut rig, mut reduced) = start(&alt, rest);
+    progress(0, rig.e);
+    let mut run = Run::new();
+    while run.iterations < params.iterations {
+        run.iterations += 1;
+        run.since += 1;
         if let Some((_, made_at)) = &reduced
-            && e < REBUILD_FALL * made_at
+            && rig.e < REBUILD_FALL * made_at
         {
             // The error fell well below the one the basis was made for: the basis is made
             // again for it (all of the frames once that is nearly every direction).
-            reduced = reduced_frames(&frames, REDUCED_ALLOWANCE * e).map(|r| (r, e));
-            moments = moments_of(data_of(&reduced, &frames), &transforms);
-            e = energy_from(&moments, &rest, &sparse, &norms, h);
-            anderson.reset();
+            reduced = reduced_frames(&alt.frames, REDUCED_ALLOWANCE * rig.e).map(|r| (r, rig.e));
+            rig.moments = alt.moments_of(alt.data(&reduced), &rig.transforms);
+            rig.e = alt.energy(&rig.moments, &rig.rest, &rig.sparse);
+            run.anderson.reset();
         }
-        let data = data_of(&reduced, &frames);
-        let before = e;
-        if newton {
-            // The weights first (the handles and their moments stay), then rest positions,
-            // weights and handles together.
-            sparse = weight_step(&rest, &sparse, &moments);
-            e = energy_from(&moments, &rest, &sparse, &norms, h);
-            if let Some(next) = levenberg_marquardt(
-                data,
-                (&rest, &sparse, &transforms),
-                (&moments, e),
-                rest_moving,
-                &mut lambda,
-            ) {
-                (rest, sparse, transforms, e, moments) = next;
-                accelerated += 1;
-            }
+        let data = alt.data(&reduced);
+        let before = rig.e;
+        if alt.h <= NEWTON_HANDLES {
+            alt.newton_iteration(data, &mut rig, &mut run);
         } else {
-            let mut next = step(data, &rest, &sparse, &transforms, &moments, rest_moving);
-            if params.acceleration
-                && let Some(x) =
-                    anderson.propose(&pack(&rest, &transforms), &pack(&next.0, &next.2))
-            {
-                let (rx, tx) = unpack(&x);
-                let mixed = step(data, &rx, &next.1, &tx, &moments_of(data, &tx), rest_moving);
-                if mixed.3 < next.3 {
-                    next = mixed;
-                    accelerated += 1;
-                } else {
-                    anderson.reset();
-                }
-            }
-            if next.3 <= before {
-                (rest, sparse, transforms, e, moments) = next;
-            }
+            alt.accelerated_iteration(data, &mut rig, &mut run, params.acceleration);
         }
-        let settled = e >= before || before - e <= SETTLED * before || since >= RESEED_AFTER;
-        progress(iterations, e);
+        let e = rig.e;
+        let settled = e >= before || before - e <= SETTLED * before || run.since >= RESEED_AFTER;
+        progress(run.iterations, e);
         if e <= params.exact {
             break;
         }
-        if settled
-            && params.rest_update
-            && !rest_moving
-            && (!reseeding || REST_AFTER * iterations >= params.iterations)
-        {
-            // The rest pose joins once weights and handles have settled on the input's and
-            // the re-seedings are over (or a third of the iterations are spent): a rig that
-            // reproduces the clip exactly from its own rest pose is found that way, and
-            // moving the rest from there only lowers the error. Moved before, the rest pose
-            // bends around a misplaced handle, and a re-seeding pays less (fox-skinned,
-            // rigid K = 4, h = 24, 300 iterations: E_RMS 0.065 with the rest moving from
-            // the first settling, 0.0001 after 223 with it joining later).
-            rest_moving = true;
-            anderson.reset();
-            since = 0;
+        if run.rest_joins(settled, params) {
+            run.rest_moving = true;
+            run.anderson.reset();
+            run.since = 0;
             continue;
         }
-        if settled && reseeding && h > 1 {
-            // Escape the local minimum: the least used handle of the best rig so far moves
-            // to where that rig explains the mesh worst (at most h times). A re-seeding that
-            // did not pay is undone (the alternation goes on from the best rig) and the next
-            // moves another handle; RESEED_FAILURES of them in a row end the re-seedings.
-            match &best {
-                Some(b) if b.3 <= e => {
-                    (rest, sparse, transforms) = (b.0.clone(), b.1.clone(), b.2.clone());
-                    moments = moments_of(data, &transforms);
-                    e = b.3;
-                    failed.extend(moved);
-                }
-                _ => {
-                    best = Some((rest.clone(), sparse.clone(), transforms.clone(), e));
-                    failed.clear();
-                }
-            }
-            anderson.reset();
-            lambda = LM_START;
-            if reseeds >= h || failed.len() >= RESEED_FAILURES {
-                reseeding = false;
-                continue;
-            }
-            moved = reseed(
-                (&rest, &sparse),
-                (&moments, &norms),
-                &rings,
-                animation,
-                (h, &failed),
-                &mut transforms,
-            );
-            moments = moments_of(data, &transforms);
-            e = energy_from(&moments, &rest, &sparse, &norms, h);
-            reseeds += 1;
-            since = 0;
+        if settled && run.reseeding && alt.h > 1 {
+            // Escape the local minimum (see Alternation::reseed_round).
+            alt.reseed_round(data, &mut rig, &mut run);
             continue;
         }
         if next_stops(before, e, params.tolerance) {
             break;
         }
     }
-    if let Some(b) = best
+    finish(&alt, rig, &reduced, run)
+}
+
+/// The alternation's start: the clustering's one-hot rig, its handles fitted to the frames,
+/// and the frames' temporal basis when one pays.
+fn start(alt: &Alternation, rest: Vec<[f64; 3]>) -> (Rig, Option<(Reduced, f64)>) {
+    let (transforms, label) = cluster(
+        &rest,
+        &alt.rings,
+        alt.animation,
+        (&alt.frames, &alt.norms),
+        alt.h,
+        alt.kind,
+    );
+    let sparse: Sparse = label.iter().map(|&j| vec![(j, 1.0)]).collect();
+    let transforms = alt.exact_handles(&rest, &sparse, &transforms);
+    let moments = alt.moments_of(Frames::Held(&alt.frames), &transforms);
+    let e = alt.energy(&moments, &rest, &sparse);
+    let mut rig = Rig {
+        rest,
+        sparse,
+        transforms,
+        e,
+        moments,
+    };
+    // The alternation runs on the frames in a temporal basis that leaves out at most
+    // REDUCED_ALLOWANCE of the error when it is made, made again as the error falls.
+    let reduced = reduced_frames(&alt.frames, REDUCED_ALLOWANCE * e).map(|r| (r, e));
+    if reduced.is_some() {
+        rig.moments = alt.moments_of(alt.data(&reduced), &rig.transforms);
+        rig.e = alt.energy(&rig.moments, &rig.rest, &rig.sparse);
+    }
+    (rig, reduced)
+}
+
+/// The fitted rig: the best state, with handles for the frames themselves when the
+/// alternation read them in a basis (a handle step on them only lowers the error: every block
+/// of it is solved exactly), and the energy without the basis.
+fn finish(alt: &Alternation, rig: Rig, reduced: &Option<(Reduced, f64)>, run: Run) -> SparseRig {
+    let (mut rest, mut sparse, mut transforms, mut e) =
+        (rig.rest, rig.sparse, rig.transforms, rig.e);
+    if let Some(b) = run.best
         && b.3 < e
     {
         (rest, sparse, transforms, e) = b;
     }
     if reduced.is_some() {
-        // The handles for the frames themselves: a handle step on them only lowers the error
-        // (every block of it is solved exactly), and the energy without the basis.
-        transforms = exact_handles(&rest, &sparse, &transforms);
-        e = energy_from(
-            &moments_of(Frames::Held(&frames), &transforms),
-            &rest,
-            &sparse,
-            &norms,
-            h,
-        );
+        transforms = alt.exact_handles(&rest, &sparse, &transforms);
+        let moments = alt.moments_of(Frames::Held(&alt.frames), &transforms);
+        e = alt.energy(&moments, &rest, &sparse);
     }
     SparseRig {
         rest,
         sparse,
         transforms,
-        iterations,
-        accelerated,
+        iterations: run.iterations,
+        accelerated: run.accelerated,
         energy: e,
     }
 }
