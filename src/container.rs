@@ -223,65 +223,11 @@ fn write<W: Write>(
     asset: &Asset,
     options: &EncodeOptions,
 ) -> Result<u64, EncodeError> {
-    let (n, p, h) = match rig {
-        RigData::Lossless(r) => (r.vertices(), r.frames(), r.handles()),
-        RigData::Quantised(q) => (q.vertices(), q.frames(), q.handles()),
-    };
+    let (n, p, _) = rig_size(rig);
     triangles::check(triangles, n)?;
     asset.fits(p, triangles.len())?;
-    let starts = asset.track_starts();
-    let spans = match layer {
-        Some(l) => {
-            if l.vertices() != n || l.frames() != p {
-                return Err(EncodeError::Layer(format!(
-                    "{} frames of {} vertices on a rig of {p} frames of {n}",
-                    l.frames(),
-                    l.vertices()
-                )));
-            }
-            if let Some(s) = starts
-                .iter()
-                .find(|&&s| !l.spans().iter().any(|g| g.0 == s))
-            {
-                return Err(EncodeError::Layer(format!(
-                    "no group of the layer starts at frame {s}, where a track starts"
-                )));
-            }
-            l.spans().to_vec()
-        }
-        None => group_spans(p, options.frames_per_group, &starts),
-    };
-    let g = spans
-        .iter()
-        .map(|s| s.1)
-        .max()
-        .unwrap_or(1)
-        .clamp(1, header::MAX_GROUP as usize);
-    let codings = match rig {
-        RigData::Lossless(_) => Codings::F32,
-        RigData::Quantised(q) => Codings {
-            weights: WeightCoding::quantised(q.weights().bits()),
-            matrices: MatrixCoding::Quantised,
-            rest: match q.rest() {
-                RestData::Grid(_) => RestCoding::Grid,
-                RestData::Float(_) => RestCoding::F32,
-            },
-        },
-    };
-    let head = Header::new(
-        n,
-        p,
-        h,
-        g,
-        triangles.len(),
-        HeaderTiming {
-            start_frame: timing.start_frame,
-            sample_rate: timing.sample_rate,
-            fps: timing.fps,
-        },
-        codings,
-    )
-    .map_err(EncodeError::Limits)?;
+    let spans = spans_of(rig, layer, &asset.track_starts(), options)?;
+    let head = header_of(rig, &spans, timing, triangles.len())?;
     let mut z = Zstd(options.zstd_level);
     let mut w = Out {
         inner: writer,
@@ -306,60 +252,167 @@ fn write<W: Write>(
         }
         None => None,
     };
-    let payload = match rig {
-        RigData::Lossless(r) => rest::encode_f32(r.rest(), &mut z),
-        RigData::Quantised(q) => match q.rest() {
-            RestData::Grid(g) => g.encode(&mut z),
-            RestData::Float(f) => rest::encode_f32(f, &mut z),
-        },
-    }
-    .map_err(|e| w.io(e))?;
-    w.chunk(&REST, &payload)?;
-    let payload = match rig {
-        RigData::Lossless(r) => weights::encode_dense(r.weights(), &mut z),
-        RigData::Quantised(q) => q.weights().encode(&mut z),
-    }
-    .map_err(|e| w.io(e))?;
-    w.chunk(&WGHT, &payload)?;
-    let mut index = Vec::new();
-    for &(first, count) in &spans {
-        let mut payload = chunk::group_prefix(first, count).to_vec();
-        let body = match rig {
-            RigData::Lossless(r) => {
-                matrices::encode_f32_group(&r.transforms()[first * h..(first + count) * h], &mut z)
-            }
-            RigData::Quantised(q) => matrices::encode_quantised_group(
-                q.matrices().steps(),
-                &q.matrices().q()[first * h..(first + count) * h],
-                h,
-                options.prediction,
-                &mut z,
-            ),
-        }
-        .map_err(|e| w.io(e))?;
-        payload.extend(body);
+    write_rest_and_weights(&mut w, rig, &mut z)?;
+    let mut index = Vec::with_capacity(spans.len());
+    for &span in &spans {
         index.push(IndexEntry {
-            first_frame: first as u32,
-            offset: w.chunk(&GRUP, &payload)?,
+            first_frame: span.0 as u32,
+            offset: write_group(&mut w, rig, span, options, &mut z)?,
         });
         if let Some((l, traversal, decoded)) = &layer {
-            let mut skin = |k: usize, out: &mut [[f32; 3]]| -> Result<(), CodingError> {
-                decoded.frame(first + k, out);
-                Ok(())
-            };
-            let payload = positions::encode_group(
-                first,
-                l.grid(),
-                &l.anchors()[first..first + count],
-                &l.points()[first * n..(first + count) * n],
-                traversal,
-                &mut skin,
-            )?;
-            w.chunk(&PGRP, &payload)?;
+            write_layer_group(&mut w, l, span, traversal, decoded)?;
         }
     }
     let index_offset = w.chunk(&INDX, &chunk::index_payload(&index))?;
     w.chunk(&FEND, &chunk::fend_payload(Some(index_offset)))?;
     w.inner.flush().map_err(|e| w.io(e))?;
     Ok(w.written)
+}
+
+/// N, P and h of a rig.
+fn rig_size(rig: RigData<'_>) -> (usize, usize, usize) {
+    match rig {
+        RigData::Lossless(r) => (r.vertices(), r.frames(), r.handles()),
+        RigData::Quantised(q) => (q.vertices(), q.frames(), q.handles()),
+    }
+}
+
+/// The frame groups: the layer's (which must fit the rig and start a group where each track
+/// starts), else groups of `options.frames_per_group` with a new one at each track.
+fn spans_of(
+    rig: RigData<'_>,
+    layer: Option<&PositionLayer>,
+    starts: &[usize],
+    options: &EncodeOptions,
+) -> Result<Vec<(usize, usize)>, EncodeError> {
+    let (n, p, _) = rig_size(rig);
+    let Some(l) = layer else {
+        return Ok(group_spans(p, options.frames_per_group, starts));
+    };
+    if l.vertices() != n || l.frames() != p {
+        return Err(EncodeError::Layer(format!(
+            "{} frames of {} vertices on a rig of {p} frames of {n}",
+            l.frames(),
+            l.vertices()
+        )));
+    }
+    if let Some(s) = starts
+        .iter()
+        .find(|&&s| !l.spans().iter().any(|g| g.0 == s))
+    {
+        return Err(EncodeError::Layer(format!(
+            "no group of the layer starts at frame {s}, where a track starts"
+        )));
+    }
+    Ok(l.spans().to_vec())
+}
+
+/// The `HEAD` of a rig written in `spans` with `triangles` triangles.
+fn header_of(
+    rig: RigData<'_>,
+    spans: &[(usize, usize)],
+    timing: &Timing,
+    triangles: usize,
+) -> Result<Header, EncodeError> {
+    let (n, p, h) = rig_size(rig);
+    let g = spans
+        .iter()
+        .map(|s| s.1)
+        .max()
+        .unwrap_or(1)
+        .clamp(1, header::MAX_GROUP as usize);
+    let codings = match rig {
+        RigData::Lossless(_) => Codings::F32,
+        RigData::Quantised(q) => Codings {
+            weights: WeightCoding::quantised(q.weights().bits()),
+            matrices: MatrixCoding::Quantised,
+            rest: match q.rest() {
+                RestData::Grid(_) => RestCoding::Grid,
+                RestData::Float(_) => RestCoding::F32,
+            },
+        },
+    };
+    let timing = HeaderTiming {
+        start_frame: timing.start_frame,
+        sample_rate: timing.sample_rate,
+        fps: timing.fps,
+    };
+    Header::new(n, p, h, g, triangles, timing, codings).map_err(EncodeError::Limits)
+}
+
+/// The `REST` and `WGHT` chunks.
+fn write_rest_and_weights<W: Write>(
+    w: &mut Out<W>,
+    rig: RigData<'_>,
+    z: &mut Zstd,
+) -> Result<(), EncodeError> {
+    let payload = match rig {
+        RigData::Lossless(r) => rest::encode_f32(r.rest(), z),
+        RigData::Quantised(q) => match q.rest() {
+            RestData::Grid(g) => g.encode(z),
+            RestData::Float(f) => rest::encode_f32(f, z),
+        },
+    }
+    .map_err(|e| w.io(e))?;
+    w.chunk(&REST, &payload)?;
+    let payload = match rig {
+        RigData::Lossless(r) => weights::encode_dense(r.weights(), z),
+        RigData::Quantised(q) => q.weights().encode(z),
+    }
+    .map_err(|e| w.io(e))?;
+    w.chunk(&WGHT, &payload)?;
+    Ok(())
+}
+
+/// The `GRUP` chunk of frames `first .. first + count`; returns its offset.
+fn write_group<W: Write>(
+    w: &mut Out<W>,
+    rig: RigData<'_>,
+    (first, count): (usize, usize),
+    options: &EncodeOptions,
+    z: &mut Zstd,
+) -> Result<u64, EncodeError> {
+    let (_, _, h) = rig_size(rig);
+    let mut payload = chunk::group_prefix(first, count).to_vec();
+    let body = match rig {
+        RigData::Lossless(r) => {
+            matrices::encode_f32_group(&r.transforms()[first * h..(first + count) * h], z)
+        }
+        RigData::Quantised(q) => matrices::encode_quantised_group(
+            q.matrices().steps(),
+            &q.matrices().q()[first * h..(first + count) * h],
+            h,
+            options.prediction,
+            z,
+        ),
+    }
+    .map_err(|e| w.io(e))?;
+    payload.extend(body);
+    w.chunk(&GRUP, &payload)
+}
+
+/// The `PGRP` chunk of the layer's frames `first .. first + count`, predicted from the
+/// decoded rig.
+fn write_layer_group<W: Write>(
+    w: &mut Out<W>,
+    layer: &PositionLayer,
+    (first, count): (usize, usize),
+    traversal: &Traversal,
+    decoded: &DecodedRig,
+) -> Result<(), EncodeError> {
+    let n = layer.vertices();
+    let mut skin = |k: usize, out: &mut [[f32; 3]]| -> Result<(), CodingError> {
+        decoded.frame(first + k, out);
+        Ok(())
+    };
+    let payload = positions::encode_group(
+        first,
+        layer.grid(),
+        &layer.anchors()[first..first + count],
+        &layer.points()[first * n..(first + count) * n],
+        traversal,
+        &mut skin,
+    )?;
+    w.chunk(&PGRP, &payload)?;
+    Ok(())
 }
