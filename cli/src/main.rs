@@ -776,12 +776,15 @@ fn print_asset(a: &serde_json::Value) {
 }
 
 /// `info` for a .fsk file: header, chunk table, sizes, rates.
-fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
+/// A `.fsk` file's chunks as read from its start: (type, offset, payload length) each.
+type ChunkTable = Vec<(String, u64, u64)>;
+
+/// Reads `path`'s signature, `HEAD` and chunk table (up to `FEND`, or up to the first broken
+/// chunk past `HEAD`: what was read is still shown, and the whole-file check reports it).
+fn read_chunk_table(path: &Path) -> Result<((u16, u16), flatskin::player::Header, ChunkTable)> {
     use flatskin::player::{chunk, header};
     let name = || format!("{}: not a readable .fsk file", path.display());
-    let file = open_input(path)?;
-    let bytes = file.metadata().map(|m| m.len()).unwrap_or(0);
-    let mut reader = std::io::BufReader::new(file);
+    let mut reader = std::io::BufReader::new(open_input(path)?);
     let mut offset = 0;
     let mut start = [0u8; 12];
     chunk::read_exact_at(&mut reader, &mut start, &mut offset, &|| {
@@ -794,7 +797,6 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
     loop {
         let c = match chunk::read_chunk(&mut reader, &mut offset, header::MAX_CHUNK) {
             Ok(c) => c,
-            // Past HEAD, what was read is still shown, and the whole-file check reports this.
             Err(_) if head.is_some() => break,
             Err(e) => return Err(e).with_context(name),
         };
@@ -805,12 +807,17 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
             head =
                 Some(header::Header::parse(c.payload(), version, c.offset()).with_context(name)?);
         }
-        table.push((c.name(), c.offset(), c.payload().len() as u64));
+        table.push((c.name().to_string(), c.offset(), c.payload().len() as u64));
         if c.kind() == chunk::FEND {
             break;
         }
     }
-    let header = head.expect("HEAD read first");
+    Ok((version, head.expect("HEAD read first"), table))
+}
+
+fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
+    let bytes = open_input(path)?.metadata().map(|m| m.len()).unwrap_or(0);
+    let (version, header, table) = read_chunk_table(path)?;
     let (n, p, h) = (header.vertices(), header.frames(), header.handles());
     let (c, t) = (header.codings(), header.timing());
     let layer = table.iter().any(|(t, _, _)| t == "PGRD");
@@ -875,10 +882,18 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
         metrics::bpfv_his(h, n, p)
     );
     print_asset(&described);
+    print_chunk_table(&table);
+    if checked.is_ok() {
+        println!("check               valid: every chunk, frame, the index and FEND");
+    }
+    verdict()
+}
+
+/// Prints the chunk table: the group chunks' first three of each type, then their total.
+fn print_chunk_table(table: &ChunkTable) {
     println!("chunks:");
-    // Group chunks: the first three of each type, then a total.
     let mut groups: Vec<(&str, usize, u64)> = Vec::new();
-    for (t, o, l) in &table {
+    for (t, o, l) in table {
         if t == "GRUP" || t == "PGRP" {
             let g = match groups.iter_mut().find(|g| g.0 == t) {
                 Some(g) => g,
@@ -900,10 +915,6 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
             println!("  ... {count} {t} chunks in all, {total} bytes");
         }
     }
-    if checked.is_ok() {
-        println!("check               valid: every chunk, frame, the index and FEND");
-    }
-    verdict()
 }
 
 /// Reads a whole `.fsk` file as a decoder does (every group's matrices, and positions with a
