@@ -259,26 +259,7 @@ impl<'a> Linearised<'a> {
         let n = rest.len();
         let p = transforms.len() / h;
         let d = parameters(kind);
-        // Q_jl and the handles' w^2-weighted rest centres.
-        let mut q = vec![[0f64; 16]; h * h];
-        for (i, r) in rest.iter().enumerate() {
-            let rh = [r[0], r[1], r[2], 1.0];
-            for &(j, wj) in &sparse[i] {
-                let j = j as usize;
-                for &(l, wl) in &sparse[i] {
-                    let l = l as usize;
-                    if j > l {
-                        continue;
-                    }
-                    let out = &mut q[j * h + l];
-                    for x in 0..4 {
-                        for y in 0..4 {
-                            out[4 * x + y] += wj * wl * rh[x] * rh[y];
-                        }
-                    }
-                }
-            }
-        }
+        let q = rest_pair_moments(rest, sparse, h);
         let (_, centre) = centres(rest, sparse, h);
         let neighbours: Vec<Vec<usize>> = (0..h)
             .map(|j| {
@@ -287,73 +268,10 @@ impl<'a> Linearised<'a> {
                     .collect()
             })
             .collect();
-        let centred: Vec<M34> = transforms
-            .iter()
-            .enumerate()
-            .map(|(e, t)| {
-                let mut c = *t;
-                if kind != Transform::Affine {
-                    let r = centre[e % h];
-                    let at = apply(t, &r);
-                    for a in 0..3 {
-                        c[4 * a + 3] -= at[a];
-                    }
-                }
-                c
-            })
-            .collect();
+        let centred = centred_handles(kind, transforms, &centre, h);
         let vertices: Vec<VertexBlock> = (0..n)
             .into_par_iter()
-            .map(|i| {
-                let r = rest[i];
-                let rh = [r[0], r[1], r[2], 1.0];
-                let support: Vec<usize> = sparse[i].iter().map(|e| e.0 as usize).collect();
-                let weights: Vec<f64> = sparse[i].iter().map(|e| e.1).collect();
-                let s = support.len();
-                let mut full = DMatrix::<f64>::zeros(3 + s, 3 + s);
-                let mut g = vec![0f64; 3 + s];
-                for x in 0..s {
-                    for y in 0..s {
-                        let mm = pair_moment(m, h, support[x], support[y]);
-                        let (wx, wy) = (weights[x], weights[y]);
-                        for a in 0..3 {
-                            for b in 0..3 {
-                                full[(a, b)] += wx * wy * mm[4 * a + b];
-                            }
-                        }
-                        // H_ra for a = y: sum_x w_x M_x,a[0..3, ..] rh.
-                        let u = upper(&mm, &rh);
-                        for a in 0..3 {
-                            full[(a, 3 + y)] += wx * u[a];
-                            g[a] += wx * wy * u[a];
-                        }
-                        let f = moment_form(&mm, &r);
-                        full[(3 + x, 3 + y)] = f;
-                        g[3 + x] += wy * f;
-                    }
-                }
-                for x in 0..s {
-                    let j = support[x];
-                    let mut b = products[(i, 4 * j + 3)];
-                    for a in 0..3 {
-                        full[(3 + x, a)] = full[(a, 3 + x)];
-                        g[a] -= weights[x] * products[(i, 4 * j + a)];
-                        b += rh[a] * products[(i, 4 * j + a)];
-                    }
-                    g[3 + x] -= b;
-                }
-                let mut block = VertexBlock {
-                    support,
-                    weights,
-                    rh,
-                    moves: moves_rest,
-                    hessian: DMatrix::zeros(0, 0),
-                    gradient: DVector::zeros(0),
-                };
-                block.hessian = block.reduce_matrix(&full);
-                block.gradient = block.reduce(&g);
-                block
-            })
+            .map(|i| VertexBlock::at(i, (rest, sparse), (m, products), h, moves_rest))
             .collect();
         // Y = F D (3P x 4h) for the handles' gradient, and their diagonal blocks.
         let yt = block_sum(
@@ -364,26 +282,7 @@ impl<'a> Linearised<'a> {
         let y = data.expand_design(yt).transpose();
         let diagonal: Vec<Vec<f64>> = (0..p * h)
             .into_par_iter()
-            .map(|e| {
-                let j = e % h;
-                let qq = &q[j * h + j];
-                let basis: Vec<M34> = (0..d)
-                    .map(|k| {
-                        let mut x = vec![0f64; d];
-                        x[k] = 1.0;
-                        change(kind, &centred[e], &x)
-                    })
-                    .collect();
-                let mut out = vec![0f64; d * d];
-                for k in 0..d {
-                    let mut lq = [0f64; 12];
-                    add_product(&mut lq, &basis[k], qq);
-                    for k2 in 0..d {
-                        out[k * d + k2] = (0..12).map(|x| lq[x] * basis[k2][x]).sum();
-                    }
-                }
-                out
-            })
+            .map(|e| handle_diagonal(kind, &centred[e], &q[(e % h) * h + e % h], d))
             .collect();
         let mut linear = Linearised {
             kind,
@@ -398,15 +297,22 @@ impl<'a> Linearised<'a> {
             gradient: Vec::new(),
             diagonal,
         };
-        // dE/dT_jp = sum_l T_lp Q_lj - Y_p[.., 4j..4j + 4], then G^T.
+        linear.gradient = linear.handle_gradient(&y);
+        linear
+    }
+
+    /// The handles' gradient `dE/dT_jp = sum_l T_lp Q_lj - Y_p[.., 4j..4j + 4]`, then `G^T`
+    /// (`Y = F D`, 3P x 4h).
+    fn handle_gradient(&self, y: &DMatrix<f64>) -> Vec<f64> {
+        let (h, p, d) = (self.h, self.p, parameters(self.kind));
         let mut gradient = vec![0f64; p * h * d];
-        linear.add_adjoints(&mut gradient, |f, j| {
+        self.add_adjoints(&mut gradient, |f, j| {
             let mut gamma = [0f64; 12];
-            for &l in &linear.neighbours[j] {
+            for &l in &self.neighbours[j] {
                 add_product(
                     &mut gamma,
-                    &transforms[f * h + l],
-                    &linear.q[j.min(l) * h + j.max(l)],
+                    &self.transforms[f * h + l],
+                    &self.q[j.min(l) * h + j.max(l)],
                 );
             }
             for a in 0..3 {
@@ -416,10 +322,142 @@ impl<'a> Linearised<'a> {
             }
             gamma
         });
-        linear.gradient = gradient;
-        linear
+        gradient
     }
+}
 
+/// `Q_jl = sum_i w_ij w_il [r_i; 1] [r_i; 1]^T` for `j <= l` (h x h blocks of 4 x 4).
+fn rest_pair_moments(rest: &[[f64; 3]], sparse: &Sparse, h: usize) -> Vec<M4> {
+    let mut q = vec![[0f64; 16]; h * h];
+    for (i, r) in rest.iter().enumerate() {
+        let rh = [r[0], r[1], r[2], 1.0];
+        for &(j, wj) in &sparse[i] {
+            let j = j as usize;
+            for &(l, wl) in &sparse[i] {
+                let l = l as usize;
+                if j > l {
+                    continue;
+                }
+                let out = &mut q[j * h + l];
+                for x in 0..4 {
+                    for y in 0..4 {
+                        out[4 * x + y] += wj * wl * rh[x] * rh[y];
+                    }
+                }
+            }
+        }
+    }
+    q
+}
+
+/// `T'_jp`: the handles with their translation taken at their rest centre (the handle matrices
+/// themselves for affine handles).
+fn centred_handles(
+    kind: Transform,
+    transforms: &[[f64; 12]],
+    centre: &[[f64; 3]],
+    h: usize,
+) -> Vec<M34> {
+    transforms
+        .iter()
+        .enumerate()
+        .map(|(e, t)| {
+            let mut c = *t;
+            if kind != Transform::Affine {
+                let r = centre[e % h];
+                let at = apply(t, &r);
+                for a in 0..3 {
+                    c[4 * a + 3] -= at[a];
+                }
+            }
+            c
+        })
+        .collect()
+}
+
+/// A handle's diagonal block of `J^T J` (d x d, row-major) in one frame: `<G(e_k) Q_jj,
+/// G(e_k2)>` for its centred matrix `centred` and `Q_jj` (`qq`).
+fn handle_diagonal(kind: Transform, centred: &M34, qq: &M4, d: usize) -> Vec<f64> {
+    let basis: Vec<M34> = (0..d)
+        .map(|k| {
+            let mut x = vec![0f64; d];
+            x[k] = 1.0;
+            change(kind, centred, &x)
+        })
+        .collect();
+    let mut out = vec![0f64; d * d];
+    for k in 0..d {
+        let mut lq = [0f64; 12];
+        add_product(&mut lq, &basis[k], qq);
+        for k2 in 0..d {
+            out[k * d + k2] = (0..12).map(|x| lq[x] * basis[k2][x]).sum();
+        }
+    }
+    out
+}
+
+impl VertexBlock {
+    /// Vertex `i`'s block of the linearisation: its Hessian and gradient in its rest position
+    /// (when it moves) and its weights, reduced to the weights' simplex.
+    fn at(
+        i: usize,
+        (rest, sparse): (&[[f64; 3]], &Sparse),
+        (m, products): (&[M4], &DMatrix<f64>),
+        h: usize,
+        moves_rest: bool,
+    ) -> VertexBlock {
+        let r = rest[i];
+        let rh = [r[0], r[1], r[2], 1.0];
+        let support: Vec<usize> = sparse[i].iter().map(|e| e.0 as usize).collect();
+        let weights: Vec<f64> = sparse[i].iter().map(|e| e.1).collect();
+        let s = support.len();
+        let mut full = DMatrix::<f64>::zeros(3 + s, 3 + s);
+        let mut g = vec![0f64; 3 + s];
+        for x in 0..s {
+            for y in 0..s {
+                let mm = pair_moment(m, h, support[x], support[y]);
+                let (wx, wy) = (weights[x], weights[y]);
+                for a in 0..3 {
+                    for b in 0..3 {
+                        full[(a, b)] += wx * wy * mm[4 * a + b];
+                    }
+                }
+                // H_ra for a = y: sum_x w_x M_x,a[0..3, ..] rh.
+                let u = upper(&mm, &rh);
+                for a in 0..3 {
+                    full[(a, 3 + y)] += wx * u[a];
+                    g[a] += wx * wy * u[a];
+                }
+                let f = moment_form(&mm, &r);
+                full[(3 + x, 3 + y)] = f;
+                g[3 + x] += wy * f;
+            }
+        }
+        for x in 0..s {
+            let j = support[x];
+            let mut b = products[(i, 4 * j + 3)];
+            for a in 0..3 {
+                full[(3 + x, a)] = full[(a, 3 + x)];
+                g[a] -= weights[x] * products[(i, 4 * j + a)];
+                b += rh[a] * products[(i, 4 * j + a)];
+            }
+            g[3 + x] -= b;
+        }
+        let mut block = VertexBlock {
+            support,
+            weights,
+            rh,
+            moves: moves_rest,
+            hessian: DMatrix::zeros(0, 0),
+            gradient: DVector::zeros(0),
+        };
+        block.hessian = block.reduce_matrix(&full);
+        block.gradient = block.reduce(&g);
+        block
+    }
+}
+
+impl<'a> Linearised<'a> {
     /// `L_jp = G(x_jp)` for every handle and frame.
     fn changes(&self, x: &[f64]) -> Vec<M34> {
         let d = parameters(self.kind);
@@ -622,44 +660,14 @@ impl<'a> Linearised<'a> {
     ) -> (Vec<[f64; 3]>, Sparse, Vec<[f64; 12]>) {
         let (h, p, d) = (self.h, self.p, parameters(self.kind));
         let cameras = p * h;
-        // The vertices' damped blocks, factorised.
-        let factors: Vec<Option<nalgebra::Cholesky<f64, nalgebra::Dyn>>> = self
-            .vertices
-            .par_iter()
-            .map(|v| {
-                let size = v.size();
-                if size == 0 {
-                    return None;
-                }
-                let mut a = v.hessian.clone();
-                let trace = a.trace() / size as f64;
-                for x in 0..size {
-                    a[(x, x)] += lambda * a[(x, x)] + 1e-9 * trace.max(f64::MIN_POSITIVE);
-                }
-                a.cholesky()
-            })
-            .collect();
+        let factors = self.vertex_factors(lambda);
         let solve = |i: usize, b: &DVector<f64>| -> DVector<f64> {
             match &factors[i] {
                 Some(c) => c.solve(b),
                 None => DVector::zeros(b.len()),
             }
         };
-        // The handles' damped diagonal blocks, inverted.
-        let preconditioner: Vec<DMatrix<f64>> = self
-            .diagonal
-            .par_iter()
-            .map(|b| {
-                let mut a = DMatrix::from_row_slice(d, d, b);
-                let trace = a.trace() / d as f64;
-                for x in 0..d {
-                    a[(x, x)] += lambda * a[(x, x)] + 1e-9 * trace.max(f64::MIN_POSITIVE);
-                }
-                a.cholesky()
-                    .map(|c| c.inverse())
-                    .unwrap_or_else(|| DMatrix::zeros(d, d))
-            })
-            .collect();
+        let preconditioner = self.handle_preconditioner(lambda);
         let damping: Vec<f64> = self
             .diagonal
             .iter()
@@ -690,36 +698,7 @@ impl<'a> Linearised<'a> {
             .collect();
         let mut b: Vec<f64> = self.gradient.iter().map(|g| -g).collect();
         self.to_handles(&gz, &mut b);
-        // Preconditioned conjugate gradients from zero.
-        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
-        let mut x = vec![0f64; cameras * d];
-        let mut r = b.clone();
-        let mut z = precondition(&r);
-        let mut dir = z.clone();
-        let mut rz = dot(&r, &z);
-        let start = dot(&r, &r).sqrt();
-        for _ in 0..iterations {
-            if dot(&r, &r).sqrt() <= CG_TOLERANCE * start || rz <= 0.0 {
-                break;
-            }
-            let sd = apply_s(&dir);
-            let curvature = dot(&dir, &sd);
-            if curvature <= 0.0 {
-                break;
-            }
-            let alpha = rz / curvature;
-            for e in 0..x.len() {
-                x[e] += alpha * dir[e];
-                r[e] -= alpha * sd[e];
-            }
-            z = precondition(&r);
-            let next = dot(&r, &z);
-            let beta = next / rz;
-            rz = next;
-            for e in 0..dir.len() {
-                dir[e] = z[e] + beta * dir[e];
-            }
-        }
+        let x = conjugate_gradients(&b, apply_s, precondition, iterations);
         // The vertices' step: -(H_zz + lambda D)^-1 (g_z + H_zc x).
         let l = self.changes(&x);
         let t = self.to_vertices(&l);
@@ -743,46 +722,129 @@ impl<'a> Linearised<'a> {
             .par_iter()
             .zip(&steps)
             .enumerate()
-            .map(|(i, (v, y))| {
-                let (dr, dw) = v.expand(y);
-                let r = self.rest[i];
-                // The largest share of the weights' change that keeps them non-negative.
-                let mut share = 1f64;
-                for (w, c) in v.weights.iter().zip(&dw) {
-                    if w + c < 0.0 {
-                        share = share.min(w / -c);
-                    }
-                }
-                let mut row: Vec<(u32, f64)> = v
-                    .support
-                    .iter()
-                    .zip(v.weights.iter().zip(&dw))
-                    .map(|(&j, (w, c))| (j as u32, (w + share * c).max(0.0)))
-                    .filter(|e| e.1 > 0.0)
-                    .collect();
-                let sum: f64 = row.iter().map(|e| e.1).sum();
-                if sum > 0.0 && sum.is_finite() {
-                    for e in &mut row {
-                        e.1 /= sum;
-                    }
-                } else {
-                    row = v
-                        .support
-                        .iter()
-                        .zip(&v.weights)
-                        .map(|(&j, &w)| (j as u32, w))
-                        .collect();
-                }
-                let moved = [r[0] + dr[0], r[1] + dr[1], r[2] + dr[2]];
-                let moved = if moved.iter().all(|x| x.is_finite()) {
-                    moved
-                } else {
-                    r
-                };
-                (moved, row)
-            })
+            .map(|(i, (v, y))| v.stepped(&self.rest[i], y))
             .unzip();
         (rest, sparse, transforms)
+    }
+
+    /// The vertices' damped blocks `H_zz + lambda D`, factorised (`None` for an empty one).
+    fn vertex_factors(&self, lambda: f64) -> Vec<Option<nalgebra::Cholesky<f64, nalgebra::Dyn>>> {
+        self.vertices
+            .par_iter()
+            .map(|v| {
+                let size = v.size();
+                if size == 0 {
+                    return None;
+                }
+                let mut a = v.hessian.clone();
+                let trace = a.trace() / size as f64;
+                for x in 0..size {
+                    a[(x, x)] += lambda * a[(x, x)] + 1e-9 * trace.max(f64::MIN_POSITIVE);
+                }
+                a.cholesky()
+            })
+            .collect()
+    }
+
+    /// The handles' damped diagonal blocks, inverted: the conjugate gradients' preconditioner.
+    fn handle_preconditioner(&self, lambda: f64) -> Vec<DMatrix<f64>> {
+        let d = parameters(self.kind);
+        self.diagonal
+            .par_iter()
+            .map(|b| {
+                let mut a = DMatrix::from_row_slice(d, d, b);
+                let trace = a.trace() / d as f64;
+                for x in 0..d {
+                    a[(x, x)] += lambda * a[(x, x)] + 1e-9 * trace.max(f64::MIN_POSITIVE);
+                }
+                a.cholesky()
+                    .map(|c| c.inverse())
+                    .unwrap_or_else(|| DMatrix::zeros(d, d))
+            })
+            .collect()
+    }
+}
+
+/// Preconditioned conjugate gradients from zero on `S x = b` (`apply_s` multiplies by `S`),
+/// at most `iterations`, stopping once the residual falls to [`CG_TOLERANCE`] of its start
+/// or the curvature stops being positive.
+fn conjugate_gradients(
+    b: &[f64],
+    apply_s: impl Fn(&[f64]) -> Vec<f64>,
+    precondition: impl Fn(&[f64]) -> Vec<f64>,
+    iterations: usize,
+) -> Vec<f64> {
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    let mut x = vec![0f64; b.len()];
+    let mut r = b.to_vec();
+    let mut z = precondition(&r);
+    let mut dir = z.clone();
+    let mut rz = dot(&r, &z);
+    let start = dot(&r, &r).sqrt();
+    for _ in 0..iterations {
+        if dot(&r, &r).sqrt() <= CG_TOLERANCE * start || rz <= 0.0 {
+            break;
+        }
+        let sd = apply_s(&dir);
+        let curvature = dot(&dir, &sd);
+        if curvature <= 0.0 {
+            break;
+        }
+        let alpha = rz / curvature;
+        for e in 0..x.len() {
+            x[e] += alpha * dir[e];
+            r[e] -= alpha * sd[e];
+        }
+        z = precondition(&r);
+        let next = dot(&r, &z);
+        let beta = next / rz;
+        rz = next;
+        for e in 0..dir.len() {
+            dir[e] = z[e] + beta * dir[e];
+        }
+    }
+    x
+}
+
+impl VertexBlock {
+    /// The vertex after its step `y`: its rest position `r` moved (kept when the move is not
+    /// finite), and its weights moved by the largest share of their change that keeps them
+    /// non-negative, renormalised (kept when that leaves none).
+    fn stepped(&self, r: &[f64; 3], y: &DVector<f64>) -> ([f64; 3], Vec<(u32, f64)>) {
+        let (dr, dw) = self.expand(y);
+        let mut share = 1f64;
+        for (w, c) in self.weights.iter().zip(&dw) {
+            if w + c < 0.0 {
+                share = share.min(w / -c);
+            }
+        }
+        let mut row: Vec<(u32, f64)> = self
+            .support
+            .iter()
+            .zip(self.weights.iter().zip(&dw))
+            .map(|(&j, (w, c))| (j as u32, (w + share * c).max(0.0)))
+            .filter(|e| e.1 > 0.0)
+            .collect();
+        let sum: f64 = row.iter().map(|e| e.1).sum();
+        if sum > 0.0 && sum.is_finite() {
+            for e in &mut row {
+                e.1 /= sum;
+            }
+        } else {
+            row = self
+                .support
+                .iter()
+                .zip(&self.weights)
+                .map(|(&j, &w)| (j as u32, w))
+                .collect();
+        }
+        let moved = [r[0] + dr[0], r[1] + dr[1], r[2] + dr[2]];
+        let moved = if moved.iter().all(|x| x.is_finite()) {
+            moved
+        } else {
+            *r
+        };
+        (moved, row)
     }
 }
 
