@@ -114,6 +114,168 @@ fn gram_blocks(c: &DMatrix<f64>, h: usize) -> Vec<Vec<f64>> {
         .collect()
 }
 
+/// One chunk of vertices in [`local_step`]: their data and its products with the flat's basis.
+struct ChunkStep<'a> {
+    w: &'a DMatrix<f64>,
+    h: usize,
+    len: usize,
+    /// The chunk's data columns (3P.. x len).
+    data: DMatrix<f64>,
+    /// `W^T d_i` for the chunk's vertices (4h x len; vertex i's column is contiguous).
+    dw: DMatrix<f64>,
+    /// `G^T G` for every vertex of the chunk (h^2 x len).
+    grams: DMatrix<f64>,
+    rests: &'a [[f64; 4]],
+    norms: &'a [f64],
+    /// The weights' right-hand sides, h per vertex.
+    rhs: Vec<f64>,
+}
+
+impl<'a> ChunkStep<'a> {
+    /// The chunk of `rests.len()` vertices from `start`, with `wt` = `W^T` and `stacked` the
+    /// Gram blocks as the columns of an h^2 x 10 matrix.
+    fn new(
+        pb: &'a Problem<'_>,
+        w: &'a DMatrix<f64>,
+        (wt, stacked): (&DMatrix<f64>, &DMatrix<f64>),
+        rests: &'a [[f64; 4]],
+        start: usize,
+    ) -> ChunkStep<'a> {
+        let (h, len) = (handles_of(w), rests.len());
+        let data = pb.data_t.columns(start, len).map(f64::from);
+        let dw = wt * &data;
+        // (G^T G)_jk = sum_{b <= c} r_b r_c K_bc[j, k], for every vertex of the chunk.
+        let coefs = DMatrix::from_fn(PAIRS.len(), len, |m, c| {
+            let (r, (b, cc)) = (rests[c], PAIRS[m]);
+            r[b] * r[cc]
+        });
+        let grams = stacked * coefs;
+        let mut rhs = vec![0f64; len * h];
+        for (local, b) in rhs.chunks_exact_mut(h).enumerate() {
+            let (r, col) = (rests[local], dw.column(local));
+            for (j, bj) in b.iter_mut().enumerate() {
+                *bj = (0..4).map(|c| r[c] * col[c * h + j]).sum();
+            }
+        }
+        ChunkStep {
+            w,
+            h,
+            len,
+            data,
+            dw,
+            grams,
+            rests,
+            norms: &pb.norms[start..start + len],
+            rhs,
+        }
+    }
+
+    /// The vertices' energies with rest positions `rests` and weights `z`, summed directly.
+    fn direct(&self, rests: &[[f64; 4]], z: &[f64]) -> Vec<f64> {
+        chunk_energies(self.w, &self.data, rests, z)
+    }
+
+    /// Solves every vertex's weights into `z` (and, when `weighting`, its weight `s`, the
+    /// Gram matrix's smallest eigenvalue); returns their energies and whether the quadratic
+    /// forms lost their digits ([`resolve`]).
+    fn weights(&self, z: &mut [f64], s: &mut [f64], weighting: bool) -> (Vec<f64>, bool) {
+        let h = self.h;
+        let mut l = vec![0f64; h * h];
+        let mut tmp = vec![0f64; h];
+        let mut quadratic = Vec::with_capacity(self.len);
+        for (local, (zi, si)) in z.chunks_exact_mut(h).zip(s.iter_mut()).enumerate() {
+            let gram = self.grams.column(local);
+            let gram = gram.as_slice();
+            let b = &self.rhs[local * h..(local + 1) * h];
+            linalg::cholesky_ridge(gram, h, &mut l);
+            affine_solve(&l, h, b, zi, &mut tmp);
+            quadratic.push(quadratic_energy(gram, b, zi, self.norms[local]));
+            if weighting {
+                *si = smallest_eigenvalue(&l, h, &mut tmp);
+            }
+        }
+        resolve(&quadratic, false, || self.direct(self.rests, z))
+    }
+
+    /// Keeps a vertex's weights from the previous iteration (`old`, in this gauge) where they
+    /// do better than the new ones `z` (energies `e`); returns whether their forms lost digits.
+    fn keep_previous(&self, z: &mut [f64], old: &[f64], e: &mut [f64], wild: bool) -> bool {
+        let h = self.h;
+        let quadratic: Vec<_> = (0..self.len)
+            .map(|c| {
+                let (gram, range) = (self.grams.column(c), c * h..(c + 1) * h);
+                quadratic_energy(
+                    gram.as_slice(),
+                    &self.rhs[range.clone()],
+                    &old[range],
+                    self.norms[c],
+                )
+            })
+            .collect();
+        let (e_old, wild_old) = resolve(&quadratic, wild, || self.direct(self.rests, old));
+        for (c, zi) in z.chunks_exact_mut(h).enumerate() {
+            if e_old[c] < e[c] {
+                zi.copy_from_slice(&old[c * h..(c + 1) * h]);
+                e[c] = e_old[c];
+            }
+        }
+        wild_old
+    }
+
+    /// Moves each vertex's rest position to its best given its weights `z`, into `new_rest`,
+    /// where that lowers its energy `e`.
+    ///
+    /// The rest's 4 x 4 Gram matrices are dot products of the trajectories
+    /// `M_i = [W_0 z_i, .., W_3 z_i]`, in the coordinates of W's QR factorisation (`triangle`
+    /// is R: four products of its column blocks with the chunk's weights), not `z^T C_bc z`
+    /// from `C = W^T W`: the affine weights in the flat's gauge are large (|z|_1 in the
+    /// hundreds at a PCA start), and those forms cancel as |z|_1^2. On elephant-gallop
+    /// subdivided to 677k vertices they differed in the ninth digit with the order of a sum,
+    /// which moved the fit after 20 iterations between 0.25 and 0.33 E_RMS.
+    fn move_rest(
+        &self,
+        triangle: &DMatrix<f64>,
+        z: &[f64],
+        new_rest: &mut [[f64; 4]],
+        e: &mut [f64],
+        wild: bool,
+    ) {
+        let (h, len, rests) = (self.h, self.len, self.rests);
+        let mut moved = rests.to_vec();
+        let zc = DMatrixView::from_slice(z, h, len);
+        let m: [DMatrix<f64>; 4] = std::array::from_fn(|b| triangle.columns(b * h, h) * zc);
+        let quadratic: Vec<_> = (0..len)
+            .map(|c| {
+                let zi = &z[c * h..(c + 1) * h];
+                let gram = Matrix4::from_fn(|b, cc| {
+                    linalg::dot(m[b].column(c).as_slice(), m[cc].column(c).as_slice())
+                });
+                best_rest(&gram, self.dw.column(c).as_slice(), zi, h, self.norms[c]).map_or(
+                    (f64::INFINITY, 0.0),
+                    |(r, e, terms)| {
+                        moved[c] = r;
+                        // The right-hand side came from z (W_b^T d . z): it cancels as z's
+                        // terms do.
+                        let g = self.grams.column(c);
+                        let scale = linalg::dot(&r, &r) / linalg::dot(&rests[c], &rests[c]);
+                        (
+                            e,
+                            terms.max(terms_bound(g.as_slice(), zi) * scale) / self.norms[c],
+                        )
+                    },
+                )
+            })
+            .collect();
+        let (e_moved, _) = resolve(&quadratic, wild, || self.direct(&moved, z));
+        for (c, r) in new_rest.iter_mut().enumerate() {
+            if e_moved[c] < e[c] {
+                *r = moved[c];
+                e[c] = e_moved[c];
+            }
+        }
+    }
+}
+
 /// The local step: optimal affine weights for every vertex given the flat `w` and the rest
 /// pose `rest`; then, when `update_rest` is set, the optimal rest position of every vertex
 /// given its weights (Kavan et al. 2010): with `M_i = [W_0 z_i, .., W_3 z_i]` (3P x 4) vertex
@@ -154,104 +316,16 @@ pub(crate) fn local_step(
         .zip(new_rest.par_chunks_mut(CHUNK))
         .enumerate()
         .map(|(chunk, ((z, s), new_rest))| {
-            // W^T d_i for the chunk's vertices (4h x len; vertex i's column is contiguous).
-            let (start, len) = (chunk * CHUNK, s.len());
-            let data = pb.data_t.columns(start, len).map(f64::from);
-            let dw = &wt * &data;
-            // (G^T G)_jk = sum_{b <= c} r_b r_c K_bc[j, k], for every vertex of the chunk.
-            let coefs = DMatrix::from_fn(PAIRS.len(), len, |m, c| {
-                let (r, (b, cc)) = (rest[start + c], PAIRS[m]);
-                r[b] * r[cc]
-            });
-            let grams = &stacked * coefs;
-            let rests = &rest[start..start + len];
-            let norms = &pb.norms[start..start + len];
-            let mut l = vec![0f64; h * h];
-            let mut rhs = vec![0f64; len * h];
-            let mut tmp = vec![0f64; h];
-            // The weights, with their energies from the quadratic form.
-            let mut quadratic = Vec::with_capacity(len);
-            for (local, (zi, si)) in z.chunks_exact_mut(h).zip(s.iter_mut()).enumerate() {
-                let (r, gram) = (rests[local], grams.column(local));
-                let gram = gram.as_slice();
-                let col = dw.column(local);
-                let b = &mut rhs[local * h..(local + 1) * h];
-                for (j, bj) in b.iter_mut().enumerate() {
-                    *bj = (0..4).map(|c| r[c] * col[c * h + j]).sum();
-                }
-                linalg::cholesky_ridge(gram, h, &mut l);
-                affine_solve(&l, h, b, zi, &mut tmp);
-                quadratic.push(quadratic_energy(gram, b, zi, norms[local]));
-                if weighting {
-                    *si = smallest_eigenvalue(&l, h, &mut tmp);
-                }
-            }
-            let direct = |rests: &[[f64; 4]], z: &[f64]| chunk_energies(w, &data, rests, z);
-            let (mut e, mut wild) = resolve(&quadratic, false, || direct(rests, z));
+            let start = chunk * CHUNK;
+            let c = ChunkStep::new(pb, w, (&wt, &stacked), &rest[start..start + s.len()], start);
+            let (mut e, mut wild) = c.weights(z, s, weighting);
             if let Some((previous, gauge)) = previous {
-                let old = gauge.carry(&previous[start * h..(start + len) * h]);
-                let old = old.as_slice();
-                let quadratic: Vec<_> = (0..len)
-                    .map(|c| {
-                        let (gram, range) = (grams.column(c), c * h..(c + 1) * h);
-                        quadratic_energy(
-                            gram.as_slice(),
-                            &rhs[range.clone()],
-                            &old[range],
-                            norms[c],
-                        )
-                    })
-                    .collect();
-                let (e_old, wild_old) = resolve(&quadratic, wild, || direct(rests, old));
-                wild |= wild_old;
-                for (c, zi) in z.chunks_exact_mut(h).enumerate() {
-                    if e_old[c] < e[c] {
-                        zi.copy_from_slice(&old[c * h..(c + 1) * h]);
-                        e[c] = e_old[c];
-                    }
-                }
+                let h = c.h;
+                let old = gauge.carry(&previous[start * h..(start + c.len) * h]);
+                wild |= c.keep_previous(z, old.as_slice(), &mut e, wild);
             }
             if let Some(triangle) = &triangle {
-                let mut moved = rests.to_vec();
-                // The rest's 4 x 4 Gram matrices as dot products of the trajectories
-                // M_i = [W_0 z_i, .., W_3 z_i], in the coordinates of W's QR factorisation
-                // (four products of R's column blocks with the chunk's weights), not as
-                // `z^T C_bc z` from C = W^T W: the affine weights in the flat's gauge are
-                // large (|z|_1 in the hundreds at a PCA start), and those forms cancel as
-                // |z|_1^2. On elephant-gallop subdivided to 677k vertices they differed in
-                // the ninth digit with the order of a sum, which moved the fit after 20
-                // iterations between 0.25 and 0.33 E_RMS.
-                let zc = DMatrixView::from_slice(z, h, len);
-                let m: [DMatrix<f64>; 4] = std::array::from_fn(|b| triangle.columns(b * h, h) * zc);
-                let quadratic: Vec<_> = (0..len)
-                    .map(|c| {
-                        let zi = &z[c * h..(c + 1) * h];
-                        let gram = Matrix4::from_fn(|b, cc| {
-                            linalg::dot(m[b].column(c).as_slice(), m[cc].column(c).as_slice())
-                        });
-                        best_rest(&gram, dw.column(c).as_slice(), zi, h, norms[c]).map_or(
-                            (f64::INFINITY, 0.0),
-                            |(r, e, terms)| {
-                                moved[c] = r;
-                                // The right-hand side came from z (W_b^T d . z): it cancels
-                                // as z's terms do.
-                                let g = grams.column(c);
-                                let scale = linalg::dot(&r, &r) / linalg::dot(&rests[c], &rests[c]);
-                                (
-                                    e,
-                                    terms.max(terms_bound(g.as_slice(), zi) * scale) / norms[c],
-                                )
-                            },
-                        )
-                    })
-                    .collect();
-                let (e_moved, _) = resolve(&quadratic, wild, || direct(&moved, z));
-                for (c, r) in new_rest.iter_mut().enumerate() {
-                    if e_moved[c] < e[c] {
-                        *r = moved[c];
-                        e[c] = e_moved[c];
-                    }
-                }
+                c.move_rest(triangle, z, new_rest, &mut e, wild);
             }
             e.iter().map(|x| x.max(0.0)).sum::<f64>()
         })
