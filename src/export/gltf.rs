@@ -249,7 +249,7 @@ pub fn export<R: Read>(
             track(&frames, centre, radius, diagonal)
         })
         .collect();
-    let document = Document::build(
+    let document = Builder::build(
         &Skinned {
             rest: &rest,
             triangles: &triangles,
@@ -456,8 +456,10 @@ struct Skinned<'a> {
     slots: usize,
 }
 
-/// The glTF document being built: JSON parts and the one binary buffer.
-struct Document {
+/// The glTF document being built: JSON parts and the one binary buffer (the reader's parsed
+/// document is `formats::gltf`'s; both sides share the GLB container and base64 of
+/// `formats::gltf_bytes`).
+struct Builder {
     bin: Vec<u8>,
     views: Vec<Value>,
     accessors: Vec<Value>,
@@ -469,7 +471,7 @@ struct Document {
 const ARRAY_BUFFER: u32 = 34962;
 const ELEMENT_ARRAY_BUFFER: u32 = 34963;
 
-impl Document {
+impl Builder {
     /// Appends a buffer view of `bytes` (4-byte aligned) and an accessor over it.
     fn accessor(
         &mut self,
@@ -536,8 +538,8 @@ impl Document {
         self.accessor(bytes, FLOAT, count, kind, target, b)
     }
 
-    fn build(mesh: &Skinned, tracks: &[Track], clips: &[Clip], asset: &Asset) -> Document {
-        let mut d = Document {
+    fn build(mesh: &Skinned, tracks: &[Track], clips: &[Clip], asset: &Asset) -> Builder {
+        let mut d = Builder {
             bin: Vec::new(),
             views: Vec::new(),
             accessors: Vec::new(),
