@@ -31,6 +31,7 @@ pub mod positions;
 pub mod progress;
 pub mod quantise;
 pub mod rate;
+pub mod report;
 pub mod rig;
 pub mod topology;
 

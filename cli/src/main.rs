@@ -1359,26 +1359,6 @@ fn f32x3_json(v: [f32; 3]) -> serde_json::Value {
     json!(v.map(f32_json))
 }
 
-/// The settings as used with `handles` handles: the effective K (`dense` when it is every
-/// handle).
-fn quantisation_json(q: &Quantisation, handles: usize) -> serde_json::Value {
-    let k = q.influences.count(handles);
-    json!({"influences": k, "dense": k == handles, "weight_bits": q.weight_bits,
-        "rest_bits": q.rest_bits, "matrix_bits": q.matrix_bits, "closed_loop": q.closed_loop})
-}
-
-/// The JSON of a layout rate control chose or tried.
-fn layout_json(l: &rate::Layout) -> serde_json::Value {
-    let mut v = json!({"layout": l.name(), "handles": l.handles()});
-    if let Some(q) = l.settings() {
-        v["settings"] = quantisation_json(&q, l.handles());
-    }
-    if let Some(s) = l.step() {
-        v["step"] = json!(s);
-    }
-    v
-}
-
 /// A refusal of the encode settings in the command line's words: a handle count given to a
 /// strategy that chooses its own, as the flags that asked for both.
 fn settings_in_flags(e: pipeline::PipelineError, strategy: &Strategy) -> anyhow::Error {
@@ -1441,64 +1421,6 @@ impl<F: FnMut(&Progress)> EncodeDisplay<F> {
             s.finish();
         }
     }
-}
-
-/// What `encode --json` reports of the pipeline's result besides sizes and errors.
-fn encode_summary(
-    strategy: &Strategy,
-    e: &flatskin::Encoded,
-) -> serde_json::Map<String, serde_json::Value> {
-    let mut summary = serde_json::Map::new();
-    let mut put = |k: &str, v: serde_json::Value| summary.insert(k.into(), v);
-    if let Strategy::MaxError { percent, .. } = strategy {
-        put("max_error", json!(percent));
-    }
-    if let Some(t) = strategy.target() {
-        put("target", json!(t.to_string()));
-    }
-    put("coding", json!(e.coding_name()));
-    if let Coded::Chosen(layout) = &e.coded {
-        put("chosen", layout_json(layout));
-    }
-    if let Some(q) = e.settings() {
-        put("settings", quantisation_json(&q, e.handles));
-    }
-    if let Some(f) = &e.fit {
-        put("fit_seconds", json!(f.seconds.iter().sum::<f64>()));
-        put("rig_erms", json!(f.erms));
-    }
-    if let Some(l) = e.loops {
-        put("open_loop_erms", json!(l.open_loop_erms));
-        put("closed_loop_erms", json!(l.closed_loop_erms));
-    }
-    if let Some(reason) = e.precision {
-        put("precision", json!("automatic"));
-        put("precision_reason", json!(reason.to_string()));
-        let trials: Vec<_> = e
-            .trials
-            .iter()
-            .map(|t| {
-                json!({"settings": quantisation_json(&t.layout.settings().unwrap_or_default(), t.layout.handles()), "bytes": t.bytes,
-                    "bpfv": t.bpfv, "erms": t.erms})
-            })
-            .collect();
-        put("trials", json!(trials));
-    } else if strategy.target().is_some() {
-        let trials: Vec<_> = e
-            .trials
-            .iter()
-            .map(|t| {
-                let mut v = layout_json(&t.layout);
-                v["bytes"] = json!(t.bytes);
-                v["bpfv"] = json!(t.bpfv);
-                v["erms"] = json!(t.erms);
-                v["max_err_pct_diag"] = json!(t.max_error);
-                v
-            })
-            .collect();
-        put("trials", json!(trials));
-    }
-    summary
 }
 
 /// The encode summary on stderr: what was written, chosen, coded and decoded.
@@ -1614,25 +1536,11 @@ fn encode(
     let seconds = clock.elapsed().as_secs_f64();
     let a = loaded.animation();
     if as_json {
-        let mut summary = encode_summary(&strategy, &encoded);
-        let (n, p, h, m) = (a.vertices(), a.frames(), encoded.handles, &encoded.measured);
-        let r = m.errors;
+        let mut summary = encoded.report(a, &strategy);
         for (k, v) in [
-            ("vertices", json!(n)),
-            ("frames", json!(p)),
-            ("handles", json!(h)),
-            ("bytes", json!(m.bytes.len())),
-            ("bpfv", json!(m.bpfv)),
-            ("bpfv_his", json!(metrics::bpfv_his(h, n, p))),
-            ("erms", json!(r.erms)),
-            ("erms_centered", json!(r.erms_centered)),
-            ("kg", json!(r.kg)),
-            ("max_err_pct_diag", json!(r.max_err_pct_diag)),
             ("seconds", json!(seconds)),
-            ("decode_fps", json!(p as f64 / m.decode_seconds)),
             ("peak_memory_mib", json!(peak_memory_mib())),
             ("peak_anonymous_mib", json!(anonymous.mib())),
-            ("frames_mapped", json!(a.is_mapped())),
         ] {
             summary.insert(k.into(), v);
         }
