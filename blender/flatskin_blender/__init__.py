@@ -260,11 +260,11 @@ class ImportFlatskin(bpy.types.Operator, ImportHelper):
 
 def evaluated_frames(context, ob: bpy.types.Object, y_up: bool = False):
     """The object's evaluated vertex positions in world space over the scene's frame range
-    (P x N x 3) and its triangles, as Blender draws them (modifiers, armatures and the
+    (P x N x 3), its triangles and UV layers (see `_corner_uvs`), as Blender draws them (modifiers, armatures and the
     object's transform applied); turned from Blender's Z up to Y up (`(x, y, z) -> (x, z,
     -y)`) when `y_up`."""
     scene = context.scene
-    frames, triangles = [], None
+    frames, triangles, uvs = [], None, {}
     for f in range(scene.frame_start, scene.frame_end + 1):
         scene.frame_set(f)
         evaluated = ob.evaluated_get(context.evaluated_depsgraph_get())
@@ -275,6 +275,7 @@ def evaluated_frames(context, ob: bpy.types.Object, y_up: bool = False):
             mesh.calc_loop_triangles()
             triangles = np.empty(3 * len(mesh.loop_triangles), dtype=np.int32)
             mesh.loop_triangles.foreach_get("vertices", triangles)
+            uvs = _corner_uvs(mesh)
         elif len(co) != frames[0].size:
             evaluated.to_mesh_clear()
             raise flatskin.Error(f"{ob.name}: the vertex count changes at frame {f}")
@@ -284,7 +285,22 @@ def evaluated_frames(context, ob: bpy.types.Object, y_up: bool = False):
         if y_up:
             co = np.stack([co[:, 0], co[:, 2], -co[:, 1]], axis=1)
         frames.append(co.astype(np.float32))
-    return np.stack(frames), triangles.reshape(-1, 3).astype(np.uint32)
+    return np.stack(frames), triangles.reshape(-1, 3).astype(np.uint32), uvs
+
+
+def _corner_uvs(mesh: bpy.types.Mesh) -> dict:
+    """Every UV layer's UV at each corner of the loop triangles (T x 3 x 2), in glTF's
+    convention (origin top-left: V flipped from Blender's)."""
+    loops = np.empty(3 * len(mesh.loop_triangles), dtype=np.int32)
+    mesh.loop_triangles.foreach_get("loops", loops)
+    out = {}
+    for layer in mesh.uv_layers:
+        uv = np.empty(2 * len(layer.data), dtype=np.float32)
+        layer.data.foreach_get("uv", uv)
+        corner = uv.reshape(-1, 2)[loops]
+        corner[:, 1] = 1.0 - corner[:, 1]
+        out[layer.name] = corner.reshape(-1, 3, 2)
+    return out
 
 
 class ExportFlatskin(bpy.types.Operator, ExportHelper):
@@ -323,7 +339,7 @@ class ExportFlatskin(bpy.types.Operator, ExportHelper):
             return {"CANCELLED"}
         current = context.scene.frame_current
         try:
-            positions, triangles = evaluated_frames(context, ob, y_up=self.up_axis == "Y")
+            positions, triangles, uvs = evaluated_frames(context, ob, y_up=self.up_axis == "Y")
             scene = context.scene
             options = {"handles": self.handles or None}
             if self.strategy == "TARGET_ERMS":
@@ -332,7 +348,8 @@ class ExportFlatskin(bpy.types.Operator, ExportHelper):
                 options = {"target_bpfv": self.target_bpfv}
             elif self.strategy == "LOSSLESS":
                 options["lossless"] = True
-            clip = flatskin.Clip(positions, triangles, fps=scene.render.fps / scene.render.fps_base, start_frame=float(scene.frame_start))
+            fps = scene.render.fps / scene.render.fps_base
+            clip = flatskin.Clip(positions, triangles, fps=fps, start_frame=float(scene.frame_start), uvs=uvs)
             data, report = flatskin.encode(clip, **options)
         except flatskin.Error as e:
             self.report({"ERROR"}, str(e))

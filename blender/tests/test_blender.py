@@ -138,9 +138,19 @@ def test_an_object_animated_here_exports_as_blender_evaluates_it(tmp_path):
     diagonal = np.linalg.norm(expected[0].max(0) - expected[0].min(0))
     # E_RMS = 1000 |A - A'|_F / (sqrt(3 N P) d / 2), d the rest pose's diagonal (ALGORITHM.md).
     erms = 1000 * np.linalg.norm(decoded - expected) / (np.sqrt(expected.size) * diagonal / 2)
-    data, report = flatskin.encode(expected, d.triangles, handles=12, lossless=True, fps=24.0)
+    # The same frames with the grid's UVs, encoded here: the same error.
+    mesh = ob.evaluated_get(bpy.context.evaluated_depsgraph_get()).to_mesh()
+    mesh.calc_loop_triangles()
+    loops = np.array([list(t.loops) for t in mesh.loop_triangles])
+    uv = np.array([tuple(l.uv) for l in mesh.uv_layers.active.data], dtype=np.float32)[loops]
+    uv[..., 1] = 1 - uv[..., 1]  # glTF's origin is the image's top-left corner
+    clip = flatskin.Clip(expected, d.triangles, fps=24.0, uvs={mesh.uv_layers.active.name: uv})
+    data, report = flatskin.encode(clip, handles=12, lossless=True)
     assert abs(erms - report["erms"]) <= 1e-3 * max(report["erms"], 1e-6)
     assert np.array_equal(d.triangles, flatskin.Decoder(data).triangles)
+    # The exported file's UVs are the grid's, corner by corner.
+    (got,) = [a for a in d.asset["attributes"] if a["kind"] == "uv"]
+    assert np.array_equal(got["values"][got["corners"]], uv)
 
 
 INSTALL = """

@@ -70,10 +70,14 @@ class Clip:
         start_frame: float = 1.0,
         sample_rate: float = 1.0,
         times: Optional[Sequence[float]] = None,
+        uvs: Optional[dict] = None,
     ) -> None:
         """A clip from `positions` (P x N x 3) and `triangles` (T x 3 vertex indices), with
-        an optional `rest` pose (N x 3; the first frame when not given) and the timing
-        (`times`: every frame's time in seconds, when they are uneven)."""
+        an optional `rest` pose (N x 3; the first frame when not given), the timing (`times`:
+        every frame's time in seconds, when they are uneven) and UV sets by name: each a
+        T x 3 x 2 array (every triangle corner's UV) or ``(values, corners)`` (M x 2 values
+        and T x 3 indices into them), in glTF's convention (origin at the image's top-left
+        corner)."""
         positions = np.ascontiguousarray(positions, dtype=np.float32)
         if positions.ndim != 3 or positions.shape[2] != 3:
             raise Error(f"positions: an array of P x N x 3, not of shape {positions.shape}")
@@ -81,6 +85,18 @@ class Clip:
         rest_bytes = None
         if rest is not None:
             rest_bytes = np.ascontiguousarray(rest, dtype=np.float32).reshape(-1, 3).tobytes()
+        sets = []
+        for name, uv in (uvs or {}).items():
+            if isinstance(uv, tuple):
+                values, corners = uv
+            else:
+                values = np.asarray(uv).reshape(-1, 2)
+                corners = np.arange(len(values), dtype=np.uint32)
+            values = np.ascontiguousarray(values, dtype=np.float32).reshape(-1, 2)
+            corners = np.ascontiguousarray(corners, dtype=np.uint32).reshape(-1)
+            if len(corners) != 3 * len(triangles):
+                raise Error(f"uvs[{name!r}]: {len(corners)} corners for {len(triangles)} triangles")
+            sets.append((str(name), values.tobytes(), corners.tobytes()))
         native = _flatskin.clip_from_arrays(
             positions.tobytes(),
             positions.shape[1],
@@ -90,6 +106,7 @@ class Clip:
             start_frame,
             sample_rate,
             None if times is None else [float(t) for t in times],
+            sets,
         )
         self._init(native)
 

@@ -33,6 +33,7 @@ def clip_from_arrays(
     start_frame: float = 1.0,
     sample_rate: float = 1.0,
     times: Optional[Sequence[float]] = None,
+    uvs: Sequence[Tuple[str, bytes, bytes]] = ...,
 ) -> Clip: ...
 def encode(
     clip: Clip,

@@ -11,8 +11,8 @@ use std::sync::Mutex;
 use flatskin::formats::{self, Input, LoadedAnimation, MddRestFrame, ReadOptions, UpAxis};
 use flatskin::pipeline::{self, EncodeSettings, Progress, Strategy};
 use flatskin::player::{
-    Affine, Asset, AttributeKind, DecodeError, Decoder, DecoderOptions, Header, ImageData, Limits,
-    Next, StreamDecoder, TrackTiming, Weights,
+    Affine, Asset, Attribute, AttributeKind, DecodeError, Decoder, DecoderOptions, Header,
+    ImageData, Limits, Next, StreamDecoder, TrackTiming, Weights,
 };
 use flatskin::{Animation, Cache, FitParams, Influences, Mesh, Timing, Transform};
 use pyo3::exceptions::PyException;
@@ -241,9 +241,11 @@ fn read(
 }
 
 /// A clip from arrays: `positions` (P x N x 3 float32 bytes), `triangles` (T x 3 uint32
-/// bytes), an optional `rest` pose (N x 3; else the first frame) and the timing.
+/// bytes), an optional `rest` pose (N x 3; else the first frame), the timing, and UV sets
+/// (`(name, values, corners)`: M x 2 float32 bytes and T x 3 uint32 bytes, glTF's
+/// coordinates).
 #[pyfunction]
-#[pyo3(signature = (positions, vertices, triangles, rest=None, fps=24.0, start_frame=1.0, sample_rate=1.0, times=None))]
+#[pyo3(signature = (positions, vertices, triangles, rest=None, fps=24.0, start_frame=1.0, sample_rate=1.0, times=None, uvs=Vec::new()))]
 #[allow(clippy::too_many_arguments)]
 fn clip_from_arrays(
     positions: &[u8],
@@ -254,6 +256,7 @@ fn clip_from_arrays(
     start_frame: f32,
     sample_rate: f32,
     times: Option<Vec<f32>>,
+    uvs: Vec<(String, Vec<u8>, Vec<u8>)>,
 ) -> PyResult<Clip> {
     let positions = points_of(positions, "positions")?;
     if vertices == 0 || !positions.len().is_multiple_of(vertices) {
@@ -294,7 +297,27 @@ fn clip_from_arrays(
             frame_times: times,
         },
     };
-    let animation = Animation::new(mesh, cache).map_err(error)?;
+    let (frames, t) = (cache.frames(), mesh.triangles.len());
+    let mut animation = Animation::new(mesh, cache).map_err(error)?;
+    if !uvs.is_empty() {
+        let mut attributes = Vec::with_capacity(uvs.len());
+        for (name, values, corners) in uvs {
+            let values: Vec<f32> = values
+                .chunks_exact(4)
+                .map(|c| f32::from_ne_bytes(c.try_into().expect("4 bytes")))
+                .collect();
+            let corners: Vec<u32> = corners
+                .chunks_exact(4)
+                .map(|c| u32::from_ne_bytes(c.try_into().expect("4 bytes")))
+                .collect();
+            let uv = Attribute::new(AttributeKind::TexCoord, name, 2, values, corners);
+            attributes.push(uv.map_err(|e| error(format!("uvs: {e}")))?);
+        }
+        let asset = Asset::new(Vec::new(), None, attributes, None, Vec::new(), frames, t);
+        animation = animation
+            .with_asset(asset.map_err(|e| error(format!("uvs: {e}")))?)
+            .map_err(error)?;
+    }
     Ok(Clip {
         loaded: LoadedAnimation::from(animation),
     })

@@ -240,3 +240,19 @@ def test_the_asset_comes_through(tmp_path):
     du = [x for x in decoded["attributes"] if x["kind"] == "uv"][0]
     assert np.array_equal(du["values"][du["corners"]], uv["values"][uv["corners"]])
     assert decoded["images"][0]["data"] == a["images"][0]["data"]
+
+
+def test_uv_sets_given_with_arrays_come_back_from_the_file():
+    clip = flatskin.read(CLOTH)
+    positions, triangles = np.array(clip.positions[:12]), np.array(clip.triangles)
+    rng = np.random.default_rng(7)
+    per_corner = rng.random((len(triangles), 3, 2), dtype=np.float32)
+    values = rng.random((50, 2), dtype=np.float32)
+    corners = rng.integers(0, 50, (len(triangles), 3)).astype(np.uint32)
+    given = flatskin.Clip(positions, triangles, uvs={"UVMap": per_corner, "second": (values, corners)})
+    data, _ = flatskin.encode(given, handles=6)
+    got = {a["name"]: a for a in flatskin.Decoder(data).asset["attributes"]}
+    assert np.array_equal(got["UVMap"]["values"][got["UVMap"]["corners"]], per_corner)
+    assert np.array_equal(got["second"]["values"][got["second"]["corners"]], values[corners])
+    with pytest.raises(flatskin.Error, match="corners"):
+        flatskin.Clip(positions, triangles, uvs={"short": per_corner[:-1]})
