@@ -7,6 +7,7 @@ use crate::fit;
 /// What the encoder reports on its way ([`crate::pipeline::encode`], rate control), for a
 /// progress display.
 #[derive(Clone, Copy, Debug)]
+#[non_exhaustive]
 pub enum Progress<'a> {
     /// A default taken or a limit met, worth telling the user (not an error).
     Note(&'a Note),

@@ -1406,6 +1406,8 @@ impl<F: FnMut(&Progress)> EncodeDisplay<F> {
                     .get_or_insert_with(|| Status::new(quiet))
                     .say(m.to_string());
             }
+            // A kind of report this display does not know yet.
+            _ => {}
         }
     }
 

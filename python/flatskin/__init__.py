@@ -393,8 +393,10 @@ class Decoder(_Rig):
         self._native.seek(frame)
 
     def frame(self, p: int) -> np.ndarray:
-        """Frame `p`'s positions (N x 3 float32); iteration goes on after it."""
-        self.seek(p)
+        """Frame `p`'s positions (N x 3 float32); iteration goes on after it. The next frame
+        is decoded without a seek, so playing frames in order decodes each group once."""
+        if p != self.next_frame_index:
+            self.seek(p)
         got = self._native.next_frame()
         if got is None:
             raise Error(f"frame {p} is not in the file ({self.frames} frames)")

@@ -372,7 +372,8 @@ fn strategy(
     })
 }
 
-/// A progress event as `(kind, message)`: `note`, `fit` or `step`.
+/// A progress event as `(kind, message)`: `note`, `fit` or `step` (`other` for a kind this
+/// binding does not know).
 fn progress_event(p: Progress) -> (&'static str, String) {
     match p {
         Progress::Note(n) => ("note", n.to_string()),
@@ -386,6 +387,7 @@ fn progress_event(p: Progress) -> (&'static str, String) {
             ("fit", format!("{:?}{iteration}{erms}", f.stage))
         }
         Progress::Step(m) => ("step", m.to_string()),
+        _ => ("other", String::new()),
     }
 }
 
