@@ -111,8 +111,9 @@ enum Command {
     Decode {
         /// The .fsk file, or - to read standard input.
         input: PathBuf,
-        /// Output: .pc2, .mdd, an OBJ sequence pattern with %d, a folder, or - to write PC2 (or
-        /// MDD, with --format) to standard output.
+        /// Output: .abc (Alembic), .usda or .usd (USD: meshes, UVs, normals, colours,
+        /// materials and textures), .pc2, .mdd, an OBJ sequence pattern with %d, a folder, or
+        /// - to write PC2 (or MDD, with --format) to standard output.
         #[arg(short, long)]
         output: PathBuf,
         /// The format written to standard output (`-o -`): pc2 or mdd [default: pc2].
@@ -128,7 +129,8 @@ enum Command {
         /// by seeking.
         #[arg(long, value_parser = parse_range)]
         frames: Option<FrameRange>,
-        /// Only the track of this name (see `flatskin info`), at its own timing.
+        /// Only the track of this name (see `flatskin info`), at its own timing. An Alembic
+        /// or USD file holds one track: the first, unless this names another.
         #[arg(long, conflicts_with = "frames")]
         track: Option<String>,
     },
@@ -1067,7 +1069,7 @@ fn convert(args: &InputArgs, output: &Path, report: Report) -> Result<()> {
         &output::files_written(output, a.frames(), a.timing())?,
         &inputs,
     )?;
-    let written = formats::write_cache(output, &a.to_cache(), a.triangles())?;
+    let written = formats::write_animation(output, &a)?;
     report.say(format_args!(
         "wrote {} frames of {} vertices to {}{}",
         a.frames(),
@@ -1761,6 +1763,26 @@ fn decode(
     };
     // The encoder's own files can be large: no limit beyond the format's.
     let limits = flatskin::Limits::none();
+    // An Alembic archive or a USD stage plays one animation at one rate: the first track
+    // unless one is named (or a frame range asked for).
+    let scene_out = !stdout
+        && matches!(
+            formats::CacheKind::of_output(output),
+            Ok(formats::CacheKind::Alembic | formats::CacheKind::Usd)
+        );
+    let first_track = |asset: &flatskin::player::Asset| -> Option<String> {
+        let tracks = asset.tracks();
+        (scene_out && track.is_none() && range.is_none() && tracks.len() > 1).then(|| {
+            let others: Vec<&str> = tracks[1..].iter().map(|t| t.name()).collect();
+            report.say(format_args!(
+                "{name}: writing track {:?}, the first of {} (the others: {}; --track NAME picks one)",
+                tracks[0].name(),
+                tracks.len(),
+                others.join(", ")
+            ));
+            tracks[0].name().to_string()
+        })
+    };
     let range = range.unwrap_or(FrameRange {
         start: 0,
         end: None,
@@ -1769,14 +1791,16 @@ fn decode(
         let reader = std::io::BufReader::new(std::io::stdin().lock());
         let mut d =
             flatskin::Decoder::with_options(reader, limits.into()).with_context(|| name.clone())?;
-        let (range, timing) = track_span(&d, track, range, &name)?;
+        let first = first_track(d.asset());
+        let (range, timing) = track_span(&d, track.or(first.as_deref()), range, &name)?;
         write_decoded(&mut d, Ok(()), range, timing, &name, &sink, &inputs)
     } else {
         let file = open_input(input)?;
         let reader = std::io::BufReader::new(file);
         let mut d =
             flatskin::Decoder::with_options(reader, limits.into()).with_context(|| name.clone())?;
-        let (range, timing) = track_span(&d, track, range, &name)?;
+        let first = first_track(d.asset());
+        let (range, timing) = track_span(&d, track.or(first.as_deref()), range, &name)?;
         // A start past the end is refused by `write_decoded` before any frame is read.
         let from = range.start;
         let seeked = if from > 0 && from < d.header().frames() {
@@ -1828,12 +1852,13 @@ fn write_decoded<R: std::io::Read>(
         )?,
         None => {
             output::refuse_inputs(&output::files_written(output, to - from, &timing)?, inputs)?;
-            formats::CacheWriter::create(
+            formats::CacheWriter::create_scene(
                 output,
                 n,
                 to - from,
                 &timing,
                 triangles.as_deref().unwrap_or(&[]),
+                d.asset(),
             )?
         }
     };

@@ -92,7 +92,7 @@ pub fn check(output: &Path, writes: Writes, inputs: &[PathBuf]) -> Result<()> {
         Writes::Frames => {
             if ext.as_deref() == Some("fsk") {
                 bail!(
-                    "{shown}: this command writes frames (.pc2, .mdd or an OBJ sequence), not a .fsk container"
+                    "{shown}: this command writes frames (.abc, .usda, .usd, .pc2, .mdd or an OBJ sequence), not a .fsk container"
                 );
             }
             CacheKind::of_output(output)?;

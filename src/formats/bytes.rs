@@ -37,6 +37,7 @@ pub(crate) fn write_frames(
         cache.frames(),
         &cache.timing,
         triangles,
+        &crate::player::Asset::default(),
     )?;
     for p in 0..cache.frames() {
         w.write_frame(cache.frame(p))?;

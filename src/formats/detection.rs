@@ -61,14 +61,17 @@ impl CacheKind {
         }
     }
 
-    /// Classifies an output path: `.pc2`, `.mdd`, a `%d` pattern, or a folder (existing, ending
-    /// in `/`, or without an extension) for an OBJ sequence.
+    /// Classifies an output path: `.pc2`, `.mdd`, `.abc` (Alembic), `.usda` or `.usd` (USD,
+    /// text), a `%d` pattern, or a folder (existing, ending in `/`, or without an extension)
+    /// for an OBJ sequence.
     pub fn of_output(path: &Path) -> Result<CacheKind, FormatError> {
         let s = path.to_string_lossy();
         let ext = lowercase_extension(path);
         match ext.as_deref() {
             Some("pc2") => Ok(CacheKind::Pc2),
             Some("mdd") => Ok(CacheKind::Mdd),
+            Some("abc") => Ok(CacheKind::Alembic),
+            Some("usda" | "usd") => Ok(CacheKind::Usd),
             _ if sequence::is_printf_pattern(&s)
                 || path.is_dir()
                 || s.ends_with('/')
@@ -79,7 +82,7 @@ impl CacheKind {
             _ => Err(invalid(
                 path,
                 Problem::UnknownFormat {
-                    hint: "write .pc2, .mdd, an OBJ sequence pattern with %d (frame_%04d.obj) or a folder",
+                    hint: "write .abc (Alembic), .usda or .usd (USD), .pc2, .mdd, an OBJ sequence pattern with %d (frame_%04d.obj) or a folder",
                 },
             )),
         }

@@ -211,6 +211,27 @@ pub fn write_cache(
     write_frames(CacheKind::of_output(path)?, path, cache, triangles)
 }
 
+/// Writes an animation by the output's name (see [`CacheKind::of_output`]): its frames, and
+/// for Alembic and USD its asset (meshes, UV sets, materials) too. Returns the files written.
+pub fn write_animation(
+    path: &Path,
+    animation: &crate::Animation,
+) -> Result<Vec<PathBuf>, FormatError> {
+    let cache = animation.to_cache();
+    let mut w = CacheWriter::create_scene(
+        path,
+        cache.vertices,
+        cache.frames(),
+        &cache.timing,
+        animation.triangles(),
+        animation.asset(),
+    )?;
+    for p in 0..cache.frames() {
+        w.write_frame(cache.frame(p))?;
+    }
+    w.finish()
+}
+
 /// Where an animation comes from.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Input {

@@ -1,11 +1,12 @@
-//! Input and output formats: OBJ meshes, OBJ sequences, Point Cache 2 and MDD; Alembic,
-//! glTF 2.0 and text USD in.
+//! Input and output formats: OBJ meshes, OBJ sequences, Point Cache 2 and MDD; Alembic and
+//! USD in and out; glTF 2.0 in.
 //!
 //! Readers know no solver: they turn files into a [`Mesh`](crate::Mesh), a [`Cache`](crate::Cache) or a whole
 //! [`Animation`](crate::Animation), checking sizes against headers before allocating, and every error names the
 //! file and the problem.
 
 pub mod alembic;
+mod alembic_out;
 pub mod gltf;
 pub(crate) mod gltf_bytes;
 pub mod mdd;
@@ -14,6 +15,7 @@ mod ogawa;
 pub mod pc2;
 pub mod sequence;
 pub mod usd;
+mod usd_out;
 mod writer;
 
 mod bytes;
@@ -22,6 +24,7 @@ mod error;
 mod loading;
 mod options;
 mod scene;
+mod split;
 
 pub use alembic::read_alembic;
 pub use bytes::*;

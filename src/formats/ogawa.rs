@@ -252,3 +252,92 @@ impl Ogawa {
         Ok(buf)
     }
 }
+
+/// Writes an Ogawa file: data blocks as they come, each group once its children are written
+/// (so a writer streams samples and writes the tree that points at them last), the root's
+/// offset and the frozen flag at the end. The file appears under its name only when
+/// [`OgawaWriter::finish`] succeeds.
+pub(crate) struct OgawaWriter {
+    partial: super::writer::Partial,
+    path: PathBuf,
+    /// Bytes written so far: the next block's offset.
+    at: u64,
+}
+
+impl OgawaWriter {
+    /// Starts `path` with an unfrozen header (no root yet).
+    pub(crate) fn create(path: &Path) -> Result<OgawaWriter, FormatError> {
+        let mut w = OgawaWriter {
+            partial: super::writer::Partial::create(path)?,
+            path: path.to_path_buf(),
+            at: 0,
+        };
+        let mut header = [0u8; HEADER as usize];
+        header[..5].copy_from_slice(b"Ogawa");
+        header[6..8].copy_from_slice(&1u16.to_be_bytes());
+        w.put(&header)?;
+        Ok(w)
+    }
+
+    fn put(&mut self, bytes: &[u8]) -> Result<(), FormatError> {
+        use std::io::Write;
+        self.partial
+            .file()
+            .write_all(bytes)
+            .map_err(|e| io_err(&self.path, e))?;
+        self.at += bytes.len() as u64;
+        Ok(())
+    }
+
+    /// Writes a data block of `parts` one after the other (the empty block when they hold
+    /// no bytes).
+    pub(crate) fn data(&mut self, parts: &[&[u8]]) -> Result<Node, FormatError> {
+        let size: usize = parts.iter().map(|p| p.len()).sum();
+        if size == 0 {
+            return Ok(Node::Data(0));
+        }
+        let offset = self.at;
+        self.put(&(size as u64).to_le_bytes())?;
+        for p in parts {
+            self.put(p)?;
+        }
+        Ok(Node::Data(offset))
+    }
+
+    /// Writes a group of `children` (the empty group when there are none).
+    pub(crate) fn group(&mut self, children: &[Node]) -> Result<Node, FormatError> {
+        if children.is_empty() {
+            return Ok(Node::Group(0));
+        }
+        let offset = self.at;
+        let mut bytes = Vec::with_capacity(8 + 8 * children.len());
+        bytes.extend_from_slice(&(children.len() as u64).to_le_bytes());
+        for c in children {
+            let v = match *c {
+                Node::Group(g) => g,
+                Node::Data(d) => d | DATA_BIT,
+            };
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        self.put(&bytes)?;
+        Ok(Node::Group(offset))
+    }
+
+    /// Points the header at `root`, sets the frozen flag and moves the file into place.
+    pub(crate) fn finish(mut self, root: Node) -> Result<(), FormatError> {
+        use std::io::{Seek, Write};
+        let Node::Group(root) = root else {
+            unreachable!("the root is a group");
+        };
+        let path = self.path.clone();
+        let err = |e| io_err(&path, e);
+        let f = self.partial.file();
+        f.flush().map_err(err)?;
+        f.seek(SeekFrom::Start(5)).map_err(err)?;
+        f.write_all(&[0xff]).map_err(err)?;
+        f.seek(SeekFrom::Start(8)).map_err(err)?;
+        f.write_all(&root.to_le_bytes()).map_err(err)?;
+        f.seek(SeekFrom::End(0)).map_err(err)?;
+        self.partial.commit().map_err(err)
+    }
+}

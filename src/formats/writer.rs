@@ -15,9 +15,13 @@ use std::path::{Path, PathBuf};
 
 use byteorder::{BigEndian, LittleEndian, WriteBytesExt};
 
+use super::alembic_out::AlembicWriter;
 use super::sequence::sequence_names;
+use super::split::OutScene;
+use super::usd_out::UsdaWriter;
 use super::{CacheKind, FormatError, Problem, invalid, io_err};
 use crate::animation::Timing;
+use crate::player::Asset;
 
 /// A file being written under a temporary name beside its target.
 pub(crate) struct Partial {
@@ -55,6 +59,11 @@ impl Partial {
             file: Some(BufWriter::new(file)),
             committed: false,
         })
+    }
+
+    /// Where the file is until it is committed.
+    pub(crate) fn temporary(&self) -> &Path {
+        &self.temporary
     }
 
     /// The buffered file.
@@ -96,6 +105,8 @@ enum Sink {
         names: Vec<PathBuf>,
         triangles: Vec<[u32; 3]>,
     },
+    Alembic(super::alembic_out::AlembicWriter),
+    Usda(super::usd_out::UsdaWriter),
 }
 
 /// A cache written frame by frame (see the module documentation).
@@ -114,7 +125,8 @@ impl CacheWriter {
     /// Starts writing `frames` frames of `vertices` vertices to `path` (PC2, MDD, or an OBJ
     /// sequence, which takes `triangles`; by the path as [`CacheKind::of_output`] reads it),
     /// with the frame timing `timing` (PC2: start frame and rate; MDD: each frame's time;
-    /// a sequence: the frame numbers in its names).
+    /// a sequence: the frame numbers in its names). Alembic and USD get the faces and no
+    /// more: [`CacheWriter::create_scene`] gives them the asset.
     pub fn create(
         path: &Path,
         vertices: usize,
@@ -122,8 +134,22 @@ impl CacheWriter {
         timing: &Timing,
         triangles: &[[u32; 3]],
     ) -> Result<CacheWriter, FormatError> {
+        CacheWriter::create_scene(path, vertices, frames, timing, triangles, &Asset::default())
+    }
+
+    /// [`CacheWriter::create`] with the asset the frames belong to: Alembic (`.abc`) and USD
+    /// (`.usda`, `.usd`) write its meshes, UV sets, normals, colours and materials (USD also
+    /// its textures, beside the layer); the other formats take the positions alone.
+    pub fn create_scene(
+        path: &Path,
+        vertices: usize,
+        frames: usize,
+        timing: &Timing,
+        triangles: &[[u32; 3]],
+        asset: &Asset,
+    ) -> Result<CacheWriter, FormatError> {
         let kind = CacheKind::of_output(path)?;
-        CacheWriter::of_kind(kind, path, vertices, frames, timing, triangles)
+        CacheWriter::of_kind(kind, path, vertices, frames, timing, triangles, asset)
     }
 
     /// [`CacheWriter::create`] in the format `kind`, whatever the path's extension.
@@ -134,8 +160,10 @@ impl CacheWriter {
         frames: usize,
         timing: &Timing,
         triangles: &[[u32; 3]],
+        asset: &Asset,
     ) -> Result<CacheWriter, FormatError> {
         let count = |what, value| super::header_count(path, what, value);
+        let description = format!("flatskin {}", env!("CARGO_PKG_VERSION"));
         let sink = match kind {
             CacheKind::Pc2 => {
                 let (points, samples) =
@@ -155,11 +183,19 @@ impl CacheWriter {
                 names: sequence_names(path, frames, timing),
                 triangles: triangles.to_vec(),
             },
-            CacheKind::Alembic | CacheKind::Gltf | CacheKind::Usd => {
+            CacheKind::Alembic => {
+                let scene = OutScene::new(vertices, triangles, asset);
+                Sink::Alembic(AlembicWriter::create(path, &scene, timing, &description)?)
+            }
+            CacheKind::Usd => {
+                let scene = OutScene::new(vertices, triangles, asset);
+                Sink::Usda(UsdaWriter::create(path, scene, timing, &description)?)
+            }
+            CacheKind::Gltf => {
                 return Err(invalid(
                     path,
                     Problem::UnknownFormat {
-                        hint: "flatskin reads Alembic, glTF and USD caches but does not write them: write .pc2, .mdd or an OBJ sequence (or `flatskin export` for a skinned glTF)",
+                        hint: "flatskin reads glTF caches but writes a skinned glTF with `flatskin export`: write .abc, .usda, .pc2, .mdd or an OBJ sequence here",
                     },
                 ));
             }
@@ -252,6 +288,8 @@ impl CacheWriter {
                 }
                 super::obj::write_obj(name, frame, triangles)?;
             }
+            Sink::Alembic(w) => w.write_frame(frame)?,
+            Sink::Usda(w) => w.write_frame(frame)?,
         }
         self.written += 1;
         Ok(())
@@ -319,6 +357,14 @@ impl CacheWriter {
             Sink::Sequence { mut names, .. } => {
                 names.truncate(written);
                 Ok(names)
+            }
+            Sink::Alembic(w) => {
+                w.finish()?;
+                Ok(vec![path])
+            }
+            Sink::Usda(w) => {
+                w.finish()?;
+                Ok(vec![path])
             }
         }
     }
