@@ -1,0 +1,129 @@
+"""USD out read by Pixar's own library (usd-core from PyPI): `flatskin decode X.fsk -o X.usda`
+against the frames, faces and UVs flatskin decodes from the same file, the stage's metadata,
+and USD's validators (what `usdchecker` runs)."""
+
+import os
+import struct
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+Usd = pytest.importorskip("pxr.Usd")
+from pxr import Sdf, UsdGeom, UsdShade, UsdValidation  # noqa: E402
+
+import flatskin  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[2]
+FOX = REPO.parent / "shared" / "corpus" / "fox-skinned" / "Fox.glb"
+
+
+def cli(*args: str) -> str:
+    binary = os.environ.get("FLATSKIN_BIN") or str(REPO / "target" / "release" / "flatskin")
+    done = subprocess.run([binary, *args], cwd=REPO, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    return done.stderr
+
+
+def read_pc2(path: Path):
+    data = path.read_bytes()
+    _, n, start, rate, p = struct.unpack_from("<iiffi", data, 12)
+    frames = np.frombuffer(data, dtype="<f4", offset=32, count=p * n * 3).reshape(p, n, 3)
+    return frames, start, rate
+
+
+def validation_errors(path: Path) -> list:
+    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    stage = Usd.Stage.Open(str(path))
+    return [e.GetErrorAsString() for e in UsdValidation.ValidationContext(validators).Validate(stage)]
+
+
+@pytest.fixture(scope="module")
+def fox(tmp_path_factory):
+    if not FOX.exists():
+        pytest.skip(f"{FOX} is absent (the shared corpus is not beside the repository)")
+    d = tmp_path_factory.mktemp("fox")
+    cli("encode", str(FOX), "-o", str(d / "fox.fsk"), "-q")
+    cli("decode", str(d / "fox.fsk"), "-o", str(d / "walk.usda"), "--track", "Walk", "-q")
+    cli("decode", str(d / "fox.fsk"), "-o", str(d / "walk.pc2"), "--track", "Walk", "-q")
+    return d
+
+
+def test_every_time_code_holds_the_decoded_frame(fox):
+    stage = Usd.Stage.Open(str(fox / "walk.usda"))
+    expected, start, rate = read_pc2(fox / "walk.pc2")
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/root/fox"))
+    times = mesh.GetPointsAttr().GetTimeSamples()
+    assert len(times) == len(expected)
+    assert times == [start + k * rate for k in range(len(expected))]
+    for k, t in enumerate(times):
+        points = np.array(mesh.GetPointsAttr().Get(t), dtype=np.float32)
+        assert np.array_equal(points, expected[k]), f"time code {t}"
+        lo, hi = np.array(mesh.GetExtentAttr().Get(t), dtype=np.float32)
+        assert np.array_equal(lo, expected[k].min(0)) and np.array_equal(hi, expected[k].max(0))
+
+
+def test_faces_and_uvs_are_the_files(fox):
+    stage = Usd.Stage.Open(str(fox / "walk.usda"))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/root/fox"))
+    decoder = flatskin.Decoder(fox / "fox.fsk")
+    triangles = decoder.triangles
+    assert list(mesh.GetFaceVertexCountsAttr().Get()) == [3] * len(triangles)
+    assert np.array_equal(np.array(mesh.GetFaceVertexIndicesAttr().Get()), triangles.reshape(-1))
+    assert mesh.GetOrientationAttr().Get() == UsdGeom.Tokens.rightHanded
+    uv = next(a for a in decoder.asset["attributes"] if a["kind"] == "uv")
+    st = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("st")
+    assert st.GetInterpolation() == UsdGeom.Tokens.faceVarying
+    corners = np.array(st.ComputeFlattened(), dtype=np.float32)
+    values = uv["values"][uv["corners"].reshape(-1)]
+    # glTF's V runs down from the image's top, USD's up.
+    expected = np.stack([values[:, 0], np.float32(1) - values[:, 1]], 1)
+    assert np.array_equal(corners, expected)
+
+
+def test_the_material_and_its_texture(fox):
+    stage = Usd.Stage.Open(str(fox / "walk.usda"))
+    mesh = stage.GetPrimAtPath("/root/fox")
+    subsets = UsdGeom.Subset.GetAllGeomSubsets(UsdGeom.Imageable(mesh))
+    assert [s.GetPrim().GetName() for s in subsets] == ["fox_material"]
+    assert len(subsets[0].GetIndicesAttr().Get()) == len(flatskin.Decoder(fox / "fox.fsk").triangles)
+    material, _ = UsdShade.MaterialBindingAPI(subsets[0].GetPrim()).ComputeBoundMaterial()
+    shader = material.ComputeSurfaceSource()[0]
+    assert shader.GetIdAttr().Get() == "UsdPreviewSurface"
+    source = shader.GetInput("diffuseColor").GetConnectedSources()[0][0].source
+    texture = UsdShade.Shader(source.GetPrim())
+    file = texture.GetInput("file").Get()
+    image = Path(file.resolvedPath)
+    assert image.is_file() and image.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert image.read_bytes() == flatskin.Decoder(fox / "fox.fsk").asset["images"][0]["data"]
+
+
+def test_the_stage_metadata_is_as_written(fox):
+    stage = Usd.Stage.Open(str(fox / "walk.usda"))
+    _, start, rate = read_pc2(fox / "walk.pc2")
+    assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y
+    assert UsdGeom.GetStageMetersPerUnit(stage) == 1.0
+    assert stage.GetTimeCodesPerSecond() == 24.0
+    assert stage.GetStartTimeCode() == start
+    assert stage.GetEndTimeCode() == start + 17 * rate
+    assert stage.GetDefaultPrim().GetPath() == Sdf.Path("/root")
+
+
+def test_usds_validators_pass(fox):
+    assert validation_errors(fox / "walk.usda") == []
+
+
+def test_a_cloth_cache_round_trips_through_usd_bit_for_bit(tmp_path):
+    """corpus/cloth-drape (OBJ + PC2) to .usda through a lossless .fsk, and back."""
+    cli("encode", "corpus/cloth-drape", "-o", str(tmp_path / "c.fsk"), "--target-erms", "0", "-q")
+    cli("decode", str(tmp_path / "c.fsk"), "-o", str(tmp_path / "c.usda"), "-q")
+    cli("convert", str(tmp_path / "c.usda"), "-o", str(tmp_path / "back.pc2"), "-q")
+    original, _, _ = read_pc2(REPO / "corpus" / "cloth-drape" / "frames.pc2")
+    back, _, _ = read_pc2(tmp_path / "back.pc2")
+    assert np.array_equal(original, back)
+    stage = Usd.Stage.Open(str(tmp_path / "c.usda"))
+    points = UsdGeom.Mesh(stage.GetPrimAtPath("/root/mesh")).GetPointsAttr()
+    for k, t in enumerate(points.GetTimeSamples()):
+        assert np.array_equal(np.array(points.Get(t), dtype=np.float32), original[k])
+    assert validation_errors(tmp_path / "c.usda") == []
