@@ -449,7 +449,13 @@ fn a_cache_written_frame_by_frame_that_stops_short_holds_the_frames_that_came() 
         fps: 30.0,
         ..flatskin::Timing::default()
     };
-    for name in ["short.pc2", "short.mdd", "seq/f_%03d.obj"] {
+    for name in [
+        "short.pc2",
+        "short.mdd",
+        "seq/f_%03d.obj",
+        "short.abc",
+        "short.usda",
+    ] {
         let path = dir.path().join(name);
         let mut w =
             formats::CacheWriter::create(&path, n, 5, &timing, &[[0, 1, 2], [0, 2, 3]]).unwrap();
@@ -468,8 +474,11 @@ fn a_cache_written_frame_by_frame_that_stops_short_holds_the_frames_that_came() 
         for p in 0..3 {
             assert_eq!(read.frame(p), &frame(p)[..], "{name} frame {p}");
         }
-        if name.ends_with("pc2") {
-            assert_eq!(read.timing.start_frame, 10.0);
+        if name.ends_with("pc2") || name.ends_with("abc") || name.ends_with("usda") {
+            assert_eq!(read.timing.start_frame, 10.0, "{name}");
+        }
+        if name.ends_with("abc") || name.ends_with("usda") {
+            assert_eq!(read.timing.fps, 30.0, "{name}");
         }
         if name.ends_with("mdd") {
             assert!((read.timing.seconds(2) - timing.seconds(2)).abs() < 1e-6);
@@ -501,4 +510,97 @@ fn a_cache_written_frame_by_frame_that_stops_short_holds_the_frames_that_came() 
             .count(),
         0
     );
+}
+
+/// Two meshes with UVs, materials and key times out to Alembic and USD, and read back by
+/// flatskin's own readers: the same frames, faces, UVs, materials and times.
+#[test]
+fn alembic_and_usd_out_carry_the_meshes_uvs_materials_and_times() {
+    use flatskin::player::{Asset, Attribute, AttributeKind, Parts};
+    let dir = tempfile::tempdir().unwrap();
+    // Two quads (as two triangles each) side by side, vertices 0..4 and 4..8.
+    let triangles = vec![[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]];
+    let frame = |p: usize| -> Vec<[f32; 3]> {
+        (0..8)
+            .map(|i| {
+                let (x, y) = (
+                    (i % 4 == 1 || i % 4 == 2) as u8 as f32,
+                    (i % 4 >= 2) as u8 as f32,
+                );
+                [x + 2.0 * (i / 4) as f32, y, 0.1 * p as f32 * x]
+            })
+            .collect()
+    };
+    let parts = Parts::new(
+        vec!["left".into(), "right".into()],
+        2,
+        vec![0, 0, 1, 1],
+        vec![0, 0, 1, 0],
+    )
+    .unwrap();
+    let uv_values: Vec<f32> = vec![0.0, 1.0, 0.75, 1.0, 0.75, 0.25, 0.0, 0.25];
+    let corners: Vec<u32> = vec![0, 1, 2, 0, 2, 3, 0, 1, 2, 0, 2, 3];
+    let uv = Attribute::new(AttributeKind::TexCoord, "uv", 2, uv_values.clone(), corners).unwrap();
+    let materials = r#"{"materials":[{"name":"cloth"},{"name":"skin"}],"textures":[],"samplers":[],"images":[]}"#;
+    let asset = Asset::new(
+        Vec::new(),
+        Some(parts),
+        vec![uv],
+        Some(materials.into()),
+        Vec::new(),
+        3,
+        4,
+    )
+    .unwrap();
+    let timing = flatskin::Timing {
+        frame_times: Some(vec![0.0, 0.25, 1.0]),
+        ..flatskin::Timing::default()
+    };
+    for name in ["two.abc", "two.usda"] {
+        let path = dir.path().join(name);
+        let mut w =
+            formats::CacheWriter::create_scene(&path, 8, 3, &timing, &triangles, &asset).unwrap();
+        for p in 0..3 {
+            w.write_frame(&frame(p)).unwrap();
+        }
+        w.finish().unwrap();
+        let read = formats::load_animation(&Input::from_path(&path, None), &ReadOptions::default())
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let a = read.animation();
+        assert_eq!(a.frames(), 3, "{name}");
+        for p in 0..3 {
+            assert_eq!(a.frame(p), &frame(p)[..], "{name} frame {p}");
+        }
+        assert_eq!(a.triangles(), &triangles[..], "{name}");
+        let times = a.timing().frame_times.clone().expect("key times");
+        assert_eq!(times, [0.0, 0.25, 1.0], "{name}");
+        let parts = a.asset().parts().expect("meshes");
+        assert_eq!(parts.names(), ["left", "right"], "{name}");
+        assert_eq!(parts.face_mesh(), [0, 0, 1, 1], "{name}");
+        let got = &a.asset().attributes()[0];
+        assert_eq!(got.kind(), AttributeKind::TexCoord);
+        for k in 0..12 {
+            // Exact: every V here is exact after 1 - v.
+            let want = &uv_values[2 * corners_of(k)..2 * corners_of(k) + 2];
+            assert_eq!(got.corner(k), want, "{name} corner {k}");
+        }
+        let doc: serde_json::Value =
+            serde_json::from_str(a.asset().materials().expect("materials")).unwrap();
+        let names: Vec<&str> = doc["materials"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| m["name"].as_str().unwrap())
+            .collect();
+        let by_face: Vec<&str> = parts
+            .face_material()
+            .iter()
+            .map(|&m| names[m as usize])
+            .collect();
+        assert_eq!(by_face, ["cloth", "cloth", "skin", "cloth"], "{name}");
+    }
+}
+
+fn corners_of(k: usize) -> usize {
+    [0, 1, 2, 0, 2, 3][k % 6]
 }

@@ -1882,7 +1882,8 @@ fn write_decoded<R: std::io::Read>(
         ));
         sink.report
             .json(json!({"input": name, "output": shown, "vertices": n,
-            "first_frame": from, "frames": frames, "complete": stopped.is_none()}));
+            "first_frame": from, "frames": frames, "complete": stopped.is_none(),
+            "peak_memory_mib": peak_memory_mib()}));
     }
     match stopped {
         Some(Stopped::Decoding(e)) if frames == to - from => {

@@ -266,9 +266,10 @@ impl AlembicWriter {
     ) -> Result<AlembicWriter, FormatError> {
         let mut w = OgawaWriter::create(path)?;
         let mut meshes = Vec::new();
-        let mut taken: Vec<String> = Vec::new();
         for mesh in &scene.meshes {
             let geom = geom_compound(&mut w, mesh)?;
+            // Face sets are named after their materials, uniquely among the mesh's children.
+            let mut taken: Vec<String> = Vec::new();
             let mut face_sets = Vec::new();
             for (m, faces) in &mesh.material_faces {
                 let name = scene

@@ -72,6 +72,15 @@ impl CacheKind {
             Some("mdd") => Ok(CacheKind::Mdd),
             Some("abc") => Ok(CacheKind::Alembic),
             Some("usda" | "usd") => Ok(CacheKind::Usd),
+            Some("usdc") => Err(invalid(
+                path,
+                Problem::Unsupported {
+                    format: "USD",
+                    detail: "flatskin reads USD's binary (crate) form but does not write it yet: \
+                             write .usda or .usd (text USD, which every USD reader opens)"
+                        .into(),
+                },
+            )),
             _ if sequence::is_printf_pattern(&s)
                 || path.is_dir()
                 || s.ends_with('/')
