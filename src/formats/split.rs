@@ -70,20 +70,21 @@ impl OutScene {
             ),
         };
         let home = vertex_homes(vertices, triangles, &face_mesh);
-        let meshes = (0..names.len())
-            .map(|m| {
-                let faces: Vec<usize> = (0..triangles.len())
-                    .filter(|&t| face_mesh[t] as usize == m)
-                    .collect();
-                out_mesh(
-                    &names[m],
-                    m,
-                    &faces,
-                    triangles,
-                    &home,
-                    &face_material,
-                    asset,
-                )
+        // Each mesh's vertices and triangles, in one pass over each.
+        let mut points = vec![Vec::new(); names.len()];
+        for (v, &h) in home.iter().enumerate() {
+            points[h as usize].push(v as u32);
+        }
+        let mut faces = vec![Vec::new(); names.len()];
+        for (t, &m) in face_mesh.iter().enumerate() {
+            faces[m as usize].push(t);
+        }
+        let meshes = names
+            .iter()
+            .zip(points)
+            .zip(&faces)
+            .map(|((name, points), faces)| {
+                out_mesh(name, points, faces, triangles, &face_material, asset)
             })
             .filter(|mesh| !mesh.points.is_empty())
             .collect();
@@ -115,35 +116,21 @@ fn vertex_homes(vertices: usize, triangles: &[[u32; 3]], face_mesh: &[u16]) -> V
     home
 }
 
+/// The mesh of triangles `faces`, whose own vertices are `points` (sorted): its points are
+/// those and any other vertex its triangles use (a vertex two meshes share).
 fn out_mesh(
     name: &str,
-    m: usize,
+    mut points: Vec<u32>,
     faces: &[usize],
     triangles: &[[u32; 3]],
-    home: &[u16],
     face_material: &[u16],
     asset: &Asset,
 ) -> OutMesh {
-    let mut used = vec![false; home.len()];
-    for (v, &h) in home.iter().enumerate() {
-        used[v] = h as usize == m;
-    }
-    for &t in faces {
-        for &v in &triangles[t] {
-            used[v as usize] = true;
-        }
-    }
-    let points: Vec<u32> = (0..home.len() as u32)
-        .filter(|&v| used[v as usize])
-        .collect();
-    let mut local = vec![u32::MAX; home.len()];
-    for (i, &v) in points.iter().enumerate() {
-        local[v as usize] = i as u32;
-    }
-    let mesh_triangles = faces
-        .iter()
-        .map(|&t| triangles[t].map(|v| local[v as usize]))
-        .collect();
+    points.extend(faces.iter().flat_map(|&t| triangles[t]));
+    points.sort_unstable();
+    points.dedup();
+    let local = |v: u32| points.binary_search(&v).expect("a point of the mesh") as u32;
+    let mesh_triangles = faces.iter().map(|&t| triangles[t].map(local)).collect();
     let attributes = asset
         .attributes()
         .iter()
@@ -183,21 +170,27 @@ fn out_mesh(
     }
 }
 
+/// `base`, or the first of `base_2`, `base_3`, ... that `taken` does not hold.
+pub(crate) fn unique_name(base: &str, taken: impl Fn(&str) -> bool) -> String {
+    let mut name = base.to_string();
+    let mut k = 2;
+    while taken(&name) {
+        name = format!("{base}_{k}");
+        k += 1;
+    }
+    name
+}
+
 /// Meshes with the same name get `_2`, `_3`, ... (writers address meshes by name).
 fn unique_names(mut meshes: Vec<OutMesh>) -> Vec<OutMesh> {
     let mut seen: Vec<String> = Vec::new();
     for mesh in &mut meshes {
         let base = if mesh.name.is_empty() {
-            "mesh".to_string()
+            "mesh"
         } else {
-            mesh.name.clone()
+            &mesh.name
         };
-        let mut name = base.clone();
-        let mut k = 2;
-        while seen.contains(&name) {
-            name = format!("{base}_{k}");
-            k += 1;
-        }
+        let name = unique_name(base, |n| seen.iter().any(|s| s == n));
         seen.push(name.clone());
         mesh.name = name;
     }
@@ -278,13 +271,10 @@ fn image_files(asset: &Asset) -> Vec<(String, Option<Vec<u8>>)> {
                 } else {
                     stem
                 };
-                let mut name = format!("{stem}.{ext}");
-                let mut k = 2;
-                while out.iter().any(|(n, _)| *n == name) {
-                    name = format!("{stem}_{k}.{ext}");
-                    k += 1;
-                }
-                out.push((name, Some(bytes.clone())));
+                let stem = unique_name(&stem, |s| {
+                    out.iter().any(|(n, _)| *n == format!("{s}.{ext}"))
+                });
+                out.push((format!("{stem}.{ext}"), Some(bytes.clone())));
             }
         }
     }

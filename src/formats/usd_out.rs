@@ -17,10 +17,10 @@
 //! f32.
 
 use std::fmt::Write as _;
-use std::io::{BufRead, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use super::split::{OutMesh, OutScene, bounds, identifier};
+use super::split::{OutMesh, OutScene, bounds, identifier, unique_name};
 use super::writer::Partial;
 use super::{FormatError, io_err};
 use crate::animation::Timing;
@@ -40,22 +40,54 @@ pub(crate) struct UsdaWriter {
     frames: usize,
 }
 
-/// A number as USD text: the shortest decimal that reads back as the same f32.
-fn num(x: f32) -> String {
+/// Appends a number as USD text: the shortest decimal that reads back as the same f32.
+fn push_num(out: &mut String, x: f32) {
     if x.is_finite() {
-        format!("{x}")
+        let _ = write!(out, "{x}");
     } else if x.is_nan() {
-        "nan".into()
+        out.push_str("nan");
     } else if x > 0.0 {
-        "inf".into()
+        out.push_str("inf");
     } else {
-        "-inf".into()
+        out.push_str("-inf");
     }
 }
 
+fn num(x: f32) -> String {
+    let mut s = String::new();
+    push_num(&mut s, x);
+    s
+}
+
+/// Appends `(x, y, ...)`.
+fn push_tuple(out: &mut String, xs: &[f32]) {
+    out.push('(');
+    for (i, &x) in xs.iter().enumerate() {
+        if i > 0 {
+            out.push_str(", ");
+        }
+        push_num(out, x);
+    }
+    out.push(')');
+}
+
 fn tuple(xs: &[f32]) -> String {
-    let parts: Vec<String> = xs.iter().map(|&x| num(x)).collect();
-    format!("({})", parts.join(", "))
+    let mut s = String::new();
+    push_tuple(&mut s, xs);
+    s
+}
+
+/// `[(..), (..), ...]`: a list of tuples, written into one string.
+fn tuple_list<T: AsRef<[f32]>>(items: impl IntoIterator<Item = T>) -> String {
+    let mut s = String::from("[");
+    for (i, item) in items.into_iter().enumerate() {
+        if i > 0 {
+            s.push_str(", ");
+        }
+        push_tuple(&mut s, item.as_ref());
+    }
+    s.push(']');
+    s
 }
 
 fn int_list(xs: impl IntoIterator<Item = u32>) -> String {
@@ -88,13 +120,9 @@ impl UsdaWriter {
     ) -> Result<UsdaWriter, FormatError> {
         let mut names: Vec<String> = Vec::new();
         for mesh in &scene.meshes {
-            let base = identifier(&mesh.name);
-            let mut name = base.clone();
-            let mut k = 2;
-            while names.contains(&name) || name == "_materials" {
-                name = format!("{base}_{k}");
-                k += 1;
-            }
+            let name = unique_name(&identifier(&mesh.name), |n| {
+                names.iter().any(|m| m == n) || n == "_materials"
+            });
             names.push(name);
         }
         let spools = scene
@@ -127,14 +155,8 @@ impl UsdaWriter {
     pub(crate) fn write_frame(&mut self, frame: &[[f32; 3]]) -> Result<(), FormatError> {
         let t = self.time_code(self.frames);
         for (k, mesh) in self.scene.meshes.iter().enumerate() {
-            let mut line = format!("            {t}: [");
-            for (i, &v) in mesh.points.iter().enumerate() {
-                if i > 0 {
-                    line.push_str(", ");
-                }
-                line.push_str(&tuple(&frame[v as usize]));
-            }
-            line.push_str("],\n");
+            let points = tuple_list(mesh.points.iter().map(|&v| frame[v as usize]));
+            let line = format!("            {t}: {points},\n");
             self.spools[k]
                 .file()
                 .write_all(line.as_bytes())
@@ -142,9 +164,8 @@ impl UsdaWriter {
             let b = bounds(frame, &mesh.points).map(|x| x as f32);
             let _ = writeln!(
                 self.extents[k],
-                "            {t}: [{}, {}],",
-                tuple(&b[..3]),
-                tuple(&b[3..])
+                "            {t}: {},",
+                tuple_list([&b[..3], &b[3..]])
             );
         }
         self.frames += 1;
@@ -165,12 +186,8 @@ impl UsdaWriter {
             let (before, after) = self.mesh_text(k);
             out.file().write_all(before.as_bytes()).map_err(err)?;
             spool.file().flush().map_err(err)?;
-            let file = std::fs::File::open(spool.temporary()).map_err(err)?;
-            for line in std::io::BufReader::new(file).lines() {
-                let line = line.map_err(err)?;
-                out.file().write_all(line.as_bytes()).map_err(err)?;
-                out.file().write_all(b"\n").map_err(err)?;
-            }
+            let mut file = std::fs::File::open(spool.temporary()).map_err(err)?;
+            std::io::copy(&mut file, out.file()).map_err(err)?;
             out.file().write_all(after.as_bytes()).map_err(err)?;
         }
         let tail = self.materials_text(&textures);
@@ -302,51 +319,40 @@ fn attributes_text(s: &mut String, mesh: &OutMesh) {
                 } else {
                     identifier(&a.name)
                 };
-                let mut name = base.clone();
-                let mut k = 2;
-                while uv_names.contains(&name) || name == "displayColor" {
-                    name = format!("{base}_{k}");
-                    k += 1;
-                }
+                let name = unique_name(&base, |n| {
+                    uv_names.iter().any(|u| u == n) || n == "displayColor"
+                });
                 uv_names.push(name.clone());
                 // glTF's V runs down from the top, USD's up.
-                let values: Vec<String> = a
-                    .values
-                    .chunks_exact(2)
-                    .map(|uv| tuple(&[uv[0], 1.0 - uv[1]]))
-                    .collect();
+                let values = tuple_list(a.values.chunks_exact(2).map(|uv| [uv[0], 1.0 - uv[1]]));
                 let _ = writeln!(
                     s,
-                    "        texCoord2f[] primvars:{name} = [{}] (\n            interpolation = \"faceVarying\"\n        )\n        int[] primvars:{name}:indices = {}",
-                    values.join(", "),
+                    "        texCoord2f[] primvars:{name} = {} (\n            interpolation = \"faceVarying\"\n        )\n        int[] primvars:{name}:indices = {}",
+                    values,
                     corners()
                 );
             }
             AttributeKind::Normal if !normals => {
                 normals = true;
-                let values: Vec<String> = a
-                    .corners
-                    .iter()
-                    .map(|&c| tuple(&a.values[3 * c as usize..3 * c as usize + 3]))
-                    .collect();
+                let values = tuple_list(
+                    a.corners
+                        .iter()
+                        .map(|&c| &a.values[3 * c as usize..3 * c as usize + 3]),
+                );
                 let _ = writeln!(
                     s,
-                    "        normal3f[] normals = [{}] (\n            interpolation = \"faceVarying\"\n        )",
-                    values.join(", ")
+                    "        normal3f[] normals = {} (\n            interpolation = \"faceVarying\"\n        )",
+                    values
                 );
             }
             AttributeKind::Color if !colored => {
                 colored = true;
                 let width = a.components;
-                let rgb: Vec<String> = a
-                    .values
-                    .chunks_exact(width)
-                    .map(|c| tuple(&c[..3]))
-                    .collect();
+                let rgb = tuple_list(a.values.chunks_exact(width).map(|c| &c[..3]));
                 let _ = writeln!(
                     s,
-                    "        color3f[] primvars:displayColor = [{}] (\n            interpolation = \"faceVarying\"\n        )\n        int[] primvars:displayColor:indices = {}",
-                    rgb.join(", "),
+                    "        color3f[] primvars:displayColor = {} (\n            interpolation = \"faceVarying\"\n        )\n        int[] primvars:displayColor:indices = {}",
+                    rgb,
                     corners()
                 );
                 if width == 4 {
