@@ -341,74 +341,52 @@ impl AlembicWriter {
     /// moves the archive into place.
     pub(crate) fn finish(mut self) -> Result<(), FormatError> {
         let frames = self.frames as u32;
-        let mut mesh_groups = Vec::new();
-        let mut headers = Vec::new();
-        for mesh in &mut self.meshes {
+        let mut meshes = Vec::new();
+        for mut mesh in std::mem::take(&mut self.meshes) {
             for p in &mut mesh.geom.properties {
                 if p.sampling == 1 {
                     p.samples = p.samples.max(frames);
                 }
             }
-            let props = Property::compound("", "", vec![take_geom(&mut mesh.geom)]);
-            let mut kids = vec![props.write(&mut self.w)?];
-            let mut kid_headers = Vec::new();
-            for (name, set) in &mesh.face_sets {
-                let props = Property::compound("", "", vec![copy_compound(set)]);
-                let set_props = props.write(&mut self.w)?;
-                let set_headers = self.w.data(&[&[0u8; 32]])?;
-                kids.push(self.w.group(&[set_props, set_headers])?);
-                object_header(
-                    &mut kid_headers,
-                    name,
-                    &format!("{FACE_SET};schemaObjTitle=AbcGeom_FaceSet_v1:.faceset"),
-                );
+            let props = Property::compound("", "", vec![mesh.geom]).write(&mut self.w)?;
+            let mut sets = Vec::new();
+            for (name, set) in mesh.face_sets {
+                let set_props = Property::compound("", "", vec![set]).write(&mut self.w)?;
+                let meta = format!("{FACE_SET};schemaObjTitle=AbcGeom_FaceSet_v1:.faceset");
+                sets.push((object(&mut self.w, set_props, Vec::new())?, name, meta));
             }
-            kid_headers.extend_from_slice(&[0u8; 32]);
-            kids.push(self.w.data(&[&kid_headers])?);
-            mesh_groups.push(self.w.group(&kids)?);
-            object_header(
-                &mut headers,
-                &mesh.name,
-                &format!("{POLY_MESH};schemaObjTitle=AbcGeom_PolyMesh_v1:.geom"),
-            );
+            let meta = format!("{POLY_MESH};schemaObjTitle=AbcGeom_PolyMesh_v1:.geom");
+            meshes.push((object(&mut self.w, props, sets)?, mesh.name, meta));
         }
-        headers.extend_from_slice(&[0u8; 32]);
-        let mut top = vec![Node::Group(0)];
-        top.extend(mesh_groups);
-        top.push(self.w.data(&[&headers])?);
-        let top = self.w.group(&top)?;
+        let top = object(&mut self.w, Node::Group(0), meshes)?;
         let version = self.w.data(&[&0i32.to_le_bytes()])?;
         let library = self.w.data(&[&10812i32.to_le_bytes()])?;
         let metadata = archive_metadata(&self.timing, &self.description);
         let metadata = self.w.data(&[metadata.as_bytes()])?;
         let samplings = self.w.data(&[&samplings(&self.timing, frames)])?;
         let indexed = Node::Data(0);
-        let root = self
-            .w
-            .group(&[version, library, top, metadata, samplings, indexed])?;
-        self.w.finish(root)
+        self.w
+            .finish(&[version, library, top, metadata, samplings, indexed])
     }
 }
 
-/// The compound's properties, leaving it empty (it is written once).
-fn take_geom(geom: &mut Property) -> Property {
-    Property::compound(
-        &geom.name,
-        &geom.metadata,
-        std::mem::take(&mut geom.properties),
-    )
-}
-
-fn copy_compound(p: &Property) -> Property {
-    Property {
-        name: p.name.clone(),
-        metadata: p.metadata.clone(),
-        shape: p.shape,
-        samples: p.samples,
-        sampling: p.sampling,
-        children: p.children.clone(),
-        properties: p.properties.iter().map(copy_compound).collect(),
+/// An object's group: its property compound `props` (written), its child objects (written:
+/// group, name, metadata) and their headers, followed by the 32 bytes of hashes Alembic
+/// keeps there (zero: nothing reads them back).
+fn object(
+    w: &mut OgawaWriter,
+    props: Node,
+    children: Vec<(Node, String, String)>,
+) -> Result<Node, FormatError> {
+    let mut nodes = vec![props];
+    let mut headers = Vec::new();
+    for (group, name, metadata) in children {
+        nodes.push(group);
+        object_header(&mut headers, &name, &metadata);
     }
+    headers.extend_from_slice(&[0u8; 32]);
+    nodes.push(w.data(&[&headers])?);
+    w.group(&nodes)
 }
 
 /// Alembic's object header (`WriteObjectHeader`), metadata inline.

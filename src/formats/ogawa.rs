@@ -323,12 +323,13 @@ impl OgawaWriter {
         Ok(Node::Group(offset))
     }
 
-    /// Points the header at `root`, sets the frozen flag and moves the file into place.
-    pub(crate) fn finish(mut self, root: Node) -> Result<(), FormatError> {
+    /// Writes the root group of `children` (not empty), points the header at it, sets the
+    /// frozen flag and moves the file into place.
+    pub(crate) fn finish(mut self, children: &[Node]) -> Result<(), FormatError> {
         use std::io::{Seek, Write};
-        let Node::Group(root) = root else {
-            unreachable!("the root is a group");
-        };
+        debug_assert!(!children.is_empty(), "the root group has children");
+        let root = self.at;
+        self.group(children)?;
         let path = self.path.clone();
         let err = |e| io_err(&path, e);
         let f = self.partial.file();
