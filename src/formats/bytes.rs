@@ -23,12 +23,14 @@ pub fn write_file<T>(
     Ok(value)
 }
 
-/// Writes a whole cache in the format `kind` through a [`CacheWriter`].
+/// Writes a whole cache in the format `kind` through a [`CacheWriter`], with `asset` for the
+/// formats that carry one.
 pub(crate) fn write_frames(
     kind: CacheKind,
     path: &Path,
     cache: &Cache,
     triangles: &[[u32; 3]],
+    asset: &crate::player::Asset,
 ) -> Result<Vec<PathBuf>, FormatError> {
     let mut w = CacheWriter::of_kind(
         kind,
@@ -37,7 +39,7 @@ pub(crate) fn write_frames(
         cache.frames(),
         &cache.timing,
         triangles,
-        &crate::player::Asset::default(),
+        asset,
     )?;
     for p in 0..cache.frames() {
         w.write_frame(cache.frame(p))?;

@@ -208,7 +208,13 @@ pub fn write_cache(
     cache: &Cache,
     triangles: &[[u32; 3]],
 ) -> Result<Vec<PathBuf>, FormatError> {
-    write_frames(CacheKind::of_output(path)?, path, cache, triangles)
+    write_frames(
+        CacheKind::of_output(path)?,
+        path,
+        cache,
+        triangles,
+        &Default::default(),
+    )
 }
 
 /// Writes an animation by the output's name (see [`CacheKind::of_output`]): its frames, and
@@ -217,19 +223,13 @@ pub fn write_animation(
     path: &Path,
     animation: &crate::Animation,
 ) -> Result<Vec<PathBuf>, FormatError> {
-    let cache = animation.to_cache();
-    let mut w = CacheWriter::create_scene(
+    write_frames(
+        CacheKind::of_output(path)?,
         path,
-        cache.vertices,
-        cache.frames(),
-        &cache.timing,
+        &animation.to_cache(),
         animation.triangles(),
         animation.asset(),
-    )?;
-    for p in 0..cache.frames() {
-        w.write_frame(cache.frame(p))?;
-    }
-    w.finish()
+    )
 }
 
 /// Where an animation comes from.

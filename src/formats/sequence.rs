@@ -286,7 +286,13 @@ pub fn write_sequence(
     cache: &Cache,
     triangles: &[[u32; 3]],
 ) -> Result<Vec<PathBuf>, FormatError> {
-    super::write_frames(super::CacheKind::ObjSequence, target, cache, triangles)
+    super::write_frames(
+        super::CacheKind::ObjSequence,
+        target,
+        cache,
+        triangles,
+        &Default::default(),
+    )
 }
 
 #[cfg(test)]
