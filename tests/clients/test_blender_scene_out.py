@@ -3,9 +3,6 @@ as Blender evaluates them at every frame against `flatskin decode`'s, the UV lay
 the file's, and round trips of files Blender itself wrote (.abc and .usdc) through a
 lossless .fsk."""
 
-import os
-import struct
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -14,22 +11,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 import flatskin  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[2]
-FOX = REPO.parent / "shared" / "corpus" / "fox-skinned" / "Fox.glb"
-
-
-def cli(*args: str) -> str:
-    binary = os.environ.get("FLATSKIN_BIN") or str(REPO / "target" / "release" / "flatskin")
-    done = subprocess.run([binary, *args], cwd=REPO, capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    return done.stderr
-
-
-def read_pc2(path: Path) -> np.ndarray:
-    data = path.read_bytes()
-    _, n, _, _, p = struct.unpack_from("<iiffi", data, 12)
-    return np.frombuffer(data, dtype="<f4", offset=32, count=p * n * 3).reshape(p, n, 3)
+from helpers import FOX, cli, read_pc2  # noqa: E402
 
 
 def blender_import(path: Path):
@@ -91,7 +73,7 @@ def fox(tmp_path_factory):
 @pytest.mark.parametrize("name", ["walk.abc", "walk.usda"])
 def test_blender_plays_the_decoded_frames_with_the_files_uvs(fox, name):
     ob = blender_import(fox / name)
-    expected = read_pc2(fox / "walk.pc2")
+    expected, _, _ = read_pc2(fox / "walk.pc2")
     if name.endswith(".abc"):
         expected = z_up(expected)
     scene = bpy.context.scene
@@ -139,7 +121,7 @@ def test_blenders_files_round_trip_through_a_lossless_fsk(tmp_path, source, targ
     # Positions bit for bit, as flatskin reads both files.
     cli("convert", str(tmp_path / source), "-o", str(tmp_path / "a.pc2"), "-q")
     cli("convert", str(out), "-o", str(tmp_path / "b.pc2"), "-q")
-    assert np.array_equal(read_pc2(tmp_path / "a.pc2"), read_pc2(tmp_path / "b.pc2"))
+    assert np.array_equal(read_pc2(tmp_path / "a.pc2")[0], read_pc2(tmp_path / "b.pc2")[0])
     # And as Blender evaluates both, with the UVs.
     first = blender_import(tmp_path / source)
     start = bpy.context.scene.frame_start

@@ -2,9 +2,6 @@
 against the frames, faces and UVs flatskin decodes from the same file, the stage's metadata,
 and USD's validators (what `usdchecker` runs)."""
 
-import os
-import struct
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -14,23 +11,7 @@ Usd = pytest.importorskip("pxr.Usd")
 from pxr import Sdf, UsdGeom, UsdShade, UsdValidation  # noqa: E402
 
 import flatskin  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[2]
-FOX = REPO.parent / "shared" / "corpus" / "fox-skinned" / "Fox.glb"
-
-
-def cli(*args: str) -> str:
-    binary = os.environ.get("FLATSKIN_BIN") or str(REPO / "target" / "release" / "flatskin")
-    done = subprocess.run([binary, *args], cwd=REPO, capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    return done.stderr
-
-
-def read_pc2(path: Path):
-    data = path.read_bytes()
-    _, n, start, rate, p = struct.unpack_from("<iiffi", data, 12)
-    frames = np.frombuffer(data, dtype="<f4", offset=32, count=p * n * 3).reshape(p, n, 3)
-    return frames, start, rate
+from helpers import FOX, REPO, cli, read_pc2  # noqa: E402
 
 
 def validation_errors(path: Path) -> list:
