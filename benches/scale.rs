@@ -26,26 +26,9 @@ use std::path::Path;
 use std::process::Command;
 
 use flatskin::formats::{write_obj, write_pc2};
-use flatskin::{Animation, Cache, Input, ReadOptions, load_animation};
+use flatskin::{Cache, Input, ReadOptions, load_animation};
 
 mod common;
-
-/// Samba played forward then back, `k` times its length (k = 1: the clip itself).
-fn back_and_forth(a: &Animation, k: usize) -> Cache {
-    let (n, p) = (a.vertices(), a.frames());
-    let mut positions = Vec::with_capacity(n * p * k);
-    for copy in 0..k {
-        for f in 0..p {
-            let f = if copy % 2 == 0 { f } else { p - 1 - f };
-            positions.extend_from_slice(a.frame(f));
-        }
-    }
-    Cache {
-        vertices: n,
-        positions,
-        timing: a.timing().clone(),
-    }
-}
 
 /// One midpoint subdivision: every edge gets a vertex at its midpoint (in the rest pose and
 /// every frame), every triangle becomes four.
@@ -227,7 +210,7 @@ fn main() {
             if !wanted(&label) {
                 continue;
             }
-            let cache = back_and_forth(&samba, k);
+            let cache = common::back_and_forth(&samba, k);
             rows.extend(run(
                 &label,
                 'P',

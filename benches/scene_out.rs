@@ -8,11 +8,12 @@
 //! (`VmHWM`, in the `--json` summary) is its own. Printed: a Markdown table. The machine
 //! should be otherwise idle: seconds are wall-clock seconds of single runs.
 
-use std::path::Path;
 use std::process::Command;
 
 use flatskin::formats::{write_obj, write_pc2};
-use flatskin::{Cache, Input, ReadOptions, load_animation};
+use flatskin::{Input, ReadOptions, load_animation};
+
+mod common;
 
 fn flatskin(args: &[&str]) -> serde_json::Value {
     let out = Command::new(env!("CARGO_BIN_EXE_flatskin"))
@@ -28,9 +29,7 @@ fn flatskin(args: &[&str]) -> serde_json::Value {
 }
 
 fn main() {
-    let corpus = std::env::var("FLATSKIN_CORPUS")
-        .unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/corpus").into());
-    let samba = Path::new(&corpus).join("samba");
+    let samba = common::research_corpus().join("samba");
     if !samba.join("frames.pc2").exists() {
         eprintln!(
             "scene_out: {} is absent; nothing to measure",
@@ -46,18 +45,7 @@ fn main() {
     println!("| --- | ---: | ---: | ---: | --- | ---: | ---: | ---: |");
     for k in [1usize, 32] {
         let (n, p) = (a.vertices(), a.frames());
-        let mut positions = Vec::with_capacity(n * p * k);
-        for copy in 0..k {
-            for f in 0..p {
-                let f = if copy % 2 == 0 { f } else { p - 1 - f };
-                positions.extend_from_slice(a.frame(f));
-            }
-        }
-        let cache = Cache {
-            vertices: n,
-            positions,
-            timing: a.timing().clone(),
-        };
+        let cache = common::back_and_forth(&a, k);
         let clip = dir.path().join(format!("samba-x{k}"));
         std::fs::create_dir_all(&clip).unwrap();
         write_obj(&clip.join("mesh.obj"), a.rest(), a.triangles()).unwrap();

@@ -19,6 +19,25 @@ pub fn research_corpus() -> PathBuf {
         })
 }
 
+/// `a` played forward then back, `k` times its length (k = 1: the clip itself): a long clip
+/// with every frame a real one.
+#[allow(dead_code)]
+pub fn back_and_forth(a: &Animation, k: usize) -> Cache {
+    let (n, p) = (a.vertices(), a.frames());
+    let mut positions = Vec::with_capacity(n * p * k);
+    for copy in 0..k {
+        for f in 0..p {
+            let f = if copy % 2 == 0 { f } else { p - 1 - f };
+            positions.extend_from_slice(a.frame(f));
+        }
+    }
+    Cache {
+        vertices: n,
+        positions,
+        timing: a.timing().clone(),
+    }
+}
+
 #[allow(dead_code)]
 pub fn horse() -> (Animation, Rig) {
     let clip = research_corpus().join("horse-gallop");
