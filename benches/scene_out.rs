@@ -1,5 +1,5 @@
-//! Alembic and USD out stream: peak memory of `flatskin decode` to `.abc`, `.usda` and (the
-//! baseline) `.pc2`, for samba (9,971 vertices) at 175 frames and played forward and back to
+//! Alembic and USD out stream: peak memory of `flatskin decode` to `.abc`, `.usda`, `.usdc`
+//! and (the baseline) `.pc2`, for samba (9,971 vertices) at 175 frames and played forward and back to
 //! 5,600 frames, against the raw float32 size. Memory that stays flat in P is the writers
 //! writing frames as they decode.
 //!
@@ -64,7 +64,7 @@ fn main() {
             fsk.to_str().unwrap(),
         ]);
         std::fs::remove_dir_all(&clip).ok();
-        for ext in ["pc2", "abc", "usda"] {
+        for ext in ["pc2", "abc", "usda", "usdc"] {
             let out = dir.path().join(format!("out.{ext}"));
             let clock = std::time::Instant::now();
             let v = flatskin(&[

@@ -455,6 +455,8 @@ fn a_cache_written_frame_by_frame_that_stops_short_holds_the_frames_that_came() 
         "seq/f_%03d.obj",
         "short.abc",
         "short.usda",
+        "short.usdc",
+        "short.usd",
     ] {
         let path = dir.path().join(name);
         let mut w =
@@ -474,10 +476,16 @@ fn a_cache_written_frame_by_frame_that_stops_short_holds_the_frames_that_came() 
         for p in 0..3 {
             assert_eq!(read.frame(p), &frame(p)[..], "{name} frame {p}");
         }
-        if name.ends_with("pc2") || name.ends_with("abc") || name.ends_with("usda") {
+        let scene = name.ends_with("abc") || name.contains(".usd");
+        if name.ends_with("pc2") || scene {
             assert_eq!(read.timing.start_frame, 10.0, "{name}");
         }
-        if name.ends_with("abc") || name.ends_with("usda") {
+        if name.contains(".usd") {
+            // `.usda` is text; `.usdc` and `.usd` are crate files, as USD writes `.usd`.
+            let text = fs::read(&path).unwrap().starts_with(b"#usda 1.0");
+            assert_eq!(text, name.ends_with("usda"), "{name}");
+        }
+        if scene {
             assert_eq!(read.timing.fps, 30.0, "{name}");
         }
         if name.ends_with("mdd") {
@@ -556,7 +564,7 @@ fn alembic_and_usd_out_carry_the_meshes_uvs_materials_and_times() {
         frame_times: Some(vec![0.0, 0.25, 1.0]),
         ..flatskin::Timing::default()
     };
-    for name in ["two.abc", "two.usda"] {
+    for name in ["two.abc", "two.usda", "two.usdc"] {
         let path = dir.path().join(name);
         let mut w =
             formats::CacheWriter::create_scene(&path, 8, 3, &timing, &triangles, &asset).unwrap();

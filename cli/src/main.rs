@@ -106,13 +106,13 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
-    /// Decode a .fsk file (or - for standard input) to .pc2, .mdd or an OBJ sequence (or -
-    /// for standard output).
+    /// Decode a .fsk file (or - for standard input) to .abc, .usdc, .usda, .pc2, .mdd or an
+    /// OBJ sequence (or - for standard output).
     Decode {
         /// The .fsk file, or - to read standard input.
         input: PathBuf,
-        /// Output: .abc (Alembic), .usda or .usd (USD: meshes, UVs, normals, colours,
-        /// materials and textures), .pc2, .mdd, an OBJ sequence pattern with %d, a folder, or
+        /// Output: .abc (Alembic), .usdc or .usd (USD, binary) or .usda (USD text) (meshes,
+        /// UVs, normals, colours, materials and textures), .pc2, .mdd, an OBJ sequence pattern with %d, a folder, or
         /// - to write PC2 (or MDD, with --format) to standard output.
         #[arg(short, long)]
         output: PathBuf,
@@ -180,7 +180,8 @@ enum Command {
     Convert {
         #[command(flatten)]
         input: InputArgs,
-        /// Output: .pc2, .mdd, an OBJ sequence pattern with %d (frame_%04d.obj) or a folder.
+        /// Output: .abc (Alembic), .usdc or .usd (USD, binary), .usda (USD text), .pc2, .mdd,
+        /// an OBJ sequence pattern with %d (frame_%04d.obj) or a folder.
         #[arg(short, long)]
         output: PathBuf,
         /// Print one JSON object (on stdout) instead of the text summary.

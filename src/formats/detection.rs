@@ -21,7 +21,7 @@ pub enum CacheKind {
     Usd,
 }
 
-fn lowercase_extension(path: &Path) -> Option<String> {
+pub(crate) fn lowercase_extension(path: &Path) -> Option<String> {
     path.extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
 }
@@ -61,8 +61,8 @@ impl CacheKind {
         }
     }
 
-    /// Classifies an output path: `.pc2`, `.mdd`, `.abc` (Alembic), `.usda` or `.usd` (USD,
-    /// text), a `%d` pattern, or a folder (existing, ending in `/`, or without an extension)
+    /// Classifies an output path: `.pc2`, `.mdd`, `.abc` (Alembic), `.usda` (USD text),
+    /// `.usdc` or `.usd` (USD's binary crate form, as USD writes `.usd`), a `%d` pattern, or a folder (existing, ending in `/`, or without an extension)
     /// for an OBJ sequence.
     pub fn of_output(path: &Path) -> Result<CacheKind, FormatError> {
         let s = path.to_string_lossy();
@@ -71,16 +71,7 @@ impl CacheKind {
             Some("pc2") => Ok(CacheKind::Pc2),
             Some("mdd") => Ok(CacheKind::Mdd),
             Some("abc") => Ok(CacheKind::Alembic),
-            Some("usda" | "usd") => Ok(CacheKind::Usd),
-            Some("usdc") => Err(invalid(
-                path,
-                Problem::Unsupported {
-                    format: "USD",
-                    detail: "flatskin reads USD's binary (crate) form but does not write it yet: \
-                             write .usda or .usd (text USD, which every USD reader opens)"
-                        .into(),
-                },
-            )),
+            Some("usda" | "usdc" | "usd") => Ok(CacheKind::Usd),
             _ if sequence::is_printf_pattern(&s)
                 || path.is_dir()
                 || s.ends_with('/')
@@ -91,7 +82,7 @@ impl CacheKind {
             _ => Err(invalid(
                 path,
                 Problem::UnknownFormat {
-                    hint: "write .abc (Alembic), .usda or .usd (USD), .pc2, .mdd, an OBJ sequence pattern with %d (frame_%04d.obj) or a folder",
+                    hint: "write .abc (Alembic), .usdc, .usd or .usda (USD), .pc2, .mdd, an OBJ sequence pattern with %d (frame_%04d.obj) or a folder",
                 },
             )),
         }

@@ -26,7 +26,9 @@ use super::{
 };
 use crate::animation::Timing;
 
+mod crate_coding;
 mod crate_file;
+pub(crate) mod crate_writer;
 
 /// Layers larger than this are refused before they are read (4 GiB: a layer is read whole).
 const MAX_LAYER: u64 = 1 << 32;

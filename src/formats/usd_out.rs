@@ -1,5 +1,6 @@
-//! USD out, the text form (`.usda`): the stage `usd.rs` reads, as Pixar's `usd-core` and
-//! Blender's importer read it.
+//! USD out: the stage `usd.rs` reads, as Pixar's `usd-core` and Blender's importer read it, in
+//! the text form (`.usda`) or the binary crate form (`.usdc`, and `.usd` as USD itself
+//! writes it), the same stage in both.
 //!
 //! The layer: `upAxis` (Y, as flatskin's coordinates are), `metersPerUnit` 1,
 //! `timeCodesPerSecond` and `framesPerSecond` (the file's rate), `startTimeCode` and
@@ -10,34 +11,124 @@
 //! `UsdPreviewSurface` under `/root/_materials`, and base-colour textures written beside the
 //! layer (in `NAME_textures/`).
 //!
-//! Frame `p` is at time code `start_frame + p * sample_rate` (uniform timing) or at its key
-//! time times the rate. Frames stream to one spool file per mesh beside the output (the
-//! text form lists a prim's samples inside the prim); [`UsdaWriter::finish`] writes the
-//! layer around them. Numbers are written in the shortest form that reads back as the same
-//! f32.
+//! The stage is described once, as [`Prim`]s holding [`Property`]s; the text form is written
+//! here and the crate form by `usd/crate_writer.rs`. Frame `p` is at time code
+//! `start_frame + p * sample_rate` (uniform timing) or at its key time times the rate. Frames
+//! stream: the text form spools each mesh's `points` samples to a file beside the output (text
+//! lists a prim's samples inside the prim) and [`UsdWriter::finish`] writes the layer around
+//! them; the crate form writes each sample's array into the layer as it comes and the specs at
+//! the end. Text numbers are the shortest decimals that read back as the same f32.
 
 use std::fmt::Write as _;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use super::split::{OutMesh, OutScene, bounds, identifier, unique_name};
+use super::usd::crate_writer::CrateWriter;
 use super::writer::Partial;
 use super::{FormatError, io_err};
 use crate::animation::Timing;
 use crate::player::AttributeKind;
 
-/// A USD text layer written frame by frame (see the module documentation).
-pub(crate) struct UsdaWriter {
-    path: PathBuf,
-    scene: OutScene,
-    names: Vec<String>,
-    timing: Timing,
-    description: String,
-    /// Each mesh's `points` samples so far, one line a frame.
-    spools: Vec<Partial>,
-    /// Each mesh's `extent` samples so far.
-    extents: Vec<String>,
-    frames: usize,
+/// A value a property holds.
+pub(crate) enum UsdValue {
+    Token(String),
+    /// A `string`.
+    Text(String),
+    Asset(String),
+    Float(f32),
+    /// A `float2`, `float3`, `float4` or `color3f`.
+    Vector(Vec<f32>),
+    /// An array of `width`-float items (`float[]`, `texCoord2f[]`, `normal3f[]`, ...).
+    Array {
+        width: usize,
+        data: Vec<f32>,
+    },
+    Ints(Vec<i32>),
+}
+
+/// The time-sampled arrays, which the writers keep as frames come.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub(crate) enum Sampled {
+    /// Mesh `k`'s `points`.
+    Points(usize),
+    /// Mesh `k`'s `extent`.
+    Extent(usize),
+}
+
+/// What a property holds.
+pub(crate) enum Content {
+    /// Nothing (a shader output).
+    Empty,
+    Value(UsdValue),
+    /// A connection to the property at this path.
+    Connection(String),
+    Sampled(Sampled),
+    /// A relationship to this path.
+    Target(String),
+}
+
+/// An attribute (or, holding a [`Content::Target`], a relationship) of a prim.
+pub(crate) struct Property {
+    pub name: String,
+    /// The USD value type name (`int[]`, `token`, ...).
+    pub type_name: &'static str,
+    pub uniform: bool,
+    pub content: Content,
+    /// A primvar's interpolation.
+    pub interpolation: Option<&'static str>,
+}
+
+/// A prim, defined, of a schema type.
+pub(crate) struct Prim {
+    pub name: String,
+    pub type_name: &'static str,
+    /// Prepends `MaterialBindingAPI` to the prim's API schemas.
+    pub binding_api: bool,
+    pub properties: Vec<Property>,
+    pub children: Vec<Prim>,
+}
+
+/// The layer's metadata.
+pub(crate) struct LayerInfo {
+    pub doc: String,
+    pub fps: f64,
+    pub start: f64,
+    pub end: f64,
+}
+
+impl Property {
+    fn new(name: &str, type_name: &'static str, content: Content) -> Property {
+        Property {
+            name: name.to_string(),
+            type_name,
+            uniform: false,
+            content,
+            interpolation: None,
+        }
+    }
+
+    fn uniform(mut self) -> Property {
+        self.uniform = true;
+        self
+    }
+
+    fn face_varying(mut self) -> Property {
+        self.interpolation = Some("faceVarying");
+        self
+    }
+}
+
+fn token(s: &str) -> Content {
+    Content::Value(UsdValue::Token(s.to_string()))
+}
+
+fn ints(xs: impl IntoIterator<Item = u32>) -> Content {
+    Content::Value(UsdValue::Ints(xs.into_iter().map(|x| x as i32).collect()))
+}
+
+fn floats(width: usize, data: Vec<f32>) -> Content {
+    Content::Value(UsdValue::Array { width, data })
 }
 
 /// Appends a number as USD text: the shortest decimal that reads back as the same f32.
@@ -90,7 +181,7 @@ fn tuple_list<T: AsRef<[f32]>>(items: impl IntoIterator<Item = T>) -> String {
     s
 }
 
-fn int_list(xs: impl IntoIterator<Item = u32>) -> String {
+fn int_list(xs: impl IntoIterator<Item = i64>) -> String {
     let parts: Vec<String> = xs.into_iter().map(|x| x.to_string()).collect();
     format!("[{}]", parts.join(", "))
 }
@@ -110,14 +201,301 @@ fn quoted(s: &str) -> String {
     out
 }
 
-impl UsdaWriter {
-    /// Starts writing `scene` to `path` at `timing`; `description` becomes the layer's `doc`.
+/// The stage's `/root` prim for `scene`, its meshes named `names`; `textures` holds each
+/// image's path from the layer.
+pub(crate) fn root_prim(scene: &OutScene, names: &[String], textures: &[Option<String>]) -> Prim {
+    let mut children: Vec<Prim> = scene
+        .meshes
+        .iter()
+        .enumerate()
+        .map(|(k, mesh)| mesh_prim(scene, k, mesh, &names[k]))
+        .collect();
+    let mut used: Vec<usize> = scene
+        .meshes
+        .iter()
+        .flat_map(|m| m.material_faces.iter().map(|(k, _)| *k))
+        .collect();
+    used.sort_unstable();
+    used.dedup();
+    if !used.is_empty() {
+        children.push(Prim {
+            name: "_materials".into(),
+            type_name: "Scope",
+            binding_api: false,
+            properties: Vec::new(),
+            children: used
+                .iter()
+                .map(|&m| material_prim(scene, m, textures))
+                .collect(),
+        });
+    }
+    Prim {
+        name: "root".into(),
+        type_name: "Xform",
+        binding_api: false,
+        properties: Vec::new(),
+        children,
+    }
+}
+
+/// Mesh `k`: its faces, attributes, sampled points and extent, and a subset per material.
+fn mesh_prim(scene: &OutScene, k: usize, mesh: &OutMesh, name: &str) -> Prim {
+    let mut properties = vec![
+        Property::new("extent", "float3[]", Content::Sampled(Sampled::Extent(k))),
+        Property::new(
+            "faceVertexCounts",
+            "int[]",
+            ints(std::iter::repeat_n(3, mesh.triangles.len())),
+        ),
+        Property::new(
+            "faceVertexIndices",
+            "int[]",
+            ints(mesh.triangles.iter().flatten().copied()),
+        ),
+    ];
+    properties.extend(attribute_properties(mesh));
+    properties.push(Property::new(
+        "points",
+        "point3f[]",
+        Content::Sampled(Sampled::Points(k)),
+    ));
+    properties.push(Property::new("subdivisionScheme", "token", token("none")).uniform());
+    if !mesh.material_faces.is_empty() {
+        properties.push(
+            Property::new(
+                "subsetFamily:materialBind:familyType",
+                "token",
+                token("nonOverlapping"),
+            )
+            .uniform(),
+        );
+    }
+    let children = mesh
+        .material_faces
+        .iter()
+        .map(|(m, faces)| {
+            let material = material_name(scene, *m);
+            Prim {
+                name: material.clone(),
+                type_name: "GeomSubset",
+                binding_api: true,
+                properties: vec![
+                    Property::new("elementType", "token", token("face")).uniform(),
+                    Property::new("familyName", "token", token("materialBind")).uniform(),
+                    Property::new("indices", "int[]", ints(faces.iter().copied())),
+                    Property::new(
+                        "material:binding",
+                        "",
+                        Content::Target(format!("/root/_materials/{material}")),
+                    ),
+                ],
+                children: Vec::new(),
+            }
+        })
+        .collect();
+    Prim {
+        name: name.to_string(),
+        type_name: "Mesh",
+        binding_api: true,
+        properties,
+        children,
+    }
+}
+
+/// The mesh's UV sets (V up), normals and first colour, as primvars.
+fn attribute_properties(mesh: &OutMesh) -> Vec<Property> {
+    let mut out = Vec::new();
+    let mut uv_names: Vec<String> = Vec::new();
+    let (mut colored, mut normals) = (false, false);
+    for a in &mesh.attributes {
+        let corners = || ints(a.corners.iter().copied());
+        match a.kind {
+            AttributeKind::TexCoord => {
+                let base = if uv_names.is_empty() {
+                    "st".to_string()
+                } else {
+                    identifier(&a.name)
+                };
+                let name = unique_name(&base, |n| {
+                    uv_names.iter().any(|u| u == n) || n == "displayColor"
+                });
+                uv_names.push(name.clone());
+                // glTF's V runs down from the top, USD's up.
+                let values = a
+                    .values
+                    .chunks_exact(2)
+                    .flat_map(|uv| [uv[0], 1.0 - uv[1]])
+                    .collect();
+                let primvar = format!("primvars:{name}");
+                out.push(Property::new(&primvar, "texCoord2f[]", floats(2, values)).face_varying());
+                out.push(Property::new(
+                    &format!("{primvar}:indices"),
+                    "int[]",
+                    corners(),
+                ));
+            }
+            AttributeKind::Normal if !normals => {
+                normals = true;
+                let values = a
+                    .corners
+                    .iter()
+                    .flat_map(|&c| a.values[3 * c as usize..3 * c as usize + 3].to_vec())
+                    .collect();
+                out.push(Property::new("normals", "normal3f[]", floats(3, values)).face_varying());
+            }
+            AttributeKind::Color if !colored => {
+                colored = true;
+                let width = a.components;
+                let rgb = a
+                    .values
+                    .chunks_exact(width)
+                    .flat_map(|c| c[..3].to_vec())
+                    .collect();
+                out.push(
+                    Property::new("primvars:displayColor", "color3f[]", floats(3, rgb))
+                        .face_varying(),
+                );
+                out.push(Property::new(
+                    "primvars:displayColor:indices",
+                    "int[]",
+                    corners(),
+                ));
+                if width == 4 {
+                    let alpha = a.values.chunks_exact(4).map(|c| c[3]).collect();
+                    out.push(
+                        Property::new("primvars:displayOpacity", "float[]", floats(1, alpha))
+                            .face_varying(),
+                    );
+                    out.push(Property::new(
+                        "primvars:displayOpacity:indices",
+                        "int[]",
+                        corners(),
+                    ));
+                }
+            }
+            _ => {}
+        }
+    }
+    out
+}
+
+/// A `Material` with a `UsdPreviewSurface`, and its base colour texture when it has one.
+fn material_prim(scene: &OutScene, m: usize, textures: &[Option<String>]) -> Prim {
+    let name = material_name(scene, m);
+    let root = format!("/root/_materials/{name}");
+    let (color, metallic, roughness, image) = match scene.materials.get(m) {
+        Some(x) => (x.base_color, x.metallic, x.roughness, x.base_color_image),
+        None => ([1.0; 4], 0.0, 0.5, None),
+    };
+    let texture = image.and_then(|i| textures.get(i).cloned().flatten());
+    let shader = |name: &str, id: &str, mut properties: Vec<Property>| {
+        properties.insert(0, Property::new("info:id", "token", token(id)).uniform());
+        Prim {
+            name: name.to_string(),
+            type_name: "Shader",
+            binding_api: false,
+            properties,
+            children: Vec::new(),
+        }
+    };
+    let diffuse = match &texture {
+        Some(_) => Content::Connection(format!("{root}/texture.outputs:rgb")),
+        None => Content::Value(UsdValue::Vector(color[..3].to_vec())),
+    };
+    let float = |x| Content::Value(UsdValue::Float(x));
+    let mut children = vec![shader(
+        "surface",
+        "UsdPreviewSurface",
+        vec![
+            Property::new("inputs:diffuseColor", "color3f", diffuse),
+            Property::new("inputs:metallic", "float", float(metallic)),
+            Property::new("inputs:opacity", "float", float(color[3])),
+            Property::new("inputs:roughness", "float", float(roughness)),
+            Property::new("outputs:surface", "token", Content::Empty),
+        ],
+    )];
+    if let Some(file) = texture {
+        children.push(shader(
+            "texture",
+            "UsdUVTexture",
+            vec![
+                Property::new(
+                    "inputs:file",
+                    "asset",
+                    Content::Value(UsdValue::Asset(file)),
+                ),
+                Property::new(
+                    "inputs:st",
+                    "float2",
+                    Content::Connection(format!("{root}/uv.outputs:result")),
+                ),
+                Property::new(
+                    "inputs:scale",
+                    "float4",
+                    Content::Value(UsdValue::Vector(color.to_vec())),
+                ),
+                Property::new("inputs:wrapS", "token", token("repeat")),
+                Property::new("inputs:wrapT", "token", token("repeat")),
+                Property::new("outputs:rgb", "float3", Content::Empty),
+            ],
+        ));
+        children.push(shader(
+            "uv",
+            "UsdPrimvarReader_float2",
+            vec![
+                Property::new(
+                    "inputs:varname",
+                    "string",
+                    Content::Value(UsdValue::Text("st".into())),
+                ),
+                Property::new("outputs:result", "float2", Content::Empty),
+            ],
+        ));
+    }
+    Prim {
+        name,
+        type_name: "Material",
+        binding_api: false,
+        properties: vec![Property::new(
+            "outputs:surface",
+            "token",
+            Content::Connection(format!("{root}/surface.outputs:surface")),
+        )],
+        children,
+    }
+}
+
+/// The layer's form.
+enum Form {
+    /// Text: each mesh's `points` samples spooled, its `extent` samples in memory.
+    Text {
+        spools: Vec<Partial>,
+        extents: Vec<String>,
+    },
+    Crate(CrateWriter),
+}
+
+/// A USD layer written frame by frame (see the module documentation).
+pub(crate) struct UsdWriter {
+    path: PathBuf,
+    scene: OutScene,
+    names: Vec<String>,
+    timing: Timing,
+    description: String,
+    form: Form,
+    frames: usize,
+}
+
+impl UsdWriter {
+    /// Starts writing `scene` to `path` at `timing`, as a crate file when `binary`, else as
+    /// text; `description` becomes the layer's `doc`.
     pub(crate) fn create(
         path: &Path,
         scene: OutScene,
         timing: &Timing,
         description: &str,
-    ) -> Result<UsdaWriter, FormatError> {
+        binary: bool,
+    ) -> Result<UsdWriter, FormatError> {
         let mut names: Vec<String> = Vec::new();
         for mesh in &scene.meshes {
             let name = unique_name(&identifier(&mesh.name), |n| {
@@ -125,20 +503,23 @@ impl UsdaWriter {
             });
             names.push(name);
         }
-        let spools = scene
-            .meshes
-            .iter()
-            .enumerate()
-            .map(|(i, _)| Partial::create(&spool_path(path, i)))
-            .collect::<Result<Vec<_>, _>>()?;
-        Ok(UsdaWriter {
+        let form = if binary {
+            Form::Crate(CrateWriter::create(path)?)
+        } else {
+            Form::Text {
+                spools: (0..scene.meshes.len())
+                    .map(|i| Partial::create(&spool_path(path, i)))
+                    .collect::<Result<Vec<_>, _>>()?,
+                extents: vec![String::new(); scene.meshes.len()],
+            }
+        };
+        Ok(UsdWriter {
             path: path.to_path_buf(),
-            extents: vec![String::new(); scene.meshes.len()],
             scene,
             names,
             timing: timing.clone(),
             description: description.to_string(),
-            spools,
+            form,
             frames: 0,
         })
     }
@@ -151,22 +532,38 @@ impl UsdaWriter {
         }
     }
 
-    /// Writes the next frame (the file's every vertex) into each mesh's spool.
+    /// Writes the next frame (the file's every vertex): each mesh's points and extent.
     pub(crate) fn write_frame(&mut self, frame: &[[f32; 3]]) -> Result<(), FormatError> {
         let t = self.time_code(self.frames);
         for (k, mesh) in self.scene.meshes.iter().enumerate() {
-            let points = tuple_list(mesh.points.iter().map(|&v| frame[v as usize]));
-            let line = format!("            {t}: {points},\n");
-            self.spools[k]
-                .file()
-                .write_all(line.as_bytes())
-                .map_err(|e| io_err(&self.path, e))?;
             let b = bounds(frame, &mesh.points).map(|x| x as f32);
-            let _ = writeln!(
-                self.extents[k],
-                "            {t}: {},",
-                tuple_list([&b[..3], &b[3..]])
-            );
+            match &mut self.form {
+                Form::Text { spools, extents } => {
+                    let points = tuple_list(mesh.points.iter().map(|&v| frame[v as usize]));
+                    let line = format!("            {t}: {points},\n");
+                    spools[k]
+                        .file()
+                        .write_all(line.as_bytes())
+                        .map_err(|e| io_err(&self.path, e))?;
+                    let _ = writeln!(
+                        extents[k],
+                        "            {t}: {},",
+                        tuple_list([&b[..3], &b[3..]])
+                    );
+                }
+                Form::Crate(w) => {
+                    let points: Vec<f32> = mesh
+                        .points
+                        .iter()
+                        .flat_map(|&v| frame[v as usize])
+                        .collect();
+                    w.write_sample(Sampled::Points(k), 3, &points)?;
+                    w.write_sample(Sampled::Extent(k), 3, &b)?;
+                }
+            }
+        }
+        if let Form::Crate(w) = &mut self.form {
+            w.push_time(t);
         }
         self.frames += 1;
         Ok(())
@@ -174,111 +571,133 @@ impl UsdaWriter {
 
     /// Writes the layer around the frames written, the textures beside it, and moves it into
     /// place.
-    pub(crate) fn finish(mut self) -> Result<(), FormatError> {
-        let path = self.path.clone();
-        let err = |e| io_err(&path, e);
+    pub(crate) fn finish(self) -> Result<(), FormatError> {
         let textures = write_textures(&self.path, &self.scene)?;
-        let mut out = Partial::create(&self.path)?;
-        let head = self.layer_head();
-        out.file().write_all(head.as_bytes()).map_err(err)?;
-        let spools = std::mem::take(&mut self.spools);
-        for (k, mut spool) in spools.into_iter().enumerate() {
-            let (before, after) = self.mesh_text(k);
-            out.file().write_all(before.as_bytes()).map_err(err)?;
-            spool.file().flush().map_err(err)?;
-            let mut file = std::fs::File::open(spool.temporary()).map_err(err)?;
-            std::io::copy(&mut file, out.file()).map_err(err)?;
-            out.file().write_all(after.as_bytes()).map_err(err)?;
-        }
-        let tail = self.materials_text(&textures);
-        out.file().write_all(tail.as_bytes()).map_err(err)?;
-        out.commit().map_err(err)
-    }
-
-    fn layer_head(&self) -> String {
-        let fps = self.timing.fps;
+        let root = root_prim(&self.scene, &self.names, &textures);
         let (start, end) = if self.frames == 0 {
             (0.0, 0.0)
         } else {
             (self.time_code(0), self.time_code(self.frames - 1))
         };
-        format!(
-            "#usda 1.0\n(\n    defaultPrim = \"root\"\n    doc = {}\n    endTimeCode = {end}\n    framesPerSecond = {}\n    metersPerUnit = 1\n    startTimeCode = {start}\n    timeCodesPerSecond = {}\n    upAxis = \"Y\"\n)\n\ndef Xform \"root\"\n{{\n",
-            quoted(&self.description),
-            num(fps),
-            num(fps)
-        )
-    }
-
-    /// Mesh `k`'s text before its points samples and after them.
-    fn mesh_text(&self, k: usize) -> (String, String) {
-        let mesh = &self.scene.meshes[k];
-        let mut s = String::new();
-        let _ = writeln!(
-            s,
-            "    def Mesh \"{}\" (\n        prepend apiSchemas = [\"MaterialBindingAPI\"]\n    )\n    {{",
-            self.names[k]
-        );
-        let _ = writeln!(
-            s,
-            "        float3[] extent.timeSamples = {{\n{}        }}",
-            self.extents[k]
-        );
-        let _ = writeln!(
-            s,
-            "        int[] faceVertexCounts = {}",
-            int_list(std::iter::repeat_n(3, mesh.triangles.len()))
-        );
-        let _ = writeln!(
-            s,
-            "        int[] faceVertexIndices = {}",
-            int_list(mesh.triangles.iter().flatten().copied())
-        );
-        attributes_text(&mut s, mesh);
-        s.push_str("        point3f[] points.timeSamples = {\n");
-        let mut after = String::from("        }\n");
-        let _ = writeln!(after, "        uniform token subdivisionScheme = \"none\"");
-        if !mesh.material_faces.is_empty() {
-            let _ = writeln!(
-                after,
-                "        uniform token subsetFamily:materialBind:familyType = \"nonOverlapping\""
-            );
-        }
-        for (m, faces) in &mesh.material_faces {
-            let name = material_name(&self.scene, *m);
-            let _ = write!(
-                after,
-                "\n        def GeomSubset \"{name}\" (\n            prepend apiSchemas = [\"MaterialBindingAPI\"]\n        )\n        {{\n            uniform token elementType = \"face\"\n            uniform token familyName = \"materialBind\"\n            int[] indices = {}\n            rel material:binding = </root/_materials/{name}>\n        }}\n",
-                int_list(faces.iter().copied())
-            );
-        }
-        after.push_str("    }\n\n");
-        (s, after)
-    }
-
-    /// The materials scope and the end of the root prim.
-    fn materials_text(&self, textures: &[Option<String>]) -> String {
-        let mut s = String::new();
-        let used: Vec<usize> = {
-            let mut u: Vec<usize> = self
-                .scene
-                .meshes
-                .iter()
-                .flat_map(|m| m.material_faces.iter().map(|(k, _)| *k))
-                .collect();
-            u.sort_unstable();
-            u.dedup();
-            u
+        let info = LayerInfo {
+            doc: self.description.clone(),
+            fps: self.timing.fps as f64,
+            start,
+            end,
         };
-        if !used.is_empty() {
-            s.push_str("    def Scope \"_materials\"\n    {\n");
-            for &m in &used {
-                material_text(&mut s, &self.scene, m, textures);
+        let path = self.path;
+        let err = |e| io_err(&path, e);
+        match self.form {
+            Form::Crate(w) => w.finish(&info, &root),
+            Form::Text {
+                mut spools,
+                extents,
+            } => {
+                let mut out = Partial::create(&path)?;
+                let mut sampled = |which: Sampled, w: &mut dyn Write| match which {
+                    Sampled::Extent(k) => w.write_all(extents[k].as_bytes()),
+                    Sampled::Points(k) => {
+                        spools[k].file().flush()?;
+                        let mut file = std::fs::File::open(spools[k].temporary())?;
+                        std::io::copy(&mut file, w).map(|_| ())
+                    }
+                };
+                write_text(out.file(), &info, &root, &mut sampled).map_err(err)?;
+                drop(spools);
+                out.commit().map_err(err)
             }
-            s.push_str("    }\n");
         }
-        s.push_str("}\n");
-        s
+    }
+}
+
+/// The text layer: its metadata, then `root` with its descendants; `sampled` writes a
+/// sampled array's `time: value,` lines.
+fn write_text(
+    out: &mut dyn Write,
+    info: &LayerInfo,
+    root: &Prim,
+    sampled: &mut dyn FnMut(Sampled, &mut dyn Write) -> std::io::Result<()>,
+) -> std::io::Result<()> {
+    let fps = num(info.fps as f32);
+    write!(
+        out,
+        "#usda 1.0\n(\n    defaultPrim = \"{}\"\n    doc = {}\n    endTimeCode = {}\n    framesPerSecond = {fps}\n    metersPerUnit = 1\n    startTimeCode = {}\n    timeCodesPerSecond = {fps}\n    upAxis = \"Y\"\n)\n\n",
+        root.name,
+        quoted(&info.doc),
+        info.end,
+        info.start,
+    )?;
+    prim_text(out, root, 0, sampled)
+}
+
+/// A prim and its descendants, `depth` levels in.
+fn prim_text(
+    out: &mut dyn Write,
+    prim: &Prim,
+    depth: usize,
+    sampled: &mut dyn FnMut(Sampled, &mut dyn Write) -> std::io::Result<()>,
+) -> std::io::Result<()> {
+    let pad = "    ".repeat(depth);
+    write!(out, "{pad}def {} \"{}\"", prim.type_name, prim.name)?;
+    if prim.binding_api {
+        write!(
+            out,
+            " (\n{pad}    prepend apiSchemas = [\"MaterialBindingAPI\"]\n{pad})"
+        )?;
+    }
+    write!(out, "\n{pad}{{\n")?;
+    for p in &prim.properties {
+        let head = format!(
+            "{pad}    {}{} {}",
+            if p.uniform { "uniform " } else { "" },
+            p.type_name,
+            p.name
+        );
+        match &p.content {
+            Content::Empty => writeln!(out, "{head}")?,
+            Content::Value(v) => {
+                write!(out, "{head} = {}", value_text(v))?;
+                if let Some(i) = p.interpolation {
+                    write!(out, " (\n{pad}        interpolation = \"{i}\"\n{pad}    )")?;
+                }
+                writeln!(out)?;
+            }
+            Content::Connection(to) => writeln!(out, "{head}.connect = <{to}>")?,
+            Content::Target(to) => writeln!(out, "{pad}    rel {} = <{to}>", p.name)?,
+            Content::Sampled(which) => {
+                writeln!(out, "{head}.timeSamples = {{")?;
+                sampled(*which, out)?;
+                writeln!(out, "{pad}    }}")?;
+            }
+        }
+    }
+    for child in &prim.children {
+        writeln!(out)?;
+        prim_text(out, child, depth + 1, sampled)?;
+    }
+    writeln!(out, "{pad}}}")
+}
+
+/// A value as USD text.
+fn value_text(v: &UsdValue) -> String {
+    match v {
+        UsdValue::Token(s) | UsdValue::Text(s) => quoted(s),
+        UsdValue::Asset(s) => format!("@{s}@"),
+        UsdValue::Float(x) => num(*x),
+        UsdValue::Vector(xs) => tuple(xs),
+        UsdValue::Array { width: 1, data } => {
+            let mut s = String::from("[");
+            for (i, &x) in data.iter().enumerate() {
+                if i > 0 {
+                    s.push_str(", ");
+                }
+                push_num(&mut s, x);
+            }
+            s.push(']');
+            s
+        }
+        UsdValue::Array { width, data } => tuple_list(data.chunks_exact(*width)),
+        UsdValue::Ints(xs) => int_list(xs.iter().map(|&x| x as i64)),
     }
 }
 
@@ -303,120 +722,6 @@ fn material_name(scene: &OutScene, m: usize) -> String {
         .enumerate()
         .any(|(k, x)| k != m && identifier(&x.name) == base);
     if clash { format!("{base}_{m}") } else { base }
-}
-
-/// The mesh's UV sets, normals and first colour.
-fn attributes_text(s: &mut String, mesh: &OutMesh) {
-    let mut uv_names: Vec<String> = Vec::new();
-    let mut colored = false;
-    let mut normals = false;
-    for a in &mesh.attributes {
-        let corners = || int_list(a.corners.iter().copied());
-        match a.kind {
-            AttributeKind::TexCoord => {
-                let base = if uv_names.is_empty() {
-                    "st".to_string()
-                } else {
-                    identifier(&a.name)
-                };
-                let name = unique_name(&base, |n| {
-                    uv_names.iter().any(|u| u == n) || n == "displayColor"
-                });
-                uv_names.push(name.clone());
-                // glTF's V runs down from the top, USD's up.
-                let values = tuple_list(a.values.chunks_exact(2).map(|uv| [uv[0], 1.0 - uv[1]]));
-                let _ = writeln!(
-                    s,
-                    "        texCoord2f[] primvars:{name} = {} (\n            interpolation = \"faceVarying\"\n        )\n        int[] primvars:{name}:indices = {}",
-                    values,
-                    corners()
-                );
-            }
-            AttributeKind::Normal if !normals => {
-                normals = true;
-                let values = tuple_list(
-                    a.corners
-                        .iter()
-                        .map(|&c| &a.values[3 * c as usize..3 * c as usize + 3]),
-                );
-                let _ = writeln!(
-                    s,
-                    "        normal3f[] normals = {} (\n            interpolation = \"faceVarying\"\n        )",
-                    values
-                );
-            }
-            AttributeKind::Color if !colored => {
-                colored = true;
-                let width = a.components;
-                let rgb = tuple_list(a.values.chunks_exact(width).map(|c| &c[..3]));
-                let _ = writeln!(
-                    s,
-                    "        color3f[] primvars:displayColor = {} (\n            interpolation = \"faceVarying\"\n        )\n        int[] primvars:displayColor:indices = {}",
-                    rgb,
-                    corners()
-                );
-                if width == 4 {
-                    let alpha: Vec<String> = a.values.chunks_exact(4).map(|c| num(c[3])).collect();
-                    let _ = writeln!(
-                        s,
-                        "        float[] primvars:displayOpacity = [{}] (\n            interpolation = \"faceVarying\"\n        )\n        int[] primvars:displayOpacity:indices = {}",
-                        alpha.join(", "),
-                        corners()
-                    );
-                }
-            }
-            _ => {}
-        }
-    }
-}
-
-/// A `Material` with a `UsdPreviewSurface`, and its base colour texture when it has one.
-fn material_text(s: &mut String, scene: &OutScene, m: usize, textures: &[Option<String>]) {
-    let name = material_name(scene, m);
-    let root = format!("/root/_materials/{name}");
-    let _ = writeln!(
-        s,
-        "        def Material \"{name}\"\n        {{\n            token outputs:surface.connect = <{root}/surface.outputs:surface>\n"
-    );
-    let (color, metallic, roughness, image) = match scene.materials.get(m) {
-        Some(x) => (x.base_color, x.metallic, x.roughness, x.base_color_image),
-        None => ([1.0; 4], 0.0, 0.5, None),
-    };
-    let texture = image.and_then(|i| textures.get(i).cloned().flatten());
-    let _ = writeln!(
-        s,
-        "            def Shader \"surface\"\n            {{\n                uniform token info:id = \"UsdPreviewSurface\""
-    );
-    match &texture {
-        Some(_) => {
-            let _ = writeln!(
-                s,
-                "                color3f inputs:diffuseColor.connect = <{root}/texture.outputs:rgb>"
-            );
-        }
-        None => {
-            let _ = writeln!(
-                s,
-                "                color3f inputs:diffuseColor = {}",
-                tuple(&color[..3])
-            );
-        }
-    }
-    let _ = writeln!(
-        s,
-        "                float inputs:metallic = {}\n                float inputs:opacity = {}\n                float inputs:roughness = {}\n                token outputs:surface\n            }}",
-        num(metallic),
-        num(color[3]),
-        num(roughness)
-    );
-    if let Some(file) = texture {
-        let _ = writeln!(
-            s,
-            "\n            def Shader \"texture\"\n            {{\n                uniform token info:id = \"UsdUVTexture\"\n                asset inputs:file = @{file}@\n                float2 inputs:st.connect = <{root}/uv.outputs:result>\n                float4 inputs:scale = {}\n                token inputs:wrapS = \"repeat\"\n                token inputs:wrapT = \"repeat\"\n                float3 outputs:rgb\n            }}\n\n            def Shader \"uv\"\n            {{\n                uniform token info:id = \"UsdPrimvarReader_float2\"\n                string inputs:varname = \"st\"\n                float2 outputs:result\n            }}",
-            tuple(&color)
-        );
-    }
-    s.push_str("        }\n\n");
 }
 
 /// Writes the embedded images beside `layer` (in `NAME_textures/`) and returns each image's

@@ -18,7 +18,7 @@ use byteorder::{BigEndian, LittleEndian, WriteBytesExt};
 use super::alembic_out::AlembicWriter;
 use super::sequence::sequence_names;
 use super::split::OutScene;
-use super::usd_out::UsdaWriter;
+use super::usd_out::UsdWriter;
 use super::{CacheKind, FormatError, Problem, invalid, io_err};
 use crate::animation::Timing;
 use crate::player::Asset;
@@ -106,7 +106,7 @@ enum Sink {
         triangles: Vec<[u32; 3]>,
     },
     Alembic(super::alembic_out::AlembicWriter),
-    Usda(super::usd_out::UsdaWriter),
+    Usd(UsdWriter),
 }
 
 /// A cache written frame by frame (see the module documentation).
@@ -138,7 +138,7 @@ impl CacheWriter {
     }
 
     /// [`CacheWriter::create`] with the asset the frames belong to: Alembic (`.abc`) and USD
-    /// (`.usda`, `.usd`) write its meshes, UV sets, normals, colours and materials (USD also
+    /// (`.usda` text, `.usdc` and `.usd` binary) write its meshes, UV sets, normals, colours and materials (USD also
     /// its textures, beside the layer); the other formats take the positions alone.
     pub fn create_scene(
         path: &Path,
@@ -189,7 +189,9 @@ impl CacheWriter {
             }
             CacheKind::Usd => {
                 let scene = OutScene::new(vertices, triangles, asset);
-                Sink::Usda(UsdaWriter::create(path, scene, timing, &description)?)
+                // Text for `.usda`; the crate form for `.usdc` and `.usd`, as USD writes it.
+                let text = super::detection::lowercase_extension(path).as_deref() == Some("usda");
+                Sink::Usd(UsdWriter::create(path, scene, timing, &description, !text)?)
             }
             CacheKind::Gltf => {
                 return Err(invalid(
@@ -289,7 +291,7 @@ impl CacheWriter {
                 super::obj::write_obj(name, frame, triangles)?;
             }
             Sink::Alembic(w) => w.write_frame(frame)?,
-            Sink::Usda(w) => w.write_frame(frame)?,
+            Sink::Usd(w) => w.write_frame(frame)?,
         }
         self.written += 1;
         Ok(())
@@ -362,7 +364,7 @@ impl CacheWriter {
                 w.finish()?;
                 Ok(vec![path])
             }
-            Sink::Usda(w) => {
+            Sink::Usd(w) => {
                 w.finish()?;
                 Ok(vec![path])
             }

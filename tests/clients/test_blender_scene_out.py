@@ -1,7 +1,7 @@
 """Alembic and USD out read by Blender 4.5's own importers (PyPI bpy, headless): positions
 as Blender evaluates them at every frame against `flatskin decode`'s, the UV layer against
 the file's, and round trips of files Blender itself wrote (.abc and .usdc) through a
-lossless .fsk."""
+lossless .fsk, back to .abc, .usda and .usdc."""
 
 from pathlib import Path
 
@@ -65,12 +65,12 @@ def fox(tmp_path_factory):
         pytest.skip(f"{FOX} is absent (the shared corpus is not beside the repository)")
     d = tmp_path_factory.mktemp("fox")
     cli("encode", str(FOX), "-o", str(d / "fox.fsk"), "-q")
-    for out in ("walk.abc", "walk.usda", "walk.pc2"):
+    for out in ("walk.abc", "walk.usda", "walk.usdc", "walk.pc2"):
         cli("decode", str(d / "fox.fsk"), "-o", str(d / out), "--track", "Walk", "-q")
     return d
 
 
-@pytest.mark.parametrize("name", ["walk.abc", "walk.usda"])
+@pytest.mark.parametrize("name", ["walk.abc", "walk.usda", "walk.usdc"])
 def test_blender_plays_the_decoded_frames_with_the_files_uvs(fox, name):
     ob = blender_import(fox / name)
     expected, _, _ = read_pc2(fox / "walk.pc2")
@@ -111,7 +111,7 @@ def blender_clip(folder: Path) -> None:
 
 
 @pytest.mark.parametrize("source", ["grid.abc", "grid.usdc"])
-@pytest.mark.parametrize("target", [".abc", ".usda"])
+@pytest.mark.parametrize("target", [".abc", ".usda", ".usdc"])
 def test_blenders_files_round_trip_through_a_lossless_fsk(tmp_path, source, target):
     blender_clip(tmp_path)
     fsk = tmp_path / "grid.fsk"
@@ -133,7 +133,7 @@ def test_blenders_files_round_trip_through_a_lossless_fsk(tmp_path, source, targ
         if turn:
             # One of the two went through Blender's Alembic importer's Y-up turn.
             co0 = co0 if source.endswith(".usdc") else np.stack([co0[:, 0], co0[:, 2], -co0[:, 1]], 1)
-            co1 = co1 if target == ".usda" else np.stack([co1[:, 0], co1[:, 2], -co1[:, 1]], 1)
+            co1 = co1 if target != ".abc" else np.stack([co1[:, 0], co1[:, 2], -co1[:, 1]], 1)
         assert np.array_equal(co0, co1)
         faces = len(loops0) // 3
         a, b = uv_by_corner(loops0, uv0, faces), uv_by_corner(loops1, uv1, faces)

@@ -1,6 +1,7 @@
 """USD out read by Pixar's own library (usd-core from PyPI): `flatskin decode X.fsk -o X.usda`
-against the frames, faces and UVs flatskin decodes from the same file, the stage's metadata,
-and USD's validators (what `usdchecker` runs)."""
+(text) and `-o X.usdc` (the binary crate form) against the frames, faces and UVs flatskin
+decodes from the same file, the stage's metadata, and USD's validators (what `usdchecker`
+runs); crate files written by USD itself and by flatskin round-trip through a lossless .fsk."""
 
 from pathlib import Path
 
@@ -20,19 +21,24 @@ def validation_errors(path: Path) -> list:
     return [e.GetErrorAsString() for e in UsdValidation.ValidationContext(validators).Validate(stage)]
 
 
+FORMS = ["usda", "usdc"]
+
+
 @pytest.fixture(scope="module")
 def fox(tmp_path_factory):
     if not FOX.exists():
         pytest.skip(f"{FOX} is absent (the shared corpus is not beside the repository)")
     d = tmp_path_factory.mktemp("fox")
     cli("encode", str(FOX), "-o", str(d / "fox.fsk"), "-q")
-    cli("decode", str(d / "fox.fsk"), "-o", str(d / "walk.usda"), "--track", "Walk", "-q")
+    for form in FORMS:
+        cli("decode", str(d / "fox.fsk"), "-o", str(d / f"walk.{form}"), "--track", "Walk", "-q")
     cli("decode", str(d / "fox.fsk"), "-o", str(d / "walk.pc2"), "--track", "Walk", "-q")
     return d
 
 
-def test_every_time_code_holds_the_decoded_frame(fox):
-    stage = Usd.Stage.Open(str(fox / "walk.usda"))
+@pytest.mark.parametrize("form", FORMS)
+def test_every_time_code_holds_the_decoded_frame(fox, form):
+    stage = Usd.Stage.Open(str(fox / f"walk.{form}"))
     expected, start, rate = read_pc2(fox / "walk.pc2")
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/root/fox"))
     times = mesh.GetPointsAttr().GetTimeSamples()
@@ -45,8 +51,9 @@ def test_every_time_code_holds_the_decoded_frame(fox):
         assert np.array_equal(lo, expected[k].min(0)) and np.array_equal(hi, expected[k].max(0))
 
 
-def test_faces_and_uvs_are_the_files(fox):
-    stage = Usd.Stage.Open(str(fox / "walk.usda"))
+@pytest.mark.parametrize("form", FORMS)
+def test_faces_and_uvs_are_the_files(fox, form):
+    stage = Usd.Stage.Open(str(fox / f"walk.{form}"))
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/root/fox"))
     decoder = flatskin.Decoder(fox / "fox.fsk")
     triangles = decoder.triangles
@@ -63,8 +70,9 @@ def test_faces_and_uvs_are_the_files(fox):
     assert np.array_equal(corners, expected)
 
 
-def test_the_material_and_its_texture(fox):
-    stage = Usd.Stage.Open(str(fox / "walk.usda"))
+@pytest.mark.parametrize("form", FORMS)
+def test_the_material_and_its_texture(fox, form):
+    stage = Usd.Stage.Open(str(fox / f"walk.{form}"))
     mesh = stage.GetPrimAtPath("/root/fox")
     subsets = UsdGeom.Subset.GetAllGeomSubsets(UsdGeom.Imageable(mesh))
     assert [s.GetPrim().GetName() for s in subsets] == ["fox_material"]
@@ -80,8 +88,11 @@ def test_the_material_and_its_texture(fox):
     assert image.read_bytes() == flatskin.Decoder(fox / "fox.fsk").asset["images"][0]["data"]
 
 
-def test_the_stage_metadata_is_as_written(fox):
-    stage = Usd.Stage.Open(str(fox / "walk.usda"))
+@pytest.mark.parametrize("form", FORMS)
+def test_the_stage_metadata_is_as_written(fox, form):
+    stage = Usd.Stage.Open(str(fox / f"walk.{form}"))
+    # The layer is in the form its extension names: text or crate.
+    assert stage.GetRootLayer().GetFileFormat().formatId == form
     _, start, rate = read_pc2(fox / "walk.pc2")
     assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y
     assert UsdGeom.GetStageMetersPerUnit(stage) == 1.0
@@ -91,20 +102,51 @@ def test_the_stage_metadata_is_as_written(fox):
     assert stage.GetDefaultPrim().GetPath() == Sdf.Path("/root")
 
 
-def test_usds_validators_pass(fox):
-    assert validation_errors(fox / "walk.usda") == []
+@pytest.mark.parametrize("form", FORMS)
+def test_usds_validators_pass(fox, form):
+    assert validation_errors(fox / f"walk.{form}") == []
 
 
-def test_a_cloth_cache_round_trips_through_usd_bit_for_bit(tmp_path):
-    """corpus/cloth-drape (OBJ + PC2) to .usda through a lossless .fsk, and back."""
+@pytest.mark.parametrize("form", FORMS)
+def test_a_cloth_cache_round_trips_through_usd_bit_for_bit(tmp_path, form):
+    """corpus/cloth-drape (OBJ + PC2) to .usda / .usdc through a lossless .fsk, and back."""
     cli("encode", "corpus/cloth-drape", "-o", str(tmp_path / "c.fsk"), "--target-erms", "0", "-q")
-    cli("decode", str(tmp_path / "c.fsk"), "-o", str(tmp_path / "c.usda"), "-q")
-    cli("convert", str(tmp_path / "c.usda"), "-o", str(tmp_path / "back.pc2"), "-q")
+    cli("decode", str(tmp_path / "c.fsk"), "-o", str(tmp_path / f"c.{form}"), "-q")
+    cli("convert", str(tmp_path / f"c.{form}"), "-o", str(tmp_path / "back.pc2"), "-q")
     original, _, _ = read_pc2(REPO / "corpus" / "cloth-drape" / "frames.pc2")
     back, _, _ = read_pc2(tmp_path / "back.pc2")
     assert np.array_equal(original, back)
-    stage = Usd.Stage.Open(str(tmp_path / "c.usda"))
+    stage = Usd.Stage.Open(str(tmp_path / f"c.{form}"))
     points = UsdGeom.Mesh(stage.GetPrimAtPath("/root/mesh")).GetPointsAttr()
     for k, t in enumerate(points.GetTimeSamples()):
         assert np.array_equal(np.array(points.Get(t), dtype=np.float32), original[k])
-    assert validation_errors(tmp_path / "c.usda") == []
+    assert validation_errors(tmp_path / f"c.{form}") == []
+
+
+def test_a_crate_file_usd_wrote_round_trips_through_a_lossless_fsk(fox, tmp_path):
+    """USD's own crate writer (the fox's text layer exported by Sdf as .usdc) -> a
+    `--target-erms 0` .fsk -> .usdc: the points at every time code bit for bit, the faces
+    equal, and the UVs equal to within the one rounding the V flip makes (glTF's V runs down,
+    USD's up, and the .fsk keeps glTF's)."""
+    source = tmp_path / "usd_wrote.usdc"
+    assert Sdf.Layer.FindOrOpen(str(fox / "walk.usda")).Export(str(source))
+    cli("encode", str(source), "-o", str(tmp_path / "s.fsk"), "--target-erms", "0", "-q")
+    cli("decode", str(tmp_path / "s.fsk"), "-o", str(tmp_path / "back.usdc"), "-q")
+    meshes = []
+    for f in (source, tmp_path / "back.usdc"):
+        stage = Usd.Stage.Open(str(f))
+        meshes.append((stage, UsdGeom.Mesh(stage.GetPrimAtPath("/root/fox"))))
+    (_, a), (back_stage, b) = meshes
+    times = a.GetPointsAttr().GetTimeSamples()
+    assert b.GetPointsAttr().GetTimeSamples() == times
+    for t in times:
+        assert np.array_equal(np.array(a.GetPointsAttr().Get(t)), np.array(b.GetPointsAttr().Get(t)))
+    flat = lambda m: np.array(m.GetFaceVertexIndicesAttr().Get())
+    assert np.array_equal(flat(a), flat(b))
+    uv = [np.array(UsdGeom.PrimvarsAPI(m).GetPrimvar("st").ComputeFlattened(), dtype=np.float32) for m in (a, b)]
+    assert uv[0].shape == uv[1].shape
+    assert np.array_equal(uv[0][:, 0], uv[1][:, 0])
+    assert np.abs(uv[0][:, 1] - uv[1][:, 1]).max() <= 2.0**-25
+    upper = uv[0][:, 1] >= 0.5
+    assert np.array_equal(uv[0][upper, 1], uv[1][upper, 1])
+    assert validation_errors(tmp_path / "back.usdc") == []

@@ -16,21 +16,12 @@
 
 use std::path::Path;
 
+use super::crate_coding::{
+    ARRAY, COMPRESSED, INLINED, MIN_COMPRESSED_ARRAY, PAYLOAD, SPEC_ATTRIBUTE, SPEC_PRIM,
+    SPEC_PSEUDO_ROOT, SPEC_RELATIONSHIP, decode_ints, lz4_block, ty,
+};
 use super::{Attribute, Layer, Value, malformed};
 use crate::formats::FormatError;
-
-const ARRAY: u64 = 1 << 63;
-const INLINED: u64 = 1 << 62;
-const COMPRESSED: u64 = 1 << 61;
-const PAYLOAD: u64 = (1 << 48) - 1;
-
-/// Spec types (SdfSpecType).
-const SPEC_ATTRIBUTE: u32 = 1;
-const SPEC_PRIM: u32 = 6;
-const SPEC_PSEUDO_ROOT: u32 = 7;
-const SPEC_RELATIONSHIP: u32 = 8;
-/// The value type of a path list op (a relationship's `targetPaths`).
-const PATH_LIST_OP: u8 = 34;
 
 struct Crate<'a> {
     path: &'a Path,
@@ -38,51 +29,6 @@ struct Crate<'a> {
     version: (u8, u8),
     tokens: Vec<String>,
     strings: Vec<u32>,
-}
-
-/// Decodes one LZ4 block into at most `limit` bytes.
-fn lz4_block(input: &[u8], limit: usize) -> Option<Vec<u8>> {
-    let mut out: Vec<u8> = Vec::with_capacity(limit.min(input.len().saturating_mul(4)));
-    let mut i = 0usize;
-    let length = |i: &mut usize, mut n: usize| -> Option<usize> {
-        if n == 15 {
-            loop {
-                let b = *input.get(*i)?;
-                *i += 1;
-                n = n.checked_add(b as usize)?;
-                if b != 255 {
-                    break;
-                }
-            }
-        }
-        Some(n)
-    };
-    while i < input.len() {
-        let token = input[i];
-        i += 1;
-        let literals = length(&mut i, (token >> 4) as usize)?;
-        let end = i.checked_add(literals)?;
-        if end > input.len() || out.len() + literals > limit {
-            return None;
-        }
-        out.extend_from_slice(&input[i..end]);
-        i = end;
-        if i == input.len() {
-            break;
-        }
-        let offset = u16::from_le_bytes([*input.get(i)?, *input.get(i + 1)?]) as usize;
-        i += 2;
-        let matched = length(&mut i, (token & 15) as usize)?.checked_add(4)?;
-        if offset == 0 || offset > out.len() || out.len() + matched > limit {
-            return None;
-        }
-        let start = out.len() - offset;
-        for k in 0..matched {
-            let byte = out[start + k];
-            out.push(byte);
-        }
-    }
-    Some(out)
 }
 
 impl<'a> Crate<'a> {
@@ -170,43 +116,8 @@ impl<'a> Crate<'a> {
             return Ok((Vec::new(), at + 8 + size));
         }
         let (buf, next) = self.compressed(at, limit)?;
-        let bad = || self.bad(format!("bad integer coding at offset {at}"));
-        // The codes alone take count / 4 bytes: a count the data cannot hold is refused here,
-        // before the output is allocated.
-        if (buf.len() as u64) < w + codes {
-            return Err(bad());
-        }
-        let read = |pos: usize, n: usize| -> Option<i64> {
-            let s = buf.get(pos..pos + n)?;
-            Some(match n {
-                1 => s[0] as i8 as i64,
-                2 => i16::from_le_bytes([s[0], s[1]]) as i64,
-                4 => i32::from_le_bytes(s.try_into().ok()?) as i64,
-                _ => i64::from_le_bytes(s.try_into().ok()?),
-            })
-        };
-        let common = read(0, w as usize).ok_or_else(bad)?;
-        let mut pos = (w + codes) as usize;
-        let mut out = Vec::with_capacity(count as usize);
-        let mut previous = 0i64;
-        for k in 0..count as usize {
-            let code = (buf.get(w as usize + k / 4).ok_or_else(bad)? >> (2 * (k % 4))) & 3;
-            let n = match (code, wide) {
-                (0, _) => 0,
-                (1, false) => 1,
-                (2, false) | (1, true) => 2,
-                (3, false) | (2, true) => 4,
-                _ => 8,
-            };
-            let delta = if n == 0 {
-                common
-            } else {
-                read(pos, n).ok_or_else(bad)?
-            };
-            pos += n;
-            previous = previous.wrapping_add(delta);
-            out.push(previous);
-        }
+        let out = decode_ints(&buf, count as usize, wide)
+            .ok_or_else(|| self.bad(format!("bad integer coding at offset {at}")))?;
         Ok((out, next))
     }
 
@@ -260,7 +171,7 @@ impl<'a> Crate<'a> {
         paths: &[Option<String>],
     ) -> Result<Option<String>, FormatError> {
         let ty = ((rep >> 48) & 0xff) as u8;
-        if ty != PATH_LIST_OP || rep & INLINED != 0 {
+        if ty != ty::PATH_LIST_OP || rep & INLINED != 0 {
             return Ok(None);
         }
         let at = rep & PAYLOAD;
@@ -340,11 +251,11 @@ impl<'a> Crate<'a> {
         let (count, start) = self.array_header(payload)?;
         let integer = matches!(kind, Kind::I32 | Kind::U32 | Kind::I64 | Kind::U64) && n == 1;
         let float = matches!(kind, Kind::F16 | Kind::F32 | Kind::F64) && n == 1;
-        if compressed && count >= 4 && integer && self.version >= (0, 5) {
+        if compressed && count >= MIN_COMPRESSED_ARRAY && integer && self.version >= (0, 5) {
             let (v, _) = self.ints(start, count, size == 8)?;
             return Ok(flat(v.into_iter().map(|x| x as f64).collect()));
         }
-        if compressed && count >= 4 && float && self.version >= (0, 6) {
+        if compressed && count >= MIN_COMPRESSED_ARRAY && float && self.version >= (0, 6) {
             let code = *self.bytes(start, 1)?.first().expect("1 byte");
             return match code {
                 b'i' => {
@@ -426,7 +337,7 @@ impl<'a> Crate<'a> {
             // A double vector (time sample times).
             48 => {
                 let (count, start) = self.array_header(payload)?;
-                if compressed && count >= 4 && self.version >= (0, 6) {
+                if compressed && count >= MIN_COMPRESSED_ARRAY && self.version >= (0, 6) {
                     let fake = (9u64 << 48) | ARRAY | COMPRESSED | payload;
                     return self.value(fake);
                 }
@@ -960,16 +871,6 @@ impl<'a> Crate<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn lz4_blocks_decode_literals_and_overlapping_matches() {
-        // "abc" as literals, then a match of 6 at offset 3: "abcabcabc".
-        let block = [0x32, b'a', b'b', b'c', 3, 0, 0x10, b'!'];
-        assert_eq!(lz4_block(&block, 64).unwrap(), b"abcabcabc!");
-        // An offset before the start, or output past the limit, is refused.
-        assert!(lz4_block(&[0x12, b'a', 5, 0], 64).is_none());
-        assert!(lz4_block(&block, 5).is_none());
-    }
 
     #[test]
     fn halves() {
