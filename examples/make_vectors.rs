@@ -348,8 +348,9 @@ impl flatskin::player::stream::Compress for Zstd {
     }
 }
 
-/// The asset of the `asset-tracks` vector, on `a`'s 20 frames and triangles.
-fn fixture_asset(a: &flatskin::Animation) -> Asset {
+/// The asset of the `asset-tracks` vector, on `a`'s 20 frames and triangles, its UV set of
+/// `uv_kind` named `uv_name`.
+fn fixture_asset(a: &flatskin::Animation, uv_kind: AttributeKind, uv_name: &str) -> Asset {
     let t = a.triangles().len();
     let times: Vec<f32> = (0..13)
         .map(|k| 0.5 + k as f32 * 0.04 + (k % 3) as f32 * 1e-3)
@@ -371,7 +372,7 @@ fn fixture_asset(a: &flatskin::Animation) -> Asset {
     let parts = Parts::new(vec!["left".into(), "right".into()], 2, ids(0), ids(1)).unwrap();
     let uv: Vec<f32> = a.rest().iter().flat_map(|r| [r[0], r[1]]).collect();
     let corners = a.triangles().iter().flatten().copied().collect();
-    let attribute = Attribute::new(AttributeKind::TexCoord, "TEXCOORD_0", 2, uv, corners).unwrap();
+    let attribute = Attribute::new(uv_kind, uv_name, 2, uv, corners).unwrap();
     let materials = r#"{"materials":[{"name":"left","pbrMetallicRoughness":{"baseColorTexture":{"index":0}}},{"name":"right","doubleSided":true}],"textures":[{"source":0}],"samplers":[],"images":[{"name":"dot","mimeType":"image/png"}]}"#;
     let png = b"\x89PNG\r\n\x1a\n\0\0\0\rIHDR\0\0\0\x01\0\0\0\x01\x08\x02\0\0\0\x90wS\xde".to_vec();
     let image = Image::embedded("dot", png).unwrap();
@@ -686,16 +687,19 @@ fn main() {
     );
     // The asset chunks (1.4) on the dense rig: two tracks (the second with explicit key
     // times), two meshes and materials, a UV set, the materials document and an image.
-    let asset = fixture_asset(&a);
-    let with_asset = a.clone().with_asset(asset).unwrap();
-    let mut asset_file = Vec::new();
     let options = EncodeOptions {
         frames_per_group: 16,
         prediction: Some(2),
         ..EncodeOptions::default()
     };
-    flatskin::container::encode_animation(&mut asset_file, &dense, None, &with_asset, &options)
-        .unwrap();
+    let asset_encoded = |kind: AttributeKind, name: &str| {
+        let with_asset = a.clone().with_asset(fixture_asset(&a, kind, name)).unwrap();
+        let mut file = Vec::new();
+        flatskin::container::encode_animation(&mut file, &dense, None, &with_asset, &options)
+            .unwrap();
+        file
+    };
+    let asset_file = asset_encoded(AttributeKind::TexCoord, "TEXCOORD_0");
     write(
         "asset-tracks",
         &asset_file,
@@ -749,16 +753,42 @@ fn main() {
         Some("crosses the start of track"),
         "a track starting inside a group: the frames before that group, then the error",
     );
-    let summary = json!({
-        "tracks": [["first", 0, 7], ["second", 7, 13]],
-        "meshes": ["left", "right"],
-        "attributes": [[0, "TEXCOORD_0", n]],
-        "materials": 2,
-        "images": ["image/png"],
+    // 1.5: the same asset with its UV set kept V up (attribute kind 3), and that file marked
+    // 1.4, where kind 3 is an error.
+    let uv_up_file = asset_encoded(AttributeKind::TexCoordUp, "st");
+    assert_eq!(u16::from_le_bytes([uv_up_file[10], uv_up_file[11]]), 5);
+    write(
+        "asset-uv-up",
+        &uv_up_file,
+        &expected_dense,
+        None,
+        "1.5: the asset-tracks asset with its UV set kept V up (attribute kind 3)",
+    );
+    let marked_1_4 = rebuild(&uv_up_file, 4, &mut |kind, payload| {
+        Some((*kind, payload.to_vec()))
     });
+    write(
+        "uv-up-in-1.4",
+        &marked_1_4,
+        &[],
+        Some("is 1.5"),
+        "the asset-uv-up file marked 1.4: its kind 3 attribute is an error",
+    );
+    let summary = |kind: u8, name: &str| {
+        json!({
+            "tracks": [["first", 0, 7], ["second", 7, 13]],
+            "meshes": ["left", "right"],
+            "attributes": [[kind, name, n]],
+            "materials": 2,
+            "images": ["image/png"],
+        })
+    };
     for m in &mut manifest {
         if m["name"] == "asset-tracks" {
-            m["asset"] = summary.clone();
+            m["asset"] = summary(0, "TEXCOORD_0");
+        }
+        if m["name"] == "asset-uv-up" {
+            m["asset"] = summary(3, "st");
         }
     }
     std::fs::write(

@@ -11,7 +11,6 @@ use std::io::Write;
 
 use crate::animation::{Animation, Timing};
 use crate::coded::{DecodedRig, RestData, RigData};
-use crate::player::Asset;
 use crate::player::asset as player_asset;
 use crate::player::chunk::{self, FEND, GRUP, HEAD, INDX, PGRD, PGRP, REST, TRIC, WGHT};
 use crate::player::coding::positions::{self, Traversal};
@@ -20,6 +19,7 @@ use crate::player::header::{
     self, Codings, Header, HeaderTiming, MatrixCoding, RestCoding, WeightCoding,
 };
 use crate::player::stream::Compress;
+use crate::player::{Asset, AttributeKind};
 use crate::player::{DecodeError, IndexEntry};
 use crate::positions::PositionLayer;
 
@@ -233,10 +233,16 @@ fn write<W: Write>(
         inner: writer,
         written: 0,
     };
+    let uv_up = asset
+        .attributes()
+        .iter()
+        .any(|a| a.kind() == AttributeKind::TexCoordUp);
     let minor = if asset.is_empty() {
         header::MINOR_WITHOUT_ASSET
-    } else {
+    } else if uv_up {
         header::MINOR
+    } else {
+        header::MINOR_WITHOUT_UV_UP
     };
     w.bytes(&header::start_bytes(minor))?;
     w.chunk(&HEAD, &head.to_bytes())?;

@@ -726,14 +726,17 @@ fn uvs_by_mesh(
     let uv = asset
         .attributes()
         .iter()
-        .find(|a| a.kind() == flatskin::player::AttributeKind::TexCoord)
+        .find(|a| a.kind().is_texcoord())
         .expect("a UV set");
+    // glTF's V down, whichever way the file keeps it.
+    let values = uv.texcoords(true).unwrap();
     let parts = asset.parts().expect("meshes");
     let mut out =
         std::collections::BTreeMap::<String, std::collections::BTreeSet<(i64, i64)>>::new();
     for c in 0..uv.corners().len() {
         let mesh = parts.names()[parts.face_mesh()[c / 3] as usize].clone();
-        let v = uv.corner(c);
+        let i = 2 * uv.corners()[c] as usize;
+        let v = &values[i..i + 2];
         out.entry(mesh)
             .or_default()
             .insert((rounded(v[0] as f64), rounded(v[1] as f64)));

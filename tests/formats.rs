@@ -586,11 +586,14 @@ fn alembic_and_usd_out_carry_the_meshes_uvs_materials_and_times() {
         assert_eq!(parts.names(), ["left", "right"], "{name}");
         assert_eq!(parts.face_mesh(), [0, 0, 1, 1], "{name}");
         let got = &a.asset().attributes()[0];
-        assert_eq!(got.kind(), AttributeKind::TexCoord);
+        // Read back V up, as both formats keep UVs (format 1.5's kind), and V down again
+        // exactly: every V here is exact after 1 - v.
+        assert_eq!(got.kind(), AttributeKind::TexCoordUp);
+        let down = got.texcoords(true).unwrap();
         for k in 0..12 {
-            // Exact: every V here is exact after 1 - v.
             let want = &uv_values[2 * corners_of(k)..2 * corners_of(k) + 2];
-            assert_eq!(got.corner(k), want, "{name} corner {k}");
+            let i = 2 * got.corners()[k] as usize;
+            assert_eq!(&down[i..i + 2], want, "{name} corner {k}");
         }
         let doc: serde_json::Value =
             serde_json::from_str(a.asset().materials().expect("materials")).unwrap();
@@ -611,4 +614,80 @@ fn alembic_and_usd_out_carry_the_meshes_uvs_materials_and_times() {
 
 fn corners_of(k: usize) -> usize {
     [0, 1, 2, 0, 2, 3][k % 6]
+}
+
+/// UVs kept V up (as USD and Alembic keep them) go out to both and through a `.fsk` bit for
+/// bit, V below 0.5 among them, where `1 - (1 - v)` in f32 would not give `v` back.
+#[test]
+fn v_up_uvs_round_trip_through_the_scene_formats_and_a_fsk_bit_for_bit() {
+    use flatskin::player::{Asset, Attribute, AttributeKind};
+    let dir = tempfile::tempdir().unwrap();
+    let triangles = vec![[0, 1, 2], [0, 2, 3]];
+    let rest: Vec<[f32; 3]> = vec![
+        [0.0, 0.0, 0.0],
+        [1.0, 0.0, 0.0],
+        [1.0, 1.0, 0.0],
+        [0.0, 1.0, 0.0],
+    ];
+    let uv: Vec<f32> = vec![0.1, 0.1, 0.7, 0.3, 0.333_333_34, 0.012_345_678, 0.9, 0.2];
+    // The test means something: these V do not survive two flips.
+    assert!(uv.chunks(2).any(|c| 1.0 - (1.0 - c[1]) != c[1]));
+    let corners = vec![0, 1, 2, 0, 2, 3];
+    let asset = |kind| {
+        let a = Attribute::new(kind, "st", 2, uv.clone(), corners.clone()).unwrap();
+        Asset::new(Vec::new(), None, vec![a], None, Vec::new(), 2, 2).unwrap()
+    };
+    // Every corner's (u, v) bits.
+    let bits = |a: &Attribute| -> Vec<u32> {
+        (0..6)
+            .flat_map(|k| a.corner(k).iter().map(|x| x.to_bits()).collect::<Vec<_>>())
+            .collect()
+    };
+    let want = bits(&asset(AttributeKind::TexCoordUp).attributes()[0]);
+    let timing = flatskin::Timing::default();
+    for name in ["up.abc", "up.usda", "up.usdc"] {
+        let path = dir.path().join(name);
+        let mut w = formats::CacheWriter::create_scene(
+            &path,
+            4,
+            2,
+            &timing,
+            &triangles,
+            &asset(AttributeKind::TexCoordUp),
+        )
+        .unwrap();
+        w.write_frame(&rest).unwrap();
+        w.write_frame(&rest).unwrap();
+        w.finish().unwrap();
+        let read = formats::load_animation(&Input::from_path(&path, None), &ReadOptions::default())
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let a = &read.animation().asset().attributes()[0];
+        assert_eq!(a.kind(), AttributeKind::TexCoordUp, "{name}");
+        assert_eq!(bits(a), want, "{name}");
+        // And through a .fsk and back out.
+        let fsk = dir.path().join(format!("{name}.fsk"));
+        flatskin_ok(&[
+            "encode",
+            s(&path),
+            "--target-erms",
+            "0",
+            "-q",
+            "-o",
+            s(&fsk),
+        ]);
+        let back = dir.path().join(format!("back.{name}"));
+        flatskin_ok(&["decode", s(&fsk), "-q", "-o", s(&back)]);
+        let again =
+            formats::load_animation(&Input::from_path(&back, None), &ReadOptions::default())
+                .unwrap();
+        let b = &again.animation().asset().attributes()[0];
+        assert_eq!(b.kind(), AttributeKind::TexCoordUp, "{name}");
+        assert_eq!(bits(b), want, "{name} through a .fsk");
+    }
+    // glTF out flips V once, to glTF's convention.
+    let down = asset(AttributeKind::TexCoordUp).attributes()[0]
+        .texcoords(true)
+        .unwrap()
+        .into_owned();
+    assert_eq!(down[1], 1.0 - 0.1f32);
 }

@@ -125,12 +125,13 @@ def _make_mesh(name: str, d: flatskin.Decoder) -> bpy.types.Mesh:
     mesh.polygons.foreach_set("loop_total", np.full(t, 3, dtype=np.int32))
     asset = d.asset
     for a in asset["attributes"]:
-        if a["kind"] == "uv" and t:
+        if a["kind"] in ("uv", "uv_up") and t:
             layer = mesh.uv_layers.new(name=a["name"] or "UVMap")
-            # .fsk keeps glTF's texture coordinates (origin at the image's top-left corner);
-            # Blender's origin is its bottom-left.
             uv = np.array(a["values"][a["corners"].ravel()][:, :2], dtype=np.float32)
-            uv[:, 1] = 1.0 - uv[:, 1]
+            if a["kind"] == "uv":
+                # glTF's texture coordinates (origin at the image's top-left corner); Blender's
+                # origin is its bottom-left, where "uv_up" (from USD or Alembic) already is.
+                uv[:, 1] = 1.0 - uv[:, 1]
             layer.data.foreach_set("uv", uv.ravel())
     mesh.update(calc_edges=True)
     mesh.validate()

@@ -114,6 +114,34 @@ def test_an_asset_imports_with_its_uvs_and_materials(tmp_path):
     assert any(n.type == "TEX_IMAGE" and n.image is not None for n in nodes)
 
 
+def test_uvs_from_blenders_usd_import_as_blender_wrote_them(tmp_path):
+    """A UV'd grid written by Blender's own USD exporter, encoded, and imported with the
+    add-on: its UV layer has the grid's UVs bit for bit (the .fsk keeps USD's V-up UVs as they
+    are, `uv_up`, and the add-on takes them as they are: Blender's V runs up too)."""
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=9, y_subdivisions=7, size=2.0)
+    grid = bpy.context.active_object
+    bpy.ops.object.modifier_add(type="TRIANGULATE")
+    bpy.ops.object.modifier_add(type="WAVE")
+    wrote = {tuple(np.float32(x) for x in d.uv) for d in grid.data.uv_layers[0].data}
+    # The test can fail: some V here would not survive 1 - (1 - v) in float32.
+    one = np.float32(1)
+    assert any(one - (one - v) != v for _, v in wrote)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 6
+    usd = tmp_path / "grid.usdc"
+    bpy.ops.wm.usd_export(filepath=str(usd), export_animation=True, export_normals=False,
+                          export_materials=False)
+    fsk = tmp_path / "grid.fsk"
+    cli("encode", str(usd), "-o", str(fsk), "--target-erms", "0", "-q")
+    (uv,) = [a for a in flatskin.Decoder(fsk).asset["attributes"] if a["kind"].startswith("uv")]
+    assert uv["kind"] == "uv_up"
+    for o in list(bpy.data.objects):
+        bpy.data.objects.remove(o)
+    ob = imported(fsk)
+    got = {tuple(np.float32(x) for x in d.uv) for d in ob.data.uv_layers[0].data}
+    assert got == wrote
+
+
 def test_an_object_animated_here_exports_as_blender_evaluates_it(tmp_path):
     bpy.ops.mesh.primitive_grid_add(x_subdivisions=24, y_subdivisions=24, size=2.0)
     ob = bpy.context.active_object

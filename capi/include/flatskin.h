@@ -211,15 +211,18 @@ void fsk_free(uint8_t *ptr, size_t len);
 //
 // The object has `codings` (the names of the `weights`, `matrices` and `rest` codings),
 // `tracks` (`name`, `first` frame, `frames`, and `fps` with `start`, or every key time in
-// `times`), `meshes` (names), `attributes` (`name`, `kind` `uv` / `color` / `normal`,
-// `components`; their arrays by index from [`fsk_attribute_values`] and
+// `times`), `meshes` (names), `attributes` (`name`, `kind` `uv` (glTF's texture
+// coordinates, V down from the image's top) / `uv_up` (USD's and Alembic's, V up from its
+// bottom; format 1.5) / `color` / `normal`, `components`; their arrays by index from [`fsk_attribute_values`] and
 // [`fsk_attribute_corners`]), `materials` (the glTF 2.0 materials document, or null) and
 // `images` (`name`, `mime`, an external `uri` or null; bytes from [`fsk_image_bytes`]).
 // The lists are empty for a file older than format 1.4.
 //
 // # Safety
 // `d` is a live decoder; `buf` points at `cap` writable bytes (or `cap` is 0).
-int64_t fsk_describe(struct FskDecoder *d, uint8_t *buf, size_t cap);
+int64_t fsk_describe(struct FskDecoder *d,
+                     uint8_t *buf,
+                     size_t cap);
 
 // Attribute `i`'s distinct values (`components` f32 each, see [`fsk_describe`]) with their
 // count of f32 in `*len`; null for no such attribute. Valid until the decoder is freed.

@@ -2,7 +2,7 @@
 //! arrays of its attributes, face materials and images.
 
 use crate::{FSK_ERROR, FSK_NEED_DATA, FskDecoder, decoder};
-use flatskin_player::{Asset, AttributeKind, Header, ImageData, TrackTiming};
+use flatskin_player::{Asset, Header, ImageData, TrackTiming};
 
 /// `s` as a JSON string.
 fn json_string(s: &str) -> String {
@@ -65,11 +65,7 @@ fn describe(header: &Header, a: &Asset) -> String {
         .attributes()
         .iter()
         .map(|x| {
-            let kind = match x.kind() {
-                AttributeKind::TexCoord => "uv",
-                AttributeKind::Color => "color",
-                AttributeKind::Normal => "normal",
-            };
+            let kind = x.kind().name();
             format!(
                 r#"{{"name":{},"kind":"{kind}","components":{}}}"#,
                 json_string(x.name()),
@@ -113,8 +109,9 @@ fn describe(header: &Header, a: &Asset) -> String {
 ///
 /// The object has `codings` (the names of the `weights`, `matrices` and `rest` codings),
 /// `tracks` (`name`, `first` frame, `frames`, and `fps` with `start`, or every key time in
-/// `times`), `meshes` (names), `attributes` (`name`, `kind` `uv` / `color` / `normal`,
-/// `components`; their arrays by index from [`fsk_attribute_values`] and
+/// `times`), `meshes` (names), `attributes` (`name`, `kind` `uv` (glTF's texture
+/// coordinates, V down from the image's top) / `uv_up` (USD's and Alembic's, V up from its
+/// bottom; format 1.5) / `color` / `normal`, `components`; their arrays by index from [`fsk_attribute_values`] and
 /// [`fsk_attribute_corners`]), `materials` (the glTF 2.0 materials document, or null) and
 /// `images` (`name`, `mime`, an external `uri` or null; bytes from [`fsk_image_bytes`]).
 /// The lists are empty for a file older than format 1.4.

@@ -664,7 +664,7 @@ fn decode_all(path: &Path) -> Result<(usize, Vec<[f32; 3]>)> {
 
 /// A file's tracks, meshes, attributes, materials and images, for `info`.
 fn asset_json(asset: &flatskin::player::Asset) -> serde_json::Value {
-    use flatskin::player::{AttributeKind, ImageData, TrackTiming};
+    use flatskin::player::{ImageData, TrackTiming};
     let tracks: Vec<_> = asset
         .tracks()
         .iter()
@@ -696,12 +696,7 @@ fn asset_json(asset: &flatskin::player::Asset) -> serde_json::Value {
         .attributes()
         .iter()
         .map(|a| {
-            let kind = match a.kind() {
-                AttributeKind::TexCoord => "uv",
-                AttributeKind::Color => "color",
-                AttributeKind::Normal => "normal",
-            };
-            json!({"name": a.name(), "kind": kind, "components": a.components(),
+            json!({"name": a.name(), "kind": a.kind().name(), "components": a.components(),
                 "values": a.values().len() / a.components()})
         })
         .collect();

@@ -221,8 +221,13 @@ impl Parts {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum AttributeKind {
     /// Texture coordinates (2 components), as glTF's `TEXCOORD_n`: `(0, 0)` the image's
-    /// top-left corner.
+    /// top-left corner, V running down.
     TexCoord,
+    /// Texture coordinates (2 components) as USD's `st`, Alembic's `uv` and Blender keep
+    /// them: `(0, 0)` the image's bottom-left corner, V running up (format 1.5). Kept so, a
+    /// UV set from those files is written back to them bit for bit; `1 - v` of the one is
+    /// the other (see [`Attribute::texcoords`]).
+    TexCoordUp,
     /// Linear RGB or RGBA colour (3 or 4 components), as glTF's `COLOR_n`.
     Color,
     /// Rest-pose normals (3 components), as glTF's `NORMAL`.
@@ -235,12 +240,29 @@ impl AttributeKind {
             AttributeKind::TexCoord => 0,
             AttributeKind::Color => 1,
             AttributeKind::Normal => 2,
+            AttributeKind::TexCoordUp => 3,
         }
+    }
+
+    /// Its name in descriptions (the C ABI's, Python's, `flatskin info --json`'s): `uv`,
+    /// `uv_up`, `color` or `normal`.
+    pub fn name(self) -> &'static str {
+        match self {
+            AttributeKind::TexCoord => "uv",
+            AttributeKind::TexCoordUp => "uv_up",
+            AttributeKind::Color => "color",
+            AttributeKind::Normal => "normal",
+        }
+    }
+
+    /// Texture coordinates, whichever way V runs.
+    pub fn is_texcoord(self) -> bool {
+        matches!(self, AttributeKind::TexCoord | AttributeKind::TexCoordUp)
     }
 
     fn components_allowed(self, c: usize) -> bool {
         match self {
-            AttributeKind::TexCoord => c == 2,
+            AttributeKind::TexCoord | AttributeKind::TexCoordUp => c == 2,
             AttributeKind::Color => c == 3 || c == 4,
             AttributeKind::Normal => c == 3,
         }
@@ -325,6 +347,27 @@ impl Attribute {
     pub fn corners(&self) -> &[u32] {
         &self.corners
     }
+    /// Texture coordinates' values with V running down from the image's top (glTF's
+    /// convention) when `v_down`, else up from its bottom (USD's, Alembic's, Blender's):
+    /// `(u, 1 - v)` of the values as stored when they run the other way, the values
+    /// themselves when not. `None` for a colour or normal.
+    pub fn texcoords(&self, v_down: bool) -> Option<std::borrow::Cow<'_, [f32]>> {
+        let stored_down = match self.kind {
+            AttributeKind::TexCoord => true,
+            AttributeKind::TexCoordUp => false,
+            _ => return None,
+        };
+        if stored_down == v_down {
+            return Some(std::borrow::Cow::Borrowed(&self.values));
+        }
+        let flipped = self
+            .values
+            .chunks_exact(2)
+            .flat_map(|uv| [uv[0], 1.0 - uv[1]])
+            .collect();
+        Some(std::borrow::Cow::Owned(flipped))
+    }
+
     /// The value of corner `k`.
     pub fn corner(&self, k: usize) -> &[f32] {
         let i = self.corners[k] as usize * self.components;
@@ -727,8 +770,12 @@ pub fn encode_attribute(a: &Attribute, z: &mut dyn Compress) -> std::io::Result<
     stream::pack(&raw, z)
 }
 
-/// Reads an `attr` chunk of a file of `triangles` triangles.
-pub fn decode_attribute(c: &Chunk, triangles: usize) -> Result<Attribute, DecodeError> {
+/// Reads an `attr` chunk of a file of `triangles` triangles, marked `version`.
+pub fn decode_attribute(
+    c: &Chunk,
+    triangles: usize,
+    version: (u16, u16),
+) -> Result<Attribute, DecodeError> {
     // At most one value a corner, of at most 4 components, and an index a corner.
     let max = 2 + 1 + MAX_NAME + 4 + 3 * triangles * (16 + 4);
     read_body(c, max, |b| {
@@ -736,6 +783,13 @@ pub fn decode_attribute(c: &Chunk, triangles: usize) -> Result<Attribute, Decode
             0 => AttributeKind::TexCoord,
             1 => AttributeKind::Color,
             2 => AttributeKind::Normal,
+            3 if version >= (1, 5) => AttributeKind::TexCoordUp,
+            3 => {
+                return Err(c.malformed(format!(
+                    "attribute kind 3 (texture coordinates, V up) is 1.5, in a file marked {}.{}",
+                    version.0, version.1
+                )));
+            }
             k => return Err(c.malformed(format!("attribute kind {k}"))),
         };
         let components = b.u8()? as usize;
@@ -864,7 +918,7 @@ impl AssetReader {
                 once(a.parts.is_some())?;
                 a.parts = Some(decode_parts(c, triangles)?);
             }
-            ATTR => a.attributes.push(decode_attribute(c, triangles)?),
+            ATTR => a.attributes.push(decode_attribute(c, triangles, version)?),
             MATL => {
                 once(a.materials.is_some())?;
                 a.materials = Some(decode_materials(c)?);

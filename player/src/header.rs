@@ -9,9 +9,14 @@ pub const SIGNATURE: [u8; 8] = [0x89, b'F', b'S', b'K', 0x0D, 0x0A, 0x1A, 0x0A];
 pub const MAJOR: u16 = 1;
 /// Minor version written: 1.1 adds the quantised codings and the `tric` topology chunk, 1.2
 /// the position layer, 1.3 weight coding 2 (quantised weights finer than 16 bits), 1.4 the
-/// asset chunks (tracks, meshes, attributes, materials, images). An encoder marks a file
-/// without asset chunks 1.3 ([`MINOR_WITHOUT_ASSET`]), so 1.3 decoders read it as before.
-pub const MINOR: u16 = 4;
+/// asset chunks (tracks, meshes, attributes, materials, images), 1.5 texture coordinates
+/// kept V up (attribute kind 3). An encoder marks a file without asset chunks 1.3
+/// ([`MINOR_WITHOUT_ASSET`]) and one without V-up texture coordinates 1.4
+/// ([`MINOR_WITHOUT_UV_UP`]), so older decoders read them as before.
+pub const MINOR: u16 = 5;
+
+/// Minor version of a file with asset chunks but no V-up texture coordinates.
+pub const MINOR_WITHOUT_UV_UP: u16 = 4;
 
 /// Minor version of a file without the 1.4 asset chunks.
 pub const MINOR_WITHOUT_ASSET: u16 = 3;

@@ -241,6 +241,7 @@ fn asset_summary(a: &flatskin_player::Asset) -> serde_json::Value {
         AttributeKind::TexCoord => 0,
         AttributeKind::Color => 1,
         AttributeKind::Normal => 2,
+        AttributeKind::TexCoordUp => 3,
     };
     serde_json::json!({
         "tracks": a.tracks().iter().map(|t| serde_json::json!([t.name(), t.first(), t.frames()])).collect::<Vec<_>>(),

@@ -166,8 +166,9 @@ class Clip:
     def asset(self) -> dict:
         """What the file carries besides geometry: ``tracks`` (``name``, ``first``, ``frames``,
         ``fps`` and ``start``, or ``times``), ``meshes`` (names), ``face_mesh`` and
-        ``face_material`` (T uint16, 65535: none), ``attributes`` (``name``, ``kind``: uv,
-        color or normal, ``components``, ``values``: distinct values, ``corners``: T x 3
+        ``face_material`` (T uint16, 65535: none), ``attributes`` (``name``, ``kind``: uv
+        (glTF's texture coordinates, V down from the image's top), uv_up (USD's and
+        Alembic's, V up from its bottom), color or normal, ``components``, ``values``: distinct values, ``corners``: T x 3
         indices into them), ``materials`` (the glTF 2.0 materials document, or None) and
         ``images`` (``name``, ``mime``, ``data`` bytes or ``uri``)."""
         return _asset(self._native.asset(), len(self.triangles))

@@ -162,11 +162,7 @@ fn asset_dict<'py>(py: Python<'py>, a: &Asset) -> PyResult<Bound<'py, PyDict>> {
     let attributes = PyList::empty(py);
     for x in a.attributes() {
         let d = PyDict::new(py);
-        let kind = match x.kind() {
-            AttributeKind::TexCoord => "uv",
-            AttributeKind::Color => "color",
-            AttributeKind::Normal => "normal",
-        };
+        let kind = x.kind().name();
         d.set_item("name", x.name())?;
         d.set_item("kind", kind)?;
         d.set_item("components", x.components())?;

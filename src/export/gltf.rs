@@ -709,7 +709,7 @@ impl Builder {
         let (mut uv, mut colour, mut normal) = (0, 0, false);
         for a in corner_attrs {
             let name = match a.kind() {
-                AttributeKind::TexCoord => {
+                AttributeKind::TexCoord | AttributeKind::TexCoordUp => {
                     uv += 1;
                     format!("TEXCOORD_{}", uv - 1)
                 }
@@ -724,10 +724,17 @@ impl Builder {
                 AttributeKind::Normal => continue,
             };
             let w = a.components();
+            // glTF's texture coordinates run V down.
+            let own = a
+                .texcoords(true)
+                .unwrap_or(std::borrow::Cow::Borrowed(a.values()));
             let values: Vec<f32> = source
                 .iter()
                 .flat_map(|&(_, c)| match c {
-                    Some(c) => a.corner(c).to_vec(),
+                    Some(c) => {
+                        let i = a.corners()[c] as usize * w;
+                        own[i..i + w].to_vec()
+                    }
                     None => vec![0.0; w],
                 })
                 .collect();

@@ -996,8 +996,9 @@ fn ints(b: &[u8]) -> Vec<i64> {
         .collect()
 }
 
-/// The asset of one mesh: its UVs (`uv`: face-varying, indexed or not; turned to glTF's
-/// convention, `(u, 1 - v)`), its normals (`N`, likewise) and, with face sets, one material per face set and each
+/// The asset of one mesh: its UVs (`uv`: face-varying, indexed or not; kept V up, as
+/// [`AttributeKind::TexCoordUp`](crate::player::AttributeKind::TexCoordUp)), its normals
+/// (`N`, likewise indexed or not) and, with face sets, one material per face set and each
 /// triangle's. Empty when it has neither.
 fn mesh_asset(
     a: &mut Archive,
@@ -1011,7 +1012,8 @@ fn mesh_asset(
     let bad = |what: String| a_malformed(&file, &mesh.path, what);
     let mut attributes = Vec::new();
     for (name, kind, width) in [
-        ("uv", AttributeKind::TexCoord, 2u32),
+        // Alembic's V runs up: kept so (format 1.5), the UVs go back out bit for bit.
+        ("uv", AttributeKind::TexCoordUp, 2u32),
         ("N", AttributeKind::Normal, 3),
     ] {
         let Some(param) = mesh.geom.iter().find(|p| p.name == name).cloned() else {
@@ -1036,16 +1038,10 @@ fn mesh_asset(
         }
         let count = a.array_len(&vals, 0)?;
         let raw = a.sample_bytes(&vals, 0, Some(4 * width as u64 * count))?;
-        let mut values: Vec<f32> = raw
+        let values: Vec<f32> = raw
             .chunks_exact(4)
             .map(|c| f32::from_le_bytes(c.try_into().expect("4")))
             .collect();
-        if kind == AttributeKind::TexCoord {
-            // Alembic's v runs up, glTF's down.
-            for uv in values.chunks_exact_mut(2) {
-                uv[1] = 1.0 - uv[1];
-            }
-        }
         let per_corner: Vec<u32> = match index {
             Some(ix) => {
                 if ix.kind != Kind::Array || ix.pod.bytes() != Some(4) {

@@ -448,10 +448,7 @@ fn geom_compound(
         },
         &counts,
     )?);
-    let first_uv = mesh
-        .attributes
-        .iter()
-        .position(|a| a.kind == AttributeKind::TexCoord);
+    let first_uv = mesh.attributes.iter().position(|a| a.kind.is_texcoord());
     let first_normal = mesh
         .attributes
         .iter()
@@ -476,7 +473,7 @@ fn geom_compound(
 /// order, UVs with V up.
 fn geom_param(w: &mut OgawaWriter, name: &str, a: &OutAttribute) -> Result<Property, FormatError> {
     let (interpretation, extent) = match a.kind {
-        AttributeKind::TexCoord => ("vector", 2),
+        AttributeKind::TexCoord | AttributeKind::TexCoordUp => ("vector", 2),
         AttributeKind::Normal => ("normal", 3),
         AttributeKind::Color if a.components == 4 => ("rgba", 4),
         AttributeKind::Color => ("rgb", 3),
@@ -484,18 +481,11 @@ fn geom_param(w: &mut OgawaWriter, name: &str, a: &OutAttribute) -> Result<Prope
     let mut meta = format!(
         "arrayExtent=1;geoScope=fvr;interpretation={interpretation};isGeomParam=true;podExtent={extent};podName=float32_t"
     );
-    if a.kind == AttributeKind::TexCoord {
+    if a.kind.is_texcoord() {
         meta.push_str(&format!(";sourceName={}", a.name.replace([';', '='], "_")));
     }
-    let values: Vec<f32> = match a.kind {
-        // glTF's V runs down from the top, Alembic's up.
-        AttributeKind::TexCoord => a
-            .values
-            .chunks_exact(2)
-            .flat_map(|uv| [uv[0], 1.0 - uv[1]])
-            .collect(),
-        _ => a.values.clone(),
-    };
+    // Texture coordinates come V up from split.rs, as Alembic keeps them.
+    let values = a.values.clone();
     let vals = Property::constant(
         w,
         ".vals",

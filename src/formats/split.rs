@@ -27,6 +27,8 @@ pub(crate) struct OutMesh {
 
 /// A face-varying attribute of one mesh: distinct values and each corner's value.
 pub(crate) struct OutAttribute {
+    /// Texture coordinates are [`AttributeKind::TexCoordUp`] here, whichever way the file
+    /// keeps them.
     pub kind: AttributeKind,
     pub name: String,
     pub components: usize,
@@ -140,11 +142,16 @@ fn out_mesh(
                 .flat_map(|&t| (0..3).map(move |c| 3 * t + c))
                 .map(|k| a.corners()[k])
                 .collect();
+            // Texture coordinates go out V up, as Alembic and USD keep them.
+            let (kind, values) = match a.texcoords(false) {
+                Some(uv) => (AttributeKind::TexCoordUp, uv.into_owned()),
+                None => (a.kind(), a.values().to_vec()),
+            };
             OutAttribute {
-                kind: a.kind(),
+                kind,
                 name: a.name().to_string(),
                 components: a.components(),
-                values: a.values().to_vec(),
+                values,
                 corners,
             }
         })

@@ -1177,7 +1177,8 @@ fn read_mesh(
 }
 
 /// The asset of Mesh prim `mesh`: its texture-coordinate primvars (`primvars:st` and any
-/// other of two components; turned to glTF's convention, `(u, 1 - v)`) and
+/// other of two components; kept V up, as
+/// [`AttributeKind::TexCoordUp`](crate::player::AttributeKind::TexCoordUp)) and
 /// `primvars:displayColor`, each at its interpolation (faceVarying, vertex or varying,
 /// uniform, constant) and through its `:indices` when it has them; and its materials: the
 /// `GeomSubset` children of family `materialBind` (each a material, named by its binding's
@@ -1216,17 +1217,12 @@ fn mesh_asset(
         };
         let kind = match (short, width) {
             ("displayColor", 3) => AttributeKind::Color,
-            (_, 2) => AttributeKind::TexCoord,
+            // USD's V runs up: kept so (format 1.5), the UVs go back out bit for bit.
+            (_, 2) => AttributeKind::TexCoordUp,
             _ => continue,
         };
         let count = data.len() / width;
-        let values: Vec<f32> = match kind {
-            AttributeKind::TexCoord => data
-                .chunks_exact(2)
-                .flat_map(|uv| [uv[0] as f32, (1.0 - uv[1]) as f32])
-                .collect(),
-            _ => data.iter().map(|&x| x as f32).collect(),
-        };
+        let values: Vec<f32> = data.iter().map(|&x| x as f32).collect();
         let own: Option<Vec<i64>> = prim
             .attribute(&format!("{name}:indices"))
             .map(|_| integers(path, prim, &format!("{name}:indices")))

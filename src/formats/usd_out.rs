@@ -310,7 +310,7 @@ fn attribute_properties(mesh: &OutMesh) -> Vec<Property> {
     for a in &mesh.attributes {
         let corners = || ints(a.corners.iter().copied());
         match a.kind {
-            AttributeKind::TexCoord => {
+            AttributeKind::TexCoord | AttributeKind::TexCoordUp => {
                 let base = if uv_names.is_empty() {
                     "st".to_string()
                 } else {
@@ -320,12 +320,8 @@ fn attribute_properties(mesh: &OutMesh) -> Vec<Property> {
                     uv_names.iter().any(|u| u == n) || n == "displayColor"
                 });
                 uv_names.push(name.clone());
-                // glTF's V runs down from the top, USD's up.
-                let values = a
-                    .values
-                    .chunks_exact(2)
-                    .flat_map(|uv| [uv[0], 1.0 - uv[1]])
-                    .collect();
+                // V up, as split.rs hands texture coordinates out and USD keeps them.
+                let values = a.values.clone();
                 let primvar = format!("primvars:{name}");
                 out.push(Property::new(&primvar, "texCoord2f[]", floats(2, values)).face_varying());
                 out.push(Property::new(

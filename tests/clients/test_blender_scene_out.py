@@ -138,10 +138,5 @@ def test_blenders_files_round_trip_through_a_lossless_fsk(tmp_path, source, targ
         faces = len(loops0) // 3
         a, b = uv_by_corner(loops0, uv0, faces), uv_by_corner(loops1, uv1, faces)
         assert a.keys() == b.keys()
-        # A .fsk keeps UVs as glTF does (V down from the top): V is flipped going in and
-        # coming out, 1 - (1 - v) in float32, which gives v back exactly for v >= 0.5 and
-        # within half an ulp of 1 (2^-25) below it.
-        worst = max(abs(a[k][i] - b[k][i]) for k in a for i in (0, 1))
-        assert worst <= 2.0**-25, worst
-        assert all(a[k][0] == b[k][0] for k in a)
-        assert all(a[k][1] == b[k][1] for k in a if a[k][1] >= 0.5)
+        # Bit for bit: a .fsk keeps Alembic's and USD's V-up UVs as they are (format 1.5).
+        assert a == b

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 Usd = pytest.importorskip("pxr.Usd")
-from pxr import Sdf, UsdGeom, UsdShade, UsdValidation  # noqa: E402
+from pxr import Sdf, UsdGeom, UsdShade, UsdValidation, Vt  # noqa: E402
 
 import flatskin  # noqa: E402
 from helpers import FOX, REPO, cli, read_pc2  # noqa: E402
@@ -125,11 +125,16 @@ def test_a_cloth_cache_round_trips_through_usd_bit_for_bit(tmp_path, form):
 
 def test_a_crate_file_usd_wrote_round_trips_through_a_lossless_fsk(fox, tmp_path):
     """USD's own crate writer (the fox's text layer exported by Sdf as .usdc) -> a
-    `--target-erms 0` .fsk -> .usdc: the points at every time code bit for bit, the faces
-    equal, and the UVs equal to within the one rounding the V flip makes (glTF's V runs down,
-    USD's up, and the .fsk keeps glTF's)."""
+    `--target-erms 0` .fsk -> .usdc: the points at every time code, the faces and the UVs bit
+    for bit (the .fsk keeps USD's V-up UVs as they are, format 1.5)."""
     source = tmp_path / "usd_wrote.usdc"
-    assert Sdf.Layer.FindOrOpen(str(fox / "walk.usda")).Export(str(source))
+    stage = Usd.Stage.Open(str(fox / "walk.usda"))
+    # UVs with all 24 bits of their float32s, not only those glTF's flip makes.
+    st = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/root/fox")).GetPrimvar("st")
+    count = len(st.Get())
+    uv = (np.random.default_rng(7).random((count, 2)) ** 2).astype(np.float32)
+    st.Set(Vt.Vec2fArray.FromNumpy(uv))
+    assert stage.GetRootLayer().Export(str(source))
     cli("encode", str(source), "-o", str(tmp_path / "s.fsk"), "--target-erms", "0", "-q")
     cli("decode", str(tmp_path / "s.fsk"), "-o", str(tmp_path / "back.usdc"), "-q")
     meshes = []
@@ -144,9 +149,8 @@ def test_a_crate_file_usd_wrote_round_trips_through_a_lossless_fsk(fox, tmp_path
     flat = lambda m: np.array(m.GetFaceVertexIndicesAttr().Get())
     assert np.array_equal(flat(a), flat(b))
     uv = [np.array(UsdGeom.PrimvarsAPI(m).GetPrimvar("st").ComputeFlattened(), dtype=np.float32) for m in (a, b)]
-    assert uv[0].shape == uv[1].shape
-    assert np.array_equal(uv[0][:, 0], uv[1][:, 0])
-    assert np.abs(uv[0][:, 1] - uv[1][:, 1]).max() <= 2.0**-25
-    upper = uv[0][:, 1] >= 0.5
-    assert np.array_equal(uv[0][upper, 1], uv[1][upper, 1])
+    # The test can fail: some V here would not survive two flips, 1 - (1 - v) in float32.
+    v = uv[0][:, 1]
+    assert np.any(np.float32(1) - (np.float32(1) - v) != v)
+    assert np.array_equal(uv[0], uv[1])
     assert validation_errors(tmp_path / "back.usdc") == []

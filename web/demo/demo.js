@@ -1,7 +1,7 @@
 // The demo page: plays a .fsk while it streams, from index.html?src=URL, the file picker or a
 // file dropped on the page; orbit and zoom with the mouse, a track menu for files with tracks.
 // For tests it exposes window.flatskin = { ready, vertices, frames, tracks, seek(p),
-// cpuPositions(), gpuPositions(), shown, error, loadedAtFirstFrame, totalBytes, texturesLoaded }.
+// cpuPositions(), gpuPositions(), uv(), shown, error, loadedAtFirstFrame, totalBytes, texturesLoaded }.
 import * as THREE from 'three';
 import { OrbitControls } from '../node_modules/three/examples/jsm/controls/OrbitControls.js';
 import { open } from '../src/index.js';
@@ -96,6 +96,8 @@ async function play(source, name) {
   skinned = createMesh(THREE, player);
   scene.add(skinned.mesh);
   skinned.loaded?.then(() => { api.texturesLoaded = true; }, fail);
+  // The mesh's first UV set as three.js draws it (glTF's convention), or [].
+  api.uv = () => Array.from(skinned.mesh.geometry.getAttribute('uv')?.array ?? []);
   let readback = null;
 
   // Framing: the first frame's bounds, grown by frames across the animation as they arrive

@@ -120,8 +120,8 @@ export class Player {
 
   /**
    * What the file carries besides the rig (format 1.4; empty lists for older files): `meshes`
-   * (names), `attributes` (`{ name, kind: 'uv' | 'color' | 'normal', components, values,
-   * corners }`, face-varying: corner `3 t + c` of triangle `t` has value `corners[3 t + c]`),
+   * (names), `attributes` (`{ name, kind: 'uv' | 'uv_up' | 'color' | 'normal', components,
+   * values, corners }`: 'uv' V down as glTF, 'uv_up' V up as USD and Alembic (1.5); face-varying: corner `3 t + c` of triangle `t` has value `corners[3 t + c]`),
    * `faceMaterials` (per triangle, 65535: none), `materials` (the glTF 2.0 materials document:
    * `materials`, `textures`, `samplers`, `images`, or null) and `images` (`{ name, mime, uri,
    * bytes }`).

@@ -138,9 +138,11 @@ function expand(rig, asset, n) {
   const names = { uv: 0, color: 0, normal: 0 };
   const attributes = [];
   for (const a of attrs) {
-    const k = names[a.kind]++;
+    // 'uv_up' (USD's and Alembic's texture coordinates, V up) is a UV set like 'uv' (glTF's, V down).
+    const kind = a.kind === 'uv_up' ? 'uv' : a.kind;
+    const k = names[kind]++;
     // three.js names: uv, uv1, uv2...; color; normal (authored normals replace the rebuilt ones).
-    const name = a.kind === 'uv' ? (k ? `uv${k}` : 'uv') : a.kind === 'color' ? (k ? null : 'color') : k ? null : 'normal';
+    const name = kind === 'uv' ? (k ? `uv${k}` : 'uv') : kind === 'color' ? (k ? null : 'color') : k ? null : 'normal';
     if (!name) continue;
     const w = a.components;
     const data = new Float32Array(w * source.length);
@@ -148,6 +150,8 @@ function expand(rig, asset, n) {
       const at = a.corners[firstCorner[i]] * w;
       data.set(a.values.subarray(at, at + w), w * i);
     }
+    // three.js draws glTF's convention: V down from the image's top (1 - v, rounded to f32 once).
+    if (a.kind === 'uv_up') for (let i = 1; i < data.length; i += 2) data[i] = 1 - data[i];
     attributes.push([name, data, w]);
   }
   // Triangles by material, in order of first appearance.

@@ -46,6 +46,12 @@ export function fixtures() {
   make('clothpos', 'cloth-drape', ['--max-error', '0.05', '--group', '8'], 'a position layer alone');
   // The whole asset: the Fox's glTF encoded with no options (tracks, UVs, material, texture).
   make('foxasset', path.join('fox-skinned', 'Fox.glb'), [], 'the whole Fox: 3 tracks, a UV set, a textured material');
+  // The Fox through USD: its Walk to .usdc, encoded again, so its UVs are kept V up ('uv_up').
+  const usdc = path.join(dir, 'foxusd.usdc');
+  run(['decode', out.foxasset.file, '-o', usdc, '--track', 'Walk', '-q']);
+  const foxusd = path.join(dir, 'foxusd.fsk');
+  run(['encode', usdc, '-o', foxusd, '-q']);
+  out.foxusd = { file: foxusd, what: 'the Fox through .usdc: its UVs V up (uv_up)' };
   const cloth = fs.readFileSync(out.cloth.file);
   const cut = path.join(dir, 'cut.fsk');
   fs.writeFileSync(cut, cloth.subarray(0, Math.floor(cloth.length * 0.6)));

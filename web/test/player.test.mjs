@@ -149,6 +149,21 @@ test('the whole asset: tracks in the menu and the frame counter, the fox drawn w
   await page.close();
 });
 
+test('UVs kept V up (the Fox through USD) are drawn as the UVs glTF gave', async () => {
+  const gltf = await demo('foxasset');
+  const want = await gltf.evaluate(() => window.flatskin.uv());
+  await gltf.close();
+  const page = await demo('foxusd');
+  const got = await page.evaluate(() => window.flatskin.uv());
+  assert.ok(want.length > 0 && got.length === want.length, `${got.length} UV floats, ${want.length} expected`);
+  // glTF's v went to USD as 1 - v and back as 1 - (1 - v): within 2^-25 of v.
+  let worst = 0;
+  for (let k = 0; k < want.length; k++) worst = Math.max(worst, Math.abs(got[k] - want[k]));
+  assert.ok(worst <= 2 ** -24, `UVs differ by up to ${worst}`);
+  // (Drawn untextured: flatskin reads USD's material bindings, not its shaders.)
+  await page.close();
+});
+
 test('the frame counter reads 1..P', async () => {
   const page = await demo('cloth');
   await page.evaluate(() => window.flatskin.seek(0));

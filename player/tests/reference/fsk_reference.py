@@ -583,10 +583,12 @@ def read_parts(payload, t):
     return names
 
 
-def read_attribute(payload, t):
+def read_attribute(payload, t, minor):
     f = Fields(read_body(payload, 262 + 60 * t))
     kind, w, name, count = f.u8(), f.u8(), f.name(), f.u32()
-    if (kind, w) not in ((0, 2), (1, 3), (1, 4), (2, 3)) or count > 3 * t:
+    if kind == 3 and minor < 5:
+        raise Bad("attribute kind 3 (texture coordinates, V up) is 1.5, in a file marked 1.%d" % minor)
+    if (kind, w) not in ((0, 2), (1, 3), (1, 4), (2, 3), (3, 2)) or count > 3 * t:
         raise Bad("attribute %r: kind %d, %d components, %d values" % (name, kind, w, count))
     f.f32s(count * w)
     corners = np.frombuffer(f.take(12 * t), dtype="<u4")
@@ -684,7 +686,7 @@ def decode(data, emit, asset=None):
             elif kind == b"mesh":
                 asset["meshes"] = read_parts(payload, t)
             elif kind == b"attr":
-                asset.setdefault("attributes", []).append(read_attribute(payload, t))
+                asset.setdefault("attributes", []).append(read_attribute(payload, t, minor))
             elif kind == b"matl":
                 asset["materials"] = json.loads(read_body(payload, 1 << 24).decode("utf-8"))
             else:
