@@ -59,6 +59,25 @@ impl Timing {
     pub fn frame_number(&self, p: usize) -> f64 {
         self.start_frame as f64 + p as f64 * self.sample_rate as f64
     }
+
+    /// A track's timing as a cache keeps it: uniform, `start_frame = start * fps` at its rate;
+    /// or its every key time, with the mean rate `(c - 1) / duration`.
+    pub fn of_track(track: &flatskin_player::Track) -> Timing {
+        match track.timing() {
+            flatskin_player::TrackTiming::Uniform { fps, start } => Timing {
+                start_frame: start * fps,
+                sample_rate: 1.0,
+                fps: *fps,
+                frame_times: None,
+            },
+            flatskin_player::TrackTiming::Times(times) => Timing {
+                start_frame: 0.0,
+                sample_rate: 1.0,
+                fps: (track.frames() - 1).max(1) as f32 / track.duration().max(f32::EPSILON),
+                frame_times: Some(times.clone()),
+            },
+        }
+    }
 }
 
 /// A vertex cache: P frames of N positions, without topology (what PC2, MDD and OBJ sequences
@@ -415,6 +434,34 @@ impl Animation {
     /// Tracks, meshes, attributes, materials and images (empty for bare geometry).
     pub fn asset(&self) -> &Asset {
         &self.asset
+    }
+
+    /// Track `name` of the asset alone: its frames, at its timing, with the asset less its
+    /// tracks; `None` when the asset has no track of that name.
+    pub fn track(&self, name: &str) -> Option<Animation> {
+        let t = self.asset.track(name)?;
+        let n = self.vertices();
+        let cache = Cache {
+            vertices: n,
+            positions: self.positions()[t.first() * n..(t.first() + t.frames()) * n].to_vec(),
+            timing: Timing::of_track(t),
+        };
+        let a = &self.asset;
+        let asset = Asset::new(
+            Vec::new(),
+            a.parts().cloned(),
+            a.attributes().to_vec(),
+            a.materials().map(str::to_string),
+            a.images().to_vec(),
+            t.frames(),
+            self.triangles.len(),
+        )
+        .expect("the asset fitted the whole animation");
+        let one = Animation::new(self.mesh(), cache).expect("a part of a valid animation");
+        Some(
+            one.with_asset(asset)
+                .expect("the asset fitted the whole animation"),
+        )
     }
 
     /// All P * N positions, frame-major: vertex `i` of frame `p` is `positions()[p * N + i]`.

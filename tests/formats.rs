@@ -691,3 +691,55 @@ fn v_up_uvs_round_trip_through_the_scene_formats_and_a_fsk_bit_for_bit() {
         .into_owned();
     assert_eq!(down[1], 1.0 - 0.1f32);
 }
+
+/// `convert` of a glTF file with several animations to Alembic or USD (one animation each)
+/// writes the first at its own rate and says so; `--animation` picks another. The frames are
+/// the ones `--animation` reads on its own, bit for bit.
+#[test]
+fn convert_of_several_animations_to_a_scene_format_writes_the_first() {
+    let dir = tempfile::tempdir().unwrap();
+    let glb = corpus("fox-skinned").join("Fox.glb");
+    let alone = dir.path().join("survey.pc2");
+    flatskin_ok(&[
+        "convert",
+        s(&glb),
+        "--animation",
+        "Survey",
+        "-q",
+        "-o",
+        s(&alone),
+    ]);
+    let survey = formats::read_cache(&alone, &ReadOptions::default())
+        .unwrap()
+        .cache;
+    for name in ["fox.abc", "fox.usdc"] {
+        let out = dir.path().join(name);
+        let done = flatskin(&["convert", s(&glb), "-o", s(&out)]);
+        assert!(done.status.success());
+        let stderr = String::from_utf8_lossy(&done.stderr);
+        assert!(
+            stderr.contains("writing animation \"Survey\", the first of 3 (the others: Walk, Run"),
+            "{stderr}"
+        );
+        let read = formats::read_cache(&out, &ReadOptions::default())
+            .unwrap()
+            .cache;
+        assert_eq!(read.frames(), survey.frames(), "{name}");
+        assert_eq!(read.positions, survey.positions, "{name}");
+        assert_eq!(read.timing.fps, survey.timing.fps, "{name}");
+    }
+    let run = dir.path().join("run.usda");
+    flatskin_ok(&[
+        "convert",
+        s(&glb),
+        "--animation",
+        "Run",
+        "-q",
+        "-o",
+        s(&run),
+    ]);
+    let read = formats::read_cache(&run, &ReadOptions::default())
+        .unwrap()
+        .cache;
+    assert_eq!(read.frames(), 25);
+}

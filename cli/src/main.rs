@@ -1060,7 +1060,27 @@ fn eval(
 
 fn convert(args: &InputArgs, output: &Path, report: Report) -> Result<()> {
     let inputs = args.check_output(output, Writes::Frames)?;
-    let a = args.load(report.quiet || report.json)?;
+    let mut a = args.load(report.quiet || report.json)?;
+    // An Alembic archive or a USD stage holds one animation: the first track, unless the
+    // input was read with one.
+    let tracks = a.asset().tracks();
+    if tracks.len() > 1
+        && matches!(
+            formats::CacheKind::of_output(output),
+            Ok(formats::CacheKind::Alembic | formats::CacheKind::Usd)
+        )
+    {
+        let names: Vec<&str> = tracks.iter().map(|t| t.name()).collect();
+        report.say(format_args!(
+            "{}: writing animation {:?}, the first of {} (the others: {}; --animation NAME picks one)",
+            args.name(),
+            names[0],
+            names.len(),
+            names[1..].join(", ")
+        ));
+        let first = names[0].to_string();
+        a = a.track(&first).expect("a track the asset lists");
+    }
     output::refuse_inputs(
         &output::files_written(output, a.frames(), a.timing())?,
         &inputs,
@@ -1707,20 +1727,7 @@ fn track_span<R: std::io::Read>(
             }
         );
     };
-    let timing = match t.timing() {
-        flatskin::player::TrackTiming::Uniform { fps, start } => flatskin::Timing {
-            start_frame: start * fps,
-            sample_rate: 1.0,
-            fps: *fps,
-            frame_times: None,
-        },
-        flatskin::player::TrackTiming::Times(times) => flatskin::Timing {
-            start_frame: 0.0,
-            sample_rate: 1.0,
-            fps: (t.frames() - 1).max(1) as f32 / t.duration().max(f32::EPSILON),
-            frame_times: Some(times.clone()),
-        },
-    };
+    let timing = flatskin::Timing::of_track(t);
     let range = FrameRange {
         start: t.first(),
         end: Some(t.first() + t.frames()),
