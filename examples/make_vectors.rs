@@ -774,6 +774,38 @@ fn main() {
         Some("is 1.5"),
         "the asset-uv-up file marked 1.4: its kind 3 attribute is an error",
     );
+    // 1.5: the up axis, HEAD byte 35: the dense-o2 file saying Z up; the same with 2 (an
+    // error); and with 1 in a file marked 1.4, where the byte is reserved and ignored.
+    let with_up_byte = |minor: u16, value: u8| {
+        rebuild(&dense_file, minor, &mut |kind, payload| {
+            let mut p = payload.to_vec();
+            if kind == b"HEAD" {
+                p[35] = value;
+            }
+            Some((*kind, p))
+        })
+    };
+    write(
+        "z-up",
+        &with_up_byte(5, 1),
+        &expected_dense,
+        None,
+        "1.5: the dense-o2 file saying its coordinates are Z up (HEAD byte 35 = 1)",
+    );
+    write(
+        "bad-up-axis",
+        &with_up_byte(5, 2),
+        &[],
+        Some("up axis 2"),
+        "1.5: HEAD byte 35 = 2, an up axis that is not one",
+    );
+    write(
+        "up-axis-in-1.4",
+        &with_up_byte(4, 1),
+        &expected_dense,
+        None,
+        "a 1.4 file with HEAD byte 35 = 1: reserved there, ignored (Y up)",
+    );
     let summary = |kind: u8, name: &str| {
         json!({
             "tracks": [["first", 0, 7], ["second", 7, 13]],
@@ -789,6 +821,11 @@ fn main() {
         }
         if m["name"] == "asset-uv-up" {
             m["asset"] = summary(3, "st");
+        }
+        match m["name"].as_str() {
+            Some("z-up") => m["z_up"] = json!(true),
+            Some("up-axis-in-1.4" | "dense-o2") => m["z_up"] = json!(false),
+            _ => {}
         }
     }
     std::fs::write(

@@ -80,6 +80,45 @@ impl Timing {
     }
 }
 
+/// Which axis points up in a file's coordinates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum UpAxis {
+    /// Y up (Alembic, glTF, Maya, most engines).
+    Y,
+    /// Z up (Blender, 3ds Max, Unreal).
+    Z,
+}
+
+impl UpAxis {
+    /// The proper rotation taking coordinates with `self` up to coordinates with `to` up
+    /// (Y to Z: `(x, y, z) -> (x, -z, y)`; Z to Y: `(x, y, z) -> (x, z, -y)`), a turn of 90
+    /// degrees about X that keeps handedness and face orientation (unlike swapping Y and Z).
+    pub fn rotate(self, to: UpAxis, v: [f32; 3]) -> [f32; 3] {
+        match (self, to) {
+            (UpAxis::Y, UpAxis::Z) => [v[0], -v[2], v[1]],
+            (UpAxis::Z, UpAxis::Y) => [v[0], v[2], -v[1]],
+            _ => v,
+        }
+    }
+
+    /// The other axis.
+    pub(crate) fn other(self) -> UpAxis {
+        match self {
+            UpAxis::Y => UpAxis::Z,
+            UpAxis::Z => UpAxis::Y,
+        }
+    }
+}
+
+impl fmt::Display for UpAxis {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            UpAxis::Y => "Y",
+            UpAxis::Z => "Z",
+        })
+    }
+}
+
 /// A vertex cache: P frames of N positions, without topology (what PC2, MDD and OBJ sequences
 /// hold). Positions are frame-major: vertex `i` of frame `p` is `positions[p * vertices + i]`.
 #[derive(Clone, Debug, PartialEq)]
@@ -260,6 +299,8 @@ pub struct Animation {
     /// Tracks, meshes, attributes, materials and images (empty: one unnamed animation of
     /// bare geometry).
     asset: Asset,
+    /// The axis that points up in its coordinates.
+    up: UpAxis,
 }
 
 /// Where an animation's frames are.
@@ -287,11 +328,13 @@ impl Clone for Animation {
             positions: FrameStore::Memory(self.positions().to_vec()),
             timing: self.timing.clone(),
             asset: self.asset.clone(),
+            up: self.up,
         }
     }
 }
 
-/// Equal when the rest mesh, the frames and the timing are, wherever the frames are kept.
+/// Equal when the rest mesh, the frames, the timing, the asset and the up axis are, wherever
+/// the frames are kept.
 impl PartialEq for Animation {
     fn eq(&self, other: &Self) -> bool {
         self.rest == other.rest
@@ -299,6 +342,7 @@ impl PartialEq for Animation {
             && self.positions() == other.positions()
             && self.timing == other.timing
             && self.asset == other.asset
+            && self.up == other.up
     }
 }
 
@@ -418,6 +462,7 @@ impl Animation {
             positions,
             timing,
             asset: Asset::default(),
+            up: UpAxis::Y,
         })
     }
 
@@ -434,6 +479,18 @@ impl Animation {
     /// Tracks, meshes, attributes, materials and images (empty for bare geometry).
     pub fn asset(&self) -> &Asset {
         &self.asset
+    }
+
+    /// The axis that points up in its coordinates (Y unless the source said Z, or the
+    /// frames were turned to Z).
+    pub fn up_axis(&self) -> UpAxis {
+        self.up
+    }
+
+    /// The same animation with `up` as its up axis (its coordinates are not turned).
+    pub fn with_up_axis(mut self, up: UpAxis) -> Animation {
+        self.up = up;
+        self
     }
 
     /// Track `name` of the asset alone: its frames, at its timing, with the asset less its
@@ -458,10 +515,10 @@ impl Animation {
         )
         .expect("the asset fitted the whole animation");
         let one = Animation::new(self.mesh(), cache).expect("a part of a valid animation");
-        Some(
-            one.with_asset(asset)
-                .expect("the asset fitted the whole animation"),
-        )
+        let one = one
+            .with_asset(asset)
+            .expect("the asset fitted the whole animation");
+        Some(one.with_up_axis(self.up))
     }
 
     /// All P * N positions, frame-major: vertex `i` of frame `p` is `positions()[p * N + i]`.

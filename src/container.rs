@@ -9,7 +9,7 @@
 
 use std::io::Write;
 
-use crate::animation::{Animation, Timing};
+use crate::animation::{Animation, Timing, UpAxis};
 use crate::coded::{DecodedRig, RestData, RigData};
 use crate::player::asset as player_asset;
 use crate::player::chunk::{self, FEND, GRUP, HEAD, INDX, PGRD, PGRP, REST, TRIC, WGHT};
@@ -162,20 +162,27 @@ pub fn encode_layered<'a, W: Write>(
     triangles: &[[u32; 3]],
     options: &EncodeOptions,
 ) -> Result<u64, EncodeError> {
-    write(
-        writer,
-        rig.into(),
-        layer,
+    let about = About {
         timing,
         triangles,
-        &Asset::default(),
-        options,
-    )
+        asset: &Asset::default(),
+        up: UpAxis::Y,
+    };
+    write(writer, rig.into(), layer, &about, options)
+}
+
+/// What a file says of its frames besides the rig: timing, triangles, asset, up axis.
+struct About<'a> {
+    timing: &'a Timing,
+    triangles: &'a [[u32; 3]],
+    asset: &'a Asset,
+    up: UpAxis,
 }
 
 /// Writes the rig (and layer) of `animation` with its timing, triangles and asset: its tracks,
 /// meshes, attributes, materials and images (format 1.4 when it has any), every track
-/// starting a frame group. Returns the bytes written.
+/// starting a frame group; and its up axis (format 1.5 when it is Z). Returns the bytes
+/// written.
 pub fn encode_animation<'a, W: Write>(
     writer: W,
     rig: impl Into<RigData<'a>>,
@@ -183,15 +190,13 @@ pub fn encode_animation<'a, W: Write>(
     animation: &Animation,
     options: &EncodeOptions,
 ) -> Result<u64, EncodeError> {
-    write(
-        writer,
-        rig.into(),
-        layer,
-        animation.timing(),
-        animation.triangles(),
-        animation.asset(),
-        options,
-    )
+    let about = About {
+        timing: animation.timing(),
+        triangles: animation.triangles(),
+        asset: animation.asset(),
+        up: animation.up_axis(),
+    };
+    write(writer, rig.into(), layer, &about, options)
 }
 
 /// The frame groups `(first, count)` of `frames` frames in groups of at most `g` (at least
@@ -218,16 +223,21 @@ fn write<W: Write>(
     writer: W,
     rig: RigData<'_>,
     layer: Option<&PositionLayer>,
-    timing: &Timing,
-    triangles: &[[u32; 3]],
-    asset: &Asset,
+    about: &About<'_>,
     options: &EncodeOptions,
 ) -> Result<u64, EncodeError> {
+    let About {
+        timing,
+        triangles,
+        asset,
+        up,
+    } = *about;
     let (n, p, _) = rig_size(rig);
     triangles::check(triangles, n)?;
     asset.fits(p, triangles.len())?;
     let spans = spans_of(rig, layer, &asset.track_starts(), options)?;
-    let head = header_of(rig, &spans, timing, triangles.len())?;
+    let z_up = up == UpAxis::Z;
+    let head = header_of(rig, &spans, timing, triangles.len())?.with_z_up(z_up);
     let mut z = Zstd(options.zstd_level);
     let mut w = Out {
         inner: writer,
@@ -237,12 +247,12 @@ fn write<W: Write>(
         .attributes()
         .iter()
         .any(|a| a.kind() == AttributeKind::TexCoordUp);
-    let minor = if asset.is_empty() {
-        header::MINOR_WITHOUT_ASSET
-    } else if uv_up {
+    let minor = if uv_up || z_up {
         header::MINOR
+    } else if asset.is_empty() {
+        header::MINOR_WITHOUT_ASSET
     } else {
-        header::MINOR_WITHOUT_UV_UP
+        header::MINOR_WITH_ASSET
     };
     w.bytes(&header::start_bytes(minor))?;
     w.chunk(&HEAD, &head.to_bytes())?;

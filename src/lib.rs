@@ -40,7 +40,7 @@ pub use flatskin_player as player;
 /// The one skinning routine (from the player).
 pub use flatskin_player::skinning;
 
-pub use animation::{Aabb, Animation, AnimationError, Cache, Mesh, Timing};
+pub use animation::{Aabb, Animation, AnimationError, Cache, Mesh, Timing, UpAxis};
 pub use container::{EncodeError, EncodeOptions, encode};
 pub use fit::{FitError, FitParams, fit};
 pub use flatskin_player::{DecodeError, Decoder, Limits, StreamDecoder};

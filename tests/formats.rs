@@ -566,8 +566,16 @@ fn alembic_and_usd_out_carry_the_meshes_uvs_materials_and_times() {
     };
     for name in ["two.abc", "two.usda", "two.usdc"] {
         let path = dir.path().join(name);
-        let mut w =
-            formats::CacheWriter::create_scene(&path, 8, 3, &timing, &triangles, &asset).unwrap();
+        let mut w = formats::CacheWriter::create_scene(
+            &path,
+            8,
+            3,
+            &timing,
+            &triangles,
+            &asset,
+            flatskin::UpAxis::Y,
+        )
+        .unwrap();
         for p in 0..3 {
             w.write_frame(&frame(p)).unwrap();
         }
@@ -654,6 +662,7 @@ fn v_up_uvs_round_trip_through_the_scene_formats_and_a_fsk_bit_for_bit() {
             &timing,
             &triangles,
             &asset(AttributeKind::TexCoordUp),
+            flatskin::UpAxis::Y,
         )
         .unwrap();
         w.write_frame(&rest).unwrap();
@@ -742,4 +751,82 @@ fn convert_of_several_animations_to_a_scene_format_writes_the_first() {
         .unwrap()
         .cache;
     assert_eq!(read.frames(), 25);
+}
+
+/// A Z-up source (Blender's USD) keeps its axis through a `.fsk` (format 1.5): USD out says Z
+/// with the points as they were, and Alembic, which is Y up, gets them turned exactly,
+/// `(x, y, z) -> (x, z, -y)`.
+#[test]
+fn a_z_up_source_goes_back_out_saying_z_up() {
+    let dir = tempfile::tempdir().unwrap();
+    let source = std::path::Path::new(ROOT).join("tests/data/blender/blender.usdc");
+    let fsk = dir.path().join("z.fsk");
+    flatskin_ok(&[
+        "encode",
+        s(&source),
+        "--target-erms",
+        "0",
+        "-q",
+        "-o",
+        s(&fsk),
+    ]);
+    let info: serde_json::Value =
+        serde_json::from_str(&flatskin_ok(&["info", s(&fsk), "--json"])).unwrap();
+    assert_eq!(
+        (info["up"].as_str(), info["version"].as_str()),
+        (Some("Z"), Some("1.5"))
+    );
+    let (usda, abc) = (dir.path().join("z.usda"), dir.path().join("z.abc"));
+    for out in [&usda, &abc] {
+        flatskin_ok(&["decode", s(&fsk), "-q", "-o", s(out)]);
+    }
+    assert!(
+        fs::read_to_string(&usda)
+            .unwrap()
+            .contains("upAxis = \"Z\"")
+    );
+    let usd = formats::read_cache(&usda, &ReadOptions::default()).unwrap();
+    assert_eq!(usd.up, Some(formats::UpAxis::Z));
+    let alembic = formats::read_cache(&abc, &ReadOptions::default())
+        .unwrap()
+        .cache;
+    // The readers merge the two meshes in different orders: compare each frame's points as
+    // a set.
+    let n = usd.cache.vertices;
+    let sorted = |points: Vec<[f32; 3]>| -> Vec<Vec<[u32; 3]>> {
+        points
+            .chunks(n)
+            .map(|frame| {
+                let mut bits: Vec<[u32; 3]> = frame.iter().map(|v| v.map(f32::to_bits)).collect();
+                bits.sort_unstable();
+                bits
+            })
+            .collect()
+    };
+    let turned = usd
+        .cache
+        .positions
+        .iter()
+        .map(|v| [v[0], v[2], -v[1]])
+        .collect();
+    assert_eq!(sorted(alembic.positions), sorted(turned));
+    // Encoded again with --up y, it is Y up, and a Y-up file stays 1.3 / 1.4.
+    let y = dir.path().join("y.fsk");
+    flatskin_ok(&[
+        "encode",
+        s(&source),
+        "--up",
+        "y",
+        "--target-erms",
+        "0",
+        "-q",
+        "-o",
+        s(&y),
+    ]);
+    let info: serde_json::Value =
+        serde_json::from_str(&flatskin_ok(&["info", s(&y), "--json"])).unwrap();
+    assert_eq!(
+        (info["up"].as_str(), info["version"].as_str()),
+        (Some("Y"), Some("1.4"))
+    );
 }

@@ -209,10 +209,11 @@ class ImportFlatskin(bpy.types.Operator, ImportHelper):
     up_axis: EnumProperty(
         name="Up axis",
         items=[
+            ("FILE", "As the file says", "The file's up axis: Z when it says so (from a Z-up source such as Blender's USD), else Y"),
             ("Y", "Y up", "The file is Y up (glTF, Alembic, most caches): the objects turn to Blender's Z up"),
             ("Z", "Z up", "The file is Z up: the objects keep its coordinates"),
         ],
-        default="Y",
+        default="FILE",
     )
     rig: EnumProperty(
         name="Rig",
@@ -243,7 +244,8 @@ class ImportFlatskin(bpy.types.Operator, ImportHelper):
             if not _is_similarity(matrices):
                 matrices = None
         # The vertices keep the file's coordinates; the object turns Y up into Z up.
-        turn = (math.pi / 2, 0.0, 0.0) if self.up_axis == "Y" else (0.0, 0.0, 0.0)
+        up = d.up if self.up_axis == "FILE" else self.up_axis
+        turn = (math.pi / 2, 0.0, 0.0) if up == "Y" else (0.0, 0.0, 0.0)
         ob.rotation_euler = turn
         if matrices is not None:
             arm_ob = _armature(context, f"{name} rig", ob, d, matrices)

@@ -140,6 +140,9 @@ def test_uvs_from_blenders_usd_import_as_blender_wrote_them(tmp_path):
     ob = imported(fsk)
     got = {tuple(np.float32(x) for x in d.uv) for d in ob.data.uv_layers[0].data}
     assert got == wrote
+    # Blender's USD is Z up, and the file says so (format 1.5): the object is not turned.
+    assert flatskin.Decoder(fsk).up == "Z"
+    assert tuple(ob.rotation_euler) == (0.0, 0.0, 0.0)
 
 
 def test_an_object_animated_here_exports_as_blender_evaluates_it(tmp_path):

@@ -209,7 +209,8 @@ void fsk_free(uint8_t *ptr, size_t len);
 // Copies the file's description, as JSON (UTF-8, no terminating zero), into `buf` (at most
 // `cap` bytes) and returns its full length, or [`FSK_NEED_DATA`] before the rig is in.
 //
-// The object has `codings` (the names of the `weights`, `matrices` and `rest` codings),
+// The object has `codings` (the names of the `weights`, `matrices` and `rest` codings), `up`
+// (`"Z"` when the file says its coordinates are Z up, format 1.5, else `"Y"`),
 // `tracks` (`name`, `first` frame, `frames`, and `fps` with `start`, or every key time in
 // `times`), `meshes` (names), `attributes` (`name`, `kind` `uv` (glTF's texture
 // coordinates, V down from the image's top) / `uv_up` (USD's and Alembic's, V up from its

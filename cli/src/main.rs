@@ -838,7 +838,7 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
             json!({"version": format!("{}.{}", version.0, version.1), "vertices": n, "frames": p, "handles": h,
                 "frames_per_group": header.frames_per_group(), "triangles": header.triangles(),
                 "start_frame": f32_json(t.start_frame), "sample_rate": f32_json(t.sample_rate),
-                "fps": f32_json(t.fps), "bytes": bytes, "bpfv": metrics::bpfv(bytes, n, p),
+                "fps": f32_json(t.fps), "up": if header.z_up() { "Z" } else { "Y" }, "bytes": bytes, "bpfv": metrics::bpfv(bytes, n, p),
                 "bpfv_his": metrics::bpfv_his(h, n, p), "chunks": chunks,
                 "codings": {"weights": c.weights.name(), "matrices": c.matrices.name(),
                     "rest": c.rest.name(), "positions": if layer { "predictive-grid" } else { "none" }},
@@ -873,6 +873,10 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
     println!(
         "timing              start frame {}, sample rate {}, {} fps",
         t.start_frame, t.sample_rate, t.fps
+    );
+    println!(
+        "up axis             {}",
+        if header.z_up() { "Z" } else { "Y" }
     );
     println!(
         "size                {bytes} bytes, {:.3} bpfv ({:.3} bpfv in HIS's convention)",
@@ -1862,6 +1866,11 @@ fn write_decoded<R: std::io::Read>(
                 &timing,
                 triangles.as_deref().unwrap_or(&[]),
                 d.asset(),
+                if d.header().z_up() {
+                    flatskin::UpAxis::Z
+                } else {
+                    flatskin::UpAxis::Y
+                },
             )?
         }
     };

@@ -10,13 +10,14 @@ pub const MAJOR: u16 = 1;
 /// Minor version written: 1.1 adds the quantised codings and the `tric` topology chunk, 1.2
 /// the position layer, 1.3 weight coding 2 (quantised weights finer than 16 bits), 1.4 the
 /// asset chunks (tracks, meshes, attributes, materials, images), 1.5 texture coordinates
-/// kept V up (attribute kind 3). An encoder marks a file without asset chunks 1.3
-/// ([`MINOR_WITHOUT_ASSET`]) and one without V-up texture coordinates 1.4
-/// ([`MINOR_WITHOUT_UV_UP`]), so older decoders read them as before.
+/// kept V up (attribute kind 3) and the up axis (`HEAD` byte 35). An encoder marks a file
+/// that uses neither 1.5 addition 1.3 ([`MINOR_WITHOUT_ASSET`]) without asset chunks, else
+/// 1.4 ([`MINOR_WITH_ASSET`]), so older decoders read them as before.
 pub const MINOR: u16 = 5;
 
-/// Minor version of a file with asset chunks but no V-up texture coordinates.
-pub const MINOR_WITHOUT_UV_UP: u16 = 4;
+/// Minor version of a file with asset chunks and neither 1.5 addition (V-up texture
+/// coordinates, a Z up axis).
+pub const MINOR_WITH_ASSET: u16 = 4;
 
 /// Minor version of a file without the 1.4 asset chunks.
 pub const MINOR_WITHOUT_ASSET: u16 = 3;
@@ -194,6 +195,7 @@ pub struct Header {
     triangles: usize,
     timing: HeaderTiming,
     codings: Codings,
+    z_up: bool,
 }
 
 fn limit(field: &'static str, value: u64, min: u64, max: u64) -> Result<u64, DecodeError> {
@@ -252,7 +254,21 @@ impl Header {
             triangles,
             timing,
             codings,
+            z_up: false,
         })
+    }
+
+    /// The same header stating that the coordinates are Z up (`z_up`) or Y up (1.5, `HEAD`
+    /// byte 35).
+    pub fn with_z_up(mut self, z_up: bool) -> Header {
+        self.z_up = z_up;
+        self
+    }
+
+    /// The coordinates are Z up (Blender's, USD stages that say so); `false`: Y up (glTF's,
+    /// Alembic's), or a file older than 1.5, which does not say.
+    pub fn z_up(&self) -> bool {
+        self.z_up
     }
 
     /// Format version (major, minor) of the file.
@@ -308,7 +324,7 @@ impl Header {
             b.extend(v.to_le_bytes());
         }
         b.extend(self.codings.to_bytes());
-        b.push(0);
+        b.push(self.z_up as u8);
         b
     }
 
@@ -367,7 +383,12 @@ impl Header {
                 _ => RestCoding::Grid,
             },
         };
-        // Byte 35 is reserved: ignored (format-spec.md, HEAD).
+        // Byte 35: the up axis from 1.5, reserved (ignored) before.
+        let z_up = match (version >= (1, 5), payload[35]) {
+            (false, _) | (true, 0) => false,
+            (true, 1) => true,
+            (true, k) => return Err(bad(format!("up axis {k} (0: Y, 1: Z)"))),
+        };
         Ok(Header {
             version,
             vertices: n as usize,
@@ -377,6 +398,7 @@ impl Header {
             triangles: t as usize,
             timing,
             codings,
+            z_up,
         })
     }
 }

@@ -282,3 +282,25 @@ fn the_asset_chunks_read_as_the_manifest_says() {
     }
     assert!(checked > 0, "no vector carries an asset");
 }
+
+#[test]
+fn the_up_axis_reads_as_the_manifest_says() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/vectors");
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("vectors.json")).unwrap()).unwrap();
+    let mut checked = 0;
+    for v in manifest["vectors"].as_array().unwrap() {
+        let Some(want) = v.get("z_up").and_then(|z| z.as_bool()) else {
+            continue;
+        };
+        let name = v["name"].as_str().unwrap();
+        let file = std::fs::read(dir.join(format!("{name}.fsk"))).unwrap();
+        let d = Decoder::new(Cursor::new(&file)).unwrap();
+        assert_eq!(d.header().z_up(), want, "{name}");
+        checked += 1;
+    }
+    assert!(
+        checked >= 2,
+        "the manifest states the up axis of {checked} vectors"
+    );
+}

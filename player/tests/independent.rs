@@ -34,6 +34,8 @@ struct Expected {
     error: Option<String>,
     /// What the file's asset chunks hold (1.4 vectors).
     asset: Option<serde_json::Value>,
+    /// Whether it says its coordinates are Z up (1.5 vectors).
+    z_up: Option<bool>,
 }
 
 fn manifest() -> Vec<Expected> {
@@ -48,6 +50,7 @@ fn manifest() -> Vec<Expected> {
             decoded_frames: v["decoded_frames"].as_u64().unwrap() as usize,
             error: v["error"].as_str().map(str::to_string),
             asset: v.get("asset").cloned(),
+            z_up: v.get("z_up").and_then(|z| z.as_bool()),
         })
         .collect()
 }
@@ -106,6 +109,9 @@ fn the_python_decoder_written_from_the_spec_agrees_bit_for_bit() {
         );
         if let Some(asset) = &e.asset {
             assert_eq!(&line["asset"], asset, "python, {}: the asset", e.name);
+        }
+        if let Some(z_up) = e.z_up {
+            assert_eq!(line["z_up"], z_up, "python, {}: the up axis", e.name);
         }
     }
 }

@@ -318,6 +318,12 @@ class _Rig:
         return self._header()["codings"]
 
     @property
+    def up(self) -> str:
+        """The axis up in the frames' coordinates: ``"Z"`` when the file says so (format
+        1.5, from a Z-up source such as Blender's USD), else ``"Y"``."""
+        return self._header()["up"]
+
+    @property
     def has_position_layer(self) -> bool:
         """True when the frames are a position layer's (the rig is then what they were
         predicted from)."""

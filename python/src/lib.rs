@@ -488,6 +488,7 @@ fn header_dict<'py>(py: Python<'py>, h: &Header, layer: bool) -> PyResult<Bound<
     d.set_item("start_frame", t.start_frame)?;
     d.set_item("sample_rate", t.sample_rate)?;
     d.set_item("fps", t.fps)?;
+    d.set_item("up", if h.z_up() { "Z" } else { "Y" })?;
     let c = h.codings();
     let codings = PyDict::new(py);
     codings.set_item("weights", c.weights.name())?;

@@ -23,14 +23,14 @@ pub fn write_file<T>(
     Ok(value)
 }
 
-/// Writes a whole cache in the format `kind` through a [`CacheWriter`], with `asset` for the
+/// Writes a whole cache in the format `kind` through a [`CacheWriter`], with `scene` for the
 /// formats that carry one.
 pub(crate) fn write_frames(
     kind: CacheKind,
     path: &Path,
     cache: &Cache,
     triangles: &[[u32; 3]],
-    asset: &crate::player::Asset,
+    scene: super::writer::Scene<'_>,
 ) -> Result<Vec<PathBuf>, FormatError> {
     let mut w = CacheWriter::of_kind(
         kind,
@@ -39,7 +39,7 @@ pub(crate) fn write_frames(
         cache.frames(),
         &cache.timing,
         triangles,
-        asset,
+        scene,
     )?;
     for p in 0..cache.frames() {
         w.write_frame(cache.frame(p))?;

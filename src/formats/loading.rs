@@ -213,12 +213,12 @@ pub fn write_cache(
         path,
         cache,
         triangles,
-        &Default::default(),
+        super::writer::Scene::bare(),
     )
 }
 
 /// Writes an animation by the output's name (see [`CacheKind::of_output`]): its frames, and
-/// for Alembic and USD its asset (meshes, UV sets, materials) too. Returns the files written.
+/// for Alembic and USD its asset (meshes, UV sets, materials) and up axis too. Returns the files written.
 pub fn write_animation(
     path: &Path,
     animation: &crate::Animation,
@@ -228,7 +228,10 @@ pub fn write_animation(
         path,
         &animation.to_cache(),
         animation.triangles(),
-        animation.asset(),
+        super::writer::Scene {
+            asset: Some(animation.asset()),
+            up: animation.up_axis(),
+        },
     )
 }
 
@@ -366,7 +369,8 @@ pub fn load_animation(
     }
     let animation = Animation::new(mesh, loaded.cache)
         .and_then(|a| a.with_asset(asset))
-        .map_err(|problem| inconsistent(rest_name, &frames, problem))?;
+        .map_err(|problem| inconsistent(rest_name, &frames, problem))?
+        .with_up_axis(loaded.up.unwrap_or(UpAxis::Y));
     Ok(LoadedAnimation {
         animation,
         notes: loaded.notes,
@@ -542,7 +546,9 @@ fn load_mapped(
         let (frames, n, timing) = pc2::map_pc2(frames_path, spool_dir)?;
         (frames, n, timing, Vec::new())
     };
-    let orientation = Orientation::of_parts(&mut None, &mut notes, frames_path, options);
+    // PC2 and MDD declare no axis: Y, unless `--up` turns them.
+    let mut up = None;
+    let orientation = Orientation::of_parts(&mut up, &mut notes, frames_path, options);
     let (mut mesh, rest_name, extras) =
         rest_mesh(rest.as_deref(), None, &frames.positions()[..n], frames_path)?;
     orientation.apply(&mut mesh.positions);
@@ -572,7 +578,8 @@ fn load_mapped(
     // The reader checked the frames to be finite (turning them keeps them so).
     let animation = Animation::mapped_finite(mesh, n, frames, timing)
         .and_then(|a| a.with_asset(asset))
-        .map_err(|problem| inconsistent(rest_name, frames_path, problem))?;
+        .map_err(|problem| inconsistent(rest_name, frames_path, problem))?
+        .with_up_axis(up.unwrap_or(UpAxis::Y));
     Ok(LoadedAnimation {
         animation,
         notes,

@@ -276,5 +276,6 @@ fn timing_from_times(times: &[f32], frame_times: Option<Vec<f32>>) -> Timing {
 /// Writes an MDD file. Frame times are the stored ones when the cache came from an MDD with
 /// as many times as frames, else `Timing::seconds(p)`.
 pub fn write_mdd(path: &Path, cache: &Cache) -> Result<(), FormatError> {
-    super::write_frames(super::CacheKind::Mdd, path, cache, &[], &Default::default()).map(|_| ())
+    let scene = super::writer::Scene::bare();
+    super::write_frames(super::CacheKind::Mdd, path, cache, &[], scene).map(|_| ())
 }

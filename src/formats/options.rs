@@ -1,6 +1,5 @@
 //! What a caller asks of the readers: [`ReadOptions`] and its parts.
 
-use std::fmt;
 use std::path::PathBuf;
 
 /// What to do with the extra rest block some MDD files carry.
@@ -13,43 +12,7 @@ pub enum MddRestFrame {
     Skip,
 }
 
-/// Which axis points up in a file's coordinates.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum UpAxis {
-    /// Y up (Alembic, glTF, Maya, most engines).
-    Y,
-    /// Z up (Blender, 3ds Max, Unreal).
-    Z,
-}
-
-impl UpAxis {
-    /// The proper rotation taking coordinates with `self` up to coordinates with `to` up
-    /// (Y to Z: `(x, y, z) -> (x, -z, y)`; Z to Y: `(x, y, z) -> (x, z, -y)`), a turn of 90
-    /// degrees about X that keeps handedness and face orientation (unlike swapping Y and Z).
-    pub fn rotate(self, to: UpAxis, v: [f32; 3]) -> [f32; 3] {
-        match (self, to) {
-            (UpAxis::Y, UpAxis::Z) => [v[0], -v[2], v[1]],
-            (UpAxis::Z, UpAxis::Y) => [v[0], v[2], -v[1]],
-            _ => v,
-        }
-    }
-
-    pub(crate) fn other(self) -> UpAxis {
-        match self {
-            UpAxis::Y => UpAxis::Z,
-            UpAxis::Z => UpAxis::Y,
-        }
-    }
-}
-
-impl fmt::Display for UpAxis {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            UpAxis::Y => "Y",
-            UpAxis::Z => "Z",
-        })
-    }
-}
+pub use crate::animation::UpAxis;
 
 /// Options for reading inputs.
 #[derive(Clone, Debug, Default)]

@@ -141,5 +141,6 @@ pub(crate) fn map_pc2(
 
 /// Writes a PC2 file (version 1) with the cache's start frame and sample rate.
 pub fn write_pc2(path: &Path, cache: &Cache) -> Result<(), FormatError> {
-    super::write_frames(super::CacheKind::Pc2, path, cache, &[], &Default::default()).map(|_| ())
+    let scene = super::writer::Scene::bare();
+    super::write_frames(super::CacheKind::Pc2, path, cache, &[], scene).map(|_| ())
 }

@@ -291,7 +291,7 @@ pub fn write_sequence(
         target,
         cache,
         triangles,
-        &Default::default(),
+        super::writer::Scene::bare(),
     )
 }
 

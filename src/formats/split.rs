@@ -25,6 +25,20 @@ pub(crate) struct OutMesh {
     pub material_faces: Vec<(usize, Vec<u32>)>,
 }
 
+impl OutScene {
+    /// Turns the normals from `from` up to `to` up, as the frames are turned.
+    pub(crate) fn turn(&mut self, from: crate::UpAxis, to: crate::UpAxis) {
+        for a in self.meshes.iter_mut().flat_map(|m| m.attributes.iter_mut()) {
+            if a.kind == AttributeKind::Normal {
+                for n in a.values.chunks_exact_mut(3) {
+                    let t = from.rotate(to, [n[0], n[1], n[2]]);
+                    n.copy_from_slice(&t);
+                }
+            }
+        }
+    }
+}
+
 /// A face-varying attribute of one mesh: distinct values and each corner's value.
 pub(crate) struct OutAttribute {
     /// Texture coordinates are [`AttributeKind::TexCoordUp`] here, whichever way the file

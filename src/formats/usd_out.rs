@@ -2,7 +2,7 @@
 //! the text form (`.usda`) or the binary crate form (`.usdc`, and `.usd` as USD itself
 //! writes it), the same stage in both.
 //!
-//! The layer: `upAxis` (Y, as flatskin's coordinates are), `metersPerUnit` 1,
+//! The layer: `upAxis` (the file's: Y, or Z when it says so), `metersPerUnit` 1,
 //! `timeCodesPerSecond` and `framesPerSecond` (the file's rate), `startTimeCode` and
 //! `endTimeCode`; under `/root`, a `Mesh` per mesh with time-sampled `points` and `extent`,
 //! `faceVertexCounts` / `faceVertexIndices` (triangles, right-handed), `primvars:st` and
@@ -27,7 +27,7 @@ use super::split::{OutMesh, OutScene, bounds, identifier, unique_name};
 use super::usd::crate_writer::CrateWriter;
 use super::writer::Partial;
 use super::{FormatError, io_err};
-use crate::animation::Timing;
+use crate::animation::{Timing, UpAxis};
 use crate::player::AttributeKind;
 
 /// A value a property holds.
@@ -92,6 +92,8 @@ pub(crate) struct Prim {
 /// The layer's metadata.
 pub(crate) struct LayerInfo {
     pub doc: String,
+    /// `Y` or `Z`.
+    pub up: &'static str,
     pub fps: f64,
     pub start: f64,
     pub end: f64,
@@ -480,6 +482,7 @@ pub(crate) struct UsdWriter {
     description: String,
     form: Form,
     frames: usize,
+    up: UpAxis,
 }
 
 impl UsdWriter {
@@ -491,6 +494,7 @@ impl UsdWriter {
         timing: &Timing,
         description: &str,
         binary: bool,
+        up: UpAxis,
     ) -> Result<UsdWriter, FormatError> {
         let mut names: Vec<String> = Vec::new();
         for mesh in &scene.meshes {
@@ -517,6 +521,7 @@ impl UsdWriter {
             description: description.to_string(),
             form,
             frames: 0,
+            up,
         })
     }
 
@@ -577,6 +582,10 @@ impl UsdWriter {
         };
         let info = LayerInfo {
             doc: self.description.clone(),
+            up: match self.up {
+                UpAxis::Y => "Y",
+                UpAxis::Z => "Z",
+            },
             fps: self.timing.fps as f64,
             start,
             end,
@@ -617,11 +626,12 @@ fn write_text(
     let fps = num(info.fps as f32);
     write!(
         out,
-        "#usda 1.0\n(\n    defaultPrim = \"{}\"\n    doc = {}\n    endTimeCode = {}\n    framesPerSecond = {fps}\n    metersPerUnit = 1\n    startTimeCode = {}\n    timeCodesPerSecond = {fps}\n    upAxis = \"Y\"\n)\n\n",
+        "#usda 1.0\n(\n    defaultPrim = \"{}\"\n    doc = {}\n    endTimeCode = {}\n    framesPerSecond = {fps}\n    metersPerUnit = 1\n    startTimeCode = {}\n    timeCodesPerSecond = {fps}\n    upAxis = \"{}\"\n)\n\n",
         root.name,
         quoted(&info.doc),
         info.end,
         info.start,
+        info.up,
     )?;
     prim_text(out, root, 0, sampled)
 }

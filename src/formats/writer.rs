@@ -20,7 +20,7 @@ use super::sequence::sequence_names;
 use super::split::OutScene;
 use super::usd_out::UsdWriter;
 use super::{CacheKind, FormatError, Problem, invalid, io_err};
-use crate::animation::Timing;
+use crate::animation::{Timing, UpAxis};
 use crate::player::Asset;
 
 /// A file being written under a temporary name beside its target.
@@ -105,8 +105,27 @@ enum Sink {
         names: Vec<PathBuf>,
         triangles: Vec<[u32; 3]>,
     },
-    Alembic(super::alembic_out::AlembicWriter),
+    /// With `true`: Z-up frames, turned to Alembic's Y up.
+    Alembic(super::alembic_out::AlembicWriter, bool),
     Usd(UsdWriter),
+}
+
+/// What the scene formats (Alembic, USD) write besides the frames and faces: the asset, and
+/// the axis up in the frames' coordinates.
+pub(crate) struct Scene<'a> {
+    /// `None`: bare geometry.
+    pub asset: Option<&'a Asset>,
+    pub up: UpAxis,
+}
+
+impl Scene<'static> {
+    /// No asset, Y up: for the formats that keep positions alone.
+    pub(crate) fn bare() -> Scene<'static> {
+        Scene {
+            asset: None,
+            up: UpAxis::Y,
+        }
+    }
 }
 
 /// A cache written frame by frame (see the module documentation).
@@ -134,12 +153,17 @@ impl CacheWriter {
         timing: &Timing,
         triangles: &[[u32; 3]],
     ) -> Result<CacheWriter, FormatError> {
-        CacheWriter::create_scene(path, vertices, frames, timing, triangles, &Asset::default())
+        let kind = CacheKind::of_output(path)?;
+        let scene = Scene::bare();
+        CacheWriter::of_kind(kind, path, vertices, frames, timing, triangles, scene)
     }
 
-    /// [`CacheWriter::create`] with the asset the frames belong to: Alembic (`.abc`) and USD
-    /// (`.usda` text, `.usdc` and `.usd` binary) write its meshes, UV sets, normals, colours and materials (USD also
-    /// its textures, beside the layer); the other formats take the positions alone.
+    /// [`CacheWriter::create`] with the asset the frames belong to and the axis up in their
+    /// coordinates: Alembic (`.abc`) and USD (`.usda` text, `.usdc` and `.usd` binary) write
+    /// the asset's meshes, UV sets, normals, colours and materials (USD also
+    /// its textures, beside the layer); the other formats take the positions alone. USD says
+    /// `up` as its `upAxis`; Alembic files are Y up, so Z-up frames (and normals) are turned
+    /// to Y up there, `(x, y, z) -> (x, z, -y)`.
     pub fn create_scene(
         path: &Path,
         vertices: usize,
@@ -147,9 +171,14 @@ impl CacheWriter {
         timing: &Timing,
         triangles: &[[u32; 3]],
         asset: &Asset,
+        up: UpAxis,
     ) -> Result<CacheWriter, FormatError> {
         let kind = CacheKind::of_output(path)?;
-        CacheWriter::of_kind(kind, path, vertices, frames, timing, triangles, asset)
+        let scene = Scene {
+            asset: Some(asset),
+            up,
+        };
+        CacheWriter::of_kind(kind, path, vertices, frames, timing, triangles, scene)
     }
 
     /// [`CacheWriter::create`] in the format `kind`, whatever the path's extension.
@@ -160,8 +189,10 @@ impl CacheWriter {
         frames: usize,
         timing: &Timing,
         triangles: &[[u32; 3]],
-        asset: &Asset,
+        scene: Scene<'_>,
     ) -> Result<CacheWriter, FormatError> {
+        let empty = Asset::default();
+        let (asset, up) = (scene.asset.unwrap_or(&empty), scene.up);
         let count = |what, value| super::header_count(path, what, value);
         let description = format!("flatskin {}", env!("CARGO_PKG_VERSION"));
         let sink = match kind {
@@ -184,14 +215,21 @@ impl CacheWriter {
                 triangles: triangles.to_vec(),
             },
             CacheKind::Alembic => {
-                let scene = OutScene::new(vertices, triangles, asset);
-                Sink::Alembic(AlembicWriter::create(path, &scene, timing, &description)?)
+                // Alembic has no up axis: its files are Y up, so Z-up frames are turned.
+                let mut scene = OutScene::new(vertices, triangles, asset);
+                let turn = up == UpAxis::Z;
+                if turn {
+                    scene.turn(UpAxis::Z, UpAxis::Y);
+                }
+                let w = AlembicWriter::create(path, &scene, timing, &description)?;
+                Sink::Alembic(w, turn)
             }
             CacheKind::Usd => {
                 let scene = OutScene::new(vertices, triangles, asset);
                 // Text for `.usda`; the crate form for `.usdc` and `.usd`, as USD writes it.
                 let text = super::detection::lowercase_extension(path).as_deref() == Some("usda");
-                Sink::Usd(UsdWriter::create(path, scene, timing, &description, !text)?)
+                let w = UsdWriter::create(path, scene, timing, &description, !text, up)?;
+                Sink::Usd(w)
             }
             CacheKind::Gltf => {
                 return Err(invalid(
@@ -290,7 +328,14 @@ impl CacheWriter {
                 }
                 super::obj::write_obj(name, frame, triangles)?;
             }
-            Sink::Alembic(w) => w.write_frame(frame)?,
+            Sink::Alembic(w, false) => w.write_frame(frame)?,
+            Sink::Alembic(w, true) => {
+                let turned: Vec<[f32; 3]> = frame
+                    .iter()
+                    .map(|&v| UpAxis::Z.rotate(UpAxis::Y, v))
+                    .collect();
+                w.write_frame(&turned)?
+            }
             Sink::Usd(w) => w.write_frame(frame)?,
         }
         self.written += 1;
@@ -360,7 +405,7 @@ impl CacheWriter {
                 names.truncate(written);
                 Ok(names)
             }
-            Sink::Alembic(w) => {
+            Sink::Alembic(w, _) => {
                 w.finish()?;
                 Ok(vec![path])
             }

@@ -121,19 +121,27 @@ def test_blenders_files_round_trip_through_a_lossless_fsk(tmp_path, source, targ
     # Positions bit for bit, as flatskin reads both files.
     cli("convert", str(tmp_path / source), "-o", str(tmp_path / "a.pc2"), "-q")
     cli("convert", str(out), "-o", str(tmp_path / "b.pc2"), "-q")
-    assert np.array_equal(read_pc2(tmp_path / "a.pc2")[0], read_pc2(tmp_path / "b.pc2")[0])
+    a, b = read_pc2(tmp_path / "a.pc2")[0], read_pc2(tmp_path / "b.pc2")[0]
+    if source.endswith(".usdc") and target == ".abc":
+        # Blender's Z-up USD to Alembic's Y up: (x, y, z) -> (x, z, -y), exactly.
+        a = np.stack([a[..., 0], a[..., 2], -a[..., 1]], -1)
+    assert np.array_equal(a, b)
     # And as Blender evaluates both, with the UVs.
     first = blender_import(tmp_path / source)
     start = bpy.context.scene.frame_start
     was = [evaluated(first, start + k) for k in (0, 5, 11)]
     second = blender_import(out)
     now = [evaluated(second, bpy.context.scene.frame_start + k) for k in (0, 5, 11)]
-    turn = source.endswith(".abc") != target.endswith(".abc")
+    if target == ".usda":
+        # Blender's USD is Z up; its Alembic Y up. The stage says the source's axis.
+        up = "Z" if source.endswith(".usdc") else "Y"
+        assert f'upAxis = "{up}"' in out.read_text()
     for (co0, loops0, uv0), (co1, loops1, uv1) in zip(was, now):
-        if turn:
-            # One of the two went through Blender's Alembic importer's Y-up turn.
-            co0 = co0 if source.endswith(".usdc") else np.stack([co0[:, 0], co0[:, 2], -co0[:, 1]], 1)
-            co1 = co1 if target != ".abc" else np.stack([co1[:, 0], co1[:, 2], -co1[:, 1]], 1)
+        # Blender's Alembic importer turns Y up into Z up in the vertices, its USD importer
+        # in the object. A Z-up .fsk goes to Alembic turned to Y up, so Blender's vertices
+        # come back where they were; a Y-up one to USD keeps its vertices, Y up.
+        if source.endswith(".abc") and target != ".abc":
+            co0 = np.stack([co0[:, 0], co0[:, 2], -co0[:, 1]], 1)
         assert np.array_equal(co0, co1)
         faces = len(loops0) // 3
         a, b = uv_by_corner(loops0, uv0, faces), uv_by_corner(loops1, uv1, faces)

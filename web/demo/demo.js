@@ -1,7 +1,7 @@
 // The demo page: plays a .fsk while it streams, from index.html?src=URL, the file picker or a
 // file dropped on the page; orbit and zoom with the mouse, a track menu for files with tracks.
 // For tests it exposes window.flatskin = { ready, vertices, frames, tracks, seek(p),
-// cpuPositions(), gpuPositions(), uv(), shown, error, loadedAtFirstFrame, totalBytes, texturesLoaded }.
+// cpuPositions(), gpuPositions(), uv(), up, toWorld(v), shown, error, loadedAtFirstFrame, totalBytes, texturesLoaded }.
 import * as THREE from 'three';
 import { OrbitControls } from '../node_modules/three/examples/jsm/controls/OrbitControls.js';
 import { open } from '../src/index.js';
@@ -76,7 +76,7 @@ async function play(source, name) {
   await player.ready;
   const { vertices: n, frames: p, handles: h, influences: k } = player;
   const tracks = player.tracks;
-  Object.assign(api, { vertices: n, frames: p, tracks: tracks.map((t) => t.name) });
+  Object.assign(api, { vertices: n, frames: p, tracks: tracks.map((t) => t.name), up: player.up });
   const asset = player.asset;
   const describe = () =>
     `${name}: N ${n}, P ${p}, ` +
@@ -96,6 +96,11 @@ async function play(source, name) {
   skinned = createMesh(THREE, player);
   scene.add(skinned.mesh);
   skinned.loaded?.then(() => { api.texturesLoaded = true; }, fail);
+  // Where a direction of the file's coordinates points in three.js's world.
+  api.toWorld = (v) => {
+    skinned.mesh.updateMatrixWorld();
+    return new THREE.Vector3(...v).transformDirection(skinned.mesh.matrixWorld).toArray();
+  };
   // The mesh's first UV set as three.js draws it (glTF's convention), or [].
   api.uv = () => Array.from(skinned.mesh.geometry.getAttribute('uv')?.array ?? []);
   let readback = null;
@@ -111,7 +116,11 @@ async function play(source, name) {
   const sample = Math.max(1, Math.ceil(p / 32));
   const grow = (f) => {
     if (!running || !player.decoded[f]) return;
-    extend(box, player.positions(f));
+    // The frame's bounds where the mesh draws them (a Z-up file's mesh is turned).
+    const local = new THREE.Box3();
+    extend(local, player.positions(f));
+    skinned.mesh.updateMatrixWorld();
+    box.union(local.applyMatrix4(skinned.mesh.matrixWorld));
     if (!moved) frame(box);
   };
   grow(0);

@@ -77,6 +77,8 @@ export class Player {
     this.decoded = [];
     /** True when the file has a position layer (known with the rig). */
     this.hasPositionLayer = false;
+    /** The axis up in the frames' coordinates: 'Z' when the file says so (format 1.5), else 'Y' (known with the rig). */
+    this.up = 'Y';
     /** The decoder's error message, once the stream broke (frames before it stay). */
     this.error = null;
     /** True once the whole stream has been decoded. */
@@ -190,6 +192,7 @@ export class Player {
     this._prefix = prefix;
     this.hasPositionLayer = d.hasPositionLayer;
     const description = d.describe();
+    this.up = description.up ?? 'Y';
     this._rig = {
       rest: d.rest(),
       triangles: d.triangles(),

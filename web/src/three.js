@@ -15,6 +15,11 @@
 
 import { SKIN_GLSL, restNormals, slotData } from './glsl.js';
 
+/** Turns a Z-up file's mesh to three.js's Y up: -90 degrees about X, (x, y, z) -> (x, z, -y). */
+function upright(mesh, player) {
+  if (player.up === 'Z') mesh.rotation.x = -Math.PI / 2;
+}
+
 /**
  * Builds the mesh. `options.material`: any three.js material built on the standard chunks
  * (default: a MeshStandardMaterial); its vertex shader is patched to skin.
@@ -92,6 +97,7 @@ export function createMesh(THREE, player, options = {}) {
   const mesh = new THREE.Mesh(geometry, groups.length ? built.materials : built.materials[0]);
   // The rest pose's bounds say nothing of where the frames go.
   mesh.frustumCulled = false;
+  upright(mesh, player);
   return {
     mesh,
     /** Resolves when the file's images are on their materials. */
@@ -256,6 +262,7 @@ function positionMesh(THREE, player, options) {
   if (triangles.length) geometry.setIndex(new THREE.BufferAttribute(triangles, 1));
   const material = options.material ?? defaultMaterial(THREE, options);
   const mesh = new THREE.Mesh(geometry, material);
+  upright(mesh, player);
   mesh.frustumCulled = false;
   return {
     mesh,

@@ -52,6 +52,10 @@ export function fixtures() {
   const foxusd = path.join(dir, 'foxusd.fsk');
   run(['encode', usdc, '-o', foxusd, '-q']);
   out.foxusd = { file: foxusd, what: 'the Fox through .usdc: its UVs V up (uv_up)' };
+  // A Z-up file: Blender's USD of a blob and a box (tests/data/blender), which says so (1.5).
+  const blobz = path.join(dir, 'blobz.fsk');
+  run(['encode', path.join(repo, 'tests', 'data', 'blender', 'blender.usdc'), '-o', blobz, '-q']);
+  out.blobz = { file: blobz, what: "Blender's Z-up USD: the file says Z up" };
   const cloth = fs.readFileSync(out.cloth.file);
   const cut = path.join(dir, 'cut.fsk');
   fs.writeFileSync(cut, cloth.subarray(0, Math.floor(cloth.length * 0.6)));

@@ -164,6 +164,19 @@ test('UVs kept V up (the Fox through USD) are drawn as the UVs glTF gave', async
   await page.close();
 });
 
+test('a Z-up file is drawn turned to three.js\'s Y up, and framed', async () => {
+  const page = await demo('blobz');
+  assert.equal(await page.evaluate(() => window.flatskin.up), 'Z');
+  await page.evaluate(() => window.flatskin.seek(0));
+  await page.screenshot({ path: path.join(results, 'blobz.png') });
+  const covered = await canvasShare(page, 'mesh');
+  assert.ok(covered > 0.02, `the mesh covers ${(covered * 100).toFixed(2)} % of the canvas`);
+  // The file's +Z (Blender's up) is drawn as three.js's +Y.
+  const up = await page.evaluate(() => window.flatskin.toWorld([0, 0, 1]));
+  assert.deepEqual(up.map((x) => Math.round(x * 1e6) / 1e6 + 0), [0, 1, 0]);
+  await page.close();
+});
+
 test('the frame counter reads 1..P', async () => {
   const page = await demo('cloth');
   await page.evaluate(() => window.flatskin.seek(0));

@@ -667,6 +667,9 @@ def decode(data, emit, asset=None):
         raise Bad("coding 1 in a 1.0 file")
     if minor < 3 and cw == 2:
         raise Bad("weight coding 2 in a version 1.%d file" % minor)
+    if minor >= 5 and head[35] > 1:
+        raise Bad("up axis %d (0: Y, 1: Z)" % head[35])
+    asset["z_up"] = minor >= 5 and head[35] == 1
 
     rest = weights = triangles = None
     layer = 0
@@ -791,7 +794,8 @@ def main():
                "attributes": asset.get("attributes", []),
                "materials": len(asset.get("materials", {}).get("materials", [])),
                "images": asset.get("images", [])}
-    print(json.dumps({"frames": len(frames), "error": error, "asset": summary}))
+    print(json.dumps({"frames": len(frames), "error": error, "asset": summary,
+                      "z_up": asset.get("z_up", False)}))
 
 
 if __name__ == "__main__":

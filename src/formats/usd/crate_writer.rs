@@ -336,7 +336,7 @@ impl CrateWriter {
             ("metersPerUnit", self.double(1.0)?),
             ("startTimeCode", self.double(info.start)?),
             ("timeCodesPerSecond", self.double(info.fps)?),
-            ("upAxis", rep(ty::TOKEN, INLINED, t.token("Y") as u64)),
+            ("upAxis", rep(ty::TOKEN, INLINED, t.token(info.up) as u64)),
             ("primChildren", {
                 let b = Self::token_items(&mut t, &[&root.name]);
                 self.at_offset(ty::TOKEN_VECTOR, &b)?
