@@ -154,3 +154,30 @@ def test_a_crate_file_usd_wrote_round_trips_through_a_lossless_fsk(fox, tmp_path
     assert np.any(np.float32(1) - (np.float32(1) - v) != v)
     assert np.array_equal(uv[0], uv[1])
     assert validation_errors(tmp_path / "back.usdc") == []
+
+
+MAYA = REPO.parent / "shared" / "corpus" / "maya-bone-anim" / "anim.abc"
+
+
+@pytest.mark.parametrize("target", ["abc", "usdc"])
+def test_mayas_alembic_round_trips_through_a_lossless_fsk(tmp_path, target):
+    """Maya's own Alembic (the shared corpus) -> a `--target-erms 0` .fsk -> .abc and .usdc:
+    every frame bit for bit as flatskin reads both files, and, for .usdc, as USD reads it."""
+    if not MAYA.exists():
+        pytest.skip(f"{MAYA} is absent (the shared corpus is not beside the repository)")
+    fsk, back = tmp_path / "maya.fsk", tmp_path / f"back.{target}"
+    cli("encode", str(MAYA), "-o", str(fsk), "--target-erms", "0", "-q")
+    cli("decode", str(fsk), "-o", str(back), "-q")
+    cli("convert", str(MAYA), "-o", str(tmp_path / "a.pc2"), "-q")
+    cli("convert", str(back), "-o", str(tmp_path / "b.pc2"), "-q")
+    original, _, _ = read_pc2(tmp_path / "a.pc2")
+    assert np.array_equal(original, read_pc2(tmp_path / "b.pc2")[0])
+    if target == "usdc":
+        stage = Usd.Stage.Open(str(back))
+        (mesh,) = [UsdGeom.Mesh(p) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
+        points = mesh.GetPointsAttr()
+        times = points.GetTimeSamples()
+        assert len(times) == len(original)
+        for k, t in enumerate(times):
+            assert np.array_equal(np.array(points.Get(t), dtype=np.float32), original[k])
+        assert validation_errors(back) == []
