@@ -326,19 +326,13 @@ impl OgawaWriter {
     /// Writes the root group of `children` (not empty), points the header at it, sets the
     /// frozen flag and moves the file into place.
     pub(crate) fn finish(mut self, children: &[Node]) -> Result<(), FormatError> {
-        use std::io::{Seek, Write};
         debug_assert!(!children.is_empty(), "the root group has children");
         let root = self.at;
         self.group(children)?;
         let path = self.path.clone();
         let err = |e| io_err(&path, e);
-        let f = self.partial.file();
-        f.flush().map_err(err)?;
-        f.seek(SeekFrom::Start(5)).map_err(err)?;
-        f.write_all(&[0xff]).map_err(err)?;
-        f.seek(SeekFrom::Start(8)).map_err(err)?;
-        f.write_all(&root.to_le_bytes()).map_err(err)?;
-        f.seek(SeekFrom::End(0)).map_err(err)?;
+        self.partial.patch(5, &[0xff]).map_err(err)?;
+        self.partial.patch(8, &root.to_le_bytes()).map_err(err)?;
         self.partial.commit().map_err(err)
     }
 }

@@ -92,8 +92,7 @@ pub(crate) struct Prim {
 /// The layer's metadata.
 pub(crate) struct LayerInfo {
     pub doc: String,
-    /// `Y` or `Z`.
-    pub up: &'static str,
+    pub up: UpAxis,
     pub fps: f64,
     pub start: f64,
     pub end: f64,
@@ -304,13 +303,31 @@ fn mesh_prim(scene: &OutScene, k: usize, mesh: &OutMesh, name: &str) -> Prim {
     }
 }
 
+/// A face-varying primvar `primvars:NAME` of `width`-float `values`, indexed by each corner
+/// (`primvars:NAME:indices`).
+fn indexed_primvar(
+    out: &mut Vec<Property>,
+    name: &str,
+    type_name: &'static str,
+    width: usize,
+    values: Vec<f32>,
+    corners: &[u32],
+) {
+    let primvar = format!("primvars:{name}");
+    out.push(Property::new(&primvar, type_name, floats(width, values)).face_varying());
+    out.push(Property::new(
+        &format!("{primvar}:indices"),
+        "int[]",
+        ints(corners.iter().copied()),
+    ));
+}
+
 /// The mesh's UV sets (V up), normals and first colour, as primvars.
 fn attribute_properties(mesh: &OutMesh) -> Vec<Property> {
     let mut out = Vec::new();
     let mut uv_names: Vec<String> = Vec::new();
     let (mut colored, mut normals) = (false, false);
     for a in &mesh.attributes {
-        let corners = || ints(a.corners.iter().copied());
         match a.kind {
             AttributeKind::TexCoord | AttributeKind::TexCoordUp => {
                 let base = if uv_names.is_empty() {
@@ -321,23 +338,23 @@ fn attribute_properties(mesh: &OutMesh) -> Vec<Property> {
                 let name = unique_name(&base, |n| {
                     uv_names.iter().any(|u| u == n) || n == "displayColor"
                 });
-                uv_names.push(name.clone());
                 // V up, as split.rs hands texture coordinates out and USD keeps them.
-                let values = a.values.clone();
-                let primvar = format!("primvars:{name}");
-                out.push(Property::new(&primvar, "texCoord2f[]", floats(2, values)).face_varying());
-                out.push(Property::new(
-                    &format!("{primvar}:indices"),
-                    "int[]",
-                    corners(),
-                ));
+                indexed_primvar(
+                    &mut out,
+                    &name,
+                    "texCoord2f[]",
+                    2,
+                    a.values.clone(),
+                    &a.corners,
+                );
+                uv_names.push(name);
             }
             AttributeKind::Normal if !normals => {
                 normals = true;
                 let values = a
                     .corners
                     .iter()
-                    .flat_map(|&c| a.values[3 * c as usize..3 * c as usize + 3].to_vec())
+                    .flat_map(|&c| a.values[3 * c as usize..3 * c as usize + 3].iter().copied())
                     .collect();
                 out.push(Property::new("normals", "normal3f[]", floats(3, values)).face_varying());
             }
@@ -347,28 +364,12 @@ fn attribute_properties(mesh: &OutMesh) -> Vec<Property> {
                 let rgb = a
                     .values
                     .chunks_exact(width)
-                    .flat_map(|c| c[..3].to_vec())
+                    .flat_map(|c| c[..3].iter().copied())
                     .collect();
-                out.push(
-                    Property::new("primvars:displayColor", "color3f[]", floats(3, rgb))
-                        .face_varying(),
-                );
-                out.push(Property::new(
-                    "primvars:displayColor:indices",
-                    "int[]",
-                    corners(),
-                ));
+                indexed_primvar(&mut out, "displayColor", "color3f[]", 3, rgb, &a.corners);
                 if width == 4 {
                     let alpha = a.values.chunks_exact(4).map(|c| c[3]).collect();
-                    out.push(
-                        Property::new("primvars:displayOpacity", "float[]", floats(1, alpha))
-                            .face_varying(),
-                    );
-                    out.push(Property::new(
-                        "primvars:displayOpacity:indices",
-                        "int[]",
-                        corners(),
-                    ));
+                    indexed_primvar(&mut out, "displayOpacity", "float[]", 1, alpha, &a.corners);
                 }
             }
             _ => {}
@@ -553,13 +554,10 @@ impl UsdWriter {
                     );
                 }
                 Form::Crate(w) => {
-                    let points: Vec<f32> = mesh
-                        .points
-                        .iter()
-                        .flat_map(|&v| frame[v as usize])
-                        .collect();
-                    w.write_sample(Sampled::Points(k), 3, &points)?;
-                    w.write_sample(Sampled::Extent(k), 3, &b)?;
+                    let points = mesh.points.iter().map(|&v| frame[v as usize]);
+                    w.write_sample(Sampled::Points(k), points)?;
+                    let extent = [[b[0], b[1], b[2]], [b[3], b[4], b[5]]];
+                    w.write_sample(Sampled::Extent(k), extent.into_iter())?;
                 }
             }
         }
@@ -582,10 +580,7 @@ impl UsdWriter {
         };
         let info = LayerInfo {
             doc: self.description.clone(),
-            up: match self.up {
-                UpAxis::Y => "Y",
-                UpAxis::Z => "Z",
-            },
+            up: self.up,
             fps: self.timing.fps as f64,
             start,
             end,

@@ -71,6 +71,18 @@ impl Partial {
         self.file.as_mut().expect("open until committed")
     }
 
+    /// Overwrites bytes already written, from offset `at`, with `bytes` (a header field known
+    /// only at the end); writing carries on at the end of the file.
+    pub(crate) fn patch(&mut self, at: u64, bytes: &[u8]) -> std::io::Result<()> {
+        let w = self.file();
+        w.flush()?;
+        let f = w.get_mut();
+        f.seek(SeekFrom::Start(at))?;
+        f.write_all(bytes)?;
+        f.seek(SeekFrom::End(0))?;
+        Ok(())
+    }
+
     /// Flushes, syncs and renames the file into place.
     pub(crate) fn commit(mut self) -> std::io::Result<()> {
         let mut w = self.file.take().expect("open until committed");
@@ -361,12 +373,9 @@ impl CacheWriter {
             }
             Sink::Pc2(mut partial) => {
                 if short {
-                    let w = partial.file();
-                    w.flush().map_err(err)?;
-                    let f = w.get_mut();
-                    f.seek(SeekFrom::Start(PC2_SAMPLES_AT)).map_err(err)?;
-                    f.write_i32::<LittleEndian>(written as i32).map_err(err)?;
-                    f.seek(SeekFrom::End(0)).map_err(err)?;
+                    partial
+                        .patch(PC2_SAMPLES_AT, &(written as i32).to_le_bytes())
+                        .map_err(err)?;
                 }
                 partial.commit().map_err(err)?;
                 Ok(vec![path])

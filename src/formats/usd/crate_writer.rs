@@ -12,7 +12,7 @@
 //! `variability` on every attribute, `specifier` and `typeName` on every prim, ...).
 
 use std::collections::HashMap;
-use std::io::{Seek, SeekFrom, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use super::crate_coding::{
@@ -209,14 +209,14 @@ impl CrateWriter {
         self.put(&[0; 8][..pad as usize])
     }
 
-    /// Writes this frame's value of the sampled array `which`: `width`-float items.
+    /// Writes this frame's value of the sampled `float3` array `which`.
     pub(crate) fn write_sample(
         &mut self,
         which: Sampled,
-        width: usize,
-        data: &[f32],
+        items: impl ExactSizeIterator<Item = [f32; 3]>,
     ) -> Result<(), FormatError> {
-        let value = self.float_array(width, data)?;
+        let count = items.len();
+        let value = self.float_array(3, count, items.flatten())?;
         match self.samples.iter_mut().find(|s| s.0 == which) {
             Some(s) => s.1.push(value),
             None => self.samples.push((which, vec![value])),
@@ -229,22 +229,28 @@ impl CrateWriter {
         self.times.push(t);
     }
 
-    /// An array of `width`-float items (a `float`, `float2`, `float3` or `float4` array).
-    fn float_array(&mut self, width: usize, data: &[f32]) -> Result<u64, FormatError> {
+    /// An array of `count` `width`-float items (a `float`, `float2`, `float3` or `float4`
+    /// array), from their floats.
+    fn float_array(
+        &mut self,
+        width: usize,
+        count: usize,
+        floats: impl Iterator<Item = f32>,
+    ) -> Result<u64, FormatError> {
         let kind = match width {
             1 => ty::FLOAT,
             2 => ty::VEC2F,
             3 => ty::VEC3F,
             _ => ty::VEC4F,
         };
-        if data.is_empty() {
+        if count == 0 {
             return Ok(rep(kind, ARRAY, 0));
         }
         self.align()?;
         let at = self.at;
-        let mut bytes = Vec::with_capacity(8 + 4 * data.len());
-        bytes.extend_from_slice(&((data.len() / width) as u64).to_le_bytes());
-        for x in data {
+        let mut bytes = Vec::with_capacity(8 + 4 * width * count);
+        bytes.extend_from_slice(&(count as u64).to_le_bytes());
+        for x in floats {
             bytes.extend_from_slice(&x.to_le_bytes());
         }
         self.put(&bytes)?;
@@ -303,7 +309,9 @@ impl CrateWriter {
                 let bytes: Vec<u8> = xs.iter().flat_map(|x| x.to_le_bytes()).collect();
                 self.at_offset(kind, &bytes)?
             }
-            UsdValue::Array { width, data } => self.float_array(*width, data)?,
+            UsdValue::Array { width, data } => {
+                self.float_array(*width, data.len() / width, data.iter().copied())?
+            }
             UsdValue::Ints(xs) => self.int_array(xs)?,
         })
     }
@@ -336,7 +344,10 @@ impl CrateWriter {
             ("metersPerUnit", self.double(1.0)?),
             ("startTimeCode", self.double(info.start)?),
             ("timeCodesPerSecond", self.double(info.fps)?),
-            ("upAxis", rep(ty::TOKEN, INLINED, t.token(info.up) as u64)),
+            (
+                "upAxis",
+                rep(ty::TOKEN, INLINED, t.token(&info.up.to_string()) as u64),
+            ),
             ("primChildren", {
                 let b = Self::token_items(&mut t, &[&root.name]);
                 self.at_offset(ty::TOKEN_VECTOR, &b)?
@@ -361,11 +372,12 @@ impl CrateWriter {
     /// The time samples of `which`: a jump to the times' representation, a jump to the
     /// count and the values' representations.
     fn time_samples(&mut self, which: Sampled, times: u64) -> Result<u64, FormatError> {
+        // Each sampled array is one property's: its representations are taken, not copied.
         let values = self
             .samples
-            .iter()
+            .iter_mut()
             .find(|s| s.0 == which)
-            .map(|s| s.1.clone())
+            .map(|s| std::mem::take(&mut s.1))
             .unwrap_or_default();
         let mut b = Vec::with_capacity(32 + 8 * values.len());
         b.extend_from_slice(&8i64.to_le_bytes());
@@ -532,12 +544,7 @@ impl CrateWriter {
         boot.resize(BOOTSTRAP as usize, 0);
         let path = self.path.clone();
         let err = |e| io_err(&path, e);
-        let file = self.out.file();
-        file.flush().map_err(err)?;
-        let f = file.get_mut();
-        f.seek(SeekFrom::Start(0)).map_err(err)?;
-        f.write_all(&boot).map_err(err)?;
-        f.seek(SeekFrom::End(0)).map_err(err)?;
+        self.out.patch(0, &boot).map_err(err)?;
         self.out.commit().map_err(err)
     }
 }
