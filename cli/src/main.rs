@@ -1062,27 +1062,38 @@ fn eval(
     Ok(())
 }
 
+/// An Alembic archive or a USD stage (`output`) holds one animation at one rate: when there are
+/// several `tracks`, the first one's name, said on stderr with the others (`what`: `track`,
+/// picked by `--track`, or `animation`, by `--animation`).
+fn first_of_several(
+    report: Report,
+    file: &str,
+    output: &Path,
+    tracks: &[flatskin::player::Track],
+    what: &str,
+) -> Option<String> {
+    let scene = matches!(
+        formats::CacheKind::of_output(output),
+        Ok(formats::CacheKind::Alembic | formats::CacheKind::Usd)
+    );
+    if !scene || tracks.len() < 2 {
+        return None;
+    }
+    let others: Vec<&str> = tracks[1..].iter().map(|t| t.name()).collect();
+    report.say(format_args!(
+        "{file}: writing {what} {:?}, the first of {} (the others: {}; --{what} NAME picks one)",
+        tracks[0].name(),
+        tracks.len(),
+        others.join(", ")
+    ));
+    Some(tracks[0].name().to_string())
+}
+
 fn convert(args: &InputArgs, output: &Path, report: Report) -> Result<()> {
     let inputs = args.check_output(output, Writes::Frames)?;
     let mut a = args.load(report.quiet || report.json)?;
-    // An Alembic archive or a USD stage holds one animation: the first track, unless the
-    // input was read with one.
     let tracks = a.asset().tracks();
-    if tracks.len() > 1
-        && matches!(
-            formats::CacheKind::of_output(output),
-            Ok(formats::CacheKind::Alembic | formats::CacheKind::Usd)
-        )
-    {
-        let names: Vec<&str> = tracks.iter().map(|t| t.name()).collect();
-        report.say(format_args!(
-            "{}: writing animation {:?}, the first of {} (the others: {}; --animation NAME picks one)",
-            args.name(),
-            names[0],
-            names.len(),
-            names[1..].join(", ")
-        ));
-        let first = names[0].to_string();
+    if let Some(first) = first_of_several(report, &args.name(), output, tracks, "animation") {
         a = a.track(&first).expect("a track the asset lists");
     }
     output::refuse_inputs(
@@ -1770,25 +1781,11 @@ fn decode(
     };
     // The encoder's own files can be large: no limit beyond the format's.
     let limits = flatskin::Limits::none();
-    // An Alembic archive or a USD stage plays one animation at one rate: the first track
-    // unless one is named (or a frame range asked for).
-    let scene_out = !stdout
-        && matches!(
-            formats::CacheKind::of_output(output),
-            Ok(formats::CacheKind::Alembic | formats::CacheKind::Usd)
-        );
+    // The first track unless one is named (or a frame range asked for).
     let first_track = |asset: &flatskin::player::Asset| -> Option<String> {
-        let tracks = asset.tracks();
-        (scene_out && track.is_none() && range.is_none() && tracks.len() > 1).then(|| {
-            let others: Vec<&str> = tracks[1..].iter().map(|t| t.name()).collect();
-            report.say(format_args!(
-                "{name}: writing track {:?}, the first of {} (the others: {}; --track NAME picks one)",
-                tracks[0].name(),
-                tracks.len(),
-                others.join(", ")
-            ));
-            tracks[0].name().to_string()
-        })
+        let free = !stdout && track.is_none() && range.is_none();
+        free.then(|| first_of_several(report, &name, output, asset.tracks(), "track"))
+            .flatten()
     };
     let range = range.unwrap_or(FrameRange {
         start: 0,
