@@ -7,6 +7,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 FOX = REPO.parent / "shared" / "corpus" / "fox-skinned" / "Fox.glb"
@@ -19,6 +20,17 @@ def cli(*args: str) -> str:
     done = subprocess.run([binary, *args], cwd=REPO, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     return done.stderr
+
+
+def fox_walk(folder: Path, outputs) -> Path:
+    """The Fox encoded with no options (`folder/fox.fsk`) and its Walk track decoded to each
+    of `outputs` (file names in `folder`); skips when the shared corpus is absent."""
+    if not FOX.exists():
+        pytest.skip(f"{FOX} is absent (the shared corpus is not beside the repository)")
+    cli("encode", str(FOX), "-o", str(folder / "fox.fsk"), "-q")
+    for out in outputs:
+        cli("decode", str(folder / "fox.fsk"), "-o", str(folder / out), "--track", "Walk", "-q")
+    return folder
 
 
 def read_pc2(path: Path):

@@ -11,7 +11,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 import flatskin  # noqa: E402
-from helpers import FOX, cli, read_pc2  # noqa: E402
+from helpers import cli, fox_walk, read_pc2  # noqa: E402
 
 
 def blender_import(path: Path):
@@ -61,13 +61,7 @@ def z_up(frames: np.ndarray) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def fox(tmp_path_factory):
-    if not FOX.exists():
-        pytest.skip(f"{FOX} is absent (the shared corpus is not beside the repository)")
-    d = tmp_path_factory.mktemp("fox")
-    cli("encode", str(FOX), "-o", str(d / "fox.fsk"), "-q")
-    for out in ("walk.abc", "walk.usda", "walk.usdc", "walk.pc2"):
-        cli("decode", str(d / "fox.fsk"), "-o", str(d / out), "--track", "Walk", "-q")
-    return d
+    return fox_walk(tmp_path_factory.mktemp("fox"), ["walk.abc", "walk.usda", "walk.usdc", "walk.pc2"])
 
 
 @pytest.mark.parametrize("name", ["walk.abc", "walk.usda", "walk.usdc"])

@@ -12,7 +12,7 @@ Usd = pytest.importorskip("pxr.Usd")
 from pxr import Sdf, UsdGeom, UsdShade, UsdValidation, Vt  # noqa: E402
 
 import flatskin  # noqa: E402
-from helpers import FOX, REPO, cli, read_pc2  # noqa: E402
+from helpers import REPO, cli, fox_walk, read_pc2  # noqa: E402
 
 
 def validation_errors(path: Path) -> list:
@@ -26,14 +26,7 @@ FORMS = ["usda", "usdc"]
 
 @pytest.fixture(scope="module")
 def fox(tmp_path_factory):
-    if not FOX.exists():
-        pytest.skip(f"{FOX} is absent (the shared corpus is not beside the repository)")
-    d = tmp_path_factory.mktemp("fox")
-    cli("encode", str(FOX), "-o", str(d / "fox.fsk"), "-q")
-    for form in FORMS:
-        cli("decode", str(d / "fox.fsk"), "-o", str(d / f"walk.{form}"), "--track", "Walk", "-q")
-    cli("decode", str(d / "fox.fsk"), "-o", str(d / "walk.pc2"), "--track", "Walk", "-q")
-    return d
+    return fox_walk(tmp_path_factory.mktemp("fox"), [f"walk.{form}" for form in [*FORMS, "pc2"]])
 
 
 @pytest.mark.parametrize("form", FORMS)
