@@ -13,7 +13,7 @@
 use std::path::Path;
 
 use flatskin::coded::{QuantisedRig, RestData};
-use flatskin::container::encode_layered;
+use flatskin::container::{PositionCoding, encode_layered};
 use flatskin::player::asset::encode_tracks;
 use flatskin::player::chunk;
 use flatskin::player::coding::positions::{Anchor, Grid};
@@ -541,12 +541,20 @@ fn main() {
     let grid = grid_for(&a, step).unwrap();
     let points = quantise_frames(&a, &grid);
     let expected_points = expected_layer(&grid, &points);
-    let layered = |rig: flatskin::coded::RigData, pattern: &[Anchor]| {
+    let layered_in = |rig: flatskin::coded::RigData,
+                      pattern: &[Anchor],
+                      segments: Option<usize>| {
         let anchors: Vec<Anchor> = (0..p).map(|f| pattern[f % pattern.len()]).collect();
         let layer = PositionLayer::new(grid, n, points.clone(), anchors, pattern.len()).unwrap();
         let mut out = Vec::new();
         let options = EncodeOptions {
             prediction: Some(2),
+            position_coding: if segments.is_some() {
+                PositionCoding::Segmented
+            } else {
+                PositionCoding::Range
+            },
+            position_segments: segments,
             ..EncodeOptions::default()
         };
         encode_layered(
@@ -560,6 +568,9 @@ fn main() {
         .unwrap();
         out
     };
+    // Codings 1 and 2 (one range-coded stream), as 1.2 wrote them.
+    let layered =
+        |rig: flatskin::coded::RigData, pattern: &[Anchor]| layered_in(rig, pattern, None);
     let alone = QuantisedRig::for_positions(n, p, &grid).unwrap();
     let plain = [
         Anchor::None,
@@ -608,22 +619,77 @@ fn main() {
     let keys = quantise_frames(&exact, &float_grid);
     let anchors: Vec<Anchor> = (0..p).map(|f| on_rig[f % on_rig.len()]).collect();
     let layer = PositionLayer::new(float_grid, n, keys, anchors, on_rig.len()).unwrap();
-    let mut float_file = Vec::new();
-    encode_layered(
-        &mut float_file,
-        &dense,
-        Some(&layer),
-        exact.timing(),
-        exact.triangles(),
-        &EncodeOptions::default(),
-    )
-    .unwrap();
+    let float_in = |coding: PositionCoding, segments: Option<usize>| {
+        let mut out = Vec::new();
+        let options = EncodeOptions {
+            position_coding: coding,
+            position_segments: segments,
+            ..EncodeOptions::default()
+        };
+        encode_layered(
+            &mut out,
+            &dense,
+            Some(&layer),
+            exact.timing(),
+            exact.triangles(),
+            &options,
+        )
+        .unwrap();
+        out
+    };
+    let float_file = float_in(PositionCoding::Range, None);
     write(
         "float32-rig-layer-g8",
         &float_file,
         exact.positions(),
         None,
         "position coding 2 (float32, bit for bit, -0 and a subnormal included) on a dense rig",
+    );
+
+    // Position codings 3 and 4 (1.6): the same grid points in segments, rANS-coded.
+    let segmented_file = layered_in((&alone).into(), &plain, Some(3));
+    write(
+        "segmented-positions-g8",
+        &segmented_file,
+        &expected_points,
+        None,
+        "position coding 3: the layer alone in 3 segments, anchors 0, 1, 2, groups of 8",
+    );
+    write(
+        "segmented-rig-layer-g8",
+        &layered_in((&dense).into(), &on_rig, Some(5)),
+        &expected_points,
+        None,
+        "position coding 3 on a dense quantised rig, 5 segments: every anchor mode",
+    );
+    write(
+        "segmented-float32-g8",
+        &float_in(PositionCoding::Segmented, Some(2)),
+        exact.positions(),
+        None,
+        "position coding 4 (float32, bit for bit, -0 and a subnormal included), 2 segments",
+    );
+    write(
+        "segmented-in-1.5",
+        &rebuild(&segmented_file, 5, &mut |kind, payload| {
+            Some((*kind, payload.to_vec()))
+        }),
+        &[],
+        Some("position coding 3 in a version 1.5 file"),
+        "position coding 3 in a file marked 1.5 (coding 3 is 1.6): refused at PGRD",
+    );
+    let second_segmented = chunks(&segmented_file)
+        .iter()
+        .filter(|c| &c.0 == b"PGRP")
+        .nth(1)
+        .unwrap()
+        .1;
+    write(
+        "cut-in-segmented-pgrp-2",
+        &segmented_file[..second_segmented + 300],
+        &expected_points[..8 * n],
+        Some("truncated"),
+        "position coding 3 cut 300 bytes into the second PGRP: the first group's 8 frames, then the truncation",
     );
 
     // Broken files: the frames before the error, then the error.

@@ -14,7 +14,7 @@ use crate::coded::{DecodedRig, RestData, RigData};
 use crate::player::asset as player_asset;
 use crate::player::chunk::{self, FEND, GRUP, HEAD, INDX, PGRD, PGRP, REST, TRIC, WGHT};
 use crate::player::coding::positions::{self, Traversal};
-use crate::player::coding::{CodingError, matrices, rest, triangles, weights};
+use crate::player::coding::{CodingError, matrices, rest, segments, triangles, weights};
 use crate::player::header::{
     self, Codings, Header, HeaderTiming, MatrixCoding, RestCoding, WeightCoding,
 };
@@ -38,6 +38,25 @@ pub struct EncodeOptions {
     /// each frame from earlier ones of its group (a repeated motion costs almost nothing
     /// within one).
     pub position_frames_per_group: usize,
+    /// How a position layer's residuals are coded.
+    pub position_coding: PositionCoding,
+    /// Segments of a [`PositionCoding::Segmented`] layer, 1 ..= min(N, 64); `None`: one a
+    /// 2048 vertices, 1 to 8 ([`segments::segments_for`]).
+    pub position_segments: Option<usize>,
+}
+
+/// How a position layer's residuals are coded (`format-spec.md`, section 4.2).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum PositionCoding {
+    /// Position codings 1 and 2 (format 1.2): one adaptive binary range-coded stream a
+    /// group. The default: the smallest files, which every player since 1.2 reads.
+    #[default]
+    Range,
+    /// Position codings 3 and 4 (format 1.6): the traversal in segments that decode on their
+    /// own (and on their own threads), each residual a token of a static rANS table. Decodes
+    /// 1.5 to 4 times faster on one thread, and about 1.8 times that again on two, for files
+    /// 2 to 7 per cent larger (`cargo bench --bench decode`).
+    Segmented,
 }
 
 impl Default for EncodeOptions {
@@ -47,6 +66,8 @@ impl Default for EncodeOptions {
             zstd_level: 9,
             prediction: None,
             position_frames_per_group: 64,
+            position_coding: PositionCoding::Range,
+            position_segments: None,
         }
     }
 }
@@ -247,8 +268,11 @@ fn write<W: Write>(
         .attributes()
         .iter()
         .any(|a| a.kind() == AttributeKind::TexCoordUp);
-    let minor = if uv_up || z_up {
+    let segmented = layer.is_some() && options.position_coding == PositionCoding::Segmented;
+    let minor = if segmented {
         header::MINOR
+    } else if uv_up || z_up {
+        header::MINOR_WITH_UP
     } else if asset.is_empty() {
         header::MINOR_WITHOUT_ASSET
     } else {
@@ -263,8 +287,30 @@ fn write<W: Write>(
     write_asset(&mut w, asset, &mut z)?;
     let layer = match layer {
         Some(l) => {
-            w.chunk(&PGRD, &[l.grid().coding()])?;
-            Some((l, Traversal::new(n, triangles), DecodedRig::new(rig)?))
+            let traversal = match (options.position_coding, l.grid().coding()) {
+                (PositionCoding::Range, c) => {
+                    w.chunk(&PGRD, &[c])?;
+                    Traversal::new(n, triangles)
+                }
+                (PositionCoding::Segmented, c) => {
+                    let k = if c == positions::GRID_CODING {
+                        positions::GRID_RANS_CODING
+                    } else {
+                        positions::FLOAT_RANS_CODING
+                    };
+                    let s = options
+                        .position_segments
+                        .unwrap_or_else(|| segments::segments_for(n));
+                    if !(1..=positions::MAX_SEGMENTS.min(n)).contains(&s) {
+                        return Err(EncodeError::Layer(format!(
+                            "{s} segments for {n} vertices (1 ..= min(N, 64))"
+                        )));
+                    }
+                    w.chunk(&PGRD, &[k, s as u8])?;
+                    Traversal::in_segments(n, triangles, s)
+                }
+            };
+            Some((l, traversal, DecodedRig::new(rig)?))
         }
         None => None,
     };
@@ -276,7 +322,7 @@ fn write<W: Write>(
             offset: write_group(&mut w, rig, span, options, &mut z)?,
         });
         if let Some((l, traversal, decoded)) = &layer {
-            write_layer_group(&mut w, l, span, traversal, decoded)?;
+            write_layer_group(&mut w, l, span, traversal, decoded, options)?;
         }
     }
     let index_offset = w.chunk(&INDX, &chunk::index_payload(&index))?;
@@ -415,20 +461,23 @@ fn write_layer_group<W: Write>(
     (first, count): (usize, usize),
     traversal: &Traversal,
     decoded: &DecodedRig,
+    options: &EncodeOptions,
 ) -> Result<(), EncodeError> {
     let n = layer.vertices();
     let mut skin = |k: usize, out: &mut [[f32; 3]]| -> Result<(), CodingError> {
         decoded.frame(first + k, out);
         Ok(())
     };
-    let payload = positions::encode_group(
-        first,
-        layer.grid(),
-        &layer.anchors()[first..first + count],
-        &layer.points()[first * n..(first + count) * n],
-        traversal,
-        &mut skin,
-    )?;
+    let (grid, anchors) = (layer.grid(), &layer.anchors()[first..first + count]);
+    let points = &layer.points()[first * n..(first + count) * n];
+    let payload = match options.position_coding {
+        PositionCoding::Range => {
+            positions::encode_group(first, grid, anchors, points, traversal, &mut skin)?
+        }
+        PositionCoding::Segmented => {
+            positions::encode_segmented_group(first, grid, anchors, points, traversal, &mut skin)?
+        }
+    };
     w.chunk(&PGRP, &payload)?;
     Ok(())
 }

@@ -258,11 +258,33 @@ fn chunk_order_rules_of_the_layer() {
     let mut old = file.clone();
     old[10..12].copy_from_slice(&1u16.to_le_bytes());
     fails(&old, "marked 1.1");
-    // An unknown position coding.
-    let coding3 = fsk_rebuild(&file, &mut |k, p| {
-        Some((*k, if k == b"PGRD" { vec![3] } else { p.to_vec() }))
-    });
-    fails(&coding3, "unknown position coding 3");
+    // An unknown position coding; coding 3 (1.6) in this 1.3 file; coding 3's segments.
+    let coding = |payload: Vec<u8>, minor: u16| {
+        let mut f = fsk_rebuild(&file, &mut |k, p| {
+            Some((
+                *k,
+                if k == b"PGRD" {
+                    payload.clone()
+                } else {
+                    p.to_vec()
+                },
+            ))
+        });
+        f[10..12].copy_from_slice(&minor.to_le_bytes());
+        f
+    };
+    fails(&coding(vec![5], 3), "unknown position coding 5");
+    fails(
+        &coding(vec![3, 2], 3),
+        "position coding 3 in a version 1.3 file",
+    );
+    fails(&coding(vec![3], 6), "position coding 3 has 2");
+    fails(&coding(vec![1, 1], 6), "position codings 1 and 2 have 1");
+    fails(&coding(vec![4, 0], 6), "0 segments");
+    fails(&coding(vec![3, 65], 6), "65 segments");
+    // A range-coded stream read as coding 3 is refused, never a panic.
+    let (_, end) = decode_all(&coding(vec![3, 1], 6));
+    assert!(end.unwrap_err().contains("PGRP"));
     // A grid file relabelled as position coding 2 (float32): its grids are refused.
     let relabelled = fsk_rebuild(&file, &mut |k, p| {
         Some((*k, if k == b"PGRD" { vec![2] } else { p.to_vec() }))
@@ -493,4 +515,149 @@ fn cli_max_error_and_info() {
     )
     .unwrap();
     assert!(e["max_err_pct_diag"].as_f64().unwrap() <= 0.05, "{e}");
+}
+
+fn segmented(group: usize, segments: Option<usize>) -> EncodeOptions {
+    EncodeOptions {
+        position_frames_per_group: group,
+        position_coding: container::PositionCoding::Segmented,
+        position_segments: segments,
+        ..EncodeOptions::default()
+    }
+}
+
+/// Position codings 3 and 4 (section 4.2.1): the same grid points as codings 1 and 2 in any
+/// number of segments and groups, in a 1.6 file whose `PGRD` names the coding and the
+/// segments; alone, on a rig with every anchor, and lossless.
+#[test]
+fn segmented_layers_decode_to_their_grid_points() {
+    let a = clip();
+    let step = 2e-4;
+    let expected = expected_positions(&a, step);
+    for (group, segments) in [(1, Some(1)), (7, Some(3)), (64, Some(17)), (8, None)] {
+        let m = rate::encode_positions(&a, step, None, &segmented(group, segments)).unwrap();
+        assert_eq!(m.bytes[10..12], [6, 0], "the file is 1.6");
+        let pgrd = fsk_chunks(&m.bytes)
+            .into_iter()
+            .find(|c| &c.0 == b"PGRD")
+            .unwrap();
+        let payload = &m.bytes[pgrd.2.clone()];
+        assert_eq!(payload, [3, segments.unwrap_or(1) as u8]);
+        let (frames, end) = decode_all(&m.bytes);
+        end.unwrap();
+        assert!(
+            frames
+                .iter()
+                .zip(&expected)
+                .all(|(x, y)| x.map(f32::to_bits) == y.map(f32::to_bits))
+                && frames.len() == expected.len(),
+            "groups of {group}, {segments:?} segments"
+        );
+        // The range-coded file of the same grid decodes to the same frames.
+        let r = rate::encode_positions(&a, step, None, &options(group)).unwrap();
+        assert_eq!(r.bytes[10..12], [3, 0], "without it, the file stays 1.3");
+        assert_eq!(decode_all(&r.bytes).0, frames);
+    }
+    // Lossless (coding 4): the input's bits.
+    let m = rate::encode_positions(&a, 0.0, None, &segmented(5, Some(4))).unwrap();
+    let (frames, end) = decode_all(&m.bytes);
+    end.unwrap();
+    assert!(
+        frames
+            .iter()
+            .zip(a.positions())
+            .all(|(x, y)| x.map(f32::to_bits) == y.map(f32::to_bits))
+    );
+    // More segments than vertices, or than the format's 64, are refused.
+    for s in [0, 65, a.vertices() + 1] {
+        let e = rate::encode_positions(&a, step, None, &segmented(8, Some(s))).unwrap_err();
+        assert!(e.to_string().contains("segments"), "{e}");
+    }
+}
+
+#[test]
+fn segmented_anchors_read_the_rig() {
+    let (a, rig) = synthetic_clip(bumpy_grid(9, 8), 4, 10, 3);
+    let q = quantise(&rig, &a, &Quantisation::default()).unwrap();
+    let step = 3e-4;
+    let m = rate::encode_positions(&a, step, Some((&q).into()), &segmented(5, Some(4))).unwrap();
+    let (frames, end) = decode_all(&m.bytes);
+    end.unwrap();
+    assert_eq!(frames, expected_positions(&a, step));
+    // With the rig in the file, anchors follow it: some frames use them.
+    let pgrp = fsk_chunks(&m.bytes)
+        .into_iter()
+        .filter(|c| &c.0 == b"PGRP")
+        .collect::<Vec<_>>();
+    let modes: Vec<u8> = pgrp
+        .iter()
+        .flat_map(|c| {
+            let p = &m.bytes[c.2.clone()];
+            let count = u32::from_le_bytes(p[4..8].try_into().unwrap()) as usize;
+            (0..count).map(move |k| p[24 + 2 * k]).collect::<Vec<_>>()
+        })
+        .collect();
+    assert!(modes.iter().any(|&m| m == 3 || m == 4), "{modes:?}");
+}
+
+#[test]
+fn a_cut_inside_a_segmented_pgrp_gives_the_groups_before_it() {
+    let a = clip();
+    let n = a.vertices();
+    let step = 2e-4;
+    let file = rate::encode_positions(&a, step, None, &segmented(8, Some(3)))
+        .unwrap()
+        .bytes;
+    let second = fsk_chunks(&file)
+        .into_iter()
+        .filter(|c| &c.0 == b"PGRP")
+        .nth(1)
+        .unwrap();
+    for cut in [20, 300, second.2.len() / 2] {
+        let (frames, end) = decode_all(&file[..second.1 + cut]);
+        assert!(end.unwrap_err().contains("truncated"));
+        assert_eq!(
+            frames,
+            expected_positions(&a, step)[..8 * n],
+            "cut at {cut}"
+        );
+    }
+    // Any single changed byte of a segment's streams (CRC recomputed) is an error or the same
+    // count of frames, never a panic; a byte appended is an error naming what is left over.
+    let mut k = 0;
+    let padded = fsk_rebuild(&file, &mut |kind, p| {
+        let mut p = p.to_vec();
+        if kind == b"PGRP" {
+            k += 1;
+            if k == 2 {
+                p.push(0x55);
+            }
+        }
+        Some((*kind, p))
+    });
+    let (frames, end) = decode_all(&padded);
+    let e = end.unwrap_err();
+    assert!(
+        e.contains("PGRP") && e.contains("after the last segment"),
+        "{e}"
+    );
+    assert_eq!(frames.len(), 8 * n);
+    let mut rng = Lcg(7);
+    for _ in 0..200 {
+        let at = (rng.next() * second.2.len() as f32) as usize;
+        let bit = (rng.next() * 8.0) as u32;
+        let mut k = 0;
+        let flipped = fsk_rebuild(&file, &mut |kind, p| {
+            let mut p = p.to_vec();
+            if kind == b"PGRP" {
+                k += 1;
+                if k == 2 {
+                    p[at] ^= 1 << bit;
+                }
+            }
+            Some((*kind, p))
+        });
+        let (frames, _) = decode_all(&flipped);
+        assert!(frames.len() >= 8 * n && frames.len() <= a.positions().len());
+    }
 }

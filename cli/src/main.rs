@@ -8,6 +8,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
+use flatskin::container::PositionCoding;
 use flatskin::fit::{FitParams, Progress, RestPose, Stage};
 use flatskin::formats::{self, FrameStorage, Input, MddRestFrame, ReadOptions, UpAxis};
 use flatskin::pipeline::{self, Coded, EncodeSettings, Note, Strategy};
@@ -371,6 +372,21 @@ struct CodingArgs {
     /// limits].
     #[arg(long, value_delimiter = ',', value_parser = handle_count)]
     candidates: Option<Vec<usize>>,
+    /// How a position layer (--target-erms and --target-bpfv at high rates, --max-error) codes
+    /// its residuals.
+    #[arg(long, value_enum, default_value_t = LayerCoding::Range)]
+    position_coding: LayerCoding,
+}
+
+/// `--position-coding`: `format-spec.md` section 4.2.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum LayerCoding {
+    /// One range-coded stream a group (format 1.2): the smallest files, read by every
+    /// player since 1.2.
+    Range,
+    /// Segments of rANS tokens (format 1.6): decodes 1.5 to 4 times faster, and on several
+    /// threads, for files 2 to 7 per cent larger.
+    Segmented,
 }
 
 impl CodingArgs {
@@ -777,9 +793,18 @@ fn print_asset(a: &serde_json::Value) {
 /// A `.fsk` file's chunks as read from its start: (type, offset, payload length) each.
 type ChunkTable = Vec<(String, u64, u64)>;
 
+/// What `info` reads of a `.fsk` without decoding it.
+struct Scanned {
+    version: (u16, u16),
+    header: flatskin::player::Header,
+    table: ChunkTable,
+    /// The `PGRD` payload (empty without a position layer).
+    pgrd: Vec<u8>,
+}
+
 /// Reads `path`'s signature, `HEAD` and chunk table (up to `FEND`, or up to the first broken
 /// chunk past `HEAD`: what was read is still shown, and the whole-file check reports it).
-fn read_chunk_table(path: &Path) -> Result<((u16, u16), flatskin::player::Header, ChunkTable)> {
+fn read_chunk_table(path: &Path) -> Result<Scanned> {
     use flatskin::player::{chunk, header};
     let name = || format!("{}: not a readable .fsk file", path.display());
     let mut reader = std::io::BufReader::new(open_input(path)?);
@@ -792,6 +817,7 @@ fn read_chunk_table(path: &Path) -> Result<((u16, u16), flatskin::player::Header
     let version = header::parse_start(&start).with_context(name)?;
     let mut table = Vec::new();
     let mut head = None;
+    let mut layer = Vec::new();
     loop {
         let c = match chunk::read_chunk(&mut reader, &mut offset, header::MAX_CHUNK) {
             Ok(c) => c,
@@ -806,19 +832,55 @@ fn read_chunk_table(path: &Path) -> Result<((u16, u16), flatskin::player::Header
                 Some(header::Header::parse(c.payload(), version, c.offset()).with_context(name)?);
         }
         table.push((c.name().to_string(), c.offset(), c.payload().len() as u64));
+        if c.kind() == chunk::PGRD {
+            layer = c.payload().to_vec();
+        }
         if c.kind() == chunk::FEND {
             break;
         }
     }
-    Ok((version, head.expect("HEAD read first"), table))
+    Ok(Scanned {
+        version,
+        header: head.expect("HEAD read first"),
+        table,
+        pgrd: layer,
+    })
+}
+
+/// "1 segment", "3 segments".
+fn segments(s: u8) -> String {
+    if s == 1 {
+        "1 segment".into()
+    } else {
+        format!("{s} segments")
+    }
 }
 
 fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
     let bytes = open_input(path)?.metadata().map(|m| m.len()).unwrap_or(0);
-    let (version, header, table) = read_chunk_table(path)?;
+    let Scanned {
+        version,
+        header,
+        table,
+        pgrd,
+    } = read_chunk_table(path)?;
     let (n, p, h) = (header.vertices(), header.frames(), header.handles());
     let (c, t) = (header.codings(), header.timing());
     let layer = table.iter().any(|(t, _, _)| t == "PGRD");
+    // The PGRD payload: the position coding, then (codings 3 and 4) the segments.
+    let (layer_name, layer_words) = match pgrd.as_slice() {
+        [1] => ("predictive-grid", "predictive grid".to_string()),
+        [2] => ("float32", "float32, lossless".to_string()),
+        [3, s] => (
+            "predictive-grid-segmented",
+            format!("predictive grid, {}", segments(*s)),
+        ),
+        [4, s] => (
+            "float32-segmented",
+            format!("float32, lossless, {}", segments(*s)),
+        ),
+        _ => ("unknown", "an unknown coding".to_string()),
+    };
     let (asset, checked) = check_fsk(path)?;
     let described = asset_json(&asset);
     let verdict = || match &checked {
@@ -841,7 +903,7 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
                 "fps": f32_json(t.fps), "up": if header.z_up() { "Z" } else { "Y" }, "bytes": bytes, "bpfv": metrics::bpfv(bytes, n, p),
                 "bpfv_his": metrics::bpfv_his(h, n, p), "chunks": chunks,
                 "codings": {"weights": c.weights.name(), "matrices": c.matrices.name(),
-                    "rest": c.rest.name(), "positions": if layer { "predictive-grid" } else { "none" }},
+                    "rest": c.rest.name(), "positions": if layer { layer_name } else { "none" }},
                 "tracks": described["tracks"], "meshes": described["meshes"],
                 "attributes": described["attributes"], "materials": described["materials"],
                 "images": described["images"], "valid": checked.is_ok(),
@@ -862,7 +924,7 @@ fn info_fsk(path: &Path, as_json: bool) -> Result<()> {
     );
     if layer {
         println!(
-            "positions           a position layer (predictive grid): the frames are its positions{}",
+            "positions           a position layer ({layer_words}): the frames are its positions{}",
             if h == 1 {
                 ""
             } else {
@@ -1536,6 +1598,10 @@ fn encode(
     settings.container = flatskin::EncodeOptions {
         frames_per_group: group.unwrap_or(defaults.frames_per_group),
         position_frames_per_group: group.unwrap_or(defaults.position_frames_per_group),
+        position_coding: match coding.position_coding {
+            LayerCoding::Range => PositionCoding::Range,
+            LayerCoding::Segmented => PositionCoding::Segmented,
+        },
         ..defaults
     };
     // Refuse bad settings before any work (a fit may take minutes).

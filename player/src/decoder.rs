@@ -115,15 +115,18 @@ impl Limits {
         24 * n + weights + 27 * t + 156 * h * g
     }
 
-    /// The bytes a position layer (`PGRD`) adds at most: the traversal, and a group's grid
-    /// points with the buffers of one frame's coding.
+    /// The bytes a position layer (`PGRD`) adds at most: the traversal, a group's grid points
+    /// with the buffers of one frame's coding, and in codings 3 and 4 the segments' own.
     pub fn layer_bytes_needed(header: &Header) -> u64 {
         let (n, g, t) = (
             header.vertices() as u64,
             header.frames_per_group() as u64,
             header.triangles() as u64,
         );
-        Traversal::bytes_needed(n, t) + 12 * n * g + 88 * n
+        // Codings 3 and 4 add the segments' neighbour lists, the rig's frames of a group on
+        // the grid and the segments' integers (format-spec.md, section 5): counted for every
+        // coding, so that the bound holds before PGRD says which.
+        Traversal::bytes_needed(n, t) + 12 * n * g + 88 * n + 8 * n + 24 * t + 24 * n * g
     }
 
     fn check(&self, header: &Header) -> Result<(), DecodeError> {
@@ -472,11 +475,11 @@ impl StreamDecoder {
                         "HEAD declares {t} triangles, but no topology chunk precedes PGRD"
                     )));
                 }
-                let coding = positions::parse_layer(&c)?;
+                let (coding, segments) = positions::parse_layer(&c, h.version().1, n)?;
                 self.limits.check_layer(&h)?;
                 self.layer = Some((
                     coding,
-                    Traversal::new(n, self.triangles.as_deref().unwrap_or(&[])),
+                    Traversal::in_segments(n, self.triangles.as_deref().unwrap_or(&[]), segments),
                 ));
             }
             REST | WGHT => {
@@ -838,13 +841,19 @@ impl StreamDecoder {
                 };
             };
             let (first, count) = group_range(&c)?;
+            // The group before is done with: its grid points' memory takes the next ones.
+            let buffer = self
+                .group_positions
+                .take()
+                .map(PositionGroup::into_buffer)
+                .unwrap_or_default();
             let decoded = match self.header_ref().codings().matrices {
                 MatrixCoding::F32 => matrices::decode_f32_group(&c, h, count),
                 MatrixCoding::Quantised => matrices::decode_quantised_group(&c, h, count),
             }
             .and_then(|m| {
                 let positions = match &layer {
-                    Some(l) => Some(self.decode_positions(l, &m, count)?),
+                    Some(l) => Some(self.decode_positions(l, &m, count, buffer)?),
                     None => None,
                 };
                 Ok((m, positions))
@@ -871,13 +880,14 @@ impl StreamDecoder {
         c: &Chunk,
         m: &[Affine],
         count: usize,
+        buffer: Vec<[i32; 3]>,
     ) -> Result<PositionGroup, DecodeError> {
         let h = self.header_ref().handles();
         let (coding, traversal) = self.layer.as_ref().expect("a layer");
         let mut rig = |k: usize, out: &mut [[f32; 3]]| -> Result<(), DecodeError> {
             self.skin(&m[k * h..(k + 1) * h], out)
         };
-        PositionGroup::decode(c, *coding, count, traversal, &mut rig)
+        PositionGroup::decode(c, *coding, count, traversal, &mut rig, buffer)
     }
 
     /// The next frame's positions into `positions` (N): the rig skinned with the frame's

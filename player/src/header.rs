@@ -10,13 +10,18 @@ pub const MAJOR: u16 = 1;
 /// Minor version written: 1.1 adds the quantised codings and the `tric` topology chunk, 1.2
 /// the position layer, 1.3 weight coding 2 (quantised weights finer than 16 bits), 1.4 the
 /// asset chunks (tracks, meshes, attributes, materials, images), 1.5 texture coordinates
-/// kept V up (attribute kind 3) and the up axis (`HEAD` byte 35). An encoder marks a file
-/// that uses neither 1.5 addition 1.3 ([`MINOR_WITHOUT_ASSET`]) without asset chunks, else
-/// 1.4 ([`MINOR_WITH_ASSET`]), so older decoders read them as before.
-pub const MINOR: u16 = 5;
+/// kept V up (attribute kind 3) and the up axis (`HEAD` byte 35), 1.6 position codings 3 and
+/// 4 (segmented, rANS-coded). An encoder marks each file with the oldest version that holds
+/// what it uses ([`MINOR_WITH_UP`], [`MINOR_WITH_ASSET`], [`MINOR_WITHOUT_ASSET`]), so older
+/// decoders read them as before.
+pub const MINOR: u16 = 6;
 
-/// Minor version of a file with asset chunks and neither 1.5 addition (V-up texture
-/// coordinates, a Z up axis).
+/// Minor version of a file with V-up texture coordinates or a Z up axis, and no 1.6
+/// position coding.
+pub const MINOR_WITH_UP: u16 = 5;
+
+/// Minor version of a file with asset chunks, neither 1.5 addition (V-up texture
+/// coordinates, a Z up axis) and no 1.6 position coding.
 pub const MINOR_WITH_ASSET: u16 = 4;
 
 /// Minor version of a file without the 1.4 asset chunks.

@@ -8,7 +8,9 @@
 pub mod matrices;
 pub mod positions;
 pub mod range;
+pub mod rans;
 pub mod rest;
+pub mod segments;
 pub mod triangles;
 pub mod weights;
 

@@ -27,6 +27,9 @@ use crate::chunk::{Chunk, group_prefix, group_range};
 use crate::error::DecodeError;
 use crate::header::MAX_QUANTISED;
 
+pub use super::segments::{FLOAT_RANS_CODING, GRID_RANS_CODING, MAX_SEGMENTS};
+use super::segments::{Frames, decode_streams, encode_streams};
+
 /// Position coding 1 of `PGRD`: positions on a uniform grid, `x = o + s q`.
 pub const GRID_CODING: u8 = 1;
 
@@ -232,15 +235,29 @@ impl Grid {
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Traversal {
     order: Vec<u32>,
+    /// Segment `j` is `order[bounds[j]..bounds[j + 1]]`.
+    bounds: Vec<u32>,
     /// `earlier[start[k]..start[k + 1]]`: the neighbours of `order[k]` coded before it.
     start: Vec<u32>,
     earlier: Vec<u32>,
+    /// The same neighbours as ranks from the start of their segment.
+    local: Vec<u32>,
 }
 
 impl Traversal {
     /// The traversal of N vertices over `triangles` (indices `>= n` and repeated corners add
-    /// no edge).
+    /// no edge), in one segment (position codings 1 and 2).
     pub fn new(n: usize, triangles: &[[u32; 3]]) -> Traversal {
+        Traversal::in_segments(n, triangles, 1)
+    }
+
+    /// The traversal in `segments` (`1 ..= N`, or 1 when N = 0) of `floor((j + 1) N / S) -
+    /// floor(j N / S)` vertices each, for position codings 3 and 4: each segment breadth
+    /// first from the lowest-numbered vertex not yet in the order (again whenever its queue
+    /// runs dry), its neighbours queued in increasing index, its earlier neighbours only
+    /// those of its own segment. One segment is [`Traversal::new`].
+    pub fn in_segments(n: usize, triangles: &[[u32; 3]], segments: usize) -> Traversal {
+        let segments = segments.clamp(1, n.max(1));
         // Undirected edges, as a CSR of sorted, distinct neighbour lists.
         let edges = |t: &[u32; 3]| {
             [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])]
@@ -288,45 +305,82 @@ impl Traversal {
         }
         compact[n] = w;
         let neighbours = |v: usize| &adjacency[compact[v]..compact[v + 1]];
-        // Breadth first; `order` is also the queue.
-        let mut rank = vec![u32::MAX; n];
+        // Breadth first, segment by segment: a vertex is free, queued or in the order; a
+        // segment's leftover queue is free again for the next.
+        const FREE: u8 = 0;
+        const QUEUED: u8 = 1;
+        const ORDERED: u8 = 2;
+        let mut state = vec![FREE; n];
         let mut order: Vec<u32> = Vec::with_capacity(n);
-        let mut head = 0;
-        for seed in 0..n {
-            if rank[seed] != u32::MAX {
-                continue;
-            }
-            rank[seed] = order.len() as u32;
-            order.push(seed as u32);
-            while head < order.len() {
-                let v = order[head] as usize;
-                head += 1;
-                for &u in neighbours(v) {
-                    if rank[u as usize] == u32::MAX {
-                        rank[u as usize] = order.len() as u32;
-                        order.push(u);
+        let mut bounds = Vec::with_capacity(segments + 1);
+        bounds.push(0u32);
+        let mut queue = std::collections::VecDeque::new();
+        let mut seed = 0;
+        for j in 0..segments {
+            let end = (j + 1) * n / segments;
+            while order.len() < end {
+                if queue.is_empty() {
+                    while state[seed] != FREE {
+                        seed += 1;
+                    }
+                    state[seed] = QUEUED;
+                    queue.push_back(seed as u32);
+                }
+                let v = queue.pop_front().expect("a queued vertex");
+                state[v as usize] = ORDERED;
+                order.push(v);
+                for &u in neighbours(v as usize) {
+                    if state[u as usize] == FREE {
+                        state[u as usize] = QUEUED;
+                        queue.push_back(u);
                     }
                 }
             }
+            for v in queue.drain(..) {
+                state[v as usize] = FREE;
+            }
+            bounds.push(order.len() as u32);
+        }
+        let mut rank = vec![0u32; n];
+        for (k, &v) in order.iter().enumerate() {
+            rank[v as usize] = k as u32;
         }
         let mut start = Vec::with_capacity(n + 1);
         let mut earlier = Vec::new();
+        let mut local = Vec::new();
         start.push(0u32);
-        for &v in &order {
-            let v = v as usize;
-            earlier.extend(
-                neighbours(v)
-                    .iter()
-                    .copied()
-                    .filter(|&u| rank[u as usize] < rank[v]),
-            );
-            start.push(earlier.len() as u32);
+        for j in 0..segments {
+            let first = bounds[j];
+            for &v in &order[bounds[j] as usize..bounds[j + 1] as usize] {
+                let v = v as usize;
+                for &u in neighbours(v) {
+                    let r = rank[u as usize];
+                    if r < rank[v] && r >= first {
+                        earlier.push(u);
+                        local.push(r - first);
+                    }
+                }
+                start.push(earlier.len() as u32);
+            }
         }
         Traversal {
             order,
+            bounds,
             start,
             earlier,
+            local,
         }
+    }
+
+    /// The segments of the traversal (1 for position codings 1 and 2): segment `j` is the
+    /// order's ranks `bounds[j] .. bounds[j + 1]`.
+    pub fn segments(&self) -> usize {
+        self.bounds.len() - 1
+    }
+
+    /// The ranks of segment `j`.
+    pub fn ranks(&self, j: usize) -> std::ops::Range<usize> {
+        self.bounds[j] as usize..self.bounds[j + 1] as usize
     }
 
     /// The vertices in coding order.
@@ -340,23 +394,35 @@ impl Traversal {
         &self.earlier[self.start[k] as usize..self.start[k + 1] as usize]
     }
 
+    /// [`Traversal::earlier`] of segment `j`'s vertices as ranks from the segment's start:
+    /// `(start, near)`, vertex `i` of the segment (rank `ranks(j).start + i`) having
+    /// `near[start[i] - start[0]..start[i + 1] - start[0]]`.
+    pub fn local(&self, j: usize) -> (&[u32], &[u32]) {
+        let r = self.ranks(j);
+        let start = &self.start[r.start..=r.end];
+        (
+            start,
+            &self.local[start[0] as usize..start[r.len()] as usize],
+        )
+    }
+
     /// Bytes a traversal of N vertices and T triangles may allocate, at most.
     pub fn bytes_needed(n: u64, t: u64) -> u64 {
         // Degrees, offsets (twice), compact offsets, rank, order, start: about 40 N; the
-        // adjacency 24 T, the earlier lists at most as much.
-        40 * n + 48 * t
+        // adjacency 24 T, the earlier lists at most as much, and their local ranks again.
+        40 * n + 72 * t
     }
 }
 
 /// `floor((2x + k) / 2k)`: `x / k` rounded to nearest, halves up.
 #[inline]
-fn rdiv(x: i64, k: i64) -> i64 {
+pub(crate) fn rdiv(x: i64, k: i64) -> i64 {
     (2 * x + k).div_euclid(2 * k)
 }
 
 /// Spatial class of a residual from the neighbours' residual magnitudes `sum` over `k`.
 #[inline]
-fn spatial_class(sum: i64, k: i64) -> usize {
+pub(crate) fn spatial_class(sum: i64, k: i64) -> usize {
     if k == 0 || sum == 0 {
         0
     } else if sum <= k {
@@ -372,7 +438,7 @@ fn spatial_class(sum: i64, k: i64) -> usize {
 
 /// Temporal class from the vertex's residual in the frame before.
 #[inline]
-fn temporal_class(previous: i32) -> usize {
+pub(crate) fn temporal_class(previous: i32) -> usize {
     match previous.unsigned_abs() {
         0 => 0,
         1..=2 => 1,
@@ -572,7 +638,8 @@ pub fn rig_on_grid(grid: &Grid, rig: &[[f32; 3]], out: &mut Vec<[i32; 3]>) {
 pub type RigFrames<'a, E> = &'a mut dyn FnMut(usize, &mut [[f32; 3]]) -> Result<(), E>;
 
 /// Codes frames `frames` (N each, the group's, frame-major) with their anchors as a `PGRP`
-/// payload starting at frame `first`. `rig` skins the group's frame k, for the rig anchors.
+/// payload of position coding 1 or 2 (one range-coded stream) starting at frame `first`.
+/// `rig` skins the group's frame k, for the rig anchors.
 pub fn encode_group(
     first: usize,
     grid: &Grid,
@@ -580,6 +647,54 @@ pub fn encode_group(
     frames: &[[i32; 3]],
     traversal: &Traversal,
     rig: RigFrames<'_, CodingError>,
+) -> Result<Vec<u8>, CodingError> {
+    let mut out = group_head(first, grid, anchors, frames, traversal)?;
+    let n = traversal.order.len();
+    let mut writer = Writer {
+        encoder: RangeEncoder::new(),
+        models: Integers::new(CONTEXTS, SIGN_CONTEXTS),
+    };
+    let mut scratch = FrameScratch::new(n);
+    for (k, &anchor) in anchors.iter().enumerate() {
+        scratch.anchor(anchor, k, frames, grid, &mut *rig)?;
+        let mut q = frames[k * n..(k + 1) * n].to_vec();
+        scratch.code(traversal, &mut q, &mut writer)?;
+    }
+    out.extend(writer.encoder.finish());
+    Ok(out)
+}
+
+/// [`encode_group`] in position coding 3 or 4 (by the grid): `traversal` is in the
+/// segments `PGRD` states ([`Traversal::in_segments`], [`super::segments::segments_for`]),
+/// each rANS-coded on its own.
+pub fn encode_segmented_group(
+    first: usize,
+    grid: &Grid,
+    anchors: &[Anchor],
+    frames: &[[i32; 3]],
+    traversal: &Traversal,
+    rig: RigFrames<'_, CodingError>,
+) -> Result<Vec<u8>, CodingError> {
+    let mut out = group_head(first, grid, anchors, frames, traversal)?;
+    let n = traversal.order.len();
+    let rig = rig_frames_on_grid(grid, anchors, n, rig)?;
+    let view = Frames {
+        anchors,
+        rig: rig.as_deref(),
+        vertices: n,
+    };
+    out.extend(encode_streams(traversal, &view, frames)?);
+    Ok(out)
+}
+
+/// A `PGRP` payload up to its residuals (first frame, count, grid, anchors), after checking
+/// that the frames fit the traversal and the grid.
+fn group_head(
+    first: usize,
+    grid: &Grid,
+    anchors: &[Anchor],
+    frames: &[[i32; 3]],
+    traversal: &Traversal,
 ) -> Result<Vec<u8>, CodingError> {
     let n = traversal.order.len();
     let c = anchors.len();
@@ -611,17 +726,6 @@ pub fn encode_group(
         a.check(k).map_err(|e| invalid("positions", e))?;
         out.extend(a.to_bytes());
     }
-    let mut writer = Writer {
-        encoder: RangeEncoder::new(),
-        models: Integers::new(CONTEXTS, SIGN_CONTEXTS),
-    };
-    let mut scratch = FrameScratch::new(n);
-    for (k, &anchor) in anchors.iter().enumerate() {
-        scratch.anchor(anchor, k, frames, grid, &mut *rig)?;
-        let mut q = frames[k * n..(k + 1) * n].to_vec();
-        scratch.code(traversal, &mut q, &mut writer)?;
-    }
-    out.extend(writer.encoder.finish());
     Ok(out)
 }
 
@@ -716,22 +820,28 @@ pub struct PositionGroup {
     first: usize,
     grid: Grid,
     anchors: Vec<Anchor>,
+    /// Codings 1 and 2: frame-major, N a frame by vertex index. Codings 3 and 4: segment
+    /// by segment, each frame-major in rank order (as they decode).
     q: Vec<[i32; 3]>,
+    /// Codings 3 and 4: the traversal order and its segments' bounds.
+    segments: Option<(Vec<u32>, Vec<u32>)>,
 }
 
 impl PositionGroup {
     /// Decodes a `PGRP` chunk of a group of `count` frames of `traversal`'s N vertices, in
     /// position `coding` ([`GRID_CODING`] or [`FLOAT_CODING`], from `PGRD`); `rig`
     /// skins the group's frame k for the rig anchors. The caller has checked the first frame
-    /// and count against the group's `GRUP`.
+    /// and count against the group's `GRUP`. The grid points go into `buffer` (a group's
+    /// that is done with, [`PositionGroup::into_buffer`], or an empty one), so that a player
+    /// streaming group after group reuses its memory.
     pub fn decode(
         c: &Chunk,
         coding: u8,
         count: usize,
         traversal: &Traversal,
         rig: RigFrames<'_, DecodeError>,
+        buffer: Vec<[i32; 3]>,
     ) -> Result<PositionGroup, DecodeError> {
-        let n = traversal.order.len();
         let p = c.payload();
         let (first, c_stored) = group_range(c)?;
         if p.len() < GROUP_HEAD {
@@ -741,11 +851,11 @@ impl PositionGroup {
             return Err(c.malformed(format!("{c_stored} frames, but its group has {count}")));
         }
         let f = |k: usize| f32::from_le_bytes(p[8 + 4 * k..12 + 4 * k].try_into().expect("4"));
-        let grid = if coding == FLOAT_CODING {
+        let grid = if is_float_coding(coding) {
             if [f(0), f(1), f(2), f(3)].map(f32::to_bits) != [0, 0, 0, 1f32.to_bits()] {
-                return Err(c.malformed(
-                    "position coding 2 (float32) needs grid origin 0, 0, 0 and step 1",
-                ));
+                return Err(c.malformed(format!(
+                    "position coding {coding} (float32) needs grid origin 0, 0, 0 and step 1"
+                )));
             }
             Grid::float32()
         } else {
@@ -759,50 +869,64 @@ impl PositionGroup {
             .map(|k| Anchor::from_bytes([p[GROUP_HEAD + 2 * k], p[GROUP_HEAD + 2 * k + 1]], k))
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| c.malformed(e))?;
-        let decoder = RangeDecoder::new(&p[body..])
-            .ok_or_else(|| c.malformed("the range-coded stream must start with a 0 byte"))?;
-        let mut reader = Reader {
-            decoder,
-            models: Integers::new(CONTEXTS, SIGN_CONTEXTS),
-            float_bits: coding == FLOAT_CODING,
+        let failure = |e| match e {
+            Failure::Decode(e) => e,
+            Failure::Stream(e) => c.malformed(e),
         };
-        let mut q = vec![[0i32; 3]; n * count];
-        let mut scratch = FrameScratch::new(n);
-        for (k, &anchor) in anchors.iter().enumerate() {
-            let (before, now) = q.split_at_mut(k * n);
-            scratch.anchor(anchor, k, before, &grid, &mut *rig)?;
-            scratch
-                .code(traversal, &mut now[..n], &mut reader)
-                .map_err(|e| c.malformed(format!("frame {}: {e}", first + k)))?;
-            if reader.decoder.overrun() > 0 {
-                return Err(c.malformed(format!(
-                    "the range-coded stream ends inside frame {}",
-                    first + k
-                )));
-            }
-        }
-        if reader.decoder.unread() > 0 {
-            return Err(c.malformed(format!(
-                "{} bytes after the last residual",
-                reader.decoder.unread()
-            )));
-        }
-        if let Some(bad) = q
-            .iter()
-            .position(|&x| grid.position(x).iter().any(|v| !v.is_finite()))
-        {
-            return Err(c.malformed(format!(
-                "position o + s * q of vertex {} in frame {} overflows f32",
-                bad % n,
-                first + bad / n
-            )));
-        }
-        Ok(PositionGroup {
+        let (q, segments) = if coding == GRID_RANS_CODING || coding == FLOAT_RANS_CODING {
+            let q = decode_segmented(&p[body..], &grid, &anchors, traversal, rig, buffer)
+                .map_err(failure)?;
+            (q, Some((traversal.order.clone(), traversal.bounds.clone())))
+        } else {
+            let q = decode_range_coded(&p[body..], &grid, &anchors, traversal, rig, first, buffer)
+                .map_err(failure)?;
+            (q, None)
+        };
+        let group = PositionGroup {
             first,
             grid,
             anchors,
             q,
-        })
+            segments,
+        };
+        group.check_finite().map_err(|(v, k)| {
+            c.malformed(format!(
+                "position o + s * q of vertex {v} in frame {} overflows f32",
+                first + k
+            ))
+        })?;
+        Ok(group)
+    }
+
+    /// Every position of the group is finite, or the first that is not (vertex, frame). The
+    /// position is monotone in each coordinate of `q` (a product by `s > 0` and a sum, each
+    /// rounded; or the f32 of a key), so each axis's smallest and largest `q` decide.
+    fn check_finite(&self) -> Result<(), (usize, usize)> {
+        let (mut low, mut high) = ([i32::MAX; 3], [i32::MIN; 3]);
+        for x in &self.q {
+            for a in 0..3 {
+                low[a] = low[a].min(x[a]);
+                high[a] = high[a].max(x[a]);
+            }
+        }
+        let finite = |q: [i32; 3]| self.grid.position(q).iter().all(|v| v.is_finite());
+        if self.q.is_empty() || (finite(low) && finite(high)) {
+            return Ok(());
+        }
+        let n = self.q.len() / self.count();
+        let mut frame = vec![[0f32; 3]; n];
+        for k in 0..self.count() {
+            self.frame(k, &mut frame);
+            if let Some(v) = frame.iter().position(|x| x.iter().any(|v| !v.is_finite())) {
+                return Err((v, k));
+            }
+        }
+        Ok(())
+    }
+
+    /// The memory of the grid points, for the next group's [`PositionGroup::decode`].
+    pub fn into_buffer(self) -> Vec<[i32; 3]> {
+        self.q
     }
 
     /// The group's first frame.
@@ -821,30 +945,161 @@ impl PositionGroup {
     pub fn anchors(&self) -> &[Anchor] {
         &self.anchors
     }
-    /// Grid points, frame-major.
-    pub fn q(&self) -> &[[i32; 3]] {
-        &self.q
-    }
-
     /// Writes frame `k` of the group (0-based) into `positions` (N).
     pub fn frame(&self, k: usize, positions: &mut [[f32; 3]]) {
         let n = positions.len();
-        for (x, &q) in positions.iter_mut().zip(&self.q[k * n..(k + 1) * n]) {
-            *x = self.grid.position(q);
+        let Some((order, bounds)) = &self.segments else {
+            for (x, &q) in positions.iter_mut().zip(&self.q[k * n..(k + 1) * n]) {
+                *x = self.grid.position(q);
+            }
+            return;
+        };
+        let c = self.count();
+        let mut at = 0;
+        for w in bounds.windows(2) {
+            let (first, len) = (w[0] as usize, (w[1] - w[0]) as usize);
+            let block = &self.q[at + k * len..at + (k + 1) * len];
+            for (&v, &q) in order[first..first + len].iter().zip(block) {
+                positions[v as usize] = self.grid.position(q);
+            }
+            at += c * len;
         }
     }
 }
 
-/// Parses a `PGRD` payload: exactly one byte, the position coding.
-pub fn parse_layer(c: &Chunk) -> Result<u8, DecodeError> {
-    match c.payload() {
-        [GRID_CODING] => Ok(GRID_CODING),
-        [FLOAT_CODING] => Ok(FLOAT_CODING),
-        [other] => Err(c.malformed(format!(
-            "unknown position coding {other} (this decoder knows {GRID_CODING} and {FLOAT_CODING})"
-        ))),
-        p => Err(c.malformed(format!("payload of {} bytes (must be 1)", p.len()))),
+/// Why a group's residuals did not decode: the rig's frames failed, or the stream is bad
+/// (said in words; the caller names the chunk).
+enum Failure {
+    Decode(DecodeError),
+    Stream(String),
+}
+
+impl From<DecodeError> for Failure {
+    fn from(e: DecodeError) -> Failure {
+        Failure::Decode(e)
     }
+}
+
+/// The residuals of position codings 1 and 2: one range-coded stream, frame by frame.
+fn decode_range_coded(
+    stream: &[u8],
+    grid: &Grid,
+    anchors: &[Anchor],
+    traversal: &Traversal,
+    rig: RigFrames<'_, DecodeError>,
+    first: usize,
+    mut q: Vec<[i32; 3]>,
+) -> Result<Vec<[i32; 3]>, Failure> {
+    let n = traversal.order.len();
+    let decoder = RangeDecoder::new(stream)
+        .ok_or_else(|| Failure::Stream("the range-coded stream must start with a 0 byte".into()))?;
+    let mut reader = Reader {
+        decoder,
+        models: Integers::new(CONTEXTS, SIGN_CONTEXTS),
+        float_bits: grid.coding() == FLOAT_CODING,
+    };
+    q.clear();
+    q.resize(n * anchors.len(), [0; 3]);
+    let mut scratch = FrameScratch::new(n);
+    for (k, &anchor) in anchors.iter().enumerate() {
+        let (before, now) = q.split_at_mut(k * n);
+        scratch.anchor(anchor, k, before, grid, &mut *rig)?;
+        scratch
+            .code(traversal, &mut now[..n], &mut reader)
+            .map_err(|e| Failure::Stream(format!("frame {}: {e}", first + k)))?;
+        if reader.decoder.overrun() > 0 {
+            return Err(Failure::Stream(format!(
+                "the range-coded stream ends inside frame {}",
+                first + k
+            )));
+        }
+    }
+    if reader.decoder.unread() > 0 {
+        return Err(Failure::Stream(format!(
+            "{} bytes after the last residual",
+            reader.decoder.unread()
+        )));
+    }
+    Ok(q)
+}
+
+/// The rig's frames of a group on the grid, frame-major (N each), when an anchor reads them.
+fn rig_frames_on_grid<E>(
+    grid: &Grid,
+    anchors: &[Anchor],
+    n: usize,
+    rig: RigFrames<'_, E>,
+) -> Result<Option<Vec<[i32; 3]>>, E> {
+    if !anchors.iter().any(|a| a.uses_rig()) {
+        return Ok(None);
+    }
+    let mut skinned = vec![[0f32; 3]; n];
+    let mut out = Vec::with_capacity(n * anchors.len());
+    for k in 0..anchors.len() {
+        rig(k, &mut skinned)?;
+        out.extend(skinned.iter().map(|&x| grid.nearest(x)));
+    }
+    Ok(Some(out))
+}
+
+/// The residuals of position codings 3 and 4: segments of rANS-coded tokens
+/// ([`super::segments`]).
+fn decode_segmented(
+    streams: &[u8],
+    grid: &Grid,
+    anchors: &[Anchor],
+    traversal: &Traversal,
+    rig: RigFrames<'_, DecodeError>,
+    buffer: Vec<[i32; 3]>,
+) -> Result<Vec<[i32; 3]>, Failure> {
+    let n = traversal.order.len();
+    let rig = rig_frames_on_grid(grid, anchors, n, rig)?;
+    let frames = Frames {
+        anchors,
+        rig: rig.as_deref(),
+        vertices: n,
+    };
+    decode_streams(streams, grid, traversal, &frames, buffer).map_err(Failure::Stream)
+}
+
+/// Parses a `PGRD` payload: the position coding ([`GRID_CODING`] or [`FLOAT_CODING`], one
+/// byte; from version 1.6 also [`GRID_RANS_CODING`] or [`FLOAT_RANS_CODING`], then the
+/// segment count `S`, `1 ..= min(N, 64)`), in a file of version `1.minor` with N vertices.
+/// Returns the coding and the segment count (1 for codings 1 and 2).
+pub fn parse_layer(c: &Chunk, minor: u16, n: usize) -> Result<(u8, usize), DecodeError> {
+    match c.payload() {
+        [GRID_CODING] => Ok((GRID_CODING, 1)),
+        [FLOAT_CODING] => Ok((FLOAT_CODING, 1)),
+        [k @ (GRID_RANS_CODING | FLOAT_RANS_CODING), ..] if minor < 6 => Err(c.malformed(format!(
+            "position coding {k} in a version 1.{minor} file (coding {k} is 1.6)"
+        ))),
+        [k @ (GRID_RANS_CODING | FLOAT_RANS_CODING), s] => {
+            let s = *s as usize;
+            if !(1..=MAX_SEGMENTS.min(n)).contains(&s) {
+                return Err(c.malformed(format!(
+                    "{s} segments for {n} vertices (1 ..= min(N, {MAX_SEGMENTS}))"
+                )));
+            }
+            Ok((*k, s))
+        }
+        [k @ (GRID_RANS_CODING | FLOAT_RANS_CODING), ..] => Err(c.malformed(format!(
+            "payload of {} bytes (position coding {k} has 2)",
+            c.payload().len()
+        ))),
+        [GRID_CODING | FLOAT_CODING, ..] => Err(c.malformed(format!(
+            "payload of {} bytes (position codings 1 and 2 have 1)",
+            c.payload().len()
+        ))),
+        [other, ..] => Err(c.malformed(format!(
+            "unknown position coding {other} (this decoder knows 1 to 4)"
+        ))),
+        [] => Err(c.malformed("an empty payload (the position coding is 1 byte)")),
+    }
+}
+
+/// Whether a position coding keeps float32 keys ([`FLOAT_CODING`], [`FLOAT_RANS_CODING`]).
+pub fn is_float_coding(coding: u8) -> bool {
+    coding == FLOAT_CODING || coding == FLOAT_RANS_CODING
 }
 
 #[cfg(test)]
@@ -962,13 +1217,16 @@ mod tests {
         let mut rig_d = |k: usize, out: &mut [[f32; 3]]| -> Result<(), DecodeError> {
             rig(k, out).map_err(|e| DecodeError::malformed(&PGRP, 0, e.problem))
         };
-        let g = PositionGroup::decode(&chunk, GRID_CODING, 6, &t, &mut rig_d).unwrap();
+        let g = PositionGroup::decode(&chunk, GRID_CODING, 6, &t, &mut rig_d, Vec::new()).unwrap();
         assert_eq!(g.first(), 32);
         assert_eq!(g.anchors(), &anchors);
-        assert_eq!(g.q(), &q[..]);
         let mut x = vec![[0f32; 3]; n];
-        g.frame(2, &mut x);
-        assert_eq!(x[7], grid.position(q[2 * n + 7]));
+        for k in 0..6 {
+            g.frame(k, &mut x);
+            for v in 0..n {
+                assert_eq!(x[v], grid.position(q[k * n + v]));
+            }
+        }
         // Truncated or padded streams are refused, naming the problem.
         for (cut, word) in [
             (payload.len() - 1, "ends inside"),
@@ -981,7 +1239,8 @@ mod tests {
             let mut framer = Framer::at(0);
             framer.push(&framed);
             let chunk = framer.next_chunk(1 << 30).unwrap().unwrap();
-            let e = PositionGroup::decode(&chunk, GRID_CODING, 6, &t, &mut rig_d).unwrap_err();
+            let e = PositionGroup::decode(&chunk, GRID_CODING, 6, &t, &mut rig_d, Vec::new())
+                .unwrap_err();
             assert!(e.to_string().contains(word), "{e}");
         }
     }

@@ -227,8 +227,9 @@ def read_group(payload, coding, h, count):
     return q.astype(F32) * scale
 
 
-def traversal(triangles, n):
-    """Section 4.2: the breadth-first order and each vertex's earlier neighbours D(v)."""
+def traversal(triangles, n, segments=1):
+    """Sections 4.2 and 4.2.1: the breadth-first order in `segments` segments, each vertex's
+    earlier neighbours D(v) within its segment, and the segments' bounds in the order."""
     nb = [set() for _ in range(n)]
     for tri in (triangles if triangles is not None else []):
         a, b, c = (int(x) for x in tri)
@@ -237,25 +238,37 @@ def traversal(triangles, n):
                 nb[u].add(v)
                 nb[v].add(u)
     nb = [sorted(x) for x in nb]
-    order, seen = [], [False] * n
-    for seed in range(n):
-        if seen[seed]:
-            continue
-        seen[seed] = True
-        queue, head = [seed], 0
-        while head < len(queue):
+    FREE, QUEUED, ORDERED = 0, 1, 2
+    state = [FREE] * n
+    order, bounds = [], [0]
+    for j in range(segments):
+        end = (j + 1) * n // segments
+        queue, head = [], 0
+        while len(order) < end:
+            if head == len(queue):
+                seed = state.index(FREE)
+                state[seed] = QUEUED
+                queue.append(seed)
             v = queue[head]
             head += 1
+            state[v] = ORDERED
             order.append(v)
             for u in nb[v]:
-                if not seen[u]:
-                    seen[u] = True
+                if state[u] == FREE:
+                    state[u] = QUEUED
                     queue.append(u)
+        for v in queue[head:]:
+            state[v] = FREE
+        bounds.append(len(order))
     place = [0] * n
-    for k, v in enumerate(order):
-        place[v] = k
-    earlier = [[u for u in nb[v] if place[u] < place[v]] for v in order]
-    return order, earlier
+    segment = [0] * n
+    for j in range(segments):
+        for k in range(bounds[j], bounds[j + 1]):
+            place[order[k]] = k
+            segment[order[k]] = j
+    earlier = [[u for u in nb[v] if place[u] < place[v] and segment[u] == segment[v]]
+               for v in order]
+    return order, earlier, bounds
 
 
 class Range:
@@ -333,6 +346,92 @@ class Residuals:
         return wrap32(-mag if negative else mag)
 
 
+class Rans:
+    """Section 4.2.1's rANS decoder of one segment, and its raw bits."""
+
+    def __init__(self, data, raw):
+        if len(data) < 12 or len(data) % 2:
+            raise Bad("a rANS stream of %d bytes" % len(data))
+        self.x = list(struct.unpack_from("<3I", data, 0))
+        if min(self.x) < 1 << 16:
+            raise Bad("a rANS state below 2^16")
+        self.data, self.at = data, 12
+        self.raw, self.bit = raw, 0
+
+    def token(self, table, lane):
+        if table is None:
+            raise Bad("a residual from an empty table")
+        freq, cum = table
+        x = self.x[lane]
+        s = x % 4096
+        i = max(k for k in range(len(freq)) if cum[k] <= s and freq[k] > 0)
+        x = freq[i] * (x // 4096) + s - cum[i]
+        if x < 1 << 16:
+            if self.at + 2 > len(self.data):
+                raise Bad("the rANS stream ends early")
+            (w,) = struct.unpack_from("<H", self.data, self.at)
+            self.at += 2
+            x = x * 65536 + w
+        self.x[lane] = x
+        return i
+
+    def bits(self, m):
+        v = 0
+        for b in range(m):
+            if self.bit >= 8 * len(self.raw):
+                raise Bad("the raw bits end early")
+            v |= ((self.raw[self.bit >> 3] >> (self.bit & 7)) & 1) << b
+            self.bit += 1
+        return v
+
+    def finish(self):
+        if self.at != len(self.data) or self.x != [1 << 16] * 3:
+            raise Bad("a rANS stream does not end where its last token does")
+        left = 8 * len(self.raw) - self.bit
+        if left >= 8 or any((self.raw[self.bit >> 3] >> (b & 7)) & 1 for b in range(self.bit, 8 * len(self.raw))):
+            raise Bad("raw bits after the last token")
+
+    def residual(self, table, flip, lane):
+        t = self.token(table, lane)
+        if t == 0:
+            x = 0
+        else:
+            big = (t + 1) // 2
+            if big < 8:
+                mag = big
+            else:
+                e = 3 + (big - 8) // 2
+                mag = (1 << e) + ((big - 8) % 2) * (1 << (e - 1)) + self.bits(e - 1)
+            x = wrap32(-mag if t % 2 == 0 else mag)
+        return wrap32(-x) if flip else x
+
+
+def read_tables(payload, at):
+    """Section 4.2.1's 90 frequency tables from `at`: a list of (freq, cum) or None."""
+    tables = []
+    for m in range(90):
+        t = payload[at]
+        at += 1
+        if t == 0:
+            tables.append(None)
+            continue
+        if t > 131:
+            raise Bad("table %d of %d tokens" % (m, t))
+        b = payload[at]
+        at += 1
+        if not 1 <= b <= 12:
+            raise Bad("table %d of precision %d" % (m, b))
+        r = Ints(payload, at)
+        f = [r.u() for _ in range(t)]
+        at = r.at
+        if max(f) > 1 << b or sum(f) != 1 << b:
+            raise Bad("table %d's frequencies do not sum to 2^%d" % (m, b))
+        freq = [x << (12 - b) for x in f]
+        cum = [sum(freq[:k]) for k in range(t)]
+        tables.append((freq, cum))
+    return tables, at
+
+
 def wrap32(x):
     """x reduced modulo 2^32 into [-2^31, 2^31 - 1]."""
     return ((x + (1 << 31)) % (1 << 32)) - (1 << 31)
@@ -369,9 +468,9 @@ def on_grid(x, origin, step):
     return r.astype(np.int64)
 
 
-def read_positions(payload, first, count, order, earlier, rig, coding):
+def read_positions(payload, first, count, order, earlier, rig, coding, bounds=None):
     """A PGRP: returns the group's frames as f32 positions (count x N x 3). `rig(k)` skins the
-    group's frame k."""
+    group's frame k. Codings 3 and 4 (section 4.2.1) need the segments' `bounds`."""
     if len(payload) < 24 + 2 * count:
         raise Bad("PGRP too short")
     f0, c0 = struct.unpack_from("<II", payload, 0)
@@ -381,8 +480,9 @@ def read_positions(payload, first, count, order, earlier, rig, coding):
     if not np.all(np.isfinite(head)) or not head[3] > 0:
         raise Bad("grid origin or step not finite, or step not positive")
     origin, step = head[:3], head[3]
-    if coding == 2 and list(head) != [0, 0, 0, 1]:
-        raise Bad("position coding 2 needs grid origin 0, 0, 0 and step 1")
+    floats32 = coding in (2, 4)
+    if floats32 and list(head) != [0, 0, 0, 1]:
+        raise Bad("position coding %d needs grid origin 0, 0, 0 and step 1" % coding)
     anchors = []
     for k in range(count):
         mode, d = payload[24 + 2 * k], payload[25 + 2 * k]
@@ -391,8 +491,6 @@ def read_positions(payload, first, count, order, earlier, rig, coding):
         if not ok:
             raise Bad("anchor (%d, %d) not valid at frame %d of its group" % (mode, d, k))
         anchors.append((mode, d))
-    rc = Range(payload[24 + 2 * count:])
-    res = Residuals(rc)
     n = len(order)
     q = np.zeros((count, n, 3), dtype=np.int64)
     rig_q = {}
@@ -400,11 +498,32 @@ def read_positions(payload, first, count, order, earlier, rig, coding):
     def rig_frame(k):
         if k not in rig_q:
             x = rig(k)
-            if coding == 2:
+            if floats32:
                 rig_q[k] = np.array([[key(v) for v in row] for row in x], dtype=np.int64)
             else:
                 rig_q[k] = on_grid(x, origin, step)
         return rig_q[k]
+
+    segmented = coding in (3, 4)
+    if segmented:
+        tables, at = read_tables(payload, 24 + 2 * count)
+        segs = len(bounds) - 1
+        if at + 8 * segs > len(payload):
+            raise Bad("the stream lengths end early")
+        lengths = [struct.unpack_from("<II", payload, at + 8 * j) for j in range(segs)]
+        at += 8 * segs
+        coders = []
+        for a_len, b_len in lengths:
+            if at + a_len + b_len > len(payload):
+                raise Bad("a segment's streams run past the payload")
+            coders.append(Rans(payload[at:at + a_len], payload[at + a_len:at + a_len + b_len]))
+            at += a_len + b_len
+        if at != len(payload):
+            raise Bad("bytes after the last segment's streams")
+        seg_of = [j for j in range(segs) for _ in range(bounds[j], bounds[j + 1])]
+    else:
+        rc = Range(payload[24 + 2 * count:])
+        res = Residuals(rc)
 
     before = [[0, 0, 0] for _ in range(n)]  # residuals of the frame before, per vertex
     for k, (mode, d) in enumerate(anchors):
@@ -419,9 +538,11 @@ def read_positions(payload, first, count, order, earlier, rig, coding):
         else:
             a = q[k - 1] + rig_frame(k) - rig_frame(k - 1)
         a = np.clip(a, -(1 << 31), (1 << 31) - 1).tolist()
+        # Section 4.2.1's anchor class.
+        klass = (1 if d == 1 else 3) if mode == 1 else {0: 0, 2: 2, 3: 4, 4: 5}[mode]
         qk = [[0, 0, 0] for _ in range(n)]
         e = [[0, 0, 0] for _ in range(n)]
-        for v, dv in zip(order, earlier):
+        for rank, (v, dv) in enumerate(zip(order, earlier)):
             kv = len(dv)
             for axis in range(3):
                 if kv == 0:
@@ -444,23 +565,30 @@ def read_positions(payload, first, count, order, earlier, rig, coding):
                     sigma = 4
                 prev = before[v][axis] if k > 0 else 0
                 tau = 0 if prev == 0 else (1 if abs(prev) <= 2 else 2)
-                m = (5 * tau + sigma) * 3 + axis
-                g = (3 * (sgn(nsg) + 1) + sgn(prev) + 1) * 3 + axis
-                r = res.read(m, g)
+                if segmented:
+                    flip = nsg < 0 or (nsg == 0 and prev < 0)
+                    r = coders[seg_of[rank]].residual(tables[15 * klass + 5 * tau + sigma], flip, axis)
+                else:
+                    m = (5 * tau + sigma) * 3 + axis
+                    g = (3 * (sgn(nsg) + 1) + sgn(prev) + 1) * 3 + axis
+                    r = res.read(m, g)
                 value = pred + r
-                if coding == 2:
+                if floats32:
                     value = wrap32(value)
                 elif abs(value) > MAX_Q:
                     raise Bad("grid point beyond 2^24 in frame %d" % (first + k))
                 qk[v][axis] = value
                 e[v][axis] = r
-        if rc.over > 0:
+        if not segmented and rc.over > 0:
             raise Bad("the range-coded stream ends inside frame %d" % (first + k))
         q[k] = np.array(qk, dtype=np.int64)
         before = e
-    if rc.at != len(rc.data):
+    if segmented:
+        for c in coders:
+            c.finish()
+    elif rc.at != len(rc.data):
         raise Bad("%d bytes after the last residual" % (len(rc.data) - rc.at))
-    if coding == 2:
+    if floats32:
         x = np.array([[[unkey(int(c)) for c in v] for v in frame] for frame in q], dtype=F32)
     else:
         # Section 6: x = o + (s * q), each operation rounded to f32.
@@ -703,9 +831,14 @@ def decode(data, emit, asset=None):
                 raise Bad("a position layer in a file marked 1.%d" % minor)
             if layer or rest is not None or weights is not None or (t > 0 and triangles is None):
                 raise Bad("PGRD out of place")
-            if len(payload) != 1 or payload[0] not in (1, 2):
-                raise Bad("unknown position coding %s" % list(payload))
-            layer = payload[0]
+            if len(payload) == 1 and payload[0] in (1, 2):
+                layer, segments = payload[0], 1
+            elif payload[:1] in (b"\x03", b"\x04") and minor < 6:
+                raise Bad("position coding %d in a version 1.%d file" % (payload[0], minor))
+            elif len(payload) == 2 and payload[0] in (3, 4) and 1 <= payload[1] <= min(n, 64):
+                layer, segments = payload[0], payload[1]
+            else:
+                raise Bad("unknown position coding %s (in a 1.%d file)" % (list(payload), minor))
         elif kind in (b"REST", b"WGHT"):
             if t > 0 and triangles is None:
                 raise Bad("no topology chunk precedes %s" % kind.decode())
@@ -721,7 +854,7 @@ def decode(data, emit, asset=None):
             raise Bad("chunk %s out of place or unknown critical" % kind.decode())
 
     if layer:
-        order, earlier = traversal(triangles, n)
+        order, earlier, bounds = traversal(triangles, n, segments)
     groups, index_at, nxt = [], None, 0
     while True:
         kind, offset, payload = chunk()
@@ -742,7 +875,7 @@ def decode(data, emit, asset=None):
                 if kind2 != b"PGRP":
                     raise Bad("the GRUP at %d must be followed by its PGRP" % offset)
                 xs = read_positions(payload2, first, count, order, earlier,
-                                    lambda k: skin(rest, weights, frames[k]), layer)
+                                    lambda k: skin(rest, weights, frames[k]), layer, bounds)
                 for f in range(count):
                     emit(xs[f])
             else:
