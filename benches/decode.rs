@@ -5,8 +5,16 @@
 //! measured in the same process. Prints a table of medians, and the .wasm's size; criterion
 //! then times the native frames.
 //!
+//! Then the position layer: horse-gallop, samba and elephant-gallop (from ../shared/corpus;
+//! a clip not there is skipped with a message) on grids for E_RMS 0.1, 0.03 and 0.01 and
+//! lossless (`rate::encode_positions`, the layer rate control writes), each in position
+//! coding 1/2 (format 1.2, one range-coded stream) and 3/4 (format 1.6, segments of rANS
+//! tokens), with bytes, E_RMS, the same three speeds and the time to the first frame (open
+//! plus one frame of a file in memory), all measured in this one run.
+//!
 //! `cargo bench --bench decode` (the wasm column needs node and the wasm32-unknown-unknown
-//! target; without them it says so and is left out).
+//! target; without them it says so and is left out). `FLATSKIN_BENCH_LAYER_ONLY=1` prints the
+//! layer table alone.
 
 mod common;
 
@@ -15,7 +23,11 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use flatskin::{Decoder, EncodeOptions, Quantisation, encode, quantise};
+use flatskin::container::PositionCoding;
+use flatskin::{
+    Animation, Decoder, EncodeOptions, Input, Quantisation, ReadOptions, encode, load_animation,
+    quantise,
+};
 
 /// Builds the player for wasm32 into its own target folder; `None` without the target.
 fn wasm_player() -> Option<PathBuf> {
@@ -76,7 +88,134 @@ fn wasm_throughput(files: &[(String, Vec<u8>)]) -> Result<(u64, Vec<(f64, f64)>)
     Ok((size, rows))
 }
 
+/// Frames of an open file on `threads` threads: median seconds.
+fn frames_on(threads: usize, file: &[u8], frame: &mut [[f32; 3]]) -> f64 {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let mut opened = Decoder::new(Cursor::new(file)).unwrap();
+        common::median(&mut || {
+            opened.seek(0).unwrap();
+            while opened.next_frame(frame).unwrap().is_some() {}
+        })
+    })
+}
+
+/// One position-layer file of the table.
+struct LayerFile {
+    clip: &'static str,
+    target: f64,
+    coding: PositionCoding,
+    bytes: Vec<u8>,
+    erms: f64,
+    vf: f64,
+}
+
+/// The layer files: three clips, four rates, both position codings.
+fn layer_files() -> Vec<LayerFile> {
+    let mut files = Vec::new();
+    for clip in ["horse-gallop", "samba", "elephant-gallop"] {
+        let dir = common::research_corpus().join(clip);
+        if !dir.join("frames.pc2").is_file() {
+            println!(
+                "{} not found (FLATSKIN_CORPUS, docs/corpus.md): left out",
+                dir.display()
+            );
+            continue;
+        }
+        let a: Animation = load_animation(&Input::Clip(dir), &ReadOptions::default())
+            .unwrap()
+            .into_animation();
+        for target in [0.1, 0.03, 0.01, 0.0] {
+            let step = if target == 0.0 {
+                0.0
+            } else {
+                flatskin::positions::step_for_erms(&a, target)
+            };
+            for coding in [PositionCoding::Range, PositionCoding::Segmented] {
+                let options = EncodeOptions {
+                    position_coding: coding,
+                    ..EncodeOptions::default()
+                };
+                let m = flatskin::rate::encode_positions(&a, step, None, &options).unwrap();
+                files.push(LayerFile {
+                    clip,
+                    target,
+                    coding,
+                    bytes: m.bytes,
+                    erms: m.errors.erms,
+                    vf: (a.vertices() * a.frames()) as f64,
+                });
+            }
+        }
+    }
+    files
+}
+
+/// The position layer's table (module documentation).
+fn layer_table() {
+    let files = layer_files();
+    if files.is_empty() {
+        return;
+    }
+    let named: Vec<(String, Vec<u8>)> = files
+        .iter()
+        .map(|f| (f.clip.to_string(), f.bytes.clone()))
+        .collect();
+    let wasm = wasm_throughput(&named);
+    println!(
+        "decode, position layer, M vertex-frames/s, medians (first frame: milliseconds to open a file in memory and decode its first frame):"
+    );
+    println!(
+        "| clip | E_RMS | coding | bytes | bytes / 1.2's | E_RMS decoded | native 1 thread | native 2 threads | 2 / 1 thread | wasm (Node) | wasm / native 1 thread | first frame, ms |"
+    );
+    println!("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for (k, f) in files.iter().enumerate() {
+        let decoder = Decoder::new(Cursor::new(&f.bytes)).unwrap();
+        let mut frame = vec![[0f32; 3]; decoder.header().vertices()];
+        let one = f.vf / frames_on(1, &f.bytes, &mut frame) / 1e6;
+        let two = f.vf / frames_on(2, &f.bytes, &mut frame) / 1e6;
+        let first = common::median(&mut || {
+            let mut d = Decoder::new(Cursor::new(&f.bytes)).unwrap();
+            d.next_frame(&mut frame).unwrap();
+        }) * 1e3;
+        let (w, ratio) = match &wasm {
+            Ok((_, rows)) => (
+                format!("{:.1}", rows[k].0),
+                format!("{:.2}", rows[k].0 / one),
+            ),
+            Err(_) => ("-".into(), "-".into()),
+        };
+        let (coding, base) = match f.coding {
+            PositionCoding::Range => ("1.2 range", f.bytes.len()),
+            PositionCoding::Segmented => ("1.6 segmented", files[k - 1].bytes.len()),
+        };
+        let target = if f.target == 0.0 {
+            "lossless".to_string()
+        } else {
+            f.target.to_string()
+        };
+        println!(
+            "| {} | {target} | {coding} | {} | {:.3} | {:.4} | {one:.1} | {two:.1} | {:.2} | {w} | {ratio} | {first:.1} |",
+            f.clip,
+            f.bytes.len(),
+            f.bytes.len() as f64 / base as f64,
+            f.erms,
+            two / one
+        );
+    }
+    if let Err(e) = &wasm {
+        println!("wasm column left out: {e}");
+    }
+}
+
 fn bench(c: &mut Criterion) {
+    if std::env::var_os("FLATSKIN_BENCH_LAYER_ONLY").is_some() {
+        layer_table();
+        return;
+    }
     let (a, rig) = common::horse();
     let (n, p) = (rig.vertices(), rig.frames());
     let mut files: Vec<(String, Vec<u8>)> = Vec::new();
@@ -121,19 +260,6 @@ fn bench(c: &mut Criterion) {
     let mut sink = vec![[0f32; 3]; n * p];
     let copy_s = common::median(&mut || sink.copy_from_slice(std::hint::black_box(&source)));
     let vf = (n * p) as f64;
-    let frames_on = |threads: usize, file: &[u8], frame: &mut Vec<[f32; 3]>| -> f64 {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        pool.install(|| {
-            let mut opened = Decoder::new(Cursor::new(file)).unwrap();
-            common::median(&mut || {
-                opened.seek(0).unwrap();
-                while opened.next_frame(frame).unwrap().is_some() {}
-            })
-        })
-    };
     let wasm = wasm_throughput(&files);
     println!(
         "decode, horse-gallop size (N = {n}, P = {p}, h = {}), M vertex-frames/s, medians:",
@@ -172,6 +298,7 @@ fn bench(c: &mut Criterion) {
         Ok((size, _)) => println!("flatskin_capi.wasm (the player's C ABI): {size} bytes"),
         Err(e) => println!("wasm column left out: {e}"),
     }
+    layer_table();
     let mut group = c.benchmark_group("decode horse-gallop size, h=30");
     group.throughput(Throughput::Elements((n * p) as u64));
     group.sample_size(20);

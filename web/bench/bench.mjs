@@ -2,7 +2,10 @@
 // on the same files (horse-gallop, h = 30, quantised dense and K = 4; the clip from
 // FLATSKIN_CORPUS or ../shared/corpus, see docs/corpus.md, else the corpus's cloth-drape),
 // and the time to the first frame of a throttled download in the demo, with the render rate of
-// the (software, SwiftShader) GL: not a target, reported. Prints a table.
+// the (software, SwiftShader) GL: not a target, reported. Then the position layer:
+// horse-gallop, samba and elephant-gallop (those present) at --target-erms 0.1, 0.03, 0.01
+// and 0 (lossless), each in --position-coding range (format 1.2) and segmented (1.6), in
+// Chromium, Node and natively. Prints tables. FLATSKIN_BENCH_LAYER=0 leaves the layer out.
 import { execFileSync } from 'node:child_process';
 import fs from 'node:fs';
 import os from 'node:os';
@@ -77,6 +80,40 @@ await demo.waitForFunction(() => window.flatskin.player && window.flatskin.playe
 const whole = (Date.now() - t0) / 1000;
 await demo.waitForTimeout(2500);
 const renderFps = await demo.evaluate(() => document.getElementById('fps').textContent);
+// The position layer, both codings.
+const layerRows = [];
+if (process.env.FLATSKIN_BENCH_LAYER !== '0') {
+  for (const name of ['horse-gallop', 'samba', 'elephant-gallop']) {
+    const dir = path.join(research, name);
+    if (!fs.existsSync(path.join(dir, 'frames.pc2'))) {
+      console.log(`${dir} not found: left out of the layer table`);
+      continue;
+    }
+    for (const erms of ['0.1', '0.03', '0.01', '0']) {
+      for (const coding of ['range', 'segmented']) {
+        const file = path.join(os.tmpdir(), `flatskin-layer-${process.pid}-${name}-${erms}-${coding}.fsk`);
+        console.log(`encoding ${name} at E_RMS ${erms}, ${coding} ...`);
+        execFileSync(bin, ['encode', dir, '--target-erms', erms, '--position-coding', coding, '-o', file, '-q'], { stdio: 'ignore' });
+        layerRows.push({ name, erms, coding, file });
+      }
+    }
+  }
+  if (layerRows.length) {
+    const servedDir = fs.mkdtempSync(path.join(os.tmpdir(), 'flatskin-layer-'));
+    layerRows.forEach((r, k) => fs.copyFileSync(r.file, path.join(servedDir, `${k}.fsk`)));
+    const layerServer = await serve({ root: web, files: servedDir });
+    const query = layerRows.map((_, k) => `file=/files/${k}.fsk`).join('&');
+    const layerPage = await browser.newPage();
+    await layerPage.goto(`${layerServer.url}/bench/index.html?${query}&rounds=7`);
+    await layerPage.waitForFunction(() => window.benchResult, null, { timeout: 1200000 });
+    const layerChromium = await layerPage.evaluate(() => window.benchResult);
+    await layerServer.close();
+    const layerNative = execFileSync('cargo', ['run', '--release', '-q', '--example', 'decode_speed', '--', ...layerRows.map((r) => r.file)], { cwd: repo, encoding: 'utf8' })
+      .trim().split('\n').map((l) => JSON.parse(l));
+    layerRows.forEach((r, k) => { r.chromium = layerChromium[k].mvfs; r.native = layerNative[k]; });
+  }
+}
+
 await browser.close();
 await server.close();
 
@@ -92,3 +129,18 @@ for (const [name, file, nat, k] of rows) {
 console.log(`\nthrottled download (${size} bytes at ${rate} bytes/s): first frame shown after ${firstFrame.toFixed(2)} s with ${atFirst} bytes in; whole file after ${whole.toFixed(2)} s`);
 console.log(`render rate in headless Chromium with SwiftShader (software GL): ${renderFps}`);
 console.log(`pkg/flatskin.wasm: ${fs.statSync(path.join(web, 'pkg', 'flatskin.wasm')).size} bytes`);
+
+if (layerRows.length) {
+  console.log('\ndecode, position layer (flatskin encode --target-erms E --position-coding C), frames of an open file, M vertex-frames/s (medians):');
+  console.log('| clip | E_RMS | coding | bytes | bytes / range | native 1 thread | native 2 threads | wasm, Node | wasm, Chromium | Chromium / native 1 thread |');
+  console.log('|---|---:|---|---:|---:|---:|---:|---:|---:|---:|');
+  let base = 0;
+  for (const r of layerRows) {
+    const size = fs.statSync(r.file).size;
+    if (r.coding === 'range') base = size;
+    const node = nodeSpeed(r.file);
+    const one = r.native.native_1_thread_mvfs;
+    console.log(`| ${r.name} | ${r.erms === '0' ? 'lossless' : r.erms} | ${r.coding} | ${size} | ${(size / base).toFixed(3)} | ${one.toFixed(1)} | ${r.native.native_2_threads_mvfs.toFixed(1)} | ${node.toFixed(1)} | ${r.chromium.toFixed(1)} | ${(r.chromium / one).toFixed(2)} |`);
+  }
+  for (const r of layerRows) fs.rmSync(r.file, { force: true });
+}
