@@ -276,7 +276,7 @@ impl<'a> RansDecoder<'a> {
     }
 
     /// Decodes one token with table `m` of `tables` (which must be present) on state
-    /// `lane`; `None` when the stream ends where a word is needed.
+    /// `lane`; `None` once the stream has ended where a word was needed.
     #[inline]
     pub fn get(&mut self, lane: usize, tables: &Tables, m: usize) -> Option<u8> {
         let x = &mut self.x[lane];
@@ -284,12 +284,17 @@ impl<'a> RansDecoder<'a> {
         let t = tables.slots[m * TOTAL as usize + slot as usize];
         let e = tables.entries[m * TOKENS + t as usize];
         *x = (e & 0xFFFF) * (*x >> PRECISION) + slot - (e >> 16);
-        if *x < STATE_LOW {
-            let w = self.bytes.get(self.at..self.at + 2)?;
-            *x = (*x << 16) | u16::from_le_bytes([w[0], w[1]]) as u32;
-            self.at += 2;
-        }
-        Some(t)
+        // Whether a word comes in depends on the data: select instead of branching (a
+        // branch would mispredict often). Past the end the word reads as 0 and the position
+        // runs on, which is an error below.
+        let word = match self.bytes.get(self.at..self.at + 2) {
+            Some(w) => u16::from_le_bytes([w[0], w[1]]) as u32,
+            None => 0,
+        };
+        let take = *x < STATE_LOW;
+        *x = if take { (*x << 16) | word } else { *x };
+        self.at += 2 * take as usize;
+        (self.at <= self.bytes.len()).then_some(t)
     }
 
     /// Whether the stream ended where it should: every word read and every state back at
@@ -339,66 +344,51 @@ impl BitWriter {
     }
 }
 
-/// Reads a [`BitWriter`]'s bits.
+/// Reads a [`BitWriter`]'s bits: eight bytes at the read position at a time (from a copy
+/// padded with 8 zero bytes), so that a read has no branch on how many bits are held.
 #[derive(Debug)]
-pub struct BitReader<'a> {
-    bytes: &'a [u8],
-    /// Bytes taken into `buffer`.
-    at: usize,
-    buffer: u64,
-    held: u32,
+pub struct BitReader {
+    padded: Vec<u8>,
+    /// The stream's length in bits.
+    bits: u64,
+    /// Bits read.
+    bit: u64,
 }
 
-impl<'a> BitReader<'a> {
+impl BitReader {
     /// A reader of `bytes`.
-    pub fn new(bytes: &'a [u8]) -> BitReader<'a> {
+    pub fn new(bytes: &[u8]) -> BitReader {
+        let mut padded = Vec::with_capacity(bytes.len() + 8);
+        padded.extend_from_slice(bytes);
+        padded.extend_from_slice(&[0; 8]);
         BitReader {
-            bytes,
-            at: 0,
-            buffer: 0,
-            held: 0,
+            padded,
+            bits: 8 * bytes.len() as u64,
+            bit: 0,
         }
     }
 
     /// The next `count` (<= 32) bits; `None` past the end.
     #[inline]
     pub fn get(&mut self, count: u32) -> Option<u32> {
-        if self.held < count {
-            self.refill();
-            if self.held < count {
-                return None;
-            }
-        }
-        let v = (self.buffer & ((1u64 << count) - 1)) as u32;
-        self.buffer >>= count;
-        self.held -= count;
-        Some(v)
-    }
-
-    #[inline]
-    fn refill(&mut self) {
-        if let Some(b) = self.bytes.get(self.at..self.at + 4) {
-            let w = u32::from_le_bytes(b.try_into().expect("4 bytes")) as u64;
-            self.buffer |= w << self.held;
-            self.held += 32;
-            self.at += 4;
-        } else {
-            while self.held <= 56 && self.at < self.bytes.len() {
-                self.buffer |= (self.bytes[self.at] as u64) << self.held;
-                self.held += 8;
-                self.at += 1;
-            }
-        }
+        let byte = (self.bit >> 3) as usize;
+        let word = match self.padded.get(byte..byte + 8) {
+            Some(b) => u64::from_le_bytes(b.try_into().expect("8 bytes")),
+            None => 0,
+        };
+        let v = (word >> (self.bit & 7)) & ((1u64 << count) - 1);
+        self.bit += count as u64;
+        (self.bit <= self.bits).then_some(v as u32)
     }
 
     /// Whether the stream ended where it should: fewer than 8 bits left, all of them 0.
     pub fn finished(&mut self) -> Result<(), String> {
-        let left = (self.bytes.len() - self.at) as u64 * 8 + self.held as u64;
+        let left = self.bits - self.bit;
         if left >= 8 {
-            return Err(format!("{} raw bits after the last token", left));
+            return Err(format!("{left} raw bits after the last token"));
         }
-        self.refill();
-        if self.buffer != 0 {
+        let last = self.padded[(self.bits / 8) as usize - usize::from(left > 0)];
+        if left > 0 && last >> (self.bit & 7) != 0 {
             return Err("raw bits after the last token are not zero".into());
         }
         Ok(())

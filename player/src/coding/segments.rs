@@ -151,7 +151,7 @@ fn temporal(p: i32) -> usize {
 }
 
 /// `1 / d` for `d` in `0 ..= 256` (`d = 0` unused).
-const RECIPROCALS: [f64; 257] = {
+static RECIPROCALS: [f64; 257] = {
     let mut r = [0.0; 257];
     let mut d = 1;
     while d <= 256 {
@@ -351,7 +351,7 @@ pub fn encode_streams(
 struct Reader<'a> {
     tables: &'a Tables,
     rans: RansDecoder<'a>,
-    raw: BitReader<'a>,
+    raw: BitReader,
     float_bits: bool,
 }
 
