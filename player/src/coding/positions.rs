@@ -414,36 +414,55 @@ impl Traversal {
     }
 }
 
-/// `floor((2x + k) / 2k)`: `x / k` rounded to nearest, halves up.
+/// `floor((2x + k) / 2k)`: `x / k` rounded to nearest, halves up ([`quotient`]).
 #[inline]
 pub(crate) fn rdiv(x: i64, k: i64) -> i64 {
-    (2 * x + k).div_euclid(2 * k)
+    quotient(2 * x + k, 2 * k)
 }
 
-/// Spatial class of a residual from the neighbours' residual magnitudes `sum` over `k`.
+/// `1 / d` for `d` in `0 ..= 256` (`d = 0` unused).
+static RECIPROCALS: [f64; 257] = {
+    let mut r = [0.0; 257];
+    let mut d = 1;
+    while d <= 256 {
+        r[d] = 1.0 / d as f64;
+        d += 1;
+    }
+    r
+};
+
+/// `floor(y / d)` (`d >= 1`), as [`rdiv`] needs it: by a multiplication when
+/// `d <= 256` and `|y| < 2^40`, else by integer division. The product `y (1/d)` is within
+/// `2^-12` of `y / d` there, and a fraction `y / d` is at least `1/d >= 2^-8` from the next
+/// integer above, so adding `2^-11` before the floor gives the exact quotient.
+#[inline]
+fn quotient(y: i64, d: i64) -> i64 {
+    if d <= 256 && y.unsigned_abs() < 1 << 40 {
+        // The floor without a libm call (baseline x86-64 has no rounding instruction):
+        // truncate, then step down where that rounded up.
+        let z = y as f64 * RECIPROCALS[d as usize] + 1.0 / 2048.0;
+        let t = z as i64;
+        t - ((t as f64 > z) as i64)
+    } else {
+        y.div_euclid(d)
+    }
+}
+
+/// Spatial class of a residual from the neighbours' residual magnitudes `sum` over `k`: 0
+/// when `k = 0` or `sum = 0`, then one more for each of `sum > k`, `sum > 3k`, `sum > 8k`.
+/// Counted without branches (which would mispredict).
 #[inline]
 pub(crate) fn spatial_class(sum: i64, k: i64) -> usize {
-    if k == 0 || sum == 0 {
-        0
-    } else if sum <= k {
-        1
-    } else if sum <= 3 * k {
-        2
-    } else if sum <= 8 * k {
-        3
-    } else {
-        4
-    }
+    let counted =
+        (sum > 0) as usize + (sum > k) as usize + (sum > 3 * k) as usize + (sum > 8 * k) as usize;
+    counted * (k > 0) as usize
 }
 
-/// Temporal class from the vertex's residual in the frame before.
+/// Temporal class from the vertex's residual in the frame before: 0 for 0, 1 up to 2 in
+/// magnitude, 2 above; without branches.
 #[inline]
 pub(crate) fn temporal_class(previous: i32) -> usize {
-    match previous.unsigned_abs() {
-        0 => 0,
-        1..=2 => 1,
-        _ => 2,
-    }
+    (previous != 0) as usize + (previous.unsigned_abs() > 2) as usize
 }
 
 /// What codes one residual: the encoder writes `value - prediction`, the decoder reads the
@@ -1120,6 +1139,67 @@ mod tests {
             }
         }
         ((w * w) as usize, t)
+    }
+
+    #[test]
+    fn classes_are_section_4_2s() {
+        // Section 4.2's classes as its text states them.
+        let spatial = |sum: i64, k: i64| {
+            if k == 0 || sum == 0 {
+                0
+            } else if sum <= k {
+                1
+            } else if sum <= 3 * k {
+                2
+            } else if sum <= 8 * k {
+                3
+            } else {
+                4
+            }
+        };
+        for k in 0..20i64 {
+            for sum in 0..200i64 {
+                assert_eq!(spatial_class(sum, k), spatial(sum, k), "{sum} {k}");
+            }
+        }
+        for p in -10..10i32 {
+            let temporal = match p.unsigned_abs() {
+                0 => 0,
+                1..=2 => 1,
+                _ => 2,
+            };
+            assert_eq!(temporal_class(p), temporal, "{p}");
+        }
+    }
+
+    #[test]
+    fn quotients_are_exact() {
+        let mut ys: Vec<i64> = vec![
+            0,
+            1,
+            -1,
+            (1 << 40) - 1,
+            -(1 << 40) + 1,
+            1 << 40,
+            i64::MIN / 4,
+        ];
+        let mut s = 99u64;
+        for _ in 0..200_000 {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let bits = (s >> 58) as u32; // 0 ..= 63
+            let y = ((s >> 1) as i64) >> (63 - bits.min(62));
+            ys.push(y);
+        }
+        for &y in &ys {
+            for d in 1..=300 {
+                // The multiples and their neighbours, where a floor can go wrong.
+                for y in [y, y / d * d, y / d * d - 1, y / d * d + 1] {
+                    assert_eq!(quotient(y, d), y.div_euclid(d), "{y} / {d}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -14,7 +14,7 @@
 //! [`code_segment`], so their predictions cannot differ.
 
 use super::CodingError;
-use super::positions::{Anchor, Grid, Traversal};
+use super::positions::{Anchor, Grid, Traversal, rdiv, spatial_class, temporal_class};
 use super::rans::{
     BitReader, BitWriter, LANES, PRECISION, RansDecoder, RansEncoder, TOKENS, Tables, detokenize,
     normalise_to, raw_bits, tokenize,
@@ -120,12 +120,11 @@ pub fn code_segment<C: TokenCoder>(
                 let prediction = if count == 0 {
                     anchor[i][a] as i64
                 } else {
-                    anchor[i][a] as i64
-                        + quotient(2 * moved[a] + count, 2 * count)
-                        + quotient(2 * sum[a] + 2 * count, 4 * count)
+                    anchor[i][a] as i64 + rdiv(moved[a], count) + rdiv(sum[a], 2 * count)
                 };
                 let before = previous[i][a];
-                let context = class + temporal(before) * 5 + spatial(activity[a], count);
+                let context =
+                    class + temporal_class(before) * 5 + spatial_class(activity[a], count);
                 let flip = (signs[a] < 0) | ((signs[a] == 0) & (before < 0));
                 residual[i][a] = coder
                     .code(a, context, flip, prediction, &mut now[i][a])
@@ -135,47 +134,6 @@ pub fn code_segment<C: TokenCoder>(
         std::mem::swap(&mut previous, &mut residual);
     }
     Ok(())
-}
-
-/// Section 4.2's spatial class, counted without branches (which would mispredict): 0 when
-/// `k = 0` or `S = 0`, then one more for each of `S > k`, `S > 3k`, `S > 8k`.
-#[inline]
-fn spatial(sum: i64, k: i64) -> usize {
-    (sum > 0) as usize + (sum > k) as usize + (sum > 3 * k) as usize + (sum > 8 * k) as usize
-}
-
-/// Section 4.2's temporal class, without branches: `(p != 0) + (|p| > 2)`.
-#[inline]
-fn temporal(p: i32) -> usize {
-    (p != 0) as usize + (p.unsigned_abs() > 2) as usize
-}
-
-/// `1 / d` for `d` in `0 ..= 256` (`d = 0` unused).
-static RECIPROCALS: [f64; 257] = {
-    let mut r = [0.0; 257];
-    let mut d = 1;
-    while d <= 256 {
-        r[d] = 1.0 / d as f64;
-        d += 1;
-    }
-    r
-};
-
-/// `floor(y / d)` (`d >= 1`), as section 4.2's `rdiv` needs it: by a multiplication when
-/// `d <= 256` and `|y| < 2^40`, else by integer division. The product `y (1/d)` is within
-/// `2^-12` of `y / d` there, and a fraction `y / d` is at least `1/d >= 2^-8` from the next
-/// integer above, so adding `2^-11` before the floor gives the exact quotient.
-#[inline]
-fn quotient(y: i64, d: i64) -> i64 {
-    if d <= 256 && y.unsigned_abs() < 1 << 40 {
-        // The floor without a libm call (baseline x86-64 has no rounding instruction):
-        // truncate, then step down where that rounded up.
-        let z = y as f64 * RECIPROCALS[d as usize] + 1.0 / 2048.0;
-        let t = z as i64;
-        t - ((t as f64 > z) as i64)
-    } else {
-        y.div_euclid(d)
-    }
 }
 
 /// Classes of a residual's size (as coding 1's magnitude contexts, without the axis): 3
@@ -504,7 +462,6 @@ pub fn decode_streams(
 
 #[cfg(test)]
 mod tests {
-    use super::super::positions::{spatial_class, temporal_class};
     use super::*;
 
     /// A w x w sheet of vertices, two triangles per cell.
@@ -531,51 +488,6 @@ mod tests {
                 [(x * 100.0) as i32, (y * 100.0) as i32, z as i32]
             })
             .collect()
-    }
-
-    #[test]
-    fn classes_are_section_4_2s() {
-        for k in 0..20i64 {
-            for sum in 0..200i64 {
-                if k == 0 && sum > 0 {
-                    continue;
-                }
-                assert_eq!(spatial(sum, k), spatial_class(sum, k), "{sum} {k}");
-            }
-        }
-        for p in -10..10 {
-            assert_eq!(temporal(p), temporal_class(p));
-        }
-    }
-
-    #[test]
-    fn quotients_are_exact() {
-        let mut ys: Vec<i64> = vec![
-            0,
-            1,
-            -1,
-            (1 << 40) - 1,
-            -(1 << 40) + 1,
-            1 << 40,
-            i64::MIN / 4,
-        ];
-        let mut s = 99u64;
-        for _ in 0..200_000 {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            let bits = (s >> 58) as u32; // 0 ..= 63
-            let y = ((s >> 1) as i64) >> (63 - bits.min(62));
-            ys.push(y);
-        }
-        for &y in &ys {
-            for d in 1..=300 {
-                // The multiples and their neighbours, where a floor can go wrong.
-                for y in [y, y / d * d, y / d * d - 1, y / d * d + 1] {
-                    assert_eq!(quotient(y, d), y.div_euclid(d), "{y} / {d}");
-                }
-            }
-        }
     }
 
     #[test]
