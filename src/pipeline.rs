@@ -30,8 +30,11 @@ pub use crate::progress::{Note, Progress};
 pub const DEFAULT_HANDLES: usize = 16;
 
 /// Handle counts rate control tries when none are given, within the clip's limits (at most
-/// N and 3P).
-pub const DEFAULT_CANDIDATES: [usize; 7] = [6, 10, 16, 24, 32, 48, 64];
+/// N and 3P, and past 64 at most N / 20): about 1.25x apart from 64 up, so that the count
+/// a rate needs is never far from one tried.
+pub const DEFAULT_CANDIDATES: [usize; 16] = [
+    6, 10, 16, 24, 32, 48, 64, 80, 96, 128, 160, 192, 256, 320, 384, 512,
+];
 
 /// How the encoder spends bits.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
@@ -337,7 +340,9 @@ pub fn encode(
 pub fn default_candidates(a: &Animation) -> Vec<usize> {
     DEFAULT_CANDIDATES
         .into_iter()
-        .filter(|&h| h <= a.vertices() && h <= 3 * a.frames())
+        .filter(|&h| {
+            h <= a.vertices() && h <= 3 * a.frames() && (h <= 64 || h <= a.vertices() / 20)
+        })
         .collect()
 }
 

@@ -748,8 +748,12 @@ fn float_erms(rig: &Rig, animation: &Animation) -> Result<f64, RateError> {
     Ok(metrics::compare(animation, &rig.skin_all())?.erms)
 }
 
-/// Whether fitting more handles can reach `needed`: the float errors of the last two fits,
-/// extrapolated as a power law `E(h) = c h^-a`, still miss it at `largest` handles.
+/// Whether fitting more handles can reach `needed`: the float errors of the fits so far,
+/// extrapolated as a power law `E(h) = c h^-a` from the last two, still miss it at `largest`
+/// handles. The extrapolation is trusted only once three fits show the curve flattening (a
+/// last slope no steeper than the one before): a clip its own skeleton made falls ever
+/// faster towards its exact handle count, and a slope taken early stops far too soon
+/// (chicken-crossing: 6 and 10 handles extrapolate to 0.11 at 64, which fits 0.0167).
 fn more_handles_can_reach(fits: &[(usize, f64)], needed: f64, largest: usize) -> bool {
     let [.., (h1, e1), (h2, e2)] = fits else {
         return true;
@@ -761,24 +765,213 @@ fn more_handles_can_reach(fits: &[(usize, f64)], needed: f64, largest: usize) ->
         // Not improving with handles: no more will.
         return false;
     }
-    let a = (e1 / e2).ln() / (*h2 as f64 / *h1 as f64).ln();
+    let slope = |(ha, ea): (usize, f64), (hb, eb): (usize, f64)| {
+        (ea / eb).ln() / (hb as f64 / ha as f64).ln()
+    };
+    let a = slope((*h1, *e1), (*h2, *e2));
+    let flattening = match fits {
+        [.., (h0, e0), _, _] if h0 < h1 && e0 > e1 => a <= slope((*h0, *e0), (*h1, *e1)),
+        _ => false,
+    };
+    if !flattening {
+        return true;
+    }
     let predicted = e2 * (largest as f64 / *h2 as f64).powf(-a);
     predicted <= needed
 }
 
+/// Which weights a ladder codes: a sparse refit at K, or dense (K = h, at most 255).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Sparsity {
+    /// At most K weights a vertex.
+    Sparse(usize),
+    /// Every handle (capped at 255).
+    Dense,
+}
+
+impl Sparsity {
+    /// The sparsities coded with `h` handles: each of `sparse` below h, then dense.
+    fn for_handles(params: &FitParams, h: usize) -> Vec<Sparsity> {
+        match params.influences {
+            Influences::AtMost(k) => vec![Sparsity::Sparse(k.clamp(1, h))],
+            Influences::All => influence_counts(&INFLUENCES, h)
+                .into_iter()
+                .map(|k| {
+                    if k < h.min(255) {
+                        Sparsity::Sparse(k)
+                    } else {
+                        Sparsity::Dense
+                    }
+                })
+                .collect(),
+        }
+    }
+
+    /// Influences per vertex with `h` handles.
+    fn influences(self, h: usize) -> usize {
+        match self {
+            Sparsity::Sparse(k) => k,
+            Sparsity::Dense => h.min(255),
+        }
+    }
+}
+
+/// One measured rung of a ladder.
+#[derive(Clone, Copy, Debug)]
+struct Rung {
+    rung: usize,
+    bytes: usize,
+    bpfv: f64,
+    erms: f64,
+}
+
+/// The rungs measured on one handle count's ladder at one sparsity, and the one kept (the
+/// best meeting the target, if any).
+#[derive(Clone, Debug)]
+struct Walked {
+    handles: usize,
+    sparsity: Sparsity,
+    rungs: Vec<Rung>,
+    kept: Option<usize>,
+}
+
+impl Walked {
+    /// The lowest error measured: the ladder's estimate of the rig's own (float) error.
+    fn floor(&self) -> f64 {
+        self.rungs
+            .iter()
+            .map(|r| r.erms)
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    fn at(&self, rung: usize) -> Option<&Rung> {
+        self.rungs.iter().find(|r| r.rung == rung)
+    }
+}
+
+/// What a sparsity's ladders so far say about `h` handles: each rung's size and error there.
+///
+/// A rung's bytes grow as a power of h, `bytes ∝ h^γ`, with γ from the two largest counts
+/// that measured a common rung (else 1 dense and 1/2 sparse: the matrices grow with h, and
+/// dense weights too); its error is the rig's own floor (the ladder's lowest error) and the
+/// quantisation on top, `q^2 = e^2 - floor^2`, which stays, while the floor falls as a power
+/// law from the last two ladders, one step further than h (the optimist's guess: more
+/// handles may help more than they did).
+struct Carried {
+    /// (rung, predicted bytes, predicted bpfv, predicted E_RMS), by rung.
+    rungs: Vec<(usize, f64, f64, f64)>,
+}
+
+impl Carried {
+    /// `history`: the sparsity's ladders in increasing h; `fits`: the float rigs' errors so
+    /// far, whose last fall stands in for the floor's when one ladder is all there is.
+    /// `None` without a ladder, or with one and fewer than two fits.
+    fn to(history: &[&Walked], fits: &[(usize, f64)], h: usize) -> Option<Carried> {
+        let last = history.last()?;
+        let (prev_h, prev_floor) = match (history, fits) {
+            ([.., prev, _], _) => (prev.handles, prev.floor()),
+            (_, [.., (h0, e0), (h1, e1)]) if h0 < h1 => {
+                // The float error's fall from h0 to h1, carried to the ladder's floor.
+                let h0 = *h0 as f64 * last.handles as f64 / *h1 as f64;
+                (h0.round().max(1.0) as usize, last.floor() * e0 / e1)
+            }
+            _ => return None,
+        };
+        let dense = last.sparsity == Sparsity::Dense;
+        let ratio = |a: usize, b: usize| (a as f64 / b as f64).ln();
+        // The growth exponent from the last pair of ladders with a rung in common.
+        let gamma = history
+            .iter()
+            .rev()
+            .enumerate()
+            .flat_map(|(i, b)| history.iter().rev().skip(i + 1).map(move |a| (*a, *b)))
+            .find_map(|(a, b)| {
+                let g = b
+                    .rungs
+                    .iter()
+                    .filter_map(|r| a.at(r.rung).map(|p| (r.bytes as f64 / p.bytes as f64).ln()))
+                    .reduce(f64::min)?;
+                Some((g / ratio(b.handles, a.handles)).max(0.0))
+            })
+            .unwrap_or(if dense { 1.0 } else { 0.5 });
+        let alpha = if prev_h < last.handles {
+            ((prev_floor / last.floor()).ln() / ratio(last.handles, prev_h)).max(0.0)
+        } else {
+            0.0
+        };
+        // The fall carried to h, and one step more.
+        let steps = (h as f64 / last.handles as f64) * (last.handles as f64 / prev_h as f64);
+        let floor = last.floor() * steps.powf(-alpha);
+        // Each rung from the latest ladder that measured it.
+        let mut rungs: Vec<(usize, f64, f64, f64)> = Vec::new();
+        for w in history.iter().rev() {
+            for r in &w.rungs {
+                if rungs.iter().any(|c| c.0 == r.rung) {
+                    continue;
+                }
+                let growth = (h as f64 / w.handles as f64).powf(gamma);
+                let q = (r.erms * r.erms - w.floor() * w.floor()).max(0.0).sqrt();
+                rungs.push((
+                    r.rung,
+                    r.bytes as f64 * growth,
+                    r.bpfv * growth,
+                    q.hypot(floor),
+                ));
+            }
+        }
+        rungs.sort_by_key(|c| c.0);
+        Some(Carried { rungs })
+    }
+
+    /// Whether some rung can beat `best` at `target`: within the rate below the best error
+    /// (at an error target: within the error below the best size), or, for the coarsest rung
+    /// known when it is not rung 0, below the best error (a coarser one might be small
+    /// enough).
+    fn can_win(&self, target: Target, best: &Measured) -> bool {
+        self.rungs
+            .iter()
+            .enumerate()
+            .any(|(i, &(rung, bytes, bpfv, erms))| {
+                let smaller_unknown = i == 0 && rung > 0;
+                match target {
+                    Target::Bpfv(b) => erms < best.errors.erms && (bpfv <= b || smaller_unknown),
+                    Target::Erms(e) => {
+                        erms <= e && (bytes < best.bytes.len() as f64 || smaller_unknown)
+                    }
+                }
+            })
+    }
+
+    /// The rung a ladder should start from: at a rate, the finest predicted within it; at an
+    /// error, the coarsest predicted to meet it.
+    fn start(&self, target: Target) -> Option<usize> {
+        match target {
+            Target::Bpfv(b) => self.rungs.iter().rev().find(|c| c.2 <= b),
+            Target::Erms(e) => self.rungs.iter().find(|c| c.3 <= e),
+        }
+        .map(|c| c.0)
+    }
+}
+
 /// Chooses what to write for `target`, over the whole rate-distortion curve: the position
 /// layer alone ([`positions_search`]), quantised rigs (each handle count of `handles` fitted
-/// with the other fields of `params`, each K of [`INFLUENCES`] and K = h, closed loop, up the
+/// with the other fields of `params`, each K of [`INFLUENCES`] and K = h, closed loop, on the
 /// precision ladder [`LADDER`]), and a rig with a layer on top. Keeps the smallest file
 /// reaching the error, or the lowest error within the rate; every candidate is measured by
 /// decoding its bytes.
 ///
 /// Rigs are only fitted while they can win: a rig must beat the layer alone (be smaller at an
-/// error target, lower at a rate target). A handle count whose float rig misses the error the
-/// rig needs skips its ladders; the fits stop once the last two, extrapolated as a power law
-/// in h, miss it at the largest count, or after two counts in a row that do not improve on
-/// the best. A ladder is left at the first rung over the rate, under the error, or improving
-/// the error by less than 2% ([`PLATEAU`]).
+/// error target, lower at a rate target). Handle counts go up in order; one is fitted only
+/// when some sparsity's ladders below it, carried to it (bytes grow and the rig's own error
+/// falls as they did; see `Carried`), say it can beat the best so far (a sparsity that
+/// cannot stays out from then on), and while the float rigs, extrapolated as a power law in
+/// h once they flatten, can reach the error a rig needs; two counts in a row that do not
+/// improve on the best end the fits. A count whose float rig misses that error skips its
+/// ladders. Each ladder starts at the rung so predicted best (else the rung the count below
+/// kept, else [`DEFAULT_RUNG`]) and is searched, in steps of 1, 2, 4... then by halving, for
+/// the last rung within the rate (the first under the error), stopping where a finer rung
+/// improves the error by less than 2% ([`PLATEAU`]) or, at an error, is no smaller than the
+/// best.
 pub fn control(
     animation: &Animation,
     target: Target,
@@ -810,6 +1003,9 @@ pub fn control(
     }
     let largest = handles.iter().copied().max().unwrap_or(1);
     let mut fits: Vec<(usize, f64)> = Vec::new();
+    let mut walked: Vec<Walked> = Vec::new();
+    // Sparsities predicted unable to win at a count below: they stay out.
+    let mut dropped: Vec<Sparsity> = Vec::new();
     let mut strikes = 0;
     for &h in handles {
         // Two handle counts in a row that did not improve on the best: more will not.
@@ -825,6 +1021,39 @@ pub fn control(
                         .map(|(h, e)| format!("{h} handles {e:.4}"))
                         .collect::<Vec<_>>()
                         .join(", ")
+                ),
+            );
+            break;
+        }
+        // Each sparsity that can still win, with the rung its ladder starts from.
+        let best = search.best.as_ref().map(|(_, m)| m);
+        let sparsities: Vec<(Sparsity, usize)> = Sparsity::for_handles(params, h)
+            .into_iter()
+            .filter_map(|s| {
+                let history: Vec<&Walked> = walked.iter().filter(|w| w.sparsity == s).collect();
+                if dropped.contains(&s) {
+                    return None;
+                }
+                let carried = Carried::to(&history, &fits, h);
+                if let (Some(c), Some(best)) = (&carried, best)
+                    && !c.can_win(target, best)
+                {
+                    // More handles only cost more: it stays out.
+                    dropped.push(s);
+                    return None;
+                }
+                let start = carried
+                    .and_then(|c| c.start(target))
+                    .or(history.last().map(|w| w.next_start()))
+                    .unwrap_or(DEFAULT_RUNG);
+                Some((s, start))
+            })
+            .collect();
+        if sparsities.is_empty() {
+            tell(
+                progress,
+                &format!(
+                    "h {h} and more: the ladders so far, carried to {h} handles, cannot beat the best"
                 ),
             );
             break;
@@ -854,14 +1083,11 @@ pub fn control(
             );
             continue;
         }
-        // A sparse fit's rig is coded at its own K; a dense one at each of the sweep's.
-        let counts = match params.influences {
-            Influences::AtMost(k) => vec![k.clamp(1, h)],
-            Influences::All => influence_counts(&INFLUENCES, h),
-        };
-        for influences in counts {
+        for (sparsity, start) in sparsities {
+            let influences = sparsity.influences(h);
             tell(progress, &format!("h {h}: sparse refit, K = {influences}"));
-            search.ladder(&rig, h, influences, animation, options, &mut *progress)?;
+            let w = search.ladder(&rig, h, sparsity, start, animation, options, &mut *progress)?;
+            walked.push(w);
         }
         if best_before.is_some() && best_before == search.best_size() {
             strikes += 1;
@@ -871,6 +1097,152 @@ pub fn control(
     }
     search.layer_on_base(animation, options, progress)?;
     search.finish()
+}
+
+impl Walked {
+    /// Where the next handle count's ladder at this sparsity starts: the rung kept, else the
+    /// last one measured.
+    fn next_start(&self) -> usize {
+        self.kept.or(self.rungs.last().map(|r| r.rung)).unwrap_or(0)
+    }
+}
+
+impl Search {
+    /// Walks [`LADDER`] for `rig` (fitted with `h` handles asked) at `sparsity` from rung
+    /// `start`, one rung at a time (see [`control`]); returns the rungs measured.
+    #[allow(clippy::too_many_arguments)]
+    fn ladder(
+        &mut self,
+        rig: &Rig,
+        h: usize,
+        sparsity: Sparsity,
+        start: usize,
+        animation: &Animation,
+        options: &EncodeOptions,
+        progress: &mut dyn FnMut(Progress),
+    ) -> Result<Walked, RateError> {
+        let influences = sparsity.influences(h);
+        let prepared = quantise::prepare(rig, animation, influences, true)?;
+        let mut walked = Walked {
+            handles: h,
+            sparsity,
+            rungs: Vec::new(),
+            kept: None,
+        };
+        let last = LADDER.len() - 1;
+        let target = self.target;
+        let meets = |r: &Rung| match target {
+            Target::Bpfv(b) => r.bpfv <= b,
+            Target::Erms(e) => r.erms <= e,
+        };
+        // The rungs are searched for where they start or stop meeting the target (finer
+        // rungs are larger and, up to the plateau, lower): at a rate the last within it, at an
+        // error the first under it. A rung is on the coarse side when it is within the rate,
+        // or over the error. From `start`, steps of 1, 2, 4... until the side changes, then
+        // halving the bracket.
+        let coarse_side = |r: &Rung| meets(r) == matches!(target, Target::Bpfv(_));
+        let first = self.rung(
+            rig,
+            &prepared,
+            h,
+            influences,
+            start.min(last),
+            animation,
+            options,
+            progress,
+        )?;
+        walked.rungs.push(first);
+        let (mut coarse, mut fine) = if coarse_side(&first) {
+            (Some(first), None)
+        } else {
+            (None, Some(first))
+        };
+        let mut step = 1;
+        loop {
+            let k = match (coarse, fine) {
+                (Some(c), Some(f)) if f.rung - c.rung <= 1 => break,
+                (Some(c), Some(f)) => (c.rung + f.rung) / 2,
+                (Some(c), None) if c.rung < last => (c.rung + step).min(last),
+                (None, Some(f)) if f.rung > 0 => f.rung.saturating_sub(step),
+                _ => break,
+            };
+            step *= 2;
+            let r = self.rung(
+                rig, &prepared, h, influences, k, animation, options, progress,
+            )?;
+            walked.rungs.push(r);
+            if coarse_side(&r) {
+                // Finer on the coarse side, but improving by less than 2%: at a rate, finer
+                // weights stopped paying; at an error, it will not be reached.
+                let plateau = coarse.is_some_and(|c| c.rung < k && r.erms > PLATEAU * c.erms);
+                // At an error, finer and already no smaller than the best: it cannot win.
+                let too_big = matches!(target, Target::Erms(_))
+                    && self.best_size().is_some_and(|(bytes, _)| r.bytes >= bytes);
+                if fine.is_none() && (plateau || too_big) {
+                    break;
+                }
+                coarse = Some(r);
+            } else {
+                fine = Some(r);
+            }
+        }
+        walked.kept = walked
+            .rungs
+            .iter()
+            .filter(|r| meets(r))
+            .min_by(|a, b| match self.target {
+                Target::Bpfv(_) => a.erms.total_cmp(&b.erms),
+                Target::Erms(_) => a.bytes.cmp(&b.bytes),
+            })
+            .map(|r| r.rung);
+        Ok(walked)
+    }
+
+    /// Codes and measures rung `k` of a ladder, and considers it.
+    #[allow(clippy::too_many_arguments)]
+    fn rung(
+        &mut self,
+        rig: &Rig,
+        prepared: &quantise::Prepared,
+        h: usize,
+        influences: usize,
+        k: usize,
+        animation: &Animation,
+        options: &EncodeOptions,
+        progress: &mut dyn FnMut(Progress),
+    ) -> Result<Rung, RateError> {
+        let settings = rig_rung(rig, k, influences);
+        let quantised = quantise::quantise_prepared(prepared, animation, &settings)?;
+        let m = write_and_measure((&quantised).into(), animation, options)?;
+        tell(
+            progress,
+            &format!(
+                "h {h}, K {influences}, rung {k}: {:.3} bpfv, E_RMS {:.4}",
+                m.bpfv, m.errors.erms
+            ),
+        );
+        if let Target::Erms(e) = self.target
+            && m.errors.erms > e
+            && m.errors.erms <= BASE_ERROR * e
+            && self.base.as_ref().is_none_or(|b| m.bytes.len() < b.3)
+        {
+            self.base = Some((h, settings, quantised, m.bytes.len()));
+        }
+        let rung = Rung {
+            rung: k,
+            bytes: m.bytes.len(),
+            bpfv: m.bpfv,
+            erms: m.errors.erms,
+        };
+        self.consider(
+            Layout::Rig {
+                handles: h,
+                settings,
+            },
+            m,
+        );
+        Ok(rung)
+    }
 }
 
 /// Rate control's state: the best encoding that meets the target, everything tried, the
@@ -913,69 +1285,6 @@ impl Search {
         self.best
             .as_ref()
             .map(|(_, m)| (m.bytes.len(), m.errors.erms))
-    }
-
-    /// Walks [`LADDER`] for `rig` (fitted with `h` handles asked) at `influences`, from the
-    /// coarsest rung, until [`Search::rung_stops`] says finer rungs cannot win.
-    fn ladder(
-        &mut self,
-        rig: &Rig,
-        h: usize,
-        influences: usize,
-        animation: &Animation,
-        options: &EncodeOptions,
-        progress: &mut dyn FnMut(Progress),
-    ) -> Result<(), RateError> {
-        let prepared = quantise::prepare(rig, animation, influences, true)?;
-        let mut previous = f64::INFINITY;
-        for k in 0..LADDER.len() {
-            let settings = rig_rung(rig, k, influences);
-            let quantised = quantise::quantise_prepared(&prepared, animation, &settings)?;
-            let m = write_and_measure((&quantised).into(), animation, options)?;
-            // The rig's model error reached: finer rungs only add bits.
-            let plateau = m.errors.erms > PLATEAU * previous;
-            previous = m.errors.erms;
-            tell(
-                progress,
-                &format!(
-                    "h {h}, K {influences}, rung {k}: {:.3} bpfv, E_RMS {:.4}",
-                    m.bpfv, m.errors.erms
-                ),
-            );
-            if let Target::Erms(e) = self.target
-                && m.errors.erms > e
-                && m.errors.erms <= BASE_ERROR * e
-                && self.base.as_ref().is_none_or(|b| m.bytes.len() < b.3)
-            {
-                self.base = Some((h, settings, quantised, m.bytes.len()));
-            }
-            let stops = self.rung_stops(&m) || plateau;
-            self.consider(
-                Layout::Rig {
-                    handles: h,
-                    settings,
-                },
-                m,
-            );
-            if stops {
-                break;
-            }
-        }
-        Ok(())
-    }
-
-    /// Finer rungs only cost more bits: the ladder stops at the first rung over the rate
-    /// (at an error target: no smaller than the best so far) or under the error.
-    fn rung_stops(&self, m: &Measured) -> bool {
-        let over_rate = match self.target {
-            Target::Bpfv(b) => m.bpfv > b,
-            Target::Erms(_) => self
-                .best
-                .as_ref()
-                .is_some_and(|(_, b)| m.bytes.len() >= b.bytes.len()),
-        };
-        let reached_error = matches!(self.target, Target::Erms(e) if m.errors.erms <= e);
-        over_rate || reached_error
     }
 
     /// When the layer alone is the best, tries it on top of the base rig (whose anchors then

@@ -13,6 +13,7 @@ mod mapped;
 mod player;
 mod positions;
 mod quantised;
+mod rate;
 mod readers;
 mod shared;
 mod skinning;

@@ -368,8 +368,8 @@ struct CodingArgs {
     /// hold.
     #[arg(long, conflicts_with_all = ["target_bpfv", "lossless"], value_parser = non_negative)]
     max_error: Option<f64>,
-    /// Handle counts rate control tries [default: 6, 10, 16, 24, 32, 48, 64, within the clip's
-    /// limits].
+    /// Handle counts rate control tries [default: 6, 10, 16, 24, 32, 48, 64, 80, 96, 128, 160,
+    /// 192, 256, 320, 384, 512, within the clip's limits: at most N, 3P and past 64 N/20].
     #[arg(long, value_delimiter = ',', value_parser = handle_count)]
     candidates: Option<Vec<usize>>,
     /// How a position layer (--target-erms and --target-bpfv at high rates, --max-error) codes
