@@ -9,6 +9,7 @@ use std::time::Instant;
 use crate::animation::Animation;
 use crate::coded::{DecodedRig, QuantisedRig, RigData};
 use crate::container::{self, EncodeError, EncodeOptions};
+use crate::fit::bound::RankBound;
 use crate::fit::{self, FitError, FitParams};
 use crate::metrics::{self, ErrorAccumulator, ErrorReport, MetricsError};
 use crate::player::coding::positions::{Grid, Traversal};
@@ -748,36 +749,25 @@ fn float_erms(rig: &Rig, animation: &Animation) -> Result<f64, RateError> {
     Ok(metrics::compare(animation, &rig.skin_all())?.erms)
 }
 
-/// Whether fitting more handles can reach `needed`: the float errors of the fits so far,
-/// extrapolated as a power law `E(h) = c h^-a` from the last two, still miss it at `largest`
-/// handles. The extrapolation is trusted only once three fits show the curve flattening (a
-/// last slope no steeper than the one before): a clip its own skeleton made falls ever
-/// faster towards its exact handle count, and a slope taken early stops far too soon
-/// (chicken-crossing: 6 and 10 handles extrapolate to 0.11 at 64, which fits 0.0167).
-fn more_handles_can_reach(fits: &[(usize, f64)], needed: f64, largest: usize) -> bool {
-    let [.., (h1, e1), (h2, e2)] = fits else {
-        return true;
-    };
-    if *e2 <= needed {
-        return true;
+/// The float rigs' errors for [`Carried`]: those fitted, or with one fit only, that one and
+/// the count before it among `handles` at the error the rank bound's fall between the two
+/// says (the bound falls at least as fast as rigs do on the corpus: an optimist's guess).
+fn float_falls(
+    fits: &[(usize, f64)],
+    handles: &[usize],
+    bound: Option<&RankBound>,
+) -> Vec<(usize, f64)> {
+    if let ([(h1, e1)], Some(bound)) = (fits, bound)
+        && let Some(at) = handles.iter().position(|h| h == h1)
+        && at > 0
+    {
+        let h0 = handles[at - 1];
+        let (b0, b1) = (bound.erms(h0), bound.erms(*h1));
+        if b1 > 0.0 && b0 > b1 && h0 < *h1 {
+            return vec![(h0, e1 * b0 / b1), (*h1, *e1)];
+        }
     }
-    if e2 >= e1 || h2 <= h1 {
-        // Not improving with handles: no more will.
-        return false;
-    }
-    let slope = |(ha, ea): (usize, f64), (hb, eb): (usize, f64)| {
-        (ea / eb).ln() / (hb as f64 / ha as f64).ln()
-    };
-    let a = slope((*h1, *e1), (*h2, *e2));
-    let flattening = match fits {
-        [.., (h0, e0), _, _] if h0 < h1 && e0 > e1 => a <= slope((*h0, *e0), (*h1, *e1)),
-        _ => false,
-    };
-    if !flattening {
-        return true;
-    }
-    let predicted = e2 * (largest as f64 / *h2 as f64).powf(-a);
-    predicted <= needed
+    fits.to_vec()
 }
 
 /// Which weights a ladder codes: a sparse refit at K, or dense (K = h, at most 255).
@@ -961,17 +951,18 @@ impl Carried {
 /// decoding its bytes.
 ///
 /// Rigs are only fitted while they can win: a rig must beat the layer alone (be smaller at an
-/// error target, lower at a rate target). Handle counts go up in order; one is fitted only
-/// when some sparsity's ladders below it, carried to it (bytes grow and the rig's own error
-/// falls as they did; see `Carried`), say it can beat the best so far (a sparsity that
-/// cannot stays out from then on), and while the float rigs, extrapolated as a power law in
-/// h once they flatten, can reach the error a rig needs; two counts in a row that do not
-/// improve on the best end the fits. A count whose float rig misses that error skips its
-/// ladders. Each ladder starts at the rung so predicted best (else the rung the count below
-/// kept, else [`DEFAULT_RUNG`]) and is searched, in steps of 1, 2, 4... then by halving, for
-/// the last rung within the rate (the first under the error), stopping where a finer rung
-/// improves the error by less than 2% ([`PLATEAU`]) or, at an error, is no smaller than the
-/// best.
+/// error target, lower at a rate target). Handle counts go up in order. A count is skipped
+/// when the frames' rank bound ([`RankBound`]) says no rig of that many handles reaches the
+/// error a rig needs. Otherwise it is fitted only when some sparsity's ladders below it,
+/// carried to it (bytes grow and the rig's own error falls as they did, one step further;
+/// see `Carried`), say it can beat the best so far; a sparsity that cannot stays out from
+/// then on, and the fits end when none is left, or after two counts in a row that reach the
+/// error a rig needs and do not improve on the best. A count whose float rig misses that
+/// error still walks its ladders, to measure for the counts above. Each ladder starts at the
+/// rung so predicted best (else the rung the count below kept, else [`DEFAULT_RUNG`]) and is
+/// searched, in steps of 1, 2, 4... then by halving, for the last rung within the rate (the
+/// first under the error), stopping where a finer rung improves the error by less than 2%
+/// ([`PLATEAU`]) or, at an error, is no smaller than the best.
 pub fn control(
     animation: &Animation,
     target: Target,
@@ -1001,7 +992,10 @@ pub fn control(
     if needed == 0.0 && search.best.is_some() {
         return search.finish();
     }
-    let largest = handles.iter().copied().max().unwrap_or(1);
+    // What no rig of h handles can beat, from the frames' rank.
+    let bound = (!handles.is_empty())
+        .then(|| RankBound::of(animation))
+        .flatten();
     let mut fits: Vec<(usize, f64)> = Vec::new();
     let mut walked: Vec<Walked> = Vec::new();
     // Sparsities predicted unable to win at a count below: they stay out.
@@ -1012,21 +1006,9 @@ pub fn control(
         if strikes >= 2 {
             break;
         }
-        if !more_handles_can_reach(&fits, needed, largest) {
-            tell(
-                progress,
-                &format!(
-                    "no rig of up to {largest} handles reaches E_RMS {needed:.4} (float rigs: {})",
-                    fits.iter()
-                        .map(|(h, e)| format!("{h} handles {e:.4}"))
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                ),
-            );
-            break;
-        }
         // Each sparsity that can still win, with the rung its ladder starts from.
         let best = search.best.as_ref().map(|(_, m)| m);
+        let falls = float_falls(&fits, handles, bound.as_ref());
         let sparsities: Vec<(Sparsity, usize)> = Sparsity::for_handles(params, h)
             .into_iter()
             .filter_map(|s| {
@@ -1034,7 +1016,7 @@ pub fn control(
                 if dropped.contains(&s) {
                     return None;
                 }
-                let carried = Carried::to(&history, &fits, h);
+                let carried = Carried::to(&history, &falls, h);
                 if let (Some(c), Some(best)) = (&carried, best)
                     && !c.can_win(target, best)
                 {
@@ -1058,6 +1040,17 @@ pub fn control(
             );
             break;
         }
+        if let Some(least) = bound.as_ref().map(|b| b.erms(h))
+            && least > needed
+        {
+            tell(
+                progress,
+                &format!(
+                    "h {h}: no rig of {h} handles reaches E_RMS {needed:.4} (the frames' rank bound: {least:.4})"
+                ),
+            );
+            continue;
+        }
         let best_before = search.best_size();
         tell(progress, &format!("fitting {h} handles"));
         let rig = match fit::fit(
@@ -1078,10 +1071,9 @@ pub fn control(
             tell(
                 progress,
                 &format!(
-                    "h {h}: the float rig's E_RMS {floor:.4} misses {needed:.4}; no quantisation of it can reach it"
+                    "h {h}: the float rig's E_RMS {floor:.4} misses {needed:.4}; its ladders only measure, for the counts above"
                 ),
             );
-            continue;
         }
         for (sparsity, start) in sparsities {
             let influences = sparsity.influences(h);
@@ -1089,7 +1081,8 @@ pub fn control(
             let w = search.ladder(&rig, h, sparsity, start, animation, options, &mut *progress)?;
             walked.push(w);
         }
-        if best_before.is_some() && best_before == search.best_size() {
+        // A count that cannot reach the error a rig needs is no strike: the counts above may.
+        if floor <= needed && best_before.is_some() && best_before == search.best_size() {
             strikes += 1;
         } else {
             strikes = 0;

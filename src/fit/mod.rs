@@ -11,6 +11,7 @@
 //! Only the fit depends on this module; decoders and readers know nothing of it.
 
 mod anderson;
+pub mod bound;
 mod dense;
 mod flat;
 pub(crate) mod frames;
