@@ -749,9 +749,14 @@ fn float_erms(rig: &Rig, animation: &Animation) -> Result<f64, RateError> {
     Ok(metrics::compare(animation, &rig.skin_all())?.erms)
 }
 
+/// The steepest fall of a rig's error with handles, `E ∝ h^-MAX_FALL`, that the rank bound may
+/// stand in for.
+const MAX_FALL: f64 = 4.0;
+
 /// The float rigs' errors for [`Carried`]: those fitted, or with one fit only, that one and
 /// the count before it among `handles` at the error the rank bound's fall between the two
-/// says (the bound falls at least as fast as rigs do on the corpus: an optimist's guess).
+/// says, at most [`MAX_FALL`] (the bound falls at least as fast as rigs do on the corpus: an
+/// optimist's guess).
 fn float_falls(
     fits: &[(usize, f64)],
     handles: &[usize],
@@ -764,7 +769,11 @@ fn float_falls(
         let h0 = handles[at - 1];
         let (b0, b1) = (bound.erms(h0), bound.erms(*h1));
         if b1 > 0.0 && b0 > b1 && h0 < *h1 {
-            return vec![(h0, e1 * b0 / b1), (*h1, *e1)];
+            // Near the frames' full rank the bound falls to 0: a fall no faster than
+            // h^-MAX_FALL (the steepest the corpus shows is chicken-crossing's 4.4, its own
+            // skeleton's clip).
+            let fall = (b0 / b1).min((*h1 as f64 / h0 as f64).powf(MAX_FALL));
+            return vec![(h0, e1 * fall), (*h1, *e1)];
         }
     }
     fits.to_vec()
@@ -1001,7 +1010,7 @@ pub fn control(
     // Sparsities predicted unable to win at a count below: they stay out.
     let mut dropped: Vec<Sparsity> = Vec::new();
     let mut strikes = 0;
-    for &h in handles {
+    for (at, &h) in handles.iter().enumerate() {
         // Two handle counts in a row that did not improve on the best: more will not.
         if strikes >= 2 {
             break;
@@ -1016,14 +1025,19 @@ pub fn control(
                 if dropped.contains(&s) {
                     return None;
                 }
-                let carried = Carried::to(&history, &falls, h);
-                if let (Some(c), Some(best)) = (&carried, best)
-                    && !c.can_win(target, best)
-                {
-                    // More handles only cost more: it stays out.
+                // Some count from h up must be able to win: more handles cost more bytes
+                // but lower the rig's own error.
+                let can_win = |h: usize| {
+                    Carried::to(&history, &falls, h)
+                        .zip(best)
+                        .is_none_or(|(c, best)| c.can_win(target, best))
+                };
+                if !handles[at..].iter().any(|&later| can_win(later)) {
+                    // It stays out: the best only gets better.
                     dropped.push(s);
                     return None;
                 }
+                let carried = Carried::to(&history, &falls, h);
                 let start = carried
                     .and_then(|c| c.start(target))
                     .or(history.last().map(|w| w.next_start()))
