@@ -609,11 +609,11 @@ pub fn rung(k: usize, influences: usize, closed_loop: bool) -> Quantisation {
     }
 }
 
-/// Whether `m` meets `target`.
-fn meets(target: Target, m: &Measured) -> bool {
+/// Whether an encoding of `bpfv` bits per vertex per frame decoding at `erms` meets `target`.
+fn meets(target: Target, bpfv: f64, erms: f64) -> bool {
     match target {
-        Target::Erms(e) => m.errors.erms <= e,
-        Target::Bpfv(r) => m.bpfv <= r,
+        Target::Erms(e) => erms <= e,
+        Target::Bpfv(r) => bpfv <= r,
     }
 }
 
@@ -678,7 +678,9 @@ pub fn positions_search(
         Ok((step, m))
     };
     let keep = |step: f64, m: Measured, best: &mut Option<(f64, Measured)>| {
-        if meets(target, &m) && best.as_ref().is_none_or(|(_, b)| better(target, &m, b)) {
+        if meets(target, m.bpfv, m.errors.erms)
+            && best.as_ref().is_none_or(|(_, b)| better(target, &m, b))
+        {
             *best = Some((step, m));
         }
     };
@@ -843,8 +845,15 @@ impl Walked {
             .fold(f64::INFINITY, f64::min)
     }
 
+    /// The rung `rung`, when measured.
     fn at(&self, rung: usize) -> Option<&Rung> {
         self.rungs.iter().find(|r| r.rung == rung)
+    }
+
+    /// Where the next handle count's ladder at this sparsity starts: the rung kept, else the
+    /// last one measured.
+    fn next_start(&self) -> usize {
+        self.kept.or(self.rungs.last().map(|r| r.rung)).unwrap_or(0)
     }
 }
 
@@ -1015,29 +1024,39 @@ pub fn control(
         if strikes >= 2 {
             break;
         }
+        if let Some(least) = bound.as_ref().map(|b| b.erms(h))
+            && least > needed
+        {
+            tell(
+                progress,
+                &format!(
+                    "h {h}: no rig of {h} handles reaches E_RMS {needed:.4} (the frames' rank bound: {least:.4})"
+                ),
+            );
+            continue;
+        }
         // Each sparsity that can still win, with the rung its ladder starts from.
         let best = search.best.as_ref().map(|(_, m)| m);
         let falls = float_falls(&fits, handles, bound.as_ref());
         let sparsities: Vec<(Sparsity, usize)> = Sparsity::for_handles(params, h)
             .into_iter()
             .filter_map(|s| {
-                let history: Vec<&Walked> = walked.iter().filter(|w| w.sparsity == s).collect();
                 if dropped.contains(&s) {
                     return None;
                 }
+                let history: Vec<&Walked> = walked.iter().filter(|w| w.sparsity == s).collect();
+                let carried = Carried::to(&history, &falls, h);
                 // Some count from h up must be able to win: more handles cost more bytes
                 // but lower the rig's own error.
-                let can_win = |h: usize| {
-                    Carried::to(&history, &falls, h)
-                        .zip(best)
-                        .is_none_or(|(c, best)| c.can_win(target, best))
+                let can_win = |c: Option<&Carried>| {
+                    c.zip(best).is_none_or(|(c, best)| c.can_win(target, best))
                 };
-                if !handles[at..].iter().any(|&later| can_win(later)) {
+                let later = |&l: &usize| can_win(Carried::to(&history, &falls, l).as_ref());
+                if !can_win(carried.as_ref()) && !handles[at + 1..].iter().any(later) {
                     // It stays out: the best only gets better.
                     dropped.push(s);
                     return None;
                 }
-                let carried = Carried::to(&history, &falls, h);
                 let start = carried
                     .and_then(|c| c.start(target))
                     .or(history.last().map(|w| w.next_start()))
@@ -1053,17 +1072,6 @@ pub fn control(
                 ),
             );
             break;
-        }
-        if let Some(least) = bound.as_ref().map(|b| b.erms(h))
-            && least > needed
-        {
-            tell(
-                progress,
-                &format!(
-                    "h {h}: no rig of {h} handles reaches E_RMS {needed:.4} (the frames' rank bound: {least:.4})"
-                ),
-            );
-            continue;
         }
         let best_before = search.best_size();
         tell(progress, &format!("fitting {h} handles"));
@@ -1106,17 +1114,10 @@ pub fn control(
     search.finish()
 }
 
-impl Walked {
-    /// Where the next handle count's ladder at this sparsity starts: the rung kept, else the
-    /// last one measured.
-    fn next_start(&self) -> usize {
-        self.kept.or(self.rungs.last().map(|r| r.rung)).unwrap_or(0)
-    }
-}
-
 impl Search {
-    /// Walks [`LADDER`] for `rig` (fitted with `h` handles asked) at `sparsity` from rung
-    /// `start`, one rung at a time (see [`control`]); returns the rungs measured.
+    /// Searches [`LADDER`] for `rig` (fitted with `h` handles asked) at `sparsity` from rung
+    /// `start`, in steps of 1, 2, 4... then by halving (see [`control`]); returns the rungs
+    /// measured and the one kept.
     #[allow(clippy::too_many_arguments)]
     fn ladder(
         &mut self,
@@ -1138,10 +1139,7 @@ impl Search {
         };
         let last = LADDER.len() - 1;
         let target = self.target;
-        let meets = |r: &Rung| match target {
-            Target::Bpfv(b) => r.bpfv <= b,
-            Target::Erms(e) => r.erms <= e,
-        };
+        let meets = |r: &Rung| meets(target, r.bpfv, r.erms);
         // The rungs are searched for where they start or stop meeting the target (finer
         // rungs are larger and, up to the plateau, lower): at a rate the last within it, at an
         // error the first under it. A rung is on the coarse side when it is within the rate,
@@ -1277,7 +1275,7 @@ impl Search {
             self.closest = t.clone();
         }
         self.trials.push(t);
-        if meets(self.target, &m)
+        if meets(self.target, m.bpfv, m.errors.erms)
             && self
                 .best
                 .as_ref()

@@ -7,7 +7,9 @@ use crate::common;
 
 use std::io::Cursor;
 
-use common::{Lcg, bumpy_grid, corpus, flatskin_ok, fsk_chunks, fsk_rebuild, s, synthetic_clip};
+use common::{
+    Lcg, bumpy_grid, corpus, decode_all, flatskin_ok, fsk_chunks, fsk_rebuild, s, synthetic_clip,
+};
 use flatskin::coded::QuantisedRig;
 use flatskin::container;
 use flatskin::player::coding::positions::{Anchor, Grid, Traversal};
@@ -50,22 +52,6 @@ fn expected_positions(a: &Animation, step: f64) -> Vec<[f32; 3]> {
             })
         })
         .collect()
-}
-
-fn decode_all(bytes: &[u8]) -> (Vec<[f32; 3]>, Result<(), String>) {
-    let mut d = StreamDecoder::default();
-    let pushed = d.push(bytes).and_then(|()| d.finish());
-    let n = d.header().map_or(0, |h| h.vertices());
-    let mut out = Vec::new();
-    let mut frame = vec![[0f32; 3]; n];
-    let end = loop {
-        match d.next_frame(&mut frame) {
-            Ok(flatskin::player::Next::Frame(_)) => out.extend_from_slice(&frame),
-            Ok(_) => break pushed.map_err(|e| e.to_string()),
-            Err(e) => break Err(e.to_string()),
-        }
-    };
-    (out, end)
 }
 
 fn options(group: usize) -> EncodeOptions {

@@ -6,7 +6,7 @@
 //! run (`cargo test --release -p flatskin-cli --test suite -- rate::`).
 
 use flatskin::pipeline::{self, default_candidates};
-use flatskin::{Decoder, EncodeSettings, Input, ReadOptions, Strategy, compare, load_animation};
+use flatskin::{EncodeSettings, Input, ReadOptions, Strategy, compare, load_animation};
 
 use crate::common;
 
@@ -19,17 +19,6 @@ fn clips() -> Vec<std::path::PathBuf> {
             .collect(),
         Err(_) => vec![common::corpus("cloth-drape"), common::corpus("fox-skinned")],
     }
-}
-
-/// Every frame of a file, decoded by the player.
-fn decode(bytes: &[u8]) -> Vec<[f32; 3]> {
-    let mut d = Decoder::new(bytes).unwrap();
-    let mut frame = vec![[0f32; 3]; d.header().vertices()];
-    let mut all = Vec::new();
-    while d.next_frame(&mut frame).unwrap().is_some() {
-        all.extend_from_slice(&frame);
-    }
-    all
 }
 
 #[test]
@@ -63,7 +52,9 @@ fn rate_control_is_never_beaten_by_a_plain_encode() {
             let chosen = pipeline::encode(&loaded, &settings, &mut |_| {}).unwrap();
             let bpfv = chosen.measured.bpfv;
             // The error from the frames the player decodes, not the search's own figure.
-            let erms = compare(a, &decode(&chosen.measured.bytes)).unwrap().erms;
+            let (frames, end) = common::decode_all(&chosen.measured.bytes);
+            end.unwrap();
+            let erms = compare(a, &frames).unwrap().erms;
             assert!(bpfv <= rate, "{}: {bpfv} bpfv over {rate}", clip.display());
             for &(h, b, e) in plain.iter().filter(|p| p.1 <= rate) {
                 assert!(

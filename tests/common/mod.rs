@@ -364,3 +364,21 @@ pub fn rotation(axis: [f64; 3], angle: f64) -> [[f64; 3]; 3] {
         ],
     ]
 }
+
+/// Every frame of a file pushed whole into the player's stream decoder, one after another,
+/// and how the stream ended (`Err`: the player's message).
+pub fn decode_all(bytes: &[u8]) -> (Vec<[f32; 3]>, Result<(), String>) {
+    let mut d = flatskin::StreamDecoder::default();
+    let pushed = d.push(bytes).and_then(|()| d.finish());
+    let n = d.header().map_or(0, |h| h.vertices());
+    let mut out = Vec::new();
+    let mut frame = vec![[0f32; 3]; n];
+    let end = loop {
+        match d.next_frame(&mut frame) {
+            Ok(flatskin::player::Next::Frame(_)) => out.extend_from_slice(&frame),
+            Ok(_) => break pushed.map_err(|e| e.to_string()),
+            Err(e) => break Err(e.to_string()),
+        }
+    };
+    (out, end)
+}
