@@ -932,15 +932,19 @@ impl Carried {
     }
 
     /// Whether some rung can beat `best` at `target`: within the rate below the best error
-    /// (at an error target: within the error below the best size), or, for the coarsest rung
-    /// known when it is not rung 0, below the best error (a coarser one might be small
-    /// enough).
+    /// (at an error target: within the error below the best size), or, for a rung with an
+    /// unmeasured coarser one next to it (below the first rung known, or in a gap between
+    /// two), below the best error (the coarser one might be small enough).
     fn can_win(&self, target: Target, best: &Measured) -> bool {
         self.rungs
             .iter()
             .enumerate()
             .any(|(i, &(rung, bytes, bpfv, erms))| {
-                let smaller_unknown = i == 0 && rung > 0;
+                // A coarser rung than this one, not measured: below the first, or in a gap.
+                let smaller_unknown = match i {
+                    0 => rung > 0,
+                    _ => self.rungs[i - 1].0 + 1 < rung,
+                };
                 match target {
                     Target::Bpfv(b) => erms < best.errors.erms && (bpfv <= b || smaller_unknown),
                     Target::Erms(e) => {
