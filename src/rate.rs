@@ -864,7 +864,9 @@ impl Walked {
 /// dense weights too); its error is the rig's own floor (the ladder's lowest error) and the
 /// quantisation on top, `q^2 = e^2 - floor^2`, which stays, while the floor falls as a power
 /// law from the last two ladders, one step further than h (the optimist's guess: more
-/// handles may help more than they did).
+/// handles may help more than they did). A rung between two measured ones is carried on the
+/// line between their bytes, with a quantisation error half the one below's a rung (each rung
+/// is a bit more of every field), but no lower than the one above's.
 struct Carried {
     /// (rung, predicted bytes, predicted bpfv, predicted E_RMS), by rung.
     rungs: Vec<(usize, f64, f64, f64)>,
@@ -910,47 +912,61 @@ impl Carried {
         // The fall carried to h, and one step more.
         let steps = (h as f64 / last.handles as f64) * (last.handles as f64 / prev_h as f64);
         let floor = last.floor() * steps.powf(-alpha);
-        // Each rung from the latest ladder that measured it.
-        let mut rungs: Vec<(usize, f64, f64, f64)> = Vec::new();
+        // Each rung from the latest ladder that measured it: (rung, bytes, bpfv, q).
+        let mut known: Vec<(usize, f64, f64, f64)> = Vec::new();
         for w in history.iter().rev() {
             for r in &w.rungs {
-                if rungs.iter().any(|c| c.0 == r.rung) {
+                if known.iter().any(|c| c.0 == r.rung) {
                     continue;
                 }
                 let growth = (h as f64 / w.handles as f64).powf(gamma);
                 let q = (r.erms * r.erms - w.floor() * w.floor()).max(0.0).sqrt();
-                rungs.push((
-                    r.rung,
-                    r.bytes as f64 * growth,
-                    r.bpfv * growth,
-                    q.hypot(floor),
-                ));
+                known.push((r.rung, r.bytes as f64 * growth, r.bpfv * growth, q));
             }
         }
-        rungs.sort_by_key(|c| c.0);
+        known.sort_by_key(|c| c.0);
+        // The rungs between two known ones: bytes on the line between them, and the
+        // quantisation error halving a rung (a bit more of every field) from the one below,
+        // no lower than the one above.
+        let mut rungs: Vec<(usize, f64, f64, f64)> = Vec::new();
+        for (i, &(rung, bytes, bpfv, q)) in known.iter().enumerate() {
+            if let Some(&(r0, bytes0, bpfv0, q0)) = i.checked_sub(1).map(|b| &known[b]) {
+                for r in r0 + 1..rung {
+                    let t = (r - r0) as f64 / (rung - r0) as f64;
+                    let qr = (q0 * 0.5f64.powi((r - r0) as i32)).max(q);
+                    rungs.push((
+                        r,
+                        bytes0 + t * (bytes - bytes0),
+                        bpfv0 + t * (bpfv - bpfv0),
+                        qr.hypot(floor),
+                    ));
+                }
+            }
+            rungs.push((rung, bytes, bpfv, q.hypot(floor)));
+        }
         Some(Carried { rungs })
     }
 
     /// Whether some rung can beat `best` at `target`: within the rate below the best error
-    /// (at an error target: within the error below the best size), or, for a rung with an
-    /// unmeasured coarser one next to it (below the first rung known, or in a gap between
-    /// two), below the best error (the coarser one might be small enough).
+    /// (at an error target: within the error below the best size), or, below the first rung
+    /// known when it is not rung 0, below the best error (a coarser rung might be small
+    /// enough).
     fn can_win(&self, target: Target, best: &Measured) -> bool {
-        self.rungs
+        // Below the first rung known (when it is not rung 0): any size, no better than it.
+        let coarser = self
+            .rungs
+            .first()
+            .filter(|c| c.0 > 0)
+            .map(|&(_, _, _, erms)| (0.0, 0.0, erms));
+        let rungs = self
+            .rungs
             .iter()
-            .enumerate()
-            .any(|(i, &(rung, bytes, bpfv, erms))| {
-                // A coarser rung than this one, not measured: below the first, or in a gap.
-                let smaller_unknown = match i {
-                    0 => rung > 0,
-                    _ => self.rungs[i - 1].0 + 1 < rung,
-                };
-                match target {
-                    Target::Bpfv(b) => erms < best.errors.erms && (bpfv <= b || smaller_unknown),
-                    Target::Erms(e) => {
-                        erms <= e && (bytes < best.bytes.len() as f64 || smaller_unknown)
-                    }
-                }
+            .map(|&(_, bytes, bpfv, erms)| (bytes, bpfv, erms));
+        rungs
+            .chain(coarser)
+            .any(|(bytes, bpfv, erms)| match target {
+                Target::Bpfv(b) => erms < best.errors.erms && bpfv <= b,
+                Target::Erms(e) => erms <= e && bytes < best.bytes.len() as f64,
             })
     }
 
