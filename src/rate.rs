@@ -758,7 +758,7 @@ const MAX_FALL: f64 = 4.0;
 /// The float rigs' errors for [`Carried`]: those fitted, or with one fit only, that one and
 /// the count before it among `handles` at the error the rank bound's fall between the two
 /// says, at most [`MAX_FALL`] (the bound falls at least as fast as rigs do on the corpus: an
-/// optimist's guess).
+/// optimist's guess), and that steepest fall where the bound is 0.
 fn float_falls(
     fits: &[(usize, f64)],
     handles: &[usize],
@@ -770,12 +770,17 @@ fn float_falls(
     {
         let h0 = handles[at - 1];
         let (b0, b1) = (bound.erms(h0), bound.erms(*h1));
-        if b1 > 0.0 && b0 > b1 && h0 < *h1 {
-            // Near the frames' full rank the bound falls to 0: a fall no faster than
-            // h^-MAX_FALL (the steepest the corpus shows is chicken-crossing's 4.4, its own
-            // skeleton's clip).
-            let fall = (b0 / b1).min((*h1 as f64 / h0 as f64).powf(MAX_FALL));
-            return vec![(h0, e1 * fall), (*h1, *e1)];
+        if h0 < *h1 {
+            // Near the frames' full rank the bound falls to 0 (and is 0 past it): a fall no
+            // faster than h^-MAX_FALL (the steepest the corpus shows is chicken-crossing's
+            // 4.4, its own skeleton's clip).
+            let steepest = (*h1 as f64 / h0 as f64).powf(MAX_FALL);
+            let fall = if b1 > 0.0 {
+                (b0 / b1).min(steepest)
+            } else {
+                steepest
+            };
+            return vec![(h0, e1 * fall.max(1.0)), (*h1, *e1)];
         }
     }
     fits.to_vec()
@@ -993,8 +998,8 @@ impl Carried {
 /// when the frames' rank bound ([`RankBound`]) says no rig of that many handles reaches the
 /// error a rig needs. Otherwise it is fitted only when some sparsity's ladders below it,
 /// carried to it (bytes grow and the rig's own error falls as they did, one step further;
-/// see `Carried`), say it can beat the best so far; a sparsity that cannot stays out from
-/// then on, and the fits end when none is left, or after two counts in a row that reach the
+/// see `Carried`), say it can beat the best so far, there or at a count up to twice the
+/// largest its ladders measured; a sparsity that cannot stays out from then on, and the fits end when none is left, or after two counts in a row that reach the
 /// error a rig needs and do not improve on the best. A count whose float rig misses that
 /// error still walks its ladders, to measure for the counts above. Each ladder starts at the
 /// rung so predicted best (else the rung the count below kept, else [`DEFAULT_RUNG`]) and is
@@ -1067,12 +1072,16 @@ pub fn control(
                 let history: Vec<&Walked> = walked.iter().filter(|w| w.sparsity == s).collect();
                 let carried = Carried::to(&history, &falls, h);
                 // Some count from h up must be able to win: more handles cost more bytes
-                // but lower the rig's own error.
+                // but lower the rig's own error. The ladders say nothing past twice the
+                // largest count they measured (the floor's fall, carried further, would
+                // promise any error).
                 let can_win = |c: Option<&Carried>| {
                     c.zip(best).is_none_or(|(c, best)| c.can_win(target, best))
                 };
+                let reach = history.last().map_or(usize::MAX, |w| 2 * w.handles);
                 let later = |&l: &usize| can_win(Carried::to(&history, &falls, l).as_ref());
-                if !can_win(carried.as_ref()) && !handles[at + 1..].iter().any(later) {
+                let later_wins = handles[at + 1..].iter().filter(|&&l| l <= reach).any(later);
+                if !can_win(carried.as_ref()) && !later_wins {
                     // It stays out: the best only gets better.
                     dropped.push(s);
                     return None;
@@ -1466,5 +1475,64 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// A measured encoding of `bytes` bytes (and as many bpfv) at `erms`.
+    fn measured(bytes: usize, erms: f64) -> Measured {
+        Measured {
+            bytes: vec![0; bytes],
+            errors: ErrorReport {
+                erms,
+                erms_centered: erms,
+                kg: 0.0,
+                max_err_pct_diag: 0.0,
+            },
+            bpfv: bytes as f64,
+            decode_seconds: 0.0,
+        }
+    }
+
+    #[test]
+    fn carried_rungs_fill_gaps_and_follow_the_fall() {
+        // One dense ladder at h = 10: rung 6 at q = 0.4 over a floor of 0.1, rung 9 at the
+        // floor; the float rigs fell by half from 5 to 10 handles (E ∝ h^-1).
+        let rung = |rung, bytes: usize, erms: f64| Rung {
+            rung,
+            bytes,
+            bpfv: bytes as f64 / 1000.0,
+            erms,
+        };
+        let ladder = Walked {
+            handles: 10,
+            sparsity: Sparsity::Dense,
+            rungs: vec![rung(6, 1000, 0.4f64.hypot(0.1)), rung(9, 1600, 0.1)],
+            kept: None,
+        };
+        let c = Carried::to(&[&ladder], &[(5, 0.2), (10, 0.1)], 20).unwrap();
+        // At 20 handles, one step further than the fall: floor 0.1 / 4; dense bytes double.
+        let floor = 0.025;
+        let expect = [
+            (6, 2000.0, 0.4f64.hypot(floor)),
+            (7, 2400.0, 0.2f64.hypot(floor)),
+            (8, 2800.0, 0.1f64.hypot(floor)),
+            (9, 3200.0, floor),
+        ];
+        assert_eq!(c.rungs.len(), expect.len());
+        for (got, want) in c.rungs.iter().zip(expect) {
+            assert_eq!(got.0, want.0);
+            assert!((got.1 - want.1).abs() < 1e-9, "{got:?} against {want:?}");
+            assert!((got.2 - want.1 / 1000.0).abs() < 1e-12);
+            assert!((got.3 - want.2).abs() < 1e-12, "{got:?} against {want:?}");
+        }
+        // Within 2.5 bpfv the best rung left is 7 (E 0.2016): it cannot beat 0.11; within 3
+        // the interpolated rung 8 (0.103, 2.8 bpfv) can.
+        let best = measured(1, 0.11);
+        assert!(!c.can_win(Target::Bpfv(2.5), &best));
+        assert!(c.can_win(Target::Bpfv(3.0), &best));
+        // At an error of 0.15: rung 8 (2800 bytes) is the smallest that reaches it.
+        assert!(c.can_win(Target::Erms(0.15), &measured(2801, 0.1)));
+        assert!(!c.can_win(Target::Erms(0.15), &measured(2800, 0.1)));
+        assert_eq!(c.start(Target::Erms(0.15)), Some(8));
+        assert_eq!(c.start(Target::Bpfv(3.0)), Some(8));
     }
 }
