@@ -620,9 +620,18 @@ fn meets(target: Target, bpfv: f64, erms: f64) -> bool {
 /// Whether `m` (meeting the target) is better than `than`: smaller for an error target,
 /// lower error for a rate target.
 fn better(target: Target, m: &Measured, than: &Measured) -> bool {
+    smaller_or_lower(
+        target,
+        (m.bytes.len(), m.errors.erms),
+        (than.bytes.len(), than.errors.erms),
+    )
+}
+
+/// [`better`] on (bytes, E_RMS) pairs.
+fn smaller_or_lower(target: Target, (bytes, erms): (usize, f64), than: (usize, f64)) -> bool {
     match target {
-        Target::Erms(_) => m.bytes.len() < than.bytes.len(),
-        Target::Bpfv(_) => m.errors.erms < than.errors.erms,
+        Target::Erms(_) => bytes < than.0,
+        Target::Bpfv(_) => erms < than.1,
     }
 }
 
@@ -1018,6 +1027,8 @@ pub fn control(
     let (positions, closest) =
         positions_search(animation, target, options, &mut *progress, &mut trials)?;
     let mut search = Search {
+        animation,
+        options,
         target,
         best: positions.map(|(step, m)| (Layout::Positions { step }, m)),
         trials,
@@ -1129,7 +1140,7 @@ pub fn control(
         for (sparsity, start) in sparsities {
             let influences = sparsity.influences(h);
             tell(progress, &format!("h {h}: sparse refit, K = {influences}"));
-            let w = search.ladder(&rig, h, sparsity, start, animation, options, &mut *progress)?;
+            let w = search.ladder(&rig, h, sparsity, start, &mut *progress)?;
             walked.push(w);
         }
         // A count that cannot reach the error a rig needs is no strike: the counts above may.
@@ -1139,27 +1150,29 @@ pub fn control(
             strikes = 0;
         }
     }
-    search.layer_on_base(animation, options, progress)?;
+    search.layer_on_base(progress)?;
     search.finish()
 }
 
-impl Search {
+impl Search<'_> {
     /// Searches [`LADDER`] for `rig` (fitted with `h` handles asked) at `sparsity` from rung
     /// `start`, in steps of 1, 2, 4... then by halving (see [`control`]); returns the rungs
     /// measured and the one kept.
-    #[allow(clippy::too_many_arguments)]
     fn ladder(
         &mut self,
         rig: &Rig,
         h: usize,
         sparsity: Sparsity,
         start: usize,
-        animation: &Animation,
-        options: &EncodeOptions,
         progress: &mut dyn FnMut(Progress),
     ) -> Result<Walked, RateError> {
         let influences = sparsity.influences(h);
-        let prepared = quantise::prepare(rig, animation, influences, true)?;
+        let ladder = Ladder {
+            rig,
+            prepared: quantise::prepare(rig, self.animation, influences, true)?,
+            handles: h,
+            influences,
+        };
         let mut walked = Walked {
             handles: h,
             sparsity,
@@ -1175,16 +1188,7 @@ impl Search {
         // or over the error. From `start`, steps of 1, 2, 4... until the side changes, then
         // halving the bracket.
         let coarse_side = |r: &Rung| meets(r) == matches!(target, Target::Bpfv(_));
-        let first = self.rung(
-            rig,
-            &prepared,
-            h,
-            influences,
-            start.min(last),
-            animation,
-            options,
-            progress,
-        )?;
+        let first = self.rung(&ladder, start.min(last), progress)?;
         walked.rungs.push(first);
         let (mut coarse, mut fine) = if coarse_side(&first) {
             (Some(first), None)
@@ -1201,9 +1205,7 @@ impl Search {
                 _ => break,
             };
             step *= 2;
-            let r = self.rung(
-                rig, &prepared, h, influences, k, animation, options, progress,
-            )?;
+            let r = self.rung(&ladder, k, progress)?;
             walked.rungs.push(r);
             if coarse_side(&r) {
                 // Finer on the coarse side, but improving by less than 2%: at a rate, finer
@@ -1220,34 +1222,33 @@ impl Search {
                 fine = Some(r);
             }
         }
+        let size = |r: &Rung| (r.bytes, r.erms);
         walked.kept = walked
             .rungs
             .iter()
             .filter(|r| meets(r))
-            .min_by(|a, b| match self.target {
-                Target::Bpfv(_) => a.erms.total_cmp(&b.erms),
-                Target::Erms(_) => a.bytes.cmp(&b.bytes),
+            .reduce(|a, b| {
+                if smaller_or_lower(target, size(b), size(a)) {
+                    b
+                } else {
+                    a
+                }
             })
             .map(|r| r.rung);
         Ok(walked)
     }
 
-    /// Codes and measures rung `k` of a ladder, and considers it.
-    #[allow(clippy::too_many_arguments)]
+    /// Codes and measures rung `k` of `ladder`, and considers it.
     fn rung(
         &mut self,
-        rig: &Rig,
-        prepared: &quantise::Prepared,
-        h: usize,
-        influences: usize,
+        ladder: &Ladder<'_>,
         k: usize,
-        animation: &Animation,
-        options: &EncodeOptions,
         progress: &mut dyn FnMut(Progress),
     ) -> Result<Rung, RateError> {
-        let settings = rig_rung(rig, k, influences);
-        let quantised = quantise::quantise_prepared(prepared, animation, &settings)?;
-        let m = write_and_measure((&quantised).into(), animation, options)?;
+        let (h, influences) = (ladder.handles, ladder.influences);
+        let settings = rig_rung(ladder.rig, k, influences);
+        let quantised = quantise::quantise_prepared(&ladder.prepared, self.animation, &settings)?;
+        let m = write_and_measure((&quantised).into(), self.animation, self.options)?;
         tell(
             progress,
             &format!(
@@ -1279,10 +1280,21 @@ impl Search {
     }
 }
 
+/// A rig being walked up [`LADDER`]: prepared for `influences` weights a vertex, fitted with
+/// `handles` asked.
+struct Ladder<'r> {
+    rig: &'r Rig,
+    prepared: quantise::Prepared,
+    handles: usize,
+    influences: usize,
+}
+
 /// Rate control's state: the best encoding that meets the target, everything tried, the
 /// trial closest to the target (for the error when none meets it), and the base for a rig
 /// with a position layer on top.
-struct Search {
+struct Search<'a> {
+    animation: &'a Animation,
+    options: &'a EncodeOptions,
     target: Target,
     best: Option<(Layout, Measured)>,
     trials: Vec<Trial>,
@@ -1292,7 +1304,7 @@ struct Search {
     base: Option<(usize, Quantisation, QuantisedRig, usize)>,
 }
 
-impl Search {
+impl Search<'_> {
     /// Records a trial, and keeps it when it meets the target better than the best so far.
     fn consider(&mut self, layout: Layout, m: Measured) {
         let t = Trial::of(layout, &m);
@@ -1323,12 +1335,7 @@ impl Search {
 
     /// When the layer alone is the best, tries it on top of the base rig (whose anchors then
     /// predict the residual motion).
-    fn layer_on_base(
-        &mut self,
-        animation: &Animation,
-        options: &EncodeOptions,
-        progress: &mut dyn FnMut(Progress),
-    ) -> Result<(), RateError> {
+    fn layer_on_base(&mut self, progress: &mut dyn FnMut(Progress)) -> Result<(), RateError> {
         let Some(Layout::Positions { step }) = self.best.as_ref().map(|(l, _)| *l) else {
             return Ok(());
         };
@@ -1339,7 +1346,7 @@ impl Search {
             progress,
             &format!("h {handles} with a position layer on top"),
         );
-        let m = encode_positions(animation, step, Some((&rig).into()), options)?;
+        let m = encode_positions(self.animation, step, Some((&rig).into()), self.options)?;
         tell(
             progress,
             &format!(
