@@ -764,6 +764,12 @@ fn float_erms(rig: &Rig, animation: &Animation) -> Result<f64, RateError> {
 /// stand in for.
 const MAX_FALL: f64 = 4.0;
 
+/// The steepest fall of a sparse rig's error with handles at a fixed K, `E ∝ h^-2`, that the
+/// dense rigs' fall may stand in for (twice the steepest on the corpus: K = 4 and 8 fall at
+/// h^-0.5 to h^-1.2 from 24 to 32 and 128 to 160 handles, where dense rigs fall at h^-2 to
+/// h^-4.4).
+const MAX_SPARSE_FALL: f64 = 2.0;
+
 /// The float rigs' errors for [`Carried`]: those fitted, or with one fit only, that one and
 /// the count before it among `handles` at the error the rank bound's fall between the two
 /// says, at most [`MAX_FALL`] (the bound falls at least as fast as rigs do on the corpus: an
@@ -878,7 +884,8 @@ impl Walked {
 /// dense weights too); its error is the rig's own floor (the ladder's lowest error) and the
 /// quantisation on top, `q^2 = e^2 - floor^2`, which stays, while the floor falls as a power
 /// law from the last two ladders, one step further than h (the optimist's guess: more
-/// handles may help more than they did). A rung between two measured ones is carried on the
+/// handles may help more than they did); with one ladder, as the float rigs' error fell
+/// (for a sparse ladder, at most [`MAX_SPARSE_FALL`]). A rung between two measured ones is carried on the
 /// line between their bytes, with a quantisation error half the one below's a rung (each rung
 /// is a bit more of every field), but no lower than the one above's.
 struct Carried {
@@ -922,6 +929,11 @@ impl Carried {
             ((prev_floor / last.floor()).ln() / ratio(last.handles, prev_h)).max(0.0)
         } else {
             0.0
+        };
+        // A sparse ladder alone borrows the dense rigs' fall, at most MAX_SPARSE_FALL.
+        let alpha = match history {
+            [_] if !dense => alpha.min(MAX_SPARSE_FALL),
+            _ => alpha,
         };
         // The fall carried to h, and one step more.
         let steps = (h as f64 / last.handles as f64) * (last.handles as f64 / prev_h as f64);
@@ -1007,8 +1019,8 @@ impl Carried {
 /// when the frames' rank bound ([`RankBound`]) says no rig of that many handles reaches the
 /// error a rig needs. Otherwise it is fitted only when some sparsity's ladders below it,
 /// carried to it (bytes grow and the rig's own error falls as they did, one step further;
-/// see `Carried`), say it can beat the best so far, there or at a count up to twice the
-/// largest its ladders measured; a sparsity that cannot stays out from then on, and the fits end when none is left, or after two counts in a row that reach the
+/// see `Carried`), say it can beat the best so far, there or at a count above; a sparsity
+/// that cannot stays out from then on, and the fits end when none is left, or after two counts in a row that reach the
 /// error a rig needs and do not improve on the best. A count whose float rig misses that
 /// error still walks its ladders, to measure for the counts above. Each ladder starts at the
 /// rung so predicted best (else the rung the count below kept, else [`DEFAULT_RUNG`]) and is
@@ -1083,15 +1095,12 @@ pub fn control(
                 let history: Vec<&Walked> = walked.iter().filter(|w| w.sparsity == s).collect();
                 let carried = Carried::to(&history, &falls, h);
                 // Some count from h up must be able to win: more handles cost more bytes
-                // but lower the rig's own error. The ladders say nothing past twice the
-                // largest count they measured (the floor's fall, carried further, would
-                // promise any error).
+                // but lower the rig's own error.
                 let can_win = |c: Option<&Carried>| {
                     c.zip(best).is_none_or(|(c, best)| c.can_win(target, best))
                 };
-                let reach = history.last().map_or(usize::MAX, |w| 2 * w.handles);
                 let later = |&l: &usize| can_win(Carried::to(&history, &falls, l).as_ref());
-                let later_wins = handles[at + 1..].iter().filter(|&&l| l <= reach).any(later);
+                let later_wins = handles[at + 1..].iter().any(later);
                 if !can_win(carried.as_ref()) && !later_wins {
                     // It stays out: the best only gets better.
                     dropped.push(s);
