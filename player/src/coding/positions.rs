@@ -420,29 +420,106 @@ pub(crate) fn rdiv(x: i64, k: i64) -> i64 {
     quotient(2 * x + k, 2 * k)
 }
 
-/// `1 / d` for `d` in `0 ..= 256` (`d = 0` unused).
-static RECIPROCALS: [f64; 257] = {
-    let mut r = [0.0; 257];
+/// `rdiv(x, k)` and `rdiv(x, 2k)` for one count `k >= 0` (the neighbours of a vertex), with
+/// the divisors' constants looked up once; both are 0 when `k = 0`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct RoundedMean {
+    k: i64,
+    /// [`MAGIC`] of `2k` and `4k`, when within it.
+    magic: Option<[(u64, u32); 2]>,
+}
+
+impl RoundedMean {
+    /// The means over `k` neighbours.
+    #[inline]
+    pub(crate) fn new(k: i64) -> RoundedMean {
+        let magic = (k >= 1 && 4 * k <= MAGIC_DIVISORS as i64)
+            .then(|| [MAGIC[2 * k as usize], MAGIC[4 * k as usize]]);
+        RoundedMean { k, magic }
+    }
+
+    /// `rdiv(x[a], k) + rdiv(y[a], 2k)` for each axis `a` (0 when `k = 0`): by [`MAGIC`]'s
+    /// multiplications when every `|2x + k|` and `|2y + 2k|` is below 2^30, with one check
+    /// for all six.
+    #[inline]
+    pub(crate) fn sum_of_means(&self, x: [i64; 3], y: [i64; 3]) -> [i64; 3] {
+        let k = self.k;
+        if let Some([(m2, s2), (m4, s4)]) = self.magic {
+            let ys = [
+                2 * x[0] + k,
+                2 * x[1] + k,
+                2 * x[2] + k,
+                2 * y[0] + 2 * k,
+                2 * y[1] + 2 * k,
+                2 * y[2] + 2 * k,
+            ];
+            let any = ys.iter().fold(0u64, |acc, y| acc | y.unsigned_abs());
+            if any < 1 << 30 {
+                // floor(y / d) = floor(|y| m / 2^s) for y >= 0, and
+                // -floor((|y| + d - 1) m / 2^s) for y < 0 (MAGIC: |y| + d - 1 < 2^31).
+                let q = |y: i64, d: i64, m: u64, s: u32| {
+                    let negative = ((y < 0) as u64).wrapping_neg();
+                    let a = y.unsigned_abs() + ((d as u64 - 1) & negative);
+                    let q = ((a as u32 as u64) * (m as u32 as u64)) >> s;
+                    ((q ^ negative).wrapping_sub(negative)) as i64
+                };
+                return std::array::from_fn(|a| {
+                    q(ys[a], 2 * k, m2, s2) + q(ys[3 + a], 4 * k, m4, s4)
+                });
+            }
+        }
+        if k == 0 {
+            return [0; 3];
+        }
+        std::array::from_fn(|a| rdiv(x[a], k) + rdiv(y[a], 2 * k))
+    }
+}
+
+/// The divisors [`quotient`] divides by a multiplication: `1 ..= MAGIC_DIVISORS`.
+const MAGIC_DIVISORS: usize = 1024;
+
+/// Multiply-shift constants of `floor(a / d)` for `0 <= a < 2^31`, `d` in
+/// `1 ..= 1024`: `(m, s)` with `s = 31 + ceil(log2 d)` and `m = ceil(2^s / d)`. Then
+/// `m d - 2^s < d <= 2^(s - 31)`, so `floor(a m / 2^s) = floor(a / d)` for every
+/// `a < 2^31` (Granlund and Montgomery 1994, theorem 4.2), and `a m < 2^63`.
+static MAGIC: [(u64, u32); MAGIC_DIVISORS + 1] = {
+    let mut t = [(0u64, 0u32); MAGIC_DIVISORS + 1];
     let mut d = 1;
-    while d <= 256 {
-        r[d] = 1.0 / d as f64;
+    while d <= MAGIC_DIVISORS {
+        let l = if d == 1 {
+            0
+        } else {
+            64 - (d as u64 - 1).leading_zeros()
+        };
+        let s = 31 + l;
+        t[d] = ((1u64 << s).div_ceil(d as u64), s);
         d += 1;
     }
-    r
+    t
 };
 
-/// `floor(y / d)` (`d >= 1`), as [`rdiv`] needs it: by a multiplication when
-/// `d <= 256` and `|y| < 2^40`, else by integer division. The product `y (1/d)` is within
-/// `2^-12` of `y / d` there, and a fraction `y / d` is at least `1/d >= 2^-8` from the next
-/// integer above, so adding `2^-11` before the floor gives the exact quotient.
+/// `floor(y / d)` (`d >= 1`), as [`rdiv`] needs it: by a multiplication and a shift when
+/// `d <= 1024` and `|y| < 2^31 - 1024` ([`MAGIC`]; a negative `y` as
+/// `-floor((|y| + d - 1) / d)`), else by integer division. Without branches on `y`'s sign
+/// (it would mispredict).
 #[inline]
 fn quotient(y: i64, d: i64) -> i64 {
-    if d <= 256 && y.unsigned_abs() < 1 << 40 {
-        // The floor without a libm call (baseline x86-64 has no rounding instruction):
-        // truncate, then step down where that rounded up.
-        let z = y as f64 * RECIPROCALS[d as usize] + 1.0 / 2048.0;
-        let t = z as i64;
-        t - ((t as f64 > z) as i64)
+    if d >= 1 && d as u64 <= MAGIC_DIVISORS as u64 {
+        quotient_by(y, d, MAGIC[d as usize])
+    } else {
+        y.div_euclid(d)
+    }
+}
+
+/// [`quotient`] with `d`'s [`MAGIC`] constants `(m, s)`.
+#[inline]
+fn quotient_by(y: i64, d: i64, (m, s): (u64, u32)) -> i64 {
+    let u = y.unsigned_abs();
+    if u < (1 << 31) - MAGIC_DIVISORS as u64 {
+        let negative = ((y < 0) as u64).wrapping_neg();
+        let a = u + ((d as u64 - 1) & negative);
+        let q = (a * m) >> s;
+        ((q ^ negative).wrapping_sub(negative)) as i64
     } else {
         y.div_euclid(d)
     }
@@ -1182,6 +1259,10 @@ mod tests {
             -(1 << 40) + 1,
             1 << 40,
             i64::MIN / 4,
+            (1 << 31) - 1025,
+            (1 << 31) - 1024,
+            -(1 << 31) + 1025,
+            -(1 << 31) + 1024,
         ];
         let mut s = 99u64;
         for _ in 0..200_000 {
@@ -1193,12 +1274,45 @@ mod tests {
             ys.push(y);
         }
         for &y in &ys {
-            for d in 1..=300 {
+            for d in (1..=300).chain([511, 512, 513, 767, 1000, 1023, 1024, 1025, 4096]) {
                 // The multiples and their neighbours, where a floor can go wrong.
                 for y in [y, y / d * d, y / d * d - 1, y / d * d + 1] {
                     assert_eq!(quotient(y, d), y.div_euclid(d), "{y} / {d}");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn means_are_rdivs() {
+        // The multipliers are 32-bit (sum_of_means multiplies 32 by 32 bits).
+        assert!(MAGIC[1..].iter().all(|&(m, _)| m < 1 << 32));
+        let mut s = 5u64;
+        let mut next = |bits: u32| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 1) as i64) >> (63 - bits)
+        };
+        for round in 0..200_000 {
+            let k = [0, 1, 2, 3, 5, 7, 64, 255, 256, 257, 1000][round % 11];
+            let bits = [3, 12, 28, 29, 30, 31, 40][round % 7];
+            let (x, y) = (
+                [next(bits), next(bits), next(bits)],
+                [next(bits), next(3), next(30)],
+            );
+            let expected: [i64; 3] = std::array::from_fn(|a| {
+                if k == 0 {
+                    0
+                } else {
+                    (2 * x[a] + k).div_euclid(2 * k) + (2 * y[a] + 2 * k).div_euclid(4 * k)
+                }
+            });
+            assert_eq!(
+                RoundedMean::new(k).sum_of_means(x, y),
+                expected,
+                "{x:?} {y:?} {k}"
+            );
         }
     }
 

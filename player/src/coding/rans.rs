@@ -58,7 +58,7 @@ pub fn tokenize(r: i32) -> (u8, u32, u32) {
 
 /// How many raw bits follow token `t`.
 #[inline]
-pub fn raw_bits(t: u8) -> u32 {
+pub const fn raw_bits(t: u8) -> u32 {
     let b = (t as u32 + 1) >> 1;
     if b < DIRECT { 0 } else { 2 + (b - DIRECT) / 2 }
 }
@@ -66,7 +66,7 @@ pub fn raw_bits(t: u8) -> u32 {
 /// The residual of token `t` (`t < TOKENS`) with its raw bits `raw` (`raw_bits(t)` of them),
 /// reduced modulo 2^32 into an i32. Without branches on the token (they would mispredict).
 #[inline]
-pub fn detokenize(t: u8, raw: u32) -> i32 {
+pub const fn detokenize(t: u8, raw: u32) -> i32 {
     let b = (t as u32 + 1) >> 1;
     let big = b.wrapping_sub(DIRECT);
     let e = (3 + (big >> 1)) & 31;
@@ -75,6 +75,50 @@ pub fn detokenize(t: u8, raw: u32) -> i32 {
     // Even tokens but 0 are negative: negate as (u ^ m) - m with m all ones.
     let m = (((t & 1) ^ 1) as u32 & (t != 0) as u32).wrapping_neg();
     ((u ^ m).wrapping_sub(m)) as i32
+}
+
+/// Each token's residual without its raw bits (high 32 bits), whether it is negative (bit
+/// 8) and how many raw bits follow (the low 8 bits), for [`TokenEntry`]; 0 for bytes that
+/// are no token.
+static TOKEN_ENTRIES: [u64; 256] = {
+    let mut t = [0u64; 256];
+    let mut k = 0;
+    while k < TOKENS {
+        // Even tokens but 0 are negative.
+        let negative = (k % 2 == 0 && k > 0) as u64;
+        t[k] = ((detokenize(k as u8, 0) as u32 as u64) << 32)
+            | negative << 8
+            | raw_bits(k as u8) as u64;
+        k += 1;
+    }
+    t
+};
+
+/// A token's entry: its residual without raw bits and its raw bit count (at most 30).
+#[derive(Clone, Copy, Debug)]
+pub struct TokenEntry(u64);
+
+impl TokenEntry {
+    /// Token `t`'s.
+    #[inline]
+    pub fn of(t: u8) -> TokenEntry {
+        TokenEntry(TOKEN_ENTRIES[t as usize])
+    }
+
+    /// How many raw bits follow.
+    #[inline]
+    pub fn raw_bits(self) -> u32 {
+        self.0 as u32 & 0xFF
+    }
+
+    /// The residual with raw bits `raw`: [`detokenize`], as the magnitude without them
+    /// plus `raw`, given the sign (a negative residual's low bits subtract).
+    #[inline]
+    pub fn residual(self, raw: u32) -> i32 {
+        let base = (self.0 >> 32) as i32;
+        let sign = ((self.0 >> 8) as i32 & 1).wrapping_neg();
+        base.wrapping_add((raw as i32 ^ sign).wrapping_sub(sign))
+    }
 }
 
 /// Frequencies summing to [`TOTAL`] from token counts: every counted token gets at least 1,
@@ -130,29 +174,39 @@ pub fn normalise_to(counts: &[u64], bits: u32) -> Option<Vec<u16>> {
 /// vertex decode side by side.
 pub const LANES: usize = 3;
 
-/// A set of decoding tables, one a context, held flat: each present table's token for every
-/// slot `0 .. 2^12`, and each token's frequency and cumulative frequency.
+/// The most tables a [`Tables`] holds.
+pub const MAX_TABLES: usize = 128;
+
+/// A set of decoding tables, one a context: each present table's token for every slot
+/// `0 .. 2^12`, and each token's frequency and cumulative frequency. Held in arrays of
+/// fixed sizes (a power of two tables, 256 tokens) so that a lookup needs no bounds check.
 #[derive(Clone, Debug)]
 pub struct Tables {
-    slots: Vec<u8>,
-    /// `freq | cum << 16` of token `t` of table `m` at `m * TOKENS + t`.
-    entries: Vec<u32>,
-    present: Vec<bool>,
+    slots: Box<[[u8; TOTAL as usize]; MAX_TABLES]>,
+    /// `freq | cum << 16` of token `t` of table `m` at `[m][t]`.
+    entries: Box<[[u32; 256]; MAX_TABLES]>,
+    present: [bool; MAX_TABLES],
 }
 
 impl Tables {
-    /// `count` tables, all empty.
+    /// `count` (<= [`MAX_TABLES`]) tables, all empty.
     pub fn new(count: usize) -> Tables {
+        assert!(count <= MAX_TABLES, "{count} tables (at most {MAX_TABLES})");
+        let slots: Box<[[u8; TOTAL as usize]]> = vec![[0; TOTAL as usize]; MAX_TABLES].into();
+        let entries: Box<[[u32; 256]]> = vec![[0; 256]; MAX_TABLES].into();
         Tables {
-            slots: vec![0; count * TOTAL as usize],
-            entries: vec![0; count * TOKENS],
-            present: vec![false; count],
+            slots: slots.try_into().expect("MAX_TABLES"),
+            entries: entries.try_into().expect("MAX_TABLES"),
+            present: [false; MAX_TABLES],
         }
     }
 
     /// Makes table `m` the one of `freq` (at most [`TOKENS`] entries); `Err` unless they sum
     /// to [`TOTAL`].
     pub fn set(&mut self, m: usize, freq: &[u16]) -> Result<(), String> {
+        if m >= MAX_TABLES {
+            return Err(format!("table {m} (at most {MAX_TABLES})"));
+        }
         if freq.len() > TOKENS {
             return Err(format!("{} tokens (at most {TOKENS})", freq.len()));
         }
@@ -160,8 +214,8 @@ impl Tables {
         if sum != TOTAL {
             return Err(format!("frequencies sum to {sum}, not {TOTAL}"));
         }
-        let slots = &mut self.slots[m * TOTAL as usize..(m + 1) * TOTAL as usize];
-        let entries = &mut self.entries[m * TOKENS..(m + 1) * TOKENS];
+        let slots = &mut self.slots[m];
+        let entries = &mut self.entries[m];
         entries.fill(0);
         let mut c = 0usize;
         for (t, &f) in freq.iter().enumerate() {
@@ -176,14 +230,14 @@ impl Tables {
     /// Whether table `m` was set.
     #[inline]
     pub fn present(&self, m: usize) -> bool {
-        self.present[m]
+        self.present[m % MAX_TABLES]
     }
 
     /// Frequency and cumulative frequency of token `t` in table `m` (the encoder's view; `t`
     /// counted there).
     #[inline]
     pub fn range(&self, m: usize, t: u8) -> (u32, u32) {
-        let e = self.entries[m * TOKENS + t as usize];
+        let e = self.entries[m][t as usize];
         (e & 0xFFFF, e >> 16)
     }
 }
@@ -275,31 +329,61 @@ impl<'a> RansDecoder<'a> {
         })
     }
 
-    /// Decodes one token with table `m` of `tables` (which must be present) on state
-    /// `lane`; `None` once the stream has ended where a word was needed.
+    /// Decodes one token with table `m` of `tables` on state `lane`. Past the end of the
+    /// stream a word reads as 0 and [`RansDecoder::ended_early`] says so; a table not
+    /// present decodes token 0 from a state below 2^16 (its frequencies are 0), which the
+    /// caller must treat as an error.
     #[inline]
-    pub fn get(&mut self, lane: usize, tables: &Tables, m: usize) -> Option<u8> {
-        let x = &mut self.x[lane];
-        let slot = *x & (TOTAL - 1);
-        let t = tables.slots[m * TOTAL as usize + slot as usize];
-        let e = tables.entries[m * TOKENS + t as usize];
-        *x = (e & 0xFFFF) * (*x >> PRECISION) + slot - (e >> 16);
+    pub fn get(&mut self, lane: usize, tables: &Tables, m: usize) -> u8 {
+        let (t, x, at) = Self::step(self.x[lane], self.at, self.bytes, tables, m);
+        (self.x[lane], self.at) = (x, at);
+        t
+    }
+
+    /// Decodes a token on each lane, lane 0 first, with tables `m[0]`, `m[1]` and `m[2]`
+    /// (as three [`RansDecoder::get`]s, with the states held in registers).
+    #[inline]
+    pub fn get3(&mut self, tables: &Tables, m: [usize; LANES]) -> [u8; LANES] {
+        let (t0, x0, at) = Self::step(self.x[0], self.at, self.bytes, tables, m[0]);
+        let (t1, x1, at) = Self::step(self.x[1], at, self.bytes, tables, m[1]);
+        let (t2, x2, at) = Self::step(self.x[2], at, self.bytes, tables, m[2]);
+        (self.x, self.at) = ([x0, x1, x2], at);
+        [t0, t1, t2]
+    }
+
+    /// One token from state `x` with the stream at `at`: the token, the next state and
+    /// position.
+    #[inline(always)]
+    fn step(x: u32, at: usize, bytes: &[u8], tables: &Tables, m: usize) -> (u8, u32, usize) {
+        let m = m % MAX_TABLES;
+        let slot = x & (TOTAL - 1);
+        let t = tables.slots[m][slot as usize];
+        let e = tables.entries[m][t as usize];
+        let x = (e & 0xFFFF) * (x >> PRECISION) + slot - (e >> 16);
         // Whether a word comes in depends on the data: select instead of branching (a
         // branch would mispredict often). Past the end the word reads as 0 and the position
-        // runs on, which is an error below.
-        let word = match self.bytes.get(self.at..self.at + 2) {
+        // runs on, which `ended_early` reports.
+        let word = match bytes.get(at..at + 2) {
             Some(w) => u16::from_le_bytes([w[0], w[1]]) as u32,
             None => 0,
         };
-        let take = *x < STATE_LOW;
-        *x = if take { (*x << 16) | word } else { *x };
-        self.at += 2 * take as usize;
-        (self.at <= self.bytes.len()).then_some(t)
+        let take = x < STATE_LOW;
+        let x = if take { (x << 16) | word } else { x };
+        (t, x, at + 2 * take as usize)
+    }
+
+    /// Whether a token needed a word past the end of the stream.
+    #[inline]
+    pub fn ended_early(&self) -> bool {
+        self.at > self.bytes.len()
     }
 
     /// Whether the stream ended where it should: every word read and every state back at
     /// 2^16.
     pub fn finished(&self) -> Result<(), String> {
+        if self.ended_early() {
+            return Err("its rANS stream ends early".into());
+        }
         if self.at != self.bytes.len() {
             return Err(format!(
                 "{} bytes of its rANS stream after the last token",
@@ -368,9 +452,10 @@ impl BitReader {
         }
     }
 
-    /// The next `count` (<= 32) bits; `None` past the end.
+    /// The next `count` (<= 32) bits; past the end they read as 0 and
+    /// [`BitReader::ended_early`] says so.
     #[inline]
-    pub fn get(&mut self, count: u32) -> Option<u32> {
+    pub fn get(&mut self, count: u32) -> u32 {
         let byte = (self.bit >> 3) as usize;
         let word = match self.padded.get(byte..byte + 8) {
             Some(b) => u64::from_le_bytes(b.try_into().expect("8 bytes")),
@@ -378,11 +463,42 @@ impl BitReader {
         };
         let v = (word >> (self.bit & 7)) & ((1u64 << count) - 1);
         self.bit += count as u64;
-        (self.bit <= self.bits).then_some(v as u32)
+        v as u32
+    }
+
+    /// The next `counts[0]`, `counts[1]` and `counts[2]` bits (each <= 32), as three
+    /// [`BitReader::get`]s: from one load when they come to 56 bits at most.
+    #[inline]
+    pub fn get3(&mut self, counts: [u32; 3]) -> [u32; 3] {
+        let total = counts[0] + counts[1] + counts[2];
+        if total > 56 {
+            return counts.map(|c| self.get(c));
+        }
+        let byte = (self.bit >> 3) as usize;
+        let word = match self.padded.get(byte..byte + 8) {
+            Some(b) => u64::from_le_bytes(b.try_into().expect("8 bytes")),
+            None => 0,
+        } >> (self.bit & 7);
+        self.bit += total as u64;
+        let mask = |c: u32| (1u64 << c) - 1;
+        [
+            (word & mask(counts[0])) as u32,
+            ((word >> counts[0]) & mask(counts[1])) as u32,
+            ((word >> (counts[0] + counts[1])) & mask(counts[2])) as u32,
+        ]
+    }
+
+    /// Whether more bits were read than the stream holds.
+    #[inline]
+    pub fn ended_early(&self) -> bool {
+        self.bit > self.bits
     }
 
     /// Whether the stream ended where it should: fewer than 8 bits left, all of them 0.
     pub fn finished(&mut self) -> Result<(), String> {
+        if self.ended_early() {
+            return Err("its raw bits end early".into());
+        }
         let left = self.bits - self.bit;
         if left >= 8 {
             return Err(format!("{left} raw bits after the last token"));
@@ -411,6 +527,20 @@ mod tests {
             assert_eq!(bits, raw_bits(t), "{r}");
             assert!(bits == 32 || raw >> bits == 0);
             assert_eq!(detokenize(t, raw), r, "{r}");
+        }
+        // The table's view of every token agrees.
+        for t in 0..TOKENS as u8 {
+            let e = TokenEntry::of(t);
+            assert_eq!(e.raw_bits(), raw_bits(t));
+            let top = if raw_bits(t) == 0 {
+                0
+            } else {
+                (1u32 << raw_bits(t)) - 1
+            };
+            for raw in [0, 1, top / 3, top] {
+                let raw = raw & top;
+                assert_eq!(e.residual(raw), detokenize(t, raw), "{t} {raw}");
+            }
         }
         // By hand: 5 -> bucket 5, token 9; -12 = 0b1100: e = 3, h = 1, bucket 9, token 18,
         // raw bits 0b00 (2 of them).
@@ -471,21 +601,22 @@ mod tests {
         let mut d = RansDecoder::new(&stream).unwrap();
         let mut r = BitReader::new(&raw);
         for (k, &t) in seq.iter().enumerate() {
-            assert_eq!(d.get(k % LANES, &tables, 1), Some(t));
-            assert_eq!(r.get(3), Some((k % 8) as u32));
+            assert_eq!(d.get(k % LANES, &tables, 1), t);
+            assert_eq!(r.get(3), (k % 8) as u32);
         }
         d.finished().unwrap();
         r.finished().unwrap();
         // One word short: the decoder says so instead of reading on.
         let mut d = RansDecoder::new(&stream[..stream.len() - 2]).unwrap();
-        assert!(
-            (0..seq.len()).any(|k| d.get(k % LANES, &tables, 1).is_none()) || d.finished().is_err()
-        );
+        for k in 0..seq.len() {
+            d.get(k % LANES, &tables, 1);
+        }
+        assert!(d.ended_early() || d.finished().is_err());
     }
 
     #[test]
     fn garbage_decodes_without_panicking() {
-        let mut tables = Tables::new(1);
+        let mut tables = Tables::new(2);
         tables
             .set(0, &normalise(&[5, 1, 1, 0, 3]).unwrap())
             .unwrap();
@@ -498,12 +629,16 @@ mod tests {
             .collect();
         if let Ok(mut d) = RansDecoder::new(&bytes) {
             let mut k = 0;
-            while d.get(k % LANES, &tables, 0).is_some() {
+            while !d.ended_early() {
+                d.get(k % LANES, &tables, k % 2);
                 k += 1;
             }
         }
         let mut r = BitReader::new(&bytes[..37]);
-        while r.get(13).is_some() {}
+        while !r.ended_early() {
+            r.get(13);
+        }
+        assert!(r.finished().is_err());
         assert!(tables.set(0, &[4095]).is_err());
     }
 }

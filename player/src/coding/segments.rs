@@ -14,9 +14,9 @@
 //! [`code_segment`], so their predictions cannot differ.
 
 use super::CodingError;
-use super::positions::{Anchor, Grid, Traversal, rdiv, spatial_class, temporal_class};
+use super::positions::{Anchor, Grid, RoundedMean, Traversal, spatial_class, temporal_class};
 use super::rans::{
-    BitReader, BitWriter, LANES, PRECISION, RansDecoder, RansEncoder, TOKENS, Tables, detokenize,
+    BitReader, BitWriter, LANES, PRECISION, RansDecoder, RansEncoder, TOKENS, Tables, TokenEntry,
     normalise_to, raw_bits, tokenize,
 };
 use crate::header::MAX_QUANTISED;
@@ -41,22 +41,24 @@ pub fn segments_for(n: usize) -> usize {
     (n / SEGMENT_VERTICES).clamp(1, 8)
 }
 
-/// What codes one residual of a segment: the encoder records `value - prediction`, the
-/// decoder reads it and sets `value`.
+/// What codes a vertex's residuals in a segment: the encoder records them (computed from
+/// the values it has), the decoder reads them.
 pub trait TokenCoder {
     /// What a failure is.
     type Error;
-    /// Codes the residual of `value` on axis `axis` given `prediction`, in context
-    /// `context` (< [`TABLES`]), negated first when `flip`; returns the residual (not
-    /// negated).
-    fn code(
-        &mut self,
-        axis: usize,
-        context: usize,
-        flip: bool,
-        prediction: i64,
-        value: &mut i32,
-    ) -> Result<i32, Self::Error>;
+    /// Whether the values are the input (the encoder: residuals are computed before they
+    /// are coded) or the output (the decoder: values are computed from decoded residuals).
+    const KNOWS_VALUES: bool;
+    /// Codes the residuals `r` of one vertex, in contexts `contexts` (< [`TABLES`]), each
+    /// negated first where `flips` says (the encoder reads `r`, the decoder writes it). A
+    /// failure is kept until [`TokenCoder::check`] (the residuals after it are then
+    /// meaningless, but defined).
+    fn code(&mut self, contexts: [usize; 3], flips: [bool; 3], r: &mut [i32; 3]);
+    /// Whether decoded grid coordinates must be within 2^24 (a grid; not float32 keys).
+    fn bounded(&self) -> bool;
+    /// The first failure since the last check, if any, or a coordinate `beyond` 2^24
+    /// (called after each frame).
+    fn check(&mut self, beyond: Option<i64>) -> Result<(), Self::Error>;
 }
 
 /// The grid's view of a segment's group: its anchors, and the rig's frames on the grid where
@@ -73,6 +75,14 @@ pub struct Frames<'a> {
 /// Codes segment `j` over every frame of the group: `q` holds its grid points, frame-major,
 /// `len` per frame in rank order (the encoder's input, the decoder's output); `order` the
 /// traversal order (for the rig's frames, which are by vertex index).
+///
+/// Section 4.2.1 defines the result, not the order of the work, and a vertex's coding
+/// splits in two: its contexts and residual depend on its neighbours' residuals only
+/// ([`code_residual`]), its prediction and value on its neighbours' values and residuals
+/// ([`predict`]). The encoder predicts a frame, then codes its residuals. The decoder reads
+/// a frame's residuals while it computes the values of the frame before, vertex by vertex
+/// in one loop, so that the arithmetic of one overlaps the other's chain of dependent
+/// table lookups.
 pub fn code_segment<C: TokenCoder>(
     traversal: &Traversal,
     j: usize,
@@ -83,11 +93,25 @@ pub fn code_segment<C: TokenCoder>(
     let ranks = traversal.ranks(j);
     let len = ranks.len();
     let vertices = &traversal.order()[ranks.clone()];
-    let (start, near_all) = traversal.local(j);
-    let base = start[0];
+    let (start, near) = traversal.local(j);
+    let near = Near { start, near };
     let mut field = vec![[0i32; 3]; len];
-    let mut previous = vec![[0i32; 3]; len];
-    let mut residual = vec![[0i32; 3]; len];
+    // Residuals of two frames (this one's and the next's, or the last's), in 32 and 64 bits.
+    let mut residuals = [vec![[0i32; 3]; len], vec![[0i32; 3]; len]];
+    let mut wide = [vec![[0i64; 4]; len], vec![[0i64; 4]; len]];
+    let mut packed = vec![[0u32; 4]; len];
+    let mut moved = vec![[0i64; 4]; len];
+    if let (false, Some(&first)) = (C::KNOWS_VALUES, frames.anchors.first()) {
+        let [now, _] = &mut residuals;
+        let class = anchor_class(first) * MAGNITUDE_CLASSES;
+        for i in 0..len {
+            let mut rows = ResidualRows {
+                packed: &mut packed,
+                wide: &mut wide[0],
+            };
+            code_residual(i, near.of(i), class, [0; 3], now, &mut rows, coder);
+        }
+    }
     for (k, &mode) in frames.anchors.iter().enumerate() {
         let (before, now) = q.split_at_mut(k * len);
         let now = &mut now[..len];
@@ -100,40 +124,233 @@ pub fn code_segment<C: TokenCoder>(
                 &field
             }
         };
+        let [this, other] = &mut residuals;
+        let (this, other) = if k % 2 == 0 {
+            (this, other)
+        } else {
+            (other, this)
+        };
+        let [wide_this, wide_other] = &mut wide;
+        let (wide_this, wide_other) = if k % 2 == 0 {
+            (wide_this, wide_other)
+        } else {
+            (wide_other, wide_this)
+        };
         let class = anchor_class(mode) * MAGNITUDE_CLASSES;
-        for i in 0..len {
-            let near = &near_all[(start[i] - base) as usize..(start[i + 1] - base) as usize];
-            let count = near.len() as i64;
-            let (mut moved, mut sum, mut activity, mut signs) =
-                ([0i64; 3], [0i64; 3], [0i64; 3], [0i64; 3]);
-            for &u in near {
-                let u = u as usize;
-                for a in 0..3 {
-                    moved[a] += now[u][a] as i64 - anchor[u][a] as i64;
-                    let r = residual[u][a] as i64;
-                    sum[a] += r;
-                    activity[a] += r.abs();
-                    signs[a] += r.signum();
-                }
+        let mut beyond = None;
+        if C::KNOWS_VALUES {
+            // Values, then residuals, of this frame; `other` holds the last frame's.
+            for i in 0..len {
+                predict(
+                    i,
+                    near.of(i),
+                    anchor[i],
+                    now,
+                    this,
+                    wide_this,
+                    &mut moved,
+                    None,
+                );
             }
-            for a in 0..3 {
-                let prediction = if count == 0 {
-                    anchor[i][a] as i64
-                } else {
-                    anchor[i][a] as i64 + rdiv(moved[a], count) + rdiv(sum[a], 2 * count)
+            for i in 0..len {
+                let mut rows = ResidualRows {
+                    packed: &mut packed,
+                    wide: wide_this,
                 };
-                let before = previous[i][a];
-                let context =
-                    class + temporal_class(before) * 5 + spatial_class(activity[a], count);
-                let flip = (signs[a] < 0) | ((signs[a] == 0) & (before < 0));
-                residual[i][a] = coder
-                    .code(a, context, flip, prediction, &mut now[i][a])
-                    .map_err(|e| (k, e))?;
+                code_residual(i, near.of(i), class, other[i], this, &mut rows, coder);
+            }
+        } else {
+            // This frame's values, and the next frame's residuals (`other`).
+            let next = frames
+                .anchors
+                .get(k + 1)
+                .map(|&a| anchor_class(a) * MAGNITUDE_CLASSES);
+            let mut bound = Some(if coder.bounded() {
+                Bound::Grid(&mut beyond)
+            } else {
+                Bound::Wrap
+            });
+            for i in 0..len {
+                if let Some(class) = next {
+                    let mut rows = ResidualRows {
+                        packed: &mut packed,
+                        wide: wide_other,
+                    };
+                    code_residual(i, near.of(i), class, this[i], other, &mut rows, coder);
+                }
+                predict(
+                    i,
+                    near.of(i),
+                    anchor[i],
+                    now,
+                    this,
+                    wide_this,
+                    &mut moved,
+                    bound.as_mut(),
+                );
             }
         }
-        std::mem::swap(&mut previous, &mut residual);
+        coder.check(beyond).map_err(|e| (k, e))?;
     }
     Ok(())
+}
+
+/// The earlier neighbours of a segment's vertices, as ranks in the segment
+/// ([`Traversal::local`]).
+struct Near<'a> {
+    start: &'a [u32],
+    near: &'a [u32],
+}
+
+impl Near<'_> {
+    /// Vertex `i`'s.
+    #[inline(always)]
+    fn of(&self, i: usize) -> &[u32] {
+        let base = self.start[0];
+        &self.near[(self.start[i] - base) as usize..(self.start[i + 1] - base) as usize]
+    }
+}
+
+/// The largest neighbour count whose sums [`code_residual`] packs in 32 bits; a vertex with
+/// more is summed from the residuals themselves.
+const PACKED_NEIGHBOURS: usize = 127;
+
+/// Residual magnitudes as [`code_residual`] sums them: capped at 2^10, above 8 x 127, so
+/// that a capped sum is above `8k` exactly when the true one is, for `k` up to
+/// [`PACKED_NEIGHBOURS`].
+const ACTIVITY_CAP: u32 = 1 << 10;
+
+/// Bits of a packed row below the magnitude: the sign plus 1, summed (at most 2 x 127).
+const SIGN_BITS: u32 = 8;
+
+/// What a frame's residuals leave for the vertices after, by rank in the segment (4 lanes,
+/// the fourth 0, so that a neighbour's row adds as whole vectors): for the contexts, each
+/// residual's magnitude (capped) and sign packed as `min(|r|, 2^10) << 8 | (sign(r) + 1)`
+/// (a sum over up to 127 neighbours stays below 2^25); for the predictions, the residuals
+/// in 64 bits.
+struct ResidualRows<'a> {
+    packed: &'a mut [[u32; 4]],
+    wide: &'a mut [[i64; 4]],
+}
+
+/// Vertex `i`'s contexts and flips from its earlier neighbours' residuals in this frame
+/// (`residual`) and its own in the frame before (`before`), then its residuals coded
+/// (section 4.2.1):
+///
+/// ```text
+/// context = class + 5 temporal_class(before) + spatial_class(sum |r|, count)
+/// flip    = sum sign(r) < 0, or sum sign(r) = 0 and before < 0
+/// ```
+#[inline(always)]
+fn code_residual<C: TokenCoder>(
+    i: usize,
+    near: &[u32],
+    class: usize,
+    before: [i32; 3],
+    residual: &mut [[i32; 3]],
+    rows: &mut ResidualRows<'_>,
+    coder: &mut C,
+) {
+    let count = near.len() as i64;
+    let (mut activity, mut signs) = ([0i64; 3], [0i64; 3]);
+    if near.len() <= PACKED_NEIGHBOURS {
+        let mut sums = [0u32; 4];
+        for &u in near {
+            let row = &rows.packed[u as usize];
+            for a in 0..4 {
+                sums[a] += row[a];
+            }
+        }
+        for a in 0..3 {
+            activity[a] = (sums[a] >> SIGN_BITS) as i64;
+            signs[a] = (sums[a] & ((1 << SIGN_BITS) - 1)) as i64 - count;
+        }
+    } else {
+        for a in 0..3 {
+            let r = |u: &u32| residual[*u as usize][a] as i64;
+            activity[a] = near.iter().map(|u| r(u).abs()).sum();
+            signs[a] = near.iter().map(|u| r(u).signum()).sum();
+        }
+    }
+    let contexts = std::array::from_fn(|a| {
+        class + temporal_class(before[a]) * 5 + spatial_class(activity[a], count)
+    });
+    let flips = std::array::from_fn(|a| (signs[a] < 0) | ((signs[a] == 0) & (before[a] < 0)));
+    coder.code(contexts, flips, &mut residual[i]);
+    let r = residual[i];
+    rows.packed[i] = std::array::from_fn(|a| {
+        if a < 3 {
+            r[a].unsigned_abs().min(ACTIVITY_CAP) << SIGN_BITS | (r[a].signum() + 1) as u32
+        } else {
+            0
+        }
+    });
+    rows.wide[i] = std::array::from_fn(|a| if a < 3 { r[a] as i64 } else { 0 });
+}
+
+/// How [`predict`] decodes: on a grid (keeping the first coordinate beyond 2^24) or on
+/// float32 keys (modulo 2^32).
+enum Bound<'b> {
+    Grid(&'b mut Option<i64>),
+    Wrap,
+}
+
+/// Vertex `i`'s prediction from its earlier neighbours' motion from the anchor (`moved`)
+/// and their residuals (`wide`, this frame's, as [`ResidualRows`]), section 4.2.1:
+///
+/// ```text
+/// prediction = anchor + rdiv(sum moved, count) + rdiv(sum r, 2 count)   (anchor when count = 0)
+/// ```
+///
+/// then the encoder's residual `value - prediction` (`decode` is `None`; it sets
+/// `residual[i]` and `wide[i]`), or the decoder's value `prediction + r`; both modulo 2^32.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn predict(
+    i: usize,
+    near: &[u32],
+    anchor: [i32; 3],
+    now: &mut [[i32; 3]],
+    residual: &mut [[i32; 3]],
+    wide: &mut [[i64; 4]],
+    moved: &mut [[i64; 4]],
+    decode: Option<&mut Bound<'_>>,
+) {
+    let (mut motion, mut sum) = ([0i64; 4], [0i64; 4]);
+    for &u in near {
+        let (m, r) = (&moved[u as usize], &wide[u as usize]);
+        for a in 0..4 {
+            motion[a] += m[a];
+            sum[a] += r[a];
+        }
+    }
+    let means = RoundedMean::new(near.len() as i64)
+        .sum_of_means([motion[0], motion[1], motion[2]], [sum[0], sum[1], sum[2]]);
+    let prediction: [i64; 3] = std::array::from_fn(|a| anchor[a] as i64 + means[a]);
+    match decode {
+        None => {
+            let r: [i32; 3] = std::array::from_fn(|a| (now[i][a] as i64 - prediction[a]) as i32);
+            residual[i] = r;
+            wide[i] = std::array::from_fn(|a| if a < 3 { r[a] as i64 } else { 0 });
+        }
+        Some(bound) => {
+            let q: [i64; 3] = std::array::from_fn(|a| prediction[a] + residual[i][a] as i64);
+            if let Bound::Grid(beyond) = bound {
+                let far = q.into_iter().max_by_key(|q| q.abs()).expect("3 axes");
+                if far.abs() > MAX_QUANTISED {
+                    beyond.get_or_insert(far);
+                }
+            }
+            now[i] = q.map(|q| q as i32);
+        }
+    }
+    moved[i] = std::array::from_fn(|a| {
+        if a < 3 {
+            now[i][a] as i64 - anchor[a] as i64
+        } else {
+            0
+        }
+    });
 }
 
 /// Classes of a residual's size (as coding 1's magnitude contexts, without the axis): 3
@@ -212,21 +429,20 @@ struct Recorder<'a> {
 
 impl TokenCoder for Recorder<'_> {
     type Error = std::convert::Infallible;
-    fn code(
-        &mut self,
-        _axis: usize,
-        context: usize,
-        flip: bool,
-        prediction: i64,
-        value: &mut i32,
-    ) -> Result<i32, Self::Error> {
-        // Modulo 2^32, as in coding 1 and 2.
-        let r = (*value as i64 - prediction) as i32;
-        let coded = if flip { r.wrapping_neg() } else { r };
-        let (t, raw, _) = tokenize(coded);
-        self.counts[context][t as usize] += 1;
-        self.symbols.push((context as u8, t, raw));
-        Ok(r)
+    const KNOWS_VALUES: bool = true;
+    fn code(&mut self, contexts: [usize; 3], flips: [bool; 3], r: &mut [i32; 3]) {
+        for a in 0..3 {
+            let coded = if flips[a] { r[a].wrapping_neg() } else { r[a] };
+            let (t, raw, _) = tokenize(coded);
+            self.counts[contexts[a]][t as usize] += 1;
+            self.symbols.push((contexts[a] as u8, t, raw));
+        }
+    }
+    fn bounded(&self) -> bool {
+        false
+    }
+    fn check(&mut self, _: Option<i64>) -> Result<(), Self::Error> {
+        Ok(())
     }
 }
 
@@ -305,44 +521,56 @@ pub fn encode_streams(
     Ok(out)
 }
 
-/// The decoder's side of one segment.
+/// The decoder's side of one segment. Its failures are kept, without branches in the way
+/// of the tokens, until the frame's [`TokenCoder::check`].
 struct Reader<'a> {
     tables: &'a Tables,
     rans: RansDecoder<'a>,
     raw: BitReader,
     float_bits: bool,
+    /// A context used without a table.
+    absent: Option<usize>,
 }
 
 impl TokenCoder for Reader<'_> {
     type Error = String;
+    const KNOWS_VALUES: bool = false;
     #[inline]
-    fn code(
-        &mut self,
-        axis: usize,
-        context: usize,
-        flip: bool,
-        prediction: i64,
-        value: &mut i32,
-    ) -> Result<i32, String> {
-        if !self.tables.present(context) {
+    fn code(&mut self, m: [usize; 3], flips: [bool; 3], r: &mut [i32; 3]) {
+        if !(self.tables.present(m[0]) & self.tables.present(m[1]) & self.tables.present(m[2])) {
+            let absent = m.into_iter().find(|&m| !self.tables.present(m));
+            self.absent = self.absent.or(absent);
+        }
+        let t = self.rans.get3(self.tables, m).map(TokenEntry::of);
+        let raw = self.raw.get3(t.map(TokenEntry::raw_bits));
+        for a in 0..3 {
+            let coded = t[a].residual(raw[a]);
+            // Negated as (c ^ f) - f, f all ones when flipped.
+            let f = (flips[a] as i32).wrapping_neg();
+            r[a] = (coded ^ f).wrapping_sub(f);
+        }
+    }
+
+    fn bounded(&self) -> bool {
+        !self.float_bits
+    }
+
+    fn check(&mut self, beyond: Option<i64>) -> Result<(), String> {
+        if let Some(context) = self.absent {
             return Err(format!(
                 "a residual in context {context}, which has no table"
             ));
         }
-        let t = self
-            .rans
-            .get(axis, self.tables, context)
-            .ok_or("its rANS stream ends early")?;
-        let raw = self.raw.get(raw_bits(t)).ok_or("its raw bits end early")?;
-        let coded = detokenize(t, raw);
-        let r = if flip { coded.wrapping_neg() } else { coded };
-        let q = prediction + r as i64;
-        if !self.float_bits && q.abs() > MAX_QUANTISED {
+        if self.rans.ended_early() {
+            return Err("its rANS stream ends early".into());
+        }
+        if self.raw.ended_early() {
+            return Err("its raw bits end early".into());
+        }
+        if let Some(q) = beyond {
             return Err(format!("a grid coordinate of {q} is beyond 2^24"));
         }
-        // Coding 4 wraps modulo 2^32; on a grid q is within 2^24.
-        *value = q as i32;
-        Ok(r)
+        Ok(())
     }
 }
 
@@ -429,6 +657,7 @@ pub fn decode_streams(
             rans: RansDecoder::new(rans).map_err(|e| format!("segment {j}: {e}"))?,
             raw: BitReader::new(raw),
             float_bits,
+            absent: None,
         };
         code_segment(traversal, j, frames, local, &mut reader)
             .map_err(|(k, e)| format!("segment {j}, frame {k} of the group: {e}"))?;
@@ -490,29 +719,21 @@ mod tests {
             .collect()
     }
 
-    #[test]
-    fn segments_round_trip_with_every_anchor() {
-        let (n, t) = sheet(20);
-        let c = 6;
-        let q = wave(n, c);
+    /// Decodes what the encoder writes of `q` (frame-major, N each) with `anchors`, in each
+    /// of `segments`, and checks it is `q` again; cut short, an error.
+    fn round_trip(t: &[[u32; 3]], q: &[[i32; 3]], anchors: &[Anchor], segments: &[usize]) {
+        let c = anchors.len();
+        let n = q.len() / c;
         let rig: Vec<[i32; 3]> = q.iter().map(|p| [p[0] + 3, p[1] - 2, p[2] / 2]).collect();
-        let anchors = [
-            Anchor::None,
-            Anchor::Frame(1),
-            Anchor::Linear,
-            Anchor::Rig,
-            Anchor::RigMotion,
-            Anchor::Frame(3),
-        ];
         let frames = Frames {
-            anchors: &anchors,
+            anchors,
             rig: Some(&rig),
             vertices: n,
         };
         let grid = Grid::new([0.0; 3], 0.01).unwrap();
-        for s in [1, 3, 7] {
-            let traversal = Traversal::in_segments(n, &t, s);
-            let bytes = encode_streams(&traversal, &frames, &q).unwrap();
+        for &s in segments {
+            let traversal = Traversal::in_segments(n, t, s);
+            let bytes = encode_streams(&traversal, &frames, q).unwrap();
             let back = decode_streams(&bytes, &grid, &traversal, &frames, Vec::new()).unwrap();
             // Segment by segment, each frame-major in rank order.
             let mut expected = Vec::new();
@@ -523,12 +744,156 @@ mod tests {
                     }
                 }
             }
-            assert_eq!(back, expected, "{s} segments");
+            assert_eq!(back, expected, "{s} segments, {anchors:?}");
             // Cut short anywhere: an error, never a panic or a wrong answer accepted.
             for cut in [1, 10, bytes.len() / 2, bytes.len() - 1] {
                 assert!(
                     decode_streams(&bytes[..cut], &grid, &traversal, &frames, Vec::new()).is_err()
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn segments_round_trip_with_every_anchor() {
+        let (n, t) = sheet(20);
+        let q = wave(n, 6);
+        use Anchor::*;
+        round_trip(
+            &t,
+            &q,
+            &[None, Frame(1), Linear, Rig, RigMotion, Frame(3)],
+            &[1, 3, 7],
+        );
+        // The first frame's anchor sets its contexts too.
+        round_trip(
+            &t,
+            &q,
+            &[Rig, RigMotion, Frame(1), Linear, Frame(2), None],
+            &[1, 2],
+        );
+        let _ = n;
+    }
+
+    #[test]
+    fn hubs_and_large_residuals_round_trip() {
+        // Vertex 0 and vertex 201 both touch the 200 rim vertices 1 ..= 200: coded from
+        // vertex 0, vertex 201 comes after all of them (200 earlier neighbours, past the
+        // packed sums' 127).
+        let mut t = Vec::new();
+        for i in 1..200u32 {
+            t.push([0, i, i + 1]);
+            t.push([201, i + 1, i]);
+        }
+        let n = 202;
+        // Values (so residuals) of every size below 2^24, signs mixed.
+        let mut s = 3u64;
+        let q: Vec<[i32; 3]> = (0..4 * n)
+            .map(|_| {
+                std::array::from_fn(|_| {
+                    s = s
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    let v = (s >> 40) as i32 >> ((s >> 28) % 24);
+                    if s & 1 == 1 { -v } else { v }
+                })
+            })
+            .collect();
+        use Anchor::*;
+        round_trip(&t, &q, &[None, Frame(1), Linear, Frame(2)], &[1, 2]);
+    }
+
+    /// Records what [`code_segment`] asks of an encoder.
+    struct Spy(Vec<([usize; 3], [bool; 3], [i32; 3])>);
+
+    impl TokenCoder for Spy {
+        type Error = std::convert::Infallible;
+        const KNOWS_VALUES: bool = true;
+        fn code(&mut self, contexts: [usize; 3], flips: [bool; 3], r: &mut [i32; 3]) {
+            self.0.push((contexts, flips, *r));
+        }
+        fn bounded(&self) -> bool {
+            false
+        }
+        fn check(&mut self, _: Option<i64>) -> Result<(), Self::Error> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn contexts_are_section_4_2_1s_with_hubs_and_large_residuals() {
+        // As above: vertex 201 has 200 earlier neighbours.
+        let mut t = Vec::new();
+        for i in 1..200u32 {
+            t.push([0, i, i + 1]);
+            t.push([201, i + 1, i]);
+        }
+        let n = 202;
+        let mut s = 11u64;
+        let q: Vec<[i32; 3]> = (0..3 * n)
+            .map(|_| {
+                std::array::from_fn(|_| {
+                    s = s
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    let v = (s >> 40) as i32 >> ((s >> 28) % 24);
+                    if s & 1 == 1 { -v } else { v }
+                })
+            })
+            .collect();
+        let anchors = [Anchor::None, Anchor::Frame(1), Anchor::Linear];
+        let frames = Frames {
+            anchors: &anchors,
+            rig: None,
+            vertices: n,
+        };
+        let traversal = Traversal::in_segments(n, &t, 1);
+        let q = &q;
+        let mut local: Vec<[i32; 3]> = (0..3)
+            .flat_map(|k| {
+                traversal
+                    .order()
+                    .iter()
+                    .map(move |&v| q[k * n + v as usize])
+            })
+            .collect();
+        let mut spy = Spy(Vec::new());
+        code_segment(&traversal, 0, &frames, &mut local, &mut spy).unwrap();
+        // The classes from the recorded residuals, in i64 as the section states them.
+        let (start, near) = traversal.local(0);
+        assert!((0..n).any(|i| start[i + 1] - start[i] > 127));
+        for (k, anchor) in anchors.iter().enumerate() {
+            for i in 0..n {
+                let (contexts, flips, _) = spy.0[k * n + i];
+                let before = if k == 0 {
+                    [0; 3]
+                } else {
+                    spy.0[(k - 1) * n + i].2
+                };
+                let near =
+                    &near[(start[i] - start[0]) as usize..(start[i + 1] - start[0]) as usize];
+                for a in 0..3 {
+                    let r = |u: &u32| spy.0[k * n + *u as usize].2[a] as i64;
+                    let activity: i64 = near.iter().map(|u| r(u).abs()).sum();
+                    let signs: i64 = near.iter().map(|u| r(u).signum()).sum();
+                    let kk = near.len() as i64;
+                    let spatial = if kk == 0 {
+                        0
+                    } else {
+                        [0, kk, 3 * kk, 8 * kk]
+                            .iter()
+                            .filter(|&&x| activity > x)
+                            .count()
+                    };
+                    let temporal = [before[a] != 0, before[a].abs() > 2]
+                        .iter()
+                        .filter(|&&x| x)
+                        .count();
+                    let context = 15 * anchor_class(*anchor) + 5 * temporal + spatial;
+                    assert_eq!(contexts[a], context, "frame {k}, vertex {i}, axis {a}");
+                    let flip = signs < 0 || (signs == 0 && before[a] < 0);
+                    assert_eq!(flips[a], flip, "frame {k}, vertex {i}, axis {a}");
+                }
             }
         }
     }
