@@ -54,7 +54,7 @@ pub enum PositionCoding {
     Range,
     /// Position codings 3 and 4 (format 1.6): the traversal in segments that decode on their
     /// own (and on their own threads), each residual a token of a static rANS table. Decodes
-    /// 1.5 to 4 times faster on one thread, and about 1.8 times that again on two, for files
+    /// 2 to 5 times faster on one thread, and about 1.8 times that again on two, for files
     /// 2 to 7 per cent larger (`cargo bench --bench decode`).
     Segmented,
 }

@@ -384,7 +384,7 @@ enum LayerCoding {
     /// One range-coded stream a group (format 1.2): the smallest files, read by every
     /// player since 1.2.
     Range,
-    /// Segments of rANS tokens (format 1.6): decodes 1.5 to 4 times faster, and on several
+    /// Segments of rANS tokens (format 1.6): decodes 2 to 5 times faster, and on several
     /// threads, for files 2 to 7 per cent larger.
     Segmented,
 }
