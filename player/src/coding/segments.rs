@@ -78,8 +78,8 @@ pub struct Frames<'a> {
 ///
 /// Section 4.2.1 defines the result, not the order of the work, and a vertex's coding
 /// splits in two: its contexts and residual depend on its neighbours' residuals only
-/// ([`code_residual`]), its prediction and value on its neighbours' values and residuals
-/// ([`predict`]). The encoder predicts a frame, then codes its residuals. The decoder reads
+/// (`code_residual`), its prediction and value on its neighbours' values and residuals
+/// (`predict`). The encoder predicts a frame, then codes its residuals. The decoder reads
 /// a frame's residuals while it computes the values of the frame before, vertex by vertex
 /// in one loop, so that the arithmetic of one overlaps the other's chain of dependent
 /// table lookups.
