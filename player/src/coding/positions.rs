@@ -455,16 +455,9 @@ impl RoundedMean {
             ];
             let any = ys.iter().fold(0u64, |acc, y| acc | y.unsigned_abs());
             if any < 1 << 30 {
-                // floor(y / d) = floor(|y| m / 2^s) for y >= 0, and
-                // -floor((|y| + d - 1) m / 2^s) for y < 0 (MAGIC: |y| + d - 1 < 2^31).
-                let q = |y: i64, d: i64, m: u64, s: u32| {
-                    let negative = ((y < 0) as u64).wrapping_neg();
-                    let a = y.unsigned_abs() + ((d as u64 - 1) & negative);
-                    let q = ((a as u32 as u64) * (m as u32 as u64)) >> s;
-                    ((q ^ negative).wrapping_sub(negative)) as i64
-                };
                 return std::array::from_fn(|a| {
-                    q(ys[a], 2 * k, m2, s2) + q(ys[3 + a], 4 * k, m4, s4)
+                    floor_by_magic(ys[a], 2 * k, (m2, s2))
+                        + floor_by_magic(ys[3 + a], 4 * k, (m4, s4))
                 });
             }
         }
@@ -513,16 +506,23 @@ fn quotient(y: i64, d: i64) -> i64 {
 
 /// [`quotient`] with `d`'s [`MAGIC`] constants `(m, s)`.
 #[inline]
-fn quotient_by(y: i64, d: i64, (m, s): (u64, u32)) -> i64 {
-    let u = y.unsigned_abs();
-    if u < (1 << 31) - MAGIC_DIVISORS as u64 {
-        let negative = ((y < 0) as u64).wrapping_neg();
-        let a = u + ((d as u64 - 1) & negative);
-        let q = (a * m) >> s;
-        ((q ^ negative).wrapping_sub(negative)) as i64
+fn quotient_by(y: i64, d: i64, magic: (u64, u32)) -> i64 {
+    if y.unsigned_abs() < (1 << 31) - MAGIC_DIVISORS as u64 {
+        floor_by_magic(y, d, magic)
     } else {
         y.div_euclid(d)
     }
+}
+
+/// `floor(y / d)` by `d`'s [`MAGIC`] constants `(m, s)`, for `|y| + d - 1 < 2^31`:
+/// `floor(|y| m / 2^s)` for `y >= 0`, `-floor((|y| + d - 1) m / 2^s)` for `y < 0`, as one
+/// 32 x 32-bit product (`m < 2^32`).
+#[inline]
+fn floor_by_magic(y: i64, d: i64, (m, s): (u64, u32)) -> i64 {
+    let negative = ((y < 0) as u64).wrapping_neg();
+    let a = y.unsigned_abs() + ((d as u64 - 1) & negative);
+    let q = ((a as u32 as u64) * (m as u32 as u64)) >> s;
+    ((q ^ negative).wrapping_sub(negative)) as i64
 }
 
 /// Spatial class of a residual from the neighbours' residual magnitudes `sum` over `k`: 0
@@ -1285,7 +1285,7 @@ mod tests {
 
     #[test]
     fn means_are_rdivs() {
-        // The multipliers are 32-bit (sum_of_means multiplies 32 by 32 bits).
+        // The multipliers are 32-bit (floor_by_magic multiplies 32 by 32 bits).
         assert!(MAGIC[1..].iter().all(|&(m, _)| m < 1 << 32));
         let mut s = 5u64;
         let mut next = |bits: u32| {

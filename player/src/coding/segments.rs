@@ -96,20 +96,15 @@ pub fn code_segment<C: TokenCoder>(
     let (start, near) = traversal.local(j);
     let near = Near { start, near };
     let mut field = vec![[0i32; 3]; len];
-    // Residuals of two frames (this one's and the next's, or the last's), in 32 and 64 bits.
-    let mut residuals = [vec![[0i32; 3]; len], vec![[0i32; 3]; len]];
-    let mut wide = [vec![[0i64; 4]; len], vec![[0i64; 4]; len]];
+    // Residuals of two frames: this one's and the next's, or the last's.
+    let mut residuals = [Residuals::new(len), Residuals::new(len)];
     let mut packed = vec![[0u32; 4]; len];
     let mut moved = vec![[0i64; 4]; len];
     if let (false, Some(&first)) = (C::KNOWS_VALUES, frames.anchors.first()) {
-        let [now, _] = &mut residuals;
         let class = anchor_class(first) * MAGNITUDE_CLASSES;
         for i in 0..len {
-            let mut rows = ResidualRows {
-                packed: &mut packed,
-                wide: &mut wide[0],
-            };
-            code_residual(i, near.of(i), class, [0; 3], now, &mut rows, coder);
+            let now = &mut residuals[0];
+            code_residual(i, near.of(i), class, [0; 3], now, &mut packed, coder);
         }
     }
     for (k, &mode) in frames.anchors.iter().enumerate() {
@@ -130,34 +125,15 @@ pub fn code_segment<C: TokenCoder>(
         } else {
             (other, this)
         };
-        let [wide_this, wide_other] = &mut wide;
-        let (wide_this, wide_other) = if k % 2 == 0 {
-            (wide_this, wide_other)
-        } else {
-            (wide_other, wide_this)
-        };
         let class = anchor_class(mode) * MAGNITUDE_CLASSES;
         let mut beyond = None;
         if C::KNOWS_VALUES {
             // Values, then residuals, of this frame; `other` holds the last frame's.
             for i in 0..len {
-                predict(
-                    i,
-                    near.of(i),
-                    anchor[i],
-                    now,
-                    this,
-                    wide_this,
-                    &mut moved,
-                    None,
-                );
+                predict(i, near.of(i), anchor[i], now, this, &mut moved, None);
             }
             for i in 0..len {
-                let mut rows = ResidualRows {
-                    packed: &mut packed,
-                    wide: wide_this,
-                };
-                code_residual(i, near.of(i), class, other[i], this, &mut rows, coder);
+                code_residual(i, near.of(i), class, other.r[i], this, &mut packed, coder);
             }
         } else {
             // This frame's values, and the next frame's residuals (`other`).
@@ -172,11 +148,7 @@ pub fn code_segment<C: TokenCoder>(
             });
             for i in 0..len {
                 if let Some(class) = next {
-                    let mut rows = ResidualRows {
-                        packed: &mut packed,
-                        wide: wide_other,
-                    };
-                    code_residual(i, near.of(i), class, this[i], other, &mut rows, coder);
+                    code_residual(i, near.of(i), class, this.r[i], other, &mut packed, coder);
                 }
                 predict(
                     i,
@@ -184,7 +156,6 @@ pub fn code_segment<C: TokenCoder>(
                     anchor[i],
                     now,
                     this,
-                    wide_this,
                     &mut moved,
                     bound.as_mut(),
                 );
@@ -223,18 +194,40 @@ const ACTIVITY_CAP: u32 = 1 << 10;
 /// Bits of a packed row below the magnitude: the sign plus 1, summed (at most 2 x 127).
 const SIGN_BITS: u32 = 8;
 
-/// What a frame's residuals leave for the vertices after, by rank in the segment (4 lanes,
-/// the fourth 0, so that a neighbour's row adds as whole vectors): for the contexts, each
-/// residual's magnitude (capped) and sign packed as `min(|r|, 2^10) << 8 | (sign(r) + 1)`
-/// (a sum over up to 127 neighbours stays below 2^25); for the predictions, the residuals
-/// in 64 bits.
-struct ResidualRows<'a> {
-    packed: &'a mut [[u32; 4]],
-    wide: &'a mut [[i64; 4]],
+/// A frame's residuals by rank in the segment, as coded (`r`) and as the predictions sum
+/// them (`wide`: 64 bits, 4 lanes, the fourth 0, so that a neighbour's row adds as whole
+/// vectors).
+struct Residuals {
+    r: Vec<[i32; 3]>,
+    wide: Vec<[i64; 4]>,
+}
+
+impl Residuals {
+    fn new(len: usize) -> Residuals {
+        Residuals {
+            r: vec![[0; 3]; len],
+            wide: vec![[0; 4]; len],
+        }
+    }
+
+    /// Sets vertex `i`'s residuals.
+    #[inline(always)]
+    fn set(&mut self, i: usize, r: [i32; 3]) {
+        self.r[i] = r;
+        self.wide[i] = lanes(r.map(|r| r as i64));
+    }
+}
+
+/// Three axes in four lanes, the fourth 0.
+#[inline(always)]
+fn lanes<T: Copy + Default>(v: [T; 3]) -> [T; 4] {
+    [v[0], v[1], v[2], T::default()]
 }
 
 /// Vertex `i`'s contexts and flips from its earlier neighbours' residuals in this frame
-/// (`residual`) and its own in the frame before (`before`), then its residuals coded
+/// (`residuals`, and `packed`: each residual's magnitude (capped) and sign packed as
+/// `min(|r|, 2^10) << 8 | (sign(r) + 1)`, 4 lanes, so that a sum over up to 127 neighbours
+/// stays below 2^25) and its own in the frame before (`before`), then its residuals coded
 /// (section 4.2.1):
 ///
 /// ```text
@@ -247,8 +240,8 @@ fn code_residual<C: TokenCoder>(
     near: &[u32],
     class: usize,
     before: [i32; 3],
-    residual: &mut [[i32; 3]],
-    rows: &mut ResidualRows<'_>,
+    residuals: &mut Residuals,
+    packed: &mut [[u32; 4]],
     coder: &mut C,
 ) {
     let count = near.len() as i64;
@@ -256,7 +249,7 @@ fn code_residual<C: TokenCoder>(
     if near.len() <= PACKED_NEIGHBOURS {
         let mut sums = [0u32; 4];
         for &u in near {
-            let row = &rows.packed[u as usize];
+            let row = &packed[u as usize];
             for a in 0..4 {
                 sums[a] += row[a];
             }
@@ -267,7 +260,7 @@ fn code_residual<C: TokenCoder>(
         }
     } else {
         for a in 0..3 {
-            let r = |u: &u32| residual[*u as usize][a] as i64;
+            let r = |u: &u32| residuals.r[*u as usize][a] as i64;
             activity[a] = near.iter().map(|u| r(u).abs()).sum();
             signs[a] = near.iter().map(|u| r(u).signum()).sum();
         }
@@ -276,16 +269,14 @@ fn code_residual<C: TokenCoder>(
         class + temporal_class(before[a]) * 5 + spatial_class(activity[a], count)
     });
     let flips = std::array::from_fn(|a| (signs[a] < 0) | ((signs[a] == 0) & (before[a] < 0)));
-    coder.code(contexts, flips, &mut residual[i]);
-    let r = residual[i];
-    rows.packed[i] = std::array::from_fn(|a| {
-        if a < 3 {
-            r[a].unsigned_abs().min(ACTIVITY_CAP) << SIGN_BITS | (r[a].signum() + 1) as u32
-        } else {
-            0
-        }
-    });
-    rows.wide[i] = std::array::from_fn(|a| if a < 3 { r[a] as i64 } else { 0 });
+    let mut r = residuals.r[i];
+    coder.code(contexts, flips, &mut r);
+    packed[i] =
+        lanes(r.map(|r| r.unsigned_abs().min(ACTIVITY_CAP) << SIGN_BITS | (r.signum() + 1) as u32));
+    // The encoder's residuals were set when they were predicted.
+    if !C::KNOWS_VALUES {
+        residuals.set(i, r);
+    }
 }
 
 /// How [`predict`] decodes: on a grid (keeping the first coordinate beyond 2^24) or on
@@ -296,29 +287,27 @@ enum Bound<'b> {
 }
 
 /// Vertex `i`'s prediction from its earlier neighbours' motion from the anchor (`moved`)
-/// and their residuals (`wide`, this frame's, as [`ResidualRows`]), section 4.2.1:
+/// and their residuals in this frame, section 4.2.1:
 ///
 /// ```text
 /// prediction = anchor + rdiv(sum moved, count) + rdiv(sum r, 2 count)   (anchor when count = 0)
 /// ```
 ///
-/// then the encoder's residual `value - prediction` (`decode` is `None`; it sets
-/// `residual[i]` and `wide[i]`), or the decoder's value `prediction + r`; both modulo 2^32.
+/// then the encoder's residual `value - prediction` (`decode` is `None`; it sets vertex
+/// `i`'s in `residuals`), or the decoder's value `prediction + r`; both modulo 2^32.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn predict(
     i: usize,
     near: &[u32],
     anchor: [i32; 3],
     now: &mut [[i32; 3]],
-    residual: &mut [[i32; 3]],
-    wide: &mut [[i64; 4]],
+    residuals: &mut Residuals,
     moved: &mut [[i64; 4]],
     decode: Option<&mut Bound<'_>>,
 ) {
     let (mut motion, mut sum) = ([0i64; 4], [0i64; 4]);
     for &u in near {
-        let (m, r) = (&moved[u as usize], &wide[u as usize]);
+        let (m, r) = (&moved[u as usize], &residuals.wide[u as usize]);
         for a in 0..4 {
             motion[a] += m[a];
             sum[a] += r[a];
@@ -329,12 +318,11 @@ fn predict(
     let prediction: [i64; 3] = std::array::from_fn(|a| anchor[a] as i64 + means[a]);
     match decode {
         None => {
-            let r: [i32; 3] = std::array::from_fn(|a| (now[i][a] as i64 - prediction[a]) as i32);
-            residual[i] = r;
-            wide[i] = std::array::from_fn(|a| if a < 3 { r[a] as i64 } else { 0 });
+            let r = std::array::from_fn(|a| (now[i][a] as i64 - prediction[a]) as i32);
+            residuals.set(i, r);
         }
         Some(bound) => {
-            let q: [i64; 3] = std::array::from_fn(|a| prediction[a] + residual[i][a] as i64);
+            let q: [i64; 3] = std::array::from_fn(|a| prediction[a] + residuals.r[i][a] as i64);
             if let Bound::Grid(beyond) = bound {
                 let far = q.into_iter().max_by_key(|q| q.abs()).expect("3 axes");
                 if far.abs() > MAX_QUANTISED {
@@ -344,13 +332,7 @@ fn predict(
             now[i] = q.map(|q| q as i32);
         }
     }
-    moved[i] = std::array::from_fn(|a| {
-        if a < 3 {
-            now[i][a] as i64 - anchor[a] as i64
-        } else {
-            0
-        }
-    });
+    moved[i] = lanes(std::array::from_fn(|a| now[i][a] as i64 - anchor[a] as i64));
 }
 
 /// Classes of a residual's size (as coding 1's magnitude contexts, without the axis): 3
@@ -772,23 +754,24 @@ mod tests {
             &[Rig, RigMotion, Frame(1), Linear, Frame(2), None],
             &[1, 2],
         );
-        let _ = n;
     }
 
-    #[test]
-    fn hubs_and_large_residuals_round_trip() {
-        // Vertex 0 and vertex 201 both touch the 200 rim vertices 1 ..= 200: coded from
-        // vertex 0, vertex 201 comes after all of them (200 earlier neighbours, past the
-        // packed sums' 127).
+    /// Vertices 0 and 201 both touch the 200 rim vertices 1 ..= 200: coded from vertex 0,
+    /// vertex 201 comes after all of them (200 earlier neighbours, past the packed sums'
+    /// 127).
+    fn hubs() -> (usize, Vec<[u32; 3]>) {
         let mut t = Vec::new();
         for i in 1..200u32 {
             t.push([0, i, i + 1]);
             t.push([201, i + 1, i]);
         }
-        let n = 202;
-        // Values (so residuals) of every size below 2^24, signs mixed.
-        let mut s = 3u64;
-        let q: Vec<[i32; 3]> = (0..4 * n)
+        (202, t)
+    }
+
+    /// `c` frames of `n` values (so residuals) of every size below 2^24, signs mixed.
+    fn mixed(n: usize, c: usize, seed: u64) -> Vec<[i32; 3]> {
+        let mut s = seed;
+        (0..c * n)
             .map(|_| {
                 std::array::from_fn(|_| {
                     s = s
@@ -798,7 +781,13 @@ mod tests {
                     if s & 1 == 1 { -v } else { v }
                 })
             })
-            .collect();
+            .collect()
+    }
+
+    #[test]
+    fn hubs_and_large_residuals_round_trip() {
+        let (n, t) = hubs();
+        let q = mixed(n, 4, 3);
         use Anchor::*;
         round_trip(&t, &q, &[None, Frame(1), Linear, Frame(2)], &[1, 2]);
     }
@@ -822,25 +811,8 @@ mod tests {
 
     #[test]
     fn contexts_are_section_4_2_1s_with_hubs_and_large_residuals() {
-        // As above: vertex 201 has 200 earlier neighbours.
-        let mut t = Vec::new();
-        for i in 1..200u32 {
-            t.push([0, i, i + 1]);
-            t.push([201, i + 1, i]);
-        }
-        let n = 202;
-        let mut s = 11u64;
-        let q: Vec<[i32; 3]> = (0..3 * n)
-            .map(|_| {
-                std::array::from_fn(|_| {
-                    s = s
-                        .wrapping_mul(6364136223846793005)
-                        .wrapping_add(1442695040888963407);
-                    let v = (s >> 40) as i32 >> ((s >> 28) % 24);
-                    if s & 1 == 1 { -v } else { v }
-                })
-            })
-            .collect();
+        let (n, t) = hubs();
+        let q = mixed(n, 3, 11);
         let anchors = [Anchor::None, Anchor::Frame(1), Anchor::Linear];
         let frames = Frames {
             anchors: &anchors,
