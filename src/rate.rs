@@ -1100,8 +1100,7 @@ pub fn control(
                     c.zip(best).is_none_or(|(c, best)| c.can_win(target, best))
                 };
                 let later = |&l: &usize| can_win(Carried::to(&history, &falls, l).as_ref());
-                let later_wins = handles[at + 1..].iter().any(later);
-                if !can_win(carried.as_ref()) && !later_wins {
+                if !can_win(carried.as_ref()) && !handles[at + 1..].iter().any(later) {
                     // It stays out: the best only gets better.
                     dropped.push(s);
                     return None;
