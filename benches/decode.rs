@@ -8,8 +8,8 @@
 //! Then the position layer: horse-gallop, samba and elephant-gallop (from ../shared/corpus;
 //! a clip not there is skipped with a message) on grids for E_RMS 0.1, 0.03 and 0.01 and
 //! lossless (`rate::encode_positions`, the layer rate control writes), each in position
-//! coding 1/2 (format 1.2, one range-coded stream) and 3/4 (format 1.6, segments of rANS
-//! tokens), with bytes, E_RMS, the same three speeds and the time to the first frame (open
+//! coding 1/2 (format 1.2, one range-coded stream), 3/4 (format 1.6, segments of rANS
+//! tokens) and 5/6 (format 1.7, the same with a fixed work a vertex), with bytes, E_RMS, the same three speeds and the time to the first frame (open
 //! plus one frame of a file in memory), all measured in this one run.
 //!
 //! `cargo bench --bench decode` (the wasm column needs node and the wasm32-unknown-unknown
@@ -134,7 +134,11 @@ fn layer_files() -> Vec<LayerFile> {
             } else {
                 flatskin::positions::step_for_erms(&a, target)
             };
-            for coding in [PositionCoding::Range, PositionCoding::Segmented] {
+            for coding in [
+                PositionCoding::Range,
+                PositionCoding::Segmented16,
+                PositionCoding::Segmented,
+            ] {
                 let options = EncodeOptions {
                     position_coding: coding,
                     ..EncodeOptions::default()
@@ -188,10 +192,17 @@ fn layer_table() {
             ),
             Err(_) => ("-".into(), "-".into()),
         };
-        let (coding, base) = match f.coding {
-            PositionCoding::Range => ("1.2 range", f.bytes.len()),
-            PositionCoding::Segmented => ("1.6 segmented", files[k - 1].bytes.len()),
+        let coding = match f.coding {
+            PositionCoding::Range => "1.2 range",
+            PositionCoding::Segmented16 => "1.6 segmented",
+            PositionCoding::Segmented => "1.7 segmented",
         };
+        let base = files
+            .iter()
+            .find(|b| b.clip == f.clip && b.target == f.target)
+            .expect("the range-coded file first")
+            .bytes
+            .len();
         let target = if f.target == 0.0 {
             "lossless".to_string()
         } else {

@@ -543,18 +543,14 @@ fn main() {
     let expected_points = expected_layer(&grid, &points);
     let layered_in = |rig: flatskin::coded::RigData,
                       pattern: &[Anchor],
-                      segments: Option<usize>| {
+                      segments: Option<(PositionCoding, usize)>| {
         let anchors: Vec<Anchor> = (0..p).map(|f| pattern[f % pattern.len()]).collect();
         let layer = PositionLayer::new(grid, n, points.clone(), anchors, pattern.len()).unwrap();
         let mut out = Vec::new();
         let options = EncodeOptions {
             prediction: Some(2),
-            position_coding: if segments.is_some() {
-                PositionCoding::Segmented
-            } else {
-                PositionCoding::Range
-            },
-            position_segments: segments,
+            position_coding: segments.map_or(PositionCoding::Range, |(c, _)| c),
+            position_segments: segments.map(|(_, s)| s),
             ..EncodeOptions::default()
         };
         encode_layered(
@@ -647,7 +643,11 @@ fn main() {
     );
 
     // Position codings 3 and 4 (1.6): the same grid points in segments, rANS-coded.
-    let segmented_file = layered_in((&alone).into(), &plain, Some(3));
+    let segmented_file = layered_in(
+        (&alone).into(),
+        &plain,
+        Some((PositionCoding::Segmented16, 3)),
+    );
     write(
         "segmented-positions-g8",
         &segmented_file,
@@ -657,14 +657,18 @@ fn main() {
     );
     write(
         "segmented-rig-layer-g8",
-        &layered_in((&dense).into(), &on_rig, Some(5)),
+        &layered_in(
+            (&dense).into(),
+            &on_rig,
+            Some((PositionCoding::Segmented16, 5)),
+        ),
         &expected_points,
         None,
         "position coding 3 on a dense quantised rig, 5 segments: every anchor mode",
     );
     write(
         "segmented-float32-g8",
-        &float_in(PositionCoding::Segmented, Some(2)),
+        &float_in(PositionCoding::Segmented16, Some(2)),
         exact.positions(),
         None,
         "position coding 4 (float32, bit for bit, -0 and a subnormal included), 2 segments",
@@ -677,6 +681,45 @@ fn main() {
         &[],
         Some("position coding 3 in a version 1.5 file"),
         "position coding 3 in a file marked 1.5 (coding 3 is 1.6): refused at PGRD",
+    );
+    let fixed_file = layered_in(
+        (&alone).into(),
+        &plain,
+        Some((PositionCoding::Segmented, 3)),
+    );
+    write(
+        "fixed-positions-g8",
+        &fixed_file,
+        &expected_points,
+        None,
+        "position coding 5: the layer alone in 3 segments, anchors 0, 1, 2, groups of 8 (four table sets)",
+    );
+    write(
+        "fixed-rig-layer-g8",
+        &layered_in(
+            (&dense).into(),
+            &on_rig,
+            Some((PositionCoding::Segmented, 5)),
+        ),
+        &expected_points,
+        None,
+        "position coding 5 on a dense quantised rig, 5 segments: every anchor mode",
+    );
+    write(
+        "fixed-float32-g8",
+        &float_in(PositionCoding::Segmented, Some(2)),
+        exact.positions(),
+        None,
+        "position coding 6 (float32, bit for bit, -0 and a subnormal included), 2 segments",
+    );
+    write(
+        "fixed-in-1.6",
+        &rebuild(&fixed_file, 6, &mut |kind, payload| {
+            Some((*kind, payload.to_vec()))
+        }),
+        &[],
+        Some("position coding 5 in a version 1.6 file"),
+        "position coding 5 in a file marked 1.6 (coding 5 is 1.7): refused at PGRD",
     );
     let second_segmented = chunks(&segmented_file)
         .iter()

@@ -14,7 +14,7 @@ use crate::coded::{DecodedRig, RestData, RigData};
 use crate::player::asset as player_asset;
 use crate::player::chunk::{self, FEND, GRUP, HEAD, INDX, PGRD, PGRP, REST, TRIC, WGHT};
 use crate::player::coding::positions::{self, Traversal};
-use crate::player::coding::{CodingError, matrices, rest, segments, triangles, weights};
+use crate::player::coding::{CodingError, fixed, matrices, rest, segments, triangles, weights};
 use crate::player::header::{
     self, Codings, Header, HeaderTiming, MatrixCoding, RestCoding, WeightCoding,
 };
@@ -40,8 +40,9 @@ pub struct EncodeOptions {
     pub position_frames_per_group: usize,
     /// How a position layer's residuals are coded.
     pub position_coding: PositionCoding,
-    /// Segments of a [`PositionCoding::Segmented`] layer, 1 ..= min(N, 64); `None`: one a
-    /// 2048 vertices, 1 to 8 ([`segments::segments_for`]).
+    /// Segments of a segmented layer, 1 ..= min(N, 64); `None`: 2 from 4096 vertices, else 1
+    /// ([`fixed::segments_for`]), or for [`PositionCoding::Segmented16`] one a 2048
+    /// vertices, 1 to 8 ([`segments::segments_for`]).
     pub position_segments: Option<usize>,
 }
 
@@ -52,11 +53,15 @@ pub enum PositionCoding {
     /// group. The default: the smallest files, which every player since 1.2 reads.
     #[default]
     Range,
-    /// Position codings 3 and 4 (format 1.6): the traversal in segments that decode on their
-    /// own (and on their own threads), each residual a token of a static rANS table. Decodes
-    /// 2 to 5 times faster on one thread, and about 1.8 times that again on two, for files
-    /// 2 to 7 per cent larger (`cargo bench --bench decode`).
+    /// Position codings 5 and 6 (format 1.7): the traversal in segments that decode on their
+    /// own (and on their own threads), each residual a token of a static rANS table, each
+    /// vertex a fixed amount of work (at most four neighbours). Decodes about 3 to 7 times
+    /// faster than [`PositionCoding::Range`] on one thread, and about 1.8 times that again on
+    /// two, for files 1 to 5 per cent larger (`cargo bench --bench decode`).
     Segmented,
+    /// Position codings 3 and 4 (format 1.6), for players of version 1.6: segments as
+    /// [`PositionCoding::Segmented`], every earlier neighbour read, one set of tables.
+    Segmented16,
 }
 
 impl Default for EncodeOptions {
@@ -268,9 +273,10 @@ fn write<W: Write>(
         .attributes()
         .iter()
         .any(|a| a.kind() == AttributeKind::TexCoordUp);
-    let segmented = layer.is_some() && options.position_coding == PositionCoding::Segmented;
-    let minor = if segmented {
+    let minor = if layer.is_some() && options.position_coding == PositionCoding::Segmented {
         header::MINOR
+    } else if layer.is_some() && options.position_coding == PositionCoding::Segmented16 {
+        header::MINOR_WITH_SEGMENTS
     } else if uv_up || z_up {
         header::MINOR_WITH_UP
     } else if asset.is_empty() {
@@ -292,15 +298,19 @@ fn write<W: Write>(
                     w.chunk(&PGRD, &[c])?;
                     Traversal::new(n, triangles)
                 }
-                (PositionCoding::Segmented, c) => {
-                    let k = if c == positions::GRID_CODING {
-                        positions::GRID_RANS_CODING
-                    } else {
-                        positions::FLOAT_RANS_CODING
+                (segmented, c) => {
+                    let k = match (segmented, c == positions::GRID_CODING) {
+                        (PositionCoding::Segmented16, true) => positions::GRID_RANS_CODING,
+                        (PositionCoding::Segmented16, false) => positions::FLOAT_RANS_CODING,
+                        (_, true) => positions::GRID_FIXED_CODING,
+                        (_, false) => positions::FLOAT_FIXED_CODING,
                     };
                     let s = options
                         .position_segments
-                        .unwrap_or_else(|| segments::segments_for(n));
+                        .unwrap_or_else(|| match segmented {
+                            PositionCoding::Segmented16 => segments::segments_for(n),
+                            _ => fixed::segments_for(n),
+                        });
                     if !(1..=positions::MAX_SEGMENTS.min(n)).contains(&s) {
                         return Err(EncodeError::Layer(format!(
                             "{s} segments for {n} vertices (1 ..= min(N, 64))"
@@ -474,8 +484,15 @@ fn write_layer_group<W: Write>(
         PositionCoding::Range => {
             positions::encode_group(first, grid, anchors, points, traversal, &mut skin)?
         }
-        PositionCoding::Segmented => {
-            positions::encode_segmented_group(first, grid, anchors, points, traversal, &mut skin)?
+        PositionCoding::Segmented | PositionCoding::Segmented16 => {
+            let rules = if options.position_coding == PositionCoding::Segmented {
+                positions::Rules::Fixed
+            } else {
+                positions::Rules::Segmented
+            };
+            positions::encode_segmented_group(
+                rules, first, grid, anchors, points, traversal, &mut skin,
+            )?
         }
     };
     w.chunk(&PGRP, &payload)?;

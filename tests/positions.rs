@@ -259,11 +259,17 @@ fn chunk_order_rules_of_the_layer() {
         f[10..12].copy_from_slice(&minor.to_le_bytes());
         f
     };
-    fails(&coding(vec![5], 3), "unknown position coding 5");
+    fails(&coding(vec![7], 3), "unknown position coding 7");
     fails(
         &coding(vec![3, 2], 3),
         "position coding 3 in a version 1.3 file",
     );
+    fails(
+        &coding(vec![5, 2], 6),
+        "position coding 5 in a version 1.6 file",
+    );
+    fails(&coding(vec![6], 7), "position coding 6 has 2");
+    fails(&coding(vec![5, 65], 7), "65 segments");
     fails(&coding(vec![3], 6), "position coding 3 has 2");
     fails(&coding(vec![1, 1], 6), "position codings 1 and 2 have 1");
     fails(&coding(vec![4, 0], 6), "0 segments");
@@ -504,31 +510,50 @@ fn cli_max_error_and_info() {
 }
 
 fn segmented(group: usize, segments: Option<usize>) -> EncodeOptions {
+    segmented_as(container::PositionCoding::Segmented, group, segments)
+}
+
+fn segmented_as(
+    coding: container::PositionCoding,
+    group: usize,
+    segments: Option<usize>,
+) -> EncodeOptions {
     EncodeOptions {
         position_frames_per_group: group,
-        position_coding: container::PositionCoding::Segmented,
+        position_coding: coding,
         position_segments: segments,
         ..EncodeOptions::default()
     }
 }
 
-/// Position codings 3 and 4 (section 4.2.1): the same grid points as codings 1 and 2 in any
-/// number of segments and groups, in a 1.6 file whose `PGRD` names the coding and the
-/// segments; alone, on a rig with every anchor, and lossless.
+/// Position codings 3 and 4 (section 4.2.1, a 1.6 file) and 5 and 6 (section 4.2.2, 1.7):
+/// the same grid points as codings 1 and 2 in any number of segments and groups, in a file
+/// whose `PGRD` names the coding and the segments; alone, on a rig with every anchor, and
+/// lossless.
 #[test]
 fn segmented_layers_decode_to_their_grid_points() {
     let a = clip();
     let step = 2e-4;
     let expected = expected_positions(&a, step);
-    for (group, segments) in [(1, Some(1)), (7, Some(3)), (64, Some(17)), (8, None)] {
-        let m = rate::encode_positions(&a, step, None, &segmented(group, segments)).unwrap();
-        assert_eq!(m.bytes[10..12], [6, 0], "the file is 1.6");
+    let cases = [(1, Some(1)), (7, Some(3)), (64, Some(17)), (8, None)];
+    for (coding, minor, code) in [
+        (container::PositionCoding::Segmented16, 6, 3),
+        (container::PositionCoding::Segmented, 7, 5),
+    ]
+    .into_iter()
+    .flat_map(|c| cases.into_iter().map(move |g| (c, g)))
+    .map(|((c, minor, code), g)| ((c, g), minor, code))
+    {
+        let (coding, (group, segments)) = coding;
+        let segmented = segmented_as(coding, group, segments);
+        let m = rate::encode_positions(&a, step, None, &segmented).unwrap();
+        assert_eq!(m.bytes[10..12], [minor, 0], "the file is 1.{minor}");
         let pgrd = fsk_chunks(&m.bytes)
             .into_iter()
             .find(|c| &c.0 == b"PGRD")
             .unwrap();
         let payload = &m.bytes[pgrd.2.clone()];
-        assert_eq!(payload, [3, segments.unwrap_or(1) as u8]);
+        assert_eq!(payload, [code, segments.unwrap_or(1) as u8]);
         let (frames, end) = decode_all(&m.bytes);
         end.unwrap();
         assert!(
@@ -537,23 +562,30 @@ fn segmented_layers_decode_to_their_grid_points() {
                 .zip(&expected)
                 .all(|(x, y)| x.map(f32::to_bits) == y.map(f32::to_bits))
                 && frames.len() == expected.len(),
-            "groups of {group}, {segments:?} segments"
+            "coding {code}, groups of {group}, {segments:?} segments"
         );
         // The range-coded file of the same grid decodes to the same frames.
         let r = rate::encode_positions(&a, step, None, &options(group)).unwrap();
         assert_eq!(r.bytes[10..12], [3, 0], "without it, the file stays 1.3");
         assert_eq!(decode_all(&r.bytes).0, frames);
     }
-    // Lossless (coding 4): the input's bits.
-    let m = rate::encode_positions(&a, 0.0, None, &segmented(5, Some(4))).unwrap();
-    let (frames, end) = decode_all(&m.bytes);
-    end.unwrap();
-    assert!(
-        frames
-            .iter()
-            .zip(a.positions())
-            .all(|(x, y)| x.map(f32::to_bits) == y.map(f32::to_bits))
-    );
+    // Lossless (codings 4 and 6): the input's bits.
+    for coding in [
+        container::PositionCoding::Segmented16,
+        container::PositionCoding::Segmented,
+    ] {
+        let lossless = segmented_as(coding, 5, Some(4));
+        let m = rate::encode_positions(&a, 0.0, None, &lossless).unwrap();
+        let (frames, end) = decode_all(&m.bytes);
+        end.unwrap();
+        assert!(
+            frames
+                .iter()
+                .zip(a.positions())
+                .all(|(x, y)| x.map(f32::to_bits) == y.map(f32::to_bits)),
+            "{coding:?}"
+        );
+    }
     // More segments than vertices, or than the format's 64, are refused.
     for s in [0, 65, a.vertices() + 1] {
         let e = rate::encode_positions(&a, step, None, &segmented(8, Some(s))).unwrap_err();

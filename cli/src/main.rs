@@ -384,9 +384,12 @@ enum LayerCoding {
     /// One range-coded stream a group (format 1.2): the smallest files, read by every
     /// player since 1.2.
     Range,
-    /// Segments of rANS tokens (format 1.6): decodes 2 to 5 times faster, and on several
-    /// threads, for files 2 to 7 per cent larger.
+    /// Segments of rANS tokens, a fixed work a vertex (format 1.7): decodes 3 to 7 times
+    /// faster, and on two threads, for files 1 to 5 per cent larger.
     Segmented,
+    /// Segments of rANS tokens as players of format 1.6 read them (codings 3 and 4).
+    #[value(name = "segmented-1.6")]
+    Segmented16,
 }
 
 impl CodingArgs {
@@ -1601,6 +1604,7 @@ fn encode(
         position_coding: match coding.position_coding {
             LayerCoding::Range => PositionCoding::Range,
             LayerCoding::Segmented => PositionCoding::Segmented,
+            LayerCoding::Segmented16 => PositionCoding::Segmented16,
         },
         ..defaults
     };

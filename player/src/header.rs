@@ -11,10 +11,14 @@ pub const MAJOR: u16 = 1;
 /// the position layer, 1.3 weight coding 2 (quantised weights finer than 16 bits), 1.4 the
 /// asset chunks (tracks, meshes, attributes, materials, images), 1.5 texture coordinates
 /// kept V up (attribute kind 3) and the up axis (`HEAD` byte 35), 1.6 position codings 3 and
-/// 4 (segmented, rANS-coded). An encoder marks each file with the oldest version that holds
-/// what it uses ([`MINOR_WITH_UP`], [`MINOR_WITH_ASSET`], [`MINOR_WITHOUT_ASSET`]), so older
-/// decoders read them as before.
-pub const MINOR: u16 = 6;
+/// 4 (segmented, rANS-coded), 1.7 position codings 5 and 6 (segmented, a fixed work a
+/// vertex). An encoder marks each file with the oldest version that holds what it uses
+/// ([`MINOR_WITH_SEGMENTS`], [`MINOR_WITH_UP`], [`MINOR_WITH_ASSET`],
+/// [`MINOR_WITHOUT_ASSET`]), so older decoders read them as before.
+pub const MINOR: u16 = 7;
+
+/// Minor version of a file with position coding 3 or 4 and no 1.7 position coding.
+pub const MINOR_WITH_SEGMENTS: u16 = 6;
 
 /// Minor version of a file with V-up texture coordinates or a Z up axis, and no 1.6
 /// position coding.

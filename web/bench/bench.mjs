@@ -4,7 +4,8 @@
 // and the time to the first frame of a throttled download in the demo, with the render rate of
 // the (software, SwiftShader) GL: not a target, reported. Then the position layer:
 // horse-gallop, samba and elephant-gallop (those present) at --target-erms 0.1, 0.03, 0.01
-// and 0 (lossless), each in --position-coding range (format 1.2) and segmented (1.6), in
+// and 0 (lossless), each in --position-coding range (format 1.2), segmented-1.6 (1.6) and
+// segmented (1.7), in
 // Chromium, Node and natively. Prints tables. FLATSKIN_BENCH_LAYER=0 leaves the layer out.
 import { execFileSync } from 'node:child_process';
 import fs from 'node:fs';
@@ -90,7 +91,7 @@ if (process.env.FLATSKIN_BENCH_LAYER !== '0') {
       continue;
     }
     for (const erms of ['0.1', '0.03', '0.01', '0']) {
-      for (const coding of ['range', 'segmented']) {
+      for (const coding of ['range', 'segmented-1.6', 'segmented']) {
         const file = path.join(os.tmpdir(), `flatskin-layer-${process.pid}-${name}-${erms}-${coding}.fsk`);
         console.log(`encoding ${name} at E_RMS ${erms}, ${coding} ...`);
         execFileSync(bin, ['encode', dir, '--target-erms', erms, '--position-coding', coding, '-o', file, '-q'], { stdio: 'ignore' });

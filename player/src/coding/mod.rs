@@ -5,6 +5,7 @@
 //! The quantised types keep their fields private behind checking constructors: a value that
 //! exists is one a decoder accepts.
 
+pub mod fixed;
 pub mod matrices;
 pub mod positions;
 pub mod range;

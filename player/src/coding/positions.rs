@@ -27,7 +27,8 @@ use crate::chunk::{Chunk, group_prefix, group_range};
 use crate::error::DecodeError;
 use crate::header::MAX_QUANTISED;
 
-pub use super::segments::{FLOAT_RANS_CODING, GRID_RANS_CODING, MAX_SEGMENTS};
+pub use super::fixed::{FLOAT_FIXED_CODING, GRID_FIXED_CODING};
+pub use super::segments::{FLOAT_RANS_CODING, GRID_RANS_CODING, MAX_SEGMENTS, Rules};
 use super::segments::{Frames, decode_streams, encode_streams};
 
 /// Position coding 1 of `PGRD`: positions on a uniform grid, `x = o + s q`.
@@ -760,10 +761,12 @@ pub fn encode_group(
     Ok(out)
 }
 
-/// [`encode_group`] in position coding 3 or 4 (by the grid): `traversal` is in the
-/// segments `PGRD` states ([`Traversal::in_segments`], [`super::segments::segments_for`]),
-/// each rANS-coded on its own.
+/// [`encode_group`] in a segmented position coding: 3 or 4 (by the grid) for
+/// [`Rules::Segmented`], 5 or 6 for [`Rules::Fixed`]. `traversal` is in the segments `PGRD`
+/// states ([`Traversal::in_segments`], [`super::segments::segments_for`]), each rANS-coded
+/// on its own.
 pub fn encode_segmented_group(
+    rules: Rules,
     first: usize,
     grid: &Grid,
     anchors: &[Anchor],
@@ -779,7 +782,7 @@ pub fn encode_segmented_group(
         rig: rig.as_deref(),
         vertices: n,
     };
-    out.extend(encode_streams(traversal, &view, frames)?);
+    out.extend(encode_streams(rules, traversal, &view, frames)?);
     Ok(out)
 }
 
@@ -969,8 +972,8 @@ impl PositionGroup {
             Failure::Decode(e) => e,
             Failure::Stream(e) => c.malformed(e),
         };
-        let (q, segments) = if coding == GRID_RANS_CODING || coding == FLOAT_RANS_CODING {
-            let q = decode_segmented(&p[body..], &grid, &anchors, traversal, rig, buffer)
+        let (q, segments) = if let Some(rules) = Rules::of(coding) {
+            let q = decode_segmented(rules, &p[body..], &grid, &anchors, traversal, rig, buffer)
                 .map_err(failure)?;
             (q, Some((traversal.order.clone(), traversal.bounds.clone())))
         } else {
@@ -1138,9 +1141,10 @@ fn rig_frames_on_grid<E>(
     Ok(Some(out))
 }
 
-/// The residuals of position codings 3 and 4: segments of rANS-coded tokens
-/// ([`super::segments`]).
+/// The residuals of position codings 3 to 6: segments of rANS-coded tokens
+/// ([`super::segments`], [`super::fixed`]).
 fn decode_segmented(
+    rules: Rules,
     streams: &[u8],
     grid: &Grid,
     anchors: &[Anchor],
@@ -1155,21 +1159,28 @@ fn decode_segmented(
         rig: rig.as_deref(),
         vertices: n,
     };
-    decode_streams(streams, grid, traversal, &frames, buffer).map_err(Failure::Stream)
+    decode_streams(rules, streams, grid, traversal, &frames, buffer).map_err(Failure::Stream)
 }
 
 /// Parses a `PGRD` payload: the position coding ([`GRID_CODING`] or [`FLOAT_CODING`], one
-/// byte; from version 1.6 also [`GRID_RANS_CODING`] or [`FLOAT_RANS_CODING`], then the
-/// segment count `S`, `1 ..= min(N, 64)`), in a file of version `1.minor` with N vertices.
-/// Returns the coding and the segment count (1 for codings 1 and 2).
+/// byte; from version 1.6 also [`GRID_RANS_CODING`] or [`FLOAT_RANS_CODING`], from 1.7
+/// [`GRID_FIXED_CODING`] or [`FLOAT_FIXED_CODING`], each then the segment count `S`,
+/// `1 ..= min(N, 64)`), in a file of version `1.minor` with N vertices. Returns the coding
+/// and the segment count (1 for codings 1 and 2).
 pub fn parse_layer(c: &Chunk, minor: u16, n: usize) -> Result<(u8, usize), DecodeError> {
+    let since = |k: u8| match k {
+        GRID_RANS_CODING | FLOAT_RANS_CODING => 6,
+        GRID_FIXED_CODING | FLOAT_FIXED_CODING => 7,
+        _ => 0,
+    };
     match c.payload() {
         [GRID_CODING] => Ok((GRID_CODING, 1)),
         [FLOAT_CODING] => Ok((FLOAT_CODING, 1)),
-        [k @ (GRID_RANS_CODING | FLOAT_RANS_CODING), ..] if minor < 6 => Err(c.malformed(format!(
-            "position coding {k} in a version 1.{minor} file (coding {k} is 1.6)"
+        [k, ..] if Rules::of(*k).is_some() && minor < since(*k) => Err(c.malformed(format!(
+            "position coding {k} in a version 1.{minor} file (coding {k} is 1.{})",
+            since(*k)
         ))),
-        [k @ (GRID_RANS_CODING | FLOAT_RANS_CODING), s] => {
+        [k, s] if Rules::of(*k).is_some() => {
             let s = *s as usize;
             if !(1..=MAX_SEGMENTS.min(n)).contains(&s) {
                 return Err(c.malformed(format!(
@@ -1178,7 +1189,7 @@ pub fn parse_layer(c: &Chunk, minor: u16, n: usize) -> Result<(u8, usize), Decod
             }
             Ok((*k, s))
         }
-        [k @ (GRID_RANS_CODING | FLOAT_RANS_CODING), ..] => Err(c.malformed(format!(
+        [k, ..] if Rules::of(*k).is_some() => Err(c.malformed(format!(
             "payload of {} bytes (position coding {k} has 2)",
             c.payload().len()
         ))),
@@ -1187,15 +1198,16 @@ pub fn parse_layer(c: &Chunk, minor: u16, n: usize) -> Result<(u8, usize), Decod
             c.payload().len()
         ))),
         [other, ..] => Err(c.malformed(format!(
-            "unknown position coding {other} (this decoder knows 1 to 4)"
+            "unknown position coding {other} (this decoder knows 1 to 6)"
         ))),
         [] => Err(c.malformed("an empty payload (the position coding is 1 byte)")),
     }
 }
 
-/// Whether a position coding keeps float32 keys ([`FLOAT_CODING`], [`FLOAT_RANS_CODING`]).
+/// Whether a position coding keeps float32 keys ([`FLOAT_CODING`], [`FLOAT_RANS_CODING`],
+/// [`FLOAT_FIXED_CODING`]).
 pub fn is_float_coding(coding: u8) -> bool {
-    coding == FLOAT_CODING || coding == FLOAT_RANS_CODING
+    coding == FLOAT_CODING || coding == FLOAT_RANS_CODING || coding == FLOAT_FIXED_CODING
 }
 
 #[cfg(test)]

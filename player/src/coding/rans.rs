@@ -175,7 +175,7 @@ pub fn normalise_to(counts: &[u64], bits: u32) -> Option<Vec<u16>> {
 pub const LANES: usize = 3;
 
 /// The most tables a [`Tables`] holds.
-pub const MAX_TABLES: usize = 128;
+pub const MAX_TABLES: usize = 512;
 
 /// A set of decoding tables, one a context: each present table's token for every slot
 /// `0 .. 2^12`, and each token's frequency and cumulative frequency. Held in arrays of
@@ -342,7 +342,7 @@ impl<'a> RansDecoder<'a> {
 
     /// Decodes a token on each lane, lane 0 first, with tables `m[0]`, `m[1]` and `m[2]`
     /// (as three [`RansDecoder::get`]s, with the states held in registers).
-    #[inline]
+    #[inline(always)]
     pub fn get3(&mut self, tables: &Tables, m: [usize; LANES]) -> [u8; LANES] {
         let (t0, x0, at) = Self::step(self.x[0], self.at, self.bytes, tables, m[0]);
         let (t1, x1, at) = Self::step(self.x[1], at, self.bytes, tables, m[1]);
@@ -468,7 +468,7 @@ impl BitReader {
 
     /// The next `counts[0]`, `counts[1]` and `counts[2]` bits (each <= 32), as three
     /// [`BitReader::get`]s: from one load when they come to 56 bits at most.
-    #[inline]
+    #[inline(always)]
     pub fn get3(&mut self, counts: [u32; 3]) -> [u32; 3] {
         let total = counts[0] + counts[1] + counts[2];
         if total > 56 {

@@ -41,6 +41,52 @@ pub fn segments_for(n: usize) -> usize {
     (n / SEGMENT_VERTICES).clamp(1, 8)
 }
 
+/// Which rules a segmented layer follows: section 4.2.1's (codings 3 and 4) or section
+/// 4.2.2's (codings 5 and 6, [`super::fixed`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Rules {
+    /// Codings 3 and 4 (version 1.6): every earlier neighbour, 90 tables.
+    Segmented,
+    /// Codings 5 and 6 (version 1.7): at most four earlier neighbours, 360 tables.
+    Fixed,
+}
+
+impl Rules {
+    /// The rules of position coding `coding`, when it is segmented (3 to 6).
+    pub fn of(coding: u8) -> Option<Rules> {
+        match coding {
+            GRID_RANS_CODING | FLOAT_RANS_CODING => Some(Rules::Segmented),
+            super::fixed::GRID_FIXED_CODING | super::fixed::FLOAT_FIXED_CODING => {
+                Some(Rules::Fixed)
+            }
+            _ => None,
+        }
+    }
+
+    /// Frequency tables of a `PGRP`: [`TABLES`], or [`super::fixed::TABLE_SETS`] times it.
+    pub fn tables(self) -> usize {
+        match self {
+            Rules::Segmented => TABLES,
+            Rules::Fixed => super::fixed::TABLE_SETS * TABLES,
+        }
+    }
+
+    /// Codes segment `j` by these rules ([`code_segment`] or [`super::fixed::code_segment`]).
+    fn code_segment<C: TokenCoder>(
+        self,
+        traversal: &Traversal,
+        j: usize,
+        frames: &Frames<'_>,
+        q: &mut [[i32; 3]],
+        coder: &mut C,
+    ) -> Result<(), (usize, C::Error)> {
+        match self {
+            Rules::Segmented => code_segment(traversal, j, frames, q, coder),
+            Rules::Fixed => super::fixed::code_segment(traversal, j, frames, q, coder),
+        }
+    }
+}
+
 /// What codes a vertex's residuals in a segment: the encoder records them (computed from
 /// the values it has), the decoder reads them.
 pub trait TokenCoder {
@@ -363,7 +409,7 @@ pub fn anchor_class(a: Anchor) -> usize {
 
 /// Frame `k`'s anchor field over a segment (`len` vertices): `before` holds the segment's
 /// frames before `k` (frame-major, `len` each).
-fn anchor_field(
+pub(super) fn anchor_field(
     mode: Anchor,
     k: usize,
     before: &[[i32; 3]],
@@ -405,7 +451,7 @@ fn anchor_field(
 
 /// The encoder's side: residuals as (context, token, raw bits) in decoding order.
 struct Recorder<'a> {
-    symbols: Vec<(u8, u8, u32)>,
+    symbols: Vec<(u16, u8, u32)>,
     counts: &'a mut [[u64; TOKENS]],
 }
 
@@ -417,7 +463,7 @@ impl TokenCoder for Recorder<'_> {
             let coded = if flips[a] { r[a].wrapping_neg() } else { r[a] };
             let (t, raw, _) = tokenize(coded);
             self.counts[contexts[a]][t as usize] += 1;
-            self.symbols.push((contexts[a] as u8, t, raw));
+            self.symbols.push((contexts[a] as u16, t, raw));
         }
     }
     fn bounded(&self) -> bool {
@@ -428,10 +474,11 @@ impl TokenCoder for Recorder<'_> {
     }
 }
 
-/// The part of a `PGRP` payload after the anchors, in coding 3 or 4: the 45 tables, each
-/// segment's two stream lengths, then the streams. `q` holds the group's grid points
+/// The part of a `PGRP` payload after the anchors, by `rules` (codings 3 to 6): the
+/// tables ([`Rules::tables`]), each segment's two stream lengths, then the streams. `q` holds the group's grid points
 /// (frame-major, N each, by vertex index); `traversal` is in the segments of `PGRD`.
 pub fn encode_streams(
+    rules: Rules,
     traversal: &Traversal,
     frames_in: &Frames<'_>,
     q: &[[i32; 3]],
@@ -440,7 +487,7 @@ pub fn encode_streams(
     let n = order.len();
     let s = traversal.segments();
     let c = frames_in.anchors.len();
-    let mut counts = vec![[0u64; TOKENS]; TABLES];
+    let mut counts = vec![[0u64; TOKENS]; rules.tables()];
     let mut coded = Vec::with_capacity(s);
     for j in 0..s {
         let ranks = traversal.ranks(j);
@@ -455,12 +502,13 @@ pub fn encode_streams(
             symbols: Vec::with_capacity(3 * local.len()),
             counts: &mut counts,
         };
-        code_segment(traversal, j, frames_in, &mut local, &mut recorder)
+        rules
+            .code_segment(traversal, j, frames_in, &mut local, &mut recorder)
             .map_err(|(_, e)| match e {})?;
         coded.push(recorder.symbols);
     }
     let mut out = Vec::new();
-    let mut tables = Tables::new(TABLES);
+    let mut tables = Tables::new(rules.tables());
     for (m, c) in counts.iter().enumerate() {
         let total: u64 = c.iter().sum();
         if total == 0 {
@@ -517,7 +565,7 @@ struct Reader<'a> {
 impl TokenCoder for Reader<'_> {
     type Error = String;
     const KNOWS_VALUES: bool = false;
-    #[inline]
+    #[inline(always)]
     fn code(&mut self, m: [usize; 3], flips: [bool; 3], r: &mut [i32; 3]) {
         if !(self.tables.present(m[0]) & self.tables.present(m[1]) & self.tables.present(m[2])) {
             let absent = m.into_iter().find(|&m| !self.tables.present(m));
@@ -556,11 +604,12 @@ impl TokenCoder for Reader<'_> {
     }
 }
 
-/// Decodes the part of a `PGRP` payload after the anchors (coding 3 or 4) into the group's
-/// grid points, segment by segment, each frame-major (its vertices a frame, in rank order);
-/// `traversal` is in the segments of `PGRD`. Segments decode on the threads of the `parallel` feature. `Err` says what is
-/// wrong.
+/// Decodes the part of a `PGRP` payload after the anchors, by `rules` (codings 3 to 6), into
+/// the group's grid points, segment by segment, each frame-major (its vertices a frame, in
+/// rank order); `traversal` is in the segments of `PGRD`. Segments decode on the threads of
+/// the `parallel` feature. `Err` says what is wrong.
 pub fn decode_streams(
+    rules: Rules,
     bytes: &[u8],
     grid: &Grid,
     traversal: &Traversal,
@@ -572,8 +621,8 @@ pub fn decode_streams(
     let c = frames.anchors.len();
     let s = traversal.segments();
     let mut rest = bytes;
-    let mut tables = Tables::new(TABLES);
-    for m in 0..TABLES {
+    let mut tables = Tables::new(rules.tables());
+    for m in 0..rules.tables() {
         let (&len, after) = rest.split_first().ok_or("the frequency tables end early")?;
         rest = after;
         if len == 0 {
@@ -641,7 +690,8 @@ pub fn decode_streams(
             float_bits,
             absent: None,
         };
-        code_segment(traversal, j, frames, local, &mut reader)
+        rules
+            .code_segment(traversal, j, frames, local, &mut reader)
             .map_err(|(k, e)| format!("segment {j}, frame {k} of the group: {e}"))?;
         reader
             .rans
@@ -672,11 +722,11 @@ pub fn decode_streams(
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
 
     /// A w x w sheet of vertices, two triangles per cell.
-    fn sheet(w: u32) -> (usize, Vec<[u32; 3]>) {
+    pub(in crate::coding) fn sheet(w: u32) -> (usize, Vec<[u32; 3]>) {
         let mut t = Vec::new();
         for y in 0..w - 1 {
             for x in 0..w - 1 {
@@ -701,8 +751,8 @@ mod tests {
             .collect()
     }
 
-    /// Decodes what the encoder writes of `q` (frame-major, N each) with `anchors`, in each
-    /// of `segments`, and checks it is `q` again; cut short, an error.
+    /// Decodes what the encoder writes of `q` (frame-major, N each) with `anchors`, by each
+    /// rules in each of `segments`, and checks it is `q` again; cut short, an error.
     fn round_trip(t: &[[u32; 3]], q: &[[i32; 3]], anchors: &[Anchor], segments: &[usize]) {
         let c = anchors.len();
         let n = q.len() / c;
@@ -713,10 +763,14 @@ mod tests {
             vertices: n,
         };
         let grid = Grid::new([0.0; 3], 0.01).unwrap();
-        for &s in segments {
+        for (rules, &s) in [Rules::Segmented, Rules::Fixed]
+            .into_iter()
+            .flat_map(|r| segments.iter().map(move |s| (r, s)))
+        {
             let traversal = Traversal::in_segments(n, t, s);
-            let bytes = encode_streams(&traversal, &frames, q).unwrap();
-            let back = decode_streams(&bytes, &grid, &traversal, &frames, Vec::new()).unwrap();
+            let bytes = encode_streams(rules, &traversal, &frames, q).unwrap();
+            let back =
+                decode_streams(rules, &bytes, &grid, &traversal, &frames, Vec::new()).unwrap();
             // Segment by segment, each frame-major in rank order.
             let mut expected = Vec::new();
             for j in 0..s {
@@ -726,11 +780,12 @@ mod tests {
                     }
                 }
             }
-            assert_eq!(back, expected, "{s} segments, {anchors:?}");
+            assert_eq!(back, expected, "{rules:?}, {s} segments, {anchors:?}");
             // Cut short anywhere: an error, never a panic or a wrong answer accepted.
             for cut in [1, 10, bytes.len() / 2, bytes.len() - 1] {
                 assert!(
-                    decode_streams(&bytes[..cut], &grid, &traversal, &frames, Vec::new()).is_err()
+                    decode_streams(rules, &bytes[..cut], &grid, &traversal, &frames, Vec::new())
+                        .is_err()
                 );
             }
         }
@@ -759,7 +814,7 @@ mod tests {
     /// Vertices 0 and 201 both touch the 200 rim vertices 1 ..= 200: coded from vertex 0,
     /// vertex 201 comes after all of them (200 earlier neighbours, past the packed sums'
     /// 127).
-    fn hubs() -> (usize, Vec<[u32; 3]>) {
+    pub(in crate::coding) fn hubs() -> (usize, Vec<[u32; 3]>) {
         let mut t = Vec::new();
         for i in 1..200u32 {
             t.push([0, i, i + 1]);
@@ -769,7 +824,7 @@ mod tests {
     }
 
     /// `c` frames of `n` values (so residuals) of every size below 2^24, signs mixed.
-    fn mixed(n: usize, c: usize, seed: u64) -> Vec<[i32; 3]> {
+    pub(in crate::coding) fn mixed(n: usize, c: usize, seed: u64) -> Vec<[i32; 3]> {
         let mut s = seed;
         (0..c * n)
             .map(|_| {
@@ -793,7 +848,7 @@ mod tests {
     }
 
     /// Records what [`code_segment`] asks of an encoder.
-    struct Spy(Vec<([usize; 3], [bool; 3], [i32; 3])>);
+    pub(in crate::coding) struct Spy(pub Vec<([usize; 3], [bool; 3], [i32; 3])>);
 
     impl TokenCoder for Spy {
         type Error = std::convert::Infallible;

@@ -406,10 +406,11 @@ class Rans:
         return wrap32(-x) if flip else x
 
 
-def read_tables(payload, at):
-    """Section 4.2.1's 90 frequency tables from `at`: a list of (freq, cum) or None."""
+def read_tables(payload, at, count=90):
+    """Section 4.2.1's `count` frequency tables from `at` (90; 360 in section 4.2.2): a list
+    of (freq, cum) or None."""
     tables = []
-    for m in range(90):
+    for m in range(count):
         t = payload[at]
         at += 1
         if t == 0:
@@ -480,7 +481,7 @@ def read_positions(payload, first, count, order, earlier, rig, coding, bounds=No
     if not np.all(np.isfinite(head)) or not head[3] > 0:
         raise Bad("grid origin or step not finite, or step not positive")
     origin, step = head[:3], head[3]
-    floats32 = coding in (2, 4)
+    floats32 = coding in (2, 4, 6)
     if floats32 and list(head) != [0, 0, 0, 1]:
         raise Bad("position coding %d needs grid origin 0, 0, 0 and step 1" % coding)
     anchors = []
@@ -504,9 +505,12 @@ def read_positions(payload, first, count, order, earlier, rig, coding, bounds=No
                 rig_q[k] = on_grid(x, origin, step)
         return rig_q[k]
 
-    segmented = coding in (3, 4)
+    segmented = coding in (3, 4, 5, 6)
+    fixed = coding in (5, 6)  # section 4.2.2
+    if fixed:
+        earlier = [dv[:4] for dv in earlier]
     if segmented:
-        tables, at = read_tables(payload, 24 + 2 * count)
+        tables, at = read_tables(payload, 24 + 2 * count, 360 if fixed else 90)
         segs = len(bounds) - 1
         if at + 8 * segs > len(payload):
             raise Bad("the stream lengths end early")
@@ -547,6 +551,13 @@ def read_positions(payload, first, count, order, earlier, rig, coding, bounds=No
             for axis in range(3):
                 if kv == 0:
                     pred, s_abs, nsg = a[v][axis], 0, 0
+                elif fixed:
+                    moved = sum(wrap32(qk[u][axis] - a[u][axis]) for u in dv)
+                    es = sum(e[u][axis] for u in dv)
+                    w = (0, 65536, 32768, 21845, 16384)[kv]
+                    pred = wrap32(a[v][axis] + ((2 * moved + es) * w + (1 << 16)) // (1 << 17))
+                    s_abs = sum(abs(e[u][axis]) for u in dv)
+                    nsg = sum(sgn(e[u][axis]) for u in dv)
                 else:
                     moved = sum(qk[u][axis] - a[u][axis] for u in dv)
                     es = sum(e[u][axis] for u in dv)
@@ -567,13 +578,18 @@ def read_positions(payload, first, count, order, earlier, rig, coding, bounds=No
                 tau = 0 if prev == 0 else (1 if abs(prev) <= 2 else 2)
                 if segmented:
                     flip = nsg < 0 or (nsg == 0 and prev < 0)
-                    r = coders[seg_of[rank]].residual(tables[15 * klass + 5 * tau + sigma], flip, axis)
+                    table = 15 * klass + 5 * tau + sigma + (90 * (4 * k // count) if fixed else 0)
+                    r = coders[seg_of[rank]].residual(tables[table], flip, axis)
                 else:
                     m = (5 * tau + sigma) * 3 + axis
                     g = (3 * (sgn(nsg) + 1) + sgn(prev) + 1) * 3 + axis
                     r = res.read(m, g)
                 value = pred + r
-                if floats32:
+                if fixed:
+                    value = wrap32(value)
+                    if not floats32 and abs(value) > MAX_Q:
+                        raise Bad("grid point beyond 2^24 in frame %d" % (first + k))
+                elif floats32:
                     value = wrap32(value)
                 elif abs(value) > MAX_Q:
                     raise Bad("grid point beyond 2^24 in frame %d" % (first + k))
@@ -835,7 +851,9 @@ def decode(data, emit, asset=None):
                 layer, segments = payload[0], 1
             elif payload[:1] in (b"\x03", b"\x04") and minor < 6:
                 raise Bad("position coding %d in a version 1.%d file" % (payload[0], minor))
-            elif len(payload) == 2 and payload[0] in (3, 4) and 1 <= payload[1] <= min(n, 64):
+            elif payload[:1] in (b"\x05", b"\x06") and minor < 7:
+                raise Bad("position coding %d in a version 1.%d file" % (payload[0], minor))
+            elif len(payload) == 2 and payload[0] in (3, 4, 5, 6) and 1 <= payload[1] <= min(n, 64):
                 layer, segments = payload[0], payload[1]
             else:
                 raise Bad("unknown position coding %s (in a 1.%d file)" % (list(payload), minor))
