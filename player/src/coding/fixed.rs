@@ -76,8 +76,8 @@ struct Rows {
     signs: Vec<[u32; 4]>,
     /// Residuals of two frames (this one's and the next's, or the last's).
     residuals: [Vec<[i32; 4]>; 2],
-    /// `m(u) = q(u) - A(u)`, modulo 2^32.
-    moved: Vec<[i32; 4]>,
+    /// `2 m(u) + e(u)`, with `m(u) = q(u) - A(u)` modulo 2^32: a sum of four is `T`.
+    terms: Vec<[i64; 4]>,
 }
 
 /// Residual magnitudes as the sign rows hold them: capped, above `8 x 4`.
@@ -108,7 +108,7 @@ pub fn code_segment<C: TokenCoder>(
     let mut rows = Rows {
         signs: vec![[0; 4]; len + 1],
         residuals: [vec![[0; 4]; len + 1], vec![[0; 4]; len + 1]],
-        moved: vec![[0; 4]; len + 1],
+        terms: vec![[0; 4]; len + 1],
     };
     if !C::KNOWS_VALUES && c > 0 {
         let [now, _] = &mut rows.residuals;
@@ -135,7 +135,7 @@ pub fn code_segment<C: TokenCoder>(
             // Residuals from values, then coded; `other` holds the last frame's.
             for i in 0..len {
                 let (near, n) = (four.near[i], four.count[i]);
-                predict(i, near, n, anchor[i], now, this, &mut rows.moved, false);
+                predict(i, near, n, anchor[i], now, this, &mut rows.terms, false);
             }
             for i in 0..len {
                 let (near, n) = (four.near[i], four.count[i]);
@@ -158,7 +158,7 @@ pub fn code_segment<C: TokenCoder>(
                     anchor[i],
                     now,
                     this,
-                    &mut rows.moved,
+                    &mut rows.terms,
                     true,
                 ));
             }
@@ -190,13 +190,6 @@ fn sum4(rows: &[[u32; 4]], near: [u32; NEIGHBOURS]) -> [u32; 4] {
         a[x].wrapping_add(b[x])
             .wrapping_add(c[x].wrapping_add(d[x]))
     })
-}
-
-/// The sum of four rows, exact in 64 bits.
-#[inline(always)]
-fn sum4_wide(rows: &[[i32; 4]], near: [u32; NEIGHBOURS]) -> [i64; 3] {
-    let [a, b, c, d] = near.map(|u| rows[u as usize]);
-    std::array::from_fn(|x| (a[x] as i64 + b[x] as i64) + (c[x] as i64 + d[x] as i64))
 }
 
 /// Vertex `i`'s contexts and flips from `D4(v)`'s residuals in this frame (their sign rows)
@@ -241,8 +234,8 @@ fn code_residual<C: TokenCoder>(
     residuals[i] = [r[0], r[1], r[2], 0];
 }
 
-/// Vertex `i`'s prediction (section 4.2.2), from `D4(v)`'s motions (`moved`) and residuals
-/// (`residuals`, this frame's):
+/// Vertex `i`'s prediction (section 4.2.2) from `D4(v)`'s terms `2 m(u) + e(u)` (`terms`,
+/// this frame's, exact in 64 bits, so that their sum is `T` in one pass):
 ///
 /// ```text
 /// T          = 2 sum m(u) + sum e(u)
@@ -250,9 +243,9 @@ fn code_residual<C: TokenCoder>(
 /// ```
 ///
 /// then the encoder's residual `value - prediction` (`decode` false: it sets
-/// `residuals[i]`) or the decoder's value `prediction + r`, both modulo 2^32, and the
-/// vertex's motion. Returns the decoded value's largest `q + 2^24` (as u32), for the grid's
-/// bound.
+/// `residuals[i]`) or the decoder's value `prediction + r` (`r` from `residuals[i]`), both
+/// modulo 2^32, and the vertex's term. Returns the decoded value's largest `q + 2^24` (as
+/// u32), for the grid's bound.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn predict(
@@ -262,29 +255,31 @@ fn predict(
     anchor: [i32; 3],
     now: &mut [[i32; 3]],
     residuals: &mut [[i32; 4]],
-    moved: &mut [[i32; 4]],
+    terms: &mut [[i64; 4]],
     decode: bool,
 ) -> u32 {
-    let (m, e) = (sum4_wide(moved, near), sum4_wide(residuals, near));
+    let [a0, a1, a2, a3] = near.map(|u| terms[u as usize]);
     let w = RECIPROCAL[(count as usize).min(NEIGHBOURS)];
     let prediction: [i32; 3] = std::array::from_fn(|a| {
-        let t = 2 * m[a] + e[a];
+        let t = (a0[a] + a1[a]) + (a2[a] + a3[a]);
         anchor[a].wrapping_add(((t * w + (1 << 16)) >> 17) as i32)
     });
     let mut far = 0;
-    if decode {
+    let r = if decode {
         let r = residuals[i];
         now[i] = std::array::from_fn(|a| prediction[a].wrapping_add(r[a]));
         for a in 0..3 {
             far = far.max((now[i][a] as u32).wrapping_add(MAX_QUANTISED as u32));
         }
+        [r[0], r[1], r[2]]
     } else {
         let r: [i32; 3] = std::array::from_fn(|a| now[i][a].wrapping_sub(prediction[a]));
         residuals[i] = [r[0], r[1], r[2], 0];
-    }
-    moved[i] = std::array::from_fn(|a| {
+        r
+    };
+    terms[i] = std::array::from_fn(|a| {
         if a < 3 {
-            now[i][a].wrapping_sub(anchor[a])
+            2 * now[i][a].wrapping_sub(anchor[a]) as i64 + r[a] as i64
         } else {
             0
         }
