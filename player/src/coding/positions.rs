@@ -1001,6 +1001,12 @@ impl PositionGroup {
     /// position is monotone in each coordinate of `q` (a product by `s > 0` and a sum, each
     /// rounded; or the f32 of a key), so each axis's smallest and largest `q` decide.
     fn check_finite(&self) -> Result<(), (usize, usize)> {
+        let finite = |q: [i32; 3]| self.grid.position(q).iter().all(|v| v.is_finite());
+        // On a grid every decoded |q| is at most 2^24: when both ends are finite, all are.
+        let end = MAX_QUANTISED as i32;
+        if self.grid.coding() == GRID_CODING && finite([end; 3]) && finite([-end; 3]) {
+            return Ok(());
+        }
         let (mut low, mut high) = ([i32::MAX; 3], [i32::MIN; 3]);
         for x in &self.q {
             for a in 0..3 {
@@ -1008,7 +1014,6 @@ impl PositionGroup {
                 high[a] = high[a].max(x[a]);
             }
         }
-        let finite = |q: [i32; 3]| self.grid.position(q).iter().all(|v| v.is_finite());
         if self.q.is_empty() || (finite(low) && finite(high)) {
             return Ok(());
         }
