@@ -4,13 +4,16 @@
 //! - A vertex reads at most four earlier neighbours, `D4(v)`, held as four slots padded
 //!   with a row of zeros, so that its sums are four loads and adds without a loop.
 //! - Its prediction's two means are one multiplication by a 16-bit reciprocal of the
-//!   neighbour count and one shift, on motions held in 32 bits.
+//!   neighbour count and one shift, on motions taken modulo 2^32 and summed exactly.
 //! - Each quarter of a group's frames has its own set of tables ([`table_set`]).
 //!
 //! The encoder and the decoder share [`code_segment`], as in coding 3.
 
-use super::positions::{Anchor, Traversal, spatial_class, temporal_class};
-use super::segments::{Frames, MAGNITUDE_CLASSES, TABLES, TokenCoder, anchor_class, anchor_field};
+use super::positions::Traversal;
+use super::segments::{
+    Frames, MAGNITUDE_CLASSES, TABLES, TokenCoder, anchor_class, contexts_and_flips, frame_anchor,
+    sign_row, unpack,
+};
 use crate::header::MAX_QUANTISED;
 
 /// Position coding 5 of `PGRD`: grid points (as coding 3), a fixed work a vertex.
@@ -71,20 +74,14 @@ impl Four {
 /// Rows a frame leaves for the vertices after it, by rank, each with a last row of zeros
 /// (the padding of [`Four`]); 4 lanes, the fourth 0, so that rows add as vectors.
 struct Rows {
-    /// For the contexts: `min(|e|, 2^10) << 8 | (sgn(e) + 1)` per axis (a sum of four stays
-    /// exact: `S` is compared with at most `8 k_v = 32`).
+    /// For the contexts: each vertex's [`sign_row`] (a capped sum of four still compares
+    /// exactly with `8 k_v <= 32`).
     signs: Vec<[u32; 4]>,
     /// Residuals of two frames (this one's and the next's, or the last's).
     residuals: [Vec<[i32; 4]>; 2],
     /// `2 m(u) + e(u)`, with `m(u) = q(u) - A(u)` modulo 2^32: a sum of four is `T`.
     terms: Vec<[i64; 4]>,
 }
-
-/// Residual magnitudes as the sign rows hold them: capped, above `8 x 4`.
-const ACTIVITY_CAP: u32 = 1 << 10;
-
-/// Bits of a sign row below the magnitude: the sign plus 1, summed.
-const SIGN_BITS: u32 = 8;
 
 /// Codes segment `j` over every frame of the group in coding 5 or 6, as
 /// [`super::segments::code_segment`] does in coding 3 or 4 (the same arguments, the same
@@ -121,13 +118,7 @@ pub fn code_segment<C: TokenCoder>(
         let (before, now) = q.split_at_mut(k * len);
         let now = &mut now[..len];
         let before = &*before;
-        let anchor: &[[i32; 3]] = match mode {
-            Anchor::Frame(d) => &before[(k - d as usize) * len..(k - d as usize + 1) * len],
-            _ => {
-                anchor_field(mode, k, before, len, vertices, frames, &mut field);
-                &field
-            }
-        };
+        let anchor = frame_anchor(mode, k, before, vertices, frames, &mut field);
         let [r0, r1] = &mut rows.residuals;
         let (this, other) = if k % 2 == 0 { (r0, r1) } else { (r1, r0) };
         let mut far = 0u32;
@@ -212,25 +203,13 @@ fn code_residual<C: TokenCoder>(
     residuals: &mut [[i32; 4]],
     coder: &mut C,
 ) {
-    let sums = sum4(signs, near);
     let k = count as i64;
-    let contexts = std::array::from_fn(|a| {
-        let activity = (sums[a] >> SIGN_BITS) as i64;
-        class + temporal_class(last[a]) * 5 + spatial_class(activity, k)
-    });
-    let flips = std::array::from_fn(|a| {
-        let n = (sums[a] & ((1 << SIGN_BITS) - 1)) as i64 - k;
-        (n < 0) | ((n == 0) & (last[a] < 0))
-    });
+    let (activity, n) = unpack(sum4(signs, near), k);
+    let last = [last[0], last[1], last[2]];
+    let (contexts, flips) = contexts_and_flips(class, activity, n, k, last);
     let mut r = [residuals[i][0], residuals[i][1], residuals[i][2]];
     coder.code(contexts, flips, &mut r);
-    signs[i] = std::array::from_fn(|a| {
-        if a < 3 {
-            r[a].unsigned_abs().min(ACTIVITY_CAP) << SIGN_BITS | (r[a].signum() + 1) as u32
-        } else {
-            0
-        }
-    });
+    signs[i] = sign_row(r);
     residuals[i] = [r[0], r[1], r[2], 0];
 }
 
@@ -290,6 +269,7 @@ fn predict(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::coding::positions::Anchor;
     use crate::coding::segments::tests::{Spy, hubs, mixed, sheet};
 
     /// `x` reduced modulo 2^32 into an i32, in i64.

@@ -157,14 +157,7 @@ pub fn code_segment<C: TokenCoder>(
         let (before, now) = q.split_at_mut(k * len);
         let now = &mut now[..len];
         let before = &*before;
-        // An earlier frame is its own anchor field; the others are computed.
-        let anchor: &[[i32; 3]] = match mode {
-            Anchor::Frame(d) => &before[(k - d as usize) * len..(k - d as usize + 1) * len],
-            _ => {
-                anchor_field(mode, k, before, len, vertices, frames, &mut field);
-                &field
-            }
-        };
+        let anchor = frame_anchor(mode, k, before, vertices, frames, &mut field);
         let [this, other] = &mut residuals;
         let (this, other) = if k % 2 == 0 {
             (this, other)
@@ -235,10 +228,10 @@ const PACKED_NEIGHBOURS: usize = 127;
 /// Residual magnitudes as [`code_residual`] sums them: capped at 2^10, above 8 x 127, so
 /// that a capped sum is above `8k` exactly when the true one is, for `k` up to
 /// [`PACKED_NEIGHBOURS`].
-const ACTIVITY_CAP: u32 = 1 << 10;
+pub(super) const ACTIVITY_CAP: u32 = 1 << 10;
 
 /// Bits of a packed row below the magnitude: the sign plus 1, summed (at most 2 x 127).
-const SIGN_BITS: u32 = 8;
+pub(super) const SIGN_BITS: u32 = 8;
 
 /// A frame's residuals by rank in the segment, as coded (`r`) and as the predictions sum
 /// them (`wide`: 64 bits, 4 lanes, the fourth 0, so that a neighbour's row adds as whole
@@ -300,10 +293,7 @@ fn code_residual<C: TokenCoder>(
                 sums[a] += row[a];
             }
         }
-        for a in 0..3 {
-            activity[a] = (sums[a] >> SIGN_BITS) as i64;
-            signs[a] = (sums[a] & ((1 << SIGN_BITS) - 1)) as i64 - count;
-        }
+        (activity, signs) = unpack(sums, count);
     } else {
         for a in 0..3 {
             let r = |u: &u32| residuals.r[*u as usize][a] as i64;
@@ -311,17 +301,69 @@ fn code_residual<C: TokenCoder>(
             signs[a] = near.iter().map(|u| r(u).signum()).sum();
         }
     }
-    let contexts = std::array::from_fn(|a| {
-        class + temporal_class(before[a]) * 5 + spatial_class(activity[a], count)
-    });
-    let flips = std::array::from_fn(|a| (signs[a] < 0) | ((signs[a] == 0) & (before[a] < 0)));
+    let (contexts, flips) = contexts_and_flips(class, activity, signs, count, before);
     let mut r = residuals.r[i];
     coder.code(contexts, flips, &mut r);
-    packed[i] =
-        lanes(r.map(|r| r.unsigned_abs().min(ACTIVITY_CAP) << SIGN_BITS | (r.signum() + 1) as u32));
+    packed[i] = sign_row(r);
     // The encoder's residuals were set when they were predicted.
     if !C::KNOWS_VALUES {
         residuals.set(i, r);
+    }
+}
+
+/// A vertex's packed row for its neighbours' contexts: `min(|r|, 2^10) << 8 | (sgn(r) + 1)`
+/// an axis, 4 lanes.
+#[inline(always)]
+pub(super) fn sign_row(r: [i32; 3]) -> [u32; 4] {
+    lanes(r.map(|r| r.unsigned_abs().min(ACTIVITY_CAP) << SIGN_BITS | (r.signum() + 1) as u32))
+}
+
+/// `sum |r|` (capped as [`sign_row`] caps each) and `sum sgn(r)` an axis, from the sum of
+/// `count` neighbours' [`sign_row`]s.
+#[inline(always)]
+pub(super) fn unpack(sums: [u32; 4], count: i64) -> ([i64; 3], [i64; 3]) {
+    (
+        std::array::from_fn(|a| (sums[a] >> SIGN_BITS) as i64),
+        std::array::from_fn(|a| (sums[a] & ((1 << SIGN_BITS) - 1)) as i64 - count),
+    )
+}
+
+/// The contexts and flips of a vertex's three residuals (sections 4.2.1 and 4.2.2), from its
+/// neighbours' `activity` (`sum |r|`) and `signs` (`sum sgn(r)`) over `count` of them, and
+/// its own residuals in the frame before; `class` is the table offset of the frame.
+#[inline(always)]
+pub(super) fn contexts_and_flips(
+    class: usize,
+    activity: [i64; 3],
+    signs: [i64; 3],
+    count: i64,
+    before: [i32; 3],
+) -> ([usize; 3], [bool; 3]) {
+    (
+        std::array::from_fn(|a| {
+            class + temporal_class(before[a]) * 5 + spatial_class(activity[a], count)
+        }),
+        std::array::from_fn(|a| (signs[a] < 0) | ((signs[a] == 0) & (before[a] < 0))),
+    )
+}
+
+/// Frame `k`'s anchor field over a segment: an earlier frame of `before` is its own, the
+/// others are computed into `field` ([`anchor_field`]).
+pub(super) fn frame_anchor<'f>(
+    mode: Anchor,
+    k: usize,
+    before: &'f [[i32; 3]],
+    vertices: &[u32],
+    frames: &Frames<'_>,
+    field: &'f mut [[i32; 3]],
+) -> &'f [[i32; 3]] {
+    let len = field.len();
+    match mode {
+        Anchor::Frame(d) => &before[(k - d as usize) * len..(k - d as usize + 1) * len],
+        _ => {
+            anchor_field(mode, k, before, len, vertices, frames, field);
+            field
+        }
     }
 }
 
@@ -409,7 +451,7 @@ pub fn anchor_class(a: Anchor) -> usize {
 
 /// Frame `k`'s anchor field over a segment (`len` vertices): `before` holds the segment's
 /// frames before `k` (frame-major, `len` each).
-pub(super) fn anchor_field(
+fn anchor_field(
     mode: Anchor,
     k: usize,
     before: &[[i32; 3]],
